@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# Creates .venv and installs the pinned dependencies and the project's own
+# packages (editable). Idempotent: does nothing when the inputs are unchanged.
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$root"
+PY="${PYTHON:-python3}"
+venv="$root/.venv"
+stamp="$venv/.setup-stamp"
+
+# Every file whose change calls for a reinstall.
+inputs=(requirements.txt requirements.lock pyproject.toml)
+for f in ros_ws/src/*/setup.py ros_ws/src/*/package.xml; do
+  [ -e "$f" ] && inputs+=("$f")
+done
+want="$(cat "${inputs[@]}" | sha256sum | cut -d' ' -f1)"
+
+if [ -x "$venv/bin/python" ] && [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
+  exit 0
+fi
+
+echo "setup: installing into $venv (first run takes about a minute)" >&2
+[ -x "$venv/bin/python" ] || "$PY" -m venv "$venv"
+"$venv/bin/python" -m pip install -q --upgrade "pip>=24"
+"$venv/bin/python" -m pip install -q -r requirements.txt -c requirements.lock
+editables=(-e .)
+for d in ros_ws/src/*/; do
+  [ -f "$d/setup.py" ] && editables+=(-e "$d")
+done
+"$venv/bin/python" -m pip install -q --no-deps "${editables[@]}"
+echo "$want" > "$stamp"
+echo "setup: done" >&2

@@ -1,0 +1,72 @@
+"""Sub-phases of the synchronization process (paper §2.2, Table 1).
+
+The labels are the paper's. Codes are stable small integers for the wire
+(``0`` is reserved for "not started"), and two terminal states follow the
+last sub-phase: ``engaged`` (the run completed) and ``clash`` (the blocker
+could not hold while there was slip: an infeasible synchronization).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+#: Sub-phase labels in the order a feasible run visits them.
+PHASES: tuple[str, ...] = ("1a", "1b", "1c", "1d", "1e", "1f", "2", "3a", "3b", "3c", "4")
+
+#: Terminal states (not sub-phases: no dynamics are integrated in them).
+ENGAGED = "engaged"
+CLASH = "clash"
+TERMINAL: tuple[str, ...] = (ENGAGED, CLASH)
+
+#: Label -> human-readable name.
+PHASE_NAMES: dict[str, str] = {
+    "1a": "angular indexing of the ring",
+    "1b": "free flight",
+    "1c": "axial indexing of the ring",
+    "1d": "viscous friction",
+    "1e": "mixed friction",
+    "1f": "force build-up",
+    "2": "main synchronization",
+    "3a": "blocker release",
+    "3b": "free flight to the engaging teeth",
+    "3c": "engaging-teeth chamfers (second bump)",
+    "4": "engagement",
+    ENGAGED: "fully engaged",
+    CLASH: "clash (infeasible synchronization)",
+}
+
+#: Label -> wire code. 1..11 for the sub-phases, 20 engaged, 21 clash.
+PHASE_CODES: dict[str, int] = {label: i + 1 for i, label in enumerate(PHASES)}
+PHASE_CODES[ENGAGED] = 20
+PHASE_CODES[CLASH] = 21
+
+#: Wire code -> label.
+PHASE_LABELS: dict[int, str] = {code: label for label, code in PHASE_CODES.items()}
+
+
+def phase_index(label: str) -> int:
+    """Position of ``label`` in the visiting order (terminal states sort last)."""
+    if label in PHASES:
+        return PHASES.index(label)
+    if label in TERMINAL:
+        return len(PHASES) + TERMINAL.index(label)
+    raise ValueError(f"unknown phase label {label!r}; known: {', '.join(PHASES + TERMINAL)}")
+
+
+@dataclass(frozen=True)
+class PhaseEvent:
+    """One phase change, located to the event tolerance.
+
+    Attributes
+    ----------
+    t : float
+        Simulated time of the change in s.
+    before, after : str
+        Phase labels.
+    reason : str
+        The event condition that fired, e.g. ``"slip = 0"``.
+    """
+
+    t: float
+    before: str
+    after: str
+    reason: str
