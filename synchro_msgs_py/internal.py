@@ -1,0 +1,49 @@
+"""Field order of the ``internal`` topic (``std_msgs/Float64MultiArray``).
+
+``data[i]`` is the quantity :data:`INTERNAL_FIELDS` ``[i]``; the same names are
+sent comma-separated in ``layout.dim[0].label`` so a recording explains itself.
+The order is fixed: the scalar quantities first, then one Lagrange multiplier
+slot per entry of ``synchro_sim.CONSTRAINTS`` (0.0 while that constraint is
+inactive). Flags are 0.0 / 1.0; the phase is its wire code.
+"""
+from __future__ import annotations
+
+try:
+    from synchro_sim import CONSTRAINTS
+except ImportError:  # package __init__ not re-exporting yet
+    from synchro_sim.constraints import CONSTRAINTS
+
+#: (field, unit, meaning) of the scalar part, in wire order.
+_SCALARS: tuple[tuple[str, str, str], ...] = (
+    ("cone_torque", "N m", "friction torque in the cone clutch"),
+    ("cone_normal_force", "N", "normal force on the cone"),
+    ("chamfer_force", "N", "contact force on the blocker chamfers"),
+    ("spline_torque", "N m", "torque through the engaging-teeth splines"),
+    ("drive_torque", "N m", "drag / drive torque on the sleeve side"),
+    ("slip", "rad/s", "slip speed omega_s - omega_g"),
+    ("friction_power", "W", "power dissipated by friction"),
+    ("shift_force_applied", "N", "shift force the model used this tick (after refusal/clamping/watchdog)"),
+    ("phase_code", "-", "current phase as its wire code (PHASE_CODES)"),
+    ("phase_start", "s", "simulation time the current phase began"),
+    ("synchronized", "0/1", "1 once the slip has reached zero"),
+    ("engaged", "0/1", "1 once the sleeve is fully engaged"),
+)
+
+#: Multiplier field name of each constraint, in synchro_sim.CONSTRAINTS order.
+LAMBDA_FIELDS: tuple[str, ...] = tuple(f"lambda_{name}" for name in CONSTRAINTS)
+
+#: Every field, in wire order.
+INTERNAL_FIELDS: tuple[str, ...] = tuple(f for f, _u, _m in _SCALARS) + LAMBDA_FIELDS
+#: Units, parallel to INTERNAL_FIELDS (a multiplier is a force in N or a torque in N m).
+INTERNAL_UNITS: tuple[str, ...] = tuple(u for _f, u, _m in _SCALARS) + ("N or N m",) * len(LAMBDA_FIELDS)
+#: Meaning, parallel to INTERNAL_FIELDS.
+INTERNAL_MEANINGS: tuple[str, ...] = tuple(m for _f, _u, m in _SCALARS) + tuple(
+    f"Lagrange multiplier of constraint '{name}' (0 while inactive)" for name in CONSTRAINTS
+)
+#: Field name -> index into data.
+INTERNAL_INDEX: dict[str, int] = {name: i for i, name in enumerate(INTERNAL_FIELDS)}
+#: The text of layout.dim[0].label.
+INTERNAL_LABEL: str = ",".join(INTERNAL_FIELDS)
+#: Number of scalar (non-multiplier) fields; the multipliers start at this index.
+NUM_SCALARS = len(_SCALARS)
+NUM_INTERNAL = len(INTERNAL_FIELDS)

@@ -1,0 +1,197 @@
+"""Quality of service of every topic, and its rosbag2 (Jazzy) serialization.
+
+Choices (a subscriber should use the same profile; see ``docs/interface.md``):
+
+``command`` (``shift_force``): reliable, volatile, keep-last 10.
+    Reliable because in lockstep a lost command stalls the simulation for a
+    tick until the controller repeats it. Volatile because a stale set-point
+    must never reach a simulation that starts or resets later. A short queue
+    bounds the latency a burst can build up: the node consumes the newest
+    command, so a deep queue would only delay it.
+``state`` (``joint_states``, ``internal``): reliable, volatile, keep-last 1000.
+    A test client and a recorder must see every 1 kHz sample. Best-effort
+    drops samples under load, and the small shared machines this runs on
+    stall a process for 15-165 ms at the tail, so the queue holds 1 s of
+    samples (at about 250 bytes each). Keep-last keeps the publisher
+    non-blocking: a subscriber that falls further behind loses the oldest
+    samples rather than slowing the simulation down.
+``phase``: reliable, transient_local, keep-last 1.
+    Latched: a late subscriber that also asks for transient_local gets the
+    current phase at once. Only the newest label matters.
+``diagnostics``: reliable, volatile, keep-last 10 (the ROS default, what
+    diagnostic aggregators subscribe with).
+``clock``: reliable, volatile, keep-last 1. Reliable offers match both
+    rclpy's best-effort ``/clock`` subscription and reliable recorders.
+
+Importing this module does not import rclpy; the :class:`rclpy.qos.QoSProfile`
+objects (``COMMAND_QOS``, ``STATE_QOS``, ``PHASE_QOS``, ``DIAGNOSTICS_QOS``,
+``CLOCK_QOS``) are built on first access.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+from .topics import topic_spec
+
+#: rmw's RMW_DURATION_INFINITE as (sec, nsec): what discovery reports for an unset duration.
+DURATION_INFINITE = (9223372036, 854775807)
+#: rmw's RMW_DURATION_UNSPECIFIED.
+DURATION_UNSPECIFIED = (0, 0)
+
+
+@dataclass(frozen=True)
+class QosSpec:
+    """A QoS profile in rmw's string vocabulary (``rmw_qos_*_policy_to_str``).
+
+    Attributes
+    ----------
+    reliability : str
+        ``"reliable"`` or ``"best_effort"``.
+    durability : str
+        ``"volatile"`` or ``"transient_local"``.
+    depth : int
+        Keep-last depth.
+    history : str
+        ``"keep_last"`` (the only history used here).
+    """
+
+    reliability: str
+    durability: str
+    depth: int
+    history: str = "keep_last"
+
+    def to_profile(self):
+        """The equivalent :class:`rclpy.qos.QoSProfile` (a new object each call)."""
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        return QoSProfile(
+            history=HistoryPolicy[self.history.upper()],
+            depth=self.depth,
+            reliability=ReliabilityPolicy[self.reliability.upper()],
+            durability=DurabilityPolicy[self.durability.upper()],
+        )
+
+    def describe(self) -> str:
+        """Short human form, e.g. ``"reliable, volatile, keep_last 10"``."""
+        return f"{self.reliability}, {self.durability}, {self.history} {self.depth}"
+
+
+#: Profile key (the ``qos`` column of :data:`synchro_msgs_py.topics.TOPICS`) -> profile.
+QOS_SPECS: dict[str, QosSpec] = {
+    "command": QosSpec("reliable", "volatile", 10),
+    "state": QosSpec("reliable", "volatile", 1000),
+    "phase": QosSpec("reliable", "transient_local", 1),
+    "diagnostics": QosSpec("reliable", "volatile", 10),
+    "clock": QosSpec("reliable", "volatile", 1),
+}
+
+_CONSTANT_KEYS = {
+    "COMMAND_QOS": "command",
+    "STATE_QOS": "state",
+    "PHASE_QOS": "phase",
+    "DIAGNOSTICS_QOS": "diagnostics",
+    "CLOCK_QOS": "clock",
+}
+
+
+@lru_cache(maxsize=None)
+def _profile_for_key(key: str):
+    return QOS_SPECS[key].to_profile()
+
+
+def qos_spec(topic: str) -> QosSpec:
+    """:class:`QosSpec` of a topic (relative name, absolute name, or resolved name)."""
+    return QOS_SPECS[topic_spec(topic).qos]
+
+
+def qos_profile(topic: str):
+    """:class:`rclpy.qos.QoSProfile` of a topic, shared (do not mutate it)."""
+    return _profile_for_key(topic_spec(topic).qos)
+
+
+def __getattr__(name: str):
+    key = _CONSTANT_KEYS.get(name)
+    if key is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return _profile_for_key(key)
+
+
+def qos_profile_dict(topic: str, *, as_discovered: bool = True) -> dict:
+    """One entry of rosbag2's ``offered_qos_profiles``, keys in rosbag2's order.
+
+    Parameters
+    ----------
+    topic : str
+        Topic name.
+    as_discovered : bool
+        True (default): what ``ros2 bag record`` stores for the node's
+        publisher, i.e. the offer as DDS discovery reports it (Fast DDS on
+        Jazzy, checked with ``get_publishers_info_by_topic``): history
+        ``unknown``, depth 0, the offered reliability and durability, every
+        duration infinite, liveliness ``automatic``. False: the profile as
+        configured (``keep_last``, its depth, unspecified durations,
+        liveliness ``system_default``).
+    """
+    spec = qos_spec(topic)
+    if as_discovered:
+        history, depth, dur, liveliness = "unknown", 0, DURATION_INFINITE, "automatic"
+    else:
+        history, depth, dur, liveliness = spec.history, spec.depth, DURATION_UNSPECIFIED, "system_default"
+    sec, nsec = dur
+    return {
+        "history": history,
+        "depth": depth,
+        "reliability": spec.reliability,
+        "durability": spec.durability,
+        "deadline": {"sec": sec, "nsec": nsec},
+        "lifespan": {"sec": sec, "nsec": nsec},
+        "liveliness": liveliness,
+        "liveliness_lease_duration": {"sec": sec, "nsec": nsec},
+        "avoid_ros_namespace_conventions": False,
+    }
+
+
+def _emit_map(d: dict, indent: str, first_prefix: str) -> list[str]:
+    # yaml-cpp block style as YAML::Dump writes it: two-space indent, plain scalars.
+    lines = []
+    prefix = first_prefix
+    for key, value in d.items():
+        if isinstance(value, dict):
+            lines.append(f"{prefix}{key}:")
+            lines.extend(_emit_map(value, indent + "  ", indent + "  "))
+        else:
+            if isinstance(value, bool):
+                text = "true" if value else "false"
+            else:
+                text = str(value)
+            lines.append(f"{prefix}{key}: {text}")
+        prefix = indent
+    return lines
+
+
+@lru_cache(maxsize=64)
+def offered_qos_profiles_yaml(topic: str, *, as_discovered: bool = True) -> str:
+    """rosbag2 Jazzy's serialized ``offered_qos_profiles`` for one publisher of ``topic``.
+
+    This is the text ``rosbag2_storage::serialize_rclcpp_qos_vector`` produces
+    (``YAML::Dump`` of a one-element sequence, no trailing newline): the value
+    of the ``offered_qos_profiles`` key of an MCAP channel's metadata. In
+    ``metadata.yaml`` (version 9) the same sequence is nested under
+    ``topic_metadata`` instead of being a string; use :func:`qos_profile_dict`
+    to build it.
+
+    Example (``as_discovered=True``, a phase publisher)::
+
+        - history: unknown
+          depth: 0
+          reliability: reliable
+          durability: transient_local
+          deadline:
+            sec: 9223372036
+            nsec: 854775807
+          ...
+          avoid_ros_namespace_conventions: false
+    """
+    d = qos_profile_dict(topic, as_discovered=as_discovered)
+    return "\n".join(_emit_map(d, "  ", "- "))
