@@ -1,0 +1,102 @@
+"""Constraint sets of every sub-phase (Table 1), as linear rows in q.
+
+Every constraint of the model is linear in the coordinates
+q = [x_s, theta_s, x_r, theta_r, theta_g]:
+
+    Phi_i(q, t) = a_i . q - c_i - r_i(t) = 0
+
+so its Jacobian ``Phi_q`` is constant within a sub-phase. Only the drive row
+is rheonomic: r(t) is the prescribed sleeve angle. Constants ``c_i`` come from
+the geometry, except for the lock rows (``cone_stick``, ``gear_lock``,
+``engaging_chamfer``) whose constant is the relative angle at the instant the
+lock forms (the paper's theta_r_s and theta_g_s).
+
+The sign of each row is chosen so that the multiplier of a compressive
+contact is positive for a downshift (``d = +1``); see ``docs/model.md``.
+"""
+from __future__ import annotations
+
+import math
+
+from .params import Params
+
+X_S, TH_S, X_R, TH_R, TH_G = range(5)
+
+#: Every constraint that can be active, in the fixed order of the multiplier slots.
+CONSTRAINTS: tuple[str, ...] = (
+    "drive",            # theta_s - theta_ref(t): the shaft prescribes the sleeve's rotation
+    "ring_rest",        # x_r - x_r0: ring axially at rest (1a)
+    "index",            # theta_r - theta_g - d B_ang: ring against its index stop
+    "film_gap",         # x_s - x_r - (d_alpha - d_vis): sleeve carries the ring on the film
+    "ring_block",       # x_r - B_ax: ring chamfers on the gear chamfers (axial)
+    "cone_contact",     # x_s - x_r - d_alpha: dry cone contact (axial)
+    "chamfer",          # theta_r - theta_g + d k x_r - const: ring chamfer turns the gear (3a)
+    "cone_stick",       # theta_r - theta_s - const: cone stuck, ring turns with sleeve (3a-4)
+    "engaging_chamfer", # theta_s - theta_g + d k x_s - const: engaging chamfers turn the gear (3c)
+    "gear_lock",        # theta_g - theta_s - const: teeth in mesh (4)
+)
+CONSTRAINT_INDEX: dict[str, int] = {n: i for i, n in enumerate(CONSTRAINTS)}
+
+#: Active constraints per sub-phase (Table 1, completed as in docs/model.md).
+PHASE_CONSTRAINTS: dict[str, tuple[str, ...]] = {
+    "1a": ("drive", "ring_rest"),
+    "1b": ("drive", "index"),
+    "1c": ("drive", "index", "film_gap"),
+    "1d": ("drive", "index", "ring_block"),
+    "1e": ("drive", "index", "ring_block"),
+    "1f": ("drive", "index", "ring_block", "cone_contact"),
+    "2": ("drive", "index", "ring_block", "cone_contact"),
+    "3a": ("drive", "cone_contact", "chamfer", "cone_stick"),
+    "3b": ("drive", "cone_contact", "cone_stick"),
+    "3c": ("drive", "cone_contact", "cone_stick", "engaging_chamfer"),
+    "4": ("drive", "cone_contact", "cone_stick", "gear_lock"),
+}
+
+#: 1a while the sleeve waits on the film for the ring to finish indexing.
+HELD_1A: tuple[str, ...] = ("drive", "ring_rest", "film_gap")
+
+
+def chamfer_rate(p: Params) -> float:
+    """k = tan(beta) / r_beta: relative rotation per axial travel on a chamfer, rad/m."""
+    return math.tan(p.chamfer_angle) / p.chamfer_radius
+
+
+def row(name: str, p: Params, q) -> tuple[list[float], float]:
+    """Coefficients ``a`` and constant ``c`` of constraint ``name``.
+
+    ``q`` is the state at the moment the row becomes active; only the lock
+    rows read it.
+    """
+    d = p.shift_direction
+    a = [0.0] * 5
+    if name == "drive":
+        a[TH_S] = 1.0
+        return a, 0.0
+    if name == "ring_rest":
+        a[X_R] = 1.0
+        return a, 0.0
+    if name == "index":
+        a[TH_R], a[TH_G] = 1.0, -1.0
+        return a, d * p.index_clearance
+    if name == "film_gap":
+        a[X_S], a[X_R] = 1.0, -1.0
+        return a, p.cone_clearance - p.viscous_clearance
+    if name == "ring_block":
+        a[X_R] = 1.0
+        return a, p.chamfer_clearance
+    if name == "cone_contact":
+        a[X_S], a[X_R] = 1.0, -1.0
+        return a, p.cone_clearance
+    k = chamfer_rate(p)
+    if name == "chamfer":
+        a[TH_R], a[TH_G], a[X_R] = 1.0, -1.0, d * k
+        return a, d * (p.index_clearance + k * p.chamfer_clearance)
+    if name == "cone_stick":
+        a[TH_R], a[TH_S] = 1.0, -1.0
+    elif name == "engaging_chamfer":
+        a[TH_S], a[TH_G], a[X_S] = 1.0, -1.0, d * k
+    elif name == "gear_lock":
+        a[TH_G], a[TH_S] = 1.0, -1.0
+    else:
+        raise ValueError(f"unknown constraint {name!r}")
+    return a, sum(ai * qi for ai, qi in zip(a, q))

@@ -1,0 +1,155 @@
+"""The CLF equations of one sub-phase: assembly and solution.
+
+For the active constraint set the augmented system of the paper,
+
+    [ M   Phi_q^T - W ] [ qdd    ]   [ Q0(q, qd, t, F_s) ]
+    [ Phi_q     0     ] [ lambda ] = [ gamma(t)          ]
+
+is assembled once per sub-phase and inverted once (it is constant: every
+constraint is linear in q, M is constant, and the Coulomb friction that is
+proportional to a contact force enters as the constant matrix W, see
+docs/model.md). Each evaluation is then two small matrix-vector products.
+``Q0`` holds the applied forces and every loss that does not depend on a
+multiplier; ``gamma`` is the prescribed sleeve acceleration on the drive row.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import kernel
+from .constraints import CONSTRAINT_INDEX, HELD_1A, PHASE_CONSTRAINTS, TH_G, TH_R, TH_S, X_R, X_S, row
+from .forces import prescribed_sleeve, squeeze_film_coefficient, viscous_torque_coefficient
+from .params import Params
+
+#: Energy ledger terms integrated with the state, J (powers in W).
+ENERGY_TERMS: tuple[str, ...] = (
+    "shift_work",           # work of the shift force on the sleeve
+    "drive_work",           # work of the shaft that prescribes the sleeve's rotation
+    "splash_loss",          # oil splash/drag of sleeve, ring and gear
+    "sliding_loss",         # axial sliding friction of sleeve and ring
+    "squeeze_film_loss",    # viscous squeeze film between the cones
+    "viscous_torque_loss",  # viscous shear torque in the cone film
+    "mixed_friction_loss",  # asperity friction in the mixed regime
+    "cone_friction_loss",   # dry Coulomb cone friction
+    "chamfer_friction_loss",  # friction on the blocker and engaging chamfers
+)
+N_ENERGY = len(ENERGY_TERMS)
+
+_VISCOUS_PHASES = frozenset({"1a", "1b", "1c", "1d", "1e"})
+_FILM_PHASES = frozenset({"1d", "1e"})
+_DRY_CONE_PHASES = frozenset({"1f", "2"})
+
+
+class PhaseSystem:
+    """Assembled and inverted CLF system of one sub-phase.
+
+    Parameters
+    ----------
+    p : Params
+    phase : str
+        Sub-phase label.
+    q : sequence of float
+        State at entry (fixes the constants of the lock rows).
+    held : bool
+        1a with the sleeve waiting on the film (adds ``film_gap``).
+    cone_slip_sign : float
+        Sign of omega_s - omega_r for the dry cone friction (1f, 2).
+    """
+
+    def __init__(self, p: Params, phase: str, q, *, held: bool = False, cone_slip_sign: float = 1.0):
+        self.p = p
+        self.phase = phase
+        self.names: tuple[str, ...] = HELD_1A if held else PHASE_CONSTRAINTS[phase]
+        self.slots = tuple(CONSTRAINT_INDEX[n] for n in self.names)
+        m = len(self.names)
+        rows = [row(n, p, q) for n in self.names]
+        phi = np.array([a for a, _ in rows], dtype=float)
+        self.c = np.array([c for _, c in rows], dtype=float)
+        self.phi_q = phi
+        mass = np.array([p.sleeve_axial_mass, p.sleeve_inertia, p.ring_mass, p.ring_inertia, p.gear_inertia])
+        self.mass = mass
+
+        w = np.zeros((5, m))
+        d = p.shift_direction
+        self.dry_cone = phase in _DRY_CONE_PHASES
+        self.cone_slot = self.names.index("cone_contact") if "cone_contact" in self.names else -1
+        fric_cols = []
+        if self.dry_cone:
+            j = self.cone_slot
+            tq = cone_slip_sign * p.cone_torque_per_axial_force
+            w[TH_S, j] = -tq
+            w[TH_R, j] = tq
+            fric_cols.append((j, "cone"))
+        mu_b, tb = p.mu_chamfer, math.tan(p.chamfer_angle)
+        for name, pusher_x, pusher_th in (("chamfer", X_R, TH_R), ("engaging_chamfer", X_S, TH_S)):
+            if name in self.names:
+                j = self.names.index(name)
+                # friction opposes the pusher sliding forward along the flank
+                w[pusher_x, j] = -mu_b * d / p.chamfer_radius
+                w[pusher_th, j] = mu_b * tb
+                w[TH_G, j] = -mu_b * tb
+                fric_cols.append((j, "chamfer"))
+        self.w = w
+
+        a = np.zeros((5 + m, 5 + m))
+        a[:5, :5] = np.diag(mass)
+        a[:5, 5:] = phi.T - w
+        a[5:, :5] = phi
+        ainv = np.linalg.inv(a)
+        self.m = m
+        #: friction columns: (row index, "cone" | "chamfer", column of W)
+        self.friction = tuple((j, kind, w[:, j].copy()) for j, kind in fric_cols)
+
+        minv = 1.0 / mass
+        self.s_inv = np.linalg.inv((phi * minv) @ phi.T)
+        self.G = (minv[:, None] * phi.T) @ self.s_inv  # M^-1 Phi^T (Phi M^-1 Phi^T)^-1
+
+        flags = np.array([phase in _VISCOUS_PHASES, phase in _FILM_PHASES, phase == "1e"], dtype=np.int64)
+        # c(h) = k_sq / h^3 and c_t(h) = k_vt / h
+        self.pa = kernel.pack_params(p, viscous_torque_coefficient(p, 1.0), squeeze_film_coefficient(p, 1.0))
+        fj = np.array([j for j, _ in fric_cols], dtype=np.int64)
+        fkind = np.array([0 if kind == "cone" else 1 for _, kind in fric_cols], dtype=np.int64)
+        fw = np.array([w[:, j] for j, _ in fric_cols], dtype=float).reshape(len(fric_cols), 5)
+        self.kargs = (self.pa, flags, np.ascontiguousarray(ainv[:5, :5]), np.ascontiguousarray(ainv[:5, 5]),
+                      np.ascontiguousarray(ainv[5:, :5]), np.ascontiguousarray(ainv[5:, 5]), fj, fkind, fw)
+
+    # ------------------------------------------------------------ evaluation
+    def evaluate(self, t: float, q, v, force: float):
+        """Accelerations, multipliers (active rows), powers and film-law values.
+
+        Returns ``(acc, lam, powers, aux)`` as numpy arrays; ``aux`` is
+        (squeeze-film force N, viscous torque N m, mixed-friction torque N m).
+        """
+        acc, lam, powers, aux = np.empty(5), np.empty(self.m), np.empty(N_ENERGY), np.empty(3)
+        kernel.evaluate(float(t), np.asarray(q, float), np.asarray(v, float), float(force), *self.kargs,
+                        acc, lam, powers, aux)
+        return acc, lam, powers, aux
+
+    def rk4(self, t: float, q, v, e, h: float, force: float):
+        """One projected RK4 substep; returns (q, v, e, lam) at t + h."""
+        qn, vn, en, lam = np.empty(5), np.empty(5), np.empty(N_ENERGY), np.empty(self.m)
+        kernel.rk4(t, q, v, e, h, force, *self.kargs, self.G, self.phi_q, self.c, self.s_inv, qn, vn, en, lam)
+        return qn, vn, en, lam
+
+    def project(self, t: float, q, v):
+        """Projection onto the constraint manifold (the impact law at entry).
+
+        Returns new (q, v) and the constraint impulses per row.
+        """
+        q = np.array(q, dtype=float)
+        v = np.array(v, dtype=float)
+        imp = np.empty(self.m)
+        kernel.project(float(t), q, v, self.pa, self.G, self.phi_q, self.c, self.s_inv, imp)
+        return q, v, imp
+
+    def residual(self, t: float, q) -> np.ndarray:
+        """Phi(q, t) of the active rows."""
+        r = self.phi_q @ np.asarray(q, float) - self.c
+        r[0] -= prescribed_sleeve(self.p, t)[0]
+        return r
+
+    def kinetic_energy(self, v) -> float:
+        v = np.asarray(v, float)
+        return 0.5 * float(self.mass @ (v * v))

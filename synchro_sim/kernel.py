@@ -1,0 +1,196 @@
+"""Compiled inner loop: one RK4 substep of a sub-phase's CLF system.
+
+The same equations as :meth:`synchro_sim.dynamics.PhaseSystem.evaluate`
+(which stays the readable reference and computes the outputs), compiled with
+numba because the real-time node has about 150 us of CPU per 1 kHz tick and
+the vibration study runs 200 simulations: the interpreted version spends
+~30 us per right-hand side, the compiled one well under 1 us. Results are
+identical run to run (no fast-math, fixed operation order).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# layout of the packed parameter vector (see pack_params)
+_GAP0, _HMIX, _FS, _FR, _VSC, _KVT, _KSQ, _MU, _CTQ, _CS, _CR, _CG, _W0, _AMP, _OM, _PH = range(16)
+N_PACKED = 16
+
+
+def pack_params(p, k_vt: float, k_sq: float) -> np.ndarray:
+    """The scalars the kernel needs, in the order above."""
+    return np.array([
+        p.cone_clearance, p.mixed_clearance, p.sleeve_sliding_friction, p.ring_sliding_friction,
+        p.sliding_velocity_scale, k_vt, k_sq, p.mu_cone, p.cone_torque_per_axial_force,
+        p.sleeve_splash_loss, p.ring_drag_loss, p.gear_splash_loss,
+        p.sleeve_speed, p.vibration_amplitude, 2.0 * math.pi * p.vibration_frequency, p.vibration_phase,
+    ])
+
+
+@njit(cache=True)
+def _sleeve(pa, t):
+    w0 = pa[_W0]
+    amp = pa[_AMP]
+    if amp == 0.0:
+        return w0 * t, w0, 0.0
+    om = pa[_OM]
+    if om == 0.0:
+        s = math.sin(pa[_PH])
+        return (w0 + amp * s) * t, w0 + amp * s, 0.0
+    ph = om * t + pa[_PH]
+    return w0 * t + amp / om * (math.cos(pa[_PH]) - math.cos(ph)), w0 + amp * math.sin(ph), amp * om * math.cos(ph)
+
+
+@njit(cache=True)
+def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, powers, aux):
+    """Fill ``acc`` (5), ``lam`` (m), ``powers`` (9) and ``aux`` (3) at one state.
+
+    ``aux`` = (squeeze-film force, viscous torque, mixed-friction torque).
+    """
+    a_ref = _sleeve(pa, t)[2]
+    vs = v[0]
+    ws = v[1]
+    vr = v[2]
+    wr = v[3]
+    wg = v[4]
+    gap = pa[_GAP0] - (q[0] - q[2])
+    dw = ws - wr
+    f_s = pa[_FS] * math.tanh(vs / pa[_VSC]) if pa[_FS] != 0.0 else 0.0
+    f_r = pa[_FR] * math.tanh(vr / pa[_VSC]) if pa[_FR] != 0.0 else 0.0
+    f_film = 0.0
+    m_visc = 0.0
+    t_mix = 0.0
+    if flags[0]:
+        h = gap if gap > pa[_HMIX] else pa[_HMIX]
+        m_visc = pa[_KVT] / h * dw
+        if flags[1]:
+            f_film = pa[_KSQ] / (h * h * h) * (vs - vr)
+            if flags[2]:
+                share = 1.0 - gap / pa[_HMIX] if gap > 0.0 else 1.0
+                if share < 0.0:
+                    share = 0.0
+                load = f_film if f_film > 0.0 else 0.0
+                if dw != 0.0:
+                    t_mix = math.copysign(pa[_MU] * share * load * pa[_CTQ], dw)
+    q0_0 = force - f_s - f_film
+    q0_1 = -pa[_CS] * ws - m_visc - t_mix
+    q0_2 = -f_r + f_film
+    q0_3 = -pa[_CR] * wr + m_visc + t_mix
+    q0_4 = -pa[_CG] * wg
+    for i in range(5):
+        acc[i] = (P[i, 0] * q0_0 + P[i, 1] * q0_1 + P[i, 2] * q0_2 + P[i, 3] * q0_3 + P[i, 4] * q0_4
+                  + pg[i] * a_ref)
+    for i in range(lg.shape[0]):
+        lam[i] = (L[i, 0] * q0_0 + L[i, 1] * q0_1 + L[i, 2] * q0_2 + L[i, 3] * q0_3 + L[i, 4] * q0_4
+                  + lg[i] * a_ref)
+    cone_loss = 0.0
+    chamfer_loss = 0.0
+    for n in range(fj.shape[0]):
+        j = fj[n]
+        pw = -lam[j] * (fw[n, 0] * vs + fw[n, 1] * ws + fw[n, 2] * vr + fw[n, 3] * wr + fw[n, 4] * wg)
+        if fkind[n] == 0:
+            cone_loss += pw
+        else:
+            chamfer_loss += pw
+    powers[0] = force * vs
+    powers[1] = -lam[0] * ws
+    powers[2] = pa[_CS] * ws * ws + pa[_CR] * wr * wr + pa[_CG] * wg * wg
+    powers[3] = f_s * vs + f_r * vr
+    powers[4] = f_film * (vs - vr)
+    powers[5] = m_visc * dw
+    powers[6] = t_mix * dw
+    powers[7] = cone_loss
+    powers[8] = chamfer_loss
+    aux[0] = f_film
+    aux[1] = m_visc
+    aux[2] = t_mix
+
+
+@njit(cache=True)
+def rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en, lam_end):
+    """One projected RK4 substep from (q, v, e) at t to qn, vn, en at t + h.
+
+    ``lam_end`` receives the multipliers at the new state (the blocking and
+    synchronization events of 1f and 2 need them).
+    """
+    m = lg.shape[0]
+    a1 = np.empty(5)
+    a2 = np.empty(5)
+    a3 = np.empty(5)
+    a4 = np.empty(5)
+    p1 = np.empty(9)
+    p2 = np.empty(9)
+    p3 = np.empty(9)
+    p4 = np.empty(9)
+    lam = np.empty(m)
+    aux = np.empty(3)
+    q2 = np.empty(5)
+    v2 = np.empty(5)
+    q3 = np.empty(5)
+    v3 = np.empty(5)
+    q4 = np.empty(5)
+    v4 = np.empty(5)
+    evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, a1, lam, p1, aux)
+    hh = 0.5 * h
+    for i in range(5):
+        q2[i] = q[i] + hh * v[i]
+        v2[i] = v[i] + hh * a1[i]
+    evaluate(t + hh, q2, v2, force, pa, flags, P, pg, L, lg, fj, fkind, fw, a2, lam, p2, aux)
+    for i in range(5):
+        q3[i] = q[i] + hh * v2[i]
+        v3[i] = v[i] + hh * a2[i]
+    evaluate(t + hh, q3, v3, force, pa, flags, P, pg, L, lg, fj, fkind, fw, a3, lam, p3, aux)
+    for i in range(5):
+        q4[i] = q[i] + h * v3[i]
+        v4[i] = v[i] + h * a3[i]
+    evaluate(t + h, q4, v4, force, pa, flags, P, pg, L, lg, fj, fkind, fw, a4, lam, p4, aux)
+    h6 = h / 6.0
+    for i in range(5):
+        qn[i] = q[i] + h6 * (v[i] + 2.0 * v2[i] + 2.0 * v3[i] + v4[i])
+        vn[i] = v[i] + h6 * (a1[i] + 2.0 * a2[i] + 2.0 * a3[i] + a4[i])
+    for i in range(9):
+        en[i] = e[i] + h6 * (p1[i] + 2.0 * p2[i] + 2.0 * p3[i] + p4[i])
+    tn = t + h
+    imp = np.empty(m)
+    project(tn, qn, vn, pa, G, phi, c, S, imp)
+    evaluate(tn, qn, vn, force, pa, flags, P, pg, L, lg, fj, fkind, fw, a1, lam_end, p1, aux)
+
+
+@njit(cache=True)
+def project(t, q, v, pa, G, phi, c, S, imp):
+    """In place: M-orthogonal projection of (q, v) onto Phi = 0, dPhi/dt = 0.
+
+    Exact in one step because the rows are linear; on entry into a sub-phase
+    it is the plastic impact law of the new contacts. ``imp`` receives the
+    constraint impulses S (Phi_q v - r'(t)) of the velocity correction.
+    """
+    m = c.shape[0]
+    th_ref, w_ref, _ = _sleeve(pa, t)
+    rq = np.empty(m)
+    rv = np.empty(m)
+    for j in range(m):
+        sq = -c[j]
+        sv = 0.0
+        for i in range(5):
+            sq += phi[j, i] * q[i]
+            sv += phi[j, i] * v[i]
+        if j == 0:
+            sq -= th_ref
+            sv -= w_ref
+        rq[j] = sq
+        rv[j] = sv
+    for i in range(5):
+        dq = 0.0
+        dv = 0.0
+        for j in range(m):
+            dq += G[i, j] * rq[j]
+            dv += G[i, j] * rv[j]
+        q[i] -= dq
+        v[i] -= dv
+    for i in range(m):
+        s = 0.0
+        for j in range(m):
+            s += S[i, j] * rv[j]
+        imp[i] = s

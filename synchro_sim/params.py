@@ -1,0 +1,293 @@
+"""Model parameters: one declaration table, one frozen dataclass, SI units.
+
+:data:`PARAM_SPECS` is the single declaration of every parameter (name,
+default, unit, allowed range, description). It drives :class:`Params`
+(validation, YAML loading and dumping), ``synchro-sim params`` and the ROS
+parameters of the simulation node, so those can never disagree.
+
+Values from Table 2 of Irfan, Berbyuk & Johansson (ICoEV 2015) are converted
+to SI (degrees to rad, rpm to rad/s, mm to m). Where the paper gives no value
+or no unit the choice and its reason are in ``docs/model.md`` ("Interpretations").
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+RPM = 2.0 * math.pi / 60.0
+DEG = math.pi / 180.0
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """Declaration of one parameter.
+
+    Attributes
+    ----------
+    name : str
+        Key in YAML, on the command line and as a ROS parameter.
+    default : float
+        Default value in ``unit``.
+    unit : str
+        SI unit (``"1"`` for dimensionless).
+    minimum, maximum : float
+        Inclusive allowed range.
+    description : str
+        One line; names the paper's symbol where there is one.
+    """
+
+    name: str
+    default: float
+    unit: str
+    minimum: float
+    maximum: float
+    description: str
+
+    def check(self, value: Any) -> float:
+        """Return ``value`` as float, or raise ``ValueError`` naming the field."""
+        unit = "" if self.unit == "1" else f" {self.unit}"
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(
+                f"parameter {self.name!r}: expected a number{unit and ' in' + unit}, got "
+                f"{type(value).__name__} {value!r}")
+        v = float(value)
+        if not math.isfinite(v) or not (self.minimum <= v <= self.maximum):
+            raise ValueError(
+                f"parameter {self.name!r} = {value!r}{unit} is out of range "
+                f"[{self.minimum:g}, {self.maximum:g}]{unit}")
+        return v
+
+
+def _p(name, default, unit, lo, hi, description):
+    return ParamSpec(name, float(default), unit, float(lo), float(hi), description)
+
+
+#: The declaration table. Order is the order of the dataclass fields.
+PARAM_SPECS: tuple[ParamSpec, ...] = (
+    # --- inertia (Table 2)
+    _p("sleeve_mass", 1.5, "kg", 1e-3, 100, "m_s, engaging sleeve mass"),
+    _p("ring_mass", 0.5, "kg", 1e-3, 100, "m_r, synchronizer ring mass"),
+    _p("spring_ring_mass", 0.2, "kg", 0, 100, "m_spr, detent spring ring mass; it rides in the sleeve and adds to its axial mass"),
+    _p("sleeve_inertia", 0.01, "kg m^2", 1e-6, 100, "I_s, sleeve moment of inertia"),
+    _p("ring_inertia", 0.004, "kg m^2", 1e-6, 100, "I_r, ring moment of inertia"),
+    _p("gear_inertia", 0.2, "kg m^2", 1e-6, 100, "I_g, gearwheel moment of inertia including what the clutch-disengaged input shaft drags along"),
+    # --- geometry (Table 2)
+    _p("cone_radius", 0.1, "m", 1e-3, 1, "r_alpha, mean cone radius"),
+    _p("chamfer_radius", 0.07, "m", 1e-3, 1, "r_beta, mean chamfer contact radius (blocker and engaging teeth)"),
+    _p("spring_radius", 0.04, "m", 1e-3, 1, "r_spr, detent spring mean radius (documented only: no force law of the paper uses it)"),
+    _p("cone_length", 5e-3, "m", 1e-4, 0.1, "b, cone contact length"),
+    _p("cone_angle", 7 * DEG, "rad", 1 * DEG, 45 * DEG, "alpha, cone half angle"),
+    _p("chamfer_angle", 60 * DEG, "rad", 5 * DEG, 85 * DEG, "beta, chamfer angle measured from the shaft axis (blocking ratio 4.3 at the defaults)"),
+    _p("detent_angle", 5 * DEG, "rad", 0.5 * DEG, 85 * DEG, "gamma, detent flank angle measured from the transverse plane"),
+    _p("cone_clearance", 2e-3, "m", 1e-5, 0.05, "d_alpha, initial axial clearance between sleeve cone and ring cone"),
+    _p("viscous_clearance", 1e-3, "m", 1e-6, 0.05, "d_vis, cone clearance at which the squeeze film starts to carry load"),
+    _p("mixed_clearance", 1e-4, "m", 1e-7, 0.05, "h_min, cone clearance at which asperities start to touch (mixed friction)"),
+    _p("index_clearance", 5 * DEG, "rad", 0.1 * DEG, 45 * DEG, "B_ang, angular clearance of the ring index (ring against gear)"),
+    _p("chamfer_clearance", 1e-3, "m", 0, 0.05, "B_ax, initial axial clearance between ring chamfers and gear chamfers"),
+    _p("ring_chamfer_length", 1e-3, "m", 1e-5, 0.05, "axial length over which the ring chamfer turns the gear in blocker release (3a)"),
+    _p("engaging_clearance", 1e-3, "m", 0, 0.05, "S_eng, axial free travel from the end of blocker release to engaging-teeth chamfer contact (3b)"),
+    _p("engaging_chamfer_length", 1e-3, "m", 1e-5, 0.05, "axial length of engaging-teeth chamfer contact (3c)"),
+    _p("engagement_travel", 9e-3, "m", 1e-4, 0.1, "x_eng, sleeve travel from neutral at full engagement"),
+    # --- friction
+    _p("mu_cone", 0.17, "1", 0, 1, "mu_alpha, dry Coulomb friction coefficient of the cone"),
+    _p("mu_chamfer", 0.09, "1", 0, 1, "mu_beta, chamfer friction coefficient"),
+    _p("mu_detent", 0.12, "1", 0, 1, "mu_spr, detent friction coefficient"),
+    _p("detent_spring_force", 50.0, "N", 0, 1e4, "F_spr, detent spring force (radial)"),
+    # --- oil
+    _p("oil_viscosity", 15e-6, "m^2/s", 1e-7, 1e-2, "rho in Table 2: kinematic viscosity at oil_temperature_degc"),
+    _p("oil_density", 870.0, "kg/m^3", 500, 1500, "oil density, turns the kinematic viscosity into a dynamic one"),
+    _p("oil_temperature_degc", 90.0, "degC", -40, 200, "T_oil, sump oil temperature at the start of the shift"),
+    _p("oil_temperature_rise", 20.0, "K", 0, 150, "Delta T_oil, film temperature rise by shear heating; film viscosity is taken at T_oil + Delta T_oil"),
+    _p("viscosity_temperature_coefficient", 0.025, "1/K", 0, 0.2, "k in nu(T) = nu(T_oil) exp(-k (T - T_oil)); 0.025/K halves a gear oil's viscosity per 28 K"),
+    # --- losses (eq. 5 oil-loss vector)
+    _p("gear_splash_loss", 5e-3, "N m s/rad", 0, 10, "C_g, gear oil splash loss coefficient (Table 2: 5, read as N mm s/rad)"),
+    _p("sleeve_splash_loss", 1e-3, "N m s/rad", 0, 10, "C_s, sleeve oil splash loss coefficient (Table 2: 1, read as N mm s/rad)"),
+    _p("ring_drag_loss", 3e-6, "N m s/rad", 0, 10, "C_r, ring rotational oil loss coefficient (Table 2: 0.003, read as N mm s/rad)"),
+    _p("sleeve_sliding_friction", 0.02, "N", 0, 1e3, "C_s_alpha, Coulomb axial sliding friction of the sleeve on the hub"),
+    _p("ring_sliding_friction", 0.002, "N", 0, 1e3, "C_r_alpha, Coulomb axial sliding friction of the ring"),
+    _p("sliding_velocity_scale", 1e-3, "m/s", 1e-6, 1, "velocity scale of the tanh regularisation of sign(v) in the sliding friction"),
+    # --- speeds and initial state
+    _p("sleeve_speed", 1000 * RPM, "rad/s", -2000, 2000, "omega_s0, prescribed mean sleeve (output shaft) speed"),
+    _p("gear_speed_initial", 700 * RPM, "rad/s", -2000, 2000, "omega_g0, initial gearwheel speed (below sleeve speed: downshift; above: upshift)"),
+    _p("ring_slip_fraction_initial", 1.0, "1", 0, 1, "initial ring speed as omega_g0 + f (omega_s0 - omega_g0); 1: the ring rides with the sleeve in neutral"),
+    _p("ring_index_offset_initial", 0.0, "rad", -45 * DEG, 45 * DEG, "initial theta_r - theta_g (0: ring centred in its index clearance)"),
+    # --- driveline vibration (section 4)
+    _p("vibration_amplitude", 0.0, "rad/s", 0, 1000, "A in omega_s = omega_s0 + A sin(2 pi f t + phase)"),
+    _p("vibration_frequency", 100.0, "Hz", 0, 5000, "f, driveline vibration frequency"),
+    _p("vibration_phase", 0.0, "rad", 0, 2 * math.pi, "vartheta, phase shift of the vibration"),
+)
+
+SPEC_BY_NAME: dict[str, ParamSpec] = {s.name: s for s in PARAM_SPECS}
+
+
+class _ParamsMethods:
+    """Behaviour of :class:`Params`; the fields come from :data:`PARAM_SPECS`."""
+
+    def __post_init__(self):
+        for spec in PARAM_SPECS:
+            object.__setattr__(self, spec.name, spec.check(getattr(self, spec.name)))
+        self._check_relations()
+
+    def _check_relations(self) -> None:
+        if not self.viscous_clearance < self.cone_clearance:
+            raise ValueError(
+                f"parameter 'viscous_clearance' = {self.viscous_clearance!r} m must be below "
+                f"'cone_clearance' = {self.cone_clearance!r} m")
+        if not self.mixed_clearance < self.viscous_clearance:
+            raise ValueError(
+                f"parameter 'mixed_clearance' = {self.mixed_clearance!r} m must be below "
+                f"'viscous_clearance' = {self.viscous_clearance!r} m")
+        before = self.engaging_teeth_end
+        if not self.engagement_travel > before:
+            raise ValueError(
+                f"parameter 'engagement_travel' = {self.engagement_travel!r} m must exceed the sleeve "
+                f"position at the end of the engaging chamfers, {before:.6g} m (cone_clearance + "
+                f"chamfer_clearance + ring_chamfer_length + engaging_clearance + engaging_chamfer_length)")
+        if self.sleeve_speed == self.gear_speed_initial:
+            raise ValueError(
+                f"parameters 'sleeve_speed' and 'gear_speed_initial' are both {self.sleeve_speed!r} rad/s: "
+                "there is nothing to synchronize")
+        if abs(self.ring_index_offset_initial) >= self.index_clearance:
+            raise ValueError(
+                f"parameter 'ring_index_offset_initial' = {self.ring_index_offset_initial!r} rad must lie "
+                f"inside the index clearance (-{self.index_clearance:g}, {self.index_clearance:g}) rad")
+
+    # --- derived quantities (documented in docs/model.md)
+    @property
+    def shift_direction(self) -> int:
+        """+1 for a downshift (gear slower than sleeve), -1 for an upshift."""
+        return 1 if self.sleeve_speed > self.gear_speed_initial else -1
+
+    @property
+    def sleeve_axial_mass(self) -> float:
+        """Axial mass of the sleeve with the spring ring it carries, kg."""
+        return self.sleeve_mass + self.spring_ring_mass
+
+    @property
+    def film_viscosity(self) -> float:
+        """Dynamic viscosity of the cone film at T_oil + Delta T_oil, Pa s."""
+        nu = self.oil_viscosity * math.exp(-self.viscosity_temperature_coefficient * self.oil_temperature_rise)
+        return nu * self.oil_density
+
+    @property
+    def detent_force(self) -> float:
+        """Axial detent resistance mu_spr F_N cos(gamma), F_N = F_spr / sin(gamma), N."""
+        return self.mu_detent * self.detent_spring_force * math.cos(self.detent_angle) / math.sin(self.detent_angle)
+
+    @property
+    def blocking_ratio(self) -> float:
+        """Cone torque over index torque at equal axial force (blocks while > 1)."""
+        return self.cone_torque_per_axial_force / self.index_torque_per_axial_force
+
+    @property
+    def cone_torque_per_axial_force(self) -> float:
+        """mu r_c / sin(alpha), m."""
+        return self.mu_cone * self.cone_radius / math.sin(self.cone_angle)
+
+    @property
+    def index_torque_per_axial_force(self) -> float:
+        """r_b (1 - mu_b tan b) / (tan b + mu_b), m: the chamfer's unblocking torque per axial force."""
+        tb = math.tan(self.chamfer_angle)
+        return self.chamfer_radius * (1.0 - self.mu_chamfer * tb) / (tb + self.mu_chamfer)
+
+    @property
+    def engaging_teeth_start(self) -> float:
+        """Sleeve position at engaging-teeth chamfer contact (start of 3c), m."""
+        return (self.cone_clearance + self.chamfer_clearance + self.ring_chamfer_length
+                + self.engaging_clearance)
+
+    @property
+    def engaging_teeth_end(self) -> float:
+        """Sleeve position where the engaging chamfers come out of contact (end of 3c), m."""
+        return self.engaging_teeth_start + self.engaging_chamfer_length
+
+    # --- conversions
+    def to_dict(self) -> dict[str, float]:
+        """Plain ``{name: value}`` in SI units, in declaration order."""
+        return {s.name: getattr(self, s.name) for s in PARAM_SPECS}
+
+    def replace(self, **changes: Any) -> "Params":
+        """A validated copy with some fields changed (unknown keys raise)."""
+        _reject_unknown(changes)
+        return Params(**{**self.to_dict(), **changes})
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], *, base: "Params | None" = None) -> "Params":
+        """Build from a mapping; missing keys take ``base`` (or the defaults)."""
+        if not isinstance(data, Mapping):
+            raise ValueError(f"parameters must be a mapping of name to value, got {type(data).__name__}")
+        _reject_unknown(data)
+        start = (base or cls()).to_dict()
+        start.update(data)
+        return cls(**start)
+
+    @classmethod
+    def from_yaml(cls, path: str | Path, *, base: "Params | None" = None) -> "Params":
+        """Load a YAML mapping of parameters.
+
+        Accepts a plain mapping, or a ROS 2 params file
+        (``<node>: {ros__parameters: {...}}``) whose non-model keys
+        (``mode``, ``publish_rate``...) are ignored.
+        """
+        p = Path(path)
+        try:
+            text = p.read_text()
+        except OSError as exc:
+            raise ValueError(f"cannot read parameter file {str(p)!r}: {exc.strerror or exc}") from None
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise ValueError(f"parameter file {str(p)!r} is not valid YAML: {exc}") from None
+        if data is None:
+            data = {}
+        if isinstance(data, Mapping) and len(data) == 1:
+            (only,) = data.values()
+            if isinstance(only, Mapping) and "ros__parameters" in only:
+                data = {k: v for k, v in (only["ros__parameters"] or {}).items() if k in SPEC_BY_NAME}
+        try:
+            return cls.from_dict(data, base=base)
+        except ValueError as exc:
+            raise ValueError(f"{p}: {exc}") from None
+
+    def to_yaml(self) -> str:
+        """YAML text ``name: value`` that :meth:`from_yaml` reads back exactly."""
+        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+
+
+Params = dataclasses.make_dataclass(
+    "Params",
+    [(s.name, float, dataclasses.field(default=s.default)) for s in PARAM_SPECS],
+    bases=(_ParamsMethods,),
+    frozen=True,
+
+)
+Params.__module__ = __name__
+Params.__doc__ = """All model parameters, SI units, validated on construction.
+
+Build with keywords (``Params(mu_cone=0.12)``), from a mapping
+(:meth:`from_dict`) or a YAML file (:meth:`from_yaml`). Every field is
+described in :data:`PARAM_SPECS`. Invalid input raises ``ValueError``
+naming the field, the value and the allowed range.
+"""
+
+
+def _reject_unknown(keys) -> None:
+    unknown = [k for k in keys if k not in SPEC_BY_NAME]
+    if unknown:
+        raise ValueError(
+            f"unknown parameter {unknown[0]!r}; known parameters: {', '.join(SPEC_BY_NAME)}")
+
+
+def specs_yaml() -> str:
+    """Every parameter with default, unit, range and description, as YAML."""
+    doc = {
+        s.name: {"default": s.default, "unit": s.unit, "range": [s.minimum, s.maximum],
+                 "description": s.description}
+        for s in PARAM_SPECS
+    }
+    return yaml.safe_dump(doc, sort_keys=False, width=120)

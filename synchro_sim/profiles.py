@@ -1,0 +1,255 @@
+"""Shift-force profiles: what the shift actuator does, as a function of what it sees.
+
+A profile is any callable ``profile(obs) -> force_N`` where ``obs`` is an
+:class:`Observation` of the synchronizer at control tick ``k``. Open-loop
+profiles read only ``obs.t`` (and the phase, for the paper's schedule);
+closed-loop ones may read the state. The same objects drive offline
+simulation (:func:`synchro_sim.simulate`) and the controller node.
+
+On the command line a profile is a spec string, see :func:`parse_profile`.
+"""
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Observation:
+    """State of the synchronizer as a controller sees it at tick ``k``.
+
+    ``q`` and ``qd`` are in the order [x_s, theta_s, x_r, theta_r, theta_g];
+    SI units throughout.
+    """
+
+    k: int
+    t: float
+    phase: str
+    phase_start: float
+    q: tuple
+    qd: tuple
+    cone_torque: float = 0.0
+    chamfer_force: float = 0.0
+
+    @property
+    def x_s(self) -> float:
+        return self.q[0]
+
+    @property
+    def x_r(self) -> float:
+        return self.q[2]
+
+    @property
+    def v_s(self) -> float:
+        return self.qd[0]
+
+    @property
+    def omega_s(self) -> float:
+        return self.qd[1]
+
+    @property
+    def omega_r(self) -> float:
+        return self.qd[3]
+
+    @property
+    def omega_g(self) -> float:
+        return self.qd[4]
+
+    @property
+    def slip(self) -> float:
+        """omega_s - omega_g, rad/s."""
+        return self.qd[1] - self.qd[4]
+
+
+Profile = Callable[[Observation], float]
+
+_RELEASE_PHASES = ("3a",)
+_LATE_PHASES = ("3b", "3c", "4", "engaged")
+
+
+@dataclass
+class PaperProfile:
+    """The piecewise shift-force schedule of the paper's section 3.2.
+
+    F = min(rate t, max) until blocker release; from the start of 3a
+    F = release + release_rate (t - t_3a); from the end of 3a (the double
+    bump) F = bump + release_rate (t - t_3b); never below ``floor``.
+
+    The paper gives the 300 N release level only; the other values are ours
+    (docs/model.md, "Interpretations").
+    """
+
+    rate: float = 2000.0          # N/s
+    max: float = 400.0            # N, F_s,max
+    release: float = 300.0        # N, level at the start of blocker release
+    release_rate: float = -1000.0  # N/s, the decreasing rate F_s,3
+    bump: float = 300.0           # N, F_bump
+    floor: float = 50.0           # N
+
+    def __post_init__(self):
+        _positive("paper", "rate", self.rate)
+        _positive("paper", "max", self.max)
+        for name in ("release", "bump", "floor"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"profile paper: {name} must be >= 0 N, got {getattr(self, name)!r}")
+        if not math.isfinite(self.release_rate):
+            raise ValueError(f"profile paper: release_rate must be finite, got {self.release_rate!r}")
+
+    def __call__(self, obs: Observation) -> float:
+        if obs.phase in _RELEASE_PHASES:
+            f = self.release + self.release_rate * (obs.t - obs.phase_start)
+        elif obs.phase in _LATE_PHASES:
+            t_bump = self._bump_start if self._bump_start is not None else obs.phase_start
+            if self._bump_start is None:
+                self._bump_start = t_bump
+            f = self.bump + self.release_rate * (obs.t - t_bump)
+        else:
+            self._bump_start = None
+            return min(self.rate * obs.t, self.max)
+        return max(f, self.floor)
+
+    _bump_start: float | None = None
+
+
+@dataclass(frozen=True)
+class RampProfile:
+    """F = min(rate t, max): ramp at ``rate`` (N/s), then hold ``max`` (N)."""
+
+    rate: float
+    max: float
+
+    def __post_init__(self):
+        _positive("ramp", "rate", self.rate)
+        _positive("ramp", "max", self.max)
+
+    def __call__(self, obs: Observation) -> float:
+        return min(self.rate * obs.t, self.max)
+
+
+@dataclass(frozen=True)
+class StepProfile:
+    """F = ``force`` (N) from t = 0."""
+
+    force: float
+
+    def __post_init__(self):
+        _positive("step", "force", self.force)
+
+    def __call__(self, obs: Observation) -> float:
+        return self.force
+
+
+class TableProfile:
+    """Linear interpolation in a table of (t, F) points; held beyond its ends."""
+
+    def __init__(self, t: Sequence[float], force: Sequence[float], *, source: str = "table"):
+        t = np.asarray(t, dtype=float)
+        f = np.asarray(force, dtype=float)
+        if t.ndim != 1 or t.shape != f.shape or t.size < 1:
+            raise ValueError(f"{source}: need equally long columns t and F with at least one row")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(f))):
+            raise ValueError(f"{source}: every t and F must be a finite number")
+        if np.any(np.diff(t) <= 0):
+            raise ValueError(f"{source}: t must increase strictly from row to row")
+        if np.any(f < 0):
+            raise ValueError(f"{source}: forces must be >= 0 N")
+        self.t, self.force, self.source = t, f, source
+
+    @classmethod
+    def from_csv(cls, path: str | Path) -> "TableProfile":
+        """Read ``t,F`` rows (s, N); a header line is allowed."""
+        p = Path(path)
+        try:
+            rows = list(csv.reader(p.read_text().splitlines()))
+        except OSError as exc:
+            raise ValueError(f"cannot read profile table {str(p)!r}: {exc.strerror or exc}") from None
+        ts, fs = [], []
+        for n, r in enumerate(rows, 1):
+            if not r or not "".join(r).strip() or r[0].lstrip().startswith("#"):
+                continue
+            try:
+                ts.append(float(r[0]))
+                fs.append(float(r[1]))
+            except (ValueError, IndexError):
+                if n == 1 and not ts:
+                    continue  # header
+                raise ValueError(f"{p}: line {n}: expected two numbers 't,F', got {','.join(r)!r}") from None
+        return cls(ts, fs, source=str(p))
+
+    def __call__(self, obs: Observation) -> float:
+        return float(np.interp(obs.t, self.t, self.force))
+
+
+class SequenceProfile:
+    """Force ``forces[k]`` at tick ``k`` (a recorded lockstep command stream); the last one holds."""
+
+    def __init__(self, forces: Sequence[float]):
+        self.forces = [float(f) for f in forces]
+        if not self.forces:
+            raise ValueError("sequence profile: no forces")
+
+    def __call__(self, obs: Observation) -> float:
+        k = obs.k if obs.k < len(self.forces) else len(self.forces) - 1
+        return self.forces[k]
+
+
+class CallableProfile:
+    """Wraps ``fn(t) -> F`` (a function of time only) as a profile."""
+
+    def __init__(self, fn: Callable[[float], float]):
+        self.fn = fn
+
+    def __call__(self, obs: Observation) -> float:
+        return float(self.fn(obs.t))
+
+
+def _positive(kind: str, name: str, value: float) -> None:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise ValueError(f"profile {kind}: {name} must be a positive number, got {value!r}")
+
+
+_KINDS = {"paper": PaperProfile, "ramp": RampProfile, "step": StepProfile}
+
+
+def parse_profile(spec: str) -> Profile:
+    """Build a profile from a spec string.
+
+    ``paper`` or ``paper:rate=R,max=F[,release=..,release_rate=..,bump=..,floor=..]``,
+    ``ramp:rate=R,max=F``, ``step:force=F``, ``table:FILE.csv``. Units N and
+    N/s. Raises ``ValueError`` with the reason on a bad spec.
+    """
+    if not isinstance(spec, str) or not spec.strip():
+        raise ValueError("empty profile spec; use paper, ramp:rate=R,max=F, step:force=F or table:FILE.csv")
+    kind, _, rest = spec.strip().partition(":")
+    if kind == "table":
+        if not rest:
+            raise ValueError("profile table needs a file: table:FILE.csv")
+        return TableProfile.from_csv(rest)
+    if kind not in _KINDS:
+        raise ValueError(f"unknown profile kind {kind!r} in {spec!r}; use paper, ramp, step or table")
+    cls = _KINDS[kind]
+    kwargs = {}
+    if rest:
+        for item in rest.split(","):
+            key, eq, val = item.partition("=")
+            key = key.strip()
+            if not eq:
+                raise ValueError(f"profile {spec!r}: expected key=value, got {item!r}")
+            if key not in cls.__dataclass_fields__ or key.startswith("_"):
+                allowed = [k for k in cls.__dataclass_fields__ if not k.startswith("_")]
+                raise ValueError(f"profile {kind}: unknown setting {key!r}; allowed: {', '.join(allowed)}")
+            try:
+                kwargs[key] = float(val)
+            except ValueError:
+                raise ValueError(f"profile {spec!r}: {key} must be a number, got {val!r}") from None
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:
+        missing = [k for k in cls.__dataclass_fields__ if k not in kwargs and not k.startswith("_")]
+        raise ValueError(f"profile {kind} needs {', '.join(missing)} (e.g. {kind}:"
+                         + ",".join(f"{k}=..." for k in missing) + ")") from None

@@ -1,0 +1,170 @@
+"""Results of a simulation: named time series, the phase timeline, the verdict."""
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .constraints import CONSTRAINTS
+from .params import Params
+from .phases import PHASE_NAMES, PhaseEvent
+from .stepper import Clash
+
+#: CSV columns, SI units (see docs/model.md).
+CSV_COLUMNS: tuple[str, ...] = (
+    "t", "phase", "x_s", "x_r", "theta_s", "theta_r", "theta_g", "v_s", "v_r", "omega_s", "omega_r", "omega_g",
+    "F_s", "T_cone", "slip", "F_cone_normal", "F_chamfer", "T_spline", "T_drive", "P_friction",
+) + tuple(f"lambda_{n}" for n in CONSTRAINTS)
+
+
+@dataclass(frozen=True)
+class PhaseSpan:
+    """One visited sub-phase, [t_start, t_end] in s."""
+
+    name: str
+    t_start: float
+    t_end: float
+
+    @property
+    def duration(self) -> float:
+        return self.t_end - self.t_start
+
+
+@dataclass
+class SimResult:
+    """Solution of Problem A for one run.
+
+    Time series are sampled at every control tick (before the tick's force
+    is applied) and once at the end; ``shift_force[i]`` is the force held
+    from ``t[i]`` on. Angles in rad, speeds in rad/s, lengths in m.
+    """
+
+    params: Params
+    t: np.ndarray
+    phase: list
+    q: np.ndarray
+    qd: np.ndarray
+    lambdas: np.ndarray
+    shift_force: np.ndarray
+    cone_torque: np.ndarray
+    cone_normal_force: np.ndarray
+    chamfer_force: np.ndarray
+    spline_torque: np.ndarray
+    drive_torque: np.ndarray
+    slip: np.ndarray
+    friction_power: np.ndarray
+    events: list
+    phases: list
+    t_sync: float | None
+    t_engaged: float | None
+    clash: Clash | None
+    energy: dict
+    commands: np.ndarray
+    t_end: float
+    timed_out: bool = False
+
+    # named coordinate views
+    @property
+    def x_s(self) -> np.ndarray:
+        return self.q[:, 0]
+
+    @property
+    def x_r(self) -> np.ndarray:
+        return self.q[:, 2]
+
+    @property
+    def omega_s(self) -> np.ndarray:
+        return self.qd[:, 1]
+
+    @property
+    def omega_r(self) -> np.ndarray:
+        return self.qd[:, 3]
+
+    @property
+    def omega_g(self) -> np.ndarray:
+        return self.qd[:, 4]
+
+    @property
+    def feasible(self) -> bool:
+        """Synchronized without a clash and fully engaged."""
+        return self.clash is None and self.t_engaged is not None
+
+    def phase_durations(self) -> dict[str, float]:
+        return {s.name: s.duration for s in self.phases}
+
+    @property
+    def final(self) -> dict:
+        """End state by coordinate name."""
+        names = ("x_s", "theta_s", "x_r", "theta_r", "theta_g")
+        vel = ("v_s", "omega_s", "v_r", "omega_r", "omega_g")
+        out = {"t": float(self.t[-1]), "phase": self.phase[-1]}
+        out.update({n: float(x) for n, x in zip(names, self.q[-1])})
+        out.update({n: float(x) for n, x in zip(vel, self.qd[-1])})
+        return out
+
+    def to_json_dict(self) -> dict:
+        """The summary written by ``synchro-sim run --json``."""
+        return {
+            "t_sync": self.t_sync,
+            "t_engaged": self.t_engaged,
+            "feasible": self.feasible,
+            "clash": None if self.clash is None else {"t": self.clash.t, "slip": self.clash.slip},
+            "timed_out": self.timed_out,
+            "phases": [{"name": s.name, "t_start": s.t_start, "t_end": s.t_end} for s in self.phases],
+            "events": [{"t": e.t, "from": e.before, "to": e.after, "reason": e.reason} for e in self.events],
+            "energy": dict(self.energy),
+            "final": self.final,
+            "params": self.params.to_dict(),
+        }
+
+    def to_csv(self, path: str | Path) -> None:
+        """One row per sample, columns :data:`CSV_COLUMNS`, SI units."""
+        cols = [self.t, self.phase, self.q[:, 0], self.q[:, 2], self.q[:, 1], self.q[:, 3], self.q[:, 4],
+                self.qd[:, 0], self.qd[:, 2], self.qd[:, 1], self.qd[:, 3], self.qd[:, 4],
+                self.shift_force, self.cone_torque, self.slip, self.cone_normal_force, self.chamfer_force,
+                self.spline_torque, self.drive_torque, self.friction_power] + [self.lambdas[:, j]
+                                                                             for j in range(len(CONSTRAINTS))]
+        with open(path, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(CSV_COLUMNS)
+            for i in range(len(self.t)):
+                w.writerow([c[i] if isinstance(c[i], str) else repr(float(c[i])) for c in cols])
+
+    def phase_table(self) -> str:
+        """The phase timeline as a text table (ms)."""
+        lines = [f"{'phase':<6}{'start ms':>10}{'end ms':>10}{'duration ms':>13}  name"]
+        for s in self.phases:
+            lines.append(f"{s.name:<6}{s.t_start * 1e3:>10.3f}{s.t_end * 1e3:>10.3f}{s.duration * 1e3:>13.3f}"
+                         f"  {PHASE_NAMES.get(s.name, '')}")
+        return "\n".join(lines)
+
+    def summary(self) -> str:
+        """Verdict and key times, one line each."""
+        fmt = lambda x: "-" if x is None else f"{x * 1e3:.3f} ms"  # noqa: E731
+        lines = [f"t_sync    {fmt(self.t_sync)}", f"t_engaged {fmt(self.t_engaged)}"]
+        if self.clash is not None:
+            lines.append(f"CLASH at {self.clash.t * 1e3:.3f} ms with slip {self.clash.slip:.3f} rad/s: "
+                         "the blocker could not hold (infeasible synchronization)")
+        elif self.timed_out:
+            lines.append(f"not engaged within {self.t_end:g} s")
+        else:
+            lines.append("feasible: synchronized and engaged")
+        e = self.energy
+        big = max(abs(v) for k, v in e.items() if k != "residual")
+        lines.append(f"energy residual {e['residual']:.3e} J ({abs(e['residual']) / big:.1e} of the largest term)")
+        return "\n".join(lines)
+
+
+def spans_from_events(events: list[PhaseEvent], t_last: float) -> list[PhaseSpan]:
+    """Visited sub-phases from the event list (1a starts at 0)."""
+    spans = []
+    current, start = "1a", 0.0
+    for e in events:
+        spans.append(PhaseSpan(current, start, e.t))
+        current, start = e.after, e.t
+    if current not in ("engaged", "clash"):
+        spans.append(PhaseSpan(current, start, t_last))
+    return spans

@@ -1,0 +1,134 @@
+"""Problem A: simulate a run under a shift-force profile or a command stream."""
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+
+from .constraints import CONSTRAINTS
+from .params import Params
+from .profiles import Profile, SequenceProfile
+from .result import SimResult, spans_from_events
+from .stepper import Stepper
+
+
+class _Recorder:
+    """Collects one sample per tick from a stepper."""
+
+    def __init__(self):
+        self.cols = {k: [] for k in ("t", "phase", "q", "qd", "lambdas", "shift_force", "cone_torque",
+                                     "cone_normal_force", "chamfer_force", "spline_torque", "drive_torque",
+                                     "slip", "friction_power")}
+
+    def sample(self, st: Stepper, force: float) -> None:
+        o = st.outputs()
+        c = self.cols
+        c["t"].append(o.t)
+        c["phase"].append(o.phase)
+        c["q"].append(o.q)
+        c["qd"].append(o.qd)
+        c["lambdas"].append(o.lambdas)
+        c["shift_force"].append(force)
+        c["cone_torque"].append(o.cone_torque)
+        c["cone_normal_force"].append(o.cone_normal_force)
+        c["chamfer_force"].append(o.chamfer_force)
+        c["spline_torque"].append(o.spline_torque)
+        c["drive_torque"].append(o.drive_torque)
+        c["slip"].append(o.slip)
+        c["friction_power"].append(o.friction_power)
+
+    def result(self, st: Stepper, commands, t_end: float) -> SimResult:
+        c = self.cols
+        arr = {k: np.asarray(v, dtype=float) for k, v in c.items() if k != "phase"}
+        arr["lambdas"] = arr["lambdas"].reshape(-1, len(CONSTRAINTS))
+        return SimResult(
+            params=st.params, phase=list(c["phase"]), events=list(st.events),
+            phases=spans_from_events(st.events, st.t), t_sync=st.t_sync, t_engaged=st.t_engaged,
+            clash=st.clash, energy=st.energy, commands=np.asarray(commands, dtype=float), t_end=t_end,
+            timed_out=not st.done, **arr)
+
+
+def tick_period_ns(control_rate_hz: float) -> int:
+    """Integer-nanosecond tick period for a control rate."""
+    if not (isinstance(control_rate_hz, (int, float)) and math.isfinite(control_rate_hz)
+            and 1.0 <= control_rate_hz <= 1e6):
+        raise ValueError(f"control rate {control_rate_hz!r} Hz is out of range [1, 1e6] Hz")
+    return int(round(1e9 / control_rate_hz))
+
+
+def simulate(params: Params | None, profile: Profile, *, control_rate_hz: float = 1000.0,
+             dt_max: float = 5e-4, t_end: float = 2.0) -> SimResult:
+    """Solve Problem A for ``profile`` (zero-order hold at the control rate).
+
+    Tick ``k`` lies at ``t_k = k * period_ns * 1e-9``; the profile sees the
+    state at ``t_k`` and its force holds until ``t_{k+1}``. A lockstep node
+    fed by the same profile reproduces this bit for bit.
+
+    Parameters
+    ----------
+    params : Params or None (defaults)
+    profile : callable Observation -> force in N
+    control_rate_hz : float
+    dt_max : float
+        Largest integration substep, s.
+    t_end : float
+        Give up (``timed_out``) if not engaged or clashed by then, s.
+    """
+    params = params if params is not None else Params()
+    period_ns = tick_period_ns(control_rate_hz)
+    st = Stepper(params, dt_max=dt_max)
+    rec = _Recorder()
+    commands = []
+    k = 0
+    n_max = int(math.ceil(t_end * 1e9 / period_ns))
+    while not st.done and k < n_max:
+        force = float(profile(st.observation(k)))
+        rec.sample(st, force)
+        commands.append(force)
+        k += 1
+        st.step_to(k * period_ns * 1e-9, force)
+    rec.sample(st, commands[-1] if commands else 0.0)
+    return rec.result(st, commands, t_end)
+
+
+def simulate_sequence(params: Params | None, forces: Sequence[float], *, control_rate_hz: float = 1000.0,
+                      dt_max: float = 5e-4, t_end: float | None = None) -> SimResult:
+    """Replay a lockstep command stream: ``forces[k]`` holds over tick k."""
+    n = len(forces)
+    if t_end is None:
+        t_end = n * tick_period_ns(control_rate_hz) * 1e-9
+    return simulate(params, SequenceProfile(forces), control_rate_hz=control_rate_hz, dt_max=dt_max, t_end=t_end)
+
+
+def simulate_commands(params: Params | None, t_s: Sequence[float], forces: Sequence[float], *,
+                      t_end: float | None = None, dt_max: float = 5e-4) -> SimResult:
+    """Replay a timed command stream: ``forces[i]`` holds from ``t_s[i]`` to ``t_s[i+1]``.
+
+    Zero force before the first command; the last holds until ``t_end``
+    (default: the last command time). For bags recorded in real time.
+    """
+    params = params if params is not None else Params()
+    ts = np.asarray(t_s, dtype=float)
+    fs = np.asarray(forces, dtype=float)
+    if ts.shape != fs.shape or ts.ndim != 1:
+        raise ValueError("simulate_commands: t_s and forces must be 1-D and equally long")
+    if ts.size and np.any(np.diff(ts) < 0):
+        raise ValueError("simulate_commands: command times must not decrease")
+    end = float(ts[-1]) if t_end is None and ts.size else float(t_end or 0.0)
+    st = Stepper(params, dt_max=dt_max)
+    rec = _Recorder()
+    commands = []
+    force = 0.0
+    for ti, fi in zip(ts, fs):
+        if ti > st.t:
+            st.step_to(float(ti), force)
+        force = float(fi)
+        rec.sample(st, force)
+        commands.append(force)
+        if st.done:
+            break
+    if not st.done and end > st.t:
+        st.step_to(end, force)
+    rec.sample(st, force)
+    return rec.result(st, commands, end)

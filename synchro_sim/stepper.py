@@ -1,0 +1,390 @@
+"""Stateful time stepping of the synchronizer DAE.
+
+:class:`Stepper` holds the state and advances it with :meth:`Stepper.step_to`
+under a zero-order-held shift force, in internal RK4 substeps of at most
+``dt_max``, projecting onto the constraint manifold after every substep.
+Phase transitions are located as events to ``EVENT_TOL`` (10 ns) of
+simulated time by re-integrating the substep with a regula-falsi
+(Illinois) search on its length, so no transition is ever stepped past. On
+entry into a sub-phase the velocities are projected onto the new constraint
+set (a plastic impact), and the kinetic energy that removes is booked in the
+energy ledger.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .constraints import CONSTRAINT_INDEX, CONSTRAINTS, TH_G, TH_R, TH_S, X_R, X_S
+from .dynamics import ENERGY_TERMS, N_ENERGY, PhaseSystem
+from .forces import prescribed_sleeve
+from .params import Params
+from .phases import CLASH, ENGAGED, PHASES, TERMINAL, PhaseEvent
+from .profiles import Observation
+
+#: Tolerance of event location in simulated time, s.
+EVENT_TOL = 1e-8
+
+_EVENTS: dict[str, tuple[tuple[str, str], ...]] = {
+    "1a": (("1b", "ring reaches its index stop"),
+           ("hold", "cone gap reaches d_vis before the ring is indexed")),
+    "1b": (("1c", "cone gap reaches d_vis"),),
+    "1c": (("1d", "ring chamfers touch the gear chamfers"),),
+    "1d": (("1e", "cone gap reaches h_min"),),
+    "1e": (("1f", "cone gap closes (dry contact)"),),
+    "1f": (("2", "shift force reaches the detent resistance"),
+           ("2", "slip = 0"),
+           (CLASH, "cone torque below index torque")),
+    "2": (("3a", "slip = 0"),
+          (CLASH, "cone torque below index torque")),
+    "3a": (("3b", "ring chamfers pass the gear chamfers"),),
+    "3b": (("3c", "engaging-teeth chamfers touch"),),
+    "3c": (("4", "engaging-teeth chamfers pass"),),
+    "4": ((ENGAGED, "sleeve reaches x_eng"),),
+}
+
+#: Smallest chamfer load for which the blocking condition is judged, N.
+_BLOCK_LOAD_MIN = 1e-3
+
+
+@dataclass(frozen=True)
+class Clash:
+    """An infeasible synchronization: the blocker let the sleeve through with slip."""
+
+    t: float
+    slip: float
+
+
+@dataclass(frozen=True)
+class StepOutputs:
+    """Everything observable at one instant (SI units).
+
+    ``effort`` is the generalized force applied to each coordinate from
+    outside the constraint set: the shift force and sliding losses on x_s,
+    the drive torque on theta_s, film forces and losses on the others, plus
+    the Coulomb friction that a contact force causes.
+    """
+
+    t: float
+    phase: str
+    q: np.ndarray
+    qd: np.ndarray
+    effort: np.ndarray
+    shift_force: float
+    cone_torque: float
+    cone_normal_force: float
+    chamfer_force: float
+    spline_torque: float
+    drive_torque: float
+    slip: float
+    friction_power: float
+    lambdas: np.ndarray
+    synchronized: bool
+    engaged: bool
+
+
+class Stepper:
+    """Advances the synchronizer from its initial conditions (Problem A).
+
+    Parameters
+    ----------
+    params : Params
+    dt_max : float
+        Largest internal substep, s.
+    """
+
+    def __init__(self, params: Params | None = None, *, dt_max: float = 5e-4):
+        if not (isinstance(dt_max, (int, float)) and 1e-7 <= dt_max <= 1e-2):
+            raise ValueError(f"dt_max = {dt_max!r} s is out of range [1e-07, 0.01] s")
+        self.dt_max = float(dt_max)
+        self.params = params if params is not None else Params()
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self, params: Params | None = None) -> None:
+        """Back to the initial conditions, with ``params`` if given."""
+        if params is not None:
+            self.params = params
+        p = self.params
+        _, w_s0, _ = prescribed_sleeve(p, 0.0)
+        w_r0 = p.gear_speed_initial + p.ring_slip_fraction_initial * (p.sleeve_speed - p.gear_speed_initial)
+        self.t = 0.0
+        self._q = np.array([0.0, 0.0, 0.0, p.ring_index_offset_initial, 0.0])
+        self._v = np.array([0.0, w_s0, 0.0, w_r0, p.gear_speed_initial])
+        self._e = np.zeros(N_ENERGY)
+        self.impact_loss = 0.0
+        self.force = 0.0
+        self.phase = "1a"
+        self.phase_start = 0.0
+        self.events: list[PhaseEvent] = []
+        self.t_sync: float | None = None
+        self.t_engaged: float | None = None
+        self.clash: Clash | None = None
+        self._held = False
+        self._sys = PhaseSystem(p, "1a", self._q)
+        self.kinetic_energy_initial = self._sys.kinetic_energy(self._v)
+        self._g = self._event_values(self._q, self._v)
+        self._pending: list[PhaseEvent] = []
+
+    @property
+    def q(self) -> np.ndarray:
+        """Coordinates [x_s, theta_s, x_r, theta_r, theta_g] (a copy), m and rad."""
+        return self._q.copy()
+
+    @property
+    def qd(self) -> np.ndarray:
+        """Velocities (a copy), m/s and rad/s."""
+        return self._v.copy()
+
+    @property
+    def done(self) -> bool:
+        return self.phase in TERMINAL
+
+    @property
+    def energy(self) -> dict[str, float]:
+        """Energy ledger so far, J. ``residual`` closes it (should be ~0)."""
+        out = {k: float(x) for k, x in zip(ENERGY_TERMS, self._e)}
+        out["impact_loss"] = self.impact_loss
+        ke = self._sys.kinetic_energy(self._v) if not self.done else self._ke_final
+        out["kinetic_energy_change"] = ke - self.kinetic_energy_initial
+        losses = sum(out[k] for k in ENERGY_TERMS[2:]) + self.impact_loss
+        out["residual"] = out["shift_work"] + out["drive_work"] - out["kinetic_energy_change"] - losses
+        return out
+
+    # --------------------------------------------------------------- stepping
+    def step_to(self, t_target: float, shift_force: float) -> list[PhaseEvent]:
+        """Advance to ``t_target`` (s) holding ``shift_force`` (N).
+
+        Returns the phase changes that happened, in order.
+        """
+        if not isinstance(shift_force, (int, float)) or not math.isfinite(shift_force):
+            raise ValueError(f"shift force must be a finite number of N, got {shift_force!r}")
+        if shift_force < 0.0:
+            raise ValueError(f"shift force must be >= 0 N (contacts cannot pull), got {shift_force!r}")
+        if not math.isfinite(t_target) or t_target < self.t:
+            raise ValueError(f"step_to({t_target!r}): target lies before the current time {self.t!r} s")
+        self._pending = []
+        self.force = float(shift_force)
+        if self.done:
+            self.t = t_target
+            return []
+        self._g = self._event_values(self._q, self._v)
+        self._immediate()
+        while not self.done and self.t < t_target:
+            remaining = t_target - self.t
+            n = max(1, math.ceil(remaining / self.dt_max - 1e-9))
+            h = remaining / n
+            last = n == 1
+            self._substep(h, t_target if last else None)
+        if self.t < t_target:  # terminal state reached: time still advances
+            self.t = t_target
+        out, self._pending = self._pending, []
+        return out
+
+    def _substep(self, h: float, t_end: float | None) -> None:
+        t0, q0, v0, e0, g0 = self.t, self._q, self._v, self._e, self._g
+        rk4 = self._sys.rk4
+        f = self.force
+        q1, v1, e1, lam1 = rk4(t0, q0, v0, e0, h, f)
+        g1 = self._event_values(q1, v1, lam1)
+        crossing = [i for i, (a, b) in enumerate(zip(g0, g1)) if a < 0.0 <= b]
+        if not crossing:
+            self.t = t_end if t_end is not None else t0 + h
+            self._q, self._v, self._e, self._g = q1, v1, e1, g1
+            return
+        best = None
+        for i in crossing:
+            lo, hi, glo, ghi = 0.0, h, g0[i], g1[i]
+            state_hi = (q1, v1, e1, g1)
+            side = 0
+            while hi - lo > EVENT_TOL:
+                tau = hi - ghi * (hi - lo) / (ghi - glo) if ghi != glo else 0.5 * (lo + hi)
+                # keep the trial strictly inside the bracket
+                margin = 0.1 * (hi - lo)
+                tau = min(max(tau, lo + 0.01 * (hi - lo)), hi - 0.01 * (hi - lo)) if margin > 0 else tau
+                qt, vt, et, lt = rk4(t0, q0, v0, e0, tau, f)
+                gt = self._event_values(qt, vt, lt)
+                if gt[i] >= 0.0:
+                    hi, ghi, state_hi = tau, gt[i], (qt, vt, et, gt)
+                    if side == 1:
+                        glo *= 0.5
+                    side = 1
+                else:
+                    lo, glo = tau, gt[i]
+                    if side == -1:
+                        ghi *= 0.5
+                    side = -1
+            if best is None or hi < best[0]:
+                best = (hi, i, state_hi)
+        hi, i, (qe, ve, ee, ge) = best
+        self.t = t0 + hi
+        self._q, self._v, self._e, self._g = qe, ve, ee, ge
+        target, reason = _EVENTS[self.phase][i]
+        self._transition(target, reason)
+
+    # ----------------------------------------------------------------- events
+    def _event_values(self, q, v, lam=None) -> list[float]:
+        """Event functions of the current phase; an event fires when one turns >= 0.
+
+        ``lam`` are the multipliers at (q, v) if already known.
+        """
+        p = self.params
+        ph = self.phase
+        if ph in TERMINAL:
+            return []
+        d = p.shift_direction
+        gap = p.cone_clearance - (q[X_S] - q[X_R])
+        if ph == "1a":
+            return [d * (q[TH_R] - q[TH_G]) - p.index_clearance,
+                    -1.0 if self._held else p.viscous_clearance - gap]
+        if ph == "1b":
+            return [p.viscous_clearance - gap]
+        if ph == "1c":
+            return [q[X_R] - p.chamfer_clearance]
+        if ph == "1d":
+            return [p.mixed_clearance - gap]
+        if ph == "1e":
+            return [-gap]
+        if ph in ("1f", "2"):
+            slip = v[TH_S] - v[TH_G]
+            if lam is None:
+                lam = self._sys.evaluate(self.t, q, v, self.force)[1]
+            names = self._sys.names
+            lb = lam[names.index("ring_block")]
+            lc = lam[names.index("cone_contact")]
+            g_clash = min(p.index_torque_per_axial_force * lb - p.cone_torque_per_axial_force * lc,
+                          lb - _BLOCK_LOAD_MIN)
+            g_sync = -d * slip
+            if ph == "1f":
+                return [self.force - p.detent_force, g_sync, g_clash]
+            return [g_sync, g_clash]
+        if ph == "3a":
+            return [q[X_R] - (p.chamfer_clearance + p.ring_chamfer_length)]
+        if ph == "3b":
+            return [q[X_S] - p.engaging_teeth_start]
+        if ph == "3c":
+            return [q[X_S] - p.engaging_teeth_end]
+        if ph == "4":
+            return [q[X_S] - p.engagement_travel]
+        raise RuntimeError(f"no events for phase {ph!r}")
+
+    def _immediate(self) -> None:
+        """Fire events that already hold (zero-duration phases, force events)."""
+        for _ in range(4 * len(PHASES)):
+            if self.done:
+                return
+            fired = [i for i, g in enumerate(self._g) if g >= 0.0]
+            if not fired:
+                return
+            target, reason = _EVENTS[self.phase][fired[0]]
+            self._transition(target, reason)
+        raise RuntimeError("phase transitions did not settle")  # pragma: no cover
+
+    def _transition(self, target: str, reason: str) -> None:
+        p = self.params
+        before = self.phase
+        if target == "hold":
+            self._held = True
+            self._enter("1a", held=True)
+            self._g = self._event_values(self._q, self._v)
+            self._immediate()
+            return
+        slip = self._v[TH_S] - self._v[TH_G]
+        if before == "2" and target == "3a":
+            self.t_sync = self.t
+        if target == CLASH:
+            self.clash = Clash(self.t, slip)
+        event = PhaseEvent(self.t, before, target, reason)
+        self.events.append(event)
+        self._pending.append(event)
+        if target in TERMINAL:
+            if target == ENGAGED:
+                self.t_engaged = self.t
+            self._outputs_final = self.outputs()
+            self._ke_final = self._sys.kinetic_energy(self._v)
+            self.phase = target
+            self.phase_start = self.t
+            return
+        self.phase = target
+        self.phase_start = self.t
+        self._held = False
+        self._enter(target)
+        self._g = self._event_values(self._q, self._v)
+        self._immediate()
+
+    def _enter(self, phase: str, held: bool = False) -> None:
+        p = self.params
+        slip_sign = math.copysign(1.0, self._v[TH_S] - self._v[TH_R]) if self._v[TH_S] != self._v[TH_R] \
+            else float(p.shift_direction)
+        self._sys = PhaseSystem(p, phase, self._q, held=held, cone_slip_sign=slip_sign)
+        ke_before = self._sys.kinetic_energy(self._v)
+        q, v, imp = self._sys.project(self.t, self._q, self._v)
+        ke_after = self._sys.kinetic_energy(v)
+        # the drive holds the sleeve speed through the impact: its impulse does work
+        drive_impulse_work = -float(imp[0]) * float(v[TH_S])
+        self._e[ENERGY_TERMS.index("drive_work")] += drive_impulse_work
+        self.impact_loss += drive_impulse_work - (ke_after - ke_before)
+        self._q, self._v = q, v
+
+    # ---------------------------------------------------------------- outputs
+    def outputs(self) -> StepOutputs:
+        """Observable quantities at the current state."""
+        if self.done:
+            base = self._outputs_final
+            return StepOutputs(**{**base.__dict__, "t": self.t, "phase": self.phase,
+                                  "shift_force": self.force,
+                                  "synchronized": self.t_sync is not None,
+                                  "engaged": self.phase == ENGAGED})
+        p = self.params
+        s = self._sys
+        acc, lam, powers, (f_film, m_visc, t_mix) = s.evaluate(self.t, self._q, self._v, self.force)
+        lambdas = np.zeros(len(CONSTRAINTS))
+        for slot, val in zip(s.slots, lam):
+            lambdas[slot] = val
+        names = s.names
+        get = lambda n: lam[names.index(n)] if n in names else 0.0  # noqa: E731
+        v = self._v
+        slip = v[TH_S] - v[TH_G]
+        d = p.shift_direction
+        if s.dry_cone:
+            cone_axial = get("cone_contact")
+            cone_torque = d * p.cone_torque_per_axial_force * cone_axial
+        elif "cone_stick" in names:
+            cone_axial = get("cone_contact")
+            cone_torque = -get("cone_stick")  # torque the sleeve passes to the ring
+        else:
+            cone_axial = f_film
+            cone_torque = m_visc + t_mix
+        k = math.tan(p.chamfer_angle) / p.chamfer_radius
+        if "ring_block" in names:
+            chamfer = get("ring_block")
+        elif "chamfer" in names:
+            chamfer = d * k * get("chamfer")
+        elif "engaging_chamfer" in names:
+            chamfer = d * k * get("engaging_chamfer")
+        else:
+            chamfer = 0.0
+        drive = -lam[0]
+        fric_cols = np.zeros(5)
+        for j, _, col in s.friction:
+            fric_cols += col * lam[j]
+        # applied forces Q0 = M qdd + Phi_q^T lam - W lam; effort adds the friction W lam back
+        effort = s.mass * acc + s.phi_q.T @ lam
+        effort[TH_S] += drive
+        friction_power = powers[5] + powers[6] + powers[7]
+        return StepOutputs(
+            t=self.t, phase=self.phase, q=np.array(self._q), qd=np.array(v), effort=effort,
+            shift_force=self.force, cone_torque=float(cone_torque),
+            cone_normal_force=float(cone_axial) / math.sin(p.cone_angle),
+            chamfer_force=float(chamfer), spline_torque=float(get("index")), drive_torque=float(drive),
+            slip=float(slip), friction_power=float(friction_power), lambdas=lambdas,
+            synchronized=self.t_sync is not None, engaged=False)
+
+    def observation(self, k: int = 0) -> Observation:
+        """What a controller sees at tick ``k`` (for profiles)."""
+        out = self.outputs()
+        return Observation(k=k, t=self.t, phase=self.phase, phase_start=self.phase_start,
+                           q=tuple(self._q.tolist()), qd=tuple(self._v.tolist()),
+                           cone_torque=out.cone_torque, chamfer_force=out.chamfer_force)
