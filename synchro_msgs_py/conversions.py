@@ -272,7 +272,8 @@ def observation_from_messages(k: int, joint_state: JointState, phase_label: str,
     if phase_start_s is None:
         raise ValueError("phase_start_s is needed when no internal message is given")
     t = time_to_ns(joint_state.header.stamp) * 1e-9
-    return Observation(k, t, phase_label, float(phase_start_s), q, qd,
+    # Tuples of Python floats, as Stepper.observation builds them.
+    return Observation(k, t, phase_label, float(phase_start_s), tuple(q.tolist()), tuple(qd.tolist()),
                        cone_torque=float(cone_torque), chamfer_force=float(chamfer_force))
 
 

@@ -15,13 +15,13 @@ except ImportError:  # package __init__ not re-exporting yet
 
 #: (field, unit, meaning) of the scalar part, in wire order.
 _SCALARS: tuple[tuple[str, str, str], ...] = (
-    ("cone_torque", "N m", "friction torque in the cone clutch"),
-    ("cone_normal_force", "N", "normal force on the cone"),
-    ("chamfer_force", "N", "contact force on the blocker chamfers"),
-    ("spline_torque", "N m", "torque through the engaging-teeth splines"),
-    ("drive_torque", "N m", "drag / drive torque on the sleeve side"),
+    ("cone_torque", "N m", "torque the cone passes from the sleeve to the ring (film or dry friction)"),
+    ("cone_normal_force", "N", "normal force on the cone surface"),
+    ("chamfer_force", "N", "axial force on the chamfers in contact (blocker, then engaging teeth); 0 when none"),
+    ("spline_torque", "N m", "torque on the ring's index stop (multiplier of constraint index)"),
+    ("drive_torque", "N m", "torque the shaft drive applies to keep the sleeve on its prescribed rotation"),
     ("slip", "rad/s", "slip speed omega_s - omega_g"),
-    ("friction_power", "W", "power dissipated by friction"),
+    ("friction_power", "W", "power dissipated by friction (cone, chamfers, sliding)"),
     ("shift_force_applied", "N", "shift force the model used this tick (after refusal/clamping/watchdog)"),
     ("phase_code", "-", "current phase as its wire code (PHASE_CODES)"),
     ("phase_start", "s", "simulation time the current phase began"),

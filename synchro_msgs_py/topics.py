@@ -120,8 +120,8 @@ TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec(
         SHIFT_FORCE, "std_msgs/msg/Float64", IN, "command",
         "as the controller sends it (lockstep: exactly one per tick)", "N",
-        "axial shift force on the sleeve; non-finite values are refused, values outside "
-        "[0, shift_force_max] are clamped; held until the next valid command",
+        "axial shift force on the sleeve; the node refuses non-finite values and clamps "
+        "out-of-range ones (counted in diagnostics) and holds the last valid command",
     ),
     TopicSpec(
         JOINT_STATES, "sensor_msgs/msg/JointState", OUT, "state",
