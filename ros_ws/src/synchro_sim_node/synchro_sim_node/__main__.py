@@ -1,0 +1,3 @@
+from .simulation_node import main
+
+raise SystemExit(main())

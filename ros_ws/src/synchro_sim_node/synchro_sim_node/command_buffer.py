@@ -1,0 +1,160 @@
+"""Hand-over of shift-force commands from the ROS callback to the loop.
+
+Bad-input policy (the node documents the same):
+
+* NaN or +/-inf: refused and counted; the last valid command stays in force.
+* negative: clamped to 0 N and counted (the actuator only pushes).
+* above ``max_force``: clamped to ``max_force`` and counted.
+* a flood: every message is counted as received; the loop reads the latest
+  value once per tick, so the rate of the loop does not depend on it.
+* watchdog: when no valid command arrived for ``timeout_ns`` (or none ever
+  did), the force handed to the loop is the safe value, 0 N, until valid
+  commands return. ``timeout_ns = 0`` disables the watchdog.
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass
+from typing import Callable, Optional
+
+__all__ = ["SAFE_FORCE", "CommandCounters", "CommandBuffer"]
+
+#: Force applied when the watchdog has tripped, in N.
+SAFE_FORCE = 0.0
+
+
+@dataclass(frozen=True)
+class CommandCounters:
+    """Snapshot of the command counters (all since start, reset keeps them)."""
+
+    received: int = 0
+    accepted: int = 0
+    refused_nonfinite: int = 0
+    clamped_negative: int = 0
+    clamped_high: int = 0
+    watchdog_trips: int = 0
+
+    @property
+    def refused(self) -> int:
+        return self.refused_nonfinite
+
+    @property
+    def clamped(self) -> int:
+        return self.clamped_negative + self.clamped_high
+
+
+class CommandBuffer:
+    """Thread-safe latest-value buffer with validation and a watchdog.
+
+    Parameters
+    ----------
+    max_force : float
+        Upper clamp in N (> 0).
+    timeout_ns : int
+        Watchdog timeout in ns; 0 disables it.
+    clock : callable
+        Monotonic ns clock (injectable for tests).
+    """
+
+    def __init__(
+        self,
+        max_force: float,
+        timeout_ns: int,
+        *,
+        clock: Callable[[], int] = time.monotonic_ns,
+    ) -> None:
+        self._lock = threading.Lock()
+        self._clock = clock
+        self.max_force = float(max_force)
+        self.timeout_ns = int(timeout_ns)
+        self._last_valid = SAFE_FORCE
+        self._last_valid_ns: Optional[int] = None
+        self._seq = 0
+        self._tripped = True  # no command yet: the safe value applies
+        self._c = dict(received=0, accepted=0, refused_nonfinite=0, clamped_negative=0,
+                       clamped_high=0, watchdog_trips=0)
+
+    def set_limits(self, max_force: Optional[float] = None, timeout_ns: Optional[int] = None) -> None:
+        """Change the clamp or the watchdog timeout (takes effect at once)."""
+        with self._lock:
+            if max_force is not None:
+                self.max_force = float(max_force)
+            if timeout_ns is not None:
+                self.timeout_ns = int(timeout_ns)
+
+    def validate(self, value: float) -> Optional[float]:
+        """Apply the policy to ``value`` without storing it (counts nothing)."""
+        v = float(value)
+        if not math.isfinite(v):
+            return None
+        if v < 0.0:
+            return 0.0
+        if v > self.max_force:
+            return self.max_force
+        return v
+
+    def offer(self, value: float, now_ns: Optional[int] = None) -> Optional[float]:
+        """Take one received command; return the force accepted, or ``None`` if refused."""
+        v = float(value)
+        now = self._clock() if now_ns is None else now_ns
+        with self._lock:
+            c = self._c
+            c["received"] += 1
+            if not math.isfinite(v):
+                c["refused_nonfinite"] += 1
+                return None
+            if v < 0.0:
+                c["clamped_negative"] += 1
+                v = 0.0
+            elif v > self.max_force:
+                c["clamped_high"] += 1
+                v = self.max_force
+            c["accepted"] += 1
+            self._last_valid = v
+            self._last_valid_ns = now
+            self._seq += 1
+            return v
+
+    @property
+    def last_valid(self) -> float:
+        """Last accepted force in N (``SAFE_FORCE`` before any)."""
+        return self._last_valid
+
+    @property
+    def seq(self) -> int:
+        """Number of accepted commands so far."""
+        return self._seq
+
+    def current(self, now_ns: Optional[int] = None) -> tuple[float, bool]:
+        """Force for the loop to apply now and whether the watchdog has tripped."""
+        now = self._clock() if now_ns is None else now_ns
+        with self._lock:
+            last = self._last_valid_ns
+            if last is None:
+                tripped = True
+            elif self.timeout_ns > 0 and now - last > self.timeout_ns:
+                tripped = True
+            else:
+                tripped = False
+            if tripped and not self._tripped and last is not None:
+                self._c["watchdog_trips"] += 1
+            self._tripped = tripped
+            return (SAFE_FORCE if tripped else self._last_valid), tripped
+
+    @property
+    def tripped(self) -> bool:
+        """Watchdog state as of the last :meth:`current` call."""
+        return self._tripped
+
+    def age_ns(self, now_ns: Optional[int] = None) -> Optional[int]:
+        """Time since the last valid command, ``None`` if there was none."""
+        last = self._last_valid_ns
+        if last is None:
+            return None
+        return (self._clock() if now_ns is None else now_ns) - last
+
+    def counters(self) -> CommandCounters:
+        with self._lock:
+            return CommandCounters(**self._c)

@@ -1,0 +1,513 @@
+"""The synchronizer simulation as a ROS 2 node: a thin adapter around synchro_sim.Stepper.
+
+Topics (names relative, under the ``synchro`` namespace; see synchro_msgs_py):
+
+* in ``shift_force`` (std_msgs/Float64, N)
+* out ``joint_states`` (sensor_msgs/JointState), ``internal``
+  (std_msgs/Float64MultiArray), ``phase`` (std_msgs/String, latched, on every
+  change), ``/diagnostics`` (1 Hz), ``/clock`` (scaled and lockstep modes)
+* service ``reset`` (std_srvs/Trigger): back to the initial conditions with
+  the model parameters as they are now (model parameter changes take effect
+  here, not before).
+
+Within one tick the node publishes, in this order: the phase (when it
+changed), ``internal``, ``/clock``, then ``joint_states``. ``joint_states`` is
+the last message of a tick, so a controller that answers on it has the rest.
+The field ``shift_force_applied`` of ``internal`` is the shift force the model
+applied over the tick interval that ends at the stamp (after refusal,
+clamping and the watchdog).
+
+Modes (parameter ``mode``):
+
+``realtime``
+    A dedicated thread sleeps to absolute deadlines ``t0 + k / publish_rate``
+    on the monotonic clock (not rclpy timers). Each tick it advances the
+    physics to the tick's time ``k * period`` with the newest valid command
+    and publishes. If it wakes late by more than a period, the skipped
+    deadlines are counted as missed and the physics advances straight to the
+    newest due tick: simulated time never falls behind, no tick's time span is
+    dropped.
+``scaled``
+    The same with ``real_time_factor`` simulated seconds per wall second
+    (``publish_rate`` stays the wall-clock message rate), publishing ``/clock``.
+``lockstep``
+    Deterministic co-simulation. The node publishes the state of tick k
+    (stamp ``t_k = k * period_ns``, ``period_ns = round(1e9 / publish_rate)``)
+    and ``/clock`` ``t_k``; the first ``shift_force`` received after that is
+    the command ``F_k`` of tick k; then ``Stepper.step_to(t_{k+1}, F_k)`` and
+    tick k+1 is published. This is ``synchro_sim.simulate`` with the
+    controller as the profile, so the states equal its offline result bit for
+    bit. A silent controller stalls the simulation (it is never skipped) and
+    diagnostics say so. With ``wait_for_peers`` (default), tick 0 goes out only
+    once a ``joint_states`` subscriber and a ``shift_force`` publisher are
+    matched. Commands received before tick 0 is out are ignored (counted).
+
+Bad input policy (all counted in ``/diagnostics``):
+
+* NaN or +/-inf: refused; the last valid command stays in force (in lockstep
+  the tick is still answered, with the last valid force).
+* negative: clamped to 0 N.
+* above ``shift_force_max`` (default 5000 N): clamped to ``shift_force_max``.
+* a flood (e.g. 50 kHz): every message is counted as received; realtime and
+  scaled use the newest value once per tick, so the loop keeps its rate (the
+  command queue is keep-last 10: DDS drops the oldest of a burst).
+* a publisher of another type on ``shift_force``: DDS does not match it, so
+  nothing is received; the node counts such publishers from the ROS graph
+  (``foreign_type_publishers``) and goes WARN.
+* watchdog (realtime, scaled): no valid command for ``command_timeout`` s (or
+  none yet) -> the force is the safe value 0 N and diagnostics go WARN, until
+  valid commands return. ``command_timeout = 0`` disables it.
+
+Exit: SIGINT or SIGTERM -> clean exit with code 0 (within 1 s). Parameters
+``max_wall_time`` and ``exit_after_engaged`` end a run on their own (code 0).
+Invalid parameters at start -> message on stderr and exit code 2.
+"""
+from __future__ import annotations
+
+import dataclasses
+import numbers
+import signal
+import sys
+import threading
+import time
+from typing import Optional
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Float64MultiArray, String
+from std_srvs.srv import Trigger
+
+from synchro_msgs_py import conversions as conv
+from synchro_msgs_py import qos as cqos
+from synchro_msgs_py import topics as ct
+from synchro_msgs_py.phases import ALL_PHASES
+
+from .command_buffer import CommandBuffer
+from .diagnostics import LoopStats
+from .pacing import DeadlinePacer
+from .params_ros import declare_all, model_params_from, validate_changes
+
+__all__ = ["SimulationNode", "main", "DIAGNOSTIC_NAME"]
+
+#: ``DiagnosticStatus.name`` of the node's status.
+DIAGNOSTIC_NAME = "synchro_sim_node: simulation"
+NODE_NAME = "simulation_node"
+
+_OK, _WARN, _ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+
+
+def phase_publisher_qos():
+    """The contract's phase QoS with a history of every label.
+
+    Several phase changes can fall in one tick (1d -> 1e -> 1f -> 2 within
+    0.2 ms). With a writer history of 1, reliable delivery may overwrite a
+    label the reader has not acknowledged yet; a history as long as the list
+    of labels keeps every change of a run. A subscriber with depth >= 13 sees
+    every change; one with depth 1 still ends on the current (latched) label.
+    """
+    spec = dataclasses.replace(cqos.QOS_SPECS["phase"], depth=len(ALL_PHASES))
+    return spec.to_profile()
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, (bool, str)):
+        return str(v)
+    if isinstance(v, numbers.Integral):
+        return str(int(v))
+    if isinstance(v, numbers.Real):  # also numpy scalars: repr of the exact double
+        return repr(float(v))
+    return str(v)
+
+
+class SimulationNode(Node):
+    """See the module docstring. ``node_kwargs`` go to :class:`rclpy.node.Node`."""
+
+    def __init__(self, **node_kwargs) -> None:
+        node_kwargs.setdefault("namespace", ct.NAMESPACE)
+        super().__init__(NODE_NAME, **node_kwargs)
+        declare_all(self)  # ValueError on invalid overrides
+        try:  # imported here: it compiles the kernels
+            from synchro_sim import Stepper
+        except ImportError:
+            from synchro_sim.stepper import Stepper
+
+        gp = lambda name: self.get_parameter(name).value  # noqa: E731
+        self.mode: str = gp("mode")
+        self.publish_rate: float = gp("publish_rate")
+        self.rtf: float = gp("real_time_factor") if self.mode == "scaled" else 1.0
+        self.period_ns: int = int(round(1e9 / self.publish_rate))
+        self.sim_period_ns: int = (self.period_ns if self.mode != "scaled"
+                                   else int(round(self.period_ns * self.rtf)))
+        self.max_wall_time: float = gp("max_wall_time")
+        self.exit_after_engaged: bool = gp("exit_after_engaged")
+        self._spin_ns = int(round(gp("spin_margin") * 1e9))
+
+        self._params = model_params_from(self)
+        self._stepper = Stepper(self._params, dt_max=gp("dt_max"))
+        self.buffer = CommandBuffer(gp("shift_force_max"), int(round(gp("command_timeout") * 1e9)))
+        self.stats = LoopStats(self.period_ns)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        # Publishers/subscription (contract names and QoS).
+        self._pub_js = self.create_publisher(JointState, ct.JOINT_STATES, cqos.qos_profile(ct.JOINT_STATES))
+        self._pub_int = self.create_publisher(Float64MultiArray, ct.INTERNAL, cqos.qos_profile(ct.INTERNAL))
+        self._pub_phase = self.create_publisher(String, ct.PHASE, phase_publisher_qos())
+        self._pub_diag = self.create_publisher(DiagnosticArray, ct.DIAGNOSTICS,
+                                               cqos.qos_profile(ct.DIAGNOSTICS))
+        self._pub_clock = None
+        if self.mode != "realtime":
+            self._pub_clock = self.create_publisher(Clock, ct.CLOCK, cqos.qos_profile(ct.CLOCK))
+        self._sub_cmd = self.create_subscription(Float64, ct.SHIFT_FORCE, self._on_command,
+                                                 cqos.qos_profile(ct.SHIFT_FORCE))
+        self._srv_reset = self.create_service(Trigger, ct.RESET, self._on_reset)
+        self._cmd_topic = self.resolve_topic_name(ct.SHIFT_FORCE)
+        self._cmd_type = ct.topic_spec(ct.SHIFT_FORCE).type
+
+        # Reused message objects (refilled each tick).
+        self._js_msg: Optional[JointState] = None
+        self._int_msg: Optional[Float64MultiArray] = None
+        self._clock_msg = Clock()
+
+        # State shared with the diagnostics timer.
+        self._lock = threading.Lock()  # guards the stepper between threads in paced modes
+        self._k = 0
+        self._sim_ns = 0
+        self._phase = self._stepper.phase
+        self._t_sync = None
+        self._t_engaged = None
+        self._fault: Optional[str] = None
+        self._applied = 0.0
+        self._foreign_publishers = 0
+        self._ignored = 0
+        self._resets = 0
+        self._last_publish_wall = time.monotonic_ns()
+        self._start_wall = time.monotonic_ns()
+        self.finished = threading.Event()  # set when the node wants to exit (max_wall_time, engaged)
+        self._stop = threading.Event()
+        self._reset_request: Optional[tuple[threading.Event, list]] = None
+
+        self._armed = False  # lockstep: tick 0 is out, commands drive ticks
+        self._diag_timer = self.create_timer(1.0 / gp("diagnostics_rate"), self._publish_diagnostics)
+        self._thread: Optional[threading.Thread] = None
+        self._peer_timer = None
+        if self.mode == "lockstep":
+            if gp("wait_for_peers"):
+                self._peer_timer = self.create_timer(0.01, self._check_peers)
+            else:
+                self._arm_lockstep()
+        else:
+            self._thread = threading.Thread(target=self._run_paced, name="synchro-loop", daemon=True)
+            self._thread.start()
+        if self.max_wall_time > 0:
+            self.create_timer(self.max_wall_time, self.finished.set)
+        self.get_logger().info(
+            f"mode {self.mode}, {self.publish_rate:g} Hz"
+            + (f", real-time factor {self.rtf:g}" if self.mode == "scaled" else ""))
+
+    # ------------------------------------------------------------------ parameters
+    def _on_set_parameters(self, params):
+        result = validate_changes(self, params)
+        if result.successful:
+            for p in params:
+                if p.name == "shift_force_max":
+                    self.buffer.set_limits(max_force=float(p.value))
+                elif p.name == "command_timeout":
+                    self.buffer.set_limits(timeout_ns=int(round(float(p.value) * 1e9)))
+                elif p.name == "max_wall_time" or p.name == "exit_after_engaged":
+                    setattr(self, p.name, p.value)
+        return result
+
+    # ------------------------------------------------------------------ publishing
+    def _publish_tick(self, events) -> None:
+        """Publish phase changes, internal, /clock and joint_states of the current state."""
+        st = self._stepper
+        out = st.outputs()
+        sim_ns = self._sim_ns
+        for ev in events:
+            self._pub_phase.publish(conv.phase_msg(ev.after))
+        self._phase = out.phase
+        if self._t_sync is None and st.t_sync is not None:
+            self._t_sync = st.t_sync
+        if self._t_engaged is None and st.t_engaged is not None:
+            self._t_engaged = st.t_engaged
+        self._applied = out.shift_force
+        self._int_msg = conv.internal_from_outputs(out, self._int_msg, phase_start_s=st.phase_start)
+        self._pub_int.publish(self._int_msg)
+        if self._pub_clock is not None:
+            conv.clock_from_ns(sim_ns, self._clock_msg)
+            self._pub_clock.publish(self._clock_msg)
+        self._js_msg = conv.joint_state_from_outputs(out, sim_ns, self._js_msg)
+        self._pub_js.publish(self._js_msg)
+        self._last_publish_wall = time.monotonic_ns()
+        if st.done and self.exit_after_engaged:
+            self.finished.set()
+
+    def _reset_stepper(self) -> str:
+        """Apply current model parameters and go back to the initial state (tick 0)."""
+        params = model_params_from(self)
+        self._stepper.reset(params)
+        self._params = params
+        self._k = 0
+        self._sim_ns = 0
+        self._t_sync = self._t_engaged = None
+        self._fault = None
+        self._resets += 1
+        self._pub_phase.publish(conv.phase_msg(self._stepper.phase))
+        return f"reset to the initial conditions (reset #{self._resets})"
+
+    def _step(self, sim_ns: int, force: float):
+        try:
+            events = self._stepper.step_to(sim_ns * 1e-9, force)
+        except Exception as exc:  # physics failure: hold the state, report ERROR
+            if self._fault is None:
+                self.get_logger().error(f"physics step to t={sim_ns * 1e-9:.6f} s failed: {exc}")
+            self._fault = f"{type(exc).__name__}: {exc}"
+            return None
+        self._sim_ns = sim_ns
+        return events
+
+    # ------------------------------------------------------------------ paced modes
+    def _run_paced(self) -> None:
+        pacer = DeadlinePacer(self.period_ns, spin_ns=self._spin_ns)
+        thread_time = time.thread_time_ns
+        try:
+            with self._lock:
+                self._pub_phase.publish(conv.phase_msg(self._stepper.phase))
+                t0 = pacer.start()
+                self.stats.start(t0, 0)
+                self._publish_tick(())
+            while not self._stop.is_set():
+                req = self._reset_request
+                if req is not None:
+                    done_evt, result = req
+                    with self._lock:
+                        try:
+                            result.append((True, self._reset_stepper()))
+                        except ValueError as exc:
+                            result.append((False, str(exc)))
+                        t0 = pacer.start()
+                        self.stats.start(t0, 0)
+                        self._publish_tick(())
+                    self._reset_request = None
+                    done_evt.set()
+                tick = pacer.wait(self._stop)
+                if tick is None:
+                    break
+                c0 = thread_time()
+                force, _tripped = self.buffer.current(tick.wake_ns)
+                sim_ns = tick.index * self.sim_period_ns
+                with self._lock:
+                    self._k = tick.index
+                    if self._fault is None:
+                        events = self._step(sim_ns, force)
+                        if events is not None:
+                            self._publish_tick(events)
+                    else:
+                        self._sim_ns = sim_ns
+                self.stats.record(tick.wake_ns, tick.lateness_ns, tick.missed, thread_time() - c0,
+                                  sim_ns)
+        except Exception as exc:  # publishing after shutdown, or a bug: leave a trace and stop
+            if not self._stop.is_set():
+                self._fault = f"loop thread stopped: {type(exc).__name__}: {exc}"
+                self.get_logger().error(self._fault)
+                self.finished.set()
+
+    # ------------------------------------------------------------------ lockstep
+    def _check_peers(self) -> None:
+        if self._pub_js.get_subscription_count() >= 1 and self._sub_cmd.get_publisher_count() >= 1:
+            self._peer_timer.cancel()
+            self.destroy_timer(self._peer_timer)
+            self._peer_timer = None
+            self._arm_lockstep()
+
+    def _arm_lockstep(self) -> None:
+        self._pub_phase.publish(conv.phase_msg(self._stepper.phase))
+        now = time.monotonic_ns()
+        self.stats.start(now, 0)
+        self._armed = True
+        self._publish_tick(())
+
+    def _on_command(self, msg: Float64) -> None:
+        if self.mode != "lockstep":
+            self.buffer.offer(msg.data)
+            return
+        if not self._armed:
+            self._ignored += 1
+            return
+        c0 = time.thread_time_ns()
+        accepted = self.buffer.offer(msg.data)
+        force = accepted if accepted is not None else self.buffer.last_valid
+        if self._fault is not None:
+            return
+        k = self._k + 1
+        sim_ns = k * self.period_ns
+        events = self._step(sim_ns, force)
+        if events is None:
+            return
+        self._k = k
+        self._publish_tick(events)
+        self.stats.record_untimed(time.thread_time_ns() - c0, sim_ns, self._last_publish_wall)
+
+    # ------------------------------------------------------------------ reset service
+    def _on_reset(self, request, response):
+        if self.mode == "lockstep":
+            try:
+                response.message = self._reset_stepper()
+                response.success = True
+            except ValueError as exc:
+                response.success, response.message = False, str(exc)
+                return response
+            if self._armed:
+                self.stats.start(time.monotonic_ns(), 0)
+                self._publish_tick(())
+            return response
+        done_evt, result = threading.Event(), []
+        self._reset_request = (done_evt, result)
+        if not done_evt.wait(2.0) or not result:
+            response.success, response.message = False, "the loop thread did not answer within 2 s"
+        else:
+            response.success, response.message = result[0]
+        return response
+
+    # ------------------------------------------------------------------ diagnostics
+    def _graph_check(self) -> None:
+        try:
+            infos = self.get_publishers_info_by_topic(self._cmd_topic)
+        except Exception:  # graph query unavailable during shutdown
+            return
+        self._foreign_publishers = sum(1 for i in infos if i.topic_type != self._cmd_type)
+
+    def _publish_diagnostics(self) -> None:
+        self._graph_check()
+        now = time.monotonic_ns()
+        snap = self.stats.snapshot()
+        cnt = self.buffer.counters()
+        level, msgs = _OK, []
+        watchdog = "n/a (lockstep)"
+        state = "running"
+        if self.mode != "lockstep":
+            if self.buffer.timeout_ns <= 0:
+                watchdog = "disabled"
+            else:
+                _f, tripped = self.buffer.current(now)
+                age = self.buffer.age_ns(now)
+                if tripped:
+                    watchdog = "tripped" if age is not None else "tripped (no command yet)"
+                    level = max(level, _WARN)
+                    msgs.append("watchdog tripped: shift force 0 N")
+                else:
+                    watchdog = "ok"
+        else:
+            waited = (now - self._last_publish_wall) * 1e-9
+            threshold = max(self.buffer.timeout_ns * 1e-9, 0.2)
+            if not self._armed:
+                state = "waiting for peers"
+                msgs.append("lockstep: waiting for a joint_states subscriber and a shift_force publisher")
+                level = max(level, _WARN)
+            elif self._stepper.done:
+                state = "done"
+            elif waited > threshold:
+                state = "stalled"
+                level = max(level, _WARN)
+                msgs.append(f"lockstep stalled: waiting {waited:.1f} s for the command of tick {self._k}")
+        if self._foreign_publishers:
+            level = max(level, _WARN)
+            msgs.append(f"{self._foreign_publishers} publisher(s) of another type on {self._cmd_topic}")
+        if self._fault:
+            level = _ERROR
+            msgs.append(self._fault)
+        if not msgs:
+            msgs.append("engaged" if self._stepper.done else "running")
+        lat, per, cpu = snap.lateness, snap.period, snap.cpu
+        age = self.buffer.age_ns(now)
+        values = [
+            ("mode", self.mode), ("state", state), ("publish_rate", self.publish_rate),
+            ("real_time_factor_setting", self.rtf),
+            ("real_time_factor", snap.real_time_factor),
+            ("real_time_factor_window", snap.window_real_time_factor),
+            ("sim_time", snap.sim_time), ("wall_time", snap.wall_time), ("tick", self._k),
+            ("ticks", snap.ticks), ("missed_ticks", snap.missed), ("late_ticks", snap.late),
+            ("tick_lateness_p50", lat.p50), ("tick_lateness_p99", lat.p99),
+            ("tick_lateness_max", lat.max),
+            ("loop_period_p50", per.p50), ("loop_period_p99", per.p99), ("loop_period_max", per.max),
+            ("cpu_per_tick_p50", cpu.p50), ("cpu_per_tick_p99", cpu.p99), ("cpu_per_tick_max", cpu.max),
+            ("stats_window_ticks", lat.n if self.mode != "lockstep" else cpu.n),
+            ("commands_received", cnt.received), ("commands_accepted", cnt.accepted),
+            ("commands_refused", cnt.refused_nonfinite),
+            ("commands_clamped_negative", cnt.clamped_negative),
+            ("commands_clamped_high", cnt.clamped_high),
+            ("commands_ignored_before_start", self._ignored),
+            ("foreign_type_publishers", self._foreign_publishers),
+            ("watchdog", watchdog), ("watchdog_trips", cnt.watchdog_trips),
+            ("command_timeout", self.buffer.timeout_ns * 1e-9),
+            ("last_command_age", None if age is None else age * 1e-9),
+            ("shift_force_max", self.buffer.max_force), ("shift_force_applied", self._applied),
+            ("phase", self._phase), ("t_sync", self._t_sync), ("t_engaged", self._t_engaged),
+            ("resets", self._resets),
+        ]
+        status = DiagnosticStatus(level=level, name=DIAGNOSTIC_NAME, message="; ".join(msgs),
+                                  hardware_id=self.get_fully_qualified_name())
+        status.values = [KeyValue(key=k, value=_fmt(v)) for k, v in values]
+        arr = DiagnosticArray(status=[status])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self._pub_diag.publish(arr)
+
+    # ------------------------------------------------------------------ lifecycle
+    def stop(self) -> None:
+        """Stop the loop thread (idempotent); call before destroy_node."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+
+
+def main(args=None) -> int:
+    """Console entry point (``synchro-node``, ``ros2 run synchro_sim_node simulation_node``)."""
+    argv = sys.argv if args is None else args
+    if any(a in ("-h", "--help") for a in argv[1:]) and "--ros-args" not in argv:
+        print(__doc__)
+        print("usage: synchro-node [--ros-args -p NAME:=VALUE ... --params-file FILE]\n"
+              "parameters: python -m synchro_sim_node.params_ros prints them with their defaults")
+        return 0
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+
+    def _on_signal(signum, _frame):
+        stop.set()
+
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    node = None
+    rc = 0
+    try:
+        try:
+            node = SimulationNode()
+        except ValueError as exc:
+            print(f"synchro-node: invalid parameters: {exc}", file=sys.stderr)
+            return 2
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop.is_set() and not node.finished.is_set():
+            executor.spin_once(timeout_sec=0.05)
+        if node._fault and node._fault.startswith("loop thread"):
+            rc = 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.stop()
+            node.destroy_node()
+        rclpy.try_shutdown()
+        for s, h in old.items():
+            signal.signal(s, h)
+    return rc
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
