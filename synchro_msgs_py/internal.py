@@ -8,10 +8,7 @@ inactive). Flags are 0.0 / 1.0; the phase is its wire code.
 """
 from __future__ import annotations
 
-try:
-    from synchro_sim import CONSTRAINTS
-except ImportError:  # package __init__ not re-exporting yet
-    from synchro_sim.constraints import CONSTRAINTS
+from synchro_sim import CONSTRAINTS
 
 #: (field, unit, meaning) of the scalar part, in wire order.
 _SCALARS: tuple[tuple[str, str, str], ...] = (

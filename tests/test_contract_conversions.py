@@ -180,6 +180,31 @@ def test_observation_from_messages():
         c.observation_from_messages(37, js, "9z", 0.0)
 
 
+def test_closed_loop_observation_equals_the_steppers():
+    """Through the wire and back, a controller sees exactly what synchro_sim's own loop sees."""
+    from synchro_sim import Params, Stepper, profiles, tick_period_ns
+
+    stepper = Stepper(Params())
+    profile = profiles.parse_profile("paper")
+    period = tick_period_ns(1000.0)
+    phases = []
+    for k in range(2000):
+        out = stepper.outputs()
+        js = deserialize_message(serialize_message(c.joint_state_from_outputs(out, k * period)), JointState)
+        internal = deserialize_message(
+            serialize_message(c.internal_from_outputs(out, phase_start_s=stepper.phase_start)), Float64MultiArray)
+        label = c.phase_label(c.internal_to_dict(internal)["phase_code"])
+        obs = c.observation_from_messages(k, js, label, internal=internal)
+        assert obs == stepper.observation(k), k
+        if not phases or phases[-1] != label:
+            phases.append(label)
+        if stepper.done:
+            break
+        stepper.step_to((k + 1) * period * 1e-9, profile(obs))
+    assert stepper.done and phases[-1] in ("engaged", "clash")
+    assert phases[0] == "1a"
+
+
 def _per_call_us(fn, n=2000, repeats=5):
     fn()
     best = []
