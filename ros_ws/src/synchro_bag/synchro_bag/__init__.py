@@ -1,0 +1,37 @@
+"""Bag tools for recorded synchronizer runs.
+
+Python API (the ``synchro-bag`` command is a thin layer over it)::
+
+    from synchro_bag import open_bag, load_run, compute_metrics, analyze
+    bag = open_bag("bags/baseline/run_000")     # rosbag2 directory or bare .mcap
+    run = load_run(bag)                          # time series on the simulation clock
+    m = compute_metrics(run)                     # t_sync, t_engaged, phases, peak_force, ...
+
+Modules: ``reader`` (MCAP structure and batched message access), ``cdr``
+(fast decoding), ``contract`` (which topic is which), ``run`` (a decoded
+run), ``metrics``, ``plot`` (Fig. 3 and overlays), ``replay``
+(re-simulation), ``play`` (republishing), ``report`` (HTML), ``recover``,
+``batch`` (many bags), ``info``, ``write`` (bags from offline runs), ``cli``.
+"""
+from __future__ import annotations
+
+from .reader import Bag, BagError, Series, open_bag
+
+__all__ = ["Bag", "BagError", "Series", "open_bag", "load_run", "Run", "compute_metrics", "analyze"]
+
+
+def __getattr__(name):
+    # keep `import synchro_bag` light: the model and matplotlib load only when used
+    if name in ("load_run", "Run"):
+        from . import run
+
+        return getattr(run, name)
+    if name == "compute_metrics":
+        from .metrics import compute
+
+        return compute
+    if name == "analyze":
+        from .batch import analyze
+
+        return analyze
+    raise AttributeError(f"module 'synchro_bag' has no attribute {name!r}")

@@ -1,0 +1,120 @@
+"""Many bags at once: finding them, and analysing each one without letting one bad bag stop the rest."""
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable
+
+from . import metrics
+from .reader import BagError
+from .run import load_run
+
+
+def is_bag(path: Path) -> bool:
+    """A bare ``.mcap`` file, or a directory holding ``metadata.yaml`` or a ``.mcap`` file."""
+    if path.is_file():
+        return path.suffix == ".mcap"
+    return path.is_dir() and ((path / "metadata.yaml").exists() or any(path.glob("*.mcap")))
+
+
+def expand(paths: Iterable[str | Path]) -> list[Path]:
+    """Bags named by ``paths``: bags themselves, or folders searched (recursively) for bags.
+
+    A path that does not exist is kept, so that reading it reports the problem.
+    A folder without any bag is kept too, for the same reason.
+    """
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if not p.exists() or is_bag(p) or p.is_file():
+            out.append(p)
+            continue
+        found = sorted(d for d in p.rglob("*") if d.is_dir() and is_bag(d))
+        # a .mcap lying loose in a campaign folder is a bag too, unless it belongs to a bag dir
+        found += sorted(f for f in p.rglob("*.mcap") if not is_bag(f.parent))
+        out.extend(found or [p])
+    return out
+
+
+@dataclass
+class Outcome:
+    """One bag of a batch: its metrics, or the problem that stopped it."""
+
+    path: Path
+    metrics: dict | None = None
+    error: str | None = None
+
+
+def analyze(paths: Iterable[str | Path]) -> list[Outcome]:
+    """Metrics of every bag; unreadable bags get ``error`` (``"<path>: <problem>"``)."""
+    outs = []
+    for p in expand(paths):
+        try:
+            if p.is_dir() and not is_bag(p):
+                raise BagError(p, "no bag found in this directory (no metadata.yaml or .mcap file)")
+            run = load_run(p)
+            outs.append(Outcome(p, metrics.compute(run)))
+        except BagError as exc:
+            outs.append(Outcome(p, error=str(exc)))
+    return outs
+
+
+def write_json(outcomes: list[Outcome], path: str | Path) -> None:
+    data = [metrics.json_safe(o.metrics) for o in outcomes if o.metrics is not None]
+    Path(path).write_text(json.dumps(data, indent=2) + "\n")
+
+
+def write_csv(outcomes: list[Outcome], path: str | Path) -> None:
+    rows = [metrics.to_row(o.metrics) for o in outcomes if o.metrics is not None]
+    fields = list(metrics.to_row({}).keys())
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=fields)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: ("" if v is None else v) for k, v in r.items()})
+
+
+def _fmt(v, spec: str) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    try:
+        return format(v, spec)
+    except (TypeError, ValueError):
+        return str(v)
+
+
+TABLE = (
+    ("run", "run", "s"),
+    ("t_sync s", "t_sync", ".4f"),
+    ("t_eng s", "t_engaged", ".4f"),
+    ("ok", "feasible", ""),
+    ("F_max N", "peak_force", ".1f"),
+    ("F_mean N", "mean_force", ".1f"),
+    ("T_cone N m", "peak_cone_torque", ".2f"),
+    ("W_cone J", "friction_work", ".2f"),
+    ("W/A kJ/m2", "work_per_area_k", ".2f"),
+    ("P_max W", "peak_friction_power", ".0f"),
+    ("slip rad/s", "max_slip", ".2f"),
+    ("bump2 N", "double_bump_peak", ".1f"),
+)
+
+
+def table(outcomes: list[Outcome]) -> str:
+    """Terminal table, one line per bag (problems listed as such)."""
+    rows = []
+    for o in outcomes:
+        if o.metrics is None:
+            continue
+        m = dict(o.metrics)
+        wpa = m.get("work_per_area")
+        m["work_per_area_k"] = None if wpa is None else wpa / 1e3
+        rows.append([_fmt(m.get(k), spec) for _h, k, spec in TABLE])
+    head = [h for h, _k, _s in TABLE]
+    widths = [max([len(h)] + [len(r[i]) for r in rows]) for i, h in enumerate(head)]
+    lines = ["  ".join(h.ljust(w) if i == 0 else h.rjust(w) for i, (h, w) in enumerate(zip(head, widths)))]
+    for r in rows:
+        lines.append("  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))))
+    return "\n".join(lines)

@@ -1,0 +1,252 @@
+"""``synchro-bag``: the command line over the bag tools.
+
+Exit codes: 0 success; 1 a check failed (``replay`` beyond tolerance); 2 bad
+input (a missing, truncated or corrupt bag, a bag without the contract's
+topics, a topic of an unexpected type, a bad option). With several bags, the
+good ones are still processed and each bad one gets one line on stderr.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Sequence
+
+EXIT_OK, EXIT_CHECK, EXIT_INPUT = 0, 1, 2
+
+
+def _err(msg: str) -> None:
+    print(f"synchro-bag: error: {msg}", file=sys.stderr)
+
+
+def _cmd_info(a) -> int:
+    from . import info
+    from .batch import expand
+    from .reader import BagError, open_bag
+
+    rc = EXIT_OK
+    out = []
+    for p in expand(a.bags):
+        try:
+            with open_bag(p) as bag:
+                if a.json:
+                    out.append(info.describe(bag))
+                else:
+                    print(info.text(bag))
+                    print()
+        except BagError as exc:
+            _err(str(exc))
+            rc = EXIT_INPUT
+    if a.json:
+        print(json.dumps(out, indent=2, default=str))
+    return rc
+
+
+def _cmd_analyze(a) -> int:
+    from . import batch
+
+    outs = batch.analyze(a.bags)
+    for o in outs:
+        if o.error:
+            _err(o.error)
+    good = [o for o in outs if o.metrics is not None]
+    if good and not a.quiet:
+        print(batch.table(good))
+    if a.json:
+        batch.write_json(outs, a.json)
+        print(f"metrics: {a.json}", file=sys.stderr)
+    if a.csv:
+        batch.write_csv(outs, a.csv)
+        print(f"metrics: {a.csv}", file=sys.stderr)
+    return EXIT_INPUT if any(o.error for o in outs) else EXIT_OK
+
+
+def _load_runs(paths) -> tuple[list, bool]:
+    from .batch import expand, is_bag
+    from .reader import BagError
+    from .run import load_run
+
+    runs, bad = [], False
+    for p in expand(paths):
+        try:
+            if p.is_dir() and not is_bag(p):
+                raise BagError(p, "no bag found in this directory (no metadata.yaml or .mcap file)")
+            runs.append(load_run(p))
+        except BagError as exc:
+            _err(str(exc))
+            bad = True
+    return runs, bad
+
+
+def _cmd_plot(a) -> int:
+    from . import plot
+
+    runs, bad = _load_runs([a.bag])
+    if not runs:
+        return EXIT_INPUT
+    path = plot.save(plot.diagram(runs[0], title=a.title), a.output)
+    print(f"diagram: {path}")
+    return EXIT_INPUT if bad else EXIT_OK
+
+
+def _cmd_compare(a) -> int:
+    from . import plot
+
+    runs, bad = _load_runs(a.bags)
+    if not runs:
+        return EXIT_INPUT
+    path = plot.save(plot.overlay(runs, title=a.title or f"{len(runs)} runs"), a.output)
+    print(f"overlay of {len(runs)} runs: {path}")
+    return EXIT_INPUT if bad else EXIT_OK
+
+
+def _cmd_replay(a) -> int:
+    from . import replay
+    from .batch import expand
+    from .reader import BagError
+
+    rc = EXIT_OK
+    results = []
+    for p in expand(a.bags):
+        try:
+            r = replay.replay(p, tolerance=a.tolerance)
+        except (BagError, replay.ReplayError) as exc:
+            _err(str(exc))
+            rc = EXIT_INPUT
+            continue
+        results.append(r)
+        print(r.text())
+        if not r.ok:
+            rc = max(rc, EXIT_CHECK) if rc != EXIT_INPUT else rc
+    if a.json:
+        Path(a.json).write_text(json.dumps([r.to_dict() for r in results], indent=2) + "\n")
+    return rc
+
+
+def _cmd_play(a) -> int:
+    from . import play
+    from .reader import BagError
+
+    try:
+        stats = play.play(a.bag, rate=a.rate, topics=a.topics or None, loop=a.loop, start_delay=a.delay,
+                          wait_for_subscribers=a.wait_subscribers, max_loops=a.loops,
+                          progress=not a.quiet)
+    except (BagError, play.PlayError) as exc:
+        _err(str(exc))
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        return EXIT_OK
+    if not a.quiet:
+        print(stats.text())
+    return EXIT_OK
+
+
+def _cmd_report(a) -> int:
+    from . import report
+    from .reader import BagError
+
+    try:
+        res = report.build(a.campaign, a.output, sweep=a.sweep)
+    except BagError as exc:
+        _err(str(exc))
+        return EXIT_INPUT
+    for e in res.errors:
+        _err(e)
+    print(f"report of {len(res.runs)} runs: {res.path}")
+    return EXIT_INPUT if res.errors or not res.runs else EXIT_OK
+
+
+def _cmd_recover(a) -> int:
+    from . import recover
+
+    rc = EXIT_OK
+    for p in a.bags:
+        try:
+            print(recover.recover(p, keep_original=not a.no_keep, force=a.force))
+        except recover.RecoverError as exc:
+            _err(str(exc))
+            rc = EXIT_INPUT
+    return rc
+
+
+def parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="synchro-bag",
+        description="Look at, analyse, re-simulate and replay recorded synchronizer runs "
+                    "(rosbag2 MCAP directories or bare .mcap files; a folder stands for every bag in it).")
+    sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("info", help="topics, types, counts, duration, rates and the run manifest")
+    p.add_argument("bags", nargs="+", metavar="BAG")
+    p.add_argument("--json", action="store_true", help="print JSON instead of text")
+    p.set_defaults(func=_cmd_info)
+
+    p = sub.add_parser("analyze", help="per-run metrics as a table, CSV and JSON")
+    p.add_argument("bags", nargs="+", metavar="BAG")
+    p.add_argument("--json", metavar="OUT", help="write the metrics as a JSON list, one object per bag")
+    p.add_argument("--csv", metavar="OUT", help="write the metrics as CSV, one row per bag")
+    p.add_argument("-q", "--quiet", action="store_true", help="no table on stdout")
+    p.set_defaults(func=_cmd_analyze)
+
+    p = sub.add_parser("plot", help="the performance diagram (Fig. 3) of one run")
+    p.add_argument("bag", metavar="BAG")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.png")
+    p.add_argument("--title")
+    p.set_defaults(func=_cmd_plot)
+
+    p = sub.add_parser("compare", help="overlay several runs on one diagram")
+    p.add_argument("bags", nargs="+", metavar="BAG")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.png")
+    p.add_argument("--title")
+    p.set_defaults(func=_cmd_compare)
+
+    p = sub.add_parser("replay", help="re-simulate the recorded commands offline and report the state deviation")
+    p.add_argument("bags", nargs="+", metavar="BAG")
+    p.add_argument("--tolerance", type=float, default=None,
+                   help="max allowed deviation (default 1e-9 for lockstep bags; realtime bags are only reported)")
+    p.add_argument("--json", metavar="OUT", help="write the deviations as JSON")
+    p.set_defaults(func=_cmd_replay)
+
+    p = sub.add_parser("play", help="republish a bag's topics with their original timing")
+    p.add_argument("bag", metavar="BAG")
+    p.add_argument("-r", "--rate", type=float, default=1.0, help="speed factor (2 = twice as fast)")
+    p.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics")
+    p.add_argument("-l", "--loop", action="store_true", help="start again at the end (until Ctrl-C)")
+    p.add_argument("--loops", type=int, default=None, help="with --loop: stop after this many passes")
+    p.add_argument("--delay", type=float, default=0.0, help="seconds to wait after creating the publishers")
+    p.add_argument("--wait-subscribers", type=float, default=0.0, metavar="S",
+                   help="wait up to S seconds for a subscriber on every topic before starting")
+    p.add_argument("-q", "--quiet", action="store_true")
+    p.set_defaults(func=_cmd_play)
+
+    p = sub.add_parser("report", help="self-contained HTML report of a campaign folder")
+    p.add_argument("campaign", metavar="CAMPAIGN_DIR")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.html")
+    p.add_argument("--sweep", metavar="PARAM", help="the swept parameter (default: found from the runs)")
+    p.set_defaults(func=_cmd_report)
+
+    p = sub.add_parser("recover", help="rebuild a bag whose recorder was killed (complete chunks are kept)")
+    p.add_argument("bags", nargs="+", metavar="BAG_DIR")
+    p.add_argument("--force", action="store_true", help="rebuild even a complete bag")
+    p.add_argument("--no-keep", action="store_true", help="do not keep the damaged file as .orig")
+    p.set_defaults(func=_cmd_recover)
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = parser()
+    try:
+        a = ap.parse_args(argv)
+    except SystemExit as exc:  # argparse exits 2 on a bad option already
+        return int(exc.code or 0)
+    try:
+        return a.func(a)
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:  # e.g. piped into head
+        return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

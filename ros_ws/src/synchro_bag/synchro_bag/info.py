@@ -1,0 +1,41 @@
+"""``info``: what a bag holds -- topics, types, counts, duration, rates, the run manifest."""
+from __future__ import annotations
+
+from .reader import Bag
+from .run import manifest_text, read_manifest
+
+
+def describe(bag: Bag) -> dict:
+    """A JSON-ready description of a bag."""
+    man, status = read_manifest(bag)
+    dur = bag.duration
+    topics = []
+    for name, t in sorted(bag.topics.items()):
+        topics.append({"topic": name, "type": t.msgtype, "count": t.count,
+                       "rate_hz": (t.count - 1) / dur if dur > 0 and t.count > 1 else None,
+                       "offered_qos_profiles": t.offered_qos_profiles, "type_hash": t.type_hash})
+    return {"bag": str(bag.path), "files": [str(f) for f in bag.files], "start_ns": bag.start_ns,
+            "end_ns": bag.end_ns, "duration_s": dur, "message_count": bag.message_count,
+            "topics": topics, "manifest": man, "status": status,
+            "metadata_records": sorted(bag.metadata)}
+
+
+def text(bag: Bag) -> str:
+    d = describe(bag)
+    lines = [f"bag:       {d['bag']}",
+             f"files:     {', '.join(d['files'])}",
+             f"duration:  {d['duration_s']:.3f} s  ({d['message_count']} messages)"]
+    if d["status"]:
+        lines.append(f"status:    {d['status'].get('status', '')} {d['status'].get('reason', '')}".rstrip())
+    w = max([len(t["topic"]) for t in d["topics"]] + [5])
+    wt = max([len(t["type"]) for t in d["topics"]] + [4])
+    lines.append(f"{'topic'.ljust(w)}  {'type'.ljust(wt)}  {'count':>8}  {'rate Hz':>9}")
+    for t in d["topics"]:
+        rate = "-" if t["rate_hz"] is None else f"{t['rate_hz']:.1f}"
+        lines.append(f"{t['topic'].ljust(w)}  {t['type'].ljust(wt)}  {t['count']:>8}  {rate:>9}")
+    if d["manifest"]:
+        lines.append("manifest:")
+        lines.extend("  " + ln for ln in manifest_text(d["manifest"]).splitlines())
+    else:
+        lines.append("manifest:  (none: not recorded by the synchro recorder)")
+    return "\n".join(lines)

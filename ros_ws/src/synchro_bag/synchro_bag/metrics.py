@@ -1,0 +1,257 @@
+"""Per-run metrics of a recorded shift.
+
+Every time is in seconds from the first shift-force command (``Run.t0``).
+Phase boundaries use the internal vector's ``phase_start`` (the event time
+the model located), so they are exact rather than rounded to the tick; without
+the internal topic they fall on the first tick of each phase.
+
+Definitions
+-----------
+t_sync
+    End of main synchronization (phase 2 -> 3a: slip reached zero).
+t_engaged
+    Start of the terminal ``engaged`` state.
+phases
+    Label -> time spent in that sub-phase (sum over its visits).
+peak_force, mean_force
+    Maximum and time average of the shift force the model applied (the
+    internal ``shift_force_applied``; the commands when that is missing),
+    the average over [first command, t_engaged or end].
+peak_cone_torque
+    max |cone torque|.
+friction_work
+    Cone friction work: integral of |cone torque x (omega_ring - omega_gear)|.
+work_per_area
+    ``friction_work`` over the cone area 2 pi r b / sin(alpha) (cone_radius,
+    cone_length, cone_angle from the run's parameters, defaults otherwise).
+peak_friction_power
+    max of the internal ``friction_power`` (all friction contacts).
+max_slip
+    max |omega_sleeve - omega_gear|.
+first_bump_peak, double_bump_peak
+    max |chamfer force| during blocking (phase 2) and on the engaging-teeth
+    chamfers (phase 3c, the second bump of the force trace).
+clash
+    The run ended in ``clash``.
+feasible
+    Engaged without clash.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .run import Run
+
+_PHASES = ("1a", "1b", "1c", "1d", "1e", "1f", "2", "3a", "3b", "3c", "4")
+_TERMINAL = ("engaged", "clash")
+_POST_SYNC = ("3a", "3b", "3c", "4", "engaged")
+
+#: Columns of the terminal table and the CSV, in order (phases follow as phase_<label>).
+SCALAR_KEYS = ("t_sync", "t_engaged", "feasible", "clash", "t_clash", "peak_force", "mean_force",
+               "peak_command", "peak_cone_torque", "friction_work", "work_per_area", "total_friction_work",
+               "peak_friction_power", "max_slip", "first_bump_peak", "double_bump_peak", "t_double_bump")
+
+
+def _defaults() -> dict:
+    try:
+        from synchro_sim.params import Params
+
+        return Params().to_dict()
+    except Exception:  # the model package is optional for metrics; these are its defaults
+        return {"cone_radius": 0.1, "cone_length": 5e-3, "cone_angle": 7 * math.pi / 180}
+
+
+def cone_area(params: dict | None = None) -> float:
+    """Friction area of the cone, 2 pi r b / sin(alpha), in m^2."""
+    p = dict(_defaults())
+    p.update({k: v for k, v in (params or {}).items() if isinstance(v, (int, float))})
+    return 2 * math.pi * float(p["cone_radius"]) * float(p["cone_length"]) / math.sin(float(p["cone_angle"]))
+
+
+@dataclass
+class Segment:
+    label: str
+    t_start: float
+    t_end: float
+    i_start: int
+    i_end: int  # exclusive
+
+
+def segments(run: Run) -> list[Segment]:
+    """Runs of constant phase, with exact starts where ``phase_start`` is recorded."""
+    labels = run.phase
+    n = len(labels)
+    if n == 0:
+        return []
+    ps = run.internal.get("phase_start")
+    cuts = [0] + [i for i in range(1, n) if labels[i] != labels[i - 1]] + [n]
+    segs = []
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        start = float(run.t[a])
+        if ps is not None and math.isfinite(ps[a]):
+            lo = run.t[a - 1] if a > 0 else -math.inf
+            if lo - 1e-12 <= ps[a] <= run.t[a] + 1e-12:
+                start = float(ps[a])  # the located event time, not the tick after it
+        segs.append(Segment(labels[a], start, 0.0, a, b))
+    for s, nxt in zip(segs[:-1], segs[1:]):
+        s.t_end = nxt.t_start
+    segs[-1].t_end = float(run.t[-1])
+    return segs
+
+
+def _trapz(y: np.ndarray, x: np.ndarray) -> float:
+    if len(x) < 2:
+        return 0.0
+    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(x)))
+
+
+def _hold_mean(values: np.ndarray, t: np.ndarray, t_a: float, t_b: float) -> float:
+    """Time average of a zero-order-hold signal (value i holds over [t_i, t_i+1)) on [t_a, t_b]."""
+    if t_b <= t_a or not len(values):
+        return float(values[0]) if len(values) else math.nan
+    edges = np.clip(np.append(t, max(t_b, t[-1])), t_a, t_b)
+    w = np.diff(edges)
+    return float(np.sum(values * w) / (t_b - t_a))
+
+
+def compute(run: Run, params: dict | None = None) -> dict:
+    """The metrics of one run as a dict (JSON-ready: floats, bools, None for 'not reached')."""
+    t = run.t
+    t0 = run.t0
+    segs = segments(run)
+    phases = {lab: 0.0 for lab in _PHASES}
+    seen = set()
+    for s in segs:
+        if s.label in phases:
+            phases[s.label] += max(0.0, s.t_end - s.t_start)
+            seen.add(s.label)
+    phases = {k: v for k, v in phases.items() if k in seen or k in {e[1] for e in run.phase_events}}
+
+    def first_start(label):
+        for s in segs:
+            if s.label == label:
+                return s.t_start
+        for tt, lab in run.phase_events:
+            if lab == label:
+                return tt
+        return None
+
+    t_sync = None
+    for s in segs:
+        if s.label in _POST_SYNC:
+            t_sync = s.t_start
+            break
+    sync = run.internal.get("synchronized")
+    if sync is not None and not (sync > 0.5).any():
+        t_sync = None
+    t_eng = first_start("engaged")
+    t_clash = first_start("clash")
+    clash = t_clash is not None
+
+    applied = run.internal.get("shift_force_applied")
+    if applied is not None and len(applied):
+        force, t_force = applied, t
+    else:
+        force, t_force = run.force_cmd, run.t_cmd
+    t_stop = t_eng if t_eng is not None else float(t[-1])
+    if applied is not None:
+        # the applied force of state k is what the model used over the step ending at t_k
+        vals = force[1:] if len(force) > 1 else force
+        tt = t_force[:-1] if len(force) > 1 else t_force
+        mean_force = _hold_mean(vals, tt, t0, t_stop)
+    else:
+        mean_force = _hold_mean(force, t_force, t0, t_stop)
+    peak_force = float(np.nanmax(force)) if len(force) else math.nan
+
+    w_r = run.qd[:, run.coord("theta_r")]
+    w_g = run.qd[:, run.coord("theta_g")]
+    w_s = run.qd[:, run.coord("theta_s")]
+    cone = run.internal.get("cone_torque")
+    if cone is not None:
+        p_cone = np.abs(cone * (w_r - w_g))
+        friction_work = _trapz(p_cone, t)
+        peak_cone = float(np.nanmax(np.abs(cone)))
+    else:
+        friction_work = peak_cone = math.nan
+        p_cone = None
+    fp = run.internal.get("friction_power")
+    total_work = _trapz(np.abs(fp), t) if fp is not None else math.nan
+    peak_fp = float(np.nanmax(np.abs(fp))) if fp is not None else (
+        float(np.nanmax(p_cone)) if p_cone is not None else math.nan)
+    slip = run.internal.get("slip")
+    if slip is None:
+        slip = w_s - w_g
+    max_slip = float(np.nanmax(np.abs(slip)))
+
+    merged = dict(run.params)
+    merged.update(params or {})
+    area = cone_area(merged)
+
+    ch = run.internal.get("chamfer_force")
+    first_bump = double_bump = t_bump = None
+    if ch is not None:
+        lab = np.array(run.phase)
+        m2 = lab == "2"
+        m3 = lab == "3c"
+        if m2.any():
+            first_bump = float(np.max(np.abs(ch[m2])))
+        if m3.any():
+            i = int(np.argmax(np.where(m3, np.abs(ch), -np.inf)))
+            double_bump = float(abs(ch[i]))
+            t_bump = float(t[i]) - t0
+
+    def rel(x):
+        return None if x is None else float(x) - t0
+
+    return {
+        "bag": run.bag,
+        "run": run.name,
+        "mode": run.mode,
+        "t_sync": rel(t_sync),
+        "t_engaged": rel(t_eng),
+        "feasible": bool(t_eng is not None and not clash),
+        "clash": bool(clash),
+        "t_clash": rel(t_clash),
+        "phases": phases,
+        "peak_force": peak_force,
+        "mean_force": mean_force,
+        "peak_command": float(np.nanmax(run.force_cmd)) if len(run.force_cmd) else math.nan,
+        "peak_cone_torque": peak_cone,
+        "friction_work": friction_work,
+        "cone_area": area,
+        "work_per_area": friction_work / area if math.isfinite(friction_work) else math.nan,
+        "total_friction_work": total_work,
+        "peak_friction_power": peak_fp,
+        "max_slip": max_slip,
+        "first_bump_peak": first_bump,
+        "double_bump_peak": double_bump,
+        "t_double_bump": t_bump,
+        "duration": float(t[-1] - t0),
+        "messages": dict(run.counts),
+    }
+
+
+def to_row(m: dict) -> dict:
+    """Flat row for CSV: scalars, then ``phase_<label>`` durations."""
+    row = {"bag": m.get("bag"), "run": m.get("run"), "mode": m.get("mode")}
+    for k in SCALAR_KEYS:
+        row[k] = m.get(k)
+    for lab in _PHASES:
+        row[f"phase_{lab}"] = m.get("phases", {}).get(lab)
+    return row
+
+
+def json_safe(obj):
+    """NaN/inf -> None recursively (JSON has no NaN)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return json_safe(obj.item())
+    return obj

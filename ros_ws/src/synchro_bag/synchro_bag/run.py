@@ -1,0 +1,209 @@
+"""One recorded run in the contract's terms: time series on the simulation clock.
+
+:func:`load_run` decodes the contract's topics of a bag and lines them up:
+
+* states (``joint_states``): ``t`` from ``header.stamp`` (simulation time),
+  ``q``/``qd``/``effort`` in ``synchro_sim.COORDINATES`` order, matched by joint name;
+* the internal vector, by its own field labels, one row per state;
+* the phase of every state, from the internal phase code (exact per tick) or
+  else from the phase topic;
+* the commands, each placed at the simulation time it took effect: in a
+  lockstep run command k answers state k, so it holds from ``t_k``; otherwise
+  it is placed at the stamp of the last state received before it.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from . import contract
+from .contract import COORDINATE_NAMES, INTERNAL_FIELDS, JOINT_NAMES, PHASE_LABELS
+from .reader import Bag, BagError, open_bag
+
+MANIFEST_RECORD = "synchro_manifest"
+STATUS_RECORD = "synchro_run_status"
+
+
+@dataclass
+class Run:
+    """Decoded run. Times are simulation seconds (absolute: ``t[0]`` is the first state)."""
+
+    bag: str
+    manifest: dict
+    topics: dict[str, str]             # role -> topic
+    counts: dict[str, int]             # role -> message count
+    t: np.ndarray                      # (N,) state times
+    q: np.ndarray                      # (N, 5)
+    qd: np.ndarray
+    effort: np.ndarray
+    internal: dict[str, np.ndarray]    # field -> (N,), empty without the internal topic
+    phase: list[str]                   # (N,) label per state ("" when unknown)
+    t_cmd: np.ndarray                  # (M,) time each command took effect
+    force_cmd: np.ndarray              # (M,)
+    mode: str                          # "lockstep", "realtime", ... or "" when unknown
+    period: float                      # state period, s
+    state_log_ns: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0, np.int64))
+    cmd_log_ns: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0, np.int64))
+    phase_events: list[tuple[float, str]] = field(default_factory=list)  # phase topic: (t, label)
+    status: dict = field(default_factory=dict)
+
+    @property
+    def t0(self) -> float:
+        """Simulation time of the first shift-force command (the origin of reported times)."""
+        return float(self.t_cmd[0]) if len(self.t_cmd) else (float(self.t[0]) if len(self.t) else 0.0)
+
+    @property
+    def name(self) -> str:
+        return str(self.manifest.get("run") or Path(self.bag).name)
+
+    def field(self, name: str) -> np.ndarray | None:
+        return self.internal.get(name)
+
+    def coord(self, name: str) -> int:
+        return COORDINATE_NAMES.index(name)
+
+    @property
+    def params(self) -> dict:
+        for key in ("parameters", "params"):
+            val = self.manifest.get(key)
+            if isinstance(val, dict):
+                return val
+        return {}
+
+    def force_at_states(self) -> np.ndarray:
+        """Commanded force holding over each state interval [t_k, t_k+1) (zero-order hold)."""
+        if not len(self.t_cmd):
+            return np.zeros(len(self.t))
+        idx = np.searchsorted(self.t_cmd, self.t + 1e-12, side="right") - 1
+        out = np.where(idx >= 0, self.force_cmd[np.clip(idx, 0, None)], 0.0)
+        return out
+
+
+def _decode_value(v: str):
+    try:
+        return json.loads(v)
+    except ValueError:
+        return v
+
+
+def read_manifest(bag: Bag) -> tuple[dict, dict]:
+    """(manifest, run status) from the bag's metadata records; empty dicts if absent."""
+    man = {k: _decode_value(v) for k, v in bag.metadata.get(MANIFEST_RECORD, {}).items()}
+    status = {k: _decode_value(v) for k, v in bag.metadata.get(STATUS_RECORD, {}).items()}
+    if not status:
+        custom = (bag.rosbag2 or {}).get("custom_data") or {}
+        if isinstance(custom, dict) and "synchro.status" in custom:
+            status = {"status": custom["synchro.status"]}
+    return man, status
+
+
+def _joint_order(names: tuple[str, ...], path) -> list[int]:
+    names = tuple(names)
+    want = JOINT_NAMES
+    if names == want:
+        return list(range(len(want)))
+    for cand in (JOINT_NAMES, COORDINATE_NAMES):
+        if all(n in names for n in cand):
+            return [names.index(n) for n in cand]
+    missing = [n for n in JOINT_NAMES if n not in names]
+    raise BagError(path, f"joint_states lacks joints {missing} (has {list(names)})")
+
+
+def load_run(bag: Bag | str | Path) -> Run:
+    """Decode a bag into a :class:`Run`.
+
+    Raises
+    ------
+    BagError
+        Unreadable bag, missing contract topics, or a contract topic of another type.
+    """
+    if not isinstance(bag, Bag):
+        bag = open_bag(bag)
+    try:
+        roles = contract.resolve_roles({n: t.msgtype for n, t in bag.topics.items()})
+    except contract.ContractError as exc:
+        raise BagError(bag.path, f"not a synchronizer run: {exc}") from None
+    wanted = [roles[k] for k in ("state", "command", "internal", "phase") if k in roles]
+    series = bag.read(wanted)
+    js = series[roles["state"]]
+    if len(js) == 0:
+        raise BagError(bag.path, f"topic {roles['state']} has no messages")
+    order = _joint_order(js["name"], bag.path)
+    stamps = js["stamp_ns"]
+    t = stamps * 1e-9
+    q = js["position"][:, order]
+    qd = js["velocity"][:, order]
+    eff = js["effort"][:, order]
+    state_log = js.log_time
+    n = len(t)
+    period = float(np.median(np.diff(t))) if n > 1 else 0.0
+
+    internal: dict[str, np.ndarray] = {}
+    if "internal" in roles and len(series[roles["internal"]]):
+        s = series[roles["internal"]]
+        labels = s["labels"]
+        names = tuple(labels[0].split(",")) if labels and "," in labels[0] else INTERNAL_FIELDS
+        data = s["data"]
+        if data.shape[1] != len(names):
+            names = INTERNAL_FIELDS if data.shape[1] == len(INTERNAL_FIELDS) else tuple(
+                f"f{i}" for i in range(data.shape[1]))
+        if len(s) == n:
+            rows = data
+        else:  # a dropped message somewhere: pair each state with the last internal vector before it
+            idx = np.clip(np.searchsorted(s.log_time, state_log, side="right") - 1, 0, len(s) - 1)
+            rows = data[idx]
+        internal = {nm: rows[:, i].copy() for i, nm in enumerate(names)}
+
+    phase_events: list[tuple[float, str]] = []
+    if "phase" in roles and len(series[roles["phase"]]):
+        s = series[roles["phase"]]
+        idx = np.clip(np.searchsorted(state_log, s.log_time, side="right") - 1, 0, n - 1)
+        phase_events = [(float(t[i]), lab) for i, lab in zip(idx.tolist(), s["data"])]
+    if "phase_code" in internal:
+        codes = internal["phase_code"]
+        phase = [PHASE_LABELS.get(int(c), "") if math.isfinite(c) else "" for c in codes.tolist()]
+    elif phase_events:
+        phase = [""] * n
+        ev_idx = np.clip(np.searchsorted(state_log, series[roles["phase"]].log_time, side="right") - 1, 0, n - 1)
+        cur = ""
+        j = 0
+        evs = list(zip(ev_idx.tolist(), [e[1] for e in phase_events]))
+        for i in range(n):
+            while j < len(evs) and evs[j][0] <= i:
+                cur = evs[j][1]
+                j += 1
+            phase[i] = cur
+    else:
+        phase = [""] * n
+
+    man, status = read_manifest(bag)
+    mode = str(man.get("mode", "") or "")
+    c = series[roles["command"]]
+    cmd_log = c.log_time
+    force = c["data"]
+    if mode == "lockstep" or (not mode and len(c) in (n - 1, n)):
+        # command k answers state k and holds from t_k
+        m = min(len(c), n)
+        t_cmd = t[:m].copy()
+        if len(c) > n:
+            t_cmd = np.concatenate([t_cmd, t[-1] + period * np.arange(1, len(c) - n + 1)])
+        if not mode:
+            mode = "lockstep?"
+    else:
+        idx = np.searchsorted(state_log, cmd_log, side="right") - 1
+        t_cmd = np.where(idx >= 0, t[np.clip(idx, 0, None)], t[0])
+    counts = {k: bag.topics[v].count for k, v in roles.items()}
+    return Run(bag=str(bag.path), manifest=man, topics=roles, counts=counts, t=t, q=q, qd=qd, effort=eff,
+               internal=internal, phase=phase, t_cmd=np.asarray(t_cmd, float), force_cmd=np.asarray(force, float),
+               mode=mode, period=period, state_log_ns=state_log, cmd_log_ns=cmd_log,
+               phase_events=phase_events, status=status)
+
+
+def manifest_text(man: dict) -> str:
+    """Readable YAML of a manifest."""
+    return yaml.safe_dump(man, sort_keys=False, default_flow_style=False).rstrip()
