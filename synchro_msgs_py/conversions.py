@@ -271,6 +271,8 @@ def observation_from_messages(k: int, joint_state: JointState, phase_label: str,
             phase_start_s = _field(internal, "phase_start", _IDX_PHASE_START)
     if phase_start_s is None:
         raise ValueError("phase_start_s is needed when no internal message is given")
+    if math.isnan(phase_start_s):
+        raise ValueError("the internal message carries no phase_start (NaN); pass phase_start_s")
     t = time_to_ns(joint_state.header.stamp) * 1e-9
     # Tuples of Python floats, as Stepper.observation builds them.
     return Observation(k, t, phase_label, float(phase_start_s), tuple(q.tolist()), tuple(qd.tolist()),

@@ -176,6 +176,8 @@ def test_observation_from_messages():
     assert bare.phase_start == 0.02 and bare.cone_torque == 0.0
     with pytest.raises(ValueError, match="phase_start"):
         c.observation_from_messages(37, js, "1f")
+    with pytest.raises(ValueError, match="NaN"):
+        c.observation_from_messages(37, js, "1f", internal=c.internal_from_outputs(out))
     with pytest.raises(ValueError, match="unknown phase"):
         c.observation_from_messages(37, js, "9z", 0.0)
 
