@@ -141,7 +141,7 @@ TOPICS: tuple[TopicSpec, ...] = (
     ),
     TopicSpec(
         DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray", OUT, "diagnostics",
-        "1 Hz", "see key names",
+        "1 Hz", "text values, unit in the key name",
         "mode, real-time factor, loop period p50/p99/max, missed ticks, commands received and "
         "refused, watchdog state, t_sync once known",
     ),
