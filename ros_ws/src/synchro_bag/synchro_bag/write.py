@@ -80,15 +80,15 @@ def record_lockstep(params, profile, *, control_rate_hz: float = 1000.0, t_end: 
     ``start_ns + t_k`` plus a few microseconds per message so that they are
     strictly increasing in publication order, as a recorder on one host sees them.
     """
-    from synchro_sim import Stepper
+    from synchro_sim import Stepper, tick_period_ns
 
-    period_ns = int(round(1e9 / control_rate_hz))
+    period_ns = tick_period_ns(control_rate_hz)
     st = Stepper(params, dt_max=dt_max)
     js_rows, js_log, in_rows, in_log, cmd, cmd_log, ph, ph_log, clk_log = [], [], [], [], [], [], [], [], []
     ts, qs, qds = [], [], []
-    last_phase = None
-    k = 0
-    while True:
+    last_phase = [None]
+
+    def publish(k: int) -> None:
         t_ns = k * period_ns
         base = start_ns + t_ns
         out = st.outputs()
@@ -100,34 +100,22 @@ def record_lockstep(params, profile, *, control_rate_hz: float = 1000.0, t_end: 
         js_log.append(base + 10_000)
         in_rows.append(_internal_row(out, st.phase_start))
         in_log.append(base + 20_000)
-        if out.phase != last_phase:
+        if out.phase != last_phase[0]:
             ph.append(cdr.encode_string(out.phase))
             ph_log.append(base + 30_000)
-            last_phase = out.phase
-        if st.done:
-            break
+            last_phase[0] = out.phase
+
+    # the loop of synchro_sim.simulate, with the node's publications in it
+    n_max = int(math.ceil(t_end * 1e9 / period_ns))
+    k = 0
+    while not st.done and k < n_max:
+        publish(k)
         f = float(profile(st.observation(k)))
         cmd.append(f)
-        cmd_log.append(base + 100_000)
-        st.step_to((k + 1) * period_ns * 1e-9, f)
+        cmd_log.append(start_ns + k * period_ns + 100_000)
         k += 1
-        if (k * period_ns) * 1e-9 > t_end + 1e-12:
-            # the last state (at t_end) is still published
-            t_ns = k * period_ns
-            base = start_ns + t_ns
-            out = st.outputs()
-            ts.append(t_ns * 1e-9)
-            qs.append(np.array(out.q, dtype=float))
-            qds.append(np.array(out.qd, dtype=float))
-            clk_log.append(base)
-            js_rows.append((t_ns, np.array(out.q, float), np.array(out.qd, float), np.array(out.effort, float)))
-            js_log.append(base + 10_000)
-            in_rows.append(_internal_row(out, st.phase_start))
-            in_log.append(base + 20_000)
-            if out.phase != last_phase:
-                ph.append(cdr.encode_string(out.phase))
-                ph_log.append(base + 30_000)
-            break
+        st.step_to(k * period_ns * 1e-9, f)
+    publish(k)
     stamps = np.array([r[0] for r in js_rows], dtype=np.int64)
     streams = [
         Stream(_topic("state"), cdr.JOINT_STATE, np.array(js_log, np.int64),
