@@ -52,8 +52,15 @@ PHASE_CONSTRAINTS: dict[str, tuple[str, ...]] = {
     "4": ("drive", "cone_contact", "cone_stick", "gear_lock"),
 }
 
-#: 1a while the sleeve waits on the film for the ring to finish indexing.
-HELD_1A: tuple[str, ...] = ("drive", "ring_rest", "film_gap")
+#: Variants of a sub-phase with another constraint set, keyed (phase, variant):
+#: 1a while the sleeve waits on the film for the ring to finish indexing, and
+#: 3a / 3c while the chamfer contact has opened (the contact is unilateral;
+#: driveline vibration can make the gear run ahead of the chamfer).
+VARIANTS: dict[tuple[str, str], tuple[str, ...]] = {
+    ("1a", "held"): ("drive", "ring_rest", "film_gap"),
+    ("3a", "open"): ("drive", "cone_contact", "cone_stick"),
+    ("3c", "open"): ("drive", "cone_contact", "cone_stick"),
+}
 
 
 def chamfer_rate(p: Params) -> float:

@@ -19,7 +19,7 @@ import math
 import numpy as np
 
 from . import kernel
-from .constraints import CONSTRAINT_INDEX, HELD_1A, PHASE_CONSTRAINTS, TH_G, TH_R, TH_S, X_R, X_S, row
+from .constraints import CONSTRAINT_INDEX, PHASE_CONSTRAINTS, VARIANTS, TH_G, TH_R, TH_S, X_R, X_S, row
 from .forces import prescribed_sleeve, squeeze_film_coefficient, viscous_torque_coefficient
 from .params import Params
 
@@ -52,16 +52,17 @@ class PhaseSystem:
         Sub-phase label.
     q : sequence of float
         State at entry (fixes the constants of the lock rows).
-    held : bool
-        1a with the sleeve waiting on the film (adds ``film_gap``).
+    variant : str
+        "" or a key of :data:`~synchro_sim.constraints.VARIANTS` ("held", "open").
     cone_slip_sign : float
         Sign of omega_s - omega_r for the dry cone friction (1f, 2).
     """
 
-    def __init__(self, p: Params, phase: str, q, *, held: bool = False, cone_slip_sign: float = 1.0):
+    def __init__(self, p: Params, phase: str, q, *, variant: str = "", cone_slip_sign: float = 1.0):
         self.p = p
         self.phase = phase
-        self.names: tuple[str, ...] = HELD_1A if held else PHASE_CONSTRAINTS[phase]
+        self.variant = variant
+        self.names: tuple[str, ...] = VARIANTS[(phase, variant)] if variant else PHASE_CONSTRAINTS[phase]
         self.slots = tuple(CONSTRAINT_INDEX[n] for n in self.names)
         m = len(self.names)
         rows = [row(n, p, q) for n in self.names]
@@ -128,10 +129,14 @@ class PhaseSystem:
         return acc, lam, powers, aux
 
     def rk4(self, t: float, q, v, e, h: float, force: float):
-        """One projected RK4 substep; returns (q, v, e, lam) at t + h."""
-        qn, vn, en, lam = np.empty(5), np.empty(5), np.empty(N_ENERGY), np.empty(self.m)
-        kernel.rk4(t, q, v, e, h, force, *self.kargs, self.G, self.phi_q, self.c, self.s_inv, qn, vn, en, lam)
-        return qn, vn, en, lam
+        """One projected RK4 substep.
+
+        Returns (q, v, e) at t + h and the evaluation there, (acc, lam, powers, aux).
+        """
+        qn, vn, en = np.empty(5), np.empty(5), np.empty(N_ENERGY)
+        ev = (np.empty(5), np.empty(self.m), np.empty(N_ENERGY), np.empty(3))
+        kernel.rk4(t, q, v, e, h, force, *self.kargs, self.G, self.phi_q, self.c, self.s_inv, qn, vn, en, *ev)
+        return qn, vn, en, ev
 
     def project(self, t: float, q, v):
         """Projection onto the constraint manifold (the impact law at entry).

@@ -109,11 +109,13 @@ def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, p
 
 
 @njit(cache=True)
-def rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en, lam_end):
+def rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
+        acc_end, lam_end, pw_end, aux_end):
     """One projected RK4 substep from (q, v, e) at t to qn, vn, en at t + h.
 
-    ``lam_end`` receives the multipliers at the new state (the blocking and
-    synchronization events of 1f and 2 need them).
+    ``acc_end``, ``lam_end``, ``pw_end``, ``aux_end`` receive the evaluation
+    at the new state (events and outputs need it; it costs one more
+    right-hand side and saves a second call from Python).
     """
     m = lg.shape[0]
     a1 = np.empty(5)
@@ -155,7 +157,7 @@ def rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c,
     tn = t + h
     imp = np.empty(m)
     project(tn, qn, vn, pa, G, phi, c, S, imp)
-    evaluate(tn, qn, vn, force, pa, flags, P, pg, L, lg, fj, fkind, fw, a1, lam_end, p1, aux)
+    evaluate(tn, qn, vn, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc_end, lam_end, pw_end, aux_end)
 
 
 @njit(cache=True)

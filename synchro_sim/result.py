@@ -65,6 +65,7 @@ class SimResult:
     commands: np.ndarray
     t_end: float
     timed_out: bool = False
+    stopped_at_sync: bool = False
 
     # named coordinate views
     @property
@@ -89,8 +90,10 @@ class SimResult:
 
     @property
     def feasible(self) -> bool:
-        """Synchronized without a clash and fully engaged."""
-        return self.clash is None and self.t_engaged is not None
+        """Synchronized without a clash (and fully engaged, unless the run stopped at sync)."""
+        if self.clash is not None or self.t_sync is None:
+            return False
+        return self.t_engaged is not None or self.stopped_at_sync
 
     def phase_durations(self) -> dict[str, float]:
         return {s.name: s.duration for s in self.phases}

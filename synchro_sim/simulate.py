@@ -58,7 +58,7 @@ def tick_period_ns(control_rate_hz: float) -> int:
 
 
 def simulate(params: Params | None, profile: Profile, *, control_rate_hz: float = 1000.0,
-             dt_max: float = 5e-4, t_end: float = 2.0) -> SimResult:
+             dt_max: float = 5e-4, t_end: float = 2.0, stop_at_sync: bool = False) -> SimResult:
     """Solve Problem A for ``profile`` (zero-order hold at the control rate).
 
     Tick ``k`` lies at ``t_k = k * period_ns * 1e-9``; the profile sees the
@@ -74,6 +74,8 @@ def simulate(params: Params | None, profile: Profile, *, control_rate_hz: float 
         Largest integration substep, s.
     t_end : float
         Give up (``timed_out``) if not engaged or clashed by then, s.
+    stop_at_sync : bool
+        End the run at synchronization (the studies need only t_sync).
     """
     params = params if params is not None else Params()
     period_ns = tick_period_ns(control_rate_hz)
@@ -83,13 +85,18 @@ def simulate(params: Params | None, profile: Profile, *, control_rate_hz: float 
     k = 0
     n_max = int(math.ceil(t_end * 1e9 / period_ns))
     while not st.done and k < n_max:
+        if stop_at_sync and st.t_sync is not None:
+            break
         force = float(profile(st.observation(k)))
         rec.sample(st, force)
         commands.append(force)
         k += 1
         st.step_to(k * period_ns * 1e-9, force)
     rec.sample(st, commands[-1] if commands else 0.0)
-    return rec.result(st, commands, t_end)
+    res = rec.result(st, commands, t_end)
+    if stop_at_sync and st.t_sync is not None and not st.done:
+        res.timed_out, res.stopped_at_sync = False, True
+    return res
 
 
 def simulate_sequence(params: Params | None, forces: Sequence[float], *, control_rate_hz: float = 1000.0,

@@ -39,14 +39,23 @@ _EVENTS: dict[str, tuple[tuple[str, str], ...]] = {
            (CLASH, "cone torque below index torque")),
     "2": (("3a", "slip = 0"),
           (CLASH, "cone torque below index torque")),
-    "3a": (("3b", "ring chamfers pass the gear chamfers"),),
+    "3a": (("3b", "ring chamfers pass the gear chamfers"),
+           ("toggle", "chamfer contact opens / closes")),
     "3b": (("3c", "engaging-teeth chamfers touch"),),
-    "3c": (("4", "engaging-teeth chamfers pass"),),
+    "3c-open": (("4", "engaging-teeth chamfers pass"),
+                ("toggle", "chamfer contact opens / closes"),
+                ("3b", "sleeve backs off the engaging teeth")),
+    "3c": (("4", "engaging-teeth chamfers pass"),
+           ("toggle", "chamfer contact opens / closes")),
     "4": ((ENGAGED, "sleeve reaches x_eng"),),
 }
 
 #: Smallest chamfer load for which the blocking condition is judged, N.
 _BLOCK_LOAD_MIN = 1e-3
+#: Hysteresis of the unilateral chamfer contacts of 3a and 3c: re-contact
+#: when the gear is this far (rad) behind the chamfer surface, so that the
+#: instant of opening does not count as closing again.
+_CONTACT_GAP = 1e-12
 
 
 @dataclass(frozen=True)
@@ -69,6 +78,7 @@ class StepOutputs:
 
     t: float
     phase: str
+    phase_start: float
     q: np.ndarray
     qd: np.ndarray
     effort: np.ndarray
@@ -122,9 +132,12 @@ class Stepper:
         self.t_sync: float | None = None
         self.t_engaged: float | None = None
         self.clash: Clash | None = None
-        self._held = False
+        self.contact_changes = 0  # chamfer contact openings and closings in 3a/3c
+        self._variant = ""
+        self._chamfer_row = None
         self._sys = PhaseSystem(p, "1a", self._q)
         self.kinetic_energy_initial = self._sys.kinetic_energy(self._v)
+        self._eval = None  # evaluation at the current state and force, when known
         self._g = self._event_values(self._q, self._v)
         self._pending: list[PhaseEvent] = []
 
@@ -166,12 +179,15 @@ class Stepper:
         if not math.isfinite(t_target) or t_target < self.t:
             raise ValueError(f"step_to({t_target!r}): target lies before the current time {self.t!r} s")
         self._pending = []
-        self.force = float(shift_force)
         if self.done:
+            self.force = float(shift_force)
             self.t = t_target
             return []
-        self._g = self._event_values(self._q, self._v)
-        self._immediate()
+        if float(shift_force) != self.force:
+            self.force = float(shift_force)
+            self._eval = None
+            self._g = self._event_values(self._q, self._v)
+            self._immediate()
         while not self.done and self.t < t_target:
             remaining = t_target - self.t
             n = max(1, math.ceil(remaining / self.dt_max - 1e-9))
@@ -187,27 +203,28 @@ class Stepper:
         t0, q0, v0, e0, g0 = self.t, self._q, self._v, self._e, self._g
         rk4 = self._sys.rk4
         f = self.force
-        q1, v1, e1, lam1 = rk4(t0, q0, v0, e0, h, f)
-        g1 = self._event_values(q1, v1, lam1)
+        q1, v1, e1, ev1 = rk4(t0, q0, v0, e0, h, f)
+        g1 = self._event_values(q1, v1, ev1[1])
         crossing = [i for i, (a, b) in enumerate(zip(g0, g1)) if a < 0.0 <= b]
         if not crossing:
             self.t = t_end if t_end is not None else t0 + h
             self._q, self._v, self._e, self._g = q1, v1, e1, g1
+            self._eval = ev1
             return
         best = None
         for i in crossing:
             lo, hi, glo, ghi = 0.0, h, g0[i], g1[i]
-            state_hi = (q1, v1, e1, g1)
+            state_hi = (q1, v1, e1, g1, ev1)
             side = 0
             while hi - lo > EVENT_TOL:
                 tau = hi - ghi * (hi - lo) / (ghi - glo) if ghi != glo else 0.5 * (lo + hi)
                 # keep the trial strictly inside the bracket
                 margin = 0.1 * (hi - lo)
                 tau = min(max(tau, lo + 0.01 * (hi - lo)), hi - 0.01 * (hi - lo)) if margin > 0 else tau
-                qt, vt, et, lt = rk4(t0, q0, v0, e0, tau, f)
-                gt = self._event_values(qt, vt, lt)
+                qt, vt, et, evt = rk4(t0, q0, v0, e0, tau, f)
+                gt = self._event_values(qt, vt, evt[1])
                 if gt[i] >= 0.0:
-                    hi, ghi, state_hi = tau, gt[i], (qt, vt, et, gt)
+                    hi, ghi, state_hi = tau, gt[i], (qt, vt, et, gt, evt)
                     if side == 1:
                         glo *= 0.5
                     side = 1
@@ -218,11 +235,17 @@ class Stepper:
                     side = -1
             if best is None or hi < best[0]:
                 best = (hi, i, state_hi)
-        hi, i, (qe, ve, ee, ge) = best
+        hi, i, (qe, ve, ee, ge, _) = best
         self.t = t0 + hi
         self._q, self._v, self._e, self._g = qe, ve, ee, ge
-        target, reason = _EVENTS[self.phase][i]
+        self._eval = None
+        target, reason = self._event_table()[i]
         self._transition(target, reason)
+
+    def _event_table(self):
+        if self.phase == "3c" and self._variant == "open":
+            return _EVENTS["3c-open"]
+        return _EVENTS[self.phase]
 
     # ----------------------------------------------------------------- events
     def _event_values(self, q, v, lam=None) -> list[float]:
@@ -238,7 +261,7 @@ class Stepper:
         gap = p.cone_clearance - (q[X_S] - q[X_R])
         if ph == "1a":
             return [d * (q[TH_R] - q[TH_G]) - p.index_clearance,
-                    -1.0 if self._held else p.viscous_clearance - gap]
+                    -1.0 if self._variant == "held" else p.viscous_clearance - gap]
         if ph == "1b":
             return [p.viscous_clearance - gap]
         if ph == "1c":
@@ -260,12 +283,23 @@ class Stepper:
             if ph == "1f":
                 return [self.force - p.detent_force, g_sync, g_clash]
             return [g_sync, g_clash]
-        if ph == "3a":
-            return [q[X_R] - (p.chamfer_clearance + p.ring_chamfer_length)]
+        if ph in ("3a", "3c"):
+            end = (q[X_R] - (p.chamfer_clearance + p.ring_chamfer_length) if ph == "3a"
+                   else q[X_S] - p.engaging_teeth_end)
+            if self._variant == "open":
+                # closes when the gear falls back onto the chamfer surface
+                a, c = self._chamfer_row
+                g = d * (sum(ai * qi for ai, qi in zip(a, q)) - c) - _CONTACT_GAP
+            else:
+                if lam is None:
+                    lam = self._sys.evaluate(self.t, q, v, self.force)[1]
+                j = self._sys.names.index("chamfer" if ph == "3a" else "engaging_chamfer")
+                g = -d * lam[j]  # opens when the contact force would turn tensile
+            if ph == "3c" and self._variant == "open":
+                return [end, g, p.engaging_teeth_start - q[X_S] - _CONTACT_GAP]
+            return [end, g]
         if ph == "3b":
             return [q[X_S] - p.engaging_teeth_start]
-        if ph == "3c":
-            return [q[X_S] - p.engaging_teeth_end]
         if ph == "4":
             return [q[X_S] - p.engagement_travel]
         raise RuntimeError(f"no events for phase {ph!r}")
@@ -278,16 +312,17 @@ class Stepper:
             fired = [i for i, g in enumerate(self._g) if g >= 0.0]
             if not fired:
                 return
-            target, reason = _EVENTS[self.phase][fired[0]]
+            target, reason = self._event_table()[fired[0]]
             self._transition(target, reason)
         raise RuntimeError("phase transitions did not settle")  # pragma: no cover
 
     def _transition(self, target: str, reason: str) -> None:
         p = self.params
         before = self.phase
-        if target == "hold":
-            self._held = True
-            self._enter("1a", held=True)
+        if target in ("hold", "toggle"):
+            self._variant = "held" if target == "hold" else ("" if self._variant == "open" else "open")
+            self._enter(self.phase, variant=self._variant)
+            self.contact_changes += target == "toggle"
             self._g = self._event_values(self._q, self._v)
             self._immediate()
             return
@@ -309,16 +344,24 @@ class Stepper:
             return
         self.phase = target
         self.phase_start = self.t
-        self._held = False
+        self._variant = ""
         self._enter(target)
         self._g = self._event_values(self._q, self._v)
         self._immediate()
 
-    def _enter(self, phase: str, held: bool = False) -> None:
+    def _enter(self, phase: str, variant: str = "") -> None:
         p = self.params
         slip_sign = math.copysign(1.0, self._v[TH_S] - self._v[TH_R]) if self._v[TH_S] != self._v[TH_R] \
             else float(p.shift_direction)
-        self._sys = PhaseSystem(p, phase, self._q, held=held, cone_slip_sign=slip_sign)
+        self._sys = PhaseSystem(p, phase, self._q, variant=variant, cone_slip_sign=slip_sign)
+        if phase in ("3a", "3c") and not variant:
+            # the chamfer surface, for detecting re-contact after it opens
+            self._chamfer_row = (self._sys.phi_q[-1].copy(), float(self._sys.c[-1]))
+            # a contact only closes if the bodies approach: a tensile impulse means they part
+            _, _, imp = self._sys.project(self.t, self._q, self._v)
+            if p.shift_direction * imp[-1] < 0.0:
+                self._variant = variant = "open"
+                self._sys = PhaseSystem(p, phase, self._q, variant=variant, cone_slip_sign=slip_sign)
         ke_before = self._sys.kinetic_energy(self._v)
         q, v, imp = self._sys.project(self.t, self._q, self._v)
         ke_after = self._sys.kinetic_energy(v)
@@ -327,6 +370,7 @@ class Stepper:
         self._e[ENERGY_TERMS.index("drive_work")] += drive_impulse_work
         self.impact_loss += drive_impulse_work - (ke_after - ke_before)
         self._q, self._v = q, v
+        self._eval = None
 
     # ---------------------------------------------------------------- outputs
     def outputs(self) -> StepOutputs:
@@ -334,12 +378,15 @@ class Stepper:
         if self.done:
             base = self._outputs_final
             return StepOutputs(**{**base.__dict__, "t": self.t, "phase": self.phase,
+                                  "phase_start": self.phase_start,
                                   "shift_force": self.force,
                                   "synchronized": self.t_sync is not None,
                                   "engaged": self.phase == ENGAGED})
         p = self.params
         s = self._sys
-        acc, lam, powers, (f_film, m_visc, t_mix) = s.evaluate(self.t, self._q, self._v, self.force)
+        if self._eval is None:
+            self._eval = s.evaluate(self.t, self._q, self._v, self.force)
+        acc, lam, powers, (f_film, m_visc, t_mix) = self._eval
         lambdas = np.zeros(len(CONSTRAINTS))
         for slot, val in zip(s.slots, lam):
             lambdas[slot] = val
@@ -375,7 +422,7 @@ class Stepper:
         effort[TH_S] += drive
         friction_power = powers[5] + powers[6] + powers[7]
         return StepOutputs(
-            t=self.t, phase=self.phase, q=np.array(self._q), qd=np.array(v), effort=effort,
+            t=self.t, phase=self.phase, phase_start=self.phase_start, q=np.array(self._q), qd=np.array(v), effort=effort,
             shift_force=self.force, cone_torque=float(cone_torque),
             cone_normal_force=float(cone_axial) / math.sin(p.cone_angle),
             chamfer_force=float(chamfer), spline_torque=float(get("index")), drive_torque=float(drive),

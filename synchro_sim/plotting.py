@@ -1,0 +1,94 @@
+"""The synchronizer performance diagram (the paper's Fig. 3) and study plots.
+
+matplotlib with the Agg backend: files only, no display needed.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .phases import PHASES  # noqa: E402
+
+RAD_S_TO_RPM = 60.0 / (2.0 * np.pi)
+_BAND_COLORS = ("#f3f3f3", "#e3ecf7")
+
+
+def phase_bands(ax, spans, *, label: bool = True) -> None:
+    """Shade the visited sub-phases on ``ax`` and label them at the top."""
+    for n, s in enumerate(spans):
+        ax.axvspan(s.t_start * 1e3, s.t_end * 1e3, color=_BAND_COLORS[n % 2], zorder=0, lw=0)
+        if label and s.duration > 0:
+            ax.text((s.t_start + s.t_end) * 0.5e3, 1.0, s.name, transform=ax.get_xaxis_transform(),
+                    ha="center", va="bottom", fontsize=7)
+
+
+def performance_diagram(result, path: str | Path, *, title: str | None = None) -> Path:
+    """Write Fig. 3 for one run: axial positions, shift force, speeds, phase bands."""
+    t = result.t * 1e3
+    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(9, 8), constrained_layout=True)
+    ax_x, ax_f, ax_w = axes
+    ax_x.plot(t, result.x_s * 1e3, label="sleeve $x_s$")
+    ax_x.plot(t, result.x_r * 1e3, label="ring $x_r$")
+    ax_x.set_ylabel("axial position [mm]")
+    ax_f.plot(t, result.shift_force, label="shift force $F_s$", color="C3")
+    ax_f.plot(t, result.chamfer_force, label="chamfer axial force", color="C4", lw=0.8)
+    ax_f.set_ylabel("force [N]")
+    ax_t = ax_f.twinx()
+    ax_t.plot(t, result.cone_torque, label="cone torque", color="C2", lw=0.8)
+    ax_t.set_ylabel("cone torque [N m]")
+    ax_w.plot(t, result.omega_s * RAD_S_TO_RPM, label="sleeve")
+    ax_w.plot(t, result.omega_r * RAD_S_TO_RPM, label="ring", ls="--")
+    ax_w.plot(t, result.omega_g * RAD_S_TO_RPM, label="gear")
+    ax_w.set_ylabel("speed [rpm]")
+    ax_w.set_xlabel("time [ms]")
+    for ax in axes:
+        phase_bands(ax, result.phases, label=ax is ax_x)
+        ax.grid(True, lw=0.3)
+    ax_x.legend(loc="upper left", fontsize=8)
+    h1, l1 = ax_f.get_legend_handles_labels()
+    h2, l2 = ax_t.get_legend_handles_labels()
+    ax_f.legend(h1 + h2, l1 + l2, loc="upper left", fontsize=8)
+    ax_w.legend(loc="lower right", fontsize=8)
+    for name, tt in (("t_sync", result.t_sync), ("t_engaged", result.t_engaged)):
+        if tt is not None:
+            for ax in axes:
+                ax.axvline(tt * 1e3, color="k", lw=0.6, ls=":")
+            ax_w.annotate(name, (tt * 1e3, 0.02), xycoords=("data", "axes fraction"), fontsize=7, rotation=90)
+    if result.clash is not None:
+        for ax in axes:
+            ax.axvline(result.clash.t * 1e3, color="r", lw=1.2)
+        ax_x.set_title("CLASH: infeasible synchronization", color="r")
+    fig.suptitle(title or "Synchronizer performance diagram")
+    out = Path(path)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def line_plot(path, x, series: dict, *, xlabel: str, ylabel: str, title: str, bands: dict | None = None) -> Path:
+    """A family of lines ``series[label] = y`` over ``x``; ``bands[label] = (lo, hi)`` shaded."""
+    fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
+    for n, (label, y) in enumerate(series.items()):
+        xs = x[label] if isinstance(x, dict) else x
+        ax.plot(xs, y, marker="o", ms=3, label=label, color=f"C{n}")
+        if bands and label in bands:
+            lo, hi = bands[label]
+            ax.fill_between(xs, lo, hi, alpha=0.2, color=f"C{n}")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(True, lw=0.3)
+    if len(series) > 1 or bands:
+        ax.legend(fontsize=8)
+    out = Path(path)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+__all__ = ["PHASES", "line_plot", "performance_diagram", "phase_bands"]

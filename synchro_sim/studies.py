@@ -1,0 +1,171 @@
+"""The sensitivity studies of the paper's section 4 (Figs. 4-7).
+
+Each study returns a :class:`StudyResult` (named columns) and can write a
+CSV and a PNG. Runs are independent; ``jobs > 1`` spreads them over worker
+processes. Progress goes to stderr through tqdm.
+"""
+from __future__ import annotations
+
+import csv
+import math
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+from tqdm import tqdm
+
+from .params import DEG, Params
+from .plotting import line_plot
+from .profiles import PaperProfile
+from .simulate import simulate
+
+STUDIES = ("cone", "force", "frequency", "amplitude")
+
+
+@dataclass
+class StudyResult:
+    """Named columns of a study, one row per run (or per point for vibration studies)."""
+
+    name: str
+    columns: dict[str, np.ndarray]
+    meta: dict = field(default_factory=dict)
+
+    def to_csv(self, path: str | Path) -> Path:
+        keys = list(self.columns)
+        with open(path, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(keys)
+            for i in range(len(self.columns[keys[0]])):
+                w.writerow([repr(float(self.columns[k][i])) for k in keys])
+        return Path(path)
+
+
+def _t_sync(job) -> float:
+    params, profile = job
+    r = simulate(params, profile, stop_at_sync=True)
+    return float("nan") if r.t_sync is None else r.t_sync
+
+
+def run_jobs(jobs_list: Sequence, *, jobs: int = 1, desc: str = "runs", progress: bool = True) -> np.ndarray:
+    """t_sync of every (params, profile) job, NaN where it did not synchronize."""
+    bar = tqdm(total=len(jobs_list), desc=desc, unit="run", disable=not progress, leave=False)
+    out = []
+    try:
+        if jobs > 1:
+            with ProcessPoolExecutor(max_workers=jobs) as ex:
+                for v in ex.map(_t_sync, jobs_list, chunksize=max(1, len(jobs_list) // (8 * jobs))):
+                    out.append(v)
+                    bar.update()
+        else:
+            for j in jobs_list:
+                out.append(_t_sync(j))
+                bar.update()
+    finally:
+        bar.close()
+    return np.array(out)
+
+
+def cone_study(base: Params, profile=None, *, angles_deg=None, mus=None, jobs=1, progress=True) -> StudyResult:
+    """Fig. 4: t_sync against cone angle for several cone friction coefficients."""
+    profile = profile or PaperProfile()
+    angles = np.asarray(angles_deg if angles_deg is not None else np.arange(5.0, 12.01, 1.0))
+    mus = np.asarray(mus if mus is not None else (0.10, 0.13, 0.17, 0.20))
+    grid = [(a, m) for m in mus for a in angles]
+    t = run_jobs([(base.replace(cone_angle=a * DEG, mu_cone=m), profile) for a, m in grid], jobs=jobs,
+                 desc="cone study", progress=progress)
+    return StudyResult("cone", {"cone_angle_deg": np.array([g[0] for g in grid]),
+                                "mu_cone": np.array([g[1] for g in grid]), "t_sync": t})
+
+
+def force_study(base: Params, *, maxima=None, rates=None, jobs=1, progress=True) -> StudyResult:
+    """Fig. 5: t_sync against F_s,max for several force rates (paper profile)."""
+    maxima = np.asarray(maxima if maxima is not None else np.arange(200.0, 1001.0, 100.0))
+    rates = np.asarray(rates if rates is not None else (1000.0, 2000.0, 4000.0, 8000.0))
+    grid = [(fm, r) for r in rates for fm in maxima]
+    t = run_jobs([(base, PaperProfile(rate=r, max=fm)) for fm, r in grid], jobs=jobs, desc="force study",
+                 progress=progress)
+    return StudyResult("force", {"force_max": np.array([g[0] for g in grid]),
+                                 "force_rate": np.array([g[1] for g in grid]), "t_sync": t})
+
+
+def vibration_phases(samples: int, seed: int) -> np.ndarray:
+    """``samples`` phase shifts uniform in [0, 2 pi), reproducible from ``seed``."""
+    return np.random.default_rng(seed).uniform(0.0, 2.0 * math.pi, samples)
+
+
+def vibration_point(base: Params, profile, frequency: float, amplitude: float, phases: np.ndarray,
+                    *, jobs=1, progress=True, desc="vibration") -> np.ndarray:
+    """t_sync for each phase shift at one (f, A)."""
+    return run_jobs([(base.replace(vibration_frequency=frequency, vibration_amplitude=amplitude,
+                                   vibration_phase=float(ph)), profile) for ph in phases],
+                    jobs=jobs, desc=desc, progress=progress)
+
+
+def _vibration_study(name, base, profile, points, samples, seed, jobs, progress):
+    phases = vibration_phases(samples, seed)
+    rows = {"frequency_hz": [], "amplitude_rad_s": [], "t_sync_mean": [], "t_sync_std": [],
+            "t_sync_min": [], "t_sync_max": [], "n_synchronized": []}
+    for f, a in tqdm(points, desc=f"{name} study", unit="point", disable=not progress):
+        t = vibration_point(base, profile, f, a, phases, jobs=jobs, progress=False)
+        ok = t[np.isfinite(t)]
+        rows["frequency_hz"].append(f)
+        rows["amplitude_rad_s"].append(a)
+        rows["t_sync_mean"].append(ok.mean() if ok.size else math.nan)
+        rows["t_sync_std"].append(ok.std() if ok.size else math.nan)
+        rows["t_sync_min"].append(ok.min() if ok.size else math.nan)
+        rows["t_sync_max"].append(ok.max() if ok.size else math.nan)
+        rows["n_synchronized"].append(ok.size)
+    return StudyResult(name, {k: np.asarray(v, dtype=float) for k, v in rows.items()},
+                       {"samples": samples, "seed": seed})
+
+
+def frequency_study(base: Params, profile=None, *, frequencies=None, amplitude=5.0, samples=200, seed=0,
+                    jobs=1, progress=True) -> StudyResult:
+    """Fig. 6: mean and spread of t_sync over random phase shifts against vibration frequency."""
+    freqs = frequencies if frequencies is not None else (10, 25, 50, 75, 100, 150, 200, 300)
+    return _vibration_study("frequency", base, profile or PaperProfile(), [(float(f), amplitude) for f in freqs],
+                            samples, seed, jobs, progress)
+
+
+def amplitude_study(base: Params, profile=None, *, amplitudes=None, frequency=100.0, samples=200, seed=0,
+                    jobs=1, progress=True) -> StudyResult:
+    """Fig. 7: mean and spread of t_sync over random phase shifts against vibration amplitude."""
+    amps = amplitudes if amplitudes is not None else (0, 5, 10, 20, 30, 38, 45, 60)
+    return _vibration_study("amplitude", base, profile or PaperProfile(), [(frequency, float(a)) for a in amps],
+                            samples, seed, jobs, progress)
+
+
+def plot_study(res: StudyResult, path: str | Path) -> Path:
+    """The study's figure, in the paper's layout."""
+    c = res.columns
+    if res.name == "cone":
+        series, xs = {}, {}
+        for m in np.unique(c["mu_cone"]):
+            sel = c["mu_cone"] == m
+            series[f"mu = {m:g}"] = c["t_sync"][sel] * 1e3
+            xs[f"mu = {m:g}"] = c["cone_angle_deg"][sel]
+        return line_plot(path, xs, series, xlabel="cone angle alpha [deg]", ylabel="t_sync [ms]",
+                         title="Synchronization time vs cone angle and friction (Fig. 4)")
+    if res.name == "force":
+        series, xs = {}, {}
+        for r in np.unique(c["force_rate"]):
+            sel = c["force_rate"] == r
+            series[f"rate = {r:g} N/s"] = c["t_sync"][sel] * 1e3
+            xs[f"rate = {r:g} N/s"] = c["force_max"][sel]
+        return line_plot(path, xs, series, xlabel="F_s,max [N]", ylabel="t_sync [ms]",
+                         title="Synchronization time vs maximum shift force and force rate (Fig. 5)")
+    key, label = (("frequency_hz", "vibration frequency [Hz]") if res.name == "frequency"
+                  else ("amplitude_rad_s", "vibration amplitude [rad/s]"))
+    mean = c["t_sync_mean"] * 1e3
+    std = c["t_sync_std"] * 1e3
+    n = res.meta.get("samples", "")
+    return line_plot(path, c[key], {f"mean over {n} phase shifts": mean}, xlabel=label, ylabel="t_sync [ms]",
+                     title=f"Synchronization time vs {label.split(' [')[0]} (Fig. {6 if res.name == 'frequency' else 7})",
+                     bands={f"mean over {n} phase shifts": (mean - std, mean + std)})
+
+
+def default_jobs() -> int:
+    return max(1, min(2, os.cpu_count() or 1))
