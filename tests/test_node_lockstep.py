@@ -118,20 +118,7 @@ def _latest_diag(g, pred=lambda d: True, timeout=10.0, what="diagnostics"):
 
 
 def _offline(params, profile):
-    if hasattr(synchro_sim, "simulate"):
-        return synchro_sim.simulate(params, profile, control_rate_hz=RATE, t_end=2.0)
-    from types import SimpleNamespace
-    from synchro_sim.stepper import Stepper
-    st = Stepper(params); t, q, qd, cmds, events = [], [], [], [], []
-    k = 0
-    while True:
-        t.append(st.t); q.append(st.q.copy()); qd.append(st.qd.copy())
-        if st.done or k > 2000:
-            break
-        f = profile(st.observation(k)); cmds.append(f)
-        events += st.step_to((k + 1) * PERIOD_NS * 1e-9, f); k += 1
-    return SimpleNamespace(t=np.array(t), q=np.array(q), qd=np.array(qd), commands=cmds, events=events,
-                           t_sync=st.t_sync, t_engaged=st.t_engaged)
+    return synchro_sim.simulate(params, profile, control_rate_hz=RATE, t_end=2.0)
 
 
 def _compare(driver, res):

@@ -12,6 +12,7 @@
     dt_max: 0.0005  # s
     diagnostics_rate: 1.0  # Hz
     spin_margin: 0.0  # s
+    realtime_priority: 0.0  # -
     max_wall_time: 0.0  # s
     exit_after_engaged: false  # -
     wait_for_peers: true  # -
@@ -49,7 +50,7 @@
     viscosity_temperature_coefficient: 0.025  # 1/K
     gear_splash_loss: 0.005  # N m s/rad
     sleeve_splash_loss: 0.001  # N m s/rad
-    ring_drag_loss: 3e-06  # N m s/rad
+    ring_drag_loss: 3.0e-06  # N m s/rad
     sleeve_sliding_friction: 0.02  # N
     ring_sliding_friction: 0.002  # N
     sliding_velocity_scale: 0.001  # m/s

@@ -85,6 +85,10 @@ NODE_PARAMS: tuple[NodeParam, ...] = (
     NodeParam("spin_margin", 0.0, "s", 0.0, 0.01,
               "pacing: sleep to this long before each deadline, then busy-wait (0: sleep only)",
               read_only=True),
+    NodeParam("realtime_priority", 0.0, "-", 0.0, 99.0,
+              "SCHED_FIFO priority of the loop thread (needs the privilege; 0 keeps the normal "
+              "scheduler). It protects the loop from CPU contention, not from wake-up latency",
+              read_only=True),
     NodeParam("max_wall_time", 0.0, "s", 0.0, 1e7,
               "exit (code 0) after this much wall time; 0 runs until a signal"),
     NodeParam("exit_after_engaged", False, "-", None, None,
@@ -174,8 +178,12 @@ def _yaml_value(v: Any) -> str:
         return "true" if v else "false"
     if isinstance(v, str):
         return v
+    # "3e-06" is a string to YAML 1.1 readers (PyYAML); "3.0e-06" is a float to every reader.
     r = repr(float(v))
-    return r if ("." in r or "e" in r or "inf" in r or "nan" in r) else r + ".0"
+    mantissa, e, exponent = r.partition("e")
+    if "." not in mantissa:
+        mantissa += ".0"
+    return mantissa + e + exponent
 
 
 def config_yaml() -> str:

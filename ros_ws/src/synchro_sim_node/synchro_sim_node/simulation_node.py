@@ -66,6 +66,7 @@ from __future__ import annotations
 
 import dataclasses
 import numbers
+import os
 import signal
 import sys
 import threading
@@ -134,16 +135,13 @@ class SimulationNode(Node):
         node_kwargs.setdefault("namespace", ct.NAMESPACE)
         super().__init__(NODE_NAME, **node_kwargs)
         declare_all(self)  # ValueError on invalid overrides
-        try:  # imported here: it compiles the kernels
-            from synchro_sim import Stepper
-        except ImportError:
-            from synchro_sim.stepper import Stepper
+        from synchro_sim import Stepper, tick_period_ns  # imported here: it loads the kernels
 
         gp = lambda name: self.get_parameter(name).value  # noqa: E731
         self.mode: str = gp("mode")
         self.publish_rate: float = gp("publish_rate")
         self.rtf: float = gp("real_time_factor") if self.mode == "scaled" else 1.0
-        self.period_ns: int = int(round(1e9 / self.publish_rate))
+        self.period_ns: int = tick_period_ns(self.publish_rate)
         self.sim_period_ns: int = (self.period_ns if self.mode != "scaled"
                                    else int(round(self.period_ns * self.rtf)))
         self.max_wall_time: float = gp("max_wall_time")
@@ -276,6 +274,12 @@ class SimulationNode(Node):
 
     # ------------------------------------------------------------------ paced modes
     def _run_paced(self) -> None:
+        prio = int(self.get_parameter("realtime_priority").value)
+        if prio > 0:
+            try:  # this thread only (Linux: scheduling attributes are per thread)
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+            except (OSError, AttributeError) as exc:
+                self.get_logger().warning(f"realtime_priority {prio}: not applied ({exc})")
         pacer = DeadlinePacer(self.period_ns, spin_ns=self._spin_ns)
         thread_time = time.thread_time_ns
         try:
@@ -476,6 +480,10 @@ def main(args=None) -> int:
         print("usage: synchro-node [--ros-args -p NAME:=VALUE ... --params-file FILE]\n"
               "parameters: python -m synchro_sim_node.params_ros prints them with their defaults")
         return 0
+    # The loop thread must get the GIL soon after its deadline even while the
+    # executor thread is busy (a command flood): the default 5 ms hand-over
+    # interval would make every such tick 5 ms late.
+    sys.setswitchinterval(1e-4)
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
 

@@ -1,0 +1,220 @@
+"""The simulation node in realtime mode under good and bad input, as a real process.
+
+One node process serves the module; tests run in file order and end with
+SIGTERM.
+"""
+from __future__ import annotations
+
+import math
+import signal
+import time
+
+import pytest
+
+from rosutil import Domain, RosClient, diagnostics_values, start_sim_node
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Float64MultiArray, String
+from std_srvs.srv import Trigger
+
+from synchro_msgs_py import conversions as conv
+from synchro_msgs_py import qos as cqos
+from synchro_msgs_py.internal import INTERNAL_INDEX
+
+TIMEOUT = 0.5  # command_timeout of the node under test, s
+APPLIED = INTERNAL_INDEX["shift_force_applied"]
+WARN = int.from_bytes(DiagnosticStatus.WARN, "little")
+OK = int.from_bytes(DiagnosticStatus.OK, "little")
+
+
+@pytest.fixture(scope="module")
+def rt():
+    with Domain() as dom:
+        proc = start_sim_node(dom, mode="realtime", publish_rate=1000.0, command_timeout=TIMEOUT,
+                              diagnostics_rate=10.0)
+        client = RosClient(dom)
+        g = dict(proc=proc, client=client, domain=dom)
+        g["js"] = client.collect("/synchro/joint_states", JointState, cqos.STATE_QOS)
+        g["internal"] = client.collect("/synchro/internal", Float64MultiArray, cqos.STATE_QOS)
+        g["diags"] = client.collect("/diagnostics", DiagnosticArray, cqos.DIAGNOSTICS_QOS)
+        g["pub"] = client.node.create_publisher(Float64, "/synchro/shift_force", cqos.COMMAND_QOS)
+        try:
+            client.spin_until(lambda: g["pub"].get_subscription_count() >= 1 and len(g["js"]) > 10,
+                              20.0, "node up and command topic matched")
+            yield g
+        finally:
+            client.close()
+            proc.close()
+
+
+def _send(g, value):
+    g["pub"].publish(conv.force_msg(value) if math.isfinite(value) else _raw(value))
+
+
+def _raw(value):
+    m = Float64()
+    m.data = value
+    return m
+
+
+def _applied_becomes(g, value, timeout=5.0, resend=None):
+    """Wait for an internal message with shift_force_applied == value (re-sending ``resend``)."""
+    start = len(g["internal"])
+
+    def ok():
+        if resend is not None:
+            _send(g, resend)
+        return any(m.data[APPLIED] == value for m in g["internal"][start:])
+
+    return g["client"].spin_until(ok, timeout, f"applied shift force {value}")
+
+
+def _diag(g, pred=lambda d: True, timeout=5.0, what="diagnostics", feed=None):
+    """Wait for a diagnostics message from now on satisfying ``pred`` (publishing ``feed`` meanwhile)."""
+    start = len(g["diags"])
+
+    def found():
+        if feed is not None:
+            _send(g, feed)
+        for m in g["diags"][start:]:
+            d = diagnostics_values(m)
+            if d is not None and pred(d):
+                return d
+        return None
+
+    return g["client"].spin_until(found, timeout, what)
+
+
+def _counts(d):
+    keys = ("commands_received", "commands_accepted", "commands_refused", "commands_clamped_negative",
+            "commands_clamped_high", "watchdog_trips", "ticks")
+    return {k: int(d[k]) for k in keys}
+
+
+def test_realtime_runs_at_wall_speed_without_clock(rt):
+    g = rt
+    d = _diag(g, lambda v: float(v["wall_time"]) > 1.0, what="1 s of running")
+    assert d["mode"] == "realtime"
+    assert abs(float(d["real_time_factor"]) - 1.0) < 2e-3
+    # stamps are simulation time on the tick grid
+    stamps = [conv.time_to_ns(m.header.stamp) for m in g["js"][-50:]]
+    assert all(s % 1_000_000 == 0 for s in stamps) and stamps == sorted(stamps)
+    assert g["client"].node.count_publishers("/clock") == 0
+
+
+def test_bad_values_refused_or_clamped_and_counted(rt):
+    g = rt
+    c0 = _counts(_diag(g))
+    _applied_becomes(g, 100.0, resend=100.0)
+    for bad in (math.nan, math.inf, -math.inf):
+        _send(g, bad)
+    _send(g, 100.0)  # keeps the watchdog fed
+    d = _diag(g, lambda v: int(v["commands_refused"]) >= c0["commands_refused"] + 3, what="3 refusals")
+    assert float(d["shift_force_applied"]) == 100.0  # the last valid command stayed in force
+    _applied_becomes(g, 0.0, resend=-5.0)
+    _applied_becomes(g, 5000.0, resend=1e9)
+    d = _diag(g, lambda v: int(v["commands_clamped_high"]) > c0["commands_clamped_high"])
+    c1 = _counts(d)
+    assert c1["commands_clamped_negative"] > c0["commands_clamped_negative"]
+    assert c1["commands_refused"] == c0["commands_refused"] + 3
+    assert c1["commands_received"] >= c1["commands_accepted"] + 3
+    assert all(math.isfinite(v) for m in g["internal"][-200:] for v in m.data[:8])
+    assert all(math.isfinite(v) for m in g["js"][-200:] for v in m.position)
+
+
+def test_shift_force_max_applies_at_once(rt):
+    g = rt
+    (r,) = g["client"].set_parameters(shift_force_max=1000.0)
+    assert r.successful, r.reason
+    _applied_becomes(g, 1000.0, resend=2000.0)
+    (r,) = g["client"].set_parameters(shift_force_max=-1.0)
+    assert not r.successful and "shift_force_max" in r.reason
+    (r,) = g["client"].set_parameters(shift_force_max=5000.0)
+    assert r.successful
+
+
+def test_flood_of_50khz_is_counted_and_harmless(rt):
+    g = rt
+    c0 = _counts(_diag(g))
+    js0 = len(g["js"])
+    duration, rate = 0.5, 50_000
+    n_sent = 0
+    t0 = time.monotonic()
+    while (elapsed := time.monotonic() - t0) < duration:
+        due = int(elapsed * rate)
+        while n_sent < due:
+            g["pub"].publish(conv.force_msg(200.0 + (n_sent % 7)))
+            n_sent += 1
+        g["client"].spin_once(0.0)
+    wall = time.monotonic() - t0
+    _send(g, 321.0)
+    _applied_becomes(g, 321.0, resend=321.0)
+    d = _diag(g, lambda v: int(v["commands_received"]) > c0["commands_received"] + 1000,
+              what="flood counted")
+    c1 = _counts(d)
+    assert n_sent >= 0.9 * duration * rate
+    # The loop kept ticking through the flood and simulated time kept pace exactly (late
+    # ticks are caught up). On a 2-core machine the flood's sender and DDS's receive threads
+    # take most of the CPU, so some deadlines are missed (measured: about half at 50 kHz).
+    ticks_during = c1["ticks"] - c0["ticks"]
+    assert ticks_during > 0.3 * wall * 1000, (ticks_during, wall)
+    assert abs(float(d["real_time_factor"]) - 1.0) < 5e-3
+    assert len(g["js"]) - js0 > 0.3 * wall * 1000
+    # DDS keeps a short queue: what arrived was counted, nothing more
+    assert c1["commands_received"] - c0["commands_received"] <= n_sent + 1000
+
+
+def test_wrong_type_publisher_is_detected_and_harmless(rt):
+    g = rt
+    # its own participant: one participant cannot hold two types on one topic
+    other = RosClient(g["domain"], name="wrong_type_publisher")
+    wrong = other.node.create_publisher(String, "/synchro/shift_force", cqos.COMMAND_QOS)
+    try:
+        for _ in range(5):
+            wrong.publish(String(data="400"))
+        d = _diag(g, lambda v: v["foreign_type_publishers"] == "1", what="foreign publisher reported")
+        assert d["_level"] >= WARN and "another type" in d["_message"]
+        c0 = _counts(d)
+        for _ in range(5):
+            wrong.publish(String(data="400"))
+        d = _diag(g, lambda v: int(v["ticks"]) > c0["ticks"] + 100, what="loop still running")
+        assert _counts(d)["commands_received"] == c0["commands_received"]
+    finally:
+        other.close()
+    _diag(g, lambda v: v["foreign_type_publishers"] == "0", what="foreign publisher gone")
+
+
+def test_watchdog_trips_and_recovers(rt):
+    g = rt
+    c0 = _counts(_diag(g, lambda v: v["watchdog"] == "ok" and float(v["shift_force_applied"]) == 200.0,
+                       feed=200.0, what="watchdog ok at 200 N"))
+    t_last = time.monotonic()  # no command from here on
+    d = _diag(g, lambda v: v["watchdog"] == "tripped", what="watchdog trip")
+    assert time.monotonic() - t_last >= TIMEOUT * 0.9
+    assert d["_level"] >= WARN and "watchdog" in d["_message"]
+    assert float(d["shift_force_applied"]) == 0.0
+    assert int(d["watchdog_trips"]) == c0["watchdog_trips"] + 1
+    _applied_becomes(g, 0.0)
+    _applied_becomes(g, 200.0, resend=200.0)
+    d = _diag(g, lambda v: v["watchdog"] == "ok", feed=200.0, what="watchdog recovered")
+    assert float(d["shift_force_applied"]) == 200.0
+
+
+def test_reset_restarts_simulated_time(rt):
+    g = rt
+    before = conv.time_to_ns(g["js"][-1].header.stamp)
+    assert before > 1_000_000_000
+    res = g["client"].call(Trigger, "/synchro/reset")
+    assert res.success, res.message
+    start = len(g["js"])
+    g["client"].spin_until(lambda: len(g["js"]) > start + 5, 5.0, "ticks after reset")
+    stamps = [conv.time_to_ns(m.header.stamp) for m in g["js"][start:]]
+    assert min(stamps) < 500_000_000
+
+
+def test_sigterm_exits_cleanly(rt):
+    rc, seconds = rt["proc"].stop(signal.SIGTERM, timeout=5.0)
+    assert rc == 0, rt["proc"].output()
+    assert seconds < 1.0

@@ -1,0 +1,75 @@
+"""Scaled mode, the shipped params file, and the generated parameter declarations."""
+from __future__ import annotations
+
+import signal
+from pathlib import Path
+
+import yaml
+
+from rosutil import SIM_NODE_NAME, Domain, RosClient, start_sim_node
+
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from synchro_msgs_py import conversions as conv
+from synchro_msgs_py import qos as cqos
+from synchro_sim import PARAM_SPECS
+from synchro_sim_node import params_ros
+
+CONFIG = Path(__file__).resolve().parents[1] / "ros_ws/src/synchro_sim_node/config/synchro_sim_node.yaml"
+
+
+def test_shipped_config_is_the_generated_one():
+    assert CONFIG.read_text() == params_ros.config_yaml()
+    values = yaml.safe_load(CONFIG.read_text())["/**"]["ros__parameters"]
+    for spec in PARAM_SPECS:
+        assert values[spec.name] == spec.default
+    for p in params_ros.NODE_PARAMS:
+        assert values[p.name] == p.default
+
+
+def test_descriptors_carry_unit_and_range():
+    spec = next(s for s in PARAM_SPECS if s.name == "cone_angle")
+    d = params_ros._model_descriptor(spec)
+    assert d.description.endswith("[rad]")
+    (r,) = d.floating_point_range
+    assert (r.from_value, r.to_value) == (spec.minimum, spec.maximum)
+
+
+def test_scaled_mode_with_params_file_publishes_clock(tmp_path):
+    text = CONFIG.read_text().replace("publish_rate: 1000.0", "publish_rate: 200.0")
+    text = text.replace("sleeve_mass: 1.5", "sleeve_mass: 1.7")
+    cfg = tmp_path / "params.yaml"
+    cfg.write_text(text)
+    with Domain() as dom:
+        proc = start_sim_node(dom, params_file=str(cfg), mode="scaled", real_time_factor=3.0)
+        try:
+            with RosClient(dom) as c:
+                clocks = c.collect("/clock", Clock, cqos.CLOCK_QOS)
+                js = c.collect("/synchro/joint_states", JointState, cqos.STATE_QOS)
+                c.spin_until(lambda: len(clocks) >= 2, 20.0, "/clock")
+                n0 = len(clocks)
+                c.spin_until(lambda: len(clocks) >= n0 + 200, 10.0, "1 s of /clock at 200 Hz")
+                assert c.get_parameters(SIM_NODE_NAME, "publish_rate", "sleeve_mass", "mode") == [
+                    200.0, 1.7, "scaled"]
+                # simulated time runs at 3x wall time: 200 messages per wall second, 15 ms each
+                stamps = [conv.time_to_ns(m.clock) for m in clocks[n0:]]
+                steps = {b - a for a, b in zip(stamps, stamps[1:])}
+                assert steps <= {15_000_000 * k for k in range(1, 200)}  # grid of 15 ms
+                assert 15_000_000 in steps
+                assert conv.time_to_ns(js[-1].header.stamp) % 15_000_000 == 0
+            rc, seconds = proc.stop(signal.SIGINT)
+            assert rc == 0, proc.output()
+            assert seconds < 1.0
+        finally:
+            proc.close()
+
+
+def test_invalid_parameter_at_start_exits_2_with_reason():
+    with Domain() as dom:
+        proc = start_sim_node(dom, sleeve_mass=-3.0)
+        try:
+            assert proc.wait(20.0) == 2
+            assert "sleeve_mass" in proc.output()
+        finally:
+            proc.close()
