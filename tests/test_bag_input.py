@@ -1,0 +1,172 @@
+"""Bad input to synchro-bag: one clear line naming the file and the problem, exit code 2,
+no traceback, and the other bags of a batch still analysed."""
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from synchro_sim import Params, profiles
+
+from synchro_bag import cdr, write
+from synchro_bag.reader import BagError, open_bag
+from synchro_bag.run import load_run
+
+
+def synchro_bag(*args, timeout=60):
+    return subprocess.run([sys.executable, "-m", "synchro_bag", *map(str, args)], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def good(tmp_path_factory):
+    rec = write.record_lockstep(Params(), profiles.parse_profile("ramp:rate=4000,max=400"), t_end=0.5,
+                                profile_spec="ramp", run="good")
+    path = tmp_path_factory.mktemp("good") / "good"
+    # small chunks so that a cut in the middle leaves complete chunks before it
+    write.write_bag(path, rec.streams, rec.manifest, chunk_size=16 * 1024)
+    return path
+
+
+def _mcap(bag):
+    return next(bag.glob("*.mcap"))
+
+
+def _copy(good, tmp_path, name):
+    dst = tmp_path / name
+    shutil.copytree(good, dst)
+    old = _mcap(dst)
+    old.rename(dst / f"{name}_0.mcap")
+    meta = dst / "metadata.yaml"
+    meta.write_text(meta.read_text().replace(old.name, f"{name}_0.mcap"))
+    return dst
+
+
+def _check_one_error(res, path, words):
+    assert res.returncode == 2, (res.stdout, res.stderr)
+    assert "Traceback" not in res.stderr
+    lines = [ln for ln in res.stderr.splitlines() if ln.startswith("synchro-bag: error:")]
+    assert len(lines) == 1, res.stderr
+    assert str(path) in lines[0]
+    for w in words:
+        assert w in lines[0], lines[0]
+
+
+def _single_topic_bag(path, topic, msgtype, payloads):
+    stream = write.Stream(topic, msgtype, np.arange(len(payloads), dtype=np.int64) * 1_000_000 + 10**18, payloads)
+    write.write_bag(path, [stream], writer="rosbags")
+    return path
+
+
+def test_missing_bag(tmp_path):
+    p = tmp_path / "nope"
+    _check_one_error(synchro_bag("analyze", p), p, ["no such file"])
+    _check_one_error(synchro_bag("info", p), p, ["no such file"])
+
+
+def test_not_an_mcap_file(tmp_path):
+    p = tmp_path / "junk.mcap"
+    p.write_bytes(b"this is not a bag\n" * 10)
+    _check_one_error(synchro_bag("analyze", p), p, ["not an MCAP file"])
+
+
+def test_empty_directory(tmp_path):
+    d = tmp_path / "empty"
+    d.mkdir()
+    _check_one_error(synchro_bag("analyze", d), d, ["no bag"])
+
+
+def test_truncated_bag_then_recover(good, tmp_path):
+    bag = _copy(good, tmp_path, "cut")
+    f = _mcap(bag)
+    data = f.read_bytes()
+    f.write_bytes(data[: len(data) // 2])
+    (bag / "metadata.yaml").unlink()  # as a killed recorder leaves it
+    _check_one_error(synchro_bag("analyze", bag), f, ["truncated", "recover"])
+    res = synchro_bag("recover", bag)
+    assert res.returncode == 0, res.stderr
+    assert "recovered" in res.stdout
+    res = synchro_bag("info", bag)
+    assert res.returncode == 0, res.stderr
+    run = load_run(bag)
+    full = load_run(good)
+    assert 0 < len(run.t) < len(full.t)
+    n = len(run.t)
+    assert np.array_equal(run.q, full.q[:n])  # what was kept is exact
+    # recovering a complete bag is refused with a clear message
+    _check_one_error(synchro_bag("recover", good), good, ["complete"])
+
+
+def test_corrupt_chunk(good, tmp_path):
+    bag = _copy(good, tmp_path, "flip")
+    f = _mcap(bag)
+    data = bytearray(f.read_bytes())
+    mid = len(data) // 3
+    data[mid:mid + 64] = bytes(64)  # zeros in the middle of a chunk's messages
+    f.write_bytes(bytes(data))
+    res = synchro_bag("analyze", bag)
+    _check_one_error(res, f, ["corrupt"])
+
+
+def test_bag_without_our_topics(tmp_path):
+    p = _single_topic_bag(tmp_path / "chatter", "/chatter", cdr.STRING,
+                          [cdr.encode_string(f"hello {i}") for i in range(5)])
+    _check_one_error(synchro_bag("analyze", p), p, ["not a synchronizer run", "joint_states"])
+    # info still works on any bag
+    res = synchro_bag("info", p)
+    assert res.returncode == 0 and "/chatter" in res.stdout
+
+
+def test_topic_of_unexpected_type(tmp_path):
+    p = tmp_path / "wrongtype"
+    streams = [
+        write.Stream("/synchro/joint_states", cdr.FLOAT64, np.array([1, 2], np.int64) + 10**18,
+                     [cdr.encode_float64(1.0), cdr.encode_float64(2.0)]),
+        write.Stream("/synchro/shift_force", cdr.FLOAT64, np.array([1, 2], np.int64) + 10**18,
+                     [cdr.encode_float64(1.0), cdr.encode_float64(2.0)]),
+    ]
+    write.write_bag(p, streams, writer="rosbags")
+    _check_one_error(synchro_bag("analyze", p), p,
+                     ["/synchro/joint_states", "std_msgs/msg/Float64", "sensor_msgs/msg/JointState"])
+
+
+def test_message_that_does_not_decode(good, tmp_path):
+    rec = write.record_lockstep(Params(), profiles.parse_profile("step:force=300"), t_end=0.05)
+    streams = []
+    for s in rec.streams:
+        if s.topic.endswith("joint_states"):
+            rows = [r.tobytes() for r in s.payloads]
+            rows[3] = rows[3][:30]  # cut inside the name sequence
+            s = write.Stream(s.topic, s.msgtype, s.log_ns, rows)
+        streams.append(s)
+    p = tmp_path / "badmsg"
+    write.write_bag(p, streams, rec.manifest)
+    with pytest.raises(BagError, match="does not decode"):
+        load_run(p)
+    _check_one_error(synchro_bag("analyze", p), p, ["joint_states", "does not decode"])
+
+
+def test_batch_keeps_going(good, tmp_path):
+    missing = tmp_path / "missing"
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 50)
+    js = tmp_path / "out.json"
+    res = synchro_bag("analyze", missing, good, junk, "--json", js)
+    assert res.returncode == 2
+    assert "Traceback" not in res.stderr
+    errors = [ln for ln in res.stderr.splitlines() if ln.startswith("synchro-bag: error:")]
+    assert len(errors) == 2
+    assert any(str(missing) in e for e in errors) and any(str(junk) in e for e in errors)
+    data = json.loads(js.read_text())
+    assert [d["bag"] for d in data] == [str(good)]
+    assert "good" in res.stdout  # the table has the good run
+
+
+def test_python_api_raises_bag_error(tmp_path):
+    with pytest.raises(BagError) as ei:
+        open_bag(tmp_path / "none")
+    assert str(tmp_path / "none") in str(ei.value)

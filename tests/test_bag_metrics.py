@@ -1,0 +1,135 @@
+"""synchro_bag metrics, replay and diagrams on bags whose true values are known.
+
+The bags are recorded from an offline lockstep run (synchro_bag.write.record_lockstep
+drives synchro_sim's Stepper the way the lockstep node and controller do); the
+truth is synchro_sim.simulate() of the same profile, computed here.
+"""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from synchro_sim import Params, profiles, simulate
+
+from synchro_bag import metrics, replay, write
+from synchro_bag.run import load_run
+
+PROFILE = "paper"
+
+
+@pytest.fixture(scope="module")
+def truth():
+    return simulate(Params(), profiles.parse_profile(PROFILE), t_end=2.0)
+
+
+@pytest.fixture(scope="module")
+def recording():
+    return write.record_lockstep(Params(), profiles.parse_profile(PROFILE), t_end=2.0, profile_spec=PROFILE,
+                                 run="baseline")
+
+
+@pytest.fixture(scope="module", params=["synchro", "rosbags"])
+def bag(request, tmp_path_factory, recording):
+    path = tmp_path_factory.mktemp(request.param) / "run_000"
+    write.write_bag(path, recording.streams, recording.manifest, writer=request.param)
+    return path
+
+
+def test_recording_is_the_offline_run(recording, truth):
+    # the offline loop reproduces simulate() bit for bit: the bags carry the true run
+    assert np.array_equal(recording.q, truth.q)
+    assert np.array_equal(recording.forces, truth.commands)
+
+
+def test_metrics_match_the_simulation(bag, truth):
+    run = load_run(bag)
+    m = metrics.compute(run)
+    assert run.t0 == 0.0
+    assert len(run.t) == len(truth.t)
+    assert m["t_sync"] == pytest.approx(truth.t_sync, abs=1e-12)
+    assert m["t_engaged"] == pytest.approx(truth.t_engaged, abs=1e-12)
+    assert m["feasible"] is True and m["clash"] is False
+    assert m["peak_force"] == pytest.approx(float(np.max(truth.shift_force)), abs=1e-9)
+    assert m["peak_cone_torque"] == pytest.approx(float(np.max(np.abs(truth.cone_torque))), rel=1e-12)
+    assert m["peak_friction_power"] == pytest.approx(float(np.max(np.abs(truth.friction_power))), rel=1e-12)
+    assert m["max_slip"] == pytest.approx(float(np.max(np.abs(truth.slip))), rel=1e-12)
+    w_cone = np.abs(truth.cone_torque * (truth.qd[:, 3] - truth.qd[:, 4]))
+    work = float(np.sum(0.5 * (w_cone[1:] + w_cone[:-1]) * np.diff(truth.t)))
+    assert m["friction_work"] == pytest.approx(work, rel=1e-12)
+    p = Params()
+    area = 2 * math.pi * p.cone_radius * p.cone_length / math.sin(p.cone_angle)
+    assert m["work_per_area"] == pytest.approx(work / area, rel=1e-12)
+    in3c = np.array([ph == "3c" for ph in truth.phase])
+    assert m["double_bump_peak"] == pytest.approx(float(np.max(np.abs(truth.chamfer_force[in3c]))), rel=1e-12)
+    # mean force over [first command, t_engaged]: the commands held tick by tick
+    period = truth.t[1] - truth.t[0]
+    n_full = int(truth.t_engaged // period)
+    mean = (np.sum(truth.commands[:n_full]) * period
+            + truth.commands[n_full] * (truth.t_engaged - n_full * period)) / truth.t_engaged
+    assert m["mean_force"] == pytest.approx(mean, rel=1e-9)
+
+
+def test_phase_durations_match_the_spans(bag, truth):
+    m = metrics.compute(load_run(bag))
+    true = {}
+    for s in truth.phases:
+        true[s.name] = true.get(s.name, 0.0) + (s.t_end - s.t_start)
+    period = truth.t[1] - truth.t[0]
+    for label, dur in m["phases"].items():
+        # exact when a phase spans a tick; a phase shorter than a tick is folded into its predecessor
+        assert dur == pytest.approx(true[label], abs=period + 1e-12), label
+    assert sum(m["phases"].values()) == pytest.approx(truth.t_engaged, abs=1e-12)
+    long_ones = [s.name for s in truth.phases if s.t_end - s.t_start > 2 * period]
+    assert long_ones and all(lab in m["phases"] for lab in long_ones)
+
+
+def test_lockstep_replay_within_1e9(bag):
+    r = replay.replay(bag)
+    assert r.tolerance == 1e-9
+    assert r.ok, r.text()
+    assert r.max_deviation <= 1e-9
+    assert r.n_compared > 200
+
+
+def test_replay_detects_a_model_change(tmp_path, recording):
+    # the same commands through a model with another cone friction must not pass
+    man = dict(recording.manifest)
+    man["parameters"] = dict(man["parameters"], mu_cone=0.15)
+    path = tmp_path / "changed"
+    write.write_bag(path, recording.streams, man)
+    r = replay.replay(path)
+    assert not r.ok
+    assert r.max_deviation > 1e-6
+
+
+def test_cli_analyze_json_csv_plot_compare(bag, tmp_path, truth):
+    js, cs = tmp_path / "m.json", tmp_path / "m.csv"
+    res = subprocess.run([sys.executable, "-m", "synchro_bag", "analyze", str(bag), "--json", str(js),
+                          "--csv", str(cs)], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert "t_sync" in res.stdout and "run" in res.stdout
+    data = json.loads(js.read_text())
+    assert isinstance(data, list) and len(data) == 1
+    d = data[0]
+    for key in ("bag", "t_sync", "t_engaged", "feasible", "phases", "peak_force", "friction_work"):
+        assert key in d
+    assert d["t_sync"] == pytest.approx(truth.t_sync, abs=1e-12)
+    assert d["bag"] == str(bag)
+    assert isinstance(d["phases"], dict) and d["phases"]["2"] > 0.1
+    lines = cs.read_text().splitlines()
+    assert len(lines) == 2 and lines[0].startswith("bag,run,mode,t_sync")
+    png = tmp_path / "fig3.png"
+    res = subprocess.run([sys.executable, "-m", "synchro_bag", "plot", str(bag), "-o", str(png)],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+    cmp_png = tmp_path / "cmp.png"
+    res = subprocess.run([sys.executable, "-m", "synchro_bag", "compare", str(bag), str(bag), "-o", str(cmp_png)],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert cmp_png.stat().st_size > 20_000
