@@ -88,6 +88,7 @@ def simulate(params: Params | None, profile: Profile, *, control_rate_hz: float 
         if stop_at_sync and st.t_sync is not None:
             break
         force = float(profile(st.observation(k)))
+        st.apply(force)
         rec.sample(st, force)
         commands.append(force)
         k += 1
@@ -131,6 +132,7 @@ def simulate_commands(params: Params | None, t_s: Sequence[float], forces: Seque
         if ti > st.t:
             st.step_to(float(ti), force)
         force = float(fi)
+        st.apply(force)
         rec.sample(st, force)
         commands.append(force)
         if st.done:

@@ -166,6 +166,12 @@ class Stepper:
         out["residual"] = out["shift_work"] + out["drive_work"] - out["kinetic_energy_change"] - losses
         return out
 
+    def constraint_residual(self) -> float:
+        """max |Phi(q, t)| over the active constraints (m or rad)."""
+        if self.done:
+            return 0.0
+        return float(np.max(np.abs(self._sys.residual(self.t, self._q))))
+
     # --------------------------------------------------------------- stepping
     def step_to(self, t_target: float, shift_force: float) -> list[PhaseEvent]:
         """Advance to ``t_target`` (s) holding ``shift_force`` (N).
@@ -179,15 +185,11 @@ class Stepper:
         if not math.isfinite(t_target) or t_target < self.t:
             raise ValueError(f"step_to({t_target!r}): target lies before the current time {self.t!r} s")
         self._pending = []
+        self._apply(float(shift_force))
         if self.done:
-            self.force = float(shift_force)
             self.t = t_target
-            return []
-        if float(shift_force) != self.force:
-            self.force = float(shift_force)
-            self._eval = None
-            self._g = self._event_values(self._q, self._v)
-            self._immediate()
+            out, self._pending = self._pending, []
+            return out
         while not self.done and self.t < t_target:
             remaining = t_target - self.t
             n = max(1, math.ceil(remaining / self.dt_max - 1e-9))
@@ -198,6 +200,29 @@ class Stepper:
             self.t = t_target
         out, self._pending = self._pending, []
         return out
+
+    def apply(self, shift_force: float) -> list[PhaseEvent]:
+        """Hold ``shift_force`` (N) from now on without advancing time.
+
+        Force-driven events (detent, blocking) fire at once. ``step_to`` with
+        the same force afterwards continues exactly as ``step_to`` alone.
+        """
+        if not isinstance(shift_force, (int, float)) or not math.isfinite(shift_force) or shift_force < 0.0:
+            raise ValueError(f"shift force must be a finite number >= 0 N, got {shift_force!r}")
+        self._pending = []
+        self._apply(float(shift_force))
+        out, self._pending = self._pending, []
+        return out
+
+    def _apply(self, force: float) -> None:
+        if force == self.force:
+            return
+        self.force = force
+        if self.done:
+            return
+        self._eval = None
+        self._g = self._event_values(self._q, self._v)
+        self._immediate()
 
     def _substep(self, h: float, t_end: float | None) -> None:
         t0, q0, v0, e0, g0 = self.t, self._q, self._v, self._e, self._g

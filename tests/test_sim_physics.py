@@ -1,0 +1,167 @@
+"""Physics of synchro_sim against analytic limits and the paper's trends."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from synchro_sim import PHASES, Params, Stepper, profiles, simulate
+from synchro_sim.params import DEG
+
+LOSSLESS = dict(gear_splash_loss=0.0, sleeve_splash_loss=0.0, ring_drag_loss=0.0,
+                sleeve_sliding_friction=0.0, ring_sliding_friction=0.0)
+
+
+@pytest.fixture(scope="module")
+def baseline():
+    return simulate(Params(), profiles.PaperProfile())
+
+
+def phase_slice(res, name):
+    span = next(s for s in res.phases if s.name == name)
+    sel = (res.t > span.t_start) & (res.t < span.t_end)
+    return span, sel
+
+
+def test_baseline_visits_every_subphase_in_order(baseline):
+    assert [s.name for s in baseline.phases] == list(PHASES)
+    assert all(s.duration > 0 for s in baseline.phases), baseline.phase_table()
+    assert baseline.feasible and baseline.t_sync is not None and baseline.t_engaged > baseline.t_sync
+    assert baseline.phases[-1].t_end == pytest.approx(baseline.t_engaged)
+
+
+def test_baseline_energy_ledger_closes(baseline):
+    e = baseline.energy
+    largest = max(abs(v) for k, v in e.items() if k != "residual")
+    assert abs(e["residual"]) <= 1e-6 * largest
+    # every dissipation term is a loss
+    for k in ("splash_loss", "squeeze_film_loss", "viscous_torque_loss", "mixed_friction_loss",
+              "cone_friction_loss", "chamfer_friction_loss", "impact_loss"):
+        assert e[k] >= -1e-12, k
+
+
+def test_constraints_hold_throughout_baseline():
+    st = Stepper(Params())
+    prof = profiles.PaperProfile()
+    worst, k = 0.0, 0
+    while not st.done:
+        st.step_to((k + 1) * 1e-3, prof(st.observation(k)))
+        worst = max(worst, st.constraint_residual())
+        k += 1
+    assert st.phase == "engaged"
+    assert worst < 1e-8
+
+
+def test_cone_torque_law_in_main_synchronization():
+    p = Params(**LOSSLESS)
+    res = simulate(p, profiles.RampProfile(rate=2000.0, max=500.0))
+    _, sel = phase_slice(res, "2")
+    expected = p.mu_cone * res.shift_force[sel] * p.cone_radius / math.sin(p.cone_angle)
+    # sleeve at rest on the blocked ring: the whole shift force loads the cone
+    np.testing.assert_allclose(res.cone_torque[sel], expected, rtol=1e-9)
+
+
+def test_constant_force_main_sync_matches_rigid_body_limit():
+    p = Params(**LOSSLESS, ring_inertia=1e-6)
+    force = 600.0
+    res = simulate(p, profiles.StepProfile(force))
+    span = next(s for s in res.phases if s.name == "2")
+    i0 = np.searchsorted(res.t, span.t_start, side="right")
+    d_omega = res.slip[i0 - 1]  # slip where main synchronization starts (gear speed is held before)
+    torque = p.mu_cone * force * p.cone_radius / math.sin(p.cone_angle)
+    assert span.duration == pytest.approx(p.gear_inertia * d_omega / torque, rel=0.01)
+    assert res.energy["cone_friction_loss"] == pytest.approx(0.5 * p.gear_inertia * d_omega ** 2, rel=0.01)
+
+
+def critical_chamfer_angle(p: Params) -> float:
+    """Chamfer angle at which cone torque equals index torque (blocking limit)."""
+    c = p.mu_cone * p.cone_radius / (math.sin(p.cone_angle) * p.chamfer_radius)
+    return math.atan((1.0 - c * p.mu_chamfer) / (c + p.mu_chamfer))
+
+
+def test_blocking_limit_separates_synchronization_from_clash():
+    beta_c = critical_chamfer_angle(Params())
+    ok = simulate(Params(chamfer_angle=beta_c + 1 * DEG), profiles.PaperProfile())
+    assert ok.feasible and ok.clash is None
+    bad = simulate(Params(chamfer_angle=beta_c - 1 * DEG), profiles.PaperProfile())
+    assert not bad.feasible
+    assert bad.clash is not None and bad.t_sync is None
+    assert bad.clash.slip > 1.0  # it clashed with real slip, not at synchronization
+    assert bad.phase[-1] == "clash"
+
+
+def test_too_little_cone_friction_clashes():
+    p = Params(mu_cone=0.02)
+    assert p.blocking_ratio < 1
+    res = simulate(p, profiles.PaperProfile())
+    assert res.clash is not None and not res.feasible
+
+
+def test_upshift_synchronizes_and_engages():
+    p = Params(gear_speed_initial=1300 * 2 * math.pi / 60)
+    res = simulate(p, profiles.PaperProfile())
+    assert [s.name for s in res.phases] == list(PHASES)
+    assert res.feasible
+    assert res.slip[0] < 0 and abs(res.qd[-1, 4] - res.qd[-1, 1]) < 1e-6
+
+
+def test_convergence_in_the_step():
+    a = simulate(Params(), profiles.PaperProfile(), dt_max=5e-4)
+    b = simulate(Params(), profiles.PaperProfile(), dt_max=2.5e-4)
+    assert abs(a.t_sync - b.t_sync) < 1e-3 * b.t_sync
+    # state events are located, not stepped over: their times agree far below 1 us
+    for ea, eb in zip(a.events, b.events):
+        assert ea.after == eb.after
+        assert abs(ea.t - eb.t) < 1e-6, (ea, eb)
+
+
+def test_determinism_bit_identical():
+    a = simulate(Params(vibration_amplitude=5.0, vibration_phase=1.3), profiles.PaperProfile())
+    b = simulate(Params(vibration_amplitude=5.0, vibration_phase=1.3), profiles.PaperProfile())
+    assert np.array_equal(a.q, b.q) and np.array_equal(a.qd, b.qd) and a.t_sync == b.t_sync
+
+
+def t_sync(**kw):
+    prof = kw.pop("profile", profiles.PaperProfile())
+    return simulate(Params(**kw), prof, stop_at_sync=True).t_sync
+
+
+def test_trend_cone_angle_and_friction():
+    by_angle = [t_sync(cone_angle=a * DEG) for a in (6, 7, 8, 10)]
+    assert all(x < y for x, y in zip(by_angle, by_angle[1:]))
+    by_mu = [t_sync(mu_cone=m) for m in (0.12, 0.15, 0.17, 0.2)]
+    assert all(x > y for x, y in zip(by_mu, by_mu[1:]))
+
+
+def test_trend_force_max_and_rate():
+    by_max = [t_sync(profile=profiles.PaperProfile(max=f)) for f in (200, 250, 300, 380)]
+    assert all(x > y for x, y in zip(by_max, by_max[1:]))
+    by_rate = [t_sync(profile=profiles.PaperProfile(rate=r, max=800)) for r in (1000, 2000, 4000)]
+    assert all(x > y for x, y in zip(by_rate, by_rate[1:]))
+
+
+def test_vibration_shortens_synchronization_on_average():
+    from synchro_sim.studies import vibration_phases, vibration_point
+
+    phases = vibration_phases(12, seed=1)
+    base = t_sync()
+    small = vibration_point(Params(), profiles.PaperProfile(), 100.0, 5.0, phases, progress=False)
+    large = vibration_point(Params(), profiles.PaperProfile(), 100.0, 20.0, phases, progress=False)
+    assert np.all(np.isfinite(small)) and np.all(np.isfinite(large))
+    assert base > small.mean() > large.mean()
+    assert small.std() > 0  # the phase shift matters
+
+
+def test_step_to_reports_events_and_rejects_bad_input():
+    st = Stepper(Params())
+    with pytest.raises(ValueError, match="finite"):
+        st.step_to(1e-3, float("nan"))
+    with pytest.raises(ValueError, match=">= 0"):
+        st.step_to(1e-3, -1.0)
+    events = st.step_to(0.01, 100.0)
+    assert events and events[0].before == "1a" and events[0].after == "1b"
+    with pytest.raises(ValueError, match="before the current time"):
+        st.step_to(0.005, 100.0)
+    st.reset(Params(mu_cone=0.12))
+    assert st.t == 0.0 and st.phase == "1a" and st.params.mu_cone == 0.12
