@@ -1,0 +1,345 @@
+"""Campaign files: a YAML list of runs, validated completely before anything runs.
+
+A campaign file::
+
+    campaign: paper_baseline          # name: bags go to <output>/<campaign>/<run>/
+    description: the paper's schedule at the paper's parameters
+    mode: lockstep                    # lockstep (default) or realtime
+    publish_rate: 1000.0              # Hz, control/publish rate (default 1000)
+    defaults:                         # merged into every run (optional)
+      parameters: {oil_temperature_degc: 90.0}
+      end: {stop_on: [engaged, clash], timeout: 1.0}
+      repetitions: 1
+    runs:
+      - name: baseline
+        profile: paper                # spec string or mapping {kind: ..., ...}
+        parameters: {mu_cone: 0.17}   # model parameter overrides (synchro_sim.PARAM_SPECS)
+        repetitions: 1
+        end: {timeout: 1.5}
+      - name: fmax                    # a sweep: one run per combination
+        profile: {kind: paper, rate: 2000.0}
+        sweep:
+          profile.max: [200.0, 300.0, 400.0]
+          parameters.mu_cone: [0.12, 0.17]
+
+``end``: ``stop_on`` is a subset of ``engaged``, ``clash``, ``synchronized`` (the run
+ends at the first of them), ``timeout`` is the simulated time (s) after which the run
+ends regardless, ``wall_timeout`` (s, optional) a wall-clock limit.
+
+Validation happens in two stages, both before the first run: the JSON schema
+(:data:`CAMPAIGN_SCHEMA`: structure, types, signs) and then the meaning: every profile
+is built once (unknown kinds and settings, bad values, missing table files), every
+parameter name is checked against ``synchro_sim.PARAM_SPECS`` and every run's merged
+parameter set against the table's ranges. Any problem raises :class:`CampaignError`
+whose message names the file, the entry and the problem.
+"""
+from __future__ import annotations
+
+import copy
+import difflib
+import itertools
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import jsonschema
+import yaml
+
+from .laws import CLOSED_LOOP_KINDS, OPEN_LOOP_KINDS, make_profile, profile_spec_string
+
+__all__ = ["CampaignError", "Campaign", "RunSpec", "EndCondition", "CAMPAIGN_SCHEMA",
+           "load_campaign", "validate_campaign_dict", "STOP_EVENTS"]
+
+STOP_EVENTS = ("engaged", "clash", "synchronized")
+MODES = ("lockstep", "realtime")
+
+_NUM = {"type": "number"}
+_POS = {"type": "number", "exclusiveMinimum": 0}
+_NAME = {"type": "string", "pattern": r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$", "maxLength": 100}
+
+_PROFILE = {
+    "oneOf": [
+        {"type": "string", "minLength": 1},
+        {"type": "object", "required": ["kind"],
+         "properties": {"kind": {"type": "string",
+                                 "enum": list(OPEN_LOOP_KINDS) + list(CLOSED_LOOP_KINDS)}},
+         "additionalProperties": {"oneOf": [{"type": "number"}, {"type": "string"},
+                                            {"type": "object"}]}},
+    ]
+}
+_END = {
+    "type": "object",
+    "additionalProperties": False,
+    "properties": {
+        "stop_on": {"type": "array", "items": {"enum": list(STOP_EVENTS)}, "uniqueItems": True},
+        "timeout": _POS,
+        "wall_timeout": _POS,
+    },
+}
+_PARAMS = {"type": "object", "additionalProperties": {"type": "number"}}
+_RUN_PROPS = {
+    "name": _NAME,
+    "description": {"type": "string"},
+    "profile": _PROFILE,
+    "parameters": _PARAMS,
+    "repetitions": {"type": "integer", "minimum": 1, "maximum": 10000},
+    "end": _END,
+    "sweep": {"type": "object", "minProperties": 1,
+              "propertyNames": {"pattern": r"^(profile|parameters)\.[A-Za-z0-9_.]+$"},
+              "additionalProperties": {"type": "array", "minItems": 1,
+                                       "items": {"type": "number"}}},
+}
+
+#: JSON schema (draft 2020-12) of a campaign file.
+CAMPAIGN_SCHEMA: dict[str, Any] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "synchro_controller campaign",
+    "type": "object",
+    "required": ["campaign", "runs"],
+    "additionalProperties": False,
+    "properties": {
+        "campaign": _NAME,
+        "description": {"type": "string"},
+        "mode": {"enum": list(MODES)},
+        "publish_rate": {"type": "number", "exclusiveMinimum": 0, "maximum": 10000},
+        "defaults": {"type": "object", "additionalProperties": False,
+                     "properties": {k: _RUN_PROPS[k] for k in ("parameters", "repetitions", "end",
+                                                               "profile")}},
+        "runs": {"type": "array", "minItems": 1,
+                 "items": {"type": "object", "required": ["name"], "additionalProperties": False,
+                           "properties": _RUN_PROPS}},
+    },
+}
+
+
+class CampaignError(ValueError):
+    """A campaign file that cannot run; the message names file, entry and problem."""
+
+
+@dataclass(frozen=True)
+class EndCondition:
+    """When a run ends: the first of ``stop_on`` events, or ``timeout`` s of sim time."""
+
+    stop_on: tuple[str, ...] = ("engaged", "clash")
+    timeout: float = 2.0
+    wall_timeout: float | None = None
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a campaign (after sweeps and repetitions are expanded)."""
+
+    name: str                 # unique within the campaign: the bag directory name
+    entry: str                # where it came from, e.g. "runs[1] 'fmax'"
+    profile: Any              # spec string or mapping (build with make())
+    parameters: dict[str, float]
+    end: EndCondition
+    repetition: int = 1
+    repetitions: int = 1
+    sweep_values: dict[str, float] = field(default_factory=dict)
+    base_dir: str = "."
+
+    def make_profile(self):
+        """A fresh profile object for this run."""
+        return make_profile(self.profile, base_dir=self.base_dir)
+
+    @property
+    def profile_text(self) -> str:
+        return profile_spec_string(self.profile)
+
+
+@dataclass(frozen=True)
+class Campaign:
+    """A validated campaign."""
+
+    name: str
+    path: Path | None
+    mode: str
+    publish_rate: float
+    description: str
+    runs: tuple[RunSpec, ...]
+    source: dict[str, Any]
+
+
+def _entry_of(path: list) -> str:
+    out = ""
+    for p in path:
+        out += f"[{p}]" if isinstance(p, int) else (f".{p}" if out else str(p))
+    return out or "(top level)"
+
+
+def _schema_problem(err: jsonschema.ValidationError) -> str:
+    v = err.validator
+    if v == "additionalProperties" and isinstance(err.instance, dict):
+        allowed = sorted(err.schema.get("properties", {}))
+        extra = sorted(set(err.instance) - set(allowed))
+        if allowed:
+            return f"unknown key(s) {', '.join(map(repr, extra))}; allowed: {', '.join(allowed)}"
+    if v == "required":
+        return err.message.replace("is a required property", "is missing (required)")
+    if v == "oneOf" and err.schema is _PROFILE:
+        if isinstance(err.instance, dict) and "kind" in err.instance:
+            known = ", ".join(list(OPEN_LOOP_KINDS) + list(CLOSED_LOOP_KINDS))
+            return f"unknown profile kind {err.instance['kind']!r}; known: {known}"
+        return "a profile is a spec string (e.g. 'paper') or a mapping with 'kind'"
+    if v == "type":
+        return f"{err.instance!r} has the wrong type: expected {err.validator_value}"
+    if v in ("exclusiveMinimum", "minimum"):
+        return f"{err.instance!r} must be {'>' if v == 'exclusiveMinimum' else '>='} {err.validator_value}"
+    return err.message
+
+
+def _run_label(doc: Mapping, path: list) -> str:
+    if len(path) >= 2 and path[0] == "runs" and isinstance(path[1], int):
+        try:
+            name = doc["runs"][path[1]].get("name")
+        except (AttributeError, IndexError, KeyError, TypeError):
+            name = None
+        rest = _entry_of(list(path[2:]))
+        label = f"runs[{path[1]}]" + (f" ({name!r})" if isinstance(name, str) else "")
+        return label + ("" if rest == "(top level)" else f" {rest}")
+    return _entry_of(list(path))
+
+
+def _param_specs():
+    from synchro_sim.params import PARAM_SPECS
+
+    return {s.name: s for s in PARAM_SPECS}
+
+
+def _check_parameters(where: str, params: Mapping[str, Any], specs) -> None:
+    for k, v in params.items():
+        if k not in specs:
+            near = difflib.get_close_matches(k, specs, n=1)
+            hint = f" (did you mean {near[0]!r}?)" if near else ""
+            raise CampaignError(f"{where}: unknown parameter {k!r}{hint}; the model parameters "
+                                f"are those of synchro_sim.PARAM_SPECS")
+        s = specs[k]
+        if not (s.minimum <= float(v) <= s.maximum):
+            raise CampaignError(f"{where}: parameter {k} = {v!r} {s.unit} is out of range "
+                                f"[{s.minimum:g}, {s.maximum:g}] {s.unit}")
+
+
+def _set_dotted(d: dict, dotted: str, value: float, where: str) -> None:
+    keys = dotted.split(".")
+    cur = d
+    for k in keys[:-1]:
+        nxt = cur.get(k)
+        if nxt is None or isinstance(nxt, str):
+            if isinstance(nxt, str):
+                raise CampaignError(f"{where}: cannot sweep {dotted!r}: the profile is given as "
+                                    f"the string {nxt!r}; write it as a mapping with 'kind'")
+            nxt = {}
+            cur[k] = nxt
+        if not isinstance(nxt, dict):
+            raise CampaignError(f"{where}: cannot sweep {dotted!r}: {k!r} is not a mapping")
+        cur = nxt
+    cur[keys[-1]] = value
+
+
+def _fmt_value(v: float) -> str:
+    return f"{v:g}".replace("+", "")
+
+
+def validate_campaign_dict(doc: Any, *, source: str = "<campaign>",
+                           base_dir: str | Path = ".") -> Campaign:
+    """Validate a parsed campaign document and expand it into runs.
+
+    Raises
+    ------
+    CampaignError
+        ``"<source>: <entry>: <problem>"``.
+    """
+    if not isinstance(doc, dict):
+        raise CampaignError(f"{source}: (top level): a campaign is a mapping with 'campaign' "
+                            f"and 'runs', got {type(doc).__name__}")
+    validator = jsonschema.Draft202012Validator(CAMPAIGN_SCHEMA)
+    errors = sorted(validator.iter_errors(doc), key=lambda e: (len(e.path), list(map(str, e.path))))
+    if errors:
+        # the most specific error first (deepest path): it names the entry best
+        err = max(errors, key=lambda e: len(e.absolute_path))
+        if err.validator == "oneOf" and err.context:
+            pass
+        raise CampaignError(f"{source}: {_run_label(doc, list(err.absolute_path))}: "
+                            f"{_schema_problem(err)}")
+    specs = _param_specs()
+    defaults = doc.get("defaults", {})
+    d_params = dict(defaults.get("parameters", {}))
+    _check_parameters(f"{source}: defaults.parameters", d_params, specs)
+    d_end = dict(defaults.get("end", {}))
+    d_reps = int(defaults.get("repetitions", 1))
+    d_profile = defaults.get("profile")
+    runs: list[RunSpec] = []
+    names: dict[str, str] = {}
+    for i, r in enumerate(doc["runs"]):
+        where = f"{source}: runs[{i}] ({r['name']!r})"
+        profile = r.get("profile", d_profile)
+        if profile is None:
+            raise CampaignError(f"{where}: no profile (give 'profile' here or in defaults)")
+        params = dict(d_params)
+        own = dict(r.get("parameters", {}))
+        _check_parameters(f"{where} parameters", own, specs)
+        params.update(own)
+        end_d = dict(d_end)
+        end_d.update(r.get("end", {}))
+        end = EndCondition(tuple(end_d.get("stop_on", ("engaged", "clash"))),
+                           float(end_d.get("timeout", 2.0)),
+                           float(end_d["wall_timeout"]) if "wall_timeout" in end_d else None)
+        reps = int(r.get("repetitions", d_reps))
+        sweep = r.get("sweep", {})
+        keys = list(sweep)
+        combos = list(itertools.product(*(sweep[k] for k in keys))) if keys else [()]
+        for combo in combos:
+            prof = copy.deepcopy(profile)
+            prm = dict(params)
+            values = dict(zip(keys, (float(v) for v in combo)))
+            for k, v in values.items():
+                if k.startswith("parameters."):
+                    pname = k[len("parameters."):]
+                    _check_parameters(f"{where} sweep {k}", {pname: v}, specs)
+                    prm[pname] = v
+                else:
+                    holder = {"profile": prof}
+                    _set_dotted(holder, k, v, f"{where} sweep")
+                    prof = holder["profile"]
+            try:
+                make_profile(prof, base_dir=base_dir)   # built once here: refuse bad ones now
+            except ValueError as exc:
+                extra = f" (sweep {values})" if values else ""
+                raise CampaignError(f"{where} profile{extra}: {exc}") from None
+            try:
+                from synchro_sim.params import Params
+
+                Params.from_dict(prm)
+            except ValueError as exc:
+                raise CampaignError(f"{where} parameters: {exc}") from None
+            suffix = "".join(f"_{k.split('.')[-1]}{_fmt_value(v)}" for k, v in values.items())
+            for rep in range(1, reps + 1):
+                name = r["name"] + suffix + (f"_r{rep:02d}" if reps > 1 else "")
+                name = re.sub(r"[^A-Za-z0-9_.\-]", "_", name)
+                if name in names:
+                    raise CampaignError(f"{where}: run name {name!r} is also produced by "
+                                        f"{names[name]}; names must be unique")
+                names[name] = f"runs[{i}]"
+                runs.append(RunSpec(name=name, entry=f"runs[{i}] ({r['name']!r})", profile=prof,
+                                    parameters=prm, end=end, repetition=rep, repetitions=reps,
+                                    sweep_values=values, base_dir=str(base_dir)))
+    return Campaign(name=doc["campaign"], path=None, mode=doc.get("mode", "lockstep"),
+                    publish_rate=float(doc.get("publish_rate", 1000.0)),
+                    description=doc.get("description", ""), runs=tuple(runs), source=doc)
+
+
+def load_campaign(path: str | Path) -> Campaign:
+    """Read and validate a campaign file (see the module docstring)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise CampaignError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise CampaignError(f"{p}: not valid YAML: {exc}") from None
+    c = validate_campaign_dict(doc, source=str(p), base_dir=p.parent)
+    return Campaign(c.name, p, c.mode, c.publish_rate, c.description, c.runs, c.source)
