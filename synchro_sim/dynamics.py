@@ -100,6 +100,8 @@ class PhaseSystem:
         a[5:, :5] = phi
         ainv = np.linalg.inv(a)
         self.m = m
+        self.slot_index = np.array(self.slots, dtype=np.int64)
+        self._build_output_recipe(p)
         #: friction columns: (row index, "cone" | "chamfer", column of W)
         self.friction = tuple((j, kind, w[:, j].copy()) for j, kind in fric_cols)
 
@@ -115,6 +117,44 @@ class PhaseSystem:
         fw = np.array([w[:, j] for j, _ in fric_cols], dtype=float).reshape(len(fric_cols), 5)
         self.kargs = (self.pa, flags, np.ascontiguousarray(ainv[:5, :5]), np.ascontiguousarray(ainv[:5, 5]),
                       np.ascontiguousarray(ainv[5:, :5]), np.ascontiguousarray(ainv[5:, 5]), fj, fkind, fw)
+
+    def _build_output_recipe(self, p: Params) -> None:
+        """Which rows give the cone, chamfer and spline outputs in this phase."""
+        j = {n: i for i, n in enumerate(self.names)}.get
+        d = p.shift_direction
+        k = math.tan(p.chamfer_angle) / p.chamfer_radius
+        if self.phase in _DRY_CONE_PHASES:
+            self.cone_recipe = ("dry", j("cone_contact"), d * p.cone_torque_per_axial_force)
+        elif "cone_stick" in self.names:
+            self.cone_recipe = ("stick", j("cone_contact"), j("cone_stick"))
+        else:
+            self.cone_recipe = ("film",)
+        if "ring_block" in self.names:
+            self.chamfer_recipe = (j("ring_block"), 1.0)
+        elif "chamfer" in self.names:
+            self.chamfer_recipe = (j("chamfer"), d * k)
+        elif "engaging_chamfer" in self.names:
+            self.chamfer_recipe = (j("engaging_chamfer"), d * k)
+        else:
+            self.chamfer_recipe = None
+        self.spline_row = j("index")
+
+    def derived(self, lam, aux):
+        """(cone axial force N, cone torque N m, chamfer axial force N, spline torque N m, drive torque N m)."""
+        r = self.cone_recipe
+        if r[0] == "dry":
+            cone_axial = lam[r[1]]
+            cone_torque = r[2] * cone_axial
+        elif r[0] == "stick":
+            cone_axial = lam[r[1]]
+            cone_torque = -lam[r[2]]  # torque the sleeve passes to the ring
+        else:
+            cone_axial = aux[0]
+            cone_torque = aux[1] + aux[2]
+        c = self.chamfer_recipe
+        chamfer = c[1] * lam[c[0]] if c is not None else 0.0
+        spline = lam[self.spline_row] if self.spline_row is not None else 0.0
+        return float(cone_axial), float(cone_torque), float(chamfer), float(spline), float(-lam[0])
 
     # ------------------------------------------------------------ evaluation
     def evaluate(self, t: float, q, v, force: float):

@@ -409,54 +409,34 @@ class Stepper:
                                   "engaged": self.phase == ENGAGED})
         p = self.params
         s = self._sys
-        if self._eval is None:
-            self._eval = s.evaluate(self.t, self._q, self._v, self.force)
-        acc, lam, powers, (f_film, m_visc, t_mix) = self._eval
+        acc, lam, powers, aux = self._evaluation()
         lambdas = np.zeros(len(CONSTRAINTS))
-        for slot, val in zip(s.slots, lam):
-            lambdas[slot] = val
-        names = s.names
-        get = lambda n: lam[names.index(n)] if n in names else 0.0  # noqa: E731
-        v = self._v
-        slip = v[TH_S] - v[TH_G]
-        d = p.shift_direction
-        if s.dry_cone:
-            cone_axial = get("cone_contact")
-            cone_torque = d * p.cone_torque_per_axial_force * cone_axial
-        elif "cone_stick" in names:
-            cone_axial = get("cone_contact")
-            cone_torque = -get("cone_stick")  # torque the sleeve passes to the ring
-        else:
-            cone_axial = f_film
-            cone_torque = m_visc + t_mix
-        k = math.tan(p.chamfer_angle) / p.chamfer_radius
-        if "ring_block" in names:
-            chamfer = get("ring_block")
-        elif "chamfer" in names:
-            chamfer = d * k * get("chamfer")
-        elif "engaging_chamfer" in names:
-            chamfer = d * k * get("engaging_chamfer")
-        else:
-            chamfer = 0.0
-        drive = -lam[0]
-        fric_cols = np.zeros(5)
-        for j, _, col in s.friction:
-            fric_cols += col * lam[j]
-        # applied forces Q0 = M qdd + Phi_q^T lam - W lam; effort adds the friction W lam back
+        lambdas[s.slot_index] = lam
+        cone_axial, cone_torque, chamfer, spline, drive = s.derived(lam, aux)
+        # Q0 + W lam = M qdd + Phi_q^T lam: the applied forces with the contact-force friction
         effort = s.mass * acc + s.phi_q.T @ lam
         effort[TH_S] += drive
-        friction_power = powers[5] + powers[6] + powers[7]
         return StepOutputs(
-            t=self.t, phase=self.phase, phase_start=self.phase_start, q=np.array(self._q), qd=np.array(v), effort=effort,
-            shift_force=self.force, cone_torque=float(cone_torque),
-            cone_normal_force=float(cone_axial) / math.sin(p.cone_angle),
-            chamfer_force=float(chamfer), spline_torque=float(get("index")), drive_torque=float(drive),
-            slip=float(slip), friction_power=float(friction_power), lambdas=lambdas,
+            t=self.t, phase=self.phase, phase_start=self.phase_start, q=self._q.copy(), qd=self._v.copy(),
+            effort=effort, shift_force=self.force, cone_torque=cone_torque,
+            cone_normal_force=cone_axial / math.sin(p.cone_angle), chamfer_force=chamfer,
+            spline_torque=spline, drive_torque=drive, slip=float(self._v[TH_S] - self._v[TH_G]),
+            friction_power=float(powers[5] + powers[6] + powers[7]), lambdas=lambdas,
             synchronized=self.t_sync is not None, engaged=False)
+
+    def _evaluation(self):
+        if self._eval is None:
+            self._eval = self._sys.evaluate(self.t, self._q, self._v, self.force)
+        return self._eval
 
     def observation(self, k: int = 0) -> Observation:
         """What a controller sees at tick ``k`` (for profiles)."""
-        out = self.outputs()
+        if self.done:
+            out = self._outputs_final
+            cone_torque, chamfer = out.cone_torque, out.chamfer_force
+        else:
+            _, lam, _, aux = self._evaluation()
+            _, cone_torque, chamfer, _, _ = self._sys.derived(lam, aux)
         return Observation(k=k, t=self.t, phase=self.phase, phase_start=self.phase_start,
                            q=tuple(self._q.tolist()), qd=tuple(self._v.tolist()),
-                           cone_torque=out.cone_torque, chamfer_force=out.chamfer_force)
+                           cone_torque=cone_torque, chamfer_force=chamfer)

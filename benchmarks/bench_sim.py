@@ -1,0 +1,126 @@
+"""Speed and accuracy of synchro_sim, printed as figures.
+
+    .venv/bin/python benchmarks/bench_sim.py [--samples 200]
+
+Prints, from one run:
+- the baseline's real-time factor (simulated s per wall s, best of 5);
+- the wall time of the 200-phase-shift vibration study at one (f, A) point;
+- the same baseline solved with scipy's solve_ivp (Radau, rtol 1e-8) on the
+  same equations and events, as the accuracy (t_sync difference) and speed
+  (ratio) reference;
+- the CPU time of Stepper.step_to per 1 kHz tick (thread CPU time), as a
+  share of one core.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from synchro_sim import Params, Stepper, profiles, simulate
+from synchro_sim.dynamics import N_ENERGY
+from synchro_sim.studies import vibration_phases, vibration_point
+
+
+class RadauStepper(Stepper):
+    """The same DAE, phases and events, integrated by scipy's Radau instead of projected RK4."""
+
+    rtol = 1e-8
+
+    def _substep(self, h, t_end):
+        sys_, f, t0 = self._sys, self.force, self.t
+        y0 = np.concatenate([self._q, self._v, self._e])
+
+        def rhs(t, y):
+            acc, _, pw, _ = sys_.evaluate(t, y[:5], y[5:10], f)
+            return np.concatenate([y[5:10], acc, pw])
+
+        def make_event(i):
+            def ev(t, y):
+                lam = sys_.evaluate(t, y[:5], y[5:10], f)[1]
+                return self._event_values(y[:5], y[5:10], lam)[i]
+            ev.terminal, ev.direction = True, 1.0
+            return ev
+
+        events = [make_event(i) for i in range(len(self._g))]
+        sol = solve_ivp(rhs, (t0, t0 + h), y0, method="Radau", rtol=self.rtol, atol=1e-12, events=events)
+        fired = [(te[0], i, ye[0]) for i, (te, ye) in enumerate(zip(sol.t_events, sol.y_events)) if len(te)]
+        if fired:
+            te, i, ye = min(fired, key=lambda x: x[0])
+            y, self.t = ye, float(te)
+        else:
+            y, self.t = sol.y[:, -1], (t_end if t_end is not None else t0 + h)
+        q, v, _ = sys_.project(self.t, y[:5], y[5:10])
+        self._q, self._v, self._e = q, v, np.array(y[10:10 + N_ENERGY])
+        self._eval = None
+        self._g = self._event_values(self._q, self._v)
+        if fired:
+            target, reason = self._event_table()[i]
+            self._transition(target, reason)
+
+
+def run_stepper(st, prof, period=1e-3):
+    k = 0
+    while not st.done and k < 5000:
+        st.step_to((k + 1) * period, prof(st.observation(k)))
+        k += 1
+    return st
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=200)
+    args = ap.parse_args(argv)
+    p = Params()
+    simulate(p, profiles.PaperProfile())  # load the compiled kernel
+
+    walls = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        res = simulate(p, profiles.PaperProfile())
+        walls.append(time.perf_counter() - t0)
+    sim_t = res.t_engaged
+    rtf = sim_t / min(walls)
+    print(f"baseline: t_sync {res.t_sync * 1e3:.4f} ms, t_engaged {sim_t * 1e3:.4f} ms, "
+          f"wall {min(walls) * 1e3:.2f} ms (best of 5) -> {rtf:.0f}x faster than real time")
+
+    phases = vibration_phases(args.samples, seed=0)
+    t0 = time.perf_counter()
+    ts = vibration_point(p, profiles.PaperProfile(), 100.0, 5.0, phases, progress=False)
+    wall_vib = time.perf_counter() - t0
+    print(f"vibration study, {args.samples} phase shifts at f = 100 Hz, A = 5 rad/s: {wall_vib:.2f} s wall "
+          f"(one process), mean t_sync {np.nanmean(ts) * 1e3:.3f} ms, std {np.nanstd(ts) * 1e3:.3f} ms")
+    t0 = time.perf_counter()
+    vibration_point(p, profiles.PaperProfile(), 100.0, 5.0, phases, progress=False, jobs=2)
+    print(f"  same with 2 worker processes: {time.perf_counter() - t0:.2f} s wall")
+
+    t0 = time.perf_counter()
+    ref = run_stepper(RadauStepper(p, dt_max=1e-3), profiles.PaperProfile())
+    wall_ref = time.perf_counter() - t0
+    rel = abs(res.t_sync - ref.t_sync) / ref.t_sync
+    print(f"reference solve_ivp Radau rtol 1e-8: t_sync {ref.t_sync * 1e3:.4f} ms, t_engaged "
+          f"{ref.t_engaged * 1e3:.4f} ms, wall {wall_ref:.2f} s")
+    print(f"  t_sync difference {rel * 100:.5f} % (target <= 0.1 %); projected RK4 is {wall_ref / min(walls):.0f}x "
+          f"faster than the Radau reference")
+
+    st = Stepper(p)
+    prof = profiles.PaperProfile()
+    cpu = []
+    k = 0
+    while not st.done:
+        f = prof(st.observation(k))
+        c0 = time.thread_time_ns()
+        st.step_to((k + 1) * 1e-3, f)
+        st.outputs()
+        cpu.append(time.thread_time_ns() - c0)
+        k += 1
+    cpu = np.array(cpu) / 1e3
+    print(f"step_to + outputs at 1 kHz: CPU per tick mean {cpu.mean():.1f} us, p99 {np.percentile(cpu, 99):.1f} us "
+          f"-> {cpu.mean() / 10:.2f} % of one core (target <= 20 %)")
+
+
+if __name__ == "__main__":
+    main()
