@@ -202,6 +202,7 @@ class CampaignRunner:
                                           stdin=subprocess.DEVNULL, start_new_session=True,
                                           preexec_fn=_die_with_parent)
         log.close()
+        (self.out_dir / "simulation_node.pid").write_text(f"pid {self._sim_proc.pid}\n")
 
     def _stop_sim(self) -> None:
         p = self._sim_proc
@@ -401,11 +402,27 @@ class CampaignRunner:
                                     f"(code {self._sim_proc.returncode}); see simulation_node.log")
             if self.stop.is_set() and not run["done"]:
                 status = "interrupted"
-            # every command we sent must be back from DDS and in the bag
-            cmd_topic = self.topic[ct.SHIFT_FORCE]
+            # every command we sent must be back from DDS and in the bag, and every message
+            # of the last tick (other topics may be delivered after its joint_states)
+            rec = self.recorder
+            cmd, js_t = self.topic[ct.SHIFT_FORCE], self.topic[ct.JOINT_STATES]
+            same_tick = [self.topic[ct.INTERNAL]] + (
+                [self.topic[ct.CLOCK]] if self.c.mode == "lockstep" else [])
+
+            lockstep = self.c.mode == "lockstep"
+
+            def settled() -> bool:
+                # lockstep: the loop has stopped, so every tick must be complete; realtime:
+                # the node goes on publishing, so every tick up to the newest state
+                n = rec.recorded(js_t)
+                if rec.recorded(cmd) < len(trace.commands):
+                    return False
+                if lockstep:
+                    return all(rec.recorded(t) == n for t in same_tick)
+                return all(rec.recorded(t) >= n for t in same_tick)
             try:
-                self._spin_until(lambda: self.recorder.recorded(cmd_topic) >= len(trace.commands),
-                                 5.0, "the recorder to receive every command", allow_stop=False)
+                self._spin_until(settled, 5.0, "the recorder to receive every command and "
+                                 "every message of the last tick", allow_stop=False)
             except RunFailed as exc:
                 error = str(exc)
         except RunFailed as exc:
