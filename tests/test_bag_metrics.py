@@ -133,3 +133,15 @@ def test_cli_analyze_json_csv_plot_compare(bag, tmp_path, truth):
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr
     assert cmp_png.stat().st_size > 20_000
+
+
+def test_realtime_bag_replays_through_simulate_commands(tmp_path, recording):
+    man = dict(recording.manifest, mode="realtime")
+    path = tmp_path / "rt"
+    write.write_bag(path, recording.streams, man)
+    r = replay.replay(path)
+    assert r.mode == "realtime"
+    assert r.tolerance is None and r.ok  # reported, not judged
+    # the commands sit on the ticks here, so the timed replay lands on the same trajectory
+    assert r.max_deviation < 1e-6, r.text()
+    assert r.t_engaged_sim == pytest.approx(r.t_engaged_bag, abs=1e-9)

@@ -454,10 +454,14 @@ class StringDecoder(BatchDecoder):
 
 
 class JointStateDecoder(BatchDecoder):
+    """JointState batches; every output uses the joint order of the first message decoded,
+    so batches whose joints come in another order (or with other joints) line up by name."""
+
     msgtype = JOINT_STATE
 
     def __init__(self) -> None:
         self._layouts: dict[bytes, tuple[JointStateLayout, np.ndarray]] = {}
+        self.names: tuple[str, ...] | None = None
 
     def _layout(self, first: bytes) -> tuple[JointStateLayout, np.ndarray] | None:
         try:
@@ -470,6 +474,16 @@ class JointStateDecoder(BatchDecoder):
             got = (lay, lay.constant_mask())
             self._layouts[key] = got
         return got
+
+    def _perm(self, names: tuple[str, ...]) -> list[int] | None:
+        """Column of each canonical joint in ``names`` (None: the batch needs the per-message path)."""
+        if self.names is None:
+            self.names = tuple(names)
+        if tuple(names) == self.names:
+            return list(range(len(names)))
+        if set(names) >= set(self.names) and len(set(names)) == len(names):
+            return [names.index(n) for n in self.names]
+        return None
 
     def decode(self, rows):
         if not len(rows):
@@ -486,18 +500,23 @@ class JointStateDecoder(BatchDecoder):
         k = len(lay.names)
         if not (lay.n_position == k and lay.n_velocity in (0, k) and lay.n_effort in (0, k)):
             return None
-        nan = np.full((len(rows), k), np.nan)
+        perm = self._perm(lay.names)
+        if perm is None:
+            return None
+        nan = np.full((len(rows), len(perm)), np.nan)
         return {
             "stamp_ns": _stamps_from(rows, lay.stamp),
-            "name": lay.names,
-            "position": _f64_from(rows, lay.position, k).copy(),
-            "velocity": _f64_from(rows, lay.velocity, k).copy() if lay.n_velocity else nan,
-            "effort": _f64_from(rows, lay.effort, k).copy() if lay.n_effort else nan.copy(),
+            "name": self.names,
+            "position": _f64_from(rows, lay.position, k)[:, perm],
+            "velocity": _f64_from(rows, lay.velocity, k)[:, perm] if lay.n_velocity else nan,
+            "effort": _f64_from(rows, lay.effort, k)[:, perm] if lay.n_effort else nan.copy(),
         }
 
     def decode_list(self, payloads):
         msgs = [decode_joint_state(p) for p in payloads]
-        names = msgs[0]["name"] if msgs else ()
+        if msgs and self.names is None:
+            self.names = msgs[0]["name"]
+        names = self.names or ()
         k = len(names)
         out = {"stamp_ns": np.array([m["stamp_ns"] for m in msgs], dtype=np.int64), "name": names}
         for field in ("position", "velocity", "effort"):

@@ -1,0 +1,160 @@
+"""synchro_bag's reader and decoders against independent readers, on every file layout it may meet."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from mcap.writer import CompressionType, IndexType, Writer
+
+from synchro_sim import Params, profiles
+
+from synchro_bag import cdr, write
+from synchro_bag.reader import open_bag
+from synchro_bag.run import load_run
+
+
+@pytest.fixture(scope="module")
+def rec():
+    return write.record_lockstep(Params(), profiles.parse_profile("paper"), t_end=1.0, profile_spec="paper",
+                                 run="r")
+
+
+@pytest.fixture(scope="module")
+def bag(tmp_path_factory, rec):
+    streams = rec.streams + [write.Stream(
+        "/diagnostics", cdr.DIAGNOSTIC_ARRAY, np.array([rec.streams[0].log_ns[0] + 5], np.int64),
+        [cdr.encode_diagnostic_array(0, [(0, "synchro_sim", "ok", "hw", {"mode": "lockstep", "rtf": "1.0"})])])]
+    path = tmp_path_factory.mktemp("reader") / "run"
+    write.write_bag(path, streams, rec.manifest)
+    return path
+
+
+def _rosbags_messages(path, topic):
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
+        conns = [c for c in r.connections if c.topic == topic]
+        return [(ts, r.deserialize(raw, c.msgtype)) for c, ts, raw in r.messages(connections=conns)]
+
+
+def test_fast_decoding_equals_rosbags(bag):
+    series = open_bag(bag).read()
+    js = series["/synchro/joint_states"]
+    ref = _rosbags_messages(bag, "/synchro/joint_states")
+    assert len(ref) == len(js)
+    assert np.array_equal(js.log_time, [ts for ts, _ in ref])
+    assert js["name"] == tuple(ref[0][1].name)
+    for key in ("position", "velocity", "effort"):
+        assert np.array_equal(js[key], np.array([getattr(m, key) for _, m in ref]))
+    assert np.array_equal(js["stamp_ns"], [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in ref])
+    internal = series["/synchro/internal"]
+    ref = _rosbags_messages(bag, "/synchro/internal")
+    assert np.array_equal(internal["data"], np.array([m.data for _, m in ref]))
+    assert internal["labels"] == (ref[0][1].layout.dim[0].label,)
+    ref = _rosbags_messages(bag, "/synchro/shift_force")
+    assert np.array_equal(series["/synchro/shift_force"]["data"], [m.data for _, m in ref])
+    ref = _rosbags_messages(bag, "/synchro/phase")
+    assert series["/synchro/phase"]["data"] == [m.data for _, m in ref]
+    ref = _rosbags_messages(bag, "/clock")
+    assert np.array_equal(series["/clock"]["clock_ns"], [m.clock.sec * 10**9 + m.clock.nanosec for _, m in ref])
+    diag = series["/diagnostics"]["messages"]
+    assert diag[0].status[0].values[1].key == "rtf"
+
+
+def test_bare_mcap_and_directory_agree(bag):
+    a = load_run(bag)
+    b = load_run(next(bag.glob("*.mcap")))
+    assert np.array_equal(a.q, b.q) and np.array_equal(a.force_cmd, b.force_cmd)
+    assert a.manifest == b.manifest and a.manifest["mode"] == "lockstep"
+
+
+def _write_raw_mcap(path, rec, **writer_kw):
+    """The recording through mcap's own Writer with the given layout options."""
+    from synchro_msgs_py.schemas import ros2msg_schema
+
+    with open(path, "wb") as fh:
+        w = Writer(fh, **writer_kw)
+        w.start(profile="ros2", library="test")
+        ids = {}
+        for s in rec.streams:
+            sid = w.register_schema(s.msgtype, "ros2msg", ros2msg_schema(s.msgtype).encode())
+            ids[s.topic] = w.register_channel(s.topic, "cdr", sid)
+        which, index = write._merged_order(rec.streams)
+        for si, i in zip(which.tolist(), index.tolist()):
+            s = rec.streams[si]
+            w.add_message(ids[s.topic], int(s.log_ns[i]), s.payload(i), int(s.log_ns[i]))
+        w.finish()
+    return path
+
+
+@pytest.mark.parametrize("layout", [
+    {"compression": CompressionType.LZ4},
+    {"compression": CompressionType.NONE, "index_types": IndexType.NONE},
+    {"compression": CompressionType.NONE, "use_chunking": False},
+    {"compression": CompressionType.NONE, "use_summary_offsets": False, "use_statistics": False,
+     "index_types": IndexType.NONE, "repeat_channels": False, "repeat_schemas": False},
+], ids=["lz4", "no-message-index", "unchunked", "no-summary"])
+def test_other_mcap_layouts(tmp_path, rec, bag, layout):
+    path = _write_raw_mcap(tmp_path / "x.mcap", rec, chunk_size=8192, **layout)
+    ref = load_run(bag)
+    run = load_run(path)
+    assert np.array_equal(run.q, ref.q) and np.array_equal(run.qd, ref.qd)
+    assert np.array_equal(run.force_cmd, ref.force_cmd)
+    assert run.phase == ref.phase
+    assert {k: v for k, v in run.counts.items()} == {k: v for k, v in ref.counts.items() if k in run.counts}
+
+
+def test_changing_joint_layout_falls_back_by_name(tmp_path):
+    names = ("sleeve_axial", "sleeve_rotation", "ring_axial", "ring_rotation", "gear_rotation")
+    msgs, q = [], []
+    for i in range(40):
+        qi = np.arange(5) + i * 10.0
+        q.append(qi)
+        if i % 3 == 0:  # reordered joints, and a frame id, in some messages
+            order = [4, 0, 3, 1, 2]
+            msgs.append(cdr.encode_joint_state(i * 10**6, [names[j] for j in order], qi[order], qi[order],
+                                               qi[order], frame_id="base"))
+        else:
+            msgs.append(cdr.encode_joint_state(i * 10**6, names, qi, qi, qi))
+    log = 10**18 + np.arange(40, dtype=np.int64) * 10**6
+    streams = [write.Stream("/synchro/joint_states", cdr.JOINT_STATE, log, msgs),
+               write.Stream("/synchro/shift_force", cdr.FLOAT64, log + 5, [cdr.encode_float64(i) for i in range(40)]),
+               write.Stream("/synchro/phase", cdr.STRING, log[[0, 7, 30]] + 7,
+                            [cdr.encode_string(s) for s in ("1a", "2", "engaged")])]
+    path = tmp_path / "mixed"
+    write.write_bag(path, streams, writer="rosbags")
+    run = load_run(path)
+    assert np.array_equal(run.q, np.array(q))
+    assert run.phase[0] == "1a" and run.phase[7] == "2" and run.phase[29] == "2" and run.phase[30] == "engaged"
+
+
+def test_topics_in_another_namespace(tmp_path, rec):
+    streams = [write.Stream(s.topic.replace("/synchro/", "/bench/synchro/"), s.msgtype, s.log_ns, s.payloads)
+               for s in rec.streams]
+    path = tmp_path / "ns"
+    write.write_bag(path, streams, rec.manifest)
+    run = load_run(path)
+    assert run.topics["state"] == "/bench/synchro/joint_states"
+    assert np.array_equal(run.q, rec.q)
+
+
+def test_info_text_and_json(bag):
+    res = subprocess.run([sys.executable, "-m", "synchro_bag", "info", str(bag)], capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert "/synchro/joint_states" in res.stdout and "sensor_msgs/msg/JointState" in res.stdout
+    assert "manifest:" in res.stdout and "lockstep" in res.stdout
+    res = subprocess.run([sys.executable, "-m", "synchro_bag", "info", "--json", str(bag)], capture_output=True,
+                         text=True, timeout=60)
+    d = json.loads(res.stdout)[0]
+    counts = {t["topic"]: t["count"] for t in d["topics"]}
+    b = open_bag(bag)
+    assert counts == {t: i.count for t, i in b.topics.items()}
+    js = next(t for t in d["topics"] if t["topic"] == "/synchro/joint_states")
+    assert js["rate_hz"] == pytest.approx(1000, rel=0.01)
+    assert "reliability: reliable" in js["offered_qos_profiles"]
+    assert d["manifest"]["profile"] == "paper"
