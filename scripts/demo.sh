@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# The main job end to end:
+#   1. the paper's baseline downshift offline (phase table, t_sync, performance diagram),
+#   2. the same run live: the simulation node in lockstep, driven by the controller node,
+#      recorded as a rosbag2 MCAP bag,
+#   3. the analysis of the bag (metrics table, CSV/JSON), its re-simulation check,
+#      the performance diagram from the bag and the HTML campaign report.
+# Usage: bash scripts/demo.sh [CAMPAIGN.yaml]   (default: the paper baseline)
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$root"
+bash scripts/setup.sh
+bin="$root/.venv/bin"
+# keep discovery on this host unless the caller opened it up
+export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
+campaign="${1:-ros_ws/src/synchro_controller/config/paper_baseline.yaml}"
+stamp="$(date +%Y%m%d-%H%M%S)"
+out="out/demo-$stamp"
+bags="bags/demo-$stamp"
+mkdir -p "$out"
+
+echo "== 1. offline: the paper's baseline downshift (synchro_sim)"
+"$bin/synchro-sim" run --profile paper --json "$out/offline.json" --csv "$out/offline.csv" \
+  --plot "$out/offline_performance_diagram.png"
+
+echo
+echo "== 2. live: simulation node + controller node, recorded to $bags"
+"$bin/synchro-controller" --campaign "$campaign" --output "$bags"
+
+camp_dir="$(find "$bags" -mindepth 1 -maxdepth 1 -type d | head -n 1)"
+echo
+echo "== 3. analysis of the recorded bags in $camp_dir"
+"$bin/synchro-bag" analyze "$camp_dir" --json "$out/analysis.json" --csv "$out/analysis.csv"
+echo
+"$bin/synchro-bag" replay "$camp_dir"
+for run in "$camp_dir"/*/; do
+  [ -f "$run/metadata.yaml" ] || continue
+  name="$(basename "$run")"
+  "$bin/synchro-bag" plot "$run" -o "$out/${name}_performance_diagram.png"
+done
+"$bin/synchro-bag" report "$camp_dir" -o "$out/report.html"
+
+echo
+echo "== results"
+echo "offline run:         $out/offline.json, $out/offline.csv, $out/offline_performance_diagram.png"
+echo "bags:                $camp_dir/<run>/ (metadata.yaml + .mcap; open with any rosbag2/MCAP tool)"
+echo "analysis:            $out/analysis.csv, $out/analysis.json"
+echo "diagrams from bags:  $out/*_performance_diagram.png"
+echo "campaign report:     $out/report.html (self-contained, open in a browser)"
