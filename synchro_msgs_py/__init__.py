@@ -55,6 +55,7 @@ _EXPORTS: dict[str, tuple[str, ...]] = {
         "joint_state_from_outputs", "internal_values", "internal_from_outputs", "internal_fields_of",
         "internal_to_dict", "joint_arrays", "observation_from_messages",
     ),
+    "discovery": ("default_to_localhost", "DISCOVERY_ENV"),
     "schemas": (
         "ros2msg_schema", "ros2msg_schema_bytes", "type_hash", "full_type_name", "msg_text",
         "package_share_directory", "DefinitionNotFoundError", "SCHEMA_ENCODING",
