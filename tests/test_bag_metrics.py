@@ -14,7 +14,7 @@ import sys
 import numpy as np
 import pytest
 
-from synchro_sim import Params, profiles, simulate
+from synchro_sim import Params, Stepper, profiles, simulate, tick_period_ns
 
 from synchro_bag import metrics, replay, write
 from synchro_bag.run import load_run
@@ -25,6 +25,24 @@ PROFILE = "paper"
 @pytest.fixture(scope="module")
 def truth():
     return simulate(Params(), profiles.parse_profile(PROFILE), t_end=2.0)
+
+
+@pytest.fixture(scope="module")
+def wire():
+    """What the lockstep node publishes at tick k: the outputs at t_k, before command k arrives."""
+    st = Stepper(Params())
+    prof = profiles.parse_profile(PROFILE)
+    period_ns = tick_period_ns(1000.0)
+    outs, k = [], 0
+    while not st.done and k < 2000:
+        outs.append(st.outputs())
+        force = prof(st.observation(k))
+        k += 1
+        st.step_to(k * period_ns * 1e-9, force)
+    outs.append(st.outputs())
+    return {name: np.array([getattr(o, name) for o in outs]) for name in
+            ("t", "cone_torque", "friction_power", "chamfer_force", "slip", "qd")} | {
+        "phase": [o.phase for o in outs]}
 
 
 @pytest.fixture(scope="module")
@@ -46,32 +64,40 @@ def test_recording_is_the_offline_run(recording, truth):
     assert np.array_equal(recording.forces, truth.commands)
 
 
-def test_metrics_match_the_simulation(bag, truth):
+def test_metrics_match_the_simulation(bag, truth, wire):
     run = load_run(bag)
     m = metrics.compute(run)
     assert run.t0 == 0.0
-    assert len(run.t) == len(truth.t)
+    assert len(run.t) == len(truth.t) == len(wire["t"])
+    # event times and the force: exactly the offline run's
     assert m["t_sync"] == pytest.approx(truth.t_sync, abs=1e-12)
     assert m["t_engaged"] == pytest.approx(truth.t_engaged, abs=1e-12)
     assert m["feasible"] is True and m["clash"] is False
     assert m["peak_force"] == pytest.approx(float(np.max(truth.shift_force)), abs=1e-9)
-    assert m["peak_cone_torque"] == pytest.approx(float(np.max(np.abs(truth.cone_torque))), rel=1e-12)
-    assert m["peak_friction_power"] == pytest.approx(float(np.max(np.abs(truth.friction_power))), rel=1e-12)
-    assert m["max_slip"] == pytest.approx(float(np.max(np.abs(truth.slip))), rel=1e-12)
-    w_cone = np.abs(truth.cone_torque * (truth.qd[:, 3] - truth.qd[:, 4]))
-    work = float(np.sum(0.5 * (w_cone[1:] + w_cone[:-1]) * np.diff(truth.t)))
-    assert m["friction_work"] == pytest.approx(work, rel=1e-12)
-    p = Params()
-    area = 2 * math.pi * p.cone_radius * p.cone_length / math.sin(p.cone_angle)
-    assert m["work_per_area"] == pytest.approx(work / area, rel=1e-12)
-    in3c = np.array([ph == "3c" for ph in truth.phase])
-    assert m["double_bump_peak"] == pytest.approx(float(np.max(np.abs(truth.chamfer_force[in3c]))), rel=1e-12)
+    assert m["max_slip"] == pytest.approx(float(np.max(np.abs(truth.qd[:, 1] - truth.qd[:, 4]))), rel=1e-12)
     # mean force over [first command, t_engaged]: the commands held tick by tick
     period = truth.t[1] - truth.t[0]
     n_full = int(truth.t_engaged // period)
     mean = (np.sum(truth.commands[:n_full]) * period
             + truth.commands[n_full] * (truth.t_engaged - n_full * period)) / truth.t_engaged
     assert m["mean_force"] == pytest.approx(mean, rel=1e-9)
+    # contact quantities: exactly what went on the wire (sampled before each tick's command) ...
+    w = wire
+    assert m["peak_cone_torque"] == pytest.approx(float(np.max(np.abs(w["cone_torque"]))), rel=1e-12)
+    assert m["peak_friction_power"] == pytest.approx(float(np.max(np.abs(w["friction_power"]))), rel=1e-12)
+    p_cone = np.abs(w["cone_torque"] * (w["qd"][:, 3] - w["qd"][:, 4]))
+    work = float(np.sum(0.5 * (p_cone[1:] + p_cone[:-1]) * np.diff(w["t"])))
+    assert m["friction_work"] == pytest.approx(work, rel=1e-12)
+    p = Params()
+    area = 2 * math.pi * p.cone_radius * p.cone_length / math.sin(p.cone_angle)
+    assert m["work_per_area"] == pytest.approx(work / area, rel=1e-12)
+    in3c = np.array([ph == "3c" for ph in w["phase"]])
+    assert m["double_bump_peak"] == pytest.approx(float(np.max(np.abs(w["chamfer_force"][in3c]))), rel=1e-12)
+    # ... and within a tick's worth of the offline run's own samples (taken with the command applied)
+    assert m["peak_friction_power"] == pytest.approx(float(np.max(np.abs(truth.friction_power))), rel=0.02)
+    p_true = np.abs(truth.cone_torque * (truth.qd[:, 3] - truth.qd[:, 4]))
+    assert m["friction_work"] == pytest.approx(float(np.sum(0.5 * (p_true[1:] + p_true[:-1]) * np.diff(truth.t))),
+                                               rel=0.02)
 
 
 def test_phase_durations_match_the_spans(bag, truth):
