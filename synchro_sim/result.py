@@ -37,9 +37,10 @@ class PhaseSpan:
 class SimResult:
     """Solution of Problem A for one run.
 
-    Time series are sampled at every control tick (before the tick's force
-    is applied) and once at the end; ``shift_force[i]`` is the force held
-    from ``t[i]`` on. Angles in rad, speeds in rad/s, lengths in m.
+    Time series are sampled at every control tick, before the tick's force
+    is applied (what the live node publishes), and once at the end;
+    ``shift_force[i]`` is the force held from ``t[i]`` on. Angles in rad,
+    speeds in rad/s, lengths in m.
     """
 
     params: Params

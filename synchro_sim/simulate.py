@@ -21,15 +21,14 @@ class _Recorder:
                                      "cone_normal_force", "chamfer_force", "spline_torque", "drive_torque",
                                      "slip", "friction_power")}
 
-    def sample(self, st: Stepper, force: float, state=None) -> None:
-        """One sample; ``state`` = (phase, q, qd) as seen before ``force`` was applied."""
+    def sample(self, st: Stepper, force: float) -> None:
+        """One sample at the current state; ``force`` is the command issued there."""
         o = st.outputs()
         c = self.cols
-        phase, q, qd = state if state is not None else (o.phase, o.q, o.qd)
         c["t"].append(o.t)
-        c["phase"].append(phase)
-        c["q"].append(q)
-        c["qd"].append(qd)
+        c["phase"].append(o.phase)
+        c["q"].append(o.q)
+        c["qd"].append(o.qd)
         c["lambdas"].append(o.lambdas)
         c["shift_force"].append(force)
         c["cone_torque"].append(o.cone_torque)
@@ -65,9 +64,9 @@ def simulate(params: Params | None, profile: Profile, *, control_rate_hz: float 
 
     Tick ``k`` lies at ``t_k = k * period_ns * 1e-9``; the profile sees the
     state at ``t_k`` and its force holds until ``t_{k+1}``. A lockstep node
-    fed by the same profile reproduces this bit for bit. Sample ``k`` holds
-    the phase and state at ``t_k`` as the controller saw them, and the
-    contact forces with the tick's force applied.
+    fed by the same profile reproduces this bit for bit. Sample ``k`` is what
+    the node publishes at ``t_k``: the state and the contact forces under the
+    force held until then; ``shift_force[k]`` is the command issued at ``t_k``.
 
     Parameters
     ----------
@@ -92,10 +91,7 @@ def simulate(params: Params | None, profile: Profile, *, control_rate_hz: float 
         if stop_at_sync and st.t_sync is not None:
             break
         force = float(profile(st.observation(k)))
-        # the state as published before the command; the forces with the command applied
-        seen = (st.phase, st.q, st.qd)
-        st.apply(force)
-        rec.sample(st, force, seen)
+        rec.sample(st, force)
         commands.append(force)
         k += 1
         st.step_to(k * period_ns * 1e-9, force)
@@ -138,9 +134,7 @@ def simulate_commands(params: Params | None, t_s: Sequence[float], forces: Seque
         if ti > st.t:
             st.step_to(float(ti), force)
         force = float(fi)
-        seen = (st.phase, st.q, st.qd)
-        st.apply(force)
-        rec.sample(st, force, seen)
+        rec.sample(st, force)
         commands.append(force)
         if st.done:
             break

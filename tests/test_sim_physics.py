@@ -57,7 +57,9 @@ def test_cone_torque_law_in_main_synchronization():
     p = Params(**LOSSLESS)
     res = simulate(p, profiles.RampProfile(rate=2000.0, max=500.0))
     _, sel = phase_slice(res, "2")
-    expected = p.mu_cone * res.shift_force[sel] * p.cone_radius / math.sin(p.cone_angle)
+    # sample k shows the contact forces under the force held until t_k: the previous command
+    held = np.concatenate([[0.0], res.shift_force[:-1]])
+    expected = p.mu_cone * held[sel] * p.cone_radius / math.sin(p.cone_angle)
     # sleeve at rest on the blocked ring: the whole shift force loads the cone
     np.testing.assert_allclose(res.cone_torque[sel], expected, rtol=1e-9)
 
