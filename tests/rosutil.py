@@ -205,9 +205,13 @@ class RosClient:
         Domain to join.
     name : str
         Node name.
+    events : bool
+        Use rclpy's (experimental) EventsExecutor: a callback costs a
+        fraction of the SingleThreadedExecutor's (for benchmarks and
+        tight lockstep loops).
     """
 
-    def __init__(self, domain, name: str = "test_client") -> None:
+    def __init__(self, domain, name: str = "test_client", events: bool = False) -> None:
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -217,7 +221,12 @@ class RosClient:
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node(name, context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        if events:
+            from rclpy.experimental import EventsExecutor
+
+            self.executor = EventsExecutor(context=self.context)
+        else:
+            self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._closed = False
 

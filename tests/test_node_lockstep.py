@@ -127,7 +127,8 @@ def _compare(driver, res):
     assert len(t_ns) >= n, f"node published {len(t_ns)} ticks, offline run has {n}"
     np.testing.assert_array_equal(t_ns[:n], np.arange(n, dtype=np.int64) * PERIOD_NS)
     assert np.array_equal(q[:n], np.asarray(res.q)), "positions differ from simulate()"
-    assert np.array_equal(qd[:n], np.asarray(res.qd)), "velocities differ from simulate()"
+    bad = np.nonzero(np.any(qd[:n] != np.asarray(res.qd), axis=1))[0]
+    assert bad.size == 0, f"velocities differ from simulate() at ticks {bad[:5]}: {qd[bad[:1]] - np.asarray(res.qd)[bad[:1]]}"
     np.testing.assert_array_equal(np.asarray(driver.forces[: len(res.commands)]), np.asarray(res.commands))
 
 
@@ -175,8 +176,9 @@ def test_joint_names_and_units(graph):
 def test_late_subscriber_gets_latched_phase(graph):
     with RosClient(graph["domain"], name="late_subscriber") as late:
         got = late.collect("/synchro/phase", String, cqos.PHASE_QOS)
-        late.spin_until(lambda: got, 10.0, "latched phase")
-        assert got[-1].data == "engaged"
+        # The node is idle (waiting for a command after engagement): anything that arrives is
+        # the latched history, which ends with the current phase.
+        late.spin_until(lambda: got and got[-1].data == "engaged", 10.0, "latched phase 'engaged'")
 
 
 def test_reset_replays_bit_identical(graph):

@@ -46,6 +46,7 @@ class LoopSnapshot:
     lateness: Percentiles
     period: Percentiles
     cpu: Percentiles
+    cpu_physics: Percentiles
     sim_time: float
     wall_time: float
     real_time_factor: float
@@ -90,6 +91,7 @@ class LoopStats:
         self._lateness = _Ring(window)
         self._period = _Ring(window)
         self._cpu = _Ring(window)
+        self._cpu_phys = _Ring(window)
         self.ticks = 0
         self.missed = 0
         self.late = 0
@@ -108,9 +110,11 @@ class LoopStats:
             self._last_wake = None
             self._prev_snapshot = (wall_ns, sim_ns)
 
-    def record(self, wake_ns: int, lateness_ns: int, missed: int, cpu_ns: int, sim_ns: int) -> None:
-        """One tick: wake time, lateness, deadlines skipped, loop CPU time, simulated time reached."""
+    def record(self, wake_ns: int, lateness_ns: int, missed: int, cpu_ns: int, sim_ns: int,
+               physics_ns: int = 0) -> None:
+        """One tick: wake time, lateness, deadlines skipped, loop CPU time (of which physics), sim time."""
         with self._lock:
+            self._cpu_phys.add(physics_ns)
             self.ticks += 1
             self.missed += missed
             if lateness_ns > self.period_ns // 2:
@@ -122,9 +126,10 @@ class LoopStats:
             self._last_wake = wake_ns
             self._wall_now, self._sim_now = wake_ns, sim_ns
 
-    def record_untimed(self, cpu_ns: int, sim_ns: int, wall_ns: int) -> None:
+    def record_untimed(self, cpu_ns: int, sim_ns: int, wall_ns: int, physics_ns: int = 0) -> None:
         """One lockstep tick (no deadline): CPU time and simulated time only."""
         with self._lock:
+            self._cpu_phys.add(physics_ns)
             self.ticks += 1
             self._cpu.add(cpu_ns)
             if self._last_wake is not None:
@@ -137,6 +142,7 @@ class LoopStats:
             lat = self._lateness.values()
             per = self._period.values()
             cpu = self._cpu.values()
+            phys = self._cpu_phys.values()
             wall0, sim0 = self._wall0 or 0, self._sim0
             wall, sim = self._wall_now or wall0, self._sim_now
             pw, ps = self._prev_snapshot or (wall0, sim0)
@@ -147,7 +153,7 @@ class LoopStats:
         return LoopSnapshot(
             ticks=ticks, missed=missed, late=late,
             lateness=_scaled(percentiles(lat)), period=_scaled(percentiles(per)),
-            cpu=_scaled(percentiles(cpu)), sim_time=sim * 1e-9, wall_time=(wall - wall0) * 1e-9,
+            cpu=_scaled(percentiles(cpu)), cpu_physics=_scaled(percentiles(phys)), sim_time=sim * 1e-9, wall_time=(wall - wall0) * 1e-9,
             real_time_factor=rtf, window_real_time_factor=wrtf,
         )
 

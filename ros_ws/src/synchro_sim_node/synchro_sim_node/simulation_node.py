@@ -108,9 +108,11 @@ def phase_publisher_qos():
 
     Several phase changes can fall in one tick (1d -> 1e -> 1f -> 2 within
     0.2 ms). With a writer history of 1, reliable delivery may overwrite a
-    label the reader has not acknowledged yet; a history as long as the list
-    of labels keeps every change of a run. A subscriber with depth >= 13 sees
-    every change; one with depth 1 still ends on the current (latched) label.
+    label the reader has not acknowledged yet (observed: 1e lost). A history
+    as long as the list of labels keeps every change of a run. A live
+    subscriber with depth >= 13 sees every change. A late subscriber receives
+    up to the last 13 labels in order, the last one being the current phase
+    (with depth 1 it keeps just that one once its queue settles).
     """
     spec = dataclasses.replace(cqos.QOS_SPECS["phase"], depth=len(ALL_PHASES))
     return spec.to_profile()
@@ -150,6 +152,8 @@ class SimulationNode(Node):
 
         self._params = model_params_from(self)
         self._stepper = Stepper(self._params, dt_max=gp("dt_max"))
+        # Load the compiled kernels now, not in the first tick (a first call costs ~0.3 s).
+        Stepper(self._params, dt_max=gp("dt_max")).step_to(self.sim_period_ns * 1e-9, 0.0)
         self.buffer = CommandBuffer(gp("shift_force_max"), int(round(gp("command_timeout") * 1e9)))
         self.stats = LoopStats(self.period_ns)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -183,6 +187,7 @@ class SimulationNode(Node):
         self._t_engaged = None
         self._fault: Optional[str] = None
         self._applied = 0.0
+        self._physics_ns = 0  # thread CPU time of the last step_to
         self._foreign_publishers = 0
         self._ignored = 0
         self._resets = 0
@@ -262,8 +267,10 @@ class SimulationNode(Node):
         return f"reset to the initial conditions (reset #{self._resets})"
 
     def _step(self, sim_ns: int, force: float):
+        c0 = time.thread_time_ns()
         try:
             events = self._stepper.step_to(sim_ns * 1e-9, force)
+            self._physics_ns = time.thread_time_ns() - c0
         except Exception as exc:  # physics failure: hold the state, report ERROR
             if self._fault is None:
                 self.get_logger().error(f"physics step to t={sim_ns * 1e-9:.6f} s failed: {exc}")
@@ -317,7 +324,7 @@ class SimulationNode(Node):
                     else:
                         self._sim_ns = sim_ns
                 self.stats.record(tick.wake_ns, tick.lateness_ns, tick.missed, thread_time() - c0,
-                                  sim_ns)
+                                  sim_ns, self._physics_ns)
         except Exception as exc:  # publishing after shutdown, or a bug: leave a trace and stop
             if not self._stop.is_set():
                 self._fault = f"loop thread stopped: {type(exc).__name__}: {exc}"
@@ -358,7 +365,8 @@ class SimulationNode(Node):
             return
         self._k = k
         self._publish_tick(events)
-        self.stats.record_untimed(time.thread_time_ns() - c0, sim_ns, self._last_publish_wall)
+        self.stats.record_untimed(time.thread_time_ns() - c0, sim_ns, self._last_publish_wall,
+                                  self._physics_ns)
 
     # ------------------------------------------------------------------ reset service
     def _on_reset(self, request, response):
@@ -443,6 +451,8 @@ class SimulationNode(Node):
             ("tick_lateness_max", lat.max),
             ("loop_period_p50", per.p50), ("loop_period_p99", per.p99), ("loop_period_max", per.max),
             ("cpu_per_tick_p50", cpu.p50), ("cpu_per_tick_p99", cpu.p99), ("cpu_per_tick_max", cpu.max),
+            ("cpu_physics_per_tick_p50", snap.cpu_physics.p50),
+            ("cpu_physics_per_tick_p99", snap.cpu_physics.p99),
             ("stats_window_ticks", lat.n if self.mode != "lockstep" else cpu.n),
             ("commands_received", cnt.received), ("commands_accepted", cnt.accepted),
             ("commands_refused", cnt.refused_nonfinite),
@@ -472,6 +482,21 @@ class SimulationNode(Node):
             self._thread.join(timeout=1.0)
 
 
+def make_executor():
+    """rclpy's EventsExecutor where available (a lockstep tick's round trip costs a third of
+    the SingleThreadedExecutor's), else the SingleThreadedExecutor.
+
+    ``SYNCHRO_EXECUTOR=single`` forces the latter.
+    """
+    if os.environ.get("SYNCHRO_EXECUTOR", "events") != "single":
+        try:
+            from rclpy.experimental import EventsExecutor
+            return EventsExecutor()
+        except ImportError:
+            pass
+    return SingleThreadedExecutor()
+
+
 def main(args=None) -> int:
     """Console entry point (``synchro-node``, ``ros2 run synchro_sim_node simulation_node``)."""
     argv = sys.argv if args is None else args
@@ -499,7 +524,7 @@ def main(args=None) -> int:
         except ValueError as exc:
             print(f"synchro-node: invalid parameters: {exc}", file=sys.stderr)
             return 2
-        executor = SingleThreadedExecutor()
+        executor = make_executor()
         executor.add_node(node)
         while not stop.is_set() and not node.finished.is_set():
             executor.spin_once(timeout_sec=0.05)
