@@ -196,3 +196,105 @@ def project(t, q, v, pa, G, phi, c, S, imp):
         for j in range(m):
             s += S[i, j] * rv[j]
         imp[i] = s
+
+
+@njit(cache=True)
+def event_values(rows, rows2, use_min, q, v, lam, force, g):
+    """Event functions (linear rows, see synchro_sim.events) into ``g``."""
+    m = lam.shape[0]
+    for r in range(rows.shape[0]):
+        s = rows[r, 16] + rows[r, 17] * force
+        for i in range(5):
+            s += rows[r, i] * q[i] + rows[r, 5 + i] * v[i]
+        for j in range(m):
+            s += rows[r, 10 + j] * lam[j]
+        if use_min[r]:
+            s2 = rows2[r, 16] + rows2[r, 17] * force
+            for i in range(5):
+                s2 += rows2[r, i] * q[i] + rows2[r, 5 + i] * v[i]
+            for j in range(m):
+                s2 += rows2[r, 10 + j] * lam[j]
+            if s2 < s:
+                s = s2
+        g[r] = s
+
+
+@njit(cache=True)
+def advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
+            rows, rows2, use_min, tol, acc, lam, pw, aux):
+    """Advance (q, v, e, g) in place by ``n`` equal substeps to ``t_target``.
+
+    Stops at the first event (a function of ``g`` turning >= 0), located by
+    re-integrating the substep with an Illinois search on its length until the
+    bracket is below ``tol``; the state is that of the upper bracket end.
+    ``acc``, ``lam``, ``pw``, ``aux`` receive the evaluation at the returned
+    state. Returns (time reached, index of the event fired or -1).
+    """
+    h = (t_target - t0) / n
+    ne = g.shape[0]
+    qn = np.empty(5)
+    vn = np.empty(5)
+    en = np.empty(9)
+    gn = np.empty(ne)
+    qt = np.empty(5)
+    vt = np.empty(5)
+    et = np.empty(9)
+    gt = np.empty(ne)
+    acc_t = np.empty(5)
+    lam_t = np.empty(lam.shape[0])
+    pw_t = np.empty(9)
+    aux_t = np.empty(3)
+    t = t0
+    for k in range(n):
+        rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
+            acc, lam, pw, aux)
+        event_values(rows, rows2, use_min, qn, vn, lam, force, gn)
+        fired = -1
+        best = h
+        for r in range(ne):
+            if g[r] < 0.0 <= gn[r]:
+                lo = 0.0
+                hi = h
+                glo = g[r]
+                ghi = gn[r]
+                side = 0
+                while hi - lo > tol:
+                    tau = hi - ghi * (hi - lo) / (ghi - glo) if ghi != glo else 0.5 * (lo + hi)
+                    span = hi - lo
+                    if tau < lo + 0.01 * span:
+                        tau = lo + 0.01 * span
+                    if tau > hi - 0.01 * span:
+                        tau = hi - 0.01 * span
+                    rk4(t, q, v, e, tau, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
+                        qt, vt, et, acc_t, lam_t, pw_t, aux_t)
+                    event_values(rows, rows2, use_min, qt, vt, lam_t, force, gt)
+                    if gt[r] >= 0.0:
+                        hi = tau
+                        ghi = gt[r]
+                        if side == 1:
+                            glo *= 0.5
+                        side = 1
+                    else:
+                        lo = tau
+                        glo = gt[r]
+                        if side == -1:
+                            ghi *= 0.5
+                        side = -1
+                if fired < 0 or hi < best:
+                    fired = r
+                    best = hi
+        if fired >= 0:
+            rk4(t, q, v, e, best, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
+                acc, lam, pw, aux)
+            event_values(rows, rows2, use_min, qn, vn, lam, force, gn)
+            q[:] = qn
+            v[:] = vn
+            e[:] = en
+            g[:] = gn
+            return t + best, fired
+        q[:] = qn
+        v[:] = vn
+        e[:] = en
+        g[:] = gn
+        t = t_target if k == n - 1 else t + h
+    return t, -1

@@ -18,7 +18,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .constraints import CONSTRAINT_INDEX, CONSTRAINTS, TH_G, TH_R, TH_S, X_R, X_S
+from . import kernel
 from .dynamics import ENERGY_TERMS, N_ENERGY, PhaseSystem
+from .events import EventSpec, table as event_table
 from .forces import prescribed_sleeve
 from .params import Params
 from .phases import CLASH, ENGAGED, PHASES, TERMINAL, PhaseEvent
@@ -26,37 +28,6 @@ from .profiles import Observation
 
 #: Tolerance of event location in simulated time, s.
 EVENT_TOL = 1e-8
-
-_EVENTS: dict[str, tuple[tuple[str, str], ...]] = {
-    "1a": (("1b", "ring reaches its index stop"),
-           ("hold", "cone gap reaches d_vis before the ring is indexed")),
-    "1b": (("1c", "cone gap reaches d_vis"),),
-    "1c": (("1d", "ring chamfers touch the gear chamfers"),),
-    "1d": (("1e", "cone gap reaches h_min"),),
-    "1e": (("1f", "cone gap closes (dry contact)"),),
-    "1f": (("2", "shift force reaches the detent resistance"),
-           ("2", "slip = 0"),
-           (CLASH, "cone torque below index torque")),
-    "2": (("3a", "slip = 0"),
-          (CLASH, "cone torque below index torque")),
-    "3a": (("3b", "ring chamfers pass the gear chamfers"),
-           ("toggle", "chamfer contact opens / closes")),
-    "3b": (("3c", "engaging-teeth chamfers touch"),),
-    "3c-open": (("4", "engaging-teeth chamfers pass"),
-                ("toggle", "chamfer contact opens / closes"),
-                ("3b", "sleeve backs off the engaging teeth")),
-    "3c": (("4", "engaging-teeth chamfers pass"),
-           ("toggle", "chamfer contact opens / closes")),
-    "4": ((ENGAGED, "sleeve reaches x_eng"),),
-}
-
-#: Smallest chamfer load for which the blocking condition is judged, N.
-_BLOCK_LOAD_MIN = 1e-3
-#: Hysteresis of the unilateral chamfer contacts of 3a and 3c: re-contact
-#: when the gear is this far (rad) behind the chamfer surface, so that the
-#: instant of opening does not count as closing again.
-_CONTACT_GAP = 1e-12
-
 
 @dataclass(frozen=True)
 class Clash:
@@ -136,6 +107,7 @@ class Stepper:
         self._variant = ""
         self._chamfer_row = None
         self._sys = PhaseSystem(p, "1a", self._q)
+        self._spec = EventSpec(p, "1a", "", self._sys.names)
         self.kinetic_energy_initial = self._sys.kinetic_energy(self._v)
         self._eval = None  # evaluation at the current state and force, when known
         self._g = self._event_values(self._q, self._v)
@@ -191,11 +163,8 @@ class Stepper:
             out, self._pending = self._pending, []
             return out
         while not self.done and self.t < t_target:
-            remaining = t_target - self.t
-            n = max(1, math.ceil(remaining / self.dt_max - 1e-9))
-            h = remaining / n
-            last = n == 1
-            self._substep(h, t_target if last else None)
+            n = max(1, math.ceil((t_target - self.t) / self.dt_max - 1e-9))
+            self._advance(t_target, n)
         if self.t < t_target:  # terminal state reached: time still advances
             self.t = t_target
         out, self._pending = self._pending, []
@@ -221,123 +190,56 @@ class Stepper:
         if self.done:
             return
         self._eval = None
-        self._g = self._event_values(self._q, self._v)
-        self._immediate()
+        if self._spec.force_dependent:
+            self._g = self._event_values(self._q, self._v)
+            self._immediate()
 
-    def _substep(self, h: float, t_end: float | None) -> None:
-        t0, q0, v0, e0, g0 = self.t, self._q, self._v, self._e, self._g
-        rk4 = self._sys.rk4
-        f = self.force
-        q1, v1, e1, ev1 = rk4(t0, q0, v0, e0, h, f)
-        g1 = self._event_values(q1, v1, ev1[1])
-        crossing = [i for i, (a, b) in enumerate(zip(g0, g1)) if a < 0.0 <= b]
-        if not crossing:
-            self.t = t_end if t_end is not None else t0 + h
-            self._q, self._v, self._e, self._g = q1, v1, e1, g1
-            self._eval = ev1
-            return
-        best = None
-        for i in crossing:
-            lo, hi, glo, ghi = 0.0, h, g0[i], g1[i]
-            state_hi = (q1, v1, e1, g1, ev1)
-            side = 0
-            while hi - lo > EVENT_TOL:
-                tau = hi - ghi * (hi - lo) / (ghi - glo) if ghi != glo else 0.5 * (lo + hi)
-                # keep the trial strictly inside the bracket
-                margin = 0.1 * (hi - lo)
-                tau = min(max(tau, lo + 0.01 * (hi - lo)), hi - 0.01 * (hi - lo)) if margin > 0 else tau
-                qt, vt, et, evt = rk4(t0, q0, v0, e0, tau, f)
-                gt = self._event_values(qt, vt, evt[1])
-                if gt[i] >= 0.0:
-                    hi, ghi, state_hi = tau, gt[i], (qt, vt, et, gt, evt)
-                    if side == 1:
-                        glo *= 0.5
-                    side = 1
-                else:
-                    lo, glo = tau, gt[i]
-                    if side == -1:
-                        ghi *= 0.5
-                    side = -1
-            if best is None or hi < best[0]:
-                best = (hi, i, state_hi)
-        hi, i, (qe, ve, ee, ge, _) = best
-        self.t = t0 + hi
-        self._q, self._v, self._e, self._g = qe, ve, ee, ge
-        self._eval = None
-        target, reason = self._event_table()[i]
-        self._transition(target, reason)
+    def _advance(self, t_target: float, n: int) -> None:
+        """Up to ``n`` equal substeps toward ``t_target``; stop at (and fire) the first event."""
+        s, spec = self._sys, self._spec
+        ev = (np.empty(5), np.empty(s.m), np.empty(N_ENERGY), np.empty(3))
+        t, fired = kernel.advance(self.t, t_target, n, self._q, self._v, self._e, self._g, self.force,
+                                  *s.kargs, s.G, s.phi_q, s.c, s.s_inv, spec.rows, spec.rows2, spec.use_min,
+                                  EVENT_TOL, *ev)
+        self.t = t
+        self._eval = ev
+        if fired >= 0:
+            self._eval = None
+            target, reason = self._event_table()[fired]
+            self._transition(target, reason)
 
     def _event_table(self):
-        if self.phase == "3c" and self._variant == "open":
-            return _EVENTS["3c-open"]
-        return _EVENTS[self.phase]
+        return event_table(self.phase, self._variant)
 
     # ----------------------------------------------------------------- events
-    def _event_values(self, q, v, lam=None) -> list[float]:
+    def _event_values(self, q, v, lam=None) -> np.ndarray:
         """Event functions of the current phase; an event fires when one turns >= 0.
 
         ``lam`` are the multipliers at (q, v) if already known.
         """
-        p = self.params
-        ph = self.phase
-        if ph in TERMINAL:
-            return []
-        d = p.shift_direction
-        gap = p.cone_clearance - (q[X_S] - q[X_R])
-        if ph == "1a":
-            return [d * (q[TH_R] - q[TH_G]) - p.index_clearance,
-                    -1.0 if self._variant == "held" else p.viscous_clearance - gap]
-        if ph == "1b":
-            return [p.viscous_clearance - gap]
-        if ph == "1c":
-            return [q[X_R] - p.chamfer_clearance]
-        if ph == "1d":
-            return [p.mixed_clearance - gap]
-        if ph == "1e":
-            return [-gap]
-        if ph in ("1f", "2"):
-            slip = v[TH_S] - v[TH_G]
-            if lam is None:
-                lam = self._sys.evaluate(self.t, q, v, self.force)[1]
-            names = self._sys.names
-            lb = lam[names.index("ring_block")]
-            lc = lam[names.index("cone_contact")]
-            g_clash = min(p.index_torque_per_axial_force * lb - p.cone_torque_per_axial_force * lc,
-                          lb - _BLOCK_LOAD_MIN)
-            g_sync = -d * slip
-            if ph == "1f":
-                return [self.force - p.detent_force, g_sync, g_clash]
-            return [g_sync, g_clash]
-        if ph in ("3a", "3c"):
-            end = (q[X_R] - (p.chamfer_clearance + p.ring_chamfer_length) if ph == "3a"
-                   else q[X_S] - p.engaging_teeth_end)
-            if self._variant == "open":
-                # closes when the gear falls back onto the chamfer surface
-                a, c = self._chamfer_row
-                g = d * (sum(ai * qi for ai, qi in zip(a, q)) - c) - _CONTACT_GAP
+        if self.phase in TERMINAL:
+            return np.zeros(0)
+        spec = self._spec
+        if lam is None:
+            if spec.needs_lam:
+                self._eval = self._sys.evaluate(self.t, q, v, self.force) if q is self._q else None
+                lam = self._eval[1] if self._eval is not None else self._sys.evaluate(self.t, q, v, self.force)[1]
             else:
-                if lam is None:
-                    lam = self._sys.evaluate(self.t, q, v, self.force)[1]
-                j = self._sys.names.index("chamfer" if ph == "3a" else "engaging_chamfer")
-                g = -d * lam[j]  # opens when the contact force would turn tensile
-            if ph == "3c" and self._variant == "open":
-                return [end, g, p.engaging_teeth_start - q[X_S] - _CONTACT_GAP]
-            return [end, g]
-        if ph == "3b":
-            return [q[X_S] - p.engaging_teeth_start]
-        if ph == "4":
-            return [q[X_S] - p.engagement_travel]
-        raise RuntimeError(f"no events for phase {ph!r}")
+                lam = np.zeros(0)
+        g = np.empty(spec.n)
+        kernel.event_values(spec.rows, spec.rows2, spec.use_min, np.asarray(q, float), np.asarray(v, float),
+                            np.asarray(lam, float), float(self.force), g)
+        return g
 
     def _immediate(self) -> None:
         """Fire events that already hold (zero-duration phases, force events)."""
         for _ in range(4 * len(PHASES)):
             if self.done:
                 return
-            fired = [i for i, g in enumerate(self._g) if g >= 0.0]
-            if not fired:
+            fired = np.flatnonzero(self._g >= 0.0)
+            if fired.size == 0:
                 return
-            target, reason = self._event_table()[fired[0]]
+            target, reason = self._event_table()[int(fired[0])]
             self._transition(target, reason)
         raise RuntimeError("phase transitions did not settle")  # pragma: no cover
 
@@ -387,6 +289,7 @@ class Stepper:
             if p.shift_direction * imp[-1] < 0.0:
                 self._variant = variant = "open"
                 self._sys = PhaseSystem(p, phase, self._q, variant=variant, cone_slip_sign=slip_sign)
+        self._spec = EventSpec(p, phase, variant, self._sys.names, self._chamfer_row)
         ke_before = self._sys.kinetic_energy(self._v)
         q, v, imp = self._sys.project(self.t, self._q, self._v)
         ke_after = self._sys.kinetic_energy(v)

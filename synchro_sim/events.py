@@ -1,0 +1,164 @@
+"""Event functions of every sub-phase, as linear forms in (q, qd, lambda, 1, F_s).
+
+An event fires when its function turns >= 0. Every function of the model is
+linear in the coordinates, the velocities, the active multipliers and the
+shift force, so each is one row of coefficients; the blocking check of 1f/2
+is the minimum of two rows (the index torque must exceed the cone torque
+*and* the chamfer must be loaded). The same rows are evaluated by the
+compiled integrator (:func:`synchro_sim.kernel.event_values`) and in Python
+(:func:`values`), so there is one definition.
+
+Row layout: q[0:5], qd[5:10], lambda[10:16] (active rows, in the order of the
+sub-phase's constraint list), constant at 16, shift force at 17.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .constraints import TH_G, TH_R, TH_S, X_R, X_S
+from .params import Params
+from .phases import CLASH, ENGAGED
+
+N_COEF = 18
+_Q, _V, _L, _C, _F = 0, 5, 10, 16, 17
+MAX_ROWS = 6
+
+#: Smallest chamfer load for which the blocking condition is judged, N.
+BLOCK_LOAD_MIN = 1e-3
+#: Hysteresis of the unilateral chamfer contacts of 3a and 3c: re-contact when
+#: the gear is this far (rad) behind the chamfer surface, so that the instant of
+#: opening does not count as closing again.
+CONTACT_GAP = 1e-12
+
+#: (target, reason) of each event row, per sub-phase (and variant).
+EVENTS: dict[str, tuple[tuple[str, str], ...]] = {
+    "1a": (("1b", "ring reaches its index stop"),
+           ("hold", "cone gap reaches d_vis before the ring is indexed")),
+    "1b": (("1c", "cone gap reaches d_vis"),),
+    "1c": (("1d", "ring chamfers touch the gear chamfers"),),
+    "1d": (("1e", "cone gap reaches h_min"),),
+    "1e": (("1f", "cone gap closes (dry contact)"),),
+    "1f": (("2", "shift force reaches the detent resistance"),
+           ("2", "slip = 0"),
+           (CLASH, "cone torque below index torque")),
+    "2": (("3a", "slip = 0"),
+          (CLASH, "cone torque below index torque")),
+    "3a": (("3b", "ring chamfers pass the gear chamfers"),
+           ("toggle", "chamfer contact opens / closes")),
+    "3b": (("3c", "engaging-teeth chamfers touch"),),
+    "3c": (("4", "engaging-teeth chamfers pass"),
+           ("toggle", "chamfer contact opens / closes")),
+    "3c-open": (("4", "engaging-teeth chamfers pass"),
+                ("toggle", "chamfer contact opens / closes"),
+                ("3b", "sleeve backs off the engaging teeth")),
+    "4": ((ENGAGED, "sleeve reaches x_eng"),),
+}
+
+
+def table(phase: str, variant: str) -> tuple[tuple[str, str], ...]:
+    """The (target, reason) rows of a sub-phase."""
+    return EVENTS["3c-open" if phase == "3c" and variant == "open" else phase]
+
+
+class EventSpec:
+    """Coefficient rows of the events of one sub-phase variant.
+
+    Parameters
+    ----------
+    p : Params
+    phase, variant : str
+    names : tuple of str
+        Active constraint rows (gives the multiplier positions).
+    chamfer_row : (a, c) or None
+        The closed chamfer's row a.q = c, for re-contact in the open variant.
+    """
+
+    def __init__(self, p: Params, phase: str, variant: str, names, chamfer_row=None):
+        d = p.shift_direction
+        rows, rows2 = [], []
+
+        def new():
+            r = np.zeros(N_COEF)
+            rows.append(r)
+            rows2.append(None)
+            return r
+
+        def gap_plus(r, const):
+            # const - gap, gap = d_alpha - (x_s - x_r)
+            r[_Q + X_S], r[_Q + X_R], r[_C] = 1.0, -1.0, const - p.cone_clearance
+
+        lam = {n: _L + j for j, n in enumerate(names)}
+        if phase == "1a":
+            r = new()
+            r[_Q + TH_R], r[_Q + TH_G], r[_C] = d, -d, -p.index_clearance
+            r = new()
+            if variant == "held":
+                r[_C] = -1.0
+            else:
+                gap_plus(r, p.viscous_clearance)
+        elif phase == "1b":
+            gap_plus(new(), p.viscous_clearance)
+        elif phase == "1c":
+            r = new()
+            r[_Q + X_R], r[_C] = 1.0, -p.chamfer_clearance
+        elif phase == "1d":
+            gap_plus(new(), p.mixed_clearance)
+        elif phase == "1e":
+            gap_plus(new(), 0.0)
+        elif phase in ("1f", "2"):
+            if phase == "1f":
+                r = new()
+                r[_F], r[_C] = 1.0, -p.detent_force
+            r = new()
+            r[_V + TH_S], r[_V + TH_G] = -d, d
+            r = new()
+            r[lam["ring_block"]] = p.index_torque_per_axial_force
+            r[lam["cone_contact"]] = -p.cone_torque_per_axial_force
+            r2 = np.zeros(N_COEF)
+            r2[lam["ring_block"]], r2[_C] = 1.0, -BLOCK_LOAD_MIN
+            rows2[-1] = r2
+        elif phase in ("3a", "3c"):
+            r = new()
+            if phase == "3a":
+                r[_Q + X_R], r[_C] = 1.0, -(p.chamfer_clearance + p.ring_chamfer_length)
+            else:
+                r[_Q + X_S], r[_C] = 1.0, -p.engaging_teeth_end
+            r = new()
+            if variant == "open":
+                a, c = chamfer_row  # closes when the gear falls back onto the chamfer surface
+                r[_Q:_Q + 5], r[_C] = d * np.asarray(a), -d * c - CONTACT_GAP
+            else:
+                r[lam["chamfer" if phase == "3a" else "engaging_chamfer"]] = -d  # opens when it would pull
+            if phase == "3c" and variant == "open":
+                r = new()
+                r[_Q + X_S], r[_C] = -1.0, p.engaging_teeth_start - CONTACT_GAP
+        elif phase == "3b":
+            r = new()
+            r[_Q + X_S], r[_C] = 1.0, -p.engaging_teeth_start
+        elif phase == "4":
+            r = new()
+            r[_Q + X_S], r[_C] = 1.0, -p.engagement_travel
+        else:
+            raise ValueError(f"no events for phase {phase!r}")
+        n = len(rows)
+        self.rows = np.array(rows)
+        self.rows2 = np.array([r2 if r2 is not None else np.zeros(N_COEF) for r2 in rows2])
+        self.use_min = np.array([r2 is not None for r2 in rows2], dtype=np.int64)
+        self.needs_lam = bool(np.any(self.rows[:, _L:_C]) or np.any(self.rows2[:, _L:_C]))
+        # multipliers depend on the shift force, so such rows must be re-evaluated when it changes
+        self.force_dependent = self.needs_lam or bool(np.any(self.rows[:, _F]) or np.any(self.rows2[:, _F]))
+        self.n = n
+
+    def values(self, q, v, lam, force: float) -> np.ndarray:
+        """Event function values at one state (``lam`` may be None if not needed)."""
+        x = np.zeros(N_COEF)
+        x[_Q:_Q + 5] = q
+        x[_V:_V + 5] = v
+        if lam is not None:
+            x[_L:_L + len(lam)] = lam
+        x[_C] = 1.0
+        x[_F] = force
+        g = self.rows @ x
+        if self.use_min.any():
+            g = np.where(self.use_min.astype(bool), np.minimum(g, self.rows2 @ x), g)
+        return g
