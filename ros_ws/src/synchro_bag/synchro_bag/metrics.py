@@ -14,9 +14,8 @@ t_engaged
 phases
     Label -> time spent in that sub-phase (sum over its visits).
 peak_force, mean_force
-    Maximum and time average of the shift force the model applied (the
-    internal ``shift_force_applied``; the commands when that is missing),
-    the average over [first command, t_engaged or end].
+    Maximum and time average of the shift-force commands (each held until
+    the next), the average over [first command, t_engaged or end].
 peak_cone_torque
     max |cone torque|.
 friction_work
@@ -51,7 +50,7 @@ _POST_SYNC = ("3a", "3b", "3c", "4", "engaged")
 
 #: Columns of the terminal table and the CSV, in order (phases follow as phase_<label>).
 SCALAR_KEYS = ("t_sync", "t_engaged", "feasible", "clash", "t_clash", "peak_force", "mean_force",
-               "peak_command", "peak_cone_torque", "friction_work", "work_per_area", "total_friction_work",
+               "peak_force_applied", "peak_cone_torque", "friction_work", "work_per_area", "total_friction_work",
                "peak_friction_power", "max_slip", "first_bump_peak", "double_bump_peak", "t_double_bump")
 
 
@@ -151,19 +150,10 @@ def compute(run: Run, params: dict | None = None) -> dict:
     t_clash = first_start("clash")
     clash = t_clash is not None
 
-    applied = run.internal.get("shift_force_applied")
-    if applied is not None and len(applied):
-        force, t_force = applied, t
-    else:
-        force, t_force = run.force_cmd, run.t_cmd
+    # the command stream, held tick by tick (zero-order hold) from the first command
+    force, t_force = run.force_cmd, run.t_cmd
     t_stop = t_eng if t_eng is not None else float(t[-1])
-    if applied is not None:
-        # the applied force of state k is what the model used over the step ending at t_k
-        vals = force[1:] if len(force) > 1 else force
-        tt = t_force[:-1] if len(force) > 1 else t_force
-        mean_force = _hold_mean(vals, tt, t0, t_stop)
-    else:
-        mean_force = _hold_mean(force, t_force, t0, t_stop)
+    mean_force = _hold_mean(force, t_force, t0, t_stop)
     peak_force = float(np.nanmax(force)) if len(force) else math.nan
 
     w_r = run.qd[:, run.coord("theta_r")]
@@ -218,7 +208,8 @@ def compute(run: Run, params: dict | None = None) -> dict:
         "phases": phases,
         "peak_force": peak_force,
         "mean_force": mean_force,
-        "peak_command": float(np.nanmax(run.force_cmd)) if len(run.force_cmd) else math.nan,
+        "peak_force_applied": (float(np.nanmax(run.internal["shift_force_applied"]))
+                               if "shift_force_applied" in run.internal else None),
         "peak_cone_torque": peak_cone,
         "friction_work": friction_work,
         "cone_area": area,

@@ -56,12 +56,8 @@ def _draw(axes, run: Run, color=None, label: str | None = None, full: bool = Tru
               label=f"{label}: sleeve" if label else "sleeve x_s", **kw)
     ax_x.plot(t, run.q[:, run.coord("x_r")] * 1e3, color=color or "C1", ls="--",
               label=f"{label}: ring" if label and full else ("ring x_r" if not label else None), **kw)
-    applied = run.internal.get("shift_force_applied")
-    if applied is not None:
-        ax_f.plot(t, applied, color=color or "C0", label=label or "shift force", drawstyle="steps-pre", **kw)
-    else:
-        ax_f.step(run.t_cmd - run.t0, run.force_cmd, where="post", color=color or "C0",
-                  label=label or "shift force (command)", **kw)
+    ax_f.step(run.t_cmd - run.t0, run.force_cmd, where="post", color=color or "C0",
+              label=label or "shift force", **kw)
     ch = run.internal.get("chamfer_force")
     if ch is not None and full:
         ax_f.plot(t, np.abs(ch), color=color or "C3", ls=":", label=None if label else "chamfer force", **kw)
@@ -117,18 +113,29 @@ def png_bytes(fig: Figure, dpi: int = 80) -> bytes:
     return buf.getvalue()
 
 
-def metric_figure(xs: Sequence[float], series: dict[str, Sequence[float]], xlabel: str) -> Figure:
-    """Metrics against a swept parameter, one small panel per metric."""
+def metric_figure(xs: Sequence[float], series: dict[str, Sequence[float]], xlabel: str,
+                  groups: Sequence[float] | None = None, group_label: str = "") -> Figure:
+    """Metrics against a swept setting, one small panel per metric.
+
+    ``groups`` (one value per run) splits the points into one line per value
+    of a second swept setting, so a grid sweep reads as a family of curves.
+    """
     n = max(1, len(series))
-    fig = Figure(figsize=(8.5, 2.2 * n), dpi=100, layout="constrained")
+    fig = Figure(figsize=(8.5, 2.0 * n + 0.5), dpi=100, layout="constrained")
     FigureCanvasAgg(fig)
     axes = np.atleast_1d(fig.subplots(n, 1, sharex=True))
+    x = np.asarray(xs, float)
+    g = np.zeros(len(x)) if groups is None else np.asarray(groups, float)
     for ax, (name, ys) in zip(axes, series.items()):
-        x = np.asarray(xs, float)
         y = np.array([np.nan if v is None else v for v in ys], float)
-        order = np.argsort(x)
-        ax.plot(x[order], y[order], "o-", ms=4, lw=1)
+        for j, gv in enumerate(np.unique(g)):
+            sel = np.nonzero(g == gv)[0]
+            order = sel[np.argsort(x[sel])]
+            label = f"{group_label} = {gv:g}" if groups is not None else None
+            ax.plot(x[order], y[order], "o-", ms=4, lw=1, color=f"C{j % 10}", label=label)
         ax.set_ylabel(name, fontsize=8)
         ax.grid(True, lw=0.3)
+    if groups is not None:
+        axes[0].legend(fontsize=7, loc="best")
     axes[-1].set_xlabel(xlabel)
     return fig

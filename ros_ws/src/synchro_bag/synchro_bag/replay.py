@@ -10,10 +10,10 @@ re-simulated states are compared with the recorded ones, tick by tick.
 * realtime bags: ``synchro_sim.simulate_commands`` with each command at the
   time it took effect; the deviation is reported, with no tolerance by default.
 
-The force stream is the one the model applied (the internal vector's
-``shift_force_applied`` of the following state), which is the command after
-the node's clamping and refusals; without the internal topic it is the
-recorded commands. Parameters come from the run manifest (defaults otherwise).
+The force stream is the recorded commands; ticks where the internal vector's
+``shift_force_applied`` disagrees with them (a clamped or refused command)
+are counted in the result. Parameters come from the run manifest (defaults
+otherwise).
 """
 from __future__ import annotations
 
@@ -98,16 +98,19 @@ def _first(run: Run, key: str) -> float | None:
     return None if v is None else v + run.t0
 
 
-def applied_forces(run: Run) -> tuple[np.ndarray, str, int]:
-    """(force of each tick, source, number of ticks where the applied force differs from the command)."""
+def applied_mismatch(run: Run) -> int:
+    """Ticks where the internal ``shift_force_applied`` of state k+1 differs from command k.
+
+    In a lockstep run they are equal unless the node clamped or refused a
+    command (or reports the applied force late).
+    """
     cmd = run.force_cmd
     applied = run.internal.get("shift_force_applied")
-    if applied is not None and len(applied) >= 2:
-        f = applied[1:]
-        m = min(len(f), len(cmd))
-        differ = int(np.count_nonzero(f[:m] != cmd[:m]))
-        return f.copy(), "applied", differ
-    return cmd.copy(), "commands", 0
+    if applied is None or len(applied) < 2:
+        return 0
+    f = applied[1:]
+    m = min(len(f), len(cmd))
+    return int(np.count_nonzero(f[:m] != cmd[:m]))
 
 
 def replay(bag, *, tolerance: float | None = None, dt_max: float | None = None) -> ReplayResult:
@@ -129,16 +132,22 @@ def replay(bag, *, tolerance: float | None = None, dt_max: float | None = None) 
     params = _params(run)
     man = run.manifest
     dt = dt_max or float(man.get("dt_max") or 5e-4)
-    forces, source, differ = applied_forces(run)
+    forces = run.force_cmd
+    source = "commands"
+    differ = applied_mismatch(run)
     if not len(forces):
         raise BagError(run.bag, "no shift-force commands to replay")
     notes = []
     if differ:
-        notes.append(f"{differ} commands differ from the force the model applied (clamped or refused); "
-                     f"the applied forces are replayed")
+        notes.append(f"at {differ} ticks the internal shift_force_applied differs from the command "
+                     f"(clamped, refused, or reported late by the node)")
     lockstep = run.mode.startswith("lockstep")
     if lockstep:
-        rate = float(man.get("control_rate_hz") or 0) or (1.0 / run.period if run.period > 0 else 1000.0)
+        if man.get("period_ns"):
+            rate = 1e9 / float(man["period_ns"])
+        else:
+            rate = (float(man.get("control_rate_hz") or man.get("publish_rate") or 0)
+                    or (1.0 / run.period if run.period > 0 else 1000.0))
         period_ns = synchro_sim.tick_period_ns(rate)
         t_end = float(man.get("t_end") or 0) or len(forces) * period_ns * 1e-9
         t_end = max(t_end, len(forces) * period_ns * 1e-9)
@@ -148,8 +157,6 @@ def replay(bag, *, tolerance: float | None = None, dt_max: float | None = None) 
             tolerance = LOCKSTEP_TOLERANCE
     else:
         t_cmd = run.t_cmd[:len(forces)]
-        if source == "applied":
-            t_cmd = run.t[:len(forces)]
         sim = synchro_sim.simulate_commands(params, t_cmd, forces, t_end=float(run.t[-1]), dt_max=dt)
     # compare at the recorded state times
     n = min(len(sim.t), len(run.t))
@@ -158,7 +165,8 @@ def replay(bag, *, tolerance: float | None = None, dt_max: float | None = None) 
         dqd = np.abs(run.qd[:n] - sim.qd[:n])
         if not np.allclose(run.t[:n], sim.t[:n], atol=1e-12, rtol=0):
             notes.append("recorded stamps do not fall on the simulation's ticks")
-        if len(sim.t) != len(run.t):
+        # the node may publish the final (frozen) state once more after the run is done
+        if not (len(run.t) - 1 <= len(sim.t) <= len(run.t)):
             notes.append(f"{len(run.t)} recorded states, {len(sim.t)} re-simulated")
     else:
         qs = np.column_stack([np.interp(run.t, sim.t, sim.q[:, j]) for j in range(sim.q.shape[1])])

@@ -183,11 +183,14 @@ def build(campaign_dir: str | Path, output: str | Path, *, sweep: str | None = N
     if runs:
         out.append("<h2>Overlay of all runs</h2>")
         out.append(_img(plot.overlay(runs, title=f"{root.name}: {len(runs)} runs"), dpi=80))
-    for k in res.sweep[:3]:
+    for i, k in enumerate(res.sweep[:3]):
         xs = [v.get(k, math.nan) for v in vars_]
         series = {name: [m.get(name) for m in mets] for name in _VS}
+        # a grid sweep: one curve per value of the other swept setting
+        other = next((o for o in res.sweep if o != k), None)
+        groups = [v.get(other, math.nan) for v in vars_] if other else None
         out.append(f"<h2>Metrics against {html.escape(k)}</h2>")
-        out.append(_img(plot.metric_figure(xs, series, k), dpi=70))
+        out.append(_img(plot.metric_figure(xs, series, k, groups=groups, group_label=other or ""), dpi=70))
     out.append("<h2>Runs</h2>")
     for i, (r, m) in enumerate(zip(runs, mets)):
         out.append(f"<div class='run' id='run{i}'><h3>{html.escape(r.name)}</h3>"

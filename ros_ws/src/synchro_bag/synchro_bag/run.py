@@ -184,6 +184,9 @@ def load_run(bag: Bag | str | Path) -> Run:
     man, status = read_manifest(bag)
     mode = str(man.get("mode", "") or "")
     c = series[roles["command"]]
+    if len(c) == 0:
+        raise BagError(bag.path, f"topic {roles['command']} has no messages: the run never started "
+                                 f"(times are measured from the first shift-force command)")
     cmd_log = c.log_time
     force = c["data"]
     if mode == "lockstep" or (not mode and len(c) in (n - 1, n)):
