@@ -209,9 +209,13 @@ def test_reset_restarts_simulated_time(rt):
     res = g["client"].call(Trigger, "/synchro/reset")
     assert res.success, res.message
     start = len(g["js"])
-    g["client"].spin_until(lambda: len(g["js"]) > start + 5, 5.0, "ticks after reset")
-    stamps = [conv.time_to_ns(m.header.stamp) for m in g["js"][start:]]
-    assert min(stamps) < 500_000_000
+
+    def restarted():
+        return [m for m in g["js"][start:] if conv.time_to_ns(m.header.stamp) < 500_000_000]
+
+    after = g["client"].spin_until(restarted, 5.0, "ticks near t = 0 after the reset")
+    stamps = [conv.time_to_ns(m.header.stamp) for m in after]
+    assert stamps == sorted(stamps)
 
 
 def test_sigterm_exits_cleanly(rt):

@@ -128,7 +128,11 @@ class CommandBuffer:
         return self._seq
 
     def current(self, now_ns: Optional[int] = None) -> tuple[float, bool]:
-        """Force for the loop to apply now and whether the watchdog has tripped."""
+        """Force for the loop to apply now and whether the watchdog has tripped.
+
+        Only the loop thread should call this (it counts the trips); other
+        threads use :meth:`peek`.
+        """
         now = self._clock() if now_ns is None else now_ns
         with self._lock:
             last = self._last_valid_ns
@@ -142,6 +146,13 @@ class CommandBuffer:
                 self._c["watchdog_trips"] += 1
             self._tripped = tripped
             return (SAFE_FORCE if tripped else self._last_valid), tripped
+
+    def peek(self, now_ns: Optional[int] = None) -> tuple[float, bool]:
+        """Like :meth:`current` without updating the watchdog state (for reporting threads)."""
+        now = self._clock() if now_ns is None else now_ns
+        last = self._last_valid_ns
+        tripped = last is None or (self.timeout_ns > 0 and now - last > self.timeout_ns)
+        return (SAFE_FORCE if tripped else self._last_valid), tripped
 
     @property
     def tripped(self) -> bool:

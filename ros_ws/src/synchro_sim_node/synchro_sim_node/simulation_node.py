@@ -409,7 +409,7 @@ class SimulationNode(Node):
             if self.buffer.timeout_ns <= 0:
                 watchdog = "disabled"
             else:
-                _f, tripped = self.buffer.current(now)
+                _f, tripped = self.buffer.peek(now)
                 age = self.buffer.age_ns(now)
                 if tripped:
                     watchdog = "tripped" if age is not None else "tripped (no command yet)"

@@ -1,0 +1,94 @@
+"""The node's ROS-free parts: deadline pacing with catch-up, command hand-over, loop statistics."""
+from __future__ import annotations
+
+import math
+import threading
+
+import pytest
+
+from synchro_sim_node.command_buffer import SAFE_FORCE, CommandBuffer
+from synchro_sim_node.diagnostics import LoopStats
+from synchro_sim_node.pacing import DeadlinePacer
+
+
+class FakeClock:
+    """Monotonic ns clock that ``sleep`` advances (plus an injected oversleep)."""
+
+    def __init__(self):
+        self.now = 1_000_000_000
+        self.oversleep = []  # extra ns per sleep call, consumed in order
+
+    def __call__(self):
+        return self.now
+
+    def sleep(self, s):
+        self.now += int(round(s * 1e9)) + (self.oversleep.pop(0) if self.oversleep else 0)
+
+
+def test_pacer_keeps_absolute_deadlines_and_catches_up():
+    clk = FakeClock()
+    p = DeadlinePacer(1_000_000, clock=clk, sleep=clk.sleep)
+    t0 = p.t0_ns
+    ticks = [p.wait() for _ in range(3)]
+    assert [t.index for t in ticks] == [1, 2, 3]
+    assert all(t.deadline_ns == t0 + t.index * 1_000_000 and t.missed == 0 for t in ticks)
+    clk.oversleep = [3_500_000]  # wake 3.5 ms late
+    t = p.wait()
+    assert (t.index, t.missed, t.lateness_ns) == (7, 3, 3_500_000)
+    t = p.wait()  # back on the original grid: no drift
+    assert (t.index, t.deadline_ns, t.missed) == (8, t0 + 8_000_000, 0)
+
+
+def test_pacer_wait_returns_none_on_stop():
+    stop = threading.Event()
+    stop.set()
+    assert DeadlinePacer(1_000_000).wait(stop) is None
+    with pytest.raises(ValueError):
+        DeadlinePacer(0)
+
+
+def test_command_policy_and_counters():
+    now = [0]
+    b = CommandBuffer(5000.0, 100, clock=lambda: now[0])
+    assert b.current() == (SAFE_FORCE, True)  # nothing received yet: safe value
+    assert b.offer(10.0) == 10.0
+    assert b.offer(math.nan) is None and b.offer(math.inf) is None and b.offer(-math.inf) is None
+    assert b.current() == (10.0, False)  # last valid kept
+    assert b.offer(-3.0) == 0.0
+    assert b.offer(1e9) == 5000.0
+    b.set_limits(max_force=100.0)
+    assert b.offer(150.0) == 100.0
+    c = b.counters()
+    assert (c.received, c.accepted, c.refused_nonfinite, c.clamped_negative, c.clamped_high) == (7, 4, 3, 1, 2)
+
+
+def test_watchdog_trips_once_and_recovers():
+    now = [0]
+    b = CommandBuffer(5000.0, 100, clock=lambda: now[0])
+    b.offer(50.0)
+    now[0] = 100
+    assert b.current() == (50.0, False)
+    now[0] = 101
+    assert b.peek() == (SAFE_FORCE, True)
+    assert b.counters().watchdog_trips == 0  # peek does not count
+    assert b.current() == (SAFE_FORCE, True)
+    assert b.current() == (SAFE_FORCE, True)
+    assert b.counters().watchdog_trips == 1
+    b.offer(60.0)
+    assert b.current() == (60.0, False)
+    b.set_limits(timeout_ns=0)  # disabled
+    now[0] = 10**12
+    assert b.current() == (60.0, False)
+
+
+def test_loop_stats_real_time_factor_and_percentiles():
+    s = LoopStats(1_000_000)
+    s.start(0, 0)
+    for k in range(1, 1001):
+        late = 900_000 if k == 500 else 10_000
+        s.record(k * 1_000_000 + late, late, 1 if k == 500 else 0, 50_000, k * 1_000_000, 5_000)
+    snap = s.snapshot()
+    assert snap.ticks == 1000 and snap.missed == 1 and snap.late == 1
+    assert snap.lateness.p50 == pytest.approx(10e-6) and snap.lateness.max == pytest.approx(900e-6)
+    assert snap.cpu.p50 == pytest.approx(50e-6) and snap.cpu_physics.p50 == pytest.approx(5e-6)
+    assert snap.real_time_factor == pytest.approx(1.0, abs=1e-4)
