@@ -151,7 +151,9 @@ def test_lockstep_campaign_end_to_end(domain, tmp_path):
         assert row["t_engaged"] == off.t_engaged
         assert row["feasible"] == bool(off.feasible)
         pos = np.array([m[3].position for m in msgs[JS]])
-        assert np.array_equal(pos, np.asarray(off.q)[:n])           # bit for bit
+        q_off = np.asarray(off.q)                                   # one row per tick
+        assert len(q_off) == n and len(off.commands) == n - 1
+        assert np.array_equal(pos, q_off)                           # bit for bit
         if name == "slip":   # the closed-loop law in the loop = the same law offline
             law = simulate(params, make_profile({"kind": "slip_scheduled", "max": 450.0}),
                            t_end=timeout)

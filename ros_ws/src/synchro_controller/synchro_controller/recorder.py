@@ -90,6 +90,7 @@ class Recorder:
                                         daemon=True)
         self._thread.start()
         self._subs = []
+        from rclpy.event_handler import SubscriptionEventCallbacks
         from rclpy.qos import QoSProfile
 
         for name, type_name, contract_name in self.topics:
@@ -97,8 +98,10 @@ class Recorder:
             profile: QoSProfile = spec.to_profile()
             profile.depth = max(spec.depth, depth)  # a deep reader queue absorbs stalls
             msg_cls = ct.topic_spec(contract_name).msg_class
+            # no default QoS-event handlers: each would be one more entity in every wait
             self._subs.append(node.create_subscription(
-                msg_cls, name, self._make_callback(name), profile, raw=True))
+                msg_cls, name, self._make_callback(name), profile, raw=True,
+                event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False)))
 
     # ------------------------------------------------------------------ listeners
     def add_listener(self, topic: str, fn: Callable[[bytes, dict], None]) -> None:

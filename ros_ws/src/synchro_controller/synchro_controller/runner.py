@@ -143,30 +143,50 @@ class CampaignRunner:
             self._owns_rclpy = True
         else:
             self._owns_rclpy = False
-        self.node = rclpy.create_node("synchro_controller", namespace=self.namespace)
-        self.rec_node = rclpy.create_node("synchro_recorder", namespace=self.namespace)
+        # Two executors. The run executor serves the tick loop: the recorder's raw
+        # subscriptions and the command publisher, nothing else, because rclpy rebuilds
+        # the wait set of every entity on every wait (the main cost of a lockstep tick
+        # here). The service clients (parameters, reset) live on their own node and
+        # executor, used between ticks only; messages that arrive meanwhile wait in the
+        # DDS reader queues. No parameter services and no default QoS-event handlers on
+        # our nodes, for the same reason. (rclpy's experimental EventsExecutor would be
+        # cheaper still, but cannot take raw messages on these wheels.)
+        self.node = rclpy.create_node("synchro_controller", namespace=self.namespace,
+                                      start_parameter_services=False)
+        self.rec_node = rclpy.create_node("synchro_recorder", namespace=self.namespace,
+                                          start_parameter_services=False)
+        self.srv_node = rclpy.create_node("synchro_controller_client", namespace=self.namespace,
+                                          start_parameter_services=False)
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
         self.executor.add_node(self.rec_node)
+        self.srv_executor = SingleThreadedExecutor()
+        self.srv_executor.add_node(self.srv_node)
         self.recorder = Recorder(self.rec_node, namespace=self.namespace)
         self.topic = {n: ct.resolve(n, self.namespace) for n in
                       (ct.SHIFT_FORCE, ct.JOINT_STATES, ct.INTERNAL, ct.PHASE, ct.DIAGNOSTICS,
                        ct.CLOCK)}
-        self.pub = self.node.create_publisher(Float64, ct.SHIFT_FORCE, cqos.qos_profile(ct.SHIFT_FORCE))
+        from rclpy.event_handler import PublisherEventCallbacks
+
+        self.pub = self.node.create_publisher(
+            Float64, ct.SHIFT_FORCE, cqos.qos_profile(ct.SHIFT_FORCE),
+            event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
         self._cmd = Float64()
-        self.reset_client = self.node.create_client(Trigger, ct.RESET)
-        self.set_client = self.node.create_client(SetParameters, f"{self.sim_node}/set_parameters")
-        self.get_client = self.node.create_client(GetParameters, f"{self.sim_node}/get_parameters")
+        self.reset_client = self.srv_node.create_client(Trigger, ct.RESET)
+        self.set_client = self.srv_node.create_client(SetParameters, f"{self.sim_node}/set_parameters")
+        self.get_client = self.srv_node.create_client(GetParameters, f"{self.sim_node}/get_parameters")
         self._Trigger, self._SetParameters, self._GetParameters = Trigger, SetParameters, GetParameters
-        self._js_q: collections.deque = collections.deque()
-        self._int_q: collections.deque = collections.deque()
+        self._js_q: dict[int, bytes] = {}   # publication sequence number -> raw message
+        self._int_q: dict[int, bytes] = {}
         self.js_seen = 0
         self.recorder.add_listener(self.topic[ct.JOINT_STATES], self._on_js)
         self.recorder.add_listener(self.topic[ct.INTERNAL], self._on_internal)
         self.recorder.add_listener(self.topic[ct.PHASE], self._on_phase)
         self.recorder.add_listener(self.topic[ct.DIAGNOSTICS], self._on_diag)
 
-    def _spin_until(self, pred, timeout: float, what: str, *, allow_stop: bool = True):
+    def _spin_until(self, pred, timeout: float, what: str, *, allow_stop: bool = True,
+                    executor=None):
+        executor = executor or self.executor
         deadline = time.monotonic() + timeout
         while True:
             v = pred()
@@ -177,14 +197,16 @@ class CampaignRunner:
             left = deadline - time.monotonic()
             if left <= 0:
                 raise RunFailed(f"timed out after {timeout:g} s waiting for {what}")
-            self.executor.spin_once(timeout_sec=min(0.05, left))
+            executor.spin_once(timeout_sec=min(0.05, left))
 
     def _call(self, client, request, timeout: float, what: str):
-        self._spin_until(client.service_is_ready, timeout, f"service {client.srv_name}")
+        ex = self.srv_executor
+        self._spin_until(client.service_is_ready, timeout, f"service {client.srv_name}",
+                         executor=ex)
         if self.stop.is_set():
             return None
         fut = client.call_async(request)
-        self._spin_until(fut.done, timeout, what, allow_stop=False)
+        self._spin_until(fut.done, timeout, what, allow_stop=False, executor=ex)
         return fut.result()
 
     # ------------------------------------------------------------------ simulation node
@@ -246,17 +268,17 @@ class CampaignRunner:
         self._node_params.update(values)
 
     # ------------------------------------------------------------------ tick handling
-    def _on_js(self, raw: bytes, _info) -> None:
+    def _on_js(self, raw: bytes, info) -> None:
         self.js_seen += 1
         if self._run is None:
             return
-        self._js_q.append(raw)
+        self._js_q[int(info.get("publication_sequence_number", 0))] = raw
         self._pair()
 
-    def _on_internal(self, raw: bytes, _info) -> None:
+    def _on_internal(self, raw: bytes, info) -> None:
         if self._run is None:
             return
-        self._int_q.append(raw)
+        self._int_q[int(info.get("publication_sequence_number", 0))] = raw
         self._pair()
 
     def _on_phase(self, raw: bytes, _info) -> None:
@@ -281,16 +303,25 @@ class CampaignRunner:
                 run["trace"].on_diagnostics({kv.key: kv.value for kv in st.values})
 
     def _pair(self) -> None:
-        # joint_states k is published after internal k; pair them in order, so a state
-        # is answered only once its internal vector is in (whatever order DDS and the
-        # executor delivered them in).
+        # The node publishes internal k and joint_states k together, once per tick, so
+        # their publishers' sequence numbers are equal for the same tick: pair on that,
+        # whatever order DDS and the executor deliver them in, and never with a message
+        # left over from before the run (older unpaired ones are dropped).
         from rclpy.serialization import deserialize_message
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
 
-        while self._js_q and self._int_q and self._run is not None:
-            js = deserialize_message(self._js_q.popleft(), JointState)
-            im = deserialize_message(self._int_q.popleft(), Float64MultiArray)
+        jq, iq = self._js_q, self._int_q
+        while jq and iq and self._run is not None:
+            both = sorted(set(jq) & set(iq))
+            if not both:
+                return
+            seq = both[0]
+            for q in (jq, iq):
+                for old in [k for k in q if k < seq]:
+                    del q[old]
+            js = deserialize_message(jq.pop(seq), JointState)
+            im = deserialize_message(iq.pop(seq), Float64MultiArray)
             self._on_tick(js, im)
 
     def _on_tick(self, js, im) -> None:
@@ -465,7 +496,7 @@ class CampaignRunner:
             self.log(f"campaign {self.c.name}: {len(self.c.runs)} run(s), mode {self.c.mode}, "
                      f"{self.c.publish_rate:g} Hz -> {self.out_dir}")
             self._spin_until(self.get_client.service_is_ready, self.startup_timeout,
-                             f"the simulation node {self.sim_node}")
+                             f"the simulation node {self.sim_node}", executor=self.srv_executor)
             if self.stop.is_set():
                 return 128 + (self.stop.signum or signal.SIGINT)
             names = [s.name for s in PARAM_SPECS]
@@ -482,6 +513,7 @@ class CampaignRunner:
             # it before the first reset so it cannot be mistaken for the reset's tick 0
             try:
                 self._spin_until(lambda: self.js_seen > 0, 3.0, "the first state")
+                self._spin_until(self._quiet, 3.0, "the rest of the first tick")
             except RunFailed:
                 pass  # a node that is already running may be stalled mid-run: fine
             bar = _progress(len(self.c.runs), self.c.name, "run", self.progress, position=0)
@@ -505,6 +537,15 @@ class CampaignRunner:
         finally:
             self.shutdown()
         return rc
+
+    def _quiet(self) -> bool:
+        """Every message of the newest tick received (lockstep: nothing else is coming)."""
+        from synchro_msgs_py import topics as ct
+
+        st = self.recorder.stats
+        n = st[self.topic[ct.JOINT_STATES]].received
+        others = [self.topic[ct.INTERNAL]] + ([self.topic[ct.CLOCK]] if self.c.mode == "lockstep" else [])
+        return all(st[t].received >= n for t in others)
 
     def _campaign_info(self) -> dict[str, Any]:
         return {"name": self.c.name, "file": str(self.c.path or ""), "mode": self.c.mode,
@@ -531,8 +572,10 @@ class CampaignRunner:
             import rclpy
 
             self.executor.shutdown(timeout_sec=1.0)
+            self.srv_executor.shutdown(timeout_sec=1.0)
             self.node.destroy_node()
             self.rec_node.destroy_node()
+            self.srv_node.destroy_node()
             self.node = None
             if self._owns_rclpy:
                 rclpy.try_shutdown()
