@@ -444,13 +444,11 @@ class CampaignRunner:
 
             def settled() -> bool:
                 # lockstep: the loop has stopped, so every tick must be complete; realtime:
-                # the node goes on publishing, so every tick up to the newest state
-                n = rec.recorded(js_t)
+                # the node goes on publishing, there is no last tick to wait for
                 if rec.recorded(cmd) < len(trace.commands):
                     return False
-                if lockstep:
-                    return all(rec.recorded(t) == n for t in same_tick)
-                return all(rec.recorded(t) >= n for t in same_tick)
+                n = rec.recorded(js_t)
+                return not lockstep or all(rec.recorded(t) == n for t in same_tick)
             try:
                 self._spin_until(settled, 5.0, "the recorder to receive every command and "
                                  "every message of the last tick", allow_stop=False)
