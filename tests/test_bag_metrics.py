@@ -85,7 +85,8 @@ def test_metrics_match_the_simulation(bag, truth, wire):
     w = wire
     assert m["peak_cone_torque"] == pytest.approx(float(np.max(np.abs(w["cone_torque"]))), rel=1e-12)
     assert m["peak_friction_power"] == pytest.approx(float(np.max(np.abs(w["friction_power"]))), rel=1e-12)
-    p_cone = np.abs(w["cone_torque"] * (w["qd"][:, 3] - w["qd"][:, 4]))
+    # the cone pair is sleeve-ring: its slip is omega_s - omega_r
+    p_cone = np.abs(w["cone_torque"] * (w["qd"][:, 1] - w["qd"][:, 3]))
     work = float(np.sum(0.5 * (p_cone[1:] + p_cone[:-1]) * np.diff(w["t"])))
     assert m["friction_work"] == pytest.approx(work, rel=1e-12)
     p = Params()
@@ -95,9 +96,10 @@ def test_metrics_match_the_simulation(bag, truth, wire):
     assert m["double_bump_peak"] == pytest.approx(float(np.max(np.abs(w["chamfer_force"][in3c]))), rel=1e-12)
     # ... and within a tick's worth of the offline run's own samples (taken with the command applied)
     assert m["peak_friction_power"] == pytest.approx(float(np.max(np.abs(truth.friction_power))), rel=0.02)
-    p_true = np.abs(truth.cone_torque * (truth.qd[:, 3] - truth.qd[:, 4]))
-    assert m["friction_work"] == pytest.approx(float(np.sum(0.5 * (p_true[1:] + p_true[:-1]) * np.diff(truth.t))),
-                                               rel=0.02)
+    # the cone friction work equals the model's energy ledger (viscous, mixed and dry cone terms)
+    e = truth.energy
+    ledger = e["cone_friction_loss"] + e["viscous_torque_loss"] + e["mixed_friction_loss"]
+    assert m["friction_work"] == pytest.approx(ledger, rel=0.02)
 
 
 def test_phase_durations_match_the_spans(bag, truth):

@@ -19,7 +19,8 @@ peak_force, mean_force
 peak_cone_torque
     max |cone torque|.
 friction_work
-    Cone friction work: integral of |cone torque x (omega_ring - omega_gear)|.
+    Cone friction work: integral of |cone torque x (omega_sleeve - omega_ring)|
+    (the cone pair is sleeve-ring in the generic synchronizer, docs/model.md).
 work_per_area
     ``friction_work`` over the cone area 2 pi r b / sin(alpha) (cone_radius,
     cone_length, cone_angle from the run's parameters, defaults otherwise).
@@ -161,7 +162,7 @@ def compute(run: Run, params: dict | None = None) -> dict:
     w_s = run.qd[:, run.coord("theta_s")]
     cone = run.internal.get("cone_torque")
     if cone is not None:
-        p_cone = np.abs(cone * (w_r - w_g))
+        p_cone = np.abs(cone * (w_s - w_r))
         friction_work = _trapz(p_cone, t)
         peak_cone = float(np.nanmax(np.abs(cone)))
     else:
