@@ -30,7 +30,7 @@ class RadauStepper(Stepper):
 
     rtol = 1e-8
 
-    def _substep(self, h, t_end):
+    def _advance(self, t_target, n):
         sys_, f, t0 = self._sys, self.force, self.t
         y0 = np.concatenate([self._q, self._v, self._e])
 
@@ -46,13 +46,13 @@ class RadauStepper(Stepper):
             return ev
 
         events = [make_event(i) for i in range(len(self._g))]
-        sol = solve_ivp(rhs, (t0, t0 + h), y0, method="Radau", rtol=self.rtol, atol=1e-12, events=events)
+        sol = solve_ivp(rhs, (t0, t_target), y0, method="Radau", rtol=self.rtol, atol=1e-12, events=events)
         fired = [(te[0], i, ye[0]) for i, (te, ye) in enumerate(zip(sol.t_events, sol.y_events)) if len(te)]
         if fired:
             te, i, ye = min(fired, key=lambda x: x[0])
             y, self.t = ye, float(te)
         else:
-            y, self.t = sol.y[:, -1], (t_end if t_end is not None else t0 + h)
+            y, self.t = sol.y[:, -1], t_target
         q, v, _ = sys_.project(self.t, y[:5], y[5:10])
         self._q, self._v, self._e = q, v, np.array(y[10:10 + N_ENERGY])
         self._eval = None
