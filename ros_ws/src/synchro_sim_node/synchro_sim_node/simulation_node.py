@@ -58,6 +58,10 @@ Bad input policy (all counted in ``/diagnostics``):
   none yet) -> the force is the safe value 0 N and diagnostics go WARN, until
   valid commands return. ``command_timeout = 0`` disables it.
 
+Discovery: the node sets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` when the
+variable is unset; set it to ``SUBNET`` (with ``ROS_DOMAIN_ID``) to reach other
+machines.
+
 Exit: SIGINT or SIGTERM -> clean exit with code 0 (within 1 s). Parameters
 ``max_wall_time`` and ``exit_after_engaged`` end a run on their own (code 0).
 Invalid parameters at start -> message on stderr and exit code 2.
@@ -509,6 +513,9 @@ def main(args=None) -> int:
     # executor thread is busy (a command flood): the default 5 ms hand-over
     # interval would make every such tick 5 ms late.
     sys.setswitchinterval(1e-4)
+    # Discovery stays on this host unless the environment says otherwise
+    # (ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET opens it to the local network).
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
 
