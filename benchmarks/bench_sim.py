@@ -41,7 +41,7 @@ class RadauStepper(Stepper):
         def make_event(i):
             def ev(t, y):
                 lam = sys_.evaluate(t, y[:5], y[5:10], f)[1]
-                return self._event_values(y[:5], y[5:10], lam)[i]
+                return self._spec.values(y[:5], y[5:10], lam, f)[i]
             ev.terminal, ev.direction = True, 1.0
             return ev
 
@@ -56,7 +56,7 @@ class RadauStepper(Stepper):
         q, v, _ = sys_.project(self.t, y[:5], y[5:10])
         self._q, self._v, self._e = q, v, np.array(y[10:10 + N_ENERGY])
         self._eval = None
-        self._g = self._event_values(self._q, self._v)
+        self._g = self._event_values()
         if fired:
             target, reason = self._event_table()[i]
             self._transition(target, reason)

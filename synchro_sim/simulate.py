@@ -21,23 +21,14 @@ class _Recorder:
                                      "cone_normal_force", "chamfer_force", "spline_torque", "drive_torque",
                                      "slip", "friction_power")}
 
+    _ORDER = ("t", "phase", "q", "qd", "lambdas", "cone_torque", "cone_normal_force", "chamfer_force",
+              "spline_torque", "drive_torque", "slip", "friction_power")
+
     def sample(self, st: Stepper, force: float) -> None:
         """One sample at the current state; ``force`` is the command issued there."""
-        o = st.outputs()
-        c = self.cols
-        c["t"].append(o.t)
-        c["phase"].append(o.phase)
-        c["q"].append(o.q)
-        c["qd"].append(o.qd)
-        c["lambdas"].append(o.lambdas)
-        c["shift_force"].append(force)
-        c["cone_torque"].append(o.cone_torque)
-        c["cone_normal_force"].append(o.cone_normal_force)
-        c["chamfer_force"].append(o.chamfer_force)
-        c["spline_torque"].append(o.spline_torque)
-        c["drive_torque"].append(o.drive_torque)
-        c["slip"].append(o.slip)
-        c["friction_power"].append(o.friction_power)
+        for key, value in zip(self._ORDER, st.sample_row()):
+            self.cols[key].append(value)
+        self.cols["shift_force"].append(force)
 
     def result(self, st: Stepper, commands, t_end: float) -> SimResult:
         c = self.cols

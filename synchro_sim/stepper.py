@@ -29,6 +29,9 @@ from .profiles import Observation
 #: Tolerance of event location in simulated time, s.
 EVENT_TOL = 1e-8
 
+_NO_MULTIPLIERS = np.zeros(0)
+
+
 @dataclass(frozen=True)
 class Clash:
     """An infeasible synchronization: the blocker let the sleeve through with slip."""
@@ -83,6 +86,10 @@ class Stepper:
         self.params = params if params is not None else Params()
         self.reset()
 
+    @property
+    def _sin_alpha(self) -> float:
+        return math.sin(self.params.cone_angle)
+
     # ------------------------------------------------------------------ state
     def reset(self, params: Params | None = None) -> None:
         """Back to the initial conditions, with ``params`` if given."""
@@ -110,7 +117,7 @@ class Stepper:
         self._spec = EventSpec(p, "1a", "", self._sys.names)
         self.kinetic_energy_initial = self._sys.kinetic_energy(self._v)
         self._eval = None  # evaluation at the current state and force, when known
-        self._g = self._event_values(self._q, self._v)
+        self._g = self._event_values()
         self._pending: list[PhaseEvent] = []
 
     @property
@@ -191,7 +198,7 @@ class Stepper:
             return
         self._eval = None
         if self._spec.force_dependent:
-            self._g = self._event_values(self._q, self._v)
+            self._g = self._event_values()
             self._immediate()
 
     def _advance(self, t_target: float, n: int) -> None:
@@ -212,23 +219,14 @@ class Stepper:
         return event_table(self.phase, self._variant)
 
     # ----------------------------------------------------------------- events
-    def _event_values(self, q, v, lam=None) -> np.ndarray:
-        """Event functions of the current phase; an event fires when one turns >= 0.
-
-        ``lam`` are the multipliers at (q, v) if already known.
-        """
+    def _event_values(self) -> np.ndarray:
+        """Event functions of the current phase at the current state (fires when one turns >= 0)."""
         if self.phase in TERMINAL:
             return np.zeros(0)
         spec = self._spec
-        if lam is None:
-            if spec.needs_lam:
-                self._eval = self._sys.evaluate(self.t, q, v, self.force) if q is self._q else None
-                lam = self._eval[1] if self._eval is not None else self._sys.evaluate(self.t, q, v, self.force)[1]
-            else:
-                lam = np.zeros(0)
+        lam = self._evaluation()[1] if spec.needs_lam else _NO_MULTIPLIERS
         g = np.empty(spec.n)
-        kernel.event_values(spec.rows, spec.rows2, spec.use_min, np.asarray(q, float), np.asarray(v, float),
-                            np.asarray(lam, float), float(self.force), g)
+        kernel.event_values(spec.rows, spec.rows2, spec.use_min, self._q, self._v, lam, self.force, g)
         return g
 
     def _immediate(self) -> None:
@@ -250,7 +248,7 @@ class Stepper:
             self._variant = "held" if target == "hold" else ("" if self._variant == "open" else "open")
             self._enter(self.phase, variant=self._variant)
             self.contact_changes += target == "toggle"
-            self._g = self._event_values(self._q, self._v)
+            self._g = self._event_values()
             self._immediate()
             return
         slip = self._v[TH_S] - self._v[TH_G]
@@ -273,7 +271,7 @@ class Stepper:
         self.phase_start = self.t
         self._variant = ""
         self._enter(target)
-        self._g = self._event_values(self._q, self._v)
+        self._g = self._event_values()
         self._immediate()
 
     def _enter(self, phase: str, variant: str = "") -> None:
@@ -326,6 +324,25 @@ class Stepper:
             spline_torque=spline, drive_torque=drive, slip=float(self._v[TH_S] - self._v[TH_G]),
             friction_power=float(powers[5] + powers[6] + powers[7]), lambdas=lambdas,
             synchronized=self.t_sync is not None, engaged=False)
+
+    def sample_row(self) -> tuple:
+        """The recorded quantities at the current state, without building :class:`StepOutputs`.
+
+        (t, phase, q, qd, lambdas, cone_torque, cone_normal_force, chamfer_force,
+        spline_torque, drive_torque, slip, friction_power)
+        """
+        if self.done:
+            o = self.outputs()
+            return (o.t, o.phase, o.q, o.qd, o.lambdas, o.cone_torque, o.cone_normal_force, o.chamfer_force,
+                    o.spline_torque, o.drive_torque, o.slip, o.friction_power)
+        s = self._sys
+        _, lam, powers, aux = self._evaluation()
+        lambdas = np.zeros(len(CONSTRAINTS))
+        lambdas[s.slot_index] = lam
+        cone_axial, cone_torque, chamfer, spline, drive = s.derived(lam, aux)
+        return (self.t, self.phase, self._q.copy(), self._v.copy(), lambdas, cone_torque,
+                cone_axial / self._sin_alpha, chamfer, spline, drive, float(self._v[TH_S] - self._v[TH_G]),
+                float(powers[5] + powers[6] + powers[7]))
 
     def _evaluation(self):
         if self._eval is None:

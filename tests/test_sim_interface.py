@@ -173,3 +173,22 @@ def test_sweep_writes_csv_and_png(tmp_path):
     rows = list(csv.DictReader((tmp_path / "force.csv").read_text().splitlines()))
     assert rows and {"force_max", "force_rate", "t_sync"} <= set(rows[0])
     assert (tmp_path / "force.png").stat().st_size > 1000
+
+
+def test_sample_row_equals_outputs_in_every_phase():
+    from synchro_sim import Stepper
+
+    st = Stepper(Params())
+    prof = profiles.PaperProfile()
+    seen, k = set(), 0
+    while not st.done:
+        o = st.outputs()
+        row = st.sample_row()
+        assert row[0] == o.t and row[1] == o.phase
+        assert (row[2] == o.q).all() and (row[3] == o.qd).all() and (row[4] == o.lambdas).all()
+        assert row[5:] == (o.cone_torque, o.cone_normal_force, o.chamfer_force, o.spline_torque,
+                           o.drive_torque, o.slip, o.friction_power)
+        seen.add(o.phase)
+        st.step_to((k + 1) * 1e-3, prof(st.observation(k)))
+        k += 1
+    assert len(seen) >= 9
