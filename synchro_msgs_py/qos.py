@@ -15,9 +15,13 @@ Choices (a subscriber should use the same profile; see ``docs/interface.md``):
     samples (at about 250 bytes each). Keep-last keeps the publisher
     non-blocking: a subscriber that falls further behind loses the oldest
     samples rather than slowing the simulation down.
-``phase``: reliable, transient_local, keep-last 1.
+``phase``: reliable, transient_local, keep-last 13 (one per label).
     Latched: a late subscriber that also asks for transient_local gets the
-    current phase at once. Only the newest label matters.
+    phase history of the run, the newest label last. The depth is the number
+    of labels because several changes can fall in one tick (1d -> 1e -> 1f
+    within 0.4 ms); with a history of 1 a reliable writer may overwrite a
+    label before the reader has it, so a subscriber that needs every change
+    asks for the same depth.
 ``diagnostics``: reliable, volatile, keep-last 10 (the ROS default, what
     diagnostic aggregators subscribe with).
 ``clock``: reliable, volatile, keep-last 1. Reliable offers match both
@@ -81,7 +85,7 @@ class QosSpec:
 QOS_SPECS: dict[str, QosSpec] = {
     "command": QosSpec("reliable", "volatile", 10),
     "state": QosSpec("reliable", "volatile", 1000),
-    "phase": QosSpec("reliable", "transient_local", 1),
+    "phase": QosSpec("reliable", "transient_local", 13),  # len(PHASES) + engaged/clash
     "diagnostics": QosSpec("reliable", "volatile", 10),
     "clock": QosSpec("reliable", "volatile", 1),
 }

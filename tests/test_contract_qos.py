@@ -23,7 +23,7 @@ def test_profiles_match_the_documented_choices():
     assert c.STATE_QOS.reliability == ReliabilityPolicy.RELIABLE
     assert c.STATE_QOS.depth >= 100
     assert c.PHASE_QOS.durability == DurabilityPolicy.TRANSIENT_LOCAL
-    assert c.PHASE_QOS.depth == 1
+    assert c.PHASE_QOS.depth == len(c.ALL_PHASES)  # every label of a run survives a burst of changes
     for profile in (c.COMMAND_QOS, c.STATE_QOS, c.PHASE_QOS, c.DIAGNOSTICS_QOS, c.CLOCK_QOS):
         assert profile.history == HistoryPolicy.KEEP_LAST
     assert c.qos_profile(c.JOINT_STATES) is c.STATE_QOS

@@ -12,7 +12,7 @@ import signal
 import numpy as np
 import pytest
 
-from synchro_sim_node.simulation_node import phase_publisher_qos
+from synchro_msgs_py import qos as cqos
 from rosutil import SIM_NODE_NAME, Domain, RosClient, diagnostics_values, start_sim_node
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -93,7 +93,7 @@ def graph():
     with Domain() as dom:
         proc = start_sim_node(dom, mode="lockstep", publish_rate=RATE)
         client = RosClient(dom)
-        phases = client.collect("/synchro/phase", String, phase_publisher_qos())
+        phases = client.collect("/synchro/phase", String, cqos.PHASE_QOS)
         diags = client.collect("/diagnostics", DiagnosticArray, cqos.DIAGNOSTICS_QOS)
         driver = Driver(client, profile=PaperProfile())
         try:

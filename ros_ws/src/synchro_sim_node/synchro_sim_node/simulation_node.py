@@ -68,7 +68,6 @@ Invalid parameters at start -> message on stderr and exit code 2.
 """
 from __future__ import annotations
 
-import dataclasses
 import numbers
 import os
 import signal
@@ -91,7 +90,6 @@ from std_srvs.srv import Trigger
 from synchro_msgs_py import conversions as conv
 from synchro_msgs_py import qos as cqos
 from synchro_msgs_py import topics as ct
-from synchro_msgs_py.phases import ALL_PHASES
 
 from .command_buffer import CommandBuffer
 from .diagnostics import LoopStats
@@ -105,21 +103,6 @@ DIAGNOSTIC_NAME = "synchro_sim_node: simulation"
 NODE_NAME = "simulation_node"
 
 _OK, _WARN, _ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
-
-
-def phase_publisher_qos():
-    """The contract's phase QoS with a history of every label.
-
-    Several phase changes can fall in one tick (1d -> 1e -> 1f -> 2 within
-    0.2 ms). With a writer history of 1, reliable delivery may overwrite a
-    label the reader has not acknowledged yet (observed: 1e lost). A history
-    as long as the list of labels keeps every change of a run. A live
-    subscriber with depth >= 13 sees every change. A late subscriber receives
-    up to the last 13 labels in order, the last one being the current phase
-    (with depth 1 it keeps just that one once its queue settles).
-    """
-    spec = dataclasses.replace(cqos.QOS_SPECS["phase"], depth=len(ALL_PHASES))
-    return spec.to_profile()
 
 
 def _fmt(v) -> str:
@@ -165,7 +148,7 @@ class SimulationNode(Node):
         # Publishers/subscription (contract names and QoS).
         self._pub_js = self.create_publisher(JointState, ct.JOINT_STATES, cqos.qos_profile(ct.JOINT_STATES))
         self._pub_int = self.create_publisher(Float64MultiArray, ct.INTERNAL, cqos.qos_profile(ct.INTERNAL))
-        self._pub_phase = self.create_publisher(String, ct.PHASE, phase_publisher_qos())
+        self._pub_phase = self.create_publisher(String, ct.PHASE, cqos.PHASE_QOS)
         self._pub_diag = self.create_publisher(DiagnosticArray, ct.DIAGNOSTICS,
                                                cqos.qos_profile(ct.DIAGNOSTICS))
         self._pub_clock = None
