@@ -127,6 +127,9 @@ def play(bag_path: str | Path, *, rate: float = 1.0, topics: Iterable[str] | Non
     from rclpy.context import Context
     from rclpy.duration import Duration
 
+    from synchro_msgs_py.discovery import default_to_localhost
+
+    default_to_localhost()
     ctx = Context()
     rclpy.init(context=ctx, args=[])
     stop = stop or threading.Event()

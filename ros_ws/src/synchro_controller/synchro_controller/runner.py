@@ -139,6 +139,9 @@ class CampaignRunner:
         from .recorder import Recorder
 
         if not rclpy.ok():
+            from synchro_msgs_py.discovery import default_to_localhost
+
+            default_to_localhost()
             rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
             self._owns_rclpy = True
         else:

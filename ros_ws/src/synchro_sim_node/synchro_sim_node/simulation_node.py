@@ -90,6 +90,7 @@ from std_srvs.srv import Trigger
 from synchro_msgs_py import conversions as conv
 from synchro_msgs_py import qos as cqos
 from synchro_msgs_py import topics as ct
+from synchro_msgs_py.discovery import default_to_localhost
 
 from .command_buffer import CommandBuffer
 from .diagnostics import LoopStats
@@ -498,7 +499,7 @@ def main(args=None) -> int:
     sys.setswitchinterval(1e-4)
     # Discovery stays on this host unless the environment says otherwise
     # (ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET opens it to the local network).
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    default_to_localhost()
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
 
