@@ -78,7 +78,8 @@ class PaperProfile:
 
     F = min(rate t, max) until blocker release; from the start of 3a
     F = release + release_rate (t - t_3a); from the end of 3a (the double
-    bump) F = bump + release_rate (t - t_3b); never below ``floor``.
+    bump) F = bump + release_rate (t - t_3b); never below ``floor`` and never
+    above ``max`` (F_s,max is the largest acceptable shift force).
 
     The paper gives the 300 N release level only; the other values are ours
     (docs/model.md, "Interpretations").
@@ -111,7 +112,7 @@ class PaperProfile:
         else:
             self._bump_start = None
             return min(self.rate * obs.t, self.max)
-        return max(f, self.floor)
+        return min(max(f, self.floor), self.max)
 
     _bump_start: float | None = None
 

@@ -111,6 +111,11 @@ def test_table_profile_interpolates_and_validates(tmp_path):
         parse(f"table:{f}")
 
 
+def test_paper_profile_never_exceeds_its_maximum():
+    res = simulate(Params(), profiles.PaperProfile(max=200.0))
+    assert res.feasible and res.shift_force.max() == pytest.approx(200.0)
+
+
 def test_paper_profile_drops_at_blocker_release():
     res = simulate(Params(), profiles.PaperProfile())
     i = next(i for i, ph in enumerate(res.phase) if ph == "3a")
