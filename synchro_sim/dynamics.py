@@ -115,8 +115,8 @@ class PhaseSystem:
         fj = np.array([j for j, _ in fric_cols], dtype=np.int64)
         fkind = np.array([0 if kind == "cone" else 1 for _, kind in fric_cols], dtype=np.int64)
         fw = np.array([w[:, j] for j, _ in fric_cols], dtype=float).reshape(len(fric_cols), 5)
-        self.kargs = (self.pa, flags, np.ascontiguousarray(ainv[:5, :5]), np.ascontiguousarray(ainv[:5, 5]),
-                      np.ascontiguousarray(ainv[5:, :5]), np.ascontiguousarray(ainv[5:, 5]), fj, fkind, fw)
+        self.fbuf, self.ibuf = kernel.pack_phase(self.pa, flags, ainv[:5, :5], ainv[:5, 5], ainv[5:, :5],
+                                                 ainv[5:, 5], fj, fkind, fw, self.G, phi, self.c, self.s_inv)
 
     def _build_output_recipe(self, p: Params) -> None:
         """Which rows give the cone, chamfer and spline outputs in this phase."""
@@ -157,16 +157,22 @@ class PhaseSystem:
         return float(cone_axial), float(cone_torque), float(chamfer), float(spline), float(-lam[0])
 
     # ------------------------------------------------------------ evaluation
+    def new_evaluation(self) -> tuple[np.ndarray, ...]:
+        """A buffer for one evaluation and its views (acc, lam, powers, aux)."""
+        m = self.m
+        out = np.empty(17 + m)
+        return out, (out[0:5], out[5:5 + m], out[5 + m:14 + m], out[14 + m:17 + m])
+
     def evaluate(self, t: float, q, v, force: float):
         """Accelerations, multipliers (active rows), powers and film-law values.
 
         Returns ``(acc, lam, powers, aux)`` as numpy arrays; ``aux`` is
         (squeeze-film force N, viscous torque N m, mixed-friction torque N m).
         """
-        acc, lam, powers, aux = np.empty(5), np.empty(self.m), np.empty(N_ENERGY), np.empty(3)
-        kernel.evaluate(float(t), np.asarray(q, float), np.asarray(v, float), float(force), *self.kargs,
-                        acc, lam, powers, aux)
-        return acc, lam, powers, aux
+        out, views = self.new_evaluation()
+        kernel.evaluate_packed(float(t), np.asarray(q, float), np.asarray(v, float), float(force),
+                               self.fbuf, self.ibuf, out)
+        return views
 
     def rk4(self, t: float, q, v, e, h: float, force: float):
         """One projected RK4 substep.
@@ -174,9 +180,10 @@ class PhaseSystem:
         Returns (q, v, e) at t + h and the evaluation there, (acc, lam, powers, aux).
         """
         qn, vn, en = np.empty(5), np.empty(5), np.empty(N_ENERGY)
-        ev = (np.empty(5), np.empty(self.m), np.empty(N_ENERGY), np.empty(3))
-        kernel.rk4(t, q, v, e, h, force, *self.kargs, self.G, self.phi_q, self.c, self.s_inv, qn, vn, en, *ev)
-        return qn, vn, en, ev
+        out, views = self.new_evaluation()
+        kernel.rk4_packed(t, np.asarray(q, float), np.asarray(v, float), np.asarray(e, float), h, force,
+                          self.fbuf, self.ibuf, qn, vn, en, out)
+        return qn, vn, en, views
 
     def project(self, t: float, q, v):
         """Projection onto the constraint manifold (the impact law at entry).
@@ -186,7 +193,7 @@ class PhaseSystem:
         q = np.array(q, dtype=float)
         v = np.array(v, dtype=float)
         imp = np.empty(self.m)
-        kernel.project(float(t), q, v, self.pa, self.G, self.phi_q, self.c, self.s_inv, imp)
+        kernel.project_packed(float(t), q, v, self.fbuf, self.ibuf, imp)
         return q, v, imp
 
     def residual(self, t: float, q) -> np.ndarray:

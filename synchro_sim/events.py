@@ -148,6 +148,9 @@ class EventSpec:
         # multipliers depend on the shift force, so such rows must be re-evaluated when it changes
         self.force_dependent = self.needs_lam or bool(np.any(self.rows[:, _F]) or np.any(self.rows2[:, _F]))
         self.n = n
+        from . import kernel
+
+        self.ebuf = kernel.pack_events(self.rows, self.rows2)
 
     def values(self, q, v, lam, force: float) -> np.ndarray:
         """Event function values at one state (``lam`` may be None if not needed)."""

@@ -298,3 +298,109 @@ def advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fki
         g[:] = gn
         t = t_target if k == n - 1 else t + h
     return t, -1
+
+
+# --------------------------------------------------------------------------------------------
+# Packed entry points. A call from Python costs about 0.1 us per argument to type-check, which
+# at ~30 arguments was more than the substep itself; the per-phase arrays therefore travel in
+# one float buffer and one int buffer (layout: pack_phase) and the event rows in a third.
+
+def pack_phase(pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S):
+    """The per-phase arrays as (fbuf, ibuf) for the packed entry points."""
+    m = lg.shape[0]
+    nf = fj.shape[0]
+    fbuf = np.concatenate([pa, P.ravel(), pg, L.ravel(), lg, fw.ravel(), G.ravel(), phi.ravel(), c,
+                           S.ravel()]).astype(np.float64)
+    ibuf = np.concatenate([np.array([m, nf], dtype=np.int64), flags.astype(np.int64), fj.astype(np.int64),
+                           fkind.astype(np.int64)])
+    return fbuf, ibuf
+
+
+def pack_events(rows, rows2):
+    """Event rows as one buffer: the plain rows, then the rows combined by minimum (zeros: unused)."""
+    return np.ascontiguousarray(np.vstack([rows, rows2]), dtype=np.float64)
+
+
+@njit(cache=True)
+def _unpack(fbuf, ibuf):
+    m = ibuf[0]
+    nf = ibuf[1]
+    o = N_PACKED
+    pa = fbuf[0:o]
+    P = fbuf[o:o + 25].reshape((5, 5))
+    o += 25
+    pg = fbuf[o:o + 5]
+    o += 5
+    L = fbuf[o:o + 5 * m].reshape((m, 5))
+    o += 5 * m
+    lg = fbuf[o:o + m]
+    o += m
+    fw = fbuf[o:o + 5 * nf].reshape((nf, 5))
+    o += 5 * nf
+    G = fbuf[o:o + 5 * m].reshape((5, m))
+    o += 5 * m
+    phi = fbuf[o:o + 5 * m].reshape((m, 5))
+    o += 5 * m
+    c = fbuf[o:o + m]
+    o += m
+    S = fbuf[o:o + m * m].reshape((m, m))
+    flags = ibuf[2:5]
+    fj = ibuf[5:5 + nf]
+    fkind = ibuf[5 + nf:5 + 2 * nf]
+    return pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S
+
+
+@njit(cache=True)
+def _split_events(ebuf):
+    ne = ebuf.shape[0] // 2
+    rows = ebuf[:ne]
+    rows2 = ebuf[ne:]
+    use_min = np.zeros(ne, dtype=np.int64)
+    for r in range(ne):
+        for i in range(rows2.shape[1]):
+            if rows2[r, i] != 0.0:
+                use_min[r] = 1
+                break
+    return rows, rows2, use_min
+
+
+@njit(cache=True)
+def evaluate_packed(t, q, v, force, fbuf, ibuf, out):
+    """evaluate() into ``out`` = acc(5) | lam(m) | powers(9) | aux(3)."""
+    pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S = _unpack(fbuf, ibuf)
+    m = lg.shape[0]
+    evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, out[0:5], out[5:5 + m],
+             out[5 + m:14 + m], out[14 + m:17 + m])
+
+
+@njit(cache=True)
+def events_packed(t, q, v, force, fbuf, ibuf, ebuf, out, g):
+    """evaluate() into ``out`` and the event functions at the same state into ``g``."""
+    evaluate_packed(t, q, v, force, fbuf, ibuf, out)
+    rows, rows2, use_min = _split_events(ebuf)
+    m = ibuf[0]
+    event_values(rows, rows2, use_min, q, v, out[5:5 + m], force, g)
+
+
+@njit(cache=True)
+def project_packed(t, q, v, fbuf, ibuf, imp):
+    pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S = _unpack(fbuf, ibuf)
+    project(t, q, v, pa, G, phi, c, S, imp)
+
+
+@njit(cache=True)
+def rk4_packed(t, q, v, e, h, force, fbuf, ibuf, qn, vn, en, out):
+    pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S = _unpack(fbuf, ibuf)
+    m = lg.shape[0]
+    rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
+        out[0:5], out[5:5 + m], out[5 + m:14 + m], out[14 + m:17 + m])
+
+
+@njit(cache=True)
+def advance_packed(t0, t_target, n, q, v, e, g, force, tol, fbuf, ibuf, ebuf, out):
+    """advance() with packed arrays; ``out`` receives the evaluation at the returned state."""
+    pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S = _unpack(fbuf, ibuf)
+    rows, rows2, use_min = _split_events(ebuf)
+    m = lg.shape[0]
+    return advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
+                   rows, rows2, use_min, tol, out[0:5], out[5:5 + m], out[5 + m:14 + m], out[14 + m:17 + m])

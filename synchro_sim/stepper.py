@@ -29,9 +29,6 @@ from .profiles import Observation
 #: Tolerance of event location in simulated time, s.
 EVENT_TOL = 1e-8
 
-_NO_MULTIPLIERS = np.zeros(0)
-
-
 @dataclass(frozen=True)
 class Clash:
     """An infeasible synchronization: the blocker let the sleeve through with slip."""
@@ -203,11 +200,10 @@ class Stepper:
 
     def _advance(self, t_target: float, n: int) -> None:
         """Up to ``n`` equal substeps toward ``t_target``; stop at (and fire) the first event."""
-        s, spec = self._sys, self._spec
-        ev = (np.empty(5), np.empty(s.m), np.empty(N_ENERGY), np.empty(3))
-        t, fired = kernel.advance(self.t, t_target, n, self._q, self._v, self._e, self._g, self.force,
-                                  *s.kargs, s.G, s.phi_q, s.c, s.s_inv, spec.rows, spec.rows2, spec.use_min,
-                                  EVENT_TOL, *ev)
+        s = self._sys
+        out, ev = s.new_evaluation()
+        t, fired = kernel.advance_packed(self.t, t_target, n, self._q, self._v, self._e, self._g, self.force,
+                                         EVENT_TOL, s.fbuf, s.ibuf, self._spec.ebuf, out)
         self.t = t
         self._eval = ev
         if fired >= 0:
@@ -223,10 +219,11 @@ class Stepper:
         """Event functions of the current phase at the current state (fires when one turns >= 0)."""
         if self.phase in TERMINAL:
             return np.zeros(0)
-        spec = self._spec
-        lam = self._evaluation()[1] if spec.needs_lam else _NO_MULTIPLIERS
+        s, spec = self._sys, self._spec
+        out, ev = s.new_evaluation()
         g = np.empty(spec.n)
-        kernel.event_values(spec.rows, spec.rows2, spec.use_min, self._q, self._v, lam, self.force, g)
+        kernel.events_packed(self.t, self._q, self._v, self.force, s.fbuf, s.ibuf, spec.ebuf, out, g)
+        self._eval = ev
         return g
 
     def _immediate(self) -> None:
