@@ -56,12 +56,16 @@ class PhaseSystem:
         "" or a key of :data:`~synchro_sim.constraints.VARIANTS` ("held", "open").
     cone_slip_sign : float
         Sign of omega_s - omega_r for the dry cone friction (1f, 2).
+    slide_sign : float
+        Direction of the pusher's axial sliding on a chamfer (3a, 3c): +1 forward.
     """
 
-    def __init__(self, p: Params, phase: str, q, *, variant: str = "", cone_slip_sign: float = 1.0):
+    def __init__(self, p: Params, phase: str, q, *, variant: str = "", cone_slip_sign: float = 1.0,
+                 slide_sign: float = 1.0):
         self.p = p
         self.phase = phase
         self.variant = variant
+        self.cone_slip_sign = cone_slip_sign
         self.names: tuple[str, ...] = VARIANTS[(phase, variant)] if variant else PHASE_CONSTRAINTS[phase]
         self.slots = tuple(CONSTRAINT_INDEX[n] for n in self.names)
         m = len(self.names)
@@ -87,10 +91,10 @@ class PhaseSystem:
         for name, pusher_x, pusher_th in (("chamfer", X_R, TH_R), ("engaging_chamfer", X_S, TH_S)):
             if name in self.names:
                 j = self.names.index(name)
-                # friction opposes the pusher sliding forward along the flank
-                w[pusher_x, j] = -mu_b * d / p.chamfer_radius
-                w[pusher_th, j] = mu_b * tb
-                w[TH_G, j] = -mu_b * tb
+                # friction opposes the pusher's sliding along the flank
+                w[pusher_x, j] = -slide_sign * mu_b * d / p.chamfer_radius
+                w[pusher_th, j] = slide_sign * mu_b * tb
+                w[TH_G, j] = -slide_sign * mu_b * tb
                 fric_cols.append((j, "chamfer"))
         self.w = w
 
@@ -124,7 +128,7 @@ class PhaseSystem:
         d = p.shift_direction
         k = math.tan(p.chamfer_angle) / p.chamfer_radius
         if self.phase in _DRY_CONE_PHASES:
-            self.cone_recipe = ("dry", j("cone_contact"), d * p.cone_torque_per_axial_force)
+            self.cone_recipe = ("dry", j("cone_contact"), self.cone_slip_sign * p.cone_torque_per_axial_force)
         elif "cone_stick" in self.names:
             self.cone_recipe = ("stick", j("cone_contact"), j("cone_stick"))
         else:

@@ -27,8 +27,10 @@ MAX_ROWS = 6
 BLOCK_LOAD_MIN = 1e-3
 #: Hysteresis of the unilateral chamfer contacts of 3a and 3c: re-contact when
 #: the gear is this far (rad) behind the chamfer surface, so that the instant of
-#: opening does not count as closing again.
+#: opening does not count as closing again (likewise for positions in m).
 CONTACT_GAP = 1e-12
+#: Hysteresis of the sliding direction on a chamfer, m/s.
+SLIDE_EPS = 1e-9
 
 #: (target, reason) of each event row, per sub-phase (and variant).
 EVENTS: dict[str, tuple[tuple[str, str], ...]] = {
@@ -44,12 +46,19 @@ EVENTS: dict[str, tuple[tuple[str, str], ...]] = {
     "2": (("3a", "slip = 0"),
           (CLASH, "cone torque below index torque")),
     "3a": (("3b", "ring chamfers pass the gear chamfers"),
-           ("toggle", "chamfer contact opens / closes")),
+           ("toggle", "chamfer contact opens (its force would turn tensile)"),
+           ("reverse", "the ring stops and slides back on the chamfer"),
+           ("2", "the ring is pushed back onto its index: blocked again")),
+    "3a-open": (("3b", "ring chamfers pass the gear chamfers"),
+                ("toggle", "chamfer contact closes"),
+                ("2", "the ring is pushed back onto its index: blocked again")),
     "3b": (("3c", "engaging-teeth chamfers touch"),),
     "3c": (("4", "engaging-teeth chamfers pass"),
-           ("toggle", "chamfer contact opens / closes")),
+           ("toggle", "chamfer contact opens (its force would turn tensile)"),
+           ("reverse", "the sleeve stops and slides back on the chamfer"),
+           ("3b", "sleeve backs off the engaging teeth")),
     "3c-open": (("4", "engaging-teeth chamfers pass"),
-                ("toggle", "chamfer contact opens / closes"),
+                ("toggle", "chamfer contact closes"),
                 ("3b", "sleeve backs off the engaging teeth")),
     "4": ((ENGAGED, "sleeve reaches x_eng"),),
 }
@@ -57,7 +66,7 @@ EVENTS: dict[str, tuple[tuple[str, str], ...]] = {
 
 def table(phase: str, variant: str) -> tuple[tuple[str, str], ...]:
     """The (target, reason) rows of a sub-phase."""
-    return EVENTS["3c-open" if phase == "3c" and variant == "open" else phase]
+    return EVENTS[f"{phase}-open" if variant == "open" and phase in ("3a", "3c") else phase]
 
 
 class EventSpec:
@@ -71,9 +80,11 @@ class EventSpec:
         Active constraint rows (gives the multiplier positions).
     chamfer_row : (a, c) or None
         The closed chamfer's row a.q = c, for re-contact in the open variant.
+    slide_sign : float
+        Direction in which the pusher slides on a closed chamfer (+1 forward).
     """
 
-    def __init__(self, p: Params, phase: str, variant: str, names, chamfer_row=None):
+    def __init__(self, p: Params, phase: str, variant: str, names, chamfer_row=None, slide_sign: float = 1.0):
         d = p.shift_direction
         rows, rows2 = [], []
 
@@ -118,19 +129,22 @@ class EventSpec:
             r2[lam["ring_block"]], r2[_C] = 1.0, -BLOCK_LOAD_MIN
             rows2[-1] = r2
         elif phase in ("3a", "3c"):
+            x_p = X_R if phase == "3a" else X_S
             r = new()
-            if phase == "3a":
-                r[_Q + X_R], r[_C] = 1.0, -(p.chamfer_clearance + p.ring_chamfer_length)
-            else:
-                r[_Q + X_S], r[_C] = 1.0, -p.engaging_teeth_end
+            r[_Q + x_p] = 1.0
+            r[_C] = -(p.chamfer_clearance + p.ring_chamfer_length) if phase == "3a" else -p.engaging_teeth_end
             r = new()
             if variant == "open":
                 a, c = chamfer_row  # closes when the gear falls back onto the chamfer surface
                 r[_Q:_Q + 5], r[_C] = d * np.asarray(a), -d * c - CONTACT_GAP
             else:
                 r[lam["chamfer" if phase == "3a" else "engaging_chamfer"]] = -d  # opens when it would pull
-            if phase == "3c" and variant == "open":
-                r = new()
+                r = new()  # the pusher's sliding direction reverses
+                r[_V + x_p], r[_C] = -slide_sign, -SLIDE_EPS
+            r = new()
+            if phase == "3a":  # back onto the index: blocked again
+                r[_Q + X_R], r[_C] = -1.0, p.chamfer_clearance - CONTACT_GAP
+            else:  # back off the engaging teeth
                 r[_Q + X_S], r[_C] = -1.0, p.engaging_teeth_start - CONTACT_GAP
         elif phase == "3b":
             r = new()

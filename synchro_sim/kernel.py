@@ -73,7 +73,7 @@ def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, p
                     share = 0.0
                 load = f_film if f_film > 0.0 else 0.0
                 if dw != 0.0:
-                    t_mix = math.copysign(pa[_MU] * share * load * pa[_CTQ], dw)
+                    t_mix = math.copysign(share * load * pa[_CTQ], dw)  # _CTQ = mu r_c / sin(alpha)
     q0_0 = force - f_s - f_film
     q0_1 = -pa[_CS] * ws - m_visc - t_mix
     q0_2 = -f_r + f_film

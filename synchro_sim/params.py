@@ -93,6 +93,7 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _p("engaging_clearance", 1e-3, "m", 0, 0.05, "S_eng, axial free travel from the end of blocker release to engaging-teeth chamfer contact (3b)"),
     _p("engaging_chamfer_length", 1e-3, "m", 1e-5, 0.05, "axial length of engaging-teeth chamfer contact (3c)"),
     _p("engagement_travel", 9e-3, "m", 1e-4, 0.1, "x_eng, sleeve travel from neutral at full engagement"),
+    _p("engagement_slip_max", 10.0, "rad/s", 0, 1e4, "largest slip with which the engaging teeth can mesh; more is a clash at the engaging teeth"),
     # --- friction
     _p("mu_cone", 0.17, "1", 0, 1, "mu_alpha, dry Coulomb friction coefficient of the cone"),
     _p("mu_chamfer", 0.09, "1", 0, 1, "mu_beta, chamfer friction coefficient"),
@@ -152,6 +153,11 @@ class _ParamsMethods:
             raise ValueError(
                 f"parameters 'sleeve_speed' and 'gear_speed_initial' are both {self.sleeve_speed!r} rad/s: "
                 "there is nothing to synchronize")
+        if self.mu_chamfer * math.tan(self.chamfer_angle) >= 1.0:
+            raise ValueError(
+                f"parameters 'mu_chamfer' = {self.mu_chamfer!r} and 'chamfer_angle' = {self.chamfer_angle!r} rad "
+                f"make the chamfer self-locking (mu_chamfer * tan(chamfer_angle) = "
+                f"{self.mu_chamfer * math.tan(self.chamfer_angle):.3g} >= 1): the ring could never index through")
         if abs(self.ring_index_offset_initial) >= self.index_clearance:
             raise ValueError(
                 f"parameter 'ring_index_offset_initial' = {self.ring_index_offset_initial!r} rad must lie "

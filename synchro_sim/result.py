@@ -67,6 +67,7 @@ class SimResult:
     t_end: float
     timed_out: bool = False
     stopped_at_sync: bool = False
+    reblocks: int = 0
 
     # named coordinate views
     @property
@@ -96,6 +97,23 @@ class SimResult:
             return False
         return self.t_engaged is not None or self.stopped_at_sync
 
+    @property
+    def cone_stick_ratio(self) -> float:
+        """Largest stuck-cone torque over the cone's friction capacity in phases 3-4.
+
+        Above 1 the real cone would slip; the model keeps it stuck
+        (docs/model.md, I-11). NaN if the run never reached phase 3.
+        """
+        p = self.params
+        stuck = np.array([ph in ("3a", "3b", "3c", "4") for ph in self.phase])
+        if not stuck.any():
+            return float("nan")
+        capacity = p.mu_cone * np.abs(self.cone_normal_force[stuck]) * p.cone_radius
+        torque = np.abs(self.cone_torque[stuck])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(capacity > 0, torque / capacity, np.where(torque > 0, np.inf, 0.0))
+        return float(ratio.max())
+
     def phase_durations(self) -> dict[str, float]:
         return {s.name: s.duration for s in self.phases}
 
@@ -117,6 +135,8 @@ class SimResult:
             "feasible": self.feasible,
             "clash": None if self.clash is None else {"t": self.clash.t, "slip": self.clash.slip},
             "timed_out": self.timed_out,
+            "reblocks": self.reblocks,
+            "cone_stick_ratio": self.cone_stick_ratio,
             "phases": [{"name": s.name, "t_start": s.t_start, "t_end": s.t_end} for s in self.phases],
             "events": [{"t": e.t, "from": e.before, "to": e.after, "reason": e.reason} for e in self.events],
             "energy": dict(self.energy),
@@ -156,6 +176,12 @@ class SimResult:
             lines.append(f"not engaged within {self.t_end:g} s")
         else:
             lines.append("feasible: synchronized and engaged")
+        if self.reblocks:
+            lines.append(f"the ring was pushed back onto its index {self.reblocks} time(s) after synchronizing")
+        ratio = self.cone_stick_ratio
+        if ratio > 1.0:
+            lines.append(f"warning: the stuck cone carried {ratio:.3g}x its friction capacity in phase 3-4; "
+                         "a real cone would slip there (docs/model.md, I-11)")
         e = self.energy
         big = max(abs(v) for k, v in e.items() if k != "residual")
         lines.append(f"energy residual {e['residual']:.3e} J ({abs(e['residual']) / big:.1e} of the largest term)")

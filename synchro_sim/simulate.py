@@ -38,7 +38,7 @@ class _Recorder:
             params=st.params, phase=list(c["phase"]), events=list(st.events),
             phases=spans_from_events(st.events, st.t), t_sync=st.t_sync, t_engaged=st.t_engaged,
             clash=st.clash, energy=st.energy, commands=np.asarray(commands, dtype=float), t_end=t_end,
-            timed_out=not st.done, **arr)
+            timed_out=not st.done, reblocks=st.reblocks, **arr)
 
 
 def tick_period_ns(control_rate_hz: float) -> int:

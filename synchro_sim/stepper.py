@@ -29,6 +29,10 @@ from .profiles import Observation
 #: Tolerance of event location in simulated time, s.
 EVENT_TOL = 1e-8
 
+#: Substeps per driveline vibration period at least (RK4 resolves the sine).
+_SUBSTEPS_PER_VIBRATION = 20
+
+
 @dataclass(frozen=True)
 class Clash:
     """An infeasible synchronization: the blocker let the sleeve through with slip."""
@@ -84,6 +88,14 @@ class Stepper:
         self.reset()
 
     @property
+    def _h_max(self) -> float:
+        """Largest substep: dt_max, and at most 1/20 of a driveline vibration period (no aliasing)."""
+        p = self.params
+        if p.vibration_amplitude > 0.0 and p.vibration_frequency > 0.0:
+            return min(self.dt_max, 1.0 / (_SUBSTEPS_PER_VIBRATION * p.vibration_frequency))
+        return self.dt_max
+
+    @property
     def _sin_alpha(self) -> float:
         return math.sin(self.params.cone_angle)
 
@@ -110,6 +122,8 @@ class Stepper:
         self.contact_changes = 0  # chamfer contact openings and closings in 3a/3c
         self._variant = ""
         self._chamfer_row = None
+        self._slide = 1.0  # sliding direction of the pusher on a chamfer (3a, 3c)
+        self.reblocks = 0  # times the ring was pushed back onto its index after synchronization
         self._sys = PhaseSystem(p, "1a", self._q)
         self._spec = EventSpec(p, "1a", "", self._sys.names)
         self.kinetic_energy_initial = self._sys.kinetic_energy(self._v)
@@ -167,7 +181,7 @@ class Stepper:
             out, self._pending = self._pending, []
             return out
         while not self.done and self.t < t_target:
-            n = max(1, math.ceil((t_target - self.t) / self.dt_max - 1e-9))
+            n = max(1, math.ceil((t_target - self.t) / self._h_max - 1e-9))
             self._advance(t_target, n)
         if self.t < t_target:  # terminal state reached: time still advances
             self.t = t_target
@@ -241,16 +255,24 @@ class Stepper:
     def _transition(self, target: str, reason: str) -> None:
         p = self.params
         before = self.phase
-        if target in ("hold", "toggle"):
-            self._variant = "held" if target == "hold" else ("" if self._variant == "open" else "open")
-            self._enter(self.phase, variant=self._variant)
+        if target in ("hold", "toggle", "reverse"):
+            if target == "reverse":
+                self._slide = -self._slide
+            else:
+                self._variant = "held" if target == "hold" else ("" if self._variant == "open" else "open")
+            self._enter(self.phase, variant=self._variant, approaching=target != "reverse")
             self.contact_changes += target == "toggle"
             self._g = self._event_values()
             self._immediate()
             return
         slip = self._v[TH_S] - self._v[TH_G]
-        if before == "2" and target == "3a":
-            self.t_sync = self.t
+        if before == "2" and target == "3a" and self.t_sync is None:
+            self.t_sync = self.t  # the first time the slip reaches zero (paper's t_s)
+        if before == "3a" and target == "2":
+            self.reblocks += 1
+        if target == "4" and abs(slip) > p.engagement_slip_max:
+            # the engaging teeth would mesh with slip: they clash (ratchet) instead
+            target, reason = CLASH, f"engaging teeth meet with slip {slip:.3g} rad/s > engagement_slip_max"
         if target == CLASH:
             self.clash = Clash(self.t, slip)
         event = PhaseEvent(self.t, before, target, reason)
@@ -271,20 +293,32 @@ class Stepper:
         self._g = self._event_values()
         self._immediate()
 
-    def _enter(self, phase: str, variant: str = "") -> None:
+    def _enter(self, phase: str, variant: str = "", approaching: bool = True) -> None:
+        """Build the sub-phase's system and apply the impact of its new contacts.
+
+        ``approaching``: a chamfer contact is being made (check that it is
+        compressive); False when only its sliding direction changes.
+        """
         p = self.params
         slip_sign = math.copysign(1.0, self._v[TH_S] - self._v[TH_R]) if self._v[TH_S] != self._v[TH_R] \
             else float(p.shift_direction)
-        self._sys = PhaseSystem(p, phase, self._q, variant=variant, cone_slip_sign=slip_sign)
-        if phase in ("3a", "3c") and not variant:
+        chamfer = phase in ("3a", "3c") and not variant
+        if chamfer and approaching:
+            pusher = X_R if phase == "3a" else X_S
+            self._slide = -1.0 if self._v[pusher] < 0.0 else 1.0
+        system = lambda v: PhaseSystem(p, phase, self._q, variant=v, cone_slip_sign=slip_sign,  # noqa: E731
+                                       slide_sign=self._slide)
+        self._sys = system(variant)
+        if chamfer:
             # the chamfer surface, for detecting re-contact after it opens
             self._chamfer_row = (self._sys.phi_q[-1].copy(), float(self._sys.c[-1]))
-            # a contact only closes if the bodies approach: a tensile impulse means they part
-            _, _, imp = self._sys.project(self.t, self._q, self._v)
-            if p.shift_direction * imp[-1] < 0.0:
-                self._variant = variant = "open"
-                self._sys = PhaseSystem(p, phase, self._q, variant=variant, cone_slip_sign=slip_sign)
-        self._spec = EventSpec(p, phase, variant, self._sys.names, self._chamfer_row)
+            if approaching:
+                # a contact only closes if the bodies approach: a tensile impulse means they part
+                _, _, imp = self._sys.project(self.t, self._q, self._v)
+                if p.shift_direction * imp[-1] < 0.0:
+                    self._variant = variant = "open"
+                    self._sys = system(variant)
+        self._spec = EventSpec(p, phase, variant, self._sys.names, self._chamfer_row, self._slide)
         ke_before = self._sys.kinetic_energy(self._v)
         q, v, imp = self._sys.project(self.t, self._q, self._v)
         ke_after = self._sys.kinetic_energy(v)

@@ -47,6 +47,8 @@ def test_cross_field_validation():
         Params(engagement_travel=2e-3)
     with pytest.raises(ValueError, match="nothing to synchronize"):
         Params(gear_speed_initial=Params().sleeve_speed)
+    with pytest.raises(ValueError, match="self-locking"):
+        Params(chamfer_angle=math.radians(84), mu_chamfer=0.12)
 
 
 def test_yaml_round_trip_and_ros_params_file(tmp_path):

@@ -167,3 +167,63 @@ def test_step_to_reports_events_and_rejects_bad_input():
         st.step_to(0.005, 100.0)
     st.reset(Params(mu_cone=0.12))
     assert st.t == 0.0 and st.phase == "1a" and st.params.mu_cone == 0.12
+
+
+def test_film_laws_in_viscous_and_mixed_friction():
+    """1d/1e cone torque = Petroff shear torque + mu * asperity share * film load * r_c / sin(alpha)."""
+    p = Params()
+    st = Stepper(p)
+    seen = {"1d": 0, "1e": 0}
+    k = 0
+    while st.phase not in ("1f", "2") and k < 100000:
+        k += 1
+        st.step_to(k * 2e-5, min(2000.0 * k * 2e-5, 400.0))  # 50 kHz control: samples inside 1e
+        o = st.outputs()
+        if o.phase not in seen:
+            continue
+        seen[o.phase] += 1
+        gap = p.cone_clearance - (o.q[0] - o.q[2])
+        h = max(gap, p.mixed_clearance)
+        d_omega = o.qd[1] - o.qd[3]
+        eta = p.film_viscosity
+        viscous = 2 * math.pi * eta * p.cone_radius ** 3 * p.cone_length * d_omega / h
+        film_load = o.cone_normal_force * math.sin(p.cone_angle)
+        squeeze = 16 * math.pi * eta * math.sin(p.cone_angle) * p.cone_radius * (p.cone_length / h) ** 3
+        assert film_load == pytest.approx(squeeze * (o.qd[0] - o.qd[2]), rel=1e-9)
+        share = 0.0 if o.phase == "1d" else min(max(1.0 - gap / p.mixed_clearance, 0.0), 1.0)
+        mixed = p.mu_cone * share * film_load * p.cone_radius / math.sin(p.cone_angle)
+        assert o.cone_torque == pytest.approx(viscous + mixed, rel=1e-9)
+    assert seen["1d"] > 5 and seen["1e"] > 5
+
+
+def test_too_little_force_after_release_reblocks_instead_of_sliding_back():
+    """With 2 N held after blocker release the gear's drag pushes the ring back onto its index."""
+    st = Stepper(Params())
+    prof = profiles.PaperProfile()
+    k, lowest = 0, math.inf
+    while not st.done and st.t < 0.6:
+        late = st.phase in ("3a", "3b", "3c", "4")
+        st.step_to((k + 1) * 1e-3, 2.0 if late or st.t_sync else prof(st.observation(k)))
+        if st.t_sync is not None:
+            lowest = min(lowest, st.q[2])
+        k += 1
+    p = st.params
+    assert st.reblocks >= 1
+    assert lowest >= p.chamfer_clearance - 1e-9  # the ring never passes back behind its blocking position
+    e = st.energy
+    assert e["chamfer_friction_loss"] >= 0.0
+    assert abs(e["residual"]) <= 1e-6 * max(abs(v) for n, v in e.items() if n != "residual")
+
+
+def test_engaging_with_slip_is_a_clash():
+    res = simulate(Params(engagement_slip_max=0.5), profiles.PaperProfile())
+    assert res.t_sync is not None and res.clash is not None and not res.feasible
+    assert any("engaging teeth" in ev.reason for ev in res.events)
+    assert abs(res.clash.slip) > 0.5
+
+
+def test_substep_resolves_high_frequency_vibration():
+    p = Params(vibration_amplitude=5.0, vibration_frequency=2000.0, vibration_phase=0.4)
+    coarse = simulate(p, profiles.PaperProfile(), dt_max=5e-4, stop_at_sync=True)
+    fine = simulate(p, profiles.PaperProfile(), dt_max=2e-5, stop_at_sync=True)
+    assert coarse.t_sync == pytest.approx(fine.t_sync, rel=1e-3)
