@@ -39,6 +39,7 @@
     engaging_clearance: 0.001  # m
     engaging_chamfer_length: 0.001  # m
     engagement_travel: 0.009  # m
+    engagement_slip_max: 10.0  # rad/s
     mu_cone: 0.17  # 1
     mu_chamfer: 0.09  # 1
     mu_detent: 0.12  # 1
