@@ -21,7 +21,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, String
 
 from .internal import INTERNAL_FIELDS, INTERNAL_INDEX, INTERNAL_LABEL, NUM_INTERNAL, NUM_SCALARS
-from .joints import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS
+from .joints import JOINT_NAMES, NUM_JOINTS
 from .phases import PHASE_CODES, phase_code
 
 _NS = 1_000_000_000

@@ -19,7 +19,7 @@ import math
 import numpy as np
 
 from . import kernel
-from .constraints import CONSTRAINT_INDEX, PHASE_CONSTRAINTS, VARIANTS, TH_G, TH_R, TH_S, X_R, X_S, row
+from .constraints import CONSTRAINT_INDEX, PHASE_CONSTRAINTS, VARIANTS, TH_G, TH_R, TH_S, X_R, X_S, chamfer_rate, row
 from .forces import prescribed_sleeve, squeeze_film_coefficient, viscous_torque_coefficient
 from .params import Params
 
@@ -106,8 +106,6 @@ class PhaseSystem:
         self.m = m
         self.slot_index = np.array(self.slots, dtype=np.int64)
         self._build_output_recipe(p)
-        #: friction columns: (row index, "cone" | "chamfer", column of W)
-        self.friction = tuple((j, kind, w[:, j].copy()) for j, kind in fric_cols)
 
         minv = 1.0 / mass
         self.s_inv = np.linalg.inv((phi * minv) @ phi.T)
@@ -126,7 +124,7 @@ class PhaseSystem:
         """Which rows give the cone, chamfer and spline outputs in this phase."""
         j = {n: i for i, n in enumerate(self.names)}.get
         d = p.shift_direction
-        k = math.tan(p.chamfer_angle) / p.chamfer_radius
+        k = chamfer_rate(p)
         if self.phase in _DRY_CONE_PHASES:
             self.cone_recipe = ("dry", j("cone_contact"), self.cone_slip_sign * p.cone_torque_per_axial_force)
         elif "cone_stick" in self.names:

@@ -21,7 +21,6 @@ from .phases import CLASH, ENGAGED
 
 N_COEF = 18
 _Q, _V, _L, _C, _F = 0, 5, 10, 16, 17
-MAX_ROWS = 6
 
 #: Smallest chamfer load for which the blocking condition is judged, N.
 BLOCK_LOAD_MIN = 1e-3

@@ -1,11 +1,12 @@
 """Compiled inner loop: one RK4 substep of a sub-phase's CLF system.
 
-The same equations as :meth:`synchro_sim.dynamics.PhaseSystem.evaluate`
-(which stays the readable reference and computes the outputs), compiled with
-numba because the real-time node has about 150 us of CPU per 1 kHz tick and
-the vibration study runs 200 simulations: the interpreted version spends
-~30 us per right-hand side, the compiled one well under 1 us. Results are
-identical run to run (no fast-math, fixed operation order).
+The force laws of docs/model.md section 3 and the CLF solution of one
+sub-phase (assembled by :class:`synchro_sim.dynamics.PhaseSystem`), compiled
+with numba because the real-time node has about 150 us of CPU per 1 kHz tick
+and the vibration study runs 200 simulations: interpreted, one right-hand
+side took ~30 us; compiled it takes well under 1 us. The tests check every
+law against its formula (tests/test_sim_physics.py). Results are identical
+run to run (no fast-math, fixed operation order).
 """
 from __future__ import annotations
 
@@ -30,17 +31,20 @@ def pack_params(p, k_vt: float, k_sq: float) -> np.ndarray:
 
 
 @njit(cache=True)
-def _sleeve(pa, t):
-    w0 = pa[_W0]
-    amp = pa[_AMP]
+def sleeve_motion(w0, amp, om, phase, t):
+    """Prescribed sleeve angle, speed, acceleration: omega_s = w0 + amp sin(om t + phase), theta_s(0) = 0."""
     if amp == 0.0:
         return w0 * t, w0, 0.0
-    om = pa[_OM]
     if om == 0.0:
-        s = math.sin(pa[_PH])
+        s = math.sin(phase)
         return (w0 + amp * s) * t, w0 + amp * s, 0.0
-    ph = om * t + pa[_PH]
-    return w0 * t + amp / om * (math.cos(pa[_PH]) - math.cos(ph)), w0 + amp * math.sin(ph), amp * om * math.cos(ph)
+    ph = om * t + phase
+    return w0 * t + amp / om * (math.cos(phase) - math.cos(ph)), w0 + amp * math.sin(ph), amp * om * math.cos(ph)
+
+
+@njit(cache=True)
+def _sleeve(pa, t):
+    return sleeve_motion(pa[_W0], pa[_AMP], pa[_OM], pa[_PH], t)
 
 
 @njit(cache=True)

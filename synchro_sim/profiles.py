@@ -250,7 +250,7 @@ def parse_profile(spec: str) -> Profile:
                 raise ValueError(f"profile {spec!r}: {key} must be a number, got {val!r}") from None
     try:
         return cls(**kwargs)
-    except TypeError as exc:
+    except TypeError:
         missing = [k for k in cls.__dataclass_fields__ if k not in kwargs and not k.startswith("_")]
         raise ValueError(f"profile {kind} needs {', '.join(missing)} (e.g. {kind}:"
                          + ",".join(f"{k}=..." for k in missing) + ")") from None

@@ -30,7 +30,7 @@ class _Recorder:
             self.cols[key].append(value)
         self.cols["shift_force"].append(force)
 
-    def result(self, st: Stepper, commands, t_end: float) -> SimResult:
+    def result(self, st: Stepper, commands, t_end: float, stopped_at_sync: bool = False) -> SimResult:
         c = self.cols
         arr = {k: np.asarray(v, dtype=float) for k, v in c.items() if k != "phase"}
         arr["lambdas"] = arr["lambdas"].reshape(-1, len(CONSTRAINTS))
@@ -38,7 +38,8 @@ class _Recorder:
             params=st.params, phase=list(c["phase"]), events=list(st.events),
             phases=spans_from_events(st.events, st.t), t_sync=st.t_sync, t_engaged=st.t_engaged,
             clash=st.clash, energy=st.energy, commands=np.asarray(commands, dtype=float), t_end=t_end,
-            timed_out=not st.done, reblocks=st.reblocks, **arr)
+            timed_out=not st.done and not stopped_at_sync, stopped_at_sync=stopped_at_sync,
+            reblocks=st.reblocks, **arr)
 
 
 def tick_period_ns(control_rate_hz: float) -> int:
@@ -87,10 +88,7 @@ def simulate(params: Params | None, profile: Profile, *, control_rate_hz: float 
         k += 1
         st.step_to(k * period_ns * 1e-9, force)
     rec.sample(st, commands[-1] if commands else 0.0)
-    res = rec.result(st, commands, t_end)
-    if stop_at_sync and st.t_sync is not None and not st.done:
-        res.timed_out, res.stopped_at_sync = False, True
-    return res
+    return rec.result(st, commands, t_end, stopped_at_sync=stop_at_sync and st.t_sync is not None and not st.done)
 
 
 def simulate_sequence(params: Params | None, forces: Sequence[float], *, control_rate_hz: float = 1000.0,

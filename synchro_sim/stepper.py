@@ -13,11 +13,11 @@ energy ledger.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from .constraints import CONSTRAINT_INDEX, CONSTRAINTS, TH_G, TH_R, TH_S, X_R, X_S
+from .constraints import CONSTRAINTS, TH_G, TH_R, TH_S, X_R, X_S
 from . import kernel
 from .dynamics import ENERGY_TERMS, N_ENERGY, PhaseSystem
 from .events import EventSpec, table as event_table
@@ -28,6 +28,15 @@ from .profiles import Observation
 
 #: Tolerance of event location in simulated time, s.
 EVENT_TOL = 1e-8
+
+def _checked_force(value) -> float:
+    """The shift force as float, or ValueError: finite and >= 0 N (contacts cannot pull)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"shift force must be a finite number of N, got {value!r}")
+    if value < 0.0:
+        raise ValueError(f"shift force must be >= 0 N (contacts cannot pull), got {value!r}")
+    return float(value)
+
 
 #: Substeps per driveline vibration period at least (RK4 resolves the sine).
 _SUBSTEPS_PER_VIBRATION = 20
@@ -168,14 +177,13 @@ class Stepper:
 
         Returns the phase changes that happened, in order.
         """
-        if not isinstance(shift_force, (int, float)) or not math.isfinite(shift_force):
-            raise ValueError(f"shift force must be a finite number of N, got {shift_force!r}")
-        if shift_force < 0.0:
-            raise ValueError(f"shift force must be >= 0 N (contacts cannot pull), got {shift_force!r}")
-        if not math.isfinite(t_target) or t_target < self.t:
+        force = _checked_force(shift_force)
+        if not isinstance(t_target, (int, float)) or not math.isfinite(t_target):
+            raise ValueError(f"step_to: target time must be a finite number of s, got {t_target!r}")
+        if t_target < self.t:
             raise ValueError(f"step_to({t_target!r}): target lies before the current time {self.t!r} s")
         self._pending = []
-        self._apply(float(shift_force))
+        self._apply(force)
         if self.done:
             self.t = t_target
             out, self._pending = self._pending, []
@@ -194,10 +202,9 @@ class Stepper:
         Force-driven events (detent, blocking) fire at once. ``step_to`` with
         the same force afterwards continues exactly as ``step_to`` alone.
         """
-        if not isinstance(shift_force, (int, float)) or not math.isfinite(shift_force) or shift_force < 0.0:
-            raise ValueError(f"shift force must be a finite number >= 0 N, got {shift_force!r}")
+        force = _checked_force(shift_force)
         self._pending = []
-        self._apply(float(shift_force))
+        self._apply(force)
         out, self._pending = self._pending, []
         return out
 
@@ -339,21 +346,16 @@ class Stepper:
                                   "shift_force": self.force,
                                   "synchronized": self.t_sync is not None,
                                   "engaged": self.phase == ENGAGED})
-        p = self.params
+        t, phase, q, qd, lambdas, cone_torque, cone_normal, chamfer, spline, drive, slip, fpower = self.sample_row()
         s = self._sys
-        acc, lam, powers, aux = self._evaluation()
-        lambdas = np.zeros(len(CONSTRAINTS))
-        lambdas[s.slot_index] = lam
-        cone_axial, cone_torque, chamfer, spline, drive = s.derived(lam, aux)
+        acc, lam, _, _ = self._evaluation()
         # Q0 + W lam = M qdd + Phi_q^T lam: the applied forces with the contact-force friction
         effort = s.mass * acc + s.phi_q.T @ lam
         effort[TH_S] += drive
         return StepOutputs(
-            t=self.t, phase=self.phase, phase_start=self.phase_start, q=self._q.copy(), qd=self._v.copy(),
-            effort=effort, shift_force=self.force, cone_torque=cone_torque,
-            cone_normal_force=cone_axial / math.sin(p.cone_angle), chamfer_force=chamfer,
-            spline_torque=spline, drive_torque=drive, slip=float(self._v[TH_S] - self._v[TH_G]),
-            friction_power=float(powers[5] + powers[6] + powers[7]), lambdas=lambdas,
+            t=t, phase=phase, phase_start=self.phase_start, q=q, qd=qd, effort=effort, shift_force=self.force,
+            cone_torque=cone_torque, cone_normal_force=cone_normal, chamfer_force=chamfer, spline_torque=spline,
+            drive_torque=drive, slip=slip, friction_power=fpower, lambdas=lambdas,
             synchronized=self.t_sync is not None, engaged=False)
 
     def sample_row(self) -> tuple:
@@ -363,9 +365,9 @@ class Stepper:
         spline_torque, drive_torque, slip, friction_power)
         """
         if self.done:
-            o = self.outputs()
-            return (o.t, o.phase, o.q, o.qd, o.lambdas, o.cone_torque, o.cone_normal_force, o.chamfer_force,
-                    o.spline_torque, o.drive_torque, o.slip, o.friction_power)
+            o = self._outputs_final
+            return (self.t, self.phase, o.q, o.qd, o.lambdas, o.cone_torque, o.cone_normal_force,
+                    o.chamfer_force, o.spline_torque, o.drive_torque, o.slip, o.friction_power)
         s = self._sys
         _, lam, powers, aux = self._evaluation()
         lambdas = np.zeros(len(CONSTRAINTS))

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from synchro_controller.campaign import CampaignError, load_campaign, validate_campaign_dict
+from synchro_controller.campaign import CampaignError, load_campaign
 from synchro_controller.laws import (ChamferLimitProfile, SleevePIProfile, SlipScheduledProfile,
                                      make_profile)
 from synchro_sim import Params, simulate

@@ -12,7 +12,6 @@ import signal
 import numpy as np
 import pytest
 
-from synchro_msgs_py import qos as cqos
 from rosutil import SIM_NODE_NAME, Domain, RosClient, diagnostics_values, start_sim_node
 
 from diagnostic_msgs.msg import DiagnosticArray

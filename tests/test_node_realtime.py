@@ -14,7 +14,6 @@ import pytest
 from rosutil import Domain, RosClient, diagnostics_values, start_sim_node
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import Trigger

@@ -35,10 +35,8 @@ parameters, a stalled loop); 2 bad command line or campaign file, or output that
 from __future__ import annotations
 
 import argparse
-import collections
 import hashlib
 import math
-import os
 import platform
 import signal
 import subprocess

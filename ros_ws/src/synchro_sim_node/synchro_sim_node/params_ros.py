@@ -18,7 +18,7 @@ import sys
 from dataclasses import dataclass
 from typing import Any, Iterable
 
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+from rcl_interfaces.msg import (FloatingPointRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
 
 from synchro_sim.params import PARAM_SPECS, SPEC_BY_NAME, Params
