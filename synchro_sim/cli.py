@@ -18,6 +18,7 @@ import yaml
 
 from .params import SPEC_BY_NAME, Params, specs_yaml
 from .profiles import parse_profile
+from .stepper import DEFAULT_DT_MAX
 
 
 class UsageError(Exception):
@@ -125,7 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--csv", metavar="OUT")
     rp.add_argument("--plot", metavar="OUT.png")
     rp.add_argument("--rate", type=float, default=1000.0, help="control (profile) rate, Hz")
-    rp.add_argument("--dt", type=float, default=5e-4, help="largest integration substep, s")
+    rp.add_argument("--dt", type=float, default=DEFAULT_DT_MAX, help="largest integration substep, s")
     rp.add_argument("--t-end", type=float, default=2.0, help="give up after this simulated time, s")
     rp.set_defaults(fn=_cmd_run)
 

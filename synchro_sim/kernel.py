@@ -18,6 +18,8 @@ from numba import njit
 # layout of the packed parameter vector (see pack_params)
 _GAP0, _HMIX, _FS, _FR, _VSC, _KVT, _KSQ, _MU, _CTQ, _CS, _CR, _CG, _W0, _AMP, _OM, _PH = range(16)
 N_PACKED = 16
+#: Scratch of one RK4 substep: 10 states of 5, 4 power vectors of 9, aux, and 4 m for m <= 8 rows.
+WORK_SIZE = 5 * 10 + 9 * 4 + 3 + 4 * 8
 
 
 def pack_params(p, k_vt: float, k_sq: float) -> np.ndarray:
@@ -114,30 +116,33 @@ def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, p
 
 @njit(cache=True)
 def rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
-        acc_end, lam_end, pw_end, aux_end):
+        acc_end, lam_end, pw_end, aux_end, work):
     """One projected RK4 substep from (q, v, e) at t to qn, vn, en at t + h.
 
     ``acc_end``, ``lam_end``, ``pw_end``, ``aux_end`` receive the evaluation
     at the new state (events and outputs need it; it costs one more
-    right-hand side and saves a second call from Python).
+    right-hand side and saves a second call from Python). ``work`` is scratch
+    of WORK_SIZE (no allocation per substep).
     """
     m = lg.shape[0]
-    a1 = np.empty(5)
-    a2 = np.empty(5)
-    a3 = np.empty(5)
-    a4 = np.empty(5)
-    p1 = np.empty(9)
-    p2 = np.empty(9)
-    p3 = np.empty(9)
-    p4 = np.empty(9)
-    lam = np.empty(m)
-    aux = np.empty(3)
-    q2 = np.empty(5)
-    v2 = np.empty(5)
-    q3 = np.empty(5)
-    v3 = np.empty(5)
-    q4 = np.empty(5)
-    v4 = np.empty(5)
+    a1 = work[0:5]
+    a2 = work[5:10]
+    a3 = work[10:15]
+    a4 = work[15:20]
+    q2 = work[20:25]
+    v2 = work[25:30]
+    q3 = work[30:35]
+    v3 = work[35:40]
+    q4 = work[40:45]
+    v4 = work[45:50]
+    p1 = work[50:59]
+    p2 = work[59:68]
+    p3 = work[68:77]
+    p4 = work[77:86]
+    aux = work[86:89]
+    lam = work[89:89 + m]
+    imp = work[89 + m:89 + 2 * m]
+    rqv = work[89 + 2 * m:89 + 4 * m]
     evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, a1, lam, p1, aux)
     hh = 0.5 * h
     for i in range(5):
@@ -159,23 +164,23 @@ def rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c,
     for i in range(9):
         en[i] = e[i] + h6 * (p1[i] + 2.0 * p2[i] + 2.0 * p3[i] + p4[i])
     tn = t + h
-    imp = np.empty(m)
-    project(tn, qn, vn, pa, G, phi, c, S, imp)
+    project(tn, qn, vn, pa, G, phi, c, S, imp, rqv)
     evaluate(tn, qn, vn, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc_end, lam_end, pw_end, aux_end)
 
 
 @njit(cache=True)
-def project(t, q, v, pa, G, phi, c, S, imp):
+def project(t, q, v, pa, G, phi, c, S, imp, rqv):
     """In place: M-orthogonal projection of (q, v) onto Phi = 0, dPhi/dt = 0.
 
     Exact in one step because the rows are linear; on entry into a sub-phase
     it is the plastic impact law of the new contacts. ``imp`` receives the
-    constraint impulses S (Phi_q v - r'(t)) of the velocity correction.
+    constraint impulses S (Phi_q v - r'(t)) of the velocity correction;
+    ``rqv`` is scratch of 2 m.
     """
     m = c.shape[0]
     th_ref, w_ref, _ = _sleeve(pa, t)
-    rq = np.empty(m)
-    rv = np.empty(m)
+    rq = rqv[0:m]
+    rv = rqv[m:2 * m]
     for j in range(m):
         sq = -c[j]
         sv = 0.0
@@ -248,10 +253,11 @@ def advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fki
     lam_t = np.empty(lam.shape[0])
     pw_t = np.empty(9)
     aux_t = np.empty(3)
+    work = np.empty(WORK_SIZE)
     t = t0
     for k in range(n):
         rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
-            acc, lam, pw, aux)
+            acc, lam, pw, aux, work)
         event_values(rows, rows2, use_min, qn, vn, lam, force, gn)
         fired = -1
         best = h
@@ -270,7 +276,7 @@ def advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fki
                     if tau > hi - 0.01 * span:
                         tau = hi - 0.01 * span
                     rk4(t, q, v, e, tau, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
-                        qt, vt, et, acc_t, lam_t, pw_t, aux_t)
+                        qt, vt, et, acc_t, lam_t, pw_t, aux_t, work)
                     event_values(rows, rows2, use_min, qt, vt, lam_t, force, gt)
                     if gt[r] >= 0.0:
                         hi = tau
@@ -289,7 +295,7 @@ def advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fki
                     best = hi
         if fired >= 0:
             rk4(t, q, v, e, best, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
-                acc, lam, pw, aux)
+                acc, lam, pw, aux, work)
             event_values(rows, rows2, use_min, qn, vn, lam, force, gn)
             q[:] = qn
             v[:] = vn
@@ -389,7 +395,7 @@ def events_packed(t, q, v, force, fbuf, ibuf, ebuf, out, g):
 @njit(cache=True)
 def project_packed(t, q, v, fbuf, ibuf, imp):
     pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S = _unpack(fbuf, ibuf)
-    project(t, q, v, pa, G, phi, c, S, imp)
+    project(t, q, v, pa, G, phi, c, S, imp, np.empty(2 * c.shape[0]))
 
 
 @njit(cache=True)
@@ -397,14 +403,27 @@ def rk4_packed(t, q, v, e, h, force, fbuf, ibuf, qn, vn, en, out):
     pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S = _unpack(fbuf, ibuf)
     m = lg.shape[0]
     rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
-        out[0:5], out[5:5 + m], out[5 + m:14 + m], out[14 + m:17 + m])
+        out[0:5], out[5:5 + m], out[5 + m:14 + m], out[14 + m:17 + m], np.empty(WORK_SIZE))
 
 
 @njit(cache=True)
-def advance_packed(t0, t_target, n, q, v, e, g, force, tol, fbuf, ibuf, ebuf, out):
-    """advance() with packed arrays; ``out`` receives the evaluation at the returned state."""
+def advance_packed(t0, t_target, n, q, v, e, g, force, tol, fbuf, ibuf, ebuf, out, recheck):
+    """advance() with packed arrays; ``out`` receives the evaluation at the returned state.
+
+    ``recheck``: the force has just changed in a sub-phase whose events depend on
+    it; the event functions are first re-evaluated at the start state, and if
+    one already holds the call returns (t0, -2) without stepping (``g`` and
+    ``out`` then hold the start state's values).
+    """
     pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S = _unpack(fbuf, ibuf)
     rows, rows2, use_min = _split_events(ebuf)
     m = lg.shape[0]
+    if recheck:
+        evaluate(t0, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, out[0:5], out[5:5 + m],
+                 out[5 + m:14 + m], out[14 + m:17 + m])
+        event_values(rows, rows2, use_min, q, v, out[5:5 + m], force, g)
+        for r in range(g.shape[0]):
+            if g[r] >= 0.0:
+                return t0, -2
     return advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
                    rows, rows2, use_min, tol, out[0:5], out[5:5 + m], out[5 + m:14 + m], out[14 + m:17 + m])

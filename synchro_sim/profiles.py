@@ -68,6 +68,10 @@ class Observation:
 
 Profile = Callable[[Observation], float]
 
+#: A profile class with ``open_loop = True`` reads only ``k``, ``t``, ``phase``
+#: and ``phase_start`` of the observation; offline simulation then skips
+#: building the state part (``q``, ``qd`` and the contact forces are empty).
+
 _RELEASE_PHASES = ("3a",)
 _LATE_PHASES = ("3b", "3c", "4", "engaged")
 
@@ -84,6 +88,8 @@ class PaperProfile:
     The paper gives the 300 N release level only; the other values are ours
     (docs/model.md, "Interpretations").
     """
+
+    open_loop = True
 
     rate: float = 2000.0          # N/s
     max: float = 400.0            # N, F_s,max
@@ -121,6 +127,8 @@ class PaperProfile:
 class RampProfile:
     """F = min(rate t, max): ramp at ``rate`` (N/s), then hold ``max`` (N)."""
 
+    open_loop = True
+
     rate: float
     max: float
 
@@ -136,6 +144,8 @@ class RampProfile:
 class StepProfile:
     """F = ``force`` (N) from t = 0."""
 
+    open_loop = True
+
     force: float
 
     def __post_init__(self):
@@ -147,6 +157,8 @@ class StepProfile:
 
 class TableProfile:
     """Linear interpolation in a table of (t, F) points; held beyond its ends."""
+
+    open_loop = True
 
     def __init__(self, t: Sequence[float], force: Sequence[float], *, source: str = "table"):
         t = np.asarray(t, dtype=float)
@@ -189,6 +201,8 @@ class TableProfile:
 class SequenceProfile:
     """Force ``forces[k]`` at tick ``k`` (a recorded lockstep command stream); the last one holds."""
 
+    open_loop = True
+
     def __init__(self, forces: Sequence[float]):
         self.forces = [float(f) for f in forces]
         if not self.forces:
@@ -201,6 +215,8 @@ class SequenceProfile:
 
 class CallableProfile:
     """Wraps ``fn(t) -> F`` (a function of time only) as a profile."""
+
+    open_loop = True
 
     def __init__(self, fn: Callable[[float], float]):
         self.fn = fn

@@ -8,9 +8,9 @@ import numpy as np
 
 from .constraints import CONSTRAINTS
 from .params import Params
-from .profiles import Profile, SequenceProfile
+from .profiles import Observation, Profile, SequenceProfile
 from .result import SimResult, spans_from_events
-from .stepper import Stepper
+from .stepper import DEFAULT_DT_MAX, Stepper
 
 
 class _Recorder:
@@ -51,7 +51,7 @@ def tick_period_ns(control_rate_hz: float) -> int:
 
 
 def simulate(params: Params | None, profile: Profile, *, control_rate_hz: float = 1000.0,
-             dt_max: float = 5e-4, t_end: float = 2.0, stop_at_sync: bool = False) -> SimResult:
+             dt_max: float = DEFAULT_DT_MAX, t_end: float = 2.0, stop_at_sync: bool = False) -> SimResult:
     """Solve Problem A for ``profile`` (zero-order hold at the control rate).
 
     Tick ``k`` lies at ``t_k = k * period_ns * 1e-9``; the profile sees the
@@ -79,10 +79,12 @@ def simulate(params: Params | None, profile: Profile, *, control_rate_hz: float 
     commands = []
     k = 0
     n_max = int(math.ceil(t_end * 1e9 / period_ns))
+    open_loop = getattr(profile, "open_loop", False)
     while not st.done and k < n_max:
         if stop_at_sync and st.t_sync is not None:
             break
-        force = float(profile(st.observation(k)))
+        obs = (Observation(k, st.t, st.phase, st.phase_start, (), ()) if open_loop else st.observation(k))
+        force = float(profile(obs))
         rec.sample(st, force)
         commands.append(force)
         k += 1
@@ -92,7 +94,7 @@ def simulate(params: Params | None, profile: Profile, *, control_rate_hz: float 
 
 
 def simulate_sequence(params: Params | None, forces: Sequence[float], *, control_rate_hz: float = 1000.0,
-                      dt_max: float = 5e-4, t_end: float | None = None) -> SimResult:
+                      dt_max: float = DEFAULT_DT_MAX, t_end: float | None = None) -> SimResult:
     """Replay a lockstep command stream: ``forces[k]`` holds over tick k."""
     n = len(forces)
     if t_end is None:
@@ -101,7 +103,7 @@ def simulate_sequence(params: Params | None, forces: Sequence[float], *, control
 
 
 def simulate_commands(params: Params | None, t_s: Sequence[float], forces: Sequence[float], *,
-                      t_end: float | None = None, dt_max: float = 5e-4) -> SimResult:
+                      t_end: float | None = None, dt_max: float = DEFAULT_DT_MAX) -> SimResult:
     """Replay a timed command stream: ``forces[i]`` holds from ``t_s[i]`` to ``t_s[i+1]``.
 
     Zero force before the first command; the last holds until ``t_end``

@@ -28,6 +28,9 @@ from .profiles import Observation
 
 #: Tolerance of event location in simulated time, s.
 EVENT_TOL = 1e-8
+#: Default largest substep, s: one RK4 substep per 1 kHz tick. Halving it moves
+#: t_sync by 4e-7 (relative); the stiffest film time constant is 2.8 ms.
+DEFAULT_DT_MAX = 1e-3
 
 def _checked_force(value) -> float:
     """The shift force as float, or ValueError: finite and >= 0 N (contacts cannot pull)."""
@@ -89,7 +92,7 @@ class Stepper:
         Largest internal substep, s.
     """
 
-    def __init__(self, params: Params | None = None, *, dt_max: float = 5e-4):
+    def __init__(self, params: Params | None = None, *, dt_max: float = DEFAULT_DT_MAX):
         if not (isinstance(dt_max, (int, float)) and 1e-7 <= dt_max <= 1e-2):
             raise ValueError(f"dt_max = {dt_max!r} s is out of range [1e-07, 0.01] s")
         self.dt_max = float(dt_max)
@@ -183,14 +186,16 @@ class Stepper:
         if t_target < self.t:
             raise ValueError(f"step_to({t_target!r}): target lies before the current time {self.t!r} s")
         self._pending = []
-        self._apply(force)
-        if self.done:
-            self.t = t_target
-            out, self._pending = self._pending, []
-            return out
-        while not self.done and self.t < t_target:
-            n = max(1, math.ceil((t_target - self.t) / self._h_max - 1e-9))
-            self._advance(t_target, n)
+        # a new force re-evaluates force-dependent events: in the first advance call
+        recheck = force != self.force and self.phase not in TERMINAL and self._spec.force_dependent
+        if force != self.force:
+            self.force = force
+            self._eval = None
+        h_max = self._h_max
+        while self.phase not in TERMINAL and self.t < t_target:
+            n = max(1, math.ceil((t_target - self.t) / h_max - 1e-9))
+            self._advance(t_target, n, recheck)
+            recheck = False
         if self.t < t_target:  # terminal state reached: time still advances
             self.t = t_target
         out, self._pending = self._pending, []
@@ -219,15 +224,20 @@ class Stepper:
             self._g = self._event_values()
             self._immediate()
 
-    def _advance(self, t_target: float, n: int) -> None:
-        """Up to ``n`` equal substeps toward ``t_target``; stop at (and fire) the first event."""
+    def _advance(self, t_target: float, n: int, recheck: bool = False) -> None:
+        """Up to ``n`` equal substeps toward ``t_target``; stop at (and fire) the first event.
+
+        ``recheck``: first re-evaluate the events at the start (the force changed).
+        """
         s = self._sys
         out, ev = s.new_evaluation()
         t, fired = kernel.advance_packed(self.t, t_target, n, self._q, self._v, self._e, self._g, self.force,
-                                         EVENT_TOL, s.fbuf, s.ibuf, self._spec.ebuf, out)
+                                         EVENT_TOL, s.fbuf, s.ibuf, self._spec.ebuf, out, recheck)
         self.t = t
         self._eval = ev
-        if fired >= 0:
+        if fired == -2:  # an event holds at the start under the new force
+            self._immediate()
+        elif fired >= 0:
             self._eval = None
             target, reason = self._event_table()[fired]
             self._transition(target, reason)

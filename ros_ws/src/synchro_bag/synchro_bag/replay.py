@@ -131,7 +131,7 @@ def replay(bag, *, tolerance: float | None = None, dt_max: float | None = None) 
 
     params = _params(run)
     man = run.manifest
-    dt = dt_max or float(man.get("dt_max") or 5e-4)
+    dt = dt_max or float(man.get("dt_max") or synchro_sim.DEFAULT_DT_MAX)
     forces = run.force_cmd
     source = "commands"
     differ = applied_mismatch(run)

@@ -23,6 +23,7 @@ import numpy as np
 
 from . import cdr
 from .contract import INTERNAL_FIELDS, JOINT_NAMES, PHASE_CODES, ROLE_BY_KEY
+from synchro_sim.stepper import DEFAULT_DT_MAX
 
 _NS = 1_000_000_000
 
@@ -69,7 +70,7 @@ def _internal_row(out, phase_start: float) -> list[float]:
 
 
 def record_lockstep(params, profile, *, control_rate_hz: float = 1000.0, t_end: float = 2.0,
-                    dt_max: float = 5e-4, start_ns: int = 1_700_000_000 * _NS,
+                    dt_max: float = DEFAULT_DT_MAX, start_ns: int = 1_700_000_000 * _NS,
                     profile_spec: str = "", run: str = "run") -> LockstepRecording:
     """Run the lockstep loop offline and return the streams a recorder would store.
 

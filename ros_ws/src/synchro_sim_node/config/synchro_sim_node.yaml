@@ -9,7 +9,7 @@
     real_time_factor: 1.0  # 1
     command_timeout: 0.5  # s
     shift_force_max: 5000.0  # N
-    dt_max: 0.0005  # s
+    dt_max: 0.001  # s
     diagnostics_rate: 1.0  # Hz
     spin_margin: 0.0  # s
     realtime_priority: 0.0  # -

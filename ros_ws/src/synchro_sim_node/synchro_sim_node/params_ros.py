@@ -22,6 +22,7 @@ from rcl_interfaces.msg import (FloatingPointRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
 
 from synchro_sim.params import PARAM_SPECS, SPEC_BY_NAME, Params
+from synchro_sim.stepper import DEFAULT_DT_MAX
 
 __all__ = ["NodeParam", "NODE_PARAMS", "MODES", "declare_all", "model_params_from",
            "validate_changes", "config_yaml", "main"]
@@ -79,7 +80,7 @@ NODE_PARAMS: tuple[NodeParam, ...] = (
               "(realtime, scaled); 0 disables it"),
     NodeParam("shift_force_max", 5000.0, "N", 0.0, 1e6,
               "commands above this are clamped to it (counted); negative ones are clamped to 0"),
-    NodeParam("dt_max", 5e-4, "s", 1e-7, 1e-2, "largest internal integration substep",
+    NodeParam("dt_max", DEFAULT_DT_MAX, "s", 1e-7, 1e-2, "largest internal integration substep",
               read_only=True),
     NodeParam("diagnostics_rate", 1.0, "Hz", 0.1, 100.0, "rate of /diagnostics", read_only=True),
     NodeParam("spin_margin", 0.0, "s", 0.0, 0.01,
