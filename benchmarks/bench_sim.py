@@ -29,7 +29,12 @@ class RadauStepper(Stepper):
 
     rtol = 1e-8
 
-    def _advance(self, t_target, n):
+    def _advance(self, t_target, n, recheck=False):
+        if recheck:  # the force changed: force-driven events first, as the compiled path does
+            self._g = self._event_values()
+            if (self._g >= 0.0).any():
+                self._immediate()
+                return
         sys_, f, t0 = self._sys, self.force, self.t
         y0 = np.concatenate([self._q, self._v, self._e])
 
