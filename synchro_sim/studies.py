@@ -138,23 +138,25 @@ def amplitude_study(base: Params, profile=None, *, amplitudes=None, frequency=10
                             samples, seed, jobs, progress)
 
 
+def _families(c: dict, group: str, x: str, label: str):
+    """One t_sync curve (ms) over ``x`` per value of ``group``: (xs, series) keyed by label."""
+    xs, series = {}, {}
+    for g in np.unique(c[group]):
+        sel = c[group] == g
+        xs[label.format(g)] = c[x][sel]
+        series[label.format(g)] = c["t_sync"][sel] * 1e3
+    return xs, series
+
+
 def plot_study(res: StudyResult, path: str | Path) -> Path:
     """The study's figure, in the paper's layout."""
     c = res.columns
     if res.name == "cone":
-        series, xs = {}, {}
-        for m in np.unique(c["mu_cone"]):
-            sel = c["mu_cone"] == m
-            series[f"mu = {m:g}"] = c["t_sync"][sel] * 1e3
-            xs[f"mu = {m:g}"] = c["cone_angle_deg"][sel]
+        xs, series = _families(c, "mu_cone", "cone_angle_deg", "mu = {:g}")
         return line_plot(path, xs, series, xlabel="cone angle alpha [deg]", ylabel="t_sync [ms]",
                          title="Synchronization time vs cone angle and friction (Fig. 4)")
     if res.name == "force":
-        series, xs = {}, {}
-        for r in np.unique(c["force_rate"]):
-            sel = c["force_rate"] == r
-            series[f"rate = {r:g} N/s"] = c["t_sync"][sel] * 1e3
-            xs[f"rate = {r:g} N/s"] = c["force_max"][sel]
+        xs, series = _families(c, "force_rate", "force_max", "rate = {:g} N/s")
         return line_plot(path, xs, series, xlabel="F_s,max [N]", ylabel="t_sync [ms]",
                          title="Synchronization time vs maximum shift force and force rate (Fig. 5)")
     key, label = (("frequency_hz", "vibration frequency [Hz]") if res.name == "frequency"
