@@ -87,6 +87,12 @@ class PaperProfile:
 
     The paper gives the 300 N release level only; the other values are ours
     (docs/model.md, "Interpretations").
+
+    t_3b is the start of the first late phase the profile sees (it remembers
+    it, so one object serves one run at a time). An observation carries only
+    the current phase's start, so when 3b is shorter than a control tick the
+    bump segment starts at the start of 3c instead, for the offline run and
+    the live controller alike.
     """
 
     open_loop = True
