@@ -170,3 +170,73 @@ def test_python_api_raises_bag_error(tmp_path):
     with pytest.raises(BagError) as ei:
         open_bag(tmp_path / "none")
     assert str(tmp_path / "none") in str(ei.value)
+
+
+def _single_mcap(tmp_path, name, spec, t_end=0.3):
+    rec = write.record_lockstep(Params(), profiles.parse_profile(spec), t_end=t_end, profile_spec=spec, run=name)
+    d = write.write_bag(tmp_path / f"w_{name}", rec.streams, rec.manifest)
+    return _mcap(d), rec
+
+
+def test_bare_mcap_files_in_one_folder_are_separate_runs(tmp_path):
+    from synchro_bag import batch
+
+    a, rec_a = _single_mcap(tmp_path, "a", "step:force=300", 0.2)
+    b, rec_b = _single_mcap(tmp_path, "b", "ramp:rate=4000,max=400", 0.3)
+    folder = tmp_path / "loose"
+    folder.mkdir()
+    shutil.copy(a, folder / "run_a.mcap")
+    shutil.copy(b, folder / "run_b.mcap")
+    assert not batch.is_bag(folder)
+    assert batch.expand([folder]) == [folder / "run_a.mcap", folder / "run_b.mcap"]
+    outs = batch.analyze([folder])
+    assert [o.error for o in outs] == [None, None]
+    assert [o.metrics["run"] for o in outs] == ["a", "b"]
+    assert [o.metrics["messages"]["state"] for o in outs] == [len(rec_a.t), len(rec_b.t)]
+    # the folder itself is not one bag
+    with pytest.raises(BagError, match="2 .mcap files and no metadata.yaml"):
+        open_bag(folder)
+    # a folder with one bare .mcap (a killed recorder's) is one bag
+    single = tmp_path / "single"
+    single.mkdir()
+    shutil.copy(a, single / "x.mcap")
+    assert batch.is_bag(single) and batch.expand([single]) == [single]
+
+
+def _split_bag(tmp_path, rec, cut):
+    """The recording as a rosbag2 bag split over two files at log time ``cut``."""
+    parts = []
+    for i, keep in enumerate((lambda t: t < cut, lambda t: t >= cut)):
+        streams = []
+        for s in rec.streams:
+            sel = np.nonzero(keep(s.log_ns))[0]
+            rows = [s.payload(int(j)) for j in sel]
+            streams.append(write.Stream(s.topic, s.msgtype, s.log_ns[sel], rows))
+        parts.append(_mcap(write.write_bag(tmp_path / f"part{i}", streams, rec.manifest)))
+    bag = tmp_path / "split"
+    bag.mkdir()
+    names = []
+    for i, f in enumerate(parts):
+        names.append(f"split_{i}.mcap")
+        shutil.copy(f, bag / names[-1])
+    meta = (parts[0].parent / "metadata.yaml").read_text().replace(
+        f"relative_file_paths:\n    - {parts[0].name}", "relative_file_paths:\n" + "".join(f"    - {n}\n" for n in names).rstrip("\n"))
+    assert names[1] in meta
+    (bag / "metadata.yaml").write_text(meta)
+    return bag
+
+
+def test_split_bag_is_one_run_and_a_missing_part_is_an_error(tmp_path):
+    from synchro_bag import batch
+
+    rec = write.record_lockstep(Params(), profiles.parse_profile("ramp:rate=4000,max=400"), t_end=0.3)
+    js = rec.streams[0]
+    bag = _split_bag(tmp_path, rec, int(js.log_ns[len(js) // 2]))
+    assert batch.expand([tmp_path / "split"]) == [bag]
+    run = load_run(bag)
+    assert len(run.t) == len(rec.t) and np.array_equal(run.q, rec.q)
+    assert np.array_equal(run.force_cmd, rec.forces)
+    (bag / "split_1.mcap").unlink()
+    with pytest.raises(BagError, match="split_1.mcap, which does not exist"):
+        open_bag(bag)
+    _check_one_error(synchro_bag("analyze", bag), bag, ["split_1.mcap", "does not exist"])

@@ -13,10 +13,20 @@ from .run import load_run
 
 
 def is_bag(path: Path) -> bool:
-    """A bare ``.mcap`` file, or a directory holding ``metadata.yaml`` or a ``.mcap`` file."""
+    """A bare ``.mcap`` file, or a directory that is one bag.
+
+    A directory is one bag when it holds ``metadata.yaml`` (a rosbag2 bag, which may be
+    split over several ``.mcap`` files), or else exactly one ``.mcap`` file (a bag whose
+    recorder was killed before writing ``metadata.yaml``). Several ``.mcap`` files without
+    ``metadata.yaml`` are separate runs: each file is its own bag.
+    """
     if path.is_file():
         return path.suffix == ".mcap"
-    return path.is_dir() and ((path / "metadata.yaml").exists() or any(path.glob("*.mcap")))
+    if not path.is_dir():
+        return False
+    if (path / "metadata.yaml").exists():
+        return True
+    return len(list(path.glob("*.mcap"))) == 1
 
 
 def expand(paths: Iterable[str | Path]) -> list[Path]:
@@ -31,9 +41,10 @@ def expand(paths: Iterable[str | Path]) -> list[Path]:
             out.append(p)
             continue
         found = sorted(d for d in p.rglob("*") if d.is_dir() and is_bag(d))
-        # a .mcap lying loose in a campaign folder is a bag too, unless it belongs to a bag dir
+        # a .mcap lying loose (in this folder or below) is a bag of its own, unless a bag
+        # directory holds it
         found += sorted(f for f in p.rglob("*.mcap") if not is_bag(f.parent))
-        out.extend(found or [p])
+        out.extend(sorted(found) or [p])
     return out
 
 

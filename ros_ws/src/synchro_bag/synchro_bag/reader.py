@@ -1,8 +1,10 @@
 """Opening rosbag2 MCAP bags and reading their messages in batches.
 
 A bag is a rosbag2 directory (``metadata.yaml`` plus one or more ``.mcap``
-files, as ``ros2 bag record`` or the ``rosbags`` writer leave it) or a bare
-``.mcap`` file. The structure (schemas, channels, chunk indexes, statistics,
+files, as ``ros2 bag record`` or the ``rosbags`` writer leave it; every file
+it lists must be there), a directory holding a single ``.mcap`` file and no
+``metadata.yaml`` (a recorder killed before writing it), or a bare ``.mcap``
+file. Several ``.mcap`` files without ``metadata.yaml`` are separate bags. The structure (schemas, channels, chunk indexes, statistics,
 metadata records) is read with the ``mcap`` library's reader. Message records
 are then located inside each decompressed chunk from the chunk's message
 indexes -- arrays of (log_time, offset) that numpy reads in one go -- and the
@@ -379,13 +381,19 @@ class Bag:
                 storage = str(self.rosbag2.get("storage_identifier", "mcap"))
                 if storage and storage != "mcap":
                     raise BagError(p, f"storage {storage!r} is not supported (only mcap)")
-                rel = [f for f in self.rosbag2.get("relative_file_paths", []) or [] if str(f).endswith(".mcap")]
-                self.files = [p / f for f in rel if (p / f).exists()]
-                missing = [str(f) for f in rel if not (p / f).exists()]
-                if missing and not self.files:
-                    raise BagError(p, f"metadata.yaml lists {', '.join(missing)}, which does not exist")
+                rel = [str(f) for f in self.rosbag2.get("relative_file_paths", []) or [] if str(f).endswith(".mcap")]
+                missing = [f for f in rel if not (p / f).is_file()]
+                if missing:
+                    which = "which does not exist" if len(missing) == 1 else "which do not exist"
+                    raise BagError(p, f"metadata.yaml lists {', '.join(missing)}, {which} "
+                                      f"(a split bag with a file missing)")
+                self.files = [p / f for f in rel]
             if not self.files:
-                self.files = sorted(p.glob("*.mcap"))
+                found = sorted(p.glob("*.mcap"))
+                if len(found) > 1 and not meta.exists():
+                    raise BagError(p, f"{len(found)} .mcap files and no metadata.yaml: each file is a bag "
+                                      f"of its own (name one, or name the folder to take them all)")
+                self.files = found
             if not self.files:
                 raise BagError(p, "not a bag: no .mcap file in the directory")
         else:
