@@ -240,3 +240,76 @@ def test_split_bag_is_one_run_and_a_missing_part_is_an_error(tmp_path):
     with pytest.raises(BagError, match="split_1.mcap, which does not exist"):
         open_bag(bag)
     _check_one_error(synchro_bag("analyze", bag), bag, ["split_1.mcap", "does not exist"])
+
+
+def test_internal_vector_that_changes_size_is_bad_input(tmp_path, good):
+    from synchro_bag import batch
+
+    rec = write.record_lockstep(Params(), profiles.parse_profile("ramp:rate=4000,max=400"), t_end=0.1)
+    streams = []
+    half = len(rec.t) // 2
+    for s in rec.streams:
+        if s.topic.endswith("/internal"):
+            vals = [cdr.decode_float64_multi_array(s.payload(i))["data"] for i in range(len(s))]
+            # one more value from the middle on: the two files of the split bag differ in size
+            payloads = [cdr.encode_float64_multi_array(v if i < half else np.append(v, 0.0))
+                        for i, v in enumerate(vals)]
+            s = write.Stream(s.topic, s.msgtype, s.log_ns, payloads)
+        streams.append(s)
+    rec.streams = streams
+    js = rec.streams[0]
+    bag = _split_bag(tmp_path, rec, int(js.log_ns[half]))
+    with pytest.raises(BagError, match="internal: field data changes size between messages"):
+        load_run(bag)
+    # the decoder itself says so, rather than numpy
+    dec = cdr.MultiArrayDecoder()
+    parts = [dec.decode(np.frombuffer(cdr.encode_float64_multi_array(np.zeros(k)), np.uint8)[None, :])
+             for k in (3, 4)]
+    with pytest.raises(cdr.CdrError, match="changes size"):
+        dec.finish(parts)
+    res = synchro_bag("analyze", bag, good)
+    _check_one_error(res, bag, ["changes size"])
+    assert "good" in res.stdout
+    assert [o.error is None for o in batch.analyze([bag, good])] == [False, True]
+
+
+def test_unexpected_exception_is_one_line_per_bag(tmp_path, good, monkeypatch, capsys):
+    """A failure that is not a BagError (a bug, or input nobody foresaw) names the bag, says
+    'internal error' and lets the batch go on; the exit code is 2."""
+    from synchro_bag import batch, cli, metrics, report
+
+    other = tmp_path / "other"
+    shutil.copytree(good, other)
+    real = metrics.compute
+
+    def compute(run, *a, **kw):
+        if run.bag == str(other):
+            raise ValueError("all the input arrays must have same number of dimensions")
+        return real(run, *a, **kw)
+
+    monkeypatch.setattr(metrics, "compute", compute)
+    outs = batch.analyze([good, other])
+    assert outs[0].error is None and outs[0].metrics["run"] == "good"
+    assert outs[1].error == f"{other}: internal error: ValueError: all the input arrays must have same number " \
+                            f"of dimensions"
+    assert cli.main(["analyze", str(good), str(other), "--json", str(tmp_path / "m.json")]) == 2
+    err = capsys.readouterr().err
+    assert f"synchro-bag: error: {other}: internal error: ValueError" in err and "Traceback" not in err
+    assert [d["bag"] for d in json.loads((tmp_path / "m.json").read_text())] == [str(good)]
+    camp = tmp_path / "camp"
+    camp.mkdir()
+    shutil.copytree(good, camp / "good")
+    shutil.copytree(good, camp / "bad")
+    bad = camp / "bad"
+
+    def compute2(run, *a, **kw):
+        if run.bag == str(bad):
+            raise IndexError("index 5 is out of bounds")
+        return real(run, *a, **kw)
+
+    monkeypatch.setattr(metrics, "compute", compute2)
+    res = report.build(camp, tmp_path / "r.html")
+    assert res.runs == [str(camp / "good")]
+    assert res.errors == [f"{bad}: internal error: IndexError: index 5 is out of bounds"]
+    assert "internal error" in (tmp_path / "r.html").read_text()
+    assert cli.main(["report", str(camp), "-o", str(tmp_path / "r2.html")]) == 2

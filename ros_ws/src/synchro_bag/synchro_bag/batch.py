@@ -57,8 +57,19 @@ class Outcome:
     error: str | None = None
 
 
+def problem(path: str | Path, exc: BaseException) -> str:
+    """One line for what stopped a bag: a :class:`BagError` as it is, anything else as
+    ``"<path>: internal error: <type>: <message>"`` (a bug, or input nobody foresaw)."""
+    if isinstance(exc, BagError):
+        return str(exc)
+    return f"{path}: internal error: {type(exc).__name__}: {exc}"
+
+
 def analyze(paths: Iterable[str | Path]) -> list[Outcome]:
-    """Metrics of every bag; unreadable bags get ``error`` (``"<path>: <problem>"``)."""
+    """Metrics of every bag; a bag that cannot be analysed gets ``error`` (see :func:`problem`).
+
+    One bag's failure, whatever it is, never stops the others.
+    """
     outs = []
     for p in expand(paths):
         try:
@@ -66,8 +77,8 @@ def analyze(paths: Iterable[str | Path]) -> list[Outcome]:
                 raise BagError(p, "no bag found in this directory (no metadata.yaml or .mcap file)")
             run = load_run(p)
             outs.append(Outcome(p, metrics.compute(run)))
-        except BagError as exc:
-            outs.append(Outcome(p, error=str(exc)))
+        except Exception as exc:  # noqa: BLE001 - reported per bag, the batch goes on
+            outs.append(Outcome(p, error=problem(p, exc)))
     return outs
 
 

@@ -397,12 +397,24 @@ class BatchDecoder:
 
     @staticmethod
     def finish(parts: list[dict]) -> dict:
+        """Join the columns of several batches.
+
+        Raises
+        ------
+        CdrError
+            A field has another size in one batch than in another (e.g. the
+            internal vector gained an entry halfway through the bag).
+        """
         if not parts:
             return {}
         out = {}
         for key in parts[0]:
             vals = [p[key] for p in parts]
             if isinstance(vals[0], np.ndarray):
+                shapes = {v.shape[1:] for v in vals}
+                if len(shapes) > 1:
+                    sizes = " and ".join(sorted({"x".join(map(str, sh)) or "scalar" for sh in shapes}))
+                    raise CdrError(f"field {key} changes size between messages ({sizes})")
                 out[key] = np.concatenate(vals) if len(vals) > 1 else vals[0]
             elif isinstance(vals[0], list):
                 out[key] = [x for v in vals for x in v]

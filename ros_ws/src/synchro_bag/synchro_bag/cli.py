@@ -3,7 +3,9 @@
 Exit codes: 0 success; 1 a check failed (``replay`` beyond tolerance); 2 bad
 input (a missing, truncated or corrupt bag, a bag without the contract's
 topics, a topic of an unexpected type, a bad option). With several bags, the
-good ones are still processed and each bad one gets one line on stderr.
+good ones are still processed and each bad one gets one line on stderr. A bag
+that fails in a way nobody foresaw gets ``<path>: internal error: <what>`` and
+counts as bad input too (exit 2), without stopping the rest of the batch.
 """
 from __future__ import annotations
 
@@ -22,8 +24,8 @@ def _err(msg: str) -> None:
 
 def _cmd_info(a) -> int:
     from . import info
-    from .batch import expand
-    from .reader import BagError, open_bag
+    from .batch import expand, problem
+    from .reader import open_bag
 
     rc = EXIT_OK
     out = []
@@ -35,8 +37,8 @@ def _cmd_info(a) -> int:
                 else:
                     print(info.text(bag))
                     print()
-        except BagError as exc:
-            _err(str(exc))
+        except Exception as exc:  # noqa: BLE001 - BagError or a bug: one line, the other bags go on
+            _err(problem(p, exc))
             rc = EXIT_INPUT
     if a.json:
         print(json.dumps(out, indent=2, default=str))
@@ -63,7 +65,7 @@ def _cmd_analyze(a) -> int:
 
 
 def _load_runs(paths) -> tuple[list, bool]:
-    from .batch import expand, is_bag
+    from .batch import expand, is_bag, problem
     from .reader import BagError
     from .run import load_run
 
@@ -73,8 +75,8 @@ def _load_runs(paths) -> tuple[list, bool]:
             if p.is_dir() and not is_bag(p):
                 raise BagError(p, "no bag found in this directory (no metadata.yaml or .mcap file)")
             runs.append(load_run(p))
-        except BagError as exc:
-            _err(str(exc))
+        except Exception as exc:  # noqa: BLE001 - one line per bad bag, the others go on
+            _err(problem(p, exc))
             bad = True
     return runs, bad
 
@@ -103,16 +105,19 @@ def _cmd_compare(a) -> int:
 
 def _cmd_replay(a) -> int:
     from . import replay
-    from .batch import expand
-    from .reader import BagError
+    from .batch import expand, problem
 
     rc = EXIT_OK
     results = []
     for p in expand(a.bags):
         try:
             r = replay.replay(p, tolerance=a.tolerance)
-        except (BagError, replay.ReplayError) as exc:
+        except replay.ReplayError as exc:
             _err(str(exc))
+            rc = EXIT_INPUT
+            continue
+        except Exception as exc:  # noqa: BLE001 - BagError or a bug: one line, the other bags go on
+            _err(problem(p, exc))
             rc = EXIT_INPUT
             continue
         results.append(r)

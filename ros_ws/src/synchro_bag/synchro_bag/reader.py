@@ -524,7 +524,10 @@ class Bag:
             if plist:
                 log = np.concatenate([p[0] for p in plist])
                 pub = np.concatenate([p[1] for p in plist])
-                cols = dec.finish([p[2] for p in plist])
+                try:
+                    cols = dec.finish([p[2] for p in plist])
+                except cdr.CdrError as exc:
+                    raise BagError(self.path, f"topic {name}: {exc}") from None
             else:
                 log = np.zeros(0, np.int64)
                 pub = np.zeros(0, np.int64)

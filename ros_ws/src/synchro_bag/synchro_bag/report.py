@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import metrics, plot
-from .batch import expand, is_bag
+from .batch import expand, is_bag, problem
 from .reader import BagError
 from .run import Run, load_run
 
@@ -136,11 +136,12 @@ def build(campaign_dir: str | Path, output: str | Path, *, sweep: str | None = N
     for p in paths:
         try:
             r = load_run(p)
-        except BagError as exc:
-            res.errors.append(str(exc))
+            m = metrics.compute(r)
+        except Exception as exc:  # noqa: BLE001 - listed in the report, the other runs go on
+            res.errors.append(problem(p, exc))
             continue
         runs.append(r)
-        mets.append(metrics.compute(r))
+        mets.append(m)
     res.runs = [r.bag for r in runs]
     res.sweep = swept(runs, [sweep] if sweep else None)
     vars_ = [variables(r) for r in runs]
