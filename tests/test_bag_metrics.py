@@ -173,3 +173,32 @@ def test_realtime_bag_replays_through_simulate_commands(tmp_path, recording):
     # the commands sit on the ticks here, so the timed replay lands on the same trajectory
     assert r.max_deviation < 1e-6, r.text()
     assert r.t_engaged_sim == pytest.approx(r.t_engaged_bag, abs=1e-9)
+
+
+def test_lockstep_commands_pair_with_the_state_they_answer(tmp_path, recording, truth):
+    """A command sent before the node's first state (which the node ignores) and a second command
+    within one tick must not shift the forces: each state takes the first command logged after it."""
+    streams = []
+    k_dup = 40
+    for s in recording.streams:
+        if s.topic.endswith("/shift_force"):
+            log = list(s.log_ns)
+            rows = [s.payload(i) for i in range(len(s))]
+            early = (int(recording.streams[0].log_ns[0]) - 5_000_000, write.cdr.encode_float64(4321.0))
+            dup = (int(log[k_dup]) + 100_000, write.cdr.encode_float64(777.0))
+            pairs = sorted([early, dup] + list(zip(log, rows)), key=lambda p: p[0])
+            s = write.Stream(s.topic, s.msgtype, np.array([p[0] for p in pairs], np.int64), [p[1] for p in pairs])
+        streams.append(s)
+    path = tmp_path / "early_and_dup"
+    write.write_bag(path, streams, recording.manifest)
+    run = load_run(path)
+    assert np.array_equal(run.force_cmd, recording.forces)
+    assert np.array_equal(run.t_cmd, recording.t[:len(recording.forces)])
+    assert run.commands_ignored == 2
+    m = metrics.compute(run)
+    assert m["peak_force"] == pytest.approx(float(np.max(truth.shift_force)), abs=1e-9)
+    assert m["commands_ignored"] == 2
+    r = replay.replay(run)
+    assert r.ok and r.max_deviation == 0.0, r.text()
+    assert r.commands_clamped == 0
+    assert any("2 commands answer no state" in n for n in r.notes)

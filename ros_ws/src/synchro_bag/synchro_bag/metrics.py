@@ -223,6 +223,7 @@ def compute(run: Run, params: dict | None = None) -> dict:
         "t_double_bump": t_bump,
         "duration": float(t[-1] - t0),
         "messages": dict(run.counts),
+        "commands_ignored": run.commands_ignored,
     }
 
 

@@ -99,18 +99,25 @@ def _first(run: Run, key: str) -> float | None:
 
 
 def applied_mismatch(run: Run) -> int:
-    """Ticks where the internal ``shift_force_applied`` of state k+1 differs from command k.
+    """Commands that differ from the internal ``shift_force_applied`` of the state after them.
 
-    In a lockstep run they are equal unless the node clamped or refused a
-    command (or reports the applied force late).
+    The command answering state k is applied over [t_k, t_k+1), so state k+1
+    reports it; in a lockstep run they are equal unless the node clamped or
+    refused the command (or reports the applied force late).
     """
-    cmd = run.force_cmd
     applied = run.internal.get("shift_force_applied")
-    if applied is None or len(applied) < 2:
+    if applied is None or len(applied) < 2 or not len(run.force_cmd):
         return 0
-    f = applied[1:]
-    m = min(len(f), len(cmd))
-    return int(np.count_nonzero(f[:m] != cmd[:m]))
+    nxt = run.cmd_state + 1
+    ok = nxt < len(applied)
+    return int(np.count_nonzero(applied[nxt[ok]] != run.force_cmd[ok]))
+
+
+def tick_forces(run: Run) -> np.ndarray:
+    """Lockstep: the force of every tick up to the last one commanded (command k holds over tick k)."""
+    if not len(run.force_cmd):
+        return np.zeros(0)
+    return run.force_at_states()[:int(run.cmd_state[-1]) + 1]
 
 
 def replay(bag, *, tolerance: float | None = None, dt_max: float | None = None) -> ReplayResult:
@@ -141,7 +148,12 @@ def replay(bag, *, tolerance: float | None = None, dt_max: float | None = None) 
     if differ:
         notes.append(f"at {differ} ticks the internal shift_force_applied differs from the command "
                      f"(clamped, refused, or reported late by the node)")
+    if run.commands_ignored:
+        notes.append(f"{run.commands_ignored} commands answer no state (sent before the first state, or a second "
+                     f"one within a tick) and were left out")
     lockstep = run.mode.startswith("lockstep")
+    if lockstep:
+        forces = tick_forces(run)
     if lockstep:
         if man.get("period_ns"):
             rate = 1e9 / float(man["period_ns"])

@@ -7,9 +7,15 @@
 * the internal vector, by its own field labels, one row per state;
 * the phase of every state, from the internal phase code (exact per tick) or
   else from the phase topic;
-* the commands, each placed at the simulation time it took effect: in a
-  lockstep run command k answers state k, so it holds from ``t_k``; otherwise
-  it is placed at the stamp of the last state received before it.
+* the commands, each placed at the simulation time it took effect. In a
+  lockstep run the node takes the first command it receives after publishing
+  state k as the command of tick k, so each state is paired with the first
+  command logged after it that no earlier state took (by ``log_time``), and
+  the command holds from ``t_k``. Commands no state claims -- sent before the
+  node published its first state (the node ignores those), or a second one
+  within a tick -- are left out and counted (``Run.commands_ignored``).
+  Otherwise a command is placed at the stamp of the last state received
+  before it.
 """
 from __future__ import annotations
 
@@ -47,6 +53,9 @@ class Run:
     force_cmd: np.ndarray              # (M,)
     mode: str                          # "lockstep", "realtime", ... or "" when unknown
     period: float                      # state period, s
+    stamp_ns: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0, np.int64))  # (N,) header stamps
+    cmd_state: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0, np.int64))  # (M,) state of each command
+    commands_ignored: int = 0          # lockstep: commands no state claimed (left out of force_cmd)
     state_log_ns: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0, np.int64))
     cmd_log_ns: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0, np.int64))
     phase_events: list[tuple[float, str]] = field(default_factory=list)  # phase topic: (t, label)
@@ -188,23 +197,41 @@ def load_run(bag: Bag | str | Path) -> Run:
         raise BagError(bag.path, f"topic {roles['command']} has no messages: the run never started "
                                  f"(times are measured from the first shift-force command)")
     cmd_log = c.log_time
-    force = c["data"]
+    force = np.asarray(c["data"], float)
+    ignored = 0
     if mode == "lockstep" or (not mode and len(c) in (n - 1, n)):
-        # command k answers state k and holds from t_k
-        m = min(len(c), n)
-        t_cmd = t[:m].copy()
-        if len(c) > n:
-            t_cmd = np.concatenate([t_cmd, t[-1] + period * np.arange(1, len(c) - n + 1)])
+        state_of, cmd_of = lockstep_pairs(state_log, cmd_log)
+        ignored = len(c) - len(cmd_of)
+        cmd_log, force = cmd_log[cmd_of], force[cmd_of]
+        t_cmd = t[state_of]
         if not mode:
             mode = "lockstep?"
     else:
-        idx = np.searchsorted(state_log, cmd_log, side="right") - 1
-        t_cmd = np.where(idx >= 0, t[np.clip(idx, 0, None)], t[0])
+        state_of = np.clip(np.searchsorted(state_log, cmd_log, side="right") - 1, 0, None)
+        t_cmd = t[state_of]
     counts = {k: bag.topics[v].count for k, v in roles.items()}
     return Run(bag=str(bag.path), manifest=man, topics=roles, counts=counts, t=t, q=q, qd=qd, effort=eff,
-               internal=internal, phase=phase, t_cmd=np.asarray(t_cmd, float), force_cmd=np.asarray(force, float),
-               mode=mode, period=period, state_log_ns=state_log, cmd_log_ns=cmd_log,
+               internal=internal, phase=phase, t_cmd=np.asarray(t_cmd, float), force_cmd=force,
+               mode=mode, period=period, stamp_ns=np.asarray(stamps, np.int64), cmd_state=state_of.astype(np.int64),
+               commands_ignored=int(ignored), state_log_ns=state_log, cmd_log_ns=cmd_log,
                phase_events=phase_events, status=status)
+
+
+def lockstep_pairs(state_log: np.ndarray, cmd_log: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(state index, command index) of each lockstep command, both increasing.
+
+    State i takes the first command logged after it that no earlier state has
+    taken; a state with no command left after it takes none (the last state of
+    a finished run). Every command not taken is one the node ignored.
+    """
+    if not len(state_log) or not len(cmd_log):
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    first = np.searchsorted(cmd_log, state_log, side="right")  # first command after each state
+    i = np.arange(len(state_log))
+    # j_i = max(first_i, j_{i-1} + 1): with u_i = j_i - i that is a running maximum
+    j = np.maximum.accumulate(first - i) + i
+    keep = j < len(cmd_log)
+    return i[keep].astype(np.int64), j[keep].astype(np.int64)
 
 
 def manifest_text(man: dict) -> str:
