@@ -202,3 +202,93 @@ def test_lockstep_commands_pair_with_the_state_they_answer(tmp_path, recording, 
     assert r.ok and r.max_deviation == 0.0, r.text()
     assert r.commands_clamped == 0
     assert any("2 commands answer no state" in n for n in r.notes)
+
+
+def _with_stream(recording, key, fn):
+    """The recording's streams with the one whose topic ends in ``key`` replaced by ``fn(stream)``."""
+    return [fn(s) if s.topic.endswith(key) else s for s in recording.streams]
+
+
+def _js_layout(recording):
+    js = recording.streams[0]
+    return write.cdr.JointStateLayout.from_template(js.payload(0))
+
+
+def test_replay_fails_on_nan_on_one_side(tmp_path, recording):
+    lay = _js_layout(recording)
+
+    def poison(s):
+        rows = s.payloads.copy()
+        o = lay.velocity + 8 * 4  # gear speed of state 60
+        rows[60, o:o + 8] = np.frombuffer(np.float64(np.nan).tobytes(), np.uint8)
+        return write.Stream(s.topic, s.msgtype, s.log_ns, rows)
+
+    path = tmp_path / "nan"
+    write.write_bag(path, _with_stream(recording, "/joint_states", poison), recording.manifest)
+    r = replay.replay(path)
+    assert np.isnan(load_run(path).qd[60, 4])
+    assert r.max_dqd[4] == math.inf and r.max_deviation == math.inf
+    assert not r.ok
+
+
+def test_replay_fails_on_extra_states_off_grid_stamps_and_event_times(tmp_path, recording):
+    lay = _js_layout(recording)
+    period_ns = tick_period_ns(1000.0)
+
+    def more_states(extra):
+        def fn(s):
+            rows = np.vstack([s.payloads] + [s.payloads[-1:]] * extra)
+            log = np.concatenate([s.log_ns, s.log_ns[-1] + period_ns * np.arange(1, extra + 1)])
+            if s.topic.endswith("/joint_states"):
+                n = len(s)
+                write.cdr._put_stamps(rows[n:], lay.stamp, (n - 1 + np.arange(1, extra + 1)) * period_ns)
+            return write.Stream(s.topic, s.msgtype, log, rows)
+        return fn
+
+    def streams_with(extra):
+        out = []
+        for s in recording.streams:
+            out.append(more_states(extra)(s) if s.topic.endswith(("/joint_states", "/internal")) else s)
+        return out
+
+    # the frozen final state published once more (next tick's stamp) is fine; three times is not
+    for extra, ok in ((1, True), (3, False)):
+        path = tmp_path / f"extra{extra}"
+        write.write_bag(path, streams_with(extra), recording.manifest)
+        r = replay.replay(path)
+        assert r.max_deviation == 0.0
+        assert r.ok is ok, r.text()
+        assert ok or any("recorded states" in f for f in r.failures)
+
+    def off_grid(s):
+        rows = s.payloads.copy()
+        write.cdr._put_stamps(rows[50:51], lay.stamp, [50 * period_ns + 1])
+        return write.Stream(s.topic, s.msgtype, s.log_ns, rows)
+
+    path = tmp_path / "offgrid"
+    write.write_bag(path, _with_stream(recording, "/joint_states", off_grid), recording.manifest)
+    r = replay.replay(path)
+    assert r.max_deviation == 0.0 and not r.ok
+    assert any("not on the tick grid" in f and "state 50" in f for f in r.failures), r.failures
+
+    # t_sync of the bag moved by 0.1 us (within its tick), the states untouched
+    from synchro_bag.contract import INTERNAL_FIELDS
+
+    run = load_run(tmp_path / "extra1")
+    i3a = run.phase.index("3a")
+    m = len(INTERNAL_FIELDS)
+    col = INTERNAL_FIELDS.index("phase_start")
+
+    def shift_sync(s):
+        rows = s.payloads.copy()
+        o = rows.shape[1] - 8 * m + 8 * col
+        v = rows[i3a, o:o + 8].copy().view("<f8")[0]
+        rows[i3a, o:o + 8] = np.frombuffer(np.float64(v + 1e-7).tobytes(), np.uint8)
+        return write.Stream(s.topic, s.msgtype, s.log_ns, rows)
+
+    path = tmp_path / "tsync"
+    write.write_bag(path, _with_stream(recording, "/internal", shift_sync), recording.manifest)
+    r = replay.replay(path)
+    assert r.max_deviation == 0.0 and not r.ok
+    assert r.t_sync_bag == pytest.approx(r.t_sync_sim + 1e-7, abs=1e-12)
+    assert any(f.startswith("t_sync of the bag") for f in r.failures), r.failures
