@@ -12,7 +12,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 from synchro_sim import Params, profiles
 
 from synchro_bag import cdr, write
-from synchro_bag.reader import open_bag
+from synchro_bag.reader import BagError, open_bag
 from synchro_bag.run import load_run
 
 
@@ -158,3 +158,35 @@ def test_info_text_and_json(bag):
     assert js["rate_hz"] == pytest.approx(1000, rel=0.01)
     assert "reliability: reliable" in js["offered_qos_profiles"]
     assert d["manifest"]["profile"] == "paper"
+
+
+@pytest.mark.parametrize("labels", [(), ("a",), ("x", "longer_label_7")], ids=["no-dims", "one-dim", "two-dims"])
+@pytest.mark.parametrize("pad", [0, 1, 2, 3, 4, 7])
+def test_multi_array_with_trailing_padding_against_rosbags(tmp_path, labels, pad):
+    """Up to 3 bytes after the last value are padding (rosbags accepts them too); the values are
+    read where the data field starts, not counted back from the end of the payload."""
+    from rosbags.typesys import Stores, get_typestore
+
+    rng = np.random.default_rng(pad)
+    n, m = 30, 7
+    values = rng.normal(size=(n, m))
+    values[:, 0] = 0.0  # a field that stays put (as most of the internal vector does)
+    payloads = [cdr.encode_float64_multi_array(v, labels) + bytes(range(1, pad + 1)) for v in values]
+    log = 10**18 + np.arange(n, dtype=np.int64) * 10**6
+    path = tmp_path / "ma"
+    write.write_bag(path, [write.Stream("/synchro/internal", cdr.FLOAT64_MULTI_ARRAY, log, payloads)],
+                    writer="rosbags")
+    store = get_typestore(Stores.ROS2_JAZZY)
+    if pad <= 3:
+        ref = np.array([store.deserialize_cdr(p, "std_msgs/msg/Float64MultiArray").data for p in payloads])
+        got = open_bag(path).read()["/synchro/internal"]
+        assert np.array_equal(got["data"], ref) and np.array_equal(ref, values)
+        assert got["labels"] == labels
+        assert np.array_equal(cdr.decode_float64_multi_array(payloads[0])["data"], values[0])
+    else:
+        from rosbags.serde import SerdeError
+
+        with pytest.raises(SerdeError):
+            store.deserialize_cdr(payloads[0], "std_msgs/msg/Float64MultiArray")
+        with pytest.raises(BagError, match="does not decode"):
+            open_bag(path).read()

@@ -31,6 +31,10 @@ CLOCK = "rosgraph_msgs/msg/Clock"
 DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
 
 
+#: Bytes a payload may carry after its last field (padding to a multiple of 4).
+MAX_TRAILING = 3
+
+
 class CdrError(ValueError):
     """A payload that does not decode as its declared type."""
 
@@ -272,8 +276,9 @@ class _Dec:
         return _align(o, 4), sec * 1_000_000_000 + nsec
 
     def end(self) -> None:
-        # rosbag2 payloads may carry up to 3 bytes of alignment padding after the last field
-        if len(self.mv) - self.o > 7:
+        # a payload may carry up to 3 bytes of padding after the last field (to a multiple
+        # of 4, as DDS serializes); more is not this type (rosbags draws the same line)
+        if len(self.mv) - self.o > MAX_TRAILING:
             raise CdrError(f"{len(self.mv) - self.o} bytes left after the last field")
 
 
@@ -326,8 +331,8 @@ def decode_joint_state(data: bytes) -> dict:
     return {"stamp_ns": stamp, "name": names, "position": p, "velocity": v, "effort": e}
 
 
-def decode_float64_multi_array(data: bytes) -> dict:
-    """One Float64MultiArray -> ``{labels, data}``."""
+def _parse_float64_multi_array(data: bytes) -> tuple[tuple[str, ...], int, np.ndarray]:
+    """(dimension labels, byte position of the first value in the payload, values)."""
     d = _Dec(data)
     labels = []
     for _ in range(d.u32()):
@@ -335,9 +340,15 @@ def decode_float64_multi_array(data: bytes) -> dict:
         d.u32()
         d.u32()
     d.u32()
-    _, values = d.f64s()
+    o, values = d.f64s()
     d.end()
-    return {"labels": tuple(labels), "data": values}
+    return tuple(labels), o + 4, values
+
+
+def decode_float64_multi_array(data: bytes) -> dict:
+    """One Float64MultiArray -> ``{labels, data}``."""
+    labels, _, values = _parse_float64_multi_array(data)
+    return {"labels": labels, "data": values}
 
 
 def decode_string(data: bytes) -> str:
@@ -554,15 +565,15 @@ class MultiArrayDecoder(BatchDecoder):
             return self.empty()
         first = rows[0].tobytes()
         try:
-            msg = decode_float64_multi_array(first)
+            labels, start, values = _parse_float64_multi_array(first)
         except CdrError:
             return None
-        m = len(msg["data"])
-        end = len(first) - 8 * m
-        # the data is the last field; everything before it must be identical
-        if m == 0 or not (rows[:, :end] == rows[0, :end]).all():
+        m = len(values)
+        # the data is the last field (what follows it is padding); everything before it
+        # must be identical for the rows to share the first one's layout
+        if m == 0 or not (rows[:, :start] == rows[0, :start]).all():
             return None
-        return {"labels": msg["labels"], "data": _f64_from(rows, end, m).copy()}
+        return {"labels": labels, "data": _f64_from(rows, start, m).copy()}
 
     def decode_list(self, payloads):
         msgs = [decode_float64_multi_array(p) for p in payloads]
