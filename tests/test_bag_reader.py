@@ -190,3 +190,72 @@ def test_multi_array_with_trailing_padding_against_rosbags(tmp_path, labels, pad
             store.deserialize_cdr(payloads[0], "std_msgs/msg/Float64MultiArray")
         with pytest.raises(BagError, match="does not decode"):
             open_bag(path).read()
+
+
+def _js_against_rosbags(path, topic="/synchro/joint_states"):
+    """Our JointState columns against rosbags' messages: same values, NaN where a message's array is empty."""
+    got = open_bag(path).read([topic])[topic]
+    ref = _rosbags_messages(path, topic)
+    assert len(ref) == len(got) and np.array_equal(got.log_time, [ts for ts, _ in ref])
+    assert np.array_equal(got["stamp_ns"], [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in ref])
+    names = got["name"]
+    for key in ("position", "velocity", "effort"):
+        want = np.full((len(ref), len(names)), np.nan)
+        for i, (_, m) in enumerate(ref):
+            vals = getattr(m, key)
+            if len(vals):
+                want[i] = [vals[list(m.name).index(n)] for n in names]
+        assert np.array_equal(got[key], want, equal_nan=True), key
+    return got
+
+
+def _js_bag(path, msgs, chunk_size):
+    log = 10**18 + np.arange(len(msgs), dtype=np.int64) * 10**6
+    write.write_bag(path, [write.Stream("/synchro/joint_states", cdr.JOINT_STATE, log, msgs)],
+                    chunk_size=chunk_size)
+    return path
+
+
+@pytest.mark.parametrize("names", [
+    ("sleeve_axial", "sleeve_rotation", "ring_axial", "ring_rotation", "gear_rotation"),
+    ("a", "bb", "ccc", "dddd", "eeeee"),              # every alignment of the string ends
+    ("j1234567",),                                    # one joint, a name of 8 characters (+ NUL: 9)
+], ids=["contract", "short-names", "one-joint"])
+@pytest.mark.parametrize("frame_id", ["", "b", "base_li", "base_lin", "a_frame_of_13"])
+@pytest.mark.parametrize("arrays", ["pve", "p", "pv", "pe"])
+@pytest.mark.parametrize("chunk_size", [1 << 20, 2048], ids=["one-chunk", "many-chunks"])
+def test_joint_state_layouts_against_rosbags(tmp_path, names, frame_id, arrays, chunk_size):
+    rng = np.random.default_rng(len(names) + len(frame_id))
+    k = len(names)
+    msgs = []
+    for i in range(120):
+        q = rng.normal(size=(3, k))
+        msgs.append(cdr.encode_joint_state(i * 10**6 + 7, names, q[0], q[1] if "v" in arrays else (),
+                                           q[2] if "e" in arrays else (), frame_id=frame_id))
+    got = _js_against_rosbags(_js_bag(tmp_path / "js", msgs, chunk_size))
+    assert got["name"] == names
+
+
+def test_joint_state_batches_of_equal_length_and_other_layouts(tmp_path):
+    """Chunks whose messages have the same names and length as an earlier chunk's but another
+    layout after the positions (no velocity, a longer effort array) are decoded with their own
+    layout, not one remembered from the earlier chunk."""
+    names = ("sleeve_axial", "sleeve_rotation", "ring_axial", "ring_rotation", "gear_rotation")
+    rng = np.random.default_rng(1)
+    a = [cdr.encode_joint_state(i, names, rng.normal(size=5), rng.normal(size=5), rng.normal(size=5))
+         for i in range(200)]
+    b = []
+    for i in range(200):
+        eff = rng.normal(size=11)
+        eff[5] = 2.5  # where the first layout had its effort count: the same in every message
+        b.append(cdr.encode_joint_state(200 + i, names, rng.normal(size=5), (), eff))
+    assert len(a[0]) == len(b[0])
+    got = _js_against_rosbags(_js_bag(tmp_path / "swap", a + b, 4096))
+    assert np.isnan(got["velocity"][200:]).all() and not np.isnan(got["velocity"][:200]).any()
+    # and the decoder on its own, one batch after the other
+    dec = cdr.JointStateDecoder()
+    ra, rb = (np.array([np.frombuffer(m, np.uint8) for m in x]) for x in (a, b))
+    out_a = dec.decode(ra)
+    assert np.array_equal(out_a["velocity"], [cdr.decode_joint_state(m)["velocity"] for m in a])
+    out_b = dec.decode(rb)
+    assert out_b is None or np.isnan(out_b["velocity"]).all()

@@ -483,20 +483,7 @@ class JointStateDecoder(BatchDecoder):
     msgtype = JOINT_STATE
 
     def __init__(self) -> None:
-        self._layouts: dict[bytes, tuple[JointStateLayout, np.ndarray]] = {}
         self.names: tuple[str, ...] | None = None
-
-    def _layout(self, first: bytes) -> tuple[JointStateLayout, np.ndarray] | None:
-        try:
-            lay = JointStateLayout.from_template(first)
-        except CdrError:
-            return None
-        key = lay.template[:lay.stamp] + lay.template[lay.stamp + 8:lay.position]
-        got = self._layouts.get(key)
-        if got is None or len(got[0].template) != len(first):
-            got = (lay, lay.constant_mask())
-            self._layouts[key] = got
-        return got
 
     def _perm(self, names: tuple[str, ...]) -> list[int] | None:
         """Column of each canonical joint in ``names`` (None: the batch needs the per-message path)."""
@@ -511,13 +498,13 @@ class JointStateDecoder(BatchDecoder):
     def decode(self, rows):
         if not len(rows):
             return self.empty()
-        got = self._layout(rows[0].tobytes())
-        if got is None:
+        # the layout of every batch is read from its own first message: batches of equal
+        # length may still differ (e.g. velocity and effort sizes swapped)
+        try:
+            lay = JointStateLayout.from_template(rows[0].tobytes())
+        except CdrError:
             return None
-        lay, mask = got
-        if rows.shape[1] != len(lay.template):
-            return None
-        const = rows[:, mask]
+        const = rows[:, lay.constant_mask()]
         if not (const == const[0]).all():
             return None
         k = len(lay.names)
