@@ -225,6 +225,49 @@ def test_silent_controller_stalls_and_is_reported(graph):
     assert len(d.js) == 21  # the simulation waited: no tick was skipped
 
 
+APPLIED = INTERNAL_INDEX["shift_force_applied"]
+
+
+def _counter(diag, key):
+    return int(diag[key])
+
+
+def test_bad_input_and_a_second_publisher_in_lockstep(graph):
+    """NaN/inf answered with the last valid force (0 N right after a reset), negative and
+    too-high forces clamped, and a burst from a second publisher advances one tick, not ten."""
+    g = graph
+    c, d = g["client"], g["driver"]
+    assert d.forces and d.forces[-1] > 0.0  # the stalled run held a non-zero command
+    replay = [math.nan, 100.0, math.nan, math.inf, -5.0, 1e9, -math.inf, 200.0]
+    d.start(forces=replay)
+    assert c.call(Trigger, "/synchro/reset").success
+    n = len(replay)
+    c.spin_until(lambda: len(d.js) > n and len(d.internal) > n, TIMEOUT, f"{n} answered ticks")
+    applied = [m.data[APPLIED] for m in d.internal[1:n + 1]]
+    # tick k+1 applies the command of tick k after the policy
+    assert applied == [0.0, 100.0, 100.0, 100.0, 0.0, 5000.0, 5000.0, 200.0]
+    assert all(math.isfinite(v) for m in d.js for v in m.position)
+    before = _latest_diag(g, lambda v: int(v["tick"]) == n, what="diagnostics at the stall")
+    # The driver is silent now (replay done); a second publisher sends a burst at once.
+    with RosClient(g["domain"], name="second_publisher") as other:
+        pub = other.node.create_publisher(Float64, "/synchro/shift_force", cqos.COMMAND_QOS)
+        other.spin_until(lambda: pub.get_subscription_count() >= 1, 10.0, "second publisher matched")
+        burst = 10
+        for i in range(burst):
+            pub.publish(conv.force_msg(300.0 + i))
+        after = _latest_diag(
+            g, lambda v: _counter(v, "commands_received")
+            >= _counter(before, "commands_received") + burst, what="the burst received")
+    advanced = _counter(after, "tick") - n
+    extra = _counter(after, "commands_extra_in_lockstep") - _counter(before, "commands_extra_in_lockstep")
+    # the first command of the burst answers the stalled tick; the rest was received while
+    # that tick was computed (or before the next state went out): counted, never a tick
+    assert 1 <= advanced <= 3, advanced
+    assert extra == burst - advanced
+    c.spin_until(lambda: len(d.js) == n + 1 + advanced, TIMEOUT, "the states of the burst")
+    assert _counter(after, "commands_accepted") - _counter(before, "commands_accepted") == advanced
+
+
 def test_invalid_parameters_refused_with_reason(graph):
     c = graph["client"]
     (r,) = c.set_parameters(sleeve_mass=-1.0)
@@ -237,8 +280,11 @@ def test_invalid_parameters_refused_with_reason(graph):
     assert not r.successful and "read-only" in r.reason.lower().replace("read only", "read-only")
     (r,) = c.set_parameters(shift_force_max=float("nan"))
     assert not r.successful
-    assert c.get_parameters(SIM_NODE_NAME, "sleeve_mass", "viscous_clearance", "mode") == [
-        Params().sleeve_mass, Params().viscous_clearance, "lockstep"]
+    (r,) = c.set_parameters(max_wall_time=5.0)  # read at start only: refused, not ignored
+    assert not r.successful and "read-only" in r.reason.lower().replace("read only", "read-only")
+    assert c.get_parameters(SIM_NODE_NAME, "sleeve_mass", "viscous_clearance", "mode",
+                            "max_wall_time") == [
+        Params().sleeve_mass, Params().viscous_clearance, "lockstep", 0.0]
     # the node still works after the refusals
     res = c.call(Trigger, "/synchro/reset")
     assert res.success

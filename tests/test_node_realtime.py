@@ -21,6 +21,8 @@ from std_srvs.srv import Trigger
 from synchro_msgs_py import conversions as conv
 from synchro_msgs_py import qos as cqos
 from synchro_msgs_py.internal import INTERNAL_INDEX
+from synchro_sim import Params, simulate
+from synchro_sim.profiles import SequenceProfile
 
 TIMEOUT = 0.5  # command_timeout of the node under test, s
 APPLIED = INTERNAL_INDEX["shift_force_applied"]
@@ -34,7 +36,7 @@ def rt():
         proc = start_sim_node(dom, mode="realtime", publish_rate=1000.0, command_timeout=TIMEOUT,
                               diagnostics_rate=10.0)
         client = RosClient(dom)
-        g = dict(proc=proc, client=client, domain=dom)
+        g = dict(proc=proc, client=client, domain=dom, sent=0)
         g["js"] = client.collect("/synchro/joint_states", JointState, cqos.STATE_QOS)
         g["internal"] = client.collect("/synchro/internal", Float64MultiArray, cqos.STATE_QOS)
         g["diags"] = client.collect("/diagnostics", DiagnosticArray, cqos.DIAGNOSTICS_QOS)
@@ -50,6 +52,7 @@ def rt():
 
 def _send(g, value):
     g["pub"].publish(conv.force_msg(value) if math.isfinite(value) else _raw(value))
+    g["sent"] += 1
 
 
 def _raw(value):
@@ -136,7 +139,9 @@ def test_shift_force_max_applies_at_once(rt):
 
 def test_flood_of_50khz_is_counted_and_harmless(rt):
     g = rt
-    c0 = _counts(_diag(g))
+    s0 = g["sent"]
+    # nothing in flight from the tests before (only this client publishes commands)
+    c0 = _counts(_diag(g, lambda v: float(v["last_command_age"]) > 0.1, what="no command in flight"))
     js0 = len(g["js"])
     duration, rate = 0.5, 50_000
     n_sent = 0
@@ -146,6 +151,7 @@ def test_flood_of_50khz_is_counted_and_harmless(rt):
         while n_sent < due:
             g["pub"].publish(conv.force_msg(200.0 + (n_sent % 7)))
             n_sent += 1
+            g["sent"] += 1
         g["client"].spin_once(0.0)
     wall = time.monotonic() - t0
     _send(g, 321.0)
@@ -161,8 +167,9 @@ def test_flood_of_50khz_is_counted_and_harmless(rt):
     assert ticks_during > 0.3 * wall * 1000, (ticks_during, wall)
     assert abs(float(d["real_time_factor"]) - 1.0) < 5e-3
     assert len(g["js"]) - js0 > 0.3 * wall * 1000
-    # DDS keeps a short queue: what arrived was counted, nothing more
-    assert c1["commands_received"] - c0["commands_received"] <= n_sent + 1000
+    # every message that arrived was counted once, and nothing else: at most what was sent
+    # since c0 (the keep-last-10 queue may drop some of a burst; counted is what arrived)
+    assert c1["commands_received"] - c0["commands_received"] <= g["sent"] - s0
 
 
 def test_wrong_type_publisher_is_detected_and_harmless(rt):
@@ -201,20 +208,40 @@ def test_watchdog_trips_and_recovers(rt):
     assert float(d["shift_force_applied"]) == 200.0
 
 
-def test_reset_restarts_simulated_time(rt):
+def test_reset_restarts_from_the_initial_state_with_changed_parameters(rt):
     g = rt
+    c = g["client"]
     before = conv.time_to_ns(g["js"][-1].header.stamp)
     assert before > 1_000_000_000
-    res = g["client"].call(Trigger, "/synchro/reset")
+    new_gear = 600 * 2 * math.pi / 60
+    (r,) = c.set_parameters(gear_speed_initial=new_gear)
+    assert r.successful, r.reason
+    resets0 = int(_diag(g)["resets"])
+    _applied_becomes(g, 300.0, resend=300.0)  # a command is held; the watchdog is fed
+    start_js, start_diag = len(g["js"]), len(g["diags"])
+    res = c.call(Trigger, "/synchro/reset")  # right away: well within command_timeout
     assert res.success, res.message
-    start = len(g["js"])
+    assert f"reset #{resets0 + 1}" in res.message
 
-    def restarted():
-        return [m for m in g["js"][start:] if conv.time_to_ns(m.header.stamp) < 500_000_000]
+    def tick0():
+        return next((m for m in g["js"][start_js:] if conv.time_to_ns(m.header.stamp) == 0), None)
 
-    after = g["client"].spin_until(restarted, 5.0, "ticks near t = 0 after the reset")
-    stamps = [conv.time_to_ns(m.header.stamp) for m in after]
+    js0 = c.spin_until(tick0, 5.0, "tick 0 after the reset")
+    # tick 0 is the initial state of the changed parameters, exactly
+    init = simulate(Params(gear_speed_initial=new_gear), SequenceProfile([0.0]), t_end=0.001)
+    assert list(js0.position) == list(init.q[0])
+    assert list(js0.velocity) == list(init.qd[0])
+    assert js0.velocity[4] == new_gear
+    # the held 300 N did not survive the reset: 0 N until a new command arrives
+    d = _diag(g, lambda v: int(v["resets"]) == resets0 + 1, what="diagnostics after the reset")
+    assert float(d["shift_force_applied"]) == 0.0
+    assert d["watchdog"] == "tripped (no command yet)"
+    after = [m for m in g["diags"][start_diag:]
+             if int(diagnostics_values(m)["resets"]) == resets0 + 1]
+    assert after and all(float(diagnostics_values(m)["shift_force_applied"]) == 0.0 for m in after)
+    stamps = [conv.time_to_ns(m.header.stamp) for m in g["js"][g["js"].index(js0):]]
     assert stamps == sorted(stamps)
+    _applied_becomes(g, 250.0, resend=250.0)  # commands work again
 
 
 def test_sigterm_exits_cleanly(rt):

@@ -1,12 +1,16 @@
 """Scaled mode, the shipped params file, and the generated parameter declarations."""
 from __future__ import annotations
 
+import os
 import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import yaml
 
-from rosutil import SIM_NODE_NAME, Domain, RosClient, start_sim_node
+from rosutil import SIM_NODE_NAME, Domain, RosClient, start_sim_node, wait_until
 
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -73,3 +77,56 @@ def test_invalid_parameter_at_start_exits_2_with_reason():
             assert "sleeve_mass" in proc.output()
         finally:
             proc.close()
+
+
+def test_misspelt_parameter_at_start_exits_2_with_a_hint():
+    with Domain() as dom:
+        proc = start_sim_node(dom, sleeve_mas=9.0)
+        try:
+            assert proc.wait(20.0) == 2
+            out = proc.output()
+            assert "unknown parameter 'sleeve_mas'" in out
+            assert "did you mean 'sleeve_mass'?" in out
+        finally:
+            proc.close()
+
+
+PARENT = r"""
+import os, subprocess, sys
+env = dict(os.environ, SYNCHRO_PARENT_PID=str(os.getpid()))
+node = subprocess.Popen([sys.executable, "-m", "synchro_sim_node", "--ros-args",
+                         "-p", "mode:=lockstep"], env=env, start_new_session=True,
+                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+print(node.pid, flush=True)
+sys.stdin.read()
+"""
+
+
+def _gone(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            return "zombie" in f.read()   # exited; its new parent has not reaped it yet
+    except FileNotFoundError:
+        return True
+
+
+def test_node_exits_when_its_parent_dies():
+    with Domain() as dom:
+        parent = subprocess.Popen([sys.executable, "-c", PARENT], env=dom.env(), text=True,
+                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        pid = int(parent.stdout.readline())
+        try:
+            with RosClient(dom) as c:
+                c.spin_until(lambda: "simulation_node" in c.node.get_node_names(), 20.0,
+                             "the node to join the graph")
+            assert not _gone(pid)
+            parent.kill()   # SIGKILL: the parent cannot stop the node itself
+            parent.wait(5)
+            t0 = time.monotonic()
+            wait_until(lambda: _gone(pid), 5.0, f"node {pid} to exit after its parent")
+            assert time.monotonic() - t0 < 2.0
+        finally:
+            if parent.poll() is None:
+                parent.kill()
+            if not _gone(pid):
+                os.kill(pid, signal.SIGKILL)

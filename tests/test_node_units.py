@@ -92,3 +92,18 @@ def test_loop_stats_real_time_factor_and_percentiles():
     assert snap.lateness.p50 == pytest.approx(10e-6) and snap.lateness.max == pytest.approx(900e-6)
     assert snap.cpu.p50 == pytest.approx(50e-6) and snap.cpu_physics.p50 == pytest.approx(5e-6)
     assert snap.real_time_factor == pytest.approx(1.0, abs=1e-4)
+
+
+def test_forget_drops_the_held_command_and_extra_commands_are_counted():
+    now = [0]
+    b = CommandBuffer(5000.0, 10**9, clock=lambda: now[0])
+    b.offer(300.0)
+    assert b.current() == (300.0, False)
+    b.forget()   # a simulation reset: the safe value until a new command, not a trip
+    assert b.current() == (SAFE_FORCE, True) and b.last_valid == SAFE_FORCE
+    assert b.age_ns() is None
+    b.count_extra(4)
+    c = b.counters()
+    assert (c.received, c.accepted, c.extra, c.watchdog_trips) == (5, 1, 4, 0)
+    b.offer(20.0)
+    assert b.current() == (20.0, False)

@@ -6,10 +6,14 @@ Bad-input policy (the node documents the same):
 * negative: clamped to 0 N and counted (the actuator only pushes).
 * above ``max_force``: clamped to ``max_force`` and counted.
 * a flood: every message is counted as received; the loop reads the latest
-  value once per tick, so the rate of the loop does not depend on it.
+  value once per tick, so the rate of the loop does not depend on it. In
+  lockstep the node answers each published state with the first command
+  received after it and counts the others as extra (:meth:`count_extra`).
 * watchdog: when no valid command arrived for ``timeout_ns`` (or none ever
   did), the force handed to the loop is the safe value, 0 N, until valid
   commands return. ``timeout_ns = 0`` disables the watchdog.
+* a simulation reset forgets the held command (:meth:`forget`): the safe
+  value applies until a new command arrives.
 """
 from __future__ import annotations
 
@@ -35,14 +39,7 @@ class CommandCounters:
     clamped_negative: int = 0
     clamped_high: int = 0
     watchdog_trips: int = 0
-
-    @property
-    def refused(self) -> int:
-        return self.refused_nonfinite
-
-    @property
-    def clamped(self) -> int:
-        return self.clamped_negative + self.clamped_high
+    extra: int = 0   # lockstep: received after the tick's first command, ignored
 
 
 class CommandBuffer:
@@ -71,10 +68,9 @@ class CommandBuffer:
         self.timeout_ns = int(timeout_ns)
         self._last_valid = SAFE_FORCE
         self._last_valid_ns: Optional[int] = None
-        self._seq = 0
         self._tripped = True  # no command yet: the safe value applies
         self._c = dict(received=0, accepted=0, refused_nonfinite=0, clamped_negative=0,
-                       clamped_high=0, watchdog_trips=0)
+                       clamped_high=0, watchdog_trips=0, extra=0)
 
     def set_limits(self, max_force: Optional[float] = None, timeout_ns: Optional[int] = None) -> None:
         """Change the clamp or the watchdog timeout (takes effect at once)."""
@@ -83,17 +79,6 @@ class CommandBuffer:
                 self.max_force = float(max_force)
             if timeout_ns is not None:
                 self.timeout_ns = int(timeout_ns)
-
-    def validate(self, value: float) -> Optional[float]:
-        """Apply the policy to ``value`` without storing it (counts nothing)."""
-        v = float(value)
-        if not math.isfinite(v):
-            return None
-        if v < 0.0:
-            return 0.0
-        if v > self.max_force:
-            return self.max_force
-        return v
 
     def offer(self, value: float, now_ns: Optional[int] = None) -> Optional[float]:
         """Take one received command; return the force accepted, or ``None`` if refused."""
@@ -114,18 +99,29 @@ class CommandBuffer:
             c["accepted"] += 1
             self._last_valid = v
             self._last_valid_ns = now
-            self._seq += 1
             return v
+
+    def count_extra(self, n: int) -> None:
+        """``n`` commands were received and ignored (lockstep: not the first of their tick)."""
+        if n:
+            with self._lock:
+                self._c["received"] += n
+                self._c["extra"] += n
+
+    def forget(self) -> None:
+        """Drop the held command (simulation reset): the safe value until a new command.
+
+        Counters are kept; this is not a watchdog trip.
+        """
+        with self._lock:
+            self._last_valid = SAFE_FORCE
+            self._last_valid_ns = None
+            self._tripped = True
 
     @property
     def last_valid(self) -> float:
         """Last accepted force in N (``SAFE_FORCE`` before any)."""
         return self._last_valid
-
-    @property
-    def seq(self) -> int:
-        """Number of accepted commands so far."""
-        return self._seq
 
     def current(self, now_ns: Optional[int] = None) -> tuple[float, bool]:
         """Force for the loop to apply now and whether the watchdog has tripped.
@@ -153,11 +149,6 @@ class CommandBuffer:
         last = self._last_valid_ns
         tripped = last is None or (self.timeout_ns > 0 and now - last > self.timeout_ns)
         return (SAFE_FORCE if tripped else self._last_valid), tripped
-
-    @property
-    def tripped(self) -> bool:
-        """Watchdog state as of the last :meth:`current` call."""
-        return self._tripped
 
     def age_ns(self, now_ns: Optional[int] = None) -> Optional[int]:
         """Time since the last valid command, ``None`` if there was none."""

@@ -69,9 +69,6 @@ class _Ring:
     def values(self) -> np.ndarray:
         return self.data[: min(self.n, self.size)].copy()
 
-    def clear(self) -> None:
-        self.n = 0
-
 
 class LoopStats:
     """Per-tick lateness, wake-to-wake period and thread CPU time.

@@ -7,12 +7,15 @@ description with the unit and a :class:`FloatingPointRange`. The node's own
 parameters (mode, rates, limits) are declared in :data:`NODE_PARAMS` below.
 
 Model parameters take effect at the next reset (``/synchro/reset``); the
-command limits (``shift_force_max``, ``command_timeout``) take effect at once;
-``mode``, ``publish_rate``, ``real_time_factor`` and ``dt_max`` are read-only
-after start.
+command limits (``shift_force_max``, ``command_timeout``) and
+``exit_after_engaged`` take effect at once; the others (``mode``,
+``publish_rate``, ``real_time_factor``, ``dt_max``, ``max_wall_time``, ...) are
+read-only after start. An override of a name the node does not declare
+(``-p sleeve_mas:=9.0``) is refused at start, with the closest declared name.
 """
 from __future__ import annotations
 
+import difflib
 import math
 import sys
 from dataclasses import dataclass
@@ -91,7 +94,7 @@ NODE_PARAMS: tuple[NodeParam, ...] = (
               "scheduler). It protects the loop from CPU contention, not from wake-up latency",
               read_only=True),
     NodeParam("max_wall_time", 0.0, "s", 0.0, 1e7,
-              "exit (code 0) after this much wall time; 0 runs until a signal"),
+              "exit (code 0) after this much wall time; 0 runs until a signal", read_only=True),
     NodeParam("exit_after_engaged", False, "-", None, None,
               "exit (code 0) once the shift reached 'engaged' or 'clash'"),
     NodeParam("wait_for_peers", True, "-", None, None,
@@ -132,7 +135,8 @@ def declare_all(node) -> None:
     """Declare every model and node parameter on ``node`` (overrides applied by rclpy).
 
     Raises ``ValueError`` with the reason when an override is invalid (wrong
-    type, out of range, or inconsistent with the other model parameters).
+    type, out of range, or inconsistent with the other model parameters) or
+    names a parameter that is not declared (with a "did you mean" hint).
     """
     from rclpy.exceptions import (InvalidParameterTypeException,
                                   InvalidParameterValueException)
@@ -145,9 +149,23 @@ def declare_all(node) -> None:
             raise ValueError(f"parameter {name!r}: {exc} (write floats with a decimal point)") from None
         except InvalidParameterValueException as exc:
             raise ValueError(f"parameter {name!r}: {exc}") from None
+    unknown = sorted(n for n in _overrides(node) if not node.has_parameter(n))
+    if unknown:
+        declared = sorted(node.get_parameters_by_prefix(""))
+        parts = []
+        for n in unknown:
+            near = difflib.get_close_matches(n, declared, n=1)
+            parts.append(f"{n!r}" + (f" (did you mean {near[0]!r}?)" if near else ""))
+        raise ValueError(f"unknown parameter{'s' if len(unknown) > 1 else ''} "
+                         f"{', '.join(parts)}; `python -m synchro_sim_node.params_ros` lists them")
     for p in NODE_PARAMS:
         p.check(node.get_parameter(p.name).value)
     model_params_from(node)  # cross-field relations
+
+
+def _overrides(node) -> list[str]:
+    """Names given to this node with ``-p`` or ``--params-file`` (rclpy keeps them privately)."""
+    return list(getattr(node, "_parameter_overrides", {}) or {})
 
 
 def model_params_from(node, changes: Iterable = ()) -> Params:

@@ -8,7 +8,12 @@ Topics (names relative, under the ``synchro`` namespace; see synchro_msgs_py):
   change), ``/diagnostics`` (1 Hz), ``/clock`` (scaled and lockstep modes)
 * service ``reset`` (std_srvs/Trigger): back to the initial conditions with
   the model parameters as they are now (model parameter changes take effect
-  here, not before).
+  here, not before); the held command is dropped, so the force is the safe
+  0 N until a new command arrives. The response message ends with
+  ``(reset #N, wall_time_ns T)``: the reset count (the ``resets`` key of
+  ``/diagnostics``) and the wall clock (``time.time_ns``) taken before any
+  message of the reset went out, so a client can tell this run's messages
+  (DDS source timestamp >= T) from older ones.
 
 Within one tick the node publishes, in this order: the phase (when it
 changed), ``internal``, ``/clock``, then ``joint_states``. ``joint_states`` is
@@ -41,11 +46,15 @@ Modes (parameter ``mode``):
     diagnostics say so. With ``wait_for_peers`` (default), tick 0 goes out only
     once a ``joint_states`` subscriber and a ``shift_force`` publisher are
     matched. Commands received before tick 0 is out are ignored (counted).
+    Each published state is answered by one command only: commands received
+    while a tick is being computed (a second publisher, a flood, a stale
+    answer) are taken off the queue just before the next state goes out and
+    counted as ``commands_extra_in_lockstep``; they never advance a tick.
 
 Bad input policy (all counted in ``/diagnostics``):
 
 * NaN or +/-inf: refused; the last valid command stays in force (in lockstep
-  the tick is still answered, with the last valid force).
+  the tick is still answered, with the last valid force; 0 N after a reset).
 * negative: clamped to 0 N.
 * above ``shift_force_max`` (default 5000 N): clamped to ``shift_force_max``.
 * a flood (e.g. 50 kHz): every message is counted as received; realtime and
@@ -64,7 +73,10 @@ machines.
 
 Exit: SIGINT or SIGTERM -> clean exit with code 0 (within 1 s). Parameters
 ``max_wall_time`` and ``exit_after_engaged`` end a run on their own (code 0).
-Invalid parameters at start -> message on stderr and exit code 2.
+Invalid parameters at start (including a name the node does not declare) ->
+message on stderr and exit code 2. With the environment variable
+``SYNCHRO_PARENT_PID`` set (the campaign runner sets it to its own pid), the
+node exits (code 0) as soon as its parent process is no longer that pid.
 """
 from __future__ import annotations
 
@@ -97,11 +109,15 @@ from .diagnostics import LoopStats
 from .pacing import DeadlinePacer
 from .params_ros import declare_all, model_params_from, validate_changes
 
-__all__ = ["SimulationNode", "main", "DIAGNOSTIC_NAME"]
+__all__ = ["SimulationNode", "main", "DIAGNOSTIC_NAME", "PARENT_PID_ENV"]
 
 #: ``DiagnosticStatus.name`` of the node's status.
 DIAGNOSTIC_NAME = "synchro_sim_node: simulation"
 NODE_NAME = "simulation_node"
+#: Environment variable: exit when the parent process is no longer this pid.
+PARENT_PID_ENV = "SYNCHRO_PARENT_PID"
+#: Longest a realtime reset call waits for the loop thread, s.
+RESET_TIMEOUT = 2.0
 
 _OK, _WARN, _ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 
@@ -118,10 +134,29 @@ def _fmt(v) -> str:
     return str(v)
 
 
-class SimulationNode(Node):
-    """See the module docstring. ``node_kwargs`` go to :class:`rclpy.node.Node`."""
+class _ResetRequest:
+    """One realtime reset call, handed from the service callback to the loop thread."""
 
-    def __init__(self, **node_kwargs) -> None:
+    __slots__ = ("done", "success", "message")
+
+    def __init__(self) -> None:
+        self.done = threading.Event()
+        self.success = False
+        self.message = ""
+
+    def finish(self, success: bool, message: str) -> None:
+        self.success, self.message = success, message
+        self.done.set()
+
+
+class SimulationNode(Node):
+    """See the module docstring. ``node_kwargs`` go to :class:`rclpy.node.Node`.
+
+    ``exit_event``: set when the process is asked to exit (a signal); a reset call
+    that waits for the loop thread gives up at once when it is set.
+    """
+
+    def __init__(self, *, exit_event: Optional[threading.Event] = None, **node_kwargs) -> None:
         node_kwargs.setdefault("namespace", ct.NAMESPACE)
         super().__init__(NODE_NAME, **node_kwargs)
         declare_all(self)  # ValueError on invalid overrides
@@ -166,8 +201,10 @@ class SimulationNode(Node):
         self._int_msg: Optional[Float64MultiArray] = None
         self._clock_msg = Clock()
 
-        # State shared with the diagnostics timer.
-        self._lock = threading.Lock()  # guards the stepper between threads in paced modes
+        # State shared between the loop thread (paced modes) and the executor thread: the
+        # loop holds the lock while it steps and publishes a tick or resets; the
+        # diagnostics timer takes it to copy a consistent set of values.
+        self._lock = threading.Lock()
         self._k = 0
         self._sim_ns = 0
         self._phase = self._stepper.phase
@@ -179,11 +216,18 @@ class SimulationNode(Node):
         self._foreign_publishers = 0
         self._ignored = 0
         self._resets = 0
+        self._reset_failures = 0
+        self._last_reset_error = ""
         self._last_publish_wall = time.monotonic_ns()
-        self._start_wall = time.monotonic_ns()
         self.finished = threading.Event()  # set when the node wants to exit (max_wall_time, engaged)
         self._stop = threading.Event()
-        self._reset_request: Optional[tuple[threading.Event, list]] = None
+        self._exit = exit_event if exit_event is not None else threading.Event()
+        # Realtime reset hand-over: the service callback puts a request here, the loop
+        # thread takes it (both under _reset_lock, so a request is either taken or
+        # withdrawn, never both).
+        self._reset_lock = threading.Lock()
+        self._reset_request: Optional[_ResetRequest] = None
+        self.reset_timeout = RESET_TIMEOUT
 
         self._armed = False  # lockstep: tick 0 is out, commands drive ticks
         self._diag_timer = self.create_timer(1.0 / gp("diagnostics_rate"), self._publish_diagnostics)
@@ -212,8 +256,8 @@ class SimulationNode(Node):
                     self.buffer.set_limits(max_force=float(p.value))
                 elif p.name == "command_timeout":
                     self.buffer.set_limits(timeout_ns=int(round(float(p.value) * 1e9)))
-                elif p.name == "max_wall_time" or p.name == "exit_after_engaged":
-                    setattr(self, p.name, p.value)
+                elif p.name == "exit_after_engaged":
+                    self.exit_after_engaged = bool(p.value)
         return result
 
     # ------------------------------------------------------------------ publishing
@@ -242,17 +286,34 @@ class SimulationNode(Node):
             self.finished.set()
 
     def _reset_stepper(self) -> str:
-        """Apply current model parameters and go back to the initial state (tick 0)."""
+        """Apply current model parameters and go back to the initial state (tick 0).
+
+        ``ValueError``: the parameters are refused and nothing changed. Any other
+        exception leaves the stepper in an unknown state: it is recorded as the fault
+        (the loop holds until a reset succeeds) and re-raised.
+        """
         params = model_params_from(self)
-        self._stepper.reset(params)
+        wall_ns = time.time_ns()  # before any message of this reset goes out
+        try:
+            self._stepper.reset(params)
+        except Exception as exc:
+            self._fault = f"reset failed: {type(exc).__name__}: {exc}"
+            raise
         self._params = params
+        self.buffer.forget()  # the new run starts from the safe force, not the old command
         self._k = 0
         self._sim_ns = 0
         self._t_sync = self._t_engaged = None
         self._fault = None
         self._resets += 1
         self._pub_phase.publish(conv.phase_msg(self._stepper.phase))
-        return f"reset to the initial conditions (reset #{self._resets})"
+        return (f"reset to the initial conditions (reset #{self._resets}, "
+                f"wall_time_ns {wall_ns})")
+
+    def _reset_failed(self, text: str) -> None:
+        self._reset_failures += 1
+        self._last_reset_error = text
+        self.get_logger().error(text)
 
     def _step(self, sim_ns: int, force: float):
         c0 = time.thread_time_ns()
@@ -284,24 +345,15 @@ class SimulationNode(Node):
                 self.stats.start(t0, 0)
                 self._publish_tick(())
             while not self._stop.is_set():
-                req = self._reset_request
-                if req is not None:
-                    done_evt, result = req
-                    with self._lock:
-                        try:
-                            result.append((True, self._reset_stepper()))
-                        except ValueError as exc:
-                            result.append((False, str(exc)))
-                        t0 = pacer.start()
-                        self.stats.start(t0, 0)
-                        self._publish_tick(())
-                    self._reset_request = None
-                    done_evt.set()
+                if self._reset_request is not None:
+                    req = self._take_reset_request()
+                    if req is not None:
+                        self._serve_reset(req, pacer)
                 tick = pacer.wait(self._stop)
                 if tick is None:
                     break
                 c0 = thread_time()
-                force, _tripped = self.buffer.current(tick.wake_ns)
+                force = self.buffer.current(tick.wake_ns)[0]
                 sim_ns = tick.index * self.sim_period_ns
                 with self._lock:
                     self._k = tick.index
@@ -319,7 +371,47 @@ class SimulationNode(Node):
                 self.get_logger().error(self._fault)
                 self.finished.set()
 
+    def _take_reset_request(self) -> Optional[_ResetRequest]:
+        with self._reset_lock:
+            req, self._reset_request = self._reset_request, None
+        return req
+
+    def _serve_reset(self, req: _ResetRequest, pacer: DeadlinePacer) -> None:
+        """Loop thread: carry out one reset; every outcome goes into the response."""
+        try:
+            with self._lock:
+                try:
+                    message = self._reset_stepper()
+                except ValueError as exc:
+                    req.finish(False, f"reset refused: {exc}")
+                    return
+                t0 = pacer.start()
+                self.stats.start(t0, 0)
+                self._publish_tick(())
+            req.finish(True, message)
+        except Exception as exc:  # noqa: BLE001 - reported in the response and diagnostics
+            text = f"reset failed: {type(exc).__name__}: {exc}"
+            self._reset_failed(text)
+            req.finish(False, text)
+
     # ------------------------------------------------------------------ lockstep
+    def _drain_commands(self) -> int:
+        """Take every command waiting in the subscription's queue, unprocessed; how many.
+
+        Lockstep: called just before a state goes out, so what is waiting was received
+        before it and cannot be its answer. Uses rclpy's subscription handle (the same
+        call the executors use to take a message).
+        """
+        sub = self._sub_cmd
+        n = 0
+        try:
+            with sub.handle:
+                while sub.handle.take_message(sub.msg_type, sub.raw) is not None:
+                    n += 1
+        except Exception:  # noqa: BLE001 - handle gone during shutdown: nothing to take
+            pass
+        return n
+
     def _check_peers(self) -> None:
         if self._pub_js.get_subscription_count() >= 1 and self._sub_cmd.get_publisher_count() >= 1:
             self._peer_timer.cancel()
@@ -328,6 +420,7 @@ class SimulationNode(Node):
             self._arm_lockstep()
 
     def _arm_lockstep(self) -> None:
+        self._ignored += self._drain_commands()  # sent before there was a tick to answer
         self._pub_phase.publish(conv.phase_msg(self._stepper.phase))
         now = time.monotonic_ns()
         self.stats.start(now, 0)
@@ -352,6 +445,7 @@ class SimulationNode(Node):
         if events is None:
             return
         self._k = k
+        self.buffer.count_extra(self._drain_commands())
         self._publish_tick(events)
         self.stats.record_untimed(time.thread_time_ns() - c0, sim_ns, self._last_publish_wall,
                                   self._physics_ns)
@@ -359,22 +453,60 @@ class SimulationNode(Node):
     # ------------------------------------------------------------------ reset service
     def _on_reset(self, request, response):
         if self.mode == "lockstep":
-            try:
-                response.message = self._reset_stepper()
-                response.success = True
-            except ValueError as exc:
-                response.success, response.message = False, str(exc)
-                return response
+            return self._reset_lockstep(response)
+        return self._reset_paced(response)
+
+    def _reset_lockstep(self, response):
+        try:
+            message = self._reset_stepper()
             if self._armed:
+                # whatever waits in the queue answered the old run's state
+                self.buffer.count_extra(self._drain_commands())
                 self.stats.start(time.monotonic_ns(), 0)
                 self._publish_tick(())
+        except ValueError as exc:
+            response.success, response.message = False, f"reset refused: {exc}"
             return response
-        done_evt, result = threading.Event(), []
-        self._reset_request = (done_evt, result)
-        if not done_evt.wait(2.0) or not result:
-            response.success, response.message = False, "the loop thread did not answer within 2 s"
-        else:
-            response.success, response.message = result[0]
+        except Exception as exc:  # noqa: BLE001 - reported in the response and diagnostics
+            text = f"reset failed: {type(exc).__name__}: {exc}"
+            self._reset_failed(text)
+            response.success, response.message = False, text
+            return response
+        response.success, response.message = True, message
+        return response
+
+    def _reset_paced(self, response):
+        """Hand the reset to the loop thread and wait for it (it takes it at its next tick).
+
+        Waits in short slices: a signal (``exit_event``), a stopped or dead loop thread,
+        or ``reset_timeout`` end the wait; a request the loop has not taken by then is
+        withdrawn, so it can never be carried out after the caller was told it failed.
+        """
+        req = _ResetRequest()
+        with self._reset_lock:
+            self._reset_request = req
+        deadline = time.monotonic() + self.reset_timeout
+        why = ""
+        while not req.done.wait(0.02):
+            if self._exit.is_set() or self._stop.is_set():
+                why = "the node is shutting down"
+            elif self._thread is None or not self._thread.is_alive():
+                why = "the loop thread is not running"
+            elif time.monotonic() >= deadline:
+                why = f"the loop thread did not answer within {self.reset_timeout:g} s"
+            else:
+                continue
+            with self._reset_lock:
+                withdrawn = self._reset_request is req
+                if withdrawn:
+                    self._reset_request = None
+            if withdrawn or not req.done.wait(0.1):  # taken: it is being carried out now
+                text = f"reset not done: {why}"
+                self._reset_failed(text)
+                response.success, response.message = False, text
+                return response
+            break
+        response.success, response.message = req.success, req.message
         return response
 
     # ------------------------------------------------------------------ diagnostics
@@ -387,6 +519,10 @@ class SimulationNode(Node):
 
     def _publish_diagnostics(self) -> None:
         self._graph_check()
+        with self._lock:  # one consistent state (the loop thread resets and ticks under it)
+            k, phase, applied = self._k, self._phase, self._applied
+            t_sync, t_engaged, resets, fault = self._t_sync, self._t_engaged, self._resets, self._fault
+            done = self._stepper.done
         now = time.monotonic_ns()
         snap = self.stats.snapshot()
         cnt = self.buffer.counters()
@@ -412,20 +548,20 @@ class SimulationNode(Node):
                 state = "waiting for peers"
                 msgs.append("lockstep: waiting for a joint_states subscriber and a shift_force publisher")
                 level = max(level, _WARN)
-            elif self._stepper.done:
+            elif done:
                 state = "done"
             elif waited > threshold:
                 state = "stalled"
                 level = max(level, _WARN)
-                msgs.append(f"lockstep stalled: waiting {waited:.1f} s for the command of tick {self._k}")
+                msgs.append(f"lockstep stalled: waiting {waited:.1f} s for the command of tick {k}")
         if self._foreign_publishers:
             level = max(level, _WARN)
             msgs.append(f"{self._foreign_publishers} publisher(s) of another type on {self._cmd_topic}")
-        if self._fault:
+        if fault:
             level = _ERROR
-            msgs.append(self._fault)
+            msgs.append(fault)
         if not msgs:
-            msgs.append("engaged" if self._stepper.done else "running")
+            msgs.append("engaged" if done else "running")
         lat, per, cpu = snap.lateness, snap.period, snap.cpu
         age = self.buffer.age_ns(now)
         values = [
@@ -433,7 +569,7 @@ class SimulationNode(Node):
             ("real_time_factor_setting", self.rtf),
             ("real_time_factor", snap.real_time_factor),
             ("real_time_factor_window", snap.window_real_time_factor),
-            ("sim_time", snap.sim_time), ("wall_time", snap.wall_time), ("tick", self._k),
+            ("sim_time", snap.sim_time), ("wall_time", snap.wall_time), ("tick", k),
             ("ticks", snap.ticks), ("missed_ticks", snap.missed), ("late_ticks", snap.late),
             ("tick_lateness_p50", lat.p50), ("tick_lateness_p99", lat.p99),
             ("tick_lateness_max", lat.max),
@@ -447,13 +583,15 @@ class SimulationNode(Node):
             ("commands_clamped_negative", cnt.clamped_negative),
             ("commands_clamped_high", cnt.clamped_high),
             ("commands_ignored_before_start", self._ignored),
+            ("commands_extra_in_lockstep", cnt.extra),
             ("foreign_type_publishers", self._foreign_publishers),
             ("watchdog", watchdog), ("watchdog_trips", cnt.watchdog_trips),
             ("command_timeout", self.buffer.timeout_ns * 1e-9),
             ("last_command_age", None if age is None else age * 1e-9),
-            ("shift_force_max", self.buffer.max_force), ("shift_force_applied", self._applied),
-            ("phase", self._phase), ("t_sync", self._t_sync), ("t_engaged", self._t_engaged),
-            ("resets", self._resets),
+            ("shift_force_max", self.buffer.max_force), ("shift_force_applied", applied),
+            ("phase", phase), ("t_sync", t_sync), ("t_engaged", t_engaged),
+            ("resets", resets), ("reset_failures", self._reset_failures),
+            ("last_reset_error", self._last_reset_error),
         ]
         status = DiagnosticStatus(level=level, name=DIAGNOSTIC_NAME, message="; ".join(msgs),
                                   hardware_id=self.get_fully_qualified_name())
@@ -485,6 +623,16 @@ def make_executor():
     return SingleThreadedExecutor()
 
 
+def _parent_to_watch() -> Optional[int]:
+    """The pid in ``SYNCHRO_PARENT_PID`` (``None`` when unset or not a number)."""
+    text = os.environ.get(PARENT_PID_ENV, "").strip()
+    try:
+        pid = int(text)
+    except ValueError:
+        return None
+    return pid if pid > 0 else None
+
+
 def main(args=None) -> int:
     """Console entry point (``synchro-node``, ``ros2 run synchro_sim_node simulation_node``)."""
     argv = sys.argv if args is None else args
@@ -507,11 +655,12 @@ def main(args=None) -> int:
         stop.set()
 
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    parent = _parent_to_watch()
     node = None
     rc = 0
     try:
         try:
-            node = SimulationNode()
+            node = SimulationNode(exit_event=stop)
         except ValueError as exc:
             print(f"synchro-node: invalid parameters: {exc}", file=sys.stderr)
             return 2
@@ -519,6 +668,9 @@ def main(args=None) -> int:
         executor.add_node(node)
         while not stop.is_set() and not node.finished.is_set():
             executor.spin_once(timeout_sec=0.05)
+            if parent is not None and os.getppid() != parent:
+                node.get_logger().warning(f"parent process {parent} is gone: exiting")
+                break
         if node._fault and node._fault.startswith("loop thread"):
             rc = 1
     except (KeyboardInterrupt, ExternalShutdownException):
