@@ -9,7 +9,8 @@ of Jazzy lays them out:
   (``====`` separator lines and ``MSG: pkg/Type`` headers); one Channel per topic with
   message encoding ``cdr`` and the channel metadata ``offered_qos_profiles`` (the YAML
   sequence of the offered QoS profiles, metadata version 9 spelling: policy names as
-  strings) and ``topic_type_hash`` (``RIHS01_...``);
+  strings, ``[]`` when nothing was offered, as yaml-cpp dumps an empty sequence) and
+  ``topic_type_hash`` (``RIHS01_...``);
 * messages in chunks (no compression, 768 KiB chunks as the MCAP C++ writer that rosbag2
   uses), each followed by its message indexes; Message ``log_time`` is the receive time,
   ``publish_time`` the source time (the DDS source timestamp) where known; the summary
@@ -37,6 +38,10 @@ buffering), so a process killed outright (SIGKILL) leaves a file whose complete 
 
     python -m synchro_msgs_py.rosbag2 recover bags/<campaign>/<run>
 
+Recovery itself can be killed at any point without losing the recording: the rebuilt
+file is written beside the original and swapped in with one rename, after the original
+got its second name (``.orig``, a hard link).
+
 An existing bag is never overwritten: :class:`BagWriter` refuses a directory that
 already exists (:class:`BagExistsError`).
 """
@@ -62,6 +67,9 @@ from mcap.records import Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, IndexType, Writer
 
+from synchro_msgs_py.qos import DURATION_INFINITE
+from synchro_msgs_py.qos import _emit_map as _emit_qos_map  # the contract's yaml-cpp layout
+
 __all__ = [
     "BagExistsError",
     "BagWriter",
@@ -73,7 +81,6 @@ __all__ = [
     "METADATA_VERSION",
     "ROS_DISTRO",
     "DEFAULT_CHUNK_SIZE",
-    "INFINITE_DURATION",
     "MANIFEST_RECORD",
     "STATUS_RECORD",
     "package_versions",
@@ -89,8 +96,6 @@ METADATA_VERSION = 9
 ROS_DISTRO = "jazzy"
 #: Default chunk size of the MCAP C++ writer used by rosbag2_storage_mcap.
 DEFAULT_CHUNK_SIZE = 768 * 1024
-#: rmw's RMW_DURATION_INFINITE as rosbag2 writes it (sec, nsec).
-INFINITE_DURATION = (9223372036, 854775807)
 MANIFEST_RECORD = "synchro_manifest"
 STATUS_RECORD = "synchro_run_status"
 WRITER_VERSION = "0.1.0"
@@ -120,7 +125,7 @@ def _duration_pair(d: Any) -> tuple[int, int]:
         return (int(d[0]), int(d[1]))
     ns = int(d.nanoseconds) if hasattr(d, "nanoseconds") else int(d)
     if ns >= 2**63 - 1:
-        return INFINITE_DURATION
+        return DURATION_INFINITE
     return (ns // 1_000_000_000, ns % 1_000_000_000)
 
 
@@ -137,17 +142,18 @@ def _policy_name(value: Any, table: Mapping[int, str]) -> str:
 class QosProfile:
     """One offered QoS profile, spelled as rosbag2 metadata version 9 spells it.
 
-    Durations are (sec, nsec) pairs; ``INFINITE_DURATION`` is rmw's infinite.
+    Durations are (sec, nsec) pairs; ``synchro_msgs_py.qos.DURATION_INFINITE`` is
+    rmw's infinite.
     """
 
     history: str = "keep_last"
     depth: int = 10
     reliability: str = "reliable"
     durability: str = "volatile"
-    deadline: tuple[int, int] = INFINITE_DURATION
-    lifespan: tuple[int, int] = INFINITE_DURATION
+    deadline: tuple[int, int] = DURATION_INFINITE
+    lifespan: tuple[int, int] = DURATION_INFINITE
     liveliness: str = "automatic"
-    liveliness_lease_duration: tuple[int, int] = INFINITE_DURATION
+    liveliness_lease_duration: tuple[int, int] = DURATION_INFINITE
     avoid_ros_namespace_conventions: bool = False
 
     @classmethod
@@ -210,10 +216,16 @@ def _dump_yaml(obj: Any) -> str:
 
 
 def serialize_qos_profiles(profiles: Sequence[QosProfile]) -> str:
-    """The ``offered_qos_profiles`` channel metadata string (YAML, no trailing newline)."""
+    """The ``offered_qos_profiles`` channel metadata string, as rosbag2 Jazzy writes it.
+
+    ``rosbag2_storage::serialize_rclcpp_qos_vector``: ``YAML::Dump`` of the sequence, no
+    trailing newline; ``[]`` for no profile. Each item is laid out by the contract's
+    emitter (the one behind ``synchro_msgs_py.qos.offered_qos_profiles_yaml``), so a
+    contract profile serializes to exactly that text.
+    """
     if not profiles:
-        return ""
-    return _dump_yaml([p.to_dict() for p in profiles]).rstrip("\n")
+        return "[]"
+    return "\n".join("\n".join(_emit_qos_map(p.to_dict(), "  ", "- ")) for p in profiles)
 
 
 # ----------------------------------------------------------------- type metadata
@@ -550,20 +562,25 @@ class BagWriter:
         reason : str
             Why it ended (e.g. ``"engaged"``, ``"SIGTERM"``).
         status : mapping, optional
-            More outcome fields for the ``synchro_run_status`` record.
+            More outcome fields for the ``synchro_run_status`` record. Its ``status``
+            (e.g. ``"failed"``) replaces ``complete``/``interrupted`` there and in
+            ``custom_data``'s ``synchro.status``.
         """
         if self._closed:
             if self._summary is None:
                 raise RuntimeError("bag was not closed cleanly")
             return self._summary
         state = "interrupted" if interrupted else "complete"
+        if status and isinstance(status.get("status"), str) and status["status"]:
+            state = status["status"]
         if interrupted:
             self.custom_data["synchro.interrupted"] = "true"
             if reason:
                 self.custom_data["synchro.interrupt_reason"] = reason
-        rec = {"status": state, "reason": reason, "end_time_ns": time.time_ns(),
+        rec = {"reason": reason, "end_time_ns": time.time_ns(),
                "message_count": self._count, "counts": self.counts}
         rec.update(status or {})
+        rec["status"] = state
         self._writer.add_metadata(STATUS_RECORD, _stringify(rec))
         meta = self.bag_metadata(state)
         self._writer.add_metadata("rosbag2", {"serialized_metadata": _dump_yaml(meta).rstrip("\n")})
@@ -645,8 +662,9 @@ class StopFlag:
     """SIGINT/SIGTERM to a flag, so a recording loop can finish its bag cleanly.
 
     The handler only records the signal; the loop polls :meth:`is_set` (or waits on
-    :attr:`event`) and closes its bags with ``interrupted=True``. A second signal of the
-    same kind restores the default action (a stuck process can still be stopped).
+    :attr:`event`) and closes its bags with ``interrupted=True``. A second signal (SIGINT
+    or SIGTERM, while the first is being handled) ends the process at once with that
+    signal's default action, so a stuck process can still be stopped.
     """
 
     def __init__(self, signals: Sequence[int] = (signal.SIGINT, signal.SIGTERM)):
@@ -666,8 +684,10 @@ class StopFlag:
         self._previous.clear()
 
     def _handle(self, signum, _frame) -> None:
-        if self.event.is_set() and signum == self.signum:
+        if self.event.is_set():
             signal.signal(signum, signal.SIG_DFL)
+            signal.raise_signal(signum)  # the default action: terminate now
+            return
         self.signum = signum
         self.event.set()
 
@@ -698,7 +718,7 @@ class StopFlag:
 def read_bag_records(mcap_path: str | os.PathLike) -> dict[str, dict[str, str]]:
     """Metadata records of a (complete or torn) bag file by name; the last one wins."""
     out: dict[str, dict[str, str]] = {}
-    for rec in _scan(Path(mcap_path)).records():
+    for rec in _Scan(Path(mcap_path)).records():
         if isinstance(rec, Metadata):
             out[rec.name] = dict(rec.metadata)
     return out
@@ -806,10 +826,6 @@ class _Scan:
                 yield from recs
 
 
-def _scan(path: Path) -> _Scan:
-    return _Scan(path)
-
-
 # ------------------------------------------------------------------ recovery
 @dataclass(frozen=True)
 class RecoveryReport:
@@ -837,8 +853,16 @@ def recover_bag(bag_dir: str | os.PathLike, *, keep_original: bool = True,
     ``metadata.yaml``. The damaged file is kept as ``<name>_0.mcap.orig`` unless
     ``keep_original`` is false.
 
+    Killed at any point, it leaves the recording intact: the new file is written as
+    ``<name>_0.mcap.recovering``, the original gets the name ``.orig`` as a second hard
+    link while it keeps its own, and one ``os.replace`` puts the new file in its place.
+    A ``.orig`` that is a link to the file being recovered is the leftover of such an
+    interrupted run and is replaced; any other existing ``.orig`` is never overwritten
+    (recovery is refused, unless the ``.mcap`` is already a finished file: then only the
+    rebuild and ``metadata.yaml`` are redone).
+
     A bag that already has ``metadata.yaml`` and a finished file is left alone (raises
-    ``ValueError``) unless ``force``; an existing ``.orig`` is never overwritten.
+    ``ValueError``) unless ``force``.
     """
     bag = Path(bag_dir)
     if not bag.is_dir():
@@ -849,19 +873,25 @@ def recover_bag(bag_dir: str | os.PathLike, *, keep_original: bool = True,
         if len(cands) != 1:
             raise FileNotFoundError(f"{bag}: expected one .mcap file, found {len(cands)}")
         src = cands[0]
-    probe = _scan(src)
+    probe = _Scan(src)
     for _ in probe.records():
         pass
     if probe.complete and (bag / "metadata.yaml").exists() and not force:
         raise ValueError(f"{bag}: bag is complete (finished file and metadata.yaml); "
                          f"nothing to recover (use force to rebuild anyway)")
     orig = src.with_name(src.name + ".orig")
+    link_original = keep_original
     if orig.exists():
-        raise BagExistsError(f"refusing to overwrite {orig}; move it away first")
+        if os.path.samefile(orig, src):
+            orig.unlink()  # our own link from a recovery that was killed before its swap
+        elif probe.complete:
+            link_original = False  # src is already a rebuilt, finished file: orig stays as is
+        else:
+            raise BagExistsError(f"refusing to overwrite {orig}; move it away first")
     tmp = src.with_name(src.name + ".recovering")
     if tmp.exists():
         tmp.unlink()  # leftover of an earlier recovery attempt that died
-    scan = _scan(src)
+    scan = _Scan(src)
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     metadata: list[Metadata] = []
@@ -941,17 +971,44 @@ def recover_bag(bag_dir: str | os.PathLike, *, keep_original: bool = True,
     w.finish()
     file.fsync()
     file.close()
-    if keep_original:
-        os.replace(src, orig)
-        kept: Path | None = orig
-    else:
-        kept = None
-    os.replace(tmp, src)
+    if link_original:
+        _second_name(src, orig)  # src keeps its name: no moment without it
+    kept = orig if orig.exists() else None
+    os.replace(tmp, src)         # the one step that swaps old for new
+    _fsync_dir(bag)
     _write_metadata_yaml(bag, meta)
     return RecoveryReport(bag, src, kept, total,
                           {channels[c].topic: n for c, n in counts.items()},
                           scan.valid_end, max(0, scan.size - scan.valid_end), scan.problem,
                           scan.complete)
+
+
+def _second_name(src: Path, dst: Path) -> None:
+    """Give ``src`` the extra name ``dst`` (a hard link; a full copy where links fail)."""
+    try:
+        os.link(src, dst)
+    except OSError:
+        import shutil
+
+        part = dst.with_name(dst.name + ".part")
+        shutil.copyfile(src, part)
+        with open(part, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(part, dst)
+    _fsync_dir(dst.parent)
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def _parse_qos_string(text: str) -> tuple[QosProfile, ...]:

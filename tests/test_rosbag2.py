@@ -351,3 +351,133 @@ def test_sigkill_then_recover_command_rebuilds_every_complete_chunk(tmp_path):
     again = subprocess.run([sys.executable, "-m", "synchro_msgs_py.rosbag2", "recover", str(bag)],
                            capture_output=True, text=True, cwd=REPO, timeout=60)
     assert again.returncode == 1 and "nothing to recover" in again.stderr
+
+
+def test_offered_qos_text_is_the_contracts_and_an_empty_offer_is_an_empty_sequence(tmp_path):
+    from synchro_msgs_py import qos as cqos
+    from synchro_msgs_py import topics as ct
+
+    for t in ct.TOPICS:
+        for discovered in (True, False):
+            d = qos_profile_dict(t.name, as_discovered=discovered)
+            p = rb.QosProfile(**{k: (v["sec"], v["nsec"]) if isinstance(v, dict) else v
+                                 for k, v in d.items()})
+            assert rb.serialize_qos_profiles([p]) == cqos.offered_qos_profiles_yaml(
+                t.name, as_discovered=discovered)
+    two = [qos_of("/synchro/shift_force"), rb.QosProfile(reliability="best_effort", depth=5)]
+    text = rb.serialize_qos_profiles(two)
+    assert yaml.safe_load(text) == [p.to_dict() for p in two] and not text.endswith("\n")
+    assert rb.serialize_qos_profiles([]) == "[]"   # YAML::Dump of an empty sequence
+    # a topic nobody offered: "[]" in the channel, an empty list in metadata.yaml
+    bag = tmp_path / "run"
+    with rb.BagWriter(bag, topics=[rb.TopicSpec("/clock", TOPICS["/clock"], ()),
+                                   rb.TopicSpec("/synchro/shift_force", TOPICS["/synchro/shift_force"],
+                                                (qos_of("/synchro/shift_force"),))]) as w:
+        w.write("/synchro/shift_force", _float64_cdr(1.0), 10)
+    with open(bag / "run_0.mcap", "rb") as f:
+        chans = {c.topic: c for c in make_reader(f).get_summary().channels.values()}
+    assert chans["/clock"].metadata["offered_qos_profiles"] == "[]"
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    by_name = {t["topic_metadata"]["name"]: t for t in meta["topics_with_message_count"]}
+    assert by_name["/clock"]["topic_metadata"]["offered_qos_profiles"] == []
+    assert "offered_qos_profiles: []" in (bag / "metadata.yaml").read_text()
+    with AnyReader([bag], default_typestore=TS) as reader:
+        qos = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
+        assert qos["/clock"] == [] and len(qos["/synchro/shift_force"]) == 1
+        assert sum(1 for _ in reader.messages()) == 1
+    assert sum(1 for _ in read_ros2_messages(str(bag / "run_0.mcap"))) == 1
+
+
+def test_an_explicit_status_marks_the_bag(tmp_path):
+    bag = tmp_path / "run"
+    w = rb.BagWriter(bag, topics=specs()[:1])
+    w.write("/synchro/shift_force", _float64_cdr(1.0), 10)
+    s = w.close(interrupted=True, reason="recorder: 2 writes failed", status={"status": "failed"})
+    assert s.status == "failed"
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["custom_data"]["synchro.status"] == "failed"
+    st = rb.read_manifest(bag)["run_status"]
+    assert st["status"] == "failed" and st["reason"] == "recorder: 2 writes failed"
+
+
+def _torn_bag(tmp_path) -> tuple[Path, bytes]:
+    bag = tmp_path / "run"
+    w = rb.BagWriter(bag, topics=specs()[:1], manifest={"campaign": "unit"})
+    for i in range(250):
+        w.write("/synchro/shift_force", _float64_cdr(i), 1000 + i)
+        if (i + 1) % 100 == 0:
+            w.flush()
+    w._file.close()   # killed: no summary, no footer, no metadata.yaml
+    return bag, (bag / "run_0.mcap").read_bytes()
+
+
+def test_recovery_killed_before_its_swap_loses_nothing_and_can_run_again(tmp_path, monkeypatch):
+    bag, original = _torn_bag(tmp_path)
+    src = bag / "run_0.mcap"
+    real_replace = os.replace
+
+    def dies_at_the_swap(a, b):
+        if Path(b) == src:
+            raise KeyboardInterrupt("killed")   # stands for the process dying here
+        return real_replace(a, b)
+
+    monkeypatch.setattr(os, "replace", dies_at_the_swap)
+    with pytest.raises(KeyboardInterrupt):
+        rb.recover_bag(bag)
+    monkeypatch.undo()
+    assert src.read_bytes() == original               # the recording is still where it was
+    assert (bag / "run_0.mcap.orig").read_bytes() == original
+    rep = rb.recover_bag(bag)                          # and recovery simply runs again
+    assert rep.message_count == 200 and rep.original_kept_as == bag / "run_0.mcap.orig"
+    assert (bag / "run_0.mcap.orig").read_bytes() == original
+    assert not os.path.samefile(src, bag / "run_0.mcap.orig")
+    with AnyReader([bag], default_typestore=TS) as reader:
+        assert sum(1 for _ in reader.messages()) == 200
+
+
+def test_recovery_killed_after_its_swap_finishes_on_the_next_run(tmp_path, monkeypatch):
+    bag, original = _torn_bag(tmp_path)
+    monkeypatch.setattr(rb, "_write_metadata_yaml", lambda *_a: (_ for _ in ()).throw(
+        KeyboardInterrupt("killed")))
+    with pytest.raises(KeyboardInterrupt):
+        rb.recover_bag(bag)
+    monkeypatch.undo()
+    assert not (bag / "metadata.yaml").exists()
+    rep = rb.recover_bag(bag)
+    assert rep.message_count == 200
+    assert (bag / "run_0.mcap.orig").read_bytes() == original   # the first run's copy, kept
+    with AnyReader([bag], default_typestore=TS) as reader:
+        assert sum(1 for _ in reader.messages()) == 200
+
+
+STUCK_SCRIPT = r"""
+import time
+from synchro_msgs_py import rosbag2 as rb
+flag = rb.StopFlag().install()
+print("ready", flush=True)
+while not flag.is_set():
+    time.sleep(0.01)
+print("stopping", flush=True)
+time.sleep(60)   # stuck while shutting down
+"""
+
+
+@pytest.mark.parametrize("second", [signal.SIGINT, signal.SIGTERM])
+def test_a_second_signal_ends_a_stuck_process_at_once(second):
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen([sys.executable, "-c", STUCK_SCRIPT], stdout=subprocess.PIPE,
+                            text=True, env=env, cwd=REPO)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        proc.send_signal(signal.SIGINT)
+        assert proc.stdout.readline().strip() == "stopping"   # the first one only sets the flag
+        assert proc.poll() is None
+        t0 = time.monotonic()
+        proc.send_signal(second)
+        rc = proc.wait(timeout=5)
+        assert time.monotonic() - t0 < 1.0
+        assert rc == -second
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.stdout.close()
