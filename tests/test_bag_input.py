@@ -257,8 +257,8 @@ def test_internal_vector_that_changes_size_is_bad_input(tmp_path, good):
             s = write.Stream(s.topic, s.msgtype, s.log_ns, payloads)
         streams.append(s)
     rec.streams = streams
-    js = rec.streams[0]
-    bag = _split_bag(tmp_path, rec, int(js.log_ns[half]))
+    internal = next(s for s in streams if s.topic.endswith("/internal"))
+    bag = _split_bag(tmp_path, rec, int(internal.log_ns[half]))  # each file holds one size only
     with pytest.raises(BagError, match="internal: field data changes size between messages"):
         load_run(bag)
     # the decoder itself says so, rather than numpy

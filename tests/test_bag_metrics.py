@@ -102,18 +102,76 @@ def test_metrics_match_the_simulation(bag, truth, wire):
     assert m["friction_work"] == pytest.approx(ledger, rel=0.02)
 
 
-def test_phase_durations_match_the_spans(bag, truth):
-    m = metrics.compute(load_run(bag))
+def _true_phases(truth):
     true = {}
     for s in truth.phases:
         true[s.name] = true.get(s.name, 0.0) + (s.t_end - s.t_start)
+    return true
+
+
+def test_phase_durations_match_the_spans(bag, truth):
+    """Lockstep: the spans of the re-simulated recorded commands, exactly -- also 1e, which lasts a
+    third of a tick and is never the phase of a published state."""
+    m = metrics.compute(load_run(bag))
+    assert m["phase_source"] == "resimulation"
+    true = _true_phases(truth)
     period = truth.t[1] - truth.t[0]
-    for label, dur in m["phases"].items():
-        # exact when a phase spans a tick; a phase shorter than a tick is folded into its predecessor
-        assert dur == pytest.approx(true[label], abs=period + 1e-12), label
+    short = [lab for lab, d in true.items() if d < period]
+    assert "1e" in short  # the case this is about
+    assert m["phases"] == true
     assert sum(m["phases"].values()) == pytest.approx(truth.t_engaged, abs=1e-12)
-    long_ones = [s.name for s in truth.phases if s.t_end - s.t_start > 2 * period]
-    assert long_ones and all(lab in m["phases"] for lab in long_ones)
+
+
+def test_phase_durations_from_the_ticks(tmp_path, recording, truth):
+    """Without a re-simulation (not a lockstep bag) a phase shorter than a tick, and the one before it,
+    are unknown (None), not 0 and not folded into the predecessor; the others are exact."""
+    path = tmp_path / "rt"
+    write.write_bag(path, recording.streams, dict(recording.manifest, mode="realtime"))
+    m = metrics.compute(load_run(path))
+    assert m["phase_source"] == "ticks"
+    true = _true_phases(truth)
+    assert set(m["phases"]) == set(true)
+    assert m["phases"]["1e"] is None and m["phases"]["1d"] is None
+    for lab, d in m["phases"].items():
+        if lab not in ("1d", "1e"):
+            assert d == pytest.approx(true[lab], abs=1e-12), lab
+    # the same without the phase topic: the jump 1d -> 1f still shows that 1e was passed
+    streams = [s for s in recording.streams if not s.topic.endswith("/phase")]
+    path = tmp_path / "rt_nophase"
+    write.write_bag(path, streams, dict(recording.manifest, mode="realtime"))
+    m2 = metrics.compute(load_run(path))
+    assert m2["phases"] == m["phases"]
+    # and a lockstep bag whose states the model no longer reproduces falls back to the ticks
+    path = tmp_path / "changed"
+    man = dict(recording.manifest)
+    man["parameters"] = dict(man["parameters"], mu_cone=0.15)
+    write.write_bag(path, recording.streams, man)
+    m3 = metrics.compute(load_run(path))
+    assert m3["phase_source"] == "ticks" and m3["phases"] == m["phases"]
+    data = json.loads(json.dumps(metrics.json_safe(m3)))
+    assert data["phases"]["1e"] is None and data["phase_source"] == "ticks"
+
+
+def test_bag_cut_before_engagement(tmp_path, recording, truth):
+    """A bag that ends after the 'engaged' phase message but before the state it belongs to
+    (the node sends the phase first) has not seen the engagement."""
+    js = next(s for s in recording.streams if s.topic.endswith("/joint_states"))
+    cut = int(js.log_ns[-1])  # everything before the final state; its phase message is in
+    streams = []
+    for s in recording.streams:
+        keep = np.nonzero(s.log_ns < cut)[0]
+        streams.append(write.Stream(s.topic, s.msgtype, s.log_ns[keep], [s.payload(int(i)) for i in keep]))
+    ph = next(s for s in streams if s.topic.endswith("/phase"))
+    assert write.cdr.decode_string(ph.payload(len(ph) - 1)) == "engaged"
+    path = tmp_path / "cut"
+    write.write_bag(path, streams, recording.manifest)
+    run = load_run(path)
+    assert len(run.t) == len(truth.t) - 1 and run.phase[-1] == "4"
+    m = metrics.compute(run)
+    assert m["t_engaged"] is None and m["feasible"] is False
+    assert all(lab != "engaged" for _t, lab in run.phase_events)
+    assert m["t_sync"] == pytest.approx(truth.t_sync, abs=1e-12)
+    assert m["phase_source"] == "resimulation"
 
 
 def test_lockstep_replay_within_1e9(bag):

@@ -123,7 +123,8 @@ def test_changing_joint_layout_falls_back_by_name(tmp_path):
     log = 10**18 + np.arange(40, dtype=np.int64) * 10**6
     streams = [write.Stream("/synchro/joint_states", cdr.JOINT_STATE, log, msgs),
                write.Stream("/synchro/shift_force", cdr.FLOAT64, log + 5, [cdr.encode_float64(i) for i in range(40)]),
-               write.Stream("/synchro/phase", cdr.STRING, log[[0, 7, 30]] + 7,
+               # a phase change goes out just before the state of its tick, as the node sends it
+               write.Stream("/synchro/phase", cdr.STRING, log[[0, 7, 30]] - 7,
                             [cdr.encode_string(s) for s in ("1a", "2", "engaged")])]
     path = tmp_path / "mixed"
     write.write_bag(path, streams, writer="rosbags")

@@ -5,6 +5,16 @@ Phase boundaries use the internal vector's ``phase_start`` (the event time
 the model located), so they are exact rather than rounded to the tick; without
 the internal topic they fall on the first tick of each phase.
 
+Phases shorter than a tick (1e often lasts a third of a millisecond) are
+never the phase of a published state, and ``phase_start`` only tells when the
+current phase began, so the ticks cannot say how long such a phase or the one
+before it lasted. For a lockstep bag the recorded commands are therefore fed
+through ``synchro_sim`` again (the model is deterministic): when the
+re-simulated states equal the recorded ones (within 1e-9), the phase spans
+are the re-simulation's exact ones (``phase_source = "resimulation"``).
+Otherwise (``"ticks"``) the phases come from the ticks, and a phase skipped
+between two ticks, and the phase before it, are reported as None.
+
 Definitions
 -----------
 t_sync
@@ -12,7 +22,10 @@ t_sync
 t_engaged
     Start of the terminal ``engaged`` state.
 phases
-    Label -> time spent in that sub-phase (sum over its visits).
+    Label -> time spent in that sub-phase (sum over its visits); None when
+    the ticks cannot tell (see above).
+phase_source
+    ``"resimulation"`` or ``"ticks"``.
 peak_force, mean_force
     Maximum and time average of the shift-force commands (each held until
     the next), the average over [first command, t_engaged or end].
@@ -39,20 +52,22 @@ feasible
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
+from synchro_sim import PHASES
+from synchro_sim.phases import CLASH, ENGAGED
 
 from .run import Run
 
-_PHASES = ("1a", "1b", "1c", "1d", "1e", "1f", "2", "3a", "3b", "3c", "4")
-_TERMINAL = ("engaged", "clash")
-_POST_SYNC = ("3a", "3b", "3c", "4", "engaged")
+_POST_SYNC = ("3a", "3b", "3c", "4", ENGAGED)
 
 #: Columns of the terminal table and the CSV, in order (phases follow as phase_<label>).
 SCALAR_KEYS = ("t_sync", "t_engaged", "feasible", "clash", "t_clash", "peak_force", "mean_force",
                "peak_force_applied", "peak_cone_torque", "friction_work", "work_per_area", "total_friction_work",
-               "peak_friction_power", "max_slip", "first_bump_peak", "double_bump_peak", "t_double_bump")
+               "peak_friction_power", "max_slip", "first_bump_peak", "double_bump_peak", "t_double_bump",
+               "phase_source")
 
 
 def _defaults() -> dict:
@@ -78,6 +93,27 @@ class Segment:
     t_end: float
     i_start: int
     i_end: int  # exclusive
+    hidden_after: tuple[str, ...] = ()  # sub-phases passed between this segment's last tick and the next one
+
+
+def hidden_between(before: str, after: str) -> tuple[str, ...]:
+    """Sub-phases a run passed through between a tick in ``before`` and the next tick in ``after``.
+
+    The model moves forward one sub-phase at a time (``synchro_sim.events``),
+    so a forward jump of more than one means phases shorter than the tick.
+    """
+    if before not in PHASES:
+        return ()
+    i = PHASES.index(before)
+    if after in PHASES:
+        j = PHASES.index(after)
+        return PHASES[i + 1:j] if j > i + 1 else ()
+    if after == ENGAGED:
+        return PHASES[i + 1:]
+    if after == CLASH:  # from 1f or 2
+        j = PHASES.index("1f")
+        return PHASES[i + 1:j + 1] if i < j else ()
+    return ()
 
 
 def segments(run: Run) -> list[Segment]:
@@ -98,8 +134,48 @@ def segments(run: Run) -> list[Segment]:
         segs.append(Segment(labels[a], start, 0.0, a, b))
     for s, nxt in zip(segs[:-1], segs[1:]):
         s.t_end = nxt.t_start
+        s.hidden_after = hidden_between(s.label, nxt.label)
     segs[-1].t_end = float(run.t[-1])
     return segs
+
+
+def _tick_phases(run: Run, segs: list[Segment]) -> dict[str, float | None]:
+    """Phase durations from the ticks; None where a phase hid between two ticks (and for the one before it)."""
+    total: dict[str, float] = {}
+    unknown: set[str] = set()
+    for s in segs:
+        if s.label in PHASES:
+            total[s.label] = total.get(s.label, 0.0) + max(0.0, s.t_end - s.t_start)
+            if s.hidden_after:
+                unknown.add(s.label)
+                unknown.update(s.hidden_after)
+    # the phase topic names every change, also those no tick shows
+    unknown.update(lab for _t, lab in run.phase_events if lab in PHASES and lab not in total)
+    return {lab: (None if lab in unknown else total[lab]) for lab in PHASES if lab in total or lab in unknown}
+
+
+def _resimulated_phases(run: Run, resim) -> dict[str, float] | None:
+    """Exact phase durations of the re-simulation, if it reproduces the recorded states."""
+    from .replay import LOCKSTEP_TOLERANCE, compare_states
+
+    cmp = compare_states(run, resim)
+    if cmp.failures or not cmp.n or not cmp.max_deviation <= LOCKSTEP_TOLERANCE:
+        return None
+    total: dict[str, float] = {}
+    for sp in resim.sim.phases:
+        if sp.name in PHASES:
+            total[sp.name] = total.get(sp.name, 0.0) + (sp.t_end - sp.t_start)
+    return {lab: total[lab] for lab in PHASES if lab in total}
+
+
+def _nanmax(x) -> float:
+    """max ignoring NaN; NaN (and no warning) when there is nothing to take the max of."""
+    x = np.asarray(x, dtype=float)
+    if not x.size or np.isnan(x).all():
+        return math.nan
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return float(np.nanmax(x))
 
 
 def _trapz(y: np.ndarray, x: np.ndarray) -> float:
@@ -117,18 +193,30 @@ def _hold_mean(values: np.ndarray, t: np.ndarray, t_a: float, t_b: float) -> flo
     return float(np.sum(values * w) / (t_b - t_a))
 
 
-def compute(run: Run, params: dict | None = None) -> dict:
-    """The metrics of one run as a dict (JSON-ready: floats, bools, None for 'not reached')."""
+def compute(run: Run, params: dict | None = None, *, resim=None) -> dict:
+    """The metrics of one run as a dict (JSON-ready: floats, bools, None for 'not reached').
+
+    ``resim`` is a :class:`synchro_bag.replay.Resimulation` of the run, if
+    the caller has one already; for a lockstep run without it the recorded
+    commands are re-simulated here (see the module text).
+    """
     t = run.t
     t0 = run.t0
     segs = segments(run)
-    phases = {lab: 0.0 for lab in _PHASES}
-    seen = set()
-    for s in segs:
-        if s.label in phases:
-            phases[s.label] += max(0.0, s.t_end - s.t_start)
-            seen.add(s.label)
-    phases = {k: v for k, v in phases.items() if k in seen or k in {e[1] for e in run.phase_events}}
+    phases = None
+    if run.mode.startswith("lockstep") and len(run.force_cmd):
+        from .reader import BagError
+        from .replay import ReplayError, resimulate
+
+        try:
+            rs = resim if resim is not None else resimulate(run)
+        except (ReplayError, BagError):
+            rs = None
+        if rs is not None and rs.lockstep:
+            phases = _resimulated_phases(run, rs)
+    phase_source = "resimulation" if phases is not None else "ticks"
+    if phases is None:
+        phases = _tick_phases(run, segs)
 
     def first_start(label):
         for s in segs:
@@ -147,15 +235,15 @@ def compute(run: Run, params: dict | None = None) -> dict:
     sync = run.internal.get("synchronized")
     if sync is not None and not (sync > 0.5).any():
         t_sync = None
-    t_eng = first_start("engaged")
-    t_clash = first_start("clash")
+    t_eng = first_start(ENGAGED)
+    t_clash = first_start(CLASH)
     clash = t_clash is not None
 
     # the command stream, held tick by tick (zero-order hold) from the first command
     force, t_force = run.force_cmd, run.t_cmd
     t_stop = t_eng if t_eng is not None else float(t[-1])
     mean_force = _hold_mean(force, t_force, t0, t_stop)
-    peak_force = float(np.nanmax(force)) if len(force) else math.nan
+    peak_force = _nanmax(force)
 
     w_r = run.qd[:, run.coord("theta_r")]
     w_g = run.qd[:, run.coord("theta_g")]
@@ -164,18 +252,17 @@ def compute(run: Run, params: dict | None = None) -> dict:
     if cone is not None:
         p_cone = np.abs(cone * (w_s - w_r))
         friction_work = _trapz(p_cone, t)
-        peak_cone = float(np.nanmax(np.abs(cone)))
+        peak_cone = _nanmax(np.abs(cone))
     else:
         friction_work = peak_cone = math.nan
         p_cone = None
     fp = run.internal.get("friction_power")
     total_work = _trapz(np.abs(fp), t) if fp is not None else math.nan
-    peak_fp = float(np.nanmax(np.abs(fp))) if fp is not None else (
-        float(np.nanmax(p_cone)) if p_cone is not None else math.nan)
+    peak_fp = _nanmax(np.abs(fp)) if fp is not None else (_nanmax(p_cone) if p_cone is not None else math.nan)
     slip = run.internal.get("slip")
     if slip is None:
         slip = w_s - w_g
-    max_slip = float(np.nanmax(np.abs(slip)))
+    max_slip = _nanmax(np.abs(slip))
 
     merged = dict(run.params)
     merged.update(params or {})
@@ -188,15 +275,16 @@ def compute(run: Run, params: dict | None = None) -> dict:
         m2 = lab == "2"
         m3 = lab == "3c"
         if m2.any():
-            first_bump = float(np.max(np.abs(ch[m2])))
-        if m3.any():
-            i = int(np.argmax(np.where(m3, np.abs(ch), -np.inf)))
+            first_bump = _nanmax(np.abs(ch[m2]))
+        if m3.any() and not np.isnan(ch[m3]).all():
+            i = int(np.nanargmax(np.where(m3, np.abs(ch), -np.inf)))
             double_bump = float(abs(ch[i]))
             t_bump = float(t[i]) - t0
 
     def rel(x):
         return None if x is None else float(x) - t0
 
+    applied = run.internal.get("shift_force_applied")
     return {
         "bag": run.bag,
         "run": run.name,
@@ -207,10 +295,10 @@ def compute(run: Run, params: dict | None = None) -> dict:
         "clash": bool(clash),
         "t_clash": rel(t_clash),
         "phases": phases,
+        "phase_source": phase_source,
         "peak_force": peak_force,
         "mean_force": mean_force,
-        "peak_force_applied": (float(np.nanmax(run.internal["shift_force_applied"]))
-                               if "shift_force_applied" in run.internal else None),
+        "peak_force_applied": _nanmax(applied) if applied is not None else None,
         "peak_cone_torque": peak_cone,
         "friction_work": friction_work,
         "cone_area": area,
@@ -232,7 +320,7 @@ def to_row(m: dict) -> dict:
     row = {"bag": m.get("bag"), "run": m.get("run"), "mode": m.get("mode")}
     for k in SCALAR_KEYS:
         row[k] = m.get(k)
-    for lab in _PHASES:
+    for lab in PHASES:
         row[f"phase_{lab}"] = m.get("phases", {}).get(lab)
     return row
 

@@ -289,7 +289,7 @@ def replay(bag, *, tolerance: float | None = None, dt_max: float | None = None) 
     if rs.lockstep and tolerance is None:
         tolerance = LOCKSTEP_TOLERANCE
     cmp = compare_states(run, rs)
-    m = compute(run)
+    m = compute(run, resim=rs)
 
     def absolute(key):
         v = m.get(key)

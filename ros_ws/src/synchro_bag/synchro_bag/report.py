@@ -17,6 +17,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from synchro_sim import PHASES
+
 from . import metrics, plot
 from .batch import expand, is_bag, problem
 from .reader import BagError
@@ -170,17 +172,18 @@ def build(campaign_dir: str | Path, output: str | Path, *, sweep: str | None = N
         out.append("</tr>")
     out.append("</table>")
     # phases
-    labels = [lab for lab in ("1a", "1b", "1c", "1d", "1e", "1f", "2", "3a", "3b", "3c", "4")
-              if any(lab in m["phases"] for m in mets)]
+    labels = [lab for lab in PHASES if any(lab in m["phases"] for m in mets)]
     out.append("<h2>Phase durations / ms</h2><table><tr><th class='l'>run</th>")
     out += [f"<th>{lab}</th>" for lab in labels]
-    out.append("</tr>")
+    out.append("<th class='l'>from</th></tr>")
     for r, m in zip(runs, mets):
         out.append(f"<tr><td class='l'>{html.escape(r.name)}</td>")
-        out += [f"<td>{_fmt(None if lab not in m['phases'] else m['phases'][lab] * 1e3, '.2f')}</td>"
-                for lab in labels]
-        out.append("</tr>")
-    out.append("</table>")
+        for lab in labels:
+            d = m["phases"].get(lab)
+            out.append(f"<td>{_fmt(None if d is None else d * 1e3, '.3f')}</td>")
+        out.append(f"<td class='l'>{html.escape(m.get('phase_source', ''))}</td></tr>")
+    out.append("</table><p>&ndash; : not visited, or shorter than a tick and not re-simulated "
+               "(the ticks cannot tell how long it, and the phase before it, lasted).</p>")
     if runs:
         out.append("<h2>Overlay of all runs</h2>")
         out.append(_img(plot.overlay(runs, title=f"{root.name}: {len(runs)} runs"), dpi=80))

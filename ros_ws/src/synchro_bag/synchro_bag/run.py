@@ -6,7 +6,10 @@
   ``q``/``qd``/``effort`` in ``synchro_sim.COORDINATES`` order, matched by joint name;
 * the internal vector, by its own field labels, one row per state;
 * the phase of every state, from the internal phase code (exact per tick) or
-  else from the phase topic;
+  else from the phase topic (a change is published just before the state of
+  the tick it happened in, so it belongs to the first state logged after it;
+  changes logged after the last state are dropped: their state is not in the
+  bag);
 * the commands, each placed at the simulation time it took effect. In a
   lockstep run the node takes the first command it receives after publishing
   state k as the command of tick k, so each state is paired with the first
@@ -168,27 +171,29 @@ def load_run(bag: Bag | str | Path) -> Run:
             rows = data[idx]
         internal = {nm: rows[:, i].copy() for i, nm in enumerate(names)}
 
+    # a phase change goes out before the state of the tick it happened in (the node publishes
+    # phase, internal, /clock, joint_states), so an event belongs to the first state logged
+    # after it; one logged after the last state belongs to a state the bag does not hold
     phase_events: list[tuple[float, str]] = []
+    ev_state: list[int] = []
     if "phase" in roles and len(series[roles["phase"]]):
         s = series[roles["phase"]]
-        idx = np.clip(np.searchsorted(state_log, s.log_time, side="right") - 1, 0, n - 1)
-        phase_events = [(float(t[i]), lab) for i, lab in zip(idx.tolist(), s["data"])]
+        idx = np.searchsorted(state_log, s.log_time, side="left")
+        for i, lab in zip(idx.tolist(), s["data"]):
+            if i < n:
+                ev_state.append(i)
+                phase_events.append((float(t[i]), lab))
     if "phase_code" in internal:
         codes = internal["phase_code"]
         phase = [PHASE_LABELS.get(int(c), "") if math.isfinite(c) else "" for c in codes.tolist()]
-    elif phase_events:
-        phase = [""] * n
-        ev_idx = np.clip(np.searchsorted(state_log, series[roles["phase"]].log_time, side="right") - 1, 0, n - 1)
-        cur = ""
-        j = 0
-        evs = list(zip(ev_idx.tolist(), [e[1] for e in phase_events]))
-        for i in range(n):
-            while j < len(evs) and evs[j][0] <= i:
-                cur = evs[j][1]
-                j += 1
-            phase[i] = cur
     else:
         phase = [""] * n
+        cur, j = "", 0
+        for i in range(n):
+            while j < len(ev_state) and ev_state[j] <= i:
+                cur = phase_events[j][1]
+                j += 1
+            phase[i] = cur
 
     man, status = read_manifest(bag)
     mode = str(man.get("mode", "") or "")

@@ -74,10 +74,10 @@ def record_lockstep(params, profile, *, control_rate_hz: float = 1000.0, t_end: 
                     profile_spec: str = "", run: str = "run") -> LockstepRecording:
     """Run the lockstep loop offline and return the streams a recorder would store.
 
-    Tick k (``t_k = k * period_ns``): the node publishes ``joint_states`` and
-    ``internal`` of state k (and ``phase`` when it changed, ``/clock``), the
-    controller answers with command k, the node steps to ``t_{k+1}``; the last
-    state (when the run is done) is published too. Log times are
+    Tick k (``t_k = k * period_ns``): the node publishes ``phase`` (when it
+    changed), ``internal``, ``/clock`` and ``joint_states`` of state k, in that
+    order; the controller answers with command k, the node steps to
+    ``t_{k+1}``; the last state (when the run is done) is published too. Log times are
     ``start_ns + t_k`` plus a few microseconds per message so that they are
     strictly increasing in publication order, as a recorder on one host sees them.
     """
@@ -96,15 +96,16 @@ def record_lockstep(params, profile, *, control_rate_hz: float = 1000.0, t_end: 
         ts.append(t_ns * 1e-9)
         qs.append(np.array(out.q, dtype=float))
         qds.append(np.array(out.qd, dtype=float))
-        clk_log.append(base)
-        js_rows.append((t_ns, np.array(out.q, float), np.array(out.qd, float), np.array(out.effort, float)))
-        js_log.append(base + 10_000)
-        in_rows.append(_internal_row(out, st.phase_start))
-        in_log.append(base + 20_000)
+        # the node's order: the phase (when it changed), internal, /clock, joint_states
         if out.phase != last_phase[0]:
             ph.append(cdr.encode_string(out.phase))
-            ph_log.append(base + 30_000)
+            ph_log.append(base)
             last_phase[0] = out.phase
+        in_rows.append(_internal_row(out, st.phase_start))
+        in_log.append(base + 10_000)
+        clk_log.append(base + 20_000)
+        js_rows.append((t_ns, np.array(out.q, float), np.array(out.qd, float), np.array(out.effort, float)))
+        js_log.append(base + 30_000)
 
     # the loop of synchro_sim.simulate, with the node's publications in it
     n_max = int(math.ceil(t_end * 1e9 / period_ns))
@@ -174,7 +175,7 @@ def synthetic_streams(duration_s: float, rate_hz: float = 1000.0, *, start_ns: i
         Stream(_topic("command"), cdr.FLOAT64, log[:-1] + 100_000, cdr.encode_float64s(force[:-1])),
     ]
     change = np.nonzero(np.diff(code_idx, prepend=-1))[0]
-    streams.append(Stream(_topic("phase"), cdr.STRING, log[change] + 30_000,
+    streams.append(Stream(_topic("phase"), cdr.STRING, log[change] + 5_000,
                           [cdr.encode_string(labels[code_idx[i]]) for i in change]))
     if with_clock:
         streams.append(Stream(_topic("clock"), cdr.CLOCK, log.copy(), cdr.encode_clocks(stamps)))
