@@ -350,3 +350,18 @@ def test_replay_fails_on_extra_states_off_grid_stamps_and_event_times(tmp_path, 
     assert r.max_deviation == 0.0 and not r.ok
     assert r.t_sync_bag == pytest.approx(r.t_sync_sim + 1e-7, abs=1e-12)
     assert any(f.startswith("t_sync of the bag") for f in r.failures), r.failures
+
+
+def test_replay_says_when_dt_max_was_assumed(tmp_path, recording):
+    import synchro_sim
+
+    man = {k: v for k, v in recording.manifest.items() if k != "dt_max"}
+    path = tmp_path / "no_dt"
+    write.write_bag(path, recording.streams, man)
+    r = replay.replay(path)
+    assert r.ok
+    assert any(n.startswith("the manifest has no dt_max") and f"{synchro_sim.DEFAULT_DT_MAX:g}" in n
+               for n in r.notes), r.notes
+    assert "note: the manifest has no dt_max" in r.text()
+    r = replay.replay(path, dt_max=synchro_sim.DEFAULT_DT_MAX)  # given: nothing assumed
+    assert not any("dt_max" in n for n in r.notes)

@@ -108,3 +108,52 @@ def test_play_unknown_topic_is_bad_input(bag):
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 2
     assert "/nope" in res.stderr and str(bag) in res.stderr and "Traceback" not in res.stderr
+
+
+@pytest.fixture(scope="module")
+def rosbags_bag(tmp_path_factory):
+    """The same kind of run written by the rosbags writer, which records no QoS offer."""
+    rec = write.record_lockstep(Params(), profiles.parse_profile("paper"), t_end=1.0)
+    path = tmp_path_factory.mktemp("play_rosbags") / "run"
+    write.write_bag(path, rec.streams, writer="rosbags")
+    return path
+
+
+def test_qos_without_recorded_offers_is_the_contracts(bag, rosbags_bag):
+    from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+
+    from synchro_bag import play
+
+    b = open_bag(rosbags_bag)
+    assert b.topics["/synchro/phase"].offered_qos_profiles.strip() in ("", "[]")  # no offer recorded
+    chosen = {t: play.topic_qos(t, i.msgtype, i.offered_qos_profiles) for t, i in b.topics.items()}
+    prof, src = chosen["/synchro/phase"]
+    assert src == "contract"
+    assert prof.durability == DurabilityPolicy.TRANSIENT_LOCAL and prof.depth == 13
+    prof, src = chosen["/synchro/joint_states"]
+    assert src == "contract" and prof.durability == DurabilityPolicy.VOLATILE and prof.depth == 1000
+    assert prof.reliability == ReliabilityPolicy.RELIABLE
+    # in another namespace too; a topic outside the contract gets the default
+    assert play.topic_qos("/bench/synchro/phase", "std_msgs/msg/String", "")[1] == "contract"
+    assert play.topic_qos("/chatter", "std_msgs/msg/String", "")[1] == "default"
+    assert play.topic_qos("/synchro/phase", "std_msgs/msg/Float64", "")[1] == "default"
+    # a recorded offer wins
+    info = open_bag(bag).topics["/synchro/phase"]
+    prof, src = play.topic_qos("/synchro/phase", info.msgtype, info.offered_qos_profiles)
+    assert src == "recorded offer" and prof.durability == DurabilityPolicy.TRANSIENT_LOCAL
+
+
+def test_play_rosbags_bag_to_a_latched_subscriber(rosbags_bag):
+    from std_msgs.msg import String
+
+    n_phase = open_bag(rosbags_bag).topics["/synchro/phase"].count
+    with Domain() as dom, RosClient(dom, name="play_latched") as cli:
+        phase = cli.collect("/synchro/phase", String, _qos(depth=13, latched=True))
+        proc = _player(dom, rosbags_bag, "--topics", "/synchro/phase", "--rate", "4")
+        try:
+            cli.spin_until(lambda: len(phase) >= n_phase, timeout=40, what="every phase message")
+            proc.wait(timeout=30)
+        finally:
+            proc.stop()
+        assert proc.returncode == 0, proc.output()
+        assert [m.data for m in phase][-1] == "engaged" and len(phase) == n_phase

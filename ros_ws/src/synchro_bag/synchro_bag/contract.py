@@ -17,7 +17,7 @@ from synchro_msgs_py.phases import PHASE_CODES, PHASE_LABELS
 from . import cdr
 
 __all__ = ["ROLES", "Role", "JOINT_NAMES", "COORDINATE_NAMES", "INTERNAL_FIELDS", "PHASE_CODES",
-           "PHASE_LABELS", "resolve_roles"]
+           "PHASE_LABELS", "resolve_roles", "role_of"]
 
 
 @dataclass(frozen=True)
@@ -51,6 +51,15 @@ ROLE_BY_KEY = {r.key: r for r in ROLES}
 
 class ContractError(ValueError):
     """The bag's topics do not fit the contract (missing, or of another type)."""
+
+
+def role_of(topic: str, msgtype: str) -> Role | None:
+    """The contract role a bag topic plays (by name, in any namespace, and type), or None."""
+    for role in ROLES:
+        named = topic == role.name if role.name.startswith("/") else topic.rsplit("/", 1)[-1] == role.leaf
+        if named and cdr.normalize_type(msgtype) == role.msgtype:
+            return role
+    return None
 
 
 def resolve_roles(topic_types: dict[str, str]) -> dict[str, str]:

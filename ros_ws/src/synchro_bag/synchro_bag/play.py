@@ -5,8 +5,12 @@ publishes serialized data in Jazzy's rclpy) on publishers created for the
 recorded types, with the QoS the recording says was offered
 (``offered_qos_profiles``): its reliability and durability, keep-last with
 the recorded depth (1000 when the offer does not say, as discovery reports
-it). Message ``i`` goes out at ``(log_time_i - log_time_0) / rate`` after the
-start; lateness is measured and reported.
+it). A bag that records no offer (the ``rosbags`` writer stores none) gets
+the contract's QoS (``synchro_msgs_py.qos``) on the contract's topics -- so
+the phase topic is latched (transient_local) as the node offers it -- and
+reliable, volatile, keep-last 1000 on any other topic. Message ``i`` goes out
+at ``(log_time_i - log_time_0) / rate`` after the start; lateness is measured
+and reported.
 """
 from __future__ import annotations
 
@@ -51,22 +55,20 @@ class PlayStats:
 
 
 def msg_class(msgtype: str):
-    """``pkg/msg/Type`` -> the rclpy message class."""
-    parts = msgtype.split("/")
-    if len(parts) == 2:
-        parts = [parts[0], "msg", parts[1]]
-    if len(parts) != 3:
-        raise PlayError(f"not a message type name: {msgtype!r}")
+    """``pkg/msg/Type`` (or ``pkg/Type``) -> the rclpy message class."""
+    from synchro_msgs_py.schemas import split_type_name
+
     try:
-        return getattr(importlib.import_module(f"{parts[0]}.{parts[1]}"), parts[2])
+        pkg, kind, name = split_type_name(msgtype)
+    except ValueError as exc:
+        raise PlayError(str(exc)) from None
+    try:
+        return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
     except (ImportError, AttributeError):
         raise PlayError(f"message type {msgtype} is not installed; cannot publish it") from None
 
 
-def qos_from_offers(text: str):
-    """An ``rclpy`` QoS profile adapted from a rosbag2 ``offered_qos_profiles`` string."""
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
+def _offers(text: str) -> list[dict]:
     offers = []
     if text:
         try:
@@ -75,7 +77,14 @@ def qos_from_offers(text: str):
             offers = []
     if not isinstance(offers, list):
         offers = []
-    offers = [o for o in offers if isinstance(o, dict)]
+    return [o for o in offers if isinstance(o, dict)]
+
+
+def qos_from_offers(text: str):
+    """An ``rclpy`` QoS profile adapted from a rosbag2 ``offered_qos_profiles`` string."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    offers = _offers(text)
     # like rosbag2: reliable/transient_local only if every recorded publisher offered it
     rel = ReliabilityPolicy.RELIABLE
     dur = DurabilityPolicy.VOLATILE
@@ -91,6 +100,25 @@ def qos_from_offers(text: str):
         if max(depths) > 0:
             depth = max(depths)
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=rel, durability=dur)
+
+
+def topic_qos(topic: str, msgtype: str, offered_qos_profiles: str) -> tuple[object, str]:
+    """(rclpy QoS profile, where it comes from) for republishing one recorded topic.
+
+    The recorded offer when there is one (``"recorded offer"``); else, for a
+    topic of the contract, the contract's profile (``"contract"``); else the
+    default of :func:`qos_from_offers` (``"default"``).
+    """
+    if _offers(offered_qos_profiles):
+        return qos_from_offers(offered_qos_profiles), "recorded offer"
+    from synchro_msgs_py.qos import qos_spec
+
+    from .contract import role_of
+
+    role = role_of(topic, msgtype)
+    if role is not None:
+        return qos_spec(role.name).to_profile(), "contract"
+    return qos_from_offers(""), "default"
 
 
 def play(bag_path: str | Path, *, rate: float = 1.0, topics: Iterable[str] | None = None, loop: bool = False,
@@ -139,7 +167,8 @@ def play(bag_path: str | Path, *, rate: float = 1.0, topics: Iterable[str] | Non
             old[sig] = signal.signal(sig, lambda *_: stop.set())
     try:
         node = rclpy.create_node(f"synchro_bag_player_{os.getpid()}", context=ctx)
-        pubs = {t: node.create_publisher(classes[t], t, qos_from_offers(bag.topics[t].offered_qos_profiles))
+        pubs = {t: node.create_publisher(classes[t], t, topic_qos(t, bag.topics[t].msgtype,
+                                                                 bag.topics[t].offered_qos_profiles)[0])
                 for t in names}
         if wait_for_subscribers > 0:
             deadline = time.monotonic() + wait_for_subscribers
