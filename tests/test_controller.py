@@ -30,6 +30,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from rosutil import Domain, wait_until
 from synchro_controller.laws import make_profile
+from synchro_msgs_py import qos as cqos
 from synchro_msgs_py import rosbag2 as rb
 from synchro_sim import Params, simulate
 from synchro_sim.profiles import SequenceProfile
@@ -77,6 +78,13 @@ def read_bag(bag: Path):
     for topic, rows in out.items():
         out[topic] = [(lt, pt, seq, d) for (lt, pt, seq, _), d in zip(rows, decoded[topic])]
     return out, counts, log_times
+
+
+def offered_qos(bag: Path) -> dict[str, str]:
+    """``offered_qos_profiles`` of each channel, as written in the file."""
+    with open(next(bag.glob("*.mcap")), "rb") as f:
+        return {c.topic: c.metadata["offered_qos_profiles"]
+                for c in make_reader(f).get_summary().channels.values()}
 
 
 def complete_messages(data: bytes) -> int:
@@ -131,7 +139,11 @@ def test_lockstep_campaign_end_to_end(domain, tmp_path):
         assert counts[JS] == counts[INT] == counts[CLK] == n
         assert counts[CMD] == row["commands"] == n - 1
         assert set(counts) == TOPICS
-        assert row["recorder_dropped"] == 0 and row["recorder_gaps"] == 0
+        assert row["recorder_dropped"] == 0 and row["recorder_errors"] == 0
+        assert row["recorder_gaps"] == {t: 0 for t in TOPICS}   # one publisher each: known
+        # offered QoS as the graph reported it: the contract's profile, as discovered
+        for topic, qos in offered_qos(bag).items():
+            assert qos == cqos.offered_qos_profiles_yaml(topic), topic
         assert row["bag_messages"] == sum(counts.values())
         # log_time = receive time: monotonic in file order; publisher sequences contiguous
         assert all(b >= a for a, b in zip(log_times, log_times[1:]))
@@ -201,7 +213,12 @@ def test_signal_mid_run_leaves_a_finished_bag_marked_interrupted(domain, tmp_pat
     bag = out / "long" / "slow"
     try:
         _wait_for_data(bag, p, 4096)
-        time.sleep(0.3)  # let some ticks go by after the manifest (not a synchronisation)
+
+        def ticks_recorded():   # a chunk of this run's messages is on disk
+            if p.poll() is not None:
+                raise AssertionError(f"controller exited early: {p.stdout.read()}")
+            return complete_messages(next(bag.glob("*.mcap")).read_bytes()) > 100
+        wait_until(ticks_recorded, 30, "ticks recorded after the manifest", interval=0.05)
         t0 = time.monotonic()
         p.send_signal(sig)
         stdout, _ = p.communicate(timeout=30)
@@ -255,7 +272,7 @@ def test_sigkill_then_recover_rebuilds_the_bag(domain, tmp_path):
     assert abs(counts[INT] - n) <= 1 and abs(counts[CMD] - n) <= 1
     man = rb.read_manifest(bag)
     assert man["campaign"] == "long" and man["run_status"]["status"] == "recovered"
-    # the node the controller started went with it (parent-death signal)
+    # the node the controller started went with it (it watches its parent: SYNCHRO_PARENT_PID)
     log = (out / "long" / "simulation_node.log")
     pid = int(re.search(r"pid (\d+)", (out / "long" / "simulation_node.pid").read_text()).group(1))
 
@@ -265,7 +282,7 @@ def test_sigkill_then_recover_rebuilds_the_bag(domain, tmp_path):
                 return "zombie" in f.read() or False
         except FileNotFoundError:
             return True
-    wait_until(gone, 15, f"simulation node {pid} to exit")
+    wait_until(gone, 5, f"simulation node {pid} to exit")
     assert log.exists()
 
 
@@ -294,4 +311,240 @@ def test_realtime_run_records_every_message(domain, tmp_path):
     assert all(b >= a for a, b in zip(log_times, log_times[1:]))
     off = simulate(Params(), make_profile("paper"), t_end=0.6)
     assert abs(row["t_sync"] - off.t_sync) < 0.05   # the wall clock paces it: close, not equal
-    assert row["recorder_dropped"] == 0 and row["recorder_gaps"] == 0
+    assert row["recorder_dropped"] == 0 and row["recorder_errors"] == 0
+    assert row["recorder_gaps"] == {t: 0 for t in TOPICS}
+    qos = offered_qos(out / "rt" / "paper")
+    assert qos[CLK] == "[]"              # realtime: nobody publishes /clock, nothing offered
+    assert qos[JS] == cqos.offered_qos_profiles_yaml(JS)
+
+
+# --------------------------------------------------------------------------- no DDS below
+# The runner's tick handling and the recorder, fed directly (no node, no graph): each
+# case is forced, not waited for.
+
+import struct  # noqa: E402
+from types import SimpleNamespace  # noqa: E402
+
+
+def _float64_cdr(v: float) -> bytes:
+    return b"\x00\x01\x00\x00" + struct.pack("<d", v)
+
+
+class _FakePub:
+    def __init__(self):
+        self.sent = []
+
+    def publish(self, msg):
+        self.sent.append(msg.data)
+
+
+def _runner(tmp_path, mode="lockstep"):
+    from std_msgs.msg import Float64
+
+    from synchro_controller.campaign import validate_campaign_dict
+    from synchro_controller.runner import CampaignRunner
+    from synchro_controller.summary import RunTrace
+
+    c = validate_campaign_dict({"campaign": "unit", "mode": mode,
+                                "runs": [{"name": "a", "profile": "paper"}]})
+    r = CampaignRunner(c, output=tmp_path, progress=False, log=lambda _s: None)
+    r.pub, r._cmd, r._js_q, r._int_q = _FakePub(), Float64(), {}, {}
+    run = r._new_run(c.runs[0], RunTrace(r.period_ns), n_max=1000)
+    run["reset_wall_ns"] = 5_000_000_000
+    r._run = run
+    return r, run
+
+
+def _tick_bytes(t_ns: int):
+    from rclpy.serialization import serialize_message
+
+    from synchro_msgs_py import conversions as conv
+    from synchro_sim import Stepper
+
+    st = Stepper(Params())
+    if t_ns:
+        st.step_to(t_ns * 1e-9, 10.0)
+    out = st.outputs()
+    return (serialize_message(conv.joint_state_from_outputs(out, t_ns)),
+            serialize_message(conv.internal_from_outputs(out, phase_start_s=st.phase_start)))
+
+
+def _feed(r, seq, t_ns, src_ns, internal_first=False):
+    js, im = _tick_bytes(t_ns)
+    info = {"publication_sequence_number": seq, "source_timestamp": src_ns}
+    calls = [(r._on_js, js), (r._on_internal, im)]
+    for fn, raw in (reversed(calls) if internal_first else calls):
+        fn(raw, info)
+
+
+def test_a_tick_0_from_before_the_reset_is_never_answered(tmp_path):
+    r, run = _runner(tmp_path)
+    t_reset = run["reset_wall_ns"]
+    _feed(r, 7, 0, t_reset - 1_000)          # the arming tick 0, delivered late
+    assert r.pub.sent == [] and not run["started"]
+    _feed(r, 8, 0, t_reset + 1_000)          # the reset's tick 0
+    _feed(r, 9, 1_000_000, t_reset + 2_000, internal_first=True)
+    _feed(r, 10, 2_000_000, t_reset + 3_000)
+    assert run["started"] and run["trace"].ticks == 3
+    assert len(r.pub.sent) == 3              # one command per tick of this run, no more
+    assert not run["error"]
+
+
+def test_simulated_time_going_back_fails_the_run(tmp_path):
+    r, run = _runner(tmp_path)
+    t_reset = run["reset_wall_ns"]
+    _feed(r, 1, 0, t_reset + 1)
+    _feed(r, 2, 1_000_000, t_reset + 2)
+    _feed(r, 3, 0, t_reset + 3)              # someone else reset the node
+    assert run["done"] and "went back" in run["error"]
+    assert len(r.pub.sent) == 2
+
+
+def test_phase_labels_and_diagnostics_of_the_previous_run_are_ignored(tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+
+    from synchro_controller.runner import parse_reset_message
+
+    assert parse_reset_message("reset to the initial conditions (reset #3, "
+                               "wall_time_ns 1700000000123456789)") == (3, 1700000000123456789)
+    assert parse_reset_message("done") == (None, None)
+    r, run = _runner(tmp_path)
+    trace = run["trace"]
+    trace.resets = 3
+    t_reset = run["reset_wall_ns"]
+    _feed(r, 1, 0, t_reset + 1)
+
+    def diag(resets, t_sync):
+        st = DiagnosticStatus(name="synchro_sim_node: simulation", values=[
+            KeyValue(key="resets", value=str(resets)), KeyValue(key="t_sync", value=t_sync)])
+        return serialize_message(DiagnosticArray(status=[st]))
+
+    r._on_diag(diag(2, "0.123"), {})        # queued before the reset: the previous run's
+    assert trace.diag_t_sync is None
+    r._on_diag(diag(3, "0.25"), {})
+    assert trace.diag_t_sync == 0.25
+    r._on_phase(serialize_message(String(data="engaged")), {"source_timestamp": t_reset - 5})
+    r._on_phase(serialize_message(String(data="1b")), {"source_timestamp": t_reset + 5})
+    assert trace.phase_seq == ["1a", "1b"]
+    trace.resets = None                      # a node that does not say: diagnostics unused
+    r._on_diag(diag(3, "0.5"), {})
+    assert trace.diag_t_sync == 0.25
+
+
+class _FakeSub:
+    def __init__(self, callback):
+        self.callback = callback
+        self.publishers = 1
+
+    def get_publisher_count(self):
+        return self.publishers
+
+
+class _FakeNode:
+    """Just what the recorder asks of a node: subscriptions and the graph's offers."""
+
+    def __init__(self):
+        self.subs, self.offers = {}, {}
+
+    def create_subscription(self, _cls, name, callback, _qos, raw, event_callbacks):
+        assert raw
+        self.subs[name] = _FakeSub(callback)
+        return self.subs[name]
+
+    def get_publishers_info_by_topic(self, topic):
+        return [SimpleNamespace(qos_profile=q) for q in self.offers.get(topic, [])]
+
+
+def test_recorder_channels_gaps_and_write_failures(tmp_path, monkeypatch):
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from synchro_controller.recorder import Recorder
+
+    node = _FakeNode()
+    rec = Recorder(node, namespace="synchro", flush_interval=60.0)
+    js_qos = cqos.qos_spec(JS).to_profile()
+    node.offers = {JS: [js_qos], INT: [cqos.qos_spec(INT).to_profile()],
+                   CMD: [cqos.qos_spec(CMD).to_profile(),
+                         QoSProfile(depth=3, reliability=ReliabilityPolicy.BEST_EFFORT)]}
+    node.subs[CMD].publishers = 2               # a second publisher of commands
+    node.subs[CLK].publishers = 0               # nobody publishes /clock
+    real_write = rb.BagWriter.write
+
+    def write(self, topic, data, *a, **kw):
+        if data == _float64_cdr(-1.0):
+            raise OSError(28, "No space left on device")
+        return real_write(self, topic, data, *a, **kw)
+
+    monkeypatch.setattr(rb.BagWriter, "write", write)
+    bag = tmp_path / "bag"
+    rec.start_bag(bag, manifest={"campaign": "unit"})
+    js, im = _tick_bytes(0)
+
+    def send(topic, raw, seq):
+        node.subs[topic].callback(raw, {"publication_sequence_number": seq,
+                                        "source_timestamp": 10**18 + seq})
+
+    for seq in (1, 2, 3, 5):                   # one publisher, seq 4 never arrived
+        send(JS, js, seq)
+        node.offers[JS] = []                   # what was offered at the first message counts
+    for seq in (1, 1, 2, 2, 3):                # two publishers interleaved
+        send(CMD, _float64_cdr(float(seq)), seq)
+    send(CMD, _float64_cdr(-1.0), 4)           # this write fails
+    for seq in (1, 2, 3):
+        send(INT, im, seq)
+    node.subs[INT].publishers = 2              # a second publisher came during the bag
+    summary = rec.stop_bag(status={"status": "complete"})
+    gaps = {t: v["gaps"] for t, v in rec.counts().items()}
+    assert gaps[JS] == 1 and gaps[CMD] is None and gaps[INT] is None
+    assert gaps[CLK] == 0 and gaps[PHASE] == 0  # nothing recorded: nothing missing
+    assert (rec.dropped, rec.errors) == (1, 1)
+    assert "write /synchro/shift_force" in rec.error_messages[0] and "No space" in rec.error_messages[0]
+    assert summary.message_count == 4 + 5 + 3 and summary.status == "failed"
+    status = rb.read_manifest(bag)["run_status"]
+    assert status["status"] == "failed"
+    assert status["recorder_dropped"] == 1 and status["recorder_errors"] == 1
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["custom_data"]["synchro.status"] == "failed"
+    # every contract topic has its channel; offers as the graph reported them
+    qos = offered_qos(bag)
+    assert set(qos) == TOPICS
+    assert qos[CLK] == "[]" and qos[PHASE] == "[]" and qos["/diagnostics"] == "[]"
+    assert qos[JS] == rb.serialize_qos_profiles([rb.QosProfile.from_rclpy(js_qos)])
+    assert len(yaml.safe_load(qos[CMD])) == 2
+    with AnyReader([bag], default_typestore=TS) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        assert sum(1 for _ in reader.messages()) == 12
+    assert counts[JS] == 4 and counts[CMD] == 5 and counts[CLK] == 0
+    assert sum(1 for _ in read_ros2_messages(str(next(bag.glob("*.mcap"))))) == 12
+    # the next bag starts clean
+    monkeypatch.undo()
+    rec.start_bag(tmp_path / "bag2")
+    send(JS, js, 6)
+    rec.stop_bag()
+    assert (rec.dropped, rec.errors) == (0, 0)
+    assert rb.read_manifest(tmp_path / "bag2")["run_status"]["status"] == "complete"
+    rec.close()
+
+
+def test_a_bag_the_recorder_could_not_write_fails_the_run(tmp_path, monkeypatch):
+    from synchro_controller.recorder import Recorder
+
+    r, run = _runner(tmp_path)
+    r.recorder = rec = Recorder(_FakeNode(), namespace="synchro", flush_interval=60.0)
+    try:
+        rec.start_bag(tmp_path / "bag")
+        monkeypatch.setattr(rb.BagWriter, "flush", lambda self: (_ for _ in ()).throw(
+            OSError(5, "Input/output error")))
+        rec.flush_interval = 0.0
+        rec._subs[CMD].callback(_float64_cdr(1.0), {"publication_sequence_number": 1})
+        wait_until(lambda: rec.errors, 5.0, "the failed flush")
+        row = run["trace"].summary(status="complete", end_reason="engaged", error="")
+        row = r._close_bag(row, interrupted=False, reason="engaged")
+        assert row["status"] == "failed" and row["recorder_errors"] >= 1
+        assert "could not write the bag" in row["error"] and "Input/output error" in row["error"]
+        assert rb.read_manifest(tmp_path / "bag")["run_status"]["status"] == "failed"
+    finally:
+        monkeypatch.undo()
+        rec.close()

@@ -255,12 +255,11 @@ def validate_campaign_dict(doc: Any, *, source: str = "<campaign>",
         raise CampaignError(f"{source}: (top level): a campaign is a mapping with 'campaign' "
                             f"and 'runs', got {type(doc).__name__}")
     validator = jsonschema.Draft202012Validator(CAMPAIGN_SCHEMA)
-    errors = sorted(validator.iter_errors(doc), key=lambda e: (len(e.path), list(map(str, e.path))))
-    if errors:
-        # the most specific error first (deepest path): it names the entry best
-        err = max(errors, key=lambda e: len(e.absolute_path))
-        if err.validator == "oneOf" and err.context:
-            pass
+    # the most specific error (deepest path: it names the entry best); of those, the first
+    # by path, so the message does not depend on the validator's order
+    err = min(validator.iter_errors(doc), default=None,
+              key=lambda e: (-len(e.absolute_path), [str(p) for p in e.absolute_path]))
+    if err is not None:
         raise CampaignError(f"{source}: {_run_label(doc, list(err.absolute_path))}: "
                             f"{_schema_problem(err)}")
     specs = _param_specs()

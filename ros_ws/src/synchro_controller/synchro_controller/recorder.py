@@ -7,9 +7,23 @@ source timestamp as ``publish_time`` and the publisher's sequence number, hands 
 tuple to a bounded queue and returns; a writer thread owns the
 :class:`~synchro_msgs_py.rosbag2.BagWriter` and drains the queue. When the queue is
 full the callback waits for room (back-pressure) instead of dropping: every wait is
-counted (``blocked``), and ``dropped`` stays 0 by construction. Gaps in a publisher's
-sequence numbers (messages DDS itself lost before they reached us) are counted per
-topic (``gaps``).
+counted (``blocked``).
+
+A topic's channel is created when its first message of the bag arrives, with the QoS
+profiles its publishers offer at that moment (from the ROS graph, as ``ros2 bag record``
+records them); a topic without a message gets its channel at the end of the bag, with
+what is offered then: nothing (``[]``) when it has no publisher.
+
+What cannot be written (a failed write, a channel that could not be created, a failed
+flush) is counted per bag: ``dropped`` messages that are not in the bag, ``errors``
+failed operations, the first ``error_messages``. A bag with errors is closed with
+status ``failed`` and these counts in its ``synchro_run_status`` record.
+
+Gaps in a publisher's sequence numbers (messages DDS lost before they reached us) are
+counted per topic (``gaps``) only where they mean something: rclpy 7.1 does not say
+which publisher sent a message, so a topic that had more than one matched publisher
+(at the start of the bag, at its first message or at the end) or whose sequence
+numbers went backwards reports ``gaps`` as ``None`` (unknown).
 
 Other parts of the process can listen to the same subscriptions
 (:meth:`Recorder.add_listener`): the controller deserializes ``joint_states`` and
@@ -18,13 +32,16 @@ Other parts of the process can listen to the same subscriptions
 Memory is bounded: the queue holds at most ``queue_size`` messages and the writer one
 chunk (768 KiB by default); a chunk also goes to disk at least every
 ``flush_interval`` seconds, which bounds what a SIGKILL can lose.
+
+:meth:`Recorder.start_bag` and :meth:`Recorder.stop_bag` are called from the thread that
+spins the node's executor.
 """
 from __future__ import annotations
 
 import queue
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
@@ -45,10 +62,26 @@ class TopicStats:
     received: int = 0          # callbacks since the process started
     recorded: int = 0          # handed to the current bag
     gaps: int = 0              # missing publisher sequence numbers (current bag)
-    last_seq: dict = field(default_factory=dict)
+    last_seq: int | None = None
+    max_publishers: int = 0    # most matched publishers seen (bag start, first message, end)
+    reordered: bool = False    # a sequence number did not increase: not one publisher
+
+    def reset(self) -> None:
+        self.recorded = self.gaps = self.max_publishers = 0
+        self.last_seq = None
+        self.reordered = False
+
+    @property
+    def gaps_or_unknown(self) -> int | None:
+        """``gaps``, or ``None`` when the sequence numbers are not one publisher's."""
+        if self.recorded and (self.max_publishers > 1 or self.reordered):
+            return None
+        return self.gaps
 
 
-_MSG, _OPEN, _CLOSE, _FLUSH, _STOP = range(5)
+_MSG, _TOPIC, _OPEN, _CLOSE, _STOP = range(5)
+#: error messages kept per bag (the counts are complete)
+MAX_ERROR_MESSAGES = 10
 
 
 class Recorder:
@@ -82,14 +115,18 @@ class Recorder:
         self.queue_size = int(queue_size)
         self.blocked = 0           # callbacks that had to wait for queue room
         self.max_queue = 0         # deepest the queue has been
-        self.dropped = 0           # always 0: the queue blocks rather than drops
-        self.errors: list[str] = []
+        # per bag, updated by the writer thread (read them after stop_bag)
+        self.dropped = 0           # messages handed to the writer that are not in the bag
+        self.errors = 0            # failed bag operations (writes, channels, flushes)
+        self.error_messages: list[str] = []
         self._bag: rb.BagWriter | None = None
         self._recording = False
+        self._channel_made: set[str] = set()   # topics of the current bag with a channel
+        self._type_of = {name: type_name for name, type_name, _c in self.topics}
         self._thread = threading.Thread(target=self._writer_loop, name="synchro-bag-writer",
                                         daemon=True)
         self._thread.start()
-        self._subs = []
+        self._subs: dict = {}
         from rclpy.event_handler import SubscriptionEventCallbacks
         from rclpy.qos import QoSProfile
 
@@ -99,9 +136,9 @@ class Recorder:
             profile.depth = max(spec.depth, depth)  # a deep reader queue absorbs stalls
             msg_cls = ct.topic_spec(contract_name).msg_class
             # no default QoS-event handlers: each would be one more entity in every wait
-            self._subs.append(node.create_subscription(
+            self._subs[name] = node.create_subscription(
                 msg_cls, name, self._make_callback(name), profile, raw=True,
-                event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False)))
+                event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
 
     # ------------------------------------------------------------------ listeners
     def add_listener(self, topic: str, fn: Callable[[bytes, dict], None]) -> None:
@@ -118,13 +155,17 @@ class Recorder:
             t = now()
             stats.received += 1
             if self._recording:
+                if topic not in self._channel_made:
+                    self._make_channel(topic)
                 seq = int(info.get("publication_sequence_number", 0) or 0)
                 src = int(info.get("source_timestamp", 0) or 0) or t
-                pub_id = bytes(info.get("publisher_gid", b"") or b"") if "publisher_gid" in info else b""
-                last = stats.last_seq.get(pub_id)
-                if last is not None and seq > last + 1:
-                    stats.gaps += seq - last - 1
-                stats.last_seq[pub_id] = seq
+                last = stats.last_seq
+                if last is not None:
+                    if seq > last + 1:
+                        stats.gaps += seq - last - 1
+                    elif seq <= last:
+                        stats.reordered = True
+                stats.last_seq = seq
                 item = (_MSG, topic, raw, t, src, seq)
                 try:
                     q.put_nowait(item)
@@ -141,36 +182,42 @@ class Recorder:
         return _cb
 
     # ------------------------------------------------------------------ bags
-    def offered_qos(self, topic: str, contract_name: str) -> tuple[rb.QosProfile, ...]:
-        """QoS the publishers of ``topic`` offer (from the graph, as rosbag2 records it)."""
+    def offered_qos(self, topic: str) -> tuple[rb.QosProfile, ...]:
+        """QoS the publishers of ``topic`` offer now (from the graph; empty when none)."""
         try:
             infos = self.node.get_publishers_info_by_topic(topic)
-        except Exception:  # graph unavailable: fall back to the contract's declaration
+        except Exception:  # noqa: BLE001 - graph unavailable (shutdown): nothing known
             infos = []
-        out = tuple(rb.QosProfile.from_rclpy(i.qos_profile) for i in infos)
-        if out:
-            return out
-        d = cqos.qos_profile_dict(contract_name, as_discovered=True)
-        return (rb.QosProfile(**{k: (v["sec"], v["nsec"]) if isinstance(v, dict) else v
-                                 for k, v in d.items()}),)
+        return tuple(rb.QosProfile.from_rclpy(i.qos_profile) for i in infos)
 
-    @property
-    def recording(self) -> bool:
-        return self._recording
+    def publisher_count(self, topic: str) -> int:
+        """Publishers matched with our subscription to ``topic`` (resolved name)."""
+        return self._subs[topic].get_publisher_count()
+
+    def _note_publishers(self, topic: str) -> None:
+        st = self.stats[topic]
+        st.max_publishers = max(st.max_publishers, self.publisher_count(topic))
+
+    def _spec_now(self, topic: str) -> rb.TopicSpec:
+        return rb.TopicSpec(topic, self._type_of[topic], self.offered_qos(topic))
+
+    def _make_channel(self, topic: str) -> None:
+        """First message of ``topic`` in this bag: its channel, with what is offered now."""
+        self._channel_made.add(topic)
+        self._note_publishers(topic)
+        self._queue.put((_TOPIC, self._spec_now(topic)))
 
     def start_bag(self, bag_dir: str | Path, *, manifest: Mapping[str, Any] | None = None,
                   custom_data: Mapping[str, str] | None = None) -> rb.BagWriter:
         """Open a new bag (refused if it exists) and start recording into it."""
         if self._recording:
             raise RuntimeError("a bag is already being recorded")
-        specs = [rb.TopicSpec(name, type_name, self.offered_qos(name, cname))
-                 for name, type_name, cname in self.topics]
-        bag = rb.BagWriter(bag_dir, topics=specs, manifest=manifest, custom_data=custom_data,
+        bag = rb.BagWriter(bag_dir, manifest=manifest, custom_data=custom_data,
                            chunk_size=self.chunk_size)
-        for st in self.stats.values():
-            st.recorded = 0
-            st.gaps = 0
-            st.last_seq.clear()
+        for name, st in self.stats.items():
+            st.reset()
+            self._note_publishers(name)
+        self._channel_made = set()
         self._queue.put((_OPEN, bag))
         self._bag = bag
         self._recording = True
@@ -186,10 +233,15 @@ class Recorder:
         if not self._recording:
             raise RuntimeError("no bag is being recorded")
         self._recording = False
+        for name in self.stats:
+            self._note_publishers(name)
+        # every topic of the contract is in the bag; one without messages with what is
+        # offered at the end (nothing, when it has no publisher)
+        late = [self._spec_now(t) for t, _type, _c in self.topics if t not in self._channel_made]
         done = threading.Event()
         result: list = []
         self._queue.put((_CLOSE, dict(interrupted=interrupted, reason=reason, status=status),
-                         done, result))
+                         late, done, result))
         if not done.wait(timeout):
             raise TimeoutError(f"bag writer did not finish within {timeout:g} s")
         self._bag = None
@@ -197,19 +249,26 @@ class Recorder:
             raise result[0]
         return result[0]
 
-    def counts(self) -> dict[str, dict[str, int]]:
-        """Per-topic ``recorded`` and ``gaps`` of the current/last bag."""
-        return {t: {"recorded": s.recorded, "gaps": s.gaps} for t, s in self.stats.items()}
+    def counts(self) -> dict[str, dict[str, int | None]]:
+        """Per-topic ``recorded`` and ``gaps`` (``None``: unknown) of the current/last bag."""
+        return {t: {"recorded": s.recorded, "gaps": s.gaps_or_unknown}
+                for t, s in self.stats.items()}
 
     def close(self) -> None:
         """Close an open bag as interrupted and stop the writer thread."""
         if self._recording:
             try:
                 self.stop_bag(interrupted=True, reason="recorder closed")
-            except Exception as exc:  # keep shutting down
-                self.errors.append(str(exc))
+            except Exception as exc:  # noqa: BLE001 - keep shutting down
+                self.note_error(f"close: {exc}")
         self._queue.put((_STOP,))
         self._thread.join(timeout=10)
+
+    def note_error(self, text: str) -> None:
+        """Count a failed bag operation (kept with the first messages)."""
+        self.errors += 1
+        if len(self.error_messages) < MAX_ERROR_MESSAGES:
+            self.error_messages.append(text)
 
     # ------------------------------------------------------------------ writer thread
     def _writer_loop(self) -> None:
@@ -226,22 +285,30 @@ class Recorder:
             if item is not None:
                 kind = item[0]
                 if kind == _MSG:
-                    if bag is not None:
-                        try:
-                            bag.write(item[1], item[2], item[3], item[4], item[5])
-                            dirty = True
-                        except Exception as exc:  # keep going; reported at close
-                            self.errors.append(f"write {item[1]}: {exc}")
-                elif kind == _OPEN:
-                    bag = item[1]
-                    last_flush, dirty = now, False
-                elif kind == _CLOSE:
-                    _, kw, done, result = item
                     try:
                         if bag is None:
                             raise RuntimeError("no bag open")
+                        bag.write(item[1], item[2], item[3], item[4], item[5])
+                        dirty = True
+                    except Exception as exc:  # noqa: BLE001 - counted, the run is failed
+                        self.dropped += 1
+                        self.note_error(f"write {item[1]}: {type(exc).__name__}: {exc}")
+                elif kind == _TOPIC:
+                    self._add_topic(bag, item[1])
+                elif kind == _OPEN:
+                    bag = item[1]
+                    last_flush, dirty = now, False
+                    self.dropped, self.errors, self.error_messages = 0, 0, []
+                elif kind == _CLOSE:
+                    _, kw, late, done, result = item
+                    try:
+                        if bag is None:
+                            raise RuntimeError("no bag open")
+                        for spec in late:
+                            self._add_topic(bag, spec)
+                        kw["status"] = self._status_with_errors(kw.get("status"))
                         result.append(bag.close(**kw))
-                    except BaseException as exc:  # hand it to the caller
+                    except BaseException as exc:  # noqa: BLE001 - hand it to the caller
                         result.append(exc)
                     bag = None
                     done.set()
@@ -250,6 +317,22 @@ class Recorder:
             if bag is not None and dirty and now - last_flush >= self.flush_interval:
                 try:
                     bag.flush()
-                except Exception as exc:
-                    self.errors.append(f"flush: {exc}")
+                except Exception as exc:  # noqa: BLE001 - counted, the run is failed
+                    self.note_error(f"flush: {type(exc).__name__}: {exc}")
                 last_flush, dirty = now, False
+
+    def _add_topic(self, bag: rb.BagWriter | None, spec: rb.TopicSpec) -> None:
+        try:
+            if bag is None:
+                raise RuntimeError("no bag open")
+            bag.add_topic(spec)
+        except Exception as exc:  # noqa: BLE001 - its messages then count as dropped
+            self.note_error(f"channel {spec.name}: {type(exc).__name__}: {exc}")
+
+    def _status_with_errors(self, status: Mapping[str, Any] | None) -> dict[str, Any]:
+        out = dict(status or {})
+        out.update(recorder_dropped=self.dropped, recorder_errors=self.errors,
+                   recorder_error_messages=list(self.error_messages))
+        if self.errors:
+            out["status"] = "failed"
+        return out

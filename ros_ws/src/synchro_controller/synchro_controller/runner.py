@@ -12,17 +12,30 @@ A run:
    parameters, mode, package versions, start time);
 2. set the model parameters on the simulation node (the node's values at campaign
    start, with the run's overrides) through its ``set_parameters`` service, then call
-   ``reset`` (the node applies them and publishes tick 0);
+   ``reset`` (the node applies them and publishes tick 0). The reset's answer carries
+   the node's reset count and the node's wall clock before the reset published
+   anything: the run takes only a tick 0 whose DDS source timestamp is at or after
+   that time (a tick 0 published before the reset, e.g. the one a lockstep node sends
+   when our subscriptions match, is not this run's and is never answered), only phase
+   labels published since then, and only diagnostics whose ``resets`` is this run's;
 3. answer every tick: the observation of tick k (``joint_states`` k with ``internal`` k:
    phase, phase start, chamfer force, ...) goes to the profile, its force is published
    on ``shift_force``. In ``lockstep`` that is exactly one command per state, which is
    :func:`synchro_sim.simulate` with this profile; in ``realtime`` the node holds the
-   newest command between ticks;
+   newest command between ticks. ``joint_states`` k and ``internal`` k are paired on
+   their publishers' sequence numbers, so each of the two topics must have exactly one
+   publisher (the simulation node): a run refuses to start otherwise, and fails if
+   another one shows up;
 4. end at ``engaged`` or ``clash`` (the simulation stops there), at ``synchronized`` if
    asked, or at ``timeout`` s of simulated time (at tick ``ceil(timeout / period)``,
    as ``simulate(t_end=timeout)``); no command is sent for the last tick;
 5. wait until the recorder has every command back from DDS, close the bag, append the
-   run's summary to ``summary.csv`` / ``summary.json`` beside the bags.
+   run's summary to ``summary.csv`` / ``summary.json`` beside the bags. A bag the
+   recorder could not write completely (a failed write or flush) fails the run.
+
+A simulation node started here runs in its own session (a Ctrl-C reaches only us) with
+``SYNCHRO_PARENT_PID`` set to our pid: it exits by itself when we are gone, even after
+a SIGKILL.
 
 SIGINT / SIGTERM: the current run ends at once, its bag is closed as a finished bag
 marked ``interrupted``, the summaries are written with the runs done, a simulation node
@@ -37,7 +50,9 @@ from __future__ import annotations
 import argparse
 import hashlib
 import math
+import os
 import platform
+import re
 import signal
 import subprocess
 import sys
@@ -48,23 +63,29 @@ from typing import Any, Sequence
 from .campaign import Campaign, CampaignError, RunSpec, load_campaign
 from .summary import RunTrace, write_campaign_results
 
-__all__ = ["main", "CampaignRunner", "RunFailed"]
+__all__ = ["main", "CampaignRunner", "RunFailed", "parse_reset_message"]
 
 DEFAULT_SIM_NODE = "simulation_node"
+#: The simulation node exits when its parent is no longer this pid (see synchro_sim_node).
+PARENT_PID_ENV = "SYNCHRO_PARENT_PID"
+
+_RESET_RE = re.compile(r"reset #(\d+)(?:, wall_time_ns (\d+))?")
 
 
 class RunFailed(RuntimeError):
     """A run could not be carried out (the campaign goes on with the next one)."""
 
 
-def _die_with_parent() -> None:
-    """In the child: get SIGTERM when the parent dies (Linux prctl PR_SET_PDEATHSIG)."""
-    try:
-        import ctypes
+def parse_reset_message(text: str) -> tuple[int | None, int | None]:
+    """``(reset count, node wall time in ns)`` from the reset service's answer.
 
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
-    except (OSError, AttributeError):
-        pass
+    ``"... (reset #3, wall_time_ns 1700000000123456789)"`` -> ``(3, 1700000000123456789)``;
+    ``None`` for what the message does not say.
+    """
+    m = _RESET_RE.search(text or "")
+    if m is None:
+        return None, None
+    return int(m.group(1)), (int(m.group(2)) if m.group(2) else None)
 
 
 def _progress(total: int, desc: str, unit: str, enabled: bool, position: int = 0, leave=True):
@@ -177,9 +198,9 @@ class CampaignRunner:
         self.set_client = self.srv_node.create_client(SetParameters, f"{self.sim_node}/set_parameters")
         self.get_client = self.srv_node.create_client(GetParameters, f"{self.sim_node}/get_parameters")
         self._Trigger, self._SetParameters, self._GetParameters = Trigger, SetParameters, GetParameters
-        self._js_q: dict[int, bytes] = {}   # publication sequence number -> raw message
+        # publication sequence number -> (raw joint_states, its source timestamp) / raw internal
+        self._js_q: dict[int, tuple[bytes, int]] = {}
         self._int_q: dict[int, bytes] = {}
-        self.js_seen = 0
         self.recorder.add_listener(self.topic[ct.JOINT_STATES], self._on_js)
         self.recorder.add_listener(self.topic[ct.INTERNAL], self._on_internal)
         self.recorder.add_listener(self.topic[ct.PHASE], self._on_phase)
@@ -220,10 +241,12 @@ class CampaignRunner:
                 *self.sim_args]
         self.log(f"starting the simulation node: {' '.join(argv[1:])}")
         # Own session: a Ctrl-C reaches only us, and we stop the node after closing the
-        # bag. Parent-death signal: the node goes too if we are killed outright.
+        # bag. SYNCHRO_PARENT_PID: the node goes too if we are killed outright. (No
+        # preexec_fn: code run between fork and exec is unsafe once DDS threads exist.)
+        env = dict(os.environ, **{PARENT_PID_ENV: str(os.getpid())})
         self._sim_proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT,
                                           stdin=subprocess.DEVNULL, start_new_session=True,
-                                          preexec_fn=_die_with_parent)
+                                          env=env)
         log.close()
         (self.out_dir / "simulation_node.pid").write_text(f"pid {self._sim_proc.pid}\n")
 
@@ -270,10 +293,10 @@ class CampaignRunner:
 
     # ------------------------------------------------------------------ tick handling
     def _on_js(self, raw: bytes, info) -> None:
-        self.js_seen += 1
         if self._run is None:
             return
-        self._js_q[int(info.get("publication_sequence_number", 0))] = raw
+        self._js_q[int(info.get("publication_sequence_number", 0))] = (
+            raw, int(info.get("source_timestamp", 0) or 0))
         self._pair()
 
     def _on_internal(self, raw: bytes, info) -> None:
@@ -282,10 +305,12 @@ class CampaignRunner:
         self._int_q[int(info.get("publication_sequence_number", 0))] = raw
         self._pair()
 
-    def _on_phase(self, raw: bytes, _info) -> None:
+    def _on_phase(self, raw: bytes, info) -> None:
         run = self._run
         if run is None or not run["started"]:
             return
+        if int(info.get("source_timestamp", 0) or 0) < run["reset_wall_ns"]:
+            return  # a label of the run before the reset
         from rclpy.serialization import deserialize_message
         from std_msgs.msg import String
 
@@ -321,11 +346,12 @@ class CampaignRunner:
             for q in (jq, iq):
                 for old in [k for k in q if k < seq]:
                     del q[old]
-            js = deserialize_message(jq.pop(seq), JointState)
+            raw_js, src_ns = jq.pop(seq)
+            js = deserialize_message(raw_js, JointState)
             im = deserialize_message(iq.pop(seq), Float64MultiArray)
-            self._on_tick(js, im)
+            self._on_tick(js, im, src_ns)
 
-    def _on_tick(self, js, im) -> None:
+    def _on_tick(self, js, im, src_ns: int) -> None:
         from synchro_msgs_py import conversions as conv
         from synchro_msgs_py.internal import INTERNAL_INDEX
         from synchro_msgs_py.phases import PHASE_LABELS
@@ -335,10 +361,15 @@ class CampaignRunner:
             return
         t_ns = conv.time_to_ns(js.header.stamp)
         if not run["started"]:
-            if t_ns != 0:
-                return  # a state of before the reset
+            if t_ns != 0 or src_ns < run["reset_wall_ns"]:
+                return  # a state of before the reset (a late tick 0 included)
             run["started"] = True
             run["t0_wall"] = time.monotonic()
+        elif t_ns <= run["trace"].t_last_ns:
+            run["done"], run["end_reason"] = True, "failed"
+            run["error"] = (f"simulated time went back from {run['trace'].t_last_ns * 1e-9:g} s "
+                            f"to {t_ns * 1e-9:g} s (reset by someone else?)")
+            return
         d = im.data
         phase = PHASE_LABELS[int(d[INTERNAL_INDEX["phase_code"]])]
         sync = d[INTERNAL_INDEX["synchronized"]] > 0.5
@@ -386,6 +417,35 @@ class CampaignRunner:
             "host": platform.node(), "command_line": " ".join(sys.argv),
         }
 
+    def _new_run(self, spec: RunSpec, trace: RunTrace, n_max: int) -> dict[str, Any]:
+        """State of one run; ``reset_wall_ns`` is refined from the reset's answer."""
+        return {"spec": spec, "trace": trace, "profile": spec.make_profile(), "n_max": n_max,
+                "done": False, "started": False, "end_reason": "", "error": "",
+                "t0_wall": None, "last_tick_wall": time.monotonic(),
+                "reset_wall_ns": time.time_ns()}
+
+    def _state_topics(self) -> tuple[str, str]:
+        from synchro_msgs_py import topics as ct
+
+        return self.topic[ct.JOINT_STATES], self.topic[ct.INTERNAL]
+
+    def _check_state_publishers(self, *, wait: float = 0.0) -> None:
+        """joint_states and internal must each have exactly one publisher (see step 3)."""
+        for topic in self._state_topics():
+            if wait:
+                self._spin_until(lambda t=topic: self.recorder.publisher_count(t) >= 1, wait,
+                                 f"the publisher of {topic}", executor=self.srv_executor)
+                if self.stop.is_set():
+                    return
+            n = self.recorder.publisher_count(topic)
+            if n != 1:
+                raise RunFailed(f"{n} publishers on {topic}: states are paired on their "
+                                f"publisher's sequence numbers, so the simulation node must be "
+                                f"the only one")
+            if self.recorder.stats[topic].reordered:
+                raise RunFailed(f"the sequence numbers on {topic} went backwards: a second "
+                                f"publisher was there during the run")
+
     def _run_one(self, spec: RunSpec, index: int) -> dict[str, Any]:
         from synchro_msgs_py import topics as ct
 
@@ -395,25 +455,29 @@ class CampaignRunner:
         wall_timeout = spec.end.wall_timeout or (
             30.0 + 50.0 * spec.end.timeout if self.c.mode == "lockstep" else 30.0 + 3 * spec.end.timeout)
         trace = RunTrace(self.period_ns)
-        profile = spec.make_profile()
         self.recorder.start_bag(bag_dir, manifest=self._manifest(spec, index), custom_data={
             "synchro.campaign": self.c.name, "synchro.run": spec.name,
             "synchro.profile": spec.profile_text, "synchro.mode": self.c.mode})
         status, error = "complete", ""
-        run = {"spec": spec, "trace": trace, "profile": profile, "n_max": n_max, "done": False,
-               "started": False, "end_reason": "", "t0_wall": None,
-               "last_tick_wall": time.monotonic()}
+        run = self._new_run(spec, trace, n_max)
         wall0 = time.monotonic()
         bar = _progress(n_max, spec.name, "tick", self.progress, position=1, leave=False)
         try:
+            self._check_state_publishers(wait=10.0)
             wanted = {**self._base_params, **spec.parameters}
             self._set_params({k: v for k, v in wanted.items() if self._node_params.get(k) != v})
             self._js_q.clear()
             self._int_q.clear()
+            run["reset_wall_ns"] = time.time_ns()  # our clock: used if the node does not say
             self._run = run
             res = self._call(self.reset_client, self._Trigger.Request(), 10.0, "reset")
             if res is not None and not res.success:
                 raise RunFailed(f"reset refused: {res.message}")
+            if res is not None:
+                resets, node_wall = parse_reset_message(res.message)
+                trace.resets = resets
+                if node_wall is not None:
+                    run["reset_wall_ns"] = node_wall
             stall = 10.0 if self.c.mode == "lockstep" else 5.0
             shown = 0
             while not run["done"] and not self.stop.is_set():
@@ -432,6 +496,8 @@ class CampaignRunner:
                 if self._sim_dead():
                     raise RunFailed("the simulation node exited "
                                     f"(code {self._sim_proc.returncode}); see simulation_node.log")
+            if run["error"]:
+                raise RunFailed(run["error"])
             if self.stop.is_set() and not run["done"]:
                 status = "interrupted"
             # every command we sent must be back from DDS and in the bag, and every message
@@ -455,6 +521,8 @@ class CampaignRunner:
                                  "every message of the last tick", allow_stop=False)
             except RunFailed as exc:
                 error = str(exc)
+            if status != "interrupted":
+                self._check_state_publishers()
         except RunFailed as exc:
             status, error = "failed", str(exc)
         finally:
@@ -470,17 +538,33 @@ class CampaignRunner:
             sim_per_wall=(trace.t_last_ns * 1e-9 / wall) if wall > 0 else None,
             mode=self.c.mode, parameters=spec.parameters, sweep=spec.sweep_values,
             bag=str(bag_dir), period=period_s)
-        counts = self.recorder.counts()
-        row["recorded_messages"] = sum(v["recorded"] for v in counts.values())
-        row["recorder_counts"] = {t: v["recorded"] for t, v in counts.items()}
-        row["recorder_gaps"] = sum(v["gaps"] for v in counts.values())
-        row["recorder_dropped"] = self.recorder.dropped
-        row["recorder_blocked"] = self.recorder.blocked
-        row["recorder_max_queue"] = self.recorder.max_queue
+        return self._close_bag(row, interrupted=interrupted, reason=reason)
+
+    def _close_bag(self, row: dict[str, Any], *, interrupted: bool, reason: str) -> dict[str, Any]:
+        """Close the run's bag; the recorder's counts go into ``row``, its errors fail it."""
         status_rec = {k: row[k] for k in ("status", "end_reason", "t_sync", "t_engaged", "feasible",
                                           "clash", "peak_force", "ticks", "commands")}
-        summary = self.recorder.stop_bag(interrupted=interrupted, reason=reason, status=status_rec)
-        row["bag_messages"] = summary.message_count
+        rec = self.recorder
+        try:
+            summary = rec.stop_bag(interrupted=interrupted, reason=reason, status=status_rec)
+            row["bag_messages"] = summary.message_count
+        except Exception as exc:  # noqa: BLE001 - the bag could not be finished
+            rec.note_error(f"close: {type(exc).__name__}: {exc}")
+            row["bag_messages"] = None
+        counts = rec.counts()
+        row["recorded_messages"] = sum(v["recorded"] for v in counts.values())
+        row["recorder_counts"] = {t: v["recorded"] for t, v in counts.items()}
+        row["recorder_gaps"] = {t: v["gaps"] for t, v in counts.items()}  # None: unknown
+        row["recorder_dropped"] = rec.dropped
+        row["recorder_errors"] = rec.errors
+        row["recorder_error_messages"] = list(rec.error_messages)
+        row["recorder_blocked"] = rec.blocked
+        row["recorder_max_queue"] = rec.max_queue
+        if rec.errors:
+            what = (f"the recorder could not write the bag completely: {rec.errors} error(s), "
+                    f"{rec.dropped} message(s) missing; first: {rec.error_messages[0]}")
+            row["status"] = "failed"
+            row["error"] = f"{row['error']}; {what}" if row.get("error") else what
         return row
 
     # ------------------------------------------------------------------ campaign
@@ -508,13 +592,8 @@ class CampaignRunner:
                                     f"the campaign needs {self.c.publish_rate:g} Hz")
             self._base_params = {n: float(got[n]) for n in names}
             self._node_params = dict(self._base_params)
-            # lockstep: the node publishes its tick 0 once our subscriptions match; take
-            # it before the first reset so it cannot be mistaken for the reset's tick 0
-            try:
-                self._spin_until(lambda: self.js_seen > 0, 3.0, "the first state")
-                self._spin_until(self._quiet, 3.0, "the rest of the first tick")
-            except RunFailed:
-                pass  # a node that is already running may be stalled mid-run: fine
+            if not self.connect and self.c.mode == "lockstep":
+                self._take_arming_tick()
             bar = _progress(len(self.c.runs), self.c.name, "run", self.progress, position=0)
             for i, spec in enumerate(self.c.runs, 1):
                 if self.stop.is_set():
@@ -537,14 +616,21 @@ class CampaignRunner:
             self.shutdown()
         return rc
 
-    def _quiet(self) -> bool:
-        """Every message of the newest tick received (lockstep: nothing else is coming)."""
+    def _take_arming_tick(self) -> None:
+        """A lockstep node we started publishes a tick 0 once our endpoints match: let it
+        arrive before the first bag opens, so that bag holds only its own run. (Runs never
+        answer it either way: it was published before their reset.)"""
         from synchro_msgs_py import topics as ct
 
         st = self.recorder.stats
-        n = st[self.topic[ct.JOINT_STATES]].received
-        others = [self.topic[ct.INTERNAL]] + ([self.topic[ct.CLOCK]] if self.c.mode == "lockstep" else [])
-        return all(st[t].received >= n for t in others)
+        js = st[self.topic[ct.JOINT_STATES]]
+        rest = [st[self.topic[ct.INTERNAL]], st[self.topic[ct.CLOCK]]]
+        try:
+            self._spin_until(lambda: js.received > 0 and all(r.received >= js.received for r in rest),
+                             10.0, "the first state of the simulation node")
+        except RunFailed as exc:
+            self.log(f"note: {exc}; if it comes later, it is recorded in the first bag "
+                     f"but not taken as that run's tick 0")
 
     def _campaign_info(self) -> dict[str, Any]:
         return {"name": self.c.name, "file": str(self.c.path or ""), "mode": self.c.mode,

@@ -12,7 +12,9 @@ current at some tick end. A phase that starts and ends between two ticks (e.g. t
 short mixed-friction phase 1e) is listed with ``null`` start and duration;
 ``t_sync_source`` says where ``t_sync`` came from (``phase_start``, ``diagnostics``
 when 3a was never current at a tick end, or ``tick`` as the last resort: the first tick
-that was synchronized).
+that was synchronized). Diagnostics count only when their ``resets`` value is this run's
+(:attr:`RunTrace.resets`, from the reset's answer): a status published before the reset
+carries the previous run's ``t_sync``. Without a known reset count none is used.
 """
 from __future__ import annotations
 
@@ -21,7 +23,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 __all__ = ["RunTrace", "SUMMARY_COLUMNS", "write_campaign_results"]
 
@@ -32,7 +34,7 @@ SUMMARY_COLUMNS = (
     "run", "entry", "repetition", "profile", "status", "end_reason", "feasible", "clash",
     "t_sync", "t_sync_source", "t_engaged", "t_end", "peak_force", "peak_force_applied",
     "ticks", "commands", "wall_time", "sim_per_wall", "mode", "parameters", "sweep", "bag",
-    "recorded_messages", "recorder_dropped", "recorder_blocked",
+    "recorded_messages", "recorder_dropped", "recorder_errors", "recorder_blocked",
 )
 
 
@@ -51,6 +53,7 @@ class RunTrace:
     peak_applied: float = 0.0
     diag_t_sync: float | None = None
     diag_t_engaged: float | None = None
+    resets: int | None = None    # the node's reset count for this run (None: unknown)
 
     def on_phase_label(self, label: str) -> None:
         """A label from the ``phase`` topic (latched: the first may repeat the current one)."""
@@ -75,6 +78,9 @@ class RunTrace:
         self.commands.append(float(force))
 
     def on_diagnostics(self, values: Mapping[str, str]) -> None:
+        """Key/values of the node's status; ignored unless ``resets`` is this run's."""
+        if self.resets is None or values.get("resets") != str(self.resets):
+            return
         for key, attr in (("t_sync", "diag_t_sync"), ("t_engaged", "diag_t_engaged")):
             v = values.get(key)
             if v:
@@ -183,7 +189,3 @@ def _json_default(o: Any):
     if isinstance(o, (set, tuple)):
         return list(o)
     raise TypeError(f"not JSON serializable: {type(o).__name__}")
-
-
-def rows_from(items: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
-    return [dict(i) for i in items]
