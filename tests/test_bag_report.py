@@ -49,7 +49,30 @@ def test_report_refers_to_every_run(campaign, tmp_path):
     assert len(imgs) >= len(MAXES) + 2  # every run, the overlay, the sweep
     for b in imgs:
         assert base64.b64decode(b)[:8] == b"\x89PNG\r\n\x1a\n"
-    assert not re.search(r'(src|href)="(https?:|//|file:)', text)
+    _assert_self_contained(text)
+
+
+def _assert_self_contained(text: str) -> None:
+    """Nothing in the page is fetched: every src/href (any quoting) is a data: URI or a #fragment,
+    no <script src>, no <link>, no CSS url() or @import."""
+    refs = re.findall(r"""\b(?:src|href)\s*=\s*(?:"([^"]*)"|'([^']*)'|([^\s>]+))""", text, flags=re.I)
+    for ref in ("".join(r) for r in refs):
+        assert ref.startswith(("data:", "#")), ref
+    assert not re.search(r"<script\b[^>]*\bsrc", text, flags=re.I)
+    assert not re.search(r"<link\b", text, flags=re.I)
+    assert not re.search(r"url\s*\(", text, flags=re.I)
+    assert not re.search(r"@import", text, flags=re.I)
+
+
+@pytest.mark.parametrize("bad", [
+    "<a href='https://example.org/x'>x</a>", '<img src="//cdn.example.org/a.png">', "<img src=file:///tmp/a.png>",
+    '<script src="app.js"></script>', '<link rel="stylesheet" href="s.css">', "<style>b{background:url(a.png)}</style>",
+    "<style>@import 'x.css';</style>",
+])
+def test_the_self_containment_check_catches(bad):
+    with pytest.raises(AssertionError):
+        _assert_self_contained(f"<html><body>{bad}</body></html>")
+    _assert_self_contained("<a href='#run0'>r</a><img src=\"data:image/png;base64,AAAA\">")
 
 
 def test_report_lists_unreadable_bags(campaign, tmp_path):
