@@ -480,7 +480,8 @@ class SimulationNode(Node):
 
         Waits in short slices: a signal (``exit_event``), a stopped or dead loop thread,
         or ``reset_timeout`` end the wait; a request the loop has not taken by then is
-        withdrawn, so it can never be carried out after the caller was told it failed.
+        withdrawn, so it can never be carried out after the caller was told it failed (one
+        the loop has taken gets 0.1 s more to finish).
         """
         req = _ResetRequest()
         with self._reset_lock:
@@ -500,12 +501,16 @@ class SimulationNode(Node):
                 withdrawn = self._reset_request is req
                 if withdrawn:
                     self._reset_request = None
-            if withdrawn or not req.done.wait(0.1):  # taken: it is being carried out now
+            if withdrawn:
                 text = f"reset not done: {why}"
-                self._reset_failed(text)
-                response.success, response.message = False, text
-                return response
-            break
+            elif req.done.wait(0.1):  # taken: it was being carried out, and is done now
+                break
+            else:
+                text = (f"reset not confirmed: {why}; the loop thread had taken it and may "
+                        f"still carry it out")
+            self._reset_failed(text)
+            response.success, response.message = False, text
+            return response
         response.success, response.message = req.success, req.message
         return response
 
