@@ -30,7 +30,6 @@ _ZEROS_LAMBDA = array("d", bytes(8 * (NUM_INTERNAL - NUM_SCALARS)))
 _IDX_CONE_TORQUE = INTERNAL_INDEX["cone_torque"]
 _IDX_CHAMFER_FORCE = INTERNAL_INDEX["chamfer_force"]
 _IDX_PHASE_START = INTERNAL_INDEX["phase_start"]
-_IDX_PHASE_CODE = INTERNAL_INDEX["phase_code"]
 
 
 def ns_to_time(ns: int, msg: Time | None = None) -> Time:

@@ -20,9 +20,15 @@ def phase_code(label: str) -> int:
 
 
 def phase_label(code: int | float) -> str:
-    """Label of a wire code (a float from the internal vector is accepted if integral)."""
-    icode = int(code)
-    if icode != code or icode not in PHASE_LABELS:
+    """Label of a wire code (a float from the internal vector is accepted if integral).
+
+    ValueError for anything else, NaN and infinities included.
+    """
+    try:
+        icode = int(code)
+    except (ValueError, OverflowError, TypeError):  # NaN, +/-inf, not a number
+        icode = None
+    if icode is None or icode != code or icode not in PHASE_LABELS:
         raise ValueError(f"unknown phase code {code!r}; known: {sorted(PHASE_LABELS)}")
     return PHASE_LABELS[icode]
 

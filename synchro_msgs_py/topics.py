@@ -14,6 +14,8 @@ import importlib
 from dataclasses import dataclass
 from functools import lru_cache
 
+from .schemas import split_type_name
+
 #: Namespace the node runs in by default.
 NAMESPACE = "synchro"
 
@@ -39,18 +41,9 @@ OUT = "out"
 
 def _import_interface(type_name: str):
     """``"pkg/msg/Type"`` -> the generated Python class (imports rclpy's bindings)."""
-    pkg, kind, name = _split_type(type_name)
+    pkg, kind, name = split_type_name(type_name)
     module = importlib.import_module(f"{pkg}.{kind}")
     return getattr(module, name)
-
-
-def _split_type(type_name: str) -> tuple[str, str, str]:
-    parts = type_name.split("/")
-    if len(parts) == 2:
-        return parts[0], "msg", parts[1]
-    if len(parts) == 3 and parts[1] in ("msg", "srv", "action"):
-        return parts[0], parts[1], parts[2]
-    raise ValueError(f"not an interface type name: {type_name!r} (expected 'pkg/msg/Type')")
 
 
 @dataclass(frozen=True)
@@ -91,7 +84,7 @@ class TopicSpec:
     @property
     def short_type(self) -> str:
         """``pkg/Type`` form, as ROS 1 style tools and ``.msg`` fields spell it."""
-        pkg, _kind, name = _split_type(self.type)
+        pkg, _kind, name = split_type_name(self.type)
         return f"{pkg}/{name}"
 
     def resolved(self, namespace: str = NAMESPACE) -> str:

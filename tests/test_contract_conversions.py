@@ -155,8 +155,10 @@ def test_phase_and_force_messages():
         assert c.phase_label(c.phase_code(label)) == label
     with pytest.raises(ValueError, match="known"):
         c.phase_msg("5")
-    with pytest.raises(ValueError):
-        c.phase_label(3.5)
+    for bad in (3.5, math.inf, -math.inf, math.nan, 0, 99, "2"):
+        with pytest.raises(ValueError, match="unknown phase code"):
+            c.phase_label(bad)
+    assert c.phase_label(7.0) == "2"
     assert c.force_msg(12).data == 12.0
 
 

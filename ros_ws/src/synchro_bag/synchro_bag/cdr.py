@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
+from synchro_msgs_py.schemas import split_type_name
 
 #: Encapsulation header of little-endian plain CDR.
 CDR_LE = b"\x00\x01\x00\x00"
@@ -40,11 +41,13 @@ class CdrError(ValueError):
 
 
 def normalize_type(name: str) -> str:
-    """``pkg/Type`` or ``pkg/msg/Type`` -> ``pkg/msg/Type``."""
-    parts = name.split("/")
-    if len(parts) == 2:
-        return f"{parts[0]}/msg/{parts[1]}"
-    return name
+    """``pkg/Type`` or ``pkg/msg/Type`` -> ``pkg/msg/Type``; anything else is returned as it is
+    (a type name read from a file is not trusted to be one)."""
+    try:
+        pkg, kind, short = split_type_name(name)
+    except ValueError:
+        return name
+    return f"{pkg}/{kind}/{short}"
 
 
 def _align(offset: int, size: int) -> int:
@@ -613,11 +616,10 @@ def decoder_for(msgtype: str, schema_name: str = "", schema_text: str = "") -> B
         raise CdrError(f"cannot build a decoder for {msgtype!r} from the bag's schema: {exc}") from None
 
 
-def decode_rows_or_list(decoder: BatchDecoder, rows: np.ndarray | None, payloads: list[bytes] | None) -> dict:
-    """Fast path when possible, per-message path otherwise."""
-    if rows is not None:
-        out = decoder.decode(rows)
-        if out is not None:
-            return out
-        payloads = [r.tobytes() for r in rows]
-    return decoder.decode_list(payloads or [])
+def decode_rows_or_list(decoder: BatchDecoder, rows: np.ndarray) -> dict:
+    """``rows`` (one payload of equal length per row): the fast path when the batch fits it,
+    else message by message."""
+    out = decoder.decode(rows)
+    if out is not None:
+        return out
+    return decoder.decode_list([r.tobytes() for r in rows])

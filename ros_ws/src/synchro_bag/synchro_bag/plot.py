@@ -16,6 +16,7 @@ from typing import Sequence
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from synchro_sim.phases import TERMINAL
 
 from .metrics import segments
 from .run import Run
@@ -40,7 +41,7 @@ def _bands(axes, run: Run) -> None:
             continue
         for ax in axes:
             ax.axvspan(a, b, color=_BAND[i % 2], zorder=0, lw=0)
-        if s.label not in ("engaged", "clash"):
+        if s.label not in TERMINAL:
             axes[0].text(0.5 * (a + b), 1.01, s.label, transform=axes[0].get_xaxis_transform(),
                          ha="center", va="bottom", fontsize=7, clip_on=False)
         else:

@@ -30,12 +30,12 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from synchro_msgs_py.rosbag2 import MANIFEST_RECORD, STATUS_RECORD
+
 from . import contract
 from .contract import COORDINATE_NAMES, INTERNAL_FIELDS, JOINT_NAMES, PHASE_LABELS
 from .reader import Bag, BagError, open_bag
 
-MANIFEST_RECORD = "synchro_manifest"
-STATUS_RECORD = "synchro_run_status"
 
 
 @dataclass
@@ -104,7 +104,14 @@ def _decode_value(v: str):
 
 
 def read_manifest(bag: Bag) -> tuple[dict, dict]:
-    """(manifest, run status) from the bag's metadata records; empty dicts if absent."""
+    """(manifest, run status) from the bag's metadata records; empty dicts if absent.
+
+    The records are the recorder's (``synchro_msgs_py.rosbag2``: MANIFEST_RECORD,
+    STATUS_RECORD, JSON-encoded values). They are taken from the summary the
+    bag has already read: ``rosbag2.read_manifest`` would read the whole file a
+    second time (it is made for torn files), and a bag from another recorder
+    has no manifest at all.
+    """
     man = {k: _decode_value(v) for k, v in bag.metadata.get(MANIFEST_RECORD, {}).items()}
     status = {k: _decode_value(v) for k, v in bag.metadata.get(STATUS_RECORD, {}).items()}
     if not status:

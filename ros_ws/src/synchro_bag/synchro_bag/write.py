@@ -262,11 +262,3 @@ def write_bag(path: str | Path, streams: Sequence[Stream], manifest: Mapping[str
         return path
     raise ValueError(f"unknown writer {writer!r} (synchro or rosbags)")
 
-
-def sim_params_dict(manifest: Mapping[str, Any]) -> dict:
-    """The parameter overrides a manifest holds (``parameters`` or ``params``)."""
-    for key in ("parameters", "params"):
-        val = manifest.get(key)
-        if isinstance(val, Mapping):
-            return {k: float(v) for k, v in val.items() if isinstance(v, (int, float)) and math.isfinite(float(v))}
-    return {}
