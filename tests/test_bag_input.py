@@ -3,6 +3,7 @@ no traceback, and the other bags of a batch still analysed."""
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import subprocess
 import sys
@@ -313,3 +314,29 @@ def test_unexpected_exception_is_one_line_per_bag(tmp_path, good, monkeypatch, c
     assert res.errors == [f"{bad}: internal error: IndexError: index 5 is out of bounds"]
     assert "internal error" in (tmp_path / "r.html").read_text()
     assert cli.main(["report", str(camp), "-o", str(tmp_path / "r2.html")]) == 2
+
+
+def test_analyze_without_speeds_or_internal_warns_nothing(tmp_path):
+    """Positions only (no velocity, no effort) and no internal topic: the speed metrics are
+    unknown (None in the JSON), and numpy's 'All-NaN slice' warning does not reach the user."""
+    import warnings
+
+    from synchro_bag import metrics
+    from synchro_bag.contract import JOINT_NAMES
+
+    n = 50
+    log = 10**18 + np.arange(n, dtype=np.int64) * 10**6
+    msgs = [cdr.encode_joint_state(i * 10**6, JOINT_NAMES, np.full(5, i * 1e-4)) for i in range(n)]
+    streams = [write.Stream("/synchro/joint_states", cdr.JOINT_STATE, log, msgs),
+               write.Stream("/synchro/shift_force", cdr.FLOAT64, log + 5, [cdr.encode_float64(100.0)] * n)]
+    p = tmp_path / "bare"
+    write.write_bag(p, streams, writer="rosbags")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        m = metrics.compute(load_run(p))
+    assert math.isnan(m["max_slip"]) and m["peak_force"] == 100.0
+    js = tmp_path / "m.json"
+    res = synchro_bag("analyze", p, "--json", js)
+    assert res.returncode == 0, res.stderr
+    assert "Warning" not in res.stderr and "All-NaN" not in res.stderr
+    assert json.loads(js.read_text())[0]["max_slip"] is None

@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -260,3 +261,35 @@ def test_joint_state_batches_of_equal_length_and_other_layouts(tmp_path):
     assert np.array_equal(out_a["velocity"], [cdr.decode_joint_state(m)["velocity"] for m in a])
     out_b = dec.decode(rb)
     assert out_b is None or np.isnan(out_b["velocity"]).all()
+
+
+@pytest.mark.parametrize("layout", ["indexed", "no-message-index"])
+def test_info_rate_over_each_topics_own_span(tmp_path, layout):
+    """1 kHz states over 2 s, diagnostics every 0.5 s from 0.5 s to 1.5 s, commands at 500 Hz in the
+    first 0.2 s: each rate from the topic's own first and last message."""
+    from synchro_bag import info
+
+    base = 10**18
+    ms = 1_000_000
+    js_log = base + np.arange(2001, dtype=np.int64) * ms
+    streams = [
+        write.Stream("/synchro/joint_states", cdr.JOINT_STATE, js_log,
+                     cdr.encode_joint_states(js_log - base, ("a",), np.zeros((2001, 1)), np.zeros((2001, 1)),
+                                             np.zeros((2001, 1)))),
+        write.Stream("/diagnostics", cdr.DIAGNOSTIC_ARRAY, base + np.array([500, 1000, 1500], np.int64) * ms,
+                     [cdr.encode_diagnostic_array(0, [(0, "x", "ok", "", {})])] * 3),
+        write.Stream("/synchro/shift_force", cdr.FLOAT64, base + np.arange(101, dtype=np.int64) * 2 * ms,
+                     cdr.encode_float64s(np.zeros(101))),
+    ]
+
+    if layout == "indexed":
+        path = write.write_bag(tmp_path / "b", streams, chunk_size=4096)
+    else:
+        path = _write_raw_mcap(tmp_path / "b.mcap", SimpleNamespace(streams=streams), chunk_size=4096,
+                               index_types=IndexType.NONE)
+    d = info.describe(open_bag(path))
+    rates = {t["topic"]: t["rate_hz"] for t in d["topics"]}
+    assert d["duration_s"] == pytest.approx(2.0)
+    assert rates["/synchro/joint_states"] == pytest.approx(1000.0)
+    assert rates["/diagnostics"] == pytest.approx(2 / 1.0)
+    assert rates["/synchro/shift_force"] == pytest.approx(500.0)

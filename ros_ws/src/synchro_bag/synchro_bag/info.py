@@ -1,4 +1,8 @@
-"""``info``: what a bag holds -- topics, types, counts, duration, rates, the run manifest."""
+"""``info``: what a bag holds -- topics, types, counts, duration, rates, the run manifest.
+
+A topic's rate is its message count less one over the time from its own first
+to its own last message (not over the whole bag).
+"""
 from __future__ import annotations
 
 from .reader import Bag
@@ -11,8 +15,12 @@ def describe(bag: Bag) -> dict:
     dur = bag.duration
     topics = []
     for name, t in sorted(bag.topics.items()):
+        # a topic's rate over its own span: one that starts late or stops early is not diluted
+        span = bag.topic_span(name) if t.count > 1 else None
+        span_s = (span[1] - span[0]) * 1e-9 if span else 0.0
         topics.append({"topic": name, "type": t.msgtype, "count": t.count,
-                       "rate_hz": (t.count - 1) / dur if dur > 0 and t.count > 1 else None,
+                       "rate_hz": (t.count - 1) / span_s if span_s > 0 else None,
+                       "span_s": span_s if span else None,
                        "offered_qos_profiles": t.offered_qos_profiles, "type_hash": t.type_hash})
     return {"bag": str(bag.path), "files": [str(f) for f in bag.files], "start_ns": bag.start_ns,
             "end_ns": bag.end_ns, "duration_s": dur, "message_count": bag.message_count,

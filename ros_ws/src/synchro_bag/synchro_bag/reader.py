@@ -267,6 +267,39 @@ class _File:
     def close(self) -> None:
         self.fh.close()
 
+    def channel_span(self, cid: int) -> tuple[int, int] | None:
+        """(first, last) log time of a channel's messages in this file, or None without messages.
+
+        Read from the chunks' message indexes where every chunk has them;
+        otherwise from the message records themselves.
+        """
+        lo = hi = None
+        if not self.linear and self.chunk_indexes and all(ci.message_index_offsets for ci in self.chunk_indexes):
+            for ci in self.chunk_indexes:
+                off = ci.message_index_offsets.get(cid)
+                if off is None:
+                    continue
+                self.fh.seek(off)
+                head = self.fh.read(15)  # opcode, record length, channel id, entries length
+                if len(head) < 15 or head[0] != _OP_MESSAGE_INDEX:
+                    break
+                (nbytes,) = struct.unpack_from("<I", head, 11)
+                ent = np.frombuffer(self.fh.read(nbytes), dtype="<u8")
+                if len(ent) != 2 * (nbytes // 16):
+                    break
+                if len(ent):
+                    times = ent[0::2]
+                    lo = int(times.min()) if lo is None else min(lo, int(times.min()))
+                    hi = int(times.max()) if hi is None else max(hi, int(times.max()))
+            else:
+                return None if lo is None else (lo, hi)
+            lo = hi = None  # an index that does not read: take the records instead
+        for _cid, buf, off in self.iter_chunk_batches({cid}):
+            times = _gather_u64(buf, off + 15)
+            lo = int(times.min()) if lo is None else min(lo, int(times.min()))
+            hi = int(times.max()) if hi is None else max(hi, int(times.max()))
+        return None if lo is None else (lo, hi)
+
     # -- message access ----------------------------------------------------------------
     def _read_chunk(self, ci: ChunkIndex) -> tuple[np.ndarray, bytes]:
         self.fh.seek(ci.chunk_start_offset + 9)
@@ -471,6 +504,14 @@ class Bag:
     def message_count(self) -> int:
         return sum(t.count for t in self.topics.values())
 
+    def topic_span(self, topic: str) -> tuple[int, int] | None:
+        """(first, last) log time in ns of one topic's messages, or None if it has none."""
+        spans = [self._files[fi].channel_span(cid) for fi, cid in self._wanted([topic])[topic].channel_ids]
+        spans = [sp for sp in spans if sp is not None]
+        if not spans:
+            return None
+        return min(sp[0] for sp in spans), max(sp[1] for sp in spans)
+
     def close(self) -> None:
         for f in getattr(self, "_files", []):
             f.close()
@@ -556,12 +597,12 @@ class Bag:
         lengths = np.unique(data_len)
         if len(lengths) == 1:
             rows = _rows(buf, data_start, int(lengths[0]))
-            return log, pub, cdr.decode_rows_or_list(dec, rows, None)
+            return log, pub, cdr.decode_rows_or_list(dec, rows)
         # mixed sizes (strings, changing joints): decode each size, then restore the order
         groups = []
         for L in lengths:
             sel = np.nonzero(data_len == L)[0]
-            groups.append((sel, cdr.decode_rows_or_list(dec, _rows(buf, data_start[sel], int(L)), None)))
+            groups.append((sel, cdr.decode_rows_or_list(dec, _rows(buf, data_start[sel], int(L)))))
         return log, pub, _merge_groups(groups, len(off))
 
     def iter_raw(self, topics: Iterable[str] | None = None) -> list[RawMessage]:
@@ -576,7 +617,7 @@ class Bag:
                 length = _gather_u64(buf, off + 1).astype(np.int64)
                 log = _gather_u64(buf, off + 15).astype(np.int64)
                 pub = _gather_u64(buf, off + 23).astype(np.int64)
-                raw = buf.tobytes() if len(buf) < 1 << 31 else buf
+                raw = buf.tobytes()
                 name = by_cid[cid]
                 for o, L, lt, pt in zip(off.tolist(), length.tolist(), log.tolist(), pub.tolist()):
                     msgs.append(RawMessage(name, lt, pt, raw[o + _MSG_HEAD:o + 9 + L]))
