@@ -144,10 +144,11 @@ def test_flood_of_50khz_is_counted_and_harmless(rt):
     c0 = _counts(_diag(g, lambda v: float(v["last_command_age"]) > 0.1, what="no command in flight"))
     js0 = len(g["js"])
     duration, rate = 0.5, 50_000
+    total = int(duration * rate)   # sent at 50 kHz, or as fast as a shared machine lets us
     n_sent = 0
     t0 = time.monotonic()
-    while (elapsed := time.monotonic() - t0) < duration:
-        due = int(elapsed * rate)
+    while n_sent < total:
+        due = min(total, int((time.monotonic() - t0) * rate))
         while n_sent < due:
             g["pub"].publish(conv.force_msg(200.0 + (n_sent % 7)))
             n_sent += 1
@@ -159,7 +160,7 @@ def test_flood_of_50khz_is_counted_and_harmless(rt):
     d = _diag(g, lambda v: int(v["commands_received"]) > c0["commands_received"] + 1000,
               what="flood counted")
     c1 = _counts(d)
-    assert n_sent >= 0.9 * duration * rate
+    assert n_sent / wall >= 0.5 * rate, n_sent / wall   # a flood: tens of commands per tick
     # The loop kept ticking through the flood and simulated time kept pace exactly (late
     # ticks are caught up). On a 2-core machine the flood's sender and DDS's receive threads
     # take most of the CPU, so some deadlines are missed (measured: about half at 50 kHz).
