@@ -156,14 +156,14 @@ def qos_profile_dict(topic: str, *, as_discovered: bool = True) -> dict:
     }
 
 
-def _emit_map(d: dict, indent: str, first_prefix: str) -> list[str]:
-    # yaml-cpp block style as YAML::Dump writes it: two-space indent, plain scalars.
+def emit_yaml_map(d: dict, indent: str, first_prefix: str) -> list[str]:
+    """Lines of ``d`` in yaml-cpp's block style (as rosbag2's ``YAML::Dump``): two-space indent, plain scalars."""
     lines = []
     prefix = first_prefix
     for key, value in d.items():
         if isinstance(value, dict):
             lines.append(f"{prefix}{key}:")
-            lines.extend(_emit_map(value, indent + "  ", indent + "  "))
+            lines.extend(emit_yaml_map(value, indent + "  ", indent + "  "))
         else:
             if isinstance(value, bool):
                 text = "true" if value else "false"
@@ -198,4 +198,4 @@ def offered_qos_profiles_yaml(topic: str, *, as_discovered: bool = True) -> str:
           avoid_ros_namespace_conventions: false
     """
     d = qos_profile_dict(topic, as_discovered=as_discovered)
-    return "\n".join(_emit_map(d, "  ", "- "))
+    return "\n".join(emit_yaml_map(d, "  ", "- "))

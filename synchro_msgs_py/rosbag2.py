@@ -68,7 +68,7 @@ from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, IndexType, Writer
 
 from synchro_msgs_py.qos import DURATION_INFINITE
-from synchro_msgs_py.qos import _emit_map as _emit_qos_map  # the contract's yaml-cpp layout
+from synchro_msgs_py.qos import emit_yaml_map  # the contract's yaml-cpp layout
 
 __all__ = [
     "BagExistsError",
@@ -225,7 +225,7 @@ def serialize_qos_profiles(profiles: Sequence[QosProfile]) -> str:
     """
     if not profiles:
         return "[]"
-    return "\n".join("\n".join(_emit_qos_map(p.to_dict(), "  ", "- ")) for p in profiles)
+    return "\n".join("\n".join(emit_yaml_map(p.to_dict(), "  ", "- ")) for p in profiles)
 
 
 # ----------------------------------------------------------------- type metadata

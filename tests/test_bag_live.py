@@ -83,8 +83,12 @@ def test_replay_a_live_lockstep_bag(live_bag):
     assert res.returncode == 0, res.stdout + res.stderr
     assert "tolerance 1e-09) -> ok" in res.stdout
     assert "FAILED" not in res.stdout
-    # the controller's manifest does not record the node's substep
-    assert "the manifest has no dt_max" in res.stdout
+    # the controller's manifest records the node's substep, so replay needs no assumption
+    assert "the manifest has no dt_max" not in res.stdout
+    from synchro_bag.run import load_run
+    import synchro_sim
+
+    assert load_run(live_bag).manifest["dt_max"] == synchro_sim.DEFAULT_DT_MAX
     from synchro_bag.replay import replay
 
     r = replay(live_bag)

@@ -413,6 +413,7 @@ class CampaignRunner:
             "end": {"stop_on": list(spec.end.stop_on), "timeout": spec.end.timeout,
                     "wall_timeout": spec.end.wall_timeout},
             "mode": c.mode, "publish_rate": c.publish_rate, "period_ns": self.period_ns,
+            "dt_max": self._dt_max,
             "simulation_node": self.sim_node, "simulation_started_by_controller": not self.connect,
             "host": platform.node(), "command_line": " ".join(sys.argv),
         }
@@ -583,7 +584,7 @@ class CampaignRunner:
             if self.stop.is_set():
                 return 128 + (self.stop.signum or signal.SIGINT)
             names = [s.name for s in PARAM_SPECS]
-            got = self._get_params(["mode", "publish_rate"] + names)
+            got = self._get_params(["mode", "publish_rate", "dt_max"] + names)
             if got.get("mode") != self.c.mode:
                 raise CampaignError(f"the simulation node {self.sim_node} runs in mode "
                                     f"{got.get('mode')!r}, the campaign needs {self.c.mode!r}")
@@ -591,6 +592,7 @@ class CampaignRunner:
                 raise CampaignError(f"the simulation node publishes at {got.get('publish_rate')} Hz, "
                                     f"the campaign needs {self.c.publish_rate:g} Hz")
             self._base_params = {n: float(got[n]) for n in names}
+            self._dt_max = float(got["dt_max"])  # replay needs the node's substep
             self._node_params = dict(self._base_params)
             if not self.connect and self.c.mode == "lockstep":
                 self._take_arming_tick()
