@@ -32,6 +32,7 @@ EVENT_TOL = 1e-8
 #: t_sync by 4e-7 (relative); the stiffest film time constant is 2.8 ms.
 DEFAULT_DT_MAX = 1e-3
 
+
 def _checked_force(value) -> float:
     """The shift force as float, or ValueError: finite and >= 0 N (contacts cannot pull)."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
