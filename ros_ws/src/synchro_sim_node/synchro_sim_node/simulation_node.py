@@ -274,7 +274,7 @@ class SimulationNode(Node):
         if self._t_engaged is None and st.t_engaged is not None:
             self._t_engaged = st.t_engaged
         self._applied = out.shift_force
-        self._int_msg = conv.internal_from_outputs(out, self._int_msg, phase_start_s=st.phase_start)
+        self._int_msg = conv.internal_from_outputs(out, self._int_msg)  # outputs carry phase_start
         self._pub_int.publish(self._int_msg)
         if self._pub_clock is not None:
             conv.clock_from_ns(sim_ns, self._clock_msg)
