@@ -49,7 +49,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
 
     from synchro_bag import metrics, write
-    from synchro_bag.reader import open_bag
+    from synchro_msgs_py.bag.reader import open_bag
     from synchro_bag.run import load_run
 
     tmp = None

@@ -5,7 +5,7 @@ must agree on: topic names (relative, under :data:`NAMESPACE`), message types
 (common_interfaces only), QoS, joint names and order, phase codes, the field
 order of the internal vector, the conversions between ``synchro_sim`` state
 and messages, and the rosbag2 ``ros2msg`` schema text and type hash of every
-type. ``docs/interface.md`` shows the same as tables.
+type. The rosbag2 MCAP format itself is the subpackage :mod:`synchro_msgs_py.bag`. ``docs/interface.md`` shows the same as tables.
 
 Submodules are imported on first use of one of their names, so
 ``import synchro_msgs_py`` itself is cheap: rclpy's message bindings load only
@@ -22,7 +22,9 @@ module             contents
 ``phases``         PHASES, PHASE_CODES, PHASE_NAMES, PHASE_LABELS
 ``internal``       INTERNAL_FIELDS, INTERNAL_INDEX, INTERNAL_LABEL
 ``conversions``    message <-> synchro_sim state, times in integer ns
-``schemas``        ros2msg_schema, type_hash
+``schemas``        ros2msg_schema, type_hash, schema_and_hash
+``provenance``     package_versions (what a run's manifest records)
+``bag``            the rosbag2 MCAP format: writer, reader, CDR, QoS, recovery
 =================  ==========================================================
 """
 from __future__ import annotations
@@ -36,7 +38,7 @@ _EXPORTS: dict[str, tuple[str, ...]] = {
     ),
     "qos": (
         "QosSpec", "QOS_SPECS", "COMMAND_QOS", "STATE_QOS", "PHASE_QOS", "DIAGNOSTICS_QOS", "CLOCK_QOS",
-        "qos_spec", "qos_profile", "qos_profile_dict", "offered_qos_profiles_yaml",
+        "qos_spec", "qos_profile", "qos_profile_dict", "offered_profile", "offered_qos_profiles_yaml",
     ),
     "joints": (
         "JOINT_NAMES", "JOINT_UNITS", "JOINT_VELOCITY_UNITS", "JOINT_EFFORT_UNITS", "JOINT_INDEX",
@@ -58,7 +60,7 @@ _EXPORTS: dict[str, tuple[str, ...]] = {
     "discovery": ("default_to_localhost", "DISCOVERY_ENV"),
     "schemas": (
         "ros2msg_schema", "ros2msg_schema_bytes", "type_hash", "full_type_name", "msg_text",
-        "package_share_directory", "DefinitionNotFoundError", "SCHEMA_ENCODING",
+        "package_share_directory", "DefinitionNotFoundError", "SCHEMA_ENCODING", "schema_and_hash",
     ),
 }
 _MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}

@@ -36,12 +36,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 
+from .bag.qos import DURATION_INFINITE, DURATION_UNSPECIFIED, QosProfile, dump_qos_profiles
 from .topics import topic_spec
-
-#: rmw's RMW_DURATION_INFINITE as (sec, nsec): what discovery reports for an unset duration.
-DURATION_INFINITE = (9223372036, 854775807)
-#: rmw's RMW_DURATION_UNSPECIFIED.
-DURATION_UNSPECIFIED = (0, 0)
 
 
 @dataclass(frozen=True)
@@ -121,8 +117,8 @@ def __getattr__(name: str):
     return _profile_for_key(key)
 
 
-def qos_profile_dict(topic: str, *, as_discovered: bool = True) -> dict:
-    """One entry of rosbag2's ``offered_qos_profiles``, keys in rosbag2's order.
+def offered_profile(topic: str, *, as_discovered: bool = True) -> QosProfile:
+    """One entry of rosbag2's ``offered_qos_profiles`` for the node's publisher of ``topic``.
 
     Parameters
     ----------
@@ -142,36 +138,14 @@ def qos_profile_dict(topic: str, *, as_discovered: bool = True) -> dict:
         history, depth, dur, liveliness = "unknown", 0, DURATION_INFINITE, "automatic"
     else:
         history, depth, dur, liveliness = spec.history, spec.depth, DURATION_UNSPECIFIED, "system_default"
-    sec, nsec = dur
-    return {
-        "history": history,
-        "depth": depth,
-        "reliability": spec.reliability,
-        "durability": spec.durability,
-        "deadline": {"sec": sec, "nsec": nsec},
-        "lifespan": {"sec": sec, "nsec": nsec},
-        "liveliness": liveliness,
-        "liveliness_lease_duration": {"sec": sec, "nsec": nsec},
-        "avoid_ros_namespace_conventions": False,
-    }
+    return QosProfile(history=history, depth=depth, reliability=spec.reliability,
+                      durability=spec.durability, deadline=dur, lifespan=dur, liveliness=liveliness,
+                      liveliness_lease_duration=dur, avoid_ros_namespace_conventions=False)
 
 
-def emit_yaml_map(d: dict, indent: str, first_prefix: str) -> list[str]:
-    """Lines of ``d`` in yaml-cpp's block style (as rosbag2's ``YAML::Dump``): two-space indent, plain scalars."""
-    lines = []
-    prefix = first_prefix
-    for key, value in d.items():
-        if isinstance(value, dict):
-            lines.append(f"{prefix}{key}:")
-            lines.extend(emit_yaml_map(value, indent + "  ", indent + "  "))
-        else:
-            if isinstance(value, bool):
-                text = "true" if value else "false"
-            else:
-                text = str(value)
-            lines.append(f"{prefix}{key}: {text}")
-        prefix = indent
-    return lines
+def qos_profile_dict(topic: str, *, as_discovered: bool = True) -> dict:
+    """:func:`offered_profile` as the mapping rosbag2 writes (metadata.yaml's nested form)."""
+    return offered_profile(topic, as_discovered=as_discovered).to_dict()
 
 
 @lru_cache(maxsize=64)
@@ -180,10 +154,10 @@ def offered_qos_profiles_yaml(topic: str, *, as_discovered: bool = True) -> str:
 
     This is the text ``rosbag2_storage::serialize_rclcpp_qos_vector`` produces
     (``YAML::Dump`` of a one-element sequence, no trailing newline): the value
-    of the ``offered_qos_profiles`` key of an MCAP channel's metadata. In
-    ``metadata.yaml`` (version 9) the same sequence is nested under
-    ``topic_metadata`` instead of being a string; use :func:`qos_profile_dict`
-    to build it.
+    of the ``offered_qos_profiles`` key of an MCAP channel's metadata, written by
+    :func:`synchro_msgs_py.bag.qos.dump_qos_profiles`. In ``metadata.yaml``
+    (version 9) the same sequence is nested under ``topic_metadata`` instead of
+    being a string; use :func:`qos_profile_dict` to build it.
 
     Example (``as_discovered=True``, a phase publisher)::
 
@@ -197,5 +171,4 @@ def offered_qos_profiles_yaml(topic: str, *, as_discovered: bool = True) -> str:
           ...
           avoid_ros_namespace_conventions: false
     """
-    d = qos_profile_dict(topic, as_discovered=as_discovered)
-    return "\n".join(emit_yaml_map(d, "  ", "- "))
+    return dump_qos_profiles([offered_profile(topic, as_discovered=as_discovered)])

@@ -31,10 +31,10 @@ import sys
 from functools import lru_cache
 from pathlib import Path
 
+from .bag.format import SCHEMA_ENCODING, split_type_name
+
 #: Line between definitions (exactly 80 '=').
 SEPARATOR = "=" * 80
-#: Schema encoding name in MCAP / rosbag2.
-SCHEMA_ENCODING = "ros2msg"
 
 _PRIMITIVE_TYPES = frozenset({
     "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
@@ -44,8 +44,6 @@ _PRIMITIVE_TYPES = frozenset({
 # array suffix, then whitespace. Python's ``^`` without MULTILINE matches only at
 # the start of the text, as std::regex's does under sregex_iterator.
 _FIELD_TYPE_RE = re.compile(r"(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+", re.ASCII)
-_NAME = r"[a-zA-Z][a-zA-Z0-9_]*"
-_TYPE_RE = re.compile(rf"^({_NAME})/(?:({_NAME})/)?({_NAME})$")
 
 
 class DefinitionNotFoundError(LookupError):
@@ -76,15 +74,6 @@ def package_share_directory(package: str) -> Path:
     raise DefinitionNotFoundError(
         f"ROS package {package!r} not found in the ament index of {', '.join(_prefixes())}"
     )
-
-
-def split_type_name(type_name: str) -> tuple[str, str, str]:
-    """``"pkg/Type"`` or ``"pkg/msg/Type"`` -> ``(pkg, "msg", Type)``."""
-    m = _TYPE_RE.match(type_name)
-    if m is None:
-        raise ValueError(f"not an interface type name: {type_name!r} (expected 'pkg/msg/Type')")
-    pkg, kind, name = m.groups()
-    return pkg, kind or "msg", name
 
 
 def _definition_path(type_name: str, ext: str) -> Path:
@@ -162,6 +151,19 @@ def type_hash(type_name: str) -> str:
     raise DefinitionNotFoundError(f"no type hash for {full} in its type description file")
 
 
+def schema_and_hash(type_name: str) -> tuple[str, str]:
+    """(``ros2msg`` schema text, ``RIHS01_...`` hash) of an installed type: the bag writer's schema source.
+
+    The hash is empty when the type installs no type description (rosbag2 records an
+    empty hash for such types too); a missing ``.msg`` raises DefinitionNotFoundError.
+    """
+    try:
+        th = type_hash(type_name)
+    except (DefinitionNotFoundError, ValueError, OSError):
+        th = ""
+    return ros2msg_schema(type_name), th
+
+
 def full_type_name(type_name: str) -> str:
     """``"pkg/Type"`` -> ``"pkg/msg/Type"`` (the form used as MCAP schema name and topic type)."""
     pkg, kind, name = split_type_name(type_name)
@@ -171,5 +173,5 @@ def full_type_name(type_name: str) -> str:
 __all__ = [
     "SEPARATOR", "SCHEMA_ENCODING", "DefinitionNotFoundError", "package_share_directory",
     "split_type_name", "msg_text", "msg_dependencies", "ros2msg_schema", "ros2msg_schema_bytes",
-    "type_description", "type_hash", "full_type_name",
+    "type_description", "type_hash", "schema_and_hash", "full_type_name",
 ]

@@ -66,6 +66,10 @@ class TopicSpec:
         Units of the payload.
     meaning : str
         What it carries.
+    role : str
+        How the tools refer to it (``"command"``, ``"state"``, ``"phase"``, ...).
+    required : bool
+        A recorded run must have it (the bag tools refuse a bag without it).
     """
 
     name: str
@@ -75,6 +79,13 @@ class TopicSpec:
     rate: str
     units: str
     meaning: str
+    role: str = ""
+    required: bool = False
+
+    @property
+    def leaf(self) -> str:
+        """Last component of the name: how a bag topic in any namespace is matched."""
+        return self.name.rsplit("/", 1)[-1]
 
     @property
     def msg_class(self):
@@ -115,33 +126,39 @@ TOPICS: tuple[TopicSpec, ...] = (
         "as the controller sends it (lockstep: exactly one per tick)", "N",
         "axial shift force on the sleeve; the node refuses non-finite values and clamps "
         "out-of-range ones (counted in diagnostics) and holds the last valid command",
+        role="command", required=True,
     ),
     TopicSpec(
         JOINT_STATES, "sensor_msgs/msg/JointState", OUT, "state",
         "publish_rate (default 1000 Hz)", "m, rad; m/s, rad/s; N, N m",
         "the five coordinates by name (JOINT_NAMES order): position, velocity, and effort = "
         "the applied generalized force; header.stamp = simulation time",
+        role="state", required=True,
     ),
     TopicSpec(
         PHASE, "std_msgs/msg/String", OUT, "phase",
         "on every change (latched)", "-",
         "current sub-phase as the paper's label (1a .. 4), then 'engaged' or 'clash'",
+        role="phase", required=False,
     ),
     TopicSpec(
         INTERNAL, "std_msgs/msg/Float64MultiArray", OUT, "state",
         "with every joint_states message", "SI, see INTERNAL_FIELDS",
         "internal quantities in the fixed INTERNAL_FIELDS order (labels in layout.dim[0].label)",
+        role="internal", required=False,
     ),
     TopicSpec(
         DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray", OUT, "diagnostics",
         "1 Hz", "text values, unit in the key name",
         "mode, real-time factor, loop period p50/p99/max, missed ticks, commands received and "
         "refused, watchdog state, t_sync once known",
+        role="diagnostics", required=False,
     ),
     TopicSpec(
         CLOCK, "rosgraph_msgs/msg/Clock", OUT, "clock",
         "every tick in scaled and lockstep modes (not in realtime)", "s, ns",
         "simulation time, for nodes run with use_sim_time:=true",
+        role="clock", required=False,
     ),
 )
 

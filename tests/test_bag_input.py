@@ -13,8 +13,9 @@ import pytest
 
 from synchro_sim import Params, profiles
 
-from synchro_bag import cdr, write
-from synchro_bag.reader import BagError, open_bag
+from synchro_bag import write
+from synchro_msgs_py.bag import cdr
+from synchro_msgs_py.bag.reader import BagError, open_bag
 from synchro_bag.run import load_run
 
 
@@ -322,7 +323,7 @@ def test_analyze_without_speeds_or_internal_warns_nothing(tmp_path):
     import warnings
 
     from synchro_bag import metrics
-    from synchro_bag.contract import JOINT_NAMES
+    from synchro_msgs_py.joints import JOINT_NAMES
 
     n = 50
     log = 10**18 + np.arange(n, dtype=np.int64) * 10**6

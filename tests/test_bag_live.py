@@ -20,7 +20,7 @@ from rosbags.typesys import Stores, get_typestore
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 from rosutil import Domain  # noqa: E402
 
-from synchro_msgs_py import rosbag2 as rb  # noqa: E402
+from synchro_msgs_py import bag as rb  # noqa: E402
 from synchro_sim import Params, simulate  # noqa: E402
 from synchro_sim.profiles import SequenceProfile  # noqa: E402
 

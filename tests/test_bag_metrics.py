@@ -337,7 +337,7 @@ def test_replay_fails_on_extra_states_off_grid_stamps_and_event_times(tmp_path, 
     assert any("not on the tick grid" in f and "state 50" in f for f in r.failures), r.failures
 
     # t_sync of the bag moved by 0.1 us (within its tick), the states untouched
-    from synchro_bag.contract import INTERNAL_FIELDS
+    from synchro_msgs_py.internal import INTERNAL_FIELDS
 
     run = load_run(tmp_path / "extra1")
     i3a = run.phase.index("3a")

@@ -12,8 +12,9 @@ from mcap.writer import CompressionType, IndexType, Writer
 
 from synchro_sim import Params, profiles
 
-from synchro_bag import cdr, write
-from synchro_bag.reader import BagError, open_bag
+from synchro_bag import write
+from synchro_msgs_py.bag import cdr
+from synchro_msgs_py.bag.reader import BagError, open_bag
 from synchro_bag.run import load_run
 
 

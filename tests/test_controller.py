@@ -31,7 +31,7 @@ from rosbags.typesys import Stores, get_typestore
 from rosutil import Domain, wait_until
 from synchro_controller.laws import make_profile
 from synchro_msgs_py import qos as cqos
-from synchro_msgs_py import rosbag2 as rb
+from synchro_msgs_py import bag as rb
 from synchro_sim import Params, simulate
 from synchro_sim.profiles import SequenceProfile
 
@@ -261,7 +261,7 @@ def test_sigkill_then_recover_rebuilds_the_bag(domain, tmp_path):
             p.kill()
         p.stdout.close()
     assert not (bag / "metadata.yaml").exists()
-    res = subprocess.run([sys.executable, "-m", "synchro_msgs_py.rosbag2", "recover", str(bag)],
+    res = subprocess.run([sys.executable, "-m", "synchro_bag", "recover", str(bag)],
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr
     msgs, counts, _ = read_bag(bag)
@@ -511,7 +511,7 @@ def test_recorder_channels_gaps_and_write_failures(tmp_path, monkeypatch):
     qos = offered_qos(bag)
     assert set(qos) == TOPICS
     assert qos[CLK] == "[]" and qos[PHASE] == "[]" and qos["/diagnostics"] == "[]"
-    assert qos[JS] == rb.serialize_qos_profiles([rb.QosProfile.from_rclpy(js_qos)])
+    assert qos[JS] == rb.dump_qos_profiles([rb.QosProfile.from_rclpy(js_qos)])
     assert len(yaml.safe_load(qos[CMD])) == 2
     with AnyReader([bag], default_typestore=TS) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}

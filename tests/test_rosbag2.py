@@ -23,9 +23,10 @@ from mcap_ros2.reader import read_ros2_messages
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from synchro_msgs_py import rosbag2 as rb
+from synchro_msgs_py import bag as rb
+from synchro_msgs_py.provenance import package_versions
 from synchro_msgs_py.qos import qos_profile_dict
-from synchro_msgs_py.schemas import ros2msg_schema, type_hash
+from synchro_msgs_py.schemas import ros2msg_schema, schema_and_hash, type_hash
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 T = TS.types
@@ -51,7 +52,7 @@ def qos_of(topic: str) -> rb.QosProfile:
 
 
 def specs():
-    return [rb.TopicSpec(n, t, (qos_of(n),)) for n, t in TOPICS.items()]
+    return [rb.TopicMetadata(n, t, (qos_of(n),), *schema_and_hash(t)) for n, t in TOPICS.items()]
 
 
 def stamp(ns):
@@ -88,7 +89,8 @@ def write_bag(bag_dir: Path, n: int, **kw):
     expected = []   # (topic, log_time, publish_time, bytes)
     with rb.BagWriter(bag_dir, topics=specs(), manifest={"campaign": "unit", "run": bag_dir.name,
                                                         "profile": "paper",
-                                                        "parameters": {"sleeve_mass": 1.5}},
+                                                        "parameters": {"sleeve_mass": 1.5},
+                                                        "package_versions": package_versions()},
                       custom_data={"synchro.campaign": "unit"}, **kw) as w:
         for i in range(n):
             t = 1_700_000_000_000_000_000 + i * 1_000_000
@@ -164,7 +166,9 @@ def test_bag_is_rosbag2_jazzy_and_opens_with_independent_readers(tmp_path):
     assert outer["custom_data"] == {"synchro.campaign": "unit", "synchro.status": "complete"}
     man = json.loads(metas[rb.MANIFEST_RECORD]["parameters"])
     assert man == {"sleeve_mass": 1.5}
-    assert "mcap" in json.loads(metas[rb.MANIFEST_RECORD]["package_versions"])
+    # provenance is the caller's, stored as given
+    assert json.loads(metas[rb.MANIFEST_RECORD]["package_versions"]) == package_versions()
+    assert "mcap" in package_versions()
     assert metas[rb.STATUS_RECORD]["status"] == "complete"
     assert rb.read_manifest(bag)["run_status"]["message_count"] == len(expected)
 
@@ -257,11 +261,13 @@ def test_corrupt_chunk_is_not_recovered(tmp_path):
 
 WRITER_SCRIPT = r"""
 import struct, sys, time
-from synchro_msgs_py import rosbag2 as rb
+from synchro_controller.stop_flag import StopFlag
+from synchro_msgs_py import bag as rb
+from synchro_msgs_py.schemas import schema_and_hash
 bag, chunk = sys.argv[1], int(sys.argv[2])
-flag = rb.StopFlag().install()
-w = rb.BagWriter(bag, topics=[rb.TopicSpec("/synchro/shift_force", "std_msgs/msg/Float64",
-                                           (rb.QosProfile(),))],
+flag = StopFlag().install()
+w = rb.BagWriter(bag, schemas=schema_and_hash,
+                 topics=[rb.TopicMetadata("/synchro/shift_force", "std_msgs/msg/Float64", (rb.QosProfile(),))],
                  manifest={"campaign": "sig"}, chunk_size=chunk)
 i = 0
 while not flag.is_set():
@@ -335,7 +341,7 @@ def test_sigkill_then_recover_command_rebuilds_every_complete_chunk(tmp_path):
         if proc.poll() is None:
             proc.kill()
     assert not (bag / "metadata.yaml").exists()
-    res = subprocess.run([sys.executable, "-m", "synchro_msgs_py.rosbag2", "recover", str(bag)],
+    res = subprocess.run([sys.executable, "-m", "synchro_bag", "recover", str(bag)],
                          capture_output=True, text=True, cwd=REPO, timeout=60)
     assert res.returncode == 0, res.stderr
     assert "recovered" in res.stdout
@@ -348,9 +354,9 @@ def test_sigkill_then_recover_command_rebuilds_every_complete_chunk(tmp_path):
     n = sum(1 for _ in read_ros2_messages(str(bag / "run_0.mcap")))
     assert n == len(vals)
     assert rb.read_manifest(bag)["campaign"] == "sig"
-    again = subprocess.run([sys.executable, "-m", "synchro_msgs_py.rosbag2", "recover", str(bag)],
+    again = subprocess.run([sys.executable, "-m", "synchro_bag", "recover", str(bag)],
                            capture_output=True, text=True, cwd=REPO, timeout=60)
-    assert again.returncode == 1 and "nothing to recover" in again.stderr
+    assert again.returncode == 2 and "nothing to recover" in again.stderr
 
 
 def test_offered_qos_text_is_the_contracts_and_an_empty_offer_is_an_empty_sequence(tmp_path):
@@ -362,17 +368,18 @@ def test_offered_qos_text_is_the_contracts_and_an_empty_offer_is_an_empty_sequen
             d = qos_profile_dict(t.name, as_discovered=discovered)
             p = rb.QosProfile(**{k: (v["sec"], v["nsec"]) if isinstance(v, dict) else v
                                  for k, v in d.items()})
-            assert rb.serialize_qos_profiles([p]) == cqos.offered_qos_profiles_yaml(
+            assert rb.dump_qos_profiles([p]) == cqos.offered_qos_profiles_yaml(
                 t.name, as_discovered=discovered)
     two = [qos_of("/synchro/shift_force"), rb.QosProfile(reliability="best_effort", depth=5)]
-    text = rb.serialize_qos_profiles(two)
+    text = rb.dump_qos_profiles(two)
     assert yaml.safe_load(text) == [p.to_dict() for p in two] and not text.endswith("\n")
-    assert rb.serialize_qos_profiles([]) == "[]"   # YAML::Dump of an empty sequence
+    assert rb.dump_qos_profiles([]) == "[]"   # YAML::Dump of an empty sequence
     # a topic nobody offered: "[]" in the channel, an empty list in metadata.yaml
     bag = tmp_path / "run"
-    with rb.BagWriter(bag, topics=[rb.TopicSpec("/clock", TOPICS["/clock"], ()),
-                                   rb.TopicSpec("/synchro/shift_force", TOPICS["/synchro/shift_force"],
-                                                (qos_of("/synchro/shift_force"),))]) as w:
+    with rb.BagWriter(bag, schemas=schema_and_hash,
+                      topics=[rb.TopicMetadata("/clock", TOPICS["/clock"], ()),
+                              rb.TopicMetadata("/synchro/shift_force", TOPICS["/synchro/shift_force"],
+                                               (qos_of("/synchro/shift_force"),))]) as w:
         w.write("/synchro/shift_force", _float64_cdr(1.0), 10)
     with open(bag / "run_0.mcap", "rb") as f:
         chans = {c.topic: c for c in make_reader(f).get_summary().channels.values()}
@@ -437,7 +444,9 @@ def test_recovery_killed_before_its_swap_loses_nothing_and_can_run_again(tmp_pat
 
 def test_recovery_killed_after_its_swap_finishes_on_the_next_run(tmp_path, monkeypatch):
     bag, original = _torn_bag(tmp_path)
-    monkeypatch.setattr(rb, "_write_metadata_yaml", lambda *_a: (_ for _ in ()).throw(
+    from synchro_msgs_py.bag import recover as rb_recover
+
+    monkeypatch.setattr(rb_recover, "write_metadata_yaml", lambda *_a: (_ for _ in ()).throw(
         KeyboardInterrupt("killed")))
     with pytest.raises(KeyboardInterrupt):
         rb.recover_bag(bag)
@@ -452,8 +461,8 @@ def test_recovery_killed_after_its_swap_finishes_on_the_next_run(tmp_path, monke
 
 STUCK_SCRIPT = r"""
 import time
-from synchro_msgs_py import rosbag2 as rb
-flag = rb.StopFlag().install()
+from synchro_controller.stop_flag import StopFlag
+flag = StopFlag().install()
 print("ready", flush=True)
 while not flag.is_set():
     time.sleep(0.01)

@@ -25,8 +25,6 @@ setup(
             "controller = synchro_controller.runner:main",
             # from the project's environment
             "synchro-controller = synchro_controller.runner:main",
-            # rebuild bags whose recorder was killed (SIGKILL, power loss)
-            "synchro-bag-recover = synchro_controller.tools:recover_main",
         ],
     },
 )

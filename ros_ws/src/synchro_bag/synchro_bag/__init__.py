@@ -15,7 +15,7 @@ run), ``metrics``, ``plot`` (Fig. 3 and overlays), ``replay``
 """
 from __future__ import annotations
 
-from .reader import Bag, BagError, Series, open_bag
+from synchro_msgs_py.bag.reader import Bag, BagError, Series, open_bag
 
 __all__ = ["Bag", "BagError", "Series", "open_bag", "load_run", "Run", "compute_metrics", "analyze"]
 

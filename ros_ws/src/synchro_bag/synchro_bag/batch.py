@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Iterable
 
 from . import metrics
-from .reader import BagError
+from synchro_msgs_py.bag.reader import BagError
 from .run import load_run
 
 

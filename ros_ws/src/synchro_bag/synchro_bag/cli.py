@@ -25,7 +25,7 @@ def _err(msg: str) -> None:
 def _cmd_info(a) -> int:
     from . import info
     from .batch import expand, problem
-    from .reader import open_bag
+    from synchro_msgs_py.bag.reader import open_bag
 
     rc = EXIT_OK
     out = []
@@ -66,7 +66,7 @@ def _cmd_analyze(a) -> int:
 
 def _load_runs(paths) -> tuple[list, bool]:
     from .batch import expand, is_bag, problem
-    from .reader import BagError
+    from synchro_msgs_py.bag.reader import BagError
     from .run import load_run
 
     runs, bad = [], False
@@ -131,7 +131,7 @@ def _cmd_replay(a) -> int:
 
 def _cmd_play(a) -> int:
     from . import play
-    from .reader import BagError
+    from synchro_msgs_py.bag.reader import BagError
 
     try:
         stats = play.play(a.bag, rate=a.rate, topics=a.topics or None, loop=a.loop, start_delay=a.delay,
@@ -149,7 +149,7 @@ def _cmd_play(a) -> int:
 
 def _cmd_report(a) -> int:
     from . import report
-    from .reader import BagError
+    from synchro_msgs_py.bag.reader import BagError
 
     try:
         res = report.build(a.campaign, a.output, sweep=a.sweep)

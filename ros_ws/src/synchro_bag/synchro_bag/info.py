@@ -5,13 +5,13 @@ to its own last message (not over the whole bag).
 """
 from __future__ import annotations
 
-from .reader import Bag
-from .run import manifest_text, read_manifest
+from synchro_msgs_py.bag.reader import Bag
+from .run import manifest_text
 
 
 def describe(bag: Bag) -> dict:
     """A JSON-ready description of a bag."""
-    man, status = read_manifest(bag)
+    man, status = bag.manifest()
     dur = bag.duration
     topics = []
     for name, t in sorted(bag.topics.items()):

@@ -205,7 +205,7 @@ def compute(run: Run, params: dict | None = None, *, resim=None) -> dict:
     segs = segments(run)
     phases = None
     if run.mode.startswith("lockstep") and len(run.force_cmd):
-        from .reader import BagError
+        from synchro_msgs_py.bag.reader import BagError
         from .replay import ReplayError, resimulate
 
         try:

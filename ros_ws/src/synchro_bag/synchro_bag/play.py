@@ -26,7 +26,8 @@ from typing import Iterable
 import numpy as np
 import yaml
 
-from .reader import BagError, open_bag
+from synchro_msgs_py.bag.qos import parse_qos_profiles
+from synchro_msgs_py.bag.reader import BagError, open_bag
 
 DEFAULT_DEPTH = 1000
 
@@ -68,37 +69,22 @@ def msg_class(msgtype: str):
         raise PlayError(f"message type {msgtype} is not installed; cannot publish it") from None
 
 
-def _offers(text: str) -> list[dict]:
-    offers = []
-    if text:
-        try:
-            offers = yaml.safe_load(text) or []
-        except yaml.YAMLError:
-            offers = []
-    if not isinstance(offers, list):
-        offers = []
-    return [o for o in offers if isinstance(o, dict)]
-
-
 def qos_from_offers(text: str):
     """An ``rclpy`` QoS profile adapted from a rosbag2 ``offered_qos_profiles`` string."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-    offers = _offers(text)
+    offers = parse_qos_profiles(text)
     # like rosbag2: reliable/transient_local only if every recorded publisher offered it
     rel = ReliabilityPolicy.RELIABLE
     dur = DurabilityPolicy.VOLATILE
     depth = DEFAULT_DEPTH
     if offers:
-        rels = {str(o.get("reliability", "")).lower() for o in offers}
-        durs = {str(o.get("durability", "")).lower() for o in offers}
-        if rels and rels <= {"best_effort", "2"}:
+        if all(o.reliability == "best_effort" for o in offers):
             rel = ReliabilityPolicy.BEST_EFFORT
-        if durs and durs <= {"transient_local", "1"}:
+        if all(o.durability == "transient_local" for o in offers):
             dur = DurabilityPolicy.TRANSIENT_LOCAL
-        depths = [int(o.get("depth", 0) or 0) for o in offers]
-        if max(depths) > 0:
-            depth = max(depths)
+        if max(o.depth for o in offers) > 0:  # discovery reports 0: keep the default
+            depth = max(o.depth for o in offers)
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=rel, durability=dur)
 
 
@@ -109,15 +95,15 @@ def topic_qos(topic: str, msgtype: str, offered_qos_profiles: str) -> tuple[obje
     topic of the contract, the contract's profile (``"contract"``); else the
     default of :func:`qos_from_offers` (``"default"``).
     """
-    if _offers(offered_qos_profiles):
+    if parse_qos_profiles(offered_qos_profiles):
         return qos_from_offers(offered_qos_profiles), "recorded offer"
     from synchro_msgs_py.qos import qos_spec
 
     from .contract import role_of
 
-    role = role_of(topic, msgtype)
-    if role is not None:
-        return qos_spec(role.name).to_profile(), "contract"
+    spec = role_of(topic, msgtype)
+    if spec is not None:
+        return qos_spec(spec.name).to_profile(), "contract"
     return qos_from_offers(""), "default"
 
 

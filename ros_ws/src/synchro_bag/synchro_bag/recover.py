@@ -1,12 +1,15 @@
 """``recover``: rebuild a bag whose recorder was killed, with the recorder's own recovery.
 
-The work is done by ``synchro_msgs_py.rosbag2.recover_bag`` (it knows the
+The work is done by ``synchro_msgs_py.bag.recover.recover_bag`` (it knows the
 recorder's file layout: every complete, CRC-checked chunk is kept); this
 module turns its outcome and its errors into the bag tools' terms.
+``synchro-bag recover`` is the one command for it.
 """
 from __future__ import annotations
 
 from pathlib import Path
+
+from synchro_msgs_py.bag.recover import recover_bag
 
 
 class RecoverError(Exception):
@@ -15,10 +18,6 @@ class RecoverError(Exception):
 
 def recover(bag_dir: str | Path, *, keep_original: bool = True, force: bool = False) -> str:
     """Recover one bag directory; returns a one-paragraph account of what was kept."""
-    try:
-        from synchro_msgs_py.rosbag2 import recover_bag
-    except ImportError as exc:  # pragma: no cover - the recorder package ships with the repository
-        raise RecoverError(f"recovery is not available: {exc}") from None
     p = Path(bag_dir)
     if p.is_file() and p.suffix == ".mcap":
         p = p.parent

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .reader import BagError
+from synchro_msgs_py.bag.reader import BagError
 from .run import Run, load_run
 
 LOCKSTEP_TOLERANCE = 1e-9
@@ -73,7 +73,7 @@ class ReplayResult:
         tol = "report only" if self.tolerance is None else f"tolerance {self.tolerance:g}"
         lines = [f"{self.bag}: {self.mode}, {self.n_compared} states compared, "
                  f"max deviation {self.max_deviation:.3g} ({tol}) -> {verdict}"]
-        from .contract import COORDINATE_NAMES
+        from synchro_msgs_py.joints import COORDINATE_NAMES
 
         lines.append("  max |dq|:  " + "  ".join(f"{c}={v:.3g}" for c, v in zip(COORDINATE_NAMES, self.max_dq)))
         lines.append("  max |dqd|: " + "  ".join(f"{c}={v:.3g}" for c, v in zip(COORDINATE_NAMES, self.max_dqd)))

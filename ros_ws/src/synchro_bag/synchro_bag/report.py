@@ -21,7 +21,7 @@ from synchro_sim import PHASES
 
 from . import metrics, plot
 from .batch import expand, is_bag, problem
-from .reader import BagError
+from synchro_msgs_py.bag.reader import BagError
 from .run import Run, load_run
 
 _SUMMARY = (("t_sync", "t_sync / s", ".4f"), ("t_engaged", "t_engaged / s", ".4f"), ("feasible", "feasible", ""),

@@ -22,7 +22,6 @@
 """
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,12 +29,12 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from synchro_msgs_py.rosbag2 import MANIFEST_RECORD, STATUS_RECORD
+from synchro_msgs_py.bag.reader import Bag, BagError, open_bag
+from synchro_msgs_py.internal import INTERNAL_FIELDS
+from synchro_msgs_py.joints import COORDINATE_NAMES, JOINT_NAMES
+from synchro_msgs_py.phases import PHASE_LABELS
 
 from . import contract
-from .contract import COORDINATE_NAMES, INTERNAL_FIELDS, JOINT_NAMES, PHASE_LABELS
-from .reader import Bag, BagError, open_bag
-
 
 
 @dataclass
@@ -86,39 +85,6 @@ class Run:
             if isinstance(val, dict):
                 return val
         return {}
-
-    def force_at_states(self) -> np.ndarray:
-        """Commanded force holding over each state interval [t_k, t_k+1) (zero-order hold)."""
-        if not len(self.t_cmd):
-            return np.zeros(len(self.t))
-        idx = np.searchsorted(self.t_cmd, self.t + 1e-12, side="right") - 1
-        out = np.where(idx >= 0, self.force_cmd[np.clip(idx, 0, None)], 0.0)
-        return out
-
-
-def _decode_value(v: str):
-    try:
-        return json.loads(v)
-    except ValueError:
-        return v
-
-
-def read_manifest(bag: Bag) -> tuple[dict, dict]:
-    """(manifest, run status) from the bag's metadata records; empty dicts if absent.
-
-    The records are the recorder's (``synchro_msgs_py.rosbag2``: MANIFEST_RECORD,
-    STATUS_RECORD, JSON-encoded values). They are taken from the summary the
-    bag has already read: ``rosbag2.read_manifest`` would read the whole file a
-    second time (it is made for torn files), and a bag from another recorder
-    has no manifest at all.
-    """
-    man = {k: _decode_value(v) for k, v in bag.metadata.get(MANIFEST_RECORD, {}).items()}
-    status = {k: _decode_value(v) for k, v in bag.metadata.get(STATUS_RECORD, {}).items()}
-    if not status:
-        custom = (bag.rosbag2 or {}).get("custom_data") or {}
-        if isinstance(custom, dict) and "synchro.status" in custom:
-            status = {"status": custom["synchro.status"]}
-    return man, status
 
 
 def _joint_order(names: tuple[str, ...], path) -> list[int]:
@@ -202,7 +168,7 @@ def load_run(bag: Bag | str | Path) -> Run:
                 j += 1
             phase[i] = cur
 
-    man, status = read_manifest(bag)
+    man, status = bag.manifest()
     mode = str(man.get("mode", "") or "")
     c = series[roles["command"]]
     if len(c) == 0:

@@ -9,7 +9,7 @@ This is what the tests and the benchmark record from, without a ROS graph:
 * :func:`synthetic_streams` makes plausible streams of any length quickly
   (vectorized), for the decoding benchmark;
 * :func:`write_bag` stores streams as a rosbag2 MCAP bag, either with the
-  project's recorder writer (``synchro_msgs_py.rosbag2.BagWriter``) or with
+  project's recorder writer (``synchro_msgs_py.bag.BagWriter``) or with
   the independent ``rosbags`` writer.
 """
 from __future__ import annotations
@@ -21,8 +21,16 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from . import cdr
-from .contract import INTERNAL_FIELDS, JOINT_NAMES, PHASE_CODES, ROLE_BY_KEY
+from synchro_msgs_py.bag import cdr
+from synchro_msgs_py.bag.format import TopicMetadata
+from synchro_msgs_py.bag.writer import BagWriter
+from synchro_msgs_py.qos import offered_profile
+from synchro_msgs_py.schemas import schema_and_hash
+from synchro_msgs_py.internal import INTERNAL_FIELDS
+from synchro_msgs_py.joints import JOINT_NAMES
+from synchro_msgs_py.phases import PHASE_CODES
+
+from .contract import ROLE_BY_KEY
 from synchro_sim.stepper import DEFAULT_DT_MAX
 
 _NS = 1_000_000_000
@@ -60,7 +68,7 @@ class LockstepRecording:
 
 
 def _topic(key: str) -> str:
-    return ROLE_BY_KEY[key].default_topic
+    return ROLE_BY_KEY[key].resolved()
 
 
 def _internal_row(out, phase_start: float) -> list[float]:
@@ -194,22 +202,12 @@ def _merged_order(streams: Sequence[Stream]) -> tuple[np.ndarray, np.ndarray]:
     return which[order], index[order]
 
 
-def _offered_qos(rb, topic: str) -> tuple:
+def _offered_qos(topic: str) -> tuple:
     """What the simulation node offers on ``topic``, as the recorder stores it."""
     try:
-        from synchro_msgs_py.qos import qos_profile_dict
-
-        d = qos_profile_dict(topic)
+        return (offered_profile(topic),)
     except KeyError:
         return ()
-
-    def pair(x):
-        return (int(x["sec"]), int(x["nsec"]))
-
-    return (rb.QosProfile(history=d["history"], depth=d["depth"], reliability=d["reliability"],
-                          durability=d["durability"], deadline=pair(d["deadline"]), lifespan=pair(d["lifespan"]),
-                          liveliness=d["liveliness"], liveliness_lease_duration=pair(d["liveliness_lease_duration"]),
-                          avoid_ros_namespace_conventions=d["avoid_ros_namespace_conventions"]),)
 
 
 def write_bag(path: str | Path, streams: Sequence[Stream], manifest: Mapping[str, Any] | None = None, *,
@@ -219,7 +217,7 @@ def write_bag(path: str | Path, streams: Sequence[Stream], manifest: Mapping[str
     Parameters
     ----------
     writer : {"synchro", "rosbags"}
-        ``synchro``: the project's recorder writer (``synchro_msgs_py.rosbag2``),
+        ``synchro``: the project's recorder writer (``synchro_msgs_py.bag``),
         with the manifest as its ``synchro_manifest`` record. ``rosbags``: the
         independent ``rosbags.rosbag2.Writer`` (storage mcap, version 9); it
         carries no manifest.
@@ -227,11 +225,9 @@ def write_bag(path: str | Path, streams: Sequence[Stream], manifest: Mapping[str
     path = Path(path)
     which, index = _merged_order(streams)
     if writer == "synchro":
-        from synchro_msgs_py import rosbag2 as rb
-
-        specs = [rb.TopicSpec(s.topic, s.msgtype, _offered_qos(rb, s.topic)) for s in streams]
+        specs = [TopicMetadata(s.topic, s.msgtype, _offered_qos(s.topic)) for s in streams]
         kw = {} if chunk_size is None else {"chunk_size": chunk_size}
-        w = rb.BagWriter(path, topics=specs, manifest=dict(manifest or {}), **kw)
+        w = BagWriter(path, topics=specs, manifest=dict(manifest or {}), schemas=schema_and_hash, **kw)
         blobs = [s.payloads.tobytes() if isinstance(s.payloads, np.ndarray) else None for s in streams]
         widths = [s.payloads.shape[1] if isinstance(s.payloads, np.ndarray) else 0 for s in streams]
         logs = [np.asarray(s.log_ns, np.int64).tolist() for s in streams]

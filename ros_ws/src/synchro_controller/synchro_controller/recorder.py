@@ -5,7 +5,7 @@ CDR bytes that came over the wire. The subscription callback (executor thread) s
 the receive time (``log_time``, wall clock, as ``ros2 bag record``), takes the DDS
 source timestamp as ``publish_time`` and the publisher's sequence number, hands the
 tuple to a bounded queue and returns; a writer thread owns the
-:class:`~synchro_msgs_py.rosbag2.BagWriter` and drains the queue. When the queue is
+:class:`~synchro_msgs_py.bag.BagWriter` and drains the queue. When the queue is
 full the callback waits for room (back-pressure) instead of dropping: every wait is
 counted (``blocked``).
 
@@ -46,8 +46,10 @@ from pathlib import Path
 from typing import Any, Callable, Mapping
 
 from synchro_msgs_py import qos as cqos
-from synchro_msgs_py import rosbag2 as rb
+from synchro_msgs_py import bag as rb
 from synchro_msgs_py import topics as ct
+from synchro_msgs_py.provenance import package_versions
+from synchro_msgs_py.schemas import schema_and_hash
 
 __all__ = ["Recorder", "TopicStats", "contract_topics"]
 
@@ -198,8 +200,8 @@ class Recorder:
         st = self.stats[topic]
         st.max_publishers = max(st.max_publishers, self.publisher_count(topic))
 
-    def _spec_now(self, topic: str) -> rb.TopicSpec:
-        return rb.TopicSpec(topic, self._type_of[topic], self.offered_qos(topic))
+    def _spec_now(self, topic: str) -> rb.TopicMetadata:
+        return rb.TopicMetadata(topic, self._type_of[topic], self.offered_qos(topic))
 
     def _make_channel(self, topic: str) -> None:
         """First message of ``topic`` in this bag: its channel, with what is offered now."""
@@ -212,8 +214,10 @@ class Recorder:
         """Open a new bag (refused if it exists) and start recording into it."""
         if self._recording:
             raise RuntimeError("a bag is already being recorded")
-        bag = rb.BagWriter(bag_dir, manifest=manifest, custom_data=custom_data,
-                           chunk_size=self.chunk_size)
+        man = dict(manifest or {})
+        man.setdefault("package_versions", package_versions())  # provenance: the writer takes it as given
+        bag = rb.BagWriter(bag_dir, manifest=man, custom_data=custom_data,
+                           chunk_size=self.chunk_size, schemas=schema_and_hash)
         for name, st in self.stats.items():
             st.reset()
             self._note_publishers(name)
@@ -321,7 +325,7 @@ class Recorder:
                     self.note_error(f"flush: {type(exc).__name__}: {exc}")
                 last_flush, dirty = now, False
 
-    def _add_topic(self, bag: rb.BagWriter | None, spec: rb.TopicSpec) -> None:
+    def _add_topic(self, bag: rb.BagWriter | None, spec: rb.TopicMetadata) -> None:
         try:
             if bag is None:
                 raise RuntimeError("no bag open")

@@ -109,7 +109,7 @@ class CampaignRunner:
         Where the simulation node's topics and services are.
     progress : bool
         Show progress bars (on a terminal).
-    stop : synchro_msgs_py.rosbag2.StopFlag, optional
+    stop : synchro_controller.stop_flag.StopFlag, optional
         Set by SIGINT/SIGTERM.
     """
 
@@ -117,7 +117,7 @@ class CampaignRunner:
                  namespace: str = "synchro", sim_node: str = DEFAULT_SIM_NODE,
                  progress: bool = True, stop=None, sim_args: Sequence[str] = (),
                  startup_timeout: float = 60.0, log=print):
-        from synchro_msgs_py import rosbag2 as rb
+        from .stop_flag import StopFlag
 
         self.c = campaign
         self.out_dir = Path(output) / campaign.name
@@ -125,7 +125,7 @@ class CampaignRunner:
         self.namespace = namespace.strip("/")
         self.sim_node = sim_node if sim_node.startswith("/") else f"/{self.namespace}/{sim_node}"
         self.progress = progress
-        self.stop = stop if stop is not None else rb.StopFlag()
+        self.stop = stop if stop is not None else StopFlag()
         self.sim_args = list(sim_args)
         self.startup_timeout = startup_timeout
         self.log = log
@@ -694,7 +694,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point: ``synchro-controller`` / ``ros2 run synchro_controller controller``."""
-    from synchro_msgs_py.rosbag2 import StopFlag
+    from .stop_flag import StopFlag
 
     argv = list(sys.argv[1:] if argv is None else argv)
     if "--ros-args" in argv:  # ros2 run may append ROS arguments; they are not ours

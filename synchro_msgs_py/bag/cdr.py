@@ -19,7 +19,8 @@ from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
-from synchro_msgs_py.schemas import split_type_name
+
+from .format import normalize_type, split_type_name
 
 #: Encapsulation header of little-endian plain CDR.
 CDR_LE = b"\x00\x01\x00\x00"
@@ -38,16 +39,6 @@ MAX_TRAILING = 3
 
 class CdrError(ValueError):
     """A payload that does not decode as its declared type."""
-
-
-def normalize_type(name: str) -> str:
-    """``pkg/Type`` or ``pkg/msg/Type`` -> ``pkg/msg/Type``; anything else is returned as it is
-    (a type name read from a file is not trusted to be one)."""
-    try:
-        pkg, kind, short = split_type_name(name)
-    except ValueError:
-        return name
-    return f"{pkg}/{kind}/{short}"
 
 
 def _align(offset: int, size: int) -> int:

@@ -32,6 +32,8 @@ from mcap.records import Channel, Chunk, ChunkIndex, Message, Schema, Statistics
 from mcap.stream_reader import StreamReader
 
 from . import cdr
+from .format import MCAP_MAGIC, ROSBAG2_RECORD, normalize_type
+from .manifest import decode_manifest
 
 try:  # Python 3.14 has it in the standard library; before that, the backport rosbags depends on
     from compression import zstd as _zstd  # type: ignore[import-not-found]
@@ -45,7 +47,6 @@ try:
 except ImportError:  # pragma: no cover
     _lz4 = None
 
-_MAGIC = b"\x89MCAP0\r\n"
 _OP_MESSAGE = 0x05
 _OP_MESSAGE_INDEX = 0x07
 # message record: opcode u8, length u64, channel u16, sequence u32, log_time u64, publish_time u64, data
@@ -181,12 +182,12 @@ class _File:
         size = fh.seek(0, io.SEEK_END)
         fh.seek(0)
         head = fh.read(8)
-        if head != _MAGIC:
+        if head != MCAP_MAGIC:
             if not head:
                 raise BagError(self.path, "empty file")
             raise BagError(self.path, "not an MCAP file (bad magic bytes)")
         fh.seek(size - 8)
-        if size < 8 + 9 + 20 + 8 or fh.read(8) != _MAGIC:
+        if size < 8 + 9 + 20 + 8 or fh.read(8) != MCAP_MAGIC:
             raise BagError(self.path, "truncated: the file does not end with the MCAP footer "
                                       "(the recorder did not finish); try `synchro-bag recover`")
         fh.seek(0)
@@ -453,9 +454,9 @@ class Bag:
             counts = f.counts()
             for cid, ch in sorted(f.channels.items()):
                 schema = f.schemas.get(ch.schema_id)
-                msgtype = cdr.normalize_type(schema.name) if schema is not None else ""
+                msgtype = normalize_type(schema.name) if schema is not None else ""
                 if not msgtype:
-                    msgtype = cdr.normalize_type(str(yaml_topics.get(ch.topic, {}).get("type", "")))
+                    msgtype = normalize_type(str(yaml_topics.get(ch.topic, {}).get("type", "")))
                 info = self.topics.get(ch.topic)
                 if info is None:
                     ym = yaml_topics.get(ch.topic, {})
@@ -477,9 +478,9 @@ class Bag:
                 info.count += counts.get(cid, 0)
             for name, md in f.metadata.items():
                 self.metadata.setdefault(name, md)
-        if not self.rosbag2 and "rosbag2" in self.metadata:
+        if not self.rosbag2 and ROSBAG2_RECORD in self.metadata:
             try:
-                self.rosbag2 = yaml.safe_load(self.metadata["rosbag2"].get("serialized_metadata", "")) or {}
+                self.rosbag2 = yaml.safe_load(self.metadata[ROSBAG2_RECORD].get("serialized_metadata", "")) or {}
                 self.rosbag2 = self.rosbag2.get("rosbag2_bagfile_information", self.rosbag2)
             except yaml.YAMLError:
                 self.rosbag2 = {}
@@ -503,6 +504,15 @@ class Bag:
     @property
     def message_count(self) -> int:
         return sum(t.count for t in self.topics.values())
+
+    def manifest(self) -> tuple[dict, dict]:
+        """(run manifest, run status) from the records already read; empty dicts if absent.
+
+        Taken from the summary this bag has read (:func:`.manifest.read_manifest` would read
+        the whole file a second time: it is made for torn files); a bag from another
+        recorder has no manifest at all.
+        """
+        return decode_manifest(self.metadata, (self.rosbag2 or {}).get("custom_data"))
 
     def topic_span(self, topic: str) -> tuple[int, int] | None:
         """(first, last) log time in ns of one topic's messages, or None if it has none."""
