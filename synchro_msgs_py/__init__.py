@@ -22,7 +22,9 @@ module             contents
 ``phases``         PHASES, PHASE_CODES, PHASE_NAMES, PHASE_LABELS
 ``internal``       INTERNAL_FIELDS, INTERNAL_INDEX, INTERNAL_LABEL
 ``conversions``    message <-> synchro_sim state, times in integer ns
-``schemas``        ros2msg_schema, type_hash, schema_and_hash
+``schemas``        ros2msg_schema, type_hash, schema_and_hash, SCHEMA_ENCODING
+``side_channels``  reset reply (ResetReply, parse_reset_reply), diagnostics name
+                   and keys, PARENT_PID_ENV
 ``provenance``     package_versions (what a run's manifest records)
 ``bag``            the rosbag2 MCAP format: writer, reader, CDR, QoS, recovery
 =================  ==========================================================
@@ -46,7 +48,7 @@ _EXPORTS: dict[str, tuple[str, ...]] = {
     ),
     "phases": (
         "PHASES", "PHASE_CODES", "PHASE_NAMES", "PHASE_LABELS", "ENGAGED", "CLASH", "ALL_PHASES",
-        "phase_code", "phase_label",
+        "TERMINAL", "RELEASE", "POST_SYNC", "phase_code", "phase_label",
     ),
     "internal": (
         "INTERNAL_FIELDS", "INTERNAL_UNITS", "INTERNAL_MEANINGS", "INTERNAL_INDEX", "INTERNAL_LABEL",
@@ -58,6 +60,10 @@ _EXPORTS: dict[str, tuple[str, ...]] = {
         "internal_to_dict", "joint_arrays", "observation_from_messages",
     ),
     "discovery": ("default_to_localhost", "DISCOVERY_ENV"),
+    "side_channels": (
+        "PARENT_PID_ENV", "DIAGNOSTIC_NAME", "DIAGNOSTIC_KEYS", "ResetReply", "parse_reset_reply",
+        "reset_reply_text", "node_status_values",
+    ),
     "schemas": (
         "ros2msg_schema", "ros2msg_schema_bytes", "type_hash", "full_type_name", "msg_text",
         "package_share_directory", "DefinitionNotFoundError", "SCHEMA_ENCODING", "schema_and_hash",

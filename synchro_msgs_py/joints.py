@@ -14,7 +14,9 @@ JOINT_NAMES: tuple[str, ...] = (
     "gear_rotation",
 )
 
-#: The model's coordinate names in the same order (synchro_sim.COORDINATES).
+#: The model's coordinate names in the same order: a copy of synchro_sim.COORDINATES, so that
+#: importing the contract's names does not load the model (tests/test_contract_names.py
+#: checks the two are equal).
 COORDINATE_NAMES: tuple[str, ...] = ("x_s", "theta_s", "x_r", "theta_r", "theta_g")
 
 #: Units of JointState.position per joint.

@@ -9,6 +9,10 @@ from synchro_sim.phases import CLASH, ENGAGED, PHASE_CODES, PHASE_LABELS, PHASE_
 
 #: Every label that can appear on the phase topic, in visiting order.
 ALL_PHASES: tuple[str, ...] = PHASES + TERMINAL
+#: First sub-phase after synchronization (blocker release): the slip has reached zero.
+RELEASE = "3a"
+#: Sub-phases after synchronization, in visiting order (3a .. 4).
+POST_SYNC: tuple[str, ...] = PHASES[PHASES.index(RELEASE):]
 
 
 def phase_code(label: str) -> int:
@@ -34,4 +38,4 @@ def phase_label(code: int | float) -> str:
 
 
 __all__ = ["PHASES", "PHASE_CODES", "PHASE_NAMES", "PHASE_LABELS", "ENGAGED", "CLASH", "TERMINAL",
-           "ALL_PHASES", "phase_code", "phase_label"]
+           "ALL_PHASES", "RELEASE", "POST_SYNC", "phase_code", "phase_label"]

@@ -405,11 +405,11 @@ def test_phase_labels_and_diagnostics_of_the_previous_run_are_ignored(tmp_path):
     from rclpy.serialization import serialize_message
     from std_msgs.msg import String
 
-    from synchro_controller.runner import parse_reset_message
+    from synchro_msgs_py.side_channels import (DIAGNOSTIC_NAME, ResetReply, parse_reset_reply,
+                                               reset_reply_text)
 
-    assert parse_reset_message("reset to the initial conditions (reset #3, "
-                               "wall_time_ns 1700000000123456789)") == (3, 1700000000123456789)
-    assert parse_reset_message("done") == (None, None)
+    assert parse_reset_reply(reset_reply_text(3, 1700000000123456789)) == ResetReply(3, 1700000000123456789)
+    assert parse_reset_reply("reset refused: no") is None
     r, run = _runner(tmp_path)
     trace = run["trace"]
     trace.resets = 3
@@ -417,7 +417,7 @@ def test_phase_labels_and_diagnostics_of_the_previous_run_are_ignored(tmp_path):
     _feed(r, 1, 0, t_reset + 1)
 
     def diag(resets, t_sync):
-        st = DiagnosticStatus(name="synchro_sim_node: simulation", values=[
+        st = DiagnosticStatus(name=DIAGNOSTIC_NAME, values=[
             KeyValue(key="resets", value=str(resets)), KeyValue(key="t_sync", value=t_sync)])
         return serialize_message(DiagnosticArray(status=[st]))
 

@@ -65,6 +65,16 @@ def test_reset_in_the_loop_thread_answers_with_its_count_and_wall_time(node):
     assert _diag_values(node)["resets"] == "1"
 
 
+def test_diagnostics_keys_and_name_are_the_contracts(node):
+    from synchro_msgs_py.side_channels import DIAGNOSTIC_KEYS, DIAGNOSTIC_NAME, node_status_values
+
+    node._publish_diagnostics()
+    arr = node.test_diags[-1]
+    assert [kv.key for kv in arr.status[0].values] == list(DIAGNOSTIC_KEYS)
+    assert node_status_values(arr) == {kv.key: kv.value for kv in arr.status[0].values}
+    assert arr.status[0].name == DIAGNOSTIC_NAME
+
+
 def test_an_exception_while_resetting_is_reported_and_the_loop_keeps_running(node, monkeypatch):
     def broken(_params=None):
         raise RuntimeError("stepper is broken")

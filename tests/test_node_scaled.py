@@ -93,7 +93,8 @@ def test_misspelt_parameter_at_start_exits_2_with_a_hint():
 
 PARENT = r"""
 import os, subprocess, sys
-env = dict(os.environ, SYNCHRO_PARENT_PID=str(os.getpid()))
+from synchro_msgs_py.side_channels import PARENT_PID_ENV
+env = dict(os.environ, **{PARENT_PID_ENV: str(os.getpid())})
 node = subprocess.Popen([sys.executable, "-m", "synchro_sim_node", "--ros-args",
                          "-p", "mode:=lockstep"], env=env, start_new_session=True,
                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

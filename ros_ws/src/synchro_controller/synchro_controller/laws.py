@@ -38,6 +38,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
+from synchro_msgs_py.phases import POST_SYNC, TERMINAL
 from synchro_sim.profiles import Observation, parse_profile
 
 __all__ = ["SlipScheduledProfile", "ChamferLimitProfile", "SleevePIProfile", "CLOSED_LOOP_KINDS",
@@ -45,8 +46,8 @@ __all__ = ["SlipScheduledProfile", "ChamferLimitProfile", "SleevePIProfile", "CL
 
 Profile = Callable[[Observation], float]
 
-_AFTER_SYNC = ("3a", "3b", "3c", "4", "engaged", "clash")
-_FREE_TRAVEL = ("3b", "3c", "4")
+_AFTER_SYNC = POST_SYNC + TERMINAL
+_FREE_TRAVEL = POST_SYNC[1:]  # past the blocker: 3b .. 4
 
 
 def _check(kind: str, name: str, value: float, *, positive: bool = False, nonneg: bool = False):

@@ -52,7 +52,6 @@ import hashlib
 import math
 import os
 import platform
-import re
 import signal
 import subprocess
 import sys
@@ -60,32 +59,19 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
+from synchro_msgs_py.side_channels import (DIAGNOSTIC_NAME, PARENT_PID_ENV, node_status_values,
+                                           parse_reset_reply)
+
 from .campaign import Campaign, CampaignError, RunSpec, load_campaign
 from .summary import RunTrace, write_campaign_results
 
-__all__ = ["main", "CampaignRunner", "RunFailed", "parse_reset_message"]
+__all__ = ["main", "CampaignRunner", "RunFailed"]
 
 DEFAULT_SIM_NODE = "simulation_node"
-#: The simulation node exits when its parent is no longer this pid (see synchro_sim_node).
-PARENT_PID_ENV = "SYNCHRO_PARENT_PID"
-
-_RESET_RE = re.compile(r"reset #(\d+)(?:, wall_time_ns (\d+))?")
 
 
 class RunFailed(RuntimeError):
     """A run could not be carried out (the campaign goes on with the next one)."""
-
-
-def parse_reset_message(text: str) -> tuple[int | None, int | None]:
-    """``(reset count, node wall time in ns)`` from the reset service's answer.
-
-    ``"... (reset #3, wall_time_ns 1700000000123456789)"`` -> ``(3, 1700000000123456789)``;
-    ``None`` for what the message does not say.
-    """
-    m = _RESET_RE.search(text or "")
-    if m is None:
-        return None, None
-    return int(m.group(1)), (int(m.group(2)) if m.group(2) else None)
 
 
 def _progress(total: int, desc: str, unit: str, enabled: bool, position: int = 0, leave=True):
@@ -323,10 +309,9 @@ class CampaignRunner:
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.serialization import deserialize_message
 
-        msg = deserialize_message(raw, DiagnosticArray)
-        for st in msg.status:
-            if st.name.startswith("synchro_sim_node"):
-                run["trace"].on_diagnostics({kv.key: kv.value for kv in st.values})
+        values = node_status_values(deserialize_message(raw, DiagnosticArray), DIAGNOSTIC_NAME)
+        if values is not None:
+            run["trace"].on_diagnostics(values)
 
     def _pair(self) -> None:
         # The node publishes internal k and joint_states k together, once per tick, so
@@ -474,11 +459,10 @@ class CampaignRunner:
             res = self._call(self.reset_client, self._Trigger.Request(), 10.0, "reset")
             if res is not None and not res.success:
                 raise RunFailed(f"reset refused: {res.message}")
-            if res is not None:
-                resets, node_wall = parse_reset_message(res.message)
-                trace.resets = resets
-                if node_wall is not None:
-                    run["reset_wall_ns"] = node_wall
+            reply = parse_reset_reply(res.message) if res is not None else None
+            if reply is not None:
+                trace.resets = reply.count
+                run["reset_wall_ns"] = reply.wall_time_ns
             stall = 10.0 if self.c.mode == "lockstep" else 5.0
             shown = 0
             while not run["done"] and not self.stop.is_set():

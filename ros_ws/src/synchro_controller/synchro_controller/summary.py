@@ -25,9 +25,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+from synchro_msgs_py.phases import ALL_PHASES, CLASH, ENGAGED, PHASES, RELEASE
+from synchro_msgs_py.side_channels import DIAG_RESETS, DIAG_T_ENGAGED, DIAG_T_SYNC
+
 __all__ = ["RunTrace", "SUMMARY_COLUMNS", "write_campaign_results"]
 
-_PHASE_ORDER = ("1a", "1b", "1c", "1d", "1e", "1f", "2", "3a", "3b", "3c", "4", "engaged", "clash")
 
 #: Column order of the campaign CSV (phase durations follow as ``dur_<phase>``).
 SUMMARY_COLUMNS = (
@@ -79,9 +81,9 @@ class RunTrace:
 
     def on_diagnostics(self, values: Mapping[str, str]) -> None:
         """Key/values of the node's status; ignored unless ``resets`` is this run's."""
-        if self.resets is None or values.get("resets") != str(self.resets):
+        if self.resets is None or values.get(DIAG_RESETS) != str(self.resets):
             return
-        for key, attr in (("t_sync", "diag_t_sync"), ("t_engaged", "diag_t_engaged")):
+        for key, attr in ((DIAG_T_SYNC, "diag_t_sync"), (DIAG_T_ENGAGED, "diag_t_engaged")):
             v = values.get(key)
             if v:
                 try:
@@ -92,8 +94,8 @@ class RunTrace:
     # ------------------------------------------------------------------ results
     @property
     def t_sync(self) -> tuple[float | None, str]:
-        if "3a" in self.phase_starts:
-            return self.phase_starts["3a"], "phase_start"
+        if RELEASE in self.phase_starts:
+            return self.phase_starts[RELEASE], "phase_start"
         if self.diag_t_sync is not None:
             return self.diag_t_sync, "diagnostics"
         if self.first_sync_tick_t is not None:
@@ -102,19 +104,19 @@ class RunTrace:
 
     @property
     def t_engaged(self) -> float | None:
-        if "engaged" in self.phase_starts:
-            return self.phase_starts["engaged"]
+        if ENGAGED in self.phase_starts:
+            return self.phase_starts[ENGAGED]
         return self.diag_t_engaged
 
     def phase_table(self) -> list[dict[str, Any]]:
         """``[{phase, start, duration}]`` in order of appearance (None where unknown)."""
-        seq = [p for p in _PHASE_ORDER if p in self.phase_seq]
+        seq = [p for p in ALL_PHASES if p in self.phase_seq]
         seq.sort(key=lambda p: self.phase_seq.index(p))
         rows = []
         for i, p in enumerate(seq):
             start = self.phase_starts.get(p)
             dur = None
-            if p not in ("engaged", "clash"):
+            if p in PHASES:
                 nxt = seq[i + 1] if i + 1 < len(seq) else None
                 if start is not None and nxt is not None and self.phase_starts.get(nxt) is not None:
                     dur = self.phase_starts[nxt] - start
@@ -126,9 +128,9 @@ class RunTrace:
     def summary(self, **extra: Any) -> dict[str, Any]:
         """The campaign row (plus ``phases``, the full phase table) merged with ``extra``."""
         t_sync, src = self.t_sync
-        clash = self.phase == "clash"
+        clash = self.phase == CLASH
         out = {
-            "feasible": self.phase == "engaged",
+            "feasible": self.phase == ENGAGED,
             "clash": clash,
             "t_sync": t_sync,
             "t_sync_source": src,
@@ -163,7 +165,7 @@ def write_campaign_results(out_dir: str | Path, campaign: Mapping[str, Any],
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    phase_cols = [f"dur_{p}" for p in _PHASE_ORDER if p not in ("engaged", "clash")]
+    phase_cols = [f"dur_{p}" for p in PHASES]
     cols = list(SUMMARY_COLUMNS) + phase_cols
     tmp_csv = out / ".summary.csv.tmp"
     with open(tmp_csv, "w", newline="", encoding="utf-8") as f:

@@ -103,6 +103,7 @@ from synchro_msgs_py import conversions as conv
 from synchro_msgs_py import qos as cqos
 from synchro_msgs_py import topics as ct
 from synchro_msgs_py.discovery import default_to_localhost
+from synchro_msgs_py.side_channels import DIAGNOSTIC_NAME, PARENT_PID_ENV, reset_reply_text
 
 from .command_buffer import CommandBuffer
 from .diagnostics import LoopStats
@@ -111,11 +112,7 @@ from .params_ros import declare_all, model_params_from, validate_changes
 
 __all__ = ["SimulationNode", "main", "DIAGNOSTIC_NAME", "PARENT_PID_ENV"]
 
-#: ``DiagnosticStatus.name`` of the node's status.
-DIAGNOSTIC_NAME = "synchro_sim_node: simulation"
 NODE_NAME = "simulation_node"
-#: Environment variable: exit when the parent process is no longer this pid.
-PARENT_PID_ENV = "SYNCHRO_PARENT_PID"
 #: Longest a realtime reset call waits for the loop thread, s.
 RESET_TIMEOUT = 2.0
 
@@ -307,8 +304,7 @@ class SimulationNode(Node):
         self._fault = None
         self._resets += 1
         self._pub_phase.publish(conv.phase_msg(self._stepper.phase))
-        return (f"reset to the initial conditions (reset #{self._resets}, "
-                f"wall_time_ns {wall_ns})")
+        return reset_reply_text(self._resets, wall_ns)
 
     def _reset_failed(self, text: str) -> None:
         self._reset_failures += 1
