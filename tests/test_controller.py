@@ -338,20 +338,35 @@ class _FakePub:
         self.sent.append(msg.data)
 
 
-def _runner(tmp_path, mode="lockstep"):
-    from std_msgs.msg import Float64
+class _FakeClientNode:
+    """Just what a SimClient asks of a node when nothing is sent over DDS."""
 
+    def __init__(self):
+        self.pub = _FakePub()
+
+    def create_publisher(self, *_a, **_kw):
+        return self.pub
+
+    def create_client(self, _srv, name):
+        return SimpleNamespace(srv_name=name)
+
+
+def _runner(tmp_path, mode="lockstep"):
     from synchro_controller.campaign import validate_campaign_dict
     from synchro_controller.runner import CampaignRunner
+    from synchro_controller.sim_client import SimClient
     from synchro_controller.summary import RunTrace
 
     c = validate_campaign_dict({"campaign": "unit", "mode": mode,
                                 "runs": [{"name": "a", "profile": "paper"}]})
     r = CampaignRunner(c, output=tmp_path, progress=False, log=lambda _s: None)
-    r.pub, r._cmd, r._js_q, r._int_q = _FakePub(), Float64(), {}, {}
+    node = _FakeClientNode()
+    r.sim = SimClient(node)
+    r.pub = node.pub
     run = r._new_run(c.runs[0], RunTrace(r.period_ns), n_max=1000)
-    run["reset_wall_ns"] = 5_000_000_000
+    run.reset_wall_ns = 5_000_000_000
     r._run = run
+    r.sim.on_tick(r._on_tick)
     return r, run
 
 
@@ -372,31 +387,31 @@ def _tick_bytes(t_ns: int):
 def _feed(r, seq, t_ns, src_ns, internal_first=False):
     js, im = _tick_bytes(t_ns)
     info = {"publication_sequence_number": seq, "source_timestamp": src_ns}
-    calls = [(r._on_js, js), (r._on_internal, im)]
+    calls = [(r.sim.feed_joint_states, js), (r.sim.feed_internal, im)]
     for fn, raw in (reversed(calls) if internal_first else calls):
         fn(raw, info)
 
 
 def test_a_tick_0_from_before_the_reset_is_never_answered(tmp_path):
     r, run = _runner(tmp_path)
-    t_reset = run["reset_wall_ns"]
+    t_reset = run.reset_wall_ns
     _feed(r, 7, 0, t_reset - 1_000)          # the arming tick 0, delivered late
-    assert r.pub.sent == [] and not run["started"]
+    assert r.pub.sent == [] and not run.started
     _feed(r, 8, 0, t_reset + 1_000)          # the reset's tick 0
     _feed(r, 9, 1_000_000, t_reset + 2_000, internal_first=True)
     _feed(r, 10, 2_000_000, t_reset + 3_000)
-    assert run["started"] and run["trace"].ticks == 3
+    assert run.started and run.trace.ticks == 3
     assert len(r.pub.sent) == 3              # one command per tick of this run, no more
-    assert not run["error"]
+    assert not run.error
 
 
 def test_simulated_time_going_back_fails_the_run(tmp_path):
     r, run = _runner(tmp_path)
-    t_reset = run["reset_wall_ns"]
+    t_reset = run.reset_wall_ns
     _feed(r, 1, 0, t_reset + 1)
     _feed(r, 2, 1_000_000, t_reset + 2)
     _feed(r, 3, 0, t_reset + 3)              # someone else reset the node
-    assert run["done"] and "went back" in run["error"]
+    assert run.done and "went back" in run.error
     assert len(r.pub.sent) == 2
 
 
@@ -411,9 +426,9 @@ def test_phase_labels_and_diagnostics_of_the_previous_run_are_ignored(tmp_path):
     assert parse_reset_reply(reset_reply_text(3, 1700000000123456789)) == ResetReply(3, 1700000000123456789)
     assert parse_reset_reply("reset refused: no") is None
     r, run = _runner(tmp_path)
-    trace = run["trace"]
+    trace = run.trace
     trace.resets = 3
-    t_reset = run["reset_wall_ns"]
+    t_reset = run.reset_wall_ns
     _feed(r, 1, 0, t_reset + 1)
 
     def diag(resets, t_sync):
@@ -540,7 +555,7 @@ def test_a_bag_the_recorder_could_not_write_fails_the_run(tmp_path, monkeypatch)
         rec.flush_interval = 0.0
         rec._subs[CMD].callback(_float64_cdr(1.0), {"publication_sequence_number": 1})
         wait_until(lambda: rec.errors, 5.0, "the failed flush")
-        row = run["trace"].summary(status="complete", end_reason="engaged", error="")
+        row = run.trace.summary(status="complete", end_reason="engaged", error="")
         row = r._close_bag(row, interrupted=False, reason="engaged")
         assert row["status"] == "failed" and row["recorder_errors"] >= 1
         assert "could not write the bag" in row["error"] and "Input/output error" in row["error"]

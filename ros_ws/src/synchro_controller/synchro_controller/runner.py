@@ -48,25 +48,27 @@ parameters, a stalled loop); 2 bad command line or campaign file, or output that
 from __future__ import annotations
 
 import argparse
-import hashlib
 import math
-import os
-import platform
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
 from typing import Any, Sequence
 
-from synchro_msgs_py.side_channels import (DIAGNOSTIC_NAME, PARENT_PID_ENV, node_status_values,
-                                           parse_reset_reply)
+from synchro_msgs_py import topics as ct
+from synchro_msgs_py.phases import TERMINAL
+from synchro_msgs_py.side_channels import DIAGNOSTIC_NAME, node_status_values
 
 from .campaign import Campaign, CampaignError, RunSpec, load_campaign
+from .run_manifest import run_manifest
+from .run_state import EndReason, RunState
+from .sim_process import SimProcess
+from .stop_flag import StopFlag
 from .summary import RunTrace, write_campaign_results
 
 __all__ = ["main", "CampaignRunner", "RunFailed"]
 
+#: Default name of the simulation node (synchro_controller.sim_client.DEFAULT_SIM_NODE).
 DEFAULT_SIM_NODE = "simulation_node"
 
 
@@ -103,8 +105,6 @@ class CampaignRunner:
                  namespace: str = "synchro", sim_node: str = DEFAULT_SIM_NODE,
                  progress: bool = True, stop=None, sim_args: Sequence[str] = (),
                  startup_timeout: float = 60.0, log=print):
-        from .stop_flag import StopFlag
-
         self.c = campaign
         self.out_dir = Path(output) / campaign.name
         self.connect = connect
@@ -117,8 +117,9 @@ class CampaignRunner:
         self.log = log
         self.period_ns = int(round(1e9 / campaign.publish_rate))
         self.rows: list[dict[str, Any]] = []
-        self._sim_proc: subprocess.Popen | None = None
-        self._run: dict[str, Any] | None = None
+        self._sim = SimProcess(self.out_dir, namespace=self.namespace, mode=campaign.mode,
+                               publish_rate=campaign.publish_rate, sim_args=self.sim_args, log=log)
+        self._run: RunState | None = None
 
     # ------------------------------------------------------------------ checks
     def existing_outputs(self) -> list[Path]:
@@ -131,17 +132,13 @@ class CampaignRunner:
 
     # ------------------------------------------------------------------ ROS setup
     def _setup_ros(self) -> None:
+        # rclpy loads here, not at import: `--validate` and the pure-Python tests need none of it
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
-        from rcl_interfaces.srv import GetParameters, SetParameters
-        from std_msgs.msg import Float64
-        from std_srvs.srv import Trigger
-
-        from synchro_msgs_py import qos as cqos
-        from synchro_msgs_py import topics as ct
 
         from .recorder import Recorder
+        from .sim_client import SimClient
 
         if not rclpy.ok():
             from synchro_msgs_py.discovery import default_to_localhost
@@ -171,248 +168,121 @@ class CampaignRunner:
         self.srv_executor = SingleThreadedExecutor()
         self.srv_executor.add_node(self.srv_node)
         self.recorder = Recorder(self.rec_node, namespace=self.namespace)
-        self.topic = {n: ct.resolve(n, self.namespace) for n in
-                      (ct.SHIFT_FORCE, ct.JOINT_STATES, ct.INTERNAL, ct.PHASE, ct.DIAGNOSTICS,
-                       ct.CLOCK)}
-        from rclpy.event_handler import PublisherEventCallbacks
-
-        self.pub = self.node.create_publisher(
-            Float64, ct.SHIFT_FORCE, cqos.qos_profile(ct.SHIFT_FORCE),
-            event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
-        self._cmd = Float64()
-        self.reset_client = self.srv_node.create_client(Trigger, ct.RESET)
-        self.set_client = self.srv_node.create_client(SetParameters, f"{self.sim_node}/set_parameters")
-        self.get_client = self.srv_node.create_client(GetParameters, f"{self.sim_node}/get_parameters")
-        self._Trigger, self._SetParameters, self._GetParameters = Trigger, SetParameters, GetParameters
-        # publication sequence number -> (raw joint_states, its source timestamp) / raw internal
-        self._js_q: dict[int, tuple[bytes, int]] = {}
-        self._int_q: dict[int, bytes] = {}
-        self.recorder.add_listener(self.topic[ct.JOINT_STATES], self._on_js)
-        self.recorder.add_listener(self.topic[ct.INTERNAL], self._on_internal)
+        self.sim = SimClient(self.node, namespace=self.namespace, sim_node=self.sim_node,
+                             executor=self.executor, service_node=self.srv_node,
+                             service_executor=self.srv_executor, stop=self.stop.is_set)
+        self.topic = self.sim.topics
+        # the controller takes joint_states and internal from the recorder's bytes
+        self.recorder.add_listener(self.topic[ct.JOINT_STATES], self.sim.feed_joint_states)
+        self.recorder.add_listener(self.topic[ct.INTERNAL], self.sim.feed_internal)
         self.recorder.add_listener(self.topic[ct.PHASE], self._on_phase)
         self.recorder.add_listener(self.topic[ct.DIAGNOSTICS], self._on_diag)
 
     def _spin_until(self, pred, timeout: float, what: str, *, allow_stop: bool = True,
                     executor=None):
-        executor = executor or self.executor
-        deadline = time.monotonic() + timeout
-        while True:
-            v = pred()
-            if v:
-                return v
-            if allow_stop and self.stop.is_set():
-                return None
-            left = deadline - time.monotonic()
-            if left <= 0:
-                raise RunFailed(f"timed out after {timeout:g} s waiting for {what}")
-            executor.spin_once(timeout_sec=min(0.05, left))
+        from .sim_client import SimTimeout
 
-    def _call(self, client, request, timeout: float, what: str):
-        ex = self.srv_executor
-        self._spin_until(client.service_is_ready, timeout, f"service {client.srv_name}",
-                         executor=ex)
-        if self.stop.is_set():
-            return None
-        fut = client.call_async(request)
-        self._spin_until(fut.done, timeout, what, allow_stop=False, executor=ex)
-        return fut.result()
+        try:
+            return self.sim.spin_until(pred, timeout, what, allow_stop=allow_stop, executor=executor)
+        except SimTimeout as exc:
+            raise RunFailed(str(exc)) from None
 
     # ------------------------------------------------------------------ simulation node
-    def _start_sim(self) -> None:
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        log = open(self.out_dir / "simulation_node.log", "ab")
-        argv = [sys.executable, "-m", "synchro_sim_node", "--ros-args",
-                "-r", f"__ns:=/{self.namespace}",
-                "-p", f"mode:={self.c.mode}", "-p", f"publish_rate:={self.c.publish_rate!r}",
-                *self.sim_args]
-        self.log(f"starting the simulation node: {' '.join(argv[1:])}")
-        # Own session: a Ctrl-C reaches only us, and we stop the node after closing the
-        # bag. SYNCHRO_PARENT_PID: the node goes too if we are killed outright. (No
-        # preexec_fn: code run between fork and exec is unsafe once DDS threads exist.)
-        env = dict(os.environ, **{PARENT_PID_ENV: str(os.getpid())})
-        self._sim_proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT,
-                                          stdin=subprocess.DEVNULL, start_new_session=True,
-                                          env=env)
-        log.close()
-        (self.out_dir / "simulation_node.pid").write_text(f"pid {self._sim_proc.pid}\n")
-
-    def _stop_sim(self) -> None:
-        p = self._sim_proc
-        if p is None or p.poll() is not None:
-            return
-        p.send_signal(signal.SIGINT)
-        try:
-            p.wait(10)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
-
     def _sim_dead(self) -> bool:
-        return self._sim_proc is not None and self._sim_proc.poll() is not None
+        return self._sim.dead
 
     def _get_params(self, names: Sequence[str]) -> dict[str, Any]:
-        from rclpy.parameter import parameter_value_to_python
+        from .sim_client import SimClientError
 
-        req = self._GetParameters.Request()
-        req.names = list(names)
-        res = self._call(self.get_client, req, 10.0, "get_parameters")
-        if res is None:
-            return {}
-        if len(res.values) != len(names):
-            raise RunFailed(f"{self.sim_node} did not return parameters {list(names)}")
-        return {n: parameter_value_to_python(v) for n, v in zip(names, res.values)}
+        try:
+            return self.sim.get_parameters(names)
+        except SimClientError as exc:
+            raise RunFailed(str(exc)) from None
 
     def _set_params(self, values: dict[str, float]) -> None:
-        from rclpy.parameter import Parameter
+        from .sim_client import SimClientError
 
         if not values:
             return
-        req = self._SetParameters.Request()
-        req.parameters = [Parameter(k, value=float(v)).to_parameter_msg() for k, v in values.items()]
-        res = self._call(self.set_client, req, 10.0, "set_parameters")
-        if res is None:
-            return
-        bad = [f"{k}: {r.reason}" for k, r in zip(values, res.results) if not r.successful]
+        try:
+            results = self.sim.set_parameters({k: float(v) for k, v in values.items()})
+        except SimClientError as exc:
+            raise RunFailed(str(exc)) from None
+        if not results:
+            return  # stopped while waiting
+        bad = [f"{k}: {r.reason}" for k, r in zip(values, results) if not r.successful]
         if bad:
             raise RunFailed("the simulation node refused parameters: " + "; ".join(bad))
         self._node_params.update(values)
 
     # ------------------------------------------------------------------ tick handling
-    def _on_js(self, raw: bytes, info) -> None:
-        if self._run is None:
-            return
-        self._js_q[int(info.get("publication_sequence_number", 0))] = (
-            raw, int(info.get("source_timestamp", 0) or 0))
-        self._pair()
-
-    def _on_internal(self, raw: bytes, info) -> None:
-        if self._run is None:
-            return
-        self._int_q[int(info.get("publication_sequence_number", 0))] = raw
-        self._pair()
-
     def _on_phase(self, raw: bytes, info) -> None:
         run = self._run
-        if run is None or not run["started"]:
+        if run is None or not run.started:
             return
-        if int(info.get("source_timestamp", 0) or 0) < run["reset_wall_ns"]:
+        if int(info.get("source_timestamp", 0) or 0) < run.reset_wall_ns:
             return  # a label of the run before the reset
         from rclpy.serialization import deserialize_message
         from std_msgs.msg import String
 
-        run["trace"].on_phase_label(deserialize_message(raw, String).data)
+        run.trace.on_phase_label(deserialize_message(raw, String).data)
 
     def _on_diag(self, raw: bytes, _info) -> None:
         run = self._run
-        if run is None or not run["started"]:
+        if run is None or not run.started:
             return
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.serialization import deserialize_message
 
         values = node_status_values(deserialize_message(raw, DiagnosticArray), DIAGNOSTIC_NAME)
         if values is not None:
-            run["trace"].on_diagnostics(values)
+            run.trace.on_diagnostics(values)
 
-    def _pair(self) -> None:
-        # The node publishes internal k and joint_states k together, once per tick, so
-        # their publishers' sequence numbers are equal for the same tick: pair on that,
-        # whatever order DDS and the executor deliver them in, and never with a message
-        # left over from before the run (older unpaired ones are dropped).
-        from rclpy.serialization import deserialize_message
-        from sensor_msgs.msg import JointState
-        from std_msgs.msg import Float64MultiArray
-
-        jq, iq = self._js_q, self._int_q
-        while jq and iq and self._run is not None:
-            both = sorted(set(jq) & set(iq))
-            if not both:
-                return
-            seq = both[0]
-            for q in (jq, iq):
-                for old in [k for k in q if k < seq]:
-                    del q[old]
-            raw_js, src_ns = jq.pop(seq)
-            js = deserialize_message(raw_js, JointState)
-            im = deserialize_message(iq.pop(seq), Float64MultiArray)
-            self._on_tick(js, im, src_ns)
-
-    def _on_tick(self, js, im, src_ns: int) -> None:
+    def _on_tick(self, tick) -> None:
+        """One paired tick (:class:`~synchro_controller.sim_client.Tick`): answer it or end the run."""
         from synchro_msgs_py import conversions as conv
-        from synchro_msgs_py.internal import INTERNAL_INDEX
-        from synchro_msgs_py.phases import PHASE_LABELS
 
         run = self._run
-        if run is None or run["done"]:
+        if run is None or run.done:
             return
-        t_ns = conv.time_to_ns(js.header.stamp)
-        if not run["started"]:
-            if t_ns != 0 or src_ns < run["reset_wall_ns"]:
+        t_ns = tick.t_ns
+        if not run.started:
+            if t_ns != 0 or tick.source_ns < run.reset_wall_ns:
                 return  # a state of before the reset (a late tick 0 included)
-            run["started"] = True
-            run["t0_wall"] = time.monotonic()
-        elif t_ns <= run["trace"].t_last_ns:
-            run["done"], run["end_reason"] = True, "failed"
-            run["error"] = (f"simulated time went back from {run['trace'].t_last_ns * 1e-9:g} s "
-                            f"to {t_ns * 1e-9:g} s (reset by someone else?)")
+            run.started = True
+            run.t0_wall = time.monotonic()
+        elif t_ns <= run.trace.t_last_ns:
+            run.end(EndReason.FAILED, f"simulated time went back from {run.trace.t_last_ns * 1e-9:g} s "
+                                      f"to {t_ns * 1e-9:g} s (reset by someone else?)")
             return
-        d = im.data
-        phase = PHASE_LABELS[int(d[INTERNAL_INDEX["phase_code"]])]
-        sync = d[INTERNAL_INDEX["synchronized"]] > 0.5
-        trace: RunTrace = run["trace"]
-        trace.on_tick(t_ns, phase, d[INTERNAL_INDEX["phase_start"]],
-                      d[INTERNAL_INDEX["shift_force_applied"]], sync)
+        phase, sync = tick.phase, tick.synchronized
+        trace = run.trace
+        trace.on_tick(t_ns, phase, tick.value("phase_start"), tick.value("shift_force_applied"), sync)
         k = t_ns // self.period_ns
-        spec: RunSpec = run["spec"]
         reason = None
-        if phase in ("engaged", "clash"):
-            reason = phase
-        elif sync and "synchronized" in spec.end.stop_on:
-            reason = "synchronized"
-        elif k >= run["n_max"]:
-            reason = "timeout"
+        if phase in TERMINAL:
+            reason = EndReason(phase)
+        elif sync and EndReason.SYNCHRONIZED in run.spec.end.stop_on:
+            reason = EndReason.SYNCHRONIZED
+        elif k >= run.n_max:
+            reason = EndReason.TIMEOUT
         if reason is not None:
-            run["done"], run["end_reason"] = True, reason
+            run.end(reason)
             return
-        obs = conv.observation_from_messages(int(k), js, phase, internal=im)
-        force = float(run["profile"](obs))
-        if not math.isfinite(force):
-            force = 0.0  # a law must never send NaN: the node would refuse it anyway
-        self._cmd.data = force
-        self.pub.publish(self._cmd)
-        trace.on_command(force)
-        run["last_tick_wall"] = time.monotonic()
+        obs = conv.observation_from_messages(int(k), tick.joint_states, phase, internal=tick.internal)
+        trace.on_command(self.sim.send_force(run.profile(obs)))
+        run.last_tick_wall = time.monotonic()
 
     # ------------------------------------------------------------------ one run
     def _manifest(self, spec: RunSpec, index: int) -> dict[str, Any]:
-        c = self.c
-        text = c.path.read_text(encoding="utf-8") if c.path else ""
-        return {
-            "campaign": c.name, "campaign_file": str(c.path or ""),
-            "campaign_sha256": hashlib.sha256(text.encode()).hexdigest() if text else "",
-            "campaign_text": text, "run": spec.name, "run_index": index,
-            "runs_total": len(c.runs), "entry": spec.entry, "repetition": spec.repetition,
-            "profile": spec.profile, "profile_text": spec.profile_text,
-            "parameter_overrides": spec.parameters,
-            "parameters": {**self._base_params, **spec.parameters},
-            "sweep": spec.sweep_values,
-            "end": {"stop_on": list(spec.end.stop_on), "timeout": spec.end.timeout,
-                    "wall_timeout": spec.end.wall_timeout},
-            "mode": c.mode, "publish_rate": c.publish_rate, "period_ns": self.period_ns,
-            "dt_max": self._dt_max,
-            "simulation_node": self.sim_node, "simulation_started_by_controller": not self.connect,
-            "host": platform.node(), "command_line": " ".join(sys.argv),
-        }
+        return run_manifest(self.c, spec, index, base_params=self._base_params,
+                            period_ns=self.period_ns, dt_max=self._dt_max, sim_node=self.sim_node,
+                            started_by_controller=not self.connect)
 
-    def _new_run(self, spec: RunSpec, trace: RunTrace, n_max: int) -> dict[str, Any]:
-        """State of one run; ``reset_wall_ns`` is refined from the reset's answer."""
-        return {"spec": spec, "trace": trace, "profile": spec.make_profile(), "n_max": n_max,
-                "done": False, "started": False, "end_reason": "", "error": "",
-                "t0_wall": None, "last_tick_wall": time.monotonic(),
-                "reset_wall_ns": time.time_ns()}
+    def _new_run(self, spec: RunSpec, trace: RunTrace, n_max: int) -> RunState:
+        return RunState(spec=spec, trace=trace, profile=spec.make_profile(), n_max=n_max)
 
     def _state_topics(self) -> tuple[str, str]:
-        from synchro_msgs_py import topics as ct
-
         return self.topic[ct.JOINT_STATES], self.topic[ct.INTERNAL]
 
     def _check_state_publishers(self, *, wait: float = 0.0) -> None:
@@ -433,7 +303,7 @@ class CampaignRunner:
                                 f"publisher was there during the run")
 
     def _run_one(self, spec: RunSpec, index: int) -> dict[str, Any]:
-        from synchro_msgs_py import topics as ct
+        from .sim_client import SimClientError
 
         bag_dir = self.out_dir / spec.name
         period_s = self.period_ns * 1e-9
@@ -452,38 +322,38 @@ class CampaignRunner:
             self._check_state_publishers(wait=10.0)
             wanted = {**self._base_params, **spec.parameters}
             self._set_params({k: v for k, v in wanted.items() if self._node_params.get(k) != v})
-            self._js_q.clear()
-            self._int_q.clear()
-            run["reset_wall_ns"] = time.time_ns()  # our clock: used if the node does not say
+            self.sim.clear_states()
+            run.reset_wall_ns = time.time_ns()  # our clock: used if the node does not say
             self._run = run
-            res = self._call(self.reset_client, self._Trigger.Request(), 10.0, "reset")
-            if res is not None and not res.success:
-                raise RunFailed(f"reset refused: {res.message}")
-            reply = parse_reset_reply(res.message) if res is not None else None
+            self.sim.on_tick(self._on_tick)
+            try:
+                reply = self.sim.reset()
+            except SimClientError as exc:
+                raise RunFailed(str(exc)) from None
             if reply is not None:
                 trace.resets = reply.count
-                run["reset_wall_ns"] = reply.wall_time_ns
+                run.reset_wall_ns = reply.wall_time_ns
             stall = 10.0 if self.c.mode == "lockstep" else 5.0
             shown = 0
-            while not run["done"] and not self.stop.is_set():
+            while not run.done and not self.stop.is_set():
                 self.executor.spin_once(timeout_sec=0.05)
                 now = time.monotonic()
-                if trace.ticks - shown >= 25 or run["done"]:
+                if trace.ticks - shown >= 25 or run.done:
                     bar.update(trace.ticks - shown)
                     shown = trace.ticks
                 if now - wall0 > wall_timeout:
                     raise RunFailed(f"run did not end within {wall_timeout:g} s of wall time "
                                     f"(tick {trace.ticks})")
-                if now - run["last_tick_wall"] > stall:
-                    what = "tick 0 after reset" if not run["started"] else f"tick {trace.ticks}"
+                if now - run.last_tick_wall > stall:
+                    what = "tick 0 after reset" if not run.started else f"tick {trace.ticks}"
                     raise RunFailed(f"no state from the simulation node for {stall:g} s "
                                     f"(waiting for {what})")
                 if self._sim_dead():
                     raise RunFailed("the simulation node exited "
-                                    f"(code {self._sim_proc.returncode}); see simulation_node.log")
-            if run["error"]:
-                raise RunFailed(run["error"])
-            if self.stop.is_set() and not run["done"]:
+                                    f"(code {self._sim.returncode}); see simulation_node.log")
+            if run.error:
+                raise RunFailed(run.error)
+            if self.stop.is_set() and not run.done:
                 status = "interrupted"
             # every command we sent must be back from DDS and in the bag, and every message
             # of the last tick (other topics may be delivered after its joint_states)
@@ -512,13 +382,15 @@ class CampaignRunner:
             status, error = "failed", str(exc)
         finally:
             self._run = None
+            self.sim.on_tick(None)
             bar.close()
-        wall = time.monotonic() - (run["t0_wall"] or wall0)
+        wall = time.monotonic() - (run.t0_wall or wall0)
         interrupted = status != "complete"
-        reason = self.stop.reason if status == "interrupted" else (error or run["end_reason"])
+        end_reason = str(run.end_reason) if run.end_reason is not None else ""
+        reason = self.stop.reason if status == "interrupted" else (error or end_reason)
         row = trace.summary(
             run=spec.name, entry=spec.entry, repetition=spec.repetition,
-            profile=spec.profile_text, status=status, end_reason=run["end_reason"] or status,
+            profile=spec.profile_text, status=status, end_reason=end_reason or status,
             error=error, wall_time=wall,
             sim_per_wall=(trace.t_last_ns * 1e-9 / wall) if wall > 0 else None,
             mode=self.c.mode, parameters=spec.parameters, sweep=spec.sweep_values,
@@ -560,10 +432,10 @@ class CampaignRunner:
         rc = 0
         try:
             if not self.connect:
-                self._start_sim()
+                self._sim.start()
             self.log(f"campaign {self.c.name}: {len(self.c.runs)} run(s), mode {self.c.mode}, "
                      f"{self.c.publish_rate:g} Hz -> {self.out_dir}")
-            self._spin_until(self.get_client.service_is_ready, self.startup_timeout,
+            self._spin_until(self.sim.get_client.service_is_ready, self.startup_timeout,
                              f"the simulation node {self.sim_node}", executor=self.srv_executor)
             if self.stop.is_set():
                 return 128 + (self.stop.signum or signal.SIGINT)
@@ -606,8 +478,6 @@ class CampaignRunner:
         """A lockstep node we started publishes a tick 0 once our endpoints match: let it
         arrive before the first bag opens, so that bag holds only its own run. (Runs never
         answer it either way: it was published before their reset.)"""
-        from synchro_msgs_py import topics as ct
-
         st = self.recorder.stats
         js = st[self.topic[ct.JOINT_STATES]]
         rest = [st[self.topic[ct.INTERNAL]], st[self.topic[ct.CLOCK]]]
@@ -637,7 +507,7 @@ class CampaignRunner:
         rec = getattr(self, "recorder", None)
         if rec is not None:
             rec.close()
-        self._stop_sim()
+        self._sim.stop()
         node = getattr(self, "node", None)
         if node is not None:
             import rclpy
@@ -678,8 +548,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point: ``synchro-controller`` / ``ros2 run synchro_controller controller``."""
-    from .stop_flag import StopFlag
-
     argv = list(sys.argv[1:] if argv is None else argv)
     if "--ros-args" in argv:  # ros2 run may append ROS arguments; they are not ours
         argv = argv[:argv.index("--ros-args")]

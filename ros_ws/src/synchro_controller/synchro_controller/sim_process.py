@@ -1,0 +1,56 @@
+"""A simulation node started by the controller, in its own session, watching its parent."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+from typing import Callable, Sequence
+
+from synchro_msgs_py.side_channels import PARENT_PID_ENV
+
+
+class SimProcess:
+    """``python -m synchro_sim_node`` for one campaign; log and pid file in ``out_dir``."""
+
+    def __init__(self, out_dir: Path, *, namespace: str, mode: str, publish_rate: float,
+                 sim_args: Sequence[str] = (), log: Callable[[str], None] = print):
+        self.out_dir = out_dir
+        self.argv = [sys.executable, "-m", "synchro_sim_node", "--ros-args",
+                     "-r", f"__ns:=/{namespace}",
+                     "-p", f"mode:={mode}", "-p", f"publish_rate:={publish_rate!r}", *sim_args]
+        self.log = log
+        self.proc: subprocess.Popen | None = None
+
+    def start(self) -> None:
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        log = open(self.out_dir / "simulation_node.log", "ab")
+        self.log(f"starting the simulation node: {' '.join(self.argv[1:])}")
+        # Own session: a Ctrl-C reaches only us, and we stop the node after closing the
+        # bag. PARENT_PID_ENV: the node goes too if we are killed outright. (No
+        # preexec_fn: code run between fork and exec is unsafe once DDS threads exist.)
+        env = dict(os.environ, **{PARENT_PID_ENV: str(os.getpid())})
+        self.proc = subprocess.Popen(self.argv, stdout=log, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, start_new_session=True, env=env)
+        log.close()
+        (self.out_dir / "simulation_node.pid").write_text(f"pid {self.proc.pid}\n")
+
+    def stop(self) -> None:
+        p = self.proc
+        if p is None or p.poll() is not None:
+            return
+        p.send_signal(signal.SIGINT)
+        try:
+            p.wait(10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+    @property
+    def dead(self) -> bool:
+        return self.proc is not None and self.proc.poll() is not None
+
+    @property
+    def returncode(self) -> int | None:
+        return None if self.proc is None else self.proc.returncode
