@@ -234,8 +234,9 @@ def measure_node_realtime(domain, duration: float, priority: int = 0) -> dict:
 
             c.node.create_subscription(Float64MultiArray, "/synchro/internal", on_internal, cqos.STATE_QOS)
             c.node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, cqos.DIAGNOSTICS_QOS)
-            pub = c.node.create_publisher(Float64, "/synchro/shift_force", cqos.COMMAND_QOS)
-            c.spin_until(lambda: pub.get_subscription_count() and n_state[0] > 100, 60.0, "node up")
+            sim = c.sim_client(command_publisher=True)  # the node's client side: shift_force
+            c.spin_until(lambda: sim.force_pub.get_subscription_count() and n_state[0] > 100, 60.0,
+                         "node up")
             # The node's statistics window (65536 ticks) covers the whole run; the run is
             # measured from the node's start, so the start-up transient is included.
             end = time.monotonic() + duration
@@ -245,7 +246,7 @@ def measure_node_realtime(domain, duration: float, priority: int = 0) -> dict:
                 v = 100.0 + (i % 1000) * 0.25  # a new value each time (at most 1000 pending)
                 pending.clear()
                 pending[v] = time.monotonic_ns()
-                pub.publish(Float64(data=v))
+                sim.send_force(v)
                 c.spin_for(0.02)
             n0 = len(diags)
             c.spin_until(lambda: len(diags) > n0, 5.0, "final diagnostics")
@@ -279,7 +280,7 @@ def measure_lockstep(domain, sim_seconds: float) -> dict:
     proc = start_sim_node(domain, mode="lockstep", publish_rate=1000.0)
     try:
         with RosClient(domain, "lockstep_client", events=True) as c:
-            pub = c.node.create_publisher(Float64, "/synchro/shift_force", cqos.COMMAND_QOS)
+            sim = c.sim_client(command_publisher=True)
             st = {"n": 0, "t0": None, "t1": None}
 
             def on_js(msg):
@@ -290,7 +291,7 @@ def measure_lockstep(domain, sim_seconds: float) -> dict:
                     st["t1"] = time.monotonic_ns()
                     return
                 t = conv.time_to_ns(msg.header.stamp) * 1e-9
-                pub.publish(Float64(data=min(2000.0 * t, 400.0)))
+                sim.send_force(min(2000.0 * t, 400.0))
 
             c.node.create_subscription(JointState, "/synchro/joint_states", on_js, cqos.STATE_QOS)
             c.spin_until(lambda: st["t1"] is not None, 60.0 + 10 * sim_seconds, "lockstep run")

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from .constraints import CONSTRAINTS
+from .outcome import Outcome, run_outcome
 from .params import Params
 from .phases import PHASE_NAMES, PhaseEvent
 from .stepper import Clash
@@ -90,11 +91,15 @@ class SimResult:
         return self.qd[:, 4]
 
     @property
+    def outcome(self) -> Outcome:
+        """t_sync, t_engaged, feasibility and phase durations (:func:`synchro_sim.outcome.run_outcome`)."""
+        return run_outcome(self.phases, t_sync=self.t_sync, t_engaged=self.t_engaged,
+                           clash=self.clash is not None, stopped_at_sync=self.stopped_at_sync)
+
+    @property
     def feasible(self) -> bool:
         """Synchronized without a clash (and fully engaged, unless the run stopped at sync)."""
-        if self.clash is not None or self.t_sync is None:
-            return False
-        return self.t_engaged is not None or self.stopped_at_sync
+        return self.outcome.feasible
 
     @property
     def cone_stick_ratio(self) -> float:
@@ -112,9 +117,6 @@ class SimResult:
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = np.where(capacity > 0, torque / capacity, np.where(torque > 0, np.inf, 0.0))
         return float(ratio.max())
-
-    def phase_durations(self) -> dict[str, float]:
-        return {s.name: s.duration for s in self.phases}
 
     @property
     def final(self) -> dict:

@@ -15,8 +15,10 @@ machine) never see each other. The API is small:
 ``RosClient(domain)``
     An rclpy node in this process on its own rclpy context and domain:
     ``.collect(topic, type, qos)`` keeps every message, ``.spin_until(pred,
-    timeout, what)``, ``.set_parameters(node, **values)``, ``.call(srv_type,
-    name, request)``, ``.diagnostics(name)``, ``.close()``.
+    timeout, what)``, ``.set_parameters(node, **values)``,
+    ``.get_parameters(node, *names)``, ``.sim`` (the
+    :class:`~synchro_controller.sim_client.SimClient` of the simulation node: reset,
+    wait for state, send force, run a profile), ``.close()``.
 ``wait_until(pred, timeout, what)``
     Poll a condition against a deadline (for conditions outside ROS).
 
@@ -228,6 +230,7 @@ class RosClient:
         else:
             self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
+        self._sims: dict = {}
         self._closed = False
 
     def collect(self, topic: str, msg_type, qos, callback: Optional[Callable] = None) -> list:
@@ -263,35 +266,37 @@ class RosClient:
         while (left := end - time.monotonic()) > 0:
             self.executor.spin_once(timeout_sec=min(0.05, left))
 
-    def call(self, srv_type, name: str, request=None, timeout: float = 10.0):
-        """Call a service (waits for it to appear) and return the response."""
-        client = self.node.create_client(srv_type, name)
-        try:
-            self.spin_until(client.service_is_ready, timeout, f"service {name}")
-            future = client.call_async(request if request is not None else srv_type.Request())
-            self.spin_until(future.done, timeout, f"response of {name}")
-            return future.result()
-        finally:
-            self.node.destroy_client(client)
+    def sim_client(self, node_name: str = SIM_NODE_NAME, **kw):
+        """The :class:`SimClient` of the simulation node ``node_name`` on this node (one per name).
+
+        Its ``shift_force`` publisher is made on the first ``send_force`` unless
+        ``command_publisher=True`` is passed (a lockstep node starts ticking once it
+        sees one).
+        """
+        from synchro_controller.sim_client import SimClient
+
+        client = self._sims.get(node_name)
+        if client is None:
+            ns, _, name = node_name.rpartition("/")
+            kw.setdefault("command_publisher", False)
+            client = SimClient(self.node, namespace=ns or "/", sim_node=node_name,
+                               executor=self.executor, **kw)
+            self._sims[node_name] = client
+        return client
+
+    @property
+    def sim(self):
+        """:meth:`sim_client` of the default simulation node."""
+        return self.sim_client()
 
     def set_parameters(self, node_name: str = SIM_NODE_NAME, timeout: float = 10.0, **values):
         """Set parameters of a remote node; returns the list of ``SetParametersResult``."""
-        from rcl_interfaces.srv import SetParameters
-        from rclpy.parameter import Parameter
-
-        req = SetParameters.Request()
-        req.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
-        return self.call(SetParameters, f"{node_name}/set_parameters", req, timeout).results
+        return self.sim_client(node_name).set_parameters(values, timeout)
 
     def get_parameters(self, node_name: str = SIM_NODE_NAME, *names: str, timeout: float = 10.0):
         """Values of parameters of a remote node, as Python values, in ``names`` order."""
-        from rcl_interfaces.srv import GetParameters
-        from rclpy.parameter import parameter_value_to_python
-
-        req = GetParameters.Request()
-        req.names = list(names)
-        res = self.call(GetParameters, f"{node_name}/get_parameters", req, timeout)
-        return [parameter_value_to_python(v) for v in res.values]
+        got = self.sim_client(node_name).get_parameters(names, timeout)
+        return [got[n] for n in names]
 
     def close(self) -> None:
         if self._closed:

@@ -17,7 +17,6 @@ from rosutil import SIM_NODE_NAME, Domain, RosClient, diagnostics_values, start_
 from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, String
-from std_srvs.srv import Trigger
 
 import synchro_sim
 from synchro_msgs_py import conversions as conv
@@ -184,7 +183,7 @@ def test_reset_replays_bit_identical(graph):
     g = graph
     d = g["driver"]
     d.start(forces=g["run1_forces"])
-    res = g["client"].call(Trigger, "/synchro/reset")
+    res = g["client"].sim.call_reset()
     assert res.success, res.message
     n = len(g["run1_forces"])
     g["client"].spin_until(lambda: len(d.js) > n, TIMEOUT, "replayed run")
@@ -203,7 +202,7 @@ def test_reset_applies_changed_parameter(graph):
     results = c.set_parameters(gear_speed_initial=new_gear, mu_cone=0.15)
     assert all(r.successful for r in results), [r.reason for r in results]
     d.start(profile=PaperProfile())
-    res = c.call(Trigger, "/synchro/reset")
+    res = c.sim.call_reset()
     assert res.success, res.message
     c.spin_until(d.engaged, TIMEOUT, "engagement after the parameter change")
     assert d.js[0].velocity[4] == new_gear
@@ -216,7 +215,7 @@ def test_silent_controller_stalls_and_is_reported(graph):
     g = graph
     c, d = g["client"], g["driver"]
     d.start(profile=PaperProfile(), stop_after=20)
-    assert c.call(Trigger, "/synchro/reset").success
+    assert c.sim.call_reset().success
     c.spin_until(lambda: len(d.js) >= 21, TIMEOUT, "20 ticks")
     diag = _latest_diag(g, lambda v: v["state"] == "stalled", what="stall report")
     assert "waiting" in diag["_message"] and diag["_level"] == 1  # WARN
@@ -240,7 +239,7 @@ def test_bad_input_and_a_second_publisher_in_lockstep(graph):
     assert d.forces and d.forces[-1] > 0.0  # the stalled run held a non-zero command
     replay = [math.nan, 100.0, math.nan, math.inf, -5.0, 1e9, -math.inf, 200.0]
     d.start(forces=replay)
-    assert c.call(Trigger, "/synchro/reset").success
+    assert c.sim.call_reset().success
     n = len(replay)
     c.spin_until(lambda: len(d.js) > n and len(d.internal) > n, TIMEOUT, f"{n} answered ticks")
     applied = [m.data[APPLIED] for m in d.internal[1:n + 1]]
@@ -286,7 +285,7 @@ def test_invalid_parameters_refused_with_reason(graph):
                             "max_wall_time") == [
         Params().sleeve_mass, Params().viscous_clearance, "lockstep", 0.0]
     # the node still works after the refusals
-    res = c.call(Trigger, "/synchro/reset")
+    res = c.sim.call_reset()
     assert res.success
 
 

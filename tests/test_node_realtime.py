@@ -16,7 +16,6 @@ from rosutil import Domain, RosClient, diagnostics_values, start_sim_node
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, String
-from std_srvs.srv import Trigger
 
 from synchro_msgs_py import conversions as conv
 from synchro_msgs_py import qos as cqos
@@ -220,7 +219,7 @@ def test_reset_restarts_from_the_initial_state_with_changed_parameters(rt):
     resets0 = int(_diag(g)["resets"])
     _applied_becomes(g, 300.0, resend=300.0)  # a command is held; the watchdog is fed
     start_js, start_diag = len(g["js"]), len(g["diags"])
-    res = c.call(Trigger, "/synchro/reset")  # right away: well within command_timeout
+    res = c.sim.call_reset()  # right away: well within command_timeout
     assert res.success, res.message
     assert f"reset #{resets0 + 1}" in res.message
 

@@ -22,9 +22,9 @@ setup(
     entry_points={
         "console_scripts": [
             # `ros2 run synchro_controller controller --campaign FILE` after a colcon build
-            "controller = synchro_controller.runner:main",
+            "controller = synchro_controller.cli:main",
             # from the project's environment
-            "synchro-controller = synchro_controller.runner:main",
+            "synchro-controller = synchro_controller.cli:main",
         ],
     },
 )

@@ -57,11 +57,13 @@ from dataclasses import dataclass
 
 import numpy as np
 from synchro_sim import PHASES
+from synchro_sim.outcome import run_outcome
 from synchro_sim.phases import CLASH, ENGAGED
 
-from .run import Run
+from synchro_msgs_py.bag.reader import BagError
 
-_POST_SYNC = ("3a", "3b", "3c", "4", ENGAGED)
+from .resim import LOCKSTEP_TOLERANCE, ReplayError, compare_states, resimulate
+from .run import Run
 
 #: Columns of the terminal table and the CSV, in order (phases follow as phase_<label>).
 SCALAR_KEYS = ("t_sync", "t_engaged", "feasible", "clash", "t_clash", "peak_force", "mean_force",
@@ -139,33 +141,26 @@ def segments(run: Run) -> list[Segment]:
     return segs
 
 
-def _tick_phases(run: Run, segs: list[Segment]) -> dict[str, float | None]:
-    """Phase durations from the ticks; None where a phase hid between two ticks (and for the one before it)."""
-    total: dict[str, float] = {}
-    unknown: set[str] = set()
+def tick_spans(run: Run, segs: list[Segment]) -> list[tuple[str, float | None, float | None]]:
+    """Phase spans as the ticks tell them: a phase that hid between two ticks, and the one
+    before it, have unknown bounds (None); so have changes only the phase topic names."""
+    spans: list[tuple[str, float | None, float | None]] = []
     for s in segs:
-        if s.label in PHASES:
-            total[s.label] = total.get(s.label, 0.0) + max(0.0, s.t_end - s.t_start)
-            if s.hidden_after:
-                unknown.add(s.label)
-                unknown.update(s.hidden_after)
-    # the phase topic names every change, also those no tick shows
-    unknown.update(lab for _t, lab in run.phase_events if lab in PHASES and lab not in total)
-    return {lab: (None if lab in unknown else total[lab]) for lab in PHASES if lab in total or lab in unknown}
+        spans.append((s.label, s.t_start, None if s.hidden_after else s.t_end))
+        spans.extend((lab, None, None) for lab in s.hidden_after)
+    seen = {s.label for s in segs}
+    spans.extend((lab, None, None) for _t, lab in run.phase_events if lab in PHASES and lab not in seen)
+    # terminal states only the phase topic shows (the last state was not recorded)
+    spans.extend((lab, t, None) for t, lab in run.phase_events if lab in (ENGAGED, CLASH) and lab not in seen)
+    return spans
 
 
-def _resimulated_phases(run: Run, resim) -> dict[str, float] | None:
-    """Exact phase durations of the re-simulation, if it reproduces the recorded states."""
-    from .replay import LOCKSTEP_TOLERANCE, compare_states
-
+def _resimulated_spans(run: Run, resim):
+    """Exact phase spans of the re-simulation, if it reproduces the recorded states."""
     cmp = compare_states(run, resim)
     if cmp.failures or not cmp.n or not cmp.max_deviation <= LOCKSTEP_TOLERANCE:
         return None
-    total: dict[str, float] = {}
-    for sp in resim.sim.phases:
-        if sp.name in PHASES:
-            total[sp.name] = total.get(sp.name, 0.0) + (sp.t_end - sp.t_start)
-    return {lab: total[lab] for lab in PHASES if lab in total}
+    return list(resim.sim.phases)
 
 
 def _nanmax(x) -> float:
@@ -196,48 +191,32 @@ def _hold_mean(values: np.ndarray, t: np.ndarray, t_a: float, t_b: float) -> flo
 def compute(run: Run, params: dict | None = None, *, resim=None) -> dict:
     """The metrics of one run as a dict (JSON-ready: floats, bools, None for 'not reached').
 
-    ``resim`` is a :class:`synchro_bag.replay.Resimulation` of the run, if
+    ``resim`` is a :class:`synchro_bag.resim.Resimulation` of the run, if
     the caller has one already; for a lockstep run without it the recorded
     commands are re-simulated here (see the module text).
     """
     t = run.t
     t0 = run.t0
     segs = segments(run)
-    phases = None
+    exact = None
     if run.mode.startswith("lockstep") and len(run.force_cmd):
-        from synchro_msgs_py.bag.reader import BagError
-        from .replay import ReplayError, resimulate
-
         try:
             rs = resim if resim is not None else resimulate(run)
         except (ReplayError, BagError):
             rs = None
         if rs is not None and rs.lockstep:
-            phases = _resimulated_phases(run, rs)
-    phase_source = "resimulation" if phases is not None else "ticks"
-    if phases is None:
-        phases = _tick_phases(run, segs)
-
-    def first_start(label):
-        for s in segs:
-            if s.label == label:
-                return s.t_start
-        for tt, lab in run.phase_events:
-            if lab == label:
-                return tt
-        return None
-
-    t_sync = None
-    for s in segs:
-        if s.label in _POST_SYNC:
-            t_sync = s.t_start
-            break
+            exact = _resimulated_spans(run, rs)
+    phase_source = "resimulation" if exact is not None else "ticks"
+    spans = tick_spans(run, segs)
+    # t_sync: the first recorded state at or after blocker release, unless no state ever
+    # reported the synchronized flag
+    t_sync = run_outcome([(s.label, s.t_start, s.t_end) for s in segs]).t_sync
     sync = run.internal.get("synchronized")
     if sync is not None and not (sync > 0.5).any():
         t_sync = None
-    t_eng = first_start(ENGAGED)
-    t_clash = first_start(CLASH)
-    clash = t_clash is not None
+    out = run_outcome(spans, t_sync=t_sync)
+    phases = run_outcome(exact).durations if exact is not None else out.durations
+    t_eng, t_clash, clash = out.t_engaged, out.t_clash, out.clash
 
     # the command stream, held tick by tick (zero-order hold) from the first command
     force, t_force = run.force_cmd, run.t_cmd
@@ -291,7 +270,7 @@ def compute(run: Run, params: dict | None = None, *, resim=None) -> dict:
         "mode": run.mode,
         "t_sync": rel(t_sync),
         "t_engaged": rel(t_eng),
-        "feasible": bool(t_eng is not None and not clash),
+        "feasible": out.feasible,
         "clash": bool(clash),
         "t_clash": rel(t_clash),
         "phases": phases,

@@ -1,7 +1,7 @@
 """Shift-force controller for the synchronizer simulation node.
 
 ``laws`` (closed-loop profiles), ``campaign`` (campaign files and their schema) and
-``summary`` (per-run results) are pure Python; ``recorder`` and ``runner`` use rclpy.
-Entry point: ``synchro-controller --campaign FILE`` (:func:`synchro_controller.runner.main`).
+``summary`` (per-run results) are pure Python; ``recorder``, ``sim_client`` and ``runner`` use rclpy.
+Entry point: ``synchro-controller --campaign FILE`` (:func:`synchro_controller.cli.main`).
 """
 __version__ = "0.1.0"

@@ -1,4 +1,6 @@
-"""The controller node and the campaign runner: ``synchro-controller --campaign FILE``.
+"""The campaign runner: runs a campaign's runs against the simulation node, one bag each.
+
+The command line is :mod:`synchro_controller.cli` (``synchro-controller --campaign FILE``).
 
 One process holds two nodes on one executor: ``synchro_controller`` (publishes
 ``shift_force``, calls the simulation node's parameter and reset services) and
@@ -59,14 +61,14 @@ from synchro_msgs_py import topics as ct
 from synchro_msgs_py.phases import TERMINAL
 from synchro_msgs_py.side_channels import DIAGNOSTIC_NAME, node_status_values
 
-from .campaign import Campaign, CampaignError, RunSpec, load_campaign
+from .campaign import Campaign, CampaignError, RunSpec
 from .run_manifest import run_manifest
 from .run_state import EndReason, RunState
 from .sim_process import SimProcess
 from .stop_flag import StopFlag
 from .summary import RunTrace, write_campaign_results
 
-__all__ = ["main", "CampaignRunner", "RunFailed"]
+__all__ = ["CampaignRunner", "RunFailed"]
 
 #: Default name of the simulation node (synchro_controller.sim_client.DEFAULT_SIM_NODE).
 DEFAULT_SIM_NODE = "simulation_node"
@@ -520,73 +522,3 @@ class CampaignRunner:
             self.node = None
             if self._owns_rclpy:
                 rclpy.try_shutdown()
-
-
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
-        prog="synchro-controller",
-        description="Run a campaign of shift-force profiles against the synchronizer simulation "
-                    "node and record every run as a rosbag2 (Jazzy, MCAP) bag.")
-    ap.add_argument("--campaign", required=True, metavar="FILE", help="campaign YAML file")
-    ap.add_argument("--output", default="bags", metavar="DIR",
-                    help="root of the bags (default: bags); runs go to DIR/<campaign>/<run>/")
-    ap.add_argument("--connect", action="store_true",
-                    help="use a simulation node that is already running (default: start one)")
-    ap.add_argument("--namespace", default="synchro", help="namespace of the simulation node")
-    ap.add_argument("--sim-node", default=DEFAULT_SIM_NODE,
-                    help="name of the simulation node (default: simulation_node)")
-    ap.add_argument("--sim-arg", action="append", default=[], metavar="ARG",
-                    help="extra --ros-args argument for a started node (repeatable), "
-                         "e.g. --sim-arg=-p --sim-arg=dt_max:=0.0005")
-    ap.add_argument("--validate", action="store_true",
-                    help="only validate the campaign file and list its runs")
-    ap.add_argument("--no-progress", action="store_true", help="no progress bars")
-    ap.add_argument("--startup-timeout", type=float, default=60.0,
-                    help="seconds to wait for the simulation node (default: 60)")
-    return ap
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Console entry point: ``synchro-controller`` / ``ros2 run synchro_controller controller``."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if "--ros-args" in argv:  # ros2 run may append ROS arguments; they are not ours
-        argv = argv[:argv.index("--ros-args")]
-    args = build_parser().parse_args(argv)
-    try:
-        campaign = load_campaign(args.campaign)
-    except CampaignError as exc:
-        print(f"synchro-controller: invalid campaign: {exc}", file=sys.stderr)
-        return 2
-    if args.validate:
-        print(f"{args.campaign}: campaign {campaign.name!r} is valid: {len(campaign.runs)} run(s), "
-              f"mode {campaign.mode}, {campaign.publish_rate:g} Hz")
-        for r in campaign.runs:
-            print(f"  {r.name}: {r.profile_text}; parameters {r.parameters or '{}'}; "
-                  f"end {list(r.end.stop_on)} / timeout {r.end.timeout:g} s")
-        return 0
-    stop = StopFlag().install()
-    runner = CampaignRunner(campaign, output=args.output, connect=args.connect,
-                            namespace=args.namespace, sim_node=args.sim_node,
-                            progress=not args.no_progress, stop=stop, sim_args=args.sim_arg,
-                            startup_timeout=args.startup_timeout,
-                            log=lambda s: print(s, flush=True))
-    existing = runner.existing_outputs()
-    if existing:
-        print(f"synchro-controller: refusing to overwrite existing output of campaign "
-              f"{campaign.name!r}: " + ", ".join(str(p) for p in existing)
-              + " (choose another --output or remove them)", file=sys.stderr)
-        return 2
-    try:
-        return runner.run()
-    except CampaignError as exc:
-        print(f"synchro-controller: {exc}", file=sys.stderr)
-        return 2
-    except RunFailed as exc:
-        print(f"synchro-controller: {exc}", file=sys.stderr)
-        return 1
-    finally:
-        stop.restore()
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -95,11 +95,16 @@ class SimClient:
         of every entity on every wait.
     stop : callable, optional
         ``stop()`` true ends waits early (e.g. a SIGINT flag); such a wait returns None.
+    command_publisher : bool
+        Create the ``shift_force`` publisher now (default) or on the first
+        :meth:`send_force`. A lockstep node starts ticking once it sees a ``shift_force``
+        publisher and a ``joint_states`` subscriber, so a client that only sets
+        parameters must not create one.
     """
 
     def __init__(self, node, *, namespace: str = ct.NAMESPACE, sim_node: str = DEFAULT_SIM_NODE,
                  executor=None, service_node=None, service_executor=None,
-                 stop: Callable[[], bool] | None = None):
+                 stop: Callable[[], bool] | None = None, command_publisher: bool = True):
         self.node = node
         self.namespace = namespace.strip("/")
         self.sim_node = sim_node if sim_node.startswith("/") else f"/{self.namespace}/{sim_node}"
@@ -109,10 +114,9 @@ class SimClient:
         self._stop = stop or (lambda: False)
         #: contract name -> resolved topic name
         self.topics = {t.name: ct.resolve(t.name, self.namespace) for t in ct.TOPICS}
-        # no default QoS-event handlers: they would join every wait set of the tick loop
-        self.force_pub = node.create_publisher(
-            Float64, self.topics[ct.SHIFT_FORCE], cqos.qos_profile(ct.SHIFT_FORCE),
-            event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
+        self.force_pub = None
+        if command_publisher:
+            self._make_publisher()
         self._cmd = Float64()
         self.reset_client = self.service_node.create_client(Trigger, ct.resolve(ct.RESET, self.namespace))
         self.set_client = self.service_node.create_client(SetParameters, f"{self.sim_node}/set_parameters")
@@ -123,6 +127,13 @@ class SimClient:
         self._on_tick: Callable[[Tick], None] | None = None
         self._latest: Tick | None = None
         self._subs: list = []
+
+    def _make_publisher(self):
+        # no default QoS-event handlers: they would join every wait set of the tick loop
+        self.force_pub = self.node.create_publisher(
+            Float64, self.topics[ct.SHIFT_FORCE], cqos.qos_profile(ct.SHIFT_FORCE),
+            event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
+        return self.force_pub
 
     # ------------------------------------------------------------------ waiting
     def spin_until(self, pred: Callable[[], Any], timeout: float, what: str, *,
@@ -204,7 +215,7 @@ class SimClient:
         if not math.isfinite(force):
             force = 0.0  # the node would refuse it anyway
         self._cmd.data = force
-        self.force_pub.publish(self._cmd)
+        (self.force_pub or self._make_publisher()).publish(self._cmd)
         return force
 
     # ------------------------------------------------------------------ states
@@ -257,9 +268,11 @@ class SimClient:
 
     def wait_for_state(self, pred: Callable[[Tick], bool] | None = None, timeout: float = 10.0,
                        what: str = "a state of the simulation node") -> Tick | None:
-        """The next paired tick (that satisfies ``pred``) from now on; None when stopped."""
-        self._latest = None
+        """The newest paired tick once it satisfies ``pred`` (any, without one); None when stopped.
 
+        The newest tick received so far counts too (a tick that came in while a service
+        call was spinning is not lost); :meth:`clear_states` forgets it.
+        """
         def got():
             t = self._latest
             return t if t is not None and (pred is None or pred(t)) else None
@@ -311,7 +324,9 @@ class SimClient:
         for s in self._subs:
             self.node.destroy_subscription(s)
         self._subs.clear()
-        self.node.destroy_publisher(self.force_pub)
+        if self.force_pub is not None:
+            self.node.destroy_publisher(self.force_pub)
+            self.force_pub = None
         for c in (self.reset_client, self.set_client, self.get_client):
             self.service_node.destroy_client(c)
 

@@ -1,0 +1,86 @@
+"""``synchro-controller --campaign FILE``: validate a campaign, run it, exit with its outcome.
+
+Exit codes: 0 campaign done; 1 a run failed; 2 bad command line or campaign file, or
+output that exists (nothing is run then); 128 + N interrupted by signal N.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Sequence
+
+from .campaign import CampaignError, load_campaign
+from .runner import DEFAULT_SIM_NODE, CampaignRunner, RunFailed
+from .stop_flag import StopFlag
+
+__all__ = ["main", "build_parser"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="synchro-controller",
+        description="Run a campaign of shift-force profiles against the synchronizer simulation "
+                    "node and record every run as a rosbag2 (Jazzy, MCAP) bag.")
+    ap.add_argument("--campaign", required=True, metavar="FILE", help="campaign YAML file")
+    ap.add_argument("--output", default="bags", metavar="DIR",
+                    help="root of the bags (default: bags); runs go to DIR/<campaign>/<run>/")
+    ap.add_argument("--connect", action="store_true",
+                    help="use a simulation node that is already running (default: start one)")
+    ap.add_argument("--namespace", default="synchro", help="namespace of the simulation node")
+    ap.add_argument("--sim-node", default=DEFAULT_SIM_NODE,
+                    help="name of the simulation node (default: simulation_node)")
+    ap.add_argument("--sim-arg", action="append", default=[], metavar="ARG",
+                    help="extra --ros-args argument for a started node (repeatable), "
+                         "e.g. --sim-arg=-p --sim-arg=dt_max:=0.0005")
+    ap.add_argument("--validate", action="store_true",
+                    help="only validate the campaign file and list its runs")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bars")
+    ap.add_argument("--startup-timeout", type=float, default=60.0,
+                    help="seconds to wait for the simulation node (default: 60)")
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console entry point: ``synchro-controller`` / ``ros2 run synchro_controller controller``."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--ros-args" in argv:  # ros2 run may append ROS arguments; they are not ours
+        argv = argv[:argv.index("--ros-args")]
+    args = build_parser().parse_args(argv)
+    try:
+        campaign = load_campaign(args.campaign)
+    except CampaignError as exc:
+        print(f"synchro-controller: invalid campaign: {exc}", file=sys.stderr)
+        return 2
+    if args.validate:
+        print(f"{args.campaign}: campaign {campaign.name!r} is valid: {len(campaign.runs)} run(s), "
+              f"mode {campaign.mode}, {campaign.publish_rate:g} Hz")
+        for r in campaign.runs:
+            print(f"  {r.name}: {r.profile_text}; parameters {r.parameters or '{}'}; "
+                  f"end {list(r.end.stop_on)} / timeout {r.end.timeout:g} s")
+        return 0
+    stop = StopFlag().install()
+    runner = CampaignRunner(campaign, output=args.output, connect=args.connect,
+                            namespace=args.namespace, sim_node=args.sim_node,
+                            progress=not args.no_progress, stop=stop, sim_args=args.sim_arg,
+                            startup_timeout=args.startup_timeout,
+                            log=lambda s: print(s, flush=True))
+    existing = runner.existing_outputs()
+    if existing:
+        print(f"synchro-controller: refusing to overwrite existing output of campaign "
+              f"{campaign.name!r}: " + ", ".join(str(p) for p in existing)
+              + " (choose another --output or remove them)", file=sys.stderr)
+        return 2
+    try:
+        return runner.run()
+    except CampaignError as exc:
+        print(f"synchro-controller: {exc}", file=sys.stderr)
+        return 2
+    except RunFailed as exc:
+        print(f"synchro-controller: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        stop.restore()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
