@@ -29,6 +29,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from rosutil import Domain, wait_until
+from synchro_bag import compute_metrics, load_run
 from synchro_controller.laws import make_profile
 from synchro_msgs_py import qos as cqos
 from synchro_msgs_py import bag as rb
@@ -180,6 +181,15 @@ def test_lockstep_campaign_end_to_end(domain, tmp_path):
         meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
         assert meta["custom_data"]["synchro.status"] == "complete"
         assert meta["custom_data"]["synchro.run"] == name
+        # summary.csv and `synchro-bag analyze` agree on every phase duration, the phases
+        # shorter than a tick included; both equal the offline run's
+        m = compute_metrics(load_run(bag))
+        assert m["phase_source"] == "resimulation" and row["phase_source"] == "resimulation"
+        durs = {k[4:]: float(v) for k, v in csv_rows[name].items() if k.startswith("dur_") and v != ""}
+        assert durs == pytest.approx(m["phases"], rel=0, abs=1e-12)
+        assert durs == pytest.approx(off.outcome.durations, rel=0, abs=1e-12)
+        if name != "short":
+            assert durs["1d"] > 0 and durs["1e"] > 0 and m["feasible"] == row["feasible"]
     assert rows["paper"]["t_sync"] == simulate(Params(), make_profile("paper"), t_end=0.6).t_sync
     assert csv_rows["slip"]["t_sync"] == repr(rows["slip"]["t_sync"])
     print(f"lockstep campaign: 3 runs in {wall:.1f} s wall, "

@@ -259,7 +259,8 @@ class CampaignRunner:
             return
         phase, sync = tick.phase, tick.synchronized
         trace = run.trace
-        trace.on_tick(t_ns, phase, tick.value("phase_start"), tick.value("shift_force_applied"), sync)
+        trace.on_tick(t_ns, phase, tick.value("phase_start"), tick.value("shift_force_applied"), sync,
+                      tick.joint_states.position)
         k = t_ns // self.period_ns
         reason = None
         if phase in TERMINAL:
@@ -387,6 +388,9 @@ class CampaignRunner:
             self.sim.on_tick(None)
             bar.close()
         wall = time.monotonic() - (run.t0_wall or wall0)
+        if self.c.mode == "lockstep" and status == "complete":
+            # exact spans of the phases shorter than a tick (see summary.RunTrace.resimulate)
+            trace.resimulate({**self._base_params, **spec.parameters}, self._dt_max)
         interrupted = status != "complete"
         end_reason = str(run.end_reason) if run.end_reason is not None else ""
         reason = self.stop.reason if status == "interrupted" else (error or end_reason)

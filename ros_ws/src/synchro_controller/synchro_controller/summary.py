@@ -15,6 +15,14 @@ when 3a was never current at a tick end, or ``tick`` as the last resort: the fir
 that was synchronized). Diagnostics count only when their ``resets`` value is this run's
 (:attr:`RunTrace.resets`, from the reset's answer): a status published before the reset
 carries the previous run's ``t_sync``. Without a known reset count none is used.
+
+Phase durations: the ticks cannot tell how long a phase shorter than a tick lasted (nor
+the one before it), so for a lockstep run the commands are fed through ``synchro_sim``
+again (:meth:`RunTrace.resimulate`, as ``synchro-bag analyze`` does with the bag): when
+the re-simulated positions equal the published ones (within 1e-9), the phase spans are
+the re-simulation's exact ones (``phase_source`` ``resimulation``), and ``summary.csv``
+has every ``dur_<phase>`` that ``analyze`` has. Outcome and durations come from
+:func:`synchro_sim.outcome.run_outcome` in both.
 """
 from __future__ import annotations
 
@@ -25,7 +33,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from synchro_msgs_py.phases import ALL_PHASES, CLASH, ENGAGED, PHASES, RELEASE
+import numpy as np
+import synchro_sim
+from synchro_sim.outcome import run_outcome
+from synchro_sim.profiles import SequenceProfile
+
+from synchro_msgs_py.phases import ALL_PHASES, CLASH, ENGAGED, PHASES, RELEASE, TERMINAL
 from synchro_msgs_py.side_channels import DIAG_RESETS, DIAG_T_ENGAGED, DIAG_T_SYNC
 
 __all__ = ["RunTrace", "SUMMARY_COLUMNS", "write_campaign_results"]
@@ -38,6 +51,10 @@ SUMMARY_COLUMNS = (
     "ticks", "commands", "wall_time", "sim_per_wall", "mode", "parameters", "sweep", "bag",
     "recorded_messages", "recorder_dropped", "recorder_errors", "recorder_blocked",
 )
+
+
+#: Largest |q| difference at which a re-simulation counts as the recorded run (as synchro-bag's).
+RESIM_TOLERANCE = 1e-9
 
 
 @dataclass
@@ -56,6 +73,8 @@ class RunTrace:
     diag_t_sync: float | None = None
     diag_t_engaged: float | None = None
     resets: int | None = None    # the node's reset count for this run (None: unknown)
+    positions: list = field(default_factory=list)     # q of tick k (joint_states), for resimulate()
+    exact_spans: list | None = None  # the re-simulation's phase spans once it reproduced the run
 
     def on_phase_label(self, label: str) -> None:
         """A label from the ``phase`` topic (latched: the first may repeat the current one)."""
@@ -63,9 +82,11 @@ class RunTrace:
             self.phase_seq.append(label)
 
     def on_tick(self, t_ns: int, phase: str, phase_start: float, applied: float,
-                synchronized: bool) -> None:
-        """State of one tick (from joint_states' stamp and the internal vector)."""
+                synchronized: bool, position=None) -> None:
+        """State of one tick (from joint_states' stamp and position, and the internal vector)."""
         self.ticks += 1
+        if position is not None:
+            self.positions.append(tuple(position))
         self.t_last_ns = t_ns
         self.phase = phase
         if phase not in self.phase_starts:
@@ -108,30 +129,64 @@ class RunTrace:
             return self.phase_starts[ENGAGED]
         return self.diag_t_engaged
 
-    def phase_table(self) -> list[dict[str, Any]]:
-        """``[{phase, start, duration}]`` in order of appearance (None where unknown)."""
+    def resimulate(self, params: Mapping[str, float], dt_max: float) -> bool:
+        """Lockstep: feed the commands through ``synchro_sim``; keep its exact phase spans if it
+        reproduces every published position (see the module text). True when it did."""
+        n = len(self.positions)
+        if not self.commands or n != self.ticks:
+            return False
+        try:
+            sim = synchro_sim.simulate(synchro_sim.Params.from_dict(dict(params)),
+                                       SequenceProfile(self.commands),
+                                       control_rate_hz=1e9 / self.period_ns, dt_max=dt_max,
+                                       t_end=len(self.commands) * self.period_ns * 1e-9)
+        except ValueError:
+            return False
+        m = min(n, len(sim.t))
+        if abs(n - len(sim.t)) > 1 or not m:
+            return False
+        dq = np.abs(np.asarray(self.positions[:m], float) - np.asarray(sim.q[:m], float))
+        if not (dq <= RESIM_TOLERANCE).all():
+            return False
+        self.exact_spans = list(sim.phases)
+        return True
+
+    def spans(self) -> list[tuple[str, float | None, float | None]]:
+        """``(phase, start, end)`` in order of appearance (None where unknown; terminal: no end)."""
+        if self.exact_spans is not None:
+            out = [(sp.name, sp.t_start, sp.t_end) for sp in self.exact_spans]
+            if self.phase in TERMINAL:
+                out.append((self.phase, self.phase_starts.get(self.phase), None))
+            return out
         seq = [p for p in ALL_PHASES if p in self.phase_seq]
         seq.sort(key=lambda p: self.phase_seq.index(p))
-        rows = []
+        out = []
         for i, p in enumerate(seq):
             start = self.phase_starts.get(p)
-            dur = None
-            if p in PHASES:
+            end = None
+            if p in PHASES and start is not None:
                 nxt = seq[i + 1] if i + 1 < len(seq) else None
-                if start is not None and nxt is not None and self.phase_starts.get(nxt) is not None:
-                    dur = self.phase_starts[nxt] - start
-                elif start is not None and nxt is None:
-                    dur = self.t_last_ns * 1e-9 - start  # still in it when the run ended
-            rows.append({"phase": p, "start": start, "duration": dur})
-        return rows
+                if nxt is None:
+                    end = self.t_last_ns * 1e-9  # still in it when the run ended
+                elif self.phase_starts.get(nxt) is not None:
+                    end = self.phase_starts[nxt]
+            out.append((p, start, end))
+        return out
+
+    def phase_table(self) -> list[dict[str, Any]]:
+        """``[{phase, start, duration}]`` in order of appearance (None where unknown)."""
+        return [{"phase": p, "start": start,
+                 "duration": end - start if p in PHASES and start is not None and end is not None else None}
+                for p, start, end in self.spans()]
 
     def summary(self, **extra: Any) -> dict[str, Any]:
         """The campaign row (plus ``phases``, the full phase table) merged with ``extra``."""
         t_sync, src = self.t_sync
-        clash = self.phase == CLASH
+        outcome = run_outcome(self.spans(), t_sync=t_sync, t_engaged=self.t_engaged,
+                              clash=self.phase == CLASH)
         out = {
-            "feasible": self.phase == ENGAGED,
-            "clash": clash,
+            "feasible": outcome.feasible,
+            "clash": outcome.clash,
             "t_sync": t_sync,
             "t_sync_source": src,
             "t_engaged": self.t_engaged,
@@ -142,6 +197,8 @@ class RunTrace:
             "commands": len(self.commands),
             "final_phase": self.phase,
             "phases": self.phase_table(),
+            "durations": outcome.durations,
+            "phase_source": "resimulation" if self.exact_spans is not None else "ticks",
         }
         out.update(extra)
         return out
@@ -172,7 +229,7 @@ def write_campaign_results(out_dir: str | Path, campaign: Mapping[str, Any],
         w = csv.writer(f)
         w.writerow(cols)
         for r in rows:
-            durs = {f"dur_{p['phase']}": p["duration"] for p in r.get("phases", ())}
+            durs = {f"dur_{p}": d for p, d in (r.get("durations") or {}).items()}
             w.writerow([_csv_value(r.get(c, durs.get(c))) for c in cols])
     tmp_json = out / ".summary.json.tmp"
     tmp_json.write_text(json.dumps({"campaign": dict(campaign), "runs": list(rows)}, indent=2,
