@@ -212,7 +212,7 @@ def measure_pingpong(domain, duration: float) -> dict:
 def measure_node_realtime(domain, duration: float, priority: int = 0) -> dict:
     from diagnostic_msgs.msg import DiagnosticArray
     from rosutil import RosClient, diagnostics_values, start_sim_node
-    from std_msgs.msg import Float64, Float64MultiArray
+    from std_msgs.msg import Float64MultiArray
 
     from synchro_msgs_py import qos as cqos
     from synchro_msgs_py.internal import INTERNAL_INDEX
@@ -271,7 +271,6 @@ def measure_node_realtime(domain, duration: float, priority: int = 0) -> dict:
 def measure_lockstep(domain, sim_seconds: float) -> dict:
     from rosutil import RosClient, start_sim_node
     from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64
 
     from synchro_msgs_py import conversions as conv
     from synchro_msgs_py import qos as cqos

@@ -1,10 +1,16 @@
 #!/usr/bin/env bash
-# Runs the whole test suite (does the set-up first when it is missing).
+# Runs the checks and the whole test suite (does the set-up first when it is missing):
+# ruff (pyproject.toml's [tool.ruff]) and vulture (dead code; [tool.vulture] and
+# scripts/vulture_allowlist.py) must pass before pytest runs.
 # pytest exits 5 when it collected no test; that is a failure here.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
 bash scripts/setup.sh
+echo "test.sh: ruff check" >&2
+"$root/.venv/bin/ruff" check --quiet .
+echo "test.sh: vulture (dead code)" >&2
+"$root/.venv/bin/vulture"
 set +e
 "$root/.venv/bin/python" -m pytest "$@"
 rc=$?

@@ -43,15 +43,6 @@ PHASE_CODES[CLASH] = 21
 PHASE_LABELS: dict[int, str] = {code: label for label, code in PHASE_CODES.items()}
 
 
-def phase_index(label: str) -> int:
-    """Position of ``label`` in the visiting order (terminal states sort last)."""
-    if label in PHASES:
-        return PHASES.index(label)
-    if label in TERMINAL:
-        return len(PHASES) + TERMINAL.index(label)
-    raise ValueError(f"unknown phase label {label!r}; known: {', '.join(PHASES + TERMINAL)}")
-
-
 @dataclass(frozen=True)
 class PhaseEvent:
     """One phase change, located to the event tolerance.

@@ -219,18 +219,6 @@ class SequenceProfile:
         return self.forces[k]
 
 
-class CallableProfile:
-    """Wraps ``fn(t) -> F`` (a function of time only) as a profile."""
-
-    open_loop = True
-
-    def __init__(self, fn: Callable[[float], float]):
-        self.fn = fn
-
-    def __call__(self, obs: Observation) -> float:
-        return float(self.fn(obs.t))
-
-
 def _positive(kind: str, name: str, value: float) -> None:
     if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
         raise ValueError(f"profile {kind}: {name} must be a positive number, got {value!r}")

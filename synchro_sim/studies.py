@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -168,6 +167,3 @@ def plot_study(res: StudyResult, path: str | Path) -> Path:
                      title=f"Synchronization time vs {label.split(' [')[0]} (Fig. {6 if res.name == 'frequency' else 7})",
                      bands={f"mean over {n} phase shifts": (mean - std, mean + std)})
 
-
-def default_jobs() -> int:
-    return max(1, min(2, os.cpu_count() or 1))

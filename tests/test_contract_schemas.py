@@ -130,7 +130,7 @@ def _flat(obj):
     if isinstance(obj, (list, tuple)) or hasattr(obj, "__array__") or type(obj).__name__ == "array":
         return [_flat(v) for v in obj]
     names = [n.lstrip("_") for n in getattr(obj, "__slots__", ())] or list(vars(obj))
-    return {n: _flat(getattr(obj, n)) for n in names 
+    return {n: _flat(getattr(obj, n)) for n in names
             if n != "check_fields" and not n.startswith("_") and not n.isupper()}  # skip constants
 
 

@@ -67,7 +67,7 @@ def read_bag(bag: Path):
     with open(next(bag.glob("*.mcap")), "rb") as f:
         reader = make_reader(f)
         log_times = []
-        for schema, channel, message in reader.iter_messages(log_time_order=False):
+        for _schema, channel, message in reader.iter_messages(log_time_order=False):
             log_times.append(message.log_time)
             out.setdefault(channel.topic, []).append(
                 (message.log_time, message.publish_time, message.sequence, message.data))

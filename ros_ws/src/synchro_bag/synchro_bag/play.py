@@ -24,7 +24,6 @@ from pathlib import Path
 from typing import Iterable
 
 import numpy as np
-import yaml
 
 from synchro_msgs_py.bag.qos import parse_qos_profiles
 from synchro_msgs_py.bag.reader import BagError, open_bag

@@ -163,7 +163,7 @@ def build(campaign_dir: str | Path, output: str | Path, *, sweep: str | None = N
     out += [f"<th>{html.escape(k)}</th>" for k in res.sweep]
     out += [f"<th>{html.escape(h)}</th>" for _k, h, _s in _SUMMARY]
     out.append("</tr>")
-    for i, (r, m) in enumerate(zip(runs, mets)):
+    for i, r in enumerate(runs):
         prof = r.manifest.get("profile", "")
         out.append(f"<tr><td class='l'><a href='#run{i}'>{html.escape(r.name)}</a></td>"
                    f"<td class='l'>{html.escape(str(prof))}</td>")
@@ -187,7 +187,7 @@ def build(campaign_dir: str | Path, output: str | Path, *, sweep: str | None = N
     if runs:
         out.append("<h2>Overlay of all runs</h2>")
         out.append(_img(plot.overlay(runs, title=f"{root.name}: {len(runs)} runs"), dpi=80))
-    for i, k in enumerate(res.sweep[:3]):
+    for k in res.sweep[:3]:
         xs = [v.get(k, math.nan) for v in vars_]
         series = {name: [m.get(name) for m in mets] for name in _VS}
         # a grid sweep: one curve per value of the other swept setting
@@ -196,7 +196,7 @@ def build(campaign_dir: str | Path, output: str | Path, *, sweep: str | None = N
         out.append(f"<h2>Metrics against {html.escape(k)}</h2>")
         out.append(_img(plot.metric_figure(xs, series, k, groups=groups, group_label=other or ""), dpi=70))
     out.append("<h2>Runs</h2>")
-    for i, (r, m) in enumerate(zip(runs, mets)):
+    for i, r in enumerate(runs):
         out.append(f"<div class='run' id='run{i}'><h3>{html.escape(r.name)}</h3>"
                    f"<p><code>{html.escape(r.bag)}</code> &mdash; mode {html.escape(r.mode or 'unknown')}, "
                    f"profile {html.escape(str(r.manifest.get('profile', '')))}</p>")

@@ -132,7 +132,7 @@ class Recorder:
         from rclpy.event_handler import SubscriptionEventCallbacks
         from rclpy.qos import QoSProfile
 
-        for name, type_name, contract_name in self.topics:
+        for name, _type_name, contract_name in self.topics:
             spec = cqos.qos_spec(contract_name)
             profile: QoSProfile = spec.to_profile()
             profile.depth = max(spec.depth, depth)  # a deep reader queue absorbs stalls

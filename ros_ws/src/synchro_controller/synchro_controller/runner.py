@@ -49,7 +49,6 @@ parameters, a stalled loop); 2 bad command line or campaign file, or output that
 """
 from __future__ import annotations
 
-import argparse
 import math
 import signal
 import sys
@@ -441,8 +440,12 @@ class CampaignRunner:
                 self._sim.start()
             self.log(f"campaign {self.c.name}: {len(self.c.runs)} run(s), mode {self.c.mode}, "
                      f"{self.c.publish_rate:g} Hz -> {self.out_dir}")
-            self._spin_until(self.sim.get_client.service_is_ready, self.startup_timeout,
-                             f"the simulation node {self.sim_node}", executor=self.srv_executor)
+            from .sim_client import SimTimeout
+
+            try:
+                self.sim.wait_for_node(self.startup_timeout)
+            except SimTimeout as exc:
+                raise RunFailed(str(exc)) from None
             if self.stop.is_set():
                 return 128 + (self.stop.signum or signal.SIGINT)
             names = [s.name for s in PARAM_SPECS]
