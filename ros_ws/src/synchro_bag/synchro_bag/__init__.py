@@ -7,11 +7,12 @@ Python API (the ``synchro-bag`` command is a thin layer over it)::
     run = load_run(bag)                          # time series on the simulation clock
     m = compute_metrics(run)                     # t_sync, t_engaged, phases, peak_force, ...
 
-Modules: ``reader`` (MCAP structure and batched message access), ``cdr``
-(fast decoding), ``contract`` (which topic is which), ``run`` (a decoded
-run), ``metrics``, ``plot`` (Fig. 3 and overlays), ``replay``
-(re-simulation), ``play`` (republishing), ``report`` (HTML), ``recover``,
-``batch`` (many bags), ``info``, ``write`` (bags from offline runs), ``cli``.
+The bag format itself (reader, CDR, writer, recovery) is ``synchro_msgs_py.bag``.
+Modules: ``contract`` (which topic is which), ``run`` (a decoded run),
+``metrics``, ``resim`` (the recorded commands through the model again),
+``replay`` (the regression check), ``plot`` (Fig. 3 and overlays), ``play``
+(republishing), ``report`` (HTML), ``recover``, ``batch`` (many bags), ``info``,
+``write`` (bags from offline runs), ``cli``.
 """
 from __future__ import annotations
 
