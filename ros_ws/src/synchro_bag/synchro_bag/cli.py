@@ -175,6 +175,19 @@ def _cmd_recover(a) -> int:
     return rc
 
 
+def _cmd_live(a) -> int:
+    from . import live
+
+    try:
+        stats = live.run(live.LiveOptions(namespace=a.namespace, host=a.host, port=a.port,
+                                          topics=tuple(a.topics or ()), wait_s=a.wait, backlog=a.backlog))
+    except live.LiveError as exc:
+        _err(str(exc))
+        return EXIT_INPUT
+    print(stats.text(), flush=True)
+    return EXIT_OK
+
+
 def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="synchro-bag",
@@ -236,6 +249,17 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="rebuild even a complete bag")
     p.add_argument("--no-keep", action="store_true", help="do not keep the damaged file as .orig")
     p.set_defaults(func=_cmd_recover)
+
+    p = sub.add_parser("live", help="watch and drive the running simulation in Foxglove (WebSocket bridge)")
+    p.add_argument("--namespace", default="synchro", help="namespace of the simulation node (default synchro)")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1, this host only)")
+    p.add_argument("--port", type=int, default=8765, help="port (default 8765; 0 picks a free one)")
+    p.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these contract topics")
+    p.add_argument("--wait", type=float, default=10.0, metavar="S",
+                   help="wait up to S seconds for the simulation node (default 10)")
+    p.add_argument("--backlog", type=int, default=1024, metavar="N",
+                   help="messages buffered per client before the oldest is dropped (default 1024)")
+    p.set_defaults(func=_cmd_live)
     return ap
 
 
