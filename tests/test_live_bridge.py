@@ -26,11 +26,18 @@ import websockets
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
-from rosutil import SIM_NODE_NAME, Domain, NodeProcess, RosClient, start_sim_node, wait_until  # noqa: E402
+from rosutil import (
+    SIM_NODE_NAME,
+    Domain,
+    NodeProcess,
+    RosClient,
+    start_sim_node,
+    wait_until,
+)
 
-from synchro_msgs_py import topics as ct  # noqa: E402
-from synchro_msgs_py.internal import INTERNAL_INDEX  # noqa: E402
-from synchro_msgs_py.qos import qos_profile  # noqa: E402
+from synchro_msgs_py import topics as ct
+from synchro_msgs_py.internal import INTERNAL_INDEX
+from synchro_msgs_py.qos import qos_profile
 
 SUBPROTOCOL = "foxglove.sdk.v1"
 JS = ct.resolve(ct.JOINT_STATES)
@@ -151,7 +158,7 @@ async def _until(ws, pred, timeout: float, what: str, keep=None):
             raise TimeoutError(f"no {what} within {timeout:g} s")
         try:
             raw = await asyncio.wait_for(ws.recv(), left)
-        except asyncio.TimeoutError:
+        except TimeoutError:
             raise TimeoutError(f"no {what} within {timeout:g} s") from None
         msg = json.loads(raw) if isinstance(raw, str) else raw
         if pred(msg):
@@ -386,7 +393,7 @@ def test_sigint_closes_and_prints_the_counts(rig):
 
 # ---------------------------------------------------------------------- bad input
 def _run_live(args, env, timeout=60):
-    return subprocess.run(_live_argv(*args), env=env, capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(_live_argv(*args), check=False, env=env, capture_output=True, text=True, timeout=timeout)
 
 
 def test_bad_input_gives_one_line_and_exit_2():

@@ -52,17 +52,32 @@ import struct
 import sys
 import threading
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Optional, Sequence
 
 from synchro_msgs_py import topics as ct
 from synchro_msgs_py.discovery import default_to_localhost
 from synchro_msgs_py.qos import qos_profile
-from synchro_msgs_py.schemas import (SCHEMA_ENCODING, full_type_name, package_share_directory,
-                                     ros2msg_schema_bytes, split_type_name)
+from synchro_msgs_py.schemas import (
+    SCHEMA_ENCODING,
+    full_type_name,
+    package_share_directory,
+    ros2msg_schema_bytes,
+    split_type_name,
+)
 
-__all__ = ["LiveError", "LiveOptions", "LiveStats", "LiveBridge", "run", "float64_cdr",
-           "float64_from_cdr", "trigger_response_cdr", "DEFAULT_PORT", "DEFAULT_HOST"]
+__all__ = [
+    "DEFAULT_HOST",
+    "DEFAULT_PORT",
+    "LiveBridge",
+    "LiveError",
+    "LiveOptions",
+    "LiveStats",
+    "float64_cdr",
+    "float64_from_cdr",
+    "run",
+    "trigger_response_cdr",
+]
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
@@ -153,7 +168,7 @@ class LiveOptions:
     wait_s: float = DEFAULT_WAIT_S
     backlog: int = DEFAULT_BACKLOG
 
-    def validate(self) -> "LiveOptions":
+    def validate(self) -> LiveOptions:
         """Return self, or raise :class:`LiveError` naming the bad field."""
         from rclpy.exceptions import InvalidNamespaceException
         from rclpy.validate_namespace import validate_namespace
@@ -197,10 +212,10 @@ class LiveStats:
     slow_client_overflows: int = 0
 
     def text(self) -> str:
-        lines = [f"forwarded {sum(self.forwarded.values())} of {sum(self.received.values())} messages "
-                 f"received (the others had no subscribed client); client publishes: {self.published} "
-                 f"accepted, {self.refused} refused; slow-client overflows (oldest messages dropped "
-                 f"by the server): {self.slow_client_overflows}"]
+        lines = [(f"forwarded {sum(self.forwarded.values())} of {sum(self.received.values())} messages "
+                  f"received (the others had no subscribed client); client publishes: {self.published} "
+                  f"accepted, {self.refused} refused; slow-client overflows (oldest messages dropped "
+                  f"by the server): {self.slow_client_overflows}")]
         for topic in sorted(self.received):
             lines.append(f"  {topic}: received {self.received[topic]}, forwarded {self.forwarded[topic]}")
         return "\n".join(lines)
@@ -229,13 +244,13 @@ class LiveBridge:
     bridge's executor thread.
     """
 
-    def __init__(self, options: LiveOptions, *, say: Callable[[str], None] = None) -> None:
+    def __init__(self, options: LiveOptions, *, say: Callable[[str], None] | None = None) -> None:
         self.opts = options
         self.say = say or (lambda text: print(f"synchro-bag live: {text}", file=sys.stderr, flush=True))
         self.stats = LiveStats()
         self.ns = options.namespace
         self.server = None
-        self.node_fqn: Optional[str] = None
+        self.node_fqn: str | None = None
         self._channels: dict[str, object] = {}
         self._param_types: dict[str, int] = {}
         self._accepted: dict[tuple[int, int], str] = {}   # (client, channel) -> encoding
@@ -243,11 +258,11 @@ class LiveBridge:
         self._pub = None
         self._pub_lock = threading.Lock()
         self._stop = threading.Event()
-        self._spin_thread: Optional[threading.Thread] = None
+        self._spin_thread: threading.Thread | None = None
         self._ctx = None
         self._node = None
         self._executor = None
-        self._log_handler: Optional[_OverflowCounter] = None
+        self._log_handler: _OverflowCounter | None = None
 
     # ----------------------------------------------------------------- start-up
     def start(self) -> None:
@@ -267,7 +282,10 @@ class LiveBridge:
         self._spin_thread = threading.Thread(target=self._spin, name="synchro-live-ros", daemon=True)
         self._spin_thread.start()
         self.node_fqn = self._wait_for_node(self.opts.wait_s)
-        self._load_parameter_types()
+        try:
+            self._load_parameter_types()
+        except RuntimeError as exc:
+            raise LiveError(f"{self.node_fqn} does not answer: {exc}") from None
 
     def _start_server(self) -> None:
         import foxglove  # compiled extension (~0.2 s to load): only for this command
@@ -336,7 +354,8 @@ class LiveBridge:
         deadline = time.monotonic() + wait_s
         while True:
             for info in self._node.get_publishers_info_by_topic(topic):
-                if info.topic_type == want:
+                # the endpoint can be discovered before its node's name ("_NODE_NAME_UNKNOWN_")
+                if info.topic_type == want and not info.node_name.startswith("_NODE_"):
                     ns = info.node_namespace.rstrip("/")
                     return f"{ns}/{info.node_name}"
             if time.monotonic() >= deadline or self._stop.is_set():
@@ -473,7 +492,7 @@ class LiveBridge:
     def _param_name(self, ros_name: str) -> str:
         return f"{self.node_fqn}.{ros_name}"
 
-    def _ros_name(self, name: str) -> Optional[str]:
+    def _ros_name(self, name: str) -> str | None:
         prefix = f"{self.node_fqn}."
         if name.startswith(prefix):
             return name[len(prefix):]
@@ -641,7 +660,7 @@ class _Listener:
 
 
 # ---------------------------------------------------------------------- entry point
-def run(options: LiveOptions, *, stop: Optional[threading.Event] = None) -> LiveStats:
+def run(options: LiveOptions, *, stop: threading.Event | None = None) -> LiveStats:
     """Run the bridge until ``stop`` is set (SIGINT/SIGTERM set it); return the counts.
 
     Raises :class:`LiveError` on bad input (nothing is left running then).
