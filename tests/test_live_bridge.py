@@ -171,10 +171,10 @@ def _json_op(op: str, **match):
     return lambda m: isinstance(m, dict) and m.get("op") == op and all(m.get(k) == v for k, v in match.items())
 
 
-async def _sync(ws, tag: str) -> None:
+async def _sync(ws, tag: str, keep=None) -> None:
     """Round trip through the server: every earlier request of this client has been handled."""
     await ws.send(json.dumps({"op": "getParameters", "parameterNames": ["no_such_parameter"], "id": tag}))
-    await _until(ws, _json_op("parameterValues", id=tag), 10, f"answer to {tag}")
+    await _until(ws, _json_op("parameterValues", id=tag), 10, f"answer to {tag}", keep)
 
 
 def _channel_ids(hello) -> dict[str, dict]:
@@ -188,6 +188,23 @@ def _message_data(frame: bytes) -> tuple[int, int, bytes]:
 
 
 # ---------------------------------------------------------------------- tests
+def _listening(port: int) -> list[str]:
+    """Local addresses of the LISTEN sockets on ``port`` (from /proc/net/tcp and tcp6)."""
+    found = []
+    for name in ("tcp", "tcp6"):
+        for line in Path(f"/proc/net/{name}").read_text().splitlines()[1:]:
+            local, _remote, state = line.split()[1:4]
+            addr, p = local.split(":")
+            if state == "0A" and int(p, 16) == port:
+                found.append(addr)
+    return found
+
+
+def test_listens_on_localhost_only(rig):
+    addrs = _listening(rig["port"])
+    assert addrs == ["0100007F"], addrs  # 127.0.0.1, little-endian hex; nothing on 0.0.0.0 or ::
+
+
 def test_advertised_channels_encodings_and_schemas(rig):
     async def go():
         ws, hello = await _connect(rig["port"])
@@ -257,6 +274,33 @@ def test_joint_states_are_the_nodes_own_bytes(rig):
     assert set(new_stamps) <= set(got)  # every state published after the subscription arrived
 
 
+def test_a_new_subscriber_gets_the_latched_phase_history(rig):
+    from std_msgs.msg import String
+
+    from synchro_msgs_py.qos import PHASE_QOS
+
+    phase = ct.resolve(ct.PHASE)
+    with RosClient(rig["domain"], "test_phase_reader") as ros:  # a late transient_local reader: the truth
+        labels = ros.collect(phase, String, PHASE_QOS)
+        ros.spin_until(lambda: labels, 20, "the phase history")
+        ros.spin_for(0.3)  # the history arrives as one burst; take all of it
+        truth = [m.data for m in labels]
+
+    async def go():
+        ws, hello = await _connect(rig["port"])
+        cid = _channel_ids(hello)[phase]["id"]
+        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 9, "channelId": cid}]}))
+        first = await _until(ws, lambda m: isinstance(m, bytes) and m[0] == 1, 10, "the phase history")
+        frames = [first]
+        await _sync(ws, "sync-phase", frames)
+        await ws.close()
+        return [_message_data(f) for f in frames if isinstance(f, bytes) and f[0] == 1]
+
+    got = [TYPESTORE.deserialize_cdr(p, "std_msgs/msg/String").data for sub, _t, p in asyncio.run(go())
+           if sub == 9]
+    assert got and got == truth[-len(got):]
+
+
 def test_client_published_shift_force_reaches_the_node(rig):
     ctl: Controller = rig["ctl"]
     value = 1234.5
@@ -284,6 +328,38 @@ def test_client_published_shift_force_reaches_the_node(rig):
         applied = ctl.internal[before].data[INTERNAL_INDEX["shift_force_applied"]]
     assert applied == value
     assert "client" in rig["bridge"].output() and f"publishes on {CMD}" in rig["bridge"].output()
+
+
+def test_json_shift_force_reaches_the_node_and_a_malformed_one_does_not(rig):
+    ctl: Controller = rig["ctl"]
+    value = 250.25
+
+    async def go():
+        ws, _hello = await _connect(rig["port"])
+        await ws.send(json.dumps({"op": "advertise", "channels": [
+            {"id": 8, "topic": CMD, "encoding": "json", "schemaName": "std_msgs/msg/Float64"},
+            {"id": 9, "topic": CMD, "encoding": "cdr", "schemaName": "std_msgs/Float64"}]}))
+        await _sync(ws, "sync-json")
+        before = ctl.count()
+        statuses = []
+        await ws.send(b"\x01" + struct.pack("<I", 9) + b"\x00\x01\x00\x00\x01\x02")  # 6 bytes: not a Float64
+        await ws.send(b"\x01" + struct.pack("<I", 8) + b'{"data": "fast"}')
+        await _until(ws, lambda m: _json_op("status")(m) and "expected" in m["message"], 10,
+                     "the refusal of the malformed json", statuses)
+        await _sync(ws, "sync-bad")
+        assert ctl.count() == before  # neither advanced the stalled run
+        await ws.send(b"\x01" + struct.pack("<I", 8) + json.dumps({"data": value}).encode())
+        await asyncio.get_running_loop().run_in_executor(
+            None, lambda: wait_until(lambda: ctl.count() > before, 20, "the tick the json command answers"))
+        await ws.close()
+        return before, statuses
+
+    wait_until(lambda: ctl.pending, 20, "the lockstep node waiting for a command")
+    before, statuses = asyncio.run(go())
+    assert any("12 bytes" in s["message"] for s in statuses if isinstance(s, dict)), statuses
+    wait_until(lambda: len(ctl.internal) >= before + 1, 10, "internal of the answered tick")
+    with ctl.lock:
+        assert ctl.internal[before].data[INTERNAL_INDEX["shift_force_applied"]] == value
 
 
 def test_publishing_to_another_topic_is_refused(rig):
@@ -388,7 +464,7 @@ def test_sigint_closes_and_prints_the_counts(rig):
     m = re.search(rf"  {re.escape(JS)}: received (\d+), forwarded (\d+)", out)
     assert m, out
     assert int(m.group(1)) >= int(m.group(2)) >= 40
-    assert re.search(r"client publishes: 1 accepted, [1-9]\d* refused", out), out
+    assert re.search(r"client publishes: 2 accepted, [1-9]\d* refused", out), out
 
 
 # ---------------------------------------------------------------------- bad input
@@ -416,3 +492,22 @@ def test_bad_input_gives_one_line_and_exit_2():
                 assert len(lines) == 1 and text in lines[0], (what, res.stderr)
         finally:
             busy.close()
+
+
+# ---------------------------------------------------------------------- wire encoders
+def test_cdr_encoders_against_rosbags():
+    from synchro_bag.live import float64_cdr, float64_from_cdr, trigger_response_cdr
+
+    for v in (0.0, -1.5, 1234.5, float("inf")):
+        ref = TYPESTORE.serialize_cdr(TYPESTORE.types["std_msgs/msg/Float64"](data=v), "std_msgs/msg/Float64")
+        assert float64_cdr(v) == bytes(ref)
+        assert float64_from_cdr(ref) == v
+    with pytest.raises(ValueError):
+        float64_from_cdr(b"\x00\x01\x00\x00\x00")
+    with pytest.raises(ValueError):
+        float64_from_cdr(b"\x07\x07\x00\x00" + bytes(8))
+    store = _trigger_response_type()
+    cls = store.types["test_live/msg/TriggerResponse"]
+    for ok, text in ((True, "reset #3"), (False, ""), (True, "Größe")):
+        ref = store.serialize_cdr(cls(success=ok, message=text), "test_live/msg/TriggerResponse")
+        assert trigger_response_cdr(ok, text) == bytes(ref)

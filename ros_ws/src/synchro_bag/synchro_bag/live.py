@@ -10,7 +10,10 @@ protocol of ``foxglove.websocket.v1``):
   resolves it (``/synchro/joint_states``), so a layout made for a bag works on
   the live connection. The bridge subscribes with ``raw=True`` and the
   contract's QoS and forwards the exact CDR bytes, undecoded; the log time of
-  each message is its DDS receive time (``received_timestamp``, ns).
+  each message is its DDS receive time (``received_timestamp``, ns). A latched
+  (transient_local) topic, the phase, keeps its history as the contract's
+  depth does, and a client that subscribes gets it, so it sees the current
+  phase at once.
 * Client publish (Foxglove's Publish panel) is accepted on ``shift_force``
   only, as ``std_msgs/msg/Float64`` in ``cdr`` or ``json``; the value is
   re-encoded as exact CDR before it goes on the graph, so a malformed payload
@@ -43,6 +46,7 @@ Only the contract's public names are used here (``synchro_msgs_py.topics``,
 """
 from __future__ import annotations
 
+import collections
 import json
 import logging
 import math
@@ -57,7 +61,7 @@ from dataclasses import dataclass, field
 
 from synchro_msgs_py import topics as ct
 from synchro_msgs_py.discovery import default_to_localhost
-from synchro_msgs_py.qos import qos_profile
+from synchro_msgs_py.qos import qos_profile, qos_spec
 from synchro_msgs_py.schemas import (
     SCHEMA_ENCODING,
     full_type_name,
@@ -207,13 +211,15 @@ class LiveStats:
 
     received: dict[str, int] = field(default_factory=dict)
     forwarded: dict[str, int] = field(default_factory=dict)
+    replayed: int = 0
     published: int = 0
     refused: int = 0
     slow_client_overflows: int = 0
 
     def text(self) -> str:
         lines = [(f"forwarded {sum(self.forwarded.values())} of {sum(self.received.values())} messages "
-                  f"received (the others had no subscribed client); client publishes: {self.published} "
+                  f"received (the others had no subscribed client), {self.replayed} latched ones replayed to "
+                  f"new subscribers; client publishes: {self.published} "
                   f"accepted, {self.refused} refused; slow-client overflows (oldest messages dropped "
                   f"by the server): {self.slow_client_overflows}")]
         for topic in sorted(self.received):
@@ -252,6 +258,8 @@ class LiveBridge:
         self.server = None
         self.node_fqn: str | None = None
         self._channels: dict[str, object] = {}
+        self._latched: dict[str, collections.deque] = {}  # topic -> last (CDR, log time) pairs
+        self._latched_lock = threading.Lock()
         self._param_types: dict[str, int] = {}
         self._accepted: dict[tuple[int, int], str] = {}   # (client, channel) -> encoding
         self._refused_data: set[tuple[int, int]] = set()  # channels whose data was refused (logged once)
@@ -320,19 +328,41 @@ class LiveBridge:
     def _subscribe(self) -> None:
         for spec in self.opts.specs():
             topic = spec.resolved(self.ns)
+            q = qos_spec(spec.name)
+            if q.durability == "transient_local":
+                self._latched[topic] = collections.deque(maxlen=q.depth)
             self._node.create_subscription(spec.msg_class, topic, self._forwarder(topic),
                                            qos_profile(spec.name), raw=True)
 
     def _forwarder(self, topic: str):
         channel = self._channels[topic]
         received, forwarded = self.stats.received, self.stats.forwarded
+        history = self._latched.get(topic)
+        lock = self._latched_lock
 
         def forward(data: bytes, info) -> None:
             received[topic] += 1
             if channel.has_sinks():
                 channel.log(data, log_time=info["received_timestamp"])
                 forwarded[topic] += 1
-        return forward
+
+        def forward_latched(data: bytes, info) -> None:
+            with lock:
+                history.append((bytes(data), info["received_timestamp"]))
+            forward(data, info)  # outside the lock: the server's callbacks take it too
+        return forward if history is None else forward_latched
+
+    def on_subscribe(self, client_id: int, topic: str) -> None:
+        """A latched topic (transient_local, e.g. the phase): the kept history, to this client only."""
+        history = self._latched.get(topic)
+        if history is None:
+            return
+        channel = self._channels[topic]
+        with self._latched_lock:
+            kept = list(history)
+        for data, log_time in kept:
+            channel.log(data, log_time=log_time, sink_id=client_id)
+        self.stats.replayed += len(kept)
 
     def _spin(self) -> None:
         from rclpy.executors import ExternalShutdownException
@@ -618,7 +648,7 @@ class _Listener:
         self.bridge = bridge
 
     def on_subscribe(self, client, channel) -> None:
-        return None
+        self.bridge.on_subscribe(client.id, channel.topic)
 
     def on_unsubscribe(self, client, channel) -> None:
         return None
