@@ -47,6 +47,7 @@ Only the contract's public names are used here (``synchro_msgs_py.topics``,
 from __future__ import annotations
 
 import collections
+import contextlib
 import json
 import logging
 import math
@@ -267,6 +268,10 @@ class LiveBridge:
         self._pub_lock = threading.Lock()
         self._stop = threading.Event()
         self._spin_thread: threading.Thread | None = None
+        self._pump_thread: threading.Thread | None = None
+        self._data_node = None
+        self._data_subs: list = []
+        self._wake = None
         self._ctx = None
         self._node = None
         self._executor = None
@@ -282,13 +287,20 @@ class LiveBridge:
         default_to_localhost()
         self._ctx = Context()
         rclpy.init(context=self._ctx, args=[])
-        self._node = rclpy.create_node(f"synchro_bag_live_{os.getpid()}", context=self._ctx)
+        # no parameter services or rosout: fewer entities in every wait of the executor
+        self._node = rclpy.create_node(f"synchro_bag_live_{os.getpid()}", context=self._ctx,
+                                       start_parameter_services=False, enable_rosout=False)
+        self._data_node = rclpy.create_node(f"synchro_bag_live_{os.getpid()}_data", context=self._ctx,
+                                            start_parameter_services=False, enable_rosout=False)
+        self._wake = self._data_node.create_guard_condition(lambda: None)
         self._executor = SingleThreadedExecutor(context=self._ctx)
         self._executor.add_node(self._node)
         self._start_server()
         self._subscribe()
         self._spin_thread = threading.Thread(target=self._spin, name="synchro-live-ros", daemon=True)
         self._spin_thread.start()
+        self._pump_thread = threading.Thread(target=self._pump_guarded, name="synchro-live-data", daemon=True)
+        self._pump_thread.start()
         self.node_fqn = self._wait_for_node(self.opts.wait_s)
         try:
             self._load_parameter_types()
@@ -331,8 +343,38 @@ class LiveBridge:
             q = qos_spec(spec.name)
             if q.durability == "transient_local":
                 self._latched[topic] = collections.deque(maxlen=q.depth)
-            self._node.create_subscription(spec.msg_class, topic, self._forwarder(topic),
-                                           qos_profile(spec.name), raw=True)
+            forward = self._forwarder(topic)
+            sub = self._data_node.create_subscription(spec.msg_class, topic, forward,
+                                                      qos_profile(spec.name), raw=True)
+            self._data_subs.append((sub, forward))
+
+    def _pump(self) -> None:
+        """Take every raw message as soon as it is there and forward it (the data node's only loop).
+
+        The subscriptions live on a node no executor spins: one wait set over them,
+        reused, and every ready subscription drained. rclpy's executor costs about
+        240 us of CPU per message here (a 1 kHz node: half a core); this a fraction.
+        """
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+        subs = self._data_subs
+        with contextlib.ExitStack() as stack:
+            for sub, _fwd in subs:
+                stack.enter_context(sub.handle)
+            stack.enter_context(self._wake.handle)
+            stack.enter_context(self._ctx.handle)
+            wait_set = _rclpy.WaitSet(len(subs), 1, 0, 0, 0, 0, self._ctx.handle)
+            while not self._stop.is_set():
+                wait_set.clear_entities()
+                for sub, _fwd in subs:
+                    wait_set.add_subscription(sub.handle)
+                wait_set.add_guard_condition(self._wake.handle)
+                wait_set.wait(100_000_000)  # ns; a stop also wakes it (the guard condition)
+                ready = wait_set.get_ready_entities("subscription")
+                for sub, forward in subs:
+                    if sub.handle.pointer in ready:
+                        while (taken := sub.handle.take_message(sub.msg_type, True)) is not None:
+                            forward(*taken)
 
     def _forwarder(self, topic: str):
         channel = self._channels[topic]
@@ -363,6 +405,14 @@ class LiveBridge:
         for data, log_time in kept:
             channel.log(data, log_time=log_time, sink_id=client_id)
         self.stats.replayed += len(kept)
+
+    def _pump_guarded(self) -> None:
+        try:
+            self._pump()
+        except Exception as exc:  # noqa: BLE001 - shutting down under a wait; not while running
+            if not self._stop.is_set():
+                self.say(f"forwarding stopped: {type(exc).__name__}: {exc}")
+                self._stop.set()
 
     def _spin(self) -> None:
         from rclpy.executors import ExternalShutdownException
@@ -589,16 +639,20 @@ class LiveBridge:
         self._stop.set()
         if self.server is not None:
             self.server.stop()
-        if self._spin_thread is not None:
-            self._spin_thread.join(timeout=0.5)
+        if self._wake is not None:
+            self._wake.trigger()
+        for thread in (self._pump_thread, self._spin_thread):
+            if thread is not None:
+                thread.join(timeout=0.5)
         if self._log_handler is not None:
             logging.getLogger().removeHandler(self._log_handler)
             self._log_handler = None
         if self._executor is not None:
             self._executor.shutdown(timeout_sec=0.2)
-        if self._node is not None:
-            self._node.destroy_node()
-            self._node = None
+        for node in (self._data_node, self._node):
+            if node is not None:
+                node.destroy_node()
+        self._data_node = self._node = None
         if self._ctx is not None:
             rclpy.try_shutdown(context=self._ctx)
 
@@ -709,7 +763,9 @@ def run(options: LiveOptions, *, stop: threading.Event | None = None) -> LiveSta
         print(f"synchro-bag live: ws://{options.host}:{bridge.server.port} -> {bridge.node_fqn} "
               f"({len(bridge._channels)} topics; in Foxglove: Open connection -> Foxglove WebSocket)",
               flush=True)
-        stop.wait()
+        while not stop.wait(0.2):
+            if bridge._stop.is_set():  # the forwarding loop failed (it said why)
+                raise LiveError("the bridge stopped")
         return bridge.stats
     except LiveError:
         if stop.is_set():  # a signal during the wait for the node is a normal exit
