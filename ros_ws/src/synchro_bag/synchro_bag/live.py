@@ -247,8 +247,10 @@ class LiveBridge:
     """ROS subscriptions, a Foxglove server and the glue between them.
 
     Use :meth:`start` (binds the port, waits for the node), then :meth:`close`.
-    Callbacks from the server run on its threads; ROS callbacks run on the
-    bridge's executor thread.
+    Three kinds of thread: the server's (its callbacks: client publish, service
+    calls, parameters), the data thread (:meth:`_pump`: raw messages to the
+    channels) and the executor thread (completes the ROS service calls the
+    server's callbacks wait for).
     """
 
     def __init__(self, options: LiveOptions, *, say: Callable[[str], None] | None = None) -> None:
@@ -273,6 +275,7 @@ class LiveBridge:
         self._data_subs: list = []
         self._wake = None
         self._ctx = None
+        self._fg_ctx = None
         self._node = None
         self._executor = None
         self._log_handler: _OverflowCounter | None = None
