@@ -511,3 +511,31 @@ def test_cdr_encoders_against_rosbags():
     for ok, text in ((True, "reset #3"), (False, ""), (True, "Größe")):
         ref = store.serialize_cdr(cls(success=ok, message=text), "test_live/msg/TriggerResponse")
         assert trigger_response_cdr(ok, text) == bytes(ref)
+
+
+def test_another_namespace_and_a_topic_subset():
+    ns = "bench/synchro"
+    with Domain() as dom:
+        node = start_sim_node(dom, mode="lockstep", ros_args=("-r", f"__ns:=/{ns}"))
+        bridge = NodeProcess(_live_argv("--port", "0", "--wait", "60", "--namespace", ns,
+                                        "--topics", "joint_states", "/diagnostics"), dom.env())
+        try:
+            m = wait_until(lambda: re.search(r"ws://127\.0\.0\.1:(\d+)", bridge.output()) or not bridge.alive(),
+                           90, "the bridge's listening line")
+            assert bridge.alive(), bridge.output()
+
+            async def go():
+                ws, hello = await _connect(int(m.group(1)))
+                await ws.send(json.dumps({"op": "getParameters", "parameterNames": [], "id": "all"}))
+                values = await _until(ws, _json_op("parameterValues", id="all"), 20, "the parameters")
+                await ws.close()
+                return hello, values
+
+            hello, values = asyncio.run(go())
+        finally:
+            bridge.close()
+            node.close()
+    assert set(_channel_ids(hello)) == {f"/{ns}/joint_states", "/diagnostics"}
+    assert hello["advertiseServices"]["services"][0]["name"] == f"/{ns}/reset"
+    names = {p["name"] for p in values["parameters"]}
+    assert f"/{ns}/simulation_node.shift_force_max" in names
