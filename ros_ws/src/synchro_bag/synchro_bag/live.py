@@ -1,8 +1,9 @@
 """``synchro-bag live``: the running simulation in Foxglove, over its WebSocket protocol.
 
 A bridge between the ROS 2 graph of one simulation node and a
-``foxglove-sdk`` WebSocket server (subprotocol ``foxglove.sdk.v1``, the
-protocol of ``foxglove.websocket.v1``):
+``foxglove-sdk`` WebSocket server (subprotocol ``foxglove.sdk.v1``: the
+messages of ``foxglove.websocket.v1``; foxglove-sdk 0.30 refuses a client
+that offers only the older name):
 
 * Every topic of the contract (``synchro_msgs_py.topics.TOPICS``, which
   includes ``/clock`` and ``/diagnostics``) becomes a channel with message
@@ -31,7 +32,8 @@ protocol of ``foxglove.websocket.v1``):
 * Slow clients: each client has a backlog of ``--backlog`` outgoing messages
   in the server (the SDK's outbox); when it is full the oldest message is
   dropped, so memory stays bounded. The SDK does not say how many it drops;
-  the bridge counts the overflows it reports (``slow-client overflows``).
+  the bridge counts the overflow notices it logs (``slow-client overflows``;
+  the SDK gives at most one every 30 s).
 * On exit (SIGINT/SIGTERM, within 1 s) the counts are printed: per topic the
   messages received from ROS and forwarded to at least one subscribed client,
   and client publishes accepted and refused.
