@@ -230,8 +230,11 @@ class LiveStats:
         return "\n".join(lines)
 
 
-class _OverflowCounter(logging.Handler):
-    """Counts the SDK's "outbox for client ... full" notices (it drops the oldest messages)."""
+class _ServerLog(logging.Handler):
+    """Counts the SDK's "outbox for client ... full" notices (it drops the oldest messages).
+
+    The SDK's own warnings are passed on; its other messages are left out.
+    """
 
     def __init__(self, stats: LiveStats, say: Callable[[str], None]) -> None:
         super().__init__(logging.INFO)
@@ -242,6 +245,8 @@ class _OverflowCounter(logging.Handler):
         if "outbox for client" in msg and "full" in msg:
             self.stats.slow_client_overflows += 1
             self.say(f"slow client: {msg}; its oldest messages are dropped")
+        elif record.levelno >= logging.WARNING and record.name.startswith("foxglove"):
+            self.say(f"server: {msg}")  # e.g. a client refused at the handshake
 
 
 # ---------------------------------------------------------------------- the bridge
@@ -280,7 +285,7 @@ class LiveBridge:
         self._fg_ctx = None
         self._node = None
         self._executor = None
-        self._log_handler: _OverflowCounter | None = None
+        self._log_handler: _ServerLog | None = None
 
     # ----------------------------------------------------------------- start-up
     def start(self) -> None:
@@ -326,7 +331,7 @@ class LiveBridge:
                 schema=Schema(name=type_name, encoding=SCHEMA_ENCODING, data=ros2msg_schema_bytes(spec.type)))
             self.stats.received[topic] = 0
             self.stats.forwarded[topic] = 0
-        self._log_handler = _OverflowCounter(self.stats, self.say)
+        self._log_handler = _ServerLog(self.stats, self.say)
         root = logging.getLogger()
         root.addHandler(self._log_handler)  # before set_log_level, so it adds no handler of its own
         root.setLevel(min(root.level or logging.WARNING, logging.INFO))
