@@ -539,3 +539,16 @@ def test_another_namespace_and_a_topic_subset():
     assert hello["advertiseServices"]["services"][0]["name"] == f"/{ns}/reset"
     names = {p["name"] for p in values["parameters"]}
     assert f"/{ns}/simulation_node.shift_force_max" in names
+
+
+def test_options_are_validated_with_the_field_named():
+    from synchro_bag.live import LiveError, LiveOptions
+
+    assert LiveOptions().validate().specs() == ct.TOPICS
+    assert [s.name for s in LiveOptions(topics=("/clock", "/synchro/phase")).validate().specs()] == [
+        ct.PHASE, ct.CLOCK]
+    for bad, word in ((dict(port=70000), "port"), (dict(wait_s=-1.0), "--wait"),
+                      (dict(wait_s=float("nan")), "--wait"), (dict(backlog=0), "--backlog"),
+                      (dict(namespace="9lives"), "namespace"), (dict(topics=("odom",)), "odom")):
+        with pytest.raises(LiveError, match=word):
+            LiveOptions(**bad).validate()
