@@ -547,8 +547,8 @@ def test_options_are_validated_with_the_field_named():
     assert LiveOptions().validate().specs() == ct.TOPICS
     assert [s.name for s in LiveOptions(topics=("/clock", "/synchro/phase")).validate().specs()] == [
         ct.PHASE, ct.CLOCK]
-    for bad, word in ((dict(port=70000), "port"), (dict(wait_s=-1.0), "--wait"),
-                      (dict(wait_s=float("nan")), "--wait"), (dict(backlog=0), "--backlog"),
-                      (dict(namespace="9lives"), "namespace"), (dict(topics=("odom",)), "odom")):
+    for bad, word in (({"port": 70000}, "port"), ({"wait_s": -1.0}, "--wait"),
+                      ({"wait_s": float("nan")}, "--wait"), ({"backlog": 0}, "--backlog"),
+                      ({"namespace": "9lives"}, "namespace"), ({"topics": ("odom",)}, "odom")):
         with pytest.raises(LiveError, match=word):
             LiveOptions(**bad).validate()
