@@ -36,3 +36,17 @@ alive                    # tests/rosutil.py: NodeProcess.alive, for interactive 
 contact_changes          # Stepper: chamfer contact openings and closings, a diagnostic count
 apply                    # Stepper.apply: one command for the current tick
 STUDIES                  # synchro_sim.studies: the names of the paper's studies
+
+# foxglove-sdk: the ServerListener callbacks the server calls, and rcl_interfaces ParameterValue fields
+on_unsubscribe
+on_get_parameters
+on_set_parameters
+on_parameters_subscribe
+on_parameters_unsubscribe
+on_connection_graph_subscribe
+on_connection_graph_unsubscribe
+request_id
+double_value
+integer_value
+bool_value
+string_value
