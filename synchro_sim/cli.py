@@ -9,16 +9,19 @@ Bad input gives one line on stderr and exit code 2.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
-from pathlib import Path
 
-import yaml
-
+from .outputs import PLOT_FORMATS, OutputFiles, check_output, check_output_dir, check_outputs, dumps_json
 from .params import SPEC_BY_NAME, Params, specs_yaml
 from .profiles import parse_profile
 from .stepper import DEFAULT_DT_MAX
+from .yamlio import parse_number, short_repr
+
+#: Allowed ranges of the sweep options (inclusive).
+SAMPLES_RANGE = (1, 100_000)
+JOBS_RANGE = (1, 64)
+SEED_RANGE = (0, 2**63 - 1)
 
 
 class UsageError(Exception):
@@ -35,16 +38,20 @@ def _parse_set(items) -> dict:
     for item in items or ():
         key, eq, val = item.partition("=")
         if not eq:
-            raise UsageError(f"--set expects KEY=VALUE, got {item!r}")
+            raise UsageError(f"--set expects KEY=VALUE, got {short_repr(item)}")
         key = key.strip()
         if key not in SPEC_BY_NAME:
-            raise UsageError(f"--set: unknown parameter {key!r} (see 'synchro-sim params')")
-        try:
-            value = yaml.safe_load(val)
-        except yaml.YAMLError:
-            value = val
-        out[key] = value
+            raise UsageError(f"--set: unknown parameter {short_repr(key)} (see 'synchro-sim params')")
+        number = parse_number(val)
+        # not a number: the parameter's own check refuses it, naming the unit
+        out[key] = val if number is None else number
     return out
+
+
+def _check_range(option: str, value: int, bounds: tuple[int, int]) -> None:
+    lo, hi = bounds
+    if not lo <= value <= hi:
+        raise UsageError(f"{option} {value} is out of range [{lo}, {hi}]")
 
 
 def _load_params(args) -> Params:
@@ -61,6 +68,10 @@ def _cmd_params(args) -> int:
 def _cmd_run(args) -> int:
     from .simulate import simulate
 
+    # every output is checked before any work: a bad path costs nothing
+    if args.plot is not None:
+        check_output(args.plot, "--plot", formats=PLOT_FORMATS)
+    check_outputs([(args.json, "--json"), (args.csv, "--csv"), (args.plot, "--plot")])
     params = _load_params(args)
     profile = parse_profile(args.profile)
     t0 = time.perf_counter()
@@ -69,27 +80,32 @@ def _cmd_run(args) -> int:
     print(res.phase_table())
     print(res.summary())
     print(f"simulated {res.t[-1]:.3f} s in {wall * 1e3:.1f} ms wall")
-    if args.json:
-        Path(args.json).write_text(json.dumps(res.to_json_dict(), indent=2))
-        print(f"wrote {args.json}")
-    if args.csv:
-        res.to_csv(args.csv)
-        print(f"wrote {args.csv}")
-    if args.plot:
-        from .plotting import performance_diagram
+    with OutputFiles() as out:
+        if args.json:
+            out.write_text(args.json, dumps_json(res.to_json_dict(), indent=2) + "\n")
+        if args.csv:
+            out.write_with(args.csv, res.to_csv)
+        if args.plot:
+            from .plotting import performance_diagram
 
-        performance_diagram(res, args.plot, title=f"Performance diagram, profile {args.profile}")
-        print(f"wrote {args.plot}")
+            out.write_with(args.plot, lambda tmp: performance_diagram(
+                res, tmp, title=f"Performance diagram, profile {args.profile}"))
+    for path in out.written:
+        print(f"wrote {path}")
     return 0 if res.feasible else 1
 
 
 def _cmd_sweep(args) -> int:
     from . import studies
 
+    _check_range("--samples", args.samples, SAMPLES_RANGE)
+    _check_range("--jobs", args.jobs, JOBS_RANGE)
+    _check_range("--seed", args.seed, SEED_RANGE)
+    out_dir = check_output_dir(args.out, "--out")
+    csv_out = check_output(out_dir / f"{args.study}.csv", "--out", make_parents=True)
+    png_out = check_output(out_dir / f"{args.study}.png", "--out", make_parents=True)
     params = _load_params(args)
     profile = parse_profile(args.profile)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     if args.study == "cone":
         res = studies.cone_study(params, profile, jobs=args.jobs)
@@ -101,10 +117,11 @@ def _cmd_sweep(args) -> int:
     else:
         res = studies.amplitude_study(params, profile, frequency=args.frequency or 100.0, samples=args.samples,
                                       seed=args.seed, jobs=args.jobs)
-    csv_path = res.to_csv(out / f"{args.study}.csv")
-    png_path = studies.plot_study(res, out / f"{args.study}.png")
+    with OutputFiles() as out:
+        out.write_with(csv_out, res.to_csv)
+        out.write_with(png_out, lambda tmp: studies.plot_study(res, tmp))
     print(f"{args.study} study: {len(next(iter(res.columns.values())))} rows in {time.perf_counter() - t0:.1f} s")
-    print(f"wrote {csv_path}\nwrote {png_path}")
+    print("\n".join(f"wrote {p}" for p in out.written))
     return 0
 
 

@@ -19,6 +19,8 @@ from typing import Any, Mapping
 
 import yaml
 
+from .yamlio import load_yaml, short_repr
+
 RPM = 2.0 * math.pi / 60.0
 DEG = math.pi / 180.0
 
@@ -54,11 +56,11 @@ class ParamSpec:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ValueError(
                 f"parameter {self.name!r}: expected a number{unit and ' in' + unit}, got "
-                f"{type(value).__name__} {value!r}")
+                f"{type(value).__name__} {short_repr(value)}")
         v = float(value)
         if not math.isfinite(v) or not (self.minimum <= v <= self.maximum):
             raise ValueError(
-                f"parameter {self.name!r} = {value!r}{unit} is out of range "
+                f"parameter {self.name!r} = {short_repr(value)}{unit} is out of range "
                 f"[{self.minimum:g}, {self.maximum:g}]{unit}")
         return v
 
@@ -226,7 +228,8 @@ class _ParamsMethods:
     def from_dict(cls, data: Mapping[str, Any], *, base: "Params | None" = None) -> "Params":
         """Build from a mapping; missing keys take ``base`` (or the defaults)."""
         if not isinstance(data, Mapping):
-            raise ValueError(f"parameters must be a mapping of name to value, got {type(data).__name__}")
+            raise ValueError(f"parameters must be a mapping of name to value, got {type(data).__name__} "
+                             f"{short_repr(data)}")
         _reject_unknown(data)
         start = (base or cls()).to_dict()
         start.update(data)
@@ -241,20 +244,16 @@ class _ParamsMethods:
         (``mode``, ``publish_rate``...) are ignored.
         """
         p = Path(path)
-        try:
-            text = p.read_text()
-        except OSError as exc:
-            raise ValueError(f"cannot read parameter file {str(p)!r}: {exc.strerror or exc}") from None
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            raise ValueError(f"parameter file {str(p)!r} is not valid YAML: {exc}") from None
+        data = load_yaml(p, "parameter file")
         if data is None:
             data = {}
         if isinstance(data, Mapping) and len(data) == 1:
             (only,) = data.values()
             if isinstance(only, Mapping) and "ros__parameters" in only:
-                data = {k: v for k, v in (only["ros__parameters"] or {}).items() if k in SPEC_BY_NAME}
+                ros = only["ros__parameters"] or {}
+                if not isinstance(ros, Mapping):
+                    raise ValueError(f"{p}: ros__parameters must be a mapping, got {short_repr(ros)}")
+                data = {k: v for k, v in ros.items() if k in SPEC_BY_NAME}
         try:
             return cls.from_dict(data, base=base)
         except ValueError as exc:
@@ -286,7 +285,7 @@ def _reject_unknown(keys) -> None:
     unknown = [k for k in keys if k not in SPEC_BY_NAME]
     if unknown:
         raise ValueError(
-            f"unknown parameter {unknown[0]!r}; known parameters: {', '.join(SPEC_BY_NAME)}")
+            f"unknown parameter {short_repr(unknown[0])}; known parameters: {', '.join(SPEC_BY_NAME)}")
 
 
 def specs_yaml() -> str:

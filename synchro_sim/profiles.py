@@ -18,6 +18,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from .yamlio import read_text, short_repr
+
 
 @dataclass(frozen=True)
 class Observation:
@@ -72,6 +74,11 @@ Profile = Callable[[Observation], float]
 #: and ``phase_start`` of the observation; offline simulation then skips
 #: building the state part (``q``, ``qd`` and the contact forces are empty).
 
+#: Largest shift force an offline profile may ask for, N: the node's default
+#: ``shift_force_max``, which clamps live commands. Profiles built from a spec
+#: string or a table are refused past it (see :func:`_force_limit`).
+SHIFT_FORCE_MAX = 5000.0
+
 _RELEASE_PHASES = ("3a",)
 _LATE_PHASES = ("3b", "3c", "4", "engaged")
 
@@ -112,6 +119,8 @@ class PaperProfile:
                 raise ValueError(f"profile paper: {name} must be >= 0 N, got {getattr(self, name)!r}")
         if not math.isfinite(self.release_rate):
             raise ValueError(f"profile paper: release_rate must be finite, got {self.release_rate!r}")
+        for name in ("max", "release", "bump", "floor"):
+            _force_limit("paper", name, getattr(self, name))
 
     def __call__(self, obs: Observation) -> float:
         if obs.phase in _RELEASE_PHASES:
@@ -141,6 +150,7 @@ class RampProfile:
     def __post_init__(self):
         _positive("ramp", "rate", self.rate)
         _positive("ramp", "max", self.max)
+        _force_limit("ramp", "max", self.max)
 
     def __call__(self, obs: Observation) -> float:
         return min(self.rate * obs.t, self.max)
@@ -156,6 +166,7 @@ class StepProfile:
 
     def __post_init__(self):
         _positive("step", "force", self.force)
+        _force_limit("step", "force", self.force)
 
     def __call__(self, obs: Observation) -> float:
         return self.force
@@ -177,6 +188,9 @@ class TableProfile:
             raise ValueError(f"{source}: t must increase strictly from row to row")
         if np.any(f < 0):
             raise ValueError(f"{source}: forces must be >= 0 N")
+        if np.any(f > SHIFT_FORCE_MAX):
+            raise ValueError(f"{source}: force {f.max():g} N is above the shift-force limit "
+                             f"{SHIFT_FORCE_MAX:g} N (the node's default shift_force_max)")
         self.t, self.force, self.source = t, f, source
 
     @classmethod
@@ -184,9 +198,9 @@ class TableProfile:
         """Read ``t,F`` rows (s, N); a header line is allowed."""
         p = Path(path)
         try:
-            rows = list(csv.reader(p.read_text().splitlines()))
-        except OSError as exc:
-            raise ValueError(f"cannot read profile table {str(p)!r}: {exc.strerror or exc}") from None
+            rows = list(csv.reader(read_text(p, "profile table").splitlines()))
+        except csv.Error as exc:
+            raise ValueError(f"{p}: profile table is not CSV: {exc}") from None
         ts, fs = [], []
         for n, r in enumerate(rows, 1):
             if not r or not "".join(r).strip() or r[0].lstrip().startswith("#"):
@@ -197,7 +211,7 @@ class TableProfile:
             except (ValueError, IndexError):
                 if n == 1 and not ts:
                     continue  # header
-                raise ValueError(f"{p}: line {n}: expected two numbers 't,F', got {','.join(r)!r}") from None
+                raise ValueError(f"{p}: line {n}: expected two numbers 't,F', got {short_repr(','.join(r))}") from None
         return cls(ts, fs, source=str(p))
 
     def __call__(self, obs: Observation) -> float:
@@ -233,7 +247,14 @@ class CallableProfile:
 
 def _positive(kind: str, name: str, value: float) -> None:
     if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-        raise ValueError(f"profile {kind}: {name} must be a positive number, got {value!r}")
+        raise ValueError(f"profile {kind}: {name} must be a positive number, got {short_repr(value)}")
+
+
+def _force_limit(kind: str, name: str, value: float) -> None:
+    """Refuse a force setting above :data:`SHIFT_FORCE_MAX` (the live node would clamp it)."""
+    if value > SHIFT_FORCE_MAX:
+        raise ValueError(f"profile {kind}: {name} = {value:g} N is above the shift-force limit "
+                         f"{SHIFT_FORCE_MAX:g} N (the node's default shift_force_max)")
 
 
 _KINDS = {"paper": PaperProfile, "ramp": RampProfile, "step": StepProfile}
@@ -254,7 +275,7 @@ def parse_profile(spec: str) -> Profile:
             raise ValueError("profile table needs a file: table:FILE.csv")
         return TableProfile.from_csv(rest)
     if kind not in _KINDS:
-        raise ValueError(f"unknown profile kind {kind!r} in {spec!r}; use paper, ramp, step or table")
+        raise ValueError(f"unknown profile kind {short_repr(kind)} in {short_repr(spec)}; use paper, ramp, step or table")
     cls = _KINDS[kind]
     kwargs = {}
     if rest:
@@ -262,14 +283,14 @@ def parse_profile(spec: str) -> Profile:
             key, eq, val = item.partition("=")
             key = key.strip()
             if not eq:
-                raise ValueError(f"profile {spec!r}: expected key=value, got {item!r}")
+                raise ValueError(f"profile {short_repr(spec)}: expected key=value, got {short_repr(item)}")
             if key not in cls.__dataclass_fields__ or key.startswith("_"):
                 allowed = [k for k in cls.__dataclass_fields__ if not k.startswith("_")]
-                raise ValueError(f"profile {kind}: unknown setting {key!r}; allowed: {', '.join(allowed)}")
+                raise ValueError(f"profile {kind}: unknown setting {short_repr(key)}; allowed: {', '.join(allowed)}")
             try:
                 kwargs[key] = float(val)
             except ValueError:
-                raise ValueError(f"profile {spec!r}: {key} must be a number, got {val!r}") from None
+                raise ValueError(f"profile {short_repr(spec)}: {key} must be a number, got {short_repr(val)}") from None
     try:
         return cls(**kwargs)
     except TypeError:

@@ -44,7 +44,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import jsonschema
-import yaml
+from synchro_sim.yamlio import clip, load_yaml, short_repr
 
 from .laws import CLOSED_LOOP_KINDS, OPEN_LOOP_KINDS, make_profile, profile_spec_string
 
@@ -175,19 +175,19 @@ def _schema_problem(err: jsonschema.ValidationError) -> str:
         allowed = sorted(err.schema.get("properties", {}))
         extra = sorted(set(err.instance) - set(allowed))
         if allowed:
-            return f"unknown key(s) {', '.join(map(repr, extra))}; allowed: {', '.join(allowed)}"
+            return f"unknown key(s) {', '.join(map(short_repr, extra))}; allowed: {', '.join(allowed)}"
     if v == "required":
-        return err.message.replace("is a required property", "is missing (required)")
+        return clip(err.message).replace("is a required property", "is missing (required)")
     if v == "oneOf" and err.schema is _PROFILE:
         if isinstance(err.instance, dict) and "kind" in err.instance:
             known = ", ".join(list(OPEN_LOOP_KINDS) + list(CLOSED_LOOP_KINDS))
-            return f"unknown profile kind {err.instance['kind']!r}; known: {known}"
+            return f"unknown profile kind {short_repr(err.instance['kind'])}; known: {known}"
         return "a profile is a spec string (e.g. 'paper') or a mapping with 'kind'"
     if v == "type":
-        return f"{err.instance!r} has the wrong type: expected {err.validator_value}"
+        return f"{short_repr(err.instance)} has the wrong type: expected {err.validator_value}"
     if v in ("exclusiveMinimum", "minimum"):
-        return f"{err.instance!r} must be {'>' if v == 'exclusiveMinimum' else '>='} {err.validator_value}"
-    return err.message
+        return f"{short_repr(err.instance)} must be {'>' if v == 'exclusiveMinimum' else '>='} {err.validator_value}"
+    return clip(err.message)
 
 
 def _run_label(doc: Mapping, path: list) -> str:
@@ -333,12 +333,8 @@ def load_campaign(path: str | Path) -> Campaign:
     """Read and validate a campaign file (see the module docstring)."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise CampaignError(f"{p}: cannot read: {exc.strerror or exc}") from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise CampaignError(f"{p}: not valid YAML: {exc}") from None
+        doc = load_yaml(p, "campaign file")
+    except ValueError as exc:  # one line naming the file: size, aliases, syntax (line, column)
+        raise CampaignError(str(exc)) from None
     c = validate_campaign_dict(doc, source=str(p), base_dir=p.parent)
     return Campaign(c.name, p, c.mode, c.publish_rate, c.description, c.runs, c.source)
