@@ -12,7 +12,14 @@ import argparse
 import sys
 import time
 
-from .outputs import PLOT_FORMATS, OutputFiles, check_output, check_output_dir, check_outputs, dumps_json
+from .outputs import (
+    PLOT_FORMATS,
+    OutputFiles,
+    check_output,
+    check_output_dir,
+    check_outputs,
+    dumps_json,
+)
 from .params import SPEC_BY_NAME, Params, specs_yaml
 from .profiles import parse_profile
 from .stepper import DEFAULT_DT_MAX

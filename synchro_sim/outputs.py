@@ -33,7 +33,7 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from .yamlio import short_repr
+from .yamlio import quote_path
 
 __all__ = ["OutputError", "PLOT_FORMATS", "check_output", "check_output_dir", "check_outputs",
            "OutputFiles", "dumps_json", "finite_or_none", "csv_number"]
@@ -85,7 +85,7 @@ def check_output(path: str | os.PathLike, what: str = "output", *, make_parents:
         With a one-line reason.
     """
     text = os.fspath(path)
-    label = f"{what} {short_repr(text)}"
+    label = f"{what} {quote_path(text)}"
     if not text.strip():
         raise OutputError(f"{what}: empty output path")
     p = Path(text)
@@ -110,10 +110,10 @@ def check_output(path: str | os.PathLike, what: str = "output", *, make_parents:
     parent = p.parent
     if not parent.exists():
         if not make_parents:
-            raise OutputError(f"{label}: directory {short_repr(str(parent))} does not exist")
+            raise OutputError(f"{label}: directory {quote_path(parent)} does not exist")
         parent = _nearest_existing(parent)
     if not parent.is_dir():
-        raise OutputError(f"{label}: {short_repr(str(parent))} is not a directory")
+        raise OutputError(f"{label}: {quote_path(parent)} is not a directory")
     _probe(parent, label)
     return p
 
@@ -125,13 +125,13 @@ def check_output_dir(path: str | os.PathLike, what: str = "output folder") -> Pa
     file is written into it (and removed again if that write fails).
     """
     text = os.fspath(path)
-    label = f"{what} {short_repr(text)}"
+    label = f"{what} {quote_path(text)}"
     if not text.strip():
         raise OutputError(f"{what}: empty path")
     p = Path(text)
     top = _nearest_existing(p)
     if not top.is_dir():
-        raise OutputError(f"{label}: {short_repr(str(top))} is not a directory")
+        raise OutputError(f"{label}: {quote_path(top)} is not a directory")
     _probe(top, label)
     return p
 
@@ -149,7 +149,7 @@ def check_outputs(items: Iterable[tuple[Any, str]], **kwargs) -> dict[str, Path]
         p = check_output(path, what, **kwargs)
         key = Path(os.path.abspath(p))
         if key in seen:
-            raise OutputError(f"{what} and {seen[key]} name the same file {short_repr(str(path))}")
+            raise OutputError(f"{what} and {seen[key]} name the same file {quote_path(path)}")
         seen[key] = what
         out[what] = p
     return out
@@ -196,7 +196,7 @@ class OutputFiles:
         try:
             fd, name = tempfile.mkstemp(dir=final.parent, prefix=f".{final.name}.", suffix=f".tmp{suffix}")
         except OSError as exc:
-            raise OutputError(f"cannot write {short_repr(str(final))}: {exc.strerror or exc}") from None
+            raise OutputError(f"cannot write {quote_path(final)}: {exc.strerror or exc}") from None
         os.close(fd)
         tmp = Path(name)
         self._staged.append((tmp, final))
@@ -208,7 +208,7 @@ class OutputFiles:
         try:
             writer(tmp)
         except OSError as exc:
-            raise OutputError(f"cannot write {short_repr(str(final))}: {exc.strerror or exc}") from None
+            raise OutputError(f"cannot write {quote_path(final)}: {exc.strerror or exc}") from None
         return Path(final)
 
     def write_bytes(self, final: str | os.PathLike, data: bytes) -> Path:
@@ -229,7 +229,7 @@ class OutputFiles:
             except FileExistsError:
                 continue
             except OSError as exc:
-                raise OutputError(f"cannot create directory {short_repr(str(m))}: {exc.strerror or exc}") from None
+                raise OutputError(f"cannot create directory {quote_path(m)}: {exc.strerror or exc}") from None
             self._created_dirs.append(m)
 
     def _commit(self) -> None:
@@ -247,7 +247,7 @@ class OutputFiles:
                 self.written.append(final)
         except OSError as exc:
             self._rollback()
-            raise OutputError(f"cannot write {short_repr(str(final))}: {exc.strerror or exc}") from None
+            raise OutputError(f"cannot write {quote_path(final)}: {exc.strerror or exc}") from None
         self._staged = []
 
     def _rollback(self) -> None:

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from .constraints import CONSTRAINTS
+from .outputs import csv_number
 from .params import Params
 from .phases import PHASE_NAMES, PhaseEvent
 from .stepper import Clash
@@ -154,7 +155,7 @@ class SimResult:
             w = csv.writer(fh)
             w.writerow(CSV_COLUMNS)
             for i in range(len(self.t)):
-                w.writerow([c[i] if isinstance(c[i], str) else repr(float(c[i])) for c in cols])
+                w.writerow([c[i] if isinstance(c[i], str) else csv_number(c[i]) for c in cols])
 
     def phase_table(self) -> str:
         """The phase timeline as a text table (ms)."""

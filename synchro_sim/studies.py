@@ -17,6 +17,7 @@ from typing import Sequence
 import numpy as np
 from tqdm import tqdm
 
+from .outputs import csv_number
 from .params import DEG, Params
 from .plotting import line_plot
 from .profiles import PaperProfile
@@ -39,7 +40,7 @@ class StudyResult:
             w = csv.writer(fh)
             w.writerow(keys)
             for i in range(len(self.columns[keys[0]])):
-                w.writerow([repr(float(self.columns[k][i])) for k in keys])
+                w.writerow([csv_number(self.columns[k][i]) for k in keys])  # not finite: empty
         return Path(path)
 
 

@@ -27,7 +27,7 @@ from typing import Any
 import yaml
 
 __all__ = ["InputError", "MAX_YAML_BYTES", "MAX_ALIASES", "MAX_NODES", "MAX_TEXT_BYTES",
-           "short_repr", "clip", "read_text", "load_yaml", "load_yaml_text", "parse_number"]
+           "short_repr", "quote_path", "clip", "read_text", "load_yaml", "load_yaml_text", "parse_number"]
 
 #: Largest YAML file accepted, bytes (the shipped files are a few kB).
 MAX_YAML_BYTES = 256 * 1024
@@ -40,6 +40,8 @@ MAX_ALIASES = 100
 MAX_NODES = 200_000
 #: Longest quotation of user input in a message, characters.
 REPR_LIMIT = 60
+#: Longest quotation of a path in a message (the OS allows 4096).
+PATH_LIMIT = 300
 
 # CSafeLoader (libyaml) parses about 4x faster and limits nesting depth itself.
 _Loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
@@ -89,6 +91,11 @@ def _bounded_repr(value: Any, budget: int) -> str:
     return repr(value)
 
 
+def quote_path(path) -> str:
+    """``repr`` of a path for a message, cut only when it is longer than any real path."""
+    return short_repr(str(path), PATH_LIMIT)
+
+
 def clip(text: str, limit: int = 200) -> str:
     """``text`` on one line and cut to ``limit`` characters (for messages built from user input)."""
     line = " ".join(str(text)[: 4 * limit].split())
@@ -106,7 +113,7 @@ def read_text(path: str | os.PathLike, what: str = "file", *, max_bytes: int = M
         with open(p, "rb") as fh:
             data = fh.read(max_bytes + 1)
     except OSError as exc:
-        raise InputError(f"cannot read {what} {short_repr(str(p))}: {exc.strerror or exc}") from None
+        raise InputError(f"cannot read {what} {quote_path(p)}: {exc.strerror or exc}") from None
     if len(data) > max_bytes:
         raise InputError(f"{p}: {what} is larger than the limit of {max_bytes} bytes")
     try:

@@ -2,10 +2,11 @@
 from __future__ import annotations
 
 import csv
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
+
+from synchro_sim.outputs import csv_number, dumps_json
 
 from . import metrics
 from .reader import BagError
@@ -84,7 +85,7 @@ def analyze(paths: Iterable[str | Path]) -> list[Outcome]:
 
 def write_json(outcomes: list[Outcome], path: str | Path) -> None:
     data = [metrics.json_safe(o.metrics) for o in outcomes if o.metrics is not None]
-    Path(path).write_text(json.dumps(data, indent=2) + "\n")
+    Path(path).write_text(dumps_json(data, indent=2) + "\n")  # strict: non-finite -> null
 
 
 def write_csv(outcomes: list[Outcome], path: str | Path) -> None:
@@ -94,7 +95,14 @@ def write_csv(outcomes: list[Outcome], path: str | Path) -> None:
         w = csv.DictWriter(fh, fieldnames=fields)
         w.writeheader()
         for r in rows:
-            w.writerow({k: ("" if v is None else v) for k, v in r.items()})
+            w.writerow({k: _cell(v) for k, v in r.items()})
+
+
+def _cell(v) -> str:
+    """A CSV cell: empty for a missing or non-finite number."""
+    if isinstance(v, float):
+        return csv_number(v)
+    return "" if v is None else v
 
 
 def _fmt(v, spec: str) -> str:

@@ -6,14 +6,28 @@ topics, a topic of an unexpected type, a bad option). With several bags, the
 good ones are still processed and each bad one gets one line on stderr. A bag
 that fails in a way nobody foresaw gets ``<path>: internal error: <what>`` and
 counts as bad input too (exit 2), without stopping the rest of the batch.
+
+Output files (``-o``, ``--json``, ``--csv``) are checked before any bag is
+read (a path that cannot be written: one line, exit 2) and written
+atomically, so a failure leaves no partial or temporary file
+(:mod:`synchro_sim.outputs`). ``compare`` writes nothing when one of its bags
+is bad; ``analyze`` and ``report`` cover the good bags and list the bad ones
+(exit 2).
 """
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-from pathlib import Path
 from typing import Sequence
+
+from synchro_sim.outputs import (
+    PLOT_FORMATS,
+    OutputError,
+    OutputFiles,
+    check_output,
+    check_outputs,
+    dumps_json,
+)
 
 EXIT_OK, EXIT_CHECK, EXIT_INPUT = 0, 1, 2
 
@@ -41,13 +55,14 @@ def _cmd_info(a) -> int:
             _err(problem(p, exc))
             rc = EXIT_INPUT
     if a.json:
-        print(json.dumps(out, indent=2, default=str))
+        print(dumps_json(out, indent=2, default=str))
     return rc
 
 
 def _cmd_analyze(a) -> int:
     from . import batch
 
+    check_outputs([(a.json, "--json"), (a.csv, "--csv")])
     outs = batch.analyze(a.bags)
     for o in outs:
         if o.error:
@@ -55,12 +70,13 @@ def _cmd_analyze(a) -> int:
     good = [o for o in outs if o.metrics is not None]
     if good and not a.quiet:
         print(batch.table(good))
-    if a.json:
-        batch.write_json(outs, a.json)
-        print(f"metrics: {a.json}", file=sys.stderr)
-    if a.csv:
-        batch.write_csv(outs, a.csv)
-        print(f"metrics: {a.csv}", file=sys.stderr)
+    with OutputFiles() as files:
+        if a.json:
+            files.write_with(a.json, lambda tmp: batch.write_json(outs, tmp))
+        if a.csv:
+            files.write_with(a.csv, lambda tmp: batch.write_csv(outs, tmp))
+    for path in files.written:
+        print(f"metrics: {path}", file=sys.stderr)
     return EXIT_INPUT if any(o.error for o in outs) else EXIT_OK
 
 
@@ -84,6 +100,7 @@ def _load_runs(paths) -> tuple[list, bool]:
 def _cmd_plot(a) -> int:
     from . import plot
 
+    check_output(a.output, "-o", make_parents=True, formats=PLOT_FORMATS)
     runs, bad = _load_runs([a.bag])
     if not runs:
         return EXIT_INPUT
@@ -95,8 +112,10 @@ def _cmd_plot(a) -> int:
 def _cmd_compare(a) -> int:
     from . import plot
 
+    check_output(a.output, "-o", make_parents=True, formats=PLOT_FORMATS)
     runs, bad = _load_runs(a.bags)
-    if not runs:
+    if bad or not runs:  # an overlay that silently lacks a run would mislead
+        _err(f"{a.output}: not written (a bag could not be read)")
         return EXIT_INPUT
     path = plot.save(plot.overlay(runs, title=a.title or f"{len(runs)} runs"), a.output)
     print(f"overlay of {len(runs)} runs: {path}")
@@ -107,6 +126,8 @@ def _cmd_replay(a) -> int:
     from . import replay
     from .batch import expand, problem
 
+    if a.json:
+        check_output(a.json, "--json")
     rc = EXIT_OK
     results = []
     for p in expand(a.bags):
@@ -125,7 +146,8 @@ def _cmd_replay(a) -> int:
         if not r.ok:
             rc = max(rc, EXIT_CHECK) if rc != EXIT_INPUT else rc
     if a.json:
-        Path(a.json).write_text(json.dumps([r.to_dict() for r in results], indent=2) + "\n")
+        with OutputFiles() as files:
+            files.write_text(a.json, dumps_json([r.to_dict() for r in results], indent=2) + "\n")
     return rc
 
 
@@ -151,6 +173,7 @@ def _cmd_report(a) -> int:
     from . import report
     from .reader import BagError
 
+    check_output(a.output, "-o", make_parents=True)
     try:
         res = report.build(a.campaign, a.output, sweep=a.sweep)
     except BagError as exc:
@@ -247,6 +270,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(exc.code or 0)
     try:
         return a.func(a)
+    except OutputError as exc:  # an output path that cannot be written: one line
+        _err(str(exc))
+        return EXIT_INPUT
     except KeyboardInterrupt:
         return 130
     except BrokenPipeError:  # e.g. piped into head

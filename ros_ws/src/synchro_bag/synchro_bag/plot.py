@@ -16,6 +16,8 @@ from typing import Sequence
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+
+from synchro_sim.outputs import OutputFiles
 from synchro_sim.phases import TERMINAL
 
 from .metrics import segments
@@ -102,10 +104,10 @@ def overlay(runs: Sequence[Run], title: str = "comparison") -> Figure:
 
 
 def save(fig: Figure, path: str | Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    return path
+    """Write ``fig`` atomically (missing parent directories are created); the format follows the suffix."""
+    with OutputFiles() as out:
+        out.write_with(path, fig.savefig)
+    return Path(path)
 
 
 def png_bytes(fig: Figure, dpi: int = 80) -> bytes:

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from synchro_sim import PHASES
+from synchro_sim.outputs import OutputFiles
 
 from . import metrics, plot
 from .batch import expand, is_bag, problem
@@ -203,6 +204,6 @@ def build(campaign_dir: str | Path, output: str | Path, *, sweep: str | None = N
         out.append(_img(plot.diagram(r), dpi=65))
         out.append("</div>")
     out.append("</body></html>")
-    res.path.parent.mkdir(parents=True, exist_ok=True)
-    res.path.write_text("\n".join(out), encoding="utf-8")
+    with OutputFiles() as files:  # atomic: no partial report on a write error
+        files.write_text(res.path, "\n".join(out))
     return res

@@ -44,6 +44,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import jsonschema
+
 from synchro_sim.yamlio import clip, load_yaml, short_repr
 
 from .laws import CLOSED_LOOP_KINDS, OPEN_LOOP_KINDS, make_profile, profile_spec_string
