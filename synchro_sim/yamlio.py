@@ -195,8 +195,8 @@ def _check_graph(root, source: str, what: str, max_aliases: int, max_nodes: int)
         if key in size:  # reached again: an alias
             aliases += 1
             if aliases > max_aliases:
-                raise InputError(f"{source}: {what} uses more than {max_aliases} aliases "
-                                 f"(limit {max_aliases}); refused")
+                raise InputError(f"{source}: {what} uses more aliases (*name) than the limit of "
+                                 f"{max_aliases}; refused")
             continue
         on_path.add(key)
         stack.append((node, True))

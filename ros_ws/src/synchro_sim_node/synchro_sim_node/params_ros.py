@@ -25,10 +25,12 @@ from rcl_interfaces.msg import (FloatingPointRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
 
 from synchro_sim.params import PARAM_SPECS, SPEC_BY_NAME, Params
+from synchro_sim.profiles import SHIFT_FORCE_MAX
 from synchro_sim.stepper import DEFAULT_DT_MAX
+from synchro_sim.yamlio import load_yaml
 
 __all__ = ["NodeParam", "NODE_PARAMS", "MODES", "declare_all", "model_params_from",
-           "validate_changes", "config_yaml", "main"]
+           "validate_changes", "config_yaml", "check_params_files", "main"]
 
 MODES = ("realtime", "scaled", "lockstep")
 
@@ -81,7 +83,7 @@ NODE_PARAMS: tuple[NodeParam, ...] = (
     NodeParam("command_timeout", 0.5, "s", 0.0, 3600.0,
               "watchdog: no valid command for this long -> shift force 0 N and diagnostics WARN "
               "(realtime, scaled); 0 disables it"),
-    NodeParam("shift_force_max", 5000.0, "N", 0.0, 1e6,
+    NodeParam("shift_force_max", SHIFT_FORCE_MAX, "N", 0.0, 1e6,
               "commands above this are clamped to it (counted); negative ones are clamped to 0"),
     NodeParam("dt_max", DEFAULT_DT_MAX, "s", 1e-7, 1e-2, "largest internal integration substep",
               read_only=True),
@@ -190,6 +192,29 @@ def validate_changes(node, params: list) -> SetParametersResult:
     except ValueError as exc:
         return SetParametersResult(successful=False, reason=str(exc))
     return SetParametersResult(successful=True)
+
+
+def check_params_files(argv: Iterable[str]) -> list[str]:
+    """Check every ``--params-file F`` of a ROS command line before ``rclpy.init`` reads it.
+
+    rcl would refuse a broken file with a traceback; this gives one line
+    naming the file (and line and column for a syntax error) and holds the
+    files to the limits of :func:`synchro_sim.yamlio.load_yaml`. rcl does not
+    support YAML aliases, so none is allowed. Returns the files checked;
+    raises ``ValueError``.
+    """
+    args = list(argv)
+    files, in_ros = [], False
+    for i, a in enumerate(args):
+        if a == "--ros-args":
+            in_ros = True
+        elif a == "--":
+            in_ros = False
+        elif in_ros and a == "--params-file" and i + 1 < len(args):
+            files.append(args[i + 1])
+    for f in files:
+        load_yaml(f, "params file", max_aliases=0)
+    return files
 
 
 def _yaml_value(v: Any) -> str:

@@ -107,7 +107,7 @@ from synchro_msgs_py.discovery import default_to_localhost
 from .command_buffer import CommandBuffer
 from .diagnostics import LoopStats
 from .pacing import DeadlinePacer
-from .params_ros import declare_all, model_params_from, validate_changes
+from .params_ros import check_params_files, declare_all, model_params_from, validate_changes
 
 __all__ = ["SimulationNode", "main", "DIAGNOSTIC_NAME", "PARENT_PID_ENV"]
 
@@ -653,6 +653,11 @@ def main(args=None) -> int:
     # Discovery stays on this host unless the environment says otherwise
     # (ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET opens it to the local network).
     default_to_localhost()
+    try:
+        check_params_files(argv)
+    except ValueError as exc:
+        print(f"synchro-node: {exc}", file=sys.stderr)
+        return 2
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
 
