@@ -9,6 +9,7 @@ Bad input gives one line on stderr and exit code 2.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 
@@ -29,6 +30,10 @@ from .yamlio import parse_number, short_repr
 SAMPLES_RANGE = (1, 100_000)
 JOBS_RANGE = (1, 64)
 SEED_RANGE = (0, 2**63 - 1)
+#: Allowed simulated time of ``run --t-end``, s, and most control ticks one run may record
+#: (each tick keeps about 40 samples: 1e7 ticks are some 3 GB).
+T_END_RANGE = (1e-6, 1000.0)
+MAX_TICKS = 10_000_000
 
 
 class UsageError(Exception):
@@ -79,6 +84,12 @@ def _cmd_run(args) -> int:
     if args.plot is not None:
         check_output(args.plot, "--plot", formats=PLOT_FORMATS)
     check_outputs([(args.json, "--json"), (args.csv, "--csv"), (args.plot, "--plot")])
+    lo, hi = T_END_RANGE
+    if not lo <= args.t_end <= hi:  # also refuses NaN
+        raise UsageError(f"--t-end {args.t_end!r} s is out of range [{lo:g}, {hi:g}] s")
+    if math.isfinite(args.rate) and args.t_end * args.rate > MAX_TICKS:
+        raise UsageError(f"--t-end {args.t_end:g} s at --rate {args.rate:g} Hz would record "
+                         f"{args.t_end * args.rate:.3g} ticks; the limit is {MAX_TICKS:g}")
     params = _load_params(args)
     profile = parse_profile(args.profile)
     t0 = time.perf_counter()

@@ -323,6 +323,20 @@ def test_sweep_option_ranges(tmp_path, capsys, option, value):
     assert _files(tmp_path) == []
 
 
+@pytest.mark.parametrize("argv,words", [
+    (["--t-end", "-1"], "--t-end -1.0 s is out of range"),
+    (["--t-end", "nan"], "--t-end nan s is out of range"),
+    (["--t-end", "1e300"], "out of range"),
+    (["--t-end", "500", "--rate", "1e5"], "ticks; the limit is"),
+])
+def test_run_time_and_tick_limits(tmp_path, capsys, argv, words):
+    rc, out, err = _sim(["run", *argv, "--json", tmp_path / "x.json"], capsys)
+    assert rc == 2 and out == ""
+    assert words in _one_error_line(err, "synchro-sim: error:")
+    assert _files(tmp_path) == []
+    assert 500 * 1e5 > sim_cli.MAX_TICKS
+
+
 # --------------------------------------------------------------------------- 6. number syntax
 @pytest.mark.parametrize("text,value", [
     ("2e0", 2.0), ("2E0", 2.0), ("2.", 2.0), ("2.0", 2.0), ("+2", 2.0), (" 2 ", 2.0), (".5e1", 5.0),
