@@ -234,15 +234,16 @@ class OutputFiles:
 
     def _commit(self) -> None:
         mode = _file_mode()
+        final = None
         try:
-            for tmp, _final in self._staged:
+            for tmp, final in self._staged:
                 fd = os.open(tmp, os.O_RDONLY)
                 try:
                     os.fchmod(fd, mode)
                     os.fsync(fd)
                 finally:
                     os.close(fd)
-            for i, (tmp, final) in enumerate(self._staged):
+            for tmp, final in self._staged:
                 os.replace(tmp, final)
                 self.written.append(final)
         except OSError as exc:

@@ -460,7 +460,7 @@ def test_bag_compare_with_a_bad_bag_writes_nothing(tmp_path, capsys, good_bag):
     png = tmp_path / "out" / "overlay.png"
     rc, _out, err = _bag(["compare", good_bag, bad, "-o", png], capsys)
     assert rc == 2
-    assert "Traceback" not in err and str(bad) in err
+    assert str(bad) in _one_error_line(err, "synchro-bag: error:")
     assert _files(tmp_path) == ["bad.mcap"]
 
 

@@ -114,8 +114,7 @@ def _cmd_compare(a) -> int:
 
     check_output(a.output, "-o", make_parents=True, formats=PLOT_FORMATS)
     runs, bad = _load_runs(a.bags)
-    if bad or not runs:  # an overlay that silently lacks a run would mislead
-        _err(f"{a.output}: not written (a bag could not be read)")
+    if bad or not runs:  # an overlay that silently lacks a run would mislead: write nothing
         return EXIT_INPUT
     path = plot.save(plot.overlay(runs, title=a.title or f"{len(runs)} runs"), a.output)
     print(f"overlay of {len(runs)} runs: {path}")
