@@ -4,7 +4,9 @@
     synchro-sim run [--params F] [--set K=V ...] [--profile SPEC] [--json F] [--csv F] [--plot F.png]
     synchro-sim sweep cone|force|frequency|amplitude [--out DIR] [--samples N] [--seed S] [--jobs J]
 
-Bad input gives one line on stderr and exit code 2.
+Bad input gives one line on stderr and exit code 2; so does an output that
+cannot be written. Every output path is checked before any work, and the
+outputs of a command are written atomically, together (:mod:`.outputs`).
 """
 from __future__ import annotations
 
