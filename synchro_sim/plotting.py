@@ -16,19 +16,82 @@ from .phases import PHASES  # noqa: E402
 
 RAD_S_TO_RPM = 60.0 / (2.0 * np.pi)
 _BAND_COLORS = ("#f3f3f3", "#e3ecf7")
+#: Resolution of the saved figures, dots per inch.
+SAVE_DPI = 110
 
 
 def phase_bands(ax, spans, *, label: bool = True) -> None:
-    """Shade the visited sub-phases on ``ax`` and label them at the top."""
+    """Shade the visited sub-phases on ``ax`` and label them at the top (labels never overlap)."""
     for n, s in enumerate(spans):
         ax.axvspan(s.t_start * 1e3, s.t_end * 1e3, color=_BAND_COLORS[n % 2], zorder=0, lw=0)
-        if label and s.duration > 0:
-            ax.text((s.t_start + s.t_end) * 0.5e3, 1.0, s.name, transform=ax.get_xaxis_transform(),
-                    ha="center", va="bottom", fontsize=7)
+    if label:
+        place_phase_labels(ax, [((s.t_start + s.t_end) * 0.5e3, s.name) for s in spans if s.duration > 0])
 
 
-def performance_diagram(result, path: str | Path, *, title: str | None = None) -> Path:
-    """Write Fig. 3 for one run: axial positions, shift force, speeds, phase bands."""
+#: gid of every phase label, so that tests and callers can find them.
+PHASE_LABEL_GID = "phase-label"
+_ROW_PT = 9.0   # row pitch of stacked labels, points (fontsize 7 plus a gap)
+_GAP_PT = 2.5   # smallest horizontal gap between two labels in one row, points
+
+
+def place_phase_labels(ax, labels, *, fontsize: float = 7.0, y: float = 1.01) -> list:
+    """Label phase bands above ``ax`` at x = data positions, in as few rows as keep them apart.
+
+    Short sub-phases (1c, 1d, ... last a millisecond or less) sit closer
+    together than their labels are wide, so each label goes to the lowest row
+    where it clears the labels already placed there. The text extents are
+    measured on the figure's renderer, and the placement is repeated until the
+    layout (constrained layout moves the axes as rows are added) settles.
+
+    Parameters
+    ----------
+    labels : sequence of (x, text) or (x, text, ha)
+        Anchor of each label in data units (the band's centre, with the
+        default ``ha="center"``), its text, and optionally its alignment.
+
+    Returns
+    -------
+    list of matplotlib.text.Text
+        The labels, each with gid :data:`PHASE_LABEL_GID`.
+    """
+    from matplotlib.transforms import offset_copy
+
+    fig = ax.figure
+    base = ax.get_xaxis_transform()
+    texts = [ax.text(item[0], y, str(item[1]), transform=base, ha=item[2] if len(item) > 2 else "center",
+                     va="bottom", fontsize=fontsize, clip_on=False, gid=PHASE_LABEL_GID) for item in labels]
+    if not texts:
+        return texts
+    gap_px = _GAP_PT * fig.dpi / 72.0
+    rows = [0] * len(texts)
+    for attempt in range(6):
+        fig.canvas.draw()
+        renderer = fig.canvas.get_renderer()
+        extents = [t.get_window_extent(renderer) for t in texts]
+        order = sorted(range(len(texts)), key=lambda i: extents[i].x0)
+        right_of_row: list[float] = []
+        new_rows = [0] * len(texts)
+        for i in order:
+            e = extents[i]
+            row = next((r for r, right in enumerate(right_of_row) if e.x0 >= right + gap_px), len(right_of_row))
+            if row == len(right_of_row):
+                right_of_row.append(e.x1)
+            else:
+                right_of_row[row] = e.x1
+            new_rows[i] = row
+        if new_rows == rows and attempt > 0:
+            break
+        rows = new_rows
+        for t, r in zip(texts, rows):
+            t.set_transform(offset_copy(base, fig=fig, y=r * _ROW_PT, units="points"))
+    return texts
+
+
+def performance_figure(result, *, title: str | None = None):
+    """Fig. 3 for one run as a pyplot figure: axial positions, shift force, speeds, phase bands.
+
+    The caller closes it (``matplotlib.pyplot.close``); :func:`performance_diagram` saves it.
+    """
     t = result.t * 1e3
     fig, axes = plt.subplots(3, 1, sharex=True, figsize=(9, 8), constrained_layout=True)
     ax_x, ax_f, ax_w = axes
@@ -47,7 +110,7 @@ def performance_diagram(result, path: str | Path, *, title: str | None = None) -
     ax_w.set_ylabel("speed [rpm]")
     ax_w.set_xlabel("time [ms]")
     for ax in axes:
-        phase_bands(ax, result.phases, label=ax is ax_x)
+        phase_bands(ax, result.phases, label=False)
         ax.grid(True, lw=0.3)
     ax_x.legend(loc="upper left", fontsize=8)
     h1, l1 = ax_f.get_legend_handles_labels()
@@ -64,8 +127,17 @@ def performance_diagram(result, path: str | Path, *, title: str | None = None) -
             ax.axvline(result.clash.t * 1e3, color="r", lw=1.2)
         ax_x.set_title("CLASH: infeasible synchronization", color="r")
     fig.suptitle(title or "Synchronizer performance diagram")
+    fig.set_dpi(SAVE_DPI)
+    # last, once everything that moves the axes is drawn
+    place_phase_labels(ax_x, [((s.t_start + s.t_end) * 0.5e3, s.name) for s in result.phases if s.duration > 0])
+    return fig
+
+
+def performance_diagram(result, path: str | Path, *, title: str | None = None) -> Path:
+    """Write Fig. 3 for one run (see :func:`performance_figure`)."""
+    fig = performance_figure(result, title=title)
     out = Path(path)
-    fig.savefig(out, dpi=110)
+    fig.savefig(out, dpi=SAVE_DPI)
     plt.close(fig)
     return out
 
@@ -91,4 +163,4 @@ def line_plot(path, x, series: dict, *, xlabel: str, ylabel: str, title: str, ba
     return out
 
 
-__all__ = ["PHASES", "line_plot", "performance_diagram", "phase_bands"]
+__all__ = ["PHASES", "PHASE_LABEL_GID", "line_plot", "SAVE_DPI", "performance_diagram", "performance_figure", "phase_bands", "place_phase_labels"]

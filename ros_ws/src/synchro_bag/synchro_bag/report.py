@@ -24,12 +24,21 @@ from .batch import expand, is_bag, problem
 from .reader import BagError
 from .run import Run, load_run
 
-_SUMMARY = (("t_sync", "t_sync / s", ".4f"), ("t_engaged", "t_engaged / s", ".4f"), ("feasible", "feasible", ""),
-            ("peak_force", "peak force / N", ".1f"), ("mean_force", "mean force / N", ".1f"),
-            ("peak_cone_torque", "peak cone torque / N m", ".2f"), ("friction_work", "cone work / J", ".3f"),
-            ("work_per_area", "work per area / J/m^2", ".1f"), ("peak_friction_power", "peak friction power / W", ".0f"),
-            ("max_slip", "max slip / rad/s", ".2f"), ("double_bump_peak", "double-bump peak / N", ".1f"))
+# (metric, header, unit, format), the key results first
+_SUMMARY = (("t_sync", "t_sync", "s", ".4f"), ("t_engaged", "t_engaged", "s", ".4f"), ("feasible", "feasible", "", ""),
+            ("peak_force", "peak force", "N", ".1f"), ("friction_work", "cone work", "J", ".3f"),
+            ("mean_force", "mean force", "N", ".1f"), ("peak_cone_torque", "peak cone torque", "N m", ".2f"),
+            ("work_per_area", "work per area", "J/m\u00b2", ".1f"),
+            ("peak_friction_power", "peak friction power", "W", ".0f"),
+            ("max_slip", "max slip", "rad/s", ".2f"), ("double_bump_peak", "double-bump peak", "N", ".1f"))
 _VS = ("t_sync", "t_engaged", "peak_force", "friction_work", "work_per_area", "double_bump_peak")
+_UNIT = {k: u for k, _h, u, _f in _SUMMARY}
+_HEAD = {k: h for k, h, _u, _f in _SUMMARY}
+# units of the profile settings of synchro_sim.profiles and the controller's laws
+_PROFILE_UNITS = {"rate": "N/s", "release_rate": "N/s", "recover_rate": "N/s", "max": "N", "min": "N",
+                  "force": "N", "release": "N", "bump": "N", "floor": "N", "after": "N", "limit": "N",
+                  "slip_ref": "rad/s", "v_ref": "m/s", "kp": "N s/m", "ki": "N/m"}
+_PARAM_PREFIX = "parameters."
 
 
 @dataclass
@@ -74,8 +83,49 @@ def _profile_settings(spec) -> dict:
     return out
 
 
+def profile_text(man: dict) -> str:
+    """The run's profile as a spec string (``paper:rate=3000,max=400``), never a dict repr."""
+    text = man.get("profile_text")
+    if isinstance(text, str) and text:
+        return text
+    return _spec_string(man.get("profile", ""))
+
+
+def _spec_string(spec) -> str:
+    if isinstance(spec, dict):
+        d = dict(spec)
+        kind = str(d.pop("kind", "?"))
+        parts = [f"{k}=({_spec_string(v)})" if isinstance(v, dict) else f"{k}={v:g}"
+                 if isinstance(v, float) else f"{k}={v}" for k, v in d.items()]
+        return kind + (":" + ",".join(parts) if parts else "")
+    return "" if spec is None else str(spec)
+
+
+def _setting_name(key: str) -> str:
+    # a campaign sweeps ``parameters.mu_cone``; the manifest's parameters call it ``mu_cone``
+    key = str(key)
+    return key[len(_PARAM_PREFIX):] if key.startswith(_PARAM_PREFIX) else key
+
+
+def unit_of(setting: str) -> str:
+    """Unit of a swept setting (a model parameter or a profile setting), "" when not known."""
+    from synchro_sim.params import SPEC_BY_NAME
+
+    if setting.startswith("profile."):
+        return _PROFILE_UNITS.get(setting[len("profile."):], "")
+    spec = SPEC_BY_NAME.get(setting)
+    if spec is None:
+        return ""
+    return "1" if spec.unit in ("1", "") else spec.unit
+
+
+def axis_label(setting: str) -> str:
+    u = unit_of(setting)
+    return f"{setting} / {u}" if u else f"{setting} (unit not recorded)"
+
+
 def variables(run: Run) -> dict[str, float]:
-    """Numeric settings of a run that a campaign may sweep."""
+    """Numeric settings of a run that a campaign may sweep, one name each."""
     out = {}
     for k, v in run.params.items():
         if isinstance(v, (int, float)) and not isinstance(v, bool):
@@ -87,35 +137,44 @@ def variables(run: Run) -> dict[str, float]:
     if isinstance(sweep, dict):
         for k, v in sweep.items():
             if isinstance(v, (int, float)) and not isinstance(v, bool):
-                out[str(k)] = float(v)
+                out[_setting_name(k)] = float(v)
     return out
 
 
 def swept(runs: list[Run], names: list[str] | None = None) -> list[str]:
     """Variables whose value differs between the runs (manifest ``sweep`` names first)."""
     if names:
-        return names
+        return [_setting_name(n) for n in names]
     vals = [variables(r) for r in runs]
     keys = sorted({k for v in vals for k in v})
-    varying = [k for k in keys if len({v.get(k) for v in vals}) > 1]
+    # a setting only some runs have (one closed-loop law's gain) is not a sweep
+    varying = [k for k in keys if sum(k in v for v in vals) >= 2 and len({v[k] for v in vals if k in v}) > 1]
     named = []
     for r in runs:
         s = r.manifest.get("sweep")
         if isinstance(s, str):
-            named.append(s)
+            named.append(_setting_name(s))
         elif isinstance(s, dict):
-            named.extend(map(str, s))
+            named.extend(_setting_name(k) for k in s)
     first = [k for k in dict.fromkeys(named) if k in varying]
     return first + [k for k in varying if k not in first]
 
 
 _CSS = """
-body{font-family:system-ui,sans-serif;margin:1.5em;color:#222}
+body{font-family:system-ui,sans-serif;margin:1.5em auto;max-width:1300px;padding:0 1em;color:#222}
 h1{font-size:1.4em}h2{font-size:1.15em;margin-top:1.6em;border-bottom:1px solid #ccc}
+.wide{max-width:100%;overflow-x:auto}
 table{border-collapse:collapse;font-size:.85em}td,th{border:1px solid #ccc;padding:.25em .5em;text-align:right}
-th{background:#f3f3f3}td.l,th.l{text-align:left}.bad{color:#b00}img{max-width:100%}
-.run{margin:1em 0;padding:.5em;border:1px solid #ddd}.err{color:#b00}code{font-size:.9em}
+th{background:#f3f3f3;vertical-align:bottom}th .u{font-weight:normal;color:#555}
+td.l,th.l{text-align:left}td.p{text-align:left;white-space:nowrap;font-family:monospace}.bad{color:#b00}
+img{max-width:100%;height:auto}
+.run{margin:1em 0;padding:.5em;border:1px solid #ddd}.err{color:#b00}code{font-size:.9em;overflow-wrap:anywhere}
 """
+
+
+def _th(name: str, unit: str) -> str:
+    u = f"<br><span class='u'>{html.escape(unit)}</span>" if unit else ""
+    return f"<th>{html.escape(name)}{u}</th>"
 
 
 def build(campaign_dir: str | Path, output: str | Path, *, sweep: str | None = None) -> ReportResult:
@@ -158,22 +217,20 @@ def build(campaign_dir: str | Path, output: str | Path, *, sweep: str | None = N
         out.append("<h2>Bags that could not be read</h2><ul>")
         out += [f"<li class='err'>{html.escape(e)}</li>" for e in res.errors]
         out.append("</ul>")
-    # summary
-    out.append("<h2>Summary</h2><table><tr><th class='l'>run</th><th class='l'>profile</th>")
-    out += [f"<th>{html.escape(k)}</th>" for k in res.sweep]
-    out += [f"<th>{html.escape(h)}</th>" for _k, h, _s in _SUMMARY]
-    out.append("</tr>")
+    # summary: the run, what was swept, the key results, then the rest and the profile
+    out.append("<h2>Summary</h2><div class='wide'><table><tr><th class='l'>run</th>")
+    out += [_th(k, unit_of(k)) for k in res.sweep]
+    out += [_th(h, u) for _k, h, u, _s in _SUMMARY]
+    out.append("<th class='l'>profile</th></tr>")
     for i, (r, m) in enumerate(zip(runs, mets)):
-        prof = r.manifest.get("profile", "")
-        out.append(f"<tr><td class='l'><a href='#run{i}'>{html.escape(r.name)}</a></td>"
-                   f"<td class='l'>{html.escape(str(prof))}</td>")
+        out.append(f"<tr><td class='l'><a href='#run{i}'>{html.escape(r.name)}</a></td>")
         out += [f"<td>{_fmt(vars_[i].get(k), 'g')}</td>" for k in res.sweep]
-        out += [f"<td>{_fmt(m.get(k), s)}</td>" for k, _h, s in _SUMMARY]
-        out.append("</tr>")
-    out.append("</table>")
+        out += [f"<td>{_fmt(m.get(k), s)}</td>" for k, _h, _u, s in _SUMMARY]
+        out.append(f"<td class='p'>{html.escape(profile_text(r.manifest))}</td></tr>")
+    out.append("</table></div>")
     # phases
     labels = [lab for lab in PHASES if any(lab in m["phases"] for m in mets)]
-    out.append("<h2>Phase durations / ms</h2><table><tr><th class='l'>run</th>")
+    out.append("<h2>Phase durations / ms</h2><div class='wide'><table><tr><th class='l'>run</th>")
     out += [f"<th>{lab}</th>" for lab in labels]
     out.append("<th class='l'>from</th></tr>")
     for r, m in zip(runs, mets):
@@ -182,11 +239,14 @@ def build(campaign_dir: str | Path, output: str | Path, *, sweep: str | None = N
             d = m["phases"].get(lab)
             out.append(f"<td>{_fmt(None if d is None else d * 1e3, '.3f')}</td>")
         out.append(f"<td class='l'>{html.escape(m.get('phase_source', ''))}</td></tr>")
-    out.append("</table><p>&ndash; : not visited, or shorter than a tick and not re-simulated "
+    out.append("</table></div><p>&ndash; : not visited, or shorter than a tick and not re-simulated "
                "(the ticks cannot tell how long it, and the phase before it, lasted).</p>")
     if runs:
         out.append("<h2>Overlay of all runs</h2>")
-        out.append(_img(plot.overlay(runs, title=f"{root.name}: {len(runs)} runs"), dpi=80))
+        if len(runs) > 1:
+            out.append("<p>Colours are runs, line styles quantities. No phases are shaded: each run has its own "
+                       "(see the runs below).</p>")
+        out.append(_img(plot.overlay(runs, title=f"{root.name}: {len(runs)} runs"), dpi=100))
     for i, k in enumerate(res.sweep[:3]):
         xs = [v.get(k, math.nan) for v in vars_]
         series = {name: [m.get(name) for m in mets] for name in _VS}
@@ -194,13 +254,16 @@ def build(campaign_dir: str | Path, output: str | Path, *, sweep: str | None = N
         other = next((o for o in res.sweep if o != k), None)
         groups = [v.get(other, math.nan) for v in vars_] if other else None
         out.append(f"<h2>Metrics against {html.escape(k)}</h2>")
-        out.append(_img(plot.metric_figure(xs, series, k, groups=groups, group_label=other or ""), dpi=70))
+        ylabels = {name: f"{_HEAD[name]} / {_UNIT[name]}" for name in _VS}
+        out.append(_img(plot.metric_figure(xs, series, axis_label(k), groups=groups,
+                                           group_label=other or "",
+                                           group_unit=unit_of(other) if other else "", ylabels=ylabels), dpi=90))
     out.append("<h2>Runs</h2>")
     for i, (r, m) in enumerate(zip(runs, mets)):
         out.append(f"<div class='run' id='run{i}'><h3>{html.escape(r.name)}</h3>"
                    f"<p><code>{html.escape(r.bag)}</code> &mdash; mode {html.escape(r.mode or 'unknown')}, "
-                   f"profile {html.escape(str(r.manifest.get('profile', '')))}</p>")
-        out.append(_img(plot.diagram(r), dpi=65))
+                   f"profile <code>{html.escape(profile_text(r.manifest))}</code></p>")
+        out.append(_img(plot.diagram(r), dpi=80))
         out.append("</div>")
     out.append("</body></html>")
     res.path.parent.mkdir(parents=True, exist_ok=True)
