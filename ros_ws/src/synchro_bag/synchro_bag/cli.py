@@ -136,7 +136,8 @@ def _cmd_play(a) -> int:
     try:
         stats = play.play(a.bag, rate=a.rate, topics=a.topics or None, loop=a.loop, start_delay=a.delay,
                           wait_for_subscribers=a.wait_subscribers, max_loops=a.loops,
-                          progress=not a.quiet)
+                          progress=not a.quiet, start_offset=a.start_offset, remap=play.parse_remaps(a.remap),
+                          clock_hz=a.clock, notice=lambda line: print(f"synchro-bag: {line}", file=sys.stderr))
     except (BagError, play.PlayError) as exc:
         _err(str(exc))
         return EXIT_INPUT
@@ -222,6 +223,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--delay", type=float, default=0.0, help="seconds to wait after creating the publishers")
     p.add_argument("--wait-subscribers", type=float, default=0.0, metavar="S",
                    help="wait up to S seconds for a subscriber on every topic before starting")
+    p.add_argument("--clock", nargs="?", type=float, const=40.0, default=None, metavar="HZ",
+                   help="publish /clock from the bag time at HZ (default 40) when the bag records none")
+    p.add_argument("--start-offset", type=float, default=0.0, metavar="S",
+                   help="start S seconds into the bag")
+    p.add_argument("--remap", nargs="+", action="extend", default=[], metavar="FROM:=TO",
+                   help="publish the recorded topic FROM as TO (absolute names)")
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(func=_cmd_play)
 
