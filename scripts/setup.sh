@@ -19,14 +19,33 @@ if [ -x "$venv/bin/python" ] && [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want"
   exit 0
 fi
 
+# Quiet on success: one line per step. A failing step prints its whole log and stops.
+log="$(mktemp "${TMPDIR:-/tmp}/synchro-setup.XXXXXX")"
+trap 'rm -f "$log"' EXIT
+step() {
+  local what="$1"; shift
+  local t0=$SECONDS
+  if "$@" >"$log" 2>&1; then
+    echo "setup: $what ... ok ($((SECONDS - t0)) s)" >&2
+  else
+    local rc=$?
+    echo "setup: $what ... FAILED (exit $rc); its output:" >&2
+    cat "$log" >&2
+    exit "$rc"
+  fi
+}
+
 echo "setup: installing into $venv (first run takes about a minute)" >&2
-[ -x "$venv/bin/python" ] || "$PY" -m venv "$venv"
-"$venv/bin/python" -m pip install -q --upgrade "pip>=24"
-"$venv/bin/python" -m pip install -q -r requirements.txt -c requirements.lock
+if [ ! -x "$venv/bin/python" ]; then
+  step "create the virtual environment" "$PY" -m venv "$venv"
+fi
+step "pip" "$venv/bin/python" -m pip install --upgrade "pip>=24"
+step "pinned dependencies (requirements.txt, requirements.lock)" \
+  "$venv/bin/python" -m pip install -r requirements.txt -c requirements.lock
 editables=(-e .)
 for d in ros_ws/src/*/; do
   [ -f "$d/setup.py" ] && editables+=(-e "$d")
 done
-"$venv/bin/python" -m pip install -q --no-deps "${editables[@]}"
+step "the project's packages (editable)" "$venv/bin/python" -m pip install --no-deps "${editables[@]}"
 echo "$want" > "$stamp"
 echo "setup: done" >&2

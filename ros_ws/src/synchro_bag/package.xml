@@ -14,12 +14,23 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
-  <!-- Python packages from PyPI (requirements.txt) -->
+  <!-- The repository's own Python packages (pip install -e . at the repository root), not colcon
+       packages: the simulation model and the topic contract. -->
+  <exec_depend>synchro_sim</exec_depend>
+  <exec_depend>synchro_msgs_py</exec_depend>
+  <!-- Python packages from PyPI (requirements.txt); keys named python3-<PyPI name> -->
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- mcap, mcap-ros2-support (schema-driven decoding of uncommon types), and the
-       repository's own synchro_sim and synchro_msgs_py (pip install -e .) have no rosdep keys -->
+  <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>python3-mcap</exec_depend>
+  <!-- schema-driven decoding of types outside the contract -->
+  <exec_depend>python3-mcap-ros2-support</exec_depend>
+  <!-- the rosbag2 writer of rosbags, for bags written without the synchro recorder -->
+  <exec_depend>python3-rosbags</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -1,3 +1,5 @@
+from glob import glob
+
 from setuptools import find_packages, setup
 
 package_name = "synchro_bag"
@@ -9,8 +11,12 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
+        # viewer layouts (Foxglove, PlotJuggler): share/synchro_bag/layouts/
+        ("share/" + package_name + "/layouts", glob("layouts/*")),
     ],
     install_requires=["setuptools"],
+    # `colcon test` runs test/ with pytest
+    extras_require={"test": ["pytest"]},
     zip_safe=True,
     maintainer="synchro maintainers",
     maintainer_email="synchro@example.org",

@@ -16,11 +16,21 @@
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>synchro_sim_node</exec_depend>
+  <!-- The repository's own Python packages (pip install -e . at the repository root), not colcon
+       packages: the simulation model and the topic contract. -->
+  <exec_depend>synchro_sim</exec_depend>
+  <exec_depend>synchro_msgs_py</exec_depend>
+  <!-- Python packages from PyPI (requirements.txt); keys named python3-<PyPI name> -->
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-jsonschema</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
-  <!-- synchro_sim, synchro_msgs_py (with its rosbag2 writer) and the mcap library are
-       Python packages of the repository's environment (pip install -e . / requirements.txt) -->
+  <!-- the recorder writes bags with synchro_msgs_py's rosbag2 writer -->
+  <exec_depend>python3-mcap</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

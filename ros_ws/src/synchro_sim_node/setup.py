@@ -14,6 +14,8 @@ setup(
         ("share/" + package_name + "/config", glob("config/*.yaml")),
     ],
     install_requires=["setuptools"],
+    # `colcon test` runs test/ with pytest
+    extras_require={"test": ["pytest"]},
     zip_safe=True,
     maintainer="synchro maintainers",
     maintainer_email="synchro@example.org",
