@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -64,11 +63,9 @@ def test_clock_offset_and_remap(bags):
     span_s = (last - start) * 1e-9
     want_ticks = len(np.arange(0.0, span_s + 0.5 / CLOCK_HZ, 1.0 / CLOCK_HZ))
     with Domain() as dom, RosClient(dom, name="play_opts_listener") as cli:
-        clock_arrivals = []
         moved = cli.collect(TARGET, JointState, _qos())
         original = cli.collect(STATES, JointState, _qos())
-        clock = cli.collect("/clock", Clock, _qos(depth=100),
-                            callback=lambda _m: clock_arrivals.append(time.monotonic()))
+        clock = cli.collect("/clock", Clock, _qos(depth=100))
         proc = _player(dom, bag, "--clock", str(CLOCK_HZ), "--start-offset", str(OFFSET_S), "--topics", STATES,
                        "--remap", f"{STATES}:={TARGET}")
         try:
@@ -94,9 +91,7 @@ def test_clock_offset_and_remap(bags):
     assert np.all(np.diff(ck) > 0)
     assert ck[-1] <= last + 1e9 / CLOCK_HZ
     assert np.allclose(np.diff(ck), 1e9 / CLOCK_HZ, atol=1.0)
-    # ... and it advances with the wall clock (rate 1)
-    wall = clock_arrivals[-1] - clock_arrivals[0]
-    assert wall == pytest.approx((ck[-1] - ck[0]) * 1e-9, abs=max(0.1, 0.3 * wall))
+    # (the wall-clock pacing of play is tested in test_bag_play.py)
 
 
 def test_clock_is_not_doubled_when_recorded(bags):
