@@ -158,3 +158,23 @@ def test_screenshot_at_1400px(page, tmp_path):
     assert data[:8] == b"\x89PNG\r\n\x1a\n"
     w, h = struct.unpack(">II", data[16:24])
     assert (w, h) == (WIDTH, 2400)
+
+
+def test_metric_axes_have_units_and_no_offset_text():
+    from synchro_bag import plot
+
+    xs = [0.10, 0.12, 0.14]
+    series = {"t_sync": [281.33, 281.33001, 281.33002], "peak_force": [300.0, 400.0, 500.0]}
+    fig = plot.metric_figure(xs, series, report.axis_label("mu_cone"), groups=[1.0, 1.0, 2.0],
+                             group_label="profile.max", group_unit="N",
+                             ylabels={k: f"{report._HEAD[k]} / {report._UNIT[k]}" for k in series})
+    fig.canvas.draw()
+    axes = fig.axes
+    assert [a.get_ylabel() for a in axes] == ["t_sync / s", "peak force / N"]
+    assert axes[-1].get_xlabel() == "mu_cone / 1"
+    for a in axes:
+        assert a.yaxis.get_offset_text().get_text() == "" and a.xaxis.get_offset_text().get_text() == ""
+    # the legend names every line
+    labels = [t.get_text() for leg in fig.legends for t in leg.get_texts()]
+    assert labels == ["profile.max = 1 N", "profile.max = 2 N"]
+    assert len(axes[0].get_lines()) == len(labels)
