@@ -178,3 +178,23 @@ def test_metric_axes_have_units_and_no_offset_text():
     labels = [t.get_text() for leg in fig.legends for t in leg.get_texts()]
     assert labels == ["profile.max = 1 N", "profile.max = 2 N"]
     assert len(axes[0].get_lines()) == len(labels)
+
+
+def test_overlay_names_every_run_and_line_and_shades_no_phases(campaign):
+    from synchro_bag import plot
+    from synchro_bag.run import load_run
+
+    runs = [load_run(p) for p in sorted(campaign.iterdir())]
+    fig = plot.overlay(runs)
+    fig.canvas.draw()
+    names = [t.get_text() for leg in fig.legends for t in leg.get_texts()]
+    assert names == [r.name for r in runs]
+    styles = [[t.get_text() for t in ax.get_legend().get_texts()] for ax in fig.axes]
+    assert styles == [["sleeve", "ring"], ["shift force"], ["sleeve", "ring", "gear"]]
+    # every drawn line has a colour of a named run and a style the legend of its panel names
+    style_of = {"sleeve": "-", "ring": "--", "gear": "-.", "shift force": "-"}
+    for ax, legend in zip(fig.axes, styles):
+        assert {ln.get_linestyle() for ln in ax.get_lines()} <= {style_of[s] for s in legend}
+    assert not any(ax.patches for ax in fig.axes), "phase bands drawn on an overlay of several runs"
+    # one run alone keeps its bands
+    assert plot.overlay(runs[:1]).axes[0].patches
