@@ -11,6 +11,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.transforms import offset_copy  # noqa: E402
 
 from .phases import PHASES  # noqa: E402
 
@@ -54,8 +55,6 @@ def place_phase_labels(ax, labels, *, fontsize: float = 7.0, y: float = 1.01) ->
     list of matplotlib.text.Text
         The labels, each with gid :data:`PHASE_LABEL_GID`.
     """
-    from matplotlib.transforms import offset_copy
-
     fig = ax.figure
     base = ax.get_xaxis_transform()
     texts = [ax.text(item[0], y, str(item[1]), transform=base, ha=item[2] if len(item) > 2 else "center",

@@ -249,6 +249,7 @@ def play(bag_path: str | Path, *, rate: float = 1.0, topics: Iterable[str] | Non
             raise PlayError(f"cannot publish: {exc}") from None
         clock_pub = None
         if clock_hz is not None:
+            # message classes load rclpy's bindings: only once we publish, like rclpy above
             from rosgraph_msgs.msg import Clock
             from synchro_msgs_py.qos import qos_spec
 

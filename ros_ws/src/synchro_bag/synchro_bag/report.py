@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from synchro_sim import PHASES
+from synchro_sim.params import SPEC_BY_NAME
 
 from . import metrics, plot
 from .batch import expand, is_bag, problem
@@ -109,8 +110,6 @@ def _setting_name(key: str) -> str:
 
 def unit_of(setting: str) -> str:
     """Unit of a swept setting (a model parameter or a profile setting), "" when not known."""
-    from synchro_sim.params import SPEC_BY_NAME
-
     if setting.startswith("profile."):
         return _PROFILE_UNITS.get(setting[len("profile."):], "")
     spec = SPEC_BY_NAME.get(setting)
