@@ -23,6 +23,9 @@ module             contents
 ``internal``       INTERNAL_FIELDS, INTERNAL_INDEX, INTERNAL_LABEL
 ``conversions``    message <-> synchro_sim state, times in integer ns
 ``schemas``        ros2msg_schema, type_hash
+``runs``           run markers: run_frame_id, run_of_frame_id
+``wire``           exact CDR bytes of the per-tick messages (JointStateWire,
+                   InternalWire, clock_bytes)
 =================  ==========================================================
 """
 from __future__ import annotations
@@ -32,11 +35,11 @@ import importlib
 _EXPORTS: dict[str, tuple[str, ...]] = {
     "topics": (
         "NAMESPACE", "SHIFT_FORCE", "JOINT_STATES", "PHASE", "INTERNAL", "DIAGNOSTICS", "CLOCK",
-        "RESET", "IN", "OUT", "TopicSpec", "ServiceSpec", "TOPICS", "SERVICES", "topic_spec", "resolve",
+        "RUN", "RESET", "IN", "OUT", "TopicSpec", "ServiceSpec", "TOPICS", "SERVICES", "topic_spec", "resolve",
     ),
     "qos": (
         "QosSpec", "QOS_SPECS", "COMMAND_QOS", "STATE_QOS", "PHASE_QOS", "DIAGNOSTICS_QOS", "CLOCK_QOS",
-        "qos_spec", "qos_profile", "qos_profile_dict", "offered_qos_profiles_yaml",
+        "RUN_QOS", "qos_spec", "qos_profile", "qos_profile_dict", "offered_qos_profiles_yaml",
     ),
     "joints": (
         "JOINT_NAMES", "JOINT_UNITS", "JOINT_VELOCITY_UNITS", "JOINT_EFFORT_UNITS", "JOINT_INDEX",
@@ -56,6 +59,8 @@ _EXPORTS: dict[str, tuple[str, ...]] = {
         "internal_to_dict", "joint_arrays", "observation_from_messages",
     ),
     "discovery": ("default_to_localhost", "DISCOVERY_ENV"),
+    "runs": ("RUN_FRAME_PREFIX", "run_frame_id", "run_of_frame_id"),
+    "wire": ("JointStateWire", "InternalWire", "clock_bytes", "cdr_template"),
     "schemas": (
         "ros2msg_schema", "ros2msg_schema_bytes", "type_hash", "full_type_name", "msg_text",
         "package_share_directory", "DefinitionNotFoundError", "SCHEMA_ENCODING",

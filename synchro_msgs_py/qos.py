@@ -27,9 +27,12 @@ Choices (a subscriber should use the same profile; see ``docs/interface.md``):
 ``clock``: reliable, volatile, keep-last 1. Reliable offers match both
     rclpy's best-effort ``/clock`` subscription and reliable recorders.
 
+``run``: reliable, transient_local, keep-last 1. Latched: a late subscriber
+    that asks for transient_local gets the number of the current run.
+
 Importing this module does not import rclpy; the :class:`rclpy.qos.QoSProfile`
 objects (``COMMAND_QOS``, ``STATE_QOS``, ``PHASE_QOS``, ``DIAGNOSTICS_QOS``,
-``CLOCK_QOS``) are built on first access.
+``CLOCK_QOS``, ``RUN_QOS``) are built on first access.
 """
 from __future__ import annotations
 
@@ -88,6 +91,7 @@ QOS_SPECS: dict[str, QosSpec] = {
     "phase": QosSpec("reliable", "transient_local", 13),  # len(PHASES) + engaged/clash
     "diagnostics": QosSpec("reliable", "volatile", 10),
     "clock": QosSpec("reliable", "volatile", 1),
+    "run": QosSpec("reliable", "transient_local", 1),
 }
 
 _CONSTANT_KEYS = {
@@ -96,6 +100,7 @@ _CONSTANT_KEYS = {
     "PHASE_QOS": "phase",
     "DIAGNOSTICS_QOS": "diagnostics",
     "CLOCK_QOS": "clock",
+    "RUN_QOS": "run",
 }
 
 

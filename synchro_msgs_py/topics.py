@@ -31,6 +31,8 @@ INTERNAL = "internal"
 DIAGNOSTICS = "/diagnostics"
 #: Out: simulation time when not paced by the wall clock, rosgraph_msgs/Clock (absolute name).
 CLOCK = "/clock"
+#: Out: the number of the current run (the reset count), std_msgs/UInt32, latched.
+RUN = "run"
 #: Service: back to the initial conditions, std_srvs/Trigger.
 RESET = "reset"
 
@@ -142,6 +144,12 @@ TOPICS: tuple[TopicSpec, ...] = (
         CLOCK, "rosgraph_msgs/msg/Clock", OUT, "clock",
         "every tick in scaled and lockstep modes (not in realtime)", "s, ns",
         "simulation time, for nodes run with use_sim_time:=true",
+    ),
+    TopicSpec(
+        RUN, "std_msgs/msg/UInt32", OUT, "run",
+        "when a run begins: at start and at every reset (latched)", "-",
+        "number of the current run (0 from node start, +1 at every successful reset), published "
+        "before any state of the run; joint_states carry it in header.frame_id (run_NNNNNN)",
     ),
 )
 
