@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import csv
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -217,6 +217,47 @@ class SequenceProfile:
     def __call__(self, obs: Observation) -> float:
         k = obs.k if obs.k < len(self.forces) else len(self.forces) - 1
         return self.forces[k]
+
+
+def hold_ticks(tick_rate_hz: float, control_rate_hz: float) -> int:
+    """Ticks per command when a controller at ``control_rate_hz`` drives ticks at ``tick_rate_hz``.
+
+    ``ValueError`` unless ``control_rate_hz`` is positive, at most ``tick_rate_hz`` and
+    divides it (the ratio a whole number to within 1e-9).
+    """
+    if not (isinstance(control_rate_hz, (int, float)) and math.isfinite(control_rate_hz)
+            and 0.0 < control_rate_hz <= tick_rate_hz):
+        raise ValueError(f"control rate {control_rate_hz!r} Hz must lie in (0, {tick_rate_hz:g}] Hz "
+                         f"(the tick rate)")
+    ratio = tick_rate_hz / control_rate_hz
+    n = int(round(ratio))
+    if abs(ratio - n) > 1e-9 * ratio:
+        raise ValueError(f"control rate {control_rate_hz:g} Hz does not divide the tick rate "
+                         f"{tick_rate_hz:g} Hz (ratio {ratio:g}, must be a whole number)")
+    return n
+
+
+class ZeroOrderHold:
+    """A controller at a slower rate: ``profile`` is asked every ``every`` ticks, its force held.
+
+    ``simulate(params, ZeroOrderHold(profile, every), control_rate_hz=tick_rate)`` is the
+    lockstep node with ``control_rate = tick_rate / every``: states every tick, one command
+    every ``every`` ticks. The wrapped profile sees ``k`` counted in commands
+    (``tick // every``), so a recorded command stream replays with a SequenceProfile.
+    """
+
+    def __init__(self, profile: "Profile", every: int):
+        if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+            raise ValueError(f"zero-order hold: every must be an integer >= 1, got {every!r}")
+        self.profile = profile
+        self.every = every
+        self.open_loop = getattr(profile, "open_loop", False)
+        self._held = 0.0
+
+    def __call__(self, obs: Observation) -> float:
+        if obs.k % self.every == 0:
+            self._held = float(self.profile(replace(obs, k=obs.k // self.every)))
+        return self._held
 
 
 class CallableProfile:

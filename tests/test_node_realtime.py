@@ -91,13 +91,34 @@ def _diag(g, pred=lambda d: True, timeout=5.0, what="diagnostics", feed=None):
 
 def _counts(d):
     keys = ("commands_received", "commands_accepted", "commands_refused", "commands_clamped_negative",
-            "commands_clamped_high", "watchdog_trips", "ticks")
+            "commands_clamped_high", "watchdog_trips", "ticks", "commands_lost")
     return {k: int(d[k]) for k in keys}
+
+
+def test_waiting_start_then_time_counts_from_the_first_command(rt):
+    g = rt
+    # before any command: the initial state, stamped 0, at publish_rate; diagnostics say so
+    d = _diag(g, lambda v: v["state"] == "waiting for the first command" and float(v["wall_time"]) > 0.3,
+              what="waiting diagnostics")
+    assert float(d["sim_time"]) == 0.0 and "waiting for the first command" in d["_message"]
+    assert len(g["js"]) > 100 and all(conv.time_to_ns(m.header.stamp) == 0 for m in g["js"])
+    assert {m.header.frame_id for m in g["js"]} == {"run_000000"}
+    n0 = len(g["js"])
+    t_cmd = time.monotonic()
+    _send(g, 150.0)
+    _applied_becomes(g, 150.0)
+    d = _diag(g, lambda v: v["state"] == "running" and float(v["sim_time"]) > 0.2, what="running")
+    # the run's time started at the command, not at node start (which was > 0.3 s earlier)
+    assert float(d["sim_time"]) <= time.monotonic() - t_cmd + 0.05
+    stamps = [conv.time_to_ns(m.header.stamp) for m in g["js"][n0:]]
+    first = next(i for i, s in enumerate(stamps) if s > 0)
+    assert all(s == 0 for s in stamps[:first])
+    assert all(b > a for a, b in zip(stamps[first:], stamps[first + 1:]))  # never back within a run
 
 
 def test_realtime_runs_at_wall_speed_without_clock(rt):
     g = rt
-    d = _diag(g, lambda v: float(v["wall_time"]) > 1.0, what="1 s of running")
+    d = _diag(g, lambda v: float(v["wall_time"]) > 1.0, what="1 s of running", feed=150.0)
     assert d["mode"] == "realtime"
     assert abs(float(d["real_time_factor"]) - 1.0) < 2e-3
     # stamps are simulation time on the tick grid
@@ -169,8 +190,12 @@ def test_flood_of_50khz_is_counted_and_harmless(rt):
     assert abs(float(d["real_time_factor"]) - 1.0) < 5e-3
     assert len(g["js"]) - js0 > 0.3 * wall * 1000
     # every message that arrived was counted once, and nothing else: at most what was sent
-    # since c0 (the keep-last-10 queue may drop some of a burst; counted is what arrived)
+    # since c0; what the keep-last-10 queue dropped of the burst is counted as lost, so
+    # the two add up to what was sent (one publisher, no command in flight at c0)
+    lost = int(d["commands_lost"]) - c0["commands_lost"]
     assert c1["commands_received"] - c0["commands_received"] <= g["sent"] - s0
+    assert c1["commands_received"] - c0["commands_received"] + lost == g["sent"] - s0
+    assert lost > 0  # tens of commands per tick against a queue of 10
 
 
 def test_wrong_type_publisher_is_detected_and_harmless(rt):

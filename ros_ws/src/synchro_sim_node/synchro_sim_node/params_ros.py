@@ -27,7 +27,7 @@ from rcl_interfaces.msg import (FloatingPointRange, ParameterDescriptor,
 from synchro_sim.params import PARAM_SPECS, SPEC_BY_NAME, Params
 from synchro_sim.stepper import DEFAULT_DT_MAX
 
-__all__ = ["NodeParam", "NODE_PARAMS", "MODES", "declare_all", "model_params_from",
+__all__ = ["NodeParam", "NODE_PARAMS", "MODES", "declare_all", "hold_ticks", "model_params_from",
            "validate_changes", "config_yaml", "main"]
 
 MODES = ("realtime", "scaled", "lockstep")
@@ -97,6 +97,19 @@ NODE_PARAMS: tuple[NodeParam, ...] = (
               "exit (code 0) after this much wall time; 0 runs until a signal", read_only=True),
     NodeParam("exit_after_engaged", False, "-", None, None,
               "exit (code 0) once the shift reached 'engaged' or 'clash'"),
+    NodeParam("control_rate", 0.0, "Hz", 0.0, 10000.0,
+              "lockstep: the controller's command rate; the node waits for one command every "
+              "publish_rate / control_rate ticks (a whole number) and holds it in between, "
+              "publishing every tick. 0 means publish_rate. Realtime, scaled: reported only",
+              read_only=True),
+    NodeParam("wait_for_command", True, "-", None, None,
+              "realtime, scaled: a run (node start, every reset) begins at the first valid "
+              "command; until then the initial state goes out stamped 0 at publish_rate. "
+              "false: the run's time starts at once (free-running start)", read_only=True),
+    NodeParam("owner_check_wait", 1.0, "s", 0.0, 30.0,
+              "at start, look this long for another node publishing joint_states in this "
+              "namespace and refuse to start (exit 2) if there is one; 0 skips the check",
+              read_only=True),
     NodeParam("wait_for_peers", True, "-", None, None,
               "lockstep: publish tick 0 only once a joint_states subscriber and a shift_force "
               "publisher are matched (a tick sent to nobody would stall the run)", read_only=True),
@@ -160,7 +173,23 @@ def declare_all(node) -> None:
                          f"{', '.join(parts)}; `python -m synchro_sim_node.params_ros` lists them")
     for p in NODE_PARAMS:
         p.check(node.get_parameter(p.name).value)
+    hold_ticks(node.get_parameter("publish_rate").value, node.get_parameter("control_rate").value)
     model_params_from(node)  # cross-field relations
+
+
+def hold_ticks(publish_rate: float, control_rate: float) -> int:
+    """Ticks per command, ``publish_rate / control_rate`` (``control_rate`` 0: 1).
+
+    ``ValueError`` naming ``control_rate`` when it does not divide ``publish_rate``.
+    """
+    if control_rate == 0.0:
+        return 1
+    from synchro_sim.profiles import hold_ticks as sim_hold_ticks
+
+    try:
+        return sim_hold_ticks(publish_rate, control_rate)
+    except ValueError as exc:
+        raise ValueError(f"parameter 'control_rate' = {control_rate!r} Hz: {exc}") from None
 
 
 def _overrides(node) -> list[str]:

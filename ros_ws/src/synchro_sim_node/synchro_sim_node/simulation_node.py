@@ -5,7 +5,8 @@ Topics (names relative, under the ``synchro`` namespace; see synchro_msgs_py):
 * in ``shift_force`` (std_msgs/Float64, N)
 * out ``joint_states`` (sensor_msgs/JointState), ``internal``
   (std_msgs/Float64MultiArray), ``phase`` (std_msgs/String, latched, on every
-  change), ``/diagnostics`` (1 Hz), ``/clock`` (scaled and lockstep modes)
+  change), ``run`` (std_msgs/UInt32, latched, when a run begins),
+  ``/diagnostics`` (1 Hz), ``/clock`` (scaled and lockstep modes)
 * service ``reset`` (std_srvs/Trigger): back to the initial conditions with
   the model parameters as they are now (model parameter changes take effect
   here, not before); the held command is dropped, so the force is the safe
@@ -14,6 +15,26 @@ Topics (names relative, under the ``synchro`` namespace; see synchro_msgs_py):
   ``/diagnostics``) and the wall clock (``time.time_ns``) taken before any
   message of the reset went out, so a client can tell this run's messages
   (DDS source timestamp >= T) from older ones.
+
+Runs: a run begins at node start and at every successful reset; its number is the
+reset count. ``run`` carries it (published before any state of the run) and so does
+``header.frame_id`` of every ``joint_states`` message (``run_NNNNNN``, see
+synchro_msgs_py.runs). Simulation time restarts at 0 with every run, and within a
+run stamps never go back. In realtime and scaled (``wait_for_command``, default) the
+run's time starts at the first valid command received after the run began (a command
+whose DDS source timestamp is older than the reset is stale and ignored): until then
+the initial state goes out stamped 0 at ``publish_rate`` and diagnostics say
+"waiting for the first command"; the first command is applied from the next tick.
+
+One owner per topic: at start the node looks ``owner_check_wait`` s for another node
+publishing ``joint_states`` in its namespace and exits 2 naming it if there is one.
+More than one publisher on ``shift_force`` (or on ``joint_states`` later) makes
+diagnostics WARN with the count; the node cannot keep to one of several command
+publishers (rclpy's message info carries no publisher id on these wheels), so it
+applies them all and says so.
+
+States are published pre-serialized (synchro_msgs_py.wire): the bytes are the
+middleware's own CDR for the same message.
 
 Within one tick the node publishes, in this order: the phase (when it
 changed), ``internal``, ``/clock``, then ``joint_states``. ``joint_states`` is
@@ -42,7 +63,11 @@ Modes (parameter ``mode``):
     the command ``F_k`` of tick k; then ``Stepper.step_to(t_{k+1}, F_k)`` and
     tick k+1 is published. This is ``synchro_sim.simulate`` with the
     controller as the profile, so the states equal its offline result bit for
-    bit. A silent controller stalls the simulation (it is never skipped) and
+    bit. With ``control_rate`` below ``publish_rate`` (N = publish_rate /
+    control_rate ticks per command) the node waits for a command only after
+    ticks k = 0, N, 2N, ...: the command holds over the N ticks that follow,
+    each stepped and published at once, which is ``simulate`` with
+    ``synchro_sim.profiles.ZeroOrderHold(profile, N)``. A silent controller stalls the simulation (it is never skipped) and
     diagnostics say so. With ``wait_for_peers`` (default), tick 0 goes out only
     once a ``joint_states`` subscriber and a ``shift_force`` publisher are
     matched. Commands received before tick 0 is out are ignored (counted).
@@ -57,9 +82,11 @@ Bad input policy (all counted in ``/diagnostics``):
   the tick is still answered, with the last valid force; 0 N after a reset).
 * negative: clamped to 0 N.
 * above ``shift_force_max`` (default 5000 N): clamped to ``shift_force_max``.
-* a flood (e.g. 50 kHz): every message is counted as received; realtime and
-  scaled use the newest value once per tick, so the loop keeps its rate (the
-  command queue is keep-last 10: DDS drops the oldest of a burst).
+* a flood (e.g. 50 kHz): realtime and scaled take the waiting commands once
+  per tick (the loop thread itself, not the executor) and use the newest, so
+  the loop keeps its rate; the command queue is keep-last 10, so DDS drops the
+  oldest of a burst, and those are counted as ``commands_lost`` from the
+  publisher's sequence numbers (see sequence_gaps for the limits).
 * a publisher of another type on ``shift_force``: DDS does not match it, so
   nothing is received; the node counts such publishers from the ROS graph
   (``foreign_type_publishers``) and goes WARN.
@@ -96,20 +123,23 @@ from rclpy.signals import SignalHandlerOptions
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, Float64MultiArray, String
+from std_msgs.msg import Float64, Float64MultiArray, String, UInt32
 from std_srvs.srv import Trigger
 
 from synchro_msgs_py import conversions as conv
 from synchro_msgs_py import qos as cqos
 from synchro_msgs_py import topics as ct
 from synchro_msgs_py.discovery import default_to_localhost
+from synchro_msgs_py.runs import run_frame_id
+from synchro_msgs_py.wire import InternalWire, JointStateWire, clock_bytes
 
 from .command_buffer import CommandBuffer
 from .diagnostics import LoopStats
 from .pacing import DeadlinePacer
-from .params_ros import declare_all, model_params_from, validate_changes
+from .params_ros import declare_all, hold_ticks, model_params_from, validate_changes
+from .sequence_gaps import SequenceGaps
 
-__all__ = ["SimulationNode", "main", "DIAGNOSTIC_NAME", "PARENT_PID_ENV"]
+__all__ = ["SimulationNode", "TopicOwnedError", "main", "DIAGNOSTIC_NAME", "PARENT_PID_ENV"]
 
 #: ``DiagnosticStatus.name`` of the node's status.
 DIAGNOSTIC_NAME = "synchro_sim_node: simulation"
@@ -118,6 +148,9 @@ NODE_NAME = "simulation_node"
 PARENT_PID_ENV = "SYNCHRO_PARENT_PID"
 #: Longest a realtime reset call waits for the loop thread, s.
 RESET_TIMEOUT = 2.0
+
+#: What rmw reports as the node of an endpoint whose node is not known yet.
+_UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
 
 _OK, _WARN, _ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 
@@ -132,6 +165,10 @@ def _fmt(v) -> str:
     if isinstance(v, numbers.Real):  # also numpy scalars: repr of the exact double
         return repr(float(v))
     return str(v)
+
+
+class TopicOwnedError(RuntimeError):
+    """Another node already publishes the states this node would publish."""
 
 
 class _ResetRequest:
@@ -172,6 +209,11 @@ class SimulationNode(Node):
         self.max_wall_time: float = gp("max_wall_time")
         self.exit_after_engaged: bool = gp("exit_after_engaged")
         self._spin_ns = int(round(gp("spin_margin") * 1e9))
+        self.hold = hold_ticks(self.publish_rate, gp("control_rate"))  # ticks per command
+        self.control_rate: float = self.publish_rate / self.hold
+        self.wait_for_command: bool = bool(gp("wait_for_command")) and self.mode != "lockstep"
+        if gp("owner_check_wait") > 0:
+            self._refuse_if_owned(gp("owner_check_wait"))
 
         self._params = model_params_from(self)
         self._stepper = Stepper(self._params, dt_max=gp("dt_max"))
@@ -187,19 +229,27 @@ class SimulationNode(Node):
         self._pub_phase = self.create_publisher(String, ct.PHASE, cqos.PHASE_QOS)
         self._pub_diag = self.create_publisher(DiagnosticArray, ct.DIAGNOSTICS,
                                                cqos.qos_profile(ct.DIAGNOSTICS))
+        self._pub_run = self.create_publisher(UInt32, ct.RUN, cqos.qos_profile(ct.RUN))
         self._pub_clock = None
         if self.mode != "realtime":
             self._pub_clock = self.create_publisher(Clock, ct.CLOCK, cqos.qos_profile(ct.CLOCK))
         self._sub_cmd = self.create_subscription(Float64, ct.SHIFT_FORCE, self._on_command,
                                                  cqos.qos_profile(ct.SHIFT_FORCE))
+        if self.mode != "lockstep":
+            # The loop thread takes the commands itself, once per tick, with their message
+            # info (sequence numbers: lost commands; source timestamps: stale ones). The
+            # executor must not take them, and rclpy's EventsExecutor cannot hand message
+            # info to a callback on these wheels: keep this subscription off the executors
+            # (they find a node's subscriptions in this list).
+            self._subscriptions.remove(self._sub_cmd)
         self._srv_reset = self.create_service(Trigger, ct.RESET, self._on_reset)
         self._cmd_topic = self.resolve_topic_name(ct.SHIFT_FORCE)
         self._cmd_type = ct.topic_spec(ct.SHIFT_FORCE).type
+        self._js_topic = self.resolve_topic_name(ct.JOINT_STATES)
 
-        # Reused message objects (refilled each tick).
-        self._js_msg: Optional[JointState] = None
-        self._int_msg: Optional[Float64MultiArray] = None
-        self._clock_msg = Clock()
+        # Pre-serialized state messages (stamp and values patched in each tick).
+        self._js_wire = JointStateWire(run_frame_id(0))
+        self._int_wire = InternalWire()
 
         # State shared between the loop thread (paced modes) and the executor thread: the
         # loop holds the lock while it steps and publishes a tick or resets; the
@@ -215,6 +265,11 @@ class SimulationNode(Node):
         self._physics_ns = 0  # thread CPU time of the last step_to
         self._foreign_publishers = 0
         self._ignored = 0
+        self._gaps = SequenceGaps(lambda: self._sub_cmd.get_publisher_count() == 1)
+        self._command_publishers = 0
+        self._state_publishers = 0
+        self._run_wall_ns = 0  # commands published before this (DDS source time) are stale
+        self._waiting = self.wait_for_command  # paced: the run's time has not started
         self._resets = 0
         self._reset_failures = 0
         self._last_reset_error = ""
@@ -245,7 +300,30 @@ class SimulationNode(Node):
             self.create_timer(self.max_wall_time, self.finished.set)
         self.get_logger().info(
             f"mode {self.mode}, {self.publish_rate:g} Hz"
+            + (f", control rate {self.control_rate:g} Hz" if self.hold > 1 else "")
             + (f", real-time factor {self.rtf:g}" if self.mode == "scaled" else ""))
+
+    def _refuse_if_owned(self, wait_s: float) -> None:
+        """``TopicOwnedError`` if another node publishes joint_states here (looked for
+        ``wait_s`` s: discovery of a running node takes a moment)."""
+        topic = self.resolve_topic_name(ct.JOINT_STATES)
+        deadline = time.monotonic() + wait_s
+        while True:
+            infos = self.get_publishers_info_by_topic(topic)
+            if infos:
+                # endpoints are discovered before the node names that own them: wait for the name
+                named = time.monotonic() + 2.0
+                while infos[0].node_name == _UNKNOWN_NODE and time.monotonic() < named:
+                    time.sleep(0.02)
+                    infos = self.get_publishers_info_by_topic(topic) or infos
+                i = infos[0]
+                who = f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+                raise TopicOwnedError(
+                    f"namespace {self.get_namespace()}: node {who} already publishes {topic}; "
+                    f"refusing to start a second simulation node there (use --ros-args -r __ns:=/other)")
+            if time.monotonic() >= deadline:
+                return
+            time.sleep(0.02)
 
     # ------------------------------------------------------------------ parameters
     def _on_set_parameters(self, params):
@@ -274,13 +352,10 @@ class SimulationNode(Node):
         if self._t_engaged is None and st.t_engaged is not None:
             self._t_engaged = st.t_engaged
         self._applied = out.shift_force
-        self._int_msg = conv.internal_from_outputs(out, self._int_msg)  # outputs carry phase_start
-        self._pub_int.publish(self._int_msg)
+        self._pub_int.publish(self._int_wire.encode(conv.internal_values(out)))  # outputs carry phase_start
         if self._pub_clock is not None:
-            conv.clock_from_ns(sim_ns, self._clock_msg)
-            self._pub_clock.publish(self._clock_msg)
-        self._js_msg = conv.joint_state_from_outputs(out, sim_ns, self._js_msg)
-        self._pub_js.publish(self._js_msg)
+            self._pub_clock.publish(clock_bytes(sim_ns))
+        self._pub_js.publish(self._js_wire.encode(sim_ns, out.q, out.qd, out.effort))
         self._last_publish_wall = time.monotonic_ns()
         if st.done and self.exit_after_engaged:
             self.finished.set()
@@ -306,9 +381,17 @@ class SimulationNode(Node):
         self._t_sync = self._t_engaged = None
         self._fault = None
         self._resets += 1
-        self._pub_phase.publish(conv.phase_msg(self._stepper.phase))
+        self._run_wall_ns = wall_ns
+        self._waiting = self.wait_for_command
+        self._begin_run()
         return (f"reset to the initial conditions (reset #{self._resets}, "
                 f"wall_time_ns {wall_ns})")
+
+    def _begin_run(self) -> None:
+        """Announce the current run (latched run topic, phase) before any of its states."""
+        self._js_wire = JointStateWire(run_frame_id(self._resets))
+        self._pub_run.publish(UInt32(data=self._resets))
+        self._pub_phase.publish(conv.phase_msg(self._stepper.phase))
 
     def _reset_failed(self, text: str) -> None:
         self._reset_failures += 1
@@ -340,7 +423,7 @@ class SimulationNode(Node):
         thread_time = time.thread_time_ns
         try:
             with self._lock:
-                self._pub_phase.publish(conv.phase_msg(self._stepper.phase))
+                self._begin_run()
                 t0 = pacer.start()
                 self.stats.start(t0, 0)
                 self._publish_tick(())
@@ -353,6 +436,19 @@ class SimulationNode(Node):
                 if tick is None:
                     break
                 c0 = thread_time()
+                self._take_commands(tick.wake_ns)
+                if self._waiting:
+                    with self._lock:
+                        if self.buffer.age_ns(tick.wake_ns) is not None:
+                            # a valid command of this run: its time starts here (t = 0)
+                            self._waiting = False
+                            pacer.start(tick.deadline_ns)
+                            self.stats.start(tick.deadline_ns, 0)
+                        self._k = 0
+                        self._publish_tick(())
+                    self.stats.record(tick.wake_ns, tick.lateness_ns, tick.missed, thread_time() - c0,
+                                      0, 0)
+                    continue
                 force = self.buffer.current(tick.wake_ns)[0]
                 sim_ns = tick.index * self.sim_period_ns
                 with self._lock:
@@ -371,6 +467,25 @@ class SimulationNode(Node):
                 self.get_logger().error(self._fault)
                 self.finished.set()
 
+    def _take_commands(self, now_ns: int) -> None:
+        """Loop thread: take every waiting command into the buffer.
+
+        Counts sequence-number gaps (commands the transport dropped) and ignores
+        commands published before the current run began (stale: older than the reset).
+        """
+        handle = self._sub_cmd.handle
+        while True:
+            with handle:
+                taken = handle.take_message(Float64, False)
+            if taken is None:
+                return
+            msg, info = taken
+            self._gaps.note(info.get("publication_sequence_number"))
+            if (info.get("source_timestamp") or 0) < self._run_wall_ns:
+                self._ignored += 1
+                continue
+            self.buffer.offer(msg.data, now_ns)
+
     def _take_reset_request(self) -> Optional[_ResetRequest]:
         with self._reset_lock:
             req, self._reset_request = self._reset_request, None
@@ -385,6 +500,7 @@ class SimulationNode(Node):
                 except ValueError as exc:
                     req.finish(False, f"reset refused: {exc}")
                     return
+                self._take_commands(time.monotonic_ns())  # stale ones: counted, ignored
                 t0 = pacer.start()
                 self.stats.start(t0, 0)
                 self._publish_tick(())
@@ -406,7 +522,8 @@ class SimulationNode(Node):
         n = 0
         try:
             with sub.handle:
-                while sub.handle.take_message(sub.msg_type, sub.raw) is not None:
+                while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
+                    self._gaps.note(taken[1].get("publication_sequence_number"))
                     n += 1
         except Exception:  # noqa: BLE001 - handle gone during shutdown: nothing to take
             pass
@@ -421,16 +538,14 @@ class SimulationNode(Node):
 
     def _arm_lockstep(self) -> None:
         self._ignored += self._drain_commands()  # sent before there was a tick to answer
-        self._pub_phase.publish(conv.phase_msg(self._stepper.phase))
+        self._begin_run()
         now = time.monotonic_ns()
         self.stats.start(now, 0)
         self._armed = True
         self._publish_tick(())
 
     def _on_command(self, msg: Float64) -> None:
-        if self.mode != "lockstep":
-            self.buffer.offer(msg.data)
-            return
+        """Lockstep only (in the paced modes the loop thread takes the commands)."""
         if not self._armed:
             self._ignored += 1
             return
@@ -439,14 +554,17 @@ class SimulationNode(Node):
         force = accepted if accepted is not None else self.buffer.last_valid
         if self._fault is not None:
             return
-        k = self._k + 1
-        sim_ns = k * self.period_ns
-        events = self._step(sim_ns, force)
-        if events is None:
-            return
-        self._k = k
-        self.buffer.count_extra(self._drain_commands())
-        self._publish_tick(events)
+        # the command holds over `hold` ticks; the last of them asks for the next command
+        for j in range(self.hold):
+            k = self._k + 1
+            sim_ns = k * self.period_ns
+            events = self._step(sim_ns, force)
+            if events is None:
+                return
+            self._k = k
+            if j == self.hold - 1:
+                self.buffer.count_extra(self._drain_commands())
+            self._publish_tick(events)
         self.stats.record_untimed(time.thread_time_ns() - c0, sim_ns, self._last_publish_wall,
                                   self._physics_ns)
 
@@ -521,6 +639,11 @@ class SimulationNode(Node):
         except Exception:  # graph query unavailable during shutdown
             return
         self._foreign_publishers = sum(1 for i in infos if i.topic_type != self._cmd_type)
+        self._command_publishers = len(infos) - self._foreign_publishers
+        try:
+            self._state_publishers = len(self.get_publishers_info_by_topic(self._js_topic))
+        except Exception:  # noqa: BLE001 - graph query unavailable during shutdown
+            pass
 
     def _publish_diagnostics(self) -> None:
         self._graph_check()
@@ -535,6 +658,9 @@ class SimulationNode(Node):
         watchdog = "n/a (lockstep)"
         state = "running"
         if self.mode != "lockstep":
+            if self._waiting:
+                state = "waiting for the first command"
+                msgs.append("waiting for the first command: the run's time starts with it")
             if self.buffer.timeout_ns <= 0:
                 watchdog = "disabled"
             else:
@@ -559,6 +685,14 @@ class SimulationNode(Node):
                 state = "stalled"
                 level = max(level, _WARN)
                 msgs.append(f"lockstep stalled: waiting {waited:.1f} s for the command of tick {k}")
+        if self._command_publishers > 1:
+            level = max(level, _WARN)
+            msgs.append(f"{self._command_publishers} publishers on {self._cmd_topic}: the commands of "
+                        f"all are applied (the node cannot tell them apart)")
+        if self._state_publishers > 1:
+            level = max(level, _WARN)
+            msgs.append(f"{self._state_publishers} publishers on {self._js_topic}: another node "
+                        f"publishes this node's states")
         if self._foreign_publishers:
             level = max(level, _WARN)
             msgs.append(f"{self._foreign_publishers} publisher(s) of another type on {self._cmd_topic}")
@@ -571,6 +705,8 @@ class SimulationNode(Node):
         age = self.buffer.age_ns(now)
         values = [
             ("mode", self.mode), ("state", state), ("publish_rate", self.publish_rate),
+            ("control_rate", self.control_rate), ("ticks_per_command", self.hold),
+            ("run", resets),
             ("real_time_factor_setting", self.rtf),
             ("real_time_factor", snap.real_time_factor),
             ("real_time_factor_window", snap.window_real_time_factor),
@@ -589,6 +725,10 @@ class SimulationNode(Node):
             ("commands_clamped_high", cnt.clamped_high),
             ("commands_ignored_before_start", self._ignored),
             ("commands_extra_in_lockstep", cnt.extra),
+            ("commands_lost", self._gaps.lost),
+            ("commands_lost_uncounted_gaps", self._gaps.suspended),
+            ("command_publishers", self._command_publishers),
+            ("state_publishers", self._state_publishers),
             ("foreign_type_publishers", self._foreign_publishers),
             ("watchdog", watchdog), ("watchdog_trips", cnt.watchdog_trips),
             ("command_timeout", self.buffer.timeout_ns * 1e-9),
@@ -611,6 +751,8 @@ class SimulationNode(Node):
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=1.0)
+        if self.mode != "lockstep" and self._sub_cmd not in self._subscriptions:
+            self._subscriptions.append(self._sub_cmd)  # destroy_node destroys it with the rest
 
 
 def make_executor():
@@ -668,6 +810,9 @@ def main(args=None) -> int:
             node = SimulationNode(exit_event=stop)
         except ValueError as exc:
             print(f"synchro-node: invalid parameters: {exc}", file=sys.stderr)
+            return 2
+        except TopicOwnedError as exc:
+            print(f"synchro-node: {exc}", file=sys.stderr)
             return 2
         executor = make_executor()
         executor.add_node(node)
