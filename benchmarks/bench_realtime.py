@@ -5,15 +5,24 @@ other), each in its own process on a private ROS domain:
 
 1. the platform floor: a bare Python loop sleeping to absolute 1 ms deadlines
    (the node's own pacer, no ROS, no physics);
-2. a plain rclpy ``create_timer`` loop at the same rate publishing the same
-   messages (joint_states and internal);
-3. a bare rclpy ping-pong between two processes (echo of a Float64);
-4. the node in ``realtime`` at 1 kHz against this process as its client:
+2. the same loop publishing the node's messages (joint_states and internal),
+   serialized once ahead, to this process: the CPU-per-tick baseline;
+3. a plain rclpy ``create_timer`` loop at the same rate publishing the same
+   messages as message objects;
+4. a bare rclpy ping-pong between two processes (echo of a Float64), sparse
+   and back to back;
+5. the node in ``realtime`` at 1 kHz against this process as its client:
    simulated against wall time, tick lateness, loop CPU per tick, and the
    command -> state round trip (a new force value, timed until the internal
    vector shows it applied);
-5. the node in ``lockstep`` driven by this process: simulated time per wall
-   second.
+6. the node in ``lockstep`` driven by this process: simulated time per wall
+   second, at control_rate = publish_rate and at control_rate = 100 Hz;
+7. a command soak: 1 kHz commands to a realtime node that is stopped
+   (SIGSTOP) for 0.2 s every second; every command sent must be either
+   received or counted as lost in /diagnostics.
+
+The machine is shared: run it several times and read each figure beside its
+same-run baseline.
 
 Usage::
 
@@ -67,6 +76,49 @@ def role_bare(duration: float) -> dict:
         if tick.wake_ns >= end:
             break
     return _summary(lat, extra={"missed": missed})
+
+
+def role_prepub(duration: float) -> dict:
+    """The node's pacer publishing joint_states and internal as bytes built once ahead."""
+    import rclpy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from synchro_msgs_py import conversions as conv
+    from synchro_msgs_py import qos as cqos
+    from synchro_msgs_py.runs import run_frame_id
+    from synchro_msgs_py.wire import InternalWire, JointStateWire
+    from synchro_sim_node.pacing import DeadlinePacer
+
+    rclpy.init()
+    node = rclpy.create_node("prepub_baseline")
+    pj = node.create_publisher(JointState, "/synchro/joint_states", cqos.STATE_QOS)
+    pi = node.create_publisher(Float64MultiArray, "/synchro/internal", cqos.STATE_QOS)
+    _st, out = _fake_outputs()
+    js = JointStateWire(run_frame_id(0)).encode(0, out.q, out.qd, out.effort)
+    im = InternalWire().encode(conv.internal_values(out))
+    end_wait = time.monotonic() + 30
+    while (pj.get_subscription_count() == 0 or pi.get_subscription_count() == 0) and time.monotonic() < end_wait:
+        time.sleep(0.01)
+    pacer = DeadlinePacer(PERIOD_NS)
+    lat, cpu, missed = [], [], 0
+    end = pacer.t0_ns + int(duration * 1e9)
+    thread_time = time.thread_time_ns
+    while True:
+        tick = pacer.wait()
+        c0 = thread_time()
+        pi.publish(im)
+        pj.publish(js)
+        cpu.append(thread_time() - c0)
+        lat.append(tick.lateness_ns)
+        missed += tick.missed
+        if tick.wake_ns >= end:
+            break
+    node.destroy_node()
+    rclpy.try_shutdown()
+    c = np.asarray(cpu, dtype=float)
+    return _summary(lat, extra={"missed": missed, "cpu_p50": float(np.percentile(c, 50)) * 1e-9,
+                                "cpu_p99": float(np.percentile(c, 99)) * 1e-9})
 
 
 def _fake_outputs():
@@ -140,7 +192,7 @@ def role_echo(duration: float) -> dict:
     return {}
 
 
-ROLES = {"bare": role_bare, "timer": role_timer, "echo": role_echo}
+ROLES = {"bare": role_bare, "timer": role_timer, "echo": role_echo, "prepub": role_prepub}
 
 
 def run_role(role: str, duration: float, env: dict) -> dict:
@@ -152,6 +204,32 @@ def run_role(role: str, duration: float, env: dict) -> dict:
 
 
 # ----------------------------------------------------------------------------- parent phases
+def measure_prepub(domain, duration: float) -> dict:
+    """Run the pre-serialized publishing baseline with this process subscribed to both
+    topics, as the node runs with the bench client subscribed."""
+    from rosutil import NodeProcess, RosClient
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from synchro_msgs_py import qos as cqos
+
+    out = []
+    proc = NodeProcess([sys.executable, __file__, "--role", "prepub", "--duration", str(duration)],
+                       domain.env())
+    try:
+        with RosClient(domain, "prepub_client", events=True) as c:
+            n = [0]
+            c.node.create_subscription(JointState, "/synchro/joint_states",
+                                       lambda m: n.__setitem__(0, n[0] + 1), cqos.STATE_QOS)
+            c.node.create_subscription(Float64MultiArray, "/synchro/internal", lambda m: None, cqos.STATE_QOS)
+            c.spin_until(lambda: not proc.alive(), duration + 60, "pre-serialized baseline")
+        out = proc.output().strip().splitlines()
+    finally:
+        proc.close()
+    return json.loads(out[-1])
+
+
+
 def measure_pingpong(domain, duration: float) -> dict:
     from rosutil import NodeProcess, RosClient
     from std_msgs.msg import Float64
@@ -212,6 +290,7 @@ def measure_pingpong(domain, duration: float) -> dict:
 def measure_node_realtime(domain, duration: float, priority: int = 0) -> dict:
     from diagnostic_msgs.msg import DiagnosticArray
     from rosutil import RosClient, diagnostics_values, start_sim_node
+    from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64, Float64MultiArray
 
     from synchro_msgs_py import qos as cqos
@@ -233,9 +312,11 @@ def measure_node_realtime(domain, duration: float, priority: int = 0) -> dict:
                     rtts.append(time.monotonic_ns() - t)
 
             c.node.create_subscription(Float64MultiArray, "/synchro/internal", on_internal, cqos.STATE_QOS)
+            c.node.create_subscription(JointState, "/synchro/joint_states", lambda m: None, cqos.STATE_QOS)
             c.node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, cqos.DIAGNOSTICS_QOS)
             pub = c.node.create_publisher(Float64, "/synchro/shift_force", cqos.COMMAND_QOS)
             c.spin_until(lambda: pub.get_subscription_count() and n_state[0] > 100, 60.0, "node up")
+            pub.publish(Float64(data=100.0))  # the run's time starts with the first command
             # The node's statistics window (65536 ticks) covers the whole run; the run is
             # measured from the node's start, so the start-up transient is included.
             end = time.monotonic() + duration
@@ -267,7 +348,7 @@ def measure_node_realtime(domain, duration: float, priority: int = 0) -> dict:
     }
 
 
-def measure_lockstep(domain, sim_seconds: float) -> dict:
+def measure_lockstep(domain, sim_seconds: float, control_rate: float = 0.0) -> dict:
     from rosutil import RosClient, start_sim_node
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
@@ -276,7 +357,8 @@ def measure_lockstep(domain, sim_seconds: float) -> dict:
     from synchro_msgs_py import qos as cqos
 
     n_ticks = int(sim_seconds * 1000)
-    proc = start_sim_node(domain, mode="lockstep", publish_rate=1000.0)
+    every = 1 if not control_rate else int(round(1000.0 / control_rate))
+    proc = start_sim_node(domain, mode="lockstep", publish_rate=1000.0, control_rate=float(control_rate))
     try:
         with RosClient(domain, "lockstep_client", events=True) as c:
             pub = c.node.create_publisher(Float64, "/synchro/shift_force", cqos.COMMAND_QOS)
@@ -289,7 +371,10 @@ def measure_lockstep(domain, sim_seconds: float) -> dict:
                 if st["n"] > n_ticks:
                     st["t1"] = time.monotonic_ns()
                     return
-                t = conv.time_to_ns(msg.header.stamp) * 1e-9
+                t_ns = conv.time_to_ns(msg.header.stamp)
+                if (t_ns // 1_000_000) % every:
+                    return  # this state does not ask for a command
+                t = t_ns * 1e-9
                 pub.publish(Float64(data=min(2000.0 * t, 400.0)))
 
             c.node.create_subscription(JointState, "/synchro/joint_states", on_js, cqos.STATE_QOS)
@@ -297,7 +382,63 @@ def measure_lockstep(domain, sim_seconds: float) -> dict:
     finally:
         proc.close()
     wall = (st["t1"] - st["t0"]) * 1e-9
-    return {"ticks": n_ticks, "sim_time": n_ticks * 1e-3, "wall_time": wall, "speed": n_ticks * 1e-3 / wall}
+    return {"ticks": n_ticks, "sim_time": n_ticks * 1e-3, "wall_time": wall, "speed": n_ticks * 1e-3 / wall,
+            "control_rate": control_rate or 1000.0}
+
+
+def measure_soak(domain, duration: float) -> dict:
+    """1 kHz commands to a realtime node stopped (SIGSTOP) 0.2 s of every second."""
+    import os
+    import signal as sig
+
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rosutil import RosClient, diagnostics_values, start_sim_node
+    from std_msgs.msg import Float64
+
+    from synchro_msgs_py import qos as cqos
+
+    proc = start_sim_node(domain, mode="realtime", publish_rate=1000.0, command_timeout=0.0,
+                          diagnostics_rate=2.0)
+    diags, sent, stalls = [], 0, 0
+    try:
+        with RosClient(domain, "soak_client") as c:
+            c.node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, cqos.DIAGNOSTICS_QOS)
+            pub = c.node.create_publisher(Float64, "/synchro/shift_force", cqos.COMMAND_QOS)
+            c.spin_until(lambda: pub.get_subscription_count() and diags, 60.0, "node up")
+            t0 = time.monotonic()
+            stopped = False
+            while (now := time.monotonic()) - t0 < duration:
+                phase = (now - t0) % 1.0
+                if 0.5 <= phase < 0.7 and not stopped:
+                    os.kill(proc.pid, sig.SIGSTOP)
+                    stopped, stalls = True, stalls + 1
+                elif phase >= 0.7 and stopped:
+                    os.kill(proc.pid, sig.SIGCONT)
+                    stopped = False
+                due = int((now - t0) * 1000)
+                while sent < due:
+                    sent += 1
+                    pub.publish(Float64(data=100.0 + sent % 100))
+                c.spin_once(0.0005)
+            if stopped:
+                os.kill(proc.pid, sig.SIGCONT)
+
+            def settled():
+                d = diagnostics_values(diags[-1])
+                return int(d["commands_received"]) + int(d["commands_lost"]) >= sent
+
+            try:
+                c.spin_until(settled, 5.0, "every command received or counted as lost")
+            except TimeoutError:
+                pass
+            n0 = len(diags)
+            c.spin_until(lambda: len(diags) > n0, 5.0, "final diagnostics")
+            d = diagnostics_values(diags[-1])
+    finally:
+        proc.close()
+    rec, lost = int(d["commands_received"]), int(d["commands_lost"])
+    return {"sent": sent, "received": rec, "lost": lost, "unaccounted": sent - rec - lost,
+            "stalls": stalls, "uncounted_gaps": int(d["commands_lost_uncounted_gaps"])}
 
 
 def _us(x):
@@ -309,7 +450,8 @@ def _ms(x):
 
 
 def report(r: dict) -> list[str]:
-    bare, timer, node, pp, ls = r["bare"], r["timer"], r["node"], r["pingpong"], r["lockstep"]
+    bare, pre, timer, node, pp = r["bare"], r["prepub"], r["timer"], r["node"], r["pingpong"]
+    ls, ls100, soak = r["lockstep"], r["lockstep_100"], r["soak"]
     lines = []
     add = lines.append
     add(f"synchro_sim_node real-time benchmark (1 kHz; node {node['wall_time']:.1f} s, "
@@ -321,13 +463,15 @@ def report(r: dict) -> list[str]:
     add(f"  ticks {node['ticks']}, missed deadlines {node['missed']} (caught up, no time dropped)")
     add("")
     add("tick lateness             p50          p99          max    late ticks")
-    for name, d in (("bare loop (floor)", bare), ("rclpy create_timer", timer), ("node", node)):
+    for name, d in (("bare loop (floor)", bare), ("bare loop publishing", pre),
+                    ("rclpy create_timer", timer), ("node", node)):
         add(f"  {name:20s} {_ms(d['p50'])} {_ms(d['p99'])} {_ms(d['max'])}  {d['late']:6d} / {d['ticks']}")
     add("")
     add("loop CPU per tick (thread CPU time):")
     add(f"  node total      p50 {_us(node['cpu_p50'])}   p99 {_us(node['cpu_p99'])}")
     add(f"  of which physics p50 {_us(node['cpu_physics_p50'])}   p99 {_us(node['cpu_physics_p99'])}")
-    add(f"  create_timer baseline (publish only) p50 {_us(timer.get('cpu_p50'))}")
+    add(f"  bare loop publishing pre-serialized bytes p50 {_us(pre['cpu_p50'])}   p99 {_us(pre['cpu_p99'])}")
+    add(f"  create_timer publishing message objects  p50 {_us(timer.get('cpu_p50'))}")
     add("")
     add("command -> state round trip       p50          p99      samples")
     add(f"  bare rclpy ping-pong      {_ms(pp['p50'])} {_ms(pp['p99'])}  {pp['n']}")
@@ -335,23 +479,35 @@ def report(r: dict) -> list[str]:
     add("")
     add(f"  bare ping-pong back to back  {_ms(pp['hot_p50'])} {_ms(pp['hot_p99'])}  {pp['hot_n']}")
     add("")
+    bound = 1e-3 / pp["hot_p50"]
     add(f"lockstep: {ls['sim_time']:.1f} s simulated in {ls['wall_time']:.2f} s wall -> "
         f"{ls['speed']:.1f}x real time ({ls['wall_time'] / ls['ticks'] * 1e6:.0f} us per 1 ms tick)")
-    add(f"  bound set by the back-to-back ping-pong alone (1 ms / its p50): "
-        f"{1e-3 / pp['hot_p50']:.1f}x real time")
+    add(f"  bound set by the back-to-back ping-pong alone (1 ms / its p50): {bound:.1f}x real time")
+    add(f"  control_rate 100 Hz: {ls100['sim_time']:.1f} s simulated in {ls100['wall_time']:.2f} s -> "
+        f"{ls100['speed']:.1f}x real time")
     add("")
+    add(f"command soak ({soak['stalls']} stalls of 0.2 s): sent {soak['sent']}, received {soak['received']}, "
+        f"counted lost {soak['lost']}, unaccounted {soak['unaccounted']}")
+    add("")
+    ratio = node["cpu_p50"] / pre["cpu_p50"]
     targets = [
-        ("real-time factor 1.000 within 1e-4", abs(node["real_time_factor"] - 1) <= 1e-4),
-        ("lateness p99 <= 1.5x bare-loop p99", node["p99"] <= 1.5 * bare["p99"]),
-        ("lateness p99 better than create_timer", node["p99"] < timer["p99"]),
-        ("CPU per tick <= 150 us (p50)", node["cpu_p50"] <= 150e-6),
-        ("round trip p99 <= 1.5x ping-pong p99", node["rtt_p99"] <= 1.5 * pp["p99"]),
-        ("lockstep >= 5x real time", ls["speed"] >= 5.0),
+        ("real-time factor 1.000 within 1e-4", abs(node["real_time_factor"] - 1) <= 1e-4,
+         f"|rtf-1| = {abs(node['real_time_factor'] - 1):.1e}"),
+        ("CPU per tick p50 <= 1.3x bare loop publishing pre-serialized", ratio <= 1.3, f"{ratio:.2f}x"),
+        ("lateness p99 <= 1.2x bare-loop floor p99", node["p99"] <= 1.2 * bare["p99"],
+         f"{node['p99'] / bare['p99']:.2f}x"),
+        ("round trip p99 <= ping-pong p99 + 1 tick", node["rtt_p99"] <= pp["p99"] + 1e-3,
+         f"{node['rtt_p99'] * 1e3:.3f} ms vs {(pp['p99'] + 1e-3) * 1e3:.3f} ms"),
+        ("lockstep >= 0.9x back-to-back ping-pong bound", ls["speed"] >= 0.9 * bound,
+         f"{ls['speed'] / bound:.2f}x of the bound"),
+        ("lockstep at control_rate 100 Hz >= 25x real time", ls100["speed"] >= 25.0, f"{ls100['speed']:.1f}x"),
+        ("every soak command received or counted lost", soak["unaccounted"] == 0,
+         f"{soak['unaccounted']} unaccounted"),
     ]
     add("targets:")
-    for text, ok in targets:
-        add(f"  [{'met' if ok else 'NOT met'}] {text}")
-    r["targets"] = {text: bool(ok) for text, ok in targets}
+    for text, ok, fig in targets:
+        add(f"  [{'met' if ok else 'MISSED'}] {text}: {fig}")
+    r["targets"] = {text: {"met": bool(ok), "figure": fig} for text, ok, fig in targets}
     return lines
 
 
@@ -361,6 +517,7 @@ def main(argv=None) -> int:
     ap.add_argument("--baseline-duration", type=float, default=None,
                     help="each baseline, wall s (default: duration / 3, at least 5)")
     ap.add_argument("--lockstep-seconds", type=float, default=5.0, help="simulated s of the lockstep run")
+    ap.add_argument("--soak-seconds", type=float, default=10.0, help="command soak with stalls, wall s")
     ap.add_argument("--priority", type=int, default=0,
                     help="realtime_priority of the node's loop thread (SCHED_FIFO; 0: normal scheduler)")
     ap.add_argument("--only", choices=["node", "lockstep"], help=argparse.SUPPRESS)
@@ -376,16 +533,22 @@ def main(argv=None) -> int:
     r = {"baseline_duration": bd, "duration": a.duration}
     with Domain() as dom:
         env = dom.env()
-        print(f"[1/5] bare deadline loop, {bd:g} s", file=sys.stderr)
+        print(f"[1/8] bare deadline loop, {bd:g} s", file=sys.stderr)
         r["bare"] = run_role("bare", bd, env)
-        print(f"[2/5] rclpy create_timer loop, {bd:g} s", file=sys.stderr)
+        print(f"[2/8] bare loop publishing pre-serialized states, {bd:g} s", file=sys.stderr)
+        r["prepub"] = measure_prepub(dom, bd)
+        print(f"[3/8] rclpy create_timer loop, {bd:g} s", file=sys.stderr)
         r["timer"] = run_role("timer", bd, env)
-        print(f"[3/5] rclpy ping-pong, {bd:g} s", file=sys.stderr)
+        print(f"[4/8] rclpy ping-pong, {bd:g} s", file=sys.stderr)
         r["pingpong"] = measure_pingpong(dom, bd)
-        print(f"[4/5] node realtime 1 kHz, {a.duration:g} s", file=sys.stderr)
+        print(f"[5/8] node realtime 1 kHz, {a.duration:g} s", file=sys.stderr)
         r["node"] = measure_node_realtime(dom, a.duration, a.priority)
-        print(f"[5/5] node lockstep, {a.lockstep_seconds:g} s simulated", file=sys.stderr)
+        print(f"[6/8] node lockstep, {a.lockstep_seconds:g} s simulated", file=sys.stderr)
         r["lockstep"] = measure_lockstep(dom, a.lockstep_seconds)
+        print(f"[7/8] node lockstep at control_rate 100 Hz, {a.lockstep_seconds:g} s simulated", file=sys.stderr)
+        r["lockstep_100"] = measure_lockstep(dom, a.lockstep_seconds, control_rate=100.0)
+        print(f"[8/8] command soak with stalls, {a.soak_seconds:g} s", file=sys.stderr)
+        r["soak"] = measure_soak(dom, a.soak_seconds)
     lines = report(r)
     print("\n".join(lines))
     if a.json:

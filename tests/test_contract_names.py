@@ -68,6 +68,7 @@ def test_table_directions_and_types():
         "internal": ("std_msgs/msg/Float64MultiArray", "out"),
         "/diagnostics": ("diagnostic_msgs/msg/DiagnosticArray", "out"),
         "/clock": ("rosgraph_msgs/msg/Clock", "out"),
+        "run": ("std_msgs/msg/UInt32", "out"),
     }
     (reset,) = c.SERVICES
     assert (reset.name, reset.type) == ("reset", "std_srvs/srv/Trigger")

@@ -14,6 +14,7 @@ from rosutil import SIM_NODE_NAME, Domain, RosClient, start_sim_node, wait_until
 
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
 
 from synchro_msgs_py import conversions as conv
 from synchro_msgs_py import qos as cqos
@@ -52,6 +53,12 @@ def test_scaled_mode_with_params_file_publishes_clock(tmp_path):
                 clocks = c.collect("/clock", Clock, cqos.CLOCK_QOS)
                 js = c.collect("/synchro/joint_states", JointState, cqos.STATE_QOS)
                 c.spin_until(lambda: len(clocks) >= 2, 20.0, "/clock")
+                # waiting for the first command: /clock stays at 0
+                assert {conv.time_to_ns(m.clock) for m in clocks} == {0}
+                pub = c.node.create_publisher(Float64, "/synchro/shift_force", cqos.COMMAND_QOS)
+                c.spin_until(lambda: pub.get_subscription_count(), 10.0, "command topic matched")
+                pub.publish(Float64(data=50.0))
+                c.spin_until(lambda: conv.time_to_ns(clocks[-1].clock) > 0, 10.0, "the run's time to start")
                 n0 = len(clocks)
                 c.spin_until(lambda: len(clocks) >= n0 + 200, 10.0, "1 s of /clock at 200 Hz")
                 assert c.get_parameters(SIM_NODE_NAME, "publish_rate", "sleeve_mass", "mode") == [

@@ -15,6 +15,9 @@
     realtime_priority: 0.0  # -
     max_wall_time: 0.0  # s
     exit_after_engaged: false  # -
+    control_rate: 0.0  # Hz
+    wait_for_command: true  # -
+    owner_check_wait: 1.0  # s
     wait_for_peers: true  # -
     # model (SI units)
     sleeve_mass: 1.5  # kg
