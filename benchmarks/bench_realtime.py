@@ -38,6 +38,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import struct
 import subprocess
 import sys
 import time
@@ -353,7 +354,6 @@ def measure_lockstep(domain, sim_seconds: float, control_rate: float = 0.0) -> d
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
 
-    from synchro_msgs_py import conversions as conv
     from synchro_msgs_py import qos as cqos
 
     n_ticks = int(sim_seconds * 1000)
@@ -364,20 +364,26 @@ def measure_lockstep(domain, sim_seconds: float, control_rate: float = 0.0) -> d
             pub = c.node.create_publisher(Float64, "/synchro/shift_force", cqos.COMMAND_QOS)
             st = {"n": 0, "t0": None, "t1": None}
 
-            def on_js(msg):
+            stamp = struct.Struct("<iI")
+            cmd = Float64()
+
+            def on_js(raw):
+                # raw bytes: the client reads only the stamp (offset 4, after the CDR header),
+                # so the figure is the node's and the transport's, not rclpy's decoding
                 if st["t0"] is None:
                     st["t0"] = time.monotonic_ns()
                 st["n"] += 1
                 if st["n"] > n_ticks:
                     st["t1"] = time.monotonic_ns()
                     return
-                t_ns = conv.time_to_ns(msg.header.stamp)
+                sec, nsec = stamp.unpack_from(raw, 4)
+                t_ns = sec * 1_000_000_000 + nsec
                 if (t_ns // 1_000_000) % every:
                     return  # this state does not ask for a command
-                t = t_ns * 1e-9
-                pub.publish(Float64(data=min(2000.0 * t, 400.0)))
+                cmd.data = min(2000.0 * t_ns * 1e-9, 400.0)
+                pub.publish(cmd)
 
-            c.node.create_subscription(JointState, "/synchro/joint_states", on_js, cqos.STATE_QOS)
+            c.node.create_subscription(JointState, "/synchro/joint_states", on_js, cqos.STATE_QOS, raw=True)
             c.spin_until(lambda: st["t1"] is not None, 60.0 + 10 * sim_seconds, "lockstep run")
     finally:
         proc.close()

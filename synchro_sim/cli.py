@@ -17,7 +17,7 @@ from pathlib import Path
 import yaml
 
 from .params import SPEC_BY_NAME, Params, specs_yaml
-from .profiles import parse_profile
+from .profiles import ZeroOrderHold, hold_ticks, parse_profile
 from .stepper import DEFAULT_DT_MAX
 
 
@@ -63,6 +63,9 @@ def _cmd_run(args) -> int:
 
     params = _load_params(args)
     profile = parse_profile(args.profile)
+    if args.control_rate is not None:
+        # the controller at control_rate, states at rate: as the lockstep node with control_rate
+        profile = ZeroOrderHold(profile, hold_ticks(args.rate, args.control_rate))
     t0 = time.perf_counter()
     res = simulate(params, profile, control_rate_hz=args.rate, dt_max=args.dt, t_end=args.t_end)
     wall = time.perf_counter() - t0
@@ -125,7 +128,12 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--json", metavar="OUT")
     rp.add_argument("--csv", metavar="OUT")
     rp.add_argument("--plot", metavar="OUT.png")
-    rp.add_argument("--rate", type=float, default=1000.0, help="control (profile) rate, Hz")
+    rp.add_argument("--rate", type=float, default=1000.0,
+                    help="tick rate, Hz: one sample per tick (the node's publish_rate); the profile is "
+                         "asked every tick unless --control-rate is given")
+    rp.add_argument("--control-rate", type=float, default=None, metavar="HZ",
+                    help="ask the profile at this rate and hold its force in between (zero-order hold; "
+                         "must divide --rate; the node's control_rate)")
     rp.add_argument("--dt", type=float, default=DEFAULT_DT_MAX, help="largest integration substep, s")
     rp.add_argument("--t-end", type=float, default=2.0, help="give up after this simulated time, s")
     rp.set_defaults(fn=_cmd_run)

@@ -6,6 +6,9 @@ A campaign file::
     description: the paper's schedule at the paper's parameters
     mode: lockstep                    # lockstep (default) or realtime
     publish_rate: 1000.0              # Hz, control/publish rate (default 1000)
+    control_rate: 100.0               # Hz, the controller's rate (default publish_rate, which
+                                      #   it must divide): a command every publish_rate /
+                                      #   control_rate ticks, held in between
     defaults:                         # merged into every run (optional)
       parameters: {oil_temperature_degc: 90.0}
       end: {stop_on: [engaged, clash], timeout: 1.0}
@@ -103,6 +106,7 @@ CAMPAIGN_SCHEMA: dict[str, Any] = {
         "description": {"type": "string"},
         "mode": {"enum": list(MODES)},
         "publish_rate": {"type": "number", "exclusiveMinimum": 0, "maximum": 10000},
+        "control_rate": {"type": "number", "exclusiveMinimum": 0, "maximum": 10000},
         "defaults": {"type": "object", "additionalProperties": False,
                      "properties": {k: _RUN_PROPS[k] for k in ("parameters", "repetitions", "end",
                                                                "profile")}},
@@ -160,6 +164,16 @@ class Campaign:
     description: str
     runs: tuple[RunSpec, ...]
     source: dict[str, Any]
+    control_rate: float | None = None  # Hz; None: publish_rate
+
+    @property
+    def hold_ticks(self) -> int:
+        """Ticks per command (publish_rate / control_rate)."""
+        if self.control_rate is None:
+            return 1
+        from synchro_sim.profiles import hold_ticks
+
+        return hold_ticks(self.publish_rate, self.control_rate)
 
 
 def _entry_of(path: list) -> str:
@@ -324,9 +338,15 @@ def validate_campaign_dict(doc: Any, *, source: str = "<campaign>",
                 runs.append(RunSpec(name=name, entry=f"runs[{i}] ({r['name']!r})", profile=prof,
                                     parameters=prm, end=end, repetition=rep, repetitions=reps,
                                     sweep_values=values, base_dir=str(base_dir)))
-    return Campaign(name=doc["campaign"], path=None, mode=doc.get("mode", "lockstep"),
+    camp = Campaign(name=doc["campaign"], path=None, mode=doc.get("mode", "lockstep"),
                     publish_rate=float(doc.get("publish_rate", 1000.0)),
-                    description=doc.get("description", ""), runs=tuple(runs), source=doc)
+                    description=doc.get("description", ""), runs=tuple(runs), source=doc,
+                    control_rate=(float(doc["control_rate"]) if "control_rate" in doc else None))
+    try:
+        camp.hold_ticks
+    except ValueError as exc:
+        raise CampaignError(f"{source}: control_rate: {exc}") from None
+    return camp
 
 
 def load_campaign(path: str | Path) -> Campaign:
@@ -341,4 +361,4 @@ def load_campaign(path: str | Path) -> Campaign:
     except yaml.YAMLError as exc:
         raise CampaignError(f"{p}: not valid YAML: {exc}") from None
     c = validate_campaign_dict(doc, source=str(p), base_dir=p.parent)
-    return Campaign(c.name, p, c.mode, c.publish_rate, c.description, c.runs, c.source)
+    return Campaign(c.name, p, c.mode, c.publish_rate, c.description, c.runs, c.source, c.control_rate)

@@ -238,6 +238,7 @@ class CampaignRunner:
         argv = [sys.executable, "-m", "synchro_sim_node", "--ros-args",
                 "-r", f"__ns:=/{self.namespace}",
                 "-p", f"mode:={self.c.mode}", "-p", f"publish_rate:={self.c.publish_rate!r}",
+                "-p", f"control_rate:={self.c.publish_rate / self.c.hold_ticks!r}",
                 *self.sim_args]
         self.log(f"starting the simulation node: {' '.join(argv[1:])}")
         # Own session: a Ctrl-C reaches only us, and we stop the node after closing the
@@ -365,6 +366,8 @@ class CampaignRunner:
                 return  # a state of before the reset (a late tick 0 included)
             run["started"] = True
             run["t0_wall"] = time.monotonic()
+        elif t_ns == 0 and run["trace"].t_last_ns == 0:
+            return  # realtime: the node repeats tick 0 until our first command starts the run
         elif t_ns <= run["trace"].t_last_ns:
             run["done"], run["end_reason"] = True, "failed"
             run["error"] = (f"simulated time went back from {run['trace'].t_last_ns * 1e-9:g} s "
@@ -388,7 +391,9 @@ class CampaignRunner:
         if reason is not None:
             run["done"], run["end_reason"] = True, reason
             return
-        obs = conv.observation_from_messages(int(k), js, phase, internal=im)
+        if k % self.c.hold_ticks:
+            return  # control_rate: only every hold_ticks-th state asks for a command
+        obs = conv.observation_from_messages(int(k // self.c.hold_ticks), js, phase, internal=im)
         force = float(run["profile"](obs))
         if not math.isfinite(force):
             force = 0.0  # a law must never send NaN: the node would refuse it anyway
