@@ -207,3 +207,48 @@ def test_zero_order_hold_rates_are_validated(bad):
     with pytest.raises(ValueError, match="control rate"):
         hold_ticks(1000.0, bad)
     assert hold_ticks(1000.0, 100.0) == 10 and hold_ticks(1000.0, 1000.0) == 1
+
+
+def test_campaign_at_control_rate_records_the_zero_order_hold_run(tmp_path):
+    import subprocess
+    import sys
+    import textwrap
+
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    camp = tmp_path / "c.yaml"
+    camp.write_text(textwrap.dedent("""
+        campaign: multirate
+        mode: lockstep
+        publish_rate: 1000.0
+        control_rate: 100.0
+        runs:
+          - name: paper
+            profile: paper
+            end: {timeout: 1.0}
+    """))
+    out = tmp_path / "bags"
+    with Domain() as dom:
+        p = subprocess.run([sys.executable, "-m", "synchro_controller", "--campaign", str(camp),
+                            "--output", str(out), "--no-progress"], env=dom.env(),
+                           capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stdout + p.stderr
+    res = synchro_sim.simulate(Params(), ZeroOrderHold(PaperProfile(), 10), control_rate_hz=1000.0, t_end=1.0)
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    with AnyReader([out / "multirate" / "paper"], default_typestore=ts) as r:
+        msgs = {}
+        for c, _t, raw in r.messages():
+            msgs.setdefault(c.topic, []).append(r.deserialize(raw, c.msgtype))
+    js, cmd = msgs["/synchro/joint_states"], msgs["/synchro/shift_force"]
+    n = len(res.t)
+    assert len(js) >= n and {m.header.frame_id for m in js} == {js[0].header.frame_id}
+    assert run_of_frame_id(js[0].header.frame_id) is not None
+    # the latched run topic: the run of these states last (a recorder that subscribes before the
+    # reset also gets the previous run's latched number first)
+    assert msgs["/synchro/run"][-1].data == run_of_frame_id(js[0].header.frame_id)
+    q = np.array([list(m.position) for m in js[:n]])
+    assert np.array_equal(q, np.asarray(res.q))
+    held = np.asarray(res.commands)[::10]
+    np.testing.assert_array_equal(np.array([m.data for m in cmd])[:len(held)], held[:len(cmd)])
+    assert abs(len(cmd) - len(held)) <= 1
