@@ -252,3 +252,20 @@ def test_campaign_at_control_rate_records_the_zero_order_hold_run(tmp_path):
     held = np.asarray(res.commands)[::10]
     np.testing.assert_array_equal(np.array([m.data for m in cmd])[:len(held)], held[:len(cmd)])
     assert abs(len(cmd) - len(held)) <= 1
+
+
+def test_free_running_start_on_request():
+    with Domain() as dom:
+        proc = start_sim_node(dom, mode="realtime", wait_for_command=False, diagnostics_rate=10.0)
+        try:
+            with RosClient(dom) as c:
+                js = c.collect("/synchro/joint_states", JointState, cqos.STATE_QOS)
+                diags = c.collect("/diagnostics", DiagnosticArray, cqos.DIAGNOSTICS_QOS)
+                # no command at all: the run's time still starts at once
+                c.spin_until(lambda: js and conv.time_to_ns(js[-1].header.stamp) > 300_000_000, 20,
+                             "time running without a command")
+                d = _diag(c, diags, lambda v: True)
+                assert d["state"] == "running" and d["watchdog"].startswith("tripped")
+                assert float(d["shift_force_applied"]) == 0.0
+        finally:
+            proc.close()
