@@ -1,7 +1,6 @@
 """Run boundaries, one owner per topic and multi-rate lockstep, against real node processes."""
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest

@@ -343,7 +343,7 @@ def validate_campaign_dict(doc: Any, *, source: str = "<campaign>",
                     description=doc.get("description", ""), runs=tuple(runs), source=doc,
                     control_rate=(float(doc["control_rate"]) if "control_rate" in doc else None))
     try:
-        camp.hold_ticks
+        _ = camp.hold_ticks  # validates control_rate against publish_rate
     except ValueError as exc:
         raise CampaignError(f"{source}: control_rate: {exc}") from None
     return camp

@@ -67,14 +67,15 @@ Modes (parameter ``mode``):
     control_rate ticks per command) the node waits for a command only after
     ticks k = 0, N, 2N, ...: the command holds over the N ticks that follow,
     each stepped and published at once, which is ``simulate`` with
-    ``synchro_sim.profiles.ZeroOrderHold(profile, N)``. A silent controller stalls the simulation (it is never skipped) and
-    diagnostics say so. With ``wait_for_peers`` (default), tick 0 goes out only
-    once a ``joint_states`` subscriber and a ``shift_force`` publisher are
-    matched. Commands received before tick 0 is out are ignored (counted).
-    Each published state is answered by one command only: commands received
-    while a tick is being computed (a second publisher, a flood, a stale
-    answer) are taken off the queue just before the next state goes out and
-    counted as ``commands_extra_in_lockstep``; they never advance a tick.
+    ``synchro_sim.profiles.ZeroOrderHold(profile, N)``. A silent controller
+    stalls the simulation (it is never skipped) and diagnostics say so. With
+    ``wait_for_peers`` (default), tick 0 goes out only once a ``joint_states``
+    subscriber and a ``shift_force`` publisher are matched. Commands received
+    before tick 0 is out are ignored (counted). Each published state is
+    answered by one command only: commands received while a tick is being
+    computed (a second publisher, a flood, a stale answer) are taken off the
+    queue just before the next state goes out and counted as
+    ``commands_extra_in_lockstep``; they never advance a tick.
 
 Bad input policy (all counted in ``/diagnostics``):
 
