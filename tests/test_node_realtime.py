@@ -98,10 +98,11 @@ def _counts(d):
 def test_waiting_start_then_time_counts_from_the_first_command(rt):
     g = rt
     # before any command: the initial state, stamped 0, at publish_rate; diagnostics say so
+    g["client"].spin_until(lambda: len(g["js"]) > 100, 20.0, "100 states before any command")
     d = _diag(g, lambda v: v["state"] == "waiting for the first command" and float(v["wall_time"]) > 0.3,
               what="waiting diagnostics")
     assert float(d["sim_time"]) == 0.0 and "waiting for the first command" in d["_message"]
-    assert len(g["js"]) > 100 and all(conv.time_to_ns(m.header.stamp) == 0 for m in g["js"])
+    assert all(conv.time_to_ns(m.header.stamp) == 0 for m in g["js"])
     assert {m.header.frame_id for m in g["js"]} == {"run_000000"}
     n0 = len(g["js"])
     t_cmd = time.monotonic()
