@@ -27,6 +27,9 @@ module             contents
                    and keys, PARENT_PID_ENV
 ``provenance``     package_versions (what a run's manifest records)
 ``bag``            the rosbag2 MCAP format: writer, reader, CDR, QoS, recovery
+``runs``           run markers: run_frame_id, run_of_frame_id
+``wire``           exact CDR bytes of the per-tick messages (JointStateWire,
+                   InternalWire, clock_bytes)
 =================  ==========================================================
 """
 from __future__ import annotations
@@ -36,11 +39,11 @@ import importlib
 _EXPORTS: dict[str, tuple[str, ...]] = {
     "topics": (
         "NAMESPACE", "SHIFT_FORCE", "JOINT_STATES", "PHASE", "INTERNAL", "DIAGNOSTICS", "CLOCK",
-        "RESET", "IN", "OUT", "TopicSpec", "ServiceSpec", "TOPICS", "SERVICES", "topic_spec", "resolve",
+        "RUN", "RESET", "IN", "OUT", "TopicSpec", "ServiceSpec", "TOPICS", "SERVICES", "topic_spec", "resolve",
     ),
     "qos": (
         "QosSpec", "QOS_SPECS", "COMMAND_QOS", "STATE_QOS", "PHASE_QOS", "DIAGNOSTICS_QOS", "CLOCK_QOS",
-        "qos_spec", "qos_profile", "qos_profile_dict", "offered_profile", "offered_qos_profiles_yaml",
+        "RUN_QOS", "qos_spec", "qos_profile", "qos_profile_dict", "offered_profile", "offered_qos_profiles_yaml",
     ),
     "joints": (
         "JOINT_NAMES", "JOINT_UNITS", "JOINT_VELOCITY_UNITS", "JOINT_EFFORT_UNITS", "JOINT_INDEX",
@@ -64,6 +67,8 @@ _EXPORTS: dict[str, tuple[str, ...]] = {
         "PARENT_PID_ENV", "DIAGNOSTIC_NAME", "DIAGNOSTIC_KEYS", "ResetReply", "parse_reset_reply",
         "reset_reply_text", "node_status_values",
     ),
+    "runs": ("RUN_FRAME_PREFIX", "run_frame_id", "run_of_frame_id"),
+    "wire": ("JointStateWire", "InternalWire", "clock_bytes", "cdr_template"),
     "schemas": (
         "ros2msg_schema", "ros2msg_schema_bytes", "type_hash", "full_type_name", "msg_text",
         "package_share_directory", "DefinitionNotFoundError", "SCHEMA_ENCODING", "schema_and_hash",

@@ -26,7 +26,8 @@ DIAGNOSTIC_NAME = "synchro_sim_node: simulation"
 
 #: Keys of the node's diagnostics status, in the order the node sends them.
 DIAGNOSTIC_KEYS: tuple[str, ...] = (
-    "mode", "state", "publish_rate", "real_time_factor_setting", "real_time_factor",
+    "mode", "state", "publish_rate", "control_rate", "ticks_per_command", "run",
+    "real_time_factor_setting", "real_time_factor",
     "real_time_factor_window", "sim_time", "wall_time", "tick", "ticks", "missed_ticks",
     "late_ticks", "tick_lateness_p50", "tick_lateness_p99", "tick_lateness_max",
     "loop_period_p50", "loop_period_p99", "loop_period_max", "cpu_per_tick_p50",
@@ -34,6 +35,7 @@ DIAGNOSTIC_KEYS: tuple[str, ...] = (
     "cpu_physics_per_tick_p99", "stats_window_ticks", "commands_received",
     "commands_accepted", "commands_refused", "commands_clamped_negative",
     "commands_clamped_high", "commands_ignored_before_start", "commands_extra_in_lockstep",
+    "commands_lost", "commands_lost_uncounted_gaps", "command_publishers", "state_publishers",
     "foreign_type_publishers", "watchdog", "watchdog_trips", "command_timeout",
     "last_command_age", "shift_force_max", "shift_force_applied", "phase", "t_sync",
     "t_engaged", "resets", "reset_failures", "last_reset_error",

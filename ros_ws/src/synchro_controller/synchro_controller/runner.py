@@ -119,7 +119,9 @@ class CampaignRunner:
         self.period_ns = int(round(1e9 / campaign.publish_rate))
         self.rows: list[dict[str, Any]] = []
         self._sim = SimProcess(self.out_dir, namespace=self.namespace, mode=campaign.mode,
-                               publish_rate=campaign.publish_rate, sim_args=self.sim_args, log=log)
+                               publish_rate=campaign.publish_rate,
+                               control_rate=campaign.publish_rate / campaign.hold_ticks,
+                               sim_args=self.sim_args, log=log)
         self._run: RunState | None = None
 
     # ------------------------------------------------------------------ checks
@@ -252,6 +254,8 @@ class CampaignRunner:
                 return  # a state of before the reset (a late tick 0 included)
             run.started = True
             run.t0_wall = time.monotonic()
+        elif t_ns == 0 and run.trace.t_last_ns == 0:
+            return  # realtime: the node repeats tick 0 until our first command starts the run
         elif t_ns <= run.trace.t_last_ns:
             run.end(EndReason.FAILED, f"simulated time went back from {run.trace.t_last_ns * 1e-9:g} s "
                                       f"to {t_ns * 1e-9:g} s (reset by someone else?)")
@@ -271,7 +275,10 @@ class CampaignRunner:
         if reason is not None:
             run.end(reason)
             return
-        obs = conv.observation_from_messages(int(k), tick.joint_states, phase, internal=tick.internal)
+        if k % self.c.hold_ticks:
+            return  # control_rate: only every hold_ticks-th state asks for a command
+        obs = conv.observation_from_messages(int(k // self.c.hold_ticks), tick.joint_states, phase,
+                                             internal=tick.internal)
         trace.on_command(self.sim.send_force(run.profile(obs)))
         run.last_tick_wall = time.monotonic()
 

@@ -15,11 +15,13 @@ class SimProcess:
     """``python -m synchro_sim_node`` for one campaign; log and pid file in ``out_dir``."""
 
     def __init__(self, out_dir: Path, *, namespace: str, mode: str, publish_rate: float,
-                 sim_args: Sequence[str] = (), log: Callable[[str], None] = print):
+                 control_rate: float | None = None, sim_args: Sequence[str] = (), log: Callable[[str], None] = print):
         self.out_dir = out_dir
         self.argv = [sys.executable, "-m", "synchro_sim_node", "--ros-args",
                      "-r", f"__ns:=/{namespace}",
-                     "-p", f"mode:={mode}", "-p", f"publish_rate:={publish_rate!r}", *sim_args]
+                     "-p", f"mode:={mode}", "-p", f"publish_rate:={publish_rate!r}",
+                     "-p", f"control_rate:={(publish_rate if control_rate is None else control_rate)!r}",
+                     *sim_args]
         self.log = log
         self.proc: subprocess.Popen | None = None
 
