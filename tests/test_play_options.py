@@ -16,7 +16,7 @@ import pytest
 from synchro_sim import Params, profiles
 
 from synchro_bag import write
-from synchro_bag.reader import open_bag
+from synchro_msgs_py.bag.reader import open_bag
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 from rosutil import Domain, NodeProcess, RosClient  # noqa: E402
