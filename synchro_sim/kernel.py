@@ -427,3 +427,205 @@ def advance_packed(t0, t_target, n, q, v, e, g, force, tol, fbuf, ibuf, ebuf, ou
                 return t0, -2
     return advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
                    rows, rows2, use_min, tol, out[0:5], out[5:5 + m], out[5 + m:14 + m], out[14 + m:17 + m])
+
+
+# --------------------------------------------------------------------------------------------
+# Compiled driver loop for open-loop profiles (synchro_sim.openloop). It runs the ticks of
+# synchro_sim.simulate.simulate -- profile, sample, step_to's substep loop -- without returning
+# to Python until an event fires, and calls the same evaluate/advance as the per-tick path, so
+# both give the same bits. Phase transitions stay in Python (Stepper._transition).
+
+#: Columns of one recorded sample: t, q (5), qd (5), then the multiplier slots, then REC_TAIL.
+REC_HEAD = 11
+#: After the slots: shift force, cone torque, cone normal force, chamfer force, spline torque,
+#: drive torque, slip, friction power.
+REC_TAIL = 8
+#: Layout of the driver's float state ``fs`` and int state ``ist``.
+FS_T, FS_FORCE, FS_PHASE_START, FS_PROFILE_STATE, FS_T_TARGET, FS_H_MAX, FS_TOL = range(7)
+(IS_K, IS_N_MAX, IS_PERIOD_NS, IS_NREC, IS_VALID, IS_FORCE_DEP, IS_PHASE_CLASS, IS_MID_TICK, IS_STOP,
+ IS_FIRED) = range(10)
+#: Return codes of drive_ticks.
+DRIVE_TICKS_DONE, DRIVE_EVENT, DRIVE_STOPPED, DRIVE_FULL = range(4)
+#: Layout of the output recipe ``orec`` (see pack_output_recipe).
+_OR_KIND, _OR_C1, _OR_C2, _OR_CCOEF, _OR_CH, _OR_CHCOEF, _OR_SPL, _OR_SIN, _OR_SLOTS = range(9)
+
+
+def pack_output_recipe(system, sin_alpha: float) -> np.ndarray:
+    """A phase system's recipe of derived outputs (PhaseSystem.derived) as numbers for drive_ticks."""
+    r = system.cone_recipe
+    if r[0] == "dry":
+        cone = (0.0, r[1], -1.0, r[2])
+    elif r[0] == "stick":
+        cone = (1.0, r[1], r[2], 0.0)
+    else:
+        cone = (2.0, -1.0, -1.0, 0.0)
+    c = system.chamfer_recipe
+    chamfer = (c[0], c[1]) if c is not None else (-1.0, 0.0)
+    spline = system.spline_row if system.spline_row is not None else -1.0
+    return np.array([*cone, *chamfer, spline, sin_alpha, *system.slot_index], dtype=np.float64)
+
+
+@njit(cache=True)
+def _py_min(a, b):
+    """Python's min(a, b): ``a`` unless ``b`` is smaller (keeps the sign of a zero as Python does)."""
+    return b if b < a else a
+
+
+@njit(cache=True)
+def _py_max(a, b):
+    return b if b > a else a
+
+
+@njit(cache=True)
+def open_loop_force(kind, fpar, tab, k, t, phase_class, phase_start, state):
+    """Force of an encoded open-loop profile (synchro_sim.profiles.encode_open_loop) at tick ``k``.
+
+    The same operations as the profile classes' __call__. ``state[0]`` is the
+    paper schedule's remembered bump start (NaN: none), updated in place.
+    """
+    if kind == 0:  # paper
+        if phase_class == 1:
+            f = fpar[2] + fpar[3] * (t - phase_start)
+        elif phase_class == 2:
+            if math.isnan(state[0]):
+                state[0] = phase_start
+            f = fpar[4] + fpar[3] * (t - state[0])
+        else:
+            state[0] = math.nan
+            return _py_min(fpar[0] * t, fpar[1])
+        return _py_min(_py_max(f, fpar[5]), fpar[1])
+    if kind == 1:  # ramp
+        return _py_min(fpar[0] * t, fpar[1])
+    if kind == 2:  # step
+        return fpar[0]
+    if kind == 3:  # table
+        return np.interp(t, tab[0], tab[1])
+    n = tab.shape[1]  # sequence: the last force holds
+    return tab[0, k if k < n else n - 1]
+
+
+@njit(cache=True)
+def _record(row, t, q, v, out, m, orec, command):
+    """One sample as Stepper.sample_row builds it, into ``row``."""
+    nslot = row.shape[0] - REC_HEAD - REC_TAIL
+    lam = out[5:5 + m]
+    powers = out[5 + m:14 + m]
+    aux = out[14 + m:17 + m]
+    row[0] = t
+    for i in range(5):
+        row[1 + i] = q[i]
+        row[6 + i] = v[i]
+    for j in range(nslot):
+        row[REC_HEAD + j] = 0.0
+    for j in range(m):
+        row[REC_HEAD + int(orec[_OR_SLOTS + j])] = lam[j]
+    kind = orec[_OR_KIND]
+    if kind == 0.0:
+        cone_axial = lam[int(orec[_OR_C1])]
+        cone_torque = orec[_OR_CCOEF] * cone_axial
+    elif kind == 1.0:
+        cone_axial = lam[int(orec[_OR_C1])]
+        cone_torque = -lam[int(orec[_OR_C2])]
+    else:
+        cone_axial = aux[0]
+        cone_torque = aux[1] + aux[2]
+    chamfer = orec[_OR_CHCOEF] * lam[int(orec[_OR_CH])] if orec[_OR_CH] >= 0.0 else 0.0
+    spline = lam[int(orec[_OR_SPL])] if orec[_OR_SPL] >= 0.0 else 0.0
+    o = REC_HEAD + nslot
+    row[o] = command
+    row[o + 1] = cone_torque
+    row[o + 2] = cone_axial / orec[_OR_SIN]
+    row[o + 3] = chamfer
+    row[o + 4] = spline
+    row[o + 5] = -lam[0]
+    row[o + 6] = v[1] - v[4]
+    row[o + 7] = powers[5] + powers[6] + powers[7]
+
+
+@njit(cache=True)
+def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, okind, fpar, tab, pstate, rec):
+    """Run control ticks of one sub-phase under an encoded open-loop profile.
+
+    State in and out: ``fs`` (floats, FS_*), ``ist`` (ints, IS_*), q, v, e, g
+    and ``out`` (the evaluation at the current state, valid if
+    ist[IS_VALID]). Each tick: the profile's command, the sample into
+    ``rec[ist[IS_NREC]]`` and step_to's substep loop; ist[IS_MID_TICK] = 1
+    resumes the loop of the current tick (after a transition in Python).
+
+    Returns DRIVE_TICKS_DONE (n_max ticks), DRIVE_EVENT (ist[IS_FIRED]: the
+    event row, or -2 when an event holds at once under a new force; the tick
+    is then unfinished), DRIVE_STOPPED (a tick boundary with ist[IS_STOP]) or
+    DRIVE_FULL (no room in ``rec``).
+    """
+    pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S = _unpack(fbuf, ibuf)
+    rows, rows2, use_min = _split_events(ebuf)
+    m = lg.shape[0]
+    acc = out[0:5]
+    lam = out[5:5 + m]
+    pw = out[5 + m:14 + m]
+    aux = out[14 + m:17 + m]
+    t = fs[FS_T]
+    force = fs[FS_FORCE]
+    h_max = fs[FS_H_MAX]
+    tol = fs[FS_TOL]
+    t_target = fs[FS_T_TARGET]
+    k = ist[IS_K]
+    nrec = ist[IS_NREC]
+    valid = ist[IS_VALID]
+    recheck = False
+    status = DRIVE_TICKS_DONE
+    while True:
+        if ist[IS_MID_TICK] == 0:
+            if k >= ist[IS_N_MAX]:
+                status = DRIVE_TICKS_DONE
+                break
+            if ist[IS_STOP] != 0:
+                status = DRIVE_STOPPED
+                break
+            if nrec >= rec.shape[0]:
+                status = DRIVE_FULL
+                break
+            command = open_loop_force(okind, fpar, tab, k, t, ist[IS_PHASE_CLASS], fs[FS_PHASE_START], pstate)
+            if valid == 0:
+                evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, pw, aux)
+                valid = 1
+            _record(rec[nrec], t, q, v, out, m, orec, command)
+            nrec += 1
+            k += 1
+            t_target = (k * ist[IS_PERIOD_NS]) * 1e-9
+            recheck = command != force and ist[IS_FORCE_DEP] != 0
+            if command != force:
+                force = command
+                valid = 0
+            ist[IS_MID_TICK] = 1
+        fired = -1
+        while t < t_target:
+            n = max(1, math.ceil((t_target - t) / h_max - 1e-9))
+            if recheck:
+                evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, pw, aux)
+                event_values(rows, rows2, use_min, q, v, lam, force, g)
+                valid = 1
+                recheck = False
+                for r in range(g.shape[0]):
+                    if g[r] >= 0.0:
+                        fired = -2
+                        break
+                if fired == -2:
+                    break
+            t, fired = advance(t, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G,
+                               phi, c, S, rows, rows2, use_min, tol, acc, lam, pw, aux)
+            valid = 1
+            if fired >= 0:
+                break
+        if fired != -1:
+            ist[IS_FIRED] = fired
+            status = DRIVE_EVENT
+            break
+        ist[IS_MID_TICK] = 0
+    fs[FS_T] = t
+    fs[FS_FORCE] = force
+    fs[FS_T_TARGET] = t_target
+    ist[IS_K] = k
+    ist[IS_NREC] = nrec
+    ist[IS_VALID] = valid
+    return status

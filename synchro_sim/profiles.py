@@ -276,3 +276,71 @@ def parse_profile(spec: str) -> Profile:
         missing = [k for k in cls.__dataclass_fields__ if k not in kwargs and not k.startswith("_")]
         raise ValueError(f"profile {kind} needs {', '.join(missing)} (e.g. {kind}:"
                          + ",".join(f"{k}=..." for k in missing) + ")") from None
+
+
+# --------------------------------------------------------------------------------------------
+# Open-loop encoding: the profiles that read only (k, t, phase, phase_start) as numbers, so that
+# the compiled driver (synchro_sim.kernel.drive_ticks) evaluates them inside its loop. Each kind
+# computes its force with the same floating-point operations, in the same order, as its __call__.
+
+#: Kind codes of :class:`OpenLoopCode` (the compiled driver switches on them).
+OL_PAPER, OL_RAMP, OL_STEP, OL_TABLE, OL_SEQUENCE = range(5)
+#: Phase classes the paper schedule distinguishes: before blocker release, release, late.
+PHASE_EARLY, PHASE_RELEASE, PHASE_LATE = range(3)
+
+
+@dataclass(frozen=True)
+class OpenLoopCode:
+    """An open-loop profile as numbers.
+
+    ``fpar``: the scalar settings (paper: rate, max, release, release_rate,
+    bump, floor; ramp: rate, max; step: force). ``tab``: rows of the table
+    kind (t; F) or the sequence (F), an empty (2, 0) array otherwise.
+    ``state``: the paper schedule's remembered bump start (NaN: none).
+    """
+
+    kind: int
+    fpar: np.ndarray
+    tab: np.ndarray
+    state: float = math.nan
+
+
+def phase_class(phase: str) -> int:
+    """The paper schedule's view of a sub-phase label (PHASE_EARLY, PHASE_RELEASE or PHASE_LATE)."""
+    if phase in _RELEASE_PHASES:
+        return PHASE_RELEASE
+    return PHASE_LATE if phase in _LATE_PHASES else PHASE_EARLY
+
+
+def encode_open_loop(profile) -> OpenLoopCode | None:
+    """The compiled form of ``profile``, or None if it must be called from Python at every tick.
+
+    Only the exact built-in classes are encoded (a subclass may override
+    ``__call__``); a sequence with a force the stepper would refuse (negative
+    or not finite) is not encoded, so that the per-tick path raises its error.
+    """
+    empty = np.zeros((2, 0))
+    kind = type(profile)
+    if kind is PaperProfile:
+        fpar = np.array([profile.rate, profile.max, profile.release, profile.release_rate, profile.bump,
+                         profile.floor], dtype=float)
+        state = math.nan if profile._bump_start is None else float(profile._bump_start)
+        return OpenLoopCode(OL_PAPER, fpar, empty, state)
+    if kind is RampProfile:
+        return OpenLoopCode(OL_RAMP, np.array([profile.rate, profile.max], dtype=float), empty)
+    if kind is StepProfile:
+        return OpenLoopCode(OL_STEP, np.array([float(profile.force)]), empty)
+    if kind is TableProfile:
+        return OpenLoopCode(OL_TABLE, np.zeros(0), np.ascontiguousarray(np.vstack([profile.t, profile.force])))
+    if kind is SequenceProfile:
+        f = np.array(profile.forces, dtype=float)
+        if not (np.all(np.isfinite(f)) and np.all(f >= 0.0)):
+            return None
+        return OpenLoopCode(OL_SEQUENCE, np.zeros(0), f.reshape(1, -1))
+    return None
+
+
+def store_open_loop_state(profile, code_state: float) -> None:
+    """Write the compiled run's remembered bump start back into a paper profile (as its __call__ would)."""
+    if type(profile) is PaperProfile:
+        profile._bump_start = None if math.isnan(code_state) else float(code_state)

@@ -7,8 +7,9 @@ from typing import Sequence
 import numpy as np
 
 from .constraints import CONSTRAINTS
+from .openloop import simulate_open_loop
 from .params import Params
-from .profiles import Observation, Profile, SequenceProfile
+from .profiles import Observation, Profile, SequenceProfile, encode_open_loop
 from .result import SimResult, spans_from_events
 from .stepper import DEFAULT_DT_MAX, Stepper
 
@@ -74,6 +75,10 @@ def simulate(params: Params | None, profile: Profile, *, control_rate_hz: float 
     """
     params = params if params is not None else Params()
     period_ns = tick_period_ns(control_rate_hz)
+    code = encode_open_loop(profile)
+    if code is not None:  # the same ticks in compiled code (synchro_sim.openloop)
+        return simulate_open_loop(params, profile, code, period_ns=period_ns, dt_max=dt_max, t_end=t_end,
+                                  stop_at_sync=stop_at_sync)
     st = Stepper(params, dt_max=dt_max)
     rec = _Recorder()
     commands = []

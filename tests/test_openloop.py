@@ -1,0 +1,130 @@
+"""The compiled open-loop path gives the per-tick path's results bit for bit."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from synchro_sim import Params, profiles, simulate
+from synchro_sim.profiles import encode_open_loop
+
+SERIES = ("t", "q", "qd", "lambdas", "shift_force", "cone_torque", "cone_normal_force", "chamfer_force",
+          "spline_torque", "drive_torque", "slip", "friction_power", "commands")
+
+
+class PerTick:
+    """The same profile, but not encodable: simulate() calls it from Python at every tick."""
+
+    open_loop = True
+
+    def __init__(self, inner):
+        self.inner = inner
+
+    def __call__(self, obs):
+        return self.inner(obs)
+
+
+def assert_identical(a, b):
+    for name in SERIES:
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.shape == y.shape, name
+        # equal bits, NaN included (array_equal with equal_nan would accept -0.0 for 0.0)
+        assert x.tobytes() == y.tobytes(), name
+    assert a.phase == b.phase
+    assert a.events == b.events and a.phases == b.phases
+    assert (a.t_sync, a.t_engaged, a.clash, a.reblocks) == (b.t_sync, b.t_engaged, b.clash, b.reblocks)
+    assert (a.timed_out, a.stopped_at_sync) == (b.timed_out, b.stopped_at_sync)
+    assert a.energy == b.energy
+
+
+def _paper_then(force_after_sync):
+    """Paper commands until synchronization, then a constant force (a recorded command stream)."""
+    def fn(obs, prof=profiles.PaperProfile()):
+        late = obs.phase in ("3a", "3b", "3c", "4")
+        return force_after_sync if late else prof(obs)
+    return fn
+
+
+def _table(tmp_path):
+    path = tmp_path / "f.csv"
+    path.write_text("t,F\n0,0\n0.05,150\n0.08,420\n0.2,380\n0.25,100\n")
+    return profiles.TableProfile.from_csv(path)
+
+
+CASES = {
+    "paper": (Params(), lambda tmp: profiles.PaperProfile(), {}),
+    "paper-custom": (Params(), lambda tmp: profiles.parse_profile("paper:rate=4000,max=700,bump=200"), {}),
+    "ramp": (Params(), lambda tmp: profiles.RampProfile(rate=3000.0, max=600.0), {}),
+    "step": (Params(), lambda tmp: profiles.StepProfile(force=350.0), {}),
+    "table": (Params(), _table, {}),
+    "upshift": (Params(gear_speed_initial=130.0), lambda tmp: profiles.PaperProfile(), {}),
+    "vibration": (Params(vibration_amplitude=38.0, vibration_phase=2.1), lambda tmp: profiles.PaperProfile(), {}),
+    "stop-at-sync": (Params(vibration_amplitude=5.0, vibration_phase=0.7), lambda tmp: profiles.PaperProfile(),
+                     {"stop_at_sync": True}),
+    "clash": (Params(mu_cone=0.02), lambda tmp: profiles.PaperProfile(), {}),
+    "timeout": (Params(), lambda tmp: profiles.StepProfile(force=5.0), {"t_end": 0.05}),
+    "rate-250hz": (Params(), lambda tmp: profiles.PaperProfile(), {"control_rate_hz": 250.0, "dt_max": 4e-4}),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_compiled_equals_per_tick(case, tmp_path):
+    params, make, kw = CASES[case]
+    prof = make(tmp_path)
+    assert encode_open_loop(prof) is not None
+    compiled = simulate(params, prof, **kw)
+    per_tick = simulate(params, PerTick(make(tmp_path)), **kw)
+    assert_identical(compiled, per_tick)
+    if case == "clash":
+        assert compiled.clash is not None
+    if case == "timeout":
+        assert compiled.timed_out
+
+
+@pytest.mark.parametrize("after", [2.0, 150.0])
+def test_sequence_replay_equals_per_tick(after):
+    """A recorded stream replayed as a sequence: reblocking at 2 N, force-driven events at a jump."""
+    p = Params()
+    recorded = simulate(p, _paper_then(after))
+    forces = list(recorded.commands) + [after] * 50
+    compiled = simulate(p, profiles.SequenceProfile(forces), t_end=len(forces) * 1e-3)
+    per_tick = simulate(p, PerTick(profiles.SequenceProfile(forces)), t_end=len(forces) * 1e-3)
+    assert_identical(compiled, per_tick)
+    if after == 2.0:
+        assert compiled.reblocks >= 1
+
+
+def test_force_jump_in_force_dependent_phase():
+    """A jump of the command inside 1f fires the detent event at the start of the tick."""
+    p = Params()
+    base = simulate(p, profiles.RampProfile(rate=500.0, max=400.0))
+    k_1f = next(k for k, ph in enumerate(base.phase) if ph == "1f")
+    forces = [float(f) for f in base.commands[:k_1f + 2]] + [400.0] * 400
+    compiled = simulate(p, profiles.SequenceProfile(forces), t_end=len(forces) * 1e-3)
+    per_tick = simulate(p, PerTick(profiles.SequenceProfile(forces)), t_end=len(forces) * 1e-3)
+    assert_identical(compiled, per_tick)
+    assert any(e.before == "1f" and math.isclose(e.t, (k_1f + 2) * 1e-3, abs_tol=1e-12) for e in compiled.events)
+
+
+def test_paper_profile_remembers_bump_start_like_per_tick():
+    a, b = profiles.PaperProfile(), profiles.PaperProfile()
+    simulate(Params(), a)
+    simulate(Params(), PerTick(b))
+    assert a._bump_start == b._bump_start and a._bump_start is not None
+
+
+def test_what_is_not_encoded_keeps_the_per_tick_path():
+    class Custom(profiles.PaperProfile):
+        def __call__(self, obs):
+            return 0.5 * super().__call__(obs)
+
+    assert encode_open_loop(profiles.CallableProfile(lambda t: 100.0)) is None
+    assert encode_open_loop(Custom()) is None
+    assert encode_open_loop(profiles.SequenceProfile([1.0, -1.0])) is None
+    assert encode_open_loop(lambda obs: obs.slip) is None
+    # a negative recorded force still fails as the stepper says
+    with pytest.raises(ValueError, match=">= 0 N"):
+        simulate(Params(), profiles.SequenceProfile([10.0, -1.0]))
+    half = simulate(Params(), Custom())
+    assert np.array_equal(half.commands[:50], 0.5 * np.minimum(2000.0 * half.t[:50], 400.0))
