@@ -3,7 +3,12 @@
     .venv/bin/python benchmarks/bench_sim.py [--samples 200]
 
 Prints, from one run:
-- the baseline's real-time factor (simulated s per wall s, best of 5);
+- the baseline's real-time factor (simulated s per wall s, best of 5) on the
+  compiled open-loop path, against the per-tick path (the profile called from
+  Python at every tick) measured in the same run (target >= 1000x real time);
+- the cold start: a fresh-process ``synchro-sim run --profile paper`` against
+  a bare ``import numpy, scipy.integrate, numba`` (best of 3 each; target
+  within 2x), with the kernels cached by scripts/setup.sh;
 - the wall time of the 200-phase-shift vibration study at one (f, A) point;
 - the same baseline solved with scipy's solve_ivp (Radau, rtol 1e-8) on the
   same equations and events, as the accuracy (t_sync difference) and speed
@@ -14,12 +19,15 @@ Prints, from one run:
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
 import time
 
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from synchro_sim import Params, Stepper, profiles, simulate
+from synchro_sim import Params, Stepper, kernel, openloop, profiles, simulate
 from synchro_sim.dynamics import N_ENERGY
 from synchro_sim.studies import vibration_phases, vibration_point
 
@@ -74,6 +82,42 @@ def run_stepper(st, prof, period=1e-3):
     return st
 
 
+class PerTick:
+    """The same profile, not encodable: simulate() calls it from Python at every tick (the reference)."""
+
+    open_loop = True
+
+    def __init__(self, inner):
+        self.inner = inner
+
+    def __call__(self, obs):
+        return self.inner(obs)
+
+
+def best_wall(fn, repeat):
+    walls = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        walls.append(time.perf_counter() - t0)
+    return min(walls)
+
+
+def cold_start(repeat=3):
+    """Best wall of a fresh ``synchro-sim run --profile paper`` and of the bare imports, s."""
+    exe = os.path.join(os.path.dirname(sys.executable), "synchro-sim")
+    run = [exe, "run", "--profile", "paper"] if os.path.exists(exe) else \
+        [sys.executable, "-m", "synchro_sim.cli", "run", "--profile", "paper"]
+    bare = [sys.executable, "-c", "import numpy, scipy.integrate, numba"]
+    walls = {"run": [], "bare": []}
+    for _ in range(repeat):
+        for name, cmd in (("bare", bare), ("run", run)):
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=name == "bare", capture_output=True)
+            walls[name].append(time.perf_counter() - t0)
+    return min(walls["run"]), min(walls["bare"])
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=200)
@@ -89,14 +133,40 @@ def main(argv=None):
     sim_t = res.t_engaged
     rtf = sim_t / min(walls)
     print(f"baseline: t_sync {res.t_sync * 1e3:.4f} ms, t_engaged {sim_t * 1e3:.4f} ms, "
-          f"wall {min(walls) * 1e3:.2f} ms (best of 5) -> {rtf:.0f}x faster than real time")
+          f"wall {min(walls) * 1e3:.2f} ms (best of 5) -> {rtf:.0f}x faster than real time "
+          f"(compiled open-loop path; target >= 1000x)")
+    wall_tick = best_wall(lambda: simulate(p, PerTick(profiles.PaperProfile())), 5)
+    print(f"  per-tick path (profile called from Python): wall {wall_tick * 1e3:.2f} ms -> "
+          f"{sim_t / wall_tick:.0f}x real time; the compiled path is {wall_tick / min(walls):.1f}x faster")
+
+    in_ticks = [0.0]
+    drive = kernel.drive_ticks
+
+    def timed(*a):
+        t0 = time.perf_counter()
+        try:
+            return drive(*a)
+        finally:
+            in_ticks[0] += time.perf_counter() - t0
+
+    openloop.kernel.drive_ticks = timed
+    try:
+        simulate(p, profiles.PaperProfile())
+    finally:
+        openloop.kernel.drive_ticks = drive
+    print(f"  of the compiled run, {in_ticks[0] * 1e3:.2f} ms are the compiled ticks ({len(res.t)} ticks); the rest "
+          f"is Python: the {len(res.events)} transitions (assembling each sub-phase's system) and the result")
+
+    run_s, bare_s = cold_start()
+    print(f"cold start: fresh-process 'synchro-sim run --profile paper' {run_s:.2f} s, bare 'import numpy, "
+          f"scipy.integrate, numba' {bare_s:.2f} s -> {run_s / bare_s:.2f}x (target <= 2x; best of 3)")
 
     phases = vibration_phases(args.samples, seed=0)
     t0 = time.perf_counter()
     ts = vibration_point(p, profiles.PaperProfile(), 100.0, 5.0, phases, progress=False)
     wall_vib = time.perf_counter() - t0
     print(f"vibration study, {args.samples} phase shifts at f = 100 Hz, A = 5 rad/s: {wall_vib:.2f} s wall "
-          f"(one process), mean t_sync {np.nanmean(ts) * 1e3:.3f} ms, std {np.nanstd(ts) * 1e3:.3f} ms")
+          f"(one process; target <= 0.2 s), mean t_sync {np.nanmean(ts) * 1e3:.3f} ms, std {np.nanstd(ts) * 1e3:.3f} ms")
     t0 = time.perf_counter()
     vibration_point(p, profiles.PaperProfile(), 100.0, 5.0, phases, progress=False, jobs=2)
     print(f"  same with 2 worker processes: {time.perf_counter() - t0:.2f} s wall")

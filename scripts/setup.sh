@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Creates .venv and installs the pinned dependencies and the project's own
-# packages (editable). Idempotent: does nothing when the inputs are unchanged.
+# packages (editable), then compiles and caches the numba kernels so that no
+# user command pays the first compile. Idempotent: does nothing when the inputs
+# are unchanged.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
@@ -15,7 +17,22 @@ for f in ros_ws/src/*/setup.py ros_ws/src/*/package.xml; do
 done
 want="$(cat "${inputs[@]}" | sha256sum | cut -d' ' -f1)"
 
+# The kernel cache is valid for one content and modification time of kernel.py
+# (numba's own key) and one installed set.
+kernel_stamp="$venv/.kernel-stamp"
+warm_up() {
+  local key
+  key="$( (cat "$stamp"; cat synchro_sim/kernel.py; stat -c %Y synchro_sim/kernel.py) | sha256sum | cut -d' ' -f1)"
+  if [ -f "$kernel_stamp" ] && [ "$(cat "$kernel_stamp")" = "$key" ]; then
+    return 0
+  fi
+  echo "setup: compiling the simulation kernels (once, about half a minute)" >&2
+  "$venv/bin/python" -m synchro_sim.warmup
+  echo "$key" > "$kernel_stamp"
+}
+
 if [ -x "$venv/bin/python" ] && [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
+  warm_up
   exit 0
 fi
 
@@ -29,4 +46,5 @@ for d in ros_ws/src/*/; do
 done
 "$venv/bin/python" -m pip install -q --no-deps "${editables[@]}"
 echo "$want" > "$stamp"
+warm_up
 echo "setup: done" >&2
