@@ -3,6 +3,7 @@
     synchro-sim params                      every parameter: default, unit, range (YAML)
     synchro-sim run [--params F] [--set K=V ...] [--profile SPEC] [--json F] [--csv F] [--plot F.png]
     synchro-sim sweep cone|force|frequency|amplitude [--out DIR] [--samples N] [--seed S] [--jobs J]
+    synchro-sim explore sobol|montecarlo|pareto [--study F.yaml] [--vary K=LOW:HIGH ...] [--samples N] ...
 
 Bad input gives one line on stderr and exit code 2.
 """
@@ -16,6 +17,7 @@ from pathlib import Path
 
 import yaml
 
+from .explore.command import add_explore_parser
 from .params import SPEC_BY_NAME, Params, specs_yaml
 from .profiles import parse_profile
 from .stepper import DEFAULT_DT_MAX
@@ -140,6 +142,7 @@ def build_parser() -> argparse.ArgumentParser:
     wp.add_argument("--amplitude", type=float, help="frequency study: vibration amplitude, rad/s (default 5)")
     wp.add_argument("--frequency", type=float, help="amplitude study: vibration frequency, Hz (default 100)")
     wp.set_defaults(fn=_cmd_sweep)
+    add_explore_parser(sub, common)
     return ap
 
 

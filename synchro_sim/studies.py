@@ -1,15 +1,14 @@
 """The sensitivity studies of the paper's section 4 (Figs. 4-7).
 
 Each study returns a :class:`StudyResult` (named columns) and can write a
-CSV and a PNG. Runs are independent; ``jobs > 1`` spreads them over worker
-processes. Progress goes to stderr through tqdm.
+CSV and a PNG. Runs are independent; ``jobs > 1`` spreads them over Dask
+workers (synchro_sim.explore.engine). Progress goes to stderr through tqdm.
 """
 from __future__ import annotations
 
 import csv
 import math
 import os
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -17,6 +16,7 @@ from typing import Sequence
 import numpy as np
 from tqdm import tqdm
 
+from .explore.engine import local_engine
 from .params import DEG, Params
 from .plotting import line_plot
 from .profiles import PaperProfile
@@ -50,22 +50,13 @@ def _t_sync(job) -> float:
 
 
 def run_jobs(jobs_list: Sequence, *, jobs: int = 1, desc: str = "runs", progress: bool = True) -> np.ndarray:
-    """t_sync of every (params, profile) job, NaN where it did not synchronize."""
-    bar = tqdm(total=len(jobs_list), desc=desc, unit="run", disable=not progress, leave=False)
-    out = []
-    try:
-        if jobs > 1:
-            with ProcessPoolExecutor(max_workers=jobs) as ex:
-                for v in ex.map(_t_sync, jobs_list, chunksize=max(1, len(jobs_list) // (8 * jobs))):
-                    out.append(v)
-                    bar.update()
-        else:
-            for j in jobs_list:
-                out.append(_t_sync(j))
-                bar.update()
-    finally:
-        bar.close()
-    return np.array(out)
+    """t_sync of every (params, profile) job, NaN where it did not synchronize.
+
+    The runs go through the exploration engine: in this process for ``jobs``
+    = 1, else in batches on a Dask LocalCluster of ``jobs`` workers (one per
+    session, shared by every study).
+    """
+    return np.array(local_engine(jobs, progress=progress).map(_t_sync, jobs_list, desc=desc), dtype=float)
 
 
 def cone_study(base: Params, profile=None, *, angles_deg=None, mus=None, jobs=1, progress=True) -> StudyResult:
