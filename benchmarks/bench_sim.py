@@ -169,7 +169,8 @@ def main(argv=None):
           f"(one process; target <= 0.2 s), mean t_sync {np.nanmean(ts) * 1e3:.3f} ms, std {np.nanstd(ts) * 1e3:.3f} ms")
     t0 = time.perf_counter()
     vibration_point(p, profiles.PaperProfile(), 100.0, 5.0, phases, progress=False, jobs=2)
-    print(f"  same with 2 worker processes: {time.perf_counter() - t0:.2f} s wall")
+    print(f"  same on a Dask LocalCluster of 2 workers: {time.perf_counter() - t0:.2f} s wall, including the "
+          f"cluster start and the workers' kernel loading")
 
     t0 = time.perf_counter()
     ref = run_stepper(RadauStepper(p, dt_max=1e-3), profiles.PaperProfile())

@@ -4,7 +4,9 @@
 #   2. the same run live: the simulation node in lockstep, driven by the controller node,
 #      recorded as a rosbag2 MCAP bag,
 #   3. the analysis of the bag (metrics table, CSV/JSON), its re-simulation check,
-#      the performance diagram from the bag and the HTML campaign report.
+#      the performance diagram from the bag and the HTML campaign report,
+#   4. a quick design exploration on Dask: Sobol indices of t_sync and the peak shift
+#      force for cone friction and cone angle, with their bar plot.
 # Usage: bash scripts/demo.sh [CAMPAIGN.yaml]   (default: the paper baseline)
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -41,9 +43,15 @@ done
 "$bin/synchro-bag" report "$camp_dir" -o "$out/report.html"
 
 echo
+echo "== 4. design exploration: Sobol sensitivity of t_sync and peak force (Dask LocalCluster)"
+"$bin/synchro-sim" explore sobol --vary mu_cone=0.12:0.22 --vary cone_angle=0.105:0.14 --samples 32 \
+  --outputs t_sync,peak_force --out "$out/sobol"
+
+echo
 echo "== results"
 echo "offline run:         $out/offline.json, $out/offline.csv, $out/offline_performance_diagram.png"
 echo "bags:                $camp_dir/<run>/ (metadata.yaml + .mcap; open with any rosbag2/MCAP tool)"
 echo "analysis:            $out/analysis.csv, $out/analysis.json"
 echo "diagrams from bags:  $out/*_performance_diagram.png"
 echo "campaign report:     $out/report.html (self-contained, open in a browser)"
+echo "exploration:         $out/sobol/sobol.csv, $out/sobol/result.json, $out/sobol/sobol.png"

@@ -156,6 +156,13 @@ def test_sobol_finds_the_parameter_that_matters_and_the_one_that_does_not(tmp_pa
     idx = res["doc"]["indices"]["t_sync"]
     assert idx["ST"]["spring_radius"] == 0.0 and idx["S1"]["spring_radius"] == 0.0
     assert idx["S1"]["mu_cone"] > 0.8 and idx["ST"]["mu_cone"] > 0.8
+    # the same seed (0 included) gives the same confidence intervals
+    again = sobol.run(build_study("sobol", {"vary": ["mu_cone=0.12:0.22", "spring_radius=0.02:0.06"]}, samples=16,
+                                  seed=0, out=str(tmp_path / "s0"), outputs="t_sync"), Engine(in_process=True, progress=False))
+    assert again["X"].tobytes() != res["X"].tobytes()
+    third = sobol.run(build_study("sobol", {"vary": ["mu_cone=0.12:0.22", "spring_radius=0.02:0.06"]}, samples=16,
+                                  seed=0, out=str(tmp_path / "s1"), outputs="t_sync"), Engine(in_process=True, progress=False))
+    assert third["doc"] == again["doc"]
     rows = (tmp_path / "s" / "sobol.csv").read_text().splitlines()
     assert rows[0] == "output,parameter,S1,S1_conf,ST,ST_conf" and len(rows) == 3
     assert (tmp_path / "s" / "sobol.png").stat().st_size > 1000

@@ -20,6 +20,9 @@ from dataclasses import replace
 import numpy as np
 from tqdm import tqdm
 
+from ..params import Params
+from ..profiles import PaperProfile
+from ..simulate import simulate
 from .runs import RunBatch, run_batch
 
 #: Runs per Dask task at most: enough work per task to hide its ~1.7 ms of scheduling,
@@ -29,6 +32,11 @@ MAX_BATCH = 200
 TASKS_PER_WORKER = 4
 #: Seconds to wait for a scheduler given by address.
 CONNECT_TIMEOUT_S = 5.0
+
+
+def _warm_worker() -> None:
+    """Import the model and load its compiled kernels on a worker before the first batch."""
+    simulate(Params(), PaperProfile())
 
 
 def _apply(fn, items):
@@ -80,6 +88,8 @@ class Engine:
             self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                          dashboard_address=None, silence_logs=logging.ERROR)
             self.client = Client(self._cluster)
+        # every worker loads the kernels now, so the first batches (and the ETA) do not carry it
+        self.client.run(_warm_worker)
         return self
 
     def close(self) -> None:

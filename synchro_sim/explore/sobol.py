@@ -3,11 +3,14 @@
 The samples are SALib's Sobol'/Saltelli design: N (D + 2) runs for D factors
 (``--samples N``; a power of two keeps the sequence's balance). The indices
 S1 and ST come with bootstrap confidence intervals (95 %), seeded with the
-study's seed, so the same seed gives the same numbers.
+study's seed plus one (SALib leaves a seed of 0 unseeded), so the same seed
+gives the same numbers.
 """
 from __future__ import annotations
 
 import math
+import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +31,14 @@ def problem(study: Study) -> dict:
 
 def design(study: Study) -> np.ndarray:
     """The N (D + 2) sample rows."""
-    return sobol_sample.sample(problem(study), study.samples, calc_second_order=False, seed=study.seed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # said once, in one line, below
+        X = sobol_sample.sample(problem(study), study.samples, calc_second_order=False, seed=study.seed)
+    n = study.samples
+    if n & (n - 1):
+        print(f"explore sobol: note: --samples {n} is not a power of 2; the Sobol' sequence keeps its balance "
+              "properties only for powers of 2", file=sys.stderr)
+    return X
 
 
 def indices(study: Study, Y: np.ndarray) -> dict:
@@ -46,7 +56,8 @@ def indices(study: Study, Y: np.ndarray) -> dict:
             table[out] = {"S1": nan, "S1_conf": nan, "ST": nan, "ST_conf": nan,
                           "note": "constant over the samples: no variance to apportion"}
             continue
-        si = sobol_analyze.analyze(prob, y, calc_second_order=False, conf_level=0.95, seed=study.seed,
+        # SALib seeds its bootstrap only for a truthy seed, so 0 would give other intervals each time
+        si = sobol_analyze.analyze(prob, y, calc_second_order=False, conf_level=0.95, seed=study.seed + 1,
                                    print_to_console=False)
         table[out] = {k: [float(v) for v in si[k]] for k in ("S1", "S1_conf", "ST", "ST_conf")}
         table[out]["note"] = ""
