@@ -175,6 +175,17 @@ def _cmd_recover(a) -> int:
     return rc
 
 
+def _cmd_calibrate(a) -> int:
+    from .calibrate import CalibrationError, command
+    from .reader import BagError
+
+    try:
+        return command(a)
+    except (CalibrationError, BagError, ValueError) as exc:
+        _err(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+        return EXIT_INPUT
+
+
 def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="synchro-bag",
@@ -236,6 +247,14 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="rebuild even a complete bag")
     p.add_argument("--no-keep", action="store_true", help="do not keep the damaged file as .orig")
     p.set_defaults(func=_cmd_recover)
+
+    p = sub.add_parser("calibrate", help="fit model parameters to recorded runs (bags or t,F_s,slip[,x_s] CSV)")
+    p.add_argument("recordings", nargs="+", metavar="BAG|CSV")
+    p.add_argument("--fit", required=True, metavar="KEY[,KEY...]", help="parameters to fit, e.g. mu_cone,gear_splash_loss")
+    p.add_argument("--bounds", action="append", metavar="KEY=LOW:HIGH", help="search range of a fitted parameter")
+    p.add_argument("--json", metavar="OUT", help='write {"fitted", "ci", "rms", "correlation"}')
+    p.add_argument("--plot", metavar="OUT.png", help="measured against simulated shift force and speed difference")
+    p.set_defaults(func=_cmd_calibrate)
     return ap
 
 
