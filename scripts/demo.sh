@@ -44,7 +44,7 @@ done
 
 echo
 echo "== 4. design exploration: Sobol sensitivity of t_sync and peak force (Dask LocalCluster)"
-"$bin/synchro-sim" explore sobol --vary mu_cone=0.12:0.22 --vary cone_angle=0.105:0.14 --samples 32 \
+"$bin/synchro-sim" explore sobol --vary mu_cone=0.12:0.22 --vary cone_angle=0.105:0.14 --samples 64 \
   --outputs t_sync,peak_force --out "$out/sobol"
 
 echo
