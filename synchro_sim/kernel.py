@@ -441,7 +441,7 @@ REC_HEAD = 11
 #: drive torque, slip, friction power.
 REC_TAIL = 8
 #: Layout of the driver's float state ``fs`` and int state ``ist``.
-FS_T, FS_FORCE, FS_PHASE_START, FS_PROFILE_STATE, FS_T_TARGET, FS_H_MAX, FS_TOL = range(7)
+FS_T, FS_FORCE, FS_PHASE_START, FS_T_TARGET, FS_H_MAX, FS_TOL = range(6)
 (IS_K, IS_N_MAX, IS_PERIOD_NS, IS_NREC, IS_VALID, IS_FORCE_DEP, IS_PHASE_CLASS, IS_MID_TICK, IS_STOP,
  IS_FIRED) = range(10)
 #: Return codes of drive_ticks.

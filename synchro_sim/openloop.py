@@ -32,7 +32,7 @@ class _Driver:
     def __init__(self, st: Stepper, code: OpenLoopCode, period_ns: int, n_max: int):
         self.st = st
         self.code = code
-        self.fs = np.zeros(7)
+        self.fs = np.zeros(6)
         self.fs[kernel.FS_H_MAX] = st._h_max
         self.fs[kernel.FS_TOL] = EVENT_TOL
         self.ist = np.zeros(10, dtype=np.int64)

@@ -40,7 +40,9 @@ def assert_identical(a, b):
 
 def _paper_then(force_after_sync):
     """Paper commands until synchronization, then a constant force (a recorded command stream)."""
-    def fn(obs, prof=profiles.PaperProfile()):
+    prof = profiles.PaperProfile()
+
+    def fn(obs):
         late = obs.phase in ("3a", "3b", "3c", "4")
         return force_after_sync if late else prof(obs)
     return fn

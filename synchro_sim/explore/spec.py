@@ -29,7 +29,6 @@ from ..profiles import PaperProfile, RampProfile, StepProfile, parse_profile
 from .runs import OUTPUTS
 
 KINDS = ("sobol", "montecarlo", "pareto")
-DISTRIBUTIONS = ("range", "uniform", "normal")
 _PROFILE_KINDS = {"paper": PaperProfile, "ramp": RampProfile, "step": StepProfile}
 #: Keys a study file may hold.
 FILE_KEYS = ("kind", "vary", "profile", "outputs", "samples", "seed", "out", "scheduler", "params",
@@ -78,9 +77,6 @@ class Study:
     @property
     def keys(self) -> tuple[str, ...]:
         return tuple(f.key for f in self.factors)
-
-    def base_params(self) -> Params:
-        return Params.from_dict(self.params) if self.params else Params()
 
     def fingerprint(self) -> str:
         """What decides the samples and their results (not where they run): resume checks it."""

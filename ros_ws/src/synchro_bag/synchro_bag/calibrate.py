@@ -28,8 +28,10 @@ from scipy import optimize, stats
 from synchro_sim import Params, profiles, simulate, simulate_commands
 from synchro_sim.params import SPEC_BY_NAME
 
+# the bag layer: every import of this module from it is here (reading, and the command stream)
+from .reader import BagError
 from .replay import lockstep_period_ns, tick_forces
-from .run import load_run  # the one place this module reads bags
+from .run import load_run
 
 CONFIDENCE = 0.95
 
@@ -51,8 +53,17 @@ class Recording:
     resimulate: Callable        # Params -> SimResult
 
 
+def _held(t_cmd: np.ndarray, force_cmd: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The command holding at each time ``t`` (zero-order hold; 0 N before the first)."""
+    idx = np.searchsorted(t_cmd, t + 1e-12, side="right") - 1
+    return np.where(idx >= 0, force_cmd[np.clip(idx, 0, None)], 0.0)
+
+
 def from_bag(path) -> Recording:
-    run = load_run(path)
+    try:
+        run = load_run(path)
+    except BagError as exc:
+        raise CalibrationError(str(exc)) from None
     if not len(run.force_cmd):
         raise CalibrationError(f"{path}: no shift-force commands to re-simulate")
     try:
@@ -77,7 +88,7 @@ def from_bag(path) -> Recording:
 
         def resim(p):
             return simulate_commands(p, run.t_cmd, run.force_cmd, t_end=float(run.t[-1]), dt_max=dt_max)
-    return Recording(run.name, t, slip, x_s, run.force_at_states(), base, resim)
+    return Recording(run.name, t, slip, x_s, _held(run.t_cmd, run.force_cmd, run.t), base, resim)
 
 
 def from_csv(path, base: Params | None = None) -> Recording:

@@ -176,12 +176,11 @@ def _cmd_recover(a) -> int:
 
 
 def _cmd_calibrate(a) -> int:
-    from .calibrate import CalibrationError, command
-    from .reader import BagError
+    from .calibrate import command
 
     try:
         return command(a)
-    except (CalibrationError, BagError, ValueError) as exc:
+    except ValueError as exc:  # CalibrationError, an unreadable bag, bad parameters
         _err(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
         return EXIT_INPUT
 
