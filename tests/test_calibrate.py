@@ -89,3 +89,14 @@ def test_bad_csv_one_line_exit_2(tmp_path, capsys):
     assert main(["calibrate", str(bad), "--fit", "mu_cone"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "t, F_s, slip" in err[0]
+
+
+def test_a_bag_recorded_in_real_time_replays_as_timed_commands(tmp_path):
+    """Any controller's bag: without lockstep pairing the commands are placed at their state's time."""
+    rec = write.record_lockstep(Params(**TRUE), profiles.PaperProfile(), t_end=2.0, profile_spec="paper",
+                                run="rt")
+    path = tmp_path / "run_rt"
+    write.write_bag(path, rec.streams, {**rec.manifest, "mode": "realtime"})
+    recording = load(path)
+    fit = calibrate([recording], ["mu_cone"])
+    assert fit.fitted["mu_cone"] == pytest.approx(TRUE["mu_cone"], rel=0.01)
