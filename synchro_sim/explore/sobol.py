@@ -32,12 +32,8 @@ def problem(study: Study) -> dict:
 def design(study: Study) -> np.ndarray:
     """The N (D + 2) sample rows."""
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # said once, in one line, below
+        warnings.simplefilter("ignore", UserWarning)  # run() says it once, in one line
         X = sobol_sample.sample(problem(study), study.samples, calc_second_order=False, seed=study.seed)
-    n = study.samples
-    if n & (n - 1):
-        print(f"explore sobol: note: --samples {n} is not a power of 2; the Sobol' sequence keeps its balance "
-              "properties only for powers of 2", file=sys.stderr)
     return X
 
 
@@ -69,6 +65,9 @@ def run(study: Study, engine: Engine, *, resume: bool = False) -> dict:
     out = Path(study.out)
     out.mkdir(parents=True, exist_ok=True)
     X = design(study)
+    if study.samples & (study.samples - 1):
+        print(f"explore sobol: note: --samples {study.samples} is not a power of 2; the Sobol' sequence keeps its "
+              "balance properties only for powers of 2", file=sys.stderr)
     store = ResultStore(out, study.fingerprint(), study.keys, study.outputs, resume=resume)
     template = RunBatch(study.params, study.profile, study.keys, study.outputs, X[:0])
     Y = engine.run_samples(template, X, store=store, desc="sobol")
