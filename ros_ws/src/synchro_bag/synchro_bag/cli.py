@@ -211,6 +211,16 @@ def _cmd_live(a) -> int:
     return EXIT_OK
 
 
+def _cmd_calibrate(a) -> int:
+    from .calibrate import command
+
+    try:
+        return command(a)
+    except ValueError as exc:  # CalibrationError, an unreadable bag, bad parameters
+        _err(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+        return EXIT_INPUT
+
+
 def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="synchro-bag",
@@ -289,6 +299,14 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--backlog", type=int, default=1024, metavar="N",
                    help="messages buffered per client before the oldest is dropped (default 1024)")
     p.set_defaults(func=_cmd_live)
+
+    p = sub.add_parser("calibrate", help="fit model parameters to recorded runs (bags or t,F_s,slip[,x_s] CSV)")
+    p.add_argument("recordings", nargs="+", metavar="BAG|CSV")
+    p.add_argument("--fit", required=True, metavar="KEY[,KEY...]", help="parameters to fit, e.g. mu_cone,gear_splash_loss")
+    p.add_argument("--bounds", action="append", metavar="KEY=LOW:HIGH", help="search range of a fitted parameter")
+    p.add_argument("--json", metavar="OUT", help='write {"fitted", "ci", "rms", "correlation"}')
+    p.add_argument("--plot", metavar="OUT.png", help="measured against simulated shift force and speed difference")
+    p.set_defaults(func=_cmd_calibrate)
     return ap
 
 
