@@ -121,7 +121,7 @@ def test_what_is_not_encoded_keeps_the_per_tick_path():
         def __call__(self, obs):
             return 0.5 * super().__call__(obs)
 
-    assert encode_open_loop(profiles.CallableProfile(lambda t: 100.0)) is None
+    assert encode_open_loop(lambda obs: 100.0) is None  # a function of the observation
     assert encode_open_loop(Custom()) is None
     assert encode_open_loop(profiles.SequenceProfile([1.0, -1.0])) is None
     assert encode_open_loop(lambda obs: obs.slip) is None
