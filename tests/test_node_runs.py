@@ -7,7 +7,6 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, UInt32
-from std_srvs.srv import Trigger
 
 import synchro_sim
 from synchro_msgs_py import conversions as conv
@@ -48,7 +47,7 @@ def test_realtime_runs_are_marked_restart_at_zero_and_never_go_back():
                 c.spin_until(lambda: pub.get_subscription_count() and len(js) > 20, 20, "node up")
                 for run in range(3):
                     if run:
-                        res = c.call(Trigger, "/synchro/reset")
+                        res = c.sim_client().call_reset()
                         assert res.success and f"reset #{run}," in res.message
                         # waiting again: stamped 0, this run's marker
                         _diag(c, diags, lambda v, r=run: v["run"] == str(r)
