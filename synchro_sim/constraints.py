@@ -60,6 +60,8 @@ VARIANTS: dict[tuple[str, str], tuple[str, ...]] = {
     ("1a", "held"): ("drive", "ring_rest", "film_gap"),
     ("3a", "open"): ("drive", "cone_contact", "cone_stick"),
     ("3c", "open"): ("drive", "cone_contact", "cone_stick"),
+    # 3b with the sleeve teeth in line with the gear's tooth gaps: they enter without chamfer contact
+    ("3b", "aligned"): ("drive", "cone_contact", "cone_stick"),
 }
 
 
@@ -68,11 +70,12 @@ def chamfer_rate(p: Params) -> float:
     return math.tan(p.chamfer_angle) / p.chamfer_radius
 
 
-def row(name: str, p: Params, q) -> tuple[list[float], float]:
+def row(name: str, p: Params, q, flank: float = 1.0) -> tuple[list[float], float]:
     """Coefficients ``a`` and constant ``c`` of constraint ``name``.
 
     ``q`` is the state at the moment the row becomes active; only the lock
-    rows read it.
+    rows read it. ``flank`` (+1 or -1) is the engaging-teeth flank that was
+    met: +1 turns the gear in the shift sense d, -1 against it.
     """
     d = p.shift_direction
     a = [0.0] * 5
@@ -101,7 +104,7 @@ def row(name: str, p: Params, q) -> tuple[list[float], float]:
     if name == "cone_stick":
         a[TH_R], a[TH_S] = 1.0, -1.0
     elif name == "engaging_chamfer":
-        a[TH_S], a[TH_G], a[X_S] = 1.0, -1.0, d * k
+        a[TH_S], a[TH_G], a[X_S] = 1.0, -1.0, flank * d * k
     elif name == "gear_lock":
         a[TH_G], a[TH_S] = 1.0, -1.0
     else:

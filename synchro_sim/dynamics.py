@@ -14,6 +14,7 @@ multiplier; ``gamma`` is the prescribed sleeve acceleration on the drive row.
 """
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -58,18 +59,28 @@ class PhaseSystem:
         Sign of omega_s - omega_r for the dry cone friction (1f, 2).
     slide_sign : float
         Direction of the pusher's axial sliding on a chamfer (3a, 3c): +1 forward.
+    cone_slipping : bool
+        In a sub-phase whose cone is normally stuck (``cone_stick`` row): the
+        cone has broken loose and slips with kinetic friction in the sense
+        ``cone_slip_sign`` instead (the row is dropped).
+    flank : float
+        Engaging-teeth flank met in 3c: +1 turns the gear in the shift sense, -1 against it.
     """
 
     def __init__(self, p: Params, phase: str, q, *, variant: str = "", cone_slip_sign: float = 1.0,
-                 slide_sign: float = 1.0):
+                 slide_sign: float = 1.0, cone_slipping: bool = False, flank: float = 1.0):
         self.p = p
         self.phase = phase
         self.variant = variant
         self.cone_slip_sign = cone_slip_sign
-        self.names: tuple[str, ...] = VARIANTS[(phase, variant)] if variant else PHASE_CONSTRAINTS[phase]
+        names = VARIANTS[(phase, variant)] if variant else PHASE_CONSTRAINTS[phase]
+        if cone_slipping:
+            names = tuple(n for n in names if n != "cone_stick")
+        self.names: tuple[str, ...] = names
         self.slots = tuple(CONSTRAINT_INDEX[n] for n in self.names)
         m = len(self.names)
-        rows = [row(n, p, q) for n in self.names]
+        self.flank = flank
+        rows = [row(n, p, q, flank) for n in self.names]
         phi = np.array([a for a, _ in rows], dtype=float)
         self.c = np.array([c for _, c in rows], dtype=float)
         self.phi_q = phi
@@ -78,7 +89,7 @@ class PhaseSystem:
 
         w = np.zeros((5, m))
         d = p.shift_direction
-        self.dry_cone = phase in _DRY_CONE_PHASES
+        self.dry_cone = phase in _DRY_CONE_PHASES or (cone_slipping and "cone_contact" in names)
         self.cone_slot = self.names.index("cone_contact") if "cone_contact" in self.names else -1
         fric_cols = []
         if self.dry_cone:
@@ -88,11 +99,11 @@ class PhaseSystem:
             w[TH_R, j] = tq
             fric_cols.append((j, "cone"))
         mu_b, tb = p.mu_chamfer, math.tan(p.chamfer_angle)
-        for name, pusher_x, pusher_th in (("chamfer", X_R, TH_R), ("engaging_chamfer", X_S, TH_S)):
+        for name, pusher_x, pusher_th, e in (("chamfer", X_R, TH_R, 1.0), ("engaging_chamfer", X_S, TH_S, flank)):
             if name in self.names:
                 j = self.names.index(name)
                 # friction opposes the pusher's sliding along the flank
-                w[pusher_x, j] = -slide_sign * mu_b * d / p.chamfer_radius
+                w[pusher_x, j] = -slide_sign * mu_b * e * d / p.chamfer_radius
                 w[pusher_th, j] = slide_sign * mu_b * tb
                 w[TH_G, j] = -slide_sign * mu_b * tb
                 fric_cols.append((j, "chamfer"))
@@ -119,13 +130,31 @@ class PhaseSystem:
         fw = np.array([w[:, j] for j, _ in fric_cols], dtype=float).reshape(len(fric_cols), 5)
         self.fbuf, self.ibuf = kernel.pack_phase(self.pa, flags, ainv[:5, :5], ainv[:5, 5], ainv[5:, :5],
                                                  ainv[5:, 5], fj, fkind, fw, self.G, phi, self.c, self.s_inv)
+        # where c sits in fbuf (layout of kernel.pack_phase), for at()
+        self._c_offset = kernel.N_PACKED + 25 + 5 + 16 * m + 5 * len(fric_cols)
+
+    def at(self, q) -> "PhaseSystem":
+        """The same system with the lock-row constants taken at state ``q``.
+
+        Only the constants of the lock rows (cone_stick, engaging_chamfer,
+        gear_lock) depend on the entry state; the assembled and inverted
+        matrices do not, so a sub-phase entered again reuses them.
+        """
+        c = np.array([row(n, self.p, q, self.flank)[1] for n in self.names], dtype=float)
+        if np.array_equal(c, self.c):
+            return self
+        new = copy.copy(self)
+        new.c = c
+        new.fbuf = self.fbuf.copy()
+        new.fbuf[self._c_offset:self._c_offset + self.m] = c
+        return new
 
     def _build_output_recipe(self, p: Params) -> None:
         """Which rows give the cone, chamfer and spline outputs in this phase."""
         j = {n: i for i, n in enumerate(self.names)}.get
         d = p.shift_direction
         k = chamfer_rate(p)
-        if self.phase in _DRY_CONE_PHASES:
+        if self.dry_cone:
             self.cone_recipe = ("dry", j("cone_contact"), self.cone_slip_sign * p.cone_torque_per_axial_force)
         elif "cone_stick" in self.names:
             self.cone_recipe = ("stick", j("cone_contact"), j("cone_stick"))
@@ -136,7 +165,7 @@ class PhaseSystem:
         elif "chamfer" in self.names:
             self.chamfer_recipe = (j("chamfer"), d * k)
         elif "engaging_chamfer" in self.names:
-            self.chamfer_recipe = (j("engaging_chamfer"), d * k)
+            self.chamfer_recipe = (j("engaging_chamfer"), self.flank * d * k)
         else:
             self.chamfer_recipe = None
         self.spline_row = j("index")

@@ -30,6 +30,22 @@ BLOCK_LOAD_MIN = 1e-3
 CONTACT_GAP = 1e-12
 #: Hysteresis of the sliding direction on a chamfer, m/s.
 SLIDE_EPS = 1e-9
+#: A stuck cone breaks loose when its torque exceeds the static capacity by this much, N m
+#: (so that a cone carrying no torque with no normal force does not count as overloaded).
+STICK_TORQUE_EPS = 1e-9
+#: A slipping cone re-sticks when its relative speed has crossed zero by this much, rad/s.
+STICK_SPEED_EPS = 1e-9
+
+#: Sub-phases in which the cone sticks unless it has broken loose (the cone_stick row).
+STICK_PHASES = frozenset({"3a", "3b", "3c", "4"})
+
+#: Event rows appended to a stick phase's table, by cone state.
+CONE_EVENTS: dict[str, tuple[tuple[str, str], ...]] = {
+    "stuck": (("slip+", "stuck cone torque exceeds its static capacity (sleeve drives the ring)"),
+              ("slip-", "stuck cone torque exceeds its static capacity (ring drives the sleeve)")),
+    "slipping": (("stick", "cone relative speed returns to zero: the cone sticks again"),),
+    "": (),
+}
 
 #: (target, reason) of each event row, per sub-phase (and variant).
 EVENTS: dict[str, tuple[tuple[str, str], ...]] = {
@@ -52,6 +68,8 @@ EVENTS: dict[str, tuple[tuple[str, str], ...]] = {
                 ("toggle", "chamfer contact closes"),
                 ("2", "the ring is pushed back onto its index: blocked again")),
     "3b": (("3c", "engaging-teeth chamfers touch"),),
+    "3b-aligned": (("4", "engaging teeth enter the gear's tooth gaps without touching a chamfer"),
+                   ("unalign", "sleeve backs off the engaging teeth")),
     "3c": (("4", "engaging-teeth chamfers pass"),
            ("toggle", "chamfer contact opens (its force would turn tensile)"),
            ("reverse", "the sleeve stops and slides back on the chamfer"),
@@ -63,9 +81,10 @@ EVENTS: dict[str, tuple[tuple[str, str], ...]] = {
 }
 
 
-def table(phase: str, variant: str) -> tuple[tuple[str, str], ...]:
-    """The (target, reason) rows of a sub-phase."""
-    return EVENTS[f"{phase}-open" if variant == "open" and phase in ("3a", "3c") else phase]
+def table(phase: str, variant: str, cone: str = "") -> tuple[tuple[str, str], ...]:
+    """The (target, reason) rows of a sub-phase; ``cone`` is "stuck", "slipping" or "" (see CONE_EVENTS)."""
+    key = f"{phase}-{variant}" if variant in ("open", "aligned") and f"{phase}-{variant}" in EVENTS else phase
+    return EVENTS[key] + CONE_EVENTS[cone]
 
 
 class EventSpec:
@@ -81,9 +100,17 @@ class EventSpec:
         The closed chamfer's row a.q = c, for re-contact in the open variant.
     slide_sign : float
         Direction in which the pusher slides on a closed chamfer (+1 forward).
+    cone : str
+        Cone state in a stick phase: "stuck" (breakaway rows), "slipping"
+        (re-stick row) or "" (no cone rows).
+    cone_slip_sign : float
+        Sense of omega_s - omega_r while the cone slips (1f, 2 and a slipping stick phase).
+    flank : float
+        Engaging-teeth flank met in 3c (+1: the gear is turned in the shift sense).
     """
 
-    def __init__(self, p: Params, phase: str, variant: str, names, chamfer_row=None, slide_sign: float = 1.0):
+    def __init__(self, p: Params, phase: str, variant: str, names, chamfer_row=None, slide_sign: float = 1.0,
+                 cone: str = "", cone_slip_sign: float | None = None, flank: float = 1.0):
         d = p.shift_direction
         rows, rows2 = [], []
 
@@ -119,8 +146,9 @@ class EventSpec:
             if phase == "1f":
                 r = new()
                 r[_F], r[_C] = 1.0, -p.detent_force
-            r = new()
-            r[_V + TH_S], r[_V + TH_G] = -d, d
+            r = new()  # the slip crosses zero from the sense it had at entry
+            sg = d if cone_slip_sign is None else cone_slip_sign
+            r[_V + TH_S], r[_V + TH_G] = -sg, sg
             r = new()
             r[lam["ring_block"]] = p.index_torque_per_axial_force
             r[lam["cone_contact"]] = -p.cone_torque_per_axial_force
@@ -129,15 +157,16 @@ class EventSpec:
             rows2[-1] = r2
         elif phase in ("3a", "3c"):
             x_p = X_R if phase == "3a" else X_S
+            e = d * (1.0 if phase == "3a" else flank)  # the sense in which the chamfer pushes the gear
             r = new()
             r[_Q + x_p] = 1.0
             r[_C] = -(p.chamfer_clearance + p.ring_chamfer_length) if phase == "3a" else -p.engaging_teeth_end
             r = new()
             if variant == "open":
                 a, c = chamfer_row  # closes when the gear falls back onto the chamfer surface
-                r[_Q:_Q + 5], r[_C] = d * np.asarray(a), -d * c - CONTACT_GAP
+                r[_Q:_Q + 5], r[_C] = e * np.asarray(a), -e * c - CONTACT_GAP
             else:
-                r[lam["chamfer" if phase == "3a" else "engaging_chamfer"]] = -d  # opens when it would pull
+                r[lam["chamfer" if phase == "3a" else "engaging_chamfer"]] = -e  # opens when it would pull
                 r = new()  # the pusher's sliding direction reverses
                 r[_V + x_p], r[_C] = -slide_sign, -SLIDE_EPS
             r = new()
@@ -145,6 +174,11 @@ class EventSpec:
                 r[_Q + X_R], r[_C] = -1.0, p.chamfer_clearance - CONTACT_GAP
             else:  # back off the engaging teeth
                 r[_Q + X_S], r[_C] = -1.0, p.engaging_teeth_start - CONTACT_GAP
+        elif phase == "3b" and variant == "aligned":
+            r = new()
+            r[_Q + X_S], r[_C] = 1.0, -p.engaging_teeth_end
+            r = new()
+            r[_Q + X_S], r[_C] = -1.0, p.engaging_teeth_start - CONTACT_GAP
         elif phase == "3b":
             r = new()
             r[_Q + X_S], r[_C] = 1.0, -p.engaging_teeth_start
@@ -153,6 +187,16 @@ class EventSpec:
             r[_Q + X_S], r[_C] = 1.0, -p.engagement_travel
         else:
             raise ValueError(f"no events for phase {phase!r}")
+        if cone == "stuck":
+            # torque the sleeve passes to the ring is -lambda_stick; capacity mu_s r_c / sin(alpha) * lambda_cone
+            cap = p.cone_static_torque_per_axial_force
+            for sense in (1.0, -1.0):
+                r = new()
+                r[lam["cone_stick"]], r[lam["cone_contact"]], r[_C] = -sense, -cap, -STICK_TORQUE_EPS
+        elif cone == "slipping":
+            r = new()
+            sg = d if cone_slip_sign is None else cone_slip_sign
+            r[_V + TH_S], r[_V + TH_R], r[_C] = -sg, sg, -STICK_SPEED_EPS
         n = len(rows)
         self.rows = np.array(rows)
         self.rows2 = np.array([r2 if r2 is not None else np.zeros(N_COEF) for r2 in rows2])

@@ -93,9 +93,13 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _p("engaging_clearance", 1e-3, "m", 0, 0.05, "S_eng, axial free travel from the end of blocker release to engaging-teeth chamfer contact (3b)"),
     _p("engaging_chamfer_length", 1e-3, "m", 1e-5, 0.05, "axial length of engaging-teeth chamfer contact (3c)"),
     _p("engagement_travel", 9e-3, "m", 1e-4, 0.1, "x_eng, sleeve travel from neutral at full engagement"),
+    _p("engaging_teeth", 30, "1", 1, 200, "number of engaging teeth (sleeve and gear); their pitch is 2 pi / engaging_teeth"),
+    _p("engaging_tooth_phase", math.pi / 60, "rad", 0, 2 * math.pi, "relative tooth phase at the first engaging-teeth contact, in [0, pitch): gear tooth tip ahead of the sleeve tooth tip in the shift sense; below half a pitch the chamfers turn the gear forward (+d), above it backward, within half the backlash of half a pitch the teeth fall straight into the gaps"),
+    _p("engaging_backlash", 1 * DEG, "rad", 0, 45 * DEG, "circumferential backlash of a sleeve tooth in a gear tooth gap: the window of tooth phases in which the teeth enter without touching a chamfer"),
     _p("engagement_slip_max", 10.0, "rad/s", 0, 1e4, "largest slip with which the engaging teeth can mesh; more is a clash at the engaging teeth"),
     # --- friction
     _p("mu_cone", 0.17, "1", 0, 1, "mu_alpha, dry Coulomb friction coefficient of the cone"),
+    _p("mu_cone_static", 0.0, "1", 0, 1, "static (sticking) friction coefficient of the cone; 0: equal to mu_cone; otherwise at least mu_cone"),
     _p("mu_chamfer", 0.09, "1", 0, 1, "mu_beta, chamfer friction coefficient"),
     _p("mu_detent", 0.12, "1", 0, 1, "mu_spr, detent friction coefficient"),
     _p("detent_spring_force", 50.0, "N", 0, 1e4, "F_spr, detent spring force (radial)"),
@@ -158,6 +162,21 @@ class _ParamsMethods:
                 f"parameters 'mu_chamfer' = {self.mu_chamfer!r} and 'chamfer_angle' = {self.chamfer_angle!r} rad "
                 f"make the chamfer self-locking (mu_chamfer * tan(chamfer_angle) = "
                 f"{self.mu_chamfer * math.tan(self.chamfer_angle):.3g} >= 1): the ring could never index through")
+        if self.mu_cone_static != 0.0 and self.mu_cone_static < self.mu_cone:
+            raise ValueError(
+                f"parameter 'mu_cone_static' = {self.mu_cone_static!r} must be 0 (equal to mu_cone) or at least "
+                f"'mu_cone' = {self.mu_cone!r}: a cone that sticks below its sliding friction would chatter")
+        if self.engaging_teeth != int(self.engaging_teeth):
+            raise ValueError(
+                f"parameter 'engaging_teeth' = {self.engaging_teeth!r} must be a whole number of teeth")
+        if not self.engaging_tooth_phase < self.engaging_pitch:
+            raise ValueError(
+                f"parameter 'engaging_tooth_phase' = {self.engaging_tooth_phase!r} rad must lie within one tooth "
+                f"pitch [0, {self.engaging_pitch:.6g}) rad (2 pi / engaging_teeth)")
+        if not self.engaging_backlash < self.engaging_pitch:
+            raise ValueError(
+                f"parameter 'engaging_backlash' = {self.engaging_backlash!r} rad must be below one tooth pitch "
+                f"{self.engaging_pitch:.6g} rad")
         if abs(self.ring_index_offset_initial) >= self.index_clearance:
             raise ValueError(
                 f"parameter 'ring_index_offset_initial' = {self.ring_index_offset_initial!r} rad must lie "
@@ -184,6 +203,21 @@ class _ParamsMethods:
     def detent_force(self) -> float:
         """Axial detent resistance mu_spr F_N cos(gamma), F_N = F_spr / sin(gamma), N."""
         return self.mu_detent * self.detent_spring_force * math.cos(self.detent_angle) / math.sin(self.detent_angle)
+
+    @property
+    def cone_static_mu(self) -> float:
+        """Static friction coefficient of the cone (mu_cone_static, or mu_cone when that is 0)."""
+        return self.mu_cone_static if self.mu_cone_static > 0.0 else self.mu_cone
+
+    @property
+    def cone_static_torque_per_axial_force(self) -> float:
+        """mu_static r_c / sin(alpha), m: torque a stuck cone can hold per axial cone force."""
+        return self.cone_static_mu * self.cone_radius / math.sin(self.cone_angle)
+
+    @property
+    def engaging_pitch(self) -> float:
+        """Angular pitch of the engaging teeth, 2 pi / engaging_teeth, rad."""
+        return 2.0 * math.pi / self.engaging_teeth
 
     @property
     def blocking_ratio(self) -> float:

@@ -91,4 +91,37 @@ def line_plot(path, x, series: dict, *, xlabel: str, ylabel: str, title: str, ba
     return out
 
 
-__all__ = ["PHASES", "line_plot", "performance_diagram", "phase_bands"]
+def vibration_plot(path, x, c: dict, *, xlabel: str, title: str, samples="") -> Path:
+    """A vibration study: t_sync mean with its std band and min-max range, and the clash fraction.
+
+    ``c`` holds the study's columns (t_sync_mean, _std, _min, _max in s;
+    engaged_fraction, clash_fraction, butting_fraction in [0, 1]).
+    """
+    fig, (ax, ax_f) = plt.subplots(2, 1, sharex=True, figsize=(7, 6), constrained_layout=True,
+                                   gridspec_kw={"height_ratios": (2, 1)})
+    mean, std = c["t_sync_mean"] * 1e3, c["t_sync_std"] * 1e3
+    ax.fill_between(x, c["t_sync_min"] * 1e3, c["t_sync_max"] * 1e3, color="C0", alpha=0.12, label="min - max")
+    ax.fill_between(x, mean - std, mean + std, color="C0", alpha=0.3, label="mean +/- std")
+    ax.plot(x, mean, marker="o", ms=3, color="C0", label=f"mean over the engaged runs of {samples}")
+    if "t_first_zero_slip_mean" in c:
+        ax.plot(x, c["t_first_zero_slip_mean"] * 1e3, ls="--", color="C1", lw=0.9, label="first zero slip (mean)")
+    ax.set_ylabel("t_sync [ms]")
+    ax.set_title(title)
+    ax.grid(True, lw=0.3)
+    ax.legend(fontsize=8)
+    ax_f.plot(x, c["clash_fraction"], marker="s", ms=3, color="C3", label="clash fraction")
+    ax_f.plot(x, c["engaged_fraction"], marker="o", ms=3, color="C2", label="engaged fraction")
+    if "butting_fraction" in c:
+        ax_f.plot(x, c["butting_fraction"], ls=":", color="C4", label="butting fraction")
+    ax_f.set_ylim(-0.03, 1.03)
+    ax_f.set_ylabel("fraction of runs")
+    ax_f.set_xlabel(xlabel)
+    ax_f.grid(True, lw=0.3)
+    ax_f.legend(fontsize=8)
+    out = Path(path)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+__all__ = ["PHASES", "line_plot", "performance_diagram", "phase_bands", "vibration_plot"]

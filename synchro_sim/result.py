@@ -15,7 +15,7 @@ from .stepper import Clash
 #: CSV columns, SI units (see docs/model.md).
 CSV_COLUMNS: tuple[str, ...] = (
     "t", "phase", "x_s", "x_r", "theta_s", "theta_r", "theta_g", "v_s", "v_r", "omega_s", "omega_r", "omega_g",
-    "F_s", "T_cone", "slip", "F_cone_normal", "F_chamfer", "T_spline", "T_drive", "P_friction",
+    "F_s", "T_cone", "slip", "F_cone", "F_cone_normal", "F_chamfer", "T_spline", "T_drive", "P_friction",
 ) + tuple(f"lambda_{n}" for n in CONSTRAINTS)
 
 
@@ -67,6 +67,9 @@ class SimResult:
     timed_out: bool = False
     stopped_at_sync: bool = False
     reblocks: int = 0
+    t_first_zero_slip: float | None = None
+    stick_slip_transitions: int = 0
+    butted: bool = False
 
     # named coordinate views
     @property
@@ -76,6 +79,11 @@ class SimResult:
     @property
     def x_r(self) -> np.ndarray:
         return self.q[:, 2]
+
+    @property
+    def cone_axial_force(self) -> np.ndarray:
+        """Axial force across the cone, N (dry contact, or the film's load in 1d-1e; 0 without contact)."""
+        return self.cone_normal_force * np.sin(self.params.cone_angle)
 
     @property
     def omega_s(self) -> np.ndarray:
@@ -91,23 +99,22 @@ class SimResult:
 
     @property
     def feasible(self) -> bool:
-        """Synchronized without a clash (and fully engaged, unless the run stopped at sync)."""
-        if self.clash is not None or self.t_sync is None:
-            return False
-        return self.t_engaged is not None or self.stopped_at_sync
+        """Synchronized: engaged without a clash, with the cone stuck from t_sync on."""
+        return self.clash is None and self.t_engaged is not None and self.t_sync is not None
 
     @property
     def cone_stick_ratio(self) -> float:
-        """Largest stuck-cone torque over the cone's friction capacity in phases 3-4.
+        """Largest cone torque over the cone's static capacity mu_static F_n r_c in phases 3-4.
 
-        Above 1 the real cone would slip; the model keeps it stuck
-        (docs/model.md, I-11). NaN if the run never reached phase 3.
+        A stuck cone breaks loose at 1 (docs/model.md, I-11), so this is at most
+        1 (to the event tolerance); a slipping cone sits at mu_cone / mu_static.
+        NaN if the run never reached phase 3.
         """
         p = self.params
         stuck = np.array([ph in ("3a", "3b", "3c", "4") for ph in self.phase])
         if not stuck.any():
             return float("nan")
-        capacity = p.mu_cone * np.abs(self.cone_normal_force[stuck]) * p.cone_radius
+        capacity = p.cone_static_mu * np.abs(self.cone_normal_force[stuck]) * p.cone_radius
         torque = np.abs(self.cone_torque[stuck])
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = np.where(capacity > 0, torque / capacity, np.where(torque > 0, np.inf, 0.0))
@@ -131,6 +138,9 @@ class SimResult:
         return {
             "t_sync": self.t_sync,
             "t_engaged": self.t_engaged,
+            "t_first_zero_slip": self.t_first_zero_slip,
+            "stick_slip_transitions": self.stick_slip_transitions,
+            "butted": self.butted,
             "feasible": self.feasible,
             "clash": None if self.clash is None else {"t": self.clash.t, "slip": self.clash.slip},
             "timed_out": self.timed_out,
@@ -147,7 +157,7 @@ class SimResult:
         """One row per sample, columns :data:`CSV_COLUMNS`, SI units."""
         cols = [self.t, self.phase, self.q[:, 0], self.q[:, 2], self.q[:, 1], self.q[:, 3], self.q[:, 4],
                 self.qd[:, 0], self.qd[:, 2], self.qd[:, 1], self.qd[:, 3], self.qd[:, 4],
-                self.shift_force, self.cone_torque, self.slip, self.cone_normal_force, self.chamfer_force,
+                self.shift_force, self.cone_torque, self.slip, self.cone_axial_force, self.cone_normal_force, self.chamfer_force,
                 self.spline_torque, self.drive_torque, self.friction_power] + [self.lambdas[:, j]
                                                                              for j in range(len(CONSTRAINTS))]
         with open(path, "w", newline="") as fh:
@@ -168,6 +178,9 @@ class SimResult:
         """Verdict and key times, one line each."""
         fmt = lambda x: "-" if x is None else f"{x * 1e3:.3f} ms"  # noqa: E731
         lines = [f"t_sync    {fmt(self.t_sync)}", f"t_engaged {fmt(self.t_engaged)}"]
+        if self.t_first_zero_slip is not None and self.t_first_zero_slip != self.t_sync:
+            lines.append(f"first zero slip {fmt(self.t_first_zero_slip)}; the cone stuck and slipped again "
+                         f"({self.stick_slip_transitions} stick-slip transitions)")
         if self.clash is not None:
             lines.append(f"CLASH at {self.clash.t * 1e3:.3f} ms with slip {self.clash.slip:.3f} rad/s: "
                          "the blocker could not hold (infeasible synchronization)")
@@ -177,10 +190,6 @@ class SimResult:
             lines.append("feasible: synchronized and engaged")
         if self.reblocks:
             lines.append(f"the ring was pushed back onto its index {self.reblocks} time(s) after synchronizing")
-        ratio = self.cone_stick_ratio
-        if ratio > 1.0:
-            lines.append(f"warning: the stuck cone carried {ratio:.3g}x its friction capacity in phase 3-4; "
-                         "a real cone would slip there (docs/model.md, I-11)")
         e = self.energy
         big = max(abs(v) for k, v in e.items() if k != "residual")
         lines.append(f"energy residual {e['residual']:.3e} J ({abs(e['residual']) / big:.1e} of the largest term)")

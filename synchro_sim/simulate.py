@@ -10,7 +10,9 @@ from .constraints import CONSTRAINTS
 from .params import Params
 from .profiles import Observation, Profile, SequenceProfile
 from .result import SimResult, spans_from_events
+from .phases import ENGAGED
 from .stepper import DEFAULT_DT_MAX, Stepper
+from .synchronization import final_sync_time
 
 
 class _Recorder:
@@ -36,7 +38,11 @@ class _Recorder:
         arr["lambdas"] = arr["lambdas"].reshape(-1, len(CONSTRAINTS))
         return SimResult(
             params=st.params, phase=list(c["phase"]), events=list(st.events),
-            phases=spans_from_events(st.events, st.t), t_sync=st.t_sync, t_engaged=st.t_engaged,
+            phases=spans_from_events(st.events, st.t),
+            t_sync=final_sync_time(st.stick_log, engaged=st.phase == ENGAGED, clashed=st.clash is not None),
+            t_engaged=st.t_engaged,
+            t_first_zero_slip=st.t_first_zero_slip, stick_slip_transitions=st.stick_log.transitions,
+            butted=st.butted,
             clash=st.clash, energy=st.energy, commands=np.asarray(commands, dtype=float), t_end=t_end,
             timed_out=not st.done and not stopped_at_sync, stopped_at_sync=stopped_at_sync,
             reblocks=st.reblocks, **arr)
@@ -70,7 +76,9 @@ def simulate(params: Params | None, profile: Profile, *, control_rate_hz: float 
     t_end : float
         Give up (``timed_out``) if not engaged or clashed by then, s.
     stop_at_sync : bool
-        End the run at synchronization (the studies need only t_sync).
+        End the run at the first zero slip (``t_first_zero_slip``). Whether
+        that stick lasts, and so t_sync, is known only at engagement: a run
+        stopped there reports ``t_sync`` None.
     """
     params = params if params is not None else Params()
     period_ns = tick_period_ns(control_rate_hz)
@@ -81,7 +89,7 @@ def simulate(params: Params | None, profile: Profile, *, control_rate_hz: float 
     n_max = int(math.ceil(t_end * 1e9 / period_ns))
     open_loop = getattr(profile, "open_loop", False)
     while not st.done and k < n_max:
-        if stop_at_sync and st.t_sync is not None:
+        if stop_at_sync and st.t_first_zero_slip is not None:
             break
         obs = (Observation(k, st.t, st.phase, st.phase_start, (), ()) if open_loop else st.observation(k))
         force = float(profile(obs))
@@ -90,7 +98,7 @@ def simulate(params: Params | None, profile: Profile, *, control_rate_hz: float 
         k += 1
         st.step_to(k * period_ns * 1e-9, force)
     rec.sample(st, commands[-1] if commands else 0.0)
-    return rec.result(st, commands, t_end, stopped_at_sync=stop_at_sync and st.t_sync is not None and not st.done)
+    return rec.result(st, commands, t_end, stopped_at_sync=stop_at_sync and st.t_first_zero_slip is not None and not st.done)
 
 
 def simulate_sequence(params: Params | None, forces: Sequence[float], *, control_rate_hz: float = 1000.0,

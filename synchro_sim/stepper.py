@@ -20,11 +20,12 @@ import numpy as np
 from .constraints import CONSTRAINTS, TH_G, TH_R, TH_S, X_R, X_S
 from . import kernel
 from .dynamics import ENERGY_TERMS, N_ENERGY, PhaseSystem
-from .events import EventSpec, table as event_table
+from .events import STICK_PHASES, EventSpec, table as event_table
 from .forces import prescribed_sleeve
 from .params import Params
 from .phases import CLASH, ENGAGED, PHASES, TERMINAL, PhaseEvent
 from .profiles import Observation
+from .synchronization import ConeStickLog, final_sync_time, live_sync_time
 
 #: Tolerance of event location in simulated time, s.
 EVENT_TOL = 1e-8
@@ -42,8 +43,9 @@ def _checked_force(value) -> float:
     return float(value)
 
 
-#: Substeps per driveline vibration period at least (RK4 resolves the sine).
-_SUBSTEPS_PER_VIBRATION = 20
+#: Substeps per driveline vibration period at least (RK4 resolves the sine). 40 keeps the
+#: energy ledger closed to 1e-6 of its largest term at 100 Hz up to 60 rad/s (20 left 1.6e-5).
+_SUBSTEPS_PER_VIBRATION = 40
 
 
 @dataclass(frozen=True)
@@ -129,7 +131,9 @@ class Stepper:
         self.phase = "1a"
         self.phase_start = 0.0
         self.events: list[PhaseEvent] = []
-        self.t_sync: float | None = None
+        self.stick_log = ConeStickLog()
+        self._cone_slipping = False  # in a stick phase: the cone has broken loose
+        self._cone_sign = float(p.shift_direction)  # sense of omega_s - omega_r while the cone slips
         self.t_engaged: float | None = None
         self.clash: Clash | None = None
         self.contact_changes = 0  # chamfer contact openings and closings in 3a/3c
@@ -137,12 +141,40 @@ class Stepper:
         self._chamfer_row = None
         self._slide = 1.0  # sliding direction of the pusher on a chamfer (3a, 3c)
         self.reblocks = 0  # times the ring was pushed back onto its index after synchronization
+        self._flank = 1.0  # engaging-teeth flank met in 3c: +1 turns the gear in the shift sense
+        self._tooth_offset: float | None = None  # d (theta_g - theta_s) minus the tooth phase, fixed at first contact
+        self.tooth_phase_at_contact: float | None = None  # relative tooth phase at the last engaging contact, rad
+        self.butted = False  # the engaging teeth met on their chamfers (second bump) at least once
+        self._systems: dict = {}  # assembled systems by sub-phase, variant and friction senses (reused on re-entry)
+        self._specs: dict = {}
         self._sys = PhaseSystem(p, "1a", self._q)
         self._spec = EventSpec(p, "1a", "", self._sys.names)
         self.kinetic_energy_initial = self._sys.kinetic_energy(self._v)
         self._eval = None  # evaluation at the current state and force, when known
         self._g = self._event_values()
         self._pending: list[PhaseEvent] = []
+
+    @property
+    def t_sync(self) -> float | None:
+        """Start of the cone's final stick (s): from then on it stays stuck until the ring has passed.
+
+        While the run is in progress: the start of the stick in progress (None while
+        the cone slips before the ring's passage); after engagement: the final stick;
+        None after a clash (docs/model.md, "What synchronized means").
+        """
+        if self.phase == ENGAGED:
+            return final_sync_time(self.stick_log, engaged=True, clashed=self.clash is not None)
+        return live_sync_time(self.stick_log, clashed=self.clash is not None)
+
+    @property
+    def t_first_zero_slip(self) -> float | None:
+        """First instant the slip reached zero in dry cone contact (the cone first stuck), s."""
+        return self.stick_log.first_zero_slip
+
+    @property
+    def cone_stuck(self) -> bool:
+        """The cone is stuck (sleeve and ring turn together) at the current state."""
+        return self.phase in STICK_PHASES and not self._cone_slipping
 
     @property
     def q(self) -> np.ndarray:
@@ -243,8 +275,13 @@ class Stepper:
             target, reason = self._event_table()[fired]
             self._transition(target, reason)
 
+    def _cone_mode(self) -> str:
+        if self.phase not in STICK_PHASES:
+            return ""
+        return "slipping" if self._cone_slipping else "stuck"
+
     def _event_table(self):
-        return event_table(self.phase, self._variant)
+        return event_table(self.phase, self._variant, self._cone_mode())
 
     # ----------------------------------------------------------------- events
     def _event_values(self) -> np.ndarray:
@@ -273,6 +310,32 @@ class Stepper:
     def _transition(self, target: str, reason: str) -> None:
         p = self.params
         before = self.phase
+        if target in ("slip+", "slip-", "stick"):
+            # the cone breaks loose (in the sense of the torque it could not hold) or sticks again
+            if target == "stick":
+                self._cone_slipping = False
+                self.stick_log.stick(self.t)
+            else:
+                self._cone_slipping = True
+                self._cone_sign = (1.0 if target == "slip+" else -1.0)
+                self.stick_log.slip(self.t)
+            self._enter(self.phase, variant=self._variant, approaching=False)
+            self._g = self._event_values()
+            self._immediate()
+            return
+        if target == "unalign":
+            self._variant = ""
+            self._enter(self.phase)
+            self._g = self._event_values()
+            self._immediate()
+            return
+        if before == "3b" and target == "3c" and self._teeth_aligned():
+            # the sleeve teeth are in line with the gear's tooth gaps: no chamfer contact, no second bump
+            self._variant = "aligned"
+            self._enter("3b", variant="aligned", approaching=False)
+            self._g = self._event_values()
+            self._immediate()
+            return
         if target in ("hold", "toggle", "reverse"):
             if target == "reverse":
                 self._slide = -self._slide
@@ -284,10 +347,14 @@ class Stepper:
             self._immediate()
             return
         slip = self._v[TH_S] - self._v[TH_G]
-        if before == "2" and target == "3a" and self.t_sync is None:
-            self.t_sync = self.t  # the first time the slip reaches zero (paper's t_s)
+        if before == "2" and target == "3a":
+            self._cone_slipping = False
+            self.stick_log.stick(self.t)  # the slip reached zero in dry contact: the cone sticks
         if before == "3a" and target == "2":
             self.reblocks += 1
+            self.stick_log.slip(self.t)
+        if before == "3a" and target == "3b":
+            self.stick_log.ring_passed(self.t)
         if target == "4" and abs(slip) > p.engagement_slip_max:
             # the engaging teeth would mesh with slip: they clash (ratchet) instead
             target, reason = CLASH, f"engaging teeth meet with slip {slip:.3g} rad/s > engagement_slip_max"
@@ -311,6 +378,29 @@ class Stepper:
         self._g = self._event_values()
         self._immediate()
 
+    def _teeth_aligned(self) -> bool:
+        """At engaging-teeth contact: the relative tooth phase, the flank it meets, or alignment with a gap.
+
+        The first contact takes ``engaging_tooth_phase``; later ones follow from
+        the relative rotation since then. Sets the flank for 3c and returns True
+        when the teeth fall straight into the gaps (docs/model.md, I-19).
+        """
+        p = self.params
+        d = p.shift_direction
+        pitch = p.engaging_pitch
+        rel = d * (self._q[TH_G] - self._q[TH_S])
+        if self._tooth_offset is None:
+            self._tooth_offset = rel - p.engaging_tooth_phase
+        psi = math.fmod(rel - self._tooth_offset, pitch)
+        if psi < 0.0:
+            psi += pitch
+        self.tooth_phase_at_contact = psi
+        if abs(psi - 0.5 * pitch) < 0.5 * p.engaging_backlash:
+            return True
+        self._flank = 1.0 if psi < 0.5 * pitch else -1.0
+        self.butted = True
+        return False
+
     def _enter(self, phase: str, variant: str = "", approaching: bool = True) -> None:
         """Build the sub-phase's system and apply the impact of its new contacts.
 
@@ -318,25 +408,46 @@ class Stepper:
         compressive); False when only its sliding direction changes.
         """
         p = self.params
-        slip_sign = math.copysign(1.0, self._v[TH_S] - self._v[TH_R]) if self._v[TH_S] != self._v[TH_R] \
-            else float(p.shift_direction)
+        slipping = phase in STICK_PHASES and self._cone_slipping
+        if slipping:
+            slip_sign = self._cone_sign
+        else:
+            slip_sign = math.copysign(1.0, self._v[TH_S] - self._v[TH_R]) if self._v[TH_S] != self._v[TH_R] \
+                else float(p.shift_direction)
+            self._cone_sign = slip_sign
         chamfer = phase in ("3a", "3c") and not variant
         if chamfer and approaching:
             pusher = X_R if phase == "3a" else X_S
             self._slide = -1.0 if self._v[pusher] < 0.0 else 1.0
-        system = lambda v: PhaseSystem(p, phase, self._q, variant=v, cone_slip_sign=slip_sign,  # noqa: E731
-                                       slide_sign=self._slide)
+        def system(v):
+            key = (phase, v, slip_sign, self._slide, slipping, self._flank)
+            built = self._systems.get(key)
+            if built is None:
+                built = self._systems[key] = PhaseSystem(p, phase, self._q, variant=v, cone_slip_sign=slip_sign,
+                                                         slide_sign=self._slide, cone_slipping=slipping,
+                                                         flank=self._flank)
+            return built.at(self._q)
+
         self._sys = system(variant)
         if chamfer:
             # the chamfer surface, for detecting re-contact after it opens
-            self._chamfer_row = (self._sys.phi_q[-1].copy(), float(self._sys.c[-1]))
+            j = self._sys.names.index("chamfer" if phase == "3a" else "engaging_chamfer")
+            self._chamfer_row = (self._sys.phi_q[j].copy(), float(self._sys.c[j]))
             if approaching:
                 # a contact only closes if the bodies approach: a tensile impulse means they part
                 _, _, imp = self._sys.project(self.t, self._q, self._v)
-                if p.shift_direction * imp[-1] < 0.0:
+                sense = p.shift_direction * (self._flank if phase == "3c" else 1.0)
+                if sense * imp[j] < 0.0:
                     self._variant = variant = "open"
                     self._sys = system(variant)
-        self._spec = EventSpec(p, phase, variant, self._sys.names, self._chamfer_row, self._slide)
+        cone = ("slipping" if slipping else "stuck") if phase in STICK_PHASES else ""
+        key = (phase, variant, self._sys.names, self._slide, cone, slip_sign, self._flank,
+               (self._chamfer_row[0].tobytes(), self._chamfer_row[1]) if variant == "open" else None)
+        spec = self._specs.get(key)
+        if spec is None:
+            spec = self._specs[key] = EventSpec(p, phase, variant, self._sys.names, self._chamfer_row, self._slide,
+                                                cone=cone, cone_slip_sign=slip_sign, flank=self._flank)
+        self._spec = spec
         ke_before = self._sys.kinetic_energy(self._v)
         q, v, imp = self._sys.project(self.t, self._q, self._v)
         ke_after = self._sys.kinetic_energy(v)

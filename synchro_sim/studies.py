@@ -18,7 +18,7 @@ import numpy as np
 from tqdm import tqdm
 
 from .params import DEG, Params
-from .plotting import line_plot
+from .plotting import line_plot, vibration_plot
 from .profiles import PaperProfile
 from .simulate import simulate
 
@@ -43,29 +43,47 @@ class StudyResult:
         return Path(path)
 
 
-def _t_sync(job) -> float:
+#: What one run of a study reports (see :func:`run_outcomes`).
+OUTCOME_FIELDS = ("t_sync", "t_first_zero_slip", "engaged", "clash", "butted", "stick_slip_transitions")
+
+
+def _outcome(job) -> tuple:
+    """One run to its end (t_sync is known only at engagement): the OUTCOME_FIELDS."""
     params, profile = job
-    r = simulate(params, profile, stop_at_sync=True)
-    return float("nan") if r.t_sync is None else r.t_sync
+    r = simulate(params, profile)
+    nan = float("nan")
+    return (nan if r.t_sync is None else r.t_sync, nan if r.t_first_zero_slip is None else r.t_first_zero_slip,
+            float(r.t_engaged is not None and r.clash is None), float(r.clash is not None), float(r.butted),
+            float(r.stick_slip_transitions))
 
 
-def run_jobs(jobs_list: Sequence, *, jobs: int = 1, desc: str = "runs", progress: bool = True) -> np.ndarray:
-    """t_sync of every (params, profile) job, NaN where it did not synchronize."""
+def run_outcomes(jobs_list: Sequence, *, jobs: int = 1, desc: str = "runs",
+                 progress: bool = True) -> dict[str, np.ndarray]:
+    """Every (params, profile) job run to its end: arrays keyed by :data:`OUTCOME_FIELDS`.
+
+    ``t_sync`` is NaN where the run did not synchronize (no engagement, or a clash).
+    """
     bar = tqdm(total=len(jobs_list), desc=desc, unit="run", disable=not progress, leave=False)
     out = []
     try:
         if jobs > 1:
             with ProcessPoolExecutor(max_workers=jobs) as ex:
-                for v in ex.map(_t_sync, jobs_list, chunksize=max(1, len(jobs_list) // (8 * jobs))):
+                for v in ex.map(_outcome, jobs_list, chunksize=max(1, len(jobs_list) // (8 * jobs))):
                     out.append(v)
                     bar.update()
         else:
             for j in jobs_list:
-                out.append(_t_sync(j))
+                out.append(_outcome(j))
                 bar.update()
     finally:
         bar.close()
-    return np.array(out)
+    arr = np.array(out, dtype=float).reshape(-1, len(OUTCOME_FIELDS))
+    return {k: arr[:, i] for i, k in enumerate(OUTCOME_FIELDS)}
+
+
+def run_jobs(jobs_list: Sequence, *, jobs: int = 1, desc: str = "runs", progress: bool = True) -> np.ndarray:
+    """t_sync of every (params, profile) job, NaN where it did not synchronize."""
+    return run_outcomes(jobs_list, jobs=jobs, desc=desc, progress=progress)["t_sync"]
 
 
 def cone_study(base: Params, profile=None, *, angles_deg=None, mus=None, jobs=1, progress=True) -> StudyResult:
@@ -96,35 +114,70 @@ def vibration_phases(samples: int, seed: int) -> np.ndarray:
     return np.random.default_rng(seed).uniform(0.0, 2.0 * math.pi, samples)
 
 
+def vibration_draws(samples: int, seed: int, pitch: float) -> tuple[np.ndarray, np.ndarray]:
+    """Phase shifts in [0, 2 pi) and engaging-teeth phases in [0, pitch), drawn together from ``seed``.
+
+    The phase shifts are those of :func:`vibration_phases` with the same seed.
+    """
+    theta = vibration_phases(samples, seed)
+    teeth = np.random.default_rng([seed, 1]).uniform(0.0, pitch, samples)
+    return theta, teeth
+
+
 def vibration_point(base: Params, profile, frequency: float, amplitude: float, phases: np.ndarray,
-                    *, jobs=1, progress=True, desc="vibration") -> np.ndarray:
-    """t_sync for each phase shift at one (f, A)."""
-    return run_jobs([(base.replace(vibration_frequency=frequency, vibration_amplitude=amplitude,
-                                   vibration_phase=float(ph)), profile) for ph in phases],
-                    jobs=jobs, desc=desc, progress=progress)
+                    tooth_phases: np.ndarray | None = None, *, jobs=1, progress=True,
+                    desc="vibration") -> dict[str, np.ndarray]:
+    """Outcomes (:data:`OUTCOME_FIELDS`) for each phase shift (and tooth phase) at one (f, A)."""
+    teeth = [None] * len(phases) if tooth_phases is None else tooth_phases
+
+    def params(ph, tooth):
+        kw = dict(vibration_frequency=frequency, vibration_amplitude=amplitude, vibration_phase=float(ph))
+        if tooth is not None:
+            kw["engaging_tooth_phase"] = float(tooth)
+        return base.replace(**kw)
+
+    return run_outcomes([(params(ph, tooth), profile) for ph, tooth in zip(phases, teeth)],
+                        jobs=jobs, desc=desc, progress=progress)
+
+
+#: Columns of a vibration study, one row per (f, A) point.
+VIBRATION_COLUMNS = ("frequency_hz", "amplitude_rad_s", "t_sync_mean", "t_sync_std", "t_sync_min", "t_sync_max",
+                     "engaged_fraction", "clash_fraction", "butting_fraction", "t_first_zero_slip_mean",
+                     "stick_slip_transitions_mean", "n_synchronized")
+
+
+def summarize_point(out: dict[str, np.ndarray]) -> dict[str, float]:
+    """Statistics of one point: t_sync over the runs that engaged (synchronized), fractions over all."""
+    t = out["t_sync"]
+    ok = t[np.isfinite(t)]
+    nan = math.nan
+    first = out["t_first_zero_slip"]
+    return {
+        "t_sync_mean": ok.mean() if ok.size else nan, "t_sync_std": ok.std() if ok.size else nan,
+        "t_sync_min": ok.min() if ok.size else nan, "t_sync_max": ok.max() if ok.size else nan,
+        "engaged_fraction": float(out["engaged"].mean()), "clash_fraction": float(out["clash"].mean()),
+        "butting_fraction": float(out["butted"].mean()),
+        "t_first_zero_slip_mean": float(np.nanmean(first)) if np.isfinite(first).any() else nan,
+        "stick_slip_transitions_mean": float(out["stick_slip_transitions"].mean()),
+        "n_synchronized": float(ok.size),
+    }
 
 
 def _vibration_study(name, base, profile, points, samples, seed, jobs, progress):
-    phases = vibration_phases(samples, seed)
-    rows = {"frequency_hz": [], "amplitude_rad_s": [], "t_sync_mean": [], "t_sync_std": [],
-            "t_sync_min": [], "t_sync_max": [], "n_synchronized": []}
+    phases, teeth = vibration_draws(samples, seed, base.engaging_pitch)
+    rows = {k: [] for k in VIBRATION_COLUMNS}
     for f, a in tqdm(points, desc=f"{name} study", unit="point", disable=not progress):
-        t = vibration_point(base, profile, f, a, phases, jobs=jobs, progress=False)
-        ok = t[np.isfinite(t)]
-        rows["frequency_hz"].append(f)
-        rows["amplitude_rad_s"].append(a)
-        rows["t_sync_mean"].append(ok.mean() if ok.size else math.nan)
-        rows["t_sync_std"].append(ok.std() if ok.size else math.nan)
-        rows["t_sync_min"].append(ok.min() if ok.size else math.nan)
-        rows["t_sync_max"].append(ok.max() if ok.size else math.nan)
-        rows["n_synchronized"].append(ok.size)
+        stats = summarize_point(vibration_point(base, profile, f, a, phases, teeth, jobs=jobs, progress=False))
+        stats.update(frequency_hz=f, amplitude_rad_s=a)
+        for k in VIBRATION_COLUMNS:
+            rows[k].append(stats[k])
     return StudyResult(name, {k: np.asarray(v, dtype=float) for k, v in rows.items()},
                        {"samples": samples, "seed": seed})
 
 
 def frequency_study(base: Params, profile=None, *, frequencies=None, amplitude=5.0, samples=200, seed=0,
                     jobs=1, progress=True) -> StudyResult:
-    """Fig. 6: mean and spread of t_sync over random phase shifts against vibration frequency."""
+    """Fig. 6: t_sync statistics, engaged and clash fractions over random phase shifts and tooth phases vs f."""
     freqs = frequencies if frequencies is not None else (10, 25, 50, 75, 100, 150, 200, 300)
     return _vibration_study("frequency", base, profile or PaperProfile(), [(float(f), amplitude) for f in freqs],
                             samples, seed, jobs, progress)
@@ -132,7 +185,7 @@ def frequency_study(base: Params, profile=None, *, frequencies=None, amplitude=5
 
 def amplitude_study(base: Params, profile=None, *, amplitudes=None, frequency=100.0, samples=200, seed=0,
                     jobs=1, progress=True) -> StudyResult:
-    """Fig. 7: mean and spread of t_sync over random phase shifts against vibration amplitude."""
+    """Fig. 7: t_sync statistics, engaged and clash fractions over random phase shifts and tooth phases vs A."""
     amps = amplitudes if amplitudes is not None else (0, 5, 10, 20, 30, 38, 45, 60)
     return _vibration_study("amplitude", base, profile or PaperProfile(), [(frequency, float(a)) for a in amps],
                             samples, seed, jobs, progress)
@@ -161,12 +214,9 @@ def plot_study(res: StudyResult, path: str | Path) -> Path:
                          title="Synchronization time vs maximum shift force and force rate (Fig. 5)")
     key, label = (("frequency_hz", "vibration frequency [Hz]") if res.name == "frequency"
                   else ("amplitude_rad_s", "vibration amplitude [rad/s]"))
-    mean = c["t_sync_mean"] * 1e3
-    std = c["t_sync_std"] * 1e3
-    n = res.meta.get("samples", "")
-    return line_plot(path, c[key], {f"mean over {n} phase shifts": mean}, xlabel=label, ylabel="t_sync [ms]",
-                     title=f"Synchronization time vs {label.split(' [')[0]} (Fig. {6 if res.name == 'frequency' else 7})",
-                     bands={f"mean over {n} phase shifts": (mean - std, mean + std)})
+    return vibration_plot(path, c[key], c, xlabel=label, samples=res.meta.get("samples", ""),
+                          title=f"Synchronization time vs {label.split(' [')[0]} "
+                                f"(Fig. {6 if res.name == 'frequency' else 7})")
 
 
 def default_jobs() -> int:

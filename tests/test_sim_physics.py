@@ -126,7 +126,7 @@ def test_determinism_bit_identical():
 
 def t_sync(**kw):
     prof = kw.pop("profile", profiles.PaperProfile())
-    return simulate(Params(**kw), prof, stop_at_sync=True).t_sync
+    return simulate(Params(**kw), prof).t_sync
 
 
 def test_trend_cone_angle_and_friction():
@@ -143,16 +143,25 @@ def test_trend_force_max_and_rate():
     assert all(x > y for x, y in zip(by_rate, by_rate[1:]))
 
 
-def test_vibration_shortens_synchronization_on_average():
+def test_vibration_brings_the_first_zero_slip_forward_and_sync_follows_it():
+    """The vibration's trough touches the gear speed earlier the larger A; t_sync is never before it."""
     from synchro_sim.studies import vibration_phases, vibration_point
 
     phases = vibration_phases(12, seed=1)
-    base = t_sync()
+    base = simulate(Params(), profiles.PaperProfile())
     small = vibration_point(Params(), profiles.PaperProfile(), 100.0, 5.0, phases, progress=False)
     large = vibration_point(Params(), profiles.PaperProfile(), 100.0, 20.0, phases, progress=False)
-    assert np.all(np.isfinite(small)) and np.all(np.isfinite(large))
-    assert base > small.mean() > large.mean()
-    assert small.std() > 0  # the phase shift matters
+    for out in (small, large):
+        assert np.all(np.isfinite(out["t_first_zero_slip"]))
+        synced = np.isfinite(out["t_sync"])
+        assert np.all(out["t_sync"][synced] >= out["t_first_zero_slip"][synced])
+        # synchronized exactly when engaged without a clash
+        assert np.array_equal(synced, out["engaged"] == 1.0)
+        assert np.all(out["engaged"] + out["clash"] <= 1.0)
+    assert base.t_first_zero_slip == base.t_sync  # without vibration the first stick is the final one
+    assert base.t_sync > small["t_first_zero_slip"].mean() > large["t_first_zero_slip"].mean()
+    assert small["t_first_zero_slip"].std() > 0  # the phase shift matters
+    assert small["stick_slip_transitions"].min() > 0 and base.stick_slip_transitions == 0
 
 
 def test_step_to_reports_events_and_rejects_bad_input():
@@ -217,7 +226,9 @@ def test_too_little_force_after_release_reblocks_instead_of_sliding_back():
 
 def test_engaging_with_slip_is_a_clash():
     res = simulate(Params(engagement_slip_max=0.5), profiles.PaperProfile())
-    assert res.t_sync is not None and res.clash is not None and not res.feasible
+    # the cone stuck at zero slip, but a run that clashes is not synchronized
+    assert res.t_first_zero_slip is not None and res.t_sync is None
+    assert res.clash is not None and not res.feasible
     assert any("engaging teeth" in ev.reason for ev in res.events)
     assert abs(res.clash.slip) > 0.5
 
@@ -226,4 +237,4 @@ def test_substep_resolves_high_frequency_vibration():
     p = Params(vibration_amplitude=5.0, vibration_frequency=2000.0, vibration_phase=0.4)
     coarse = simulate(p, profiles.PaperProfile(), dt_max=5e-4, stop_at_sync=True)
     fine = simulate(p, profiles.PaperProfile(), dt_max=2e-5, stop_at_sync=True)
-    assert coarse.t_sync == pytest.approx(fine.t_sync, rel=1e-3)
+    assert coarse.t_first_zero_slip == pytest.approx(fine.t_first_zero_slip, rel=1e-3)
