@@ -59,23 +59,28 @@ class PhaseSystem:
         Sign of omega_s - omega_r for the dry cone friction (1f, 2).
     slide_sign : float
         Direction of the pusher's axial sliding on a chamfer (3a, 3c): +1 forward.
-    cone_slipping : bool
-        In a sub-phase whose cone is normally stuck (``cone_stick`` row): the
-        cone has broken loose and slips with kinetic friction in the sense
-        ``cone_slip_sign`` instead (the row is dropped).
+    cone_state : str
+        In a sub-phase whose cone is normally stuck (``cone_stick`` row):
+        "stuck"; "slipping" (the cone has broken loose and slips with kinetic
+        friction in the sense ``cone_slip_sign``: the row is dropped); or
+        "open" (the ring has separated from the sleeve's cone: ``cone_contact``
+        is dropped too).
     flank : float
         Engaging-teeth flank met in 3c: +1 turns the gear in the shift sense, -1 against it.
     """
 
     def __init__(self, p: Params, phase: str, q, *, variant: str = "", cone_slip_sign: float = 1.0,
-                 slide_sign: float = 1.0, cone_slipping: bool = False, flank: float = 1.0):
+                 slide_sign: float = 1.0, cone_state: str = "stuck", flank: float = 1.0):
         self.p = p
         self.phase = phase
         self.variant = variant
         self.cone_slip_sign = cone_slip_sign
         names = VARIANTS[(phase, variant)] if variant else PHASE_CONSTRAINTS[phase]
-        if cone_slipping:
+        if cone_state in ("slipping", "open"):
             names = tuple(n for n in names if n != "cone_stick")
+        if cone_state == "open":
+            names = tuple(n for n in names if n != "cone_contact")
+        cone_slipping = cone_state == "slipping"
         self.names: tuple[str, ...] = names
         self.slots = tuple(CONSTRAINT_INDEX[n] for n in self.names)
         m = len(self.names)

@@ -39,11 +39,17 @@ STICK_SPEED_EPS = 1e-9
 #: Sub-phases in which the cone sticks unless it has broken loose (the cone_stick row).
 STICK_PHASES = frozenset({"3a", "3b", "3c", "4"})
 
+#: The cone contact of a stick phase opens when its axial force turns tensile beyond this, N.
+CONE_OPEN_EPS = 1e-9
+
 #: Event rows appended to a stick phase's table, by cone state.
 CONE_EVENTS: dict[str, tuple[tuple[str, str], ...]] = {
-    "stuck": (("slip+", "stuck cone torque exceeds its static capacity (sleeve drives the ring)"),
+    "stuck": (("cone-open", "cone contact force would turn tensile: the ring separates"),
+              ("slip+", "stuck cone torque exceeds its static capacity (sleeve drives the ring)"),
               ("slip-", "stuck cone torque exceeds its static capacity (ring drives the sleeve)")),
-    "slipping": (("stick", "cone relative speed returns to zero: the cone sticks again"),),
+    "slipping": (("cone-open", "cone contact force would turn tensile: the ring separates"),
+                 ("stick", "cone relative speed returns to zero: the cone sticks again")),
+    "open": (("cone-close", "cone gap closes again"),),
     "": (),
 }
 
@@ -101,8 +107,9 @@ class EventSpec:
     slide_sign : float
         Direction in which the pusher slides on a closed chamfer (+1 forward).
     cone : str
-        Cone state in a stick phase: "stuck" (breakaway rows), "slipping"
-        (re-stick row) or "" (no cone rows).
+        Cone state in a stick phase: "stuck" (opening and breakaway rows),
+        "slipping" (opening and re-stick rows), "open" (closing row) or ""
+        (no cone rows).
     cone_slip_sign : float
         Sense of omega_s - omega_r while the cone slips (1f, 2 and a slipping stick phase).
     flank : float
@@ -187,6 +194,9 @@ class EventSpec:
             r[_Q + X_S], r[_C] = 1.0, -p.engagement_travel
         else:
             raise ValueError(f"no events for phase {phase!r}")
+        if cone in ("stuck", "slipping"):
+            r = new()
+            r[lam["cone_contact"]], r[_C] = -1.0, -CONE_OPEN_EPS
         if cone == "stuck":
             # torque the sleeve passes to the ring is -lambda_stick; capacity mu_s r_c / sin(alpha) * lambda_cone
             cap = p.cone_static_torque_per_axial_force
@@ -197,6 +207,9 @@ class EventSpec:
             r = new()
             sg = d if cone_slip_sign is None else cone_slip_sign
             r[_V + TH_S], r[_V + TH_R], r[_C] = -sg, sg, -STICK_SPEED_EPS
+        elif cone == "open":
+            r = new()
+            r[_Q + X_S], r[_Q + X_R], r[_C] = 1.0, -1.0, -p.cone_clearance - CONTACT_GAP
         n = len(rows)
         self.rows = np.array(rows)
         self.rows2 = np.array([r2 if r2 is not None else np.zeros(N_COEF) for r2 in rows2])

@@ -43,6 +43,12 @@ def _checked_force(value) -> float:
     return float(value)
 
 
+#: In the film phases a substep may close the cone gap by at most this share of itself (h^-3 law).
+_FILM_GAP_STEP = 0.1
+#: Substeps taken at the film's step before it is chosen again.
+_FILM_CHUNK = 10
+_FILM_STEP_PHASES = frozenset({"1c", "1d", "1e"})
+
 #: Substeps per driveline vibration period at least (RK4 resolves the sine). 40 keeps the
 #: energy ledger closed to 1e-6 of its largest term at 100 Hz up to 60 rad/s (20 left 1.6e-5).
 _SUBSTEPS_PER_VIBRATION = 40
@@ -110,6 +116,20 @@ class Stepper:
             return min(self.dt_max, 1.0 / (_SUBSTEPS_PER_VIBRATION * p.vibration_frequency))
         return self.dt_max
 
+    def _film_step(self) -> float:
+        """Largest substep that resolves the squeeze film: the gap may close by FILM_GAP_STEP of itself.
+
+        The film's force grows as h^-3, so a sleeve that reaches it fast (the
+        paper's start state holds it on the film while the ring indexes) crosses
+        d_vis to h_min in a fraction of a millisecond. inf outside the film phases.
+        """
+        if self.phase not in _FILM_STEP_PHASES:
+            return math.inf
+        p = self.params
+        gap = max(p.cone_clearance - (self._q[X_S] - self._q[X_R]), p.mixed_clearance)
+        closing = abs(self._v[X_S] - self._v[X_R])
+        return math.inf if closing == 0.0 else max(_FILM_GAP_STEP * gap / closing, 1e-7)
+
     @property
     def _sin_alpha(self) -> float:
         return math.sin(self.params.cone_angle)
@@ -132,7 +152,7 @@ class Stepper:
         self.phase_start = 0.0
         self.events: list[PhaseEvent] = []
         self.stick_log = ConeStickLog()
-        self._cone_slipping = False  # in a stick phase: the cone has broken loose
+        self._cone_state = "stuck"  # in a stick phase: "stuck", "slipping" (broken loose) or "open" (separated)
         self._cone_sign = float(p.shift_direction)  # sense of omega_s - omega_r while the cone slips
         self.t_engaged: float | None = None
         self.clash: Clash | None = None
@@ -174,7 +194,7 @@ class Stepper:
     @property
     def cone_stuck(self) -> bool:
         """The cone is stuck (sleeve and ring turn together) at the current state."""
-        return self.phase in STICK_PHASES and not self._cone_slipping
+        return self.phase in STICK_PHASES and self._cone_state == "stuck"
 
     @property
     def q(self) -> np.ndarray:
@@ -226,8 +246,15 @@ class Stepper:
             self._eval = None
         h_max = self._h_max
         while self.phase not in TERMINAL and self.t < t_target:
-            n = max(1, math.ceil((t_target - self.t) / h_max - 1e-9))
-            self._advance(t_target, n, recheck)
+            h_film = self._film_step()
+            if h_film < h_max:
+                # a fast approach through the film: a few short substeps, then look again
+                target = min(t_target, self.t + _FILM_CHUNK * h_film)
+                n = max(1, math.ceil((target - self.t) / h_film - 1e-9))
+                self._advance(target, n, recheck)
+            else:
+                n = max(1, math.ceil((t_target - self.t) / h_max - 1e-9))
+                self._advance(t_target, n, recheck)
             recheck = False
         if self.t < t_target:  # terminal state reached: time still advances
             self.t = t_target
@@ -278,7 +305,7 @@ class Stepper:
     def _cone_mode(self) -> str:
         if self.phase not in STICK_PHASES:
             return ""
-        return "slipping" if self._cone_slipping else "stuck"
+        return self._cone_state
 
     def _event_table(self):
         return event_table(self.phase, self._variant, self._cone_mode())
@@ -310,14 +337,20 @@ class Stepper:
     def _transition(self, target: str, reason: str) -> None:
         p = self.params
         before = self.phase
-        if target in ("slip+", "slip-", "stick"):
-            # the cone breaks loose (in the sense of the torque it could not hold) or sticks again
+        if target in ("slip+", "slip-", "stick", "cone-open", "cone-close"):
+            # the cone breaks loose (in the sense of the torque it could not hold), sticks again,
+            # or the ring separates from the sleeve's cone and meets it again
             if target == "stick":
-                self._cone_slipping = False
+                self._cone_state = "stuck"
                 self.stick_log.stick(self.t)
+            elif target == "cone-close":
+                dw = self._v[TH_S] - self._v[TH_R]
+                self._cone_state = "slipping"
+                self._cone_sign = math.copysign(1.0, dw) if dw != 0.0 else float(p.shift_direction)
             else:
-                self._cone_slipping = True
-                self._cone_sign = (1.0 if target == "slip+" else -1.0)
+                self._cone_state = "open" if target == "cone-open" else "slipping"
+                if target != "cone-open":
+                    self._cone_sign = 1.0 if target == "slip+" else -1.0
                 self.stick_log.slip(self.t)
             self._enter(self.phase, variant=self._variant, approaching=False)
             self._g = self._event_values()
@@ -348,7 +381,7 @@ class Stepper:
             return
         slip = self._v[TH_S] - self._v[TH_G]
         if before == "2" and target == "3a":
-            self._cone_slipping = False
+            self._cone_state = "stuck"
             self.stick_log.stick(self.t)  # the slip reached zero in dry contact: the cone sticks
         if before == "3a" and target == "2":
             self.reblocks += 1
@@ -408,8 +441,8 @@ class Stepper:
         compressive); False when only its sliding direction changes.
         """
         p = self.params
-        slipping = phase in STICK_PHASES and self._cone_slipping
-        if slipping:
+        cone = self._cone_state if phase in STICK_PHASES else ""
+        if cone == "slipping":
             slip_sign = self._cone_sign
         else:
             slip_sign = math.copysign(1.0, self._v[TH_S] - self._v[TH_R]) if self._v[TH_S] != self._v[TH_R] \
@@ -420,11 +453,11 @@ class Stepper:
             pusher = X_R if phase == "3a" else X_S
             self._slide = -1.0 if self._v[pusher] < 0.0 else 1.0
         def system(v):
-            key = (phase, v, slip_sign, self._slide, slipping, self._flank)
+            key = (phase, v, slip_sign, self._slide, cone, self._flank)
             built = self._systems.get(key)
             if built is None:
                 built = self._systems[key] = PhaseSystem(p, phase, self._q, variant=v, cone_slip_sign=slip_sign,
-                                                         slide_sign=self._slide, cone_slipping=slipping,
+                                                         slide_sign=self._slide, cone_state=cone or "stuck",
                                                          flank=self._flank)
             return built.at(self._q)
 
@@ -440,7 +473,6 @@ class Stepper:
                 if sense * imp[j] < 0.0:
                     self._variant = variant = "open"
                     self._sys = system(variant)
-        cone = ("slipping" if slipping else "stuck") if phase in STICK_PHASES else ""
         key = (phase, variant, self._sys.names, self._slide, cone, slip_sign, self._flank,
                (self._chamfer_row[0].tobytes(), self._chamfer_row[1]) if variant == "open" else None)
         spec = self._specs.get(key)
