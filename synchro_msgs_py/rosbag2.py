@@ -69,6 +69,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 
 from synchro_msgs_py.qos import DURATION_INFINITE
 from synchro_msgs_py.qos import emit_yaml_map  # the contract's yaml-cpp layout
+from synchro_sim.phases import PHASE_TABLE_VERSION
 
 __all__ = [
     "BagExistsError",
@@ -460,6 +461,7 @@ class BagWriter:
         man.setdefault("start_time", time.strftime("%Y-%m-%dT%H:%M:%S%z"))
         man.setdefault("start_time_ns", time.time_ns())
         man.setdefault("package_versions", package_versions())
+        man.setdefault("phase_table_version", PHASE_TABLE_VERSION)  # what the phase labels mean
         man.setdefault("ros_distro", ros_distro)
         man.setdefault("custom_data", dict(self.custom_data))
         self.manifest = man

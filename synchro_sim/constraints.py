@@ -32,7 +32,7 @@ CONSTRAINTS: tuple[str, ...] = (
     "cone_contact",     # x_s - x_r - d_alpha: dry cone contact (axial)
     "chamfer",          # theta_r - theta_g + d k x_r - const: ring chamfer turns the gear (3a)
     "cone_stick",       # theta_r - theta_s - const: cone stuck, ring turns with sleeve (3a-4)
-    "engaging_chamfer", # theta_s - theta_g + d k x_s - const: engaging chamfers turn the gear (3c)
+    "engaging_chamfer", # theta_s - theta_g + d k x_s - const: engaging chamfers turn the gear (3b)
     "gear_lock",        # theta_g - theta_s - const: teeth in mesh (4)
 )
 CONSTRAINT_INDEX: dict[str, int] = {n: i for i, n in enumerate(CONSTRAINTS)}
@@ -47,21 +47,24 @@ PHASE_CONSTRAINTS: dict[str, tuple[str, ...]] = {
     "1f": ("drive", "index", "ring_block", "cone_contact"),
     "2": ("drive", "index", "ring_block", "cone_contact"),
     "3a": ("drive", "cone_contact", "chamfer", "cone_stick"),
-    "3b": ("drive", "cone_contact", "cone_stick"),
-    "3c": ("drive", "cone_contact", "cone_stick", "engaging_chamfer"),
+    "3b": ("drive", "cone_contact", "cone_stick", "engaging_chamfer"),
+    "3c": ("drive", "cone_contact", "cone_stick"),
     "4": ("drive", "cone_contact", "cone_stick", "gear_lock"),
 }
 
 #: Variants of a sub-phase with another constraint set, keyed (phase, variant):
-#: 1a while the sleeve waits on the film for the ring to finish indexing, and
-#: 3a / 3c while the chamfer contact has opened (the contact is unilateral;
-#: driveline vibration can make the gear run ahead of the chamfer).
+#: 1a while the sleeve waits on the film for the ring to finish indexing;
+#: 3a / 3b while the chamfer contact has opened (the contact is unilateral;
+#: driveline vibration can make the gear run ahead of the chamfer); 3a once
+#: the ring has passed the gear's chamfers ("passed": the sleeve closes the
+#: engaging-teeth clearance) and with the sleeve teeth in line with the gear's
+#: tooth gaps ("aligned": they enter without chamfer contact).
 VARIANTS: dict[tuple[str, str], tuple[str, ...]] = {
     ("1a", "held"): ("drive", "ring_rest", "film_gap"),
     ("3a", "open"): ("drive", "cone_contact", "cone_stick"),
-    ("3c", "open"): ("drive", "cone_contact", "cone_stick"),
-    # 3b with the sleeve teeth in line with the gear's tooth gaps: they enter without chamfer contact
-    ("3b", "aligned"): ("drive", "cone_contact", "cone_stick"),
+    ("3a", "passed"): ("drive", "cone_contact", "cone_stick"),
+    ("3a", "aligned"): ("drive", "cone_contact", "cone_stick"),
+    ("3b", "open"): ("drive", "cone_contact", "cone_stick"),
 }
 
 

@@ -66,30 +66,35 @@ EVENTS: dict[str, tuple[tuple[str, str], ...]] = {
            (CLASH, "cone torque below index torque")),
     "2": (("3a", "slip = 0"),
           (CLASH, "cone torque below index torque")),
-    "3a": (("3b", "ring chamfers pass the gear chamfers"),
+    # 3a (paper): the engaging-teeth clearance closes; on the way the ring's chamfers turn the
+    # gear and pass the gear's ("pass": variant "passed", no phase change)
+    "3a": (("pass", "ring chamfers pass the gear chamfers"),
            ("toggle", "chamfer contact opens (its force would turn tensile)"),
            ("reverse", "the ring stops and slides back on the chamfer"),
            ("2", "the ring is pushed back onto its index: blocked again")),
-    "3a-open": (("3b", "ring chamfers pass the gear chamfers"),
+    "3a-open": (("pass", "ring chamfers pass the gear chamfers"),
                 ("toggle", "chamfer contact closes"),
                 ("2", "the ring is pushed back onto its index: blocked again")),
-    "3b": (("3c", "engaging-teeth chamfers touch"),),
-    "3b-aligned": (("4", "engaging teeth enter the gear's tooth gaps without touching a chamfer"),
+    "3a-passed": (("3b", "engaging-teeth chamfers touch"),),
+    "3a-aligned": (("3c", "engaging teeth enter the gear's tooth gaps without touching a chamfer"),
                    ("unalign", "sleeve backs off the engaging teeth")),
-    "3c": (("4", "engaging-teeth chamfers pass"),
+    # 3b (paper): the engaging chamfers are in contact and turn the gear
+    "3b": (("3c", "engaging-teeth chamfers come out of contact"),
            ("toggle", "chamfer contact opens (its force would turn tensile)"),
            ("reverse", "the sleeve stops and slides back on the chamfer"),
-           ("3b", "sleeve backs off the engaging teeth")),
-    "3c-open": (("4", "engaging-teeth chamfers pass"),
+           ("back", "sleeve backs off the engaging teeth")),
+    "3b-open": (("3c", "engaging-teeth chamfers come out of contact"),
                 ("toggle", "chamfer contact closes"),
-                ("3b", "sleeve backs off the engaging teeth")),
+                ("back", "sleeve backs off the engaging teeth")),
+    # 3c (paper): out of chamfer contact, the sleeve teeth enter the gaps with the gear free in the backlash
+    "3c": (("4", "engaging teeth in mesh: the flanks take up the backlash"),),
     "4": ((ENGAGED, "sleeve reaches x_eng"),),
 }
 
 
 def table(phase: str, variant: str, cone: str = "") -> tuple[tuple[str, str], ...]:
     """The (target, reason) rows of a sub-phase; ``cone`` is "stuck", "slipping" or "" (see CONE_EVENTS)."""
-    key = f"{phase}-{variant}" if variant in ("open", "aligned") and f"{phase}-{variant}" in EVENTS else phase
+    key = f"{phase}-{variant}" if f"{phase}-{variant}" in EVENTS else phase
     return EVENTS[key] + CONE_EVENTS[cone]
 
 
@@ -162,7 +167,15 @@ class EventSpec:
             r2 = np.zeros(N_COEF)
             r2[lam["ring_block"]], r2[_C] = 1.0, -BLOCK_LOAD_MIN
             rows2[-1] = r2
-        elif phase in ("3a", "3c"):
+        elif phase == "3a" and variant == "passed":
+            r = new()
+            r[_Q + X_S], r[_C] = 1.0, -p.engaging_teeth_start
+        elif phase == "3a" and variant == "aligned":
+            r = new()
+            r[_Q + X_S], r[_C] = 1.0, -p.engaging_teeth_end
+            r = new()
+            r[_Q + X_S], r[_C] = -1.0, p.engaging_teeth_start - CONTACT_GAP
+        elif phase in ("3a", "3b"):
             x_p = X_R if phase == "3a" else X_S
             e = d * (1.0 if phase == "3a" else flank)  # the sense in which the chamfer pushes the gear
             r = new()
@@ -181,14 +194,9 @@ class EventSpec:
                 r[_Q + X_R], r[_C] = -1.0, p.chamfer_clearance - CONTACT_GAP
             else:  # back off the engaging teeth
                 r[_Q + X_S], r[_C] = -1.0, p.engaging_teeth_start - CONTACT_GAP
-        elif phase == "3b" and variant == "aligned":
+        elif phase == "3c":
             r = new()
-            r[_Q + X_S], r[_C] = 1.0, -p.engaging_teeth_end
-            r = new()
-            r[_Q + X_S], r[_C] = -1.0, p.engaging_teeth_start - CONTACT_GAP
-        elif phase == "3b":
-            r = new()
-            r[_Q + X_S], r[_C] = 1.0, -p.engaging_teeth_start
+            r[_Q + X_S], r[_C] = 1.0, -p.engaging_mesh_start
         elif phase == "4":
             r = new()
             r[_Q + X_S], r[_C] = 1.0, -p.engagement_travel

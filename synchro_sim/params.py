@@ -89,9 +89,10 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _p("mixed_clearance", 1e-4, "m", 1e-7, 0.05, "h_min, cone clearance at which asperities start to touch (mixed friction)"),
     _p("index_clearance", 5 * DEG, "rad", 0.1 * DEG, 45 * DEG, "B_ang, angular clearance of the ring index (ring against gear)"),
     _p("chamfer_clearance", 1e-3, "m", 0, 0.05, "B_ax, initial axial clearance between ring chamfers and gear chamfers"),
-    _p("ring_chamfer_length", 1e-3, "m", 1e-5, 0.05, "axial length over which the ring chamfer turns the gear in blocker release (3a)"),
-    _p("engaging_clearance", 1e-3, "m", 0, 0.05, "S_eng, axial free travel from the end of blocker release to engaging-teeth chamfer contact (3b)"),
-    _p("engaging_chamfer_length", 1e-3, "m", 1e-5, 0.05, "axial length of engaging-teeth chamfer contact (3c)"),
+    _p("ring_chamfer_length", 1e-3, "m", 1e-5, 0.05, "axial length over which the ring chamfer turns the gear in blocker release (first part of 3a)"),
+    _p("engaging_clearance", 1e-3, "m", 0, 0.05, "S_eng, axial free travel from the end of blocker release to engaging-teeth chamfer contact (rest of 3a)"),
+    _p("engaging_chamfer_length", 1e-3, "m", 1e-5, 0.05, "axial length of engaging-teeth chamfer contact (3b)"),
+    _p("engaging_entry_length", 0.5e-3, "m", 0, 0.05, "axial travel from the end of the engaging chamfers until the tooth flanks take up the backlash and mesh (3c)"),
     _p("engagement_travel", 9e-3, "m", 1e-4, 0.1, "x_eng, sleeve travel from neutral at full engagement"),
     _p("engaging_teeth", 30, "1", 1, 200, "number of engaging teeth (sleeve and gear); their pitch is 2 pi / engaging_teeth"),
     _p("engaging_tooth_phase", math.pi / 60, "rad", 0, 2 * math.pi, "relative tooth phase at the first engaging-teeth contact, in [0, pitch): gear tooth tip ahead of the sleeve tooth tip in the shift sense; below half a pitch the chamfers turn the gear forward (+d), above it backward, within half the backlash of half a pitch the teeth fall straight into the gaps"),
@@ -147,12 +148,13 @@ class _ParamsMethods:
             raise ValueError(
                 f"parameter 'mixed_clearance' = {self.mixed_clearance!r} m must be below "
                 f"'viscous_clearance' = {self.viscous_clearance!r} m")
-        before = self.engaging_teeth_end
+        before = self.engaging_mesh_start
         if not self.engagement_travel > before:
             raise ValueError(
                 f"parameter 'engagement_travel' = {self.engagement_travel!r} m must exceed the sleeve "
-                f"position at the end of the engaging chamfers, {before:.6g} m (cone_clearance + "
-                f"chamfer_clearance + ring_chamfer_length + engaging_clearance + engaging_chamfer_length)")
+                f"position where the engaging teeth mesh, {before:.6g} m (cone_clearance + "
+                f"chamfer_clearance + ring_chamfer_length + engaging_clearance + engaging_chamfer_length "
+                f"+ engaging_entry_length)")
         if self.sleeve_speed == self.gear_speed_initial:
             raise ValueError(
                 f"parameters 'sleeve_speed' and 'gear_speed_initial' are both {self.sleeve_speed!r} rad/s: "
@@ -237,14 +239,19 @@ class _ParamsMethods:
 
     @property
     def engaging_teeth_start(self) -> float:
-        """Sleeve position at engaging-teeth chamfer contact (start of 3c), m."""
+        """Sleeve position at engaging-teeth chamfer contact (end of 3a, start of 3b), m."""
         return (self.cone_clearance + self.chamfer_clearance + self.ring_chamfer_length
                 + self.engaging_clearance)
 
     @property
     def engaging_teeth_end(self) -> float:
-        """Sleeve position where the engaging chamfers come out of contact (end of 3c), m."""
+        """Sleeve position where the engaging chamfers come out of contact (end of 3b), m."""
         return self.engaging_teeth_start + self.engaging_chamfer_length
+
+    @property
+    def engaging_mesh_start(self) -> float:
+        """Sleeve position where the engaging teeth mesh (end of 3c, start of 4), m."""
+        return self.engaging_teeth_end + self.engaging_entry_length
 
     # --- conversions
     def to_dict(self) -> dict[str, float]:

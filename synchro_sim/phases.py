@@ -26,9 +26,9 @@ PHASE_NAMES: dict[str, str] = {
     "1e": "mixed friction",
     "1f": "force build-up",
     "2": "main synchronization",
-    "3a": "blocker release",
-    "3b": "free flight to the engaging teeth",
-    "3c": "engaging-teeth chamfers (second bump)",
+    "3a": "engaging-teeth clearance closes (the ring's chamfers pass on the way)",
+    "3b": "engaging-teeth chamfers turn the gear (second bump)",
+    "3c": "engaging-teeth chamfers out of contact, teeth enter the gaps",
     "4": "engagement",
     ENGAGED: "fully engaged",
     CLASH: "clash (infeasible synchronization)",
@@ -41,6 +41,23 @@ PHASE_CODES[CLASH] = 21
 
 #: Wire code -> label.
 PHASE_LABELS: dict[int, str] = {code: label for label, code in PHASE_CODES.items()}
+
+#: Version of the phase table. 2: phase 3 as the paper names it (3a: the engaging-teeth
+#: clearance closes, with the ring's passage in it; 3b: the engaging chamfers turn the
+#: gear; 3c: out of chamfer contact). 1 (before): 3a blocker release, 3b free flight,
+#: 3c engaging chamfers. Bags record it in their manifest as ``phase_table_version``.
+PHASE_TABLE_VERSION = 2
+
+#: Labels of an older phase table -> today's label (the codes are the labels' positions, so
+#: the same map applies to codes through PHASE_CODES / PHASE_LABELS).
+LEGACY_PHASE_LABELS: dict[int, dict[str, str]] = {1: {"3a": "3a", "3b": "3a", "3c": "3b"}}
+
+
+def current_label(label: str, version: int) -> str:
+    """Today's label for ``label`` as recorded under phase table ``version``."""
+    if version >= PHASE_TABLE_VERSION:
+        return label
+    return LEGACY_PHASE_LABELS.get(version, {}).get(label, label)
 
 
 def phase_index(label: str) -> int:

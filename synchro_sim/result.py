@@ -70,6 +70,7 @@ class SimResult:
     t_first_zero_slip: float | None = None
     stick_slip_transitions: int = 0
     butted: bool = False
+    t_ring_passed: float | None = None
 
     # named coordinate views
     @property
@@ -141,6 +142,7 @@ class SimResult:
             "t_first_zero_slip": self.t_first_zero_slip,
             "stick_slip_transitions": self.stick_slip_transitions,
             "butted": self.butted,
+            "t_ring_passed": self.t_ring_passed,
             "feasible": self.feasible,
             "clash": None if self.clash is None else {"t": self.clash.t, "slip": self.clash.slip},
             "timed_out": self.timed_out,

@@ -42,7 +42,7 @@ class _Recorder:
             t_sync=final_sync_time(st.stick_log, engaged=st.phase == ENGAGED, clashed=st.clash is not None),
             t_engaged=st.t_engaged,
             t_first_zero_slip=st.t_first_zero_slip, stick_slip_transitions=st.stick_log.transitions,
-            butted=st.butted,
+            butted=st.butted, t_ring_passed=st.stick_log.t_released,
             clash=st.clash, energy=st.energy, commands=np.asarray(commands, dtype=float), t_end=t_end,
             timed_out=not st.done and not stopped_at_sync, stopped_at_sync=stopped_at_sync,
             reblocks=st.reblocks, **arr)

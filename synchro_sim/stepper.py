@@ -356,16 +356,14 @@ class Stepper:
             self._g = self._event_values()
             self._immediate()
             return
-        if target == "unalign":
-            self._variant = ""
-            self._enter(self.phase)
-            self._g = self._event_values()
-            self._immediate()
-            return
-        if before == "3b" and target == "3c" and self._teeth_aligned():
-            # the sleeve teeth are in line with the gear's tooth gaps: no chamfer contact, no second bump
-            self._variant = "aligned"
-            self._enter("3b", variant="aligned", approaching=False)
+        if target in ("pass", "unalign") or (before == "3a" and target == "3b" and self._teeth_aligned()):
+            # within 3a: the ring's chamfers have passed the gear's (Table 1 keeps phase 3a until the
+            # engaging teeth meet), the sleeve backed off the engaging teeth, or the sleeve teeth are
+            # in line with the gear's tooth gaps: no chamfer contact, no second bump
+            if target == "pass":
+                self.stick_log.ring_passed(self.t)
+            self._variant = "aligned" if target == "3b" else "passed"
+            self._enter("3a", variant=self._variant, approaching=False)
             self._g = self._event_values()
             self._immediate()
             return
@@ -379,6 +377,9 @@ class Stepper:
             self._g = self._event_values()
             self._immediate()
             return
+        variant_after = ""
+        if target == "back":  # the sleeve backed off the engaging teeth: 3a, with the ring already passed
+            target, variant_after = "3a", "passed"
         slip = self._v[TH_S] - self._v[TH_G]
         if before == "2" and target == "3a":
             self._cone_state = "stuck"
@@ -386,8 +387,6 @@ class Stepper:
         if before == "3a" and target == "2":
             self.reblocks += 1
             self.stick_log.slip(self.t)
-        if before == "3a" and target == "3b":
-            self.stick_log.ring_passed(self.t)
         if target == "4" and abs(slip) > p.engagement_slip_max:
             # the engaging teeth would mesh with slip: they clash (ratchet) instead
             target, reason = CLASH, f"engaging teeth meet with slip {slip:.3g} rad/s > engagement_slip_max"
@@ -406,8 +405,8 @@ class Stepper:
             return
         self.phase = target
         self.phase_start = self.t
-        self._variant = ""
-        self._enter(target)
+        self._variant = variant_after
+        self._enter(target, variant=self._variant)
         self._g = self._event_values()
         self._immediate()
 
@@ -448,7 +447,7 @@ class Stepper:
             slip_sign = math.copysign(1.0, self._v[TH_S] - self._v[TH_R]) if self._v[TH_S] != self._v[TH_R] \
                 else float(p.shift_direction)
             self._cone_sign = slip_sign
-        chamfer = phase in ("3a", "3c") and not variant
+        chamfer = phase in ("3a", "3b") and not variant
         if chamfer and approaching:
             pusher = X_R if phase == "3a" else X_S
             self._slide = -1.0 if self._v[pusher] < 0.0 else 1.0
@@ -469,7 +468,7 @@ class Stepper:
             if approaching:
                 # a contact only closes if the bodies approach: a tensile impulse means they part
                 _, _, imp = self._sys.project(self.t, self._q, self._v)
-                sense = p.shift_direction * (self._flank if phase == "3c" else 1.0)
+                sense = p.shift_direction * (self._flank if phase == "3b" else 1.0)
                 if sense * imp[j] < 0.0:
                     self._variant = variant = "open"
                     self._sys = system(variant)

@@ -39,6 +39,8 @@ class ConeStickLog:
     stick_at_release : float or None
         Start of the stick in progress when the ring passed (None: it passed
         with the cone slipping, or has not passed).
+    t_released : float or None
+        When the ring passed, s.
     """
 
     first_zero_slip: float | None = None
@@ -47,6 +49,7 @@ class ConeStickLog:
     sticks: list = field(default_factory=list)
     released: bool = False
     stick_at_release: float | None = None
+    t_released: float | None = None
 
     @property
     def stuck(self) -> bool:
@@ -75,6 +78,7 @@ class ConeStickLog:
         """The ring's chamfers have passed the gear's at ``t``: the stick in progress is final."""
         if not self.released:
             self.released = True
+            self.t_released = t
             self.stick_at_release = self.stick_start
 
 

@@ -92,10 +92,10 @@ def test_metrics_match_the_simulation(bag, truth, wire):
     p = Params()
     area = 2 * math.pi * p.cone_radius * p.cone_length / math.sin(p.cone_angle)
     assert m["work_per_area"] == pytest.approx(work / area, rel=1e-12)
-    # the two bumps of the chamfer force: blocking (phase 2) and the engaging teeth (phase 3c)
+    # the two bumps of the chamfer force: blocking (phase 2) and the engaging teeth (phase 3b)
     ch = np.abs(w["chamfer_force"])
     in2 = np.array([ph == "2" for ph in w["phase"]])
-    in3c = np.array([ph == "3c" for ph in w["phase"]])
+    in3c = np.array([ph == "3b" for ph in w["phase"]])
     assert in2.sum() > 100 and in3c.sum() > 5
     assert m["first_bump_peak"] == float(np.max(ch[in2])) and m["first_bump_peak"] > 100.0
     assert m["double_bump_peak"] == float(np.max(ch[in3c])) and m["double_bump_peak"] > 10.0

@@ -143,7 +143,7 @@ def test_t_sync_is_the_start_of_the_final_stick(kw):
     # (tick times differ in the last bit: k * 1e-3 here, k * period_ns * 1e-9 in simulate)
     assert st.t_sync == pytest.approx(res.t_sync, abs=1e-9)
     assert st.t_first_zero_slip == pytest.approx(res.t_first_zero_slip, abs=1e-9)
-    passage = next(e.t for e in res.events if e.before == "3a" and e.after == "3b")
+    passage = res.t_ring_passed
     if res.feasible:
         assert res.t_first_zero_slip <= res.t_sync < passage
         # from t_sync until the ring has passed, the cone is stuck at every sample
@@ -188,12 +188,12 @@ def test_csv_has_the_axial_cone_force(tmp_path):
 
 
 def engaging_samples(res):
-    return np.array([ph == "3c" for ph in res.phase])
+    return np.array([ph == "3b" for ph in res.phase])
 
 
 @pytest.mark.parametrize("fraction,flank", [(0.25, 1.0), (0.1, 1.0), (0.75, -1.0), (0.9, -1.0)])
 def test_engaging_flank_follows_the_tooth_phase(fraction, flank):
-    """On the flank met, the gear turns as omega_g - omega_s = flank d k v_s (paper 3b)."""
+    """On the flank met, the gear turns as omega_g - omega_s = flank d k v_s (the paper's 3b)."""
     p = Params(engaging_tooth_phase=fraction * PITCH)
     res = simulate(p, profiles.PaperProfile(), t_end=1.0)
     assert res.feasible and res.butted
@@ -219,11 +219,8 @@ def test_teeth_in_line_with_the_gaps_enter_without_a_second_bump(offset, aligned
     assert res.feasible
     names = [s.name for s in res.phases]
     assert res.butted is (not aligned)
-    assert ("3c" in names) is (not aligned)
-    if aligned:
-        # the teeth mesh at x_eng's start of engagement without chamfer contact: no chamfer friction after 3a
-        i4 = next(s for s in res.phases if s.name == "4")
-        assert i4.t_start > next(s for s in res.phases if s.name == "3b").t_start
+    assert ("3b" in names) is (not aligned)
+    assert names[-3:] == (["3a", "3c", "4"] if aligned else ["3b", "3c", "4"])
 
 
 def test_tooth_phase_must_lie_within_one_pitch():
@@ -231,3 +228,50 @@ def test_tooth_phase_must_lie_within_one_pitch():
         Params(engaging_teeth=40, engaging_tooth_phase=0.2)
     with pytest.raises(ValueError, match="whole number"):
         Params(engaging_teeth=30.5)
+
+
+# ------------------------------------------------------------------ phase 3 as the paper names it
+
+
+def test_phase_3_boundaries_are_the_papers():
+    """3a: the engaging-teeth clearance closes (the ring passes on the way); 3b: engaging chamfers; 3c: out."""
+    p = Params()
+    res = simulate(p, profiles.PaperProfile())
+    spans = {s.name: s for s in res.phases}
+    # the ring passes inside 3a, Table 1's ring-chamfer row is active from its start until then
+    assert spans["3a"].t_start < res.t_ring_passed < spans["3a"].t_end
+    assert res.t_sync == spans["3a"].t_start
+    # sleeve positions at the boundaries: the geometry, to the event tolerance times the sleeve speed
+    for label, x in (("3b", p.engaging_teeth_start), ("3c", p.engaging_teeth_end), ("4", p.engaging_mesh_start)):
+        i = np.searchsorted(res.t, spans[label].t_start)
+        v = abs(res.qd[i, 0]) + 1e-3
+        assert res.q[i, 0] == pytest.approx(x, abs=v * 1e-3 + 1e-9), label
+    # 3b: the engaging chamfers turn the gear, omega_g - omega_s = d k v_s; 3c: free in the backlash
+    in3b = np.array([ph == "3b" for ph in res.phase])
+    d, k_ = p.shift_direction, chamfer_rate(p)
+    np.testing.assert_allclose(res.omega_g[in3b] - res.omega_s[in3b], d * k_ * res.qd[in3b, 0], atol=1e-9)
+    in3c = np.array([ph == "3c" for ph in res.phase])
+    assert in3c.any() and np.all(res.chamfer_force[in3c] == 0.0)
+
+
+def test_old_phase_labels_map_to_the_new_ones():
+    from synchro_sim.phases import PHASE_TABLE_VERSION, current_label
+
+    assert PHASE_TABLE_VERSION == 2
+    assert [current_label(x, 1) for x in ("2", "3a", "3b", "3c", "4")] == ["2", "3a", "3a", "3b", "4"]
+    assert [current_label(x, 2) for x in ("3a", "3b", "3c")] == ["3a", "3b", "3c"]
+
+
+def test_bag_recorded_with_the_old_labels_reads_with_a_note(tmp_path):
+    from synchro_bag import write
+    from synchro_bag.run import load_run
+
+    rec = write.record_lockstep(Params(), profiles.PaperProfile(), t_end=1.0, profile_spec="paper", run="x")
+    new = write.write_bag(tmp_path / "new", rec.streams, rec.manifest)
+    old_manifest = dict(rec.manifest, phase_table_version=1)
+    old = write.write_bag(tmp_path / "old", rec.streams, old_manifest)
+    run_new, run_old = load_run(new), load_run(old)
+    assert run_new.notes == [] and len(run_old.notes) == 1 and "phase table 1" in run_old.notes[0]
+    from synchro_sim.phases import current_label
+
+    assert run_old.phase == [current_label(x, 1) for x in run_new.phase]

@@ -75,6 +75,8 @@ def _load_runs(paths) -> tuple[list, bool]:
             if p.is_dir() and not is_bag(p):
                 raise BagError(p, "no bag found in this directory (no metadata.yaml or .mcap file)")
             runs.append(load_run(p))
+            for note in runs[-1].notes:
+                print(f"synchro-bag: note: {p}: {note}", file=sys.stderr)
         except Exception as exc:  # noqa: BLE001 - one line per bad bag, the others go on
             _err(problem(p, exc))
             bad = True

@@ -43,7 +43,7 @@ max_slip
     max |omega_sleeve - omega_gear|.
 first_bump_peak, double_bump_peak
     max |chamfer force| during blocking (phase 2) and on the engaging-teeth
-    chamfers (phase 3c, the second bump of the force trace).
+    chamfers (phase 3b, the second bump of the force trace).
 clash
     The run ended in ``clash``.
 feasible
@@ -273,7 +273,7 @@ def compute(run: Run, params: dict | None = None, *, resim=None) -> dict:
     if ch is not None:
         lab = np.array(run.phase)
         m2 = lab == "2"
-        m3 = lab == "3c"
+        m3 = lab == "3b"  # the engaging chamfers (phase table 2)
         if m2.any():
             first_bump = _nanmax(np.abs(ch[m2]))
         if m3.any() and not np.isnan(ch[m3]).all():

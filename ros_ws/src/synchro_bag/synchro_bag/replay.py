@@ -182,7 +182,7 @@ def resimulate(run: Run, *, dt_max: float | None = None) -> Resimulation:
         raise BagError(run.bag, "no shift-force commands to replay")
     params = _params(run)
     man = run.manifest
-    notes = []
+    notes = list(run.notes)
     if dt_max is None:
         if man.get("dt_max"):
             dt_max = float(man["dt_max"])

@@ -31,6 +31,7 @@ import numpy as np
 import yaml
 
 from synchro_msgs_py.rosbag2 import MANIFEST_RECORD, STATUS_RECORD
+from synchro_sim.phases import PHASE_TABLE_VERSION, current_label
 
 from . import contract
 from .contract import COORDINATE_NAMES, INTERNAL_FIELDS, JOINT_NAMES, PHASE_LABELS
@@ -63,6 +64,7 @@ class Run:
     cmd_log_ns: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0, np.int64))
     phase_events: list[tuple[float, str]] = field(default_factory=list)  # phase topic: (t, label)
     status: dict = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)  # how the bag was read (e.g. old phase labels mapped)
 
     @property
     def t0(self) -> float:
@@ -203,6 +205,7 @@ def load_run(bag: Bag | str | Path) -> Run:
             phase[i] = cur
 
     man, status = read_manifest(bag)
+    phase, phase_events, notes = _current_phase_labels(man, phase, phase_events)
     mode = str(man.get("mode", "") or "")
     c = series[roles["command"]]
     if len(c) == 0:
@@ -226,7 +229,28 @@ def load_run(bag: Bag | str | Path) -> Run:
                internal=internal, phase=phase, t_cmd=np.asarray(t_cmd, float), force_cmd=force,
                mode=mode, period=period, stamp_ns=np.asarray(stamps, np.int64), cmd_state=state_of.astype(np.int64),
                commands_ignored=int(ignored), state_log_ns=state_log, cmd_log_ns=cmd_log,
-               phase_events=phase_events, status=status)
+               phase_events=phase_events, status=status, notes=notes)
+
+
+def _current_phase_labels(man: dict, phase: list[str], events: list[tuple[float, str]]):
+    """Labels as today's phase table names them.
+
+    A manifest without ``phase_table_version`` was written before the table had
+    a version (table 1); a bag without a manifest (another recorder) is taken
+    as it is.
+    """
+    if not man:
+        return phase, events, []
+    try:
+        version = int(man.get("phase_table_version", 1))
+    except (TypeError, ValueError):
+        version = 1
+    if version >= PHASE_TABLE_VERSION:
+        return phase, events, []
+    note = (f"recorded with phase table {version} (3a blocker release, 3b free flight, 3c engaging chamfers); "
+            "read as today's labels: 3a and 3b -> 3a, 3c -> 3b")
+    return ([current_label(lab, version) for lab in phase],
+            [(t, current_label(lab, version)) for t, lab in events], [note])
 
 
 def lockstep_pairs(state_log: np.ndarray, cmd_log: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
