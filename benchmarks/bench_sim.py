@@ -4,7 +4,9 @@
 
 Prints, from one run:
 - the baseline's real-time factor (simulated s per wall s, best of 5);
-- the wall time of the 200-phase-shift vibration study at one (f, A) point;
+- the wall time of the 200-run vibration study at one (f, A) point (each run to
+  its end: t_sync is known only at engagement), and of the same runs stopped at
+  the first zero slip;
 - the same baseline solved with scipy's solve_ivp (Radau, rtol 1e-8) on the
   same equations and events, as the accuracy (t_sync difference) and speed
   (ratio) reference;
@@ -21,7 +23,7 @@ from scipy.integrate import solve_ivp
 
 from synchro_sim import Params, Stepper, profiles, simulate
 from synchro_sim.dynamics import N_ENERGY
-from synchro_sim.studies import vibration_phases, vibration_point
+from synchro_sim.studies import vibration_draws, vibration_point
 
 
 class RadauStepper(Stepper):
@@ -91,15 +93,25 @@ def main(argv=None):
     print(f"baseline: t_sync {res.t_sync * 1e3:.4f} ms, t_engaged {sim_t * 1e3:.4f} ms, "
           f"wall {min(walls) * 1e3:.2f} ms (best of 5) -> {rtf:.0f}x faster than real time")
 
-    phases = vibration_phases(args.samples, seed=0)
+    phases, teeth = vibration_draws(args.samples, 0, p.engaging_pitch)
     t0 = time.perf_counter()
-    ts = vibration_point(p, profiles.PaperProfile(), 100.0, 5.0, phases, progress=False)
+    out = vibration_point(p, profiles.PaperProfile(), 100.0, 5.0, phases, teeth, progress=False)
     wall_vib = time.perf_counter() - t0
-    print(f"vibration study, {args.samples} phase shifts at f = 100 Hz, A = 5 rad/s: {wall_vib:.2f} s wall "
-          f"(one process), mean t_sync {np.nanmean(ts) * 1e3:.3f} ms, std {np.nanstd(ts) * 1e3:.3f} ms")
+    ts = out["t_sync"]
+    print(f"vibration study, {args.samples} phase shifts and tooth phases at f = 100 Hz, A = 5 rad/s, every run "
+          f"to its end: {wall_vib:.2f} s wall (one process, {wall_vib / args.samples * 1e3:.2f} ms per run), "
+          f"mean t_sync {np.nanmean(ts) * 1e3:.3f} ms, std {np.nanstd(ts) * 1e3:.3f} ms, "
+          f"engaged {out['engaged'].mean():.2f}, clash {out['clash'].mean():.2f}")
     t0 = time.perf_counter()
-    vibration_point(p, profiles.PaperProfile(), 100.0, 5.0, phases, progress=False, jobs=2)
+    vibration_point(p, profiles.PaperProfile(), 100.0, 5.0, phases, teeth, progress=False, jobs=2)
     print(f"  same with 2 worker processes: {time.perf_counter() - t0:.2f} s wall")
+    t0 = time.perf_counter()
+    for ph in phases:
+        simulate(p.replace(vibration_amplitude=5.0, vibration_phase=float(ph)), profiles.PaperProfile(),
+                 stop_at_sync=True)
+    wall_first = time.perf_counter() - t0
+    print(f"  the same runs stopped at the first zero slip (what the study timed before t_sync needed the "
+          f"whole run): {wall_first:.2f} s wall")
 
     t0 = time.perf_counter()
     ref = run_stepper(RadauStepper(p, dt_max=1e-3), profiles.PaperProfile())

@@ -32,3 +32,12 @@ def squeeze_film_coefficient(p: Params, h: float) -> float:
 def viscous_torque_coefficient(p: Params, h: float) -> float:
     """Torque per slip speed of the cone film, N m s/rad (Petroff: 2 pi eta r_c^3 b / h)."""
     return 2.0 * math.pi * p.film_viscosity * p.cone_radius ** 3 * p.cone_length / h
+
+
+def presync_torque(p: Params) -> float:
+    """Indexing torque of the presynchronizer in 1a, N m: mu_alpha F_pre r_c / sin(alpha).
+
+    The detent's pressure pieces push the ring onto its cone with F_pre
+    (``presync_force``) before the sleeve's own cone arrives (docs/model.md, I-17).
+    """
+    return p.mu_cone * p.presync_force * p.cone_radius / math.sin(p.cone_angle)

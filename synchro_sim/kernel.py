@@ -16,19 +16,23 @@ import numpy as np
 from numba import njit
 
 # layout of the packed parameter vector (see pack_params)
-_GAP0, _HMIX, _FS, _FR, _VSC, _KVT, _KSQ, _MU, _CTQ, _CS, _CR, _CG, _W0, _AMP, _OM, _PH = range(16)
-N_PACKED = 16
+_GAP0, _HMIX, _FS, _FR, _VSC, _KVT, _KSQ, _MU, _CTQ, _CS, _CR, _CG, _W0, _AMP, _OM, _PH, _TPRE, _WPRE = range(18)
+N_PACKED = 18
 #: Scratch of one RK4 substep: 10 states of 5, 4 power vectors of 9, aux, and 4 m for m <= 8 rows.
 WORK_SIZE = 5 * 10 + 9 * 4 + 3 + 4 * 8
 
 
-def pack_params(p, k_vt: float, k_sq: float) -> np.ndarray:
-    """The scalars the kernel needs, in the order above."""
+def pack_params(p, k_vt: float, k_sq: float, t_pre: float = 0.0) -> np.ndarray:
+    """The scalars the kernel needs, in the order above.
+
+    ``t_pre``: the presynchronizer's indexing torque in this sub-phase, N m (1a only).
+    """
     return np.array([
         p.cone_clearance, p.mixed_clearance, p.sleeve_sliding_friction, p.ring_sliding_friction,
         p.sliding_velocity_scale, k_vt, k_sq, p.mu_cone, p.cone_torque_per_axial_force,
         p.sleeve_splash_loss, p.ring_drag_loss, p.gear_splash_loss,
         p.sleeve_speed, p.vibration_amplitude, 2.0 * math.pi * p.vibration_frequency, p.vibration_phase,
+        t_pre, p.presync_speed_scale,
     ])
 
 
@@ -80,10 +84,13 @@ def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, p
                 load = f_film if f_film > 0.0 else 0.0
                 if dw != 0.0:
                     t_mix = math.copysign(share * load * pa[_CTQ], dw)  # _CTQ = mu r_c / sin(alpha)
+    # presynchronizer indexing torque (1a), Coulomb-like with a tanh-regularized sign; booked with the
+    # viscous torque (both act between sleeve and ring before the cone touches)
+    t_pre = pa[_TPRE] * math.tanh(dw / pa[_WPRE]) if pa[_TPRE] != 0.0 else 0.0
     q0_0 = force - f_s - f_film
-    q0_1 = -pa[_CS] * ws - m_visc - t_mix
+    q0_1 = -pa[_CS] * ws - m_visc - t_mix - t_pre
     q0_2 = -f_r + f_film
-    q0_3 = -pa[_CR] * wr + m_visc + t_mix
+    q0_3 = -pa[_CR] * wr + m_visc + t_mix + t_pre
     q0_4 = -pa[_CG] * wg
     for i in range(5):
         acc[i] = (P[i, 0] * q0_0 + P[i, 1] * q0_1 + P[i, 2] * q0_2 + P[i, 3] * q0_3 + P[i, 4] * q0_4
@@ -105,7 +112,7 @@ def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, p
     powers[2] = pa[_CS] * ws * ws + pa[_CR] * wr * wr + pa[_CG] * wg * wg
     powers[3] = f_s * vs + f_r * vr
     powers[4] = f_film * (vs - vr)
-    powers[5] = m_visc * dw
+    powers[5] = (m_visc + t_pre) * dw
     powers[6] = t_mix * dw
     powers[7] = cone_loss
     powers[8] = chamfer_loss

@@ -120,8 +120,11 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     # --- speeds and initial state
     _p("sleeve_speed", 1000 * RPM, "rad/s", -2000, 2000, "omega_s0, prescribed mean sleeve (output shaft) speed"),
     _p("gear_speed_initial", 700 * RPM, "rad/s", -2000, 2000, "omega_g0, initial gearwheel speed (below sleeve speed: downshift; above: upshift)"),
-    _p("ring_slip_fraction_initial", 1.0, "1", 0, 1, "initial ring speed as omega_g0 + f (omega_s0 - omega_g0); 1: the ring rides with the sleeve in neutral"),
-    _p("ring_index_offset_initial", 0.0, "rad", -45 * DEG, 45 * DEG, "initial theta_r - theta_g (0: ring centred in its index clearance)"),
+    _p("ring_slip_fraction_initial", 0.0, "1", 0, 1, "initial ring speed as omega_g0 + f (omega_s0 - omega_g0); 0 (paper): the ring turns with the gear; 1: with the sleeve (the modified layout of Fig. 9)"),
+    _p("ring_index_start", -1.0, "1", -1, 1, "initial ring position in its index clearance, a fraction of B_ang in the shift sense: theta_r - theta_g = d B_ang f; -1 (paper): the splines in contact 'at top', the far stop; 0: centred"),
+    _p("ring_index_offset_initial", 0.0, "rad", -45 * DEG, 45 * DEG, "added to the initial theta_r - theta_g given by ring_index_start"),
+    _p("presync_force", 10.49, "N", 0, 1e4, "F_pre, axial force with which the detent's pressure pieces push the ring onto its cone in 1a (default: F_spr (tan gamma + mu_spr) / (1 - mu_spr tan gamma) at Table 2's values); it indexes the ring"),
+    _p("presync_speed_scale", 1.0, "rad/s", 1e-6, 100, "speed scale of the tanh regularisation of the presynchronizer's friction sign"),
     # --- driveline vibration (section 4)
     _p("vibration_amplitude", 0.0, "rad/s", 0, 1000, "A in omega_s = omega_s0 + A sin(2 pi f t + phase)"),
     _p("vibration_frequency", 100.0, "Hz", 0, 5000, "f, driveline vibration frequency"),
@@ -179,16 +182,23 @@ class _ParamsMethods:
             raise ValueError(
                 f"parameter 'engaging_backlash' = {self.engaging_backlash!r} rad must be below one tooth pitch "
                 f"{self.engaging_pitch:.6g} rad")
-        if abs(self.ring_index_offset_initial) >= self.index_clearance:
+        rel = self.ring_index_relative_initial
+        if not -self.index_clearance - 1e-12 <= self.shift_direction * rel < self.index_clearance:
             raise ValueError(
-                f"parameter 'ring_index_offset_initial' = {self.ring_index_offset_initial!r} rad must lie "
-                f"inside the index clearance (-{self.index_clearance:g}, {self.index_clearance:g}) rad")
+                f"parameters 'ring_index_start' = {self.ring_index_start!r} and 'ring_index_offset_initial' = "
+                f"{self.ring_index_offset_initial!r} rad put the ring at theta_r - theta_g = {rel:.6g} rad, outside "
+                f"its index clearance [-{self.index_clearance:g}, {self.index_clearance:g}) rad in the shift sense")
 
     # --- derived quantities (documented in docs/model.md)
     @property
     def shift_direction(self) -> int:
         """+1 for a downshift (gear slower than sleeve), -1 for an upshift."""
         return 1 if self.sleeve_speed > self.gear_speed_initial else -1
+
+    @property
+    def ring_index_relative_initial(self) -> float:
+        """Initial theta_r - theta_g, rad: d B_ang ring_index_start + ring_index_offset_initial."""
+        return self.shift_direction * self.index_clearance * self.ring_index_start + self.ring_index_offset_initial
 
     @property
     def sleeve_axial_mass(self) -> float:

@@ -44,7 +44,7 @@ def _checked_force(value) -> float:
 
 
 #: In the film phases a substep may close the cone gap by at most this share of itself (h^-3 law).
-_FILM_GAP_STEP = 0.1
+_FILM_GAP_STEP = 0.2
 #: Substeps taken at the film's step before it is chosen again.
 _FILM_CHUNK = 10
 _FILM_STEP_PHASES = frozenset({"1c", "1d", "1e"})
@@ -143,7 +143,7 @@ class Stepper:
         _, w_s0, _ = prescribed_sleeve(p, 0.0)
         w_r0 = p.gear_speed_initial + p.ring_slip_fraction_initial * (p.sleeve_speed - p.gear_speed_initial)
         self.t = 0.0
-        self._q = np.array([0.0, 0.0, 0.0, p.ring_index_offset_initial, 0.0])
+        self._q = np.array([0.0, 0.0, 0.0, p.ring_index_relative_initial, 0.0])
         self._v = np.array([0.0, w_s0, 0.0, w_r0, p.gear_speed_initial])
         self._e = np.zeros(N_ENERGY)
         self.impact_loss = 0.0

@@ -275,3 +275,51 @@ def test_bag_recorded_with_the_old_labels_reads_with_a_note(tmp_path):
     from synchro_sim.phases import current_label
 
     assert run_old.phase == [current_label(x, 1) for x in run_new.phase]
+
+
+# ------------------------------------------------------------------ the paper's initial state and 1a
+
+
+def test_default_start_is_the_papers():
+    """Ring splines on the far stop ('in contact at top'), ring turning with the gear."""
+    p = Params()
+    st = Stepper(p)
+    assert st.qd[3] == p.gear_speed_initial
+    assert st.q[3] - st.q[4] == pytest.approx(-p.shift_direction * p.index_clearance, abs=1e-15)
+
+
+def test_presynchronizer_indexes_the_ring_in_1a():
+    """In 1a the ring turns under T_pre tanh(dw / w0) + the film's Petroff torque - its drag."""
+    from synchro_sim.forces import presync_torque, viscous_torque_coefficient
+
+    p = Params()
+    t0 = presync_torque(p)
+    assert t0 == pytest.approx(p.mu_cone * p.presync_force * p.cone_radius / math.sin(p.cone_angle))
+    st = Stepper(p)
+    prof = profiles.PaperProfile()
+    k, n = 0, 0
+    while st.phase == "1a":
+        o = st.outputs()
+        gap = p.cone_clearance - (o.q[0] - o.q[2])
+        dw = o.qd[1] - o.qd[3]
+        expected = (t0 * math.tanh(dw / p.presync_speed_scale) + viscous_torque_coefficient(p, gap) * dw
+                    - p.ring_drag_loss * o.qd[3])
+        assert o.effort[3] == pytest.approx(expected, rel=1e-9)
+        n += 1
+        st.step_to((k + 1) * 1e-3, prof(st.observation(k)))
+        k += 1
+    assert n > 10
+    # duration: the ring crosses 2 B_ang relative to the gear, which the splash loss slows
+    a_rel = t0 / p.ring_inertia + p.gear_splash_loss * p.gear_speed_initial / p.gear_inertia
+    t_1a = math.sqrt(2 * 2 * p.index_clearance / a_rel)
+    assert st.events[0].t == pytest.approx(t_1a, rel=0.02)
+
+
+def test_ring_with_sleeve_start_indexes_in_the_clearance_over_the_slip():
+    """The documented option for the modified layout: 1a lasts B_ang / (omega_s - omega_g)."""
+    p = Params(ring_slip_fraction_initial=1.0, ring_index_start=0.0, presync_force=0.0)
+    res = simulate(p, profiles.PaperProfile())
+    span = res.phases[0]
+    assert span.name == "1a"
+    assert span.duration == pytest.approx(p.index_clearance / (p.sleeve_speed - p.gear_speed_initial), rel=0.01)
+    assert res.feasible
