@@ -37,7 +37,8 @@ def viscous_torque_coefficient(p: Params, h: float) -> float:
 def presync_torque(p: Params) -> float:
     """Indexing torque of the presynchronizer in 1a, N m: mu_alpha F_pre r_c / sin(alpha).
 
-    The detent's pressure pieces push the ring onto its cone with F_pre
-    (``presync_force``) before the sleeve's own cone arrives (docs/model.md, I-17).
+    The spring ring presses the synchronizer ring onto its cone with F_pre
+    (``presync_force``, default F_spr) before the sleeve's own cone arrives
+    (docs/model.md, I-17).
     """
     return p.mu_cone * p.presync_force * p.cone_radius / math.sin(p.cone_angle)

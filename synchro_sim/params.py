@@ -123,7 +123,7 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _p("ring_slip_fraction_initial", 0.0, "1", 0, 1, "initial ring speed as omega_g0 + f (omega_s0 - omega_g0); 0 (paper): the ring turns with the gear; 1: with the sleeve (the modified layout of Fig. 9)"),
     _p("ring_index_start", -1.0, "1", -1, 1, "initial ring position in its index clearance, a fraction of B_ang in the shift sense: theta_r - theta_g = d B_ang f; -1 (paper): the splines in contact 'at top', the far stop; 0: centred"),
     _p("ring_index_offset_initial", 0.0, "rad", -45 * DEG, 45 * DEG, "added to the initial theta_r - theta_g given by ring_index_start"),
-    _p("presync_force", 10.49, "N", 0, 1e4, "F_pre, axial force with which the detent's pressure pieces push the ring onto its cone in 1a (default: F_spr (tan gamma + mu_spr) / (1 - mu_spr tan gamma) at Table 2's values); it indexes the ring"),
+    _p("presync_force", 50.0, "N", 0, 1e4, "F_pre, axial force with which the spring ring presses the synchronizer ring onto its cone in 1a (default: F_spr of Table 2); it indexes the ring through mu_alpha F_pre r_c / sin(alpha)"),
     _p("presync_speed_scale", 1.0, "rad/s", 1e-6, 100, "speed scale of the tanh regularisation of the presynchronizer's friction sign"),
     # --- driveline vibration (section 4)
     _p("vibration_amplitude", 0.0, "rad/s", 0, 1000, "A in omega_s = omega_s0 + A sin(2 pi f t + phase)"),

@@ -30,11 +30,10 @@ RING_WITH_SLEEVE = dict(ring_slip_fraction_initial=1.0, ring_index_start=0.0, pr
 
 def test_baseline_visits_every_subphase_in_order(baseline):
     assert [s.name for s in baseline.phases] == list(PHASES)
+    assert all(s.duration > 0 for s in baseline.phases), baseline.phase_table()
     assert baseline.feasible and baseline.t_sync is not None and baseline.t_engaged > baseline.t_sync
     assert baseline.phases[-1].t_end == pytest.approx(baseline.t_engaged)
-    # from the paper's start the sleeve reaches the film before the ring has indexed (1b lasts 0) and
-    # the force at dry contact already exceeds the detent (1f lasts 0); from the ring-with-sleeve start
-    # every sub-phase lasts
+    # and from the ring-with-sleeve start (the modified layout's)
     other = simulate(Params(**RING_WITH_SLEEVE), profiles.PaperProfile())
     assert [s.name for s in other.phases] == list(PHASES)
     assert all(s.duration > 0 for s in other.phases), other.phase_table()
@@ -179,7 +178,7 @@ def test_step_to_reports_events_and_rejects_bad_input():
         st.step_to(1e-3, float("nan"))
     with pytest.raises(ValueError, match=">= 0"):
         st.step_to(1e-3, -1.0)
-    events = st.step_to(0.05, 100.0)
+    events = st.step_to(0.03, 100.0)
     assert events and events[0].before == "1a" and events[0].after == "1b"
     with pytest.raises(ValueError, match="before the current time"):
         st.step_to(0.005, 100.0)
