@@ -129,8 +129,9 @@ class PhaseSystem:
 
         flags = np.array([phase in _VISCOUS_PHASES, phase in _FILM_PHASES, phase == "1e"], dtype=np.int64)
         # c(h) = k_sq / h^3 and c_t(h) = k_vt / h
+        self.presync_torque = presync_torque(p) if phase == "1a" else 0.0
         self.pa = kernel.pack_params(p, viscous_torque_coefficient(p, 1.0), squeeze_film_coefficient(p, 1.0),
-                                     presync_torque(p) if phase == "1a" else 0.0)
+                                     self.presync_torque)
         fj = np.array([j for j, _ in fric_cols], dtype=np.int64)
         fkind = np.array([0 if kind == "cone" else 1 for _, kind in fric_cols], dtype=np.int64)
         fw = np.array([w[:, j] for j, _ in fric_cols], dtype=float).reshape(len(fric_cols), 5)

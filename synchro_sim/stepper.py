@@ -121,11 +121,18 @@ class Stepper:
 
         The film's force grows as h^-3, so a sleeve that reaches it fast (the
         paper's start state holds it on the film while the ring indexes) crosses
-        d_vis to h_min in a fraction of a millisecond. inf outside the film phases.
+        d_vis to h_min in a fraction of a millisecond. In 1a the presynchronizer's
+        regularized friction sign is resolved likewise. inf elsewhere.
         """
+        p = self.params
+        if self.phase == "1a" and p.presync_force > 0.0:
+            # the presynchronizer's friction turns with the sign of omega_s - omega_r over presync_speed_scale
+            dw = abs(self._v[TH_S] - self._v[TH_R])
+            rate = (self._sys.presync_torque / p.ring_inertia
+                    + p.vibration_amplitude * 2.0 * math.pi * p.vibration_frequency)
+            return max(_FILM_GAP_STEP * max(dw, p.presync_speed_scale) / rate, 1e-7)
         if self.phase not in _FILM_STEP_PHASES:
             return math.inf
-        p = self.params
         gap = max(p.cone_clearance - (self._q[X_S] - self._q[X_R]), p.mixed_clearance)
         closing = abs(self._v[X_S] - self._v[X_R])
         return math.inf if closing == 0.0 else max(_FILM_GAP_STEP * gap / closing, 1e-7)
