@@ -27,7 +27,7 @@ CONSTRAINTS: tuple[str, ...] = (
     "drive",            # theta_s - theta_ref(t): the shaft prescribes the sleeve's rotation
     "ring_rest",        # x_r - x_r0: ring axially at rest (1a)
     "index",            # theta_r - theta_g - d B_ang: ring against its index stop
-    "film_gap",         # x_s - x_r - (d_alpha - d_vis): sleeve carries the ring on the film
+    "film_gap",         # x_s - x_r - (d_alpha - d_vis): unused (the film is a force law); slot kept for the wire
     "ring_block",       # x_r - B_ax: ring chamfers on the gear chamfers (axial)
     "cone_contact",     # x_s - x_r - d_alpha: dry cone contact (axial)
     "chamfer",          # theta_r - theta_g + d k x_r - const: ring chamfer turns the gear (3a)
@@ -41,7 +41,7 @@ CONSTRAINT_INDEX: dict[str, int] = {n: i for i, n in enumerate(CONSTRAINTS)}
 PHASE_CONSTRAINTS: dict[str, tuple[str, ...]] = {
     "1a": ("drive", "ring_rest"),
     "1b": ("drive", "index"),
-    "1c": ("drive", "index", "film_gap"),
+    "1c": ("drive", "index"),  # the squeeze film carries the ring (a force, not a row)
     "1d": ("drive", "index", "ring_block"),
     "1e": ("drive", "index", "ring_block"),
     "1f": ("drive", "index", "ring_block", "cone_contact"),
@@ -53,14 +53,14 @@ PHASE_CONSTRAINTS: dict[str, tuple[str, ...]] = {
 }
 
 #: Variants of a sub-phase with another constraint set, keyed (phase, variant):
-#: 1a while the sleeve waits on the film for the ring to finish indexing;
+#: 1a once the film carries the ring before it has finished indexing;
 #: 3a / 3b while the chamfer contact has opened (the contact is unilateral;
 #: driveline vibration can make the gear run ahead of the chamfer); 3a once
 #: the ring has passed the gear's chamfers ("passed": the sleeve closes the
 #: engaging-teeth clearance) and with the sleeve teeth in line with the gear's
 #: tooth gaps ("aligned": they enter without chamfer contact).
 VARIANTS: dict[tuple[str, str], tuple[str, ...]] = {
-    ("1a", "held"): ("drive", "ring_rest", "film_gap"),
+    ("1a", "held"): ("drive",),  # the film carries the ring before it has indexed
     ("3a", "open"): ("drive", "cone_contact", "cone_stick"),
     ("3a", "passed"): ("drive", "cone_contact", "cone_stick"),
     ("3a", "aligned"): ("drive", "cone_contact", "cone_stick"),

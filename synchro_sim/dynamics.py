@@ -39,7 +39,7 @@ ENERGY_TERMS: tuple[str, ...] = (
 N_ENERGY = len(ENERGY_TERMS)
 
 _VISCOUS_PHASES = frozenset({"1a", "1b", "1c", "1d", "1e"})
-_FILM_PHASES = frozenset({"1d", "1e"})
+_FILM_PHASES = frozenset({"1c", "1d", "1e"})
 _DRY_CONE_PHASES = frozenset({"1f", "2"})
 
 
@@ -127,7 +127,8 @@ class PhaseSystem:
         self.s_inv = np.linalg.inv((phi * minv) @ phi.T)
         self.G = (minv[:, None] * phi.T) @ self.s_inv  # M^-1 Phi^T (Phi M^-1 Phi^T)^-1
 
-        flags = np.array([phase in _VISCOUS_PHASES, phase in _FILM_PHASES, phase == "1e"], dtype=np.int64)
+        film = phase in _FILM_PHASES or (phase == "1a" and variant == "held")
+        flags = np.array([phase in _VISCOUS_PHASES, film, phase == "1e"], dtype=np.int64)
         # c(h) = k_sq / h^3 and c_t(h) = k_vt / h
         self.presync_torque = presync_torque(p) if phase == "1a" else 0.0
         self.pa = kernel.pack_params(p, viscous_torque_coefficient(p, 1.0), squeeze_film_coefficient(p, 1.0),

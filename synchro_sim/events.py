@@ -57,6 +57,8 @@ CONE_EVENTS: dict[str, tuple[tuple[str, str], ...]] = {
 EVENTS: dict[str, tuple[tuple[str, str], ...]] = {
     "1a": (("1b", "ring reaches its index stop"),
            ("hold", "cone gap reaches d_vis before the ring is indexed")),
+    "1a-held": (("1b", "ring reaches its index stop"),
+                (CLASH, "ring reaches the gear chamfers before it has indexed (presynchronization failed)")),
     "1b": (("1c", "cone gap reaches d_vis"),),
     "1c": (("1d", "ring chamfers touch the gear chamfers"),),
     "1d": (("1e", "cone gap reaches h_min"),),
@@ -141,8 +143,8 @@ class EventSpec:
             r = new()
             r[_Q + TH_R], r[_Q + TH_G], r[_C] = d, -d, -p.index_clearance
             r = new()
-            if variant == "held":
-                r[_C] = -1.0
+            if variant == "held":  # carried on the film: the ring arrives at the gear chamfers unindexed
+                r[_Q + X_R], r[_C] = 1.0, -p.chamfer_clearance
             else:
                 gap_plus(r, p.viscous_clearance)
         elif phase == "1b":

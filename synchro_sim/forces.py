@@ -1,9 +1,9 @@
 """Force laws (docs/model.md, "Force laws"), as plain scalar functions.
 
-All quantities SI. The film laws follow Lovas (the paper's ref. [2]) with the
-corrections explained in docs/model.md: dynamic viscosity eta = rho_oil * nu
-at the film temperature, and a dimensionally consistent (Petroff) viscous
-torque. The per-state laws are evaluated in the compiled kernel
+All quantities SI. The film laws are those of a narrow conical film with the
+normal gap h_n = s sin(alpha) (docs/model.md, I-4 and I-5): dynamic viscosity
+eta = rho_oil * nu at the film temperature, a narrow-band squeeze film and a
+Petroff shear torque. The per-state laws are evaluated in the compiled kernel
 (synchro_sim/kernel.py); here are the coefficients it is built from.
 """
 from __future__ import annotations
@@ -23,15 +23,24 @@ def prescribed_sleeve(p: Params, t: float) -> tuple[float, float, float]:
                                 p.vibration_phase, float(t))
 
 
-def squeeze_film_coefficient(p: Params, h: float) -> float:
-    """Damping of the cone squeeze film, N s/m (Lovas: 16 pi eta sin(alpha) r_c (b/h)^3)."""
-    return (16.0 * math.pi * p.film_viscosity * math.sin(p.cone_angle) * p.cone_radius
-            * (p.cone_length / h) ** 3)
+def squeeze_film_coefficient(p: Params, s: float) -> float:
+    """Axial damping of the cone squeeze film at axial gap ``s``, N s/m.
+
+    Narrow-band squeeze film of width b on the circumference 2 pi r_c, normal
+    gap h_n = s sin(alpha), normal approach speed s' sin(alpha); its normal load
+    2 pi r_c eta b^3 h_n' / h_n^3 has the axial component sin(alpha) of itself:
+    F_a = 2 pi eta r_c b^3 s' / (s^3 sin(alpha)) (docs/model.md, I-4).
+    """
+    return 2.0 * math.pi * p.film_viscosity * p.cone_radius * p.cone_length ** 3 / (s ** 3 * math.sin(p.cone_angle))
 
 
-def viscous_torque_coefficient(p: Params, h: float) -> float:
-    """Torque per slip speed of the cone film, N m s/rad (Petroff: 2 pi eta r_c^3 b / h)."""
-    return 2.0 * math.pi * p.film_viscosity * p.cone_radius ** 3 * p.cone_length / h
+def viscous_torque_coefficient(p: Params, s: float) -> float:
+    """Torque per slip speed of the cone film at axial gap ``s``, N m s/rad.
+
+    Petroff shear over the cone surface 2 pi r_c b with the normal gap
+    h_n = s sin(alpha): 2 pi eta r_c^3 b / (s sin(alpha)).
+    """
+    return 2.0 * math.pi * p.film_viscosity * p.cone_radius ** 3 * p.cone_length / (s * math.sin(p.cone_angle))
 
 
 def presync_torque(p: Params) -> float:

@@ -21,7 +21,7 @@ from .constraints import CONSTRAINTS, TH_G, TH_R, TH_S, X_R, X_S
 from . import kernel
 from .dynamics import ENERGY_TERMS, N_ENERGY, PhaseSystem
 from .events import STICK_PHASES, EventSpec, table as event_table
-from .forces import prescribed_sleeve
+from .forces import prescribed_sleeve, squeeze_film_coefficient
 from .params import Params
 from .phases import CLASH, ENGAGED, PHASES, TERMINAL, PhaseEvent
 from .profiles import Observation
@@ -44,9 +44,11 @@ def _checked_force(value) -> float:
 
 
 #: In the film phases a substep may close the cone gap by at most this share of itself (h^-3 law).
-_FILM_GAP_STEP = 0.2
+_FILM_GAP_STEP = 0.1
+#: ... and at most this share of the film's damping time constant m / c(h).
+_FILM_TAU_STEP = 0.25
 #: Substeps taken at the film's step before it is chosen again.
-_FILM_CHUNK = 10
+_FILM_CHUNK = 3
 _FILM_STEP_PHASES = frozenset({"1c", "1d", "1e"})
 
 #: Substeps per driveline vibration period at least (RK4 resolves the sine). 40 keeps the
@@ -125,17 +127,25 @@ class Stepper:
         regularized friction sign is resolved likewise. inf elsewhere.
         """
         p = self.params
+        h = math.inf
         if self.phase == "1a" and p.presync_force > 0.0:
             # the presynchronizer's friction turns with the sign of omega_s - omega_r over presync_speed_scale
             dw = abs(self._v[TH_S] - self._v[TH_R])
             rate = (self._sys.presync_torque / p.ring_inertia
                     + p.vibration_amplitude * 2.0 * math.pi * p.vibration_frequency)
-            return max(_FILM_GAP_STEP * max(dw, p.presync_speed_scale) / rate, 1e-7)
-        if self.phase not in _FILM_STEP_PHASES:
-            return math.inf
-        gap = max(p.cone_clearance - (self._q[X_S] - self._q[X_R]), p.mixed_clearance)
-        closing = abs(self._v[X_S] - self._v[X_R])
-        return math.inf if closing == 0.0 else max(_FILM_GAP_STEP * gap / closing, 1e-7)
+            h = _FILM_GAP_STEP * max(dw, p.presync_speed_scale) / rate
+        held = self.phase == "1a" and self._variant == "held"
+        if self.phase in _FILM_STEP_PHASES or held:
+            gap = max(p.cone_clearance - (self._q[X_S] - self._q[X_R]), p.mixed_clearance)
+            closing = abs(self._v[X_S] - self._v[X_R])
+            if closing > 0.0:
+                h = min(h, _FILM_GAP_STEP * gap / closing)
+            # and the film's damping time constant m / c(h): the sleeve against the blocked ring (1d, 1e),
+            # or sleeve and ring against each other while the film carries the ring (1a held, 1c)
+            m_s, m_r = p.sleeve_axial_mass, p.ring_mass
+            mass = m_s if self.phase in ("1d", "1e") else m_s * m_r / (m_s + m_r)
+            h = min(h, _FILM_TAU_STEP * mass / squeeze_film_coefficient(p, gap))
+        return max(h, 1e-7)
 
     @property
     def _sin_alpha(self) -> float:

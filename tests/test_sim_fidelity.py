@@ -32,7 +32,10 @@ SCENARIOS = {
     "upshift with vibration": (dict(gear_speed_initial=1300 * 2 * math.pi / 60, vibration_amplitude=5.0), None),
     "reverse flank": (dict(engaging_tooth_phase=0.75 * PITCH), None),
     "teeth straight into the gaps": (dict(engaging_tooth_phase=0.5 * PITCH), None),
-    "ring starts at gear speed": (dict(ring_slip_fraction_initial=0.0), None),
+    "ring with the sleeve (Fig. 9 start)": (dict(ring_slip_fraction_initial=1.0, ring_index_start=0.0,
+                                                 presync_force=0.0), None),
+    "film alone indexes too late": (dict(presync_force=0.0), None),
+    "ring carried on the film before indexing": (dict(presync_force=20.0), None),
 }
 
 
@@ -176,8 +179,10 @@ def test_csv_has_the_axial_cone_force(tmp_path):
     p = res.params
     for r in rows:
         assert float(r["F_cone"]) == pytest.approx(float(r["F_cone_normal"]) * math.sin(p.cone_angle), rel=1e-12)
-        if r["phase"] in ("1a", "1b", "1c"):
+        if r["phase"] in ("1a", "1b"):
             assert float(r["F_cone"]) == 0.0  # no contact before the film carries load
+        if r["phase"] == "1c":
+            assert float(r["F_cone"]) > 0.0  # the film carries the ring
     # in main synchronization the sleeve rests on the blocked ring: the held shift force loads the cone
     two = [i for i, r in enumerate(rows) if r["phase"] == "2"]
     held = [float(rows[i - 1]["F_s"]) for i in two[1:]]

@@ -11,6 +11,8 @@ from synchro_sim.params import DEG
 
 LOSSLESS = dict(gear_splash_loss=0.0, sleeve_splash_loss=0.0, ring_drag_loss=0.0,
                 sleeve_sliding_friction=0.0, ring_sliding_friction=0.0)
+#: The start of the modified layout (Fig. 9): the ring rides with the sleeve, centred in its clearance.
+RING_WITH_SLEEVE = dict(ring_slip_fraction_initial=1.0, ring_index_start=0.0, presync_force=0.0)
 
 
 @pytest.fixture(scope="module")
@@ -22,10 +24,6 @@ def phase_slice(res, name):
     span = next(s for s in res.phases if s.name == name)
     sel = (res.t > span.t_start) & (res.t < span.t_end)
     return span, sel
-
-
-#: The start of the modified layout (Fig. 9): the ring rides with the sleeve, centred in its clearance.
-RING_WITH_SLEEVE = dict(ring_slip_fraction_initial=1.0, ring_index_start=0.0, presync_force=0.0)
 
 
 def test_baseline_visits_every_subphase_in_order(baseline):
@@ -73,7 +71,9 @@ def test_cone_torque_law_in_main_synchronization():
 
 
 def test_constant_force_main_sync_matches_rigid_body_limit():
-    p = Params(**LOSSLESS, ring_inertia=1e-6)
+    # a 600 N step at t = 0 outruns the presynchronizer (the film carries the ring onto the gear
+    # chamfers before it has indexed), so the ring starts indexed-ready, riding with the sleeve
+    p = Params(**LOSSLESS, **RING_WITH_SLEEVE, ring_inertia=1e-6)
     force = 600.0
     res = simulate(p, profiles.StepProfile(force))
     span = next(s for s in res.phases if s.name == "2")
@@ -187,14 +187,20 @@ def test_step_to_reports_events_and_rejects_bad_input():
 
 
 def test_film_laws_in_viscous_and_mixed_friction():
-    """1d/1e cone torque = Petroff shear torque + mu * asperity share * film load * r_c / sin(alpha)."""
+    """1c-1e: narrow-band squeeze film and Petroff torque on the normal gap h_n = s sin(alpha).
+
+    1c: the film carries the ring, m_r x_r'' = F_film - ring sliding friction.
+    1d/1e cone torque = Petroff shear torque + mu * asperity share * film load * r_c / sin(alpha).
+    """
     p = Params()
     st = Stepper(p)
-    seen = {"1d": 0, "1e": 0}
+    seen = {"1c": 0, "1d": 0, "1e": 0}
     k = 0
+    sa = math.sin(p.cone_angle)
+    eta = p.film_viscosity
     while st.phase not in ("1f", "2") and k < 100000:
         k += 1
-        st.step_to(k * 2e-5, min(2000.0 * k * 2e-5, 400.0))  # 50 kHz control: samples inside 1e
+        st.step_to(k * 2e-5, min(2000.0 * k * 2e-5, 400.0))  # 50 kHz control: samples inside 1d and 1e
         o = st.outputs()
         if o.phase not in seen:
             continue
@@ -202,15 +208,28 @@ def test_film_laws_in_viscous_and_mixed_friction():
         gap = p.cone_clearance - (o.q[0] - o.q[2])
         h = max(gap, p.mixed_clearance)
         d_omega = o.qd[1] - o.qd[3]
-        eta = p.film_viscosity
-        viscous = 2 * math.pi * eta * p.cone_radius ** 3 * p.cone_length * d_omega / h
-        film_load = o.cone_normal_force * math.sin(p.cone_angle)
-        squeeze = 16 * math.pi * eta * math.sin(p.cone_angle) * p.cone_radius * (p.cone_length / h) ** 3
+        viscous = 2 * math.pi * eta * p.cone_radius ** 3 * p.cone_length * d_omega / (h * sa)
+        film_load = o.cone_normal_force * sa
+        squeeze = 2 * math.pi * eta * p.cone_radius * p.cone_length ** 3 / (h ** 3 * sa)
         assert film_load == pytest.approx(squeeze * (o.qd[0] - o.qd[2]), rel=1e-9)
-        share = 0.0 if o.phase == "1d" else min(max(1.0 - gap / p.mixed_clearance, 0.0), 1.0)
-        mixed = p.mu_cone * share * film_load * p.cone_radius / math.sin(p.cone_angle)
+        if o.phase == "1c":
+            friction = p.ring_sliding_friction * math.tanh(o.qd[2] / p.sliding_velocity_scale)
+            assert o.effort[2] == pytest.approx(film_load - friction, rel=1e-9)
+        share = 0.0 if o.phase != "1e" else min(max(1.0 - gap / p.mixed_clearance, 0.0), 1.0)
+        mixed = p.mu_cone * share * film_load * p.cone_radius / sa
         assert o.cone_torque == pytest.approx(viscous + mixed, rel=1e-9)
-    assert seen["1d"] > 5 and seen["1e"] > 5
+    assert seen["1c"] > 5 and seen["1d"] > 2 and seen["1e"] > 5
+
+
+def test_squeeze_law_on_the_normal_gap_is_8_times_the_axial_one():
+    """2 pi eta r_c b^3 / (s^3 sin a) over 16 pi eta sin a r_c (b/s)^3 = 1 / (8 sin^2 a) = 8.4 at 7 deg."""
+    from synchro_sim.forces import squeeze_film_coefficient
+
+    p = Params()
+    s = 1e-3
+    old = 16 * math.pi * p.film_viscosity * math.sin(p.cone_angle) * p.cone_radius * (p.cone_length / s) ** 3
+    assert squeeze_film_coefficient(p, s) / old == pytest.approx(1 / (8 * math.sin(p.cone_angle) ** 2), rel=1e-12)
+    assert 8.3 < squeeze_film_coefficient(p, s) / old < 8.5
 
 
 def test_too_little_force_after_release_reblocks_instead_of_sliding_back():
