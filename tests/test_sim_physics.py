@@ -178,7 +178,7 @@ def test_step_to_reports_events_and_rejects_bad_input():
         st.step_to(1e-3, float("nan"))
     with pytest.raises(ValueError, match=">= 0"):
         st.step_to(1e-3, -1.0)
-    events = st.step_to(0.03, 100.0)
+    events = st.step_to(0.03, 10.0)
     assert events and events[0].before == "1a" and events[0].after == "1b"
     with pytest.raises(ValueError, match="before the current time"):
         st.step_to(0.005, 100.0)
