@@ -328,3 +328,50 @@ def test_ring_with_sleeve_start_indexes_in_the_clearance_over_the_slip():
     assert span.name == "1a"
     assert span.duration == pytest.approx(p.index_clearance / (p.sleeve_speed - p.gear_speed_initial), rel=0.01)
     assert res.feasible
+
+
+# ------------------------------------------------------------------ the studies of section 4
+
+
+def test_vibration_study_statistics_are_over_the_engaged_runs(tmp_path):
+    """mean/std/min/max of t_sync over the runs that engaged; fractions over all runs, phase and tooth drawn."""
+    from synchro_sim.studies import amplitude_study, plot_study, vibration_draws
+
+    base = Params()
+    res = amplitude_study(base, amplitudes=(0.0, 20.0), samples=6, seed=3, progress=False)
+    c = res.columns
+    theta, teeth = vibration_draws(6, 3, base.engaging_pitch)
+    for i, a in enumerate((0.0, 20.0)):
+        runs = [simulate(base.replace(vibration_amplitude=a, vibration_phase=float(th), engaging_tooth_phase=float(tp)),
+                         profiles.PaperProfile()) for th, tp in zip(theta, teeth)]
+        t = np.array([r.t_sync for r in runs if r.t_sync is not None])
+        engaged = np.mean([r.t_engaged is not None and r.clash is None for r in runs])
+        clash = np.mean([r.clash is not None for r in runs])
+        assert c["engaged_fraction"][i] == pytest.approx(engaged) and c["clash_fraction"][i] == pytest.approx(clash)
+        assert c["butting_fraction"][i] == pytest.approx(np.mean([r.butted for r in runs]))
+        if t.size:
+            assert c["t_sync_mean"][i] == pytest.approx(t.mean(), rel=1e-12)
+            assert c["t_sync_std"][i] == pytest.approx(t.std(), rel=1e-9, abs=1e-15)
+            assert (c["t_sync_min"][i], c["t_sync_max"][i]) == (t.min(), t.max())
+        assert c["n_synchronized"][i] == t.size
+    assert c["engaged_fraction"][0] == 1.0 and c["t_sync_std"][0] < 1e-15  # no vibration: the phase is moot
+    f = tmp_path / "amplitude.csv"
+    res.to_csv(f)
+    header = f.read_text().splitlines()[0].split(",")
+    assert {"t_sync_mean", "t_sync_std", "t_sync_min", "t_sync_max", "engaged_fraction", "clash_fraction"} <= set(header)
+    assert plot_study(res, tmp_path / "a.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_first_zero_slip_collapses_to_cone_contact_above_the_slip_there():
+    """The knee: once A exceeds the slip at cone contact, the vibration alone zeroes the slip at contact."""
+    base = simulate(Params(), profiles.PaperProfile())
+    i = np.searchsorted(base.t, next(s for s in base.phases if s.name == "1f").t_start)
+    slip_contact = base.slip[i]
+    t_contact = next(s for s in base.phases if s.name == "1f").t_start
+    from synchro_sim.studies import vibration_phases, vibration_point
+
+    phases = vibration_phases(8, seed=2)
+    above = vibration_point(Params(), profiles.PaperProfile(), 100.0, 1.2 * slip_contact, phases, progress=False)
+    below = vibration_point(Params(), profiles.PaperProfile(), 100.0, 0.5 * slip_contact, phases, progress=False)
+    assert np.all(above["t_first_zero_slip"] < t_contact + 1 / 100.0)  # within a vibration period of contact
+    assert np.all(below["t_first_zero_slip"] > t_contact + 1 / 100.0)
