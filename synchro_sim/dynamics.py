@@ -94,7 +94,8 @@ class PhaseSystem:
 
         w = np.zeros((5, m))
         d = p.shift_direction
-        self.dry_cone = phase in _DRY_CONE_PHASES or (cone_slipping and "cone_contact" in names)
+        self.dry_cone = ((phase in _DRY_CONE_PHASES and "cone_stick" not in names)
+                         or (cone_slipping and "cone_contact" in names))
         self.cone_slot = self.names.index("cone_contact") if "cone_contact" in self.names else -1
         fric_cols = []
         if self.dry_cone:

@@ -50,6 +50,8 @@ CONE_EVENTS: dict[str, tuple[tuple[str, str], ...]] = {
     "slipping": (("cone-open", "cone contact force would turn tensile: the ring separates"),
                  ("stick", "cone relative speed returns to zero: the cone sticks again")),
     "open": (("cone-close", "cone gap closes again"),),
+    "stuck-blocked": (("slip+", "stuck cone torque exceeds its static capacity (sleeve drives the ring)"),
+                      ("slip-", "stuck cone torque exceeds its static capacity (ring drives the sleeve)")),
     "": (),
 }
 
@@ -68,6 +70,7 @@ EVENTS: dict[str, tuple[tuple[str, str], ...]] = {
            (CLASH, "cone torque below index torque")),
     "2": (("3a", "slip = 0"),
           (CLASH, "cone torque below index torque")),
+    "2-stuck": (("3a", "the index torque exceeds the torque the stuck cone passes to the gear: released"),),
     # 3a (paper): the engaging-teeth clearance closes; on the way the ring's chamfers turn the
     # gear and pass the gear's ("pass": variant "passed", no phase change)
     "3a": (("pass", "ring chamfers pass the gear chamfers"),
@@ -156,13 +159,17 @@ class EventSpec:
             gap_plus(new(), p.mixed_clearance)
         elif phase == "1e":
             gap_plus(new(), 0.0)
+        elif phase == "2" and variant == "stuck":
+            # released when the chamfer's index torque exceeds what the index passes to the gear
+            r = new()
+            r[lam["ring_block"]], r[lam["index"]] = p.index_torque_per_axial_force, -d
         elif phase in ("1f", "2"):
             if phase == "1f":
                 r = new()
                 r[_F], r[_C] = 1.0, -p.detent_force
-            r = new()  # the slip crosses zero from the sense it had at entry
+            r = new()  # the slip crosses zero from the sense it had at entry (by more than round-off)
             sg = d if cone_slip_sign is None else cone_slip_sign
-            r[_V + TH_S], r[_V + TH_G] = -sg, sg
+            r[_V + TH_S], r[_V + TH_G], r[_C] = -sg, sg, -STICK_SPEED_EPS
             r = new()
             r[lam["ring_block"]] = p.index_torque_per_axial_force
             r[lam["cone_contact"]] = -p.cone_torque_per_axial_force
@@ -207,7 +214,7 @@ class EventSpec:
         if cone in ("stuck", "slipping"):
             r = new()
             r[lam["cone_contact"]], r[_C] = -1.0, -CONE_OPEN_EPS
-        if cone == "stuck":
+        if cone in ("stuck", "stuck-blocked"):
             # torque the sleeve passes to the ring is -lambda_stick; capacity mu_s r_c / sin(alpha) * lambda_cone
             cap = p.cone_static_torque_per_axial_force
             for sense in (1.0, -1.0):

@@ -102,7 +102,7 @@ def vibration_plot(path, x, c: dict, *, xlabel: str, title: str, samples="") -> 
     mean, std = c["t_sync_mean"] * 1e3, c["t_sync_std"] * 1e3
     ax.fill_between(x, c["t_sync_min"] * 1e3, c["t_sync_max"] * 1e3, color="C0", alpha=0.12, label="min - max")
     ax.fill_between(x, mean - std, mean + std, color="C0", alpha=0.3, label="mean +/- std")
-    ax.plot(x, mean, marker="o", ms=3, color="C0", label=f"mean over the engaged runs of {samples}")
+    ax.plot(x, mean, marker="o", ms=3, color="C0", label=f"mean over the synchronized runs of {samples}")
     if "t_first_zero_slip_mean" in c:
         ax.plot(x, c["t_first_zero_slip_mean"] * 1e3, ls="--", color="C1", lw=0.9, label="first zero slip (mean)")
     ax.set_ylabel("t_sync [ms]")

@@ -43,6 +43,10 @@ def _checked_force(value) -> float:
     return float(value)
 
 
+#: A ring pushed back onto its index with the cone stuck and less relative speed than this (rad/s)
+#: stays stuck on the blocked ring (phase 2, variant "stuck").
+_STUCK_REBLOCK_SLIP = 1e-6
+
 #: In the film phases a substep may close the cone gap by at most this share of itself (h^-3 law).
 _FILM_GAP_STEP = 0.1
 #: ... and at most this share of the film's damping time constant m / c(h).
@@ -211,6 +215,8 @@ class Stepper:
     @property
     def cone_stuck(self) -> bool:
         """The cone is stuck (sleeve and ring turn together) at the current state."""
+        if self.phase == "2":
+            return self._variant == "stuck"
         return self.phase in STICK_PHASES and self._cone_state == "stuck"
 
     @property
@@ -320,6 +326,8 @@ class Stepper:
             self._transition(target, reason)
 
     def _cone_mode(self) -> str:
+        if self.phase == "2" and self._variant == "stuck":
+            return "stuck-blocked"
         if self.phase not in STICK_PHASES:
             return ""
         return self._cone_state
@@ -369,6 +377,8 @@ class Stepper:
                 if target != "cone-open":
                     self._cone_sign = 1.0 if target == "slip+" else -1.0
                 self.stick_log.slip(self.t)
+                if self.phase == "2":  # stuck on the blocked ring: main synchronization slips again
+                    self._variant = ""
             self._enter(self.phase, variant=self._variant, approaching=False)
             self._g = self._event_values()
             self._immediate()
@@ -397,13 +407,20 @@ class Stepper:
         variant_after = ""
         if target == "back":  # the sleeve backed off the engaging teeth: 3a, with the ring already passed
             target, variant_after = "3a", "passed"
+        reblock_stuck = (before == "3a" and target == "2" and self._cone_state == "stuck"
+                         and abs(self._v[TH_S] - self._v[TH_R]) < _STUCK_REBLOCK_SLIP)
+        if reblock_stuck:
+            # pushed back onto the index with the cone stuck: the stuck cone now carries the gear
+            # through the index until the index torque wins again or the cone breaks loose
+            variant_after = "stuck"
         slip = self._v[TH_S] - self._v[TH_G]
         if before == "2" and target == "3a":
             self._cone_state = "stuck"
             self.stick_log.stick(self.t)  # the slip reached zero in dry contact: the cone sticks
         if before == "3a" and target == "2":
             self.reblocks += 1
-            self.stick_log.slip(self.t)
+            if not reblock_stuck:
+                self.stick_log.slip(self.t)
         if target == "4" and abs(slip) > p.engagement_slip_max:
             # the engaging teeth would mesh with slip: they clash (ratchet) instead
             target, reason = CLASH, f"engaging teeth meet with slip {slip:.3g} rad/s > engagement_slip_max"
@@ -458,7 +475,10 @@ class Stepper:
         """
         p = self.params
         cone = self._cone_state if phase in STICK_PHASES else ""
-        if cone == "slipping":
+        dw = self._v[TH_S] - self._v[TH_R]
+        if cone == "slipping" or (phase == "2" and abs(dw) < _STUCK_REBLOCK_SLIP):
+            # a slipping stick phase, or main synchronization right after a breakaway or a stuck reblock:
+            # the sense is the one the torque gives, not the round-off of a zero slip
             slip_sign = self._cone_sign
         else:
             slip_sign = math.copysign(1.0, self._v[TH_S] - self._v[TH_R]) if self._v[TH_S] != self._v[TH_R] \
@@ -489,6 +509,8 @@ class Stepper:
                 if sense * imp[j] < 0.0:
                     self._variant = variant = "open"
                     self._sys = system(variant)
+        if phase == "2" and variant == "stuck":
+            cone = "stuck-blocked"
         key = (phase, variant, self._sys.names, self._slide, cone, slip_sign, self._flank,
                (self._chamfer_row[0].tobytes(), self._chamfer_row[1]) if variant == "open" else None)
         spec = self._specs.get(key)

@@ -147,7 +147,8 @@ VIBRATION_COLUMNS = ("frequency_hz", "amplitude_rad_s", "t_sync_mean", "t_sync_s
 
 
 def summarize_point(out: dict[str, np.ndarray]) -> dict[str, float]:
-    """Statistics of one point: t_sync over the runs that engaged (synchronized), fractions over all."""
+    """Statistics of one point: t_sync over the synchronized runs (engaged, no clash, cone stuck at the
+    ring's passage), fractions over all runs."""
     t = out["t_sync"]
     ok = t[np.isfinite(t)]
     nan = math.nan

@@ -163,8 +163,9 @@ def test_vibration_brings_the_first_zero_slip_forward_and_sync_follows_it():
         assert np.all(np.isfinite(out["t_first_zero_slip"]))
         synced = np.isfinite(out["t_sync"])
         assert np.all(out["t_sync"][synced] >= out["t_first_zero_slip"][synced])
-        # synchronized exactly when engaged without a clash
-        assert np.array_equal(synced, out["engaged"] == 1.0)
+        # synchronized only if engaged without a clash (a ring that passed while the cone slipped forced
+        # the blocker: engaged, but not synchronized)
+        assert np.all(out["engaged"][synced] == 1.0)
         assert np.all(out["engaged"] + out["clash"] <= 1.0)
     assert base.t_first_zero_slip == base.t_sync  # without vibration the first stick is the final one
     assert base.t_sync > small["t_first_zero_slip"].mean() > large["t_first_zero_slip"].mean()
