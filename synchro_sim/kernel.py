@@ -84,13 +84,16 @@ def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, p
                 load = f_film if f_film > 0.0 else 0.0
                 if dw != 0.0:
                     t_mix = math.copysign(share * load * pa[_CTQ], dw)  # _CTQ = mu r_c / sin(alpha)
-    # presynchronizer indexing torque (1a), Coulomb-like with a tanh-regularized sign; booked with the
-    # viscous torque (both act between sleeve and ring before the cone touches)
-    t_pre = pa[_TPRE] * math.tanh(dw / pa[_WPRE]) if pa[_TPRE] != 0.0 else 0.0
+    # presynchronizer indexing torque (1a): cone friction under F_pre with a tanh-regularized sign; it is
+    # part of the cone torque, booked with the viscous torque (both act before the sleeve's cone touches)
+    pre_axial = 0.0
+    if pa[_TPRE] != 0.0:
+        m_visc += pa[_TPRE] * math.tanh(dw / pa[_WPRE])
+        pre_axial = pa[_TPRE] / pa[_CTQ]  # F_pre = T_pre / (mu r_c / sin(alpha))
     q0_0 = force - f_s - f_film
-    q0_1 = -pa[_CS] * ws - m_visc - t_mix - t_pre
+    q0_1 = -pa[_CS] * ws - m_visc - t_mix
     q0_2 = -f_r + f_film
-    q0_3 = -pa[_CR] * wr + m_visc + t_mix + t_pre
+    q0_3 = -pa[_CR] * wr + m_visc + t_mix
     q0_4 = -pa[_CG] * wg
     for i in range(5):
         acc[i] = (P[i, 0] * q0_0 + P[i, 1] * q0_1 + P[i, 2] * q0_2 + P[i, 3] * q0_3 + P[i, 4] * q0_4
@@ -112,11 +115,11 @@ def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, p
     powers[2] = pa[_CS] * ws * ws + pa[_CR] * wr * wr + pa[_CG] * wg * wg
     powers[3] = f_s * vs + f_r * vr
     powers[4] = f_film * (vs - vr)
-    powers[5] = (m_visc + t_pre) * dw
+    powers[5] = m_visc * dw
     powers[6] = t_mix * dw
     powers[7] = cone_loss
     powers[8] = chamfer_loss
-    aux[0] = f_film
+    aux[0] = f_film + pre_axial
     aux[1] = m_visc
     aux[2] = t_mix
 

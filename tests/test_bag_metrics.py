@@ -117,14 +117,14 @@ def _true_phases(truth):
 
 
 def test_phase_durations_match_the_spans(bag, truth):
-    """Lockstep: the spans of the re-simulated recorded commands, exactly -- also 1e, which lasts a
-    third of a tick and is never the phase of a published state."""
+    """Lockstep: the spans of the re-simulated recorded commands, exactly -- also 1d, which lasts an
+    eighth of a tick and is never the phase of a published state."""
     m = metrics.compute(load_run(bag))
     assert m["phase_source"] == "resimulation"
     true = _true_phases(truth)
     period = truth.t[1] - truth.t[0]
     short = [lab for lab, d in true.items() if d < period]
-    assert "1e" in short  # the case this is about
+    assert "1d" in short  # the case this is about (1d: 0.12 ms with the normal-gap squeeze film)
     assert m["phases"] == true
     assert sum(m["phases"].values()) == pytest.approx(truth.t_engaged, abs=1e-12)
 
@@ -138,11 +138,11 @@ def test_phase_durations_from_the_ticks(tmp_path, recording, truth):
     assert m["phase_source"] == "ticks"
     true = _true_phases(truth)
     assert set(m["phases"]) == set(true)
-    assert m["phases"]["1e"] is None and m["phases"]["1d"] is None
+    assert m["phases"]["1d"] is None and m["phases"]["1c"] is None
     for lab, d in m["phases"].items():
-        if lab not in ("1d", "1e"):
+        if lab not in ("1c", "1d"):
             assert d == pytest.approx(true[lab], abs=1e-12), lab
-    # the same without the phase topic: the jump 1d -> 1f still shows that 1e was passed
+    # the same without the phase topic: the jump 1c -> 1e still shows that 1d was passed
     streams = [s for s in recording.streams if not s.topic.endswith("/phase")]
     path = tmp_path / "rt_nophase"
     write.write_bag(path, streams, dict(recording.manifest, mode="realtime"))
@@ -156,7 +156,7 @@ def test_phase_durations_from_the_ticks(tmp_path, recording, truth):
     m3 = metrics.compute(load_run(path))
     assert m3["phase_source"] == "ticks" and m3["phases"] == m["phases"]
     data = json.loads(json.dumps(metrics.json_safe(m3)))
-    assert data["phases"]["1e"] is None and data["phase_source"] == "ticks"
+    assert data["phases"]["1d"] is None and data["phase_source"] == "ticks"
 
 
 def test_bag_cut_before_engagement(tmp_path, recording, truth):

@@ -179,7 +179,9 @@ def test_csv_has_the_axial_cone_force(tmp_path):
     p = res.params
     for r in rows:
         assert float(r["F_cone"]) == pytest.approx(float(r["F_cone_normal"]) * math.sin(p.cone_angle), rel=1e-12)
-        if r["phase"] in ("1a", "1b"):
+        if r["phase"] == "1a":  # the presynchronizer presses the ring onto its cone
+            assert float(r["F_cone"]) == pytest.approx(p.presync_force, rel=1e-12)
+        if r["phase"] == "1b":
             assert float(r["F_cone"]) == 0.0  # no contact before the film carries load
         if r["phase"] == "1c":
             assert float(r["F_cone"]) > 0.0  # the film carries the ring
