@@ -9,7 +9,9 @@ Prints, from one run:
 - the cold start: a fresh-process ``synchro-sim run --profile paper`` against
   a bare ``import numpy, scipy.integrate, numba`` (best of 3 each; target
   within 2x), with the kernels cached by scripts/setup.sh;
-- the wall time of the 200-phase-shift vibration study at one (f, A) point;
+- the wall time of the 200-run vibration study at one (f, A) point (each run to
+  its end: t_sync is known only at engagement), and of the same runs stopped at
+  the first zero slip;
 - the same baseline solved with scipy's solve_ivp (Radau, rtol 1e-8) on the
   same equations and events, as the accuracy (t_sync difference) and speed
   (ratio) reference;
@@ -29,7 +31,7 @@ from scipy.integrate import solve_ivp
 
 from synchro_sim import Params, Stepper, kernel, openloop, profiles, simulate
 from synchro_sim.dynamics import N_ENERGY
-from synchro_sim.studies import vibration_phases, vibration_point
+from synchro_sim.studies import vibration_draws, vibration_point
 
 
 class RadauStepper(Stepper):
@@ -161,16 +163,26 @@ def main(argv=None):
     print(f"cold start: fresh-process 'synchro-sim run --profile paper' {run_s:.2f} s, bare 'import numpy, "
           f"scipy.integrate, numba' {bare_s:.2f} s -> {run_s / bare_s:.2f}x (target <= 2x; best of 3)")
 
-    phases = vibration_phases(args.samples, seed=0)
+    phases, teeth = vibration_draws(args.samples, 0, p.engaging_pitch)
     t0 = time.perf_counter()
-    ts = vibration_point(p, profiles.PaperProfile(), 100.0, 5.0, phases, progress=False)
+    out = vibration_point(p, profiles.PaperProfile(), 100.0, 5.0, phases, teeth, progress=False)
     wall_vib = time.perf_counter() - t0
-    print(f"vibration study, {args.samples} phase shifts at f = 100 Hz, A = 5 rad/s: {wall_vib:.2f} s wall "
-          f"(one process; target <= 0.2 s), mean t_sync {np.nanmean(ts) * 1e3:.3f} ms, std {np.nanstd(ts) * 1e3:.3f} ms")
+    ts = out["t_sync"]
+    print(f"vibration study, {args.samples} phase shifts and tooth phases at f = 100 Hz, A = 5 rad/s, every run "
+          f"to its end: {wall_vib:.2f} s wall (one process, {wall_vib / args.samples * 1e3:.2f} ms per run; target <= 0.2 s), "
+          f"mean t_sync {np.nanmean(ts) * 1e3:.3f} ms, std {np.nanstd(ts) * 1e3:.3f} ms, "
+          f"engaged {out['engaged'].mean():.2f}, clash {out['clash'].mean():.2f}")
     t0 = time.perf_counter()
-    vibration_point(p, profiles.PaperProfile(), 100.0, 5.0, phases, progress=False, jobs=2)
+    vibration_point(p, profiles.PaperProfile(), 100.0, 5.0, phases, teeth, progress=False, jobs=2)
     print(f"  same on a Dask LocalCluster of 2 workers: {time.perf_counter() - t0:.2f} s wall, including the "
           f"cluster start and the workers' kernel loading")
+    t0 = time.perf_counter()
+    for ph in phases:
+        simulate(p.replace(vibration_amplitude=5.0, vibration_phase=float(ph)), profiles.PaperProfile(),
+                 stop_at_sync=True)
+    wall_first = time.perf_counter() - t0
+    print(f"  the same runs stopped at the first zero slip (what the study timed before t_sync needed the "
+          f"whole run): {wall_first:.2f} s wall")
 
     t0 = time.perf_counter()
     ref = run_stepper(RadauStepper(p, dt_max=1e-3), profiles.PaperProfile())

@@ -27,12 +27,12 @@ CONSTRAINTS: tuple[str, ...] = (
     "drive",            # theta_s - theta_ref(t): the shaft prescribes the sleeve's rotation
     "ring_rest",        # x_r - x_r0: ring axially at rest (1a)
     "index",            # theta_r - theta_g - d B_ang: ring against its index stop
-    "film_gap",         # x_s - x_r - (d_alpha - d_vis): sleeve carries the ring on the film
+    "film_gap",         # x_s - x_r - (d_alpha - d_vis): unused (the film is a force law); slot kept for the wire
     "ring_block",       # x_r - B_ax: ring chamfers on the gear chamfers (axial)
     "cone_contact",     # x_s - x_r - d_alpha: dry cone contact (axial)
     "chamfer",          # theta_r - theta_g + d k x_r - const: ring chamfer turns the gear (3a)
     "cone_stick",       # theta_r - theta_s - const: cone stuck, ring turns with sleeve (3a-4)
-    "engaging_chamfer", # theta_s - theta_g + d k x_s - const: engaging chamfers turn the gear (3c)
+    "engaging_chamfer", # theta_s - theta_g + d k x_s - const: engaging chamfers turn the gear (3b)
     "gear_lock",        # theta_g - theta_s - const: teeth in mesh (4)
 )
 CONSTRAINT_INDEX: dict[str, int] = {n: i for i, n in enumerate(CONSTRAINTS)}
@@ -41,25 +41,32 @@ CONSTRAINT_INDEX: dict[str, int] = {n: i for i, n in enumerate(CONSTRAINTS)}
 PHASE_CONSTRAINTS: dict[str, tuple[str, ...]] = {
     "1a": ("drive", "ring_rest"),
     "1b": ("drive", "index"),
-    "1c": ("drive", "index", "film_gap"),
+    "1c": ("drive", "index"),  # the squeeze film carries the ring (a force, not a row)
     "1d": ("drive", "index", "ring_block"),
     "1e": ("drive", "index", "ring_block"),
     "1f": ("drive", "index", "ring_block", "cone_contact"),
     "2": ("drive", "index", "ring_block", "cone_contact"),
     "3a": ("drive", "cone_contact", "chamfer", "cone_stick"),
-    "3b": ("drive", "cone_contact", "cone_stick"),
-    "3c": ("drive", "cone_contact", "cone_stick", "engaging_chamfer"),
+    "3b": ("drive", "cone_contact", "cone_stick", "engaging_chamfer"),
+    "3c": ("drive", "cone_contact", "cone_stick"),
     "4": ("drive", "cone_contact", "cone_stick", "gear_lock"),
 }
 
 #: Variants of a sub-phase with another constraint set, keyed (phase, variant):
-#: 1a while the sleeve waits on the film for the ring to finish indexing, and
-#: 3a / 3c while the chamfer contact has opened (the contact is unilateral;
-#: driveline vibration can make the gear run ahead of the chamfer).
+#: 1a once the film carries the ring before it has finished indexing;
+#: 3a / 3b while the chamfer contact has opened (the contact is unilateral;
+#: driveline vibration can make the gear run ahead of the chamfer); 3a once
+#: the ring has passed the gear's chamfers ("passed": the sleeve closes the
+#: engaging-teeth clearance) and with the sleeve teeth in line with the gear's
+#: tooth gaps ("aligned": they enter without chamfer contact).
 VARIANTS: dict[tuple[str, str], tuple[str, ...]] = {
-    ("1a", "held"): ("drive", "ring_rest", "film_gap"),
+    ("1a", "held"): ("drive",),  # the film carries the ring before it has indexed
+    # 2 with the cone stuck on the blocked ring (pushed back onto its index at zero slip)
+    ("2", "stuck"): ("drive", "index", "ring_block", "cone_contact", "cone_stick"),
     ("3a", "open"): ("drive", "cone_contact", "cone_stick"),
-    ("3c", "open"): ("drive", "cone_contact", "cone_stick"),
+    ("3a", "passed"): ("drive", "cone_contact", "cone_stick"),
+    ("3a", "aligned"): ("drive", "cone_contact", "cone_stick"),
+    ("3b", "open"): ("drive", "cone_contact", "cone_stick"),
 }
 
 
@@ -68,11 +75,12 @@ def chamfer_rate(p: Params) -> float:
     return math.tan(p.chamfer_angle) / p.chamfer_radius
 
 
-def row(name: str, p: Params, q) -> tuple[list[float], float]:
+def row(name: str, p: Params, q, flank: float = 1.0) -> tuple[list[float], float]:
     """Coefficients ``a`` and constant ``c`` of constraint ``name``.
 
     ``q`` is the state at the moment the row becomes active; only the lock
-    rows read it.
+    rows read it. ``flank`` (+1 or -1) is the engaging-teeth flank that was
+    met: +1 turns the gear in the shift sense d, -1 against it.
     """
     d = p.shift_direction
     a = [0.0] * 5
@@ -101,7 +109,7 @@ def row(name: str, p: Params, q) -> tuple[list[float], float]:
     if name == "cone_stick":
         a[TH_R], a[TH_S] = 1.0, -1.0
     elif name == "engaging_chamfer":
-        a[TH_S], a[TH_G], a[X_S] = 1.0, -1.0, d * k
+        a[TH_S], a[TH_G], a[X_S] = 1.0, -1.0, flank * d * k
     elif name == "gear_lock":
         a[TH_G], a[TH_S] = 1.0, -1.0
     else:

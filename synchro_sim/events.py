@@ -30,11 +30,37 @@ BLOCK_LOAD_MIN = 1e-3
 CONTACT_GAP = 1e-12
 #: Hysteresis of the sliding direction on a chamfer, m/s.
 SLIDE_EPS = 1e-9
+#: A stuck cone breaks loose when its torque exceeds the static capacity by this much, N m
+#: (so that a cone carrying no torque with no normal force does not count as overloaded).
+STICK_TORQUE_EPS = 1e-9
+#: A slipping cone re-sticks when its relative speed has crossed zero by this much, rad/s.
+STICK_SPEED_EPS = 1e-9
+
+#: Sub-phases in which the cone sticks unless it has broken loose (the cone_stick row).
+STICK_PHASES = frozenset({"3a", "3b", "3c", "4"})
+
+#: The cone contact of a stick phase opens when its axial force turns tensile beyond this, N.
+CONE_OPEN_EPS = 1e-9
+
+#: Event rows appended to a stick phase's table, by cone state.
+CONE_EVENTS: dict[str, tuple[tuple[str, str], ...]] = {
+    "stuck": (("cone-open", "cone contact force would turn tensile: the ring separates"),
+              ("slip+", "stuck cone torque exceeds its static capacity (sleeve drives the ring)"),
+              ("slip-", "stuck cone torque exceeds its static capacity (ring drives the sleeve)")),
+    "slipping": (("cone-open", "cone contact force would turn tensile: the ring separates"),
+                 ("stick", "cone relative speed returns to zero: the cone sticks again")),
+    "open": (("cone-close", "cone gap closes again"),),
+    "stuck-blocked": (("slip+", "stuck cone torque exceeds its static capacity (sleeve drives the ring)"),
+                      ("slip-", "stuck cone torque exceeds its static capacity (ring drives the sleeve)")),
+    "": (),
+}
 
 #: (target, reason) of each event row, per sub-phase (and variant).
 EVENTS: dict[str, tuple[tuple[str, str], ...]] = {
     "1a": (("1b", "ring reaches its index stop"),
            ("hold", "cone gap reaches d_vis before the ring is indexed")),
+    "1a-held": (("1b", "ring reaches its index stop"),
+                (CLASH, "ring reaches the gear chamfers before it has indexed (presynchronization failed)")),
     "1b": (("1c", "cone gap reaches d_vis"),),
     "1c": (("1d", "ring chamfers touch the gear chamfers"),),
     "1d": (("1e", "cone gap reaches h_min"),),
@@ -44,28 +70,37 @@ EVENTS: dict[str, tuple[tuple[str, str], ...]] = {
            (CLASH, "cone torque below index torque")),
     "2": (("3a", "slip = 0"),
           (CLASH, "cone torque below index torque")),
-    "3a": (("3b", "ring chamfers pass the gear chamfers"),
+    "2-stuck": (("3a", "the index torque exceeds the torque the stuck cone passes to the gear: released"),),
+    # 3a (paper): the engaging-teeth clearance closes; on the way the ring's chamfers turn the
+    # gear and pass the gear's ("pass": variant "passed", no phase change)
+    "3a": (("pass", "ring chamfers pass the gear chamfers"),
            ("toggle", "chamfer contact opens (its force would turn tensile)"),
            ("reverse", "the ring stops and slides back on the chamfer"),
            ("2", "the ring is pushed back onto its index: blocked again")),
-    "3a-open": (("3b", "ring chamfers pass the gear chamfers"),
+    "3a-open": (("pass", "ring chamfers pass the gear chamfers"),
                 ("toggle", "chamfer contact closes"),
                 ("2", "the ring is pushed back onto its index: blocked again")),
-    "3b": (("3c", "engaging-teeth chamfers touch"),),
-    "3c": (("4", "engaging-teeth chamfers pass"),
+    "3a-passed": (("3b", "engaging-teeth chamfers touch"),),
+    "3a-aligned": (("3c", "engaging teeth enter the gear's tooth gaps without touching a chamfer"),
+                   ("unalign", "sleeve backs off the engaging teeth")),
+    # 3b (paper): the engaging chamfers are in contact and turn the gear
+    "3b": (("3c", "engaging-teeth chamfers come out of contact"),
            ("toggle", "chamfer contact opens (its force would turn tensile)"),
            ("reverse", "the sleeve stops and slides back on the chamfer"),
-           ("3b", "sleeve backs off the engaging teeth")),
-    "3c-open": (("4", "engaging-teeth chamfers pass"),
+           ("back", "sleeve backs off the engaging teeth")),
+    "3b-open": (("3c", "engaging-teeth chamfers come out of contact"),
                 ("toggle", "chamfer contact closes"),
-                ("3b", "sleeve backs off the engaging teeth")),
+                ("back", "sleeve backs off the engaging teeth")),
+    # 3c (paper): out of chamfer contact, the sleeve teeth enter the gaps with the gear free in the backlash
+    "3c": (("4", "engaging teeth in mesh: the flanks take up the backlash"),),
     "4": ((ENGAGED, "sleeve reaches x_eng"),),
 }
 
 
-def table(phase: str, variant: str) -> tuple[tuple[str, str], ...]:
-    """The (target, reason) rows of a sub-phase."""
-    return EVENTS[f"{phase}-open" if variant == "open" and phase in ("3a", "3c") else phase]
+def table(phase: str, variant: str, cone: str = "") -> tuple[tuple[str, str], ...]:
+    """The (target, reason) rows of a sub-phase; ``cone`` is "stuck", "slipping" or "" (see CONE_EVENTS)."""
+    key = f"{phase}-{variant}" if f"{phase}-{variant}" in EVENTS else phase
+    return EVENTS[key] + CONE_EVENTS[cone]
 
 
 class EventSpec:
@@ -81,9 +116,18 @@ class EventSpec:
         The closed chamfer's row a.q = c, for re-contact in the open variant.
     slide_sign : float
         Direction in which the pusher slides on a closed chamfer (+1 forward).
+    cone : str
+        Cone state in a stick phase: "stuck" (opening and breakaway rows),
+        "slipping" (opening and re-stick rows), "open" (closing row) or ""
+        (no cone rows).
+    cone_slip_sign : float
+        Sense of omega_s - omega_r while the cone slips (1f, 2 and a slipping stick phase).
+    flank : float
+        Engaging-teeth flank met in 3c (+1: the gear is turned in the shift sense).
     """
 
-    def __init__(self, p: Params, phase: str, variant: str, names, chamfer_row=None, slide_sign: float = 1.0):
+    def __init__(self, p: Params, phase: str, variant: str, names, chamfer_row=None, slide_sign: float = 1.0,
+                 cone: str = "", cone_slip_sign: float | None = None, flank: float = 1.0):
         d = p.shift_direction
         rows, rows2 = [], []
 
@@ -102,8 +146,8 @@ class EventSpec:
             r = new()
             r[_Q + TH_R], r[_Q + TH_G], r[_C] = d, -d, -p.index_clearance
             r = new()
-            if variant == "held":
-                r[_C] = -1.0
+            if variant == "held":  # carried on the film: the ring arrives at the gear chamfers unindexed
+                r[_Q + X_R], r[_C] = 1.0, -p.chamfer_clearance
             else:
                 gap_plus(r, p.viscous_clearance)
         elif phase == "1b":
@@ -115,29 +159,43 @@ class EventSpec:
             gap_plus(new(), p.mixed_clearance)
         elif phase == "1e":
             gap_plus(new(), 0.0)
+        elif phase == "2" and variant == "stuck":
+            # released when the chamfer's index torque exceeds what the index passes to the gear
+            r = new()
+            r[lam["ring_block"]], r[lam["index"]] = p.index_torque_per_axial_force, -d
         elif phase in ("1f", "2"):
             if phase == "1f":
                 r = new()
                 r[_F], r[_C] = 1.0, -p.detent_force
-            r = new()
-            r[_V + TH_S], r[_V + TH_G] = -d, d
+            r = new()  # the slip crosses zero from the sense it had at entry (by more than round-off)
+            sg = d if cone_slip_sign is None else cone_slip_sign
+            r[_V + TH_S], r[_V + TH_G], r[_C] = -sg, sg, -STICK_SPEED_EPS
             r = new()
             r[lam["ring_block"]] = p.index_torque_per_axial_force
             r[lam["cone_contact"]] = -p.cone_torque_per_axial_force
             r2 = np.zeros(N_COEF)
             r2[lam["ring_block"]], r2[_C] = 1.0, -BLOCK_LOAD_MIN
             rows2[-1] = r2
-        elif phase in ("3a", "3c"):
+        elif phase == "3a" and variant == "passed":
+            r = new()
+            r[_Q + X_S], r[_C] = 1.0, -p.engaging_teeth_start
+        elif phase == "3a" and variant == "aligned":
+            r = new()
+            r[_Q + X_S], r[_C] = 1.0, -p.engaging_teeth_end
+            r = new()
+            r[_Q + X_S], r[_C] = -1.0, p.engaging_teeth_start - CONTACT_GAP
+        elif phase in ("3a", "3b"):
             x_p = X_R if phase == "3a" else X_S
+            e = d * (1.0 if phase == "3a" else flank)  # the sense in which the chamfer pushes the gear
             r = new()
             r[_Q + x_p] = 1.0
             r[_C] = -(p.chamfer_clearance + p.ring_chamfer_length) if phase == "3a" else -p.engaging_teeth_end
             r = new()
             if variant == "open":
                 a, c = chamfer_row  # closes when the gear falls back onto the chamfer surface
-                r[_Q:_Q + 5], r[_C] = d * np.asarray(a), -d * c - CONTACT_GAP
+                r[_Q:_Q + 5], r[_C] = e * np.asarray(a), -e * c - CONTACT_GAP
             else:
-                r[lam["chamfer" if phase == "3a" else "engaging_chamfer"]] = -d  # opens when it would pull
+                r[lam["chamfer" if phase == "3a" else "engaging_chamfer"]] = -e  # opens when it would pull
                 r = new()  # the pusher's sliding direction reverses
                 r[_V + x_p], r[_C] = -slide_sign, -SLIDE_EPS
             r = new()
@@ -145,14 +203,30 @@ class EventSpec:
                 r[_Q + X_R], r[_C] = -1.0, p.chamfer_clearance - CONTACT_GAP
             else:  # back off the engaging teeth
                 r[_Q + X_S], r[_C] = -1.0, p.engaging_teeth_start - CONTACT_GAP
-        elif phase == "3b":
+        elif phase == "3c":
             r = new()
-            r[_Q + X_S], r[_C] = 1.0, -p.engaging_teeth_start
+            r[_Q + X_S], r[_C] = 1.0, -p.engaging_mesh_start
         elif phase == "4":
             r = new()
             r[_Q + X_S], r[_C] = 1.0, -p.engagement_travel
         else:
             raise ValueError(f"no events for phase {phase!r}")
+        if cone in ("stuck", "slipping"):
+            r = new()
+            r[lam["cone_contact"]], r[_C] = -1.0, -CONE_OPEN_EPS
+        if cone in ("stuck", "stuck-blocked"):
+            # torque the sleeve passes to the ring is -lambda_stick; capacity mu_s r_c / sin(alpha) * lambda_cone
+            cap = p.cone_static_torque_per_axial_force
+            for sense in (1.0, -1.0):
+                r = new()
+                r[lam["cone_stick"]], r[lam["cone_contact"]], r[_C] = -sense, -cap, -STICK_TORQUE_EPS
+        elif cone == "slipping":
+            r = new()
+            sg = d if cone_slip_sign is None else cone_slip_sign
+            r[_V + TH_S], r[_V + TH_R], r[_C] = -sg, sg, -STICK_SPEED_EPS
+        elif cone == "open":
+            r = new()
+            r[_Q + X_S], r[_Q + X_R], r[_C] = 1.0, -1.0, -p.cone_clearance - CONTACT_GAP
         n = len(rows)
         self.rows = np.array(rows)
         self.rows2 = np.array([r2 if r2 is not None else np.zeros(N_COEF) for r2 in rows2])

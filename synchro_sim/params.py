@@ -91,13 +91,18 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _p("mixed_clearance", 1e-4, "m", 1e-7, 0.05, "h_min, cone clearance at which asperities start to touch (mixed friction)"),
     _p("index_clearance", 5 * DEG, "rad", 0.1 * DEG, 45 * DEG, "B_ang, angular clearance of the ring index (ring against gear)"),
     _p("chamfer_clearance", 1e-3, "m", 0, 0.05, "B_ax, initial axial clearance between ring chamfers and gear chamfers"),
-    _p("ring_chamfer_length", 1e-3, "m", 1e-5, 0.05, "axial length over which the ring chamfer turns the gear in blocker release (3a)"),
-    _p("engaging_clearance", 1e-3, "m", 0, 0.05, "S_eng, axial free travel from the end of blocker release to engaging-teeth chamfer contact (3b)"),
-    _p("engaging_chamfer_length", 1e-3, "m", 1e-5, 0.05, "axial length of engaging-teeth chamfer contact (3c)"),
+    _p("ring_chamfer_length", 1e-3, "m", 1e-5, 0.05, "axial length over which the ring chamfer turns the gear in blocker release (first part of 3a)"),
+    _p("engaging_clearance", 1e-3, "m", 0, 0.05, "S_eng, axial free travel from the end of blocker release to engaging-teeth chamfer contact (rest of 3a)"),
+    _p("engaging_chamfer_length", 1e-3, "m", 1e-5, 0.05, "axial length of engaging-teeth chamfer contact (3b)"),
+    _p("engaging_entry_length", 0.5e-3, "m", 0, 0.05, "axial travel from the end of the engaging chamfers until the tooth flanks take up the backlash and mesh (3c)"),
     _p("engagement_travel", 9e-3, "m", 1e-4, 0.1, "x_eng, sleeve travel from neutral at full engagement"),
+    _p("engaging_teeth", 30, "1", 1, 200, "number of engaging teeth (sleeve and gear); their pitch is 2 pi / engaging_teeth"),
+    _p("engaging_tooth_phase", math.pi / 60, "rad", 0, 2 * math.pi, "relative tooth phase at the first engaging-teeth contact, in [0, pitch): gear tooth tip ahead of the sleeve tooth tip in the shift sense; below half a pitch the chamfers turn the gear forward (+d), above it backward, within half the backlash of half a pitch the teeth fall straight into the gaps"),
+    _p("engaging_backlash", 1 * DEG, "rad", 0, 45 * DEG, "circumferential backlash of a sleeve tooth in a gear tooth gap: the window of tooth phases in which the teeth enter without touching a chamfer"),
     _p("engagement_slip_max", 10.0, "rad/s", 0, 1e4, "largest slip with which the engaging teeth can mesh; more is a clash at the engaging teeth"),
     # --- friction
     _p("mu_cone", 0.17, "1", 0, 1, "mu_alpha, dry Coulomb friction coefficient of the cone"),
+    _p("mu_cone_static", 0.0, "1", 0, 1, "static (sticking) friction coefficient of the cone; 0: equal to mu_cone; otherwise at least mu_cone"),
     _p("mu_chamfer", 0.09, "1", 0, 1, "mu_beta, chamfer friction coefficient"),
     _p("mu_detent", 0.12, "1", 0, 1, "mu_spr, detent friction coefficient"),
     _p("detent_spring_force", 50.0, "N", 0, 1e4, "F_spr, detent spring force (radial)"),
@@ -117,8 +122,11 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     # --- speeds and initial state
     _p("sleeve_speed", 1000 * RPM, "rad/s", -2000, 2000, "omega_s0, prescribed mean sleeve (output shaft) speed"),
     _p("gear_speed_initial", 700 * RPM, "rad/s", -2000, 2000, "omega_g0, initial gearwheel speed (below sleeve speed: downshift; above: upshift)"),
-    _p("ring_slip_fraction_initial", 1.0, "1", 0, 1, "initial ring speed as omega_g0 + f (omega_s0 - omega_g0); 1: the ring rides with the sleeve in neutral"),
-    _p("ring_index_offset_initial", 0.0, "rad", -45 * DEG, 45 * DEG, "initial theta_r - theta_g (0: ring centred in its index clearance)"),
+    _p("ring_slip_fraction_initial", 0.0, "1", 0, 1, "initial ring speed as omega_g0 + f (omega_s0 - omega_g0); 0 (paper): the ring turns with the gear; 1: with the sleeve (the modified layout of Fig. 9)"),
+    _p("ring_index_start", -1.0, "1", -1, 1, "initial ring position in its index clearance, a fraction of B_ang in the shift sense: theta_r - theta_g = d B_ang f; -1 (paper): the splines in contact 'at top', the far stop; 0: centred"),
+    _p("ring_index_offset_initial", 0.0, "rad", -45 * DEG, 45 * DEG, "added to the initial theta_r - theta_g given by ring_index_start"),
+    _p("presync_force", 50.0, "N", 0, 1e4, "F_pre, axial force with which the spring ring presses the synchronizer ring onto its cone in 1a (default: F_spr of Table 2); it indexes the ring through mu_alpha F_pre r_c / sin(alpha)"),
+    _p("presync_speed_scale", 1.0, "rad/s", 1e-6, 100, "speed scale of the tanh regularisation of the presynchronizer's friction sign"),
     # --- driveline vibration (section 4)
     _p("vibration_amplitude", 0.0, "rad/s", 0, 1000, "A in omega_s = omega_s0 + A sin(2 pi f t + phase)"),
     _p("vibration_frequency", 100.0, "Hz", 0, 5000, "f, driveline vibration frequency"),
@@ -145,12 +153,13 @@ class _ParamsMethods:
             raise ValueError(
                 f"parameter 'mixed_clearance' = {self.mixed_clearance!r} m must be below "
                 f"'viscous_clearance' = {self.viscous_clearance!r} m")
-        before = self.engaging_teeth_end
+        before = self.engaging_mesh_start
         if not self.engagement_travel > before:
             raise ValueError(
                 f"parameter 'engagement_travel' = {self.engagement_travel!r} m must exceed the sleeve "
-                f"position at the end of the engaging chamfers, {before:.6g} m (cone_clearance + "
-                f"chamfer_clearance + ring_chamfer_length + engaging_clearance + engaging_chamfer_length)")
+                f"position where the engaging teeth mesh, {before:.6g} m (cone_clearance + "
+                f"chamfer_clearance + ring_chamfer_length + engaging_clearance + engaging_chamfer_length "
+                f"+ engaging_entry_length)")
         if self.sleeve_speed == self.gear_speed_initial:
             raise ValueError(
                 f"parameters 'sleeve_speed' and 'gear_speed_initial' are both {self.sleeve_speed!r} rad/s: "
@@ -160,16 +169,38 @@ class _ParamsMethods:
                 f"parameters 'mu_chamfer' = {self.mu_chamfer!r} and 'chamfer_angle' = {self.chamfer_angle!r} rad "
                 f"make the chamfer self-locking (mu_chamfer * tan(chamfer_angle) = "
                 f"{self.mu_chamfer * math.tan(self.chamfer_angle):.3g} >= 1): the ring could never index through")
-        if abs(self.ring_index_offset_initial) >= self.index_clearance:
+        if self.mu_cone_static != 0.0 and self.mu_cone_static < self.mu_cone:
             raise ValueError(
-                f"parameter 'ring_index_offset_initial' = {self.ring_index_offset_initial!r} rad must lie "
-                f"inside the index clearance (-{self.index_clearance:g}, {self.index_clearance:g}) rad")
+                f"parameter 'mu_cone_static' = {self.mu_cone_static!r} must be 0 (equal to mu_cone) or at least "
+                f"'mu_cone' = {self.mu_cone!r}: a cone that sticks below its sliding friction would chatter")
+        if self.engaging_teeth != int(self.engaging_teeth):
+            raise ValueError(
+                f"parameter 'engaging_teeth' = {self.engaging_teeth!r} must be a whole number of teeth")
+        if not self.engaging_tooth_phase < self.engaging_pitch:
+            raise ValueError(
+                f"parameter 'engaging_tooth_phase' = {self.engaging_tooth_phase!r} rad must lie within one tooth "
+                f"pitch [0, {self.engaging_pitch:.6g}) rad (2 pi / engaging_teeth)")
+        if not self.engaging_backlash < self.engaging_pitch:
+            raise ValueError(
+                f"parameter 'engaging_backlash' = {self.engaging_backlash!r} rad must be below one tooth pitch "
+                f"{self.engaging_pitch:.6g} rad")
+        rel = self.ring_index_relative_initial
+        if not -self.index_clearance - 1e-12 <= self.shift_direction * rel < self.index_clearance:
+            raise ValueError(
+                f"parameters 'ring_index_start' = {self.ring_index_start!r} and 'ring_index_offset_initial' = "
+                f"{self.ring_index_offset_initial!r} rad put the ring at theta_r - theta_g = {rel:.6g} rad, outside "
+                f"its index clearance [-{self.index_clearance:g}, {self.index_clearance:g}) rad in the shift sense")
 
     # --- derived quantities (documented in docs/model.md)
     @property
     def shift_direction(self) -> int:
         """+1 for a downshift (gear slower than sleeve), -1 for an upshift."""
         return 1 if self.sleeve_speed > self.gear_speed_initial else -1
+
+    @property
+    def ring_index_relative_initial(self) -> float:
+        """Initial theta_r - theta_g, rad: d B_ang ring_index_start + ring_index_offset_initial."""
+        return self.shift_direction * self.index_clearance * self.ring_index_start + self.ring_index_offset_initial
 
     @property
     def sleeve_axial_mass(self) -> float:
@@ -186,6 +217,21 @@ class _ParamsMethods:
     def detent_force(self) -> float:
         """Axial detent resistance mu_spr F_N cos(gamma), F_N = F_spr / sin(gamma), N."""
         return self.mu_detent * self.detent_spring_force * math.cos(self.detent_angle) / math.sin(self.detent_angle)
+
+    @property
+    def cone_static_mu(self) -> float:
+        """Static friction coefficient of the cone (mu_cone_static, or mu_cone when that is 0)."""
+        return self.mu_cone_static if self.mu_cone_static > 0.0 else self.mu_cone
+
+    @property
+    def cone_static_torque_per_axial_force(self) -> float:
+        """mu_static r_c / sin(alpha), m: torque a stuck cone can hold per axial cone force."""
+        return self.cone_static_mu * self.cone_radius / math.sin(self.cone_angle)
+
+    @property
+    def engaging_pitch(self) -> float:
+        """Angular pitch of the engaging teeth, 2 pi / engaging_teeth, rad."""
+        return 2.0 * math.pi / self.engaging_teeth
 
     @property
     def blocking_ratio(self) -> float:
@@ -205,14 +251,19 @@ class _ParamsMethods:
 
     @property
     def engaging_teeth_start(self) -> float:
-        """Sleeve position at engaging-teeth chamfer contact (start of 3c), m."""
+        """Sleeve position at engaging-teeth chamfer contact (end of 3a, start of 3b), m."""
         return (self.cone_clearance + self.chamfer_clearance + self.ring_chamfer_length
                 + self.engaging_clearance)
 
     @property
     def engaging_teeth_end(self) -> float:
-        """Sleeve position where the engaging chamfers come out of contact (end of 3c), m."""
+        """Sleeve position where the engaging chamfers come out of contact (end of 3b), m."""
         return self.engaging_teeth_start + self.engaging_chamfer_length
+
+    @property
+    def engaging_mesh_start(self) -> float:
+        """Sleeve position where the engaging teeth mesh (end of 3c, start of 4), m."""
+        return self.engaging_teeth_end + self.engaging_entry_length
 
     # --- conversions
     def to_dict(self) -> dict[str, float]:

@@ -20,11 +20,12 @@ import numpy as np
 from .constraints import CONSTRAINTS, TH_G, TH_R, TH_S, X_R, X_S
 from . import kernel
 from .dynamics import ENERGY_TERMS, N_ENERGY, PhaseSystem
-from .events import EventSpec, table as event_table
-from .forces import prescribed_sleeve
+from .events import STICK_PHASES, EventSpec, table as event_table
+from .forces import prescribed_sleeve, squeeze_film_coefficient
 from .params import Params
 from .phases import CLASH, ENGAGED, PHASES, TERMINAL, PhaseEvent
 from .profiles import Observation
+from .synchronization import ConeStickLog, final_sync_time, live_sync_time
 
 #: Tolerance of event location in simulated time, s.
 EVENT_TOL = 1e-8
@@ -42,8 +43,21 @@ def _checked_force(value) -> float:
     return float(value)
 
 
-#: Substeps per driveline vibration period at least (RK4 resolves the sine).
-_SUBSTEPS_PER_VIBRATION = 20
+#: A ring pushed back onto its index with the cone stuck and less relative speed than this (rad/s)
+#: stays stuck on the blocked ring (phase 2, variant "stuck").
+_STUCK_REBLOCK_SLIP = 1e-6
+
+#: In the film phases a substep may close the cone gap by at most this share of itself (h^-3 law).
+_FILM_GAP_STEP = 0.1
+#: ... and at most this share of the film's damping time constant m / c(h).
+_FILM_TAU_STEP = 0.25
+#: Substeps taken at the film's step before it is chosen again.
+_FILM_CHUNK = 3
+_FILM_STEP_PHASES = frozenset({"1c", "1d", "1e"})
+
+#: Substeps per driveline vibration period at least (RK4 resolves the sine). 40 keeps the
+#: energy ledger closed to 1e-6 of its largest term at 100 Hz up to 60 rad/s (20 left 1.6e-5).
+_SUBSTEPS_PER_VIBRATION = 40
 
 
 @dataclass(frozen=True)
@@ -108,6 +122,35 @@ class Stepper:
             return min(self.dt_max, 1.0 / (_SUBSTEPS_PER_VIBRATION * p.vibration_frequency))
         return self.dt_max
 
+    def _film_step(self) -> float:
+        """Largest substep that resolves the squeeze film: the gap may close by FILM_GAP_STEP of itself.
+
+        The film's force grows as h^-3, so a sleeve that reaches it fast (the
+        paper's start state holds it on the film while the ring indexes) crosses
+        d_vis to h_min in a fraction of a millisecond. In 1a the presynchronizer's
+        regularized friction sign is resolved likewise. inf elsewhere.
+        """
+        p = self.params
+        h = math.inf
+        if self.phase == "1a" and p.presync_force > 0.0:
+            # the presynchronizer's friction turns with the sign of omega_s - omega_r over presync_speed_scale
+            dw = abs(self._v[TH_S] - self._v[TH_R])
+            rate = (self._sys.presync_torque / p.ring_inertia
+                    + p.vibration_amplitude * 2.0 * math.pi * p.vibration_frequency)
+            h = _FILM_GAP_STEP * max(dw, p.presync_speed_scale) / rate
+        held = self.phase == "1a" and self._variant == "held"
+        if self.phase in _FILM_STEP_PHASES or held:
+            gap = max(p.cone_clearance - (self._q[X_S] - self._q[X_R]), p.mixed_clearance)
+            closing = abs(self._v[X_S] - self._v[X_R])
+            if closing > 0.0:
+                h = min(h, _FILM_GAP_STEP * gap / closing)
+            # and the film's damping time constant m / c(h): the sleeve against the blocked ring (1d, 1e),
+            # or sleeve and ring against each other while the film carries the ring (1a held, 1c)
+            m_s, m_r = p.sleeve_axial_mass, p.ring_mass
+            mass = m_s if self.phase in ("1d", "1e") else m_s * m_r / (m_s + m_r)
+            h = min(h, _FILM_TAU_STEP * mass / squeeze_film_coefficient(p, gap))
+        return max(h, 1e-7)
+
     @property
     def _sin_alpha(self) -> float:
         return math.sin(self.params.cone_angle)
@@ -121,7 +164,7 @@ class Stepper:
         _, w_s0, _ = prescribed_sleeve(p, 0.0)
         w_r0 = p.gear_speed_initial + p.ring_slip_fraction_initial * (p.sleeve_speed - p.gear_speed_initial)
         self.t = 0.0
-        self._q = np.array([0.0, 0.0, 0.0, p.ring_index_offset_initial, 0.0])
+        self._q = np.array([0.0, 0.0, 0.0, p.ring_index_relative_initial, 0.0])
         self._v = np.array([0.0, w_s0, 0.0, w_r0, p.gear_speed_initial])
         self._e = np.zeros(N_ENERGY)
         self.impact_loss = 0.0
@@ -129,7 +172,9 @@ class Stepper:
         self.phase = "1a"
         self.phase_start = 0.0
         self.events: list[PhaseEvent] = []
-        self.t_sync: float | None = None
+        self.stick_log = ConeStickLog()
+        self._cone_state = "stuck"  # in a stick phase: "stuck", "slipping" (broken loose) or "open" (separated)
+        self._cone_sign = float(p.shift_direction)  # sense of omega_s - omega_r while the cone slips
         self.t_engaged: float | None = None
         self.clash: Clash | None = None
         self.contact_changes = 0  # chamfer contact openings and closings in 3a/3c
@@ -137,12 +182,42 @@ class Stepper:
         self._chamfer_row = None
         self._slide = 1.0  # sliding direction of the pusher on a chamfer (3a, 3c)
         self.reblocks = 0  # times the ring was pushed back onto its index after synchronization
+        self._flank = 1.0  # engaging-teeth flank met in 3c: +1 turns the gear in the shift sense
+        self._tooth_offset: float | None = None  # d (theta_g - theta_s) minus the tooth phase, fixed at first contact
+        self.tooth_phase_at_contact: float | None = None  # relative tooth phase at the last engaging contact, rad
+        self.butted = False  # the engaging teeth met on their chamfers (second bump) at least once
+        self._systems: dict = {}  # assembled systems by sub-phase, variant and friction senses (reused on re-entry)
+        self._specs: dict = {}
         self._sys = PhaseSystem(p, "1a", self._q)
         self._spec = EventSpec(p, "1a", "", self._sys.names)
         self.kinetic_energy_initial = self._sys.kinetic_energy(self._v)
         self._eval = None  # evaluation at the current state and force, when known
         self._g = self._event_values()
         self._pending: list[PhaseEvent] = []
+
+    @property
+    def t_sync(self) -> float | None:
+        """Start of the cone's final stick (s): from then on it stays stuck until the ring has passed.
+
+        While the run is in progress: the start of the stick in progress (None while
+        the cone slips before the ring's passage); after engagement: the final stick;
+        None after a clash (docs/model.md, "What synchronized means").
+        """
+        if self.phase == ENGAGED:
+            return final_sync_time(self.stick_log, engaged=True, clashed=self.clash is not None)
+        return live_sync_time(self.stick_log, clashed=self.clash is not None)
+
+    @property
+    def t_first_zero_slip(self) -> float | None:
+        """First instant the slip reached zero in dry cone contact (the cone first stuck), s."""
+        return self.stick_log.first_zero_slip
+
+    @property
+    def cone_stuck(self) -> bool:
+        """The cone is stuck (sleeve and ring turn together) at the current state."""
+        if self.phase == "2":
+            return self._variant == "stuck"
+        return self.phase in STICK_PHASES and self._cone_state == "stuck"
 
     @property
     def q(self) -> np.ndarray:
@@ -194,8 +269,15 @@ class Stepper:
             self._eval = None
         h_max = self._h_max
         while self.phase not in TERMINAL and self.t < t_target:
-            n = max(1, math.ceil((t_target - self.t) / h_max - 1e-9))
-            self._advance(t_target, n, recheck)
+            h_film = self._film_step()
+            if h_film < h_max:
+                # a fast approach through the film: a few short substeps, then look again
+                target = min(t_target, self.t + _FILM_CHUNK * h_film)
+                n = max(1, math.ceil((target - self.t) / h_film - 1e-9))
+                self._advance(target, n, recheck)
+            else:
+                n = max(1, math.ceil((t_target - self.t) / h_max - 1e-9))
+                self._advance(t_target, n, recheck)
             recheck = False
         if self.t < t_target:  # terminal state reached: time still advances
             self.t = t_target
@@ -243,8 +325,15 @@ class Stepper:
             target, reason = self._event_table()[fired]
             self._transition(target, reason)
 
+    def _cone_mode(self) -> str:
+        if self.phase == "2" and self._variant == "stuck":
+            return "stuck-blocked"
+        if self.phase not in STICK_PHASES:
+            return ""
+        return self._cone_state
+
     def _event_table(self):
-        return event_table(self.phase, self._variant)
+        return event_table(self.phase, self._variant, self._cone_mode())
 
     # ----------------------------------------------------------------- events
     def _event_values(self) -> np.ndarray:
@@ -273,6 +362,38 @@ class Stepper:
     def _transition(self, target: str, reason: str) -> None:
         p = self.params
         before = self.phase
+        if target in ("slip+", "slip-", "stick", "cone-open", "cone-close"):
+            # the cone breaks loose (in the sense of the torque it could not hold), sticks again,
+            # or the ring separates from the sleeve's cone and meets it again
+            if target == "stick":
+                self._cone_state = "stuck"
+                self.stick_log.stick(self.t)
+            elif target == "cone-close":
+                dw = self._v[TH_S] - self._v[TH_R]
+                self._cone_state = "slipping"
+                self._cone_sign = math.copysign(1.0, dw) if dw != 0.0 else float(p.shift_direction)
+            else:
+                self._cone_state = "open" if target == "cone-open" else "slipping"
+                if target != "cone-open":
+                    self._cone_sign = 1.0 if target == "slip+" else -1.0
+                self.stick_log.slip(self.t)
+                if self.phase == "2":  # stuck on the blocked ring: main synchronization slips again
+                    self._variant = ""
+            self._enter(self.phase, variant=self._variant, approaching=False)
+            self._g = self._event_values()
+            self._immediate()
+            return
+        if target in ("pass", "unalign") or (before == "3a" and target == "3b" and self._teeth_aligned()):
+            # within 3a: the ring's chamfers have passed the gear's (Table 1 keeps phase 3a until the
+            # engaging teeth meet), the sleeve backed off the engaging teeth, or the sleeve teeth are
+            # in line with the gear's tooth gaps: no chamfer contact, no second bump
+            if target == "pass":
+                self.stick_log.ring_passed(self.t)
+            self._variant = "aligned" if target == "3b" else "passed"
+            self._enter("3a", variant=self._variant, approaching=False)
+            self._g = self._event_values()
+            self._immediate()
+            return
         if target in ("hold", "toggle", "reverse"):
             if target == "reverse":
                 self._slide = -self._slide
@@ -283,11 +404,23 @@ class Stepper:
             self._g = self._event_values()
             self._immediate()
             return
+        variant_after = ""
+        if target == "back":  # the sleeve backed off the engaging teeth: 3a, with the ring already passed
+            target, variant_after = "3a", "passed"
+        reblock_stuck = (before == "3a" and target == "2" and self._cone_state == "stuck"
+                         and abs(self._v[TH_S] - self._v[TH_R]) < _STUCK_REBLOCK_SLIP)
+        if reblock_stuck:
+            # pushed back onto the index with the cone stuck: the stuck cone now carries the gear
+            # through the index until the index torque wins again or the cone breaks loose
+            variant_after = "stuck"
         slip = self._v[TH_S] - self._v[TH_G]
-        if before == "2" and target == "3a" and self.t_sync is None:
-            self.t_sync = self.t  # the first time the slip reaches zero (paper's t_s)
+        if before == "2" and target == "3a":
+            self._cone_state = "stuck"
+            self.stick_log.stick(self.t)  # the slip reached zero in dry contact: the cone sticks
         if before == "3a" and target == "2":
             self.reblocks += 1
+            if not reblock_stuck:
+                self.stick_log.slip(self.t)
         if target == "4" and abs(slip) > p.engagement_slip_max:
             # the engaging teeth would mesh with slip: they clash (ratchet) instead
             target, reason = CLASH, f"engaging teeth meet with slip {slip:.3g} rad/s > engagement_slip_max"
@@ -306,10 +439,33 @@ class Stepper:
             return
         self.phase = target
         self.phase_start = self.t
-        self._variant = ""
-        self._enter(target)
+        self._variant = variant_after
+        self._enter(target, variant=self._variant)
         self._g = self._event_values()
         self._immediate()
+
+    def _teeth_aligned(self) -> bool:
+        """At engaging-teeth contact: the relative tooth phase, the flank it meets, or alignment with a gap.
+
+        The first contact takes ``engaging_tooth_phase``; later ones follow from
+        the relative rotation since then. Sets the flank for 3c and returns True
+        when the teeth fall straight into the gaps (docs/model.md, I-19).
+        """
+        p = self.params
+        d = p.shift_direction
+        pitch = p.engaging_pitch
+        rel = d * (self._q[TH_G] - self._q[TH_S])
+        if self._tooth_offset is None:
+            self._tooth_offset = rel - p.engaging_tooth_phase
+        psi = math.fmod(rel - self._tooth_offset, pitch)
+        if psi < 0.0:
+            psi += pitch
+        self.tooth_phase_at_contact = psi
+        if abs(psi - 0.5 * pitch) < 0.5 * p.engaging_backlash:
+            return True
+        self._flank = 1.0 if psi < 0.5 * pitch else -1.0
+        self.butted = True
+        return False
 
     def _enter(self, phase: str, variant: str = "", approaching: bool = True) -> None:
         """Build the sub-phase's system and apply the impact of its new contacts.
@@ -318,25 +474,50 @@ class Stepper:
         compressive); False when only its sliding direction changes.
         """
         p = self.params
-        slip_sign = math.copysign(1.0, self._v[TH_S] - self._v[TH_R]) if self._v[TH_S] != self._v[TH_R] \
-            else float(p.shift_direction)
-        chamfer = phase in ("3a", "3c") and not variant
+        cone = self._cone_state if phase in STICK_PHASES else ""
+        dw = self._v[TH_S] - self._v[TH_R]
+        if cone == "slipping" or (phase == "2" and abs(dw) < _STUCK_REBLOCK_SLIP):
+            # a slipping stick phase, or main synchronization right after a breakaway or a stuck reblock:
+            # the sense is the one the torque gives, not the round-off of a zero slip
+            slip_sign = self._cone_sign
+        else:
+            slip_sign = math.copysign(1.0, self._v[TH_S] - self._v[TH_R]) if self._v[TH_S] != self._v[TH_R] \
+                else float(p.shift_direction)
+            self._cone_sign = slip_sign
+        chamfer = phase in ("3a", "3b") and not variant
         if chamfer and approaching:
             pusher = X_R if phase == "3a" else X_S
             self._slide = -1.0 if self._v[pusher] < 0.0 else 1.0
-        system = lambda v: PhaseSystem(p, phase, self._q, variant=v, cone_slip_sign=slip_sign,  # noqa: E731
-                                       slide_sign=self._slide)
+        def system(v):
+            key = (phase, v, slip_sign, self._slide, cone, self._flank)
+            built = self._systems.get(key)
+            if built is None:
+                built = self._systems[key] = PhaseSystem(p, phase, self._q, variant=v, cone_slip_sign=slip_sign,
+                                                         slide_sign=self._slide, cone_state=cone or "stuck",
+                                                         flank=self._flank)
+            return built.at(self._q)
+
         self._sys = system(variant)
         if chamfer:
             # the chamfer surface, for detecting re-contact after it opens
-            self._chamfer_row = (self._sys.phi_q[-1].copy(), float(self._sys.c[-1]))
+            j = self._sys.names.index("chamfer" if phase == "3a" else "engaging_chamfer")
+            self._chamfer_row = (self._sys.phi_q[j].copy(), float(self._sys.c[j]))
             if approaching:
                 # a contact only closes if the bodies approach: a tensile impulse means they part
                 _, _, imp = self._sys.project(self.t, self._q, self._v)
-                if p.shift_direction * imp[-1] < 0.0:
+                sense = p.shift_direction * (self._flank if phase == "3b" else 1.0)
+                if sense * imp[j] < 0.0:
                     self._variant = variant = "open"
                     self._sys = system(variant)
-        self._spec = EventSpec(p, phase, variant, self._sys.names, self._chamfer_row, self._slide)
+        if phase == "2" and variant == "stuck":
+            cone = "stuck-blocked"
+        key = (phase, variant, self._sys.names, self._slide, cone, slip_sign, self._flank,
+               (self._chamfer_row[0].tobytes(), self._chamfer_row[1]) if variant == "open" else None)
+        spec = self._specs.get(key)
+        if spec is None:
+            spec = self._specs[key] = EventSpec(p, phase, variant, self._sys.names, self._chamfer_row, self._slide,
+                                                cone=cone, cone_slip_sign=slip_sign, flank=self._flank)
+        self._spec = spec
         ke_before = self._sys.kinetic_energy(self._v)
         q, v, imp = self._sys.project(self.t, self._q, self._v)
         ke_after = self._sys.kinetic_energy(v)

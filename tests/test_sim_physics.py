@@ -11,6 +11,8 @@ from synchro_sim.params import DEG
 
 LOSSLESS = dict(gear_splash_loss=0.0, sleeve_splash_loss=0.0, ring_drag_loss=0.0,
                 sleeve_sliding_friction=0.0, ring_sliding_friction=0.0)
+#: The start of the modified layout (Fig. 9): the ring rides with the sleeve, centred in its clearance.
+RING_WITH_SLEEVE = dict(ring_slip_fraction_initial=1.0, ring_index_start=0.0, presync_force=0.0)
 
 
 @pytest.fixture(scope="module")
@@ -29,6 +31,10 @@ def test_baseline_visits_every_subphase_in_order(baseline):
     assert all(s.duration > 0 for s in baseline.phases), baseline.phase_table()
     assert baseline.feasible and baseline.t_sync is not None and baseline.t_engaged > baseline.t_sync
     assert baseline.phases[-1].t_end == pytest.approx(baseline.t_engaged)
+    # and from the ring-with-sleeve start (the modified layout's)
+    other = simulate(Params(**RING_WITH_SLEEVE), profiles.PaperProfile())
+    assert [s.name for s in other.phases] == list(PHASES)
+    assert all(s.duration > 0 for s in other.phases), other.phase_table()
 
 
 def test_baseline_energy_ledger_closes(baseline):
@@ -65,7 +71,9 @@ def test_cone_torque_law_in_main_synchronization():
 
 
 def test_constant_force_main_sync_matches_rigid_body_limit():
-    p = Params(**LOSSLESS, ring_inertia=1e-6)
+    # a 600 N step at t = 0 outruns the presynchronizer (the film carries the ring onto the gear
+    # chamfers before it has indexed), so the ring starts indexed-ready, riding with the sleeve
+    p = Params(**LOSSLESS, **RING_WITH_SLEEVE, ring_inertia=1e-6)
     force = 600.0
     res = simulate(p, profiles.StepProfile(force))
     span = next(s for s in res.phases if s.name == "2")
@@ -126,7 +134,7 @@ def test_determinism_bit_identical():
 
 def t_sync(**kw):
     prof = kw.pop("profile", profiles.PaperProfile())
-    return simulate(Params(**kw), prof, stop_at_sync=True).t_sync
+    return simulate(Params(**kw), prof).t_sync
 
 
 def test_trend_cone_angle_and_friction():
@@ -143,16 +151,26 @@ def test_trend_force_max_and_rate():
     assert all(x > y for x, y in zip(by_rate, by_rate[1:]))
 
 
-def test_vibration_shortens_synchronization_on_average():
+def test_vibration_brings_the_first_zero_slip_forward_and_sync_follows_it():
+    """The vibration's trough touches the gear speed earlier the larger A; t_sync is never before it."""
     from synchro_sim.studies import vibration_phases, vibration_point
 
     phases = vibration_phases(12, seed=1)
-    base = t_sync()
+    base = simulate(Params(), profiles.PaperProfile())
     small = vibration_point(Params(), profiles.PaperProfile(), 100.0, 5.0, phases, progress=False)
     large = vibration_point(Params(), profiles.PaperProfile(), 100.0, 20.0, phases, progress=False)
-    assert np.all(np.isfinite(small)) and np.all(np.isfinite(large))
-    assert base > small.mean() > large.mean()
-    assert small.std() > 0  # the phase shift matters
+    for out in (small, large):
+        assert np.all(np.isfinite(out["t_first_zero_slip"]))
+        synced = np.isfinite(out["t_sync"])
+        assert np.all(out["t_sync"][synced] >= out["t_first_zero_slip"][synced])
+        # synchronized only if engaged without a clash (a ring that passed while the cone slipped forced
+        # the blocker: engaged, but not synchronized)
+        assert np.all(out["engaged"][synced] == 1.0)
+        assert np.all(out["engaged"] + out["clash"] <= 1.0)
+    assert base.t_first_zero_slip == base.t_sync  # without vibration the first stick is the final one
+    assert base.t_sync > small["t_first_zero_slip"].mean() > large["t_first_zero_slip"].mean()
+    assert small["t_first_zero_slip"].std() > 0  # the phase shift matters
+    assert small["stick_slip_transitions"].min() > 0 and base.stick_slip_transitions == 0
 
 
 def test_step_to_reports_events_and_rejects_bad_input():
@@ -161,7 +179,7 @@ def test_step_to_reports_events_and_rejects_bad_input():
         st.step_to(1e-3, float("nan"))
     with pytest.raises(ValueError, match=">= 0"):
         st.step_to(1e-3, -1.0)
-    events = st.step_to(0.01, 100.0)
+    events = st.step_to(0.03, 10.0)
     assert events and events[0].before == "1a" and events[0].after == "1b"
     with pytest.raises(ValueError, match="before the current time"):
         st.step_to(0.005, 100.0)
@@ -170,14 +188,20 @@ def test_step_to_reports_events_and_rejects_bad_input():
 
 
 def test_film_laws_in_viscous_and_mixed_friction():
-    """1d/1e cone torque = Petroff shear torque + mu * asperity share * film load * r_c / sin(alpha)."""
+    """1c-1e: narrow-band squeeze film and Petroff torque on the normal gap h_n = s sin(alpha).
+
+    1c: the film carries the ring, m_r x_r'' = F_film - ring sliding friction.
+    1d/1e cone torque = Petroff shear torque + mu * asperity share * film load * r_c / sin(alpha).
+    """
     p = Params()
     st = Stepper(p)
-    seen = {"1d": 0, "1e": 0}
+    seen = {"1c": 0, "1d": 0, "1e": 0}
     k = 0
+    sa = math.sin(p.cone_angle)
+    eta = p.film_viscosity
     while st.phase not in ("1f", "2") and k < 100000:
         k += 1
-        st.step_to(k * 2e-5, min(2000.0 * k * 2e-5, 400.0))  # 50 kHz control: samples inside 1e
+        st.step_to(k * 2e-5, min(2000.0 * k * 2e-5, 400.0))  # 50 kHz control: samples inside 1d and 1e
         o = st.outputs()
         if o.phase not in seen:
             continue
@@ -185,15 +209,28 @@ def test_film_laws_in_viscous_and_mixed_friction():
         gap = p.cone_clearance - (o.q[0] - o.q[2])
         h = max(gap, p.mixed_clearance)
         d_omega = o.qd[1] - o.qd[3]
-        eta = p.film_viscosity
-        viscous = 2 * math.pi * eta * p.cone_radius ** 3 * p.cone_length * d_omega / h
-        film_load = o.cone_normal_force * math.sin(p.cone_angle)
-        squeeze = 16 * math.pi * eta * math.sin(p.cone_angle) * p.cone_radius * (p.cone_length / h) ** 3
+        viscous = 2 * math.pi * eta * p.cone_radius ** 3 * p.cone_length * d_omega / (h * sa)
+        film_load = o.cone_normal_force * sa
+        squeeze = 2 * math.pi * eta * p.cone_radius * p.cone_length ** 3 / (h ** 3 * sa)
         assert film_load == pytest.approx(squeeze * (o.qd[0] - o.qd[2]), rel=1e-9)
-        share = 0.0 if o.phase == "1d" else min(max(1.0 - gap / p.mixed_clearance, 0.0), 1.0)
-        mixed = p.mu_cone * share * film_load * p.cone_radius / math.sin(p.cone_angle)
+        if o.phase == "1c":
+            friction = p.ring_sliding_friction * math.tanh(o.qd[2] / p.sliding_velocity_scale)
+            assert o.effort[2] == pytest.approx(film_load - friction, rel=1e-9)
+        share = 0.0 if o.phase != "1e" else min(max(1.0 - gap / p.mixed_clearance, 0.0), 1.0)
+        mixed = p.mu_cone * share * film_load * p.cone_radius / sa
         assert o.cone_torque == pytest.approx(viscous + mixed, rel=1e-9)
-    assert seen["1d"] > 5 and seen["1e"] > 5
+    assert seen["1c"] > 5 and seen["1d"] > 2 and seen["1e"] > 5
+
+
+def test_squeeze_law_on_the_normal_gap_is_8_times_the_axial_one():
+    """2 pi eta r_c b^3 / (s^3 sin a) over 16 pi eta sin a r_c (b/s)^3 = 1 / (8 sin^2 a) = 8.4 at 7 deg."""
+    from synchro_sim.forces import squeeze_film_coefficient
+
+    p = Params()
+    s = 1e-3
+    old = 16 * math.pi * p.film_viscosity * math.sin(p.cone_angle) * p.cone_radius * (p.cone_length / s) ** 3
+    assert squeeze_film_coefficient(p, s) / old == pytest.approx(1 / (8 * math.sin(p.cone_angle) ** 2), rel=1e-12)
+    assert 8.3 < squeeze_film_coefficient(p, s) / old < 8.5
 
 
 def test_too_little_force_after_release_reblocks_instead_of_sliding_back():
@@ -217,7 +254,9 @@ def test_too_little_force_after_release_reblocks_instead_of_sliding_back():
 
 def test_engaging_with_slip_is_a_clash():
     res = simulate(Params(engagement_slip_max=0.5), profiles.PaperProfile())
-    assert res.t_sync is not None and res.clash is not None and not res.feasible
+    # the cone stuck at zero slip, but a run that clashes is not synchronized
+    assert res.t_first_zero_slip is not None and res.t_sync is None
+    assert res.clash is not None and not res.feasible
     assert any("engaging teeth" in ev.reason for ev in res.events)
     assert abs(res.clash.slip) > 0.5
 
@@ -226,4 +265,4 @@ def test_substep_resolves_high_frequency_vibration():
     p = Params(vibration_amplitude=5.0, vibration_frequency=2000.0, vibration_phase=0.4)
     coarse = simulate(p, profiles.PaperProfile(), dt_max=5e-4, stop_at_sync=True)
     fine = simulate(p, profiles.PaperProfile(), dt_max=2e-5, stop_at_sync=True)
-    assert coarse.t_sync == pytest.approx(fine.t_sync, rel=1e-3)
+    assert coarse.t_first_zero_slip == pytest.approx(fine.t_first_zero_slip, rel=1e-3)

@@ -31,6 +31,7 @@ from synchro_msgs_py.joints import JOINT_NAMES
 from synchro_msgs_py.phases import PHASE_CODES
 
 from .contract import ROLE_BY_KEY
+from synchro_sim.phases import PHASE_TABLE_VERSION
 from synchro_sim.stepper import DEFAULT_DT_MAX
 
 _NS = 1_000_000_000
@@ -140,7 +141,7 @@ def record_lockstep(params, profile, *, control_rate_hz: float = 1000.0, t_end: 
     pdict = params.to_dict() if hasattr(params, "to_dict") else dict(params)
     manifest = {"campaign": "offline", "run": run, "mode": "lockstep", "profile": profile_spec,
                 "parameters": pdict, "control_rate_hz": control_rate_hz, "t_end": t_end,
-                "dt_max": dt_max}
+                "dt_max": dt_max, "phase_table_version": PHASE_TABLE_VERSION}
     return LockstepRecording(streams, manifest, np.array(cmd), np.array(ts), np.array(qs), np.array(qds))
 
 

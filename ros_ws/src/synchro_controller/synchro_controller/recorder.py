@@ -49,6 +49,7 @@ from synchro_msgs_py import qos as cqos
 from synchro_msgs_py import bag as rb
 from synchro_msgs_py import topics as ct
 from synchro_msgs_py.provenance import package_versions
+from synchro_sim.phases import PHASE_TABLE_VERSION
 from synchro_msgs_py.schemas import schema_and_hash
 
 __all__ = ["Recorder", "TopicStats", "contract_topics"]
@@ -216,6 +217,7 @@ class Recorder:
             raise RuntimeError("a bag is already being recorded")
         man = dict(manifest or {})
         man.setdefault("package_versions", package_versions())  # provenance: the writer takes it as given
+        man.setdefault("phase_table_version", PHASE_TABLE_VERSION)  # what the phase labels mean
         bag = rb.BagWriter(bag_dir, manifest=man, custom_data=custom_data,
                            chunk_size=self.chunk_size, schemas=schema_and_hash)
         for name, st in self.stats.items():
