@@ -34,6 +34,7 @@ alive                    # tests/rosutil.py: NodeProcess.alive, for interactive 
 
 # synchro_sim public API the model's users call (not referenced inside the repository)
 contact_changes          # Stepper: chamfer contact openings and closings, a diagnostic count
+tooth_phase_at_contact   # Stepper: the engaging-teeth phase when the teeth met, a diagnostic
 apply                    # Stepper.apply: one command for the current tick
 STUDIES                  # synchro_sim.studies: the names of the paper's studies
 
