@@ -20,7 +20,8 @@ module             contents
                    offered_qos_profiles_yaml
 ``joints``         JOINT_NAMES and their units
 ``phases``         PHASES, PHASE_CODES, PHASE_NAMES, PHASE_LABELS
-``internal``       INTERNAL_FIELDS, INTERNAL_INDEX, INTERNAL_LABEL
+``internal``       INTERNAL_FIELDS, INTERNAL_INDEX, INTERNAL_LABEL,
+                   INTERNAL_NAMED_FIELDS (the internal_named topic)
 ``conversions``    message <-> synchro_sim state, times in integer ns
 ``schemas``        ros2msg_schema, type_hash, schema_and_hash, SCHEMA_ENCODING
 ``side_channels``  reset reply (ResetReply, parse_reset_reply), diagnostics name
@@ -29,7 +30,7 @@ module             contents
 ``bag``            the rosbag2 MCAP format: writer, reader, CDR, QoS, recovery
 ``runs``           run markers: run_frame_id, run_of_frame_id
 ``wire``           exact CDR bytes of the per-tick messages (JointStateWire,
-                   InternalWire, clock_bytes)
+                   InternalWire, NamedValuesWire, clock_bytes)
 =================  ==========================================================
 """
 from __future__ import annotations
@@ -38,7 +39,7 @@ import importlib
 
 _EXPORTS: dict[str, tuple[str, ...]] = {
     "topics": (
-        "NAMESPACE", "SHIFT_FORCE", "JOINT_STATES", "PHASE", "INTERNAL", "DIAGNOSTICS", "CLOCK",
+        "NAMESPACE", "SHIFT_FORCE", "JOINT_STATES", "PHASE", "INTERNAL", "INTERNAL_NAMED", "DIAGNOSTICS", "CLOCK",
         "RUN", "RESET", "IN", "OUT", "TopicSpec", "ServiceSpec", "TOPICS", "SERVICES", "topic_spec", "resolve",
     ),
     "qos": (
@@ -55,12 +56,14 @@ _EXPORTS: dict[str, tuple[str, ...]] = {
     ),
     "internal": (
         "INTERNAL_FIELDS", "INTERNAL_UNITS", "INTERNAL_MEANINGS", "INTERNAL_INDEX", "INTERNAL_LABEL",
-        "LAMBDA_FIELDS", "NUM_INTERNAL",
+        "LAMBDA_FIELDS", "NUM_INTERNAL", "SHIFT_FORCE_COMMAND", "INTERNAL_NAMED_FIELDS", "INTERNAL_NAMED_UNITS",
+        "INTERNAL_NAMED_MEANINGS", "NUM_INTERNAL_NAMED",
     ),
     "conversions": (
         "ns_to_time", "time_to_ns", "clock_from_ns", "phase_msg", "force_msg",
         "joint_state_from_outputs", "internal_values", "internal_from_outputs", "internal_fields_of",
-        "internal_to_dict", "joint_arrays", "observation_from_messages",
+        "internal_to_dict", "joint_arrays", "observation_from_messages", "internal_named_msg",
+        "internal_named_to_dict",
     ),
     "discovery": ("default_to_localhost", "DISCOVERY_ENV"),
     "side_channels": (
@@ -68,7 +71,7 @@ _EXPORTS: dict[str, tuple[str, ...]] = {
         "reset_reply_text", "node_status_values",
     ),
     "runs": ("RUN_FRAME_PREFIX", "run_frame_id", "run_of_frame_id"),
-    "wire": ("JointStateWire", "InternalWire", "clock_bytes", "cdr_template"),
+    "wire": ("JointStateWire", "InternalWire", "NamedValuesWire", "clock_bytes", "cdr_template"),
     "schemas": (
         "ros2msg_schema", "ros2msg_schema_bytes", "type_hash", "full_type_name", "msg_text",
         "package_share_directory", "DefinitionNotFoundError", "SCHEMA_ENCODING", "schema_and_hash",

@@ -20,7 +20,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, String
 
-from .internal import INTERNAL_FIELDS, INTERNAL_INDEX, INTERNAL_LABEL, NUM_INTERNAL, NUM_SCALARS
+from .internal import (INTERNAL_FIELDS, INTERNAL_INDEX, INTERNAL_LABEL, INTERNAL_NAMED_FIELDS, NUM_INTERNAL,
+                       NUM_SCALARS)
 from .joints import JOINT_NAMES, NUM_JOINTS
 from .phases import PHASE_CODES, phase_code
 
@@ -197,6 +198,36 @@ def internal_to_dict(msg: Float64MultiArray) -> dict[str, float]:
     return dict(zip(names, msg.data))
 
 
+def internal_named_msg(stamp_ns: int, values, frame_id: str = "") -> JointState:
+    """``sensor_msgs/JointState`` of the ``internal_named`` topic as a message object.
+
+    ``values``: the INTERNAL_NAMED_FIELDS values (the internal vector of
+    :func:`internal_values`, then the command as received). The node publishes the same
+    message as bytes (:class:`synchro_msgs_py.wire.NamedValuesWire`); this is for clients
+    and tests that want the object.
+    """
+    values = _doubles(values)
+    if len(values) != len(INTERNAL_NAMED_FIELDS):
+        raise ValueError(f"internal_named: {len(values)} values, the contract has {len(INTERNAL_NAMED_FIELDS)}")
+    msg = JointState()
+    msg.name = list(INTERNAL_NAMED_FIELDS)
+    ns_to_time(stamp_ns, msg.header.stamp)
+    msg.header.frame_id = frame_id
+    msg.position = values
+    return msg
+
+
+def internal_named_to_dict(msg) -> dict[str, float]:
+    """Field name -> value of a received ``internal_named`` message, by its own names.
+
+    ValueError when ``name`` and ``position`` differ in length.
+    """
+    if len(msg.name) != len(msg.position):
+        raise ValueError(f"internal_named message names {len(msg.name)} fields but carries "
+                         f"{len(msg.position)} values")
+    return dict(zip(msg.name, msg.position))
+
+
 def _field(msg: Float64MultiArray, name: str, index: int) -> float:
     dims = msg.layout.dim
     if dims and dims[0].label == INTERNAL_LABEL:
@@ -282,5 +313,5 @@ __all__ = [
     "ns_to_time", "time_to_ns", "clock_from_ns", "phase_msg", "force_msg",
     "joint_state_from_outputs", "internal_values", "internal_from_outputs",
     "internal_fields_of", "internal_to_dict", "joint_arrays", "observation_from_messages",
-    "INTERNAL_FIELDS",
+    "internal_named_msg", "internal_named_to_dict", "INTERNAL_FIELDS",
 ]

@@ -1,4 +1,4 @@
-"""Field order of the ``internal`` topic (``std_msgs/Float64MultiArray``).
+"""Field order of the ``internal`` topic (``std_msgs/Float64MultiArray``) and of ``internal_named``.
 
 ``data[i]`` is the quantity :data:`INTERNAL_FIELDS` ``[i]``; the same names are
 sent comma-separated in ``layout.dim[0].label`` so a recording explains itself.
@@ -44,3 +44,25 @@ INTERNAL_LABEL: str = ",".join(INTERNAL_FIELDS)
 #: Number of scalar (non-multiplier) fields; the multipliers start at this index.
 NUM_SCALARS = len(_SCALARS)
 NUM_INTERNAL = len(INTERNAL_FIELDS)
+
+# ---------------------------------------------------------------------------------------------
+# The named, stamped copy: topic ``internal_named`` (sensor_msgs/JointState).
+#
+# ``name`` = INTERNAL_NAMED_FIELDS, ``position`` = their values (velocity and effort empty),
+# ``header.stamp`` = the tick's simulation time, ``header.frame_id`` = the run marker, so a
+# viewer plots each quantity by name on simulation time. The first NUM_INTERNAL entries are
+# the internal vector itself; the one after them is the command as received.
+
+#: The shift-force command the node last received, as sent (see INTERNAL_NAMED_MEANINGS).
+SHIFT_FORCE_COMMAND = "shift_force_command"
+#: Fields of ``internal_named``, in ``name`` order: INTERNAL_FIELDS, then SHIFT_FORCE_COMMAND.
+INTERNAL_NAMED_FIELDS: tuple[str, ...] = INTERNAL_FIELDS + (SHIFT_FORCE_COMMAND,)
+#: Units, parallel to INTERNAL_NAMED_FIELDS.
+INTERNAL_NAMED_UNITS: tuple[str, ...] = INTERNAL_UNITS + ("N",)
+#: Meaning, parallel to INTERNAL_NAMED_FIELDS.
+INTERNAL_NAMED_MEANINGS: tuple[str, ...] = INTERNAL_MEANINGS + (
+    "newest shift-force command the node had taken when it computed this sample, as sent "
+    "(before refusal, clamping and the watchdog: compare shift_force_applied); NaN until the "
+    "run's first command",
+)
+NUM_INTERNAL_NAMED = len(INTERNAL_NAMED_FIELDS)

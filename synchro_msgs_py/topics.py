@@ -27,6 +27,8 @@ JOINT_STATES = "joint_states"
 PHASE = "phase"
 #: Out: fixed-order vector of internal quantities, std_msgs/Float64MultiArray.
 INTERNAL = "internal"
+#: Out: the internal quantities by name on simulation time, sensor_msgs/JointState.
+INTERNAL_NAMED = "internal_named"
 #: Out: node health, diagnostic_msgs/DiagnosticArray (absolute name).
 DIAGNOSTICS = "/diagnostics"
 #: Out: simulation time when not paced by the wall clock, rosgraph_msgs/Clock (absolute name).
@@ -148,6 +150,14 @@ TOPICS: tuple[TopicSpec, ...] = (
         "with every joint_states message", "SI, see INTERNAL_FIELDS",
         "internal quantities in the fixed INTERNAL_FIELDS order (labels in layout.dim[0].label)",
         role="internal", required=False,
+    ),
+    TopicSpec(
+        INTERNAL_NAMED, "sensor_msgs/msg/JointState", OUT, "state",
+        "with every joint_states message", "SI, see INTERNAL_NAMED_UNITS",
+        "the internal vector by name for viewers: name = INTERNAL_NAMED_FIELDS (INTERNAL_FIELDS, "
+        "then shift_force_command, the command as received), position = their values, velocity "
+        "and effort empty; header.stamp = simulation time, header.frame_id = the run marker",
+        role="internal_named", required=False,
     ),
     TopicSpec(
         DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray", OUT, "diagnostics",

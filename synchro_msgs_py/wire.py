@@ -10,6 +10,9 @@ times more than patching a few fields into bytes whose layout never changes:
   and the 15 doubles change from tick to tick;
 * ``std_msgs/Float64MultiArray`` of the internal vector with its fixed layout: only
   the data changes;
+* ``sensor_msgs/JointState`` of the named internal quantities (``internal_named``):
+  fixed names and frame id, ``position`` only (velocity and effort empty); the stamp
+  and the values change;
 * ``rosgraph_msgs/Clock``: 12 bytes.
 
 The bytes are what the middleware itself produces for the same message object
@@ -27,10 +30,10 @@ from __future__ import annotations
 import struct
 from typing import Sequence
 
-from .internal import INTERNAL_LABEL, NUM_INTERNAL
+from .internal import INTERNAL_LABEL, INTERNAL_NAMED_FIELDS, NUM_INTERNAL
 from .joints import JOINT_NAMES
 
-__all__ = ["CDR_LE", "cdr_template", "JointStateWire", "InternalWire", "clock_bytes"]
+__all__ = ["CDR_LE", "cdr_template", "JointStateWire", "InternalWire", "NamedValuesWire", "clock_bytes"]
 
 #: Encapsulation header of little-endian plain CDR (what Fast DDS sends).
 CDR_LE = b"\x00\x01\x00\x00"
@@ -84,15 +87,18 @@ class _Builder:
 def cdr_template(kind: str, **fields) -> bytes:
     """The CDR bytes of a message of ``kind`` with zero values (for tests and tools).
 
-    ``kind``: ``"joint_state"`` (``frame_id``, ``names``), ``"internal"``, ``"clock"``.
+    ``kind``: ``"joint_state"`` (``frame_id``, ``names``), ``"internal"``,
+    ``"internal_named"`` (``frame_id``), ``"clock"``.
     """
     if kind == "joint_state":
         return bytes(JointStateWire(fields.get("frame_id", ""), fields.get("names", JOINT_NAMES)).buffer)
     if kind == "internal":
         return bytes(InternalWire().buffer)
+    if kind == "internal_named":
+        return bytes(NamedValuesWire(fields.get("frame_id", "")).buffer)
     if kind == "clock":
         return clock_bytes(0)
-    raise ValueError(f"cdr_template: unknown kind {kind!r}; known: joint_state, internal, clock")
+    raise ValueError(f"cdr_template: unknown kind {kind!r}; known: joint_state, internal, internal_named, clock")
 
 
 class JointStateWire:
@@ -159,6 +165,45 @@ class InternalWire:
         if data.nbytes != self._nbytes:
             raise ValueError(f"internal vector: {data.nbytes // 8} values, the contract has {NUM_INTERNAL}")
         self._view[self._data:] = data
+        return bytes(self.buffer)
+
+
+class NamedValuesWire:
+    """``sensor_msgs/JointState`` bytes carrying one value per name in ``position`` (velocity
+    and effort empty): the ``internal_named`` topic.
+
+    Parameters
+    ----------
+    frame_id : str
+        ``header.frame_id`` of every message built (the run marker).
+    names : sequence of str
+        Names of the values (default :data:`synchro_msgs_py.internal.INTERNAL_NAMED_FIELDS`).
+    """
+
+    def __init__(self, frame_id: str = "", names: Sequence[str] = INTERNAL_NAMED_FIELDS) -> None:
+        b = _Builder()
+        self._stamp_at = b.stamp()
+        b.string(frame_id)
+        b.u32(len(names))
+        for n in names:
+            b.string(n)
+        self.n = len(names)
+        self._pos = b.doubles(self.n)
+        b.doubles(0)  # velocity
+        b.doubles(0)  # effort
+        self.frame_id = frame_id
+        self.buffer = b.bytes()
+        self._view = memoryview(self.buffer)
+        self._end = self._pos + 8 * self.n
+
+    def encode(self, stamp_ns: int, values) -> bytes:
+        """The message's bytes; ``values``: a float64 buffer of ``n`` values (``array('d')``)."""
+        data = memoryview(values).cast("B")
+        if data.nbytes != self._end - self._pos:
+            raise ValueError(f"named values: {data.nbytes // 8} values for {self.n} names")
+        sec, nsec = divmod(stamp_ns, _NS)
+        _STAMP.pack_into(self.buffer, self._stamp_at, sec, nsec)
+        self._view[self._pos:self._end] = data
         return bytes(self.buffer)
 
 

@@ -39,7 +39,7 @@ from synchro_sim.profiles import SequenceProfile
 TS = get_typestore(Stores.ROS2_JAZZY)
 JS, INT, CLK, CMD, PHASE = ("/synchro/joint_states", "/synchro/internal", "/clock",
                             "/synchro/shift_force", "/synchro/phase")
-TOPICS = {JS, INT, CLK, CMD, PHASE, "/diagnostics", "/synchro/run"}
+TOPICS = {JS, INT, CLK, CMD, PHASE, "/diagnostics", "/synchro/run", "/synchro/internal_named"}
 
 
 @pytest.fixture(scope="module")

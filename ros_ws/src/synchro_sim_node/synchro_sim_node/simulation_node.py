@@ -4,7 +4,8 @@ Topics (names relative, under the ``synchro`` namespace; see synchro_msgs_py):
 
 * in ``shift_force`` (std_msgs/Float64, N)
 * out ``joint_states`` (sensor_msgs/JointState), ``internal``
-  (std_msgs/Float64MultiArray), ``phase`` (std_msgs/String, latched, on every
+  (std_msgs/Float64MultiArray), ``internal_named`` (sensor_msgs/JointState: the
+  internal quantities by name, stamped), ``phase`` (std_msgs/String, latched, on every
   change), ``run`` (std_msgs/UInt32, latched, when a run begins),
   ``/diagnostics`` (1 Hz), ``/clock`` (scaled and lockstep modes)
 * service ``reset`` (std_srvs/Trigger): back to the initial conditions with
@@ -37,11 +38,12 @@ States are published pre-serialized (synchro_msgs_py.wire): the bytes are the
 middleware's own CDR for the same message.
 
 Within one tick the node publishes, in this order: the phase (when it
-changed), ``internal``, ``/clock``, then ``joint_states``. ``joint_states`` is
+changed), ``internal``, ``internal_named``, ``/clock``, then ``joint_states``. ``joint_states`` is
 the last message of a tick, so a controller that answers on it has the rest.
 The field ``shift_force_applied`` of ``internal`` is the shift force the model
 applied over the tick interval that ends at the stamp (after refusal,
-clamping and the watchdog).
+clamping and the watchdog); ``internal_named`` carries the same values by name,
+stamped, plus ``shift_force_command``, the newest command taken, as sent.
 
 Modes (parameter ``mode``):
 
@@ -133,7 +135,7 @@ from synchro_msgs_py import topics as ct
 from synchro_msgs_py.discovery import default_to_localhost
 from synchro_msgs_py.side_channels import DIAGNOSTIC_NAME, PARENT_PID_ENV, reset_reply_text
 from synchro_msgs_py.runs import run_frame_id
-from synchro_msgs_py.wire import InternalWire, JointStateWire, clock_bytes
+from synchro_msgs_py.wire import InternalWire, JointStateWire, NamedValuesWire, clock_bytes
 
 from .command_buffer import CommandBuffer
 from .diagnostics import LoopStats
@@ -224,6 +226,7 @@ class SimulationNode(Node):
         # Publishers/subscription (contract names and QoS).
         self._pub_js = self.create_publisher(JointState, ct.JOINT_STATES, cqos.qos_profile(ct.JOINT_STATES))
         self._pub_int = self.create_publisher(Float64MultiArray, ct.INTERNAL, cqos.qos_profile(ct.INTERNAL))
+        self._pub_named = self.create_publisher(JointState, ct.INTERNAL_NAMED, cqos.qos_profile(ct.INTERNAL_NAMED))
         self._pub_phase = self.create_publisher(String, ct.PHASE, cqos.PHASE_QOS)
         self._pub_diag = self.create_publisher(DiagnosticArray, ct.DIAGNOSTICS,
                                                cqos.qos_profile(ct.DIAGNOSTICS))
@@ -248,6 +251,7 @@ class SimulationNode(Node):
         # Pre-serialized state messages (stamp and values patched in each tick).
         self._js_wire = JointStateWire(run_frame_id(0))
         self._int_wire = InternalWire()
+        self._named_wire = NamedValuesWire(run_frame_id(0))
 
         # State shared between the loop thread (paced modes) and the executor thread: the
         # loop holds the lock while it steps and publishes a tick or resets; the
@@ -338,7 +342,7 @@ class SimulationNode(Node):
 
     # ------------------------------------------------------------------ publishing
     def _publish_tick(self, events) -> None:
-        """Publish phase changes, internal, /clock and joint_states of the current state."""
+        """Publish phase changes, internal, internal_named, /clock and joint_states of the current state."""
         st = self._stepper
         out = st.outputs()
         sim_ns = self._sim_ns
@@ -350,7 +354,10 @@ class SimulationNode(Node):
         if self._t_engaged is None and st.t_engaged is not None:
             self._t_engaged = st.t_engaged
         self._applied = out.shift_force
-        self._pub_int.publish(self._int_wire.encode(conv.internal_values(out)))  # outputs carry phase_start
+        values = conv.internal_values(out)  # outputs carry phase_start
+        self._pub_int.publish(self._int_wire.encode(values))
+        values.append(self.buffer.last_received)  # INTERNAL_NAMED_FIELDS: then the command as sent
+        self._pub_named.publish(self._named_wire.encode(sim_ns, values))
         if self._pub_clock is not None:
             self._pub_clock.publish(clock_bytes(sim_ns))
         self._pub_js.publish(self._js_wire.encode(sim_ns, out.q, out.qd, out.effort))
@@ -387,6 +394,7 @@ class SimulationNode(Node):
     def _begin_run(self) -> None:
         """Announce the current run (latched run topic, phase) before any of its states."""
         self._js_wire = JointStateWire(run_frame_id(self._resets))
+        self._named_wire = NamedValuesWire(run_frame_id(self._resets))
         self._pub_run.publish(UInt32(data=self._resets))
         self._pub_phase.publish(conv.phase_msg(self._stepper.phase))
 
