@@ -66,6 +66,7 @@ def test_table_directions_and_types():
         "joint_states": ("sensor_msgs/msg/JointState", "out"),
         "phase": ("std_msgs/msg/String", "out"),
         "internal": ("std_msgs/msg/Float64MultiArray", "out"),
+        "internal_named": ("sensor_msgs/msg/JointState", "out"),
         "/diagnostics": ("diagnostic_msgs/msg/DiagnosticArray", "out"),
         "/clock": ("rosgraph_msgs/msg/Clock", "out"),
         "run": ("std_msgs/msg/UInt32", "out"),
@@ -117,8 +118,9 @@ def test_interface_doc_mirrors_the_contract():
         assert c.QOS_SPECS[spec.qos].describe() in cells[3]
     section = doc[doc.index("## Internal quantities"):doc.index("## Phases")]
     listed = re.findall(r"^\| (\d+) \| `([a-z_]+)` \|", section, flags=re.M)
-    assert [name for _i, name in listed] == list(c.INTERNAL_FIELDS)
-    assert [int(i) for i, _n in listed] == list(range(c.NUM_INTERNAL))
+    # the internal vector's fields, then the one internal_named adds
+    assert [name for _i, name in listed] == list(c.INTERNAL_NAMED_FIELDS)
+    assert [int(i) for i, _n in listed] == list(range(c.NUM_INTERNAL_NAMED))
     for name in c.JOINT_NAMES:
         assert f"`{name}`" in doc
     for label, code in c.PHASE_CODES.items():

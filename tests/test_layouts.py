@@ -5,8 +5,11 @@ Every topic a layout names must be in the contract's topic table
 and every field path must exist in that topic's message definition, walked
 through the generated rclpy classes (``get_fields_and_field_types``). Array
 indices and JointState-style element names must be within the names the
-contract publishes for that topic. Series of a topic with a header are
-plotted on the header stamp (simulation time). The checks are generic: a
+contract publishes for that topic. Every series is plotted on a header
+stamp (simulation time), so everything lines up; the internal quantities come
+from ``internal_named`` (the contract's names, one value per name), and a
+Foxglove series of a name/value topic, which Foxglove can only index, is
+labelled with the contract's name at that index. The checks are generic: a
 stamped topic added to the contract is checked the same way.
 """
 from __future__ import annotations
@@ -20,8 +23,9 @@ from pathlib import Path
 import pytest
 
 from synchro_msgs_py import topics as contract
-from synchro_msgs_py.internal import INTERNAL_FIELDS
+from synchro_msgs_py.internal import INTERNAL_NAMED_FIELDS
 from synchro_msgs_py.joints import JOINT_NAMES
+from synchro_msgs_py.phases import PHASE_CODES
 
 LAYOUTS = Path(__file__).resolve().parents[1] / "ros_ws" / "src" / "synchro_bag" / "layouts"
 FOXGLOVE = LAYOUTS / "synchro_foxglove.json"
@@ -29,7 +33,8 @@ PLOTJUGGLER = LAYOUTS / "synchro_plotjuggler.xml"
 
 TOPICS = {spec.resolved(): spec for spec in contract.TOPICS}
 # element names the contract publishes, by topic (the order is the array order)
-NAMES = {contract.resolve(contract.JOINT_STATES): JOINT_NAMES, contract.resolve(contract.INTERNAL): INTERNAL_FIELDS}
+NAMED = contract.resolve(contract.INTERNAL_NAMED)
+NAMES = {contract.resolve(contract.JOINT_STATES): JOINT_NAMES, NAMED: INTERNAL_NAMED_FIELDS}
 ANY_NAMES = tuple(n for names in NAMES.values() for n in names)
 _TOKEN = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\[[^\]]*\])*)$")
 
@@ -95,10 +100,12 @@ def _foxglove_paths(layout: dict) -> list[dict]:
     return out
 
 
-def _panel_ids(node) -> list[str]:
+def _panel_ids(node, config: dict) -> list[str]:
+    """Panel ids of a layout tree, the panels inside Tab panels included."""
     if isinstance(node, str):
-        return [node]
-    return _panel_ids(node["first"]) + _panel_ids(node["second"])
+        inner = [t["layout"] for t in config.get(node, {}).get("tabs", []) if t.get("layout")]
+        return [node] + [i for t in inner for i in _panel_ids(t, config)]
+    return _panel_ids(node["first"], config) + _panel_ids(node["second"], config)
 
 
 def split_foxglove(value: str) -> tuple[str, list[str]]:
@@ -112,7 +119,7 @@ def test_foxglove_layout_is_importable_and_names_the_contract():
     layout = json.loads(FOXGLOVE.read_text(encoding="utf-8"))
     assert {"configById", "layout", "globalVariables", "userNodes", "playbackConfig"} <= set(layout)
     # every panel in the tree has a config, every config is in the tree; ids are Type!id
-    ids = _panel_ids(layout["layout"])
+    ids = _panel_ids(layout["layout"], layout["configById"])
     assert sorted(ids) == sorted(layout["configById"])
     assert all(re.fullmatch(r"[A-Za-z]+![A-Za-z0-9_]+", i) for i in ids)
     paths = _foxglove_paths(layout)
@@ -120,9 +127,20 @@ def test_foxglove_layout_is_importable_and_names_the_contract():
     for p in paths:
         topic, fields = split_foxglove(p["value"])
         check_field_path(topic, fields)
-        # on sim time wherever the message has a stamp
-        want = "headerStamp" if _has_header(topic) else "receiveTime"
-        assert p.get("timestampMethod") == want, (p["value"], p.get("timestampMethod"))
+        # on sim time: every series has a header stamp
+        assert _has_header(topic), f"{p['value']}: {topic} has no header, it cannot be on sim time"
+        assert p.get("timestampMethod") == "headerStamp", (p["value"], p.get("timestampMethod"))
+        check_foxglove_label(p)
+
+
+def check_foxglove_label(path: dict) -> None:
+    """A series indexing a name/value array is labelled with the contract's name at that index."""
+    topic, fields = split_foxglove(path["value"])
+    m = re.fullmatch(r"(position|velocity|effort)\[(\d+)\]", fields[-1])
+    if topic in NAMES and m:
+        name = NAMES[topic][int(m.group(2))]
+        label = path.get("label", "")
+        assert label.split(" ")[0] == name, f"{path['value']} is {name!r} in the contract, labelled {label!r}"
 
 
 # ---------------------------------------------------------------------------------------------- PlotJuggler
@@ -168,6 +186,15 @@ def test_plotjuggler_layout_parses_and_names_the_contract():
         assert {split_plotjuggler(c)[0] for c in curves} <= set(selected)
 
 
+def _phase_titles(layout: dict, root) -> list[str]:
+    code_path = f"{NAMED}.position[{INTERNAL_NAMED_FIELDS.index('phase_code')}]"
+    fox = [cfg["title"] for cfg in layout["configById"].values()
+           if any(p["value"] == code_path for p in cfg.get("paths", []))]
+    pj = [a.get("name") for a in root.iter("DockArea")
+          if any(c.get("name") == f"{NAMED}/phase_code/position" for c in a.iter("curve"))]
+    return fox + pj[:1]
+
+
 def test_both_show_the_performance_diagram_and_the_phase():
     layout = json.loads(FOXGLOVE.read_text(encoding="utf-8"))
     fox = {split_foxglove(p["value"])[0] + "." + ".".join(split_foxglove(p["value"])[1])
@@ -181,10 +208,25 @@ def test_both_show_the_performance_diagram_and_the_phase():
     idx = {n: i for i, n in enumerate(JOINT_NAMES)}
     want = {f"{js}.position[{idx['sleeve_axial']}]", f"{js}.position[{idx['ring_axial']}]",
             f"{js}.velocity[{idx['sleeve_rotation']}]", f"{js}.velocity[{idx['ring_rotation']}]",
-            f"{js}.velocity[{idx['gear_rotation']}]", f"{js}.effort[{idx['sleeve_axial']}]",
-            contract.resolve(contract.PHASE) + ".data", contract.resolve(contract.SHIFT_FORCE) + ".data"}
+            f"{js}.velocity[{idx['gear_rotation']}]", f"{js}.effort[{idx['sleeve_axial']}]"}
+    # every internal quantity by name (the phase code, the applied force and the command included)
+    want |= {f"{NAMED}.position[{i}]" for i in range(len(INTERNAL_NAMED_FIELDS))}
     assert want <= fox, want - fox
     assert want <= pj, want - pj
+    # the phase panels say which code is which label
+    titles = _phase_titles(layout, root)
+    assert len(titles) >= 2
+    for title in titles:
+        for label, code in PHASE_CODES.items():
+            assert f"{code}={label}" in title, (title, label)
+
+
+def test_plotjuggler_names_the_internal_quantities():
+    """PlotJuggler's own names for internal_named are the contract's field names."""
+    root = ET.parse(PLOTJUGGLER).getroot()
+    named = [c.get("name") for c in root.iter("curve") if c.get("name").startswith(NAMED + "/")]
+    assert {n.split("/")[-2] for n in named} == set(INTERNAL_NAMED_FIELDS)
+    assert all(n.endswith("/position") for n in named)
 
 
 @pytest.mark.parametrize("bad", [
@@ -193,14 +235,24 @@ def test_both_show_the_performance_diagram_and_the_phase():
     "/synchro/nothing.data",                   # not in the contract
     "/synchro/phase.data[0]",                  # not an array
     "/synchro/joint_states.header.stamp.secs",  # builtin_interfaces/Time has sec
+    "/synchro/internal_named.position[23]",    # 23 named values: 0..22
 ])
 def test_the_checks_catch(bad):
     with pytest.raises(AssertionError):
         check_field_path(*split_foxglove(bad))
 
 
+@pytest.mark.parametrize("label", ["slip / rad/s", "cone_torque", ""])
+def test_a_mislabelled_foxglove_series_is_caught(label):
+    path = {"value": f"{NAMED}.position[{INTERNAL_NAMED_FIELDS.index('cone_normal_force')}]", "label": label}
+    with pytest.raises(AssertionError):
+        check_foxglove_label(path)
+    check_foxglove_label({**path, "label": "cone_normal_force / N"})
+
+
 @pytest.mark.parametrize("bad", ["/synchro/joint_states/clutch/position", "/synchro/joint_states/sleeve_axial/torque",
-                                 "/synchro/shift_force/value"])
+                                 "/synchro/shift_force/value", "/synchro/internal_named/slipp/position",
+                                 "/synchro/internal_named/slip/velocity_x"])
 def test_the_plotjuggler_checks_catch(bad):
     with pytest.raises(AssertionError):
         check_field_path(*split_plotjuggler(bad))
