@@ -5,7 +5,7 @@ other), each in its own process on a private ROS domain:
 
 1. the platform floor: a bare Python loop sleeping to absolute 1 ms deadlines
    (the node's own pacer, no ROS, no physics);
-2. the same loop publishing the node's messages (joint_states and internal),
+2. the same loop publishing the node's messages (joint_states, internal, internal_named),
    serialized once ahead, to this process: the CPU-per-tick baseline;
 3. a plain rclpy ``create_timer`` loop at the same rate publishing the same
    messages as message objects;
@@ -80,7 +80,7 @@ def role_bare(duration: float) -> dict:
 
 
 def role_prepub(duration: float) -> dict:
-    """The node's pacer publishing joint_states and internal as bytes built once ahead."""
+    """The node's pacer publishing joint_states, internal and internal_named as bytes built once ahead."""
     import rclpy
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
@@ -88,18 +88,22 @@ def role_prepub(duration: float) -> dict:
     from synchro_msgs_py import conversions as conv
     from synchro_msgs_py import qos as cqos
     from synchro_msgs_py.runs import run_frame_id
-    from synchro_msgs_py.wire import InternalWire, JointStateWire
+    from synchro_msgs_py.wire import InternalWire, JointStateWire, NamedValuesWire
     from synchro_sim_node.pacing import DeadlinePacer
 
     rclpy.init()
     node = rclpy.create_node("prepub_baseline")
     pj = node.create_publisher(JointState, "/synchro/joint_states", cqos.STATE_QOS)
     pi = node.create_publisher(Float64MultiArray, "/synchro/internal", cqos.STATE_QOS)
+    pn = node.create_publisher(JointState, "/synchro/internal_named", cqos.STATE_QOS)
     _st, out = _fake_outputs()
     js = JointStateWire(run_frame_id(0)).encode(0, out.q, out.qd, out.effort)
-    im = InternalWire().encode(conv.internal_values(out))
+    values = conv.internal_values(out)
+    im = InternalWire().encode(values)
+    values.append(0.0)  # the command as received
+    named = NamedValuesWire(run_frame_id(0)).encode(0, values)
     end_wait = time.monotonic() + 30
-    while (pj.get_subscription_count() == 0 or pi.get_subscription_count() == 0) and time.monotonic() < end_wait:
+    while (min(p.get_subscription_count() for p in (pj, pi, pn)) == 0) and time.monotonic() < end_wait:
         time.sleep(0.01)
     pacer = DeadlinePacer(PERIOD_NS)
     lat, cpu, missed = [], [], 0
@@ -109,6 +113,7 @@ def role_prepub(duration: float) -> dict:
         tick = pacer.wait()
         c0 = thread_time()
         pi.publish(im)
+        pn.publish(named)
         pj.publish(js)
         cpu.append(thread_time() - c0)
         lat.append(tick.lateness_ns)
@@ -223,6 +228,7 @@ def measure_prepub(domain, duration: float) -> dict:
             c.node.create_subscription(JointState, "/synchro/joint_states",
                                        lambda m: n.__setitem__(0, n[0] + 1), cqos.STATE_QOS)
             c.node.create_subscription(Float64MultiArray, "/synchro/internal", lambda m: None, cqos.STATE_QOS)
+            c.node.create_subscription(JointState, "/synchro/internal_named", lambda m: None, cqos.STATE_QOS)
             c.spin_until(lambda: not proc.alive(), duration + 60, "pre-serialized baseline")
         out = proc.output().strip().splitlines()
     finally:
@@ -314,6 +320,7 @@ def measure_node_realtime(domain, duration: float, priority: int = 0) -> dict:
 
             c.node.create_subscription(Float64MultiArray, "/synchro/internal", on_internal, cqos.STATE_QOS)
             c.node.create_subscription(JointState, "/synchro/joint_states", lambda m: None, cqos.STATE_QOS)
+            c.node.create_subscription(JointState, "/synchro/internal_named", lambda m: None, cqos.STATE_QOS)
             c.node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, cqos.DIAGNOSTICS_QOS)
             sim = c.sim_client(command_publisher=True)  # the node's client side: shift_force
             c.spin_until(lambda: sim.force_pub.get_subscription_count() and n_state[0] > 100, 60.0,

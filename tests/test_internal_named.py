@@ -52,6 +52,9 @@ def test_the_contract_row():
     assert INTERNAL_NAMED_FIELDS[:NUM_INTERNAL] == INTERNAL_FIELDS
     assert INTERNAL_NAMED_FIELDS[NUM_INTERNAL:] == (SHIFT_FORCE_COMMAND,)
     assert len(set(INTERNAL_NAMED_FIELDS)) == NUM_INTERNAL_NAMED == len(c.INTERNAL_NAMED_UNITS)
+    assert c.INTERNAL_NAMED_UNITS[:NUM_INTERNAL] == c.INTERNAL_UNITS
+    assert c.INTERNAL_NAMED_MEANINGS[:NUM_INTERNAL] == c.INTERNAL_MEANINGS
+    assert len(c.INTERNAL_NAMED_MEANINGS) == NUM_INTERNAL_NAMED
     # a role of its own: the bag tools map roles to topics one to one
     assert [t.role for t in ct.TOPICS].count(spec.role) == 1
 
