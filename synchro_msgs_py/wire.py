@@ -83,6 +83,15 @@ class _Builder:
     def bytes(self) -> bytearray:
         return bytearray(CDR_LE) + self.body
 
+    def joint_state_head(self, frame_id: str, names: Sequence[str]) -> int:
+        """``header`` (zero stamp, ``frame_id``) and ``name`` of a JointState; the stamp's offset."""
+        at = self.stamp()
+        self.string(frame_id)
+        self.u32(len(names))
+        for n in names:
+            self.string(n)
+        return at
+
 
 def cdr_template(kind: str, **fields) -> bytes:
     """The CDR bytes of a message of ``kind`` with zero values (for tests and tools).
@@ -115,11 +124,7 @@ class JointStateWire:
 
     def __init__(self, frame_id: str = "", names: Sequence[str] = JOINT_NAMES) -> None:
         b = _Builder()
-        self._stamp_at = b.stamp()
-        b.string(frame_id)
-        b.u32(len(names))
-        for n in names:
-            b.string(n)
+        self._stamp_at = b.joint_state_head(frame_id, names)
         n = len(names)
         self.n = n
         self._pos = b.doubles(n)
@@ -182,11 +187,7 @@ class NamedValuesWire:
 
     def __init__(self, frame_id: str = "", names: Sequence[str] = INTERNAL_NAMED_FIELDS) -> None:
         b = _Builder()
-        self._stamp_at = b.stamp()
-        b.string(frame_id)
-        b.u32(len(names))
-        for n in names:
-            b.string(n)
+        self._stamp_at = b.joint_state_head(frame_id, names)
         self.n = len(names)
         self._pos = b.doubles(self.n)
         b.doubles(0)  # velocity
