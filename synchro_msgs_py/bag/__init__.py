@@ -12,7 +12,8 @@ module         contents
 ``qos``        QosProfile; dump_qos_profiles / parse_qos_profiles
 ``metadata``   metadata.yaml: build_bag_metadata, dump_yaml, write/load
 ``writer``     BagWriter, BagSummary (crash-safe, write-through)
-``reader``     open_bag, Bag, Series, BagError (batched numpy access)
+``reader``     open_bag, Bag, Series, BagError (batched numpy access; CRC checks)
+``sqlite``     SqliteStorage: rosbag2 sqlite3 bags through rosbags, for ``reader``
 ``cdr``        CDR encoders and batch decoders
 ``manifest``   decode_manifest, read_manifest, read_bag_records
 ``scan``       Scan: records up to the first torn one
@@ -35,6 +36,7 @@ _EXPORTS: dict[str, tuple[str, ...]] = {
     "metadata": ("build_bag_metadata", "dump_yaml", "write_metadata_yaml", "load_metadata_yaml"),
     "writer": ("BagWriter", "BagSummary", "SchemaSource"),
     "reader": ("Bag", "BagError", "Series", "TopicInfo", "RawMessage", "open_bag"),
+    "sqlite": ("SqliteStorage",),
     "manifest": ("decode_manifest", "read_manifest", "read_bag_records"),
     "scan": ("Scan",),
     "recover": ("recover_bag", "RecoveryReport"),

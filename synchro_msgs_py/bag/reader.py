@@ -4,7 +4,9 @@ A bag is a rosbag2 directory (``metadata.yaml`` plus one or more ``.mcap``
 files, as ``ros2 bag record`` or the ``rosbags`` writer leave it; every file
 it lists must be there), a directory holding a single ``.mcap`` file and no
 ``metadata.yaml`` (a recorder killed before writing it), or a bare ``.mcap``
-file. Several ``.mcap`` files without ``metadata.yaml`` are separate bags. The structure (schemas, channels, chunk indexes, statistics,
+file. Several ``.mcap`` files without ``metadata.yaml`` are separate bags. A
+directory whose ``metadata.yaml`` names the ``sqlite3`` storage is read through
+rosbags (:mod:`.sqlite`) into the same objects. The MCAP structure (schemas, channels, chunk indexes, statistics,
 metadata records) is read with the ``mcap`` library's reader. Message records
 are then located inside each decompressed chunk from the chunk's message
 indexes -- arrays of (log_time, offset) that numpy reads in one go -- and the
@@ -13,6 +15,26 @@ Files without indexes are scanned record by record.
 
 Every problem with the input is raised as :class:`BagError`, whose text names
 the file and the problem.
+
+Checksums: MCAP gives three CRC-32s, and each one a file carries (non-zero) is
+checked before anything it covers is used:
+
+* the footer's ``summary_crc``, over the summary and summary-offset sections and
+  the footer up to that field (schemas, channels, chunk indexes, statistics,
+  metadata index), on opening;
+* the data-end record's ``data_section_crc``, over every byte before that record
+  (magic, header, chunks, message indexes, metadata records), on opening, in one
+  sequential read of the file (``verify_data=False`` skips it);
+* each chunk's ``uncompressed_crc``, over its records, whenever a chunk is read
+  (unless the data-section CRC, which covers the chunk's bytes, was verified).
+
+What no CRC covers: ``metadata.yaml`` (a text file beside the ``.mcap`` files),
+and whatever a writer left without one (a zero CRC means "not computed": MCAP
+files written with ``enable_data_crcs`` off, as this project's bags were before
+it was turned on, have no data-section CRC, so their metadata records and
+message indexes are unprotected). A failed check names the file and the
+section; ``synchro-bag recover --force`` rebuilds the bag from the chunks that
+still pass theirs.
 """
 from __future__ import annotations
 
@@ -47,8 +69,14 @@ try:
 except ImportError:  # pragma: no cover
     _lz4 = None
 
+_OP_FOOTER = 0x02
 _OP_MESSAGE = 0x05
 _OP_MESSAGE_INDEX = 0x07
+_OP_DATA_END = 0x0F
+_FOOTER_LEN = 1 + 8 + 8 + 8 + 4      # opcode, length, summary_start, summary_offset_start, summary_crc
+_DATA_END_LEN = 1 + 8 + 4            # opcode, length, data_section_crc
+_CRC_BLOCK = 8 << 20
+_RECOVER_HINT = "the file is damaged; `synchro-bag recover --force` rebuilds it from its intact chunks"
 # message record: opcode u8, length u64, channel u16, sequence u32, log_time u64, publish_time u64, data
 _MSG_HEAD = 1 + 8 + 2 + 4 + 8 + 8
 
@@ -135,6 +163,30 @@ def _decompress(path: Path, compression: str, data: bytes, size: int) -> bytes:
     return out
 
 
+def _chunk_records_bytes(path: Path, chunk: Chunk, where: str, check_crc: bool = True) -> bytes:
+    """The records of a chunk, decompressed and checked against its ``uncompressed_crc``.
+
+    ``check_crc=False`` where the data-section CRC, which covers the chunk's stored bytes,
+    has been verified already (computing both would cost twice the time for nothing).
+    """
+    raw = _decompress(path, chunk.compression, chunk.data, chunk.uncompressed_size)
+    if check_crc and chunk.uncompressed_crc and zlib.crc32(raw) != chunk.uncompressed_crc:
+        raise BagError(path, f"corrupt chunk {where}: CRC mismatch; {_RECOVER_HINT}")
+    return raw
+
+
+def _crc_of_range(fh, start: int, end: int) -> int:
+    fh.seek(start)
+    crc, left = 0, end - start
+    while left > 0:
+        block = fh.read(min(_CRC_BLOCK, left))
+        if not block:
+            break
+        crc = zlib.crc32(block, crc)
+        left -= len(block)
+    return crc
+
+
 def _gather_u64(buf: np.ndarray, pos: np.ndarray) -> np.ndarray:
     idx = pos[:, None] + np.arange(8)
     return np.ascontiguousarray(buf[idx]).view("<u8").ravel()
@@ -161,9 +213,11 @@ def _rows(buf: np.ndarray, start: np.ndarray, length: int) -> np.ndarray:
 class _File:
     """One ``.mcap`` file: structure read with mcap's SeekingReader."""
 
-    def __init__(self, path: Path, index: int) -> None:
+    def __init__(self, path: Path, index: int, verify_data: bool = True) -> None:
         self.path = path
         self.index = index
+        self.verify_data = verify_data
+        self.data_verified = False   # the data-section CRC was there and matched
         try:
             self.fh = open(path, "rb")
         except OSError as exc:
@@ -190,6 +244,7 @@ class _File:
         if size < 8 + 9 + 20 + 8 or fh.read(8) != MCAP_MAGIC:
             raise BagError(self.path, "truncated: the file does not end with the MCAP footer "
                                       "(the recorder did not finish); try `synchro-bag recover`")
+        self._check_crcs(size)
         fh.seek(0)
         self.reader = SeekingReader(fh, record_size_limit=None)
         try:
@@ -216,6 +271,42 @@ class _File:
         except Exception as exc:  # damaged metadata section
             raise BagError(self.path, f"corrupt metadata record ({exc})") from None
 
+    def _check_crcs(self, size: int) -> None:
+        """The footer's summary CRC and the data-end record's data-section CRC (see the module text)."""
+        fh = self.fh
+        footer_at = size - 8 - _FOOTER_LEN
+        fh.seek(footer_at)
+        foot = fh.read(_FOOTER_LEN)
+        op, length, summary_start, offsets_start, summary_crc = struct.unpack("<BQQQI", foot)
+        if op != _OP_FOOTER or length != _FOOTER_LEN - 9:
+            return  # not a footer where one must be: the mcap reader names the problem
+        if summary_crc:
+            start = summary_start or offsets_start or footer_at
+            if not 8 <= start <= footer_at:
+                raise BagError(self.path, f"corrupt footer: summary offset {start} outside the file; "
+                                          f"{_RECOVER_HINT}")
+            if _crc_of_range(fh, start, footer_at + _FOOTER_LEN - 4) != summary_crc:
+                raise BagError(self.path, f"summary section fails its CRC check (schemas, channels, indexes "
+                                          f"or statistics changed since writing); {_RECOVER_HINT}")
+        if not self.verify_data:
+            return
+        data_end_at = (summary_start or offsets_start or footer_at) - _DATA_END_LEN
+        if data_end_at < 8:
+            return
+        fh.seek(data_end_at)
+        op, length, data_crc = struct.unpack("<BQI", fh.read(_DATA_END_LEN))
+        plain = (op == _OP_DATA_END, length == _DATA_END_LEN - 9)
+        if plain == (True, True) and not data_crc:
+            return  # the writer computed no data-section CRC
+        if plain != (True, True):
+            if any(plain):  # a data-end record with its opcode or length damaged
+                raise BagError(self.path, f"corrupt data-end record at byte {data_end_at}; {_RECOVER_HINT}")
+            return  # no plain data-end record before the summary (another writer's layout): nothing to check
+        if _crc_of_range(fh, 0, data_end_at) != data_crc:
+            raise BagError(self.path, f"data section fails its CRC check (a chunk, message index or metadata "
+                                      f"record changed since writing); {_RECOVER_HINT}")
+        self.data_verified = True
+
     def _records(self) -> Iterator:
         self.fh.seek(0)
         yield from StreamReader(self.fh, emit_chunks=True, record_size_limit=None).records
@@ -231,7 +322,7 @@ class _File:
             elif isinstance(rec, Message):
                 counts[rec.channel_id] = counts.get(rec.channel_id, 0) + 1
             elif isinstance(rec, Chunk):
-                for r in self._chunk_records(rec.compression, rec.data, rec.uncompressed_size):
+                for r in self._chunk_records(rec):
                     if isinstance(r, tuple):
                         counts[r[0]] = counts.get(r[0], 0) + 1
                     elif isinstance(r, Schema):
@@ -240,9 +331,10 @@ class _File:
                         self.channels[r.id] = r
         self.linear_counts = counts
 
-    def _chunk_records(self, compression: str, data: bytes, size: int) -> Iterator:
+    def _chunk_records(self, chunk: Chunk) -> Iterator:
         """Records of a chunk: Schema/Channel objects, messages as (channel, offset) tuples."""
-        raw = _decompress(self.path, compression, data, size)
+        raw = _chunk_records_bytes(self.path, chunk, f"starting at log time {chunk.message_start_time}",
+                                   not self.data_verified)
         o = 0
         n = len(raw)
         while o + 9 <= n:
@@ -308,9 +400,7 @@ class _File:
             chunk = Chunk.read(ReadDataStream(self.fh))
         except Exception as exc:
             raise BagError(self.path, f"corrupt chunk at byte {ci.chunk_start_offset} ({exc})") from None
-        raw = _decompress(self.path, chunk.compression, chunk.data, chunk.uncompressed_size)
-        if chunk.uncompressed_crc and zlib.crc32(raw) != chunk.uncompressed_crc:
-            raise BagError(self.path, f"corrupt chunk at byte {ci.chunk_start_offset}: CRC mismatch")
+        raw = _chunk_records_bytes(self.path, chunk, f"at byte {ci.chunk_start_offset}", not self.data_verified)
         idx = b""
         if ci.message_index_length:
             self.fh.seek(ci.chunk_start_offset + ci.chunk_length)
@@ -369,7 +459,9 @@ class _File:
         try:
             for rec in self._records():
                 if isinstance(rec, Chunk):
-                    buf = np.frombuffer(_decompress(self.path, rec.compression, rec.data, rec.uncompressed_size),
+                    buf = np.frombuffer(_chunk_records_bytes(self.path, rec, f"starting at log time "
+                                                                          f"{rec.message_start_time}",
+                                                             not self.data_verified),
                                         dtype=np.uint8)
                     for cid, off in self._scan(buf, channels).items():
                         yield cid, buf, off
@@ -397,11 +489,14 @@ def _load_yaml(path: Path) -> dict:
 class Bag:
     """A rosbag2 bag (directory) or a bare ``.mcap`` file, opened for reading.
 
+    A directory whose ``metadata.yaml`` names the ``sqlite3`` storage is read through
+    rosbags (:mod:`.sqlite`); everything else here is the same for both.
+
     Use :func:`open_bag`. Closing is optional (``with`` works); the files are
     closed when the object is collected.
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, *, verify_data: bool = True) -> None:
         self.path = Path(path)
         self.files: list[Path] = []
         self.rosbag2: dict = {}
@@ -413,15 +508,21 @@ class Bag:
             if meta.exists():
                 self.rosbag2 = _load_yaml(meta)
                 storage = str(self.rosbag2.get("storage_identifier", "mcap"))
-                if storage and storage != "mcap":
-                    raise BagError(p, f"storage {storage!r} is not supported (only mcap)")
-                rel = [str(f) for f in self.rosbag2.get("relative_file_paths", []) or [] if str(f).endswith(".mcap")]
+                if storage and storage not in ("mcap", "sqlite3"):
+                    raise BagError(p, f"storage {storage!r} is not supported (only mcap and sqlite3)")
+                ext = ".db3" if storage == "sqlite3" else ".mcap"
+                rel = [str(f) for f in self.rosbag2.get("relative_file_paths", []) or [] if str(f).endswith(ext)]
                 missing = [f for f in rel if not (p / f).is_file()]
                 if missing:
                     which = "which does not exist" if len(missing) == 1 else "which do not exist"
                     raise BagError(p, f"metadata.yaml lists {', '.join(missing)}, {which} "
                                       f"(a split bag with a file missing)")
                 self.files = [p / f for f in rel]
+                if storage == "sqlite3":
+                    if not self.files:
+                        raise BagError(p, "not a bag: metadata.yaml of a sqlite3 bag lists no .db3 file")
+                    self._open_sqlite()
+                    return
             if not self.files:
                 found = sorted(p.glob("*.mcap"))
                 if len(found) > 1 and not meta.exists():
@@ -432,13 +533,20 @@ class Bag:
                 raise BagError(p, "not a bag: no .mcap file in the directory")
         else:
             self.files = [p]
-        self._files: list[_File] = []
+        self._files: list = []   # _File per .mcap file, or one SqliteStorage
         try:
             for i, f in enumerate(self.files):
-                self._files.append(_File(f, i))
+                self._files.append(_File(f, i, verify_data))
         except BagError:
             self.close()
             raise
+        self._build_topics()
+
+    def _open_sqlite(self) -> None:
+        # rosbags (with apsw) is loaded only for the sqlite3 bags that need it (~0.1 s)
+        from .sqlite import SqliteStorage  # noqa: PLC0415
+
+        self._files = [SqliteStorage(self.path)]
         self._build_topics()
 
     # -- structure ----------------------------------------------------------------------
@@ -656,12 +764,15 @@ def _merge_groups(groups: list[tuple[np.ndarray, dict]], n: int) -> dict:
     return out
 
 
-def open_bag(path: str | Path) -> Bag:
-    """Open a rosbag2 directory or a bare ``.mcap`` file.
+def open_bag(path: str | Path, *, verify_data: bool = True) -> Bag:
+    """Open a rosbag2 directory (mcap or sqlite3 storage) or a bare ``.mcap`` file.
+
+    ``verify_data=False`` skips the data-section CRC (one sequential read of each
+    file); the summary CRC and the chunk CRCs are still checked.
 
     Raises
     ------
     BagError
-        Missing path, not an MCAP file, truncated or corrupt structure.
+        Missing path, not an MCAP file, truncated or corrupt structure, a failed CRC check.
     """
-    return Bag(path)
+    return Bag(path, verify_data=verify_data)

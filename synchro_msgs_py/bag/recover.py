@@ -100,7 +100,7 @@ def recover_bag(bag_dir: str | os.PathLike, *, keep_original: bool = True,
     header_library = ""
     file = DirectFile(tmp)
     w = Writer(file, chunk_size=DEFAULT_CHUNK_SIZE, compression=CompressionType.NONE,
-               index_types=IndexType.ALL, enable_crcs=True)
+               index_types=IndexType.ALL, enable_crcs=True, enable_data_crcs=True)
     started = False
     for rec in scan.records():
         if not started:

@@ -178,7 +178,8 @@ class BagWriter:
         self._writer = Writer(self._file, chunk_size=int(chunk_size),
                               compression=CompressionType.NONE, index_types=IndexType.ALL,
                               repeat_channels=True, repeat_schemas=True, use_chunking=True,
-                              use_statistics=True, use_summary_offsets=True, enable_crcs=True)
+                              use_statistics=True, use_summary_offsets=True, enable_crcs=True,
+                              enable_data_crcs=True)
         self._schema_source = schemas
         self._writer.start(profile=PROFILE, library=(
             f"synchro_msgs_py.bag {WRITER_VERSION} (mcap-python {getattr(mcap, '__version__', '')})"))

@@ -127,11 +127,18 @@ def _cmd_replay(a) -> int:
 
     if a.json:
         check_output(a.json, "--json")
+    params = None
+    if a.params:
+        try:
+            params = replay.load_params(a.params)
+        except (OSError, ValueError) as exc:  # the message names the file
+            _err(str(exc) if a.params in str(exc) else f"{a.params}: {exc}")
+            return EXIT_INPUT
     rc = EXIT_OK
     results = []
     for p in expand(a.bags):
         try:
-            r = replay.replay(p, tolerance=a.tolerance)
+            r = replay.replay(p, tolerance=a.tolerance, params=params)
         except replay.ReplayError as exc:
             _err(str(exc))
             rc = EXIT_INPUT
@@ -215,7 +222,7 @@ def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="synchro-bag",
         description="Look at, analyse, re-simulate and replay recorded synchronizer runs "
-                    "(rosbag2 MCAP directories or bare .mcap files; a folder stands for every bag in it).")
+                    "(rosbag2 directories, mcap or sqlite3 storage, or bare .mcap files; a folder stands for every bag in it).")
     sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
 
     p = sub.add_parser("info", help="topics, types, counts, duration, rates and the run manifest")
@@ -247,6 +254,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--tolerance", type=float, default=None,
                    help="max allowed deviation (default 1e-9 for lockstep bags; realtime bags are only reported)")
     p.add_argument("--json", metavar="OUT", help="write the deviations as JSON")
+    p.add_argument("--params", metavar="FILE",
+                   help="model parameters instead of the recorded ones: YAML as `synchro-sim run --params` "
+                        "reads, or the table `synchro-sim params` prints with its defaults edited; needed "
+                        "for a bag without its run manifest (e.g. converted to sqlite3)")
     p.set_defaults(func=_cmd_replay)
 
     p = sub.add_parser("play", help="republish a bag's topics with their original timing")

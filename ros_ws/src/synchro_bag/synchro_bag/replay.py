@@ -19,22 +19,27 @@ differ from the re-simulation's.
 
 The force stream is the recorded commands; ticks where the internal vector's
 ``shift_force_applied`` disagrees with them (a clamped or refused command)
-are counted in the result. Parameters come from the run manifest (defaults
-otherwise).
+are counted in the result. Parameters come from the run manifest, or from
+``params`` (``--params FILE``); a bag that records none -- a bag converted to
+sqlite3 loses its manifest -- is refused, never re-simulated with the defaults.
 """
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+
+import synchro_sim
+from synchro_sim.yamlio import load_yaml
 
 from synchro_msgs_py.joints import COORDINATE_NAMES
 
 from .metrics import compute
 from .resim import (LOCKSTEP_TOLERANCE, Comparison, ReplayError, Resimulation, applied_mismatch,
-                    compare_states, resimulate)
+                    compare_states, require_parameters, resimulate)
 from .run import Run, load_run
 
-__all__ = ["ReplayResult", "replay", "ReplayError", "Resimulation", "Comparison", "resimulate",
+__all__ = ["ReplayResult", "replay", "load_params", "ReplayError", "Resimulation", "Comparison", "resimulate",
            "compare_states", "LOCKSTEP_TOLERANCE"]
 
 
@@ -87,13 +92,30 @@ class ReplayResult:
         return "\n".join(lines)
 
 
+def load_params(path) -> synchro_sim.Params:
+    """Model parameters for ``--params``: what ``synchro-sim run --params`` reads (``name: value``
+    or a ROS params file), or the table ``synchro-sim params`` prints, its ``default`` values edited.
+
+    Raises ValueError (naming the file) for a file that is none of these.
+    """
+    data = load_yaml(path, "parameter file")
+    if isinstance(data, Mapping) and data and all(isinstance(v, Mapping) and "default" in v
+                                                  for v in data.values()):
+        try:
+            return synchro_sim.Params.from_dict({k: v["default"] for k, v in data.items()})
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
+    return synchro_sim.Params.from_yaml(path)
+
+
 def _same_time(a: float | None, b: float | None, tol: float) -> bool:
     if a is None or b is None:
         return a is None and b is None
     return abs(a - b) <= tol
 
 
-def replay(bag, *, tolerance: float | None = None, dt_max: float | None = None) -> ReplayResult:
+def replay(bag, *, tolerance: float | None = None, dt_max: float | None = None,
+           params=None) -> ReplayResult:
     """Re-simulate one bag and compare.
 
     Parameters
@@ -104,9 +126,14 @@ def replay(bag, *, tolerance: float | None = None, dt_max: float | None = None) 
         only) for the others.
     dt_max : float, optional
         Integration substep; default the manifest's ``dt_max`` or synchro_sim's default.
+    params : synchro_sim.Params, optional
+        Model parameters to use instead of the recorded ones; required for a bag that
+        records none (a converted bag without its manifest), which is refused otherwise.
     """
     run = bag if isinstance(bag, Run) else load_run(bag)
-    rs = resimulate(run, dt_max=dt_max)
+    if params is None:
+        require_parameters(run)  # never a verdict on the defaults in silence
+    rs = resimulate(run, dt_max=dt_max, params=params)
     sim = rs.sim
     differ = applied_mismatch(run)
     notes = list(rs.notes)

@@ -5,7 +5,8 @@ of a lockstep run): a lockstep run goes through ``synchro_sim.simulate`` with
 ``profiles.SequenceProfile`` (force k holds over tick k; the model is deterministic, so
 the states agree to :data:`LOCKSTEP_TOLERANCE`), a realtime one through
 ``synchro_sim.simulate_commands`` with each command at the time it took effect.
-Parameters come from the run manifest (defaults otherwise).
+Parameters come from the run manifest or are given (``--params``); without either the
+defaults are used with a note, and :func:`require_parameters` is how replay refuses that.
 """
 from __future__ import annotations
 
@@ -18,13 +19,13 @@ from synchro_sim import profiles
 
 from synchro_msgs_py.bag.reader import BagError
 
-from .run import Run
+from .run import Run, recorded_parameters
 
 LOCKSTEP_TOLERANCE = 1e-9
 
 
 class ReplayError(Exception):
-    """The run cannot be re-simulated (bad parameters in the manifest, no commands)."""
+    """The run cannot be re-simulated (no or bad parameters, no usable tick period)."""
 
 
 
@@ -39,10 +40,34 @@ class Resimulation:
     notes: list[str] = field(default_factory=list)
 
 
-def _params(run: Run):
-    p = run.params
+def require_parameters(run: Run) -> None:
+    """Refuse a run that records no model parameters (:class:`ReplayError`, one line).
+
+    For :func:`synchro_bag.replay.replay`, whose verdict would otherwise rest on the
+    defaults: a bag without its run manifest (a conversion to sqlite3 loses it) or with a
+    manifest that lacks them needs ``--params FILE``.
+    """
+    if recorded_parameters(run.manifest) is None:
+        what = ("has no run manifest (a converted bag loses it)" if not run.manifest
+                else "has a run manifest without the model parameters")
+        raise ReplayError(f"{run.bag}: the bag {what}; give the parameters it was run with as "
+                          f"--params FILE (YAML as `synchro-sim run --params` reads)")
+
+
+def _params(run: Run, given: "synchro_sim.Params | None", notes: list[str]):
+    """The model parameters to re-simulate with: ``given``, else the recorded ones, else the defaults
+    (with a note; :mod:`.metrics` uses such a re-simulation only when it reproduces the recorded
+    states, :func:`require_parameters` keeps replay from resting on it)."""
+    if given is not None:
+        if recorded_parameters(run.manifest) is not None:
+            notes.append("the given --params replace the parameters recorded in the manifest")
+        return given
+    p = recorded_parameters(run.manifest)
+    if p is None:
+        notes.append("the bag records no model parameters: the defaults were assumed")
+        return synchro_sim.Params()
     try:
-        return synchro_sim.Params.from_dict({k: v for k, v in p.items()}) if p else synchro_sim.Params()
+        return synchro_sim.Params.from_dict(p)
     except ValueError as exc:
         raise ReplayError(f"{run.bag}: the manifest's parameters are not valid: {exc}") from None
 
@@ -99,8 +124,12 @@ def tick_forces(run: Run, period_ns: int) -> tuple[np.ndarray, int]:
     return f, gaps
 
 
-def resimulate(run: Run, *, dt_max: float | None = None) -> Resimulation:
+def resimulate(run: Run, *, dt_max: float | None = None,
+               params: "synchro_sim.Params | None" = None) -> Resimulation:
     """Feed the run's recorded commands through ``synchro_sim`` (see the module text).
+
+    ``params`` replaces the recorded model parameters; without either, the defaults are
+    used and a note says so (see :func:`require_parameters`).
 
     Raises
     ------
@@ -111,9 +140,9 @@ def resimulate(run: Run, *, dt_max: float | None = None) -> Resimulation:
     """
     if not len(run.force_cmd):
         raise BagError(run.bag, "no shift-force commands to replay")
-    params = _params(run)
+    notes: list[str] = []
+    model = _params(run, params, notes)
     man = run.manifest
-    notes = []
     if dt_max is None:
         if man.get("dt_max"):
             dt_max = float(man["dt_max"])
@@ -128,12 +157,12 @@ def resimulate(run: Run, *, dt_max: float | None = None) -> Resimulation:
         t_end = float(man.get("t_end") or 0) or len(forces) * period_ns * 1e-9
         t_end = max(t_end, len(forces) * period_ns * 1e-9)
         try:
-            sim = synchro_sim.simulate(params, profiles.SequenceProfile(list(forces)),
+            sim = synchro_sim.simulate(model, profiles.SequenceProfile(list(forces)),
                                        control_rate_hz=1e9 / period_ns, dt_max=dt_max, t_end=t_end)
         except ValueError as exc:
             raise ReplayError(f"{run.bag}: cannot re-simulate: {exc}") from None
         return Resimulation(sim, True, period_ns, dt_max, notes)
-    sim = synchro_sim.simulate_commands(params, run.t_cmd, run.force_cmd, t_end=float(run.t[-1]), dt_max=dt_max)
+    sim = synchro_sim.simulate_commands(model, run.t_cmd, run.force_cmd, t_end=float(run.t[-1]), dt_max=dt_max)
     return Resimulation(sim, False, 0, dt_max, notes)
 
 

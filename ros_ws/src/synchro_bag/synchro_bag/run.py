@@ -29,6 +29,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from synchro_sim.params import SPEC_BY_NAME
+
 from synchro_msgs_py.bag.reader import Bag, BagError, open_bag
 from synchro_msgs_py.internal import INTERNAL_FIELDS
 from synchro_msgs_py.joints import COORDINATE_NAMES, JOINT_NAMES
@@ -80,11 +82,32 @@ class Run:
 
     @property
     def params(self) -> dict:
-        for key in ("parameters", "params"):
-            val = self.manifest.get(key)
-            if isinstance(val, dict):
-                return val
-        return {}
+        """The model parameters the run was made with (:func:`recorded_parameters`), or ``{}``."""
+        return recorded_parameters(self.manifest) or {}
+
+
+#: Manifest fields that may hold the model parameters of a run, in order of preference:
+#: the campaign runner's ``parameters`` (the model's, complete), an older ``params``, and
+#: the node's parameters as a recorder reads them from the node (a ROS parameter mapping,
+#: possibly as ``{ros__parameters: {...}}``, of which only the model's are kept).
+PARAMETER_FIELDS = ("parameters", "params", "node_parameters")
+
+
+def recorded_parameters(manifest: dict) -> dict | None:
+    """The model parameters a bag's manifest records, or None when it records none.
+
+    The one place that knows where a manifest keeps them (:data:`PARAMETER_FIELDS`).
+    """
+    for key in PARAMETER_FIELDS:
+        val = manifest.get(key)
+        if isinstance(val, dict) and isinstance(val.get("ros__parameters"), dict):
+            val = val["ros__parameters"]
+        if not isinstance(val, dict):
+            continue
+        if key == "node_parameters":
+            val = {k: v for k, v in val.items() if k in SPEC_BY_NAME}
+        return dict(val)
+    return None
 
 
 def _joint_order(names: tuple[str, ...], path) -> list[int]:
