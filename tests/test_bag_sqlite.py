@@ -189,3 +189,11 @@ def test_sqlite_bag_with_a_missing_db3_is_refused(bags, tmp_path):
         f.unlink()
     with pytest.raises(BagError, match="which does not exist"):
         open_bag(broken)
+
+
+def test_a_bare_db3_file_names_its_directory(bags):
+    _src, dst = bags
+    db3 = next(dst.glob("*.db3"))
+    with pytest.raises(BagError, match="name the directory") as exc:
+        open_bag(db3)
+    assert str(db3) in str(exc.value)

@@ -531,6 +531,9 @@ class Bag:
                 self.files = found
             if not self.files:
                 raise BagError(p, "not a bag: no .mcap file in the directory")
+        elif p.suffix == ".db3":
+            raise BagError(p, "a sqlite3 bag file is read through its bag directory (the one with "
+                              "metadata.yaml): name the directory")
         else:
             self.files = [p]
         self._files: list = []   # _File per .mcap file, or one SqliteStorage
