@@ -21,8 +21,12 @@ from typing import Iterator
 
 import numpy as np
 from mcap.records import Channel, Schema, Statistics
-from rosbags.interfaces import MessageDefinitionFormat
-from rosbags.rosbag2 import Reader, ReaderError
+
+try:  # needed for sqlite3 bags only (as lz4 and zstd for compressed chunks); synchro_bag depends on it
+    from rosbags.interfaces import MessageDefinitionFormat
+    from rosbags.rosbag2 import Reader, ReaderError
+except ImportError:  # pragma: no cover - depends on the installation
+    Reader = None
 
 from .format import SCHEMA_ENCODING
 from .reader import _MSG_HEAD, _OP_MESSAGE, BagError
@@ -42,6 +46,8 @@ class SqliteStorage:
         self.index = index
         self.chunk_indexes: list = []
         self.metadata: dict[str, dict[str, str]] = {}
+        if Reader is None:
+            raise BagError(bag_dir, "sqlite3 bags need the 'rosbags' package")
         try:
             self.reader = Reader(bag_dir)
             self.reader.open()
