@@ -182,9 +182,10 @@ def test_bag_cut_before_engagement(tmp_path, recording, truth):
 
 
 def test_lockstep_replay_within_1e9(bag, recording):
+    run = load_run(bag)
     # a bag from the rosbags writer carries no manifest: replay needs the parameters given
-    given = Params.from_dict(recording.manifest["parameters"]) if "rosbags" in str(bag.parent.name) else None
-    r = replay.replay(bag, params=given)
+    given = None if run.manifest else Params.from_dict(recording.manifest["parameters"])
+    r = replay.replay(run, params=given)
     assert r.tolerance == 1e-9
     assert r.ok, r.text()
     assert r.max_deviation <= 1e-9
