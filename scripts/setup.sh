@@ -17,25 +17,6 @@ for f in ros_ws/src/*/setup.py ros_ws/src/*/package.xml; do
 done
 want="$(cat "${inputs[@]}" | sha256sum | cut -d' ' -f1)"
 
-# The kernel cache is valid for one content and modification time of kernel.py
-# (numba's own key) and one installed set.
-kernel_stamp="$venv/.kernel-stamp"
-warm_up() {
-  local key
-  key="$( (cat "$stamp"; cat synchro_sim/kernel.py; stat -c %Y synchro_sim/kernel.py) | sha256sum | cut -d' ' -f1)"
-  if [ -f "$kernel_stamp" ] && [ "$(cat "$kernel_stamp")" = "$key" ]; then
-    return 0
-  fi
-  echo "setup: compiling the simulation kernels (once, about half a minute)" >&2
-  "$venv/bin/python" -m synchro_sim.warmup
-  echo "$key" > "$kernel_stamp"
-}
-
-if [ -x "$venv/bin/python" ] && [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
-  warm_up
-  exit 0
-fi
-
 # Quiet on success: one line per step. A failing step prints its whole log and stops.
 log="$(mktemp "${TMPDIR:-/tmp}/synchro-setup.XXXXXX")"
 trap 'rm -f "$log"' EXIT
@@ -51,6 +32,24 @@ step() {
     exit "$rc"
   fi
 }
+
+# The kernel cache is valid for one content and modification time of kernel.py
+# (numba's own key) and one installed set.
+kernel_stamp="$venv/.kernel-stamp"
+warm_up() {
+  local key
+  key="$( (cat "$stamp"; cat synchro_sim/kernel.py; stat -c %Y synchro_sim/kernel.py) | sha256sum | cut -d' ' -f1)"
+  if [ -f "$kernel_stamp" ] && [ "$(cat "$kernel_stamp")" = "$key" ]; then
+    return 0
+  fi
+  step "compile and cache the simulation kernels (once, about half a minute)" "$venv/bin/python" -m synchro_sim.warmup
+  echo "$key" > "$kernel_stamp"
+}
+
+if [ -x "$venv/bin/python" ] && [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
+  warm_up
+  exit 0
+fi
 
 echo "setup: installing into $venv (first run takes about a minute)" >&2
 if [ ! -x "$venv/bin/python" ]; then

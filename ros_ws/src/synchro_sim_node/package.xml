@@ -21,11 +21,17 @@
   <exec_depend>synchro_msgs_py</exec_depend>
   <!-- Python packages from PyPI (requirements.txt); keys named python3-<PyPI name> -->
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-mcap</exec_depend>
+  <!-- synchro_sim's exploration engine and methods (dask, SALib, pymoo, pyarrow) -->
+  <exec_depend>python3-dask</exec_depend>
+  <exec_depend>python3-salib</exec_depend>
+  <exec_depend>python3-pymoo</exec_depend>
+  <exec_depend>python3-pyarrow</exec_depend>
   <exec_depend>python3-mcap-ros2-support</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
