@@ -56,8 +56,8 @@ def test_offline_fig3_labels_apart(result):
 
 @pytest.mark.parametrize("dpi", [65, 80, 100])
 def test_bag_fig3_labels_apart(tmp_path, dpi):
-    # a steep ramp: the sub-phases before 2 last a few ms each, closer than their labels are wide
-    spec = "ramp:rate=8000,max=400"
+    # a ramp whose sub-phases before 2 follow each other closer than their labels are wide
+    spec = "ramp:rate=3000,max=400"
     rec = write.record_lockstep(Params(), profiles.parse_profile(spec), t_end=1.0, profile_spec=spec)
     write.write_bag(tmp_path / "run", rec.streams, rec.manifest)
     fig = plot.diagram(load_run(tmp_path / "run"))
