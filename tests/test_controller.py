@@ -283,8 +283,8 @@ def test_sigkill_then_recover_rebuilds_the_bag(domain, tmp_path):
     man = rb.read_manifest(bag)
     assert man["campaign"] == "long" and man["run_status"]["status"] == "recovered"
     # the node the controller started went with it (it watches its parent: SYNCHRO_PARENT_PID)
-    log = (out / "long" / "simulation_node.log")
-    pid = int(re.search(r"pid (\d+)", (out / "long" / "simulation_node.pid").read_text()).group(1))
+    log = (out / "long" / ".simulation_node" / "simulation_node.log")
+    pid = int(re.search(r"pid (\d+)", (out / "long" / ".simulation_node" / "simulation_node.pid").read_text()).group(1))
 
     def gone():
         try:
@@ -485,7 +485,7 @@ class _FakeNode:
 def test_recorder_channels_gaps_and_write_failures(tmp_path, monkeypatch):
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from synchro_controller.recorder import Recorder
+    from synchro_bag.recorder import Recorder
 
     node = _FakeNode()
     rec = Recorder(node, namespace="synchro", flush_interval=60.0)
@@ -554,7 +554,7 @@ def test_recorder_channels_gaps_and_write_failures(tmp_path, monkeypatch):
 
 
 def test_a_bag_the_recorder_could_not_write_fails_the_run(tmp_path, monkeypatch):
-    from synchro_controller.recorder import Recorder
+    from synchro_bag.recorder import Recorder
 
     r, run = _runner(tmp_path)
     r.recorder = rec = Recorder(_FakeNode(), namespace="synchro", flush_interval=60.0)

@@ -20,6 +20,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from ..runs import run_of_frame_id
 from .format import normalize_type
 
 #: Encapsulation header of little-endian plain CDR.
@@ -289,23 +290,32 @@ class JointStateLayout:
     n_position: int
     n_velocity: int
     n_effort: int
+    n_frame: int = 0  # characters of header.frame_id (the run marker, synchro_msgs_py.runs)
 
     @classmethod
     def from_template(cls, data: bytes) -> "JointStateLayout":
         d = _Dec(data)
         o_stamp, _ = d.stamp_ns()
-        d.string()
+        frame = d.string()
         names = tuple(d.string() for _ in range(d.u32()))
         o_p, p = d.f64s()
         o_v, v = d.f64s()
         o_e, e = d.f64s()
         d.end()
-        return cls(bytes(data), names, o_stamp + 4, o_p + 4, o_v + 4, o_e + 4, len(p), len(v), len(e))
+        return cls(bytes(data), names, o_stamp + 4, o_p + 4, o_v + 4, o_e + 4, len(p), len(v), len(e),
+                   len(frame.encode()))
+
+    @property
+    def frame(self) -> int:
+        """Byte position of the frame id's characters (after the stamp and its length)."""
+        return self.stamp + 12
 
     def constant_mask(self) -> np.ndarray:
-        """True for the bytes that every message of this layout shares (not stamps or values)."""
+        """True for the bytes that every message of this layout shares (not stamps, the
+        frame id's characters or values)."""
         mask = np.ones(len(self.template), dtype=bool)
         mask[self.stamp:self.stamp + 8] = False
+        mask[self.frame:self.frame + self.n_frame] = False
         for o, n in ((self.position, self.n_position), (self.velocity, self.n_velocity),
                      (self.effort, self.n_effort)):
             mask[o:o + 8 * n] = False
@@ -313,16 +323,29 @@ class JointStateLayout:
 
 
 def decode_joint_state(data: bytes) -> dict:
-    """One JointState -> ``{stamp_ns, name, position, velocity, effort}``."""
+    """One JointState -> ``{stamp_ns, frame_id, name, position, velocity, effort}``."""
     d = _Dec(data)
     _, stamp = d.stamp_ns()
-    d.string()
+    frame = d.string()
     names = tuple(d.string() for _ in range(d.u32()))
     _, p = d.f64s()
     _, v = d.f64s()
     _, e = d.f64s()
     d.end()
-    return {"stamp_ns": stamp, "name": names, "position": p, "velocity": v, "effort": e}
+    return {"stamp_ns": stamp, "frame_id": frame, "name": names, "position": p, "velocity": v, "effort": e}
+
+
+def _run_numbers(frame_ids) -> np.ndarray:
+    """Run number of each ``header.frame_id`` (``run_NNNNNN``), -1 where it carries none."""
+    cache: dict[str, int] = {}
+    out = np.empty(len(frame_ids), dtype=np.int64)
+    for i, f in enumerate(frame_ids):
+        r = cache.get(f)
+        if r is None:
+            n = run_of_frame_id(f)
+            r = cache[f] = -1 if n is None else n
+        out[i] = r
+    return out
 
 
 def _parse_float64_multi_array(data: bytes) -> tuple[tuple[str, ...], int, np.ndarray]:
@@ -508,8 +531,15 @@ class JointStateDecoder(BatchDecoder):
         if perm is None:
             return None
         nan = np.full((len(rows), len(perm)), np.nan)
+        if lay.n_frame:
+            chars = rows[:, lay.frame:lay.frame + lay.n_frame]
+            uniq, inverse = np.unique(chars, axis=0, return_inverse=True)
+            runs = _run_numbers([u.tobytes().decode(errors="replace") for u in uniq])[inverse.ravel()]
+        else:
+            runs = np.full(len(rows), -1, dtype=np.int64)
         return {
             "stamp_ns": _stamps_from(rows, lay.stamp),
+            "run": runs,
             "name": self.names,
             "position": _f64_from(rows, lay.position, k)[:, perm],
             "velocity": _f64_from(rows, lay.velocity, k)[:, perm] if lay.n_velocity else nan,
@@ -522,7 +552,8 @@ class JointStateDecoder(BatchDecoder):
             self.names = msgs[0]["name"]
         names = self.names or ()
         k = len(names)
-        out = {"stamp_ns": np.array([m["stamp_ns"] for m in msgs], dtype=np.int64), "name": names}
+        out = {"stamp_ns": np.array([m["stamp_ns"] for m in msgs], dtype=np.int64),
+               "run": _run_numbers([m["frame_id"] for m in msgs]), "name": names}
         for field in ("position", "velocity", "effort"):
             arr = np.full((len(msgs), k), np.nan)
             for i, m in enumerate(msgs):

@@ -38,11 +38,18 @@ def dump_yaml(obj: Any) -> str:
 
 def build_bag_metadata(*, file_name: str, topics: Sequence[tuple[TopicMetadata, int]],
                        start_ns: int, end_ns: int, custom_data: Mapping[str, str] | None,
-                       ros_distro: str = ROS_DISTRO) -> dict[str, Any]:
-    """The ``rosbag2_bagfile_information`` mapping (version 9), keys in rosbag2's order."""
+                       ros_distro: str = ROS_DISTRO,
+                       files: Sequence[tuple[str, int, int, int]] | None = None) -> dict[str, Any]:
+    """The ``rosbag2_bagfile_information`` mapping (version 9), keys in rosbag2's order.
+
+    ``files``: ``(name, start_ns, end_ns, message_count)`` of each file of a split bag,
+    in order; by default the bag is the one file ``file_name``.
+    """
     count = sum(c for _, c in topics)
     duration = max(0, int(end_ns) - int(start_ns)) if count else 0
     start = int(start_ns) if count else 0
+    if files is None:
+        files = [(file_name, start, start + duration, count)]
     return {
         "version": METADATA_VERSION,
         "storage_identifier": "mcap",
@@ -60,11 +67,12 @@ def build_bag_metadata(*, file_name: str, topics: Sequence[tuple[TopicMetadata, 
             for spec, c in topics],
         "compression_format": "",
         "compression_mode": "",
-        "relative_file_paths": [file_name],
-        "files": [{"path": file_name,
-                   "starting_time": {"nanoseconds_since_epoch": start},
-                   "duration": {"nanoseconds": duration},
-                   "message_count": count}],
+        "relative_file_paths": [f[0] for f in files],
+        "files": [{"path": name,
+                   "starting_time": {"nanoseconds_since_epoch": int(f_start) if n else 0},
+                   "duration": {"nanoseconds": max(0, int(f_end) - int(f_start)) if n else 0},
+                   "message_count": int(n)}
+                  for name, f_start, f_end, n in files],
         "custom_data": dict(custom_data) if custom_data else None,
         "ros_distro": ros_distro,
     }
@@ -79,8 +87,12 @@ def write_metadata_yaml(bag_dir: Path, meta: Mapping[str, Any]) -> Path:
     """Write ``<bag_dir>/metadata.yaml`` in one rename (never a half-written file)."""
     path = bag_dir / "metadata.yaml"
     tmp = bag_dir / ".metadata.yaml.tmp"
-    tmp.write_text(dump_yaml({"rosbag2_bagfile_information": dict(meta)}), encoding="utf-8")
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(dump_yaml({"rosbag2_bagfile_information": dict(meta)}), encoding="utf-8")
+        os.replace(tmp, path)
+    except OSError as exc:  # a full disk: no temp file left, the error names the file
+        tmp.unlink(missing_ok=True)
+        raise OSError(exc.errno, exc.strerror, str(path)) from None
     return path
 
 

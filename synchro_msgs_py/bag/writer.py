@@ -80,15 +80,31 @@ class DirectFile:
     """
 
     def __init__(self, path: Path):
+        self.path = Path(path)
         self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         self._pos = 0
 
     def write(self, data) -> int:
+        """Write all of ``data``. On an OS error (a full disk) the part of ``data`` that
+        got out is cut off again, so the file ends with the last complete write, and the
+        error names the file."""
         view = memoryview(data)
         total = len(view)
-        while view:
-            n = os.write(self._fd, view)
-            view = view[n:]
+        start = self._pos
+        done = 0
+        try:
+            while view:
+                n = os.write(self._fd, view)
+                view = view[n:]
+                done += n
+        except OSError as exc:
+            if done:
+                try:
+                    os.ftruncate(self._fd, start)
+                    os.lseek(self._fd, start, os.SEEK_SET)
+                except OSError:
+                    pass
+            raise OSError(exc.errno, exc.strerror, str(self.path)) from None
         self._pos += total
         return total
 
@@ -99,7 +115,10 @@ class DirectFile:
         pass
 
     def fsync(self) -> None:
-        os.fsync(self._fd)
+        try:
+            os.fsync(self._fd)
+        except OSError as exc:
+            raise OSError(exc.errno, exc.strerror, str(self.path)) from None
 
     def close(self) -> None:
         if self._fd >= 0:
@@ -157,7 +176,7 @@ class BagWriter:
                  manifest: Mapping[str, Any] | None = None,
                  custom_data: Mapping[str, str] | None = None,
                  chunk_size: int = DEFAULT_CHUNK_SIZE, ros_distro: str = ROS_DISTRO,
-                 schemas: SchemaSource | None = None):
+                 schemas: SchemaSource | None = None, max_file_size: int | None = None):
         self.path = Path(bag_dir)
         if self.path.exists():
             raise BagExistsError(f"refusing to overwrite: bag directory {str(self.path)!r} "
@@ -169,35 +188,74 @@ class BagWriter:
             raise BagExistsError(f"refusing to overwrite: bag directory {str(self.path)!r} "
                                  f"already exists (choose another run name or remove it)"
                                  ) from None
+        if max_file_size is not None and int(max_file_size) <= 0:
+            raise ValueError(f"max_file_size must be > 0 bytes, got {max_file_size!r}")
+        self.max_file_size = None if max_file_size is None else int(max_file_size)
         self.name = self.path.name
         self.file_name = f"{self.name}_0.mcap"
         self.mcap_path = self.path / self.file_name
         self.ros_distro = ros_distro
+        self.chunk_size = int(chunk_size)
         self.custom_data: dict[str, str] = {str(k): str(v) for k, v in (custom_data or {}).items()}
-        self._file = DirectFile(self.mcap_path)
-        self._writer = Writer(self._file, chunk_size=int(chunk_size),
-                              compression=CompressionType.NONE, index_types=IndexType.ALL,
-                              repeat_channels=True, repeat_schemas=True, use_chunking=True,
-                              use_statistics=True, use_summary_offsets=True, enable_crcs=True)
         self._schema_source = schemas
-        self._writer.start(profile=PROFILE, library=(
-            f"synchro_msgs_py.bag {WRITER_VERSION} (mcap-python {getattr(mcap, '__version__', '')})"))
-        self._schemas: dict[str, int] = {}
         self._topics: dict[str, _TopicState] = {}
         self._min_t: int | None = None
         self._max_t: int | None = None
         self._count = 0
         self._closed = False
+        self._failed: OSError | None = None
         self._summary: BagSummary | None = None
+        # the files done so far of a split bag: (name, start_ns, end_ns, messages)
+        self._files_done: list[tuple[str, int, int, int]] = []
         man = dict(manifest or {})
         man.setdefault("start_time", time.strftime("%Y-%m-%dT%H:%M:%S%z"))
         man.setdefault("start_time_ns", time.time_ns())
         man.setdefault("ros_distro", ros_distro)
         man.setdefault("custom_data", dict(self.custom_data))
         self.manifest = man
-        self._writer.add_metadata(MANIFEST_RECORD, encode_values(man))
+        self._open_file(0)
         for t in topics:
             self.add_topic(t)
+
+    def _open_file(self, index: int) -> None:
+        """Start file ``<name>_<index>.mcap``: header, manifest, every topic known so far."""
+        self._file_name = f"{self.name}_{index}.mcap"
+        self._file = DirectFile(self.path / self._file_name)
+        self._writer = Writer(self._file, chunk_size=self.chunk_size,
+                              compression=CompressionType.NONE, index_types=IndexType.ALL,
+                              repeat_channels=True, repeat_schemas=True, use_chunking=True,
+                              use_statistics=True, use_summary_offsets=True, enable_crcs=True)
+        self._writer.start(profile=PROFILE, library=(
+            f"synchro_msgs_py.bag {WRITER_VERSION} (mcap-python {getattr(mcap, '__version__', '')})"))
+        self._schemas: dict[str, int] = {}
+        self._f_min: int | None = None
+        self._f_max: int | None = None
+        self._f_count = 0
+        self._writer.add_metadata(MANIFEST_RECORD, encode_values(self.manifest))
+        for st in self._topics.values():
+            st.channel_id = self._register(st.spec)
+
+    def _register(self, spec: TopicMetadata) -> int:
+        sid = self._schemas.get(spec.type)
+        if sid is None:
+            sid = self._writer.register_schema(name=spec.type, encoding=SCHEMA_ENCODING,
+                                               data=spec.schema_text.encode("utf-8"))
+            self._schemas[spec.type] = sid
+        return self._writer.register_channel(
+            topic=spec.name, message_encoding=spec.serialization_format, schema_id=sid,
+            metadata={"offered_qos_profiles": dump_qos_profiles(spec.offered_qos_profiles),
+                      "topic_type_hash": spec.type_description_hash or ""})
+
+    def _file_entry(self) -> tuple[str, int, int, int]:
+        return (self._file_name, self._f_min or 0, self._f_max or 0, self._f_count)
+
+    def _split(self) -> None:
+        """``max_file_size`` reached: finish this file (a complete MCAP file) and go on in the next."""
+        self._writer.finish()
+        self._file.fsync()
+        self._file.close()
+        self._files_done.append(self._file_entry())
+        self._open_file(len(self._files_done))
 
     # -- topics and messages
     @property
@@ -216,23 +274,26 @@ class BagWriter:
     def closed(self) -> bool:
         return self._closed
 
+    @property
+    def failed(self) -> OSError | None:
+        """The write error that stopped this bag (see :meth:`fail`), or None."""
+        return self._failed
+
     def add_topic(self, spec: TopicMetadata) -> int:
         """Register a topic (schema once per type, a channel per topic); its channel id."""
         self._check_open()
         if spec.name in self._topics:
             raise ValueError(f"topic {spec.name!r} already added")
         spec = self._resolved(spec)
-        sid = self._schemas.get(spec.type)
-        if sid is None:
-            sid = self._writer.register_schema(name=spec.type, encoding=SCHEMA_ENCODING,
-                                               data=spec.schema_text.encode("utf-8"))
-            self._schemas[spec.type] = sid
-        cid = self._writer.register_channel(
-            topic=spec.name, message_encoding=spec.serialization_format, schema_id=sid,
-            metadata={"offered_qos_profiles": dump_qos_profiles(spec.offered_qos_profiles),
-                      "topic_type_hash": spec.type_description_hash or ""})
+        cid = self._register(spec)
         self._topics[spec.name] = _TopicState(spec, cid)
         return cid
+
+    def add_metadata(self, name: str, values: Mapping[str, Any]) -> None:
+        """One more Metadata record (values JSON-encoded unless strings), e.g. the simulation
+        node's parameters at a reset."""
+        self._check_open()
+        self._writer.add_metadata(name, encode_values(dict(values)))
 
     def _resolved(self, spec: TopicMetadata) -> TopicMetadata:
         split_type_name(spec.type)
@@ -263,22 +324,42 @@ class BagWriter:
         if t < 0:
             raise ValueError(f"negative log_time {t} on {topic}")
         pt = t if publish_time_ns is None else int(publish_time_ns)
+        if self.max_file_size is not None and self._f_count and self._file.tell() >= self.max_file_size:
+            self._split()
         self._writer.add_message(channel_id=st.channel_id, log_time=t, data=bytes(data),
                                  publish_time=pt, sequence=int(sequence) & 0xFFFFFFFF)
         st.count += 1
         self._count += 1
+        self._f_count += 1
         if self._min_t is None or t < self._min_t:
             self._min_t = t
         if self._max_t is None or t > self._max_t:
             self._max_t = t
+        if self._f_min is None or t < self._f_min:
+            self._f_min = t
+        if self._f_max is None or t > self._f_max:
+            self._f_max = t
 
     def flush(self) -> None:
         """Finish the chunk in progress and hand it to the OS (recoverable from now on)."""
         self._check_open()
         self._writer.flush()
 
+    def fail(self, error: OSError) -> None:
+        """Give up on a bag after a write error (a full disk): the file keeps its complete
+        chunks (a failed write is cut off again, see :class:`DirectFile`) and is closed
+        without a summary, so ``synchro-bag recover`` rebuilds it once there is room;
+        :meth:`close` then raises ``error``. No ``metadata.yaml`` is written."""
+        if self._closed:
+            return
+        self._failed = error
+        self._closed = True
+        self._file.close()
+
     def _check_open(self) -> None:
         if self._closed:
+            if self._failed is not None:
+                raise self._failed
             raise RuntimeError(f"bag {str(self.path)!r} is closed")
 
     # -- closing
@@ -292,7 +373,8 @@ class BagWriter:
             start_ns=self._min_t or 0,
             end_ns=self._max_t or 0,
             custom_data=custom,
-            ros_distro=self.ros_distro)
+            ros_distro=self.ros_distro,
+            files=self._files_done + [self._file_entry()])
 
     def close(self, *, interrupted: bool = False, reason: str = "",
               status: Mapping[str, Any] | None = None) -> BagSummary:
@@ -309,8 +391,15 @@ class BagWriter:
             More outcome fields for the ``synchro_run_status`` record. Its ``status``
             (e.g. ``"failed"``) replaces ``complete``/``interrupted`` there and in
             ``custom_data``'s ``synchro.status``.
+
+        Raises
+        ------
+        OSError
+            The bag failed on a write error (:meth:`fail`), or fails now.
         """
         if self._closed:
+            if self._failed is not None:
+                raise self._failed
             if self._summary is None:
                 raise RuntimeError("bag was not closed cleanly")
             return self._summary
@@ -325,14 +414,18 @@ class BagWriter:
                "message_count": self._count, "counts": self.counts}
         rec.update(status or {})
         rec["status"] = state
-        self._writer.add_metadata(STATUS_RECORD, encode_values(rec))
-        meta = self.bag_metadata(state)
-        self._writer.add_metadata(ROSBAG2_RECORD, serialized_metadata(meta))
-        self._writer.finish()
-        self._file.fsync()
-        self._file.close()
-        self._closed = True
-        write_metadata_yaml(self.path, meta)
+        try:
+            self._writer.add_metadata(STATUS_RECORD, encode_values(rec))
+            meta = self.bag_metadata(state)
+            self._writer.add_metadata(ROSBAG2_RECORD, serialized_metadata(meta))
+            self._writer.finish()
+            self._file.fsync()
+            self._file.close()
+            self._closed = True
+            write_metadata_yaml(self.path, meta)
+        except OSError as exc:
+            self.fail(exc)
+            raise
         self._summary = BagSummary(self.path, self.mcap_path, self._count, self.counts,
                                    self._min_t or 0,
                                    (self._max_t or 0) - (self._min_t or 0), state, meta)

@@ -16,6 +16,8 @@
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>synchro_sim_node</exec_depend>
+  <!-- records through synchro_bag.recorder, the one recorder of the project -->
+  <exec_depend>synchro_bag</exec_depend>
   <!-- The repository's own Python packages (pip install -e . at the repository root), not colcon
        packages: the simulation model and the topic contract. -->
   <exec_depend>synchro_sim</exec_depend>

@@ -10,7 +10,11 @@ from synchro_sim.outputs import csv_number, dumps_json
 
 from . import metrics
 from synchro_msgs_py.bag.reader import BagError
-from .run import load_run
+from .run import load_runs
+
+
+#: Files a campaign folder holds beside its bags; skipped without error.
+CAMPAIGN_FILES = frozenset({"summary.csv", "summary.json"})
 
 
 def is_bag(path: Path) -> bool:
@@ -34,19 +38,28 @@ def expand(paths: Iterable[str | Path]) -> list[Path]:
     """Bags named by ``paths``: bags themselves, or folders searched (recursively) for bags.
 
     A path that does not exist is kept, so that reading it reports the problem.
-    A folder without any bag is kept too, for the same reason.
+    A folder without any bag is kept too, for the same reason. A campaign's summary files
+    (:data:`CAMPAIGN_FILES`) and hidden entries below a folder (``.simulation_node/``)
+    are skipped.
     """
     out: list[Path] = []
     for p in map(Path, paths):
+        if p.is_file() and p.name in CAMPAIGN_FILES:
+            continue  # a campaign's summary beside its bags (``analyze DIR/*``): not a bag
         if not p.exists() or is_bag(p) or p.is_file():
             out.append(p)
             continue
-        found = sorted(d for d in p.rglob("*") if d.is_dir() and is_bag(d))
+        # hidden entries (a campaign's .sim/ folder: the node's log and pid) are not bags
+        found = sorted(d for d in p.rglob("*") if d.is_dir() and not _hidden(d, p) and is_bag(d))
         # a .mcap lying loose (in this folder or below) is a bag of its own, unless a bag
         # directory holds it
-        found += sorted(f for f in p.rglob("*.mcap") if not is_bag(f.parent))
+        found += sorted(f for f in p.rglob("*.mcap") if not _hidden(f, p) and not is_bag(f.parent))
         out.extend(sorted(found) or [p])
     return out
+
+
+def _hidden(path: Path, root: Path) -> bool:
+    return any(part.startswith(".") for part in path.relative_to(root).parts)
 
 
 @dataclass
@@ -69,15 +82,17 @@ def problem(path: str | Path, exc: BaseException) -> str:
 def analyze(paths: Iterable[str | Path]) -> list[Outcome]:
     """Metrics of every bag; a bag that cannot be analysed gets ``error`` (see :func:`problem`).
 
-    One bag's failure, whatever it is, never stops the others.
+    One bag's failure, whatever it is, never stops the others. A bag that holds several
+    runs (:func:`synchro_bag.run.load_runs`) gives one outcome per run.
     """
     outs = []
     for p in expand(paths):
         try:
             if p.is_dir() and not is_bag(p):
                 raise BagError(p, "no bag found in this directory (no metadata.yaml or .mcap file)")
-            run = load_run(p)
-            outs.append(Outcome(p, metrics.compute(run)))
+            # a bag that holds several runs gives one outcome per run (never a mixed metric)
+            for run in load_runs(p):
+                outs.append(Outcome(p, metrics.compute(run)))
         except Exception as exc:  # noqa: BLE001 - reported per bag, the batch goes on
             outs.append(Outcome(p, error=problem(p, exc)))
     return outs

@@ -1,6 +1,7 @@
 """``synchro-bag``: the command line over the bag tools.
 
-Exit codes: 0 success; 1 a check failed (``replay`` beyond tolerance); 2 bad
+Exit codes: 0 success; 1 a check failed (``replay`` beyond tolerance); 3 ``record``
+stopped by a write error (a full disk: one line with the path and the OS error); 2 bad
 input (a missing, truncated or corrupt bag, a bag without the contract's
 topics, a topic of an unexpected type, a bad option). With several bags, the
 good ones are still processed and each bad one gets one line on stderr. A bag
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Sequence
 
 from synchro_sim.outputs import (
@@ -83,14 +85,14 @@ def _cmd_analyze(a) -> int:
 def _load_runs(paths) -> tuple[list, bool]:
     from .batch import expand, is_bag, problem
     from synchro_msgs_py.bag.reader import BagError
-    from .run import load_run
+    from .run import load_runs
 
     runs, bad = [], False
     for p in expand(paths):
         try:
             if p.is_dir() and not is_bag(p):
                 raise BagError(p, "no bag found in this directory (no metadata.yaml or .mcap file)")
-            runs.append(load_run(p))
+            runs.extend(load_runs(p))  # each run of a bag on its own
         except Exception as exc:  # noqa: BLE001 - one line per bad bag, the others go on
             _err(problem(p, exc))
             bad = True
@@ -104,8 +106,14 @@ def _cmd_plot(a) -> int:
     runs, bad = _load_runs([a.bag])
     if not runs:
         return EXIT_INPUT
-    path = plot.save(plot.diagram(runs[0], title=a.title), a.output)
-    print(f"diagram: {path}")
+    # a bag of several runs: one diagram per run, OUT_run_NNNNNN.png (never one across runs)
+    out = Path(a.output)
+    for run in runs:
+        num = run.manifest.get("run_number")
+        dest = out if len(runs) == 1 else out.with_name(f"{out.stem}_run_{int(num):06d}{out.suffix}" if num is not None
+                                                        else f"{out.stem}_{runs.index(run)}{out.suffix}")
+        path = plot.save(plot.diagram(run, title=a.title), dest)
+        print(f"diagram: {path}")
     return EXIT_INPUT if bad else EXIT_OK
 
 
@@ -129,9 +137,11 @@ def _cmd_replay(a) -> int:
         check_output(a.json, "--json")
     rc = EXIT_OK
     results = []
+    from .run import load_runs
+
     for p in expand(a.bags):
         try:
-            r = replay.replay(p, tolerance=a.tolerance)
+            replayed = [replay.replay(run, tolerance=a.tolerance) for run in load_runs(p)]
         except replay.ReplayError as exc:
             _err(str(exc))
             rc = EXIT_INPUT
@@ -140,10 +150,11 @@ def _cmd_replay(a) -> int:
             _err(problem(p, exc))
             rc = EXIT_INPUT
             continue
-        results.append(r)
-        print(r.text())
-        if not r.ok:
-            rc = max(rc, EXIT_CHECK) if rc != EXIT_INPUT else rc
+        for r in replayed:  # each run of a bag on its own
+            results.append(r)
+            print(r.text())
+            if not r.ok:
+                rc = max(rc, EXIT_CHECK) if rc != EXIT_INPUT else rc
     if a.json:
         with OutputFiles() as files:
             files.write_text(a.json, dumps_json([r.to_dict() for r in results], indent=2) + "\n")
@@ -196,6 +207,37 @@ def _cmd_recover(a) -> int:
             _err(str(exc))
             rc = EXIT_INPUT
     return rc
+
+
+def _cmd_record(a) -> int:
+    from . import record
+    from synchro_msgs_py.bag.format import BagExistsError
+
+    try:
+        opts = record.RecordOptions(
+            output=a.output, namespace=a.namespace, topics=tuple(a.topics), all_topics=a.all,
+            regex=a.regex, exclude=a.exclude, per_run=a.per_run, max_duration_s=a.max_duration,
+            max_bag_size_mib=a.max_bag_size)
+    except ValueError as exc:
+        _err(str(exc))
+        return EXIT_INPUT
+    say = (lambda _line: None) if a.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
+    try:
+        res = record.record(opts, say=say)
+    except BagExistsError as exc:
+        _err(str(exc))
+        return EXIT_INPUT
+    except OSError as exc:  # the output cannot even be opened (a full disk, no permission)
+        _err(f"cannot write {exc.filename or opts.output}: {exc.strerror or exc}")
+        return record.EXIT_WRITE_ERROR
+    if res.write_error is not None:
+        e = res.write_error
+        _err(f"cannot write {e.filename or res.bags[-1]}: {e.strerror or e}; recording stopped, "
+             f"the bag keeps its complete chunks (synchro-bag recover {res.bags[-1]} once there is room)")
+        return record.EXIT_WRITE_ERROR
+    if not a.quiet:
+        print(res.text())
+    return EXIT_OK
 
 
 def _cmd_live(a) -> int:
@@ -278,6 +320,22 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="rebuild even a complete bag")
     p.add_argument("--no-keep", action="store_true", help="do not keep the damaged file as .orig")
     p.set_defaults(func=_cmd_recover)
+
+    p = sub.add_parser("record", help="record the simulation node's topics (as ros2 bag record does)")
+    p.add_argument("topics", nargs="*", metavar="TOPIC", help="more topics to record (besides the contract's)")
+    p.add_argument("-o", "--output", type=Path, default=None, metavar="DIR",
+                   help="bag directory (default rosbag2_<date>-<time>); never overwritten")
+    p.add_argument("--namespace", default="synchro", help="namespace of the simulation node (default synchro)")
+    p.add_argument("--all", action="store_true", help="every topic on the graph of an installed type")
+    p.add_argument("--regex", metavar="RE", help="also the topics whose name matches RE")
+    p.add_argument("--exclude", metavar="RE", help="leave out the topics whose name matches RE")
+    p.add_argument("--per-run", action="store_true",
+                   help="one bag per run: DIR/run_000/, run_001/, ... each starting at its reset")
+    p.add_argument("--max-duration", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--max-bag-size", type=float, metavar="MiB",
+                   help="split the bag into numbered files of about this size")
+    p.add_argument("-q", "--quiet", action="store_true")
+    p.set_defaults(func=_cmd_record)
 
     p = sub.add_parser("live", help="watch and drive the running simulation in Foxglove (WebSocket bridge)")
     p.add_argument("--namespace", default="synchro", help="namespace of the simulation node (default synchro)")

@@ -17,7 +17,8 @@ import numpy as np
 
 from synchro_msgs_py.bag.reader import Bag
 
-from .run import manifest_text
+from . import contract
+from .run import manifest_text, run_spans
 
 _CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
 _STAMPED_TYPE = "sensor_msgs/msg/JointState"
@@ -47,8 +48,26 @@ def _sim_span_s(clock, span) -> float | None:
     return float(sim[i[1]] - sim[i[0]]) * 1e-9
 
 
+def runs_of(bag: Bag) -> list[dict]:
+    """The runs a bag holds (:func:`synchro_bag.run.run_spans`): number, states, stamps.
+
+    Empty when the bag has no ``joint_states`` of the contract."""
+    try:
+        roles = contract.resolve_roles({n: t.msgtype for n, t in bag.topics.items()})
+    except contract.ContractError:
+        return []
+    js = bag.read([roles["state"]])[roles["state"]]
+    st = js["stamp_ns"] if len(js) else np.zeros(0, np.int64)
+    out = []
+    for number, a, b in run_spans(js.columns.get("run", np.zeros(0)) if len(js) else np.zeros(0), st):
+        out.append({"run": number, "states": int(b - a), "t_first_s": float(st[a]) * 1e-9,
+                    "t_last_s": float(st[b - 1]) * 1e-9,
+                    "log_span_s": float(js.log_time[b - 1] - js.log_time[a]) * 1e-9})
+    return out
+
+
 def describe(bag: Bag) -> dict:
-    """A JSON-ready description of a bag."""
+    """A JSON-ready description of a bag (its runs each on its own, under ``runs``)."""
     man, status = bag.manifest()
     dur = bag.duration
     clock = sim_clock(bag)
@@ -69,7 +88,7 @@ def describe(bag: Bag) -> dict:
     return {"bag": str(bag.path), "files": [str(f) for f in bag.files], "start_ns": bag.start_ns,
             "end_ns": bag.end_ns, "duration_s": dur, "sim_duration_s": sim_dur,
             "sim_time_source": clock[2] if clock else None, "message_count": bag.message_count,
-            "topics": topics, "manifest": man, "status": status,
+            "topics": topics, "runs": runs_of(bag), "manifest": man, "status": status,
             "metadata_records": sorted(bag.metadata)}
 
 
@@ -92,6 +111,12 @@ def text(bag: Bag) -> str:
         sim = "-" if t["rate_sim_hz"] is None else f"{t['rate_sim_hz']:.1f}"
         wall = "-" if t["rate_wall_hz"] is None else f"{t['rate_wall_hz']:.1f}"
         lines.append(f"{t['topic'].ljust(w)}  {t['type'].ljust(wt)}  {t['count']:>8}  {sim:>9}  {wall:>9}")
+    if len(d["runs"]) > 1 or (d["runs"] and d["runs"][0]["run"] is not None):
+        lines.append(f"runs:      {len(d['runs'])}")
+        for r in d["runs"]:
+            name = "-" if r["run"] is None else f"run_{r['run']:06d}"
+            lines.append(f"  {name}: {r['states']} states, stamps {r['t_first_s']:.3f} .. {r['t_last_s']:.3f} s "
+                         f"({r['log_span_s']:.3f} s wall)")
     if d["manifest"]:
         lines.append("manifest:")
         lines.extend("  " + ln for ln in manifest_text(d["manifest"]).splitlines())

@@ -24,7 +24,7 @@ from synchro_sim.params import SPEC_BY_NAME
 from . import metrics, plot
 from .batch import expand, is_bag, problem
 from synchro_msgs_py.bag.reader import BagError
-from .run import Run, load_run
+from .run import Run, load_runs
 
 # (metric, header, unit, format), the key results first
 _SUMMARY = (("t_sync", "t_sync", "s", ".4f"), ("t_engaged", "t_engaged", "s", ".4f"), ("feasible", "feasible", "", ""),
@@ -196,13 +196,13 @@ def build(campaign_dir: str | Path, output: str | Path, *, sweep: str | None = N
     mets: list[dict] = []
     for p in paths:
         try:
-            r = load_run(p)
-            m = metrics.compute(r)
+            got = [(r, metrics.compute(r)) for r in load_runs(p)]  # each run of a bag on its own
         except Exception as exc:  # noqa: BLE001 - listed in the report, the other runs go on
             res.errors.append(problem(p, exc))
             continue
-        runs.append(r)
-        mets.append(m)
+        for r, m in got:
+            runs.append(r)
+            mets.append(m)
     res.runs = [r.bag for r in runs]
     res.sweep = swept(runs, [sweep] if sweep else None)
     vars_ = [variables(r) for r in runs]

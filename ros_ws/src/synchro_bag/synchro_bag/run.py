@@ -36,6 +36,9 @@ from synchro_msgs_py.phases import PHASE_LABELS
 
 from . import contract
 
+#: Metadata record of the node's parameters at the start of run N (see synchro_bag.record).
+PARAMETERS_RECORD_PREFIX = "synchro_parameters_"
+
 
 @dataclass
 class Run:
@@ -99,14 +102,41 @@ def _joint_order(names: tuple[str, ...], path) -> list[int]:
     raise BagError(path, f"joint_states lacks joints {missing} (has {list(names)})")
 
 
-def load_run(bag: Bag | str | Path) -> Run:
-    """Decode a bag into a :class:`Run`.
+def run_spans(run_numbers: np.ndarray, stamps_ns: np.ndarray) -> list[tuple[int | None, int, int]]:
+    """``(run number or None, first, end)`` state index ranges of the runs in a bag.
 
-    Raises
-    ------
-    BagError
-        Unreadable bag, missing contract topics, or a contract topic of another type.
+    A run begins where the run marker of ``joint_states`` (``header.frame_id``,
+    :mod:`synchro_msgs_py.runs`; -1 when a message carries none) changes, or where the
+    stamp goes back (bags from before run markers): within one span stamps never go back.
     """
+    n = len(stamps_ns)
+    if n == 0:
+        return []
+    runs = np.asarray(run_numbers, np.int64) if len(run_numbers) == n else np.full(n, -1, np.int64)
+    st = np.asarray(stamps_ns, np.int64)
+    cut = np.flatnonzero((runs[1:] != runs[:-1]) | (st[1:] < st[:-1])) + 1
+    edges = [0, *cut.tolist(), n]
+    return [(None if runs[a] < 0 else int(runs[a]), a, b) for a, b in zip(edges[:-1], edges[1:])]
+
+
+def _take(s, mask: np.ndarray):
+    """The messages of a Series where ``mask`` holds (per-message columns sliced, constants kept)."""
+    from synchro_msgs_py.bag.reader import Series
+
+    n = len(s)
+    idx = np.flatnonzero(mask)
+    cols = {}
+    for k, v in s.columns.items():
+        if isinstance(v, np.ndarray) and v.ndim and v.shape[0] == n:
+            cols[k] = v[idx]
+        elif isinstance(v, list) and len(v) == n:
+            cols[k] = [v[i] for i in idx.tolist()]
+        else:
+            cols[k] = v
+    return Series(s.topic, s.msgtype, s.log_time[idx], s.publish_time[idx], cols)
+
+
+def _read(bag: Bag | str | Path):
     if not isinstance(bag, Bag):
         bag = open_bag(bag)
     try:
@@ -115,6 +145,101 @@ def load_run(bag: Bag | str | Path) -> Run:
         raise BagError(bag.path, f"not a synchronizer run: {exc}") from None
     wanted = [roles[k] for k in ("state", "command", "internal", "phase") if k in roles]
     series = bag.read(wanted)
+    if len(series[roles["state"]]) == 0:
+        raise BagError(bag.path, f"topic {roles['state']} has no messages")
+    return bag, roles, series
+
+
+def _run_manifest(bag: Bag, man: dict, number: int | None, index: int, total: int) -> dict:
+    """The bag's manifest for one of its runs: the node's parameters at that run's start
+    (``synchro_parameters_run_NNNNNN``, written by ``synchro-bag record``) replace the
+    bag-start ones; the run is named ``<bag>#run_NNNNNN`` when the bag holds several."""
+    from synchro_msgs_py.bag.format import decode_values
+    from synchro_msgs_py.runs import run_frame_id
+
+    if number is None and total == 1:
+        return man
+    out = dict(man)
+    if number is not None:
+        rec = bag.metadata.get(PARAMETERS_RECORD_PREFIX + run_frame_id(number))
+        if rec:
+            out.update({k: v for k, v in decode_values(rec).items() if k != "node_parameters"})
+        out["run_number"] = number
+    if total > 1:
+        base = str(man.get("run") or Path(bag.path).name)
+        out["run"] = f"{base}#{run_frame_id(number) if number is not None else f'part_{index}'}"
+    return out
+
+
+def load_runs(bag: Bag | str | Path) -> list[Run]:
+    """Every run of a bag, each on its own (see :func:`run_spans`); no series mixes two runs.
+
+    A run of the bag without any command (e.g. the node's run from its start, before the
+    controller's reset) never started and is left out, unless it is the only one.
+    Commands belong to the run whose first state was logged last before them; the other
+    topics (published before the state of their tick) to the run whose last state is the
+    first logged after them.
+
+    Raises
+    ------
+    BagError
+        As :func:`load_run`.
+    """
+    bag, roles, series = _read(bag)
+    js = series[roles["state"]]
+    spans = run_spans(js.columns.get("run", np.zeros(0)), js["stamp_ns"])
+    if len(spans) == 1:
+        man, status = bag.manifest()
+        return [_build(bag, roles, series, _run_manifest(bag, man, spans[0][0], 0, 1), status, 0, 1)]
+    log = js.log_time
+    first = np.array([log[a] for _n, a, _b in spans], np.int64)
+    last = np.array([log[b - 1] for _n, _a, b in spans], np.int64)
+    out, problems = [], []
+    for i, (number, a, b) in enumerate(spans):
+        lo_cmd = first[i]
+        hi_cmd = first[i + 1] if i + 1 < len(spans) else np.iinfo(np.int64).max
+        lo_other = last[i - 1] if i else np.iinfo(np.int64).min
+        part = {}
+        for role, topic in roles.items():
+            s = series.get(topic)
+            if s is None:
+                continue
+            if role == "state":
+                m = np.zeros(len(s), bool)
+                m[a:b] = True
+            elif role == "command":
+                m = (s.log_time >= lo_cmd) & (s.log_time < hi_cmd)
+            else:
+                m = (s.log_time > lo_other) & (s.log_time <= last[i])
+            part[topic] = _take(s, m)
+        man, status = bag.manifest()
+        try:
+            out.append(_build(bag, roles, part, _run_manifest(bag, man, number, i, len(spans)), status,
+                              i, len(spans)))
+        except BagError as exc:
+            problems.append(exc)
+    if not out:
+        raise problems[0]
+    return out
+
+
+def load_run(bag: Bag | str | Path) -> Run:
+    """Decode a bag that holds one run into a :class:`Run` (:func:`load_runs` for any bag).
+
+    Raises
+    ------
+    BagError
+        Unreadable bag, missing contract topics, a contract topic of another type, or a
+        bag that holds several runs that started (name them with :func:`load_runs`).
+    """
+    runs = load_runs(bag)
+    if len(runs) > 1:
+        raise BagError(runs[0].bag, f"holds {len(runs)} runs ({', '.join(r.name for r in runs)}): "
+                                    f"take them one by one")
+    return runs[0]
+
+
+def _build(bag: Bag, roles: dict, series: dict, man: dict, status: dict, _index: int, _total: int) -> Run:
     js = series[roles["state"]]
     if len(js) == 0:
         raise BagError(bag.path, f"topic {roles['state']} has no messages")
@@ -168,7 +293,6 @@ def load_run(bag: Bag | str | Path) -> Run:
                 j += 1
             phase[i] = cur
 
-    man, status = bag.manifest()
     mode = str(man.get("mode", "") or "")
     c = series[roles["command"]]
     if len(c) == 0:
@@ -187,7 +311,7 @@ def load_run(bag: Bag | str | Path) -> Run:
     else:
         state_of = np.clip(np.searchsorted(state_log, cmd_log, side="right") - 1, 0, None)
         t_cmd = t[state_of]
-    counts = {k: bag.topics[v].count for k, v in roles.items()}
+    counts = {k: (len(series[v]) if v in series else bag.topics[v].count) for k, v in roles.items()}
     return Run(bag=str(bag.path), manifest=man, topics=roles, counts=counts, t=t, q=q, qd=qd, effort=eff,
                internal=internal, phase=phase, t_cmd=np.asarray(t_cmd, float), force_cmd=force,
                mode=mode, period=period, stamp_ns=np.asarray(stamps, np.int64), cmd_state=state_of.astype(np.int64),

@@ -1,7 +1,8 @@
 """``synchro-controller --campaign FILE``: validate a campaign, run it, exit with its outcome.
 
 Exit codes: 0 campaign done; 1 a run failed; 2 bad command line or campaign file, or
-output that exists (nothing is run then); 128 + N interrupted by signal N.
+output that exists (nothing is run then); 3 a write error (a full disk) ended the
+campaign (one line naming the path and the OS error); 128 + N interrupted by signal N.
 """
 from __future__ import annotations
 
@@ -71,7 +72,10 @@ def main(argv: Sequence[str] | None = None) -> int:
               + " (choose another --output or remove them)", file=sys.stderr)
         return 2
     try:
-        return runner.run()
+        rc = runner.run()
+        if runner.error_line:
+            print(f"synchro-controller: {runner.error_line}", file=sys.stderr)
+        return rc
     except CampaignError as exc:
         print(f"synchro-controller: {exc}", file=sys.stderr)
         return 2

@@ -43,9 +43,15 @@ SIGINT / SIGTERM: the current run ends at once, its bag is closed as a finished 
 marked ``interrupted``, the summaries are written with the runs done, a simulation node
 started here is stopped, and the exit code is 128 + the signal number.
 
+Write errors (a full disk): the run in progress fails, its bag keeps the chunks written
+completely (no summary or ``metadata.yaml``; ``synchro-bag recover`` rebuilds it once
+there is room), its row in the summaries says ``failed`` with the path and the OS error,
+no temp file is left, and the campaign stops there with one line on stderr naming the
+path and the OS error.
+
 Exit codes: 0 campaign done; 1 a run failed (simulation node not reachable, refused
 parameters, a stalled loop); 2 bad command line or campaign file, or output that exists
-(nothing is run then); 128 + N interrupted by signal N.
+(nothing is run then); 3 a write error ended the campaign; 128 + N interrupted by signal N.
 """
 from __future__ import annotations
 
@@ -73,8 +79,17 @@ __all__ = ["CampaignRunner", "RunFailed"]
 DEFAULT_SIM_NODE = "simulation_node"
 
 
+#: Exit code of a campaign ended by a write error (e.g. a full disk).
+EXIT_WRITE_ERROR = 3
+
+
 class RunFailed(RuntimeError):
     """A run could not be carried out (the campaign goes on with the next one)."""
+
+
+def write_error_text(exc: OSError, where) -> str:
+    """``cannot write <path>: <OS error>`` (the path the error names, else ``where``)."""
+    return f"cannot write {exc.filename or where}: {exc.strerror or exc}"
 
 
 def _progress(total: int, desc: str, unit: str, enabled: bool, position: int = 0, leave=True):
@@ -123,6 +138,9 @@ class CampaignRunner:
                                control_rate=campaign.publish_rate / campaign.hold_ticks,
                                sim_args=self.sim_args, log=log)
         self._run: RunState | None = None
+        #: the OS error (a full disk) that ended the campaign, and its one line for stderr
+        self.write_error: OSError | None = None
+        self.error_line = ""
 
     # ------------------------------------------------------------------ checks
     def existing_outputs(self) -> list[Path]:
@@ -140,7 +158,7 @@ class CampaignRunner:
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
 
-        from .recorder import Recorder
+        from synchro_bag.recorder import Recorder
         from .sim_client import SimClient
 
         if not rclpy.ok():
@@ -320,14 +338,18 @@ class CampaignRunner:
         wall_timeout = spec.end.wall_timeout or (
             30.0 + 50.0 * spec.end.timeout if self.c.mode == "lockstep" else 30.0 + 3 * spec.end.timeout)
         trace = RunTrace(self.period_ns)
-        self.recorder.start_bag(bag_dir, manifest=self._manifest(spec, index), custom_data={
-            "synchro.campaign": self.c.name, "synchro.run": spec.name,
-            "synchro.profile": spec.profile_text, "synchro.mode": self.c.mode})
         status, error = "complete", ""
         run = self._new_run(spec, trace, n_max)
         wall0 = time.monotonic()
         bar = _progress(n_max, spec.name, "tick", self.progress, position=1, leave=False)
         try:
+            try:
+                self.recorder.start_bag(bag_dir, manifest=self._manifest(spec, index), custom_data={
+                    "synchro.campaign": self.c.name, "synchro.run": spec.name,
+                    "synchro.profile": spec.profile_text, "synchro.mode": self.c.mode})
+            except OSError as exc:  # a full disk before the run began
+                self.write_error = exc
+                raise RunFailed(write_error_text(exc, bag_dir)) from None
             self._check_state_publishers(wait=10.0)
             wanted = {**self._base_params, **spec.parameters}
             self._set_params({k: v for k, v in wanted.items() if self._node_params.get(k) != v})
@@ -357,9 +379,11 @@ class CampaignRunner:
                     what = "tick 0 after reset" if not run.started else f"tick {trace.ticks}"
                     raise RunFailed(f"no state from the simulation node for {stall:g} s "
                                     f"(waiting for {what})")
+                if self.recorder.write_error is not None:  # a full disk: the run cannot be recorded
+                    raise RunFailed(write_error_text(self.recorder.write_error, bag_dir))
                 if self._sim_dead():
                     raise RunFailed("the simulation node exited "
-                                    f"(code {self._sim.returncode}); see simulation_node.log")
+                                    f"(code {self._sim.returncode}); see {self._sim.log_dir / 'simulation_node.log'}")
             if run.error:
                 raise RunFailed(run.error)
             if self.stop.is_set() and not run.done:
@@ -414,12 +438,24 @@ class CampaignRunner:
         status_rec = {k: row[k] for k in ("status", "end_reason", "t_sync", "t_engaged", "feasible",
                                           "clash", "peak_force", "ticks", "commands")}
         rec = self.recorder
-        try:
-            summary = rec.stop_bag(interrupted=interrupted, reason=reason, status=status_rec)
-            row["bag_messages"] = summary.message_count
-        except Exception as exc:  # noqa: BLE001 - the bag could not be finished
-            rec.note_error(f"close: {type(exc).__name__}: {exc}")
+        if rec.recording:
+            try:
+                summary = rec.stop_bag(interrupted=interrupted, reason=reason, status=status_rec)
+                row["bag_messages"] = summary.message_count
+            except Exception as exc:  # noqa: BLE001 - the bag could not be finished
+                if not isinstance(exc, OSError) or rec.write_error is None:
+                    rec.note_error(f"close: {type(exc).__name__}: {exc}")
+                row["bag_messages"] = None
+        else:  # it could not be opened
             row["bag_messages"] = None
+        if rec.write_error is not None and self.write_error is None:
+            self.write_error = rec.write_error
+        if self.write_error is not None:
+            row["status"] = "failed"
+            row["bag_status"] = "failed: complete chunks kept, synchro-bag recover once there is room"
+            what = write_error_text(self.write_error, row.get("bag", ""))
+            if what not in (row.get("error") or ""):
+                row["error"] = f"{row['error']}; {what}" if row.get("error") else what
         counts = rec.counts()
         row["recorded_messages"] = sum(v["recorded"] for v in counts.values())
         row["recorder_counts"] = {t: v["recorded"] for t, v in counts.items()}
@@ -474,9 +510,18 @@ class CampaignRunner:
                     break
                 row = self._run_one(spec, i)
                 self.rows.append(row)
-                write_campaign_results(self.out_dir, self._campaign_info(), self.rows)
+                try:
+                    write_campaign_results(self.out_dir, self._campaign_info(), self.rows)
+                except OSError as exc:
+                    self.write_error = self.write_error or exc
                 bar.update(1)
                 self._report(i, row)
+                if self.write_error is not None:
+                    # a full disk: every later run would fail the same way
+                    rc = EXIT_WRITE_ERROR
+                    self.error_line = (f"{write_error_text(self.write_error, self.out_dir)}; campaign "
+                                       f"stopped after run {i} of {len(self.c.runs)} ({spec.name} failed)")
+                    break
                 if row["status"] == "failed":
                     rc = 1
                     if self._sim_dead():

@@ -10,13 +10,18 @@ from typing import Callable, Sequence
 
 from synchro_msgs_py.side_channels import PARENT_PID_ENV
 
+#: Where a campaign keeps its simulation node's log and pid file (hidden: the bag tools skip it).
+SIDE_DIR = ".simulation_node"
+
 
 class SimProcess:
-    """``python -m synchro_sim_node`` for one campaign; log and pid file in ``out_dir``."""
+    """``python -m synchro_sim_node`` for one campaign; its log and pid file in the hidden
+    folder ``out_dir/.simulation_node/`` (nothing but bags and the summaries beside them)."""
 
     def __init__(self, out_dir: Path, *, namespace: str, mode: str, publish_rate: float,
                  control_rate: float | None = None, sim_args: Sequence[str] = (), log: Callable[[str], None] = print):
         self.out_dir = out_dir
+        self.log_dir = out_dir / SIDE_DIR
         self.argv = [sys.executable, "-m", "synchro_sim_node", "--ros-args",
                      "-r", f"__ns:=/{namespace}",
                      "-p", f"mode:={mode}", "-p", f"publish_rate:={publish_rate!r}",
@@ -26,8 +31,8 @@ class SimProcess:
         self.proc: subprocess.Popen | None = None
 
     def start(self) -> None:
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        log = open(self.out_dir / "simulation_node.log", "ab")
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        log = open(self.log_dir / "simulation_node.log", "ab")
         self.log(f"starting the simulation node: {' '.join(self.argv[1:])}")
         # Own session: a Ctrl-C reaches only us, and we stop the node after closing the
         # bag. PARENT_PID_ENV: the node goes too if we are killed outright. (No
@@ -36,7 +41,7 @@ class SimProcess:
         self.proc = subprocess.Popen(self.argv, stdout=log, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, start_new_session=True, env=env)
         log.close()
-        (self.out_dir / "simulation_node.pid").write_text(f"pid {self.proc.pid}\n")
+        (self.log_dir / "simulation_node.pid").write_text(f"pid {self.proc.pid}\n")
 
     def stop(self) -> None:
         p = self.proc

@@ -218,25 +218,34 @@ def write_campaign_results(out_dir: str | Path, campaign: Mapping[str, Any],
                            rows: Sequence[Mapping[str, Any]]) -> tuple[Path, Path]:
     """Write ``summary.csv`` and ``summary.json`` into ``out_dir`` (the campaign's bag dir).
 
-    Rewritten after every run, so an interrupted campaign still has the runs done.
+    Rewritten after every run, so an interrupted campaign still has the runs done. On an
+    OS error (a full disk) the temp files are removed, the previous summaries stay, and
+    the OSError names the file.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     phase_cols = [f"dur_{p}" for p in PHASES]
     cols = list(SUMMARY_COLUMNS) + phase_cols
     tmp_csv = out / ".summary.csv.tmp"
-    with open(tmp_csv, "w", newline="", encoding="utf-8") as f:
-        w = csv.writer(f)
-        w.writerow(cols)
-        for r in rows:
-            durs = {f"dur_{p}": d for p, d in (r.get("durations") or {}).items()}
-            w.writerow([_csv_value(r.get(c, durs.get(c))) for c in cols])
     tmp_json = out / ".summary.json.tmp"
-    tmp_json.write_text(json.dumps({"campaign": dict(campaign), "runs": list(rows)}, indent=2,
-                                   default=_json_default), encoding="utf-8")
     csv_path, json_path = out / "summary.csv", out / "summary.json"
-    tmp_csv.replace(csv_path)
-    tmp_json.replace(json_path)
+    target = csv_path
+    try:
+        with open(tmp_csv, "w", newline="", encoding="utf-8") as f:
+            w = csv.writer(f)
+            w.writerow(cols)
+            for r in rows:
+                durs = {f"dur_{p}": d for p, d in (r.get("durations") or {}).items()}
+                w.writerow([_csv_value(r.get(c, durs.get(c))) for c in cols])
+        target = json_path
+        tmp_json.write_text(json.dumps({"campaign": dict(campaign), "runs": list(rows)}, indent=2,
+                                       default=_json_default), encoding="utf-8")
+        tmp_csv.replace(csv_path)
+        tmp_json.replace(json_path)
+    except OSError as exc:  # a full disk: no temp file left behind, the error names the file
+        tmp_csv.unlink(missing_ok=True)
+        tmp_json.unlink(missing_ok=True)
+        raise OSError(exc.errno, exc.strerror, str(target)) from None
     return csv_path, json_path
 
 

@@ -1,4 +1,10 @@
-"""Records every contract topic into rosbag2 bags: raw subscriptions, a writer thread.
+"""Records topics into rosbag2 bags: raw subscriptions, a writer thread.
+
+The one recorder of the project: ``synchro-bag record`` (:mod:`synchro_bag.record`)
+and ``synchro-controller`` both record through it. By default it subscribes to every
+topic of the contract's table (:data:`synchro_msgs_py.topics.TOPICS`, resolved under the
+namespace, ``/clock`` and ``/diagnostics`` included); :meth:`Recorder.subscribe` adds any
+other topic of an installed type, also while recording (a topic that appears later).
 
 Each topic has one ``raw=True`` subscription, so what goes into the bag is exactly the
 CDR bytes that came over the wire. The subscription callback (executor thread) stamps
@@ -81,7 +87,7 @@ class TopicStats:
         return self.gaps
 
 
-_MSG, _TOPIC, _OPEN, _CLOSE, _STOP = range(5)
+_MSG, _TOPIC, _OPEN, _CLOSE, _STOP, _META = range(6)
 #: error messages kept per bag (the counts are complete)
 MAX_ERROR_MESSAGES = 10
 
@@ -105,14 +111,15 @@ class Recorder:
 
     def __init__(self, node, *, namespace: str = ct.NAMESPACE, queue_size: int = 20000,
                  flush_interval: float = 1.0, chunk_size: int = rb.DEFAULT_CHUNK_SIZE,
-                 depth: int = 1000):
+                 depth: int = 1000, contract: bool = True):
         self.node = node
         self.chunk_size = int(chunk_size)
         self.flush_interval = float(flush_interval)
-        self.topics = contract_topics(namespace)
-        self.stats: dict[str, TopicStats] = {name: TopicStats() for name, _t, _c in self.topics}
-        self._listeners: dict[str, list[Callable[[bytes, dict], None]]] = {
-            name: [] for name, _t, _c in self.topics}
+        self.depth = int(depth)
+        self.topics: list[tuple[str, str, str]] = []
+        self.stats: dict[str, TopicStats] = {}
+        self._listeners: dict[str, list[Callable[[bytes, dict], None]]] = {}
+        self._gates: dict[str, list[Callable[[bytes, dict], None]]] = {}
         self._queue: queue.Queue = queue.Queue(maxsize=int(queue_size))
         self.queue_size = int(queue_size)
         self.blocked = 0           # callbacks that had to wait for queue room
@@ -121,41 +128,86 @@ class Recorder:
         self.dropped = 0           # messages handed to the writer that are not in the bag
         self.errors = 0            # failed bag operations (writes, channels, flushes)
         self.error_messages: list[str] = []
+        #: the first OS error (a full disk) of the current/last bag: its bag is given up
+        self.write_error: OSError | None = None
         self._bag: rb.BagWriter | None = None
         self._recording = False
         self._channel_made: set[str] = set()   # topics of the current bag with a channel
-        self._type_of = {name: type_name for name, type_name, _c in self.topics}
+        self._type_of: dict[str, str] = {}
         self._thread = threading.Thread(target=self._writer_loop, name="synchro-bag-writer",
                                         daemon=True)
         self._thread.start()
         self._subs: dict = {}
-        from rclpy.event_handler import SubscriptionEventCallbacks
-        from rclpy.qos import QoSProfile
+        if contract:
+            for name, type_name, contract_name in contract_topics(namespace):
+                self.subscribe(name, type_name, contract_name=contract_name)
 
-        for name, _type_name, contract_name in self.topics:
+    def subscribe(self, name: str, type_name: str, *, contract_name: str | None = None,
+                  qos=None) -> None:
+        """Record topic ``name`` (resolved) of type ``type_name`` from now on.
+
+        A contract topic gets its contract QoS; any other the QoS its publishers offer
+        now (reliable unless one offers best effort, transient local when all do), as
+        ``ros2 bag record`` adapts it. Call it from the thread that spins the executor.
+        """
+        from rclpy.event_handler import SubscriptionEventCallbacks
+
+        if name in self._subs:
+            return
+        if contract_name is not None:
             spec = cqos.qos_spec(contract_name)
-            profile: QoSProfile = spec.to_profile()
-            profile.depth = max(spec.depth, depth)  # a deep reader queue absorbs stalls
+            profile = spec.to_profile()
+            profile.depth = max(spec.depth, self.depth)  # a deep reader queue absorbs stalls
             msg_cls = ct.topic_spec(contract_name).msg_class
-            # no default QoS-event handlers: each would be one more entity in every wait
-            self._subs[name] = node.create_subscription(
-                msg_cls, name, self._make_callback(name), profile, raw=True,
-                event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+        else:
+            profile = qos if qos is not None else self._adapted_qos(name)
+            msg_cls = ct._import_interface(type_name)
+        self.topics.append((name, type_name, contract_name or ""))
+        self.stats[name] = TopicStats()
+        self._listeners[name] = []
+        self._gates[name] = []
+        self._type_of[name] = type_name
+        # no default QoS-event handlers: each would be one more entity in every wait
+        self._subs[name] = self.node.create_subscription(
+            msg_cls, name, self._make_callback(name), profile, raw=True,
+            event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+        if self._recording:
+            self._note_publishers(name)
+
+    def _adapted_qos(self, name: str):
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+        infos = self.node.get_publishers_info_by_topic(name)
+        best_effort = any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos)
+        latched = bool(infos) and all(
+            i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
+        return QoSProfile(
+            depth=self.depth,
+            reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
     # ------------------------------------------------------------------ listeners
     def add_listener(self, topic: str, fn: Callable[[bytes, dict], None]) -> None:
         """Call ``fn(raw_bytes, message_info)`` for every message on ``topic`` (resolved)."""
         self._listeners[topic].append(fn)
 
+    def add_gate(self, topic: str, fn: Callable[[bytes, dict], None]) -> None:
+        """Call ``fn(raw_bytes, message_info)`` for every message on ``topic`` *before* it is
+        recorded: ``fn`` may start the next bag (``--per-run``) so the message goes into it."""
+        self._gates[topic].append(fn)
+
     def _make_callback(self, topic: str):
         stats = self.stats[topic]
         listeners = self._listeners[topic]
+        gates = self._gates[topic]
         q = self._queue
         now = time.time_ns
 
         def _cb(raw: bytes, info: dict) -> None:
             t = now()
             stats.received += 1
+            for fn in gates:
+                fn(raw, info)
             if self._recording:
                 if topic not in self._channel_made:
                     self._make_channel(topic)
@@ -210,14 +262,20 @@ class Recorder:
         self._queue.put((_TOPIC, self._spec_now(topic)))
 
     def start_bag(self, bag_dir: str | Path, *, manifest: Mapping[str, Any] | None = None,
-                  custom_data: Mapping[str, str] | None = None) -> rb.BagWriter:
-        """Open a new bag (refused if it exists) and start recording into it."""
+                  custom_data: Mapping[str, str] | None = None,
+                  max_file_size: int | None = None) -> rb.BagWriter:
+        """Open a new bag (refused if it exists) and start recording into it.
+
+        ``max_file_size`` (bytes): split the bag into numbered files of about that size.
+        An OS error (a full disk) while opening it is raised here, naming the path.
+        """
         if self._recording:
             raise RuntimeError("a bag is already being recorded")
         man = dict(manifest or {})
         man.setdefault("package_versions", package_versions())  # provenance: the writer takes it as given
         bag = rb.BagWriter(bag_dir, manifest=man, custom_data=custom_data,
-                           chunk_size=self.chunk_size, schemas=schema_and_hash)
+                           chunk_size=self.chunk_size, schemas=schema_and_hash,
+                           max_file_size=max_file_size)
         for name, st in self.stats.items():
             st.reset()
             self._note_publishers(name)
@@ -226,6 +284,15 @@ class Recorder:
         self._bag = bag
         self._recording = True
         return bag
+
+    def add_metadata(self, name: str, values: Mapping[str, Any]) -> None:
+        """Write a Metadata record into the current bag, in order with its messages."""
+        if self._recording:
+            self._queue.put((_META, name, dict(values)))
+
+    @property
+    def recording(self) -> bool:
+        return self._recording
 
     def recorded(self, topic: str) -> int:
         """Messages of ``topic`` handed to the current (or last) bag."""
@@ -296,13 +363,23 @@ class Recorder:
                         dirty = True
                     except Exception as exc:  # noqa: BLE001 - counted, the run is failed
                         self.dropped += 1
-                        self.note_error(f"write {item[1]}: {type(exc).__name__}: {exc}")
+                        if bag is None or bag.failed is None:
+                            self._failed(bag, f"write {item[1]}", exc)
                 elif kind == _TOPIC:
                     self._add_topic(bag, item[1])
+                elif kind == _META:
+                    try:
+                        if bag is None:
+                            raise RuntimeError("no bag open")
+                        bag.add_metadata(item[1], item[2])
+                    except Exception as exc:  # noqa: BLE001 - counted, the run is failed
+                        if bag is None or bag.failed is None:
+                            self._failed(bag, f"metadata {item[1]}", exc)
                 elif kind == _OPEN:
                     bag = item[1]
                     last_flush, dirty = now, False
                     self.dropped, self.errors, self.error_messages = 0, 0, []
+                    self.write_error = None
                 elif kind == _CLOSE:
                     _, kw, late, done, result = item
                     try:
@@ -313,6 +390,9 @@ class Recorder:
                         kw["status"] = self._status_with_errors(kw.get("status"))
                         result.append(bag.close(**kw))
                     except BaseException as exc:  # noqa: BLE001 - hand it to the caller
+                        if isinstance(exc, OSError) and self.write_error is None:
+                            self.write_error = exc
+                            self.note_error(f"close: {type(exc).__name__}: {exc}")
                         result.append(exc)
                     bag = None
                     done.set()
@@ -322,16 +402,29 @@ class Recorder:
                 try:
                     bag.flush()
                 except Exception as exc:  # noqa: BLE001 - counted, the run is failed
-                    self.note_error(f"flush: {type(exc).__name__}: {exc}")
+                    if bag.failed is None:
+                        self._failed(bag, "flush", exc)
                 last_flush, dirty = now, False
+
+    def _failed(self, bag: rb.BagWriter | None, what: str, exc: BaseException) -> None:
+        """A bag operation failed. An OS error (a full disk) gives the bag up: it keeps its
+        complete chunks (recoverable), later messages are dropped and counted."""
+        self.note_error(f"{what}: {type(exc).__name__}: {exc}")
+        if isinstance(exc, OSError):
+            if self.write_error is None:
+                self.write_error = exc
+            if bag is not None:
+                bag.fail(exc)
 
     def _add_topic(self, bag: rb.BagWriter | None, spec: rb.TopicMetadata) -> None:
         try:
             if bag is None:
                 raise RuntimeError("no bag open")
+            if bag.failed is not None:
+                return
             bag.add_topic(spec)
         except Exception as exc:  # noqa: BLE001 - its messages then count as dropped
-            self.note_error(f"channel {spec.name}: {type(exc).__name__}: {exc}")
+            self._failed(bag, f"channel {spec.name}", exc)
 
     def _status_with_errors(self, status: Mapping[str, Any] | None) -> dict[str, Any]:
         out = dict(status or {})

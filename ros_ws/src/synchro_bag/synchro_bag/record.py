@@ -1,0 +1,408 @@
+"""``synchro-bag record``: record the simulation node's topics, whoever drives it.
+
+Used the way ``ros2 bag record`` is (there is no rosbag2 on PyPI)::
+
+    synchro-bag record [-o DIR] [--namespace NS] [TOPIC ...] [--all] [--regex RE]
+                       [--exclude RE] [--per-run] [--max-duration S] [--max-bag-size MiB]
+
+* Topics: by default every topic of the contract's table
+  (:data:`synchro_msgs_py.topics.TOPICS`) under the namespace, ``/clock`` and
+  ``/diagnostics`` included, each with its contract QoS; the named ``TOPIC`` s too
+  (relative names are put under the root, as ``ros2 bag record`` does); ``--all`` every
+  topic on the graph whose type is installed (its ``ros2msg`` schema is built from the
+  installed ``.msg`` files); ``--regex`` the topics whose name matches; ``--exclude``
+  leaves out the matching ones (except the contract's). The graph is looked at every
+  half second, so topics that appear later are picked up.
+* The bag: the recorder of :mod:`synchro_bag.recorder` (exact raw bytes, rosbag2 Jazzy
+  MCAP layout, statistics, crash-safe chunks). SIGINT/SIGTERM finish it; after a SIGKILL
+  ``synchro-bag recover DIR`` rebuilds it. An existing ``DIR`` is never overwritten.
+  ``--max-bag-size`` splits the bag into ``DIR_0.mcap``, ``DIR_1.mcap``, ... which
+  ``metadata.yaml`` lists, as rosbag2 does.
+* Parameters: the simulation node's ROS parameters are read over its parameter services
+  when recording starts (into the manifest: ``parameters`` (the model's), ``mode``,
+  ``publish_rate``, ``period_ns``, ``dt_max``, ``control_rate``, ``node_parameters``)
+  and at every run boundary (the latched ``run`` topic), as a Metadata record
+  ``synchro_parameters_run_NNNNNN`` per run, so ``replay`` and ``analyze`` work on bags
+  of any controller.
+* ``--per-run``: one bag per run, ``DIR/run_000/``, ``DIR/run_001/``, ... A new bag
+  begins at the run boundary: the ``run`` message of the next run, or a ``joint_states``
+  whose ``header.frame_id`` names a later run, whichever arrives first; it goes into the
+  new bag. Each bag's manifest holds the node's run number (``run_number``).
+
+Exit codes: 0 recorded (stopped by SIGINT/SIGTERM or ``--max-duration``); 2 bad option
+or an existing output; 3 a write error (a full disk): one line naming the path and
+the OS error, the bag in progress is given up with its complete chunks
+(``synchro-bag recover`` once there is room) and recording stops.
+"""
+from __future__ import annotations
+
+import re
+import signal
+import struct
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from synchro_msgs_py import topics as ct
+from synchro_msgs_py.runs import run_of_frame_id
+from synchro_msgs_py.schemas import schema_and_hash
+from synchro_sim.params import PARAM_SPECS
+
+from .run import PARAMETERS_RECORD_PREFIX
+
+__all__ = ["RecordOptions", "RecordResult", "record", "EXIT_WRITE_ERROR"]
+
+#: Exit code of a write error (a full disk), for ``synchro-bag record`` and ``synchro-controller``.
+EXIT_WRITE_ERROR = 3
+_MIB = 1 << 20
+
+
+@dataclass(frozen=True)
+class RecordOptions:
+    """What ``synchro-bag record`` records (see the module docstring)."""
+
+    output: Path | None = None
+    namespace: str = ct.NAMESPACE
+    topics: tuple[str, ...] = ()
+    all_topics: bool = False
+    regex: str | None = None
+    exclude: str | None = None
+    per_run: bool = False
+    max_duration_s: float | None = None
+    max_bag_size_mib: float | None = None
+    sim_node: str = "simulation_node"
+    discovery_period_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("regex", "exclude"):
+            val = getattr(self, name)
+            if val is not None:
+                try:
+                    re.compile(val)
+                except re.error as exc:
+                    raise ValueError(f"--{name} {val[:80]!r} is not a regular expression: {exc}") from None
+        if self.max_duration_s is not None and not (self.max_duration_s > 0):
+            raise ValueError(f"--max-duration must be > 0 s, got {self.max_duration_s!r}")
+        if self.max_bag_size_mib is not None and not (self.max_bag_size_mib > 0):
+            raise ValueError(f"--max-bag-size must be > 0 MiB, got {self.max_bag_size_mib!r}")
+        for t in self.topics:
+            if not t or any(c.isspace() for c in t):
+                raise ValueError(f"topic {t[:80]!r} is not a topic name")
+
+    @property
+    def max_file_size(self) -> int | None:
+        return None if self.max_bag_size_mib is None else max(1, int(self.max_bag_size_mib * _MIB))
+
+    @property
+    def named(self) -> set[str]:
+        return {t if t.startswith("/") else f"/{t}" for t in self.topics}
+
+    def wants(self, name: str) -> bool:
+        """Whether a topic found on the graph (not of the contract) is to be recorded."""
+        if self.exclude is not None and re.search(self.exclude, name):
+            return False
+        if name in self.named or self.all_topics:
+            return True
+        return self.regex is not None and re.search(self.regex, name) is not None
+
+
+@dataclass
+class RecordResult:
+    """What was recorded: the bags, why it stopped, a write error if one ended it."""
+
+    bags: list[Path] = field(default_factory=list)
+    messages: int = 0
+    reason: str = ""
+    write_error: OSError | None = None
+    skipped_types: dict[str, str] = field(default_factory=dict)  # topic -> type not installed
+
+    def text(self) -> str:
+        lines = [f"recorded {self.messages} messages into {len(self.bags)} bag(s) ({self.reason})"]
+        lines += [f"  {b}" for b in self.bags]
+        lines += [f"  not recorded: {t} ({ty}: type not installed)" for t, ty in sorted(self.skipped_types.items())]
+        return "\n".join(lines)
+
+
+def default_output() -> Path:
+    """``rosbag2_YYYY_MM_DD-HH_MM_SS`` in the current folder, as ``ros2 bag record`` names it."""
+    return Path(time.strftime("rosbag2_%Y_%m_%d-%H_%M_%S"))
+
+
+def run_of_joint_states(raw: bytes) -> int | None:
+    """The run number in a raw ``sensor_msgs/JointState``'s ``header.frame_id`` (None: none).
+
+    CDR: 4-byte encapsulation, stamp (int32 sec, uint32 nanosec), then the frame id as
+    a uint32 length (with its NUL) and the characters.
+    """
+    if len(raw) < 16:
+        return None
+    endian = "<" if raw[1] & 1 else ">"
+    (n,) = struct.unpack_from(endian + "I", raw, 12)
+    if n < 1 or 16 + n > len(raw):
+        return None
+    return run_of_frame_id(bytes(raw[16:16 + n - 1]).decode("ascii", "replace"))
+
+
+def run_of_run_message(raw: bytes) -> int | None:
+    """The number a raw ``std_msgs/UInt32`` on the ``run`` topic carries."""
+    if len(raw) < 8:
+        return None
+    return struct.unpack_from("<I" if raw[1] & 1 else ">I", raw, 4)[0]
+
+
+class _NodeParameters:
+    """The simulation node's parameters, over its list/get parameter services (asynchronous)."""
+
+    def __init__(self, node, fqn: str):
+        from rcl_interfaces.srv import GetParameters, ListParameters
+
+        self.fqn = fqn
+        self._list = node.create_client(ListParameters, f"{fqn}/list_parameters")
+        self._get = node.create_client(GetParameters, f"{fqn}/get_parameters")
+
+    def ready(self) -> bool:
+        return self._list.service_is_ready() and self._get.service_is_ready()
+
+    def read(self, done: Callable[[dict[str, Any]], None]) -> None:
+        """Read every parameter; ``done({name: value})`` from the executor when known."""
+        from rcl_interfaces.srv import GetParameters, ListParameters
+        from rclpy.parameter import parameter_value_to_python
+
+        if not self.ready():
+            return
+
+        def got_names(fut) -> None:
+            res = fut.result()
+            if res is None:
+                return
+            names = list(res.result.names)
+            req = GetParameters.Request()
+            req.names = names
+
+            def got_values(fut2) -> None:
+                r = fut2.result()
+                if r is not None and len(r.values) == len(names):
+                    done({n: parameter_value_to_python(v) for n, v in zip(names, r.values)})
+
+            self._get.call_async(req).add_done_callback(got_values)
+
+        self._list.call_async(ListParameters.Request()).add_done_callback(got_names)
+
+
+def manifest_from_parameters(values: dict[str, Any]) -> dict[str, Any]:
+    """Manifest fields the bag tools use, from the node's parameter values."""
+    names = [s.name for s in PARAM_SPECS]
+    out: dict[str, Any] = {"node_parameters": dict(values)}
+    model = {n: float(values[n]) for n in names if isinstance(values.get(n), (int, float))}
+    if model:
+        out["parameters"] = model
+    for key in ("mode", "publish_rate", "dt_max", "control_rate"):
+        if key in values:
+            out[key] = values[key]
+    rate = values.get("publish_rate")
+    if isinstance(rate, (int, float)) and rate > 0:
+        out["period_ns"] = int(round(1e9 / float(rate)))
+    return out
+
+
+class BagRecorder:
+    """``synchro-bag record`` on an rclpy node: topic selection, discovery, per-run bags."""
+
+    def __init__(self, options: RecordOptions, node, *, say: Callable[[str], None] = print):
+        from .recorder import Recorder
+
+        self.o = options
+        self.node = node
+        self.say = say
+        self.out = Path(options.output) if options.output is not None else default_output()
+        ns = options.namespace.strip("/")
+        self.run_topic = ct.resolve(ct.RUN, ns)
+        self.js_topic = ct.resolve(ct.JOINT_STATES, ns)
+        fqn = options.sim_node if options.sim_node.startswith("/") else (
+            f"/{ns}/{options.sim_node}" if ns else f"/{options.sim_node}")
+        self.params = _NodeParameters(node, fqn)
+        self.node_values: dict[str, Any] = {}
+        max_file = options.max_file_size
+        chunk = None if max_file is None else max(64 * 1024, min(768 * 1024, max_file // 4))
+        kw = {} if chunk is None else {"chunk_size": chunk}
+        self.rec = Recorder(node, namespace=ns, **kw)
+        self.result = RecordResult()
+        self.run_number: int | None = None
+        self.index = 0
+        self._lock = threading.Lock()
+        self.rec.add_gate(self.run_topic, self._on_run_message)
+        if options.per_run:
+            self.rec.add_gate(self.js_topic, self._on_joint_states)
+
+    # ------------------------------------------------------------------ bags
+    def bag_dir(self) -> Path:
+        return self.out / f"run_{self.index:03d}" if self.o.per_run else self.out
+
+    def manifest(self) -> dict[str, Any]:
+        man: dict[str, Any] = {"recorder": "synchro-bag record", "command_line": " ".join(sys.argv),
+                               "namespace": self.o.namespace, "simulation_node": self.params.fqn}
+        man.update(manifest_from_parameters(self.node_values) if self.node_values else {})
+        if self.run_number is not None:
+            man["run_number"] = self.run_number
+        if self.o.per_run:
+            man["run"] = f"run_{self.index:03d}"
+        return man
+
+    def start(self) -> None:
+        """Open the first bag (refused when the output exists)."""
+        if self.o.per_run:
+            if self.out.exists():
+                from synchro_msgs_py.bag.format import BagExistsError
+
+                raise BagExistsError(f"refusing to overwrite: {str(self.out)!r} already exists")
+            self.out.mkdir(parents=True)
+        self._open()
+
+    def _open(self) -> None:
+        path = self.bag_dir()
+        self.rec.start_bag(path, manifest=self.manifest(), max_file_size=self.o.max_file_size,
+                           custom_data={"synchro.recorder": "synchro-bag record"})
+        self.result.bags.append(path)
+
+    def stop(self, *, interrupted: bool, reason: str) -> None:
+        """Close the bag in progress (a write error is kept in ``result.write_error``)."""
+        if not self.rec.recording:
+            return
+        try:
+            summary = self.rec.stop_bag(interrupted=interrupted, reason=reason)
+            self.result.messages += summary.message_count
+        except OSError as exc:
+            self.result.write_error = self.result.write_error or exc
+        if self.rec.write_error is not None and self.result.write_error is None:
+            self.result.write_error = self.rec.write_error
+
+    def _next_run(self, number: int) -> None:
+        """A run boundary: the parameters of the new run; with --per-run, its own bag."""
+        with self._lock:
+            if self.run_number is not None and number == self.run_number:
+                return
+            first = self.run_number is None
+            self.run_number = number
+            if self.o.per_run and not first and self.result.write_error is None:
+                self.stop(interrupted=False, reason=f"run {number} began")
+                if self.result.write_error is None:
+                    self.index += 1
+                    try:
+                        self._open()
+                    except OSError as exc:
+                        self.result.write_error = exc
+        self.params.read(lambda values, n=number: self._got_parameters(n, values))
+
+    def _got_parameters(self, number: int, values: dict[str, Any]) -> None:
+        from synchro_msgs_py.runs import run_frame_id
+
+        self.node_values = values
+        self.rec.add_metadata(PARAMETERS_RECORD_PREFIX + run_frame_id(number),
+                              {"run_number": number, **manifest_from_parameters(values)})
+
+    def _on_run_message(self, raw: bytes, _info) -> None:
+        n = run_of_run_message(raw)
+        if n is not None:
+            self._next_run(n)
+
+    def _on_joint_states(self, raw: bytes, _info) -> None:
+        n = run_of_joint_states(raw)
+        if n is not None and self.run_number is not None and n > self.run_number:
+            self._next_run(n)
+
+    # ------------------------------------------------------------------ discovery
+    def discover(self) -> None:
+        """Subscribe to the wanted topics now on the graph (types not installed are noted)."""
+        known = {name for name, _t, _c in self.rec.topics}
+        for name, types in self.node.get_topic_names_and_types():
+            if name in known or name in self.result.skipped_types or not types:
+                continue
+            if not self.o.wants(name):
+                continue
+            type_name = types[0]
+            try:
+                schema_and_hash(type_name)
+                self.rec.subscribe(name, type_name)
+            except Exception:  # noqa: BLE001 - no .msg or no Python class: cannot be recorded
+                self.result.skipped_types[name] = type_name
+                self.say(f"synchro-bag: not recording {name}: type {type_name} is not installed")
+
+
+def record(options: RecordOptions, *, stop: threading.Event | None = None,
+           say: Callable[[str], None] = print) -> RecordResult:
+    """Record until ``stop`` is set, SIGINT/SIGTERM, or ``--max-duration``."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    from synchro_msgs_py.discovery import default_to_localhost
+
+    stop = stop if stop is not None else threading.Event()
+    reason = {"why": "stopped"}
+    installed = {}
+    if threading.current_thread() is threading.main_thread():
+        def handler(signum, _frame) -> None:
+            reason["why"] = signal.Signals(signum).name
+            stop.set()
+
+        for s in (signal.SIGINT, signal.SIGTERM):
+            installed[s] = signal.signal(s, handler)
+    owns = not rclpy.ok()
+    if owns:
+        default_to_localhost()
+        rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node("synchro_bag_record", start_parameter_services=False)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    br = None
+    try:
+        br = BagRecorder(options, node, say=say)
+        # the node's parameters for the first manifest, if it is there already
+        deadline = time.monotonic() + 3.0
+        while not br.params.ready() and time.monotonic() < deadline and not stop.is_set():
+            executor.spin_once(timeout_sec=0.05)
+        if br.params.ready():
+            got: list = []
+            br.params.read(got.append)
+            deadline = time.monotonic() + 2.0
+            while not got and time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.05)
+            if got:
+                br.node_values = got[0]
+        if br.params.ready():  # the node is there: let our subscriptions match its publishers
+            deadline = time.monotonic() + 3.0
+            while (br.rec.publisher_count(br.js_topic) < 1 and time.monotonic() < deadline
+                   and not stop.is_set()):
+                executor.spin_once(timeout_sec=0.05)
+        br.start()
+        say(f"synchro-bag: recording into {br.out} (Ctrl-C to stop)")
+        t0 = time.monotonic()
+        next_look = 0.0
+        while not stop.is_set():
+            now = time.monotonic()
+            if now >= next_look:
+                br.discover()
+                next_look = now + options.discovery_period_s
+            if options.max_duration_s is not None and now - t0 >= options.max_duration_s:
+                reason["why"] = f"--max-duration {options.max_duration_s:g} s"
+                break
+            if br.rec.write_error is not None or br.result.write_error is not None:
+                reason["why"] = "write error"
+                break
+            executor.spin_once(timeout_sec=0.05)
+        # Ctrl-C is how a recording ends (as with ros2 bag record): a complete bag
+        br.stop(interrupted=False, reason=reason["why"])
+        br.result.reason = reason["why"]
+        return br.result
+    finally:
+        if br is not None:
+            br.rec.close()
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        if owns:
+            rclpy.try_shutdown()
+        for s, h in installed.items():
+            signal.signal(s, h)
