@@ -25,9 +25,13 @@ Used the way ``ros2 bag record`` is (there is no rosbag2 on PyPI)::
   ``synchro_parameters_run_NNNNNN`` per run, so ``replay`` and ``analyze`` work on bags
   of any controller.
 * ``--per-run``: one bag per run, ``DIR/run_000/``, ``DIR/run_001/``, ... A new bag
-  begins at the run boundary: the ``run`` message of the next run, or a ``joint_states``
-  whose ``header.frame_id`` names a later run, whichever arrives first; it goes into the
-  new bag. Each bag's manifest holds the node's run number (``run_number``).
+  begins with the first ``joint_states`` whose ``header.frame_id`` names a later run, so
+  every state of a run is in its bag. Other topics come over other DDS readers, which may
+  run ahead or behind: a message of the run's first or last tick may sit in the bag
+  beside it, and the bag tools place each message by its send time (``publish_time``).
+  Each bag's manifest holds the node's run number (``run_number``).
+* On SIGINT/SIGTERM the messages DDS already holds for the recorder are taken (up to
+  3 s) before the bag is closed.
 
 Exit codes: 0 recorded (stopped by SIGINT/SIGTERM or ``--max-duration``); 2 bad option
 or an existing output; 3 a write error (a full disk): one line naming the path and
@@ -51,7 +55,7 @@ from synchro_msgs_py.runs import run_of_frame_id
 from synchro_msgs_py.schemas import schema_and_hash
 from synchro_sim.params import PARAM_SPECS
 
-from .run import PARAMETERS_RECORD_PREFIX
+from .run import PARAMETERS_RECORD_PREFIX, run_of_run_message
 
 __all__ = ["RecordOptions", "RecordResult", "record", "EXIT_WRITE_ERROR"]
 
@@ -146,13 +150,6 @@ def run_of_joint_states(raw: bytes) -> int | None:
     return run_of_frame_id(bytes(raw[16:16 + n - 1]).decode("ascii", "replace"))
 
 
-def run_of_run_message(raw: bytes) -> int | None:
-    """The number a raw ``std_msgs/UInt32`` on the ``run`` topic carries."""
-    if len(raw) < 8:
-        return None
-    return struct.unpack_from("<I" if raw[1] & 1 else ">I", raw, 4)[0]
-
-
 class _NodeParameters:
     """The simulation node's parameters, over its list/get parameter services (asynchronous)."""
 
@@ -166,13 +163,14 @@ class _NodeParameters:
     def ready(self) -> bool:
         return self._list.service_is_ready() and self._get.service_is_ready()
 
-    def read(self, done: Callable[[dict[str, Any]], None]) -> None:
-        """Read every parameter; ``done({name: value})`` from the executor when known."""
+    def read(self, done: Callable[[dict[str, Any]], None]) -> bool:
+        """Read every parameter; ``done({name: value})`` from the executor when known.
+        False when the services are not there (nothing is asked)."""
         from rcl_interfaces.srv import GetParameters, ListParameters
         from rclpy.parameter import parameter_value_to_python
 
         if not self.ready():
-            return
+            return False
 
         def got_names(fut) -> None:
             res = fut.result()
@@ -190,6 +188,7 @@ class _NodeParameters:
             self._get.call_async(req).add_done_callback(got_values)
 
         self._list.call_async(ListParameters.Request()).add_done_callback(got_names)
+        return True
 
 
 def manifest_from_parameters(values: dict[str, Any]) -> dict[str, Any]:
@@ -232,7 +231,9 @@ class BagRecorder:
         self.result = RecordResult()
         self.run_number: int | None = None
         self.index = 0
-        self._lock = threading.Lock()
+        self.pending_reads = 0     # parameter reads asked for and not answered yet
+        self.asked: set[int] = set()                  # runs whose parameters were asked for
+        self.by_run: dict[int, dict[str, Any]] = {}   # their parameters, once read
         self.rec.add_gate(self.run_topic, self._on_run_message)
         if options.per_run:
             self.rec.add_gate(self.js_topic, self._on_joint_states)
@@ -244,7 +245,10 @@ class BagRecorder:
     def manifest(self) -> dict[str, Any]:
         man: dict[str, Any] = {"recorder": "synchro-bag record", "command_line": " ".join(sys.argv),
                                "namespace": self.o.namespace, "simulation_node": self.params.fqn}
-        man.update(manifest_from_parameters(self.node_values) if self.node_values else {})
+        if self.node_values and not (self.o.per_run and self.index):
+            man.update(manifest_from_parameters(self.node_values))
+        # a later per-run bag gets its run's parameters in its synchro_parameters_run_N
+        # record (read when the run began), not those of the run before
         if self.run_number is not None:
             man["run_number"] = self.run_number
         if self.o.per_run:
@@ -279,39 +283,57 @@ class BagRecorder:
         if self.rec.write_error is not None and self.result.write_error is None:
             self.result.write_error = self.rec.write_error
 
-    def _next_run(self, number: int) -> None:
-        """A run boundary: the parameters of the new run; with --per-run, its own bag."""
-        with self._lock:
-            if self.run_number is not None and number == self.run_number:
-                return
-            first = self.run_number is None
-            self.run_number = number
-            if self.o.per_run and not first and self.result.write_error is None:
-                self.stop(interrupted=False, reason=f"run {number} began")
-                if self.result.write_error is None:
-                    self.index += 1
-                    try:
-                        self._open()
-                    except OSError as exc:
-                        self.result.write_error = exc
-        self.params.read(lambda values, n=number: self._got_parameters(n, values))
-
-    def _got_parameters(self, number: int, values: dict[str, Any]) -> None:
-        from synchro_msgs_py.runs import run_frame_id
-
-        self.node_values = values
-        self.rec.add_metadata(PARAMETERS_RECORD_PREFIX + run_frame_id(number),
-                              {"run_number": number, **manifest_from_parameters(values)})
-
     def _on_run_message(self, raw: bytes, _info) -> None:
+        """The latched run topic: a run began; read the node's parameters for it. Without
+        --per-run this is also the run boundary of the bag."""
         n = run_of_run_message(raw)
-        if n is not None:
-            self._next_run(n)
+        if n is None or n in self.asked:
+            return
+        self.asked.add(n)
+        self.pending_reads += 1
+        if not self.params.read(lambda values, n=n: self._got_parameters(n, values)):
+            self.pending_reads -= 1
+        if not self.o.per_run:
+            self.run_number = n
 
     def _on_joint_states(self, raw: bytes, _info) -> None:
+        """--per-run: the first state of a later run starts that run's bag. The states are
+        the boundary (not the run topic, another DDS reader that may be ahead of them), so
+        every state of a run is in its own bag."""
         n = run_of_joint_states(raw)
-        if n is not None and self.run_number is not None and n > self.run_number:
-            self._next_run(n)
+        if n is None or n == self.run_number:
+            return
+        if self.run_number is None:  # the first run seen: the bag already open is its
+            self.run_number = n
+            self._write_parameters(n)
+            return
+        if n < self.run_number or self.result.write_error is not None:
+            return
+        self.stop(interrupted=False, reason=f"run {n} began")
+        if self.result.write_error is not None:
+            return
+        self.index += 1
+        self.run_number = n
+        try:
+            self._open()
+        except OSError as exc:
+            self.result.write_error = exc
+            return
+        self._write_parameters(n)
+
+    def _got_parameters(self, number: int, values: dict[str, Any]) -> None:
+        self.pending_reads -= 1
+        self.node_values = values
+        self.by_run[number] = {"run_number": number, **manifest_from_parameters(values)}
+        if not self.o.per_run or number == self.run_number:
+            self._write_parameters(number)
+
+    def _write_parameters(self, number: int) -> None:
+        from synchro_msgs_py.runs import run_frame_id
+
+        rec = self.by_run.get(number)
+        if rec is not None:
+            self.rec.add_metadata(PARAMETERS_RECORD_PREFIX + run_frame_id(number), rec)
 
     # ------------------------------------------------------------------ discovery
     def discover(self) -> None:
@@ -393,6 +415,14 @@ def record(options: RecordOptions, *, stop: threading.Event | None = None,
                 reason["why"] = "write error"
                 break
             executor.spin_once(timeout_sec=0.05)
+        # what DDS holds for us already (readers can lag behind each other), and the
+        # parameters of the last run boundary; bounded
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline and br.result.write_error is None:
+            before = sum(s.received for s in br.rec.stats.values())
+            executor.spin_once(timeout_sec=0.05)
+            if sum(s.received for s in br.rec.stats.values()) == before and br.pending_reads <= 0:
+                break
         # Ctrl-C is how a recording ends (as with ros2 bag record): a complete bag
         br.stop(interrupted=False, reason=reason["why"])
         br.result.reason = reason["why"]

@@ -13,7 +13,8 @@
 * the commands, each placed at the simulation time it took effect. In a
   lockstep run the node takes the first command it receives after publishing
   state k as the command of tick k, so each state is paired with the first
-  command logged after it that no earlier state took (by ``log_time``), and
+  command sent after it that no earlier state took (by ``publish_time``, the
+  send time: a recorder's receive order of two publishers may cross), and
   the command holds from ``t_k``. Commands no state claims -- sent before the
   node published its first state (the node ignores those), or a second one
   within a tick -- are left out and counted (``Run.commands_ignored``).
@@ -23,12 +24,15 @@
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import yaml
 
+from synchro_msgs_py import topics as ct
+from synchro_msgs_py.bag.format import normalize_type
 from synchro_msgs_py.bag.reader import Bag, BagError, open_bag
 from synchro_msgs_py.internal import INTERNAL_FIELDS
 from synchro_msgs_py.joints import COORDINATE_NAMES, JOINT_NAMES
@@ -176,9 +180,10 @@ def load_runs(bag: Bag | str | Path) -> list[Run]:
 
     A run of the bag without any command (e.g. the node's run from its start, before the
     controller's reset) never started and is left out, unless it is the only one.
-    Commands belong to the run whose first state was logged last before them; the other
+    Commands belong to the run whose first state was sent last before them; the other
     topics (published before the state of their tick) to the run whose last state is the
-    first logged after them.
+    first sent after them (send times: the messages' ``publish_time``, the DDS source
+    timestamp the recorder keeps).
 
     Raises
     ------
@@ -188,16 +193,24 @@ def load_runs(bag: Bag | str | Path) -> list[Run]:
     bag, roles, series = _read(bag)
     js = series[roles["state"]]
     spans = run_spans(js.columns.get("run", np.zeros(0)), js["stamp_ns"])
-    if len(spans) == 1:
-        man, status = bag.manifest()
-        return [_build(bag, roles, series, _run_manifest(bag, man, spans[0][0], 0, 1), status, 0, 1)]
-    log = js.log_time
-    first = np.array([log[a] for _n, a, _b in spans], np.int64)
-    last = np.array([log[b - 1] for _n, _a, b in spans], np.int64)
+    marks = _run_marks(bag)
+    never = np.iinfo(np.int64).max
+    # by send time (as the lockstep pairing in _build): the node sends a tick's other topics
+    # before its state, a controller its command after the state it answers
+    sent = js.publish_time
+    first = np.array([sent[a] for _n, a, _b in spans], np.int64)
+    last = np.array([sent[b - 1] for _n, _a, b in spans], np.int64)
     out, problems = [], []
     for i, (number, a, b) in enumerate(spans):
+        # a later run's marker (the latched run topic, sent before any of its states) ends
+        # this run for the topics that may lag behind the states (e.g. a --per-run bag)
+        later = [t for n, t in marks if number is not None and n > number and t > first[i]]
+        cut = min(later) if later else never
+        if len(spans) == 1 and cut == never:
+            man, status = bag.manifest()
+            return [_build(bag, roles, series, _run_manifest(bag, man, number, 0, 1), status, 0, 1)]
         lo_cmd = first[i]
-        hi_cmd = first[i + 1] if i + 1 < len(spans) else np.iinfo(np.int64).max
+        hi_cmd = min(first[i + 1] if i + 1 < len(spans) else never, cut)
         lo_other = last[i - 1] if i else np.iinfo(np.int64).min
         part = {}
         for role, topic in roles.items():
@@ -208,9 +221,10 @@ def load_runs(bag: Bag | str | Path) -> list[Run]:
                 m = np.zeros(len(s), bool)
                 m[a:b] = True
             elif role == "command":
-                m = (s.log_time >= lo_cmd) & (s.log_time < hi_cmd)
+                m = (s.publish_time >= (lo_cmd if len(spans) > 1 else np.iinfo(np.int64).min)) & (
+                    s.publish_time < hi_cmd)
             else:
-                m = (s.log_time > lo_other) & (s.log_time <= last[i])
+                m = (s.publish_time > lo_other) & (s.publish_time <= last[i]) & (s.publish_time < cut)
             part[topic] = _take(s, m)
         man, status = bag.manifest()
         try:
@@ -220,6 +234,27 @@ def load_runs(bag: Bag | str | Path) -> list[Run]:
             problems.append(exc)
     if not out:
         raise problems[0]
+    return out
+
+
+def run_of_run_message(raw: bytes) -> int | None:
+    """The number a raw (CDR) ``std_msgs/UInt32`` of the ``run`` topic carries."""
+    if len(raw) < 8:
+        return None
+    return struct.unpack_from("<I" if raw[1] & 1 else ">I", raw, 4)[0]
+
+
+def _run_marks(bag: Bag) -> list[tuple[int, int]]:
+    """``(run number, send time ns)`` of every message on the contract's run topic."""
+    topic = next((t for t, info in bag.topics.items() if t.rsplit("/", 1)[-1] == ct.RUN
+                  and normalize_type(info.msgtype) == ct.topic_spec(ct.RUN).type), None)
+    if topic is None:
+        return []
+    out = []
+    for m in bag.iter_raw([topic]):
+        n = run_of_run_message(m.data)
+        if n is not None:
+            out.append((n, int(m.publish_time)))
     return out
 
 
@@ -302,7 +337,10 @@ def _build(bag: Bag, roles: dict, series: dict, man: dict, status: dict, _index:
     force = np.asarray(c["data"], float)
     ignored = 0
     if mode == "lockstep" or (not mode and len(c) in (n - 1, n)):
-        state_of, cmd_of = lockstep_pairs(state_log, cmd_log)
+        # paired on the publishers' send times (DDS source timestamps, one host clock): a
+        # command answers a state the controller received, so it was sent after it, whatever
+        # order a recorder in a third process took them in (its receive times may cross)
+        state_of, cmd_of = lockstep_pairs(js.publish_time, c.publish_time)
         ignored = len(c) - len(cmd_of)
         cmd_log, force = cmd_log[cmd_of], force[cmd_of]
         t_cmd = t[state_of]
