@@ -7,6 +7,7 @@ reader) for the split files.
 """
 from __future__ import annotations
 
+import math
 import os
 import re
 import signal
@@ -135,7 +136,9 @@ class OutsideController:
         self.rclpy.try_shutdown(context=self.ctx)
 
 
-def start_recorder(dom: Domain, out: Path, *args: str) -> NodeProcess:
+def start_recorder(dom: Domain, out: Path, *args: str, node: NodeProcess | None = None) -> NodeProcess:
+    if node is not None:  # the node is up: the recorder reads its parameters at the start
+        wait_until(lambda: re.search(r"mode \w+, ", node.output()) or not node.alive(), 120, "the node")
     rec = NodeProcess([sys.executable, "-m", "synchro_bag", "record", "-o", str(out), *args], dom.env())
     wait_until(lambda: "recording into" in rec.output() or not rec.alive(), 60, "the recorder to start")
     assert rec.alive(), rec.output()
@@ -230,7 +233,9 @@ def test_realtime_outside_controller_bag_analyses_to_simulate_within_one_tick(tm
                                dt_max=float(run.manifest["dt_max"]), t_end=float(k[-1]) * 1e-3)
     got = metrics.compute(run)
     assert sim.t_sync is not None and got["t_sync"] is not None
-    assert abs((got["t_sync"] + run.t0) - sim.t_sync) <= PERIOD_NS * 1e-9
+    # the bag resolves t_sync to its states (ticks): compare with the tick simulate() reaches it in
+    sim_tick = math.ceil(sim.t_sync / (PERIOD_NS * 1e-9) - 1e-9) * PERIOD_NS * 1e-9
+    assert abs((got["t_sync"] + run.t0) - sim_tick) <= PERIOD_NS * 1e-9 + 1e-12
 
 
 def test_per_run_bags_over_three_resets(tmp_path):
@@ -239,7 +244,7 @@ def test_per_run_bags_over_three_resets(tmp_path):
     with Domain() as dom:
         node = start_sim_node(dom, mode="lockstep", publish_rate=1000.0)
         try:
-            rec = start_recorder(dom, out, "--per-run")
+            rec = start_recorder(dom, out, "--per-run", node=node)
             c = OutsideController(dom.id)
             numbers, sent = [], []
             try:

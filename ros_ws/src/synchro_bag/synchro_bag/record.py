@@ -24,14 +24,15 @@ Used the way ``ros2 bag record`` is (there is no rosbag2 on PyPI)::
   and at every run boundary (the latched ``run`` topic), as a Metadata record
   ``synchro_parameters_run_NNNNNN`` per run, so ``replay`` and ``analyze`` work on bags
   of any controller.
-* ``--per-run``: one bag per run, ``DIR/run_000/``, ``DIR/run_001/``, ... A new bag
-  begins with the first ``joint_states`` whose ``header.frame_id`` names a later run, so
-  every state of a run is in its bag. Other topics come over other DDS readers, which may
-  run ahead or behind: a message of the run's first or last tick may sit in the bag
-  beside it, and the bag tools place each message by its send time (``publish_time``).
-  Each bag's manifest holds the node's run number (``run_number``).
-* On SIGINT/SIGTERM the messages DDS already holds for the recorder are taken (up to
-  3 s) before the bag is closed.
+* ``--per-run``: one bag per run, ``DIR/run_000/``, ``DIR/run_001/``, ... Run N's bag
+  begins at the send time (DDS source timestamp) of the ``run`` message N, which the node
+  sends before any state of the run (or of its first state, if that comes first). Each
+  topic has its own DDS reader, and readers run ahead or behind each other, so messages
+  are placed by send time: the bag of the run before stays open for
+  :data:`PREVIOUS_OPEN_S` s and takes whatever was sent before the boundary. Each bag's
+  manifest holds the node's run number (``run_number``).
+* On SIGINT/SIGTERM the messages DDS already holds for the recorder are taken (until
+  nothing came for 0.3 s, at most 5 s) before the bag is closed.
 
 Exit codes: 0 recorded (stopped by SIGINT/SIGTERM or ``--max-duration``); 2 bad option
 or an existing output; 3 a write error (a full disk): one line naming the path and
@@ -62,6 +63,10 @@ __all__ = ["RecordOptions", "RecordResult", "record", "EXIT_WRITE_ERROR"]
 #: Exit code of a write error (a full disk), for ``synchro-bag record`` and ``synchro-controller``.
 EXIT_WRITE_ERROR = 3
 _MIB = 1 << 20
+#: --per-run: seconds the bag of the run before stays open for its late messages
+PREVIOUS_OPEN_S = 2.0
+#: on stop: take what DDS holds until nothing came for DRAIN_QUIET_S, at most DRAIN_MAX_S
+DRAIN_QUIET_S, DRAIN_MAX_S = 0.3, 5.0
 
 
 @dataclass(frozen=True)
@@ -232,7 +237,10 @@ class BagRecorder:
         self.run_number: int | None = None
         self.index = 0
         self.pending_reads = 0     # parameter reads asked for and not answered yet
+        self.previous_open_since: float | None = None  # --per-run: the run before's bag is open
         self.asked: set[int] = set()                  # runs whose parameters were asked for
+        self.written: set[int] = set()                # runs whose parameters are in a bag
+        self.sent_of: dict[int, int] = {}             # send time of each run's begin
         self.by_run: dict[int, dict[str, Any]] = {}   # their parameters, once read
         self.rec.add_gate(self.run_topic, self._on_run_message)
         if options.per_run:
@@ -275,6 +283,7 @@ class BagRecorder:
         """Close the bag in progress (a write error is kept in ``result.write_error``)."""
         if not self.rec.recording:
             return
+        self.close_previous()
         try:
             summary = self.rec.stop_bag(interrupted=interrupted, reason=reason)
             self.result.messages += summary.message_count
@@ -283,9 +292,9 @@ class BagRecorder:
         if self.rec.write_error is not None and self.result.write_error is None:
             self.result.write_error = self.rec.write_error
 
-    def _on_run_message(self, raw: bytes, _info) -> None:
-        """The latched run topic: a run began; read the node's parameters for it. Without
-        --per-run this is also the run boundary of the bag."""
+    def _on_run_message(self, raw: bytes, info) -> None:
+        """The latched run topic: a run began; read the node's parameters for it. With
+        --per-run, the next bag begins at this message's send time."""
         n = run_of_run_message(raw)
         if n is None or n in self.asked:
             return
@@ -293,47 +302,72 @@ class BagRecorder:
         self.pending_reads += 1
         if not self.params.read(lambda values, n=n: self._got_parameters(n, values)):
             self.pending_reads -= 1
-        if not self.o.per_run:
+        sent = int(info.get("source_timestamp", 0) or 0) or time.time_ns()
+        self.sent_of.setdefault(n, sent)
+        if self.o.per_run:
+            self._boundary(n, sent)
+        else:
             self.run_number = n
 
-    def _on_joint_states(self, raw: bytes, _info) -> None:
-        """--per-run: the first state of a later run starts that run's bag. The states are
-        the boundary (not the run topic, another DDS reader that may be ahead of them), so
-        every state of a run is in its own bag."""
+    def _on_joint_states(self, raw: bytes, info) -> None:
+        """--per-run: a state of a later run also begins its bag (if its run message is late)."""
         n = run_of_joint_states(raw)
-        if n is None or n == self.run_number:
-            return
+        if n is not None and n != self.run_number:
+            sent = int(info.get("source_timestamp", 0) or 0) or time.time_ns()
+            self.sent_of.setdefault(n, sent)
+            self._boundary(n, sent)
+
+    def _boundary(self, n: int, sent_ns: int) -> None:
+        """--per-run: run ``n`` began at send time ``sent_ns``: its own bag from there on."""
         if self.run_number is None:  # the first run seen: the bag already open is its
             self.run_number = n
             self._write_parameters(n)
             return
-        if n < self.run_number or self.result.write_error is not None:
+        if n <= self.run_number or self.result.write_error is not None:
             return
-        self.stop(interrupted=False, reason=f"run {n} began")
-        if self.result.write_error is not None:
-            return
+        self.close_previous()
         self.index += 1
         self.run_number = n
+        path = self.bag_dir()
         try:
-            self._open()
+            self.rec.rotate_bag(path, boundary_ns=sent_ns or time.time_ns(), manifest=self.manifest(),
+                                max_file_size=self.o.max_file_size,
+                                custom_data={"synchro.recorder": "synchro-bag record"})
         except OSError as exc:
             self.result.write_error = exc
             return
+        self.result.bags.append(path)
+        self.previous_open_since = time.monotonic()
         self._write_parameters(n)
+
+    def close_previous(self) -> None:
+        """Close the bag of the run before (it took the late messages sent before the boundary)."""
+        if self.previous_open_since is None:
+            return
+        self.previous_open_since = None
+        try:
+            summary = self.rec.close_previous(reason="the next run began")
+            if summary is not None:
+                self.result.messages += summary.message_count
+        except OSError as exc:
+            self.result.write_error = self.result.write_error or exc
 
     def _got_parameters(self, number: int, values: dict[str, Any]) -> None:
         self.pending_reads -= 1
         self.node_values = values
         self.by_run[number] = {"run_number": number, **manifest_from_parameters(values)}
-        if not self.o.per_run or number == self.run_number:
+        if not self.o.per_run or number <= (self.run_number if self.run_number is not None else -1):
             self._write_parameters(number)
 
     def _write_parameters(self, number: int) -> None:
         from synchro_msgs_py.runs import run_frame_id
 
         rec = self.by_run.get(number)
-        if rec is not None:
-            self.rec.add_metadata(PARAMETERS_RECORD_PREFIX + run_frame_id(number), rec)
+        if rec is not None and number not in self.written:
+            self.written.add(number)
+            # into the bag of that run, also when it is the one kept open for late messages
+            self.rec.add_metadata(PARAMETERS_RECORD_PREFIX + run_frame_id(number), rec,
+                                  sent_ns=self.sent_of.get(number) if self.o.per_run else None)
 
     # ------------------------------------------------------------------ discovery
     def discover(self) -> None:
@@ -411,17 +445,23 @@ def record(options: RecordOptions, *, stop: threading.Event | None = None,
             if options.max_duration_s is not None and now - t0 >= options.max_duration_s:
                 reason["why"] = f"--max-duration {options.max_duration_s:g} s"
                 break
+            if br.previous_open_since is not None and now - br.previous_open_since > PREVIOUS_OPEN_S:
+                br.close_previous()
             if br.rec.write_error is not None or br.result.write_error is not None:
                 reason["why"] = "write error"
                 break
             executor.spin_once(timeout_sec=0.05)
         # what DDS holds for us already (readers can lag behind each other), and the
-        # parameters of the last run boundary; bounded
-        deadline = time.monotonic() + 3.0
+        # parameters of the last run boundary: until nothing came for DRAIN_QUIET_S (bounded)
+        deadline = time.monotonic() + DRAIN_MAX_S
+        quiet_since, seen = time.monotonic(), -1
         while time.monotonic() < deadline and br.result.write_error is None:
-            before = sum(s.received for s in br.rec.stats.values())
-            executor.spin_once(timeout_sec=0.05)
-            if sum(s.received for s in br.rec.stats.values()) == before and br.pending_reads <= 0:
+            executor.spin_once(timeout_sec=0.02)
+            now = time.monotonic()
+            total = sum(s.received for s in br.rec.stats.values())
+            if total != seen:
+                seen, quiet_since = total, now
+            elif now - quiet_since >= DRAIN_QUIET_S and br.pending_reads <= 0:
                 break
         # Ctrl-C is how a recording ends (as with ros2 bag record): a complete bag
         br.stop(interrupted=False, reason=reason["why"])

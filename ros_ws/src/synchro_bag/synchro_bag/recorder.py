@@ -87,7 +87,7 @@ class TopicStats:
         return self.gaps
 
 
-_MSG, _TOPIC, _OPEN, _CLOSE, _STOP, _META = range(6)
+_MSG, _TOPIC, _OPEN, _CLOSE, _STOP, _META, _ROTATE, _CLOSE_PREV = range(8)
 #: error messages kept per bag (the counts are complete)
 MAX_ERROR_MESSAGES = 10
 
@@ -285,10 +285,11 @@ class Recorder:
         self._recording = True
         return bag
 
-    def add_metadata(self, name: str, values: Mapping[str, Any]) -> None:
-        """Write a Metadata record into the current bag, in order with its messages."""
+    def add_metadata(self, name: str, values: Mapping[str, Any], *, sent_ns: int | None = None) -> None:
+        """Write a Metadata record into the current bag, in order with its messages (into the
+        bag :meth:`rotate_bag` kept open when ``sent_ns`` lies before the boundary)."""
         if self._recording:
-            self._queue.put((_META, name, dict(values)))
+            self._queue.put((_META, name, dict(values), time.time_ns() if sent_ns is None else int(sent_ns)))
 
     @property
     def recording(self) -> bool:
@@ -342,8 +343,46 @@ class Recorder:
             self.error_messages.append(text)
 
     # ------------------------------------------------------------------ writer thread
+    def rotate_bag(self, bag_dir: str | Path, *, boundary_ns: int,
+                   manifest: Mapping[str, Any] | None = None,
+                   custom_data: Mapping[str, str] | None = None,
+                   max_file_size: int | None = None) -> rb.BagWriter:
+        """Go on in a new bag from the source time ``boundary_ns`` on (``--per-run``).
+
+        DDS readers of different topics can be ahead or behind each other, so the current
+        bag stays open: a message sent before ``boundary_ns`` that is still to come goes
+        there, everything else into the new bag, until :meth:`close_previous`.
+        """
+        if not self._recording:
+            raise RuntimeError("no bag is being recorded")
+        man = dict(manifest or {})
+        man.setdefault("package_versions", package_versions())
+        bag = rb.BagWriter(bag_dir, manifest=man, custom_data=custom_data,
+                           chunk_size=self.chunk_size, schemas=schema_and_hash,
+                           max_file_size=max_file_size)
+        for st in self.stats.values():
+            st.last_seq = None
+        self._channel_made = set()
+        self._queue.put((_ROTATE, bag, int(boundary_ns)))
+        self._bag = bag
+        return bag
+
+    def close_previous(self, *, reason: str = "", timeout: float = 60.0) -> rb.BagSummary | None:
+        """Close the bag :meth:`rotate_bag` kept open (None when there is none)."""
+        done = threading.Event()
+        result: list = []
+        self._queue.put((_CLOSE_PREV, reason, done, result))
+        if not done.wait(timeout):
+            raise TimeoutError(f"bag writer did not finish within {timeout:g} s")
+        if result and isinstance(result[0], BaseException):
+            raise result[0]
+        return result[0] if result else None
+
     def _writer_loop(self) -> None:
         bag: rb.BagWriter | None = None
+        prev: rb.BagWriter | None = None   # after rotate_bag: gets what was sent before
+        boundary = 0
+        specs: dict[str, rb.TopicMetadata] = {}   # channel of each topic, for the other bag
         last_flush = time.monotonic()
         dirty = False
         get = self._queue.get
@@ -356,25 +395,44 @@ class Recorder:
             if item is not None:
                 kind = item[0]
                 if kind == _MSG:
+                    target = prev if prev is not None and item[4] < boundary else bag
                     try:
-                        if bag is None:
+                        if target is None:
                             raise RuntimeError("no bag open")
-                        bag.write(item[1], item[2], item[3], item[4], item[5])
+                        if item[1] not in target.topics and item[1] in specs and target.failed is None:
+                            target.add_topic(specs[item[1]])
+                        target.write(item[1], item[2], item[3], item[4], item[5])
                         dirty = True
                     except Exception as exc:  # noqa: BLE001 - counted, the run is failed
                         self.dropped += 1
-                        if bag is None or bag.failed is None:
-                            self._failed(bag, f"write {item[1]}", exc)
+                        if target is None or target.failed is None:
+                            self._failed(target, f"write {item[1]}", exc)
                 elif kind == _TOPIC:
-                    self._add_topic(bag, item[1])
+                    specs[item[1].name] = item[1]
+                    if bag is not None and item[1].name not in bag.topics:
+                        self._add_topic(bag, item[1])
+                elif kind == _ROTATE:
+                    if prev is not None:
+                        self._close_quietly(prev, "")
+                    prev, bag, boundary = bag, item[1], item[2]
+                elif kind == _CLOSE_PREV:
+                    _, reason, done, result = item
+                    if prev is not None:
+                        try:
+                            result.append(prev.close(reason=reason, status=self._status_with_errors(None)))
+                        except BaseException as exc:  # noqa: BLE001 - hand it to the caller
+                            result.append(exc)
+                        prev = None
+                    done.set()
                 elif kind == _META:
+                    target = prev if prev is not None and item[3] < boundary else bag
                     try:
-                        if bag is None:
+                        if target is None:
                             raise RuntimeError("no bag open")
-                        bag.add_metadata(item[1], item[2])
+                        target.add_metadata(item[1], item[2])
                     except Exception as exc:  # noqa: BLE001 - counted, the run is failed
-                        if bag is None or bag.failed is None:
-                            self._failed(bag, f"metadata {item[1]}", exc)
+                        if target is None or target.failed is None:
+                            self._failed(target, f"metadata {item[1]}", exc)
                 elif kind == _OPEN:
                     bag = item[1]
                     last_flush, dirty = now, False
@@ -382,6 +440,9 @@ class Recorder:
                     self.write_error = None
                 elif kind == _CLOSE:
                     _, kw, late, done, result = item
+                    if prev is not None:
+                        self._close_quietly(prev, kw.get("reason", ""))
+                        prev = None
                     try:
                         if bag is None:
                             raise RuntimeError("no bag open")
@@ -416,11 +477,17 @@ class Recorder:
             if bag is not None:
                 bag.fail(exc)
 
+    def _close_quietly(self, bag: rb.BagWriter, reason: str) -> None:
+        try:
+            bag.close(reason=reason, status=self._status_with_errors(None))
+        except Exception as exc:  # noqa: BLE001 - counted, the run is failed
+            self._failed(bag, "close", exc)
+
     def _add_topic(self, bag: rb.BagWriter | None, spec: rb.TopicMetadata) -> None:
         try:
             if bag is None:
                 raise RuntimeError("no bag open")
-            if bag.failed is not None:
+            if bag.failed is not None or spec.name in bag.topics:
                 return
             bag.add_topic(spec)
         except Exception as exc:  # noqa: BLE001 - its messages then count as dropped
