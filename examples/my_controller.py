@@ -1,10 +1,11 @@
 """A minimal outside shift controller in plain rclpy: reset, then push until engaged.
 
-    python examples/my_controller.py [FORCE_N] [TIMEOUT_S]
+    python examples/my_controller.py [FORCE_N] [TIMEOUT_S] [SUBSCRIBERS]
 
 It answers every joint_states message with one shift_force command (so it drives a
 lockstep node tick by tick, and a realtime one at its publish rate) and stops when the
-node's phase topic says 'engaged' or 'clash'.
+node's phase topic says 'engaged' or 'clash'. It first waits for SUBSCRIBERS (default 1:
+the node; 2 with a recorder running) on its command topic, so none of its commands is lost.
 """
 import sys
 
@@ -16,6 +17,7 @@ from std_srvs.srv import Trigger
 
 FORCE_N = float(sys.argv[1]) if len(sys.argv) > 1 else 300.0
 TIMEOUT_S = float(sys.argv[2]) if len(sys.argv) > 2 else 30.0
+SUBSCRIBERS = int(sys.argv[3]) if len(sys.argv) > 3 else 1
 reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -30,7 +32,7 @@ node.create_subscription(JointState, "/synchro/joint_states",
 reset = node.create_client(Trigger, "/synchro/reset")
 if not reset.wait_for_service(timeout_sec=TIMEOUT_S):
     sys.exit("my_controller: no /synchro/reset service")
-while pub.get_subscription_count() == 0:  # the node must hear our first command
+while pub.get_subscription_count() < SUBSCRIBERS:  # all must hear our first command
     rclpy.spin_once(node, timeout_sec=0.05)
 done = reset.call_async(Trigger.Request())
 rclpy.spin_until_future_complete(node, done, timeout_sec=TIMEOUT_S)

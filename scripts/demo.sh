@@ -4,7 +4,9 @@
 #   2. the same run live: the simulation node in lockstep, driven by the controller node,
 #      recorded as a rosbag2 MCAP bag,
 #   3. the analysis of the bag (metrics table, CSV/JSON), its re-simulation check,
-#      the performance diagram from the bag and the HTML campaign report.
+#      the performance diagram from the bag and the HTML campaign report,
+#   4. your own controller in the loop: examples/my_controller.py (30 lines of plain rclpy)
+#      drives a lockstep node live, recorded by `synchro-bag record`, then analysed.
 # Usage: bash scripts/demo.sh [CAMPAIGN.yaml]   (default: the paper baseline)
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -41,9 +43,35 @@ done
 "$bin/synchro-bag" report "$camp_dir" -o "$out/report.html"
 
 echo
+echo "== 4. your own controller: examples/my_controller.py, recorded by synchro-bag record"
+own="$bags/my_controller"
+node_log="$out/my_controller_node.log"
+rec_log="$out/my_controller_record.log"
+"$bin/python" -m synchro_sim_node --ros-args -r __ns:=/synchro -p mode:=lockstep >"$node_log" 2>&1 &
+node_pid=$!
+rec_pid=""
+cleanup() {
+  [ -n "$rec_pid" ] && kill -INT "$rec_pid" 2>/dev/null || true
+  kill -INT "$node_pid" 2>/dev/null || true
+}
+trap cleanup EXIT
+# wait for the node (its start line), then for the recorder (its "recording into" line)
+for _ in $(seq 600); do grep -q "mode lockstep" "$node_log" && break; sleep 0.1; done
+"$bin/synchro-bag" record -o "$own" >"$rec_log" 2>&1 &
+rec_pid=$!
+for _ in $(seq 600); do grep -q "recording into" "$rec_log" && break; sleep 0.1; done
+"$bin/python" examples/my_controller.py 300 30 2   # 2: the node and the recorder hear it
+kill -INT "$rec_pid"; wait "$rec_pid" || true; rec_pid=""
+kill -INT "$node_pid"; wait "$node_pid" || true
+trap - EXIT
+"$bin/synchro-bag" info "$own"
+"$bin/synchro-bag" analyze "$own" --csv "$out/my_controller.csv"
+
+echo
 echo "== results"
 echo "offline run:         $out/offline.json, $out/offline.csv, $out/offline_performance_diagram.png"
 echo "bags:                $camp_dir/<run>/ (metadata.yaml + .mcap; open with any rosbag2/MCAP tool)"
 echo "analysis:            $out/analysis.csv, $out/analysis.json"
 echo "diagrams from bags:  $out/*_performance_diagram.png"
 echo "campaign report:     $out/report.html (self-contained, open in a browser)"
+echo "your controller:     $own/ (synchro-bag record), metrics in $out/my_controller.csv"
