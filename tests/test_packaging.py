@@ -34,7 +34,7 @@ KEYS = {"numpy": "python3-numpy", "yaml": "python3-yaml", "matplotlib": "python3
         "scipy": "python3-scipy", "mcap": "python3-mcap", "mcap_ros2": "python3-mcap-ros2-support",
         "rosbags": "python3-rosbags", "foxglove": "python3-foxglove-sdk"}
 ROS = {"rclpy", "std_msgs", "sensor_msgs", "diagnostic_msgs", "rosgraph_msgs", "std_srvs", "rcl_interfaces",
-       "builtin_interfaces"}
+       "builtin_interfaces", "synchro_bag"}  # synchro_bag: the workspace's own (the recorder)
 
 
 # ---------------------------------------------------------------------------------------------- imports

@@ -451,7 +451,7 @@ class Recorder:
                         kw["status"] = self._status_with_errors(kw.get("status"))
                         result.append(bag.close(**kw))
                     except BaseException as exc:  # noqa: BLE001 - hand it to the caller
-                        if isinstance(exc, OSError) and self.write_error is None:
+                        if isinstance(exc, OSError) and exc.filename and self.write_error is None:
                             self.write_error = exc
                             self.note_error(f"close: {type(exc).__name__}: {exc}")
                         result.append(exc)
@@ -468,10 +468,13 @@ class Recorder:
                 last_flush, dirty = now, False
 
     def _failed(self, bag: rb.BagWriter | None, what: str, exc: BaseException) -> None:
-        """A bag operation failed. An OS error (a full disk) gives the bag up: it keeps its
-        complete chunks (recoverable), later messages are dropped and counted."""
+        """A bag operation failed. An OS error writing the bag's file (a full disk) gives the
+        bag up: it keeps its complete chunks (recoverable), later messages are dropped and
+        counted."""
         self.note_error(f"{what}: {type(exc).__name__}: {exc}")
-        if isinstance(exc, OSError):
+        # an OS error of the bag's own file (DirectFile names it): the file ends with its last
+        # complete write and the MCAP writer's state is past it, so the bag cannot be finished
+        if isinstance(exc, OSError) and exc.filename:
             if self.write_error is None:
                 self.write_error = exc
             if bag is not None:
