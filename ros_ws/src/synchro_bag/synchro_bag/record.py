@@ -31,8 +31,9 @@ Used the way ``ros2 bag record`` is (there is no rosbag2 on PyPI)::
   are placed by send time: the bag of the run before stays open for
   :data:`PREVIOUS_OPEN_S` s and takes whatever was sent before the boundary. Each bag's
   manifest holds the node's run number (``run_number``).
-* On SIGINT/SIGTERM the messages DDS already holds for the recorder are taken (until
-  nothing came for 0.3 s, at most 5 s) before the bag is closed.
+* On SIGINT/SIGTERM (or ``--max-duration``) the messages sent before that moment that DDS
+  still holds for the recorder are taken (until none came for 0.3 s, at most 5 s), later
+  ones are not, and the bag is closed.
 
 Exit codes: 0 recorded (stopped by SIGINT/SIGTERM or ``--max-duration``); 2 bad option
 or an existing output; 3 a write error (a full disk): one line naming the path and
@@ -56,6 +57,7 @@ from synchro_msgs_py.runs import run_of_frame_id
 from synchro_msgs_py.schemas import schema_and_hash
 from synchro_sim.params import PARAM_SPECS
 
+from .recorder import Recorder, contract_topics
 from .run import PARAMETERS_RECORD_PREFIX, run_of_run_message
 
 __all__ = ["RecordOptions", "RecordResult", "record", "EXIT_WRITE_ERROR"]
@@ -216,8 +218,6 @@ class BagRecorder:
     """``synchro-bag record`` on an rclpy node: topic selection, discovery, per-run bags."""
 
     def __init__(self, options: RecordOptions, node, *, say: Callable[[str], None] = print):
-        from .recorder import Recorder
-
         self.o = options
         self.node = node
         self.say = say
@@ -232,7 +232,10 @@ class BagRecorder:
         max_file = options.max_file_size
         chunk = None if max_file is None else max(64 * 1024, min(768 * 1024, max_file // 4))
         kw = {} if chunk is None else {"chunk_size": chunk}
-        self.rec = Recorder(node, namespace=ns, **kw)
+        # subscriptions come in start(), with the bag: a latched message (run, phase) comes
+        # as soon as one matches, and must find the bag open
+        self.rec = Recorder(node, namespace=ns, contract=False, **kw)
+        self.ns = ns
         self.result = RecordResult()
         self.run_number: int | None = None
         self.index = 0
@@ -242,9 +245,6 @@ class BagRecorder:
         self.written: set[int] = set()                # runs whose parameters are in a bag
         self.sent_of: dict[int, int] = {}             # send time of each run's begin
         self.by_run: dict[int, dict[str, Any]] = {}   # their parameters, once read
-        self.rec.add_gate(self.run_topic, self._on_run_message)
-        if options.per_run:
-            self.rec.add_gate(self.js_topic, self._on_joint_states)
 
     # ------------------------------------------------------------------ bags
     def bag_dir(self) -> Path:
@@ -264,7 +264,7 @@ class BagRecorder:
         return man
 
     def start(self) -> None:
-        """Open the first bag (refused when the output exists)."""
+        """Open the first bag (refused when the output exists), then subscribe to the contract."""
         if self.o.per_run:
             if self.out.exists():
                 from synchro_msgs_py.bag.format import BagExistsError
@@ -272,6 +272,11 @@ class BagRecorder:
                 raise BagExistsError(f"refusing to overwrite: {str(self.out)!r} already exists")
             self.out.mkdir(parents=True)
         self._open()
+        for name, type_name, contract_name in contract_topics(self.ns):
+            self.rec.subscribe(name, type_name, contract_name=contract_name)
+        self.rec.add_gate(self.run_topic, self._on_run_message)
+        if self.o.per_run:
+            self.rec.add_gate(self.js_topic, self._on_joint_states)
 
     def _open(self) -> None:
         path = self.bag_dir()
@@ -428,12 +433,12 @@ def record(options: RecordOptions, *, stop: threading.Event | None = None,
                 executor.spin_once(timeout_sec=0.05)
             if got:
                 br.node_values = got[0]
+        br.start()  # before our subscriptions match: the latched topics come at the match
         if br.params.ready():  # the node is there: let our subscriptions match its publishers
             deadline = time.monotonic() + 3.0
             while (br.rec.publisher_count(br.js_topic) < 1 and time.monotonic() < deadline
                    and not stop.is_set()):
                 executor.spin_once(timeout_sec=0.05)
-        br.start()
         say(f"synchro-bag: recording into {br.out} (Ctrl-C to stop)")
         t0 = time.monotonic()
         next_look = 0.0
@@ -451,14 +456,15 @@ def record(options: RecordOptions, *, stop: threading.Event | None = None,
                 reason["why"] = "write error"
                 break
             executor.spin_once(timeout_sec=0.05)
-        # what DDS holds for us already (readers can lag behind each other), and the
-        # parameters of the last run boundary: until nothing came for DRAIN_QUIET_S (bounded)
+        # what DDS still holds from before the stop (readers can lag behind each other), and
+        # the parameters of the last run boundary: until none came for DRAIN_QUIET_S (bounded)
+        br.rec.cutoff_ns = time.time_ns()
         deadline = time.monotonic() + DRAIN_MAX_S
         quiet_since, seen = time.monotonic(), -1
         while time.monotonic() < deadline and br.result.write_error is None:
             executor.spin_once(timeout_sec=0.02)
             now = time.monotonic()
-            total = sum(s.received for s in br.rec.stats.values())
+            total = sum(s.recorded for s in br.rec.stats.values())
             if total != seen:
                 seen, quiet_since = total, now
             elif now - quiet_since >= DRAIN_QUIET_S and br.pending_reads <= 0:

@@ -130,6 +130,9 @@ class Recorder:
         self.error_messages: list[str] = []
         #: the first OS error (a full disk) of the current/last bag: its bag is given up
         self.write_error: OSError | None = None
+        #: when set (ns, source time): messages sent after it are not recorded any more (a
+        #: stopping recorder takes what DDS still holds from before, not the new ones)
+        self.cutoff_ns: int | None = None
         self._bag: rb.BagWriter | None = None
         self._recording = False
         self._channel_made: set[str] = set()   # topics of the current bag with a channel
@@ -208,11 +211,11 @@ class Recorder:
             stats.received += 1
             for fn in gates:
                 fn(raw, info)
-            if self._recording:
+            src = int(info.get("source_timestamp", 0) or 0) or t
+            if self._recording and (self.cutoff_ns is None or src <= self.cutoff_ns):
                 if topic not in self._channel_made:
                     self._make_channel(topic)
                 seq = int(info.get("publication_sequence_number", 0) or 0)
-                src = int(info.get("source_timestamp", 0) or 0) or t
                 last = stats.last_seq
                 if last is not None:
                     if seq > last + 1:
