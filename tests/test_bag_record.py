@@ -300,3 +300,64 @@ def test_topic_selection(name, ok):
     o = RecordOptions(topics=("other/x",), regex="^/synchro/", exclude="rosout")
     assert o.wants(name) is ok
     assert RecordOptions(all_topics=True, exclude="^/other").wants("/other/x") is False
+
+
+def _two_run_bag(path: Path) -> list:
+    """A lockstep bag holding two runs (offline physics, run markers 1 and 2, stamps
+    restarting at 0), as a recording across a reset holds them; the SimResult of each."""
+    from synchro_msgs_py.bag import BagWriter, TopicMetadata
+    from synchro_msgs_py.bag import cdr
+    from synchro_msgs_py.joints import JOINT_NAMES
+    from synchro_msgs_py.runs import run_frame_id
+    from synchro_msgs_py.schemas import schema_and_hash
+
+    results = []
+    man = {"mode": "lockstep", "parameters": synchro_sim.Params().to_dict(), "period_ns": PERIOD_NS,
+           "dt_max": synchro_sim.DEFAULT_DT_MAX}
+    with BagWriter(path, manifest=man, schemas=schema_and_hash,
+                   topics=[TopicMetadata("/synchro/joint_states", "sensor_msgs/msg/JointState"),
+                           TopicMetadata("/synchro/shift_force", "std_msgs/msg/Float64"),
+                           TopicMetadata("/synchro/phase", "std_msgs/msg/String"),
+                           TopicMetadata("/synchro/run", "std_msgs/msg/UInt32")]) as w:
+        t = 1_800_000_000_000_000_000
+        for number, rate in ((1, 2000.0), (2, 3000.0)):
+            res = synchro_sim.simulate(synchro_sim.Params(), synchro_sim.profiles.RampProfile(rate, 400.0),
+                                       t_end=0.4)
+            results.append(res)
+            w.write("/synchro/run", b"\x00\x01\x00\x00" + number.to_bytes(4, "little"), t, t)
+            label = None
+            for k in range(len(res.t)):
+                if res.phase[k] != label:  # a change goes out before the state of its tick
+                    label = res.phase[k]
+                    t += 10_000
+                    w.write("/synchro/phase", cdr.encode_string(str(label)), t, t)
+                t += 10_000
+                js = cdr.encode_joint_state(k * PERIOD_NS, JOINT_NAMES, res.q[k], res.qd[k], [0.0] * 5,
+                                            frame_id=run_frame_id(number))
+                w.write("/synchro/joint_states", js, t, t)
+                if k < len(res.t) - 1:  # the controller answers every state but the last
+                    t += 10_000
+                    w.write("/synchro/shift_force", cdr.encode_float64(float(res.commands[k])), t, t)
+    return results
+
+
+def test_a_bag_of_two_runs_is_analysed_run_by_run(tmp_path):
+    from synchro_bag import info
+    from synchro_bag.batch import analyze
+
+    bag = tmp_path / "two_runs"
+    sims = _two_run_bag(bag)
+    outs = analyze([bag])
+    assert [o.error for o in outs] == [None, None]
+    assert [o.metrics["run"] for o in outs] == ["two_runs#run_000001", "two_runs#run_000002"]
+    for o, sim in zip(outs, sims):  # each run on its own: no metric mixes two
+        # without the internal topic the bag resolves t_sync to the state (tick) that shows it
+        tick = math.ceil(sim.t_sync / 1e-3 - 1e-9) * 1e-3
+        assert abs(o.metrics["t_sync"] - tick) < 1e-12
+        assert o.metrics["duration"] == pytest.approx(sim.t[-1])
+    with open_bag(bag) as b:
+        runs = info.runs_of(b)
+    assert [(r["run"], r["states"], r["t_first_s"]) for r in runs] == [
+        (1, len(sims[0].t), 0.0), (2, len(sims[1].t), 0.0)]
+    for r in load_runs(bag):
+        assert np.all(np.diff(r.stamp_ns) > 0)
