@@ -35,7 +35,7 @@ KEYS = {"numpy": "python3-numpy", "yaml": "python3-yaml", "matplotlib": "python3
         "rosbags": "python3-rosbags", "foxglove": "python3-foxglove-sdk",
         "dask": "python3-dask", "SALib": "python3-salib", "pyarrow": "python3-pyarrow", "pymoo": "python3-pymoo"}
 ROS = {"rclpy", "std_msgs", "sensor_msgs", "diagnostic_msgs", "rosgraph_msgs", "std_srvs", "rcl_interfaces",
-       "builtin_interfaces"}
+       "builtin_interfaces", "synchro_bag"}  # synchro_bag: the workspace's own (the recorder)
 
 
 # ---------------------------------------------------------------------------------------------- imports

@@ -13,7 +13,8 @@
 * the commands, each placed at the simulation time it took effect. In a
   lockstep run the node takes the first command it receives after publishing
   state k as the command of tick k, so each state is paired with the first
-  command logged after it that no earlier state took (by ``log_time``), and
+  command sent after it that no earlier state took (by ``publish_time``, the
+  send time: a recorder's receive order of two publishers may cross), and
   the command holds from ``t_k``. Commands no state claims -- sent before the
   node published its first state (the node ignores those), or a second one
   within a tick -- are left out and counted (``Run.commands_ignored``).
@@ -23,12 +24,15 @@
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import yaml
 
+from synchro_msgs_py import topics as ct
+from synchro_msgs_py.bag.format import normalize_type
 from synchro_sim.params import SPEC_BY_NAME
 
 from synchro_msgs_py.bag.reader import Bag, BagError, open_bag
@@ -38,6 +42,9 @@ from synchro_msgs_py.phases import PHASE_LABELS
 from synchro_sim.phases import PHASE_TABLE_VERSION, current_label
 
 from . import contract
+
+#: Metadata record of the node's parameters at the start of run N (see synchro_bag.record).
+PARAMETERS_RECORD_PREFIX = "synchro_parameters_"
 
 
 @dataclass
@@ -124,14 +131,41 @@ def _joint_order(names: tuple[str, ...], path) -> list[int]:
     raise BagError(path, f"joint_states lacks joints {missing} (has {list(names)})")
 
 
-def load_run(bag: Bag | str | Path) -> Run:
-    """Decode a bag into a :class:`Run`.
+def run_spans(run_numbers: np.ndarray, stamps_ns: np.ndarray) -> list[tuple[int | None, int, int]]:
+    """``(run number or None, first, end)`` state index ranges of the runs in a bag.
 
-    Raises
-    ------
-    BagError
-        Unreadable bag, missing contract topics, or a contract topic of another type.
+    A run begins where the run marker of ``joint_states`` (``header.frame_id``,
+    :mod:`synchro_msgs_py.runs`; -1 when a message carries none) changes, or where the
+    stamp goes back (bags from before run markers): within one span stamps never go back.
     """
+    n = len(stamps_ns)
+    if n == 0:
+        return []
+    runs = np.asarray(run_numbers, np.int64) if len(run_numbers) == n else np.full(n, -1, np.int64)
+    st = np.asarray(stamps_ns, np.int64)
+    cut = np.flatnonzero((runs[1:] != runs[:-1]) | (st[1:] < st[:-1])) + 1
+    edges = [0, *cut.tolist(), n]
+    return [(None if runs[a] < 0 else int(runs[a]), a, b) for a, b in zip(edges[:-1], edges[1:])]
+
+
+def _take(s, mask: np.ndarray):
+    """The messages of a Series where ``mask`` holds (per-message columns sliced, constants kept)."""
+    from synchro_msgs_py.bag.reader import Series
+
+    n = len(s)
+    idx = np.flatnonzero(mask)
+    cols = {}
+    for k, v in s.columns.items():
+        if isinstance(v, np.ndarray) and v.ndim and v.shape[0] == n:
+            cols[k] = v[idx]
+        elif isinstance(v, list) and len(v) == n:
+            cols[k] = [v[i] for i in idx.tolist()]
+        else:
+            cols[k] = v
+    return Series(s.topic, s.msgtype, s.log_time[idx], s.publish_time[idx], cols)
+
+
+def _read(bag: Bag | str | Path):
     if not isinstance(bag, Bag):
         bag = open_bag(bag)
     try:
@@ -140,6 +174,132 @@ def load_run(bag: Bag | str | Path) -> Run:
         raise BagError(bag.path, f"not a synchronizer run: {exc}") from None
     wanted = [roles[k] for k in ("state", "command", "internal", "phase") if k in roles]
     series = bag.read(wanted)
+    if len(series[roles["state"]]) == 0:
+        raise BagError(bag.path, f"topic {roles['state']} has no messages")
+    return bag, roles, series
+
+
+def _run_manifest(bag: Bag, man: dict, number: int | None, index: int, total: int) -> dict:
+    """The bag's manifest for one of its runs: the node's parameters at that run's start
+    (``synchro_parameters_run_NNNNNN``, written by ``synchro-bag record``) replace the
+    bag-start ones; the run is named ``<bag>#run_NNNNNN`` when the bag holds several."""
+    from synchro_msgs_py.bag.format import decode_values
+    from synchro_msgs_py.runs import run_frame_id
+
+    if number is None and total == 1:
+        return man
+    out = dict(man)
+    if number is not None:
+        rec = bag.metadata.get(PARAMETERS_RECORD_PREFIX + run_frame_id(number))
+        if rec:
+            out.update({k: v for k, v in decode_values(rec).items() if k != "node_parameters"})
+        out["run_number"] = number
+    if total > 1:
+        base = str(man.get("run") or Path(bag.path).name)
+        out["run"] = f"{base}#{run_frame_id(number) if number is not None else f'part_{index}'}"
+    return out
+
+
+def load_runs(bag: Bag | str | Path) -> list[Run]:
+    """Every run of a bag, each on its own (see :func:`run_spans`); no series mixes two runs.
+
+    A run of the bag without any command (e.g. the node's run from its start, before the
+    controller's reset) never started and is left out, unless it is the only one.
+    Commands belong to the run whose first state was sent last before them; the other
+    topics (published before the state of their tick) to the run whose last state is the
+    first sent after them (send times: the messages' ``publish_time``, the DDS source
+    timestamp the recorder keeps).
+
+    Raises
+    ------
+    BagError
+        As :func:`load_run`.
+    """
+    bag, roles, series = _read(bag)
+    js = series[roles["state"]]
+    spans = run_spans(js.columns.get("run", np.zeros(0)), js["stamp_ns"])
+    marks = _run_marks(bag)
+    never = np.iinfo(np.int64).max
+    # by send time (as the lockstep pairing in _build): the node sends a tick's other topics
+    # before its state, a controller its command after the state it answers
+    sent = js.publish_time
+    first = np.array([sent[a] for _n, a, _b in spans], np.int64)
+    last = np.array([sent[b - 1] for _n, _a, b in spans], np.int64)
+    out, problems = [], []
+    for i, (number, a, b) in enumerate(spans):
+        # a later run's marker (the latched run topic, sent before any of its states) ends
+        # this run for the topics that may lag behind the states (e.g. a --per-run bag)
+        later = [t for n, t in marks if number is not None and n > number and t > first[i]]
+        cut = min(later) if later else never
+        if len(spans) == 1 and cut == never:
+            man, status = bag.manifest()
+            return [_build(bag, roles, series, _run_manifest(bag, man, number, 0, 1), status, 0, 1)]
+        lo_cmd = first[i]
+        hi_cmd = min(first[i + 1] if i + 1 < len(spans) else never, cut)
+        lo_other = last[i - 1] if i else np.iinfo(np.int64).min
+        part = {}
+        for role, topic in roles.items():
+            s = series.get(topic)
+            if s is None:
+                continue
+            if role == "state":
+                m = np.zeros(len(s), bool)
+                m[a:b] = True
+            elif role == "command":
+                m = (s.publish_time >= (lo_cmd if len(spans) > 1 else np.iinfo(np.int64).min)) & (
+                    s.publish_time < hi_cmd)
+            else:
+                m = (s.publish_time > lo_other) & (s.publish_time <= last[i]) & (s.publish_time < cut)
+            part[topic] = _take(s, m)
+        man, status = bag.manifest()
+        try:
+            out.append(_build(bag, roles, part, _run_manifest(bag, man, number, i, len(spans)), status,
+                              i, len(spans)))
+        except BagError as exc:
+            problems.append(exc)
+    if not out:
+        raise problems[0]
+    return out
+
+
+def run_of_run_message(raw: bytes) -> int | None:
+    """The number a raw (CDR) ``std_msgs/UInt32`` of the ``run`` topic carries."""
+    if len(raw) < 8:
+        return None
+    return struct.unpack_from("<I" if raw[1] & 1 else ">I", raw, 4)[0]
+
+
+def _run_marks(bag: Bag) -> list[tuple[int, int]]:
+    """``(run number, send time ns)`` of every message on the contract's run topic."""
+    topic = next((t for t, info in bag.topics.items() if t.rsplit("/", 1)[-1] == ct.RUN
+                  and normalize_type(info.msgtype) == ct.topic_spec(ct.RUN).type), None)
+    if topic is None:
+        return []
+    out = []
+    for m in bag.iter_raw([topic]):
+        n = run_of_run_message(m.data)
+        if n is not None:
+            out.append((n, int(m.publish_time)))
+    return out
+
+
+def load_run(bag: Bag | str | Path) -> Run:
+    """Decode a bag that holds one run into a :class:`Run` (:func:`load_runs` for any bag).
+
+    Raises
+    ------
+    BagError
+        Unreadable bag, missing contract topics, a contract topic of another type, or a
+        bag that holds several runs that started (name them with :func:`load_runs`).
+    """
+    runs = load_runs(bag)
+    if len(runs) > 1:
+        raise BagError(runs[0].bag, f"holds {len(runs)} runs ({', '.join(r.name for r in runs)}): "
+                                    f"take them one by one")
+    return runs[0]
+
+
+def _build(bag: Bag, roles: dict, series: dict, man: dict, status: dict, _index: int, _total: int) -> Run:
     js = series[roles["state"]]
     if len(js) == 0:
         raise BagError(bag.path, f"topic {roles['state']} has no messages")
@@ -193,7 +353,6 @@ def load_run(bag: Bag | str | Path) -> Run:
                 j += 1
             phase[i] = cur
 
-    man, status = bag.manifest()
     phase, phase_events, notes = _current_phase_labels(man, phase, phase_events)
     mode = str(man.get("mode", "") or "")
     c = series[roles["command"]]
@@ -204,7 +363,10 @@ def load_run(bag: Bag | str | Path) -> Run:
     force = np.asarray(c["data"], float)
     ignored = 0
     if mode == "lockstep" or (not mode and len(c) in (n - 1, n)):
-        state_of, cmd_of = lockstep_pairs(state_log, cmd_log)
+        # paired on the publishers' send times (DDS source timestamps, one host clock): a
+        # command answers a state the controller received, so it was sent after it, whatever
+        # order a recorder in a third process took them in (its receive times may cross)
+        state_of, cmd_of = lockstep_pairs(js.publish_time, c.publish_time)
         ignored = len(c) - len(cmd_of)
         cmd_log, force = cmd_log[cmd_of], force[cmd_of]
         t_cmd = t[state_of]
@@ -213,7 +375,7 @@ def load_run(bag: Bag | str | Path) -> Run:
     else:
         state_of = np.clip(np.searchsorted(state_log, cmd_log, side="right") - 1, 0, None)
         t_cmd = t[state_of]
-    counts = {k: bag.topics[v].count for k, v in roles.items()}
+    counts = {k: (len(series[v]) if v in series else bag.topics[v].count) for k, v in roles.items()}
     return Run(bag=str(bag.path), manifest=man, topics=roles, counts=counts, t=t, q=q, qd=qd, effort=eff,
                internal=internal, phase=phase, t_cmd=np.asarray(t_cmd, float), force_cmd=force,
                mode=mode, period=period, stamp_ns=np.asarray(stamps, np.int64), cmd_state=state_of.astype(np.int64),

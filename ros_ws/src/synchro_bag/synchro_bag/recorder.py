@@ -1,4 +1,10 @@
-"""Records every contract topic into rosbag2 bags: raw subscriptions, a writer thread.
+"""Records topics into rosbag2 bags: raw subscriptions, a writer thread.
+
+The one recorder of the project: ``synchro-bag record`` (:mod:`synchro_bag.record`)
+and ``synchro-controller`` both record through it. By default it subscribes to every
+topic of the contract's table (:data:`synchro_msgs_py.topics.TOPICS`, resolved under the
+namespace, ``/clock`` and ``/diagnostics`` included); :meth:`Recorder.subscribe` adds any
+other topic of an installed type, also while recording (a topic that appears later).
 
 Each topic has one ``raw=True`` subscription, so what goes into the bag is exactly the
 CDR bytes that came over the wire. The subscription callback (executor thread) stamps
@@ -82,7 +88,7 @@ class TopicStats:
         return self.gaps
 
 
-_MSG, _TOPIC, _OPEN, _CLOSE, _STOP = range(5)
+_MSG, _TOPIC, _OPEN, _CLOSE, _STOP, _META, _ROTATE, _CLOSE_PREV = range(8)
 #: error messages kept per bag (the counts are complete)
 MAX_ERROR_MESSAGES = 10
 
@@ -106,14 +112,15 @@ class Recorder:
 
     def __init__(self, node, *, namespace: str = ct.NAMESPACE, queue_size: int = 20000,
                  flush_interval: float = 1.0, chunk_size: int = rb.DEFAULT_CHUNK_SIZE,
-                 depth: int = 1000):
+                 depth: int = 1000, contract: bool = True):
         self.node = node
         self.chunk_size = int(chunk_size)
         self.flush_interval = float(flush_interval)
-        self.topics = contract_topics(namespace)
-        self.stats: dict[str, TopicStats] = {name: TopicStats() for name, _t, _c in self.topics}
-        self._listeners: dict[str, list[Callable[[bytes, dict], None]]] = {
-            name: [] for name, _t, _c in self.topics}
+        self.depth = int(depth)
+        self.topics: list[tuple[str, str, str]] = []
+        self.stats: dict[str, TopicStats] = {}
+        self._listeners: dict[str, list[Callable[[bytes, dict], None]]] = {}
+        self._gates: dict[str, list[Callable[[bytes, dict], None]]] = {}
         self._queue: queue.Queue = queue.Queue(maxsize=int(queue_size))
         self.queue_size = int(queue_size)
         self.blocked = 0           # callbacks that had to wait for queue room
@@ -122,46 +129,94 @@ class Recorder:
         self.dropped = 0           # messages handed to the writer that are not in the bag
         self.errors = 0            # failed bag operations (writes, channels, flushes)
         self.error_messages: list[str] = []
+        #: the first OS error (a full disk) of the current/last bag: its bag is given up
+        self.write_error: OSError | None = None
+        #: when set (ns, source time): messages sent after it are not recorded any more (a
+        #: stopping recorder takes what DDS still holds from before, not the new ones)
+        self.cutoff_ns: int | None = None
         self._bag: rb.BagWriter | None = None
         self._recording = False
         self._channel_made: set[str] = set()   # topics of the current bag with a channel
-        self._type_of = {name: type_name for name, type_name, _c in self.topics}
+        self._type_of: dict[str, str] = {}
         self._thread = threading.Thread(target=self._writer_loop, name="synchro-bag-writer",
                                         daemon=True)
         self._thread.start()
         self._subs: dict = {}
-        from rclpy.event_handler import SubscriptionEventCallbacks
-        from rclpy.qos import QoSProfile
+        if contract:
+            for name, type_name, contract_name in contract_topics(namespace):
+                self.subscribe(name, type_name, contract_name=contract_name)
 
-        for name, _type_name, contract_name in self.topics:
+    def subscribe(self, name: str, type_name: str, *, contract_name: str | None = None,
+                  qos=None) -> None:
+        """Record topic ``name`` (resolved) of type ``type_name`` from now on.
+
+        A contract topic gets its contract QoS; any other the QoS its publishers offer
+        now (reliable unless one offers best effort, transient local when all do), as
+        ``ros2 bag record`` adapts it. Call it from the thread that spins the executor.
+        """
+        from rclpy.event_handler import SubscriptionEventCallbacks
+
+        if name in self._subs:
+            return
+        if contract_name is not None:
             spec = cqos.qos_spec(contract_name)
-            profile: QoSProfile = spec.to_profile()
-            profile.depth = max(spec.depth, depth)  # a deep reader queue absorbs stalls
+            profile = spec.to_profile()
+            profile.depth = max(spec.depth, self.depth)  # a deep reader queue absorbs stalls
             msg_cls = ct.topic_spec(contract_name).msg_class
-            # no default QoS-event handlers: each would be one more entity in every wait
-            self._subs[name] = node.create_subscription(
-                msg_cls, name, self._make_callback(name), profile, raw=True,
-                event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+        else:
+            profile = qos if qos is not None else self._adapted_qos(name)
+            msg_cls = ct._import_interface(type_name)
+        self.topics.append((name, type_name, contract_name or ""))
+        self.stats[name] = TopicStats()
+        self._listeners[name] = []
+        self._gates[name] = []
+        self._type_of[name] = type_name
+        # no default QoS-event handlers: each would be one more entity in every wait
+        self._subs[name] = self.node.create_subscription(
+            msg_cls, name, self._make_callback(name), profile, raw=True,
+            event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+        if self._recording:
+            self._note_publishers(name)
+
+    def _adapted_qos(self, name: str):
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+        infos = self.node.get_publishers_info_by_topic(name)
+        best_effort = any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos)
+        latched = bool(infos) and all(
+            i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
+        return QoSProfile(
+            depth=self.depth,
+            reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
     # ------------------------------------------------------------------ listeners
     def add_listener(self, topic: str, fn: Callable[[bytes, dict], None]) -> None:
         """Call ``fn(raw_bytes, message_info)`` for every message on ``topic`` (resolved)."""
         self._listeners[topic].append(fn)
 
+    def add_gate(self, topic: str, fn: Callable[[bytes, dict], None]) -> None:
+        """Call ``fn(raw_bytes, message_info)`` for every message on ``topic`` *before* it is
+        recorded: ``fn`` may start the next bag (``--per-run``) so the message goes into it."""
+        self._gates[topic].append(fn)
+
     def _make_callback(self, topic: str):
         stats = self.stats[topic]
         listeners = self._listeners[topic]
+        gates = self._gates[topic]
         q = self._queue
         now = time.time_ns
 
         def _cb(raw: bytes, info: dict) -> None:
             t = now()
             stats.received += 1
-            if self._recording:
+            for fn in gates:
+                fn(raw, info)
+            src = int(info.get("source_timestamp", 0) or 0) or t
+            if self._recording and (self.cutoff_ns is None or src <= self.cutoff_ns):
                 if topic not in self._channel_made:
                     self._make_channel(topic)
                 seq = int(info.get("publication_sequence_number", 0) or 0)
-                src = int(info.get("source_timestamp", 0) or 0) or t
                 last = stats.last_seq
                 if last is not None:
                     if seq > last + 1:
@@ -211,15 +266,21 @@ class Recorder:
         self._queue.put((_TOPIC, self._spec_now(topic)))
 
     def start_bag(self, bag_dir: str | Path, *, manifest: Mapping[str, Any] | None = None,
-                  custom_data: Mapping[str, str] | None = None) -> rb.BagWriter:
-        """Open a new bag (refused if it exists) and start recording into it."""
+                  custom_data: Mapping[str, str] | None = None,
+                  max_file_size: int | None = None) -> rb.BagWriter:
+        """Open a new bag (refused if it exists) and start recording into it.
+
+        ``max_file_size`` (bytes): split the bag into numbered files of about that size.
+        An OS error (a full disk) while opening it is raised here, naming the path.
+        """
         if self._recording:
             raise RuntimeError("a bag is already being recorded")
         man = dict(manifest or {})
         man.setdefault("package_versions", package_versions())  # provenance: the writer takes it as given
         man.setdefault("phase_table_version", PHASE_TABLE_VERSION)  # what the phase labels mean
         bag = rb.BagWriter(bag_dir, manifest=man, custom_data=custom_data,
-                           chunk_size=self.chunk_size, schemas=schema_and_hash)
+                           chunk_size=self.chunk_size, schemas=schema_and_hash,
+                           max_file_size=max_file_size)
         for name, st in self.stats.items():
             st.reset()
             self._note_publishers(name)
@@ -228,6 +289,16 @@ class Recorder:
         self._bag = bag
         self._recording = True
         return bag
+
+    def add_metadata(self, name: str, values: Mapping[str, Any], *, sent_ns: int | None = None) -> None:
+        """Write a Metadata record into the current bag, in order with its messages (into the
+        bag :meth:`rotate_bag` kept open when ``sent_ns`` lies before the boundary)."""
+        if self._recording:
+            self._queue.put((_META, name, dict(values), time.time_ns() if sent_ns is None else int(sent_ns)))
+
+    @property
+    def recording(self) -> bool:
+        return self._recording
 
     def recorded(self, topic: str) -> int:
         """Messages of ``topic`` handed to the current (or last) bag."""
@@ -277,8 +348,46 @@ class Recorder:
             self.error_messages.append(text)
 
     # ------------------------------------------------------------------ writer thread
+    def rotate_bag(self, bag_dir: str | Path, *, boundary_ns: int,
+                   manifest: Mapping[str, Any] | None = None,
+                   custom_data: Mapping[str, str] | None = None,
+                   max_file_size: int | None = None) -> rb.BagWriter:
+        """Go on in a new bag from the source time ``boundary_ns`` on (``--per-run``).
+
+        DDS readers of different topics can be ahead or behind each other, so the current
+        bag stays open: a message sent before ``boundary_ns`` that is still to come goes
+        there, everything else into the new bag, until :meth:`close_previous`.
+        """
+        if not self._recording:
+            raise RuntimeError("no bag is being recorded")
+        man = dict(manifest or {})
+        man.setdefault("package_versions", package_versions())
+        bag = rb.BagWriter(bag_dir, manifest=man, custom_data=custom_data,
+                           chunk_size=self.chunk_size, schemas=schema_and_hash,
+                           max_file_size=max_file_size)
+        for st in self.stats.values():
+            st.last_seq = None
+        self._channel_made = set()
+        self._queue.put((_ROTATE, bag, int(boundary_ns)))
+        self._bag = bag
+        return bag
+
+    def close_previous(self, *, reason: str = "", timeout: float = 60.0) -> rb.BagSummary | None:
+        """Close the bag :meth:`rotate_bag` kept open (None when there is none)."""
+        done = threading.Event()
+        result: list = []
+        self._queue.put((_CLOSE_PREV, reason, done, result))
+        if not done.wait(timeout):
+            raise TimeoutError(f"bag writer did not finish within {timeout:g} s")
+        if result and isinstance(result[0], BaseException):
+            raise result[0]
+        return result[0] if result else None
+
     def _writer_loop(self) -> None:
         bag: rb.BagWriter | None = None
+        prev: rb.BagWriter | None = None   # after rotate_bag: gets what was sent before
+        boundary = 0
+        specs: dict[str, rb.TopicMetadata] = {}   # channel of each topic, for the other bag
         last_flush = time.monotonic()
         dirty = False
         get = self._queue.get
@@ -291,22 +400,54 @@ class Recorder:
             if item is not None:
                 kind = item[0]
                 if kind == _MSG:
+                    target = prev if prev is not None and item[4] < boundary else bag
                     try:
-                        if bag is None:
+                        if target is None:
                             raise RuntimeError("no bag open")
-                        bag.write(item[1], item[2], item[3], item[4], item[5])
+                        if item[1] not in target.topics and item[1] in specs and target.failed is None:
+                            target.add_topic(specs[item[1]])
+                        target.write(item[1], item[2], item[3], item[4], item[5])
                         dirty = True
                     except Exception as exc:  # noqa: BLE001 - counted, the run is failed
                         self.dropped += 1
-                        self.note_error(f"write {item[1]}: {type(exc).__name__}: {exc}")
+                        if target is None or target.failed is None:
+                            self._failed(target, f"write {item[1]}", exc)
                 elif kind == _TOPIC:
-                    self._add_topic(bag, item[1])
+                    specs[item[1].name] = item[1]
+                    if bag is not None and item[1].name not in bag.topics:
+                        self._add_topic(bag, item[1])
+                elif kind == _ROTATE:
+                    if prev is not None:
+                        self._close_quietly(prev, "")
+                    prev, bag, boundary = bag, item[1], item[2]
+                elif kind == _CLOSE_PREV:
+                    _, reason, done, result = item
+                    if prev is not None:
+                        try:
+                            result.append(prev.close(reason=reason, status=self._status_with_errors(None)))
+                        except BaseException as exc:  # noqa: BLE001 - hand it to the caller
+                            result.append(exc)
+                        prev = None
+                    done.set()
+                elif kind == _META:
+                    target = prev if prev is not None and item[3] < boundary else bag
+                    try:
+                        if target is None:
+                            raise RuntimeError("no bag open")
+                        target.add_metadata(item[1], item[2])
+                    except Exception as exc:  # noqa: BLE001 - counted, the run is failed
+                        if target is None or target.failed is None:
+                            self._failed(target, f"metadata {item[1]}", exc)
                 elif kind == _OPEN:
                     bag = item[1]
                     last_flush, dirty = now, False
                     self.dropped, self.errors, self.error_messages = 0, 0, []
+                    self.write_error = None
                 elif kind == _CLOSE:
                     _, kw, late, done, result = item
+                    if prev is not None:
+                        self._close_quietly(prev, kw.get("reason", ""))
+                        prev = None
                     try:
                         if bag is None:
                             raise RuntimeError("no bag open")
@@ -315,6 +456,9 @@ class Recorder:
                         kw["status"] = self._status_with_errors(kw.get("status"))
                         result.append(bag.close(**kw))
                     except BaseException as exc:  # noqa: BLE001 - hand it to the caller
+                        if isinstance(exc, OSError) and exc.filename and self.write_error is None:
+                            self.write_error = exc
+                            self.note_error(f"close: {type(exc).__name__}: {exc}")
                         result.append(exc)
                     bag = None
                     done.set()
@@ -324,16 +468,38 @@ class Recorder:
                 try:
                     bag.flush()
                 except Exception as exc:  # noqa: BLE001 - counted, the run is failed
-                    self.note_error(f"flush: {type(exc).__name__}: {exc}")
+                    if bag.failed is None:
+                        self._failed(bag, "flush", exc)
                 last_flush, dirty = now, False
+
+    def _failed(self, bag: rb.BagWriter | None, what: str, exc: BaseException) -> None:
+        """A bag operation failed. An OS error writing the bag's file (a full disk) gives the
+        bag up: it keeps its complete chunks (recoverable), later messages are dropped and
+        counted."""
+        self.note_error(f"{what}: {type(exc).__name__}: {exc}")
+        # an OS error of the bag's own file (DirectFile names it): the file ends with its last
+        # complete write and the MCAP writer's state is past it, so the bag cannot be finished
+        if isinstance(exc, OSError) and exc.filename:
+            if self.write_error is None:
+                self.write_error = exc
+            if bag is not None:
+                bag.fail(exc)
+
+    def _close_quietly(self, bag: rb.BagWriter, reason: str) -> None:
+        try:
+            bag.close(reason=reason, status=self._status_with_errors(None))
+        except Exception as exc:  # noqa: BLE001 - counted, the run is failed
+            self._failed(bag, "close", exc)
 
     def _add_topic(self, bag: rb.BagWriter | None, spec: rb.TopicMetadata) -> None:
         try:
             if bag is None:
                 raise RuntimeError("no bag open")
+            if bag.failed is not None or spec.name in bag.topics:
+                return
             bag.add_topic(spec)
         except Exception as exc:  # noqa: BLE001 - its messages then count as dropped
-            self.note_error(f"channel {spec.name}: {type(exc).__name__}: {exc}")
+            self._failed(bag, f"channel {spec.name}", exc)
 
     def _status_with_errors(self, status: Mapping[str, Any] | None) -> dict[str, Any]:
         out = dict(status or {})
