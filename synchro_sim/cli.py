@@ -24,7 +24,8 @@ from .outputs import (
     dumps_json,
 )
 from .params import SPEC_BY_NAME, Params, specs_yaml
-from .profiles import ZeroOrderHold, hold_ticks, parse_profile
+from .laws import make_profile
+from .profiles import ZeroOrderHold, hold_ticks
 from .stepper import DEFAULT_DT_MAX
 from .yamlio import parse_number, short_repr
 
@@ -93,7 +94,7 @@ def _cmd_run(args) -> int:
         raise UsageError(f"--t-end {args.t_end:g} s at --rate {args.rate:g} Hz would record "
                          f"{args.t_end * args.rate:.3g} ticks; the limit is {MAX_TICKS:g}")
     params = _load_params(args)
-    profile = parse_profile(args.profile)
+    profile = make_profile(args.profile)
     if args.control_rate is not None:
         # the controller at control_rate, states at rate: as the lockstep node with control_rate
         profile = ZeroOrderHold(profile, hold_ticks(args.rate, args.control_rate))
@@ -128,7 +129,7 @@ def _cmd_sweep(args) -> int:
     csv_out = check_output(out_dir / f"{args.study}.csv", "--out", make_parents=True)
     png_out = check_output(out_dir / f"{args.study}.png", "--out", make_parents=True)
     params = _load_params(args)
-    profile = parse_profile(args.profile)
+    profile = make_profile(args.profile)
     t0 = time.perf_counter()
     if args.study == "cone":
         res = studies.cone_study(params, profile, jobs=args.jobs)
@@ -158,7 +159,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--params", metavar="FILE", help="YAML file of parameters (plain or ROS params file)")
         p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override one parameter (SI units)")
         p.add_argument("--profile", default="paper", metavar="SPEC",
-                       help="paper | paper:rate=R,max=F | ramp:rate=R,max=F | step:force=F | table:FILE.csv")
+                       help="paper | paper:rate=R,max=F | ramp:rate=R,max=F | step:force=F | table:FILE.csv, "
+                            "or a closed-loop law as in campaigns: slip_scheduled:max=500,min=150 | "
+                            "chamfer_limit:limit=300,base=(paper:max=600) | sleeve_pi:v_ref=0.3,base=(paper)")
 
     rp = sub.add_parser("run", help="simulate one run (Problem A)")
     common(rp)

@@ -287,6 +287,8 @@ def _force_limit(kind: str, name: str, value: float) -> None:
 
 
 _KINDS = {"paper": PaperProfile, "ramp": RampProfile, "step": StepProfile}
+#: Every kind :func:`parse_profile` builds (the closed-loop laws are in :mod:`.laws`).
+PROFILE_KINDS: tuple[str, ...] = (*_KINDS, "table")
 
 
 def parse_profile(spec: str) -> Profile:
