@@ -25,6 +25,18 @@ A campaign file::
           profile.max: [200.0, 300.0, 400.0]
           parameters.mu_cone: [0.12, 0.17]
 
+A run may name an outside controller instead of a profile (``controller`` in a run or in
+``defaults``; a run gives ``profile`` or ``controller``, not both)::
+
+      - name: my_tcu
+        controller:
+          command: [python, my_tcu.py, --gain, "2.0"]   # "python": this interpreter
+          ready_timeout: 10           # s to wait for its shift_force publisher (default 10)
+          stop_timeout: 5             # s after each of SIGINT, SIGTERM before the next (default 5)
+
+The command runs once per run, in the campaign file's folder (see
+:mod:`synchro_controller.controller_process` and the runner).
+
 ``end``: ``stop_on`` is a subset of ``engaged``, ``clash``, ``synchronized`` (the run
 ends at the first of them), ``timeout`` is the simulated time (s) after which the run
 ends regardless, ``wall_timeout`` (s, optional) a wall-clock limit.
@@ -42,6 +54,7 @@ import copy
 import difflib
 import itertools
 import re
+import shlex
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -52,7 +65,7 @@ from synchro_sim.yamlio import clip, load_yaml, short_repr
 
 from .laws import CLOSED_LOOP_KINDS, OPEN_LOOP_KINDS, make_profile, profile_spec_string
 
-__all__ = ["CampaignError", "Campaign", "RunSpec", "EndCondition", "CAMPAIGN_SCHEMA",
+__all__ = ["CampaignError", "Campaign", "RunSpec", "EndCondition", "ControllerSpec", "CAMPAIGN_SCHEMA",
            "load_campaign", "validate_campaign_dict", "STOP_EVENTS"]
 
 STOP_EVENTS = ("engaged", "clash", "synchronized")
@@ -82,10 +95,22 @@ _END = {
     },
 }
 _PARAMS = {"type": "object", "additionalProperties": {"type": "number"}}
+_CONTROLLER = {
+    "type": "object",
+    "required": ["command"],
+    "additionalProperties": False,
+    "properties": {
+        "command": {"type": "array", "minItems": 1, "maxItems": 1000,
+                    "items": {"type": "string", "minLength": 1}},
+        "ready_timeout": {"type": "number", "exclusiveMinimum": 0, "maximum": 3600},
+        "stop_timeout": {"type": "number", "exclusiveMinimum": 0, "maximum": 3600},
+    },
+}
 _RUN_PROPS = {
     "name": _NAME,
     "description": {"type": "string"},
     "profile": _PROFILE,
+    "controller": _CONTROLLER,
     "parameters": _PARAMS,
     "repetitions": {"type": "integer", "minimum": 1, "maximum": 10000},
     "end": _END,
@@ -110,7 +135,7 @@ CAMPAIGN_SCHEMA: dict[str, Any] = {
         "control_rate": {"type": "number", "exclusiveMinimum": 0, "maximum": 10000},
         "defaults": {"type": "object", "additionalProperties": False,
                      "properties": {k: _RUN_PROPS[k] for k in ("parameters", "repetitions", "end",
-                                                               "profile")}},
+                                                               "profile", "controller")}},
         "runs": {"type": "array", "minItems": 1,
                  "items": {"type": "object", "required": ["name"], "additionalProperties": False,
                            "properties": _RUN_PROPS}},
@@ -132,25 +157,43 @@ class EndCondition:
 
 
 @dataclass(frozen=True)
+class ControllerSpec:
+    """An outside controller command, started once per run (see the module docstring)."""
+
+    command: tuple[str, ...]
+    ready_timeout: float = 10.0   # s, until its shift_force publisher is matched
+    stop_timeout: float = 5.0     # s, after SIGINT and after SIGTERM
+
+    @property
+    def text(self) -> str:
+        return shlex.join(self.command)
+
+
+@dataclass(frozen=True)
 class RunSpec:
     """One run of a campaign (after sweeps and repetitions are expanded)."""
 
     name: str                 # unique within the campaign: the bag directory name
     entry: str                # where it came from, e.g. "runs[1] 'fmax'"
-    profile: Any              # spec string or mapping (build with make())
+    profile: Any              # spec string or mapping (build with make()); None with a controller
     parameters: dict[str, float]
     end: EndCondition
     repetition: int = 1
     repetitions: int = 1
     sweep_values: dict[str, float] = field(default_factory=dict)
     base_dir: str = "."
+    controller: ControllerSpec | None = None
 
     def make_profile(self):
-        """A fresh profile object for this run."""
+        """A fresh profile object for this run (None: an outside controller drives it)."""
+        if self.controller is not None:
+            return None
         return make_profile(self.profile, base_dir=self.base_dir)
 
     @property
     def profile_text(self) -> str:
+        if self.controller is not None:
+            return f"command: {self.controller.text}"
         return profile_spec_string(self.profile)
 
 
@@ -284,13 +327,29 @@ def validate_campaign_dict(doc: Any, *, source: str = "<campaign>",
     d_end = dict(defaults.get("end", {}))
     d_reps = int(defaults.get("repetitions", 1))
     d_profile = defaults.get("profile")
+    d_ctrl = defaults.get("controller")
+    if d_profile is not None and d_ctrl is not None:
+        raise CampaignError(f"{source}: defaults: give 'profile' or 'controller', not both")
     runs: list[RunSpec] = []
     names: dict[str, str] = {}
     for i, r in enumerate(doc["runs"]):
         where = f"{source}: runs[{i}] ({r['name']!r})"
-        profile = r.get("profile", d_profile)
-        if profile is None:
-            raise CampaignError(f"{where}: no profile (give 'profile' here or in defaults)")
+        if "profile" in r and "controller" in r:
+            raise CampaignError(f"{where}: give 'profile' or 'controller', not both")
+        if "profile" in r or "controller" in r:
+            profile, ctrl_d = r.get("profile"), r.get("controller")
+        else:
+            profile, ctrl_d = d_profile, d_ctrl
+        if profile is None and ctrl_d is None:
+            raise CampaignError(f"{where}: no profile (give 'profile' or 'controller' here or in defaults)")
+        ctrl = None
+        if ctrl_d is not None:
+            ctrl = ControllerSpec(tuple(ctrl_d["command"]), float(ctrl_d.get("ready_timeout", 10.0)),
+                                  float(ctrl_d.get("stop_timeout", 5.0)))
+            swept = [k for k in r.get("sweep", {}) if k.startswith("profile.")]
+            if swept:
+                raise CampaignError(f"{where}: cannot sweep {swept[0]!r}: the run has a controller "
+                                    f"command, not a profile")
         params = dict(d_params)
         own = dict(r.get("parameters", {}))
         _check_parameters(f"{where} parameters", own, specs)
@@ -318,7 +377,8 @@ def validate_campaign_dict(doc: Any, *, source: str = "<campaign>",
                     _set_dotted(holder, k, v, f"{where} sweep")
                     prof = holder["profile"]
             try:
-                make_profile(prof, base_dir=base_dir)   # built once here: refuse bad ones now
+                if ctrl is None:
+                    make_profile(prof, base_dir=base_dir)   # built once here: refuse bad ones now
             except ValueError as exc:
                 extra = f" (sweep {values})" if values else ""
                 raise CampaignError(f"{where} profile{extra}: {exc}") from None
@@ -338,7 +398,7 @@ def validate_campaign_dict(doc: Any, *, source: str = "<campaign>",
                 names[name] = f"runs[{i}]"
                 runs.append(RunSpec(name=name, entry=f"runs[{i}] ({r['name']!r})", profile=prof,
                                     parameters=prm, end=end, repetition=rep, repetitions=reps,
-                                    sweep_values=values, base_dir=str(base_dir)))
+                                    sweep_values=values, base_dir=str(base_dir), controller=ctrl))
     camp = Campaign(name=doc["campaign"], path=None, mode=doc.get("mode", "lockstep"),
                     publish_rate=float(doc.get("publish_rate", 1000.0)),
                     description=doc.get("description", ""), runs=tuple(runs), source=doc,

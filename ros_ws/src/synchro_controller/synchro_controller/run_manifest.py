@@ -23,6 +23,7 @@ def run_manifest(c: Campaign, spec: RunSpec, index: int, *, base_params: Mapping
         "campaign_text": text, "run": spec.name, "run_index": index,
         "runs_total": len(c.runs), "entry": spec.entry, "repetition": spec.repetition,
         "profile": spec.profile, "profile_text": spec.profile_text,
+        "controller": list(spec.controller.command) if spec.controller is not None else None,
         "parameter_overrides": spec.parameters,
         "parameters": {**base_params, **spec.parameters},
         "sweep": spec.sweep_values,

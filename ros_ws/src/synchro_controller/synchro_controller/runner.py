@@ -35,6 +35,17 @@ A run:
    run's summary to ``summary.csv`` / ``summary.json`` beside the bags. A bag the
    recorder could not write completely (a failed write or flush) fails the run.
 
+A run with an outside ``controller`` command (:mod:`~synchro_controller.controller_process`)
+starts it after its bag is open, waits up to ``ready_timeout`` s until the command's
+``shift_force`` publisher is matched with the recorder, then runs as above except that
+the command, not the runner, answers the ticks; the runner takes the commands from the
+recorder. When the run ends the command is stopped (SIGINT, SIGTERM, SIGKILL), then the
+bag is closed. A command that exits before the run ends, never matches or stops
+answering (no state for the stall time) fails its run, with the reason in the summary;
+the campaign goes on. In lockstep the run's commands are the answers to every tick but
+the last (an answer to the last one, which the node applies, is recorded in the bag but
+not counted). The command's output is in ``<output>/logs/<campaign>/<run>/``.
+
 A simulation node started here runs in its own session (a Ctrl-C reaches only us) with
 ``SYNCHRO_PARENT_PID`` set to our pid: it exits by itself when we are gone, even after
 a SIGKILL.
@@ -51,7 +62,6 @@ from __future__ import annotations
 
 import math
 import signal
-import sys
 import time
 from pathlib import Path
 from typing import Any, Sequence
@@ -61,11 +71,13 @@ from synchro_msgs_py.phases import TERMINAL
 from synchro_msgs_py.side_channels import DIAGNOSTIC_NAME, node_status_values
 
 from .campaign import Campaign, CampaignError, RunSpec
+from .controller_process import ControllerProcess
 from .run_manifest import run_manifest
 from .run_state import EndReason, RunState
 from .sim_process import SimProcess
 from .stop_flag import StopFlag
-from .summary import RunTrace, write_campaign_results
+from .progress import CampaignProgress, progress_bar
+from .summary import RunTrace, campaign_info, in_campaign_order, write_campaign_results
 
 __all__ = ["CampaignRunner", "RunFailed"]
 
@@ -75,13 +87,6 @@ DEFAULT_SIM_NODE = "simulation_node"
 
 class RunFailed(RuntimeError):
     """A run could not be carried out (the campaign goes on with the next one)."""
-
-
-def _progress(total: int, desc: str, unit: str, enabled: bool, position: int = 0, leave=True):
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit=unit, disable=None if enabled else True,
-                position=position, leave=leave, dynamic_ncols=True, file=sys.stderr)
 
 
 class CampaignRunner:
@@ -105,9 +110,12 @@ class CampaignRunner:
     def __init__(self, campaign: Campaign, *, output: str | Path = "bags", connect: bool = False,
                  namespace: str = "synchro", sim_node: str = DEFAULT_SIM_NODE,
                  progress: bool = True, stop=None, sim_args: Sequence[str] = (),
-                 startup_timeout: float = 60.0, log=print):
+                 startup_timeout: float = 60.0, log=print, runs: Sequence[RunSpec] | None = None,
+                 prior_rows: Sequence[dict[str, Any]] = ()):
         self.c = campaign
         self.out_dir = Path(output) / campaign.name
+        self.log_root = Path(output) / "logs" / campaign.name  # beside the bags (controller output)
+        self.todo = tuple(campaign.runs if runs is None else runs)
         self.connect = connect
         self.namespace = namespace.strip("/")
         self.sim_node = sim_node if sim_node.startswith("/") else f"/{self.namespace}/{sim_node}"
@@ -117,7 +125,7 @@ class CampaignRunner:
         self.startup_timeout = startup_timeout
         self.log = log
         self.period_ns = int(round(1e9 / campaign.publish_rate))
-        self.rows: list[dict[str, Any]] = []
+        self.rows: list[dict[str, Any]] = list(prior_rows)
         self._sim = SimProcess(self.out_dir, namespace=self.namespace, mode=campaign.mode,
                                publish_rate=campaign.publish_rate,
                                control_rate=campaign.publish_rate / campaign.hold_ticks,
@@ -180,6 +188,7 @@ class CampaignRunner:
         self.recorder.add_listener(self.topic[ct.INTERNAL], self.sim.feed_internal)
         self.recorder.add_listener(self.topic[ct.PHASE], self._on_phase)
         self.recorder.add_listener(self.topic[ct.DIAGNOSTICS], self._on_diag)
+        self.recorder.add_listener(self.topic[ct.SHIFT_FORCE], self._on_command)
 
     def _spin_until(self, pred, timeout: float, what: str, *, allow_stop: bool = True,
                     executor=None):
@@ -241,6 +250,20 @@ class CampaignRunner:
         if values is not None:
             run.trace.on_diagnostics(values)
 
+    def _on_command(self, raw: bytes, info) -> None:
+        """A command of an outside controller (the run's commands, see the module docstring)."""
+        run = self._run
+        if run is None or run.profile is not None or not run.started:
+            return
+        if int(info.get("source_timestamp", 0) or 0) < run.reset_wall_ns:
+            return  # stale: sent before the reset (the node ignores it too)
+        if self.c.mode != "lockstep" and run.done:
+            return
+        from rclpy.serialization import deserialize_message
+        from std_msgs.msg import Float64
+
+        run.trace.on_command(deserialize_message(raw, Float64).data)
+
     def _on_tick(self, tick) -> None:
         """One paired tick (:class:`~synchro_controller.sim_client.Tick`): answer it or end the run."""
         from synchro_msgs_py import conversions as conv
@@ -274,6 +297,9 @@ class CampaignRunner:
             reason = EndReason.TIMEOUT
         if reason is not None:
             run.end(reason)
+            return
+        if run.profile is None:  # an outside controller answers
+            run.last_tick_wall = time.monotonic()
             return
         if k % self.c.hold_ticks:
             return  # control_rate: only every hold_ticks-th state asks for a command
@@ -326,9 +352,12 @@ class CampaignRunner:
         status, error = "complete", ""
         run = self._new_run(spec, trace, n_max)
         wall0 = time.monotonic()
-        bar = _progress(n_max, spec.name, "tick", self.progress, position=1, leave=False)
+        bar = progress_bar(n_max, spec.name, "tick", self.progress, position=1, leave=False)
+        ctrl: ControllerProcess | None = None
         try:
             self._check_state_publishers(wait=10.0)
+            if spec.controller is not None:
+                ctrl = self._start_controller(spec)
             wanted = {**self._base_params, **spec.parameters}
             self._set_params({k: v for k, v in wanted.items() if self._node_params.get(k) != v})
             self.sim.clear_states()
@@ -355,8 +384,13 @@ class CampaignRunner:
                                     f"(tick {trace.ticks})")
                 if now - run.last_tick_wall > stall:
                     what = "tick 0 after reset" if not run.started else f"tick {trace.ticks}"
+                    who = (" (the controller command did not answer)" if ctrl is not None and run.started
+                           else "")
                     raise RunFailed(f"no state from the simulation node for {stall:g} s "
-                                    f"(waiting for {what})")
+                                    f"(waiting for {what}){who}")
+                if ctrl is not None and ctrl.exited:
+                    raise RunFailed(f"the controller command exited (code {ctrl.returncode}) before "
+                                    f"the run ended; its output is in {ctrl.log_dir}")
                 if self._sim_dead():
                     raise RunFailed("the simulation node exited "
                                     f"(code {self._sim.returncode}); see simulation_node.log")
@@ -378,6 +412,8 @@ class CampaignRunner:
                 # the node goes on publishing, there is no last tick to wait for
                 if rec.recorded(cmd) < len(trace.commands):
                     return False
+                if ctrl is not None and lockstep and len(trace.commands) < trace.ticks - 1:
+                    return False  # the outside controller's answers to every tick but the last
                 n = rec.recorded(js_t)
                 return not lockstep or all(rec.recorded(t) == n for t in same_tick)
             try:
@@ -385,11 +421,15 @@ class CampaignRunner:
                                  "every message of the last tick", allow_stop=False)
             except RunFailed as exc:
                 error = str(exc)
+            if ctrl is not None and lockstep:
+                del trace.commands[max(0, trace.ticks - 1):]  # an answer to the last tick is not the run's
             if status != "interrupted":
                 self._check_state_publishers()
         except RunFailed as exc:
             status, error = "failed", str(exc)
         finally:
+            if ctrl is not None:
+                ctrl.stop()  # before the bag closes: nothing it sends is lost
             self._run = None
             self.sim.on_tick(None)
             bar.close()
@@ -406,8 +446,42 @@ class CampaignRunner:
             error=error, wall_time=wall,
             sim_per_wall=(trace.t_last_ns * 1e-9 / wall) if wall > 0 else None,
             mode=self.c.mode, parameters=spec.parameters, sweep=spec.sweep_values,
-            bag=str(bag_dir), period=period_s)
+            bag=str(bag_dir), period=period_s,
+            controller=spec.controller.text if spec.controller is not None else "",
+            controller_stop=ctrl.stopped_by if ctrl is not None else "",
+            controller_exit=ctrl.returncode if ctrl is not None else None)
         return self._close_bag(row, interrupted=interrupted, reason=reason)
+
+    def _start_controller(self, spec: RunSpec) -> ControllerProcess:
+        """Start the run's controller command; return once its shift_force publisher is matched."""
+        ctrl = ControllerProcess(spec.controller, log_dir=self.log_root / spec.name,
+                                 namespace=self.namespace, cwd=spec.base_dir)
+        cmd, js = self.topic[ct.SHIFT_FORCE], self.topic[ct.JOINT_STATES]
+        # endpoints already in the graph (ours, or a stopped command's not yet forgotten)
+        pubs0 = {bytes(i.endpoint_gid) for i in self.node.get_publishers_info_by_topic(cmd)}
+        subs0 = {bytes(i.endpoint_gid) for i in self.node.get_subscriptions_info_by_topic(js)}
+        try:
+            ctrl.start()
+        except OSError as exc:
+            raise RunFailed(str(exc)) from None
+
+        def ready() -> bool:
+            if ctrl.exited:
+                raise RunFailed(f"the controller command exited (code {ctrl.returncode}) before its "
+                                f"{cmd} publisher matched; its output is in {ctrl.log_dir}")
+            new_pub = any(bytes(i.endpoint_gid) not in pubs0 for i in self.node.get_publishers_info_by_topic(cmd))
+            new_sub = any(bytes(i.endpoint_gid) not in subs0
+                          for i in self.node.get_subscriptions_info_by_topic(js))
+            return new_pub and new_sub and self.recorder.publisher_count(cmd) >= 2
+
+        try:
+            self._spin_until(ready, spec.controller.ready_timeout,
+                             f"the controller command's {cmd} publisher (and {js} subscription)",
+                             executor=self.srv_executor)
+        except RunFailed:
+            ctrl.stop()
+            raise
+        return ctrl
 
     def _close_bag(self, row: dict[str, Any], *, interrupted: bool, reason: str) -> dict[str, Any]:
         """Close the run's bag; the recorder's counts go into ``row``, its errors fail it."""
@@ -437,51 +511,66 @@ class CampaignRunner:
         return row
 
     # ------------------------------------------------------------------ campaign
-    def run(self) -> int:
+    def open(self) -> bool:
+        """Set up ROS, start (or find) the simulation node, read its parameters.
+
+        False when stopped by a signal meanwhile. Raises RunFailed or CampaignError.
+        """
         from synchro_sim.params import PARAM_SPECS
 
+        from .sim_client import SimTimeout
+
         self._setup_ros()
+        if not self.connect:
+            self._sim.start()
+        try:
+            self.sim.wait_for_node(self.startup_timeout)
+        except SimTimeout as exc:
+            raise RunFailed(str(exc)) from None
+        if self.stop.is_set():
+            return False
+        names = [s.name for s in PARAM_SPECS]
+        got = self._get_params(["mode", "publish_rate", "dt_max"] + names)
+        if got.get("mode") != self.c.mode:
+            raise CampaignError(f"the simulation node {self.sim_node} runs in mode "
+                                f"{got.get('mode')!r}, the campaign needs {self.c.mode!r}")
+        if abs(float(got.get("publish_rate", 0)) - self.c.publish_rate) > 1e-9:
+            raise CampaignError(f"the simulation node publishes at {got.get('publish_rate')} Hz, "
+                                f"the campaign needs {self.c.publish_rate:g} Hz")
+        self._base_params = {n: float(got[n]) for n in names}
+        self._dt_max = float(got["dt_max"])  # replay needs the node's substep
+        self._node_params = dict(self._base_params)
+        if not self.connect and self.c.mode == "lockstep":
+            self._take_arming_tick()
+        return True
+
+    def run_spec(self, spec: RunSpec) -> dict[str, Any]:
+        """Carry out one run of the campaign (after :meth:`open`) and return its summary row."""
+        return self._run_one(spec, self.c.runs.index(spec) + 1)
+
+    def run(self) -> int:
+        """The campaign's runs one after another (see the module docstring); the exit code."""
         rc = 0
         try:
-            if not self.connect:
-                self._sim.start()
-            self.log(f"campaign {self.c.name}: {len(self.c.runs)} run(s), mode {self.c.mode}, "
+            self.log(f"campaign {self.c.name}: {len(self.todo)} run(s), mode {self.c.mode}, "
                      f"{self.c.publish_rate:g} Hz -> {self.out_dir}")
-            from .sim_client import SimTimeout
-
-            try:
-                self.sim.wait_for_node(self.startup_timeout)
-            except SimTimeout as exc:
-                raise RunFailed(str(exc)) from None
-            if self.stop.is_set():
+            if not self.open():
                 return 128 + (self.stop.signum or signal.SIGINT)
-            names = [s.name for s in PARAM_SPECS]
-            got = self._get_params(["mode", "publish_rate", "dt_max"] + names)
-            if got.get("mode") != self.c.mode:
-                raise CampaignError(f"the simulation node {self.sim_node} runs in mode "
-                                    f"{got.get('mode')!r}, the campaign needs {self.c.mode!r}")
-            if abs(float(got.get("publish_rate", 0)) - self.c.publish_rate) > 1e-9:
-                raise CampaignError(f"the simulation node publishes at {got.get('publish_rate')} Hz, "
-                                    f"the campaign needs {self.c.publish_rate:g} Hz")
-            self._base_params = {n: float(got[n]) for n in names}
-            self._dt_max = float(got["dt_max"])  # replay needs the node's substep
-            self._node_params = dict(self._base_params)
-            if not self.connect and self.c.mode == "lockstep":
-                self._take_arming_tick()
-            bar = _progress(len(self.c.runs), self.c.name, "run", self.progress, position=0)
-            for i, spec in enumerate(self.c.runs, 1):
+            progress = CampaignProgress(len(self.c.runs), self.c.name, self.progress, self.log,
+                                        done=self.rows)
+            for spec in self.todo:
                 if self.stop.is_set():
                     break
-                row = self._run_one(spec, i)
-                self.rows.append(row)
+                progress.started(spec.name)
+                row = self.run_spec(spec)
+                self.rows = in_campaign_order(self.c, [*self.rows, row])
                 write_campaign_results(self.out_dir, self._campaign_info(), self.rows)
-                bar.update(1)
-                self._report(i, row)
+                progress.finished(row)
                 if row["status"] == "failed":
                     rc = 1
                     if self._sim_dead():
                         break
-            bar.close()
+            progress.close()
             if self.stop.is_set():
                 rc = 128 + (self.stop.signum or signal.SIGINT)
                 self.log(f"campaign {self.c.name} interrupted ({self.stop.reason}) after "
@@ -505,19 +594,7 @@ class CampaignRunner:
                      f"but not taken as that run's tick 0")
 
     def _campaign_info(self) -> dict[str, Any]:
-        return {"name": self.c.name, "file": str(self.c.path or ""), "mode": self.c.mode,
-                "publish_rate": self.c.publish_rate, "runs_total": len(self.c.runs),
-                "runs_done": len(self.rows), "description": self.c.description}
-
-    def _report(self, i: int, row: dict[str, Any]) -> None:
-        def f(v, unit="s"):
-            return "-" if v is None else f"{v:.4f} {unit}"
-
-        left = len(self.c.runs) - i
-        self.log(f"[{i}/{len(self.c.runs)}] {row['run']}: {row['status']}, {row['end_reason']}, "
-                 f"t_sync {f(row['t_sync'])}, t_engaged {f(row['t_engaged'])}, peak "
-                 f"{row['peak_force']:.1f} N, {row['ticks']} ticks in {row['wall_time']:.2f} s; "
-                 f"{i} done, {left} left" + (f" ({row['error']})" if row.get("error") else ""))
+        return campaign_info(self.c, len(self.rows))
 
     def shutdown(self) -> None:
         rec = getattr(self, "recorder", None)

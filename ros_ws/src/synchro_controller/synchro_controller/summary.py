@@ -41,7 +41,7 @@ from synchro_sim.profiles import SequenceProfile
 from synchro_msgs_py.phases import ALL_PHASES, CLASH, ENGAGED, PHASES, RELEASE, TERMINAL
 from synchro_msgs_py.side_channels import DIAG_RESETS, DIAG_T_ENGAGED, DIAG_T_SYNC
 
-__all__ = ["RunTrace", "SUMMARY_COLUMNS", "write_campaign_results"]
+__all__ = ["RunTrace", "SUMMARY_COLUMNS", "write_campaign_results", "campaign_info", "in_campaign_order"]
 
 
 #: Column order of the campaign CSV (phase durations follow as ``dur_<phase>``).
@@ -50,6 +50,7 @@ SUMMARY_COLUMNS = (
     "t_sync", "t_sync_source", "t_engaged", "t_end", "peak_force", "peak_force_applied",
     "ticks", "commands", "wall_time", "sim_per_wall", "mode", "parameters", "sweep", "bag",
     "recorded_messages", "recorder_dropped", "recorder_errors", "recorder_blocked",
+    "error", "controller", "controller_stop", "controller_exit",
 )
 
 
@@ -238,6 +239,19 @@ def write_campaign_results(out_dir: str | Path, campaign: Mapping[str, Any],
     tmp_csv.replace(csv_path)
     tmp_json.replace(json_path)
     return csv_path, json_path
+
+
+def campaign_info(c, runs_done: int) -> dict[str, Any]:
+    """The ``campaign`` record of ``summary.json`` for a :class:`~.campaign.Campaign`."""
+    return {"name": c.name, "file": str(c.path or ""), "mode": c.mode,
+            "publish_rate": c.publish_rate, "runs_total": len(c.runs),
+            "runs_done": runs_done, "description": c.description}
+
+
+def in_campaign_order(c, rows: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
+    """``rows`` sorted as the campaign lists its runs (parallel runs finish in any order)."""
+    index = {r.name: i for i, r in enumerate(c.runs)}
+    return sorted(rows, key=lambda r: index.get(r["run"], len(index)))
 
 
 def _json_default(o: Any):

@@ -1,0 +1,74 @@
+"""A small outside shift controller ("TCU") for campaign runs.
+
+It answers every state of the simulation node with the force of a shift-force law, named
+by the same spec strings as campaigns and ``synchro-sim run`` (``--profile``), scaled by
+``--gain``. Run by a campaign::
+
+    runs:
+      - name: tcu
+        controller:
+          command: [python, ../../../../examples/tcu_controller.py, --profile, "slip_scheduled:max=450"]
+
+The runner sets ``ROS_DOMAIN_ID`` and ``SYNCHRO_NAMESPACE`` (the node's namespace) and
+stops it with SIGINT when the run ends. Alone: ``python examples/tcu_controller.py`` next
+to a running ``synchro-node``.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+from synchro_controller.sim_client import SimClient
+from synchro_msgs_py import conversions as conv
+from synchro_msgs_py.phases import TERMINAL
+from synchro_sim.laws import make_profile
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--profile", default="slip_scheduled", help="shift-force law (spec string)")
+    ap.add_argument("--gain", type=float, default=1.0, help="factor on the law's force")
+    ap.add_argument("--rate", type=float, default=1000.0, help="the node's publish_rate, Hz")
+    args = ap.parse_args(argv)
+    try:
+        law = make_profile(args.profile)
+    except ValueError as exc:
+        print(f"tcu_controller: {exc}", file=sys.stderr)
+        return 2
+    namespace = os.environ.get("SYNCHRO_NAMESPACE", "/synchro")
+    period_ns = int(round(1e9 / args.rate))
+    rclpy.init()
+    node = rclpy.create_node("tcu_controller", namespace=namespace, start_parameter_services=False)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    sim = SimClient(node, namespace=namespace, executor=executor)
+    sim.subscribe_states()
+
+    def answer(tick) -> None:
+        if tick.phase in TERMINAL:
+            return  # nothing left to control
+        obs = conv.observation_from_messages(tick.t_ns // period_ns, tick.joint_states, tick.phase,
+                                             internal=tick.internal)
+        sim.send_force(args.gain * law(obs))
+
+    sim.on_tick(answer)
+    print(f"tcu_controller: {args.profile} x {args.gain:g} on {namespace}, "
+          f"ROS_DOMAIN_ID {os.environ.get('ROS_DOMAIN_ID', '0')}", flush=True)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    print("tcu_controller: stopped", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
