@@ -357,7 +357,9 @@ class CampaignRunner:
         try:
             self._check_state_publishers(wait=10.0)
             if spec.controller is not None:
-                ctrl = self._start_controller(spec)
+                ctrl = ControllerProcess(spec.controller, log_dir=self.log_root / spec.name,
+                                         namespace=self.namespace, cwd=spec.base_dir)
+                self._start_controller(ctrl)
             wanted = {**self._base_params, **spec.parameters}
             self._set_params({k: v for k, v in wanted.items() if self._node_params.get(k) != v})
             self.sim.clear_states()
@@ -452,10 +454,8 @@ class CampaignRunner:
             controller_exit=ctrl.returncode if ctrl is not None else None)
         return self._close_bag(row, interrupted=interrupted, reason=reason)
 
-    def _start_controller(self, spec: RunSpec) -> ControllerProcess:
+    def _start_controller(self, ctrl: ControllerProcess) -> None:
         """Start the run's controller command; return once its shift_force publisher is matched."""
-        ctrl = ControllerProcess(spec.controller, log_dir=self.log_root / spec.name,
-                                 namespace=self.namespace, cwd=spec.base_dir)
         cmd, js = self.topic[ct.SHIFT_FORCE], self.topic[ct.JOINT_STATES]
         # endpoints already in the graph (ours, or a stopped command's not yet forgotten)
         pubs0 = {bytes(i.endpoint_gid) for i in self.node.get_publishers_info_by_topic(cmd)}
@@ -475,13 +475,12 @@ class CampaignRunner:
             return new_pub and new_sub and self.recorder.publisher_count(cmd) >= 2
 
         try:
-            self._spin_until(ready, spec.controller.ready_timeout,
+            self._spin_until(ready, ctrl.spec.ready_timeout,
                              f"the controller command's {cmd} publisher (and {js} subscription)",
                              executor=self.srv_executor)
         except RunFailed:
             ctrl.stop()
             raise
-        return ctrl
 
     def _close_bag(self, row: dict[str, Any], *, interrupted: bool, reason: str) -> dict[str, Any]:
         """Close the run's bag; the recorder's counts go into ``row``, its errors fail it."""
