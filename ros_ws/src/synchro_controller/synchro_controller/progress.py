@@ -43,6 +43,13 @@ class CampaignProgress:
         self.running.add(run)
         self._postfix()
 
+    def set_running(self, runs) -> None:
+        """The runs in progress now (parallel campaigns: as the executor reports them)."""
+        runs = set(runs)
+        if runs != self.running:
+            self.running = runs
+            self._postfix()
+
     def finished(self, row: Mapping[str, Any]) -> None:
         self.running.discard(row["run"])
         self.done += 1

@@ -111,7 +111,7 @@ class CampaignRunner:
                  namespace: str = "synchro", sim_node: str = DEFAULT_SIM_NODE,
                  progress: bool = True, stop=None, sim_args: Sequence[str] = (),
                  startup_timeout: float = 60.0, log=print, runs: Sequence[RunSpec] | None = None,
-                 prior_rows: Sequence[dict[str, Any]] = ()):
+                 prior_rows: Sequence[dict[str, Any]] = (), sim_log_dir: str | Path | None = None):
         self.c = campaign
         self.out_dir = Path(output) / campaign.name
         self.log_root = Path(output) / "logs" / campaign.name  # beside the bags (controller output)
@@ -126,7 +126,7 @@ class CampaignRunner:
         self.log = log
         self.period_ns = int(round(1e9 / campaign.publish_rate))
         self.rows: list[dict[str, Any]] = list(prior_rows)
-        self._sim = SimProcess(self.out_dir, namespace=self.namespace, mode=campaign.mode,
+        self._sim = SimProcess(Path(sim_log_dir) if sim_log_dir is not None else self.out_dir, namespace=self.namespace, mode=campaign.mode,
                                publish_rate=campaign.publish_rate,
                                control_rate=campaign.publish_rate / campaign.hold_ticks,
                                sim_args=self.sim_args, log=log)
@@ -200,7 +200,9 @@ class CampaignRunner:
             raise RunFailed(str(exc)) from None
 
     # ------------------------------------------------------------------ simulation node
-    def _sim_dead(self) -> bool:
+    @property
+    def sim_dead(self) -> bool:
+        """A simulation node we started has exited."""
         return self._sim.dead
 
     def _get_params(self, names: Sequence[str]) -> dict[str, Any]:
@@ -393,7 +395,7 @@ class CampaignRunner:
                 if ctrl is not None and ctrl.exited:
                     raise RunFailed(f"the controller command exited (code {ctrl.returncode}) before "
                                     f"the run ended; its output is in {ctrl.log_dir}")
-                if self._sim_dead():
+                if self.sim_dead:
                     raise RunFailed("the simulation node exited "
                                     f"(code {self._sim.returncode}); see simulation_node.log")
             if run.error:
@@ -567,7 +569,7 @@ class CampaignRunner:
                 progress.finished(row)
                 if row["status"] == "failed":
                     rc = 1
-                    if self._sim_dead():
+                    if self.sim_dead:
                         break
             progress.close()
             if self.stop.is_set():

@@ -41,7 +41,8 @@ from synchro_sim.profiles import SequenceProfile
 from synchro_msgs_py.phases import ALL_PHASES, CLASH, ENGAGED, PHASES, RELEASE, TERMINAL
 from synchro_msgs_py.side_channels import DIAG_RESETS, DIAG_T_ENGAGED, DIAG_T_SYNC
 
-__all__ = ["RunTrace", "SUMMARY_COLUMNS", "write_campaign_results", "campaign_info", "in_campaign_order"]
+__all__ = ["RunTrace", "SUMMARY_COLUMNS", "write_campaign_results", "campaign_info", "in_campaign_order",
+           "to_json"]
 
 
 #: Column order of the campaign CSV (phase durations follow as ``dur_<phase>``).
@@ -252,6 +253,11 @@ def in_campaign_order(c, rows: Sequence[Mapping[str, Any]]) -> list[Mapping[str,
     """``rows`` sorted as the campaign lists its runs (parallel runs finish in any order)."""
     index = {r.name: i for i, r in enumerate(c.runs)}
     return sorted(rows, key=lambda r: index.get(r["run"], len(index)))
+
+
+def to_json(obj: Any) -> str:
+    """One line of JSON for a summary row (NaN and infinities as Python's json writes them)."""
+    return json.dumps(obj, default=_json_default)
 
 
 def _json_default(o: Any):

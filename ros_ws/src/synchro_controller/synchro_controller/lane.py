@@ -1,0 +1,179 @@
+"""A lane: one process with its own simulation node on its own ROS domain, serving runs.
+
+Parallel and distributed campaigns (``--jobs``, ``--scheduler``) run their runs on lanes.
+A lane process (``python -m synchro_controller.lane``) opens a
+:class:`~synchro_controller.runner.CampaignRunner` (which starts a simulation node), then
+reads run names, one JSON line each, on stdin and answers each with the run's summary
+row, one JSON line on its stdout; everything else it prints goes to its stderr (the lane
+log, ``<output>/logs/<campaign>/lane-<host>-<domain>/``, with the node's log). It
+ends at the end of its stdin, or after the run in progress when it gets SIGINT/SIGTERM
+(that run ends as ``interrupted``, its bag finished).
+
+:class:`Lane` is the parent's side: it reserves a domain on this host
+(:mod:`.domains`), starts the lane process on it in its own session, and hands it runs
+one at a time. A lane that exits (or is killed) raises :class:`LaneDied` for its run.
+Because a lane keeps its node from run to run, like a serial campaign, its runs are bit
+for bit those of a serial campaign.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import signal
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+from .campaign import CampaignError, load_campaign
+from .domains import reserve_domain
+from .runner import CampaignRunner, RunFailed
+from .stop_flag import StopFlag
+from .summary import to_json
+
+__all__ = ["Lane", "LaneArgs", "LaneDied", "main"]
+
+
+class LaneDied(RuntimeError):
+    """The lane process ended (or could not start) before answering a run."""
+
+
+@dataclass(frozen=True)
+class LaneArgs:
+    """What a lane needs: the campaign file and output root (absolute: a worker's cwd differs)."""
+
+    campaign_file: str
+    campaign_name: str
+    output: str
+    namespace: str = "synchro"
+    sim_args: tuple[str, ...] = ()
+    startup_timeout: float = 60.0
+
+    def argv(self, log_dir: Path) -> list[str]:
+        out = [sys.executable, "-m", "synchro_controller.lane", "--campaign", self.campaign_file,
+               "--output", self.output, "--namespace", self.namespace,
+               "--startup-timeout", repr(self.startup_timeout), "--log-dir", str(log_dir)]
+        return out + [f"--sim-arg={a}" for a in self.sim_args]
+
+
+class Lane:
+    """A started lane process (see the module docstring)."""
+
+    def __init__(self, args: LaneArgs):
+        self.args = args
+        self.lease = reserve_domain()
+        self.domain = self.lease.id
+        self.log_dir = Path(args.output) / "logs" / args.campaign_name / f"lane-{platform.node()}-{self.domain}"
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain), PYTHONUNBUFFERED="1")
+        with open(self.log_dir / "lane.log", "ab") as log:
+            self.proc = subprocess.Popen(args.argv(self.log_dir), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                         stderr=log, env=env, text=True, start_new_session=True)
+        hello = self._read()
+        if not hello.get("ready"):
+            self.close()
+            raise LaneDied(f"the lane on ROS domain {self.domain} did not start: "
+                           f"{hello.get('error', 'stopped')}; see {self.log_dir / 'lane.log'}")
+
+    def _read(self) -> dict[str, Any]:
+        line = self.proc.stdout.readline()
+        if not line:
+            code = self.proc.wait()
+            raise LaneDied(f"the lane process on ROS domain {self.domain} exited (code {code}); "
+                           f"see {self.log_dir / 'lane.log'}")
+        return json.loads(line)
+
+    @property
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def run(self, name: str) -> dict[str, Any]:
+        """Carry out run ``name``; its summary row. LaneDied if the lane ends first."""
+        try:
+            self.proc.stdin.write(json.dumps({"run": name}) + "\n")
+            self.proc.stdin.flush()
+        except (BrokenPipeError, OSError):
+            raise LaneDied(f"the lane process on ROS domain {self.domain} is gone "
+                           f"(code {self.proc.poll()})") from None
+        msg = self._read()
+        if "row" not in msg:
+            raise LaneDied(f"the lane could not run {name!r}: {msg.get('error')}")
+        return msg["row"]
+
+    def interrupt(self) -> None:
+        """End the run in progress as interrupted (its bag is finished), then the lane."""
+        if self.alive:
+            self.proc.send_signal(signal.SIGINT)
+
+    def close(self, timeout: float = 60.0) -> None:
+        """End of input: the lane stops its node and exits (killed after ``timeout`` s)."""
+        try:
+            self.proc.stdin.close()
+        except OSError:
+            pass
+        try:
+            self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self.proc.stdout.close()
+        self.lease.release()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The lane process (see the module docstring)."""
+    ap = argparse.ArgumentParser(prog="synchro_controller.lane")
+    ap.add_argument("--campaign", required=True)
+    ap.add_argument("--output", required=True)
+    ap.add_argument("--namespace", default="synchro")
+    ap.add_argument("--sim-arg", action="append", default=[])
+    ap.add_argument("--startup-timeout", type=float, default=60.0)
+    ap.add_argument("--log-dir", required=True)
+    args = ap.parse_args(argv)
+    # the protocol owns our stdout; anything else printed (rclpy, the runner) goes to stderr
+    proto = os.fdopen(os.dup(1), "w", buffering=1)
+    os.dup2(2, 1)
+
+    def send(msg: dict[str, Any]) -> None:
+        proto.write(to_json(msg) + "\n")
+        proto.flush()
+
+    stop = StopFlag()
+    for s in (signal.SIGINT, signal.SIGTERM):  # no escalation: the parent asks once, then waits
+        signal.signal(s, lambda signum, _f: stop.set(signum))
+    try:
+        campaign = load_campaign(args.campaign)
+    except CampaignError as exc:
+        send({"ready": False, "error": str(exc)})
+        return 2
+    runner = CampaignRunner(campaign, output=args.output, namespace=args.namespace, progress=False,
+                            stop=stop, sim_args=args.sim_arg, startup_timeout=args.startup_timeout,
+                            log=lambda s: print(s, file=sys.stderr, flush=True), sim_log_dir=args.log_dir)
+    by_name = {r.name: r for r in campaign.runs}
+    try:
+        if not runner.open():
+            send({"ready": False, "error": "stopped"})
+            return 128 + (stop.signum or signal.SIGINT)
+        send({"ready": True, "domain": os.environ.get("ROS_DOMAIN_ID", "0")})
+        for line in sys.stdin:
+            name = json.loads(line)["run"]
+            spec = by_name.get(name)
+            if spec is None:
+                send({"run": name, "error": f"campaign {campaign.name!r} has no run {name!r}"})
+                continue
+            send({"run": name, "row": runner.run_spec(spec)})
+            if stop.is_set() or runner.sim_dead:
+                break
+    except (RunFailed, CampaignError) as exc:
+        send({"ready": False, "error": str(exc)})
+        return 1
+    finally:
+        runner.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
