@@ -22,8 +22,12 @@ import sys
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
+from std_msgs.msg import Float64
+
 from synchro_controller.sim_client import SimClient
 from synchro_msgs_py import conversions as conv
+from synchro_msgs_py import qos as cqos
+from synchro_msgs_py import topics as ct
 from synchro_msgs_py.phases import TERMINAL
 from synchro_sim.laws import make_profile
 
@@ -45,7 +49,12 @@ def main(argv=None) -> int:
     node = rclpy.create_node("tcu_controller", namespace=namespace, start_parameter_services=False)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    sim = SimClient(node, namespace=namespace, executor=executor)
+    sim = SimClient(node, namespace=namespace, executor=executor, command_publisher=False)
+    # the contract's reliability and durability, with a deep history: a campaign's recorder
+    # on a busy machine may ack later than the node, and keep-last 10 would drop its samples
+    qos = cqos.qos_profile(ct.SHIFT_FORCE)
+    qos.depth = 1000
+    sim.force_pub = node.create_publisher(Float64, sim.topics[ct.SHIFT_FORCE], qos)
     sim.subscribe_states()
 
     def answer(tick) -> None:

@@ -18,9 +18,12 @@ from rosbags.typesys import Stores, get_typestore
 TS = get_typestore(Stores.ROS2_JAZZY)
 JS, CMD = "/synchro/joint_states", "/synchro/shift_force"
 
-#: Summary fields that depend on the wall clock or on how many runs a node served before:
-#: everything else must be equal between a serial and a parallel campaign.
-VOLATILE = ("wall_time", "sim_per_wall", "resets", "recorder_max_queue", "recorder_blocked")
+#: Summary fields that depend on the wall clock (diagnostics come at a wall-clock rate) or on
+#: the node's history (its reset count; a bag's message counts include a tick 0 repeated
+#: when an outside controller missed the first): everything else must be equal between a
+#: serial and a parallel campaign, and the run's states in the bags are compared apart.
+VOLATILE = ("wall_time", "sim_per_wall", "resets", "recorder_max_queue", "recorder_blocked",
+            "bag_messages", "recorded_messages", "recorder_counts", "recorder_gaps")
 
 
 def write_campaign(path: Path, text: str) -> Path:
@@ -45,11 +48,18 @@ def bag_topics(bag: Path) -> dict[str, list]:
     return out
 
 
+def last_run_states(bag: Path) -> list[tuple]:
+    """Positions of every state of the bag's last run (by the run number in ``frame_id``;
+    a run started again after an unanswered tick 0 leaves that tick 0 before it)."""
+    js = bag_topics(bag)[JS]
+    last = js[-1].header.frame_id
+    return [tuple(float(x) for x in m.position) for m in js if m.header.frame_id == last]
+
+
 def run_states(bag: Path, ticks: int) -> tuple[list[tuple], list[float]]:
-    """(positions of the run's ``ticks`` states, the run's commands) of one bag."""
-    msgs = bag_topics(bag)
-    pos = [tuple(float(x) for x in m.position) for m in msgs[JS]][:ticks]
-    return pos, [float(m.data) for m in msgs.get(CMD, [])]
+    """(positions of the run's first ``ticks`` states, the commands in the bag's order)."""
+    cmds = [float(m.data) for m in bag_topics(bag).get(CMD, [])]
+    return last_run_states(bag)[:ticks], cmds
 
 
 def summary(out: Path, campaign: str) -> tuple[list[dict], list[dict]]:

@@ -25,6 +25,11 @@ class DomainLease:
         self.id = domain_id
         self._fh = fh
 
+    def fileno(self) -> int:
+        """The locked file: pass it to a child process (``pass_fds``) and the reservation
+        holds until the child is gone too, even if this process is killed first."""
+        return self._fh.fileno()
+
     def release(self) -> None:
         if self._fh is not None:
             self._fh.close()

@@ -16,7 +16,10 @@ runs in progress. They share nothing with the serial path but the lane
     bags are written by the workers under the output folder, which must be the same path
     on every machine (a shared file system). A worker that dies fails its run when the
     scheduler gives up on the task: at once with ``distributed.scheduler.allowed-failures``
-    set to 0, otherwise after Dask has retried it on other workers that many times.
+    set to 0, otherwise after Dask has retried it on other workers that many times. Run
+    the scheduler with ``distributed.scheduler.worker-saturation`` 1.0 (environment
+    ``DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION=1.0``): otherwise it queues more
+    tasks on a worker than it runs, and those are lost with it too.
 """
 from __future__ import annotations
 
@@ -65,8 +68,11 @@ class LocalLanes:
             with self._lock:
                 self._running.add(name)
             try:
-                if self._lanes[i] is None or not self._lanes[i].alive:
+                lane = self._lanes[i]
+                if lane is not None and not lane.alive:  # died between runs
                     self._lanes[i] = None
+                    lane.close(timeout=10.0)
+                if self._lanes[i] is None:
                     self._lanes[i] = Lane(self.args)
                 f.set_result(self._lanes[i].run(name))
             except LaneDied as exc:
@@ -147,7 +153,9 @@ class DaskLanes:
     def submit(self, name: str) -> cf.Future:
         out: cf.Future = cf.Future()
         out.set_running_or_notify_cancel()
-        fut = self.client.submit(run_on_worker, self.args, name, key=f"synchro-run-{name}-{uuid.uuid4().hex[:8]}",
+        # one key prefix for every run: Dask then treats them as one group of independent
+        # tasks and keeps them on the scheduler until a worker is free (queuing)
+        fut = self.client.submit(run_on_worker, self.args, name, key=f"synchro-run-{uuid.uuid4().hex}",
                                  pure=False, retries=0)
         self._futures[name] = fut
 

@@ -70,8 +70,11 @@ class Lane:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain), PYTHONUNBUFFERED="1")
         with open(self.log_dir / "lane.log", "ab") as log:
+            # the lane holds the domain's lock too: if we are killed while it still runs,
+            # no other lane on this machine can take its domain
             self.proc = subprocess.Popen(args.argv(self.log_dir), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                         stderr=log, env=env, text=True, start_new_session=True)
+                                         stderr=log, env=env, text=True, start_new_session=True,
+                                         pass_fds=(self.lease.fileno(),))
         hello = self._read()
         if not hello.get("ready"):
             self.close()

@@ -35,6 +35,12 @@ class RunState:
     t0_wall: float | None = None             # monotonic time of tick 0
     last_tick_wall: float = field(default_factory=time.monotonic)
     reset_wall_ns: int = field(default_factory=time.time_ns)
+    #: an outside controller's commands as received: (DDS source timestamp ns, force N)
+    received_commands: list[tuple[int, float]] = field(default_factory=list)
+
+    def commands_since_reset(self) -> list[float]:
+        """The outside controller's commands sent since this run's reset, in order."""
+        return [f for ts, f in self.received_commands if ts >= self.reset_wall_ns]
 
     def end(self, reason: EndReason, error: str = "") -> None:
         self.done, self.end_reason = True, reason

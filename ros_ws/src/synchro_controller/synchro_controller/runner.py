@@ -85,6 +85,12 @@ __all__ = ["CampaignRunner", "RunFailed"]
 DEFAULT_SIM_NODE = "simulation_node"
 
 
+#: Seconds an outside controller may take to answer tick 0 before the run is reset again, and
+#: how many times (its endpoints can be in our graph before the node has matched them).
+CONTROLLER_FIRST_ANSWER = 2.0
+CONTROLLER_RESETS = 3
+
+
 class RunFailed(RuntimeError):
     """A run could not be carried out (the campaign goes on with the next one)."""
 
@@ -255,16 +261,15 @@ class CampaignRunner:
     def _on_command(self, raw: bytes, info) -> None:
         """A command of an outside controller (the run's commands, see the module docstring)."""
         run = self._run
-        if run is None or run.profile is not None or not run.started:
-            return
-        if int(info.get("source_timestamp", 0) or 0) < run.reset_wall_ns:
-            return  # stale: sent before the reset (the node ignores it too)
-        if self.c.mode != "lockstep" and run.done:
+        if run is None or run.profile is not None or (run.done and self.c.mode != "lockstep"):
             return
         from rclpy.serialization import deserialize_message
         from std_msgs.msg import Float64
 
-        run.trace.on_command(deserialize_message(raw, Float64).data)
+        # kept with its source time: it may be delivered before tick 0 is, and the reset
+        # time is known exactly only from the reset's answer (older ones are stale)
+        run.received_commands.append((int(info.get("source_timestamp", 0) or 0),
+                                      deserialize_message(raw, Float64).data))
 
     def _on_tick(self, tick) -> None:
         """One paired tick (:class:`~synchro_controller.sim_client.Tick`): answer it or end the run."""
@@ -364,22 +369,42 @@ class CampaignRunner:
                 self._start_controller(ctrl)
             wanted = {**self._base_params, **spec.parameters}
             self._set_params({k: v for k, v in wanted.items() if self._node_params.get(k) != v})
-            self.sim.clear_states()
-            run.reset_wall_ns = time.time_ns()  # our clock: used if the node does not say
-            self._run = run
-            self.sim.on_tick(self._on_tick)
-            try:
-                reply = self.sim.reset()
-            except SimClientError as exc:
-                raise RunFailed(str(exc)) from None
-            if reply is not None:
-                trace.resets = reply.count
-                run.reset_wall_ns = reply.wall_time_ns
+
+            def reset() -> float:
+                self.sim.clear_states()
+                run.reset_wall_ns = time.time_ns()  # our clock: used if the node does not say
+                self._run = run
+                self.sim.on_tick(self._on_tick)
+                try:
+                    reply = self.sim.reset()
+                except SimClientError as exc:
+                    raise RunFailed(str(exc)) from None
+                if reply is not None:
+                    run.trace.resets = reply.count
+                    run.reset_wall_ns = reply.wall_time_ns
+                return time.monotonic()
+
+            reset_at = reset()
             stall = 10.0 if self.c.mode == "lockstep" else 5.0
             shown = 0
+            retries = 0
             while not run.done and not self.stop.is_set():
                 self.executor.spin_once(timeout_sec=0.05)
                 now = time.monotonic()
+                if (ctrl is not None and self.c.mode == "lockstep" and run.started and trace.ticks == 1
+                        and not run.commands_since_reset() and now - reset_at > CONTROLLER_FIRST_ANSWER and retries < CONTROLLER_RESETS):
+                    # the command's endpoints were in our graph, not yet matched by the node's:
+                    # it missed tick 0. Start the run again (the bag holds both; they are told
+                    # apart by run number, see docs/interface.md)
+                    retries += 1
+                    self.log(f"{spec.name}: no answer to tick 0 from the controller command in "
+                             f"{CONTROLLER_FIRST_ANSWER:g} s; reset again ({retries}/{CONTROLLER_RESETS})")
+                    run.trace = trace = RunTrace(self.period_ns)
+                    run.started = False
+                    run.received_commands.clear()
+                    reset_at = reset()
+                    run.last_tick_wall = reset_at
+                    continue
                 if trace.ticks - shown >= 25 or run.done:
                     bar.update(trace.ticks - shown)
                     shown = trace.ticks
@@ -414,10 +439,15 @@ class CampaignRunner:
             def settled() -> bool:
                 # lockstep: the loop has stopped, so every tick must be complete; realtime:
                 # the node goes on publishing, there is no last tick to wait for
+                if ctrl is not None:
+                    # the outside controller's commands: in lockstep, its answers to every
+                    # tick but the last (one to the last tick is recorded, not counted)
+                    got = run.commands_since_reset()
+                    trace.commands = got[:max(0, trace.ticks - 1)] if lockstep else got
+                    if lockstep and len(got) < trace.ticks - 1:
+                        return False
                 if rec.recorded(cmd) < len(trace.commands):
                     return False
-                if ctrl is not None and lockstep and len(trace.commands) < trace.ticks - 1:
-                    return False  # the outside controller's answers to every tick but the last
                 n = rec.recorded(js_t)
                 return not lockstep or all(rec.recorded(t) == n for t in same_tick)
             try:
@@ -425,8 +455,6 @@ class CampaignRunner:
                                  "every message of the last tick", allow_stop=False)
             except RunFailed as exc:
                 error = str(exc)
-            if ctrl is not None and lockstep:
-                del trace.commands[max(0, trace.ticks - 1):]  # an answer to the last tick is not the run's
             if status != "interrupted":
                 self._check_state_publishers()
         except RunFailed as exc:
@@ -434,6 +462,12 @@ class CampaignRunner:
         finally:
             if ctrl is not None:
                 ctrl.stop()  # before the bag closes: nothing it sends is lost
+                try:  # let its publisher leave the graph, so the next command's match is its own
+                    self._spin_until(lambda: self.recorder.publisher_count(self.topic[ct.SHIFT_FORCE]) <= 1,
+                                     5.0, "the stopped controller command's publisher to go",
+                                     allow_stop=False, executor=self.srv_executor)
+                except RunFailed:
+                    pass
             self._run = None
             self.sim.on_tick(None)
             bar.close()
@@ -461,7 +495,8 @@ class CampaignRunner:
         cmd, js = self.topic[ct.SHIFT_FORCE], self.topic[ct.JOINT_STATES]
         # endpoints already in the graph (ours, or a stopped command's not yet forgotten)
         pubs0 = {bytes(i.endpoint_gid) for i in self.node.get_publishers_info_by_topic(cmd)}
-        subs0 = {bytes(i.endpoint_gid) for i in self.node.get_subscriptions_info_by_topic(js)}
+        state_topics = (js, self.topic[ct.INTERNAL])
+        subs0 = {bytes(i.endpoint_gid) for t in state_topics for i in self.node.get_subscriptions_info_by_topic(t)}
         try:
             ctrl.start()
         except OSError as exc:
@@ -471,10 +506,13 @@ class CampaignRunner:
             if ctrl.exited:
                 raise RunFailed(f"the controller command exited (code {ctrl.returncode}) before its "
                                 f"{cmd} publisher matched; its output is in {ctrl.log_dir}")
-            new_pub = any(bytes(i.endpoint_gid) not in pubs0 for i in self.node.get_publishers_info_by_topic(cmd))
-            new_sub = any(bytes(i.endpoint_gid) not in subs0
-                          for i in self.node.get_subscriptions_info_by_topic(js))
-            return new_pub and new_sub and self.recorder.publisher_count(cmd) >= 2
+            pubs = self.node.get_publishers_info_by_topic(cmd)
+            new_pub = any(bytes(i.endpoint_gid) not in pubs0 for i in pubs)
+            new_sub = all(any(bytes(i.endpoint_gid) not in subs0 for i in self.node.get_subscriptions_info_by_topic(t))
+                          for t in state_topics)
+            # matched with the recorder: every publisher in the graph (a stopped command's
+            # publisher may still be matched for a while, so a count alone would not do)
+            return new_pub and new_sub and self.recorder.publisher_count(cmd) >= max(2, len(pubs))
 
         try:
             self._spin_until(ready, ctrl.spec.ready_timeout,
@@ -587,8 +625,10 @@ class CampaignRunner:
         st = self.recorder.stats
         js = st[self.topic[ct.JOINT_STATES]]
         rest = [st[self.topic[ct.INTERNAL]], st[self.topic[ct.CLOCK]]]
+        run_topic = st[self.topic[ct.RUN]]  # the latched number of the node's first run, too
         try:
-            self._spin_until(lambda: js.received > 0 and all(r.received >= js.received for r in rest),
+            self._spin_until(lambda: js.received > 0 and all(r.received >= js.received for r in rest)
+                             and run_topic.received > 0,
                              10.0, "the first state of the simulation node")
         except RunFailed as exc:
             self.log(f"note: {exc}; if it comes later, it is recorded in the first bag "
