@@ -20,7 +20,6 @@ from campaignutil import controller, last_run_states, stable, summary, write_cam
 from rosutil import Domain, wait_until
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "tcu_controller.py"
-BIN = Path(sys.executable).parent
 
 CAMPAIGN = f"""
     campaign: par
