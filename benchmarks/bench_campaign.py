@@ -8,7 +8,9 @@ Runs ``synchro-controller --campaign ros_ws/src/synchro_controller/config/fig5_s
   each), started here, the runs as Dask tasks;
 
 and prints each wall time (process start to exit, node start-up included), the speed-up
-against ``--jobs 1`` measured in the same run (target: >= 1.7x with 2 jobs on 2 cores), and
+against ``--jobs 1`` measured in the same run (target: >= 1.7x with 2 jobs on 2 cores), the
+CPU time of every process each local campaign started (CPU / wall: how many cores it kept
+busy; on a machine shared with other work the speed-up is bounded by the cores it gets), and
 whether every summary row (but its wall-clock fields and the bag's folder) and every bag's
 states equal the serial run's.
 
@@ -26,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -47,12 +50,23 @@ VOLATILE = {"wall_time", "sim_per_wall", "resets", "recorder_max_queue", "record
 TS = get_typestore(Stores.ROS2_JAZZY)
 
 
+CPU: dict[str, float] = {}
+
+
+def _children_cpu() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
 def run(campaign: Path, out: Path, *extra: str) -> float:
+    """Wall time of one campaign; its CPU time (every process it started) goes to CPU[out.name]."""
+    cpu0 = _children_cpu()
     t0 = time.perf_counter()
     p = subprocess.run([sys.executable, "-m", "synchro_controller", "--campaign", str(campaign),
                         "--output", str(out), "--no-progress", *extra],
                        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=1800)
     wall = time.perf_counter() - t0
+    CPU[out.name] = _children_cpu() - cpu0
     if p.returncode != 0:
         sys.exit(f"bench_campaign: {' '.join(extra) or '--jobs 1'} failed (code {p.returncode}):\n{p.stdout}")
     return wall
@@ -104,13 +118,15 @@ def main(argv=None) -> int:
                      ("dask2", "dask, 2 workers")):
         speed = walls["jobs1"] / walls[k]
         eq = "" if k == "jobs1" else f", summary and states identical: {same[k]}"
-        print(f"  {label:22s} {walls[k]:7.2f} s wall  speed-up {speed:4.2f}x{eq}")
+        cpu = (f", CPU {CPU[k]:6.2f} s = {CPU[k] / walls[k]:.2f} cores busy" if k != "dask2"
+               else ", CPU on the workers")
+        print(f"  {label:22s} {walls[k]:7.2f} s wall  speed-up {speed:4.2f}x{cpu}{eq}")
     print(f"  (local dask cluster start-up, not in the figure: {cluster_start:.2f} s)")
     target = walls["jobs1"] / walls["jobs2"] >= 1.7
     print(f"  target >= 1.7x with 2 jobs: {'met' if target else 'NOT met'}")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps({"runs": n, "wall_s": walls, "cluster_start_s": cluster_start,
+        Path(args.json).write_text(json.dumps({"runs": n, "wall_s": walls, "cluster_start_s": cluster_start, "cpu_s": CPU,
                                                "speedup": {k: walls["jobs1"] / v for k, v in walls.items()},
                                                "identical": same}, indent=2))
     return 0 if all(same.values()) else 1

@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
 from campaignutil import controller, last_run_states, stable, summary, write_campaign
 from rosutil import Domain, wait_until
@@ -117,3 +119,34 @@ def test_dask_scheduler_equals_serial_survives_a_dying_worker_and_resumes(serial
         assert f"resume: {6 - len(failed)} run(s) complete, {len(failed)} to run" in log2
         assert log2.count("] ") == len(failed)
     same_as_serial(serial, out)
+
+
+def test_sigint_ends_parallel_runs_as_interrupted_with_finished_bags(tmp_path):
+    c = write_campaign(tmp_path / "long.yaml", """
+        campaign: long
+        mode: lockstep
+        runs:
+          - name: slow
+            profile: 'step:force=1'
+            repetitions: 3
+            end: {timeout: 60.0}
+    """)
+    out = tmp_path / "bags"
+    proc = subprocess.Popen([sys.executable, "-m", "synchro_controller", "--campaign", str(c), "--output", str(out),
+                             "--no-progress", "--jobs", "2"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    try:
+        wait_until(lambda: len([p for p in (out / "long").glob("slow_r0*") if list(p.glob("*.mcap"))]) == 2,
+                   120, "two runs in progress")
+        proc.send_signal(signal.SIGINT)
+        log, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 128 + signal.SIGINT, log
+    rows, _ = summary(out, "long")
+    assert [r["status"] for r in rows] == ["interrupted", "interrupted"], log
+    for r in rows:                                   # finished bags, marked interrupted
+        meta = yaml.safe_load((out / "long" / r["run"] / "metadata.yaml").read_text())
+        assert meta["rosbag2_bagfile_information"]["custom_data"]["synchro.status"] == "interrupted"
+    assert not (out / "long" / "slow_r03").exists()   # never started
