@@ -32,7 +32,8 @@ REPO_PY = ("synchro_sim", "synchro_msgs_py")  # the repository's own Python pack
 KEYS = {"numpy": "python3-numpy", "yaml": "python3-yaml", "matplotlib": "python3-matplotlib",
         "numba": "python3-numba", "tqdm": "python3-tqdm", "jsonschema": "python3-jsonschema",
         "scipy": "python3-scipy", "mcap": "python3-mcap", "mcap_ros2": "python3-mcap-ros2-support",
-        "rosbags": "python3-rosbags", "foxglove": "python3-foxglove-sdk"}
+        "rosbags": "python3-rosbags", "foxglove": "python3-foxglove-sdk",
+        "distributed": "python3-distributed"}
 ROS = {"rclpy", "std_msgs", "sensor_msgs", "diagnostic_msgs", "rosgraph_msgs", "std_srvs", "rcl_interfaces",
        "builtin_interfaces"}
 

@@ -30,6 +30,7 @@
   <!-- the recorder writes bags with synchro_msgs_py's rosbag2 writer -->
   <exec_depend>python3-mcap</exec_depend>
   <exec_depend>python3-mcap-ros2-support</exec_depend>
+  <exec_depend>python3-distributed</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 
