@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import time
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -30,6 +31,9 @@ from synchro_msgs_py import qos as cqos
 from synchro_msgs_py import topics as ct
 from synchro_msgs_py.phases import TERMINAL
 from synchro_sim.laws import make_profile
+
+#: Set by the campaign runner: how many readers of shift_force to wait for (node and recorder).
+READERS_ENV = "SYNCHRO_COMMAND_READERS"
 
 
 def main(argv=None) -> int:
@@ -55,6 +59,12 @@ def main(argv=None) -> int:
     qos = cqos.qos_profile(ct.SHIFT_FORCE)
     qos.depth = 1000
     sim.force_pub = node.create_publisher(Float64, sim.topics[ct.SHIFT_FORCE], qos)
+    # subscribe to the states only once our commands reach every reader the runner counts on
+    # (the node and its recorder): the runner starts the run when it sees our subscriptions
+    readers = int(os.environ.get(READERS_ENV, "1"))
+    deadline = time.monotonic() + 30.0
+    while sim.force_pub.get_subscription_count() < readers and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
     sim.subscribe_states()
 
     def answer(tick) -> None:

@@ -8,7 +8,14 @@ terminal reaches only the runner, which stops it), with this environment added:
 ``SYNCHRO_NAMESPACE``
     the node's namespace, e.g. ``/synchro`` (its topics are ``<ns>/shift_force``, ...);
 ``SYNCHRO_PARENT_PID``
-    the runner's pid (a controller may exit when it is gone, as the simulation node does).
+    the runner's pid (a controller may exit when it is gone, as the simulation node does);
+``SYNCHRO_COMMAND_READERS``
+    ``2``: the readers of ``shift_force`` in the run (the node and the runner's recorder).
+    DDS matches each side on its own, so the runner cannot see when the command's
+    publisher has matched them; a controller should wait until its publisher's
+    subscription count reaches this before it subscribes to the states (the runner
+    starts the run once it sees those subscriptions), or its first commands may miss the
+    recorder.
 
 A first word ``python`` (or ``python3``) is this interpreter, so the command sees the same
 packages as the runner. Its stdout and stderr go to ``stdout.log`` and ``stderr.log`` in
@@ -29,10 +36,12 @@ from synchro_msgs_py.side_channels import PARENT_PID_ENV
 
 from .campaign import ControllerSpec
 
-__all__ = ["ControllerProcess", "NAMESPACE_ENV"]
+__all__ = ["ControllerProcess", "NAMESPACE_ENV", "READERS_ENV"]
 
 #: Environment variable that carries the simulation node's namespace to the command.
 NAMESPACE_ENV = "SYNCHRO_NAMESPACE"
+#: ... and how many readers of shift_force the run has (see the module docstring).
+READERS_ENV = "SYNCHRO_COMMAND_READERS"
 
 
 class ControllerProcess:
@@ -56,6 +65,7 @@ class ControllerProcess:
         env.setdefault("ROS_DOMAIN_ID", "0")
         env[NAMESPACE_ENV] = self.namespace
         env[PARENT_PID_ENV] = str(os.getpid())
+        env[READERS_ENV] = "2"
         env["PYTHONUNBUFFERED"] = "1"
         with open(self.log_dir / "stdout.log", "ab") as out, open(self.log_dir / "stderr.log", "ab") as err:
             try:
