@@ -38,6 +38,7 @@
   <exec_depend>python3-pymoo</exec_depend>
   <exec_depend>python3-pyarrow</exec_depend>
   <exec_depend>python3-mcap-ros2-support</exec_depend>
+  <exec_depend>python3-distributed</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -35,6 +35,17 @@ A run:
    run's summary to ``summary.csv`` / ``summary.json`` beside the bags. A bag the
    recorder could not write completely (a failed write or flush) fails the run.
 
+A run with an outside ``controller`` command (:mod:`~synchro_controller.controller_process`)
+starts it after its bag is open, waits up to ``ready_timeout`` s until the command's
+``shift_force`` publisher is matched with the recorder, then runs as above except that
+the command, not the runner, answers the ticks; the runner takes the commands from the
+recorder. When the run ends the command is stopped (SIGINT, SIGTERM, SIGKILL), then the
+bag is closed. A command that exits before the run ends, never matches or stops
+answering (no state for the stall time) fails its run, with the reason in the summary;
+the campaign goes on. In lockstep the run's commands are the answers to every tick but
+the last (an answer to the last one, which the node applies, is recorded in the bag but
+not counted). The command's output is in ``<output>/logs/<campaign>/<run>/``.
+
 A simulation node started here runs in its own session (a Ctrl-C reaches only us) with
 ``SYNCHRO_PARENT_PID`` set to our pid: it exits by itself when we are gone, even after
 a SIGKILL.
@@ -57,7 +68,6 @@ from __future__ import annotations
 
 import math
 import signal
-import sys
 import time
 from pathlib import Path
 from typing import Any, Sequence
@@ -67,11 +77,13 @@ from synchro_msgs_py.phases import TERMINAL
 from synchro_msgs_py.side_channels import DIAGNOSTIC_NAME, node_status_values
 
 from .campaign import Campaign, CampaignError, RunSpec
+from .controller_process import ControllerProcess
 from .run_manifest import run_manifest
 from .run_state import EndReason, RunState
 from .sim_process import SimProcess
 from .stop_flag import StopFlag
-from .summary import RunTrace, write_campaign_results
+from .progress import CampaignProgress, progress_bar
+from .summary import RunTrace, campaign_info, in_campaign_order, write_campaign_results
 
 __all__ = ["CampaignRunner", "RunFailed"]
 
@@ -82,6 +94,11 @@ DEFAULT_SIM_NODE = "simulation_node"
 #: Exit code of a campaign ended by a write error (e.g. a full disk).
 EXIT_WRITE_ERROR = 3
 
+#: Seconds an outside controller may take to answer tick 0 before the run is reset again, and
+#: how many times (its endpoints can be in our graph before the node has matched them).
+CONTROLLER_FIRST_ANSWER = 2.0
+CONTROLLER_RESETS = 3
+
 
 class RunFailed(RuntimeError):
     """A run could not be carried out (the campaign goes on with the next one)."""
@@ -90,13 +107,6 @@ class RunFailed(RuntimeError):
 def write_error_text(exc: OSError, where) -> str:
     """``cannot write <path>: <OS error>`` (the path the error names, else ``where``)."""
     return f"cannot write {exc.filename or where}: {exc.strerror or exc}"
-
-
-def _progress(total: int, desc: str, unit: str, enabled: bool, position: int = 0, leave=True):
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit=unit, disable=None if enabled else True,
-                position=position, leave=leave, dynamic_ncols=True, file=sys.stderr)
 
 
 class CampaignRunner:
@@ -120,9 +130,12 @@ class CampaignRunner:
     def __init__(self, campaign: Campaign, *, output: str | Path = "bags", connect: bool = False,
                  namespace: str = "synchro", sim_node: str = DEFAULT_SIM_NODE,
                  progress: bool = True, stop=None, sim_args: Sequence[str] = (),
-                 startup_timeout: float = 60.0, log=print):
+                 startup_timeout: float = 60.0, log=print, runs: Sequence[RunSpec] | None = None,
+                 prior_rows: Sequence[dict[str, Any]] = (), sim_log_dir: str | Path | None = None):
         self.c = campaign
         self.out_dir = Path(output) / campaign.name
+        self.log_root = Path(output) / "logs" / campaign.name  # beside the bags (controller output)
+        self.todo = tuple(campaign.runs if runs is None else runs)
         self.connect = connect
         self.namespace = namespace.strip("/")
         self.sim_node = sim_node if sim_node.startswith("/") else f"/{self.namespace}/{sim_node}"
@@ -132,8 +145,8 @@ class CampaignRunner:
         self.startup_timeout = startup_timeout
         self.log = log
         self.period_ns = int(round(1e9 / campaign.publish_rate))
-        self.rows: list[dict[str, Any]] = []
-        self._sim = SimProcess(self.out_dir, namespace=self.namespace, mode=campaign.mode,
+        self.rows: list[dict[str, Any]] = list(prior_rows)
+        self._sim = SimProcess(Path(sim_log_dir) if sim_log_dir is not None else self.out_dir, namespace=self.namespace, mode=campaign.mode,
                                publish_rate=campaign.publish_rate,
                                control_rate=campaign.publish_rate / campaign.hold_ticks,
                                sim_args=self.sim_args, log=log)
@@ -198,6 +211,7 @@ class CampaignRunner:
         self.recorder.add_listener(self.topic[ct.INTERNAL], self.sim.feed_internal)
         self.recorder.add_listener(self.topic[ct.PHASE], self._on_phase)
         self.recorder.add_listener(self.topic[ct.DIAGNOSTICS], self._on_diag)
+        self.recorder.add_listener(self.topic[ct.SHIFT_FORCE], self._on_command)
 
     def _spin_until(self, pred, timeout: float, what: str, *, allow_stop: bool = True,
                     executor=None):
@@ -209,7 +223,9 @@ class CampaignRunner:
             raise RunFailed(str(exc)) from None
 
     # ------------------------------------------------------------------ simulation node
-    def _sim_dead(self) -> bool:
+    @property
+    def sim_dead(self) -> bool:
+        """A simulation node we started has exited."""
         return self._sim.dead
 
     def _get_params(self, names: Sequence[str]) -> dict[str, Any]:
@@ -259,6 +275,19 @@ class CampaignRunner:
         if values is not None:
             run.trace.on_diagnostics(values)
 
+    def _on_command(self, raw: bytes, info) -> None:
+        """A command of an outside controller (the run's commands, see the module docstring)."""
+        run = self._run
+        if run is None or run.profile is not None or (run.done and self.c.mode != "lockstep"):
+            return
+        from rclpy.serialization import deserialize_message
+        from std_msgs.msg import Float64
+
+        # kept with its source time: it may be delivered before tick 0 is, and the reset
+        # time is known exactly only from the reset's answer (older ones are stale)
+        run.received_commands.append((int(info.get("source_timestamp", 0) or 0),
+                                      deserialize_message(raw, Float64).data))
+
     def _on_tick(self, tick) -> None:
         """One paired tick (:class:`~synchro_controller.sim_client.Tick`): answer it or end the run."""
         from synchro_msgs_py import conversions as conv
@@ -292,6 +321,9 @@ class CampaignRunner:
             reason = EndReason.TIMEOUT
         if reason is not None:
             run.end(reason)
+            return
+        if run.profile is None:  # an outside controller answers
+            run.last_tick_wall = time.monotonic()
             return
         if k % self.c.hold_ticks:
             return  # control_rate: only every hold_ticks-th state asks for a command
@@ -341,7 +373,8 @@ class CampaignRunner:
         status, error = "complete", ""
         run = self._new_run(spec, trace, n_max)
         wall0 = time.monotonic()
-        bar = _progress(n_max, spec.name, "tick", self.progress, position=1, leave=False)
+        bar = progress_bar(n_max, spec.name, "tick", self.progress, position=1, leave=False)
+        ctrl: ControllerProcess | None = None
         try:
             try:
                 self.recorder.start_bag(bag_dir, manifest=self._manifest(spec, index), custom_data={
@@ -351,24 +384,48 @@ class CampaignRunner:
                 self.write_error = exc
                 raise RunFailed(write_error_text(exc, bag_dir)) from None
             self._check_state_publishers(wait=10.0)
+            if spec.controller is not None:
+                ctrl = ControllerProcess(spec.controller, log_dir=self.log_root / spec.name,
+                                         namespace=self.namespace, cwd=spec.base_dir)
+                self._start_controller(ctrl)
             wanted = {**self._base_params, **spec.parameters}
             self._set_params({k: v for k, v in wanted.items() if self._node_params.get(k) != v})
-            self.sim.clear_states()
-            run.reset_wall_ns = time.time_ns()  # our clock: used if the node does not say
-            self._run = run
-            self.sim.on_tick(self._on_tick)
-            try:
-                reply = self.sim.reset()
-            except SimClientError as exc:
-                raise RunFailed(str(exc)) from None
-            if reply is not None:
-                trace.resets = reply.count
-                run.reset_wall_ns = reply.wall_time_ns
+
+            def reset() -> float:
+                self.sim.clear_states()
+                run.reset_wall_ns = time.time_ns()  # our clock: used if the node does not say
+                self._run = run
+                self.sim.on_tick(self._on_tick)
+                try:
+                    reply = self.sim.reset()
+                except SimClientError as exc:
+                    raise RunFailed(str(exc)) from None
+                if reply is not None:
+                    run.trace.resets = reply.count
+                    run.reset_wall_ns = reply.wall_time_ns
+                return time.monotonic()
+
+            reset_at = reset()
             stall = 10.0 if self.c.mode == "lockstep" else 5.0
             shown = 0
+            retries = 0
             while not run.done and not self.stop.is_set():
                 self.executor.spin_once(timeout_sec=0.05)
                 now = time.monotonic()
+                if (ctrl is not None and self.c.mode == "lockstep" and run.started and trace.ticks == 1
+                        and not run.commands_since_reset() and now - reset_at > CONTROLLER_FIRST_ANSWER and retries < CONTROLLER_RESETS):
+                    # the command's endpoints were in our graph, not yet matched by the node's:
+                    # it missed tick 0. Start the run again (the bag holds both; they are told
+                    # apart by run number, see docs/interface.md)
+                    retries += 1
+                    self.log(f"{spec.name}: no answer to tick 0 from the controller command in "
+                             f"{CONTROLLER_FIRST_ANSWER:g} s; reset again ({retries}/{CONTROLLER_RESETS})")
+                    run.trace = trace = RunTrace(self.period_ns)
+                    run.started = False
+                    run.received_commands.clear()
+                    reset_at = reset()
+                    run.last_tick_wall = reset_at
+                    continue
                 if trace.ticks - shown >= 25 or run.done:
                     bar.update(trace.ticks - shown)
                     shown = trace.ticks
@@ -377,11 +434,16 @@ class CampaignRunner:
                                     f"(tick {trace.ticks})")
                 if now - run.last_tick_wall > stall:
                     what = "tick 0 after reset" if not run.started else f"tick {trace.ticks}"
+                    who = (" (the controller command did not answer)" if ctrl is not None and run.started
+                           else "")
                     raise RunFailed(f"no state from the simulation node for {stall:g} s "
-                                    f"(waiting for {what})")
+                                    f"(waiting for {what}){who}")
                 if self.recorder.write_error is not None:  # a full disk: the run cannot be recorded
                     raise RunFailed(write_error_text(self.recorder.write_error, bag_dir))
-                if self._sim_dead():
+                if ctrl is not None and ctrl.exited:
+                    raise RunFailed(f"the controller command exited (code {ctrl.returncode}) before "
+                                    f"the run ended; its output is in {ctrl.log_dir}")
+                if self.sim_dead:
                     raise RunFailed("the simulation node exited "
                                     f"(code {self._sim.returncode}); see {self._sim.log_dir / 'simulation_node.log'}")
             if run.error:
@@ -400,6 +462,13 @@ class CampaignRunner:
             def settled() -> bool:
                 # lockstep: the loop has stopped, so every tick must be complete; realtime:
                 # the node goes on publishing, there is no last tick to wait for
+                if ctrl is not None:
+                    # the outside controller's commands: in lockstep, its answers to every
+                    # tick but the last (one to the last tick is recorded, not counted)
+                    got = run.commands_since_reset()
+                    trace.commands = got[:max(0, trace.ticks - 1)] if lockstep else got
+                    if lockstep and len(got) < trace.ticks - 1:
+                        return False
                 if rec.recorded(cmd) < len(trace.commands):
                     return False
                 n = rec.recorded(js_t)
@@ -414,6 +483,14 @@ class CampaignRunner:
         except RunFailed as exc:
             status, error = "failed", str(exc)
         finally:
+            if ctrl is not None:
+                ctrl.stop()  # before the bag closes: nothing it sends is lost
+                try:  # let its publisher leave the graph, so the next command's match is its own
+                    self._spin_until(lambda: self.recorder.publisher_count(self.topic[ct.SHIFT_FORCE]) <= 1,
+                                     5.0, "the stopped controller command's publisher to go",
+                                     allow_stop=False, executor=self.srv_executor)
+                except RunFailed:
+                    pass
             self._run = None
             self.sim.on_tick(None)
             bar.close()
@@ -430,8 +507,43 @@ class CampaignRunner:
             error=error, wall_time=wall,
             sim_per_wall=(trace.t_last_ns * 1e-9 / wall) if wall > 0 else None,
             mode=self.c.mode, parameters=spec.parameters, sweep=spec.sweep_values,
-            bag=str(bag_dir), period=period_s)
+            bag=str(bag_dir), period=period_s,
+            controller=spec.controller.text if spec.controller is not None else "",
+            controller_stop=ctrl.stopped_by if ctrl is not None else "",
+            controller_exit=ctrl.returncode if ctrl is not None else None)
         return self._close_bag(row, interrupted=interrupted, reason=reason)
+
+    def _start_controller(self, ctrl: ControllerProcess) -> None:
+        """Start the run's controller command; return once its shift_force publisher is matched."""
+        cmd, js = self.topic[ct.SHIFT_FORCE], self.topic[ct.JOINT_STATES]
+        # endpoints already in the graph (ours, or a stopped command's not yet forgotten)
+        pubs0 = {bytes(i.endpoint_gid) for i in self.node.get_publishers_info_by_topic(cmd)}
+        state_topics = (js, self.topic[ct.INTERNAL])
+        subs0 = {bytes(i.endpoint_gid) for t in state_topics for i in self.node.get_subscriptions_info_by_topic(t)}
+        try:
+            ctrl.start()
+        except OSError as exc:
+            raise RunFailed(str(exc)) from None
+
+        def ready() -> bool:
+            if ctrl.exited:
+                raise RunFailed(f"the controller command exited (code {ctrl.returncode}) before its "
+                                f"{cmd} publisher matched; its output is in {ctrl.log_dir}")
+            pubs = self.node.get_publishers_info_by_topic(cmd)
+            new_pub = any(bytes(i.endpoint_gid) not in pubs0 for i in pubs)
+            new_sub = all(any(bytes(i.endpoint_gid) not in subs0 for i in self.node.get_subscriptions_info_by_topic(t))
+                          for t in state_topics)
+            # matched with the recorder: every publisher in the graph (a stopped command's
+            # publisher may still be matched for a while, so a count alone would not do)
+            return new_pub and new_sub and self.recorder.publisher_count(cmd) >= max(2, len(pubs))
+
+        try:
+            self._spin_until(ready, ctrl.spec.ready_timeout,
+                             f"the controller command's {cmd} publisher (and {js} subscription)",
+                             executor=self.srv_executor)
+        except RunFailed:
+            ctrl.stop()
+            raise
 
     def _close_bag(self, row: dict[str, Any], *, interrupted: bool, reason: str) -> dict[str, Any]:
         """Close the run's bag; the recorder's counts go into ``row``, its errors fail it."""
@@ -473,60 +585,76 @@ class CampaignRunner:
         return row
 
     # ------------------------------------------------------------------ campaign
-    def run(self) -> int:
+    def open(self) -> bool:
+        """Set up ROS, start (or find) the simulation node, read its parameters.
+
+        False when stopped by a signal meanwhile. Raises RunFailed or CampaignError.
+        """
         from synchro_sim.params import PARAM_SPECS
 
+        from .sim_client import SimTimeout
+
         self._setup_ros()
+        if not self.connect:
+            self._sim.start()
+        try:
+            self.sim.wait_for_node(self.startup_timeout)
+        except SimTimeout as exc:
+            raise RunFailed(str(exc)) from None
+        if self.stop.is_set():
+            return False
+        names = [s.name for s in PARAM_SPECS]
+        got = self._get_params(["mode", "publish_rate", "dt_max"] + names)
+        if got.get("mode") != self.c.mode:
+            raise CampaignError(f"the simulation node {self.sim_node} runs in mode "
+                                f"{got.get('mode')!r}, the campaign needs {self.c.mode!r}")
+        if abs(float(got.get("publish_rate", 0)) - self.c.publish_rate) > 1e-9:
+            raise CampaignError(f"the simulation node publishes at {got.get('publish_rate')} Hz, "
+                                f"the campaign needs {self.c.publish_rate:g} Hz")
+        self._base_params = {n: float(got[n]) for n in names}
+        self._dt_max = float(got["dt_max"])  # replay needs the node's substep
+        self._node_params = dict(self._base_params)
+        if not self.connect and self.c.mode == "lockstep":
+            self._take_arming_tick()
+        return True
+
+    def run_spec(self, spec: RunSpec) -> dict[str, Any]:
+        """Carry out one run of the campaign (after :meth:`open`) and return its summary row."""
+        return self._run_one(spec, self.c.runs.index(spec) + 1)
+
+    def run(self) -> int:
+        """The campaign's runs one after another (see the module docstring); the exit code."""
         rc = 0
         try:
-            if not self.connect:
-                self._sim.start()
-            self.log(f"campaign {self.c.name}: {len(self.c.runs)} run(s), mode {self.c.mode}, "
+            self.log(f"campaign {self.c.name}: {len(self.todo)} run(s), mode {self.c.mode}, "
                      f"{self.c.publish_rate:g} Hz -> {self.out_dir}")
-            from .sim_client import SimTimeout
-
-            try:
-                self.sim.wait_for_node(self.startup_timeout)
-            except SimTimeout as exc:
-                raise RunFailed(str(exc)) from None
-            if self.stop.is_set():
+            if not self.open():
                 return 128 + (self.stop.signum or signal.SIGINT)
-            names = [s.name for s in PARAM_SPECS]
-            got = self._get_params(["mode", "publish_rate", "dt_max"] + names)
-            if got.get("mode") != self.c.mode:
-                raise CampaignError(f"the simulation node {self.sim_node} runs in mode "
-                                    f"{got.get('mode')!r}, the campaign needs {self.c.mode!r}")
-            if abs(float(got.get("publish_rate", 0)) - self.c.publish_rate) > 1e-9:
-                raise CampaignError(f"the simulation node publishes at {got.get('publish_rate')} Hz, "
-                                    f"the campaign needs {self.c.publish_rate:g} Hz")
-            self._base_params = {n: float(got[n]) for n in names}
-            self._dt_max = float(got["dt_max"])  # replay needs the node's substep
-            self._node_params = dict(self._base_params)
-            if not self.connect and self.c.mode == "lockstep":
-                self._take_arming_tick()
-            bar = _progress(len(self.c.runs), self.c.name, "run", self.progress, position=0)
-            for i, spec in enumerate(self.c.runs, 1):
+            progress = CampaignProgress(len(self.c.runs), self.c.name, self.progress, self.log,
+                                        done=self.rows)
+            for spec in self.todo:
                 if self.stop.is_set():
                     break
-                row = self._run_one(spec, i)
-                self.rows.append(row)
+                progress.started(spec.name)
+                row = self.run_spec(spec)
+                self.rows = in_campaign_order(self.c, [*self.rows, row])
                 try:
                     write_campaign_results(self.out_dir, self._campaign_info(), self.rows)
                 except OSError as exc:
                     self.write_error = self.write_error or exc
-                bar.update(1)
-                self._report(i, row)
+                progress.finished(row)
                 if self.write_error is not None:
                     # a full disk: every later run would fail the same way
                     rc = EXIT_WRITE_ERROR
                     self.error_line = (f"{write_error_text(self.write_error, self.out_dir)}; campaign "
-                                       f"stopped after run {i} of {len(self.c.runs)} ({spec.name} failed)")
+                                       f"stopped after run {spec.name!r} ({len(self.rows)} of "
+                                       f"{len(self.c.runs)} runs done)")
                     break
                 if row["status"] == "failed":
                     rc = 1
-                    if self._sim_dead():
+                    if self.sim_dead:
                         break
-            bar.close()
+            progress.close()
             if self.stop.is_set():
                 rc = 128 + (self.stop.signum or signal.SIGINT)
                 self.log(f"campaign {self.c.name} interrupted ({self.stop.reason}) after "
@@ -542,27 +670,17 @@ class CampaignRunner:
         st = self.recorder.stats
         js = st[self.topic[ct.JOINT_STATES]]
         rest = [st[self.topic[ct.INTERNAL]], st[self.topic[ct.CLOCK]]]
+        run_topic = st[self.topic[ct.RUN]]  # the latched number of the node's first run, too
         try:
-            self._spin_until(lambda: js.received > 0 and all(r.received >= js.received for r in rest),
+            self._spin_until(lambda: js.received > 0 and all(r.received >= js.received for r in rest)
+                             and run_topic.received > 0,
                              10.0, "the first state of the simulation node")
         except RunFailed as exc:
             self.log(f"note: {exc}; if it comes later, it is recorded in the first bag "
                      f"but not taken as that run's tick 0")
 
     def _campaign_info(self) -> dict[str, Any]:
-        return {"name": self.c.name, "file": str(self.c.path or ""), "mode": self.c.mode,
-                "publish_rate": self.c.publish_rate, "runs_total": len(self.c.runs),
-                "runs_done": len(self.rows), "description": self.c.description}
-
-    def _report(self, i: int, row: dict[str, Any]) -> None:
-        def f(v, unit="s"):
-            return "-" if v is None else f"{v:.4f} {unit}"
-
-        left = len(self.c.runs) - i
-        self.log(f"[{i}/{len(self.c.runs)}] {row['run']}: {row['status']}, {row['end_reason']}, "
-                 f"t_sync {f(row['t_sync'])}, t_engaged {f(row['t_engaged'])}, peak "
-                 f"{row['peak_force']:.1f} N, {row['ticks']} ticks in {row['wall_time']:.2f} s; "
-                 f"{i} done, {left} left" + (f" ({row['error']})" if row.get("error") else ""))
+        return campaign_info(self.c, len(self.rows))
 
     def shutdown(self) -> None:
         rec = getattr(self, "recorder", None)
