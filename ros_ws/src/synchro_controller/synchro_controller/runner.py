@@ -4,7 +4,7 @@ The command line is :mod:`synchro_controller.cli` (``synchro-controller --campai
 
 One process holds two nodes on one executor: ``synchro_controller`` (publishes
 ``shift_force``, calls the simulation node's parameter and reset services) and
-``synchro_recorder`` (:class:`~synchro_controller.recorder.Recorder`: raw subscriptions
+``synchro_recorder`` (:class:`~synchro_bag.recorder.Recorder`: raw subscriptions
 to every contract topic). The controller reads ``joint_states`` and ``internal`` from
 the recorder's bytes, so each message is taken from DDS once.
 
