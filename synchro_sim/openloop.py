@@ -1,13 +1,24 @@
-"""Problem A under an open-loop profile, with the control ticks in compiled code.
+"""Problem A under an open-loop profile, with most control ticks in compiled code.
 
 :func:`simulate` hands a profile that :func:`~synchro_sim.profiles.encode_open_loop`
-can encode (paper, ramp, step, table, sequence) to :func:`simulate_open_loop`.
-The compiled driver (:func:`synchro_sim.kernel.drive_ticks`) runs the ticks of
-one sub-phase -- the profile's command, the sample, the RK4 substeps and the
-event search -- and comes back to Python only when an event fires. The
-transition (the new sub-phase's system, assembled and factored once, its
-impact, the verdict) is the stepper's own code, so the result is the per-tick
-path's bit for bit (tests/test_openloop.py checks that on every profile kind).
+can encode (paper, ramp, step, table, sequence) to :func:`run_open_loop`. The
+compiled driver (:func:`synchro_sim.kernel.drive_ticks`) runs the ticks of one
+sub-phase -- the profile's command, the sample, the RK4 substeps and the event
+search -- and comes back to Python when an event fires. Everything else is the
+stepper's own code, so the result is the per-tick path's bit for bit
+(tests/test_openloop.py checks that on every profile kind):
+
+- the transition (the new sub-phase's system, its impact, the stick-slip log,
+  the verdict) is :meth:`Stepper._transition`; the rest of that tick is
+  :meth:`Stepper.step_to`;
+- a tick in a sub-phase where :meth:`Stepper.step_to` chooses its substep from
+  the state (the squeeze film and the presynchronizer of 1a-1e, see
+  ``Stepper._film_step``) is run by :meth:`Stepper.step_to` and sampled by
+  :meth:`Stepper.sample_row` -- the compiled loop knows only the plain
+  ``dt_max`` substep rule;
+- the first sample of every compiled stretch is also taken by
+  :meth:`Stepper.sample_row`, and a compiled sample that differs from it raises
+  (so a change of the sample's quantities cannot silently split the paths).
 """
 from __future__ import annotations
 
@@ -19,19 +30,39 @@ from . import kernel
 from .constraints import CONSTRAINTS
 from .params import Params
 from .profiles import OpenLoopCode, phase_class, store_open_loop_state
-from .result import SimResult, spans_from_events
-from .stepper import EVENT_TOL, Stepper
+from .stepper import _FILM_STEP_PHASES, EVENT_TOL, Stepper
 
 _NSLOT = len(CONSTRAINTS)
 _NCOL = kernel.REC_HEAD + _NSLOT + kernel.REC_TAIL
+_O = kernel.REC_HEAD + _NSLOT
+#: The recorded series after the multiplier slots, in the column order of kernel._record.
+_TAIL = ("shift_force", "cone_torque", "cone_normal_force", "chamfer_force", "spline_torque", "drive_torque",
+         "slip", "friction_power")
+#: Sub-phases whose substep Stepper.step_to takes from the state: their ticks run in Python.
+_STATE_SUBSTEP_PHASES = _FILM_STEP_PHASES | {"1a"}
 
 
-class _Driver:
-    """The compiled driver's state for one stepper, kept in sync with the stepper around transitions."""
+def _put_row(row: np.ndarray, sample: tuple, command: float) -> str:
+    """One Stepper.sample_row into a record row (the layout of kernel._record); returns its phase label."""
+    t, phase, q, qd, lambdas, *rest = sample
+    row[0] = t
+    row[1:6] = q
+    row[6:11] = qd
+    row[kernel.REC_HEAD:_O] = lambdas
+    row[_O] = command
+    row[_O + 1:] = rest  # a sample with other quantities fails here, loudly
+    return phase
 
-    def __init__(self, st: Stepper, code: OpenLoopCode, period_ns: int, n_max: int):
+
+class _OpenLoopRun:
+    """One run: ticks in compiled stretches or through the stepper, into one record array."""
+
+    def __init__(self, st: Stepper, code: OpenLoopCode, period_ns: int, n_max: int, stop):
         self.st = st
         self.code = code
+        self.period_ns = period_ns
+        self.n_max = n_max
+        self.stop = stop
         self.fs = np.zeros(6)
         self.fs[kernel.FS_H_MAX] = st._h_max
         self.fs[kernel.FS_TOL] = EVENT_TOL
@@ -40,80 +71,107 @@ class _Driver:
         self.ist[kernel.IS_PERIOD_NS] = period_ns
         self.pstate = np.array([code.state])
         self.rec = np.empty((n_max + 1, _NCOL))
-        self.phase = []  # (label, number of samples) per stretch of samples
+        self.labels: list[tuple[str, int]] = []  # (label, number of samples) per stretch of samples
         self._sin_alpha = math.sin(st.params.cone_angle)
 
-    def run(self, stop_at_sync: bool) -> None:
+    def run(self) -> None:
+        st, ist = self.st, self.ist
+        while not st.done and ist[kernel.IS_K] < self.n_max:
+            if self.stop(st):
+                break
+            if self._compiled_substeps():
+                self._compiled_stretch()
+            else:
+                self._python_tick()
+
+    def _compiled_substeps(self) -> bool:
+        """The compiled loop's substep rule (dt_max only) is the stepper's in the current sub-phase."""
+        st = self.st
+        return st.phase not in _STATE_SUBSTEP_PHASES and math.isinf(st._film_step())
+
+    def _command(self, k: int) -> float:
+        st, code = self.st, self.code
+        return float(kernel.open_loop_force(code.kind, code.fpar, code.tab, k, st.t, phase_class(st.phase),
+                                            st.phase_start, self.pstate))
+
+    def _python_tick(self) -> None:
+        """One tick as simulate() runs it: command, the stepper's sample, step_to."""
+        st, ist = self.st, self.ist
+        k = int(ist[kernel.IS_K])
+        command = self._command(k)
+        self._sample(st.sample_row(), command)
+        ist[kernel.IS_K] = k + 1
+        st.step_to((k + 1) * self.period_ns * 1e-9, command)
+
+    def _sample(self, sample: tuple, command: float) -> None:
+        n = int(self.ist[kernel.IS_NREC])
+        self.labels.append((_put_row(self.rec[n], sample, command), 1))
+        self.ist[kernel.IS_NREC] = n + 1
+
+    def _compiled_stretch(self) -> None:
+        """Compiled ticks from a tick boundary until an event; the event's tick is finished by the stepper."""
         st, fs, ist = self.st, self.fs, self.ist
-        while not st.done:
-            s = st._sys
-            m = s.m
-            if st._eval is not None:
-                out = np.concatenate(st._eval)
-                ist[kernel.IS_VALID] = 1
-            else:
-                out = np.empty(17 + m)
-                ist[kernel.IS_VALID] = 0
-            fs[kernel.FS_T] = st.t
-            fs[kernel.FS_FORCE] = st.force
-            fs[kernel.FS_PHASE_START] = st.phase_start
-            ist[kernel.IS_FORCE_DEP] = st._spec.force_dependent
-            ist[kernel.IS_PHASE_CLASS] = phase_class(st.phase)
-            ist[kernel.IS_STOP] = stop_at_sync and st.t_sync is not None
-            n0 = int(ist[kernel.IS_NREC])
-            status = kernel.drive_ticks(fs, ist, st._q, st._v, st._e, st._g, out, s.fbuf, s.ibuf, st._spec.ebuf,
-                                        kernel.pack_output_recipe(s, self._sin_alpha), self.code.kind,
-                                        self.code.fpar, self.code.tab, self.pstate, self.rec)
-            n1 = int(ist[kernel.IS_NREC])
-            if n1 > n0:
-                self.phase.append((st.phase, n1 - n0))
-            st.t = float(fs[kernel.FS_T])
-            st.force = float(fs[kernel.FS_FORCE])
-            st._eval = ((out[0:5], out[5:5 + m], out[5 + m:14 + m], out[14 + m:17 + m])
-                        if ist[kernel.IS_VALID] else None)
-            if status != kernel.DRIVE_EVENT:
-                return
-            fired = int(ist[kernel.IS_FIRED])
-            st._pending = []
-            if fired == -2:  # an event holds at the start of the tick under its new force
-                st._immediate()
-            else:
-                st._eval = None
-                target, reason = st._event_table()[fired]
-                st._transition(target, reason)
-        # terminal within a tick: time still runs to the tick's end (Stepper.step_to)
-        if ist[kernel.IS_MID_TICK] and st.t < fs[kernel.FS_T_TARGET]:
-            st.t = float(fs[kernel.FS_T_TARGET])
+        s = st._sys
+        m = s.m
+        reference = st.sample_row()  # also leaves the evaluation at the start in st._eval
+        out = np.concatenate(st._eval)
+        ist[kernel.IS_VALID] = 1
+        fs[kernel.FS_T] = st.t
+        fs[kernel.FS_FORCE] = st.force
+        fs[kernel.FS_PHASE_START] = st.phase_start
+        ist[kernel.IS_FORCE_DEP] = st._spec.force_dependent
+        ist[kernel.IS_PHASE_CLASS] = phase_class(st.phase)
+        ist[kernel.IS_STOP] = 0
+        ist[kernel.IS_MID_TICK] = 0
+        n0 = int(ist[kernel.IS_NREC])
+        status = kernel.drive_ticks(fs, ist, st._q, st._v, st._e, st._g, out, s.fbuf, s.ibuf, st._spec.ebuf,
+                                    kernel.pack_output_recipe(s, self._sin_alpha), self.code.kind,
+                                    self.code.fpar, self.code.tab, self.pstate, self.rec)
+        n1 = int(ist[kernel.IS_NREC])
+        if n1 > n0:
+            self.labels.append((st.phase, n1 - n0))
+            check = np.empty(_NCOL)
+            _put_row(check, reference, self.rec[n0, _O])
+            if check.tobytes() != self.rec[n0].tobytes():
+                bad = np.flatnonzero(check.view(np.int64) != self.rec[n0].view(np.int64)).tolist()
+                raise RuntimeError(f"compiled sample differs from Stepper.sample_row in phase {st.phase!r} "
+                                   f"(columns {bad}): kernel._record / pack_output_recipe must follow it")
+        st.t = float(fs[kernel.FS_T])
+        st.force = float(fs[kernel.FS_FORCE])
+        st._eval = ((out[0:5], out[5:5 + m], out[5 + m:14 + m], out[14 + m:17 + m])
+                    if ist[kernel.IS_VALID] else None)
+        if status != kernel.DRIVE_EVENT:
+            return
+        # what Stepper._advance does with the event it returns, then the rest of the tick
+        fired = int(ist[kernel.IS_FIRED])
+        if fired == -2:  # an event holds at the start of the tick under its new force
+            st._immediate()
+        else:
+            st._eval = None
+            target, reason = st._event_table()[fired]
+            st._transition(target, reason)
+        st.step_to(float(fs[kernel.FS_T_TARGET]), st.force)
+        ist[kernel.IS_MID_TICK] = 0
 
 
-def simulate_open_loop(params: Params, profile, code: OpenLoopCode, *, period_ns: int, dt_max: float,
-                       t_end: float, stop_at_sync: bool) -> SimResult:
-    """:func:`synchro_sim.simulate.simulate` for an encoded open-loop profile (same arguments, same result)."""
+def run_open_loop(params: Params, profile, code: OpenLoopCode, *, period_ns: int, dt_max: float, n_max: int,
+                  stop) -> tuple:
+    """The ticks of :func:`synchro_sim.simulate.simulate` for an encoded open-loop profile.
+
+    ``stop(stepper)``: end the run at a tick boundary. Returns (stepper, series
+    by name, phase labels, commands), the samples of the per-tick path bit for bit.
+    """
     st = Stepper(params, dt_max=dt_max)
-    n_max = int(math.ceil(t_end * 1e9 / period_ns))
-    drv = _Driver(st, code, period_ns, n_max)
-    drv.run(stop_at_sync)
-    store_open_loop_state(profile, float(drv.pstate[0]))
-    nrec = int(drv.ist[kernel.IS_NREC])
-    rows = drv.rec[:nrec + 1]
-    last_command = float(rows[nrec - 1, kernel.REC_HEAD + _NSLOT]) if nrec else 0.0
-    # the final sample is the stepper's own (terminal states are Python's)
-    t, phase, q, qd, lambdas, *rest = st.sample_row()
-    rows[nrec, 0] = t
-    rows[nrec, 1:6] = q
-    rows[nrec, 6:11] = qd
-    rows[nrec, kernel.REC_HEAD:kernel.REC_HEAD + _NSLOT] = lambdas
-    rows[nrec, kernel.REC_HEAD + _NSLOT] = last_command
-    rows[nrec, kernel.REC_HEAD + _NSLOT + 1:] = rest
-    labels = [label for label, n in drv.phase for _ in range(n)] + [phase]
-    o = kernel.REC_HEAD + _NSLOT
-    col = lambda j: rows[:, j].copy()  # noqa: E731
-    stopped = stop_at_sync and st.t_sync is not None and not st.done
-    return SimResult(
-        params=st.params, t=col(0), phase=labels, q=rows[:, 1:6].copy(), qd=rows[:, 6:11].copy(),
-        lambdas=rows[:, kernel.REC_HEAD:o].copy(), shift_force=col(o), cone_torque=col(o + 1),
-        cone_normal_force=col(o + 2), chamfer_force=col(o + 3), spline_torque=col(o + 4),
-        drive_torque=col(o + 5), slip=col(o + 6), friction_power=col(o + 7), events=list(st.events),
-        phases=spans_from_events(st.events, st.t), t_sync=st.t_sync, t_engaged=st.t_engaged, clash=st.clash,
-        energy=st.energy, commands=rows[:nrec, o].copy(), t_end=t_end, timed_out=not st.done and not stopped,
-        stopped_at_sync=stopped, reblocks=st.reblocks)
+    run = _OpenLoopRun(st, code, period_ns, n_max, stop)
+    run.run()
+    store_open_loop_state(profile, float(run.pstate[0]))
+    nrec = int(run.ist[kernel.IS_NREC])
+    rows = run.rec[:nrec + 1]
+    commands = rows[:nrec, _O].copy()
+    # the final sample is the stepper's, under the last command (as simulate() takes it)
+    labels = [label for label, n in run.labels for _ in range(n)]
+    labels.append(_put_row(rows[nrec], st.sample_row(), float(commands[-1]) if nrec else 0.0))
+    series = {"t": rows[:, 0].copy(), "q": rows[:, 1:6].copy(), "qd": rows[:, 6:11].copy(),
+              "lambdas": rows[:, kernel.REC_HEAD:_O].copy()}
+    series.update({name: rows[:, _O + i].copy() for i, name in enumerate(_TAIL)})
+    return st, series, labels, commands

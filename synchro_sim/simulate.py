@@ -7,7 +7,7 @@ from typing import Sequence
 import numpy as np
 
 from .constraints import CONSTRAINTS
-from .openloop import simulate_open_loop
+from .openloop import run_open_loop
 from .params import Params
 from .profiles import Observation, Profile, SequenceProfile, encode_open_loop
 from .result import SimResult, spans_from_events
@@ -37,16 +37,30 @@ class _Recorder:
         c = self.cols
         arr = {k: np.asarray(v, dtype=float) for k, v in c.items() if k != "phase"}
         arr["lambdas"] = arr["lambdas"].reshape(-1, len(CONSTRAINTS))
-        return SimResult(
-            params=st.params, phase=list(c["phase"]), events=list(st.events),
-            phases=spans_from_events(st.events, st.t),
-            t_sync=final_sync_time(st.stick_log, engaged=st.phase == ENGAGED, clashed=st.clash is not None),
-            t_engaged=st.t_engaged,
-            t_first_zero_slip=st.t_first_zero_slip, stick_slip_transitions=st.stick_log.transitions,
-            butted=st.butted, t_ring_passed=st.stick_log.t_released,
-            clash=st.clash, energy=st.energy, commands=np.asarray(commands, dtype=float), t_end=t_end,
-            timed_out=not st.done and not stopped_at_sync, stopped_at_sync=stopped_at_sync,
-            reblocks=st.reblocks, **arr)
+        return _result(st, arr, list(c["phase"]), commands, t_end, stopped_at_sync)
+
+
+def _result(st: Stepper, series: dict, phase: list, commands, t_end: float, stopped_at_sync: bool) -> SimResult:
+    """The run's result from its recorded series and the stepper's final state (both paths of simulate())."""
+    return SimResult(
+        params=st.params, phase=phase, events=list(st.events),
+        phases=spans_from_events(st.events, st.t),
+        t_sync=final_sync_time(st.stick_log, engaged=st.phase == ENGAGED, clashed=st.clash is not None),
+        t_engaged=st.t_engaged,
+        t_first_zero_slip=st.t_first_zero_slip, stick_slip_transitions=st.stick_log.transitions,
+        butted=st.butted, t_ring_passed=st.stick_log.t_released,
+        clash=st.clash, energy=st.energy, commands=np.asarray(commands, dtype=float), t_end=t_end,
+        timed_out=not st.done and not stopped_at_sync, stopped_at_sync=stopped_at_sync,
+        reblocks=st.reblocks, **series)
+
+
+def _stop_at_sync(st: Stepper) -> bool:
+    """simulate(stop_at_sync=True) ends the run at a tick boundary once the cone has first stuck."""
+    return st.t_first_zero_slip is not None
+
+
+def _never(st: Stepper) -> bool:
+    return False
 
 
 def tick_period_ns(control_rate_hz: float) -> int:
@@ -83,18 +97,20 @@ def simulate(params: Params | None, profile: Profile, *, control_rate_hz: float 
     """
     params = params if params is not None else Params()
     period_ns = tick_period_ns(control_rate_hz)
+    n_max = int(math.ceil(t_end * 1e9 / period_ns))
+    stop = _stop_at_sync if stop_at_sync else _never
     code = encode_open_loop(profile)
-    if code is not None:  # the same ticks in compiled code (synchro_sim.openloop)
-        return simulate_open_loop(params, profile, code, period_ns=period_ns, dt_max=dt_max, t_end=t_end,
-                                  stop_at_sync=stop_at_sync)
+    if code is not None:  # the same ticks, most of them in compiled code (synchro_sim.openloop)
+        st, series, phase, commands = run_open_loop(params, profile, code, period_ns=period_ns, dt_max=dt_max,
+                                                    n_max=n_max, stop=stop)
+        return _result(st, series, phase, commands, t_end, stop(st) and not st.done)
     st = Stepper(params, dt_max=dt_max)
     rec = _Recorder()
     commands = []
     k = 0
-    n_max = int(math.ceil(t_end * 1e9 / period_ns))
     open_loop = getattr(profile, "open_loop", False)
     while not st.done and k < n_max:
-        if stop_at_sync and st.t_first_zero_slip is not None:
+        if stop(st):
             break
         obs = (Observation(k, st.t, st.phase, st.phase_start, (), ()) if open_loop else st.observation(k))
         force = float(profile(obs))
@@ -103,7 +119,7 @@ def simulate(params: Params | None, profile: Profile, *, control_rate_hz: float 
         k += 1
         st.step_to(k * period_ns * 1e-9, force)
     rec.sample(st, commands[-1] if commands else 0.0)
-    return rec.result(st, commands, t_end, stopped_at_sync=stop_at_sync and st.t_first_zero_slip is not None and not st.done)
+    return rec.result(st, commands, t_end, stopped_at_sync=stop(st) and not st.done)
 
 
 def simulate_sequence(params: Params | None, forces: Sequence[float], *, control_rate_hz: float = 1000.0,
