@@ -5,7 +5,9 @@
 Prints, from one run:
 - the baseline's real-time factor (simulated s per wall s, best of 5) on the
   compiled open-loop path, against the per-tick path (the profile called from
-  Python at every tick) measured in the same run (target >= 1000x real time);
+  Python at every tick) measured in the same run (target >= 1000x real time),
+  and where the compiled run's time goes (the compiled loop, the 1a-1e ticks
+  the stepper runs, the transitions);
 - the cold start: a fresh-process ``synchro-sim run --profile paper`` against
   a bare ``import numpy, scipy.integrate, numba`` (best of 3 each; target
   within 2x), with the kernels cached by scripts/setup.sh;
@@ -141,23 +143,39 @@ def main(argv=None):
     print(f"  per-tick path (profile called from Python): wall {wall_tick * 1e3:.2f} ms -> "
           f"{sim_t / wall_tick:.0f}x real time; the compiled path is {wall_tick / min(walls):.1f}x faster")
 
-    in_ticks = [0.0]
-    drive = kernel.drive_ticks
+    # where the compiled run's time goes: the compiled loop, the ticks the stepper runs (1a-1e), the rest
+    spent = {"compiled": 0.0, "stepper": 0.0}
+    samples = {"compiled": 0, "stepper": 0}
+    drive, python_tick = kernel.drive_ticks, openloop._OpenLoopRun._python_tick
 
-    def timed(*a):
+    def timed_drive(fs, ist, *a):
+        n0, t0 = int(ist[kernel.IS_NREC]), time.perf_counter()
+        try:
+            return drive(fs, ist, *a)
+        finally:
+            spent["compiled"] += time.perf_counter() - t0
+            samples["compiled"] += int(ist[kernel.IS_NREC]) - n0
+
+    def timed_tick(self):
         t0 = time.perf_counter()
         try:
-            return drive(*a)
+            return python_tick(self)
         finally:
-            in_ticks[0] += time.perf_counter() - t0
+            spent["stepper"] += time.perf_counter() - t0
+            samples["stepper"] += 1
 
-    openloop.kernel.drive_ticks = timed
+    kernel.drive_ticks, openloop._OpenLoopRun._python_tick = timed_drive, timed_tick
     try:
+        t0 = time.perf_counter()
         simulate(p, profiles.PaperProfile())
+        total = time.perf_counter() - t0
     finally:
-        openloop.kernel.drive_ticks = drive
-    print(f"  of the compiled run, {in_ticks[0] * 1e3:.2f} ms are the compiled ticks ({len(res.t)} ticks); the rest "
-          f"is Python: the {len(res.events)} transitions (assembling each sub-phase's system) and the result")
+        kernel.drive_ticks, openloop._OpenLoopRun._python_tick = drive, python_tick
+    print(f"  of one compiled run ({total * 1e3:.2f} ms, instrumented): {samples['compiled']} ticks in the "
+          f"compiled loop {spent['compiled'] * 1e3:.2f} ms; {samples['stepper']} ticks of 1a-1e through "
+          f"Stepper.step_to {spent['stepper'] * 1e3:.2f} ms; the rest "
+          f"{(total - spent['compiled'] - spent['stepper']) * 1e3:.2f} ms is Python: the {len(res.events)} "
+          f"transitions (assembling each sub-phase's system, the rest of the event's tick) and the result")
 
     run_s, bare_s = cold_start()
     print(f"cold start: fresh-process 'synchro-sim run --profile paper' {run_s:.2f} s, bare 'import numpy, "

@@ -441,9 +441,10 @@ def advance_packed(t0, t_target, n, q, v, e, g, force, tol, fbuf, ibuf, ebuf, ou
 
 # --------------------------------------------------------------------------------------------
 # Compiled driver loop for open-loop profiles (synchro_sim.openloop). It runs the ticks of
-# synchro_sim.simulate.simulate -- profile, sample, step_to's substep loop -- without returning
-# to Python until an event fires, and calls the same evaluate/advance as the per-tick path, so
-# both give the same bits. Phase transitions stay in Python (Stepper._transition).
+# synchro_sim.simulate.simulate -- profile, sample, step_to's substep loop under the plain dt_max
+# rule -- without returning to Python until an event fires, and calls the same evaluate/advance as
+# the per-tick path, so both give the same bits. The event, and the rest of its tick, are the
+# stepper's (Stepper._transition, Stepper.step_to).
 
 #: Columns of one recorded sample: t, q (5), qd (5), then the multiplier slots, then REC_TAIL.
 REC_HEAD = 11
@@ -452,10 +453,10 @@ REC_HEAD = 11
 REC_TAIL = 8
 #: Layout of the driver's float state ``fs`` and int state ``ist``.
 FS_T, FS_FORCE, FS_PHASE_START, FS_T_TARGET, FS_H_MAX, FS_TOL = range(6)
-(IS_K, IS_N_MAX, IS_PERIOD_NS, IS_NREC, IS_VALID, IS_FORCE_DEP, IS_PHASE_CLASS, IS_MID_TICK, IS_STOP,
- IS_FIRED) = range(10)
+IS_K, IS_N_MAX, IS_PERIOD_NS, IS_NREC, IS_VALID, IS_FORCE_DEP, IS_PHASE_CLASS, IS_FIRED = range(8)
+N_IS = 8
 #: Return codes of drive_ticks.
-DRIVE_TICKS_DONE, DRIVE_EVENT, DRIVE_STOPPED, DRIVE_FULL = range(4)
+DRIVE_TICKS_DONE, DRIVE_EVENT, DRIVE_FULL = range(3)
 #: Layout of the output recipe ``orec`` (see pack_output_recipe).
 _OR_KIND, _OR_C1, _OR_C2, _OR_CCOEF, _OR_CH, _OR_CHCOEF, _OR_SPL, _OR_SIN, _OR_SLOTS = range(9)
 
@@ -554,18 +555,18 @@ def _record(row, t, q, v, out, m, orec, command):
 
 @njit(cache=True)
 def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, okind, fpar, tab, pstate, rec):
-    """Run control ticks of one sub-phase under an encoded open-loop profile.
+    """Run control ticks of one sub-phase under an encoded open-loop profile, from a tick boundary.
 
     State in and out: ``fs`` (floats, FS_*), ``ist`` (ints, IS_*), q, v, e, g
     and ``out`` (the evaluation at the current state, valid if
     ist[IS_VALID]). Each tick: the profile's command, the sample into
-    ``rec[ist[IS_NREC]]`` and step_to's substep loop; ist[IS_MID_TICK] = 1
-    resumes the loop of the current tick (after a transition in Python).
+    ``rec[ist[IS_NREC]]`` and step_to's substep loop (equal substeps of at most
+    fs[FS_H_MAX]).
 
-    Returns DRIVE_TICKS_DONE (n_max ticks), DRIVE_EVENT (ist[IS_FIRED]: the
-    event row, or -2 when an event holds at once under a new force; the tick
-    is then unfinished), DRIVE_STOPPED (a tick boundary with ist[IS_STOP]) or
-    DRIVE_FULL (no room in ``rec``).
+    Returns DRIVE_TICKS_DONE (ist[IS_N_MAX] ticks), DRIVE_EVENT (ist[IS_FIRED]:
+    the event row, or -2 when an event holds at once under a new force; the
+    tick, which ends at fs[FS_T_TARGET], is then unfinished) or DRIVE_FULL (no
+    room in ``rec``).
     """
     pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S = _unpack(fbuf, ibuf)
     rows, rows2, use_min = _split_events(ebuf)
@@ -582,32 +583,26 @@ def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, okind, fpar, t
     k = ist[IS_K]
     nrec = ist[IS_NREC]
     valid = ist[IS_VALID]
-    recheck = False
     status = DRIVE_TICKS_DONE
     while True:
-        if ist[IS_MID_TICK] == 0:
-            if k >= ist[IS_N_MAX]:
-                status = DRIVE_TICKS_DONE
-                break
-            if ist[IS_STOP] != 0:
-                status = DRIVE_STOPPED
-                break
-            if nrec >= rec.shape[0]:
-                status = DRIVE_FULL
-                break
-            command = open_loop_force(okind, fpar, tab, k, t, ist[IS_PHASE_CLASS], fs[FS_PHASE_START], pstate)
-            if valid == 0:
-                evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, pw, aux)
-                valid = 1
-            _record(rec[nrec], t, q, v, out, m, orec, command)
-            nrec += 1
-            k += 1
-            t_target = (k * ist[IS_PERIOD_NS]) * 1e-9
-            recheck = command != force and ist[IS_FORCE_DEP] != 0
-            if command != force:
-                force = command
-                valid = 0
-            ist[IS_MID_TICK] = 1
+        if k >= ist[IS_N_MAX]:
+            status = DRIVE_TICKS_DONE
+            break
+        if nrec >= rec.shape[0]:
+            status = DRIVE_FULL
+            break
+        command = open_loop_force(okind, fpar, tab, k, t, ist[IS_PHASE_CLASS], fs[FS_PHASE_START], pstate)
+        if valid == 0:
+            evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, pw, aux)
+            valid = 1
+        _record(rec[nrec], t, q, v, out, m, orec, command)
+        nrec += 1
+        k += 1
+        t_target = (k * ist[IS_PERIOD_NS]) * 1e-9
+        recheck = command != force and ist[IS_FORCE_DEP] != 0
+        if command != force:
+            force = command
+            valid = 0
         fired = -1
         while t < t_target:
             n = max(1, math.ceil((t_target - t) / h_max - 1e-9))
@@ -631,7 +626,6 @@ def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, okind, fpar, t
             ist[IS_FIRED] = fired
             status = DRIVE_EVENT
             break
-        ist[IS_MID_TICK] = 0
     fs[FS_T] = t
     fs[FS_FORCE] = force
     fs[FS_T_TARGET] = t_target

@@ -66,7 +66,7 @@ class _OpenLoopRun:
         self.fs = np.zeros(6)
         self.fs[kernel.FS_H_MAX] = st._h_max
         self.fs[kernel.FS_TOL] = EVENT_TOL
-        self.ist = np.zeros(10, dtype=np.int64)
+        self.ist = np.zeros(kernel.N_IS, dtype=np.int64)
         self.ist[kernel.IS_N_MAX] = n_max
         self.ist[kernel.IS_PERIOD_NS] = period_ns
         self.pstate = np.array([code.state])
@@ -121,8 +121,6 @@ class _OpenLoopRun:
         fs[kernel.FS_PHASE_START] = st.phase_start
         ist[kernel.IS_FORCE_DEP] = st._spec.force_dependent
         ist[kernel.IS_PHASE_CLASS] = phase_class(st.phase)
-        ist[kernel.IS_STOP] = 0
-        ist[kernel.IS_MID_TICK] = 0
         n0 = int(ist[kernel.IS_NREC])
         status = kernel.drive_ticks(fs, ist, st._q, st._v, st._e, st._g, out, s.fbuf, s.ibuf, st._spec.ebuf,
                                     kernel.pack_output_recipe(s, self._sin_alpha), self.code.kind,
@@ -151,7 +149,6 @@ class _OpenLoopRun:
             target, reason = st._event_table()[fired]
             st._transition(target, reason)
         st.step_to(float(fs[kernel.FS_T_TARGET]), st.force)
-        ist[kernel.IS_MID_TICK] = 0
 
 
 def run_open_loop(params: Params, profile, code: OpenLoopCode, *, period_ns: int, dt_max: float, n_max: int,

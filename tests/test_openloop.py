@@ -1,16 +1,14 @@
 """The compiled open-loop path gives the per-tick path's results bit for bit."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
-from synchro_sim import Params, profiles, simulate
+from synchro_sim import Params, kernel, openloop, profiles, simulate
 from synchro_sim.profiles import encode_open_loop
-
-SERIES = ("t", "q", "qd", "lambdas", "shift_force", "cone_torque", "cone_normal_force", "chamfer_force",
-          "spline_torque", "drive_torque", "slip", "friction_power", "commands")
 
 
 class PerTick:
@@ -26,16 +24,15 @@ class PerTick:
 
 
 def assert_identical(a, b):
-    for name in SERIES:
-        x, y = getattr(a, name), getattr(b, name)
-        assert x.shape == y.shape, name
-        # equal bits, NaN included (array_equal with equal_nan would accept -0.0 for 0.0)
-        assert x.tobytes() == y.tobytes(), name
-    assert a.phase == b.phase
-    assert a.events == b.events and a.phases == b.phases
-    assert (a.t_sync, a.t_engaged, a.clash, a.reblocks) == (b.t_sync, b.t_engaged, b.clash, b.reblocks)
-    assert (a.timed_out, a.stopped_at_sync) == (b.timed_out, b.stopped_at_sync)
-    assert a.energy == b.energy
+    """Every field of the two results is equal: arrays bit for bit, everything else by ==."""
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            assert x.shape == y.shape and x.dtype == y.dtype, f.name
+            # equal bits, NaN included (array_equal with equal_nan would accept -0.0 for 0.0)
+            assert x.tobytes() == y.tobytes(), f.name
+        else:
+            assert x == y, f.name
 
 
 def _paper_then(force_after_sync):
@@ -64,6 +61,14 @@ CASES = {
     "vibration": (Params(vibration_amplitude=38.0, vibration_phase=2.1), lambda tmp: profiles.PaperProfile(), {}),
     "stop-at-sync": (Params(vibration_amplitude=5.0, vibration_phase=0.7), lambda tmp: profiles.PaperProfile(),
                      {"stop_at_sync": True}),
+    # vibration: stick-slip, the ring separating from the cone, a reblock with the cone stuck (2 "stuck"),
+    # t_sync later than the first zero slip
+    "stick-slip": (Params(vibration_amplitude=5.0, vibration_phase=0.7), lambda tmp: profiles.PaperProfile(), {}),
+    "static-friction": (Params(vibration_amplitude=10.0, vibration_phase=2.0, mu_cone_static=0.25),
+                        lambda tmp: profiles.PaperProfile(), {}),
+    "aligned-teeth": (Params(engaging_tooth_phase=0.5 * Params().engaging_pitch), lambda tmp: profiles.PaperProfile(),
+                      {}),
+    "no-presync": (Params(presync_force=0.0), lambda tmp: profiles.PaperProfile(), {}),
     "clash": (Params(mu_cone=0.02), lambda tmp: profiles.PaperProfile(), {}),
     "timeout": (Params(), lambda tmp: profiles.StepProfile(force=5.0), {"t_end": 0.05}),
     "rate-250hz": (Params(), lambda tmp: profiles.PaperProfile(), {"control_rate_hz": 250.0, "dt_max": 4e-4}),
@@ -82,6 +87,46 @@ def test_compiled_equals_per_tick(case, tmp_path):
         assert compiled.clash is not None
     if case == "timeout":
         assert compiled.timed_out
+    if case == "stick-slip":
+        assert compiled.stick_slip_transitions > 0 and compiled.reblocks >= 1
+        assert compiled.t_sync is not None and compiled.t_sync > compiled.t_first_zero_slip
+
+
+def _count_compiled_samples(monkeypatch):
+    """Wraps kernel.drive_ticks: counts the samples the compiled loop records."""
+    counted = [0]
+    drive = kernel.drive_ticks
+
+    def counting(fs, ist, *rest):
+        n0 = int(ist[kernel.IS_NREC])
+        status = drive(fs, ist, *rest)
+        counted[0] += int(ist[kernel.IS_NREC]) - n0
+        return status
+    monkeypatch.setattr(kernel, "drive_ticks", counting)
+    return counted
+
+
+@pytest.mark.parametrize("params", [Params(), Params(vibration_amplitude=5.0, vibration_phase=0.7)],
+                         ids=["paper", "vibration"])
+def test_the_compiled_loop_runs_every_tick_outside_the_film_phases(params, monkeypatch):
+    """Each sample outside 1a-1e is recorded by the compiled loop, the last (terminal) one excepted."""
+    counted = _count_compiled_samples(monkeypatch)
+    res = simulate(params, profiles.PaperProfile())
+    assert res.phase[-1] == "engaged"
+    outside = sum(ph not in openloop._STATE_SUBSTEP_PHASES for ph in res.phase[:-1])
+    assert counted[0] == outside
+    assert counted[0] > 0.8 * len(res.phase)  # the baseline is mostly compiled
+
+
+def test_a_compiled_sample_that_differs_from_the_stepper_stops_the_run(monkeypatch):
+    """The first compiled sample of each stretch is checked against Stepper.sample_row."""
+    recipe = kernel.pack_output_recipe
+
+    def skewed(system, sin_alpha):  # a recipe that no longer follows PhaseSystem.derived
+        return recipe(system, np.nextafter(sin_alpha, 1.0))
+    monkeypatch.setattr(kernel, "pack_output_recipe", skewed)
+    with pytest.raises(RuntimeError, match="differs from Stepper.sample_row"):
+        simulate(Params(), profiles.PaperProfile())
 
 
 @pytest.mark.parametrize("after", [2.0, 150.0])
