@@ -19,7 +19,7 @@ from ..simulate import simulate
 #: Output name -> unit. NaN marks "did not happen" (no synchronization, not engaged) or a
 #: sample whose parameter combination is invalid.
 OUTPUTS: dict[str, str] = {
-    "t_sync": "s",               # first zero slip in main synchronization
+    "t_sync": "s",               # start of the cone's final stick (known at engagement)
     "t_engaged": "s",            # sleeve fully engaged
     "peak_force": "N",           # largest commanded shift force of the run
     "cone_friction_work": "J",   # dry Coulomb cone friction loss (energy ledger)
@@ -73,8 +73,8 @@ def run_one(base: Params, profile: str, keys, outputs, row, t_end: float = 2.0) 
         prof = parse_profile(profile_with(profile, settings))
     except ValueError:
         return [math.nan] * len(outputs)
-    # only t_sync wanted: the run may stop there (a clash before it still ends the run)
-    res = simulate(params, prof, t_end=t_end, stop_at_sync=tuple(outputs) == ("t_sync",))
+    # every run to its end: t_sync (the final stick) is known only at engagement
+    res = simulate(params, prof, t_end=t_end)
     return outputs_of(res, outputs)
 
 
