@@ -6,7 +6,7 @@ Prints, from one run:
 - the baseline's real-time factor (simulated s per wall s, best of 5) on the
   compiled open-loop path, against the per-tick path (the profile called from
   Python at every tick) measured in the same run (target >= 1000x real time),
-  and where the compiled run's time goes (the compiled loop, the 1a-1e ticks
+  and where the compiled run's time goes (the compiled loop, the 1a, 1c-1e ticks
   the stepper runs, the transitions);
 - the cold start: a fresh-process ``synchro-sim run --profile paper`` against
   a bare ``import numpy, scipy.integrate, numba`` (best of 3 each; target
@@ -143,7 +143,7 @@ def main(argv=None):
     print(f"  per-tick path (profile called from Python): wall {wall_tick * 1e3:.2f} ms -> "
           f"{sim_t / wall_tick:.0f}x real time; the compiled path is {wall_tick / min(walls):.1f}x faster")
 
-    # where the compiled run's time goes: the compiled loop, the ticks the stepper runs (1a-1e), the rest
+    # where the compiled run's time goes: the compiled loop, the ticks the stepper runs (1a, 1c-1e), the rest
     spent = {"compiled": 0.0, "stepper": 0.0}
     samples = {"compiled": 0, "stepper": 0}
     drive, python_tick = kernel.drive_ticks, openloop._OpenLoopRun._python_tick
@@ -172,7 +172,7 @@ def main(argv=None):
     finally:
         kernel.drive_ticks, openloop._OpenLoopRun._python_tick = drive, python_tick
     print(f"  of one compiled run ({total * 1e3:.2f} ms, instrumented): {samples['compiled']} ticks in the "
-          f"compiled loop {spent['compiled'] * 1e3:.2f} ms; {samples['stepper']} ticks of 1a-1e through "
+          f"compiled loop {spent['compiled'] * 1e3:.2f} ms; {samples['stepper']} ticks of 1a, 1c-1e through "
           f"Stepper.step_to {spent['stepper'] * 1e3:.2f} ms; the rest "
           f"{(total - spent['compiled'] - spent['stepper']) * 1e3:.2f} ms is Python: the {len(res.events)} "
           f"transitions (assembling each sub-phase's system, the rest of the event's tick) and the result")

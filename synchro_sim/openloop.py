@@ -12,7 +12,7 @@ stepper's own code, so the result is the per-tick path's bit for bit
   the verdict) is :meth:`Stepper._transition`; the rest of that tick is
   :meth:`Stepper.step_to`;
 - a tick in a sub-phase where :meth:`Stepper.step_to` chooses its substep from
-  the state (the squeeze film and the presynchronizer of 1a-1e, see
+  the state (the squeeze film and the presynchronizer of 1a, 1c-1e, see
   ``Stepper._film_step``) is run by :meth:`Stepper.step_to` and sampled by
   :meth:`Stepper.sample_row` -- the compiled loop knows only the plain
   ``dt_max`` substep rule;

@@ -109,7 +109,7 @@ def _count_compiled_samples(monkeypatch):
 @pytest.mark.parametrize("params", [Params(), Params(vibration_amplitude=5.0, vibration_phase=0.7)],
                          ids=["paper", "vibration"])
 def test_the_compiled_loop_runs_every_tick_outside_the_film_phases(params, monkeypatch):
-    """Each sample outside 1a-1e is recorded by the compiled loop, the last (terminal) one excepted."""
+    """Each sample outside 1a and 1c-1e is recorded by the compiled loop, the last (terminal) one excepted."""
     counted = _count_compiled_samples(monkeypatch)
     res = simulate(params, profiles.PaperProfile())
     assert res.phase[-1] == "engaged"
