@@ -47,7 +47,7 @@ def test_one_law_object_serves_a_sweep_of_runs():
     res = studies.cone_study(Params(), law, angles_deg=[6.0, 8.0], mus=[0.12, 0.17], progress=False)
     for a, m, t in zip(res.columns["cone_angle_deg"], res.columns["mu_cone"], res.columns["t_sync"]):
         fresh = simulate(Params().replace(cone_angle=np.deg2rad(a), mu_cone=m),
-                         make_profile(LAW_SPECS["chamfer_limit"]), stop_at_sync=True)
+                         make_profile(LAW_SPECS["chamfer_limit"]))  # t_sync is known at engagement
         assert t == fresh.t_sync
 
 
