@@ -58,7 +58,9 @@ def test_sweep_cli_takes_a_law_spec(tmp_path):
     assert res.returncode == 0, res.stderr
     with open(tmp_path / "amplitude.csv", newline="") as f:
         rows = list(csv.DictReader(f))
-    assert rows and all(r["t_sync_mean"] not in ("", "nan") for r in rows)
+    # the smallest amplitude synchronizes under the law; larger ones may clash (docs/model.md §8)
+    assert rows and rows[0]["t_sync_mean"] not in ("", "nan")
+    assert all(0.0 <= float(r["engaged_fraction"]) <= 1.0 for r in rows)
     bad = subprocess.run([SIM_CLI, "run", "--profile", "slip_scheduled:max=-1"],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "max must be > 0" in bad.stderr and bad.stderr.count("\n") == 1
