@@ -25,7 +25,7 @@ numpy or the reader.
 """
 from __future__ import annotations
 
-import importlib
+from synchro_msgs_py.lazy import lazy_exports
 
 _EXPORTS: dict[str, tuple[str, ...]] = {
     "format": ("MCAP_MAGIC", "METADATA_VERSION", "ROS_DISTRO", "DEFAULT_CHUNK_SIZE", "SCHEMA_ENCODING",
@@ -41,19 +41,4 @@ _EXPORTS: dict[str, tuple[str, ...]] = {
     "scan": ("Scan",),
     "recover": ("recover_bag", "RecoveryReport"),
 }
-_MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}
-
-__all__ = sorted(_MODULE_OF)
-
-
-def __getattr__(name: str):
-    module = _MODULE_OF.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__all__, __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())
