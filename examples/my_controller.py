@@ -2,8 +2,10 @@
 
     python examples/my_controller.py [FORCE_N] [TIMEOUT_S] [SUBSCRIBERS]
 
-It answers every joint_states message with one shift_force command (so it drives a
-lockstep node tick by tick, and a realtime one at its publish rate) and stops when the
+It answers every joint_states message with one shift_force command, a ramp of 2 kN/s
+(the paper's force rate) on the state's sim time up to FORCE_N, so it drives a
+lockstep node tick by tick, and a realtime one at its publish rate (a step to the full
+force before the ring is indexed can push the sleeve past it: a clash). It stops when the
 node's phase topic says 'engaged' or 'clash'. It first waits for SUBSCRIBERS (default 1:
 the node; 2 with a recorder running) on its command topic, so none of its commands is lost.
 """
@@ -27,8 +29,15 @@ node = rclpy.create_node("my_controller")
 pub = node.create_publisher(Float64, "/synchro/shift_force", reliable)
 phase = {"now": ""}
 node.create_subscription(String, "/synchro/phase", lambda m: phase.update(now=m.data), latched)
-node.create_subscription(JointState, "/synchro/joint_states",
-                         lambda _m: pub.publish(Float64(data=FORCE_N)), reliable)
+RATE_N_S = 2000.0
+
+
+def answer(m: JointState) -> None:
+    t = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec  # sim time of this state
+    pub.publish(Float64(data=min(FORCE_N, RATE_N_S * t)))
+
+
+node.create_subscription(JointState, "/synchro/joint_states", answer, reliable)
 reset = node.create_client(Trigger, "/synchro/reset")
 if not reset.wait_for_service(timeout_sec=TIMEOUT_S):
     sys.exit("my_controller: no /synchro/reset service")
