@@ -2,6 +2,7 @@
 
     synchro-sim params                      every parameter: default, unit, range (YAML)
     synchro-sim run [--params F] [--set K=V ...] [--profile SPEC] [--json F] [--csv F] [--plot F.png]
+    synchro-sim run --repeat N --interval S [--csv F] [--plot F.png]   shift-cycle test (thermal)
     synchro-sim sweep cone|force|frequency|amplitude [--out DIR] [--samples N] [--seed S] [--jobs J]
 
 Bad input gives one line on stderr and exit code 2.
@@ -28,6 +29,16 @@ class UsageError(Exception):
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, no usage block
         raise UsageError(f"{self.prog}: {message}")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return n
 
 
 def _parse_set(items) -> dict:
@@ -63,6 +74,8 @@ def _cmd_run(args) -> int:
 
     params = _load_params(args)
     profile = parse_profile(args.profile)
+    if args.repeat is not None:
+        return _run_repeat(args, params, profile)
     t0 = time.perf_counter()
     res = simulate(params, profile, control_rate_hz=args.rate, dt_max=args.dt, t_end=args.t_end)
     wall = time.perf_counter() - t0
@@ -81,6 +94,33 @@ def _cmd_run(args) -> int:
         performance_diagram(res, args.plot, title=f"Performance diagram, profile {args.profile}")
         print(f"wrote {args.plot}")
     return 0 if res.feasible else 1
+
+
+def _run_repeat(args, params, profile) -> int:
+    """``run --repeat N --interval S``: the shift-cycle test (docs/model.md, section 9)."""
+    from .shiftcycle import CYCLE_COLUMNS, plot_cycle, shift_cycle
+
+    if args.interval is None:
+        raise UsageError("--repeat needs --interval S (seconds from one shift's start to the next)")
+
+    def progress(k, res):
+        th = res.thermal
+        t_sync = "-" if res.t_sync is None else f"{res.t_sync * 1e3:.2f} ms"
+        print(f"shift {k}/{args.repeat}: t_sync {t_sync}, ring {th.temperature_start:.2f} -> "
+              f"{th.temperature_end:.2f} K above oil, {th.friction_work_per_area * 1e-6:.4f} J/mm^2", flush=True)
+
+    cycle = shift_cycle(params, profile, args.repeat, args.interval, progress=progress,
+                        control_rate_hz=args.rate, dt_max=args.dt, t_end=args.t_end)
+    csv_path = cycle.to_csv(args.csv or "shift_cycle.csv")
+    print(f"wrote {csv_path}")
+    if args.plot:
+        print(f"wrote {plot_cycle(cycle, args.plot)}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"interval": cycle.interval,
+                                               "shifts": [dict(zip(CYCLE_COLUMNS, s.row())) for s in cycle.shifts]},
+                                              indent=2))
+        print(f"wrote {args.json}")
+    return 0 if all(s.feasible for s in cycle.shifts) else 1
 
 
 def _cmd_sweep(args) -> int:
@@ -128,6 +168,10 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--rate", type=float, default=1000.0, help="control (profile) rate, Hz")
     rp.add_argument("--dt", type=float, default=DEFAULT_DT_MAX, help="largest integration substep, s")
     rp.add_argument("--t-end", type=float, default=2.0, help="give up after this simulated time, s")
+    rp.add_argument("--repeat", type=_positive_int, metavar="N",
+                    help="shift-cycle test: N shifts, each from the thermal state the last one left; "
+                         "--csv/--plot/--json then hold one row per shift (default CSV shift_cycle.csv)")
+    rp.add_argument("--interval", type=float, metavar="S", help="with --repeat: seconds from one shift's start to the next")
     rp.set_defaults(fn=_cmd_run)
 
     wp = sub.add_parser("sweep", help="the sensitivity studies of section 4")

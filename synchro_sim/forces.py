@@ -50,4 +50,4 @@ def presync_torque(p: Params) -> float:
     (``presync_force``, default F_spr) before the sleeve's own cone arrives
     (docs/model.md, I-17).
     """
-    return p.mu_cone * p.presync_force * p.cone_radius / math.sin(p.cone_angle)
+    return p.cone_mu * p.presync_force * p.cone_radius / math.sin(p.cone_angle)

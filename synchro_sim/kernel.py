@@ -29,7 +29,7 @@ def pack_params(p, k_vt: float, k_sq: float, t_pre: float = 0.0) -> np.ndarray:
     """
     return np.array([
         p.cone_clearance, p.mixed_clearance, p.sleeve_sliding_friction, p.ring_sliding_friction,
-        p.sliding_velocity_scale, k_vt, k_sq, p.mu_cone, p.cone_torque_per_axial_force,
+        p.sliding_velocity_scale, k_vt, k_sq, p.cone_mu, p.cone_torque_per_axial_force,
         p.sleeve_splash_loss, p.ring_drag_loss, p.gear_splash_loss,
         p.sleeve_speed, p.vibration_amplitude, 2.0 * math.pi * p.vibration_frequency, p.vibration_phase,
         t_pre, p.presync_speed_scale,

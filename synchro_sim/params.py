@@ -101,6 +101,7 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     # --- friction
     _p("mu_cone", 0.17, "1", 0, 1, "mu_alpha, dry Coulomb friction coefficient of the cone"),
     _p("mu_cone_static", 0.0, "1", 0, 1, "static (sticking) friction coefficient of the cone; 0: equal to mu_cone; otherwise at least mu_cone"),
+    _p("mu_cone_temperature_coefficient", 0.0, "1/K", -0.01, 0.01, "c_T in mu = mu_alpha (1 + c_T Delta T_ring) for the cone's sliding and static friction, Delta T_ring = cone_temperature_start; 0 (default): mu independent of temperature, the paper's runs"),
     _p("mu_chamfer", 0.09, "1", 0, 1, "mu_beta, chamfer friction coefficient"),
     _p("mu_detent", 0.12, "1", 0, 1, "mu_spr, detent friction coefficient"),
     _p("detent_spring_force", 50.0, "N", 0, 1e4, "F_spr, detent spring force (radial)"),
@@ -110,6 +111,15 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _p("oil_temperature_degc", 90.0, "degC", -40, 200, "T_oil, sump oil temperature at the start of the shift"),
     _p("oil_temperature_rise", 20.0, "K", 0, 150, "Delta T_oil, film temperature rise by shear heating; film viscosity is taken at T_oil + Delta T_oil"),
     _p("viscosity_temperature_coefficient", 0.025, "1/K", 0, 0.2, "k in nu(T) = nu(T_oil) exp(-k (T - T_oil)); 0.025/K halves a gear oil's viscosity per 28 K"),
+    # --- thermal load of the cone (docs/model.md, section 9)
+    _p("cone_temperature_start", 0.0, "K", 0, 500, "Delta T_ring at the start of the shift: the ring cone's bulk temperature above the sump oil, left by earlier shifts (synchro-sim run --repeat sets it)"),
+    _p("cone_heat_share_ring", 0.5, "1", 0, 1, "share of the cone's friction heat that goes into the ring's cone (the rest into the gear's cone); 0.5: equal effusivities (steel or molybdenum on steel), about 0.6 for brass on steel"),
+    _p("ring_thermal_mass", 0.5, "kg", 1e-3, 100, "m_th,r, mass of the ring that takes up its share of the heat (default: the whole ring, Table 2's m_r)"),
+    _p("ring_specific_heat", 460.0, "J/(kg K)", 100, 2000, "c_r, specific heat of the ring (steel 460, brass 380)"),
+    _p("gear_thermal_mass", 0.3, "kg", 1e-3, 100, "m_th,g, mass of the gear's cone region that takes up the gear's share of the heat within a shift"),
+    _p("gear_specific_heat", 460.0, "J/(kg K)", 100, 2000, "c_g, specific heat of the gear cone (steel)"),
+    _p("ring_thermal_effusivity", 13000.0, "J/(m^2 K s^0.5)", 100, 1e5, "e_r = sqrt(k rho c) of the ring's friction surface, for the contact temperature (steel 13000, brass 19000, molybdenum coating 8000-19000, carbon lining 1000-2000)"),
+    _p("cone_cooling_time_constant", 10.0, "s", 0.1, 1e4, "tau, time constant with which the ring and gear cones cool back to the oil temperature between shifts"),
     # --- losses (eq. 5 oil-loss vector)
     _p("gear_splash_loss", 5e-3, "N m s/rad", 0, 10, "C_g, gear oil splash loss coefficient (Table 2: 5, read as N mm s/rad)"),
     _p("sleeve_splash_loss", 1e-3, "N m s/rad", 0, 10, "C_s, sleeve oil splash loss coefficient (Table 2: 1, read as N mm s/rad)"),
@@ -217,9 +227,20 @@ class _ParamsMethods:
         return self.mu_detent * self.detent_spring_force * math.cos(self.detent_angle) / math.sin(self.detent_angle)
 
     @property
+    def cone_mu_temperature_factor(self) -> float:
+        """1 + c_T Delta T_ring, at least 0: how the ring cone's temperature scales the cone's friction."""
+        return max(0.0, 1.0 + self.mu_cone_temperature_coefficient * self.cone_temperature_start)
+
+    @property
+    def cone_mu(self) -> float:
+        """Sliding friction coefficient of the cone at its temperature, mu_alpha (1 + c_T Delta T_ring)."""
+        return self.mu_cone * self.cone_mu_temperature_factor
+
+    @property
     def cone_static_mu(self) -> float:
-        """Static friction coefficient of the cone (mu_cone_static, or mu_cone when that is 0)."""
-        return self.mu_cone_static if self.mu_cone_static > 0.0 else self.mu_cone
+        """Static friction coefficient of the cone (mu_cone_static, or mu_cone when that is 0), at its temperature."""
+        mu_s = self.mu_cone_static if self.mu_cone_static > 0.0 else self.mu_cone
+        return mu_s * self.cone_mu_temperature_factor
 
     @property
     def cone_static_torque_per_axial_force(self) -> float:
@@ -238,8 +259,8 @@ class _ParamsMethods:
 
     @property
     def cone_torque_per_axial_force(self) -> float:
-        """mu r_c / sin(alpha), m."""
-        return self.mu_cone * self.cone_radius / math.sin(self.cone_angle)
+        """mu r_c / sin(alpha), m (mu at the cone's temperature, :attr:`cone_mu`)."""
+        return self.cone_mu * self.cone_radius / math.sin(self.cone_angle)
 
     @property
     def index_torque_per_axial_force(self) -> float:

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import csv
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,7 @@ from .constraints import CONSTRAINTS
 from .params import Params
 from .phases import PHASE_NAMES, PhaseEvent
 from .stepper import Clash
+from .thermal import CONE_ENERGY_TERMS, ConeThermal, cone_thermal
 
 #: CSV columns, SI units (see docs/model.md).
 CSV_COLUMNS: tuple[str, ...] = (
@@ -121,6 +123,32 @@ class SimResult:
             ratio = np.where(capacity > 0, torque / capacity, np.where(torque > 0, np.inf, 0.0))
         return float(ratio.max())
 
+    @cached_property
+    def thermal(self) -> ConeThermal:
+        """Thermal load of the cone in this shift (docs/model.md, section 9)."""
+        work = sum(self.energy.get(k, 0.0) for k in CONE_ENERGY_TERMS)
+        return cone_thermal(self.params, self.t, self.friction_power, friction_work=work)
+
+    @property
+    def cone_friction_work_per_area(self) -> float:
+        """Specific friction work of the cone, J/m^2 on 2 pi r_c b."""
+        return self.thermal.friction_work_per_area
+
+    @property
+    def cone_peak_power_per_area(self) -> float:
+        """Peak specific friction power of the cone, W/m^2 on 2 pi r_c b."""
+        return self.thermal.peak_power_per_area
+
+    @property
+    def cone_temperature_rise(self) -> float:
+        """Bulk temperature rise of the ring's cone in this shift, K (lumped heat balance)."""
+        return self.thermal.temperature_rise
+
+    @property
+    def cone_flash_temperature_max(self) -> float:
+        """Largest contact temperature rise of the ring's friction surface in this shift, K."""
+        return self.thermal.flash_temperature_max
+
     def phase_durations(self) -> dict[str, float]:
         return {s.name: s.duration for s in self.phases}
 
@@ -148,6 +176,7 @@ class SimResult:
             "timed_out": self.timed_out,
             "reblocks": self.reblocks,
             "cone_stick_ratio": self.cone_stick_ratio,
+            **self.thermal.to_dict(),
             "phases": [{"name": s.name, "t_start": s.t_start, "t_end": s.t_end} for s in self.phases],
             "events": [{"t": e.t, "from": e.before, "to": e.after, "reason": e.reason} for e in self.events],
             "energy": dict(self.energy),
@@ -192,6 +221,10 @@ class SimResult:
             lines.append("feasible: synchronized and engaged")
         if self.reblocks:
             lines.append(f"the ring was pushed back onto its index {self.reblocks} time(s) after synchronizing")
+        th = self.thermal
+        lines.append(f"cone: {th.friction_work_per_area * 1e-6:.4f} J/mm^2, peak {th.peak_power_per_area * 1e-6:.3f} W/mm^2, "
+                     f"ring +{th.temperature_rise:.2f} K bulk, contact +{th.flash_temperature_max:.1f} K"
+                     + (f"; beyond the limits of {', '.join(th.limits_exceeded())}" if th.limits_exceeded() else ""))
         e = self.energy
         big = max(abs(v) for k, v in e.items() if k != "residual")
         lines.append(f"energy residual {e['residual']:.3e} J ({abs(e['residual']) / big:.1e} of the largest term)")
