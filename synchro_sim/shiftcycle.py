@@ -23,7 +23,7 @@ from .thermal import cooled
 
 #: CSV columns of :meth:`ShiftCycle.to_csv`, SI units.
 CYCLE_COLUMNS: tuple[str, ...] = (
-    "shift", "t_start", "t_sync", "t_engaged", "feasible", "mu_cone_effective", "ring_temperature_start",
+    "shift", "t_start", "duration", "t_sync", "t_engaged", "feasible", "mu_cone_effective", "ring_temperature_start",
     "ring_temperature_end", "gear_temperature_start", "cone_friction_work", "cone_friction_work_per_area",
     "cone_peak_power_per_area", "cone_flash_temperature_max",
 )
@@ -35,6 +35,7 @@ class CycleShift:
 
     index: int
     t_start: float
+    duration: float
     t_sync: float | None
     t_engaged: float | None
     feasible: bool
@@ -97,7 +98,7 @@ def shift_cycle(params: Params, profile: Profile, n: int, interval: float, *,
             raise ValueError(f"shift {k + 1} lasted {duration:.3f} s, longer than the interval {interval:g} s")
         th = res.thermal
         shifts.append(CycleShift(
-            index=k + 1, t_start=k * interval, t_sync=res.t_sync, t_engaged=res.t_engaged, feasible=res.feasible,
+            index=k + 1, t_start=k * interval, duration=duration, t_sync=res.t_sync, t_engaged=res.t_engaged, feasible=res.feasible,
             mu_cone_effective=p.cone_mu, ring_temperature_start=ring, ring_temperature_end=th.temperature_end,
             gear_temperature_start=gear, cone_friction_work=th.friction_work,
             cone_friction_work_per_area=th.friction_work_per_area, cone_peak_power_per_area=th.peak_power_per_area,
