@@ -372,3 +372,22 @@ def test_replay_says_when_dt_max_was_assumed(tmp_path, recording):
     assert "note: the manifest has no dt_max" in r.text()
     r = replay.replay(path, dt_max=synchro_sim.DEFAULT_DT_MAX)  # given: nothing assumed
     assert not any("dt_max" in n for n in r.notes)
+
+
+def test_thermal_metrics_match_the_model(bag, truth, wire):
+    from synchro_sim.thermal import cone_thermal
+
+    m = metrics.compute(load_run(bag))
+    # from the wire's friction power with the model's formulas ...
+    th = cone_thermal(Params(), wire["t"], wire["friction_power"])
+    for key, value in (("cone_friction_work_per_area", th.friction_work_per_area),
+                       ("cone_peak_power_per_area", th.peak_power_per_area),
+                       ("cone_temperature_rise", th.temperature_rise),
+                       ("cone_flash_temperature_max", th.flash_temperature_max)):
+        assert m[key] == pytest.approx(value, rel=1e-12), key
+    # ... and within a tick's worth of the offline run's (whose work is the exact energy ledger)
+    assert m["cone_friction_work_per_area"] == pytest.approx(truth.cone_friction_work_per_area, rel=0.02)
+    assert m["cone_temperature_rise"] == pytest.approx(truth.cone_temperature_rise, rel=0.02)
+    assert m["cone_lining_limits_exceeded"] == truth.thermal.limits_exceeded()
+    row = metrics.to_row(m)
+    assert row["cone_temperature_rise"] == m["cone_temperature_rise"]

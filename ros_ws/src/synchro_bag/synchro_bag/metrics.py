@@ -39,6 +39,17 @@ work_per_area
     cone_length, cone_angle from the run's parameters, defaults otherwise).
 peak_friction_power
     max of the internal ``friction_power`` (all friction contacts).
+cone_friction_work_per_area, cone_peak_power_per_area
+    The cone's thermal load as ``synchro_sim.thermal`` defines it (docs/model.md,
+    section 9): the internal ``friction_power`` (the cone's viscous, mixed and
+    dry friction) integrated with the ticks' hold, and its maximum, over the
+    friction area 2 pi r_c b (J/m^2, W/m^2).
+cone_temperature_rise, cone_flash_temperature_max
+    Bulk rise of the ring's cone (lumped heat balance) and the largest contact
+    temperature rise of its friction surface, K, from the run's parameters.
+cone_lining_limits_exceeded
+    Linings (``synchro_sim.thermal.LINING_LIMITS``) whose design limit of
+    specific friction work or power the run exceeds.
 max_slip
     max |omega_sleeve - omega_gear|.
 first_bump_peak, double_bump_peak
@@ -57,7 +68,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from synchro_sim import PHASES
+from synchro_sim.params import SPEC_BY_NAME, Params
 from synchro_sim.phases import CLASH, ENGAGED
+from synchro_sim.thermal import cone_thermal
 
 from .run import Run
 
@@ -66,7 +79,8 @@ _POST_SYNC = ("3a", "3b", "3c", "4", ENGAGED)
 #: Columns of the terminal table and the CSV, in order (phases follow as phase_<label>).
 SCALAR_KEYS = ("t_sync", "t_engaged", "feasible", "clash", "t_clash", "peak_force", "mean_force",
                "peak_force_applied", "peak_cone_torque", "friction_work", "work_per_area", "total_friction_work",
-               "peak_friction_power", "max_slip", "first_bump_peak", "double_bump_peak", "t_double_bump",
+               "peak_friction_power", "cone_friction_work_per_area", "cone_peak_power_per_area",
+               "cone_temperature_rise", "cone_flash_temperature_max", "max_slip", "first_bump_peak", "double_bump_peak", "t_double_bump",
                "phase_source")
 
 
@@ -84,6 +98,23 @@ def cone_area(params: dict | None = None) -> float:
     p = dict(_defaults())
     p.update({k: v for k, v in (params or {}).items() if isinstance(v, (int, float))})
     return 2 * math.pi * float(p["cone_radius"]) * float(p["cone_length"]) / math.sin(float(p["cone_angle"]))
+
+
+def thermal_load(run: Run, params: dict) -> dict:
+    """The cone's thermal figures of a run (docs/model.md, section 9); NaN without ``friction_power``."""
+    fp = run.internal.get("friction_power")
+    keys = ("cone_friction_work_per_area", "cone_peak_power_per_area", "cone_temperature_rise",
+            "cone_flash_temperature_max")
+    if fp is None or len(fp) < 1:
+        return {**{k: math.nan for k in keys}, "cone_lining_limits_exceeded": []}
+    model = {k: v for k, v in params.items() if k in SPEC_BY_NAME and isinstance(v, (int, float))}
+    try:
+        p = Params.from_dict(model)
+    except ValueError:
+        p = Params()  # a manifest from another model version: report with the defaults
+    th = cone_thermal(p, np.asarray(run.t, dtype=float), np.nan_to_num(np.asarray(fp, dtype=float)))
+    d = th.to_dict()
+    return {k: d[k] for k in keys + ("cone_lining_limits_exceeded",)}
 
 
 @dataclass
@@ -305,6 +336,7 @@ def compute(run: Run, params: dict | None = None, *, resim=None) -> dict:
         "work_per_area": friction_work / area if math.isfinite(friction_work) else math.nan,
         "total_friction_work": total_work,
         "peak_friction_power": peak_fp,
+        **thermal_load(run, merged),
         "max_slip": max_slip,
         "first_bump_peak": first_bump,
         "double_bump_peak": double_bump,

@@ -28,6 +28,11 @@ _SUMMARY = (("t_sync", "t_sync / s", ".4f"), ("t_engaged", "t_engaged / s", ".4f
             ("peak_force", "peak force / N", ".1f"), ("mean_force", "mean force / N", ".1f"),
             ("peak_cone_torque", "peak cone torque / N m", ".2f"), ("friction_work", "cone work / J", ".3f"),
             ("work_per_area", "work per area / J/m^2", ".1f"), ("peak_friction_power", "peak friction power / W", ".0f"),
+            ("cone_friction_work_per_area", "cone work / J/m^2 (2 pi r b)", ".0f"),
+            ("cone_peak_power_per_area", "cone peak power / W/m^2", ".0f"),
+            ("cone_temperature_rise", "ring bulk rise / K", ".2f"),
+            ("cone_flash_temperature_max", "contact rise / K", ".1f"),
+            ("cone_lining_limits_exceeded", "beyond lining limits", ""),
             ("max_slip", "max slip / rad/s", ".2f"), ("double_bump_peak", "double-bump peak / N", ".1f"))
 _VS = ("t_sync", "t_engaged", "peak_force", "friction_work", "work_per_area", "double_bump_peak")
 
@@ -50,6 +55,8 @@ def _fmt(v, spec: str) -> str:
         return "&ndash;"
     if isinstance(v, bool):
         return "yes" if v else '<b class="bad">no</b>'
+    if isinstance(v, list):  # names, e.g. the linings whose limits a run exceeds
+        return f'<b class="bad">{html.escape(", ".join(map(str, v)))}</b>' if v else "none"
     try:
         return html.escape(format(v, spec))
     except (TypeError, ValueError):
