@@ -48,7 +48,7 @@ _EXPORTS: dict[str, tuple[str, ...]] = {
     ),
     "internal": (
         "INTERNAL_FIELDS", "INTERNAL_UNITS", "INTERNAL_MEANINGS", "INTERNAL_INDEX", "INTERNAL_LABEL",
-        "LAMBDA_FIELDS", "NUM_INTERNAL",
+        "LAMBDA_FIELDS", "THERMAL_FIELDS", "NUM_INTERNAL",
     ),
     "conversions": (
         "ns_to_time", "time_to_ns", "clock_from_ns", "phase_msg", "force_msg",

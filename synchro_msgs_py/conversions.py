@@ -20,13 +20,13 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, String
 
-from .internal import INTERNAL_FIELDS, INTERNAL_INDEX, INTERNAL_LABEL, NUM_INTERNAL, NUM_SCALARS
+from .internal import INTERNAL_FIELDS, INTERNAL_INDEX, INTERNAL_LABEL, LAMBDA_FIELDS, NUM_INTERNAL
 from .joints import JOINT_NAMES, NUM_JOINTS
 from .phases import PHASE_CODES, phase_code
 
 _NS = 1_000_000_000
 _JOINT_NAMES_LIST = list(JOINT_NAMES)
-_ZEROS_LAMBDA = array("d", bytes(8 * (NUM_INTERNAL - NUM_SCALARS)))
+_ZEROS_LAMBDA = array("d", bytes(8 * len(LAMBDA_FIELDS)))
 _IDX_CONE_TORQUE = INTERNAL_INDEX["cone_torque"]
 _IDX_CHAMFER_FORCE = INTERNAL_INDEX["chamfer_force"]
 _IDX_PHASE_START = INTERNAL_INDEX["phase_start"]
@@ -139,12 +139,14 @@ def internal_values(outputs, *, phase_start_s: float | None = None) -> array:
     if lambdas is None or len(lambdas) == 0:
         data.extend(_ZEROS_LAMBDA)
     else:
-        if len(lambdas) != NUM_INTERNAL - NUM_SCALARS:
+        if len(lambdas) != len(LAMBDA_FIELDS):
             raise ValueError(
                 f"outputs.lambdas has {len(lambdas)} entries, the contract has "
-                f"{NUM_INTERNAL - NUM_SCALARS} (synchro_sim.CONSTRAINTS)"
+                f"{len(LAMBDA_FIELDS)} (synchro_sim.CONSTRAINTS)"
             )
         data.extend(_doubles(lambdas))
+    data.append(getattr(outputs, "cone_friction_work", math.nan))
+    data.append(getattr(outputs, "cone_temperature", math.nan))
     return data
 
 

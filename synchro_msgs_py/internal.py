@@ -4,7 +4,9 @@
 sent comma-separated in ``layout.dim[0].label`` so a recording explains itself.
 The order is fixed: the scalar quantities first, then one Lagrange multiplier
 slot per entry of ``synchro_sim.CONSTRAINTS`` (0.0 while that constraint is
-inactive). Flags are 0.0 / 1.0; the phase is its wire code.
+inactive), then the cone's thermal state (:data:`THERMAL_FIELDS`, appended so
+that every earlier index is unchanged). Flags are 0.0 / 1.0; the phase is its
+wire code.
 """
 from __future__ import annotations
 
@@ -29,14 +31,22 @@ _SCALARS: tuple[tuple[str, str, str], ...] = (
 #: Multiplier field name of each constraint, in synchro_sim.CONSTRAINTS order.
 LAMBDA_FIELDS: tuple[str, ...] = tuple(f"lambda_{name}" for name in CONSTRAINTS)
 
+#: (field, unit, meaning) of the cone's thermal state, after the multipliers (docs/model.md, section 9).
+_THERMAL: tuple[tuple[str, str, str], ...] = (
+    ("cone_friction_work", "J", "heat generated at the cone so far in this shift (viscous, mixed and dry cone friction)"),
+    ("cone_temperature", "K", "bulk temperature of the ring's cone above the sump oil (cone_temperature_start + lumped rise)"),
+)
+THERMAL_FIELDS: tuple[str, ...] = tuple(f for f, _u, _m in _THERMAL)
+
 #: Every field, in wire order.
-INTERNAL_FIELDS: tuple[str, ...] = tuple(f for f, _u, _m in _SCALARS) + LAMBDA_FIELDS
+INTERNAL_FIELDS: tuple[str, ...] = tuple(f for f, _u, _m in _SCALARS) + LAMBDA_FIELDS + THERMAL_FIELDS
 #: Units, parallel to INTERNAL_FIELDS (a multiplier is a force in N or a torque in N m).
-INTERNAL_UNITS: tuple[str, ...] = tuple(u for _f, u, _m in _SCALARS) + ("N or N m",) * len(LAMBDA_FIELDS)
+INTERNAL_UNITS: tuple[str, ...] = (tuple(u for _f, u, _m in _SCALARS) + ("N or N m",) * len(LAMBDA_FIELDS)
+                                   + tuple(u for _f, u, _m in _THERMAL))
 #: Meaning, parallel to INTERNAL_FIELDS.
 INTERNAL_MEANINGS: tuple[str, ...] = tuple(m for _f, _u, m in _SCALARS) + tuple(
     f"Lagrange multiplier of constraint '{name}' (0 while inactive)" for name in CONSTRAINTS
-)
+) + tuple(m for _f, _u, m in _THERMAL)
 #: Field name -> index into data.
 INTERNAL_INDEX: dict[str, int] = {name: i for i, name in enumerate(INTERNAL_FIELDS)}
 #: The text of layout.dim[0].label.

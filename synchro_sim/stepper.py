@@ -20,6 +20,7 @@ import numpy as np
 from .constraints import CONSTRAINTS, TH_G, TH_R, TH_S, X_R, X_S
 from . import kernel
 from .dynamics import ENERGY_TERMS, N_ENERGY, PhaseSystem
+from .thermal import CONE_ENERGY_TERMS, ring_temperature
 from .events import STICK_PHASES, EventSpec, table as event_table
 from .forces import prescribed_sleeve, squeeze_film_coefficient
 from .params import Params
@@ -58,6 +59,7 @@ _FILM_STEP_PHASES = frozenset({"1c", "1d", "1e"})
 #: Substeps per driveline vibration period at least (RK4 resolves the sine). 40 keeps the
 #: energy ledger closed to 1e-6 of its largest term at 100 Hz up to 60 rad/s (20 left 1.6e-5).
 _SUBSTEPS_PER_VIBRATION = 40
+_CONE_ENERGY_INDEX = tuple(ENERGY_TERMS.index(k) for k in CONE_ENERGY_TERMS)
 
 
 @dataclass(frozen=True)
@@ -95,6 +97,8 @@ class StepOutputs:
     lambdas: np.ndarray
     synchronized: bool
     engaged: bool
+    cone_friction_work: float = 0.0  # J, heat generated at the cone so far (docs/model.md, section 9)
+    cone_temperature: float = 0.0  # K, the ring cone's bulk temperature above the oil
 
 
 class Stepper:
@@ -243,6 +247,11 @@ class Stepper:
         losses = sum(out[k] for k in ENERGY_TERMS[2:]) + self.impact_loss
         out["residual"] = out["shift_work"] + out["drive_work"] - out["kinetic_energy_change"] - losses
         return out
+
+    @property
+    def cone_friction_work(self) -> float:
+        """Heat generated at the cone so far, J: the ledger's viscous, mixed and dry cone terms."""
+        return float(sum(self._e[i] for i in _CONE_ENERGY_INDEX))
 
     def constraint_residual(self) -> float:
         """max |Phi(q, t)| over the active constraints (m or rad)."""
@@ -548,7 +557,9 @@ class Stepper:
             t=t, phase=phase, phase_start=self.phase_start, q=q, qd=qd, effort=effort, shift_force=self.force,
             cone_torque=cone_torque, cone_normal_force=cone_normal, chamfer_force=chamfer, spline_torque=spline,
             drive_torque=drive, slip=slip, friction_power=fpower, lambdas=lambdas,
-            synchronized=self.t_sync is not None, engaged=False)
+            synchronized=self.t_sync is not None, engaged=False,
+            cone_friction_work=self.cone_friction_work,
+            cone_temperature=ring_temperature(self.params, self.cone_friction_work))
 
     def sample_row(self) -> tuple:
         """The recorded quantities at the current state, without building :class:`StepOutputs`.

@@ -122,6 +122,14 @@ class ConeThermal:
         }
 
 
+def ring_temperature(p: Params, friction_work: float) -> float:
+    """Bulk temperature of the ring's cone above the oil after ``friction_work`` J of cone heat, K.
+
+    cone_temperature_start + s W / (m_th,r c_r): the lumped heat balance.
+    """
+    return p.cone_temperature_start + p.cone_heat_share_ring * friction_work / (p.ring_thermal_mass * p.ring_specific_heat)
+
+
 def cone_thermal(p: Params, t: np.ndarray, power: np.ndarray, friction_work: float | None = None) -> ConeThermal:
     """Thermal load of one shift from its cone friction power ``power`` (W) sampled at ``t`` (s).
 
@@ -140,7 +148,7 @@ def cone_thermal(p: Params, t: np.ndarray, power: np.ndarray, friction_work: flo
         friction_work=float(friction_work),
         friction_work_per_area=float(friction_work) / area,
         peak_power_per_area=float(np.max(np.abs(power))) / area if power.size else 0.0,
-        temperature_rise=s * float(friction_work) / (p.ring_thermal_mass * p.ring_specific_heat),
+        temperature_rise=ring_temperature(p, float(friction_work)) - p.cone_temperature_start,
         gear_temperature_rise=(1.0 - s) * float(friction_work) / (p.gear_thermal_mass * p.gear_specific_heat),
         flash_temperature_max=float(flash.max()) if flash.size else 0.0,
         temperature_start=p.cone_temperature_start,

@@ -97,7 +97,10 @@ def test_internal_fields_order():
     head = ("cone_torque", "cone_normal_force", "chamfer_force", "spline_torque", "drive_torque", "slip",
             "friction_power", "shift_force_applied", "phase_code", "phase_start", "synchronized", "engaged")
     assert c.INTERNAL_FIELDS[: len(head)] == head
-    assert c.INTERNAL_FIELDS[len(head):] == tuple(f"lambda_{n}" for n in synchro_sim.CONSTRAINTS)
+    lam = tuple(f"lambda_{n}" for n in synchro_sim.CONSTRAINTS)
+    assert c.INTERNAL_FIELDS[len(head):len(head) + len(lam)] == lam
+    # the thermal state comes after the multipliers, so every earlier index stays
+    assert c.INTERNAL_FIELDS[len(head) + len(lam):] == ("cone_friction_work", "cone_temperature")
     assert len(set(c.INTERNAL_FIELDS)) == len(c.INTERNAL_FIELDS)
     assert len(c.INTERNAL_UNITS) == len(c.INTERNAL_MEANINGS) == c.NUM_INTERNAL
     assert "," not in "".join(c.INTERNAL_FIELDS)

@@ -164,3 +164,26 @@ def test_cli_repeat_writes_csv_and_plot(tmp_path, capsys):
     assert main(["run", "--repeat", "0", "--interval", "2"]) == 2
     assert main(["run", "--repeat", "2"]) == 2
     assert main(["run", "--set", "mu_cone_temperature_coefficient=0.5"]) == 2
+
+
+def test_internal_topic_carries_the_thermal_state(baseline):
+    from synchro_msgs_py.conversions import internal_values
+    from synchro_msgs_py.internal import INTERNAL_INDEX
+
+    p = Params(cone_temperature_start=12.0)
+    st = Stepper(p)
+    prof = profiles.PaperProfile()
+    k, works = 0, []
+    while not st.done:
+        st.step_to((k + 1) * 1e-3, prof(st.observation(k)))
+        k += 1
+        works.append(st.outputs().cone_friction_work)
+    assert np.all(np.diff(works) >= -1e-12)  # heat only accumulates
+    out = st.outputs()
+    ledger = sum(st.energy[key] for key in CONE_ENERGY_TERMS)
+    assert out.cone_friction_work == pytest.approx(ledger, rel=1e-12)
+    assert ledger == pytest.approx(baseline.thermal.friction_work, rel=1e-9)
+    assert out.cone_temperature == pytest.approx(12.0 + 0.5 * ledger / (0.5 * 460.0), rel=1e-12)
+    data = internal_values(out)
+    assert data[INTERNAL_INDEX["cone_friction_work"]] == out.cone_friction_work
+    assert data[INTERNAL_INDEX["cone_temperature"]] == out.cone_temperature
