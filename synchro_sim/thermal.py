@@ -44,27 +44,46 @@ def friction_area(p: Params) -> float:
     return 2.0 * math.pi * p.cone_radius * p.cone_length
 
 
+#: Up to this many samples the Duhamel sum is evaluated directly (exact on any grid, O(N^2)); above it by FFT.
+DIRECT_MAX = 4000
+
+
 def contact_temperature(t: np.ndarray, flux: np.ndarray, effusivity: float) -> np.ndarray:
     """Surface temperature rise of a semi-infinite body under the surface flux ``flux`` (W/m^2), K.
 
     The flux is held from ``t[i]`` to ``t[i+1]`` (zero-order hold, as the
     samples of a run); Duhamel's integral is then exact:
     Delta T(t_n) = 2 / (e sqrt(pi)) sum_{k<n} q_k (sqrt(t_n - t_k) - sqrt(t_n - t_{k+1})).
+    Up to :data:`DIRECT_MAX` samples the sum is taken as written. Longer
+    series (recordings of minutes) are held onto a uniform grid at their
+    median step and convolved by FFT, exact on a uniform grid and within
+    the step's jitter otherwise.
     """
     t = np.asarray(t, dtype=float)
     q = np.asarray(flux, dtype=float)
     if t.shape != q.shape or t.ndim != 1:
         raise ValueError("contact_temperature: t and flux must be 1-D and equally long")
+    scale = 2.0 / (effusivity * math.sqrt(math.pi))
     out = np.zeros_like(t)
     if t.size < 2:
         return out
-    t0, t1, qk = t[:-1], t[1:], q[:-1]
-    for n in range(1, t.size):
-        tn = t[n]
-        a = np.sqrt(np.maximum(tn - t0[:n], 0.0))
-        b = np.sqrt(np.maximum(tn - t1[:n], 0.0))
-        out[n] = float(np.dot(qk[:n], a - b))
-    return out * 2.0 / (effusivity * math.sqrt(math.pi))
+    if t.size <= DIRECT_MAX:
+        t0, t1, qk = t[:-1], t[1:], q[:-1]
+        for n in range(1, t.size):
+            tn = t[n]
+            out[n] = float(np.dot(qk[:n], np.sqrt(np.maximum(tn - t0[:n], 0.0))
+                                  - np.sqrt(np.maximum(tn - t1[:n], 0.0))))
+        return out * scale
+    h = float(np.median(np.diff(t)))
+    m = int(math.ceil((t[-1] - t[0]) / h - 1e-9)) + 1
+    tu = t[0] + h * np.arange(m)
+    qu = q[np.clip(np.searchsorted(t, tu + 1e-12 * h, side="right") - 1, 0, t.size - 1)]
+    j = np.arange(m, dtype=float)
+    g = math.sqrt(h) * (np.sqrt(j + 1.0) - np.sqrt(j))
+    size = 1 << int(math.ceil(math.log2(2 * m)))
+    conv = np.fft.irfft(np.fft.rfft(qu, size) * np.fft.rfft(g, size), size)[:m]
+    tu_rise = np.concatenate([[0.0], conv[:-1]])  # Delta T(t_i) sums the holds k < i
+    return np.interp(t, tu, tu_rise) * scale
 
 
 @dataclass(frozen=True)

@@ -187,3 +187,20 @@ def test_internal_topic_carries_the_thermal_state(baseline):
     data = internal_values(out)
     assert data[INTERNAL_INDEX["cone_friction_work"]] == out.cone_friction_work
     assert data[INTERNAL_INDEX["cone_temperature"]] == out.cone_temperature
+
+
+def test_contact_temperature_of_long_series_by_fft():
+    from synchro_sim.thermal import DIRECT_MAX
+
+    e, q0 = 13000.0, 1.5e5
+    n = 3 * DIRECT_MAX
+    t = np.arange(n) * 1e-3
+    np.testing.assert_allclose(contact_temperature(t, np.full(n, q0), e), 2 * q0 * np.sqrt(t / math.pi) / e,
+                               rtol=1e-9, atol=1e-9)
+    # a jittered grid (a real-time recording) against the exact sum on the same samples
+    rng = np.random.default_rng(1)
+    tj = np.cumsum(np.r_[0.0, 1e-3 + rng.uniform(-2e-5, 2e-5, n - 1)])
+    qj = q0 * (1 + np.sin(tj * 3))
+    fast = contact_temperature(tj, qj, e)
+    direct = contact_temperature(tj[:DIRECT_MAX], qj[:DIRECT_MAX], e)  # causal: the prefix is exact
+    np.testing.assert_allclose(fast[:DIRECT_MAX], direct, rtol=2e-2, atol=1e-3)
