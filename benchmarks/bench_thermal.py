@@ -20,7 +20,7 @@ import numpy as np
 
 from synchro_sim import Params, profiles, simulate
 from synchro_sim.shiftcycle import shift_cycle
-from synchro_sim.thermal import contact_temperature, cone_thermal
+from synchro_sim.thermal import cone_thermal, contact_temperature
 
 
 def best(fn, repeat: int) -> float:

@@ -11,7 +11,12 @@ import pytest
 from synchro_sim import Params, Stepper, profiles, simulate
 from synchro_sim.cli import main
 from synchro_sim.shiftcycle import CYCLE_COLUMNS, shift_cycle
-from synchro_sim.thermal import CONE_ENERGY_TERMS, LINING_LIMITS, contact_temperature, friction_area
+from synchro_sim.thermal import (
+    CONE_ENERGY_TERMS,
+    LINING_LIMITS,
+    contact_temperature,
+    friction_area,
+)
 
 LOSSLESS = dict(gear_splash_loss=0.0, sleeve_splash_loss=0.0, ring_drag_loss=0.0,
                 sleeve_sliding_friction=0.0, ring_sliding_friction=0.0)
