@@ -119,6 +119,10 @@ TABLE = (
     ("W_cone J", "friction_work", ".2f"),
     ("W/A kJ/m2", "work_per_area_k", ".2f"),
     ("P_max W", "peak_friction_power", ".0f"),
+    ("q_A J/mm2", "cone_work_per_mm2", ".4f"),
+    ("p_A W/mm2", "cone_power_per_mm2", ".3f"),
+    ("dT_ring K", "cone_temperature_rise", ".2f"),
+    ("dT_contact K", "cone_flash_temperature_max", ".1f"),
     ("slip rad/s", "max_slip", ".2f"),
     ("bump2 N", "double_bump_peak", ".1f"),
 )
@@ -133,6 +137,9 @@ def table(outcomes: list[Outcome]) -> str:
         m = dict(o.metrics)
         wpa = m.get("work_per_area")
         m["work_per_area_k"] = None if wpa is None else wpa / 1e3
+        for key, src in (("cone_work_per_mm2", "cone_friction_work_per_area"),
+                         ("cone_power_per_mm2", "cone_peak_power_per_area")):
+            m[key] = None if m.get(src) is None else m[src] * 1e-6
         rows.append([_fmt(m.get(k), spec) for _h, k, spec in TABLE])
     head = [h for h, _k, _s in TABLE]
     widths = [max([len(h)] + [len(r[i]) for r in rows]) for i, h in enumerate(head)]
