@@ -128,6 +128,10 @@ def plot_cycle(cycle: ShiftCycle, path: str | Path) -> Path:
     axes[2].set_ylabel("friction work / (J/mm²)")
     axes[2].set_xlabel(f"shift (every {cycle.interval:g} s)")
     axes[0].set_title("Shift-cycle test: each shift from the thermal state the last one left")
+    for ax in axes:
+        ax.ticklabel_format(axis="y", useOffset=False)
+        ax.grid(alpha=0.3)
+    axes[2].set_xticks(x if len(x) <= 20 else x[:: max(1, len(x) // 10)])
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
