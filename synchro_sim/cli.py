@@ -10,6 +10,7 @@ Bad input gives one line on stderr and exit code 2.
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import sys
 import time
@@ -103,15 +104,25 @@ def _run_repeat(args, params, profile) -> int:
     if args.interval is None:
         raise UsageError("--repeat needs --interval S (seconds from one shift's start to the next)")
 
-    def progress(k, res):
-        th = res.thermal
-        t_sync = "-" if res.t_sync is None else f"{res.t_sync * 1e3:.2f} ms"
-        print(f"shift {k}/{args.repeat}: t_sync {t_sync}, ring {th.temperature_start:.2f} -> "
-              f"{th.temperature_end:.2f} K above oil, {th.friction_work_per_area * 1e-6:.4f} J/mm^2", flush=True)
+    csv_path = Path(args.csv or "shift_cycle.csv")
+    try:
+        fh = open(csv_path, "w", newline="")
+    except OSError as exc:
+        raise UsageError(f"cannot write {str(csv_path)!r}: {exc.strerror or exc}") from None
+    with fh:  # row by row: an interrupted cycle keeps its shifts
+        out = csv.writer(fh)
+        out.writerow(CYCLE_COLUMNS)
 
-    cycle = shift_cycle(params, profile, args.repeat, args.interval, progress=progress,
-                        control_rate_hz=args.rate, dt_max=args.dt, t_end=args.t_end)
-    csv_path = cycle.to_csv(args.csv or "shift_cycle.csv")
+        def progress(shift, res):
+            out.writerow(shift.csv_row())
+            fh.flush()
+            th = res.thermal
+            t_sync = "-" if res.t_sync is None else f"{res.t_sync * 1e3:.2f} ms"
+            print(f"shift {shift.index}/{args.repeat}: t_sync {t_sync}, ring {th.temperature_start:.2f} -> "
+                  f"{th.temperature_end:.2f} K above oil, {th.friction_work_per_area * 1e-6:.4f} J/mm^2", flush=True)
+
+        cycle = shift_cycle(params, profile, args.repeat, args.interval, progress=progress,
+                            control_rate_hz=args.rate, dt_max=args.dt, t_end=args.t_end)
     print(f"wrote {csv_path}")
     if args.plot:
         print(f"wrote {plot_cycle(cycle, args.plot)}")

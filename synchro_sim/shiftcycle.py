@@ -51,6 +51,10 @@ class CycleShift:
     def row(self) -> list:
         return [getattr(self, "index" if c == "shift" else c) for c in CYCLE_COLUMNS]
 
+    def csv_row(self) -> list:
+        """:meth:`row` as CSV cells: empty for None, 0/1 for flags."""
+        return ["" if v is None else (int(v) if isinstance(v, bool) else v) for v in self.row()]
+
 
 @dataclass(frozen=True)
 class ShiftCycle:
@@ -70,18 +74,19 @@ class ShiftCycle:
             w = csv.writer(fh)
             w.writerow(CYCLE_COLUMNS)
             for s in self.shifts:
-                w.writerow(["" if v is None else (int(v) if isinstance(v, bool) else v) for v in s.row()])
+                w.writerow(s.csv_row())
         return path
 
 
 def shift_cycle(params: Params, profile: Profile, n: int, interval: float, *,
-                progress: Callable[[int, SimResult], None] | None = None, **run_options) -> ShiftCycle:
+                progress: Callable[[CycleShift, SimResult], None] | None = None, **run_options) -> ShiftCycle:
     """Run ``n`` shifts ``interval`` s apart, each from the thermal state the last one left.
 
     ``params.cone_temperature_start`` is the ring's temperature before the
     first shift (the gear's starts at 0 K above the oil). ``run_options`` go
-    to :func:`~synchro_sim.simulate.simulate`. Raises ``ValueError`` if ``n``
-    is below 1, or if a shift lasts longer than ``interval``.
+    to :func:`~synchro_sim.simulate.simulate`. ``progress`` is called with
+    each shift as soon as it is done. Raises ``ValueError`` if ``n`` is below
+    1, or if a shift lasts longer than ``interval``.
     """
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"repeat count {n!r} must be a whole number >= 1")
@@ -97,14 +102,15 @@ def shift_cycle(params: Params, profile: Profile, n: int, interval: float, *,
         if duration > interval:
             raise ValueError(f"shift {k + 1} lasted {duration:.3f} s, longer than the interval {interval:g} s")
         th = res.thermal
-        shifts.append(CycleShift(
+        shift = CycleShift(
             index=k + 1, t_start=k * interval, duration=duration, t_sync=res.t_sync, t_engaged=res.t_engaged, feasible=res.feasible,
             mu_cone_effective=p.cone_mu, ring_temperature_start=ring, ring_temperature_end=th.temperature_end,
             gear_temperature_start=gear, cone_friction_work=th.friction_work,
             cone_friction_work_per_area=th.friction_work_per_area, cone_peak_power_per_area=th.peak_power_per_area,
-            cone_flash_temperature_max=th.flash_temperature_max))
+            cone_flash_temperature_max=th.flash_temperature_max)
+        shifts.append(shift)
         if progress is not None:
-            progress(k + 1, res)
+            progress(shift, res)
         ring = cooled(th.temperature_end, interval - duration, tau)
         gear = cooled(gear + th.gear_temperature_rise, interval - duration, tau)
     return ShiftCycle(interval=float(interval), shifts=tuple(shifts))

@@ -166,6 +166,10 @@ def test_cli_repeat_writes_csv_and_plot(tmp_path, capsys):
     assert [r[0] for r in rows[1:]] == ["1", "2", "3"]
     assert png.stat().st_size > 1000
     assert "shift 3/3" in capsys.readouterr().out
+    # the rows written as the shifts ran are the cycle's
+    again = shift_cycle(Params(), profiles.PaperProfile(), 3, 2.0).to_csv(tmp_path / "again.csv")
+    assert again.read_text() == out.read_text()
+    assert main(["run", "--repeat", "1", "--interval", "2", "--csv", str(tmp_path / "no/such/dir.csv")]) == 2
     assert main(["run", "--repeat", "0", "--interval", "2"]) == 2
     assert main(["run", "--repeat", "2"]) == 2
     assert main(["run", "--set", "mu_cone_temperature_coefficient=0.5"]) == 2
