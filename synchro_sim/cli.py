@@ -124,8 +124,7 @@ def _run_repeat(args, params, profile) -> int:
         cycle = shift_cycle(params, profile, args.repeat, args.interval, progress=progress,
                             control_rate_hz=args.rate, dt_max=args.dt, t_end=args.t_end)
     print(f"wrote {csv_path}")
-    if args.plot:
-        print(f"wrote {plot_cycle(cycle, args.plot)}")
+    print(f"wrote {plot_cycle(cycle, args.plot or csv_path.with_suffix('.png'))}")
     if args.json:
         Path(args.json).write_text(json.dumps({"interval": cycle.interval,
                                                "shifts": [dict(zip(CYCLE_COLUMNS, s.row())) for s in cycle.shifts]},
@@ -181,7 +180,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--t-end", type=float, default=2.0, help="give up after this simulated time, s")
     rp.add_argument("--repeat", type=_positive_int, metavar="N",
                     help="shift-cycle test: N shifts, each from the thermal state the last one left; "
-                         "--csv/--plot/--json then hold one row per shift (default CSV shift_cycle.csv)")
+                         "--csv/--plot/--json then hold one row per shift (default shift_cycle.csv and "
+                         "shift_cycle.png)")
     rp.add_argument("--interval", type=float, metavar="S", help="with --repeat: seconds from one shift's start to the next")
     rp.set_defaults(fn=_cmd_run)
 
