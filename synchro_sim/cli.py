@@ -77,6 +77,8 @@ def _cmd_run(args) -> int:
     profile = parse_profile(args.profile)
     if args.repeat is not None:
         return _run_repeat(args, params, profile)
+    if args.interval is not None:
+        raise UsageError("--interval S goes with --repeat N (the shift-cycle test)")
     t0 = time.perf_counter()
     res = simulate(params, profile, control_rate_hz=args.rate, dt_max=args.dt, t_end=args.t_end)
     wall = time.perf_counter() - t0

@@ -172,6 +172,7 @@ def test_cli_repeat_writes_csv_and_plot(tmp_path, capsys):
     assert main(["run", "--repeat", "1", "--interval", "2", "--csv", str(tmp_path / "no/such/dir.csv")]) == 2
     assert main(["run", "--repeat", "0", "--interval", "2"]) == 2
     assert main(["run", "--repeat", "2"]) == 2
+    assert main(["run", "--interval", "2"]) == 2
     assert main(["run", "--set", "mu_cone_temperature_coefficient=0.5"]) == 2
 
 
