@@ -2,6 +2,7 @@
 
     synchro-sim params                      every parameter: default, unit, range (YAML)
     synchro-sim run [--params F] [--set K=V ...] [--profile SPEC] [--json F] [--csv F] [--plot F.png]
+    synchro-sim run --repeat N --interval S [--csv F] [--plot F.png]   shift-cycle test (thermal)
     synchro-sim sweep cone|force|frequency|amplitude [--out DIR] [--samples N] [--seed S] [--jobs J]
     synchro-sim explore sobol|montecarlo|pareto [--study F.yaml] [--vary K=LOW:HIGH ...] [--samples N] ...
 
@@ -12,9 +13,11 @@ outputs of a command are written atomically, together (:mod:`.outputs`).
 from __future__ import annotations
 
 import argparse
+import csv
 import math
 import sys
 import time
+from pathlib import Path
 
 from .outputs import (
     PLOT_FORMATS,
@@ -48,6 +51,16 @@ class UsageError(Exception):
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, no usage block
         raise UsageError(f"{self.prog}: {message}")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return n
 
 
 def _parse_set(items) -> dict:
@@ -100,6 +113,10 @@ def _cmd_run(args) -> int:
     if args.control_rate is not None:
         # the controller at control_rate, states at rate: as the lockstep node with control_rate
         profile = ZeroOrderHold(profile, hold_ticks(args.rate, args.control_rate))
+    if args.repeat is not None:
+        return _run_repeat(args, params, profile)
+    if args.interval is not None:
+        raise UsageError("--interval S goes with --repeat N (the shift-cycle test)")
     t0 = time.perf_counter()
     res = simulate(params, profile, control_rate_hz=args.rate, dt_max=args.dt, t_end=args.t_end)
     wall = time.perf_counter() - t0
@@ -119,6 +136,42 @@ def _cmd_run(args) -> int:
     for path in out.written:
         print(f"wrote {path}")
     return 0 if res.feasible else 1
+
+
+def _run_repeat(args, params, profile) -> int:
+    """``run --repeat N --interval S``: the shift-cycle test (docs/model.md, section 11)."""
+    from .shiftcycle import CYCLE_COLUMNS, plot_cycle, shift_cycle
+
+    if args.interval is None:
+        raise UsageError("--repeat needs --interval S (seconds from one shift's start to the next)")
+
+    csv_path = Path(args.csv or "shift_cycle.csv")
+    try:
+        fh = open(csv_path, "w", newline="")
+    except OSError as exc:
+        raise UsageError(f"cannot write {str(csv_path)!r}: {exc.strerror or exc}") from None
+    with fh:  # row by row: an interrupted cycle keeps its shifts
+        out = csv.writer(fh)
+        out.writerow(CYCLE_COLUMNS)
+
+        def progress(shift, res):
+            out.writerow(shift.csv_row())
+            fh.flush()
+            th = res.thermal
+            t_sync = "-" if res.t_sync is None else f"{res.t_sync * 1e3:.2f} ms"
+            print(f"shift {shift.index}/{args.repeat}: t_sync {t_sync}, ring {th.temperature_start:.2f} -> "
+                  f"{th.temperature_end:.2f} K above oil, {th.friction_work_per_area * 1e-6:.4f} J/mm^2", flush=True)
+
+        cycle = shift_cycle(params, profile, args.repeat, args.interval, progress=progress,
+                            control_rate_hz=args.rate, dt_max=args.dt, t_end=args.t_end)
+    print(f"wrote {csv_path}")
+    print(f"wrote {plot_cycle(cycle, args.plot or csv_path.with_suffix('.png'))}")
+    if args.json:
+        Path(args.json).write_text(dumps_json({"interval": cycle.interval,
+                                               "shifts": [dict(zip(CYCLE_COLUMNS, s.row())) for s in cycle.shifts]},
+                                              indent=2))
+        print(f"wrote {args.json}")
+    return 0 if all(s.feasible for s in cycle.shifts) else 1
 
 
 def _cmd_sweep(args) -> int:
@@ -178,6 +231,11 @@ def build_parser() -> argparse.ArgumentParser:
                          "must divide --rate; the node's control_rate)")
     rp.add_argument("--dt", type=float, default=DEFAULT_DT_MAX, help="largest integration substep, s")
     rp.add_argument("--t-end", type=float, default=2.0, help="give up after this simulated time, s")
+    rp.add_argument("--repeat", type=_positive_int, metavar="N",
+                    help="shift-cycle test: N shifts, each from the thermal state the last one left; "
+                         "--csv/--plot/--json then hold one row per shift (default shift_cycle.csv and "
+                         "shift_cycle.png)")
+    rp.add_argument("--interval", type=float, metavar="S", help="with --repeat: seconds from one shift's start to the next")
     rp.set_defaults(fn=_cmd_run)
 
     wp = sub.add_parser("sweep", help="the sensitivity studies of section 4")
