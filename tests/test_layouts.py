@@ -235,7 +235,7 @@ def test_plotjuggler_names_the_internal_quantities():
     "/synchro/nothing.data",                   # not in the contract
     "/synchro/phase.data[0]",                  # not an array
     "/synchro/joint_states.header.stamp.secs",  # builtin_interfaces/Time has sec
-    "/synchro/internal_named.position[23]",    # 23 named values: 0..22
+    f"/synchro/internal_named.position[{len(INTERNAL_NAMED_FIELDS)}]",  # one past the named values
 ])
 def test_the_checks_catch(bad):
     with pytest.raises(AssertionError):

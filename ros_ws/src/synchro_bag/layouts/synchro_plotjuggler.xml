@@ -115,6 +115,8 @@
        <curve name="/synchro/internal_named/lambda_cone_stick/position" color="#7f7f7f"/>
        <curve name="/synchro/internal_named/lambda_engaging_chamfer/position" color="#bcbd22"/>
        <curve name="/synchro/internal_named/lambda_gear_lock/position" color="#17becf"/>
+       <curve name="/synchro/internal_named/cone_friction_work/position" color="#1f77b4"/>
+       <curve name="/synchro/internal_named/cone_temperature/position" color="#ff7f0e"/>
       </plot>
      </DockArea>
     </DockSplitter>
