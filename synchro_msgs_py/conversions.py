@@ -15,10 +15,12 @@ from __future__ import annotations
 import math
 from array import array
 
+import numpy as np
 from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, String
+from synchro_sim.profiles import Observation
 
 from .internal import (INTERNAL_FIELDS, INTERNAL_INDEX, INTERNAL_LABEL, INTERNAL_NAMED_FIELDS, NUM_INTERNAL,
                        NUM_SCALARS)
@@ -241,7 +243,6 @@ def joint_arrays(joint_state: JointState):
     Missing velocity or effort arrays come back as NaN; a missing joint name
     is a ValueError.
     """
-    import numpy as np
 
     names = joint_state.name
     n = len(names)
@@ -288,7 +289,6 @@ def observation_from_messages(k: int, joint_state: JointState, phase_label: str,
         Internal vector of tick k; supplies ``cone_torque`` and
         ``chamfer_force`` (0.0 without it).
     """
-    from synchro_sim.profiles import Observation
 
     if phase_label not in PHASE_CODES:
         phase_code(phase_label)

@@ -66,7 +66,7 @@ class QosSpec:
 
     def to_profile(self):
         """The equivalent :class:`rclpy.qos.QoSProfile` (a new object each call)."""
-        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: PLC0415 - rclpy: 0.05-0.1 s; the bag tools read QoS without ROS
 
         return QoSProfile(
             history=HistoryPolicy[self.history.upper()],

@@ -13,6 +13,7 @@ import sys
 import time
 
 from ..params import Params
+from .engine import Engine
 from .spec import KINDS, build_study, load_study_file
 
 
@@ -40,7 +41,7 @@ def add_explore_parser(sub, common) -> None:
 
 def _base_overrides(doc: dict, args) -> dict:
     """The base parameters that differ from the defaults: study file, then --params, then --set."""
-    from ..cli import _parse_set  # the command line's own KEY=VALUE parser (cli imports this module)
+    from ..cli import _parse_set  # noqa: PLC0415 - import cycle: synchro_sim.cli imports this module; its KEY=VALUE parser
 
     base = Params.from_dict(doc.get("params") or {}) if isinstance(doc.get("params") or {}, dict) else None
     if base is None:
@@ -56,8 +57,7 @@ def _base_overrides(doc: dict, args) -> dict:
 
 def _cmd_explore(args) -> int:
     # the study modules pull in SALib, pymoo, pyarrow and Dask (about 1.5 s): only for this command
-    from . import montecarlo, pareto, sobol
-    from .engine import Engine
+    from . import montecarlo, pareto, sobol  # noqa: PLC0415 - about 1.5 s (above); only this command
 
     doc = load_study_file(args.study) if args.study else {}
     doc["params"] = _base_overrides(doc, args)

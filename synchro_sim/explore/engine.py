@@ -73,7 +73,7 @@ class Engine:
         """Start the LocalCluster or connect to the scheduler; ValueError (one line) if unreachable."""
         if self.in_process or self.client is not None:
             return self
-        from dask.distributed import Client, LocalCluster  # import costs ~0.5 s: only when Dask is used
+        from dask.distributed import Client, LocalCluster  # noqa: PLC0415 - dask.distributed: 0.2-0.35 s; only when Dask is used
 
         if self.scheduler:
             try:
@@ -129,7 +129,7 @@ class Engine:
             for n, p in enumerate(payloads):
                 yield n, fn(*p)
             return
-        from dask.distributed import as_completed
+        from dask.distributed import as_completed  # noqa: PLC0415 - dask.distributed: only when Dask is used
 
         futures = [self.client.submit(fn, *p, pure=False) for p in payloads]
         position = {f.key: n for n, f in enumerate(futures)}

@@ -40,7 +40,7 @@ def scheduler_with_workers(n_workers: int = 2, *, timeout_s: float = 60.0):
     Yields the scheduler address once every worker has registered; stops
     the processes it started (by their pids) on exit.
     """
-    from dask.distributed import Client  # import costs ~0.5 s: only when a cluster is wanted
+    from dask.distributed import Client  # noqa: PLC0415 - dask.distributed: 0.2-0.35 s; only when a cluster is wanted
 
     procs = []
     with tempfile.TemporaryDirectory(prefix="dask-localhost-") as tmp:
