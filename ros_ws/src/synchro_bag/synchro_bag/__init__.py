@@ -24,15 +24,15 @@ __all__ = ["Bag", "BagError", "Series", "open_bag", "load_run", "Run", "compute_
 def __getattr__(name):
     # keep `import synchro_bag` light: the model and matplotlib load only when used
     if name in ("load_run", "Run"):
-        from . import run
+        from . import run  # noqa: PLC0415 - lazy attribute: keeps `import synchro_bag` light (run loads the model: 0.4 s)
 
         return getattr(run, name)
     if name == "compute_metrics":
-        from .metrics import compute
+        from .metrics import compute  # noqa: PLC0415 - lazy attribute, as above
 
         return compute
     if name == "analyze":
-        from .batch import analyze
+        from .batch import analyze  # noqa: PLC0415 - lazy attribute, as above
 
         return analyze
     raise AttributeError(f"module 'synchro_bag' has no attribute {name!r}")

@@ -257,7 +257,7 @@ def calibrate(recordings: Sequence[Recording], keys, bounds: dict | None = None)
 
 def overlay_plot(fit: Fit, path) -> Path:
     """Fig. 11 style: measured against simulated shift force and speed difference, per recording."""
-    from synchro_sim.plotting import plt
+    from synchro_sim.plotting import plt  # noqa: PLC0415 - pyplot: 0.3 s; only the --plot output needs it
 
     n = len(fit.recordings)
     fig, axes = plt.subplots(2, n, figsize=(6.5 * n, 6.0), sharex="col", constrained_layout=True, squeeze=False)

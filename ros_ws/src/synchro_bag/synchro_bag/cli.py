@@ -22,6 +22,8 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
+from synchro_msgs_py.bag.format import BagExistsError
+from synchro_msgs_py.bag.reader import BagError, open_bag
 from synchro_sim.outputs import (
     PLOT_FORMATS,
     OutputError,
@@ -31,6 +33,11 @@ from synchro_sim.outputs import (
     dumps_json,
 )
 
+# the light subcommands; the ones that load ROS, matplotlib or scipy import on use
+from . import batch, info, recover, replay
+from .batch import expand, is_bag, problem
+from .run import load_runs
+
 EXIT_OK, EXIT_CHECK, EXIT_INPUT = 0, 1, 2
 
 
@@ -39,9 +46,6 @@ def _err(msg: str) -> None:
 
 
 def _cmd_info(a) -> int:
-    from . import info
-    from .batch import expand, problem
-    from synchro_msgs_py.bag.reader import open_bag
 
     rc = EXIT_OK
     out = []
@@ -62,7 +66,6 @@ def _cmd_info(a) -> int:
 
 
 def _cmd_analyze(a) -> int:
-    from . import batch
 
     check_outputs([(a.json, "--json"), (a.csv, "--csv")])
     outs = batch.analyze(a.bags)
@@ -83,9 +86,6 @@ def _cmd_analyze(a) -> int:
 
 
 def _load_runs(paths) -> tuple[list, bool]:
-    from .batch import expand, is_bag, problem
-    from synchro_msgs_py.bag.reader import BagError
-    from .run import load_runs
 
     runs, bad = [], False
     for p in expand(paths):
@@ -103,7 +103,7 @@ def _load_runs(paths) -> tuple[list, bool]:
 
 
 def _cmd_plot(a) -> int:
-    from . import plot
+    from . import plot  # noqa: PLC0415 - matplotlib: 0.35 s at start; only plot and compare need it
 
     check_output(a.output, "-o", make_parents=True, formats=PLOT_FORMATS)
     runs, bad = _load_runs([a.bag])
@@ -121,7 +121,7 @@ def _cmd_plot(a) -> int:
 
 
 def _cmd_compare(a) -> int:
-    from . import plot
+    from . import plot  # noqa: PLC0415 - matplotlib: 0.35 s at start; only plot and compare need it
 
     check_output(a.output, "-o", make_parents=True, formats=PLOT_FORMATS)
     runs, bad = _load_runs(a.bags)
@@ -133,8 +133,6 @@ def _cmd_compare(a) -> int:
 
 
 def _cmd_replay(a) -> int:
-    from . import replay
-    from .batch import expand, problem
 
     if a.json:
         check_output(a.json, "--json")
@@ -147,7 +145,6 @@ def _cmd_replay(a) -> int:
             return EXIT_INPUT
     rc = EXIT_OK
     results = []
-    from .run import load_runs
 
     for p in expand(a.bags):
         try:
@@ -172,8 +169,7 @@ def _cmd_replay(a) -> int:
 
 
 def _cmd_play(a) -> int:
-    from . import play
-    from synchro_msgs_py.bag.reader import BagError
+    from . import play  # noqa: PLC0415 - rclpy: 0.05-0.1 s at start; only play needs it
 
     try:
         stats = play.play(a.bag, rate=a.rate, topics=a.topics or None, loop=a.loop, start_delay=a.delay,
@@ -191,8 +187,7 @@ def _cmd_play(a) -> int:
 
 
 def _cmd_report(a) -> int:
-    from . import report
-    from synchro_msgs_py.bag.reader import BagError
+    from . import report  # noqa: PLC0415 - matplotlib: 0.35 s at start; only report needs it
 
     check_output(a.output, "-o", make_parents=True)
     try:
@@ -207,7 +202,6 @@ def _cmd_report(a) -> int:
 
 
 def _cmd_recover(a) -> int:
-    from . import recover
 
     rc = EXIT_OK
     for p in a.bags:
@@ -220,8 +214,7 @@ def _cmd_recover(a) -> int:
 
 
 def _cmd_record(a) -> int:
-    from . import record
-    from synchro_msgs_py.bag.format import BagExistsError
+    from . import record  # noqa: PLC0415 - rclpy: 0.05-0.1 s at start; only record needs it
 
     try:
         opts = record.RecordOptions(
@@ -251,7 +244,7 @@ def _cmd_record(a) -> int:
 
 
 def _cmd_live(a) -> int:
-    from . import live
+    from . import live  # noqa: PLC0415 - rclpy and foxglove: 0.1 s at start; only live needs them
 
     try:
         stats = live.run(live.LiveOptions(namespace=a.namespace, host=a.host, port=a.port,
@@ -264,7 +257,7 @@ def _cmd_live(a) -> int:
 
 
 def _cmd_calibrate(a) -> int:
-    from .calibrate import command
+    from .calibrate import command  # noqa: PLC0415 - scipy and matplotlib: 0.6 s at start; only calibrate needs them
 
     try:
         return command(a)

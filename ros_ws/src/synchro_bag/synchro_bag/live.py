@@ -72,6 +72,19 @@ from synchro_msgs_py.schemas import (
     ros2msg_schema_bytes,
     split_type_name,
 )
+from rclpy.exceptions import InvalidNamespaceException
+from rclpy.validate_namespace import validate_namespace
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor, ExternalShutdownException
+import foxglove
+from foxglove import Channel, Schema
+from foxglove.websocket import Capability, MessageSchema, Service, ServiceSchema, StatusLevel, Parameter
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from std_srvs.srv import Trigger
+from rcl_interfaces.srv import DescribeParameters, ListParameters, GetParameters, SetParameters
+from rclpy.parameter import parameter_value_to_python
+from rcl_interfaces.msg import Parameter as ParamMsg, ParameterType, ParameterValue
 
 __all__ = [
     "DEFAULT_HOST",
@@ -177,8 +190,6 @@ class LiveOptions:
 
     def validate(self) -> LiveOptions:
         """Return self, or raise :class:`LiveError` naming the bad field."""
-        from rclpy.exceptions import InvalidNamespaceException
-        from rclpy.validate_namespace import validate_namespace
 
         ns = "/" + self.namespace.strip("/") if self.namespace.strip("/") else "/"
         try:
@@ -290,9 +301,6 @@ class LiveBridge:
     # ----------------------------------------------------------------- start-up
     def start(self) -> None:
         """Bind the server, subscribe, and wait for the simulation node (``LiveError`` otherwise)."""
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
 
         default_to_localhost()
         self._ctx = Context()
@@ -318,9 +326,6 @@ class LiveBridge:
             raise LiveError(f"{self.node_fqn} does not answer: {exc}") from None
 
     def _start_server(self) -> None:
-        import foxglove  # compiled extension (~0.2 s to load): only for this command
-        from foxglove import Channel, Schema
-        from foxglove.websocket import Capability
 
         self._fg_ctx = foxglove.Context()
         for spec in self.opts.specs():
@@ -365,7 +370,6 @@ class LiveBridge:
         reused, and every ready subscription drained. rclpy's executor costs about
         240 us of CPU per message here (a 1 kHz node: half a core); this a fraction.
         """
-        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
         subs = self._data_subs
         with contextlib.ExitStack() as stack:
@@ -425,7 +429,6 @@ class LiveBridge:
                 self._stop.set()
 
     def _spin(self) -> None:
-        from rclpy.executors import ExternalShutdownException
 
         while not self._stop.is_set():
             try:
@@ -475,8 +478,6 @@ class LiveBridge:
 
     # ----------------------------------------------------------------- reset service
     def _reset_service(self):
-        from foxglove import Schema
-        from foxglove.websocket import MessageSchema, Service, ServiceSchema
 
         spec = ct.SERVICES[[s.name for s in ct.SERVICES].index(ct.RESET)]
         request_text, response_text = _srv_parts(spec.type)
@@ -493,7 +494,6 @@ class LiveBridge:
 
     def _on_reset(self, request) -> bytes:
         """Foxglove service call -> the node's ``reset``; an exception becomes a call failure."""
-        from std_srvs.srv import Trigger
 
         if request.encoding not in CLIENT_ENCODINGS:
             raise ValueError(f"encoding {request.encoding!r} is not supported (use cdr or json)")
@@ -572,7 +572,6 @@ class LiveBridge:
         self.stats.published += 1
 
     def _refuse(self, text: str) -> None:
-        from foxglove.websocket import StatusLevel
 
         self.say(text)
         if self.server is not None:
@@ -589,7 +588,6 @@ class LiveBridge:
         return None if name.startswith("/") else name
 
     def _load_parameter_types(self) -> None:
-        from rcl_interfaces.srv import DescribeParameters, ListParameters
 
         names = self._call(ListParameters, f"{self.node_fqn}/list_parameters", ListParameters.Request(),
                            "parameters").result.names
@@ -600,7 +598,6 @@ class LiveBridge:
         self._param_types = {n: d.type for n, d in zip(names, descs)}
 
     def get_parameters(self, names: Sequence[str]) -> list:
-        from rcl_interfaces.srv import GetParameters
 
         if names:
             ros = [r for r in (self._ros_name(n) for n in names) if r in self._param_types]
@@ -614,7 +611,6 @@ class LiveBridge:
         return [_to_foxglove(self._param_name(n), v) for n, v in zip(ros, values)]
 
     def set_parameters(self, params: Sequence) -> list:
-        from rcl_interfaces.srv import SetParameters
 
         names, msgs = [], []
         for p in params:
@@ -644,7 +640,6 @@ class LiveBridge:
     # ----------------------------------------------------------------- shutdown
     def close(self) -> None:
         """Stop the server and the ROS side (idempotent)."""
-        import rclpy
 
         self._stop.set()
         if self.server is not None:
@@ -669,8 +664,6 @@ class LiveBridge:
 
 def _to_foxglove(name: str, value):
     """rcl_interfaces ParameterValue -> foxglove Parameter."""
-    from foxglove.websocket import Parameter
-    from rclpy.parameter import parameter_value_to_python
 
     v = parameter_value_to_python(value)
     if isinstance(v, (bytes, bytearray)) or (isinstance(v, list) and v and isinstance(v[0], bytes)):
@@ -680,8 +673,6 @@ def _to_foxglove(name: str, value):
 
 def _to_ros(name: str, value, ros_type: int):
     """A client's value -> rcl_interfaces Parameter of the node's declared type (``ValueError``)."""
-    from rcl_interfaces.msg import Parameter as ParamMsg
-    from rcl_interfaces.msg import ParameterType, ParameterValue
 
     pv = ParameterValue(type=ros_type)
     if ros_type == ParameterType.PARAMETER_DOUBLE:

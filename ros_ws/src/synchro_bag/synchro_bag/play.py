@@ -34,6 +34,15 @@ import numpy as np
 
 from synchro_msgs_py.bag.qos import parse_qos_profiles
 from synchro_msgs_py.bag.reader import BagError, open_bag
+from synchro_msgs_py.schemas import split_type_name
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from synchro_msgs_py.qos import qos_spec
+from .contract import role_of
+import rclpy
+from rclpy.context import Context
+from rclpy.duration import Duration
+from synchro_msgs_py.discovery import default_to_localhost
+from rosgraph_msgs.msg import Clock
 
 DEFAULT_DEPTH = 1000
 #: ``--clock`` without a rate: rosbag2's default, Hz.
@@ -87,7 +96,6 @@ def parse_remaps(items: Iterable[str] | None) -> dict[str, str]:
 
 def msg_class(msgtype: str):
     """``pkg/msg/Type`` (or ``pkg/Type``) -> the rclpy message class."""
-    from synchro_msgs_py.schemas import split_type_name
 
     try:
         pkg, kind, name = split_type_name(msgtype)
@@ -101,7 +109,6 @@ def msg_class(msgtype: str):
 
 def qos_from_offers(text: str):
     """An ``rclpy`` QoS profile adapted from a rosbag2 ``offered_qos_profiles`` string."""
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     offers = parse_qos_profiles(text)
     # like rosbag2: reliable/transient_local only if every recorded publisher offered it
@@ -127,9 +134,7 @@ def topic_qos(topic: str, msgtype: str, offered_qos_profiles: str) -> tuple[obje
     """
     if parse_qos_profiles(offered_qos_profiles):
         return qos_from_offers(offered_qos_profiles), "recorded offer"
-    from synchro_msgs_py.qos import qos_spec
 
-    from .contract import role_of
 
     spec = role_of(topic, msgtype)
     if spec is not None:
@@ -210,11 +215,7 @@ def play(bag_path: str | Path, *, rate: float = 1.0, topics: Iterable[str] | Non
                             f"({(bag.end_ns - bag.start_ns) * 1e-9:.3f} s)")
     classes = {t: msg_class(bag.topics[t].msgtype) for t in names}
 
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.duration import Duration
 
-    from synchro_msgs_py.discovery import default_to_localhost
 
     default_to_localhost()
     ctx = Context()
@@ -235,8 +236,6 @@ def play(bag_path: str | Path, *, rate: float = 1.0, topics: Iterable[str] | Non
         clock_pub = None
         if clock_hz is not None:
             # message classes load rclpy's bindings: only once we publish, like rclpy above
-            from rosgraph_msgs.msg import Clock
-            from synchro_msgs_py.qos import qos_spec
 
             clock_pub = node.create_publisher(Clock, CLOCK_TOPIC, qos_spec(CLOCK_TOPIC).to_profile())
             clock_msg = Clock()

@@ -23,6 +23,7 @@ from synchro_sim.plotting import place_phase_labels
 
 from .metrics import segments
 from .run import Run
+from matplotlib.lines import Line2D
 
 RPM = 60.0 / (2.0 * math.pi)
 _BAND = ("#f2f2f2", "#e0e8f0")
@@ -80,7 +81,6 @@ def _draw(axes, run: Run, color=None, label: str | None = None, full: bool = Tru
 
 
 def _overlay_legend(axes, runs: Sequence[Run], full: bool) -> None:
-    from matplotlib.lines import Line2D
 
     ax_x, ax_f, ax_w = axes
     run_handles = [Line2D([], [], color=f"C{i % 10}", lw=1.5, label=r.name) for i, r in enumerate(runs)]

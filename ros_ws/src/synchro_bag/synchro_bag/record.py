@@ -59,6 +59,14 @@ from synchro_sim.params import PARAM_SPECS
 
 from .recorder import Recorder, contract_topics
 from .run import PARAMETERS_RECORD_PREFIX, run_of_run_message
+from rcl_interfaces.srv import GetParameters, ListParameters
+from rclpy.parameter import parameter_value_to_python
+from synchro_msgs_py.bag.format import BagExistsError
+from synchro_msgs_py.runs import run_frame_id
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
+from synchro_msgs_py.discovery import default_to_localhost
 
 __all__ = ["RecordOptions", "RecordResult", "record", "EXIT_WRITE_ERROR"]
 
@@ -161,7 +169,6 @@ class _NodeParameters:
     """The simulation node's parameters, over its list/get parameter services (asynchronous)."""
 
     def __init__(self, node, fqn: str):
-        from rcl_interfaces.srv import GetParameters, ListParameters
 
         self.fqn = fqn
         self._list = node.create_client(ListParameters, f"{fqn}/list_parameters")
@@ -173,8 +180,6 @@ class _NodeParameters:
     def read(self, done: Callable[[dict[str, Any]], None]) -> bool:
         """Read every parameter; ``done({name: value})`` from the executor when known.
         False when the services are not there (nothing is asked)."""
-        from rcl_interfaces.srv import GetParameters, ListParameters
-        from rclpy.parameter import parameter_value_to_python
 
         if not self.ready():
             return False
@@ -267,7 +272,6 @@ class BagRecorder:
         """Open the first bag (refused when the output exists), then subscribe to the contract."""
         if self.o.per_run:
             if self.out.exists():
-                from synchro_msgs_py.bag.format import BagExistsError
 
                 raise BagExistsError(f"refusing to overwrite: {str(self.out)!r} already exists")
             self.out.mkdir(parents=True)
@@ -365,7 +369,6 @@ class BagRecorder:
             self._write_parameters(number)
 
     def _write_parameters(self, number: int) -> None:
-        from synchro_msgs_py.runs import run_frame_id
 
         rec = self.by_run.get(number)
         if rec is not None and number not in self.written:
@@ -395,11 +398,7 @@ class BagRecorder:
 def record(options: RecordOptions, *, stop: threading.Event | None = None,
            say: Callable[[str], None] = print) -> RecordResult:
     """Record until ``stop`` is set, SIGINT/SIGTERM, or ``--max-duration``."""
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
 
-    from synchro_msgs_py.discovery import default_to_localhost
 
     stop = stop if stop is not None else threading.Event()
     reason = {"why": "stopped"}

@@ -57,6 +57,8 @@ from synchro_msgs_py import topics as ct
 from synchro_msgs_py.provenance import package_versions
 from synchro_sim.phases import PHASE_TABLE_VERSION
 from synchro_msgs_py.schemas import schema_and_hash
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 __all__ = ["Recorder", "TopicStats", "contract_topics"]
 
@@ -154,7 +156,6 @@ class Recorder:
         now (reliable unless one offers best effort, transient local when all do), as
         ``ros2 bag record`` adapts it. Call it from the thread that spins the executor.
         """
-        from rclpy.event_handler import SubscriptionEventCallbacks
 
         if name in self._subs:
             return
@@ -179,7 +180,6 @@ class Recorder:
             self._note_publishers(name)
 
     def _adapted_qos(self, name: str):
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
         infos = self.node.get_publishers_info_by_topic(name)
         best_effort = any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos)

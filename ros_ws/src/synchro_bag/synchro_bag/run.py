@@ -42,6 +42,9 @@ from synchro_msgs_py.phases import PHASE_LABELS
 from synchro_sim.phases import PHASE_TABLE_VERSION, current_label
 
 from . import contract
+from synchro_msgs_py.bag.reader import Series
+from synchro_msgs_py.bag.format import decode_values
+from synchro_msgs_py.runs import run_frame_id
 
 #: Metadata record of the node's parameters at the start of run N (see synchro_bag.record).
 PARAMETERS_RECORD_PREFIX = "synchro_parameters_"
@@ -150,7 +153,6 @@ def run_spans(run_numbers: np.ndarray, stamps_ns: np.ndarray) -> list[tuple[int 
 
 def _take(s, mask: np.ndarray):
     """The messages of a Series where ``mask`` holds (per-message columns sliced, constants kept)."""
-    from synchro_msgs_py.bag.reader import Series
 
     n = len(s)
     idx = np.flatnonzero(mask)
@@ -183,8 +185,6 @@ def _run_manifest(bag: Bag, man: dict, number: int | None, index: int, total: in
     """The bag's manifest for one of its runs: the node's parameters at that run's start
     (``synchro_parameters_run_NNNNNN``, written by ``synchro-bag record``) replace the
     bag-start ones; the run is named ``<bag>#run_NNNNNN`` when the bag holds several."""
-    from synchro_msgs_py.bag.format import decode_values
-    from synchro_msgs_py.runs import run_frame_id
 
     if number is None and total == 1:
         return man

@@ -33,6 +33,8 @@ from synchro_msgs_py.phases import PHASE_CODES
 from .contract import ROLE_BY_KEY
 from synchro_sim.phases import PHASE_TABLE_VERSION
 from synchro_sim.stepper import DEFAULT_DT_MAX
+from synchro_msgs_py.conversions import internal_values
+from synchro_sim import Stepper, tick_period_ns
 
 _NS = 1_000_000_000
 
@@ -73,7 +75,6 @@ def _topic(key: str) -> str:
 
 
 def _internal_row(out, phase_start: float) -> list[float]:
-    from synchro_msgs_py.conversions import internal_values
 
     return list(internal_values(out, phase_start_s=phase_start))
 
@@ -90,7 +91,6 @@ def record_lockstep(params, profile, *, control_rate_hz: float = 1000.0, t_end: 
     ``start_ns + t_k`` plus a few microseconds per message so that they are
     strictly increasing in publication order, as a recorder on one host sees them.
     """
-    from synchro_sim import Stepper, tick_period_ns
 
     period_ns = tick_period_ns(control_rate_hz)
     st = Stepper(params, dt_max=dt_max)
@@ -247,8 +247,8 @@ def write_bag(path: str | Path, streams: Sequence[Stream], manifest: Mapping[str
         w.close(reason="offline")
         return path
     if writer == "rosbags":
-        from rosbags.rosbag2 import StoragePlugin, Writer
-        from rosbags.typesys import Stores, get_typestore
+        from rosbags.rosbag2 import StoragePlugin, Writer  # noqa: PLC0415 - rosbags: only the rosbags writer (a cross-check) needs it
+        from rosbags.typesys import Stores, get_typestore  # noqa: PLC0415 - rosbags, as above
 
         store = get_typestore(Stores.ROS2_JAZZY)
         with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:

@@ -28,6 +28,8 @@ from synchro_sim.params import PARAM_SPECS, SPEC_BY_NAME, Params
 from synchro_sim.profiles import SHIFT_FORCE_MAX
 from synchro_sim.stepper import DEFAULT_DT_MAX
 from synchro_sim.yamlio import load_yaml
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from synchro_sim.profiles import hold_ticks as sim_hold_ticks
 
 __all__ = ["NodeParam", "NODE_PARAMS", "MODES", "declare_all", "hold_ticks", "model_params_from",
            "validate_changes", "config_yaml", "check_params_files", "main"]
@@ -153,8 +155,6 @@ def declare_all(node) -> None:
     type, out of range, or inconsistent with the other model parameters) or
     names a parameter that is not declared (with a "did you mean" hint).
     """
-    from rclpy.exceptions import (InvalidParameterTypeException,
-                                  InvalidParameterValueException)
     items = [(s.name, float(s.default), _model_descriptor(s)) for s in PARAM_SPECS]
     items += [(p.name, p.default, _node_descriptor(p)) for p in NODE_PARAMS]
     for name, default, desc in items:
@@ -186,7 +186,6 @@ def hold_ticks(publish_rate: float, control_rate: float) -> int:
     """
     if control_rate == 0.0:
         return 1
-    from synchro_sim.profiles import hold_ticks as sim_hold_ticks
 
     try:
         return sim_hold_ticks(publish_rate, control_rate)

@@ -142,6 +142,8 @@ from .diagnostics import LoopStats
 from .pacing import DeadlinePacer
 from .params_ros import check_params_files, declare_all, hold_ticks, model_params_from, validate_changes
 from .sequence_gaps import SequenceGaps
+from synchro_sim import Stepper, tick_period_ns
+from rclpy.experimental import EventsExecutor
 
 __all__ = ["SimulationNode", "TopicOwnedError", "main", "DIAGNOSTIC_NAME", "PARENT_PID_ENV"]
 
@@ -197,7 +199,6 @@ class SimulationNode(Node):
         node_kwargs.setdefault("namespace", ct.NAMESPACE)
         super().__init__(NODE_NAME, **node_kwargs)
         declare_all(self)  # ValueError on invalid overrides
-        from synchro_sim import Stepper, tick_period_ns  # imported here: it loads the kernels
 
         gp = lambda name: self.get_parameter(name).value  # noqa: E731
         self.mode: str = gp("mode")
@@ -768,7 +769,6 @@ def make_executor():
     """
     if os.environ.get("SYNCHRO_EXECUTOR", "events") != "single":
         try:
-            from rclpy.experimental import EventsExecutor
             return EventsExecutor()
         except ImportError:
             pass
