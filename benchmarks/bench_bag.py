@@ -27,6 +27,9 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from synchro_bag import metrics, write
+from synchro_msgs_py.bag.reader import open_bag
+from synchro_bag.run import load_run
 
 
 def _best(fn, repeat: int) -> tuple[float, float, object]:
@@ -48,9 +51,6 @@ def main(argv=None) -> int:
     ap.add_argument("--check", action="store_true", help="exit 1 if a target is missed")
     a = ap.parse_args(argv)
 
-    from synchro_bag import metrics, write
-    from synchro_msgs_py.bag.reader import open_bag
-    from synchro_bag.run import load_run
 
     tmp = None
     if a.bag:
@@ -79,8 +79,8 @@ def main(argv=None) -> int:
             return metrics.compute(run)
 
         def rosbags_deserialize():
-            from rosbags.highlevel import AnyReader
-            from rosbags.typesys import Stores, get_typestore
+            from rosbags.highlevel import AnyReader  # noqa: PLC0415 - inside the timed call: its 'first' figure includes the import
+            from rosbags.typesys import Stores, get_typestore  # noqa: PLC0415 - inside the timed call: its 'first' figure includes the import
 
             n = 0
             with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
@@ -91,8 +91,8 @@ def main(argv=None) -> int:
             return n
 
         def rosbags_raw():
-            from rosbags.highlevel import AnyReader
-            from rosbags.typesys import Stores, get_typestore
+            from rosbags.highlevel import AnyReader  # noqa: PLC0415 - inside the timed call: its 'first' figure includes the import
+            from rosbags.typesys import Stores, get_typestore  # noqa: PLC0415 - inside the timed call: its 'first' figure includes the import
 
             n = 0
             with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:

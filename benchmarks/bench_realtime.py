@@ -38,6 +38,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import signal as sig
 import struct
 import subprocess
 import sys
@@ -45,10 +47,23 @@ import time
 from pathlib import Path
 
 import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.experimental import EventsExecutor
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Float64MultiArray
+
+from synchro_msgs_py import conversions as conv, qos as cqos
+from synchro_msgs_py.internal import INTERNAL_INDEX
+from synchro_msgs_py.runs import run_frame_id
+from synchro_msgs_py.wire import InternalWire, JointStateWire, NamedValuesWire
+from synchro_sim import Params, Stepper
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))  # rosutil: domains, node processes, client
 sys.path.insert(0, str(ROOT / "ros_ws" / "src" / "synchro_sim_node"))
+from rosutil import Domain, NodeProcess, RosClient, diagnostics_values, start_sim_node  # noqa: E402 - on the path set above
+from synchro_sim_node.pacing import DeadlinePacer  # noqa: E402 - on the path set above
 
 PERIOD_NS = 1_000_000
 
@@ -65,7 +80,6 @@ def _summary(lateness_ns, period_ns=PERIOD_NS, extra=None):
 
 # ----------------------------------------------------------------------------- child roles
 def role_bare(duration: float) -> dict:
-    from synchro_sim_node.pacing import DeadlinePacer
 
     pacer = DeadlinePacer(PERIOD_NS)
     lat, missed = [], 0
@@ -81,15 +95,7 @@ def role_bare(duration: float) -> dict:
 
 def role_prepub(duration: float) -> dict:
     """The node's pacer publishing joint_states, internal and internal_named as bytes built once ahead."""
-    import rclpy
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64MultiArray
 
-    from synchro_msgs_py import conversions as conv
-    from synchro_msgs_py import qos as cqos
-    from synchro_msgs_py.runs import run_frame_id
-    from synchro_msgs_py.wire import InternalWire, JointStateWire, NamedValuesWire
-    from synchro_sim_node.pacing import DeadlinePacer
 
     rclpy.init()
     node = rclpy.create_node("prepub_baseline")
@@ -128,7 +134,6 @@ def role_prepub(duration: float) -> dict:
 
 
 def _fake_outputs():
-    from synchro_sim import Params, Stepper
 
     st = Stepper(Params())
     st.step_to(0.01, 300.0)
@@ -136,12 +141,7 @@ def _fake_outputs():
 
 
 def role_timer(duration: float) -> dict:
-    import rclpy
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64MultiArray
 
-    from synchro_msgs_py import conversions as conv
-    from synchro_msgs_py import qos as cqos
 
     rclpy.init()
     node = rclpy.create_node("timer_baseline")
@@ -177,12 +177,8 @@ def role_timer(duration: float) -> dict:
 
 
 def role_echo(duration: float) -> dict:
-    import rclpy
-    from std_msgs.msg import Float64
 
-    from synchro_msgs_py import qos as cqos
 
-    from rclpy.experimental import EventsExecutor
 
     rclpy.init()
     node = rclpy.create_node("echo")
@@ -213,11 +209,7 @@ def run_role(role: str, duration: float, env: dict) -> dict:
 def measure_prepub(domain, duration: float) -> dict:
     """Run the pre-serialized publishing baseline with this process subscribed to both
     topics, as the node runs with the bench client subscribed."""
-    from rosutil import NodeProcess, RosClient
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64MultiArray
 
-    from synchro_msgs_py import qos as cqos
 
     out = []
     proc = NodeProcess([sys.executable, __file__, "--role", "prepub", "--duration", str(duration)],
@@ -238,10 +230,7 @@ def measure_prepub(domain, duration: float) -> dict:
 
 
 def measure_pingpong(domain, duration: float) -> dict:
-    from rosutil import NodeProcess, RosClient
-    from std_msgs.msg import Float64
 
-    from synchro_msgs_py import qos as cqos
 
     echo = NodeProcess([sys.executable, __file__, "--role", "echo", "--duration", str(duration + 30)],
                        domain.env())
@@ -295,13 +284,7 @@ def measure_pingpong(domain, duration: float) -> dict:
 
 
 def measure_node_realtime(domain, duration: float, priority: int = 0) -> dict:
-    from diagnostic_msgs.msg import DiagnosticArray
-    from rosutil import RosClient, diagnostics_values, start_sim_node
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64MultiArray
 
-    from synchro_msgs_py import qos as cqos
-    from synchro_msgs_py.internal import INTERNAL_INDEX
 
     applied_idx = INTERNAL_INDEX["shift_force_applied"]
     proc = start_sim_node(domain, mode="realtime", publish_rate=1000.0, command_timeout=1.0,
@@ -358,10 +341,7 @@ def measure_node_realtime(domain, duration: float, priority: int = 0) -> dict:
 
 
 def measure_lockstep(domain, sim_seconds: float, control_rate: float = 0.0) -> dict:
-    from rosutil import RosClient, start_sim_node
-    from sensor_msgs.msg import JointState
 
-    from synchro_msgs_py import qos as cqos
 
     n_ticks = int(sim_seconds * 1000)
     every = 1 if not control_rate else int(round(1000.0 / control_rate))
@@ -398,14 +378,8 @@ def measure_lockstep(domain, sim_seconds: float, control_rate: float = 0.0) -> d
 
 def measure_soak(domain, duration: float) -> dict:
     """1 kHz commands to a realtime node stopped (SIGSTOP) 0.2 s of every second."""
-    import os
-    import signal as sig
 
-    from diagnostic_msgs.msg import DiagnosticArray
-    from rosutil import RosClient, diagnostics_values, start_sim_node
-    from std_msgs.msg import Float64
 
-    from synchro_msgs_py import qos as cqos
 
     proc = start_sim_node(domain, mode="realtime", publish_rate=1000.0, command_timeout=0.0,
                           diagnostics_rate=2.0)
@@ -537,7 +511,6 @@ def main(argv=None) -> int:
     if a.role:
         print(json.dumps(ROLES[a.role](a.duration)))
         return 0
-    from rosutil import Domain
 
     bd = a.baseline_duration if a.baseline_duration is not None else max(5.0, a.duration / 3)
     r = {"baseline_duration": bd, "duration": a.duration}

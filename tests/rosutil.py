@@ -37,6 +37,11 @@ import tempfile
 import time
 from pathlib import Path
 from typing import Any, Callable, Optional
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
+from synchro_controller.sim_client import SimClient
 
 __all__ = ["Domain", "NodeProcess", "start_sim_node", "RosClient", "wait_until", "ros_env",
            "SIM_NODE_NAME"]
@@ -214,9 +219,6 @@ class RosClient:
     """
 
     def __init__(self, domain, name: str = "test_client", events: bool = False) -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
 
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # read by rcl at init
         domain_id = domain if isinstance(domain, int) else domain.id
@@ -224,7 +226,6 @@ class RosClient:
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node(name, context=self.context)
         if events:
-            from rclpy.experimental import EventsExecutor
 
             self.executor = EventsExecutor(context=self.context)
         else:
@@ -273,7 +274,6 @@ class RosClient:
         ``command_publisher=True`` is passed (a lockstep node starts ticking once it
         sees one).
         """
-        from synchro_controller.sim_client import SimClient
 
         client = self._sims.get(node_name)
         if client is None:
@@ -302,7 +302,6 @@ class RosClient:
         if self._closed:
             return
         self._closed = True
-        import rclpy
 
         self.executor.shutdown(timeout_sec=0.5)
         self.node.destroy_node()

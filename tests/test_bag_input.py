@@ -17,6 +17,9 @@ from synchro_bag import write
 from synchro_msgs_py.bag import cdr
 from synchro_msgs_py.bag.reader import BagError, open_bag
 from synchro_bag.run import load_run
+from synchro_bag import batch, cli, metrics, report
+import warnings
+from synchro_msgs_py.joints import JOINT_NAMES
 
 
 def synchro_bag(*args, timeout=60):
@@ -181,7 +184,6 @@ def _single_mcap(tmp_path, name, spec, t_end=0.3):
 
 
 def test_bare_mcap_files_in_one_folder_are_separate_runs(tmp_path):
-    from synchro_bag import batch
 
     a, rec_a = _single_mcap(tmp_path, "a", "step:force=300", 0.2)
     b, rec_b = _single_mcap(tmp_path, "b", "ramp:rate=4000,max=400", 0.3)
@@ -229,7 +231,6 @@ def _split_bag(tmp_path, rec, cut):
 
 
 def test_split_bag_is_one_run_and_a_missing_part_is_an_error(tmp_path):
-    from synchro_bag import batch
 
     rec = write.record_lockstep(Params(), profiles.parse_profile("ramp:rate=4000,max=400"), t_end=0.3)
     js = rec.streams[0]
@@ -245,7 +246,6 @@ def test_split_bag_is_one_run_and_a_missing_part_is_an_error(tmp_path):
 
 
 def test_internal_vector_that_changes_size_is_bad_input(tmp_path, good):
-    from synchro_bag import batch
 
     rec = write.record_lockstep(Params(), profiles.parse_profile("ramp:rate=4000,max=400"), t_end=0.1)
     streams = []
@@ -278,7 +278,6 @@ def test_internal_vector_that_changes_size_is_bad_input(tmp_path, good):
 def test_unexpected_exception_is_one_line_per_bag(tmp_path, good, monkeypatch, capsys):
     """A failure that is not a BagError (a bug, or input nobody foresaw) names the bag, says
     'internal error' and lets the batch go on; the exit code is 2."""
-    from synchro_bag import batch, cli, metrics, report
 
     other = tmp_path / "other"
     shutil.copytree(good, other)
@@ -320,10 +319,7 @@ def test_unexpected_exception_is_one_line_per_bag(tmp_path, good, monkeypatch, c
 def test_analyze_without_speeds_or_internal_warns_nothing(tmp_path):
     """Positions only (no velocity, no effort) and no internal topic: the speed metrics are
     unknown (None in the JSON), and numpy's 'All-NaN slice' warning does not reach the user."""
-    import warnings
 
-    from synchro_bag import metrics
-    from synchro_msgs_py.joints import JOINT_NAMES
 
     n = 50
     log = 10**18 + np.arange(n, dtype=np.int64) * 10**6

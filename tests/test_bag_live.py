@@ -23,6 +23,9 @@ from rosutil import Domain  # noqa: E402
 from synchro_msgs_py import bag as rb  # noqa: E402
 from synchro_sim import Params, simulate  # noqa: E402
 from synchro_sim.profiles import SequenceProfile  # noqa: E402
+from synchro_bag.run import load_run
+import synchro_sim
+from synchro_bag.replay import replay
 
 TIMEOUT = 0.6
 
@@ -85,11 +88,8 @@ def test_replay_a_live_lockstep_bag(live_bag):
     assert "FAILED" not in res.stdout
     # the controller's manifest records the node's substep, so replay needs no assumption
     assert "the manifest has no dt_max" not in res.stdout
-    from synchro_bag.run import load_run
-    import synchro_sim
 
     assert load_run(live_bag).manifest["dt_max"] == synchro_sim.DEFAULT_DT_MAX
-    from synchro_bag.replay import replay
 
     r = replay(live_bag)
     assert r.ok and r.max_deviation <= 1e-9 and not r.failures, r.text()

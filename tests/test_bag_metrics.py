@@ -18,6 +18,8 @@ from synchro_sim import Params, Stepper, profiles, simulate, tick_period_ns
 
 from synchro_bag import metrics, replay, write
 from synchro_bag.run import load_run
+from synchro_msgs_py.internal import INTERNAL_FIELDS
+import synchro_sim
 
 PROFILE = "paper"
 
@@ -340,7 +342,6 @@ def test_replay_fails_on_extra_states_off_grid_stamps_and_event_times(tmp_path, 
     assert any("not on the tick grid" in f and "state 50" in f for f in r.failures), r.failures
 
     # t_sync of the bag moved by 0.1 us (within its tick), the states untouched
-    from synchro_msgs_py.internal import INTERNAL_FIELDS
 
     run = load_run(tmp_path / "extra1")
     i3a = run.phase.index("3a")
@@ -363,7 +364,6 @@ def test_replay_fails_on_extra_states_off_grid_stamps_and_event_times(tmp_path, 
 
 
 def test_replay_says_when_dt_max_was_assumed(tmp_path, recording):
-    import synchro_sim
 
     man = {k: v for k, v in recording.manifest.items() if k != "dt_max"}
     path = tmp_path / "no_dt"

@@ -15,6 +15,12 @@ from synchro_msgs_py.bag.reader import open_bag
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 from rosutil import Domain, NodeProcess, RosClient  # noqa: E402
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Float64MultiArray, String
+import subprocess
+from synchro_bag import play
 
 RATE = 0.5
 
@@ -28,7 +34,6 @@ def bag(tmp_path_factory):
 
 
 def _qos(depth=1000, latched=False):
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
@@ -40,9 +45,6 @@ def _player(domain, bag, *extra):
 
 
 def test_play_reproduces_counts_bytes_and_timing(bag):
-    from rosgraph_msgs.msg import Clock
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64, Float64MultiArray, String
 
     b = open_bag(bag)
     counts = {t: info.count for t, info in b.topics.items()}
@@ -82,7 +84,6 @@ def test_play_reproduces_counts_bytes_and_timing(bag):
 
 
 def test_play_topic_filter_and_loop(bag):
-    from std_msgs.msg import Float64, String
 
     b = open_bag(bag)
     n_phase = b.topics["/synchro/phase"].count
@@ -102,7 +103,6 @@ def test_play_topic_filter_and_loop(bag):
 
 
 def test_play_unknown_topic_is_bad_input(bag):
-    import subprocess
 
     res = subprocess.run([sys.executable, "-m", "synchro_bag", "play", str(bag), "--topics", "/nope"],
                          capture_output=True, text=True, timeout=60)
@@ -120,9 +120,7 @@ def rosbags_bag(tmp_path_factory):
 
 
 def test_qos_without_recorded_offers_is_the_contracts(bag, rosbags_bag):
-    from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
-    from synchro_bag import play
 
     b = open_bag(rosbags_bag)
     assert b.topics["/synchro/phase"].offered_qos_profiles.strip() in ("", "[]")  # no offer recorded
@@ -144,7 +142,6 @@ def test_qos_without_recorded_offers_is_the_contracts(bag, rosbags_bag):
 
 
 def test_play_rosbags_bag_to_a_latched_subscriber(rosbags_bag):
-    from std_msgs.msg import String
 
     n_phase = open_bag(rosbags_bag).topics["/synchro/phase"].count
     with Domain() as dom, RosClient(dom, name="play_latched") as cli:

@@ -16,6 +16,11 @@ from synchro_bag import write
 from synchro_msgs_py.bag import cdr
 from synchro_msgs_py.bag.reader import BagError, open_bag
 from synchro_bag.run import load_run
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+from synchro_msgs_py.schemas import ros2msg_schema
+from rosbags.serde import SerdeError
+from synchro_bag import info
 
 
 @pytest.fixture(scope="module")
@@ -35,8 +40,6 @@ def bag(tmp_path_factory, rec):
 
 
 def _rosbags_messages(path, topic):
-    from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
 
     with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
         conns = [c for c in r.connections if c.topic == topic]
@@ -76,7 +79,6 @@ def test_bare_mcap_and_directory_agree(bag):
 
 def _write_raw_mcap(path, rec, **writer_kw):
     """The recording through mcap's own Writer with the given layout options."""
-    from synchro_msgs_py.schemas import ros2msg_schema
 
     with open(path, "wb") as fh:
         w = Writer(fh, **writer_kw)
@@ -168,7 +170,6 @@ def test_info_text_and_json(bag):
 def test_multi_array_with_trailing_padding_against_rosbags(tmp_path, labels, pad):
     """Up to 3 bytes after the last value are padding (rosbags accepts them too); the values are
     read where the data field starts, not counted back from the end of the payload."""
-    from rosbags.typesys import Stores, get_typestore
 
     rng = np.random.default_rng(pad)
     n, m = 30, 7
@@ -187,7 +188,6 @@ def test_multi_array_with_trailing_padding_against_rosbags(tmp_path, labels, pad
         assert got["labels"] == labels
         assert np.array_equal(cdr.decode_float64_multi_array(payloads[0])["data"], values[0])
     else:
-        from rosbags.serde import SerdeError
 
         with pytest.raises(SerdeError):
             store.deserialize_cdr(payloads[0], "std_msgs/msg/Float64MultiArray")
@@ -268,7 +268,6 @@ def test_joint_state_batches_of_equal_length_and_other_layouts(tmp_path):
 def test_info_rate_over_each_topics_own_span(tmp_path, layout):
     """1 kHz states over 2 s, diagnostics every 0.5 s from 0.5 s to 1.5 s, commands at 500 Hz in the
     first 0.2 s: each rate from the topic's own first and last message."""
-    from synchro_bag import info
 
     base = 10**18
     ms = 1_000_000

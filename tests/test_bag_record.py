@@ -24,6 +24,25 @@ from synchro_bag import metrics
 from synchro_bag.run import load_runs
 from synchro_msgs_py.bag.reader import open_bag
 from synchro_msgs_py.runs import run_of_frame_id
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rcl_interfaces.srv import SetParameters
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, String
+from std_srvs.srv import Trigger
+import time
+from rclpy.parameter import Parameter
+from rosbags.highlevel import AnyReader
+from synchro_bag.cli import main
+from synchro_bag.record import RecordOptions
+from synchro_msgs_py.bag import BagWriter, TopicMetadata, cdr
+from synchro_msgs_py.joints import JOINT_NAMES
+from synchro_msgs_py.runs import run_frame_id
+from synchro_msgs_py.schemas import schema_and_hash
+from synchro_bag import info
+from synchro_bag.batch import analyze
 
 RATE_N_S, FMAX_N = 2000.0, 400.0
 PERIOD_NS = 1_000_000
@@ -38,14 +57,6 @@ class OutsideController:
     run with F = min(rate t, max); stop answering once the node's phase says engaged."""
 
     def __init__(self, domain_id: int):
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-        from rcl_interfaces.srv import SetParameters
-        from sensor_msgs.msg import JointState
-        from std_msgs.msg import Float64, String
-        from std_srvs.srv import Trigger
 
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # read by rcl at init
         self.rclpy = rclpy
@@ -96,7 +107,6 @@ class OutsideController:
         return self.phase in ("engaged", "clash")
 
     def spin_until(self, pred, timeout: float, what: str) -> None:
-        import time
 
         deadline = time.monotonic() + timeout
         while not pred():
@@ -111,7 +121,6 @@ class OutsideController:
         return fut.result()
 
     def set_parameter(self, name: str, value: float) -> None:
-        from rclpy.parameter import Parameter
 
         req = self.SetParameters.Request()
         req.parameters = [Parameter(name, value=float(value)).to_parameter_msg()]
@@ -190,7 +199,6 @@ def test_lockstep_outside_controller_bag_analyses_to_simulate_exactly(tmp_path):
     files = meta["relative_file_paths"]
     assert len(files) >= 2 and files == [f"lockstep_{i}.mcap" for i in range(len(files))]
     assert sum(f["message_count"] for f in meta["files"]) == meta["message_count"]
-    from rosbags.highlevel import AnyReader
 
     with AnyReader([bag]) as reader:
         n_read = sum(1 for _ in reader.messages())
@@ -279,7 +287,6 @@ def test_per_run_bags_over_three_resets(tmp_path):
 
 
 def test_record_refuses_an_existing_output_and_bad_options(tmp_path, capsys):
-    from synchro_bag.cli import main
 
     (tmp_path / "bag").mkdir()
     assert main(["record", "-o", str(tmp_path / "bag"), "--max-duration", "1"]) == 2
@@ -295,7 +302,6 @@ def test_record_refuses_an_existing_output_and_bad_options(tmp_path, capsys):
 
 @pytest.mark.parametrize("name,ok", [("/other/x", True), ("/synchro/extra", True), ("/rosout", False)])
 def test_topic_selection(name, ok):
-    from synchro_bag.record import RecordOptions
 
     o = RecordOptions(topics=("other/x",), regex="^/synchro/", exclude="rosout")
     assert o.wants(name) is ok
@@ -305,11 +311,6 @@ def test_topic_selection(name, ok):
 def _two_run_bag(path: Path) -> list:
     """A lockstep bag holding two runs (offline physics, run markers 1 and 2, stamps
     restarting at 0), as a recording across a reset holds them; the SimResult of each."""
-    from synchro_msgs_py.bag import BagWriter, TopicMetadata
-    from synchro_msgs_py.bag import cdr
-    from synchro_msgs_py.joints import JOINT_NAMES
-    from synchro_msgs_py.runs import run_frame_id
-    from synchro_msgs_py.schemas import schema_and_hash
 
     results = []
     man = {"mode": "lockstep", "parameters": synchro_sim.Params().to_dict(), "period_ns": PERIOD_NS,
@@ -342,8 +343,6 @@ def _two_run_bag(path: Path) -> list:
 
 
 def test_a_bag_of_two_runs_is_analysed_run_by_run(tmp_path):
-    from synchro_bag import info
-    from synchro_bag.batch import analyze
 
     bag = tmp_path / "two_runs"
     sims = _two_run_bag(bag)

@@ -14,6 +14,8 @@ from std_msgs.msg import Float64MultiArray
 
 import synchro_msgs_py as c
 from synchro_msgs_py import conversions as conv
+from rclpy.time import Time as RclTime
+from synchro_sim import Params, Stepper, profiles, tick_period_ns
 
 
 @dataclass(frozen=True)
@@ -59,7 +61,6 @@ def test_time_round_trip_is_exact(ns):
     assert 0 <= t.nanosec < 10**9
     assert c.time_to_ns(t) == ns
     # Same split as rclpy's own Time.to_msg.
-    from rclpy.time import Time as RclTime
 
     if ns >= 0:
         ref = RclTime(nanoseconds=ns).to_msg()
@@ -186,7 +187,6 @@ def test_observation_from_messages():
 
 def test_closed_loop_observation_equals_the_steppers():
     """Through the wire and back, a controller sees exactly what synchro_sim's own loop sees."""
-    from synchro_sim import Params, Stepper, profiles, tick_period_ns
 
     stepper = Stepper(Params())
     profile = profiles.parse_profile("paper")

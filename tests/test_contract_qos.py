@@ -11,6 +11,8 @@ from rosbags.rosbag2.metadata import parse_qos
 
 import synchro_msgs_py as c
 from synchro_msgs_py import qos
+import rclpy
+from rclpy.context import Context
 
 KEYS = ["history", "depth", "reliability", "durability", "deadline", "lifespan", "liveliness",
         "liveliness_lease_duration", "avoid_ros_namespace_conventions"]
@@ -75,8 +77,6 @@ def test_yaml_text_layout_is_yaml_cpp_block_style():
 
 def test_discovery_reports_what_the_text_says(monkeypatch):
     """Publishers with the contract's QoS, seen through DDS discovery as ``ros2 bag record`` sees them."""
-    import rclpy
-    from rclpy.context import Context
 
     domain = 150 + os.getpid() % 60
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

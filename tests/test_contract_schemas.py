@@ -12,6 +12,11 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from synchro_msgs_py import TOPICS, schemas
 from synchro_msgs_py.schemas import SEPARATOR, ros2msg_schema, type_hash
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, String
 
 TYPES = [
     "sensor_msgs/msg/JointState",
@@ -86,11 +91,6 @@ def test_schema_parses_with_rosbags(type_name):
 
 
 def _sample(type_name):
-    from builtin_interfaces.msg import Time
-    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-    from rosgraph_msgs.msg import Clock
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, String
 
     if type_name.endswith("JointState"):
         m = JointState()

@@ -16,6 +16,7 @@ from synchro_sim.explore import Engine, build_study, engine as engine_mod
 from synchro_sim.explore import montecarlo, pareto, sobol
 from synchro_sim.explore.localhost import scheduler_with_workers
 from synchro_sim.explore.runs import profile_with
+from synchro_sim.explore.spec import load_study_file
 
 
 def _cli(*argv):
@@ -58,7 +59,6 @@ def test_study_file_and_flags(tmp_path):
     f = tmp_path / "s.yaml"
     f.write_text("vary:\n  mu_cone: normal:0.17,0.01\n  chamfer_angle: 1.0:1.1\nsamples: 12\nseed: 3\n"
                  "profile: ramp:rate=3000,max=500\nparams: {gear_inertia: 0.25}\n")
-    from synchro_sim.explore.spec import load_study_file
 
     s = build_study("montecarlo", load_study_file(f), samples="20")
     assert s.samples == 20 and s.seed == 3 and s.profile == "ramp:rate=3000,max=500"

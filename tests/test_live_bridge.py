@@ -38,6 +38,10 @@ from rosutil import (
 from synchro_msgs_py import topics as ct
 from synchro_msgs_py.internal import INTERNAL_INDEX
 from synchro_msgs_py.qos import qos_profile
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Float64MultiArray, String
+from synchro_msgs_py.qos import PHASE_QOS
+from synchro_bag.live import float64_cdr, float64_from_cdr, trigger_response_cdr, LiveError, LiveOptions
 
 SUBPROTOCOL = "foxglove.sdk.v1"
 JS = ct.resolve(ct.JOINT_STATES)
@@ -55,8 +59,6 @@ class Controller:
     """Answers each joint_states message with FORCE while it has budget (``give``)."""
 
     def __init__(self, domain) -> None:
-        from sensor_msgs.msg import JointState
-        from std_msgs.msg import Float64, Float64MultiArray
 
         self.ros = RosClient(domain, "test_controller")
         self.lock = threading.Lock()
@@ -275,9 +277,7 @@ def test_joint_states_are_the_nodes_own_bytes(rig):
 
 
 def test_a_new_subscriber_gets_the_latched_phase_history(rig):
-    from std_msgs.msg import String
 
-    from synchro_msgs_py.qos import PHASE_QOS
 
     phase = ct.resolve(ct.PHASE)
     with RosClient(rig["domain"], "test_phase_reader") as ros:  # a late transient_local reader: the truth
@@ -496,7 +496,6 @@ def test_bad_input_gives_one_line_and_exit_2():
 
 # ---------------------------------------------------------------------- wire encoders
 def test_cdr_encoders_against_rosbags():
-    from synchro_bag.live import float64_cdr, float64_from_cdr, trigger_response_cdr
 
     for v in (0.0, -1.5, 1234.5, float("inf")):
         ref = TYPESTORE.serialize_cdr(TYPESTORE.types["std_msgs/msg/Float64"](data=v), "std_msgs/msg/Float64")
@@ -542,7 +541,6 @@ def test_another_namespace_and_a_topic_subset():
 
 
 def test_options_are_validated_with_the_field_named():
-    from synchro_bag.live import LiveError, LiveOptions
 
     assert LiveOptions().validate().specs() == ct.TOPICS
     assert [s.name for s in LiveOptions(topics=("/clock", "/synchro/phase")).validate().specs()] == [

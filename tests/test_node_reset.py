@@ -16,15 +16,16 @@ import pytest
 from rosutil import Domain, wait_until
 
 from std_srvs.srv import Trigger
+import rclpy
+from rclpy.context import Context
+from rclpy.parameter import Parameter
+from synchro_sim_node.simulation_node import SimulationNode
+from synchro_msgs_py.side_channels import DIAGNOSTIC_KEYS, DIAGNOSTIC_NAME, node_status_values
 
 
 @pytest.fixture
 def node():
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.parameter import Parameter
 
-    from synchro_sim_node.simulation_node import SimulationNode
 
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     with Domain() as dom:
@@ -66,7 +67,6 @@ def test_reset_in_the_loop_thread_answers_with_its_count_and_wall_time(node):
 
 
 def test_diagnostics_keys_and_name_are_the_contracts(node):
-    from synchro_msgs_py.side_channels import DIAGNOSTIC_KEYS, DIAGNOSTIC_NAME, node_status_values
 
     node._publish_diagnostics()
     arr = node.test_diags[-1]

@@ -17,6 +17,12 @@ from synchro_msgs_py.runs import run_frame_id, run_of_frame_id
 from synchro_sim.params import Params
 from synchro_sim.profiles import PaperProfile, ZeroOrderHold
 from rosutil import SIM_NODE_NAME, Domain, RosClient, diagnostics_values, start_sim_node
+from synchro_sim.profiles import hold_ticks
+import subprocess
+import sys
+import textwrap
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
 
 WARN = int.from_bytes(DiagnosticStatus.WARN, "little")
 
@@ -200,7 +206,6 @@ def test_control_rate_that_does_not_divide_publish_rate_is_refused():
 
 @pytest.mark.parametrize("bad", [0.0, -1.0, 3000.0])
 def test_zero_order_hold_rates_are_validated(bad):
-    from synchro_sim.profiles import hold_ticks
 
     with pytest.raises(ValueError, match="control rate"):
         hold_ticks(1000.0, bad)
@@ -208,12 +213,7 @@ def test_zero_order_hold_rates_are_validated(bad):
 
 
 def test_campaign_at_control_rate_records_the_zero_order_hold_run(tmp_path):
-    import subprocess
-    import sys
-    import textwrap
 
-    from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
 
     camp = tmp_path / "c.yaml"
     camp.write_text(textwrap.dedent("""

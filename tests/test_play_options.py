@@ -20,6 +20,9 @@ from synchro_msgs_py.bag.reader import open_bag
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 from rosutil import Domain, NodeProcess, RosClient  # noqa: E402
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
 
 OFFSET_S = 0.1
 CLOCK_HZ = 50.0
@@ -28,7 +31,6 @@ TARGET = "/bench/states"
 
 
 def _qos(depth=1000, latched=False):
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
@@ -49,8 +51,6 @@ def _player(domain, bag, *extra):
 
 
 def test_clock_offset_and_remap(bags):
-    from rosgraph_msgs.msg import Clock
-    from sensor_msgs.msg import JointState
 
     bag = bags / "no_clock"
     b = open_bag(bag)
@@ -95,7 +95,6 @@ def test_clock_offset_and_remap(bags):
 
 
 def test_clock_is_not_doubled_when_recorded(bags):
-    from rosgraph_msgs.msg import Clock
 
     bag = bags / "with_clock"
     n = open_bag(bag).topics["/clock"].count

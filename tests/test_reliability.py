@@ -26,6 +26,15 @@ from synchro_sim import cli as sim_cli
 from synchro_sim.outputs import OutputFiles, check_output, dumps_json
 from synchro_sim.studies import StudyResult
 from synchro_sim.yamlio import MAX_ALIASES, MAX_YAML_BYTES, load_yaml, parse_number
+from synchro_bag.cli import main
+from synchro_controller.campaign import CampaignError, load_campaign
+import signal
+from synchro_sim_node.params_ros import NODE_BY_NAME
+from synchro_sim import simulate
+from synchro_bag import write
+from sensor_msgs.msg import JointState
+from synchro_msgs_py.qos import qos_profile
+from synchro_msgs_py.discovery import DISCOVERY_ENV, LOCALHOST_PROFILE, default_to_localhost
 
 
 # --------------------------------------------------------------------------- helpers
@@ -44,7 +53,6 @@ def _sim(argv, capsys) -> tuple[int, str, str]:
 
 
 def _bag(argv, capsys) -> tuple[int, str, str]:
-    from synchro_bag.cli import main
 
     rc = main([str(a) for a in argv])
     cap = capsys.readouterr()
@@ -125,7 +133,6 @@ def test_huge_value_is_quoted_short(tmp_path, capsys):
 
 
 def test_alias_bomb_campaign_file_refused(tmp_path):
-    from synchro_controller.campaign import CampaignError, load_campaign
 
     f = tmp_path / "c.yaml"
     f.write_text("campaign: bomb\n" + "\n".join(_laughs(indent="")) + "\nruns: [*l8]\n")
@@ -251,7 +258,6 @@ def test_unsupported_plot_format_refused(tmp_path, capsys):
 
 def _limited_fsize(limit: int):
     def preexec():
-        import signal
 
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # write() then fails with EFBIG
         resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
@@ -381,7 +387,6 @@ def test_table_profile_above_the_limit_is_refused(tmp_path):
 
 
 def test_node_and_offline_share_the_force_limit():
-    from synchro_sim_node.params_ros import NODE_BY_NAME
 
     assert NODE_BY_NAME["shift_force_max"].default == profiles.SHIFT_FORCE_MAX
     assert profiles.parse_profile(f"step:force={profiles.SHIFT_FORCE_MAX!r}").force == profiles.SHIFT_FORCE_MAX
@@ -399,7 +404,6 @@ def test_run_json_is_strict_with_null_for_undefined(tmp_path, capsys):
     rc, _out, _err = _sim(["run", "--t-end", "0.001", "--json", j], capsys)
     assert rc == 1
     doc = _strict_json(j.read_text())
-    from synchro_sim import simulate
 
     res = simulate(Params(), profiles.PaperProfile(), t_end=0.001)
     assert math.isnan(res.cone_stick_ratio) and doc["cone_stick_ratio"] is None
@@ -417,7 +421,6 @@ def test_json_and_csv_writers_never_emit_non_finite_tokens(tmp_path):
 # --------------------------------------------------------------------------- 3. synchro-bag outputs
 @pytest.fixture(scope="module")
 def good_bag(tmp_path_factory):
-    from synchro_bag import write
 
     rec = write.record_lockstep(Params(), profiles.parse_profile("ramp:rate=4000,max=400"), t_end=0.3,
                                 profile_spec="ramp", run="good")
@@ -525,9 +528,7 @@ def test_localhost_discovery_binds_dds_ports_to_loopback_only(tmp_path):
 
 
 def test_loopback_profiled_node_reaches_a_plain_client():
-    from sensor_msgs.msg import JointState
 
-    from synchro_msgs_py.qos import qos_profile
 
     with Domain() as d:
         with start_sim_node(d, publish_rate=200.0) as _node:
@@ -540,11 +541,6 @@ def test_loopback_profiled_node_reaches_a_plain_client():
 
 
 def test_discovery_helper_installs_the_profile_only_without_user_choices(tmp_path, monkeypatch):
-    from synchro_msgs_py.discovery import (
-        DISCOVERY_ENV,
-        LOCALHOST_PROFILE,
-        default_to_localhost,
-    )
 
     monkeypatch.chdir(tmp_path)
     assert LOCALHOST_PROFILE.is_file() and "127.0.0.1" in LOCALHOST_PROFILE.read_text()

@@ -20,6 +20,9 @@ import pytest
 from synchro_sim import Params, profiles
 
 from synchro_bag import report, write
+import html
+from synchro_bag import plot
+from synchro_bag.run import load_run
 
 WIDTH = 1400
 MUS = (0.12, 0.17)
@@ -86,7 +89,6 @@ def _render(page: Path, width: int, tmp: Path) -> dict:
                          capture_output=True, text=True, timeout=120)
     m = re.search(r'<pre id="measure">(.*?)</pre>', res.stdout, flags=re.S)
     assert m, f"no measurement in the dumped DOM: {res.stderr[-2000:]}"
-    import html
 
     return json.loads(html.unescape(m.group(1)))
 
@@ -161,7 +163,6 @@ def test_screenshot_at_1400px(page, tmp_path):
 
 
 def test_metric_axes_have_units_and_no_offset_text():
-    from synchro_bag import plot
 
     xs = [0.10, 0.12, 0.14]
     series = {"t_sync": [281.33, 281.33001, 281.33002], "peak_force": [300.0, 400.0, 500.0]}
@@ -181,8 +182,6 @@ def test_metric_axes_have_units_and_no_offset_text():
 
 
 def test_overlay_names_every_run_and_line_and_shades_no_phases(campaign):
-    from synchro_bag import plot
-    from synchro_bag.run import load_run
 
     runs = [load_run(p) for p in sorted(campaign.iterdir())]
     fig = plot.overlay(runs)

@@ -27,6 +27,8 @@ from synchro_msgs_py import bag as rb
 from synchro_msgs_py.provenance import package_versions
 from synchro_msgs_py.qos import qos_profile_dict
 from synchro_msgs_py.schemas import ros2msg_schema, schema_and_hash, type_hash
+from synchro_msgs_py import qos as cqos, topics as ct
+from synchro_msgs_py.bag import recover as rb_recover
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 T = TS.types
@@ -360,8 +362,6 @@ def test_sigkill_then_recover_command_rebuilds_every_complete_chunk(tmp_path):
 
 
 def test_offered_qos_text_is_the_contracts_and_an_empty_offer_is_an_empty_sequence(tmp_path):
-    from synchro_msgs_py import qos as cqos
-    from synchro_msgs_py import topics as ct
 
     for t in ct.TOPICS:
         for discovered in (True, False):
@@ -444,7 +444,6 @@ def test_recovery_killed_before_its_swap_loses_nothing_and_can_run_again(tmp_pat
 
 def test_recovery_killed_after_its_swap_finishes_on_the_next_run(tmp_path, monkeypatch):
     bag, original = _torn_bag(tmp_path)
-    from synchro_msgs_py.bag import recover as rb_recover
 
     monkeypatch.setattr(rb_recover, "write_metadata_yaml", lambda *_a: (_ for _ in ()).throw(
         KeyboardInterrupt("killed")))
