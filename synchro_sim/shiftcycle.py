@@ -118,7 +118,7 @@ def shift_cycle(params: Params, profile: Profile, n: int, interval: float, *,
 
 def plot_cycle(cycle: ShiftCycle, path: str | Path) -> Path:
     """t_sync, ring temperature and specific friction work per shift, one panel each (PNG)."""
-    from .plotting import plt  # matplotlib takes ~0.5 s to import: only when plotting
+    from .plotting import plt  # noqa: PLC0415 - matplotlib takes ~0.5 s to import: only when plotting
 
     path = Path(path)
     fig, axes = plt.subplots(3, 1, sharex=True, figsize=(8, 7), constrained_layout=True)

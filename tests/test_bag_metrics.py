@@ -20,6 +20,7 @@ from synchro_bag import metrics, replay, write
 from synchro_bag.run import load_run
 from synchro_msgs_py.internal import INTERNAL_FIELDS
 import synchro_sim
+from synchro_sim.thermal import cone_thermal
 
 PROFILE = "paper"
 
@@ -378,8 +379,6 @@ def test_replay_says_when_dt_max_was_assumed(tmp_path, recording):
 
 
 def test_thermal_metrics_match_the_model(bag, truth, wire):
-    from synchro_sim.thermal import cone_thermal
-
     m = metrics.compute(load_run(bag))
     # from the wire's friction power with the model's formulas ...
     th = cone_thermal(Params(), wire["t"], wire["friction_power"])

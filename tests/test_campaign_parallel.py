@@ -20,6 +20,8 @@ import yaml
 
 from campaignutil import controller, last_run_states, stable, summary, write_campaign
 from rosutil import Domain, wait_until
+from distributed import Client
+from synchro_controller.dask_cluster import LocalDaskCluster
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "tcu_controller.py"
 
@@ -84,10 +86,6 @@ def test_jobs_equal_serial(serial, tmp_path):
 
 
 def test_dask_scheduler_equals_serial_survives_a_dying_worker_and_resumes(serial, tmp_path):
-    from distributed import Client
-
-    from synchro_controller.dask_cluster import LocalDaskCluster
-
     out = tmp_path / "bags"
     with LocalDaskCluster(2, allowed_failures=0) as cluster:
         cmd = [sys.executable, "-m", "synchro_controller", "--campaign", str(serial[0]), "--output", str(out),

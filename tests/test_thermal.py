@@ -11,8 +11,12 @@ import pytest
 from synchro_sim import Params, Stepper, profiles, simulate
 from synchro_sim.cli import main
 from synchro_sim.shiftcycle import CYCLE_COLUMNS, shift_cycle
+from synchro_msgs_py.conversions import internal_values
+from synchro_msgs_py.internal import INTERNAL_INDEX
 from synchro_sim.thermal import (
     CONE_ENERGY_TERMS,
+    DIRECT_MAX,
+    cone_thermal,
     LINING_LIMITS,
     contact_temperature,
     friction_area,
@@ -64,8 +68,6 @@ def test_main_synchronization_heat_is_half_j_delta_omega_squared():
 
 
 def test_sampled_friction_power_integrates_to_the_ledger(baseline):
-    from synchro_sim.thermal import cone_thermal
-
     ledger = sum(baseline.energy[k] for k in CONE_ENERGY_TERMS)
     sampled = cone_thermal(baseline.params, baseline.t, baseline.friction_power).friction_work
     assert sampled == pytest.approx(ledger, rel=0.02)
@@ -177,9 +179,6 @@ def test_cli_repeat_writes_csv_and_plot(tmp_path, capsys):
 
 
 def test_internal_topic_carries_the_thermal_state(baseline):
-    from synchro_msgs_py.conversions import internal_values
-    from synchro_msgs_py.internal import INTERNAL_INDEX
-
     p = Params(cone_temperature_start=12.0)
     st = Stepper(p)
     prof = profiles.PaperProfile()
@@ -200,8 +199,6 @@ def test_internal_topic_carries_the_thermal_state(baseline):
 
 
 def test_contact_temperature_of_long_series_by_fft():
-    from synchro_sim.thermal import DIRECT_MAX
-
     e, q0 = 13000.0, 1.5e5
     n = 3 * DIRECT_MAX
     t = np.arange(n) * 1e-3
