@@ -49,6 +49,7 @@
     engagement_slip_max: 10.0  # rad/s
     mu_cone: 0.17  # 1
     mu_cone_static: 0.0  # 1
+    mu_cone_temperature_coefficient: 0.0  # 1/K
     mu_chamfer: 0.09  # 1
     mu_detent: 0.12  # 1
     detent_spring_force: 50.0  # N
@@ -57,6 +58,14 @@
     oil_temperature_degc: 90.0  # degC
     oil_temperature_rise: 20.0  # K
     viscosity_temperature_coefficient: 0.025  # 1/K
+    cone_temperature_start: 0.0  # K
+    cone_heat_share_ring: 0.5  # 1
+    ring_thermal_mass: 0.5  # kg
+    ring_specific_heat: 460.0  # J/(kg K)
+    gear_thermal_mass: 0.3  # kg
+    gear_specific_heat: 460.0  # J/(kg K)
+    ring_thermal_effusivity: 13000.0  # J/(m^2 K s^0.5)
+    cone_cooling_time_constant: 10.0  # s
     gear_splash_loss: 0.005  # N m s/rad
     sleeve_splash_loss: 0.001  # N m s/rad
     ring_drag_loss: 3.0e-06  # N m s/rad
