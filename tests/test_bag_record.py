@@ -166,12 +166,15 @@ def recorded_run(bag: Path, number: int):
     return runs[0]
 
 
-def test_lockstep_outside_controller_bag_analyses_to_simulate_exactly(tmp_path):
-    bag = tmp_path / "lockstep"
+def drive_recorded_run(bag, mode: str, *record_args: str):
+    """One run of the outside controller against a node in ``mode``, recorded by ``synchro-bag record``.
+
+    Returns the controller (its sent commands) and the run's number.
+    """
     with Domain() as dom:
-        node = start_sim_node(dom, mode="lockstep", publish_rate=1000.0)
+        node = start_sim_node(dom, mode=mode, publish_rate=1000.0)
         try:
-            rec = start_recorder(dom, bag, "--max-bag-size", "0.1")
+            rec = start_recorder(dom, bag, *record_args)
             c = OutsideController(dom.id)
             try:
                 number = c.start_run()
@@ -181,6 +184,12 @@ def test_lockstep_outside_controller_bag_analyses_to_simulate_exactly(tmp_path):
             stop_recorder(rec)
         finally:
             node.close()
+    return c, number
+
+
+def test_lockstep_outside_controller_bag_analyses_to_simulate_exactly(tmp_path):
+    bag = tmp_path / "lockstep"
+    c, number = drive_recorded_run(bag, "lockstep", "--max-bag-size", "0.1")
     run = recorded_run(bag, number)
     # the bag holds exactly the commands the client sent, and the run's states from tick 0
     np.testing.assert_array_equal(run.force_cmd, np.asarray(c.sent[:len(run.force_cmd)]))
@@ -207,19 +216,7 @@ def test_lockstep_outside_controller_bag_analyses_to_simulate_exactly(tmp_path):
 
 def test_realtime_outside_controller_bag_analyses_to_simulate_within_one_tick(tmp_path):
     bag = tmp_path / "realtime"
-    with Domain() as dom:
-        node = start_sim_node(dom, mode="realtime", publish_rate=1000.0)
-        try:
-            rec = start_recorder(dom, bag)
-            c = OutsideController(dom.id)
-            try:
-                number = c.start_run()
-                c.spin_until(c.done, 120, "engagement")
-            finally:
-                c.close()
-            stop_recorder(rec)
-        finally:
-            node.close()
+    c, number = drive_recorded_run(bag, "realtime")
     run = recorded_run(bag, number)
     assert run.mode == "realtime"
     assert np.all(np.diff(run.stamp_ns) >= 0), "stamps went back within one run"
