@@ -19,6 +19,7 @@ import numpy as np
 
 from .constraints import CONSTRAINTS, TH_G, TH_R, TH_S, X_R, X_S
 from . import kernel
+from .assembled import assembled
 from .dynamics import ENERGY_TERMS, N_ENERGY, PhaseSystem
 from .thermal import CONE_ENERGY_TERMS, ring_temperature
 from .events import STICK_PHASES, EventSpec, table as event_table
@@ -190,10 +191,17 @@ class Stepper:
         self._tooth_offset: float | None = None  # d (theta_g - theta_s) minus the tooth phase, fixed at first contact
         self.tooth_phase_at_contact: float | None = None  # relative tooth phase at the last engaging contact, rad
         self.butted = False  # the engaging teeth met on their chamfers (second bump) at least once
-        self._systems: dict = {}  # assembled systems by sub-phase, variant and friction senses (reused on re-entry)
-        self._specs: dict = {}
-        self._sys = PhaseSystem(p, "1a", self._q)
-        self._spec = EventSpec(p, "1a", "", self._sys.names)
+        # assembled systems by sub-phase, variant and friction senses, and their event rows: built once per
+        # parameter set and shared with every stepper of the same parameters (synchro_sim.assembled)
+        self._systems, self._specs = assembled(p)
+        start = self._systems.get("start")
+        if start is None:
+            start = self._systems["start"] = PhaseSystem(p, "1a", self._q)
+        self._sys = start.at(self._q)
+        spec = self._specs.get("start")
+        if spec is None:
+            spec = self._specs["start"] = EventSpec(p, "1a", "", self._sys.names)
+        self._spec = spec
         self.kinetic_energy_initial = self._sys.kinetic_energy(self._v)
         self._eval = None  # evaluation at the current state and force, when known
         self._g = self._event_values()

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from synchro_sim import Params, kernel, openloop, profiles, simulate
+from synchro_sim import Params, assembled, kernel, openloop, profiles, simulate
 from synchro_sim.profiles import encode_open_loop
 
 
@@ -59,6 +59,7 @@ CASES = {
     "table": (Params(), _table, {}),
     "upshift": (Params(gear_speed_initial=130.0), lambda tmp: profiles.PaperProfile(), {}),
     "vibration": (Params(vibration_amplitude=38.0, vibration_phase=2.1), lambda tmp: profiles.PaperProfile(), {}),
+    "vibration-20": (Params(vibration_amplitude=20.0, vibration_phase=1.3), lambda tmp: profiles.PaperProfile(), {}),
     "stop-at-sync": (Params(vibration_amplitude=5.0, vibration_phase=0.7), lambda tmp: profiles.PaperProfile(),
                      {"stop_at_sync": True}),
     # vibration: stick-slip, the ring separating from the cone, a reblock with the cone stuck (2 "stuck"),
@@ -90,6 +91,22 @@ def test_compiled_equals_per_tick(case, tmp_path):
     if case == "stick-slip":
         assert compiled.stick_slip_transitions > 0 and compiled.reblocks >= 1
         assert compiled.t_sync is not None and compiled.t_sync > compiled.t_first_zero_slip
+
+
+@pytest.mark.parametrize("case", ["paper", "vibration-20", "clash", "upshift", "stick-slip", "aligned-teeth"])
+def test_systems_shared_between_runs_change_no_bit(case, tmp_path):
+    """A run on the systems a previous run assembled equals one that assembles its own (synchro_sim.assembled)."""
+    params, make, kw = CASES[case]
+    assembled.clear()
+    own = simulate(params, make(tmp_path), **kw)
+    systems, specs = assembled.assembled(params)
+    built = (set(systems), set(specs))
+    assert len(built[0]) >= 2 and len(built[1]) >= 2  # the start and each sub-phase entered left theirs
+    simulate(params.replace(mu_cone=0.9 * params.mu_cone), make(tmp_path), **kw)  # another set in between
+    shared = simulate(params, make(tmp_path), **kw)
+    assert (set(systems), set(specs)) == built  # nothing new was assembled
+    assert_identical(own, shared)
+    assert_identical(own, simulate(params, PerTick(make(tmp_path)), **kw))
 
 
 def _count_compiled_samples(monkeypatch):

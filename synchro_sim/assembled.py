@@ -1,0 +1,53 @@
+"""Assembled sub-phase systems and event rows, shared by every stepper of one parameter set.
+
+Building a sub-phase's CLF system (:class:`~synchro_sim.dynamics.PhaseSystem`:
+its rows, the inverted augmented matrix, the projector) and its event rows
+(:class:`~synchro_sim.events.EventSpec`) takes tens of microseconds each, as
+long as many 1 kHz ticks of compiled integration. A run enters a dozen
+sub-phase variants, and studies, benchmarks and the node's resets run the
+same parameters again and again, so each (sub-phase, variant, senses) system
+is built once per parameter set and reused by every later
+:class:`~synchro_sim.stepper.Stepper` with those parameters.
+
+The stepper keys the entries by its constructor arguments; both classes are
+immutable after construction (``PhaseSystem.at`` returns a copy when the
+lock-row constants differ), so sharing them cannot change a result.
+"""
+from __future__ import annotations
+
+import dataclasses
+import struct
+from collections import OrderedDict
+
+from .params import Params
+
+#: Parameter sets whose systems are kept (most recently used last). A study cycles
+#: through many sets; each set's systems take a few tens of kB.
+MAX_PARAMETER_SETS = 64
+
+_FIELDS = tuple(f.name for f in dataclasses.fields(Params))
+_PACK = struct.Struct(f"<{len(_FIELDS)}d").pack
+_CACHE: OrderedDict[bytes, tuple[dict, dict]] = OrderedDict()
+
+
+def params_key(p: Params) -> bytes:
+    """The parameter set's exact bits (0.0 and -0.0 differ; == would merge them)."""
+    return _PACK(*(getattr(p, n) for n in _FIELDS))
+
+
+def assembled(p: Params) -> tuple[dict, dict]:
+    """(systems, event specs) of parameter set ``p``: dicts the stepper fills and reads by its own keys."""
+    key = params_key(p)
+    entry = _CACHE.get(key)
+    if entry is None:
+        entry = _CACHE[key] = ({}, {})
+        if len(_CACHE) > MAX_PARAMETER_SETS:
+            _CACHE.popitem(last=False)
+    else:
+        _CACHE.move_to_end(key)
+    return entry
+
+
+def clear() -> None:
+    """Forget every assembled system (the next stepper builds its own again)."""
+    _CACHE.clear()
