@@ -6,8 +6,7 @@ Prints, from one run:
 - the baseline's real-time factor (simulated s per wall s, best of 5) on the
   compiled open-loop path, against the per-tick path (the profile called from
   Python at every tick) measured in the same run (target >= 1000x real time),
-  and where the compiled run's time goes (the compiled loop, the 1a, 1c-1e ticks
-  the stepper runs, the transitions);
+  and where the compiled run's time goes (the compiled loop, the transitions);
 - the cold start: a fresh-process ``synchro-sim run --profile paper`` against
   a bare ``import numpy, scipy.integrate, numba`` (best of 3 each; target
   within 2x), with the kernels cached by scripts/setup.sh;
@@ -31,7 +30,7 @@ import time
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from synchro_sim import Params, Stepper, kernel, openloop, profiles, simulate
+from synchro_sim import Params, Stepper, kernel, profiles, simulate
 from synchro_sim.dynamics import N_ENERGY
 from synchro_sim.studies import vibration_draws, vibration_point
 
@@ -143,10 +142,10 @@ def main(argv=None):
     print(f"  per-tick path (profile called from Python): wall {wall_tick * 1e3:.2f} ms -> "
           f"{sim_t / wall_tick:.0f}x real time; the compiled path is {wall_tick / min(walls):.1f}x faster")
 
-    # where the compiled run's time goes: the compiled loop, the ticks the stepper runs (1a, 1c-1e), the rest
-    spent = {"compiled": 0.0, "stepper": 0.0}
-    samples = {"compiled": 0, "stepper": 0}
-    drive, python_tick = kernel.drive_ticks, openloop._OpenLoopRun._python_tick
+    # where the compiled run's time goes: the compiled loop, and the Python around it
+    spent = {"compiled": 0.0}
+    samples = {"compiled": 0}
+    drive = kernel.drive_ticks
 
     def timed_drive(fs, ist, *a):
         n0, t0 = int(ist[kernel.IS_NREC]), time.perf_counter()
@@ -156,26 +155,17 @@ def main(argv=None):
             spent["compiled"] += time.perf_counter() - t0
             samples["compiled"] += int(ist[kernel.IS_NREC]) - n0
 
-    def timed_tick(self):
-        t0 = time.perf_counter()
-        try:
-            return python_tick(self)
-        finally:
-            spent["stepper"] += time.perf_counter() - t0
-            samples["stepper"] += 1
-
-    kernel.drive_ticks, openloop._OpenLoopRun._python_tick = timed_drive, timed_tick
+    kernel.drive_ticks = timed_drive
     try:
         t0 = time.perf_counter()
         simulate(p, profiles.PaperProfile())
         total = time.perf_counter() - t0
     finally:
-        kernel.drive_ticks, openloop._OpenLoopRun._python_tick = drive, python_tick
-    print(f"  of one compiled run ({total * 1e3:.2f} ms, instrumented): {samples['compiled']} ticks in the "
-          f"compiled loop {spent['compiled'] * 1e3:.2f} ms; {samples['stepper']} ticks of 1a, 1c-1e through "
-          f"Stepper.step_to {spent['stepper'] * 1e3:.2f} ms; the rest "
-          f"{(total - spent['compiled'] - spent['stepper']) * 1e3:.2f} ms is Python: the {len(res.events)} "
-          f"transitions (assembling each sub-phase's system, the rest of the event's tick) and the result")
+        kernel.drive_ticks = drive
+    print(f"  of one compiled run ({total * 1e3:.2f} ms, instrumented): {samples['compiled']} of {len(res.t)} "
+          f"samples in the compiled loop {spent['compiled'] * 1e3:.2f} ms; the rest "
+          f"{(total - spent['compiled']) * 1e3:.2f} ms is Python: the {len(res.events)} transitions (the next "
+          f"sub-phase's system, its impact, the rest of the event's tick) and the result")
 
     run_s, bare_s = cold_start()
     print(f"cold start: fresh-process 'synchro-sim run --profile paper' {run_s:.2f} s, bare 'import numpy, "

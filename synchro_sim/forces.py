@@ -31,7 +31,17 @@ def squeeze_film_coefficient(p: Params, s: float) -> float:
     2 pi r_c eta b^3 h_n' / h_n^3 has the axial component sin(alpha) of itself:
     F_a = 2 pi eta r_c b^3 s' / (s^3 sin(alpha)) (docs/model.md, I-4).
     """
-    return 2.0 * math.pi * p.film_viscosity * p.cone_radius * p.cone_length ** 3 / (s ** 3 * math.sin(p.cone_angle))
+    numerator, sin_alpha = squeeze_film_factors(p)
+    return numerator / (s ** 3 * sin_alpha)
+
+
+def squeeze_film_factors(p: Params) -> tuple[float, float]:
+    """(2 pi eta r_c b^3, sin(alpha)): :func:`squeeze_film_coefficient` is numerator / (s^3 sin(alpha)).
+
+    The compiled substep rule of the film phases (kernel.film_step) evaluates
+    the same law with these factors, in the same order of operations.
+    """
+    return 2.0 * math.pi * p.film_viscosity * p.cone_radius * p.cone_length ** 3, math.sin(p.cone_angle)
 
 
 def viscous_torque_coefficient(p: Params, s: float) -> float:

@@ -441,9 +441,9 @@ def advance_packed(t0, t_target, n, q, v, e, g, force, tol, fbuf, ibuf, ebuf, ou
 
 # --------------------------------------------------------------------------------------------
 # Compiled driver loop for open-loop profiles (synchro_sim.openloop). It runs the ticks of
-# synchro_sim.simulate.simulate -- profile, sample, step_to's substep loop under the plain dt_max
-# rule -- without returning to Python until an event fires, and calls the same evaluate/advance as
-# the per-tick path, so both give the same bits. The event, and the rest of its tick, are the
+# synchro_sim.simulate.simulate -- profile, sample, step_to's substep loop with its substep rule
+# (dt_max, or film_step's in the film phases) -- without returning to Python until an event fires,
+# and calls the same film_step/evaluate/advance as the per-tick path, so both give the same bits. The event, and the rest of its tick, are the
 # stepper's (Stepper._transition, Stepper.step_to).
 
 #: Columns of one recorded sample: t, q (5), qd (5), then the multiplier slots, then REC_TAIL.
@@ -485,6 +485,38 @@ def _py_min(a, b):
 @njit(cache=True)
 def _py_max(a, b):
     return b if b > a else a
+
+
+#: Layout of a sub-phase's state-dependent substep rule ``rule`` (see Stepper._film_rule and film_step).
+(FR_PRESYNC, FR_PRESYNC_RATE, FR_PRESYNC_SPEED, FR_FILM, FR_GAP0, FR_HMIX, FR_FILM_NUM, FR_SIN, FR_MASS,
+ FR_GAP_STEP, FR_TAU_STEP, FR_CHUNK) = range(12)
+N_FR = 12
+
+
+@njit(cache=True)
+def film_step(rule, q, v):
+    """Largest substep that resolves the squeeze film and the presynchronizer's friction sign, s (inf: none).
+
+    The rule of Stepper._film_step, evaluated from the numbers of ``rule``
+    (FR_*): in 1a with a presynchronizer the relative speed may turn by at most
+    FR_GAP_STEP of itself (or of its regularization scale) per substep; in the
+    film phases the gap may close by at most FR_GAP_STEP of itself, and the
+    substep is at most FR_TAU_STEP of the film's damping time constant
+    m / c(h), with c(h) = FR_FILM_NUM / (h^3 sin(alpha)) (forces.squeeze_film_coefficient).
+    Python's min/max semantics and operation order, so both paths take the same substeps.
+    """
+    h = math.inf
+    if rule[FR_PRESYNC] != 0.0:
+        dw = abs(v[1] - v[3])
+        h = rule[FR_GAP_STEP] * _py_max(dw, rule[FR_PRESYNC_SPEED]) / rule[FR_PRESYNC_RATE]
+    if rule[FR_FILM] != 0.0:
+        gap = _py_max(rule[FR_GAP0] - (q[0] - q[2]), rule[FR_HMIX])
+        closing = abs(v[0] - v[2])
+        if closing > 0.0:
+            h = _py_min(h, rule[FR_GAP_STEP] * gap / closing)
+        c = rule[FR_FILM_NUM] / (math.pow(gap, 3.0) * rule[FR_SIN])
+        h = _py_min(h, rule[FR_TAU_STEP] * rule[FR_MASS] / c)
+    return _py_max(h, 1e-7)
 
 
 @njit(cache=True)
@@ -554,14 +586,15 @@ def _record(row, t, q, v, out, m, orec, command):
 
 
 @njit(cache=True)
-def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, okind, fpar, tab, pstate, rec):
+def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, rule, okind, fpar, tab, pstate, rec):
     """Run control ticks of one sub-phase under an encoded open-loop profile, from a tick boundary.
 
     State in and out: ``fs`` (floats, FS_*), ``ist`` (ints, IS_*), q, v, e, g
     and ``out`` (the evaluation at the current state, valid if
     ist[IS_VALID]). Each tick: the profile's command, the sample into
-    ``rec[ist[IS_NREC]]`` and step_to's substep loop (equal substeps of at most
-    fs[FS_H_MAX]).
+    ``rec[ist[IS_NREC]]`` and step_to's substep loop: equal substeps of at most
+    fs[FS_H_MAX] or, where the sub-phase's ``rule`` (film_step) asks for shorter
+    ones, FR_CHUNK substeps of its length before it is chosen again.
 
     Returns DRIVE_TICKS_DONE (ist[IS_N_MAX] ticks), DRIVE_EVENT (ist[IS_FIRED]:
     the event row, or -2 when an event holds at once under a new force; the
@@ -605,7 +638,13 @@ def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, okind, fpar, t
             valid = 0
         fired = -1
         while t < t_target:
-            n = max(1, math.ceil((t_target - t) / h_max - 1e-9))
+            h_film = film_step(rule, q, v)
+            if h_film < h_max:  # a fast approach through the film: a few short substeps, then look again
+                target = _py_min(t_target, t + rule[FR_CHUNK] * h_film)
+                n = max(1, math.ceil((target - t) / h_film - 1e-9))
+            else:
+                target = t_target
+                n = max(1, math.ceil((t_target - t) / h_max - 1e-9))
             if recheck:
                 evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, pw, aux)
                 event_values(rows, rows2, use_min, q, v, lam, force, g)
@@ -617,7 +656,7 @@ def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, okind, fpar, t
                         break
                 if fired == -2:
                     break
-            t, fired = advance(t, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G,
+            t, fired = advance(t, target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G,
                                phi, c, S, rows, rows2, use_min, tol, acc, lam, pw, aux)
             valid = 1
             if fired >= 0:

@@ -11,11 +11,11 @@ stepper's own code, so the result is the per-tick path's bit for bit
 - the transition (the new sub-phase's system, its impact, the stick-slip log,
   the verdict) is :meth:`Stepper._transition`; the rest of that tick is
   :meth:`Stepper.step_to`;
-- a tick in a sub-phase where :meth:`Stepper.step_to` chooses its substep from
-  the state (the squeeze film and the presynchronizer of 1a, 1c-1e, see
-  ``Stepper._film_step``) is run by :meth:`Stepper.step_to` and sampled by
-  :meth:`Stepper.sample_row` -- the compiled loop knows only the plain
-  ``dt_max`` substep rule;
+- the substep rule is the stepper's: ``dt_max``, or in the sub-phases where
+  :meth:`Stepper.step_to` chooses its substep from the state (the squeeze film
+  and the presynchronizer of 1a, 1c-1e) the same compiled
+  :func:`~synchro_sim.kernel.film_step` with the sub-phase's rule
+  (``Stepper._film_rule``);
 - the first sample of every compiled stretch is also taken by
   :meth:`Stepper.sample_row`, and a compiled sample that differs from it raises
   (so a change of the sample's quantities cannot silently split the paths).
@@ -30,7 +30,7 @@ from . import kernel
 from .constraints import CONSTRAINTS
 from .params import Params
 from .profiles import OpenLoopCode, phase_class, store_open_loop_state
-from .stepper import _FILM_STEP_PHASES, EVENT_TOL, Stepper
+from .stepper import EVENT_TOL, Stepper
 
 _NSLOT = len(CONSTRAINTS)
 _NCOL = kernel.REC_HEAD + _NSLOT + kernel.REC_TAIL
@@ -38,8 +38,6 @@ _O = kernel.REC_HEAD + _NSLOT
 #: The recorded series after the multiplier slots, in the column order of kernel._record.
 _TAIL = ("shift_force", "cone_torque", "cone_normal_force", "chamfer_force", "spline_torque", "drive_torque",
          "slip", "friction_power")
-#: Sub-phases whose substep Stepper.step_to takes from the state: their ticks run in Python.
-_STATE_SUBSTEP_PHASES = _FILM_STEP_PHASES | {"1a"}
 
 
 def _put_row(row: np.ndarray, sample: tuple, command: float) -> str:
@@ -55,7 +53,7 @@ def _put_row(row: np.ndarray, sample: tuple, command: float) -> str:
 
 
 class _OpenLoopRun:
-    """One run: ticks in compiled stretches or through the stepper, into one record array."""
+    """One run: ticks in compiled stretches, one per sub-phase entered, into one record array."""
 
     def __init__(self, st: Stepper, code: OpenLoopCode, period_ns: int, n_max: int, stop):
         self.st = st
@@ -79,34 +77,7 @@ class _OpenLoopRun:
         while not st.done and ist[kernel.IS_K] < self.n_max:
             if self.stop(st):
                 break
-            if self._compiled_substeps():
-                self._compiled_stretch()
-            else:
-                self._python_tick()
-
-    def _compiled_substeps(self) -> bool:
-        """The compiled loop's substep rule (dt_max only) is the stepper's in the current sub-phase."""
-        st = self.st
-        return st.phase not in _STATE_SUBSTEP_PHASES and math.isinf(st._film_step())
-
-    def _command(self, k: int) -> float:
-        st, code = self.st, self.code
-        return float(kernel.open_loop_force(code.kind, code.fpar, code.tab, k, st.t, phase_class(st.phase),
-                                            st.phase_start, self.pstate))
-
-    def _python_tick(self) -> None:
-        """One tick as simulate() runs it: command, the stepper's sample, step_to."""
-        st, ist = self.st, self.ist
-        k = int(ist[kernel.IS_K])
-        command = self._command(k)
-        self._sample(st.sample_row(), command)
-        ist[kernel.IS_K] = k + 1
-        st.step_to((k + 1) * self.period_ns * 1e-9, command)
-
-    def _sample(self, sample: tuple, command: float) -> None:
-        n = int(self.ist[kernel.IS_NREC])
-        self.labels.append((_put_row(self.rec[n], sample, command), 1))
-        self.ist[kernel.IS_NREC] = n + 1
+            self._compiled_stretch()
 
     def _compiled_stretch(self) -> None:
         """Compiled ticks from a tick boundary until an event; the event's tick is finished by the stepper."""
@@ -123,7 +94,7 @@ class _OpenLoopRun:
         ist[kernel.IS_PHASE_CLASS] = phase_class(st.phase)
         n0 = int(ist[kernel.IS_NREC])
         status = kernel.drive_ticks(fs, ist, st._q, st._v, st._e, st._g, out, s.fbuf, s.ibuf, st._spec.ebuf,
-                                    kernel.pack_output_recipe(s, self._sin_alpha), self.code.kind,
+                                    kernel.pack_output_recipe(s, self._sin_alpha), st._film_rule(), self.code.kind,
                                     self.code.fpar, self.code.tab, self.pstate, self.rec)
         n1 = int(ist[kernel.IS_NREC])
         if n1 > n0:

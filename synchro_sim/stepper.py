@@ -23,7 +23,7 @@ from .assembled import assembled
 from .dynamics import ENERGY_TERMS, N_ENERGY, PhaseSystem
 from .thermal import CONE_ENERGY_TERMS, ring_temperature
 from .events import STICK_PHASES, EventSpec, table as event_table
-from .forces import prescribed_sleeve, squeeze_film_coefficient
+from .forces import prescribed_sleeve, squeeze_film_factors
 from .params import Params
 from .phases import CLASH, ENGAGED, PHASES, TERMINAL, PhaseEvent
 from .profiles import Observation
@@ -133,28 +133,39 @@ class Stepper:
         The film's force grows as h^-3, so a sleeve that reaches it fast (the
         paper's start state holds it on the film while the ring indexes) crosses
         d_vis to h_min in a fraction of a millisecond. In 1a the presynchronizer's
-        regularized friction sign is resolved likewise. inf elsewhere.
+        regularized friction sign is resolved likewise. inf elsewhere. The rule
+        is compiled (kernel.film_step) so that the open-loop path's compiled
+        loop takes the same substeps.
         """
-        p = self.params
-        h = math.inf
-        if self.phase == "1a" and p.presync_force > 0.0:
-            # the presynchronizer's friction turns with the sign of omega_s - omega_r over presync_speed_scale
-            dw = abs(self._v[TH_S] - self._v[TH_R])
-            rate = (self._sys.presync_torque / p.ring_inertia
-                    + p.vibration_amplitude * 2.0 * math.pi * p.vibration_frequency)
-            h = _FILM_GAP_STEP * max(dw, p.presync_speed_scale) / rate
-        held = self.phase == "1a" and self._variant == "held"
-        if self.phase in _FILM_STEP_PHASES or held:
-            gap = max(p.cone_clearance - (self._q[X_S] - self._q[X_R]), p.mixed_clearance)
-            closing = abs(self._v[X_S] - self._v[X_R])
-            if closing > 0.0:
-                h = min(h, _FILM_GAP_STEP * gap / closing)
-            # and the film's damping time constant m / c(h): the sleeve against the blocked ring (1d, 1e),
-            # or sleeve and ring against each other while the film carries the ring (1a held, 1c)
-            m_s, m_r = p.sleeve_axial_mass, p.ring_mass
-            mass = m_s if self.phase in ("1d", "1e") else m_s * m_r / (m_s + m_r)
-            h = min(h, _FILM_TAU_STEP * mass / squeeze_film_coefficient(p, gap))
-        return max(h, 1e-7)
+        return kernel.film_step(self._film_rule(), self._q, self._v)
+
+    def _film_rule(self) -> np.ndarray:
+        """The current sub-phase's substep rule as the numbers of kernel.film_step (FR_*)."""
+        key = ("film-rule", self.phase, self._variant)
+        rule = self._systems.get(key)
+        if rule is None:
+            p = self.params
+            rule = np.zeros(kernel.N_FR)
+            if self.phase == "1a" and p.presync_force > 0.0:
+                # the presynchronizer's friction turns with the sign of omega_s - omega_r over presync_speed_scale
+                rule[kernel.FR_PRESYNC] = 1.0
+                rule[kernel.FR_PRESYNC_RATE] = (self._sys.presync_torque / p.ring_inertia
+                                                + p.vibration_amplitude * 2.0 * math.pi * p.vibration_frequency)
+                rule[kernel.FR_PRESYNC_SPEED] = p.presync_speed_scale
+            if self.phase in _FILM_STEP_PHASES or (self.phase == "1a" and self._variant == "held"):
+                # the gap, and the film's damping time constant m / c(h): the sleeve against the blocked ring
+                # (1d, 1e), or sleeve and ring against each other while the film carries the ring (1a held, 1c)
+                m_s, m_r = p.sleeve_axial_mass, p.ring_mass
+                rule[kernel.FR_FILM] = 1.0
+                rule[kernel.FR_GAP0] = p.cone_clearance
+                rule[kernel.FR_HMIX] = p.mixed_clearance
+                rule[kernel.FR_FILM_NUM], rule[kernel.FR_SIN] = squeeze_film_factors(p)
+                rule[kernel.FR_MASS] = m_s if self.phase in ("1d", "1e") else m_s * m_r / (m_s + m_r)
+            rule[kernel.FR_GAP_STEP] = _FILM_GAP_STEP
+            rule[kernel.FR_TAU_STEP] = _FILM_TAU_STEP
+            rule[kernel.FR_CHUNK] = _FILM_CHUNK
+            self._systems[key] = rule
+        return rule
 
     @property
     def _sin_alpha(self) -> float:

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from synchro_sim import Params, assembled, kernel, openloop, profiles, simulate
+from synchro_sim import Params, Stepper, assembled, kernel, profiles, simulate
+from synchro_sim.forces import presync_torque, squeeze_film_coefficient
 from synchro_sim.profiles import encode_open_loop
 
 
@@ -123,16 +124,40 @@ def _count_compiled_samples(monkeypatch):
     return counted
 
 
-@pytest.mark.parametrize("params", [Params(), Params(vibration_amplitude=5.0, vibration_phase=0.7)],
-                         ids=["paper", "vibration"])
-def test_the_compiled_loop_runs_every_tick_outside_the_film_phases(params, monkeypatch):
-    """Each sample outside 1a and 1c-1e is recorded by the compiled loop, the last (terminal) one excepted."""
+@pytest.mark.parametrize("params", [Params(), Params(vibration_amplitude=5.0, vibration_phase=0.7),
+                                    Params(gear_speed_initial=130.0)], ids=["paper", "vibration", "upshift"])
+def test_the_compiled_loop_records_every_tick(params, monkeypatch):
+    """Every sample but the last (terminal) one is recorded by the compiled loop, the film phases' included."""
     counted = _count_compiled_samples(monkeypatch)
     res = simulate(params, profiles.PaperProfile())
     assert res.phase[-1] == "engaged"
-    outside = sum(ph not in openloop._STATE_SUBSTEP_PHASES for ph in res.phase[:-1])
-    assert counted[0] == outside
-    assert counted[0] > 0.8 * len(res.phase)  # the baseline is mostly compiled
+    assert {"1a", "1c", "1d", "1e"} <= {e.before for e in res.events}  # the state-dependent substeps
+    assert counted[0] == len(res.phase) - 1
+
+
+@pytest.mark.parametrize("phase", ["1a", "1c", "1d", "1e"])
+def test_the_film_phases_take_their_short_substeps(phase):
+    """Where Stepper.step_to shortens its substeps, one tick holds more than one substep (it would fail if
+    kernel.film_step always returned inf, which would still keep the two paths equal)."""
+    st = Stepper(Params())
+    while not (st.phase == phase and st._film_step() < st.dt_max) and not st.done:
+        st.step_to(st.t + 1e-5, min(2000.0 * st.t, 400.0))
+    assert st.phase == phase
+    h_film = st._film_step()
+    # the rule in Python, as docs/model.md states it: the gap closes by at most 10 % of itself per substep,
+    # and a substep is at most a quarter of the film's damping time constant (1a: the presynchronizer's speed)
+    p = st.params
+    if phase == "1a":
+        dw = abs(st.qd[1] - st.qd[3])
+        expect = 0.1 * max(dw, p.presync_speed_scale) / (presync_torque(p) / p.ring_inertia)
+    else:
+        gap = max(p.cone_clearance - (st.q[0] - st.q[2]), p.mixed_clearance)
+        closing = abs(st.qd[0] - st.qd[2])
+        m = p.sleeve_axial_mass if phase in ("1d", "1e") else (
+            p.sleeve_axial_mass * p.ring_mass / (p.sleeve_axial_mass + p.ring_mass))
+        expect = min(0.1 * gap / closing if closing > 0 else math.inf,
+                     0.25 * m / squeeze_film_coefficient(p, gap))
+    assert h_film == pytest.approx(max(expect, 1e-7), rel=1e-12)
 
 
 def test_a_compiled_sample_that_differs_from_the_stepper_stops_the_run(monkeypatch):
