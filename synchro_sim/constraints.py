@@ -61,6 +61,8 @@ PHASE_CONSTRAINTS: dict[str, tuple[str, ...]] = {
 #: tooth gaps ("aligned": they enter without chamfer contact).
 VARIANTS: dict[tuple[str, str], tuple[str, ...]] = {
     ("1a", "held"): ("drive",),  # the film carries the ring before it has indexed
+    # 1f while the detent is overridden: its force law, not a row, presses the cone carrier on the ring
+    ("1f", "override"): ("drive", "index", "ring_block"),
     # 2 with the cone stuck on the blocked ring (pushed back onto its index at zero slip)
     ("2", "stuck"): ("drive", "index", "ring_block", "cone_contact", "cone_stick"),
     ("3a", "open"): ("drive", "cone_contact", "cone_stick"),

@@ -21,7 +21,8 @@ import numpy as np
 
 from . import kernel
 from .constraints import CONSTRAINT_INDEX, PHASE_CONSTRAINTS, VARIANTS, TH_G, TH_R, TH_S, X_R, X_S, chamfer_rate, row
-from .forces import presync_torque, prescribed_sleeve, squeeze_film_coefficient, viscous_torque_coefficient
+from .forces import (detent_force_coefficients, presync_torque, prescribed_sleeve, squeeze_film_coefficient,
+                     viscous_torque_coefficient)
 from .params import Params
 
 #: Energy ledger terms integrated with the state, J (powers in W).
@@ -67,10 +68,14 @@ class PhaseSystem:
         is dropped too).
     flank : float
         Engaging-teeth flank met in 3c: +1 turns the gear in the shift sense, -1 against it.
+    detent_travel : float
+        Axial travel the detent has taken so far, m: the dry cone contact then holds
+        x_s - x_r = d_alpha + detent_travel (docs/model.md, I-21).
     """
 
     def __init__(self, p: Params, phase: str, q, *, variant: str = "", cone_slip_sign: float = 1.0,
-                 slide_sign: float = 1.0, cone_state: str = "stuck", flank: float = 1.0):
+                 slide_sign: float = 1.0, cone_state: str = "stuck", flank: float = 1.0,
+                 detent_travel: float = 0.0):
         self.p = p
         self.phase = phase
         self.variant = variant
@@ -85,17 +90,17 @@ class PhaseSystem:
         self.slots = tuple(CONSTRAINT_INDEX[n] for n in self.names)
         m = len(self.names)
         self.flank = flank
-        rows = [row(n, p, q, flank) for n in self.names]
-        phi = np.array([a for a, _ in rows], dtype=float)
-        self.c = np.array([c for _, c in rows], dtype=float)
+        self.detent_travel = detent_travel
+        phi = np.array([row(n, p, q, flank)[0] for n in self.names], dtype=float)
+        self.c = self._constants(q)
         self.phi_q = phi
         mass = np.array([p.sleeve_axial_mass, p.sleeve_inertia, p.ring_mass, p.ring_inertia, p.gear_inertia])
         self.mass = mass
 
         w = np.zeros((5, m))
         d = p.shift_direction
-        self.dry_cone = ((phase in _DRY_CONE_PHASES and "cone_stick" not in names)
-                         or (cone_slipping and "cone_contact" in names))
+        self.dry_cone = "cone_contact" in names and ((phase in _DRY_CONE_PHASES and "cone_stick" not in names)
+                                                     or cone_slipping)
         self.cone_slot = self.names.index("cone_contact") if "cone_contact" in self.names else -1
         fric_cols = []
         if self.dry_cone:
@@ -132,8 +137,10 @@ class PhaseSystem:
         flags = np.array([phase in _VISCOUS_PHASES, film, phase == "1e"], dtype=np.int64)
         # c(h) = k_sq / h^3 and c_t(h) = k_vt / h
         self.presync_torque = presync_torque(p) if phase == "1a" else 0.0
+        # the detent's force law while it is overridden (1f, variant "override")
+        detent = detent_force_coefficients(p) if (phase, variant) == ("1f", "override") else (0.0, 0.0)
         self.pa = kernel.pack_params(p, viscous_torque_coefficient(p, 1.0), squeeze_film_coefficient(p, 1.0),
-                                     self.presync_torque)
+                                     self.presync_torque, detent)
         fj = np.array([j for j, _ in fric_cols], dtype=np.int64)
         fkind = np.array([0 if kind == "cone" else 1 for _, kind in fric_cols], dtype=np.int64)
         fw = np.array([w[:, j] for j, _ in fric_cols], dtype=float).reshape(len(fric_cols), 5)
@@ -149,7 +156,7 @@ class PhaseSystem:
         gear_lock) depend on the entry state; the assembled and inverted
         matrices do not, so a sub-phase entered again reuses them.
         """
-        c = np.array([row(n, self.p, q, self.flank)[1] for n in self.names], dtype=float)
+        c = self._constants(q)
         if np.array_equal(c, self.c):
             return self
         new = copy.copy(self)
@@ -157,6 +164,13 @@ class PhaseSystem:
         new.fbuf = self.fbuf.copy()
         new.fbuf[self._c_offset:self._c_offset + self.m] = c
         return new
+
+    def _constants(self, q) -> np.ndarray:
+        """The rows' constants at state ``q``; the cone contact's includes the detent travel taken."""
+        c = np.array([row(n, self.p, q, self.flank)[1] for n in self.names], dtype=float)
+        if "cone_contact" in self.names and self.detent_travel != 0.0:
+            c[self.names.index("cone_contact")] += self.detent_travel
+        return c
 
     def _build_output_recipe(self, p: Params) -> None:
         """Which rows give the cone, chamfer and spline outputs in this phase."""

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from .constraints import TH_G, TH_R, TH_S, X_R, X_S
+from .forces import detent_force, detent_force_coefficients
 from .params import Params
 from .phases import CLASH, ENGAGED
 
@@ -65,9 +66,15 @@ EVENTS: dict[str, tuple[tuple[str, str], ...]] = {
     "1c": (("1d", "ring chamfers touch the gear chamfers"),),
     "1d": (("1e", "cone gap reaches h_min"),),
     "1e": (("1f", "cone gap closes (dry contact)"),),
-    "1f": (("2", "shift force reaches the detent resistance"),
+    # 1f: the detent holds the sleeve off its seat until the force it passes reaches its override force,
+    # then the spring ring climbs its flank ("override") until the sleeve seats on its cone carrier
+    "1f": (("detent-slide", "the force through the detent reaches its override force"),
            ("2", "slip = 0"),
            (CLASH, "cone torque below index torque")),
+    "1f-override": (("detent-seat", "detent overridden: the sleeve seats on its cone carrier"),
+                    ("detent-hold", "the sleeve stops on the detent flank"),
+                    ("2", "slip = 0"),
+                    (CLASH, "cone torque below index torque")),
     "2": (("3a", "slip = 0"),
           (CLASH, "cone torque below index torque")),
     "2-stuck": (("3a", "the index torque exceeds the torque the stuck cone passes to the gear: released"),),
@@ -124,10 +131,13 @@ class EventSpec:
         Sense of omega_s - omega_r while the cone slips (1f, 2 and a slipping stick phase).
     flank : float
         Engaging-teeth flank met in 3c (+1: the gear is turned in the shift sense).
+    detent_travel : float
+        Axial travel the detent has taken, m (the seated cone contact is at d_alpha + this).
     """
 
     def __init__(self, p: Params, phase: str, variant: str, names, chamfer_row=None, slide_sign: float = 1.0,
-                 cone: str = "", cone_slip_sign: float | None = None, flank: float = 1.0):
+                 cone: str = "", cone_slip_sign: float | None = None, flank: float = 1.0,
+                 detent_travel: float = 0.0):
         d = p.shift_direction
         rows, rows2 = [], []
 
@@ -163,10 +173,29 @@ class EventSpec:
             # released when the chamfer's index torque exceeds what the index passes to the gear
             r = new()
             r[lam["ring_block"]], r[lam["index"]] = p.index_torque_per_axial_force, -d
+        elif phase == "1f" and variant == "override":
+            f0, k = detent_force_coefficients(p)
+            r = new()  # u = x_s - x_r - d_alpha reaches the detent travel: the sleeve seats
+            r[_Q + X_S], r[_Q + X_R], r[_C] = 1.0, -1.0, -(p.cone_clearance + p.detent_travel)
+            r = new()  # the sleeve stops on the flank (u' turns negative): the detent holds it again
+            r[_V + X_S], r[_V + X_R], r[_C] = -1.0, 1.0, -SLIDE_EPS
+            r = new()  # the slip crosses zero (driveline vibration): the cone sticks with the detent part-way
+            sg = d if cone_slip_sign is None else cone_slip_sign
+            r[_V + TH_S], r[_V + TH_G], r[_C] = -sg, sg, -STICK_SPEED_EPS
+            # blocking check with the cone force of the detent law, F_0 + K (x_s - x_r - d_alpha)
+            ctq = p.cone_torque_per_axial_force
+            r = new()
+            r[lam["ring_block"]] = p.index_torque_per_axial_force
+            r[_Q + X_S], r[_Q + X_R], r[_C] = -ctq * k, ctq * k, -ctq * (f0 - k * p.cone_clearance)
+            r2 = np.zeros(N_COEF)
+            r2[lam["ring_block"]], r2[_C] = 1.0, -BLOCK_LOAD_MIN
+            rows2[-1] = r2
         elif phase in ("1f", "2"):
             if phase == "1f":
+                # the force the detent passes to the cone carrier (the cone's multiplier) reaches its override
+                # force at the travel taken so far
                 r = new()
-                r[_F], r[_C] = 1.0, -p.detent_force
+                r[lam["cone_contact"]], r[_C] = 1.0, -detent_force(p, detent_travel)
             r = new()  # the slip crosses zero from the sense it had at entry (by more than round-off)
             sg = d if cone_slip_sign is None else cone_slip_sign
             r[_V + TH_S], r[_V + TH_G], r[_C] = -sg, sg, -STICK_SPEED_EPS
@@ -226,7 +255,7 @@ class EventSpec:
             r[_V + TH_S], r[_V + TH_R], r[_C] = -sg, sg, -STICK_SPEED_EPS
         elif cone == "open":
             r = new()
-            r[_Q + X_S], r[_Q + X_R], r[_C] = 1.0, -1.0, -p.cone_clearance - CONTACT_GAP
+            r[_Q + X_S], r[_Q + X_R], r[_C] = 1.0, -1.0, -(p.cone_clearance + detent_travel) - CONTACT_GAP
         n = len(rows)
         self.rows = np.array(rows)
         self.rows2 = np.array([r2 if r2 is not None else np.zeros(N_COEF) for r2 in rows2])

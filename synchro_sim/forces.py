@@ -51,3 +51,30 @@ def presync_torque(p: Params) -> float:
     (docs/model.md, I-17).
     """
     return p.cone_mu * p.presync_force * p.cone_radius / math.sin(p.cone_angle)
+
+
+def detent_force_coefficients(p: Params, sense: float = 1.0) -> tuple[float, float]:
+    """(F_0 N, K N/m) of the detent's axial force F = F_0 + K u over its travel u.
+
+    The spring ring is pressed radially with F_spr + k_spr u tan(gamma) onto a
+    groove flank at gamma to the shaft axis, with friction mu_spr. Sliding in
+    ``sense`` (+1: climbing the flank, the override; -1: sliding back down),
+    radial and axial balance give the axial force
+    (F_spr + k_spr u tan g) (tan g + sense mu) / (1 - sense mu tan g)
+    (docs/model.md, I-21).
+    """
+    tg, mu = math.tan(p.detent_angle), sense * p.mu_detent
+    wedge = (tg + mu) / (1.0 - mu * tg)
+    return p.detent_spring_force * wedge, p.detent_spring_rate * tg * wedge
+
+
+def detent_force(p: Params, u: float = 0.0, sense: float = 1.0) -> float:
+    """Axial force of the detent after the travel ``u`` (m), the spring ring sliding in ``sense``, N."""
+    f0, k = detent_force_coefficients(p, sense)
+    return f0 + k * u
+
+
+def detent_work(p: Params, u0: float, u1: float) -> float:
+    """Work of the shift against the climbing detent from travel ``u0`` to ``u1`` (m), J: the integral of F du."""
+    f0, k = detent_force_coefficients(p, 1.0)
+    return f0 * (u1 - u0) + 0.5 * k * (u1 * u1 - u0 * u0)

@@ -16,23 +16,24 @@ import numpy as np
 from numba import njit
 
 # layout of the packed parameter vector (see pack_params)
-_GAP0, _HMIX, _FS, _FR, _VSC, _KVT, _KSQ, _MU, _CTQ, _CS, _CR, _CG, _W0, _AMP, _OM, _PH, _TPRE, _WPRE = range(18)
-N_PACKED = 18
+_GAP0, _HMIX, _FS, _FR, _VSC, _KVT, _KSQ, _MU, _CTQ, _CS, _CR, _CG, _W0, _AMP, _OM, _PH, _TPRE, _WPRE, _DF0, _DK = range(20)
+N_PACKED = 20
 #: Scratch of one RK4 substep: 10 states of 5, 4 power vectors of 9, aux, and 4 m for m <= 8 rows.
 WORK_SIZE = 5 * 10 + 9 * 4 + 3 + 4 * 8
 
 
-def pack_params(p, k_vt: float, k_sq: float, t_pre: float = 0.0) -> np.ndarray:
+def pack_params(p, k_vt: float, k_sq: float, t_pre: float = 0.0, detent=(0.0, 0.0)) -> np.ndarray:
     """The scalars the kernel needs, in the order above.
 
     ``t_pre``: the presynchronizer's indexing torque in this sub-phase, N m (1a only).
+    ``detent``: (F_0 N, K N/m) of the detent force F_0 + K u while it is overridden (1f, docs/model.md I-21).
     """
     return np.array([
         p.cone_clearance, p.mixed_clearance, p.sleeve_sliding_friction, p.ring_sliding_friction,
         p.sliding_velocity_scale, k_vt, k_sq, p.cone_mu, p.cone_torque_per_axial_force,
         p.sleeve_splash_loss, p.ring_drag_loss, p.gear_splash_loss,
         p.sleeve_speed, p.vibration_amplitude, 2.0 * math.pi * p.vibration_frequency, p.vibration_phase,
-        t_pre, p.presync_speed_scale,
+        t_pre, p.presync_speed_scale, detent[0], detent[1],
     ])
 
 
@@ -90,10 +91,18 @@ def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, p
     if pa[_TPRE] != 0.0:
         m_visc += pa[_TPRE] * math.tanh(dw / pa[_WPRE])
         pre_axial = pa[_TPRE] / pa[_CTQ]  # F_pre = T_pre / (mu r_c / sin(alpha))
-    q0_0 = force - f_s - f_film
-    q0_1 = -pa[_CS] * ws - m_visc - t_mix
-    q0_2 = -f_r + f_film
-    q0_3 = -pa[_CR] * wr + m_visc + t_mix
+    # the detent being overridden (1f): the spring ring climbs its flank between the sleeve and its cone
+    # carrier, and its axial force F_0 + K u is what presses the carrier on the ring's cone (I-21)
+    f_det = 0.0
+    t_det = 0.0
+    if pa[_DF0] != 0.0 or pa[_DK] != 0.0:
+        f_det = pa[_DF0] + pa[_DK] * ((q[0] - q[2]) - pa[_GAP0])
+        if dw != 0.0:
+            t_det = math.copysign(f_det * pa[_CTQ], dw)
+    q0_0 = force - f_s - f_film - f_det
+    q0_1 = -pa[_CS] * ws - m_visc - t_mix - t_det
+    q0_2 = -f_r + f_film + f_det
+    q0_3 = -pa[_CR] * wr + m_visc + t_mix + t_det
     q0_4 = -pa[_CG] * wg
     for i in range(5):
         acc[i] = (P[i, 0] * q0_0 + P[i, 1] * q0_1 + P[i, 2] * q0_2 + P[i, 3] * q0_3 + P[i, 4] * q0_4
@@ -117,10 +126,10 @@ def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, p
     powers[4] = f_film * (vs - vr)
     powers[5] = m_visc * dw
     powers[6] = t_mix * dw
-    powers[7] = cone_loss
+    powers[7] = cone_loss + t_det * dw
     powers[8] = chamfer_loss
-    aux[0] = f_film + pre_axial
-    aux[1] = m_visc
+    aux[0] = f_film + pre_axial + f_det
+    aux[1] = m_visc + t_det
     aux[2] = t_mix
 
 

@@ -85,7 +85,7 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _p("cone_length", 5e-3, "m", 1e-4, 0.1, "b, cone contact length"),
     _p("cone_angle", 7 * DEG, "rad", 1 * DEG, 45 * DEG, "alpha, cone half angle"),
     _p("chamfer_angle", 60 * DEG, "rad", 5 * DEG, 85 * DEG, "beta, chamfer angle measured from the shaft axis (blocking ratio 4.3 at the defaults)"),
-    _p("detent_angle", 5 * DEG, "rad", 0.5 * DEG, 85 * DEG, "gamma, detent flank angle measured from the transverse plane"),
+    _p("detent_angle", 45 * DEG, "rad", 0, 85 * DEG, "gamma, flank angle of the detent groove measured from the shaft axis (45 deg: a 90 deg V-groove); the override force is F_spr (tan gamma + mu_spr) / (1 - mu_spr tan gamma), docs/model.md I-21"),
     _p("cone_clearance", 2e-3, "m", 1e-5, 0.05, "d_alpha, initial axial clearance between sleeve cone and ring cone"),
     _p("viscous_clearance", 1e-3, "m", 1e-6, 0.05, "d_vis, cone clearance at which the squeeze film starts to carry load"),
     _p("mixed_clearance", 1e-4, "m", 1e-7, 0.05, "h_min, cone clearance at which asperities start to touch (mixed friction)"),
@@ -106,7 +106,9 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _p("mu_cone_temperature_coefficient", 0.0, "1/K", -0.01, 0.01, "c_T in mu = mu_alpha (1 + c_T Delta T_ring) for the cone's sliding and static friction, Delta T_ring = cone_temperature_start; 0 (default): mu independent of temperature, the paper's runs"),
     _p("mu_chamfer", 0.09, "1", 0, 1, "mu_beta, chamfer friction coefficient"),
     _p("mu_detent", 0.12, "1", 0, 1, "mu_spr, detent friction coefficient"),
-    _p("detent_spring_force", 50.0, "N", 0, 1e4, "F_spr, detent spring force (radial)"),
+    _p("detent_spring_force", 50.0, "N", 0, 1e4, "F_spr, radial preload of the detent spring ring (all its contact points together) at the bottom of its groove"),
+    _p("detent_spring_rate", 0.0, "N/m", 0, 1e7, "k_spr, radial rate of the detent spring: its force is F_spr + k_spr u tan(gamma) after the axial detent travel u; 0: the preload holds over the short travel"),
+    _p("detent_travel", 0.5e-3, "m", 0, 0.05, "L_det, axial travel over which the detent's spring ring climbs its groove flank before the sleeve seats on its cone carrier (1f); 0 with detent_spring_force 0 removes the detent"),
     # --- oil
     _p("oil_viscosity", 15e-6, "m^2/s", 1e-7, 1e-2, "rho in Table 2: kinematic viscosity at oil_temperature_degc"),
     _p("oil_density", 870.0, "kg/m^3", 500, 1500, "oil density, turns the kinematic viscosity into a dynamic one"),
@@ -179,6 +181,16 @@ class _ParamsMethods:
                 f"parameters 'mu_chamfer' = {self.mu_chamfer!r} and 'chamfer_angle' = {self.chamfer_angle!r} rad "
                 f"make the chamfer self-locking (mu_chamfer * tan(chamfer_angle) = "
                 f"{self.mu_chamfer * math.tan(self.chamfer_angle):.3g} >= 1): the ring could never index through")
+        if self.mu_detent * math.tan(self.detent_angle) >= 1.0:
+            raise ValueError(
+                f"parameters 'mu_detent' = {self.mu_detent!r} and 'detent_angle' = {self.detent_angle!r} rad "
+                f"make the detent self-locking (mu_detent * tan(detent_angle) = "
+                f"{self.mu_detent * math.tan(self.detent_angle):.3g} >= 1): the sleeve could never override it")
+        if self.detent_travel > 0.0 and not self.detent_travel < self.engaging_clearance:
+            raise ValueError(
+                f"parameter 'detent_travel' = {self.detent_travel!r} m must be below 'engaging_clearance' = "
+                f"{self.engaging_clearance!r} m: the sleeve's teeth would reach the gear's before the ring "
+                "has passed its chamfers")
         if self.mu_cone_static != 0.0 and self.mu_cone_static < self.mu_cone:
             raise ValueError(
                 f"parameter 'mu_cone_static' = {self.mu_cone_static!r} must be 0 (equal to mu_cone) or at least "
@@ -222,11 +234,6 @@ class _ParamsMethods:
         """Dynamic viscosity of the cone film at T_oil + Delta T_oil, Pa s."""
         nu = self.oil_viscosity * math.exp(-self.viscosity_temperature_coefficient * self.oil_temperature_rise)
         return nu * self.oil_density
-
-    @property
-    def detent_force(self) -> float:
-        """Axial detent resistance mu_spr F_N cos(gamma), F_N = F_spr / sin(gamma), N."""
-        return self.mu_detent * self.detent_spring_force * math.cos(self.detent_angle) / math.sin(self.detent_angle)
 
     @property
     def cone_mu_temperature_factor(self) -> float:

@@ -22,7 +22,7 @@ from . import kernel
 from .dynamics import ENERGY_TERMS, N_ENERGY, PhaseSystem
 from .thermal import CONE_ENERGY_TERMS, ring_temperature
 from .events import STICK_PHASES, EventSpec, table as event_table
-from .forces import prescribed_sleeve, squeeze_film_coefficient
+from .forces import detent_work, prescribed_sleeve, squeeze_film_coefficient
 from .params import Params
 from .phases import CLASH, ENGAGED, PHASES, TERMINAL, PhaseEvent
 from .profiles import Observation
@@ -190,6 +190,10 @@ class Stepper:
         self._tooth_offset: float | None = None  # d (theta_g - theta_s) minus the tooth phase, fixed at first contact
         self.tooth_phase_at_contact: float | None = None  # relative tooth phase at the last engaging contact, rad
         self.butted = False  # the engaging teeth met on their chamfers (second bump) at least once
+        self._detent_u = 0.0  # axial travel the detent has taken, m (the seated cone contact: d_alpha + this)
+        self._detent_slide_from: float | None = None  # travel at the start of the override in progress
+        self.detent_work_done = 0.0  # work done against the detent in finished overrides, J
+        self.t_detent_override: float | None = None  # first instant the detent began to give way (1f), s
         self._systems: dict = {}  # assembled systems by sub-phase, variant and friction senses (reused on re-entry)
         self._specs: dict = {}
         self._sys = PhaseSystem(p, "1a", self._q)
@@ -242,9 +246,12 @@ class Stepper:
         """Energy ledger so far, J. ``residual`` closes it (should be ~0)."""
         out = {k: float(x) for k, x in zip(ENERGY_TERMS, self._e)}
         out["impact_loss"] = self.impact_loss
+        out["detent_work"] = self.detent_work_done
+        if self._detent_slide_from is not None:  # an override in progress: its work so far (closed form)
+            out["detent_work"] += detent_work(self.params, self._detent_slide_from, self._detent_travel_now())
         ke = self._sys.kinetic_energy(self._v) if not self.done else self._ke_final
         out["kinetic_energy_change"] = ke - self.kinetic_energy_initial
-        losses = sum(out[k] for k in ENERGY_TERMS[2:]) + self.impact_loss
+        losses = sum(out[k] for k in ENERGY_TERMS[2:]) + self.impact_loss + out["detent_work"]
         out["residual"] = out["shift_work"] + out["drive_work"] - out["kinetic_energy_change"] - losses
         return out
 
@@ -368,9 +375,40 @@ class Stepper:
             self._transition(target, reason)
         raise RuntimeError("phase transitions did not settle")  # pragma: no cover
 
+    def _detent_travel_now(self) -> float:
+        """u = x_s - x_r - d_alpha: how far the sleeve has passed its cone carrier, m."""
+        return float(self._q[X_S] - self._q[X_R]) - self.params.cone_clearance
+
+    def _end_detent_slide(self, travel: float) -> None:
+        """Book the work of the override in progress and hold the detent at ``travel``."""
+        self.detent_work_done += detent_work(self.params, self._detent_slide_from, self._detent_travel_now())
+        self._detent_slide_from = None
+        self._detent_u = travel
+
     def _transition(self, target: str, reason: str) -> None:
         p = self.params
         before = self.phase
+        if target in ("detent-slide", "detent-hold"):
+            # the detent gives way (the force it passes reached its override force) or holds the sleeve
+            # again where it stopped on the flank (docs/model.md, I-21); 1f either way
+            if target == "detent-slide":
+                self._detent_slide_from = self._detent_u
+                if self.t_detent_override is None:
+                    self.t_detent_override = self.t
+                self._variant = "override"
+            else:
+                self._end_detent_slide(min(max(self._detent_travel_now(), 0.0), p.detent_travel))
+                self._variant = ""
+            self._enter("1f", variant=self._variant, approaching=False)
+            self._g = self._event_values()
+            self._immediate()
+            return
+        if self._detent_slide_from is not None:
+            # the override ends: seated (1f -> 2), or the cone sticks or the blocker clashes with the detent
+            # part-way (it then stays where it is)
+            seated = target == "detent-seat"
+            self._end_detent_slide(p.detent_travel if seated else min(self._detent_travel_now(), p.detent_travel))
+            target = "2" if seated else target
         if target in ("slip+", "slip-", "stick", "cone-open", "cone-close"):
             # the cone breaks loose (in the sense of the torque it could not hold), sticks again,
             # or the ring separates from the sleeve's cone and meets it again
@@ -498,12 +536,12 @@ class Stepper:
             pusher = X_R if phase == "3a" else X_S
             self._slide = -1.0 if self._v[pusher] < 0.0 else 1.0
         def system(v):
-            key = (phase, v, slip_sign, self._slide, cone, self._flank)
+            key = (phase, v, slip_sign, self._slide, cone, self._flank, self._detent_u)
             built = self._systems.get(key)
             if built is None:
                 built = self._systems[key] = PhaseSystem(p, phase, self._q, variant=v, cone_slip_sign=slip_sign,
                                                          slide_sign=self._slide, cone_state=cone or "stuck",
-                                                         flank=self._flank)
+                                                         flank=self._flank, detent_travel=self._detent_u)
             return built.at(self._q)
 
         self._sys = system(variant)
@@ -520,12 +558,13 @@ class Stepper:
                     self._sys = system(variant)
         if phase == "2" and variant == "stuck":
             cone = "stuck-blocked"
-        key = (phase, variant, self._sys.names, self._slide, cone, slip_sign, self._flank,
+        key = (phase, variant, self._sys.names, self._slide, cone, slip_sign, self._flank, self._detent_u,
                (self._chamfer_row[0].tobytes(), self._chamfer_row[1]) if variant == "open" else None)
         spec = self._specs.get(key)
         if spec is None:
             spec = self._specs[key] = EventSpec(p, phase, variant, self._sys.names, self._chamfer_row, self._slide,
-                                                cone=cone, cone_slip_sign=slip_sign, flank=self._flank)
+                                                cone=cone, cone_slip_sign=slip_sign, flank=self._flank,
+                                                detent_travel=self._detent_u)
         self._spec = spec
         ke_before = self._sys.kinetic_energy(self._v)
         q, v, imp = self._sys.project(self.t, self._q, self._v)

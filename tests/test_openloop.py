@@ -2,12 +2,12 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 import pytest
 
 from synchro_sim import Params, kernel, openloop, profiles, simulate
+from synchro_sim.forces import detent_force
 from synchro_sim.profiles import encode_open_loop
 
 
@@ -143,7 +143,7 @@ def test_sequence_replay_equals_per_tick(after):
 
 
 def test_force_jump_in_force_dependent_phase():
-    """A jump of the command inside 1f fires the detent event at the start of the tick."""
+    """A jump of the command inside 1f starts the detent's override at the start of the tick."""
     p = Params()
     base = simulate(p, profiles.RampProfile(rate=500.0, max=400.0))
     k_1f = next(k for k, ph in enumerate(base.phase) if ph == "1f")
@@ -151,7 +151,13 @@ def test_force_jump_in_force_dependent_phase():
     compiled = simulate(p, profiles.SequenceProfile(forces), t_end=len(forces) * 1e-3)
     per_tick = simulate(p, PerTick(profiles.SequenceProfile(forces)), t_end=len(forces) * 1e-3)
     assert_identical(compiled, per_tick)
-    assert any(e.before == "1f" and math.isclose(e.t, (k_1f + 2) * 1e-3, abs_tol=1e-12) for e in compiled.events)
+    # the sleeve leaves its detent seat at the jump: one tick later it has advanced by a h^2 / 2 against the
+    # detent's override force (the sleeve's sliding friction, at most 0.02 N, is within the tolerance)
+    k = k_1f + 2
+    u = [compiled.x_s[i] - compiled.x_r[i] - p.cone_clearance for i in (k, k + 1)]
+    a = (400.0 - detent_force(p)) / p.sleeve_axial_mass
+    assert compiled.phase[k + 1] == "1f" and u[0] == pytest.approx(0.0, abs=1e-15)
+    assert u[1] == pytest.approx(0.5 * a * 1e-6, rel=1e-3)
 
 
 def test_paper_profile_remembers_bump_start_like_per_tick():

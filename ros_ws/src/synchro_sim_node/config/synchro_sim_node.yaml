@@ -32,7 +32,7 @@
     cone_length: 0.005  # m
     cone_angle: 0.12217304763960307  # rad
     chamfer_angle: 1.0471975511965976  # rad
-    detent_angle: 0.08726646259971647  # rad
+    detent_angle: 0.7853981633974483  # rad
     cone_clearance: 0.002  # m
     viscous_clearance: 0.001  # m
     mixed_clearance: 0.0001  # m
@@ -53,6 +53,8 @@
     mu_chamfer: 0.09  # 1
     mu_detent: 0.12  # 1
     detent_spring_force: 50.0  # N
+    detent_spring_rate: 0.0  # N/m
+    detent_travel: 0.0005  # m
     oil_viscosity: 1.5e-05  # m^2/s
     oil_density: 870.0  # kg/m^3
     oil_temperature_degc: 90.0  # degC
