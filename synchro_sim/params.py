@@ -107,7 +107,7 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _p("mu_chamfer", 0.09, "1", 0, 1, "mu_beta, chamfer friction coefficient"),
     _p("mu_detent", 0.12, "1", 0, 1, "mu_spr, detent friction coefficient"),
     _p("detent_spring_force", 50.0, "N", 0, 1e4, "F_spr, radial preload of the detent spring ring (all its contact points together) at the bottom of its groove"),
-    _p("detent_spring_rate", 0.0, "N/m", 0, 1e7, "k_spr, radial rate of the detent spring: its force is F_spr + k_spr u tan(gamma) after the axial detent travel u; 0: the preload holds over the short travel"),
+    _p("detent_spring_rate", 0.0, "N/m", 0, 1e5, "k_spr, radial rate of the detent spring: its force is F_spr + k_spr u tan(gamma) after the axial detent travel u; 0: the preload holds over the short travel (up to 1e5 the 1 ms substep resolves the sleeve on that spring)"),
     _p("detent_travel", 0.5e-3, "m", 0, 0.05, "L_det, axial travel over which the detent's spring ring climbs its groove flank before the sleeve seats on its cone carrier (1f); 0 with detent_spring_force 0 removes the detent"),
     # --- oil
     _p("oil_viscosity", 15e-6, "m^2/s", 1e-7, 1e-2, "rho in Table 2: kinematic viscosity at oil_temperature_degc"),
