@@ -31,6 +31,8 @@ from .explore.command import add_explore_parser
 from .params import SPEC_BY_NAME, Params, specs_yaml
 from .laws import make_profile
 from .profiles import ZeroOrderHold, hold_ticks
+from .shiftcycle import CYCLE_COLUMNS, plot_cycle, shift_cycle
+from .simulate import simulate
 from .stepper import DEFAULT_DT_MAX
 from .yamlio import parse_number, short_repr
 
@@ -96,8 +98,6 @@ def _cmd_params(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    from .simulate import simulate
-
     # every output is checked before any work: a bad path costs nothing
     if args.plot is not None:
         check_output(args.plot, "--plot", formats=PLOT_FORMATS)
@@ -129,7 +129,7 @@ def _cmd_run(args) -> int:
         if args.csv:
             out.write_with(args.csv, res.to_csv)
         if args.plot:
-            from .plotting import performance_diagram
+            from .plotting import performance_diagram  # noqa: PLC0415 - matplotlib costs ~0.3 s; only --plot needs it
 
             out.write_with(args.plot, lambda tmp: performance_diagram(
                 res, tmp, title=f"Performance diagram, profile {args.profile}"))
@@ -140,7 +140,6 @@ def _cmd_run(args) -> int:
 
 def _run_repeat(args, params, profile) -> int:
     """``run --repeat N --interval S``: the shift-cycle test (docs/model.md, section 11)."""
-    from .shiftcycle import CYCLE_COLUMNS, plot_cycle, shift_cycle
 
     if args.interval is None:
         raise UsageError("--repeat needs --interval S (seconds from one shift's start to the next)")
@@ -175,7 +174,7 @@ def _run_repeat(args, params, profile) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from . import studies
+    from . import studies  # noqa: PLC0415 - the studies load matplotlib (~0.5 s), which only sweeps need
 
     _check_range("--samples", args.samples, SAMPLES_RANGE)
     _check_range("--jobs", args.jobs, JOBS_RANGE)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import kernel
 from .constraints import TH_G, TH_R, TH_S, X_R, X_S
 from .params import Params
 from .phases import CLASH, ENGAGED
@@ -235,7 +236,6 @@ class EventSpec:
         # multipliers depend on the shift force, so such rows must be re-evaluated when it changes
         self.force_dependent = self.needs_lam or bool(np.any(self.rows[:, _F]) or np.any(self.rows2[:, _F]))
         self.n = n
-        from . import kernel
 
         self.ebuf = kernel.pack_events(self.rows, self.rows2)
 

@@ -12,11 +12,13 @@ import io
 import json
 import re
 import signal
+import struct
 import subprocess
 import sys
 import textwrap
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -24,16 +26,28 @@ import yaml
 from mcap.reader import make_reader
 from mcap.records import Message
 from mcap.stream_reader import StreamReader
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from mcap_ros2.reader import read_ros2_messages
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
+from std_msgs.msg import String
 
 from rosutil import Domain, wait_until
 from synchro_bag import compute_metrics, load_run
+from synchro_bag.recorder import Recorder
+from synchro_controller.campaign import validate_campaign_dict
 from synchro_controller.laws import make_profile
+from synchro_controller.runner import CampaignRunner
+from synchro_controller.sim_client import SimClient
+from synchro_controller.summary import RunTrace
+from synchro_msgs_py import conversions as conv
 from synchro_msgs_py import qos as cqos
 from synchro_msgs_py import bag as rb
-from synchro_sim import Params, simulate
+from synchro_msgs_py.side_channels import (DIAGNOSTIC_NAME, ResetReply, parse_reset_reply,
+                                           reset_reply_text)
+from synchro_sim import Params, Stepper, simulate
 from synchro_sim.profiles import SequenceProfile
 
 TS = get_typestore(Stores.ROS2_JAZZY)
@@ -332,8 +346,6 @@ def test_realtime_run_records_every_message(domain, tmp_path):
 # The runner's tick handling and the recorder, fed directly (no node, no graph): each
 # case is forced, not waited for.
 
-import struct  # noqa: E402
-from types import SimpleNamespace  # noqa: E402
 
 
 def _float64_cdr(v: float) -> bytes:
@@ -362,11 +374,6 @@ class _FakeClientNode:
 
 
 def _runner(tmp_path, mode="lockstep"):
-    from synchro_controller.campaign import validate_campaign_dict
-    from synchro_controller.runner import CampaignRunner
-    from synchro_controller.sim_client import SimClient
-    from synchro_controller.summary import RunTrace
-
     c = validate_campaign_dict({"campaign": "unit", "mode": mode,
                                 "runs": [{"name": "a", "profile": "paper"}]})
     r = CampaignRunner(c, output=tmp_path, progress=False, log=lambda _s: None)
@@ -381,11 +388,6 @@ def _runner(tmp_path, mode="lockstep"):
 
 
 def _tick_bytes(t_ns: int):
-    from rclpy.serialization import serialize_message
-
-    from synchro_msgs_py import conversions as conv
-    from synchro_sim import Stepper
-
     st = Stepper(Params())
     if t_ns:
         st.step_to(t_ns * 1e-9, 10.0)
@@ -426,13 +428,6 @@ def test_simulated_time_going_back_fails_the_run(tmp_path):
 
 
 def test_phase_labels_and_diagnostics_of_the_previous_run_are_ignored(tmp_path):
-    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-    from rclpy.serialization import serialize_message
-    from std_msgs.msg import String
-
-    from synchro_msgs_py.side_channels import (DIAGNOSTIC_NAME, ResetReply, parse_reset_reply,
-                                               reset_reply_text)
-
     assert parse_reset_reply(reset_reply_text(3, 1700000000123456789)) == ResetReply(3, 1700000000123456789)
     assert parse_reset_reply("reset refused: no") is None
     r, run = _runner(tmp_path)
@@ -483,10 +478,6 @@ class _FakeNode:
 
 
 def test_recorder_channels_gaps_and_write_failures(tmp_path, monkeypatch):
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
-
-    from synchro_bag.recorder import Recorder
-
     node = _FakeNode()
     rec = Recorder(node, namespace="synchro", flush_interval=60.0)
     js_qos = cqos.qos_spec(JS).to_profile()
@@ -554,8 +545,6 @@ def test_recorder_channels_gaps_and_write_failures(tmp_path, monkeypatch):
 
 
 def test_a_bag_the_recorder_could_not_write_fails_the_run(tmp_path, monkeypatch):
-    from synchro_bag.recorder import Recorder
-
     r, run = _runner(tmp_path)
     r.recorder = rec = Recorder(_FakeNode(), namespace="synchro", flush_interval=60.0)
     try:

@@ -6,14 +6,20 @@ omega_g - omega_s = +-d k v_s, the energy ledger and the constraint manifold.
 """
 from __future__ import annotations
 
+import csv
 import math
 
 import numpy as np
 import pytest
 
+from synchro_bag import write
+from synchro_bag.run import load_run
 from synchro_sim import Params, Stepper, profiles, simulate
 from synchro_sim.constraints import chamfer_rate
+from synchro_sim.forces import presync_torque, viscous_torque_coefficient
 from synchro_sim.params import DEG
+from synchro_sim.phases import PHASE_TABLE_VERSION, current_label
+from synchro_sim.studies import amplitude_study, plot_study, vibration_draws, vibration_phases, vibration_point
 
 PITCH = Params().engaging_pitch
 
@@ -170,8 +176,6 @@ def test_synchronized_only_if_engaged_without_clash():
 
 
 def test_csv_has_the_axial_cone_force(tmp_path):
-    import csv
-
     res = simulate(Params(), profiles.PaperProfile())
     f = tmp_path / "r.csv"
     res.to_csv(f)
@@ -262,24 +266,18 @@ def test_phase_3_boundaries_are_the_papers():
 
 
 def test_old_phase_labels_map_to_the_new_ones():
-    from synchro_sim.phases import PHASE_TABLE_VERSION, current_label
-
     assert PHASE_TABLE_VERSION == 2
     assert [current_label(x, 1) for x in ("2", "3a", "3b", "3c", "4")] == ["2", "3a", "3a", "3b", "4"]
     assert [current_label(x, 2) for x in ("3a", "3b", "3c")] == ["3a", "3b", "3c"]
 
 
 def test_bag_recorded_with_the_old_labels_reads_with_a_note(tmp_path):
-    from synchro_bag import write
-    from synchro_bag.run import load_run
-
     rec = write.record_lockstep(Params(), profiles.PaperProfile(), t_end=1.0, profile_spec="paper", run="x")
     new = write.write_bag(tmp_path / "new", rec.streams, rec.manifest)
     old_manifest = dict(rec.manifest, phase_table_version=1)
     old = write.write_bag(tmp_path / "old", rec.streams, old_manifest)
     run_new, run_old = load_run(new), load_run(old)
     assert run_new.notes == [] and len(run_old.notes) == 1 and "phase table 1" in run_old.notes[0]
-    from synchro_sim.phases import current_label
 
     assert run_old.phase == [current_label(x, 1) for x in run_new.phase]
 
@@ -297,7 +295,6 @@ def test_default_start_is_the_papers():
 
 def test_presynchronizer_indexes_the_ring_in_1a():
     """In 1a the ring turns under T_pre tanh(dw / w0) + the film's Petroff torque - its drag."""
-    from synchro_sim.forces import presync_torque, viscous_torque_coefficient
 
     p = Params()
     t0 = presync_torque(p)
@@ -337,7 +334,6 @@ def test_ring_with_sleeve_start_indexes_in_the_clearance_over_the_slip():
 
 def test_vibration_study_statistics_are_over_the_engaged_runs(tmp_path):
     """mean/std/min/max of t_sync over the runs that engaged; fractions over all runs, phase and tooth drawn."""
-    from synchro_sim.studies import amplitude_study, plot_study, vibration_draws
 
     base = Params()
     res = amplitude_study(base, amplitudes=(0.0, 20.0), samples=6, seed=3, progress=False)
@@ -370,7 +366,6 @@ def test_first_zero_slip_collapses_to_cone_contact_above_the_slip_there():
     i = np.searchsorted(base.t, next(s for s in base.phases if s.name == "1f").t_start)
     slip_contact = base.slip[i]
     t_contact = next(s for s in base.phases if s.name == "1f").t_start
-    from synchro_sim.studies import vibration_phases, vibration_point
 
     phases = vibration_phases(8, seed=2)
     above = vibration_point(Params(), profiles.PaperProfile(), 100.0, 1.2 * slip_contact, phases, progress=False)

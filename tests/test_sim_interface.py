@@ -10,7 +10,7 @@ import sys
 import pytest
 import yaml
 
-from synchro_sim import CSV_COLUMNS, PARAM_SPECS, PHASES, Params, profiles, simulate
+from synchro_sim import CSV_COLUMNS, PARAM_SPECS, PHASES, Params, Stepper, profiles, simulate
 from synchro_sim.cli import main
 
 FIXED_KEYS = ("sleeve_mass", "ring_mass", "sleeve_inertia", "ring_inertia", "gear_inertia", "cone_radius",
@@ -183,8 +183,6 @@ def test_sweep_writes_csv_and_png(tmp_path):
 
 
 def test_sample_row_equals_outputs_in_every_phase():
-    from synchro_sim import Stepper
-
     st = Stepper(Params())
     prof = profiles.PaperProfile()
     seen, k = set(), 0

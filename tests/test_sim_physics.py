@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 from synchro_sim import PHASES, Params, Stepper, profiles, simulate
+from synchro_sim.forces import squeeze_film_coefficient
 from synchro_sim.params import DEG
+from synchro_sim.studies import vibration_phases, vibration_point
 
 LOSSLESS = dict(gear_splash_loss=0.0, sleeve_splash_loss=0.0, ring_drag_loss=0.0,
                 sleeve_sliding_friction=0.0, ring_sliding_friction=0.0)
@@ -153,7 +155,6 @@ def test_trend_force_max_and_rate():
 
 def test_vibration_brings_the_first_zero_slip_forward_and_sync_follows_it():
     """The vibration's trough touches the gear speed earlier the larger A; t_sync is never before it."""
-    from synchro_sim.studies import vibration_phases, vibration_point
 
     phases = vibration_phases(12, seed=1)
     base = simulate(Params(), profiles.PaperProfile())
@@ -224,7 +225,6 @@ def test_film_laws_in_viscous_and_mixed_friction():
 
 def test_squeeze_law_on_the_normal_gap_is_8_times_the_axial_one():
     """2 pi eta r_c b^3 / (s^3 sin a) over 16 pi eta sin a r_c (b/s)^3 = 1 / (8 sin^2 a) = 8.4 at 7 deg."""
-    from synchro_sim.forces import squeeze_film_coefficient
 
     p = Params()
     s = 1e-3

@@ -547,7 +547,7 @@ class Bag:
 
     def _open_sqlite(self) -> None:
         # rosbags (with apsw) is loaded only for the sqlite3 bags that need it (~0.1 s)
-        from .sqlite import SqliteStorage  # noqa: PLC0415
+        from .sqlite import SqliteStorage  # noqa: PLC0415 - import cycle: the sqlite storage builds on this module's records
 
         self._files = [SqliteStorage(self.path)]
         self._build_topics()

@@ -87,12 +87,7 @@ SCALAR_KEYS = ("t_sync", "t_engaged", "feasible", "clash", "t_clash", "peak_forc
 
 
 def _defaults() -> dict:
-    try:
-        from synchro_sim.params import Params
-
-        return Params().to_dict()
-    except Exception:  # the model package is optional for metrics; these are its defaults
-        return {"cone_radius": 0.1, "cone_length": 5e-3, "cone_angle": 7 * math.pi / 180}
+    return Params().to_dict()
 
 
 def cone_area(params: dict | None = None) -> float:

@@ -61,6 +61,8 @@ from typing import Any, Mapping
 
 import jsonschema
 
+from synchro_sim import profiles
+from synchro_sim.params import PARAM_SPECS, Params
 from synchro_sim.yamlio import clip, load_yaml, short_repr
 
 from .laws import CLOSED_LOOP_KINDS, OPEN_LOOP_KINDS, make_profile, profile_spec_string
@@ -215,9 +217,8 @@ class Campaign:
         """Ticks per command (publish_rate / control_rate)."""
         if self.control_rate is None:
             return 1
-        from synchro_sim.profiles import hold_ticks
 
-        return hold_ticks(self.publish_rate, self.control_rate)
+        return profiles.hold_ticks(self.publish_rate, self.control_rate)
 
 
 def _entry_of(path: list) -> str:
@@ -261,8 +262,6 @@ def _run_label(doc: Mapping, path: list) -> str:
 
 
 def _param_specs():
-    from synchro_sim.params import PARAM_SPECS
-
     return {s.name: s for s in PARAM_SPECS}
 
 
@@ -383,8 +382,6 @@ def validate_campaign_dict(doc: Any, *, source: str = "<campaign>",
                 extra = f" (sweep {values})" if values else ""
                 raise CampaignError(f"{where} profile{extra}: {exc}") from None
             try:
-                from synchro_sim.params import Params
-
                 Params.from_dict(prm)
             except ValueError as exc:
                 raise CampaignError(f"{where} parameters: {exc}") from None

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Sequence
 
 from .campaign import CampaignError, load_campaign
+from .executors import DaskLanes, LocalLanes
 from .lane import LaneArgs
 from .parallel import ParallelCampaign
 from .resume import plan_resume
@@ -132,8 +133,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _run_parallel(args, campaign, todo, prior, stop, log) -> int:
-    from .executors import DaskLanes, LocalLanes
-
     lane_args = LaneArgs(campaign_file=str(Path(args.campaign).resolve()), campaign_name=campaign.name,
                          output=str(Path(args.output).resolve()), namespace=args.namespace,
                          sim_args=tuple(args.sim_arg), startup_timeout=args.startup_timeout)

@@ -20,6 +20,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from distributed import Client
+
 __all__ = ["LocalDaskCluster"]
 
 
@@ -71,7 +73,6 @@ class LocalDaskCluster:
             self.workers.append(self._spawn(
                 [self.dask, "worker", self.address, "--nthreads", "1", "--name", f"w{i}", "--no-dashboard",
                  "--nanny" if self.nanny else "--no-nanny"], f"worker-{i}.log"))
-        from distributed import Client
 
         with Client(self.address, timeout=self.timeout) as client:
             self._wait(lambda: len(client.scheduler_info()["workers"]) >= self.n, f"{self.n} dask workers")

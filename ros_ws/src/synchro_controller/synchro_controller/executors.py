@@ -140,7 +140,7 @@ class DaskLanes:
     """Runs as tasks on the Dask cluster at ``address`` (see the module docstring)."""
 
     def __init__(self, address: str, args: LaneArgs, *, timeout: float = 30.0):
-        from distributed import Client  # dask loads only for --scheduler
+        from distributed import Client  # noqa: PLC0415 - distributed costs ~0.8 s; only --scheduler needs it
 
         self.args = args
         self.client = Client(address, timeout=timeout)

@@ -4,12 +4,13 @@ from __future__ import annotations
 import sys
 from typing import Any, Callable, Mapping, Sequence
 
+from tqdm import tqdm
+
 __all__ = ["CampaignProgress", "progress_bar"]
 
 
 def progress_bar(total: int, desc: str, unit: str, enabled: bool, position: int = 0, leave=True):
     """A tqdm bar on stderr (shown on a terminal only when ``enabled``)."""
-    from tqdm import tqdm
 
     return tqdm(total=total, desc=desc, unit=unit, disable=None if enabled else True,
                 position=position, leave=leave, dynamic_ncols=True, file=sys.stderr)

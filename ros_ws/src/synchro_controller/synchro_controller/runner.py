@@ -72,14 +72,26 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.serialization import deserialize_message
+from rclpy.signals import SignalHandlerOptions
+from std_msgs.msg import Float64, String
+
+from synchro_bag.recorder import Recorder
+from synchro_msgs_py import conversions as conv
 from synchro_msgs_py import topics as ct
+from synchro_msgs_py.discovery import default_to_localhost
 from synchro_msgs_py.phases import TERMINAL
 from synchro_msgs_py.side_channels import DIAGNOSTIC_NAME, node_status_values
+from synchro_sim.params import PARAM_SPECS
 
 from .campaign import Campaign, CampaignError, RunSpec
 from .controller_process import ControllerProcess
 from .run_manifest import run_manifest
 from .run_state import EndReason, RunState
+from .sim_client import SimClient, SimClientError, SimTimeout
 from .sim_process import SimProcess
 from .stop_flag import StopFlag
 from .progress import CampaignProgress, progress_bar
@@ -166,17 +178,7 @@ class CampaignRunner:
 
     # ------------------------------------------------------------------ ROS setup
     def _setup_ros(self) -> None:
-        # rclpy loads here, not at import: `--validate` and the pure-Python tests need none of it
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.signals import SignalHandlerOptions
-
-        from synchro_bag.recorder import Recorder
-        from .sim_client import SimClient
-
         if not rclpy.ok():
-            from synchro_msgs_py.discovery import default_to_localhost
-
             default_to_localhost()
             rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
             self._owns_rclpy = True
@@ -215,8 +217,6 @@ class CampaignRunner:
 
     def _spin_until(self, pred, timeout: float, what: str, *, allow_stop: bool = True,
                     executor=None):
-        from .sim_client import SimTimeout
-
         try:
             return self.sim.spin_until(pred, timeout, what, allow_stop=allow_stop, executor=executor)
         except SimTimeout as exc:
@@ -229,16 +229,12 @@ class CampaignRunner:
         return self._sim.dead
 
     def _get_params(self, names: Sequence[str]) -> dict[str, Any]:
-        from .sim_client import SimClientError
-
         try:
             return self.sim.get_parameters(names)
         except SimClientError as exc:
             raise RunFailed(str(exc)) from None
 
     def _set_params(self, values: dict[str, float]) -> None:
-        from .sim_client import SimClientError
-
         if not values:
             return
         try:
@@ -259,8 +255,6 @@ class CampaignRunner:
             return
         if int(info.get("source_timestamp", 0) or 0) < run.reset_wall_ns:
             return  # a label of the run before the reset
-        from rclpy.serialization import deserialize_message
-        from std_msgs.msg import String
 
         run.trace.on_phase_label(deserialize_message(raw, String).data)
 
@@ -268,8 +262,6 @@ class CampaignRunner:
         run = self._run
         if run is None or not run.started:
             return
-        from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.serialization import deserialize_message
 
         values = node_status_values(deserialize_message(raw, DiagnosticArray), DIAGNOSTIC_NAME)
         if values is not None:
@@ -280,8 +272,6 @@ class CampaignRunner:
         run = self._run
         if run is None or run.profile is not None or (run.done and self.c.mode != "lockstep"):
             return
-        from rclpy.serialization import deserialize_message
-        from std_msgs.msg import Float64
 
         # kept with its source time: it may be delivered before tick 0 is, and the reset
         # time is known exactly only from the reset's answer (older ones are stale)
@@ -290,8 +280,6 @@ class CampaignRunner:
 
     def _on_tick(self, tick) -> None:
         """One paired tick (:class:`~synchro_controller.sim_client.Tick`): answer it or end the run."""
-        from synchro_msgs_py import conversions as conv
-
         run = self._run
         if run is None or run.done:
             return
@@ -362,8 +350,6 @@ class CampaignRunner:
                                 f"publisher was there during the run")
 
     def _run_one(self, spec: RunSpec, index: int) -> dict[str, Any]:
-        from .sim_client import SimClientError
-
         bag_dir = self.out_dir / spec.name
         period_s = self.period_ns * 1e-9
         n_max = int(math.ceil(spec.end.timeout * 1e9 / self.period_ns))
@@ -590,9 +576,6 @@ class CampaignRunner:
 
         False when stopped by a signal meanwhile. Raises RunFailed or CampaignError.
         """
-        from synchro_sim.params import PARAM_SPECS
-
-        from .sim_client import SimTimeout
 
         self._setup_ros()
         if not self.connect:
@@ -689,8 +672,6 @@ class CampaignRunner:
         self._sim.stop()
         node = getattr(self, "node", None)
         if node is not None:
-            import rclpy
-
             self.executor.shutdown(timeout_sec=1.0)
             self.srv_executor.shutdown(timeout_sec=1.0)
             self.node.destroy_node()
