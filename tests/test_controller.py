@@ -347,7 +347,6 @@ def test_realtime_run_records_every_message(domain, tmp_path):
 # case is forced, not waited for.
 
 
-
 def _float64_cdr(v: float) -> bytes:
     return b"\x00\x01\x00\x00" + struct.pack("<d", v)
 
