@@ -181,3 +181,18 @@ def test_what_is_not_encoded_keeps_the_per_tick_path():
         simulate(Params(), profiles.SequenceProfile([10.0, -1.0]))
     half = simulate(Params(), Custom())
     assert np.array_equal(half.commands[:50], 0.5 * np.minimum(2000.0 * half.t[:50], 400.0))
+
+
+def test_detent_override_held_again_and_seated_equals_per_tick():
+    """The detent gives way, the force drops so the sleeve stops on the flank and is held, then it gives way
+    again and seats: the transitions of 1f land inside compiled stretches and must keep the paths equal."""
+    p = Params(detent_spring_rate=5e4)
+    forces = [min(2.0 * k, 400.0) for k in range(39)] + [50.0] * 21 + [150.0] * 400
+    compiled = simulate(p, profiles.SequenceProfile(forces), t_end=len(forces) * 1e-3)
+    per_tick = simulate(p, PerTick(profiles.SequenceProfile(forces)), t_end=len(forces) * 1e-3)
+    assert_identical(compiled, per_tick)
+    u = compiled.x_s - compiled.x_r - p.cone_clearance
+    in_1f = np.array([ph == "1f" for ph in compiled.phase])
+    held = u[in_1f & (np.arange(u.size) > 45) & (np.arange(u.size) < 60)]
+    assert held.size and np.all(held > 0.0) and np.ptp(held) == 0.0  # held part-way on the flank
+    assert compiled.energy["detent_work"] > 0.0 and compiled.t_engaged is not None
