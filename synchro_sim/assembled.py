@@ -24,6 +24,9 @@ from .params import Params
 #: Parameter sets whose systems are kept (most recently used last). A study cycles
 #: through many sets; each set's systems take a few tens of kB.
 MAX_PARAMETER_SETS = 64
+#: Entries kept per set: a key may hold a continuous state (the detent's travel when it held), so
+#: the runs of one set under ever other commands would otherwise add entries without end.
+MAX_ENTRIES = 512
 
 _FIELDS = tuple(f.name for f in dataclasses.fields(Params))
 _PACK = struct.Struct(f"<{len(_FIELDS)}d").pack
@@ -45,6 +48,9 @@ def assembled(p: Params) -> tuple[dict, dict]:
             _CACHE.popitem(last=False)
     else:
         _CACHE.move_to_end(key)
+        if len(entry[0]) + len(entry[1]) > MAX_ENTRIES:
+            entry[0].clear()
+            entry[1].clear()
     return entry
 
 
