@@ -471,8 +471,8 @@ def advance_packed(t0, t_target, n, q, v, e, g, force, tol, fbuf, ibuf, ebuf, ou
 # Compiled driver loop for open-loop profiles (synchro_sim.openloop). It runs the ticks of
 # synchro_sim.simulate.simulate -- profile, sample, step_to's substep loop with its substep rule
 # (dt_max, or film_step's in the film phases) -- without returning to Python until an event fires,
-# and calls the same film_step/evaluate/advance as the per-tick path, so both give the same bits. The event, and the rest of its tick, are the
-# stepper's (Stepper._transition, Stepper.step_to).
+# and calls the same film_step/evaluate/advance as the per-tick path, so both give the same bits.
+# The event, and the rest of its tick, are the stepper's (Stepper._transition, Stepper.step_to).
 
 #: Columns of one recorded sample: t, q (5), qd (5), then the multiplier slots, then REC_TAIL.
 REC_HEAD = 11
