@@ -258,40 +258,21 @@ def advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fki
     ``acc``, ``lam``, ``pw``, ``aux`` receive the evaluation at the returned
     state. Returns (time reached, index of the event fired or -1).
     """
-    return advance_in(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
-                      rows, rows2, use_min, tol, acc, lam, pw, aux,
-                      np.empty(advance_scratch_size(g.shape[0], lam.shape[0])))
-
-
-@njit(cache=True)
-def advance_scratch_size(ne, m):
-    """Length of the scratch of advance_in for ``ne`` event rows and ``m`` constraint rows."""
-    return 2 * (5 + 5 + 9 + ne) + 5 + m + 9 + 3 + WORK_SIZE
-
-
-@njit(cache=True)
-def advance_in(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
-               rows, rows2, use_min, tol, acc, lam, pw, aux, scratch):
-    """advance() with its temporaries in ``scratch`` (advance_scratch_size), so a loop allocates nothing."""
     h = (t_target - t0) / n
     ne = g.shape[0]
-    m = lam.shape[0]
-    qn = scratch[0:5]
-    vn = scratch[5:10]
-    en = scratch[10:19]
-    gn = scratch[19:19 + ne]
-    o = 19 + ne
-    qt = scratch[o:o + 5]
-    vt = scratch[o + 5:o + 10]
-    et = scratch[o + 10:o + 19]
-    gt = scratch[o + 19:o + 19 + ne]
-    o += 19 + ne
-    acc_t = scratch[o:o + 5]
-    lam_t = scratch[o + 5:o + 5 + m]
-    o += 5 + m
-    pw_t = scratch[o:o + 9]
-    aux_t = scratch[o + 9:o + 12]
-    work = scratch[o + 12:o + 12 + WORK_SIZE]
+    qn = np.empty(5)
+    vn = np.empty(5)
+    en = np.empty(9)
+    gn = np.empty(ne)
+    qt = np.empty(5)
+    vt = np.empty(5)
+    et = np.empty(9)
+    gt = np.empty(ne)
+    acc_t = np.empty(5)
+    lam_t = np.empty(lam.shape[0])
+    pw_t = np.empty(9)
+    aux_t = np.empty(3)
+    work = np.empty(WORK_SIZE)
     t = t0
     for k in range(n):
         rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
@@ -641,7 +622,6 @@ def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, rule, okind, f
     h_max = fs[FS_H_MAX]
     tol = fs[FS_TOL]
     t_target = fs[FS_T_TARGET]
-    scratch = np.empty(advance_scratch_size(g.shape[0], m))
     k = ist[IS_K]
     nrec = ist[IS_NREC]
     valid = ist[IS_VALID]
@@ -685,8 +665,8 @@ def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, rule, okind, f
                         break
                 if fired == -2:
                     break
-            t, fired = advance_in(t, target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G,
-                                  phi, c, S, rows, rows2, use_min, tol, acc, lam, pw, aux, scratch)
+            t, fired = advance(t, target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G,
+                               phi, c, S, rows, rows2, use_min, tol, acc, lam, pw, aux)
             valid = 1
             if fired >= 0:
                 break
