@@ -20,7 +20,7 @@ import math
 import numpy as np
 
 from . import kernel
-from .constraints import CONSTRAINT_INDEX, PHASE_CONSTRAINTS, VARIANTS, TH_G, TH_R, TH_S, X_R, X_S, chamfer_rate, row
+from .constraints import CONSTRAINT_INDEX, TH_G, TH_R, TH_S, X_R, X_S, chamfer_rate, phase_rows, row
 from .forces import presync_torque, prescribed_sleeve, squeeze_film_coefficient, viscous_torque_coefficient
 from .params import Params
 
@@ -41,6 +41,10 @@ N_ENERGY = len(ENERGY_TERMS)
 _VISCOUS_PHASES = frozenset({"1a", "1b", "1c", "1d", "1e"})
 _FILM_PHASES = frozenset({"1c", "1d", "1e"})
 _DRY_CONE_PHASES = frozenset({"1f", "2"})
+#: By layout: sub-phases with the film's shear torque, with its squeeze force (the modified layout
+#: holds the ring at d_vis through 1a and 1f, and the sleeve squeezes the film from 1b on).
+LAYOUT_VISCOUS_PHASES = {"generic": _VISCOUS_PHASES, "modified": frozenset({"1c", "1a", "1f", "1b", "1d", "1e"})}
+LAYOUT_FILM_PHASES = {"generic": _FILM_PHASES, "modified": frozenset({"1b", "1d", "1e"})}
 
 
 class PhaseSystem:
@@ -75,7 +79,7 @@ class PhaseSystem:
         self.phase = phase
         self.variant = variant
         self.cone_slip_sign = cone_slip_sign
-        names = VARIANTS[(phase, variant)] if variant else PHASE_CONSTRAINTS[phase]
+        names = phase_rows(p, phase, variant)
         if cone_state in ("slipping", "open"):
             names = tuple(n for n in names if n != "cone_stick")
         if cone_state == "open":
@@ -94,24 +98,32 @@ class PhaseSystem:
 
         w = np.zeros((5, m))
         d = p.shift_direction
-        self.dry_cone = ((phase in _DRY_CONE_PHASES and "cone_stick" not in names)
-                         or (cone_slipping and "cone_contact" in names))
+        self.dry_cone = "cone_contact" in names and ((phase in _DRY_CONE_PHASES and "cone_stick" not in names)
+                                                     or cone_slipping)
         self.cone_slot = self.names.index("cone_contact") if "cone_contact" in self.names else -1
         fric_cols = []
         if self.dry_cone:
             j = self.cone_slot
             tq = cone_slip_sign * p.cone_torque_per_axial_force
-            w[TH_S, j] = -tq
-            w[TH_R, j] = tq
+            # the faster body of the cone pair is braked: sleeve on ring, or (modified) ring on gear
+            fast, slow = (TH_R, TH_G) if p.modified else (TH_S, TH_R)
+            w[fast, j] = -tq
+            w[slow, j] = tq
             fric_cols.append((j, "cone"))
         mu_b, tb = p.mu_chamfer, math.tan(p.chamfer_angle)
-        for name, pusher_x, pusher_th, e in (("chamfer", X_R, TH_R, 1.0), ("engaging_chamfer", X_S, TH_S, flank)):
+        # (row, pusher x, pusher theta, pushed x or -1, pushed theta, flank): the modified layout's blocker
+        # chamfer is the sleeve's on the ring, which also moves axially
+        blocker = ("chamfer", X_S, TH_S, X_R, TH_R, 1.0) if p.modified else ("chamfer", X_R, TH_R, -1, TH_G, 1.0)
+        for name, pusher_x, pusher_th, pushed_x, pushed_th, e in (
+                blocker, ("engaging_chamfer", X_S, TH_S, -1, TH_G, flank)):
             if name in self.names:
                 j = self.names.index(name)
                 # friction opposes the pusher's sliding along the flank
                 w[pusher_x, j] = -slide_sign * mu_b * e * d / p.chamfer_radius
+                if pushed_x >= 0:
+                    w[pushed_x, j] = slide_sign * mu_b * e * d / p.chamfer_radius
                 w[pusher_th, j] = slide_sign * mu_b * tb
-                w[TH_G, j] = -slide_sign * mu_b * tb
+                w[pushed_th, j] = -slide_sign * mu_b * tb
                 fric_cols.append((j, "chamfer"))
         self.w = w
 
@@ -128,8 +140,8 @@ class PhaseSystem:
         self.s_inv = np.linalg.inv((phi * minv) @ phi.T)
         self.G = (minv[:, None] * phi.T) @ self.s_inv  # M^-1 Phi^T (Phi M^-1 Phi^T)^-1
 
-        film = phase in _FILM_PHASES or (phase == "1a" and variant == "held")
-        flags = np.array([phase in _VISCOUS_PHASES, film, phase == "1e"], dtype=np.int64)
+        film = phase in LAYOUT_FILM_PHASES[p.layout] or (phase == "1a" and variant == "held")
+        flags = np.array([phase in LAYOUT_VISCOUS_PHASES[p.layout], film, phase == "1e"], dtype=np.int64)
         # c(h) = k_sq / h^3 and c_t(h) = k_vt / h
         self.presync_torque = presync_torque(p) if phase == "1a" else 0.0
         self.pa = kernel.pack_params(p, viscous_torque_coefficient(p, 1.0), squeeze_film_coefficient(p, 1.0),

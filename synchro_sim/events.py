@@ -50,6 +50,7 @@ CONE_EVENTS: dict[str, tuple[tuple[str, str], ...]] = {
     "slipping": (("cone-open", "cone contact force would turn tensile: the ring separates"),
                  ("stick", "cone relative speed returns to zero: the cone sticks again")),
     "open": (("cone-close", "cone gap closes again"),),
+    "unloaded": (),  # modified layout: the sleeve has passed the ring, nothing presses the ring on the cone
     "stuck-blocked": (("slip+", "stuck cone torque exceeds its static capacity (sleeve drives the ring)"),
                       ("slip-", "stuck cone torque exceeds its static capacity (ring drives the sleeve)")),
     "": (),
@@ -97,10 +98,30 @@ EVENTS: dict[str, tuple[tuple[str, str], ...]] = {
 }
 
 
-def table(phase: str, variant: str, cone: str = "") -> tuple[tuple[str, str], ...]:
+#: The modified layout of Fig. 9 (docs/model.md, section 12): the sub-phases up to main
+#: synchronization in the order 1c, 1a, 1f, 1b, 1d, 1e; from 2 on as the generic layout.
+MODIFIED_EVENTS: dict[str, tuple[tuple[str, str], ...]] = {
+    **EVENTS,
+    "1c": (("1a", "the struts carry the ring onto the film (cone gap d_vis)"),),
+    "1a": (("1f", "ring reaches its lug stop in the hub (indexed)"),
+           (CLASH, "shift force overrides the detent before the ring has indexed (presynchronization failed)")),
+    "1f": (("1b", "shift force reaches the detent resistance: the sleeve leaves the struts"),),
+    "1b": (("1d", "sleeve chamfers touch the ring chamfers"),),
+    "1d": (("1e", "cone gap reaches h_min"),),
+    "1e": (("2", "cone gap closes (dry contact)"),),
+    "3a": (("pass", "sleeve chamfers pass the ring chamfers: the cone unloads"),) + EVENTS["3a"][1:],
+    "3a-open": (("pass", "sleeve chamfers pass the ring chamfers: the cone unloads"),) + EVENTS["3a-open"][1:],
+}
+LAYOUT_EVENTS = {"generic": EVENTS, "modified": MODIFIED_EVENTS}
+#: Sub-phases whose event rows differ in the modified layout (3a's differ too, in EventSpec).
+_MODIFIED_PRESYNC = frozenset({"1c", "1a", "1f", "1b", "1d", "1e"})
+
+
+def table(phase: str, variant: str, cone: str = "", layout: str = "generic") -> tuple[tuple[str, str], ...]:
     """The (target, reason) rows of a sub-phase; ``cone`` is "stuck", "slipping" or "" (see CONE_EVENTS)."""
-    key = f"{phase}-{variant}" if f"{phase}-{variant}" in EVENTS else phase
-    return EVENTS[key] + CONE_EVENTS[cone]
+    events = LAYOUT_EVENTS[layout]
+    key = f"{phase}-{variant}" if f"{phase}-{variant}" in events else phase
+    return events[key] + CONE_EVENTS[cone]
 
 
 class EventSpec:
@@ -142,7 +163,9 @@ class EventSpec:
             r[_Q + X_S], r[_Q + X_R], r[_C] = 1.0, -1.0, const - p.cone_clearance
 
         lam = {n: _L + j for j, n in enumerate(names)}
-        if phase == "1a":
+        if p.modified and phase in _MODIFIED_PRESYNC:
+            self._modified_rows(p, phase, new)
+        elif phase == "1a":
             r = new()
             r[_Q + TH_R], r[_Q + TH_G], r[_C] = d, -d, -p.index_clearance
             r = new()
@@ -184,7 +207,7 @@ class EventSpec:
             r[_Q + X_S], r[_C] = 1.0, -p.engaging_teeth_end
             r = new()
             r[_Q + X_S], r[_C] = -1.0, p.engaging_teeth_start - CONTACT_GAP
-        elif phase in ("3a", "3b"):
+        elif phase in ("3a", "3b") and not (p.modified and phase == "3a"):
             x_p = X_R if phase == "3a" else X_S
             e = d * (1.0 if phase == "3a" else flank)  # the sense in which the chamfer pushes the gear
             r = new()
@@ -203,6 +226,19 @@ class EventSpec:
                 r[_Q + X_R], r[_C] = -1.0, p.chamfer_clearance - CONTACT_GAP
             else:  # back off the engaging teeth
                 r[_Q + X_S], r[_C] = -1.0, p.engaging_teeth_start - CONTACT_GAP
+        elif phase == "3a":  # modified: the sleeve chamfer pushes the ring (on the cone) and the stuck gear
+            r = new()
+            r[_Q + X_S], r[_Q + X_R], r[_C] = 1.0, -1.0, -(p.chamfer_clearance + p.ring_chamfer_length)
+            r = new()
+            if variant == "open":
+                a, c = chamfer_row
+                r[_Q:_Q + 5], r[_C] = d * np.asarray(a), -d * c - CONTACT_GAP
+            else:
+                r[lam["chamfer"]] = -d
+                r = new()
+                r[_V + X_S], r[_V + X_R], r[_C] = -slide_sign, slide_sign, -SLIDE_EPS
+            r = new()  # the sleeve back on the ring chamfers' index: blocked again
+            r[_Q + X_S], r[_Q + X_R], r[_C] = -1.0, 1.0, p.chamfer_clearance - CONTACT_GAP
         elif phase == "3c":
             r = new()
             r[_Q + X_S], r[_C] = 1.0, -p.engaging_mesh_start
@@ -223,10 +259,14 @@ class EventSpec:
         elif cone == "slipping":
             r = new()
             sg = d if cone_slip_sign is None else cone_slip_sign
-            r[_V + TH_S], r[_V + TH_R], r[_C] = -sg, sg, -STICK_SPEED_EPS
+            fast, slow = (TH_R, TH_G) if p.modified else (TH_S, TH_R)
+            r[_V + fast], r[_V + slow], r[_C] = -sg, sg, -STICK_SPEED_EPS
         elif cone == "open":
             r = new()
-            r[_Q + X_S], r[_Q + X_R], r[_C] = 1.0, -1.0, -p.cone_clearance - CONTACT_GAP
+            if p.modified:
+                r[_Q + X_R], r[_C] = 1.0, -p.cone_clearance - CONTACT_GAP
+            else:
+                r[_Q + X_S], r[_Q + X_R], r[_C] = 1.0, -1.0, -p.cone_clearance - CONTACT_GAP
         n = len(rows)
         self.rows = np.array(rows)
         self.rows2 = np.array([r2 if r2 is not None else np.zeros(N_COEF) for r2 in rows2])
@@ -238,6 +278,32 @@ class EventSpec:
         from . import kernel
 
         self.ebuf = kernel.pack_events(self.rows, self.rows2)
+
+    @staticmethod
+    def _modified_rows(p: Params, phase: str, new) -> None:
+        """Rows of 1a-1f in the modified layout (docs/model.md, section 12); from 2 on the shared ones."""
+        d = p.shift_direction
+
+        def gap_plus(r, const):  # const - s_m, s_m = d_alpha - x_r
+            r[_Q + X_R], r[_C] = 1.0, const - p.cone_clearance
+
+        if phase == "1c":
+            gap_plus(new(), p.viscous_clearance)
+        elif phase == "1a":
+            r = new()  # the ring, dragged towards the gear speed, reaches its lug stop: d (theta_s - theta_r) = B_ang
+            r[_Q + TH_S], r[_Q + TH_R], r[_C] = d, -d, -p.index_clearance
+            r = new()
+            r[_F], r[_C] = 1.0, -p.detent_force
+        elif phase == "1f":
+            r = new()
+            r[_F], r[_C] = 1.0, -p.detent_force
+        elif phase == "1b":
+            r = new()
+            r[_Q + X_S], r[_Q + X_R], r[_C] = 1.0, -1.0, -p.chamfer_clearance
+        elif phase == "1d":
+            gap_plus(new(), p.mixed_clearance)
+        elif phase == "1e":
+            gap_plus(new(), 0.0)
 
     def values(self, q, v, lam, force: float) -> np.ndarray:
         """Event function values at one state (``lam`` may be None if not needed)."""

@@ -16,8 +16,8 @@ import numpy as np
 from numba import njit
 
 # layout of the packed parameter vector (see pack_params)
-_GAP0, _HMIX, _FS, _FR, _VSC, _KVT, _KSQ, _MU, _CTQ, _CS, _CR, _CG, _W0, _AMP, _OM, _PH, _TPRE, _WPRE = range(18)
-N_PACKED = 18
+_GAP0, _HMIX, _FS, _FR, _VSC, _KVT, _KSQ, _MU, _CTQ, _CS, _CR, _CG, _W0, _AMP, _OM, _PH, _TPRE, _WPRE, _LAY = range(19)
+N_PACKED = 19
 #: Scratch of one RK4 substep: 10 states of 5, 4 power vectors of 9, aux, and 4 m for m <= 8 rows.
 WORK_SIZE = 5 * 10 + 9 * 4 + 3 + 4 * 8
 
@@ -33,6 +33,7 @@ def pack_params(p, k_vt: float, k_sq: float, t_pre: float = 0.0) -> np.ndarray:
         p.sleeve_splash_loss, p.ring_drag_loss, p.gear_splash_loss,
         p.sleeve_speed, p.vibration_amplitude, 2.0 * math.pi * p.vibration_frequency, p.vibration_phase,
         t_pre, p.presync_speed_scale,
+        1.0 if p.modified else 0.0,  # _LAY: the film and the cone act between ring and gear (Fig. 9)
     ])
 
 
@@ -65,8 +66,15 @@ def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, p
     vr = v[2]
     wr = v[3]
     wg = v[4]
-    gap = pa[_GAP0] - (q[0] - q[2])
-    dw = ws - wr
+    modified = pa[_LAY] != 0.0
+    if modified:  # the cone pair is ring and gear; the gear does not move axially
+        gap = pa[_GAP0] - q[2]
+        dw = wr - wg
+        v_sq = vr
+    else:
+        gap = pa[_GAP0] - (q[0] - q[2])
+        dw = ws - wr
+        v_sq = vs - vr
     f_s = pa[_FS] * math.tanh(vs / pa[_VSC]) if pa[_FS] != 0.0 else 0.0
     f_r = pa[_FR] * math.tanh(vr / pa[_VSC]) if pa[_FR] != 0.0 else 0.0
     f_film = 0.0
@@ -76,7 +84,7 @@ def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, p
         h = gap if gap > pa[_HMIX] else pa[_HMIX]
         m_visc = pa[_KVT] / h * dw
         if flags[1]:
-            f_film = pa[_KSQ] / (h * h * h) * (vs - vr)
+            f_film = pa[_KSQ] / (h * h * h) * v_sq
             if flags[2]:
                 share = 1.0 - gap / pa[_HMIX] if gap > 0.0 else 1.0
                 if share < 0.0:
@@ -90,11 +98,18 @@ def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, p
     if pa[_TPRE] != 0.0:
         m_visc += pa[_TPRE] * math.tanh(dw / pa[_WPRE])
         pre_axial = pa[_TPRE] / pa[_CTQ]  # F_pre = T_pre / (mu r_c / sin(alpha))
-    q0_0 = force - f_s - f_film
-    q0_1 = -pa[_CS] * ws - m_visc - t_mix
-    q0_2 = -f_r + f_film
-    q0_3 = -pa[_CR] * wr + m_visc + t_mix
-    q0_4 = -pa[_CG] * wg
+    if modified:
+        q0_0 = force - f_s
+        q0_1 = -pa[_CS] * ws
+        q0_2 = -f_r - f_film
+        q0_3 = -pa[_CR] * wr - m_visc - t_mix
+        q0_4 = -pa[_CG] * wg + m_visc + t_mix
+    else:
+        q0_0 = force - f_s - f_film
+        q0_1 = -pa[_CS] * ws - m_visc - t_mix
+        q0_2 = -f_r + f_film
+        q0_3 = -pa[_CR] * wr + m_visc + t_mix
+        q0_4 = -pa[_CG] * wg
     for i in range(5):
         acc[i] = (P[i, 0] * q0_0 + P[i, 1] * q0_1 + P[i, 2] * q0_2 + P[i, 3] * q0_3 + P[i, 4] * q0_4
                   + pg[i] * a_ref)
@@ -114,7 +129,7 @@ def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, p
     powers[1] = -lam[0] * ws
     powers[2] = pa[_CS] * ws * ws + pa[_CR] * wr * wr + pa[_CG] * wg * wg
     powers[3] = f_s * vs + f_r * vr
-    powers[4] = f_film * (vs - vr)
+    powers[4] = f_film * v_sq
     powers[5] = m_visc * dw
     powers[6] = t_mix * dw
     powers[7] = cone_loss

@@ -30,7 +30,7 @@ from . import kernel
 from .constraints import CONSTRAINTS
 from .params import Params
 from .profiles import OpenLoopCode, phase_class, store_open_loop_state
-from .stepper import _FILM_STEP_PHASES, EVENT_TOL, Stepper
+from .stepper import EVENT_TOL, LAYOUT_FILM_STEP_PHASES, Stepper
 
 _NSLOT = len(CONSTRAINTS)
 _NCOL = kernel.REC_HEAD + _NSLOT + kernel.REC_TAIL
@@ -38,8 +38,8 @@ _O = kernel.REC_HEAD + _NSLOT
 #: The recorded series after the multiplier slots, in the column order of kernel._record.
 _TAIL = ("shift_force", "cone_torque", "cone_normal_force", "chamfer_force", "spline_torque", "drive_torque",
          "slip", "friction_power")
-#: Sub-phases whose substep Stepper.step_to takes from the state: their ticks run in Python.
-_STATE_SUBSTEP_PHASES = _FILM_STEP_PHASES | {"1a"}
+#: Sub-phases whose substep Stepper.step_to takes from the state, by layout: their ticks run in Python.
+_STATE_SUBSTEP_PHASES = {layout: phases | {"1a"} for layout, phases in LAYOUT_FILM_STEP_PHASES.items()}
 
 
 def _put_row(row: np.ndarray, sample: tuple, command: float) -> str:
@@ -87,7 +87,7 @@ class _OpenLoopRun:
     def _compiled_substeps(self) -> bool:
         """The compiled loop's substep rule (dt_max only) is the stepper's in the current sub-phase."""
         st = self.st
-        return st.phase not in _STATE_SUBSTEP_PHASES and math.isinf(st._film_step())
+        return st.phase not in _STATE_SUBSTEP_PHASES[st.params.layout] and math.isinf(st._film_step())
 
     def _command(self, k: int) -> float:
         st, code = self.st, self.code

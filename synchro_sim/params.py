@@ -38,20 +38,34 @@ class ParamSpec:
     unit : str
         SI unit (``"1"`` for dimensionless).
     minimum, maximum : float
-        Inclusive allowed range.
+        Inclusive allowed range (NaN for a parameter with ``choices``).
     description : str
         One line; names the paper's symbol where there is one.
+    choices : tuple of str
+        For a string parameter (``layout``): its allowed values; empty for a number.
     """
 
     name: str
-    default: float
+    default: Any
     unit: str
     minimum: float
     maximum: float
     description: str
+    choices: tuple[str, ...] = ()
 
-    def check(self, value: Any) -> float:
-        """Return ``value`` as float, or raise ``ValueError`` naming the field."""
+    @property
+    def is_choice(self) -> bool:
+        """The parameter is a string out of :attr:`choices`, not a number."""
+        return bool(self.choices)
+
+    def check(self, value: Any) -> Any:
+        """Return ``value`` as float (or as one of ``choices``), or raise ``ValueError`` naming the field."""
+        if self.choices:
+            if not isinstance(value, str) or value not in self.choices:
+                raise ValueError(
+                    f"parameter {self.name!r} = {short_repr(value)} is not one of the allowed values "
+                    f"{', '.join(self.choices)}")
+            return value
         unit = "" if self.unit == "1" else f" {self.unit}"
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ValueError(
@@ -69,8 +83,18 @@ def _p(name, default, unit, lo, hi, description):
     return ParamSpec(name, float(default), unit, float(lo), float(hi), description)
 
 
+def _choice(name, default, choices, description):
+    return ParamSpec(name, default, "-", math.nan, math.nan, description, tuple(choices))
+
+
+#: The synchronizer layouts (docs/model.md, sections 4 and 12).
+LAYOUTS: tuple[str, ...] = ("generic", "modified")
+
+
 #: The declaration table. Order is the order of the dataclass fields.
 PARAM_SPECS: tuple[ParamSpec, ...] = (
+    # --- layout (docs/model.md, section 12)
+    _choice("layout", "generic", LAYOUTS, "synchronizer layout: generic (paper sections 2-4: cone between sleeve and ring, blocker chamfers between ring and gear) or modified (Fig. 9, the validation rig: blocker chamfers between sleeve and ring, cone between ring and gear)"),
     # --- inertia (Table 2)
     _p("sleeve_mass", 1.5, "kg", 1e-3, 100, "m_s, engaging sleeve mass"),
     _p("ring_mass", 0.5, "kg", 1e-3, 100, "m_r, synchronizer ring mass"),
@@ -208,8 +232,20 @@ class _ParamsMethods:
         return 1 if self.sleeve_speed > self.gear_speed_initial else -1
 
     @property
+    def modified(self) -> bool:
+        """The modified layout of Fig. 9 (ring indexed to the sleeve, cone between ring and gear)."""
+        return self.layout == "modified"
+
+    @property
     def ring_index_relative_initial(self) -> float:
-        """Initial theta_r - theta_g, rad: d B_ang ring_index_start + ring_index_offset_initial."""
+        """Initial angle of the ring against the body it is indexed to, rad.
+
+        Generic layout: theta_r - theta_g = d B_ang ring_index_start + ring_index_offset_initial.
+        Modified layout: theta_r - theta_s = ring_index_offset_initial (the struts hold the ring
+        centred in its hub lugs).
+        """
+        if self.modified:
+            return self.ring_index_offset_initial
         return self.shift_direction * self.index_clearance * self.ring_index_start + self.ring_index_offset_initial
 
     @property
@@ -287,8 +323,8 @@ class _ParamsMethods:
         return self.engaging_teeth_end + self.engaging_entry_length
 
     # --- conversions
-    def to_dict(self) -> dict[str, float]:
-        """Plain ``{name: value}`` in SI units, in declaration order."""
+    def to_dict(self) -> dict[str, Any]:
+        """Plain ``{name: value}`` in SI units (``layout``: a string), in declaration order."""
         return {s.name: getattr(self, s.name) for s in PARAM_SPECS}
 
     def replace(self, **changes: Any) -> "Params":
@@ -338,7 +374,7 @@ class _ParamsMethods:
 
 Params = dataclasses.make_dataclass(
     "Params",
-    [(s.name, float, dataclasses.field(default=s.default)) for s in PARAM_SPECS],
+    [(s.name, str if s.is_choice else float, dataclasses.field(default=s.default)) for s in PARAM_SPECS],
     bases=(_ParamsMethods,),
     frozen=True,
 
@@ -363,8 +399,9 @@ def _reject_unknown(keys) -> None:
 def specs_yaml() -> str:
     """Every parameter with default, unit, range and description, as YAML."""
     doc = {
-        s.name: {"default": s.default, "unit": s.unit, "range": [s.minimum, s.maximum],
-                 "description": s.description}
+        s.name: ({"default": s.default, "choices": list(s.choices), "description": s.description} if s.is_choice
+                 else {"default": s.default, "unit": s.unit, "range": [s.minimum, s.maximum],
+                       "description": s.description})
         for s in PARAM_SPECS
     }
     return yaml.safe_dump(doc, sort_keys=False, width=120)

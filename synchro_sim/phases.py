@@ -12,6 +12,14 @@ from dataclasses import dataclass
 #: Sub-phase labels in the order a feasible run visits them.
 PHASES: tuple[str, ...] = ("1a", "1b", "1c", "1d", "1e", "1f", "2", "3a", "3b", "3c", "4")
 
+#: Sub-phase labels in the order a feasible run visits them, by layout. The modified layout of
+#: Fig. 9 (paper section 5): axial indexing before angular indexing, the spring (detent) before the
+#: viscous friction, and the sleeve's free flight to the ring chamfers once the detent has given.
+LAYOUT_PHASES: dict[str, tuple[str, ...]] = {
+    "generic": PHASES,
+    "modified": ("1c", "1a", "1f", "1b", "1d", "1e", "2", "3a", "3b", "3c", "4"),
+}
+
 #: Terminal states (not sub-phases: no dynamics are integrated in them).
 ENGAGED = "engaged"
 CLASH = "clash"
@@ -33,6 +41,23 @@ PHASE_NAMES: dict[str, str] = {
     ENGAGED: "fully engaged",
     CLASH: "clash (infeasible synchronization)",
 }
+
+#: Label -> name where the modified layout's sub-phase is another physical step.
+MODIFIED_PHASE_NAMES: dict[str, str] = {
+    **PHASE_NAMES,
+    "1c": "axial indexing of the ring (the struts carry it onto the film)",
+    "1a": "angular indexing of the ring (to its lug stop in the hub)",
+    "1f": "spring (detent) force build-up",
+    "1b": "free flight of the sleeve to the ring chamfers",
+    "3a": "blocker release and engaging-teeth clearance (the sleeve passes the ring chamfers)",
+}
+
+
+
+def phase_name(label: str, layout: str = "generic") -> str:
+    """Human-readable name of a sub-phase (or terminal state) in a layout; "" if unknown."""
+    return (MODIFIED_PHASE_NAMES if layout == "modified" else PHASE_NAMES).get(label, "")
+
 
 #: Label -> wire code. 1..11 for the sub-phases, 20 engaged, 21 clash.
 PHASE_CODES: dict[str, int] = {label: i + 1 for i, label in enumerate(PHASES)}

@@ -12,7 +12,7 @@ from .constraints import CONSTRAINTS
 from .outcome import Outcome, run_outcome
 from .outputs import csv_number
 from .params import Params
-from .phases import PHASE_NAMES, PhaseEvent
+from .phases import PhaseEvent, phase_name
 from .stepper import Clash
 from .thermal import CONE_ENERGY_TERMS, ConeThermal, cone_thermal
 
@@ -171,6 +171,7 @@ class SimResult:
     def to_json_dict(self) -> dict:
         """The summary written by ``synchro-sim run --json``."""
         return {
+            "layout": self.params.layout,
             "t_sync": self.t_sync,
             "t_engaged": self.t_engaged,
             "t_first_zero_slip": self.t_first_zero_slip,
@@ -208,13 +209,13 @@ class SimResult:
         lines = [f"{'phase':<6}{'start ms':>10}{'end ms':>10}{'duration ms':>13}  name"]
         for s in self.phases:
             lines.append(f"{s.name:<6}{s.t_start * 1e3:>10.3f}{s.t_end * 1e3:>10.3f}{s.duration * 1e3:>13.3f}"
-                         f"  {PHASE_NAMES.get(s.name, '')}")
+                         f"  {phase_name(s.name, self.params.layout)}")
         return "\n".join(lines)
 
     def summary(self) -> str:
         """Verdict and key times, one line each."""
         fmt = lambda x: "-" if x is None else f"{x * 1e3:.3f} ms"  # noqa: E731
-        lines = [f"t_sync    {fmt(self.t_sync)}", f"t_engaged {fmt(self.t_engaged)}"]
+        lines = [f"layout    {self.params.layout}", f"t_sync    {fmt(self.t_sync)}", f"t_engaged {fmt(self.t_engaged)}"]
         if self.t_first_zero_slip is not None and self.t_first_zero_slip != self.t_sync:
             lines.append(f"first zero slip {fmt(self.t_first_zero_slip)}; the cone stuck and slipped again "
                          f"({self.stick_slip_transitions} stick-slip transitions)")
@@ -237,10 +238,10 @@ class SimResult:
         return "\n".join(lines)
 
 
-def spans_from_events(events: list[PhaseEvent], t_last: float) -> list[PhaseSpan]:
-    """Visited sub-phases from the event list (1a starts at 0)."""
+def spans_from_events(events: list[PhaseEvent], t_last: float, first: str = "1a") -> list[PhaseSpan]:
+    """Visited sub-phases from the event list (``first`` starts at 0: 1a, or 1c in the modified layout)."""
     spans = []
-    current, start = "1a", 0.0
+    current, start = first, 0.0
     for e in events:
         spans.append(PhaseSpan(current, start, e.t))
         current, start = e.after, e.t

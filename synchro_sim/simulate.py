@@ -11,7 +11,7 @@ from .openloop import run_open_loop
 from .params import Params
 from .profiles import Observation, Profile, SequenceProfile, encode_open_loop
 from .result import SimResult, spans_from_events
-from .phases import ENGAGED
+from .phases import ENGAGED, LAYOUT_PHASES
 from .stepper import DEFAULT_DT_MAX, Stepper
 from .synchronization import final_sync_time
 
@@ -44,7 +44,7 @@ def _result(st: Stepper, series: dict, phase: list, commands, t_end: float, stop
     """The run's result from its recorded series and the stepper's final state (both paths of simulate())."""
     return SimResult(
         params=st.params, phase=phase, events=list(st.events),
-        phases=spans_from_events(st.events, st.t),
+        phases=spans_from_events(st.events, st.t, LAYOUT_PHASES[st.params.layout][0]),
         t_sync=final_sync_time(st.stick_log, engaged=st.phase == ENGAGED, clashed=st.clash is not None),
         t_engaged=st.t_engaged,
         t_first_zero_slip=st.t_first_zero_slip, stick_slip_transitions=st.stick_log.transitions,

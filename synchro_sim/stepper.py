@@ -24,7 +24,7 @@ from .thermal import CONE_ENERGY_TERMS, ring_temperature
 from .events import STICK_PHASES, EventSpec, table as event_table
 from .forces import prescribed_sleeve, squeeze_film_coefficient
 from .params import Params
-from .phases import CLASH, ENGAGED, PHASES, TERMINAL, PhaseEvent
+from .phases import CLASH, ENGAGED, LAYOUT_PHASES, PHASES, TERMINAL, PhaseEvent
 from .profiles import Observation
 from .synchronization import ConeStickLog, final_sync_time, live_sync_time
 
@@ -55,6 +55,8 @@ _FILM_TAU_STEP = 0.25
 #: Substeps taken at the film's step before it is chosen again.
 _FILM_CHUNK = 3
 _FILM_STEP_PHASES = frozenset({"1c", "1d", "1e"})
+#: ... by layout: in the modified one the sleeve squeezes the ring's film from 1b on.
+LAYOUT_FILM_STEP_PHASES = {"generic": _FILM_STEP_PHASES, "modified": frozenset({"1b", "1d", "1e"})}
 
 #: Substeps per driveline vibration period at least (RK4 resolves the sine). 40 keeps the
 #: energy ledger closed to 1e-6 of its largest term at 100 Hz up to 60 rad/s (20 left 1.6e-5).
@@ -136,6 +138,8 @@ class Stepper:
         """
         p = self.params
         h = math.inf
+        if p.modified:
+            return self._film_step_modified()
         if self.phase == "1a" and p.presync_force > 0.0:
             # the presynchronizer's friction turns with the sign of omega_s - omega_r over presync_speed_scale
             dw = abs(self._v[TH_S] - self._v[TH_R])
@@ -155,6 +159,31 @@ class Stepper:
             h = min(h, _FILM_TAU_STEP * mass / squeeze_film_coefficient(p, gap))
         return max(h, 1e-7)
 
+    def _film_step_modified(self) -> float:
+        """_film_step in the modified layout: the film between ring and gear (s_m = d_alpha - x_r)."""
+        p = self.params
+        h = math.inf
+        if self.phase == "1a" and p.presync_force > 0.0:
+            dw = abs(self._v[TH_R] - self._v[TH_G])
+            rate = (self._sys.presync_torque / p.ring_inertia
+                    + p.vibration_amplitude * 2.0 * math.pi * p.vibration_frequency)
+            h = _FILM_GAP_STEP * max(dw, p.presync_speed_scale) / rate
+        if self.phase in LAYOUT_FILM_STEP_PHASES["modified"]:
+            gap = max(p.cone_clearance - self._q[X_R], p.mixed_clearance)
+            closing = abs(self._v[X_R])
+            if closing > 0.0:
+                h = min(h, _FILM_GAP_STEP * gap / closing)
+            # the ring alone on the film (1b), or pushed by the blocked sleeve (1d, 1e)
+            mass = p.ring_mass if self.phase == "1b" else p.sleeve_axial_mass + p.ring_mass
+            h = min(h, _FILM_TAU_STEP * mass / squeeze_film_coefficient(p, gap))
+        return max(h, 1e-7)
+
+    def _cone_slip(self) -> float:
+        """Relative speed of the cone pair: omega_s - omega_r (generic), omega_r - omega_g (modified)."""
+        if self.params.modified:
+            return float(self._v[TH_R] - self._v[TH_G])
+        return float(self._v[TH_S] - self._v[TH_R])
+
     @property
     def _sin_alpha(self) -> float:
         return math.sin(self.params.cone_angle)
@@ -166,14 +195,17 @@ class Stepper:
             self.params = params
         p = self.params
         _, w_s0, _ = prescribed_sleeve(p, 0.0)
-        w_r0 = p.gear_speed_initial + p.ring_slip_fraction_initial * (p.sleeve_speed - p.gear_speed_initial)
+        if p.modified:  # the struts carry the ring with the sleeve, centred in its hub lugs
+            w_r0 = w_s0
+        else:
+            w_r0 = p.gear_speed_initial + p.ring_slip_fraction_initial * (p.sleeve_speed - p.gear_speed_initial)
         self.t = 0.0
         self._q = np.array([0.0, 0.0, 0.0, p.ring_index_relative_initial, 0.0])
         self._v = np.array([0.0, w_s0, 0.0, w_r0, p.gear_speed_initial])
         self._e = np.zeros(N_ENERGY)
         self.impact_loss = 0.0
         self.force = 0.0
-        self.phase = "1a"
+        self.phase = LAYOUT_PHASES[p.layout][0]
         self.phase_start = 0.0
         self.events: list[PhaseEvent] = []
         self.stick_log = ConeStickLog()
@@ -192,8 +224,8 @@ class Stepper:
         self.butted = False  # the engaging teeth met on their chamfers (second bump) at least once
         self._systems: dict = {}  # assembled systems by sub-phase, variant and friction senses (reused on re-entry)
         self._specs: dict = {}
-        self._sys = PhaseSystem(p, "1a", self._q)
-        self._spec = EventSpec(p, "1a", "", self._sys.names)
+        self._sys = PhaseSystem(p, self.phase, self._q)
+        self._spec = EventSpec(p, self.phase, "", self._sys.names)
         self.kinetic_energy_initial = self._sys.kinetic_energy(self._v)
         self._eval = None  # evaluation at the current state and force, when known
         self._g = self._event_values()
@@ -342,7 +374,7 @@ class Stepper:
         return self._cone_state
 
     def _event_table(self):
-        return event_table(self.phase, self._variant, self._cone_mode())
+        return event_table(self.phase, self._variant, self._cone_mode(), self.params.layout)
 
     # ----------------------------------------------------------------- events
     def _event_values(self) -> np.ndarray:
@@ -378,7 +410,7 @@ class Stepper:
                 self._cone_state = "stuck"
                 self.stick_log.stick(self.t)
             elif target == "cone-close":
-                dw = self._v[TH_S] - self._v[TH_R]
+                dw = self._cone_slip()
                 self._cone_state = "slipping"
                 self._cone_sign = math.copysign(1.0, dw) if dw != 0.0 else float(p.shift_direction)
             else:
@@ -398,6 +430,8 @@ class Stepper:
             # in line with the gear's tooth gaps: no chamfer contact, no second bump
             if target == "pass":
                 self.stick_log.ring_passed(self.t)
+                if p.modified:  # the sleeve has passed the ring: nothing presses the ring onto the cone
+                    self._cone_state = "unloaded"
             self._variant = "aligned" if target == "3b" else "passed"
             self._enter("3a", variant=self._variant, approaching=False)
             self._g = self._event_values()
@@ -417,7 +451,7 @@ class Stepper:
         if target == "back":  # the sleeve backed off the engaging teeth: 3a, with the ring already passed
             target, variant_after = "3a", "passed"
         reblock_stuck = (before == "3a" and target == "2" and self._cone_state == "stuck"
-                         and abs(self._v[TH_S] - self._v[TH_R]) < _STUCK_REBLOCK_SLIP)
+                         and abs(self._cone_slip()) < _STUCK_REBLOCK_SLIP)
         if reblock_stuck:
             # pushed back onto the index with the cone stuck: the stuck cone now carries the gear
             # through the index until the index torque wins again or the cone breaks loose
@@ -484,18 +518,17 @@ class Stepper:
         """
         p = self.params
         cone = self._cone_state if phase in STICK_PHASES else ""
-        dw = self._v[TH_S] - self._v[TH_R]
+        dw = self._cone_slip()
         if cone == "slipping" or (phase == "2" and abs(dw) < _STUCK_REBLOCK_SLIP):
             # a slipping stick phase, or main synchronization right after a breakaway or a stuck reblock:
             # the sense is the one the torque gives, not the round-off of a zero slip
             slip_sign = self._cone_sign
         else:
-            slip_sign = math.copysign(1.0, self._v[TH_S] - self._v[TH_R]) if self._v[TH_S] != self._v[TH_R] \
-                else float(p.shift_direction)
+            slip_sign = math.copysign(1.0, dw) if dw != 0.0 else float(p.shift_direction)
             self._cone_sign = slip_sign
         chamfer = phase in ("3a", "3b") and not variant
         if chamfer and approaching:
-            pusher = X_R if phase == "3a" else X_S
+            pusher = X_R if phase == "3a" and not p.modified else X_S
             self._slide = -1.0 if self._v[pusher] < 0.0 else 1.0
         def system(v):
             key = (phase, v, slip_sign, self._slide, cone, self._flank)
@@ -511,8 +544,11 @@ class Stepper:
             # the chamfer surface, for detecting re-contact after it opens
             j = self._sys.names.index("chamfer" if phase == "3a" else "engaging_chamfer")
             self._chamfer_row = (self._sys.phi_q[j].copy(), float(self._sys.c[j]))
-            if approaching:
-                # a contact only closes if the bodies approach: a tensile impulse means they part
+            if approaching and not (p.modified and phase == "3a" and self.phase_start == self.t
+                                    and self.events and self.events[-1].before == "2"):
+                # a contact only closes if the bodies approach: a tensile impulse means they part (in the
+                # modified layout the sleeve arrives in 3a already pressed on the ring chamfers: phase 2's
+                # blocking contact carries on, whatever the round-off of the impulse at the stick)
                 _, _, imp = self._sys.project(self.t, self._q, self._v)
                 sense = p.shift_direction * (self._flank if phase == "3b" else 1.0)
                 if sense * imp[j] < 0.0:

@@ -72,6 +72,17 @@ CASES = {
     "clash": (Params(mu_cone=0.02), lambda tmp: profiles.PaperProfile(), {}),
     "timeout": (Params(), lambda tmp: profiles.StepProfile(force=5.0), {"t_end": 0.05}),
     "rate-250hz": (Params(), lambda tmp: profiles.PaperProfile(), {"control_rate_hz": 250.0, "dt_max": 4e-4}),
+    # the modified layout of Fig. 9: its own film phases (1b, 1d, 1e) and presynchronizer (1a), the strut
+    # phases, the blocker release with ring and gear stuck, stick-slip and a blocker clash
+    "modified-paper": (Params(layout="modified"), lambda tmp: profiles.PaperProfile(), {}),
+    "modified-table": (Params(layout="modified"), _table, {}),
+    "modified-upshift": (Params(layout="modified", gear_speed_initial=130.0), lambda tmp: profiles.PaperProfile(),
+                         {}),
+    "modified-stick-slip": (Params(layout="modified", vibration_amplitude=5.0, vibration_phase=0.7),
+                            lambda tmp: profiles.PaperProfile(), {}),
+    "modified-clash": (Params(layout="modified", chamfer_angle=20 * math.pi / 180), lambda tmp: profiles.PaperProfile(),
+                       {}),
+    "modified-no-presync": (Params(layout="modified", presync_force=0.0), lambda tmp: profiles.PaperProfile(), {}),
 }
 
 
@@ -113,7 +124,7 @@ def test_the_compiled_loop_runs_every_tick_outside_the_film_phases(params, monke
     counted = _count_compiled_samples(monkeypatch)
     res = simulate(params, profiles.PaperProfile())
     assert res.phase[-1] == "engaged"
-    outside = sum(ph not in openloop._STATE_SUBSTEP_PHASES for ph in res.phase[:-1])
+    outside = sum(ph not in openloop._STATE_SUBSTEP_PHASES["generic"] for ph in res.phase[:-1])
     assert counted[0] == outside
     assert counted[0] > 0.8 * len(res.phase)  # the baseline is mostly compiled
 

@@ -67,7 +67,10 @@ def test_yaml_round_trip_and_ros_params_file(tmp_path):
 
 def test_specs_are_consistent():
     for s in PARAM_SPECS:
-        assert s.minimum <= s.default <= s.maximum, s.name
+        if s.is_choice:  # a string parameter: its default is one of its allowed values
+            assert s.default in s.choices and isinstance(s.default, str), s.name
+        else:
+            assert s.minimum <= s.default <= s.maximum, s.name
         assert s.unit and s.description
     assert len({s.name for s in PARAM_SPECS}) == len(PARAM_SPECS)
 
