@@ -72,6 +72,9 @@ def _parse_set(items) -> dict:
         key = key.strip()
         if key not in SPEC_BY_NAME:
             raise UsageError(f"--set: unknown parameter {short_repr(key)} (see 'synchro-sim params')")
+        if SPEC_BY_NAME[key].is_choice:  # a string parameter (layout): its check names the allowed values
+            out[key] = val.strip()
+            continue
         number = parse_number(val)
         # not a number: the parameter's own check refuses it, naming the unit
         out[key] = val if number is None else number

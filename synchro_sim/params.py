@@ -58,6 +58,10 @@ class ParamSpec:
         """The parameter is a string out of :attr:`choices`, not a number."""
         return bool(self.choices)
 
+    def coerce(self, value: Any) -> Any:
+        """``value`` in this parameter's type without checking it: str for a choice, else float."""
+        return str(value) if self.is_choice else float(value)
+
     def check(self, value: Any) -> Any:
         """Return ``value`` as float (or as one of ``choices``), or raise ``ValueError`` naming the field."""
         if self.choices:

@@ -133,6 +133,7 @@ def _fmt(v, spec: str) -> str:
 
 TABLE = (
     ("run", "run", "s"),
+    ("layout", "layout", "s"),
     ("t_sync s", "t_sync", ".4f"),
     ("t_eng s", "t_engaged", ".4f"),
     ("ok", "feasible", ""),

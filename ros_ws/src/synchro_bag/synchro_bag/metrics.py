@@ -70,7 +70,7 @@ import numpy as np
 from synchro_sim import PHASES
 from synchro_sim.outcome import run_outcome
 from synchro_sim.params import SPEC_BY_NAME, Params
-from synchro_sim.phases import CLASH, ENGAGED
+from synchro_sim.phases import CLASH, ENGAGED, LAYOUT_PHASES
 from synchro_sim.thermal import cone_thermal
 
 from synchro_msgs_py.bag.reader import BagError
@@ -109,7 +109,8 @@ def thermal_load(run: Run, params: dict) -> dict:
             "cone_flash_temperature_max")
     if fp is None or len(fp) < 1:
         return {**{k: math.nan for k in keys}, "cone_lining_limits_exceeded": []}
-    model = {k: v for k, v in params.items() if k in SPEC_BY_NAME and isinstance(v, (int, float))}
+    model = {k: v for k, v in params.items()
+             if k in SPEC_BY_NAME and (isinstance(v, str) if SPEC_BY_NAME[k].is_choice else isinstance(v, (int, float)))}
     try:
         p = Params.from_dict(model)
     except ValueError:
@@ -129,12 +130,15 @@ class Segment:
     hidden_after: tuple[str, ...] = ()  # sub-phases passed between this segment's last tick and the next one
 
 
-def hidden_between(before: str, after: str) -> tuple[str, ...]:
+def hidden_between(before: str, after: str, layout: str = "generic") -> tuple[str, ...]:
     """Sub-phases a run passed through between a tick in ``before`` and the next tick in ``after``.
 
     The model moves forward one sub-phase at a time (``synchro_sim.events``),
     so a forward jump of more than one means phases shorter than the tick.
+    ``layout``: the order is the layout's (:data:`synchro_sim.phases.LAYOUT_PHASES`).
     """
+    if layout == "modified":
+        return _hidden_between_modified(before, after)
     if before not in PHASES:
         return ()
     i = PHASES.index(before)
@@ -146,6 +150,22 @@ def hidden_between(before: str, after: str) -> tuple[str, ...]:
     if after == CLASH:  # from 1f or 2
         j = PHASES.index("1f")
         return PHASES[i + 1:j + 1] if i < j else ()
+    return ()
+
+
+def _hidden_between_modified(before: str, after: str) -> tuple[str, ...]:
+    order = LAYOUT_PHASES["modified"]
+    if before not in order:
+        return ()
+    i = order.index(before)
+    if after in order:
+        j = order.index(after)
+        return order[i + 1:j] if j > i + 1 else ()
+    if after == ENGAGED:
+        return order[i + 1:]
+    if after == CLASH and before not in ("1a", "2"):  # a clash comes from 1a (presynchronization) or 2
+        j = order.index("2")
+        return order[i + 1:j + 1] if i < j else ()
     return ()
 
 
@@ -167,7 +187,7 @@ def segments(run: Run) -> list[Segment]:
         segs.append(Segment(labels[a], start, 0.0, a, b))
     for s, nxt in zip(segs[:-1], segs[1:]):
         s.t_end = nxt.t_start
-        s.hidden_after = hidden_between(s.label, nxt.label)
+        s.hidden_after = hidden_between(s.label, nxt.label, run.layout)
     segs[-1].t_end = float(run.t[-1])
     return segs
 
@@ -260,7 +280,8 @@ def compute(run: Run, params: dict | None = None, *, resim=None) -> dict:
     w_s = run.qd[:, run.coord("theta_s")]
     cone = run.internal.get("cone_torque")
     if cone is not None:
-        p_cone = np.abs(cone * (w_s - w_r))
+        # the cone pair's relative speed: sleeve and ring, or ring and gear (modified layout)
+        p_cone = np.abs(cone * ((w_r - w_g) if run.layout == "modified" else (w_s - w_r)))
         friction_work = _trapz(p_cone, t)
         peak_cone = _nanmax(np.abs(cone))
     else:
@@ -299,6 +320,7 @@ def compute(run: Run, params: dict | None = None, *, resim=None) -> dict:
         "bag": run.bag,
         "run": run.name,
         "mode": run.mode,
+        "layout": run.layout,
         "t_sync": rel(t_sync),
         "t_engaged": rel(t_eng),
         "feasible": out.feasible,
@@ -327,12 +349,13 @@ def compute(run: Run, params: dict | None = None, *, resim=None) -> dict:
 
 
 def to_row(m: dict) -> dict:
-    """Flat row for CSV: scalars, then ``phase_<label>`` durations."""
+    """Flat row for CSV: scalars, then ``phase_<label>`` durations, then the layout."""
     row = {"bag": m.get("bag"), "run": m.get("run"), "mode": m.get("mode")}
     for k in SCALAR_KEYS:
         row[k] = m.get(k)
     for lab in PHASES:
         row[f"phase_{lab}"] = m.get("phases", {}).get(lab)
+    row["layout"] = m.get("layout")  # last: the columns before it keep their places
     return row
 
 

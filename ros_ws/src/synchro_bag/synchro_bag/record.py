@@ -208,6 +208,8 @@ def manifest_from_parameters(values: dict[str, Any]) -> dict[str, Any]:
     names = [s.name for s in PARAM_SPECS]
     out: dict[str, Any] = {"node_parameters": dict(values)}
     model = {n: float(values[n]) for n in names if isinstance(values.get(n), (int, float))}
+    # the string parameters (layout) as they are
+    model.update({s.name: values[s.name] for s in PARAM_SPECS if s.is_choice and isinstance(values.get(s.name), str)})
     if model:
         out["parameters"] = model
     for key in ("mode", "publish_rate", "dt_max", "control_rate"):

@@ -56,6 +56,7 @@ from synchro_msgs_py import bag as rb
 from synchro_msgs_py import topics as ct
 from synchro_msgs_py.provenance import package_versions
 from synchro_sim.phases import PHASE_TABLE_VERSION
+from .run import recorded_layout
 from synchro_msgs_py.schemas import schema_and_hash
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -278,6 +279,7 @@ class Recorder:
         man = dict(manifest or {})
         man.setdefault("package_versions", package_versions())  # provenance: the writer takes it as given
         man.setdefault("phase_table_version", PHASE_TABLE_VERSION)  # what the phase labels mean
+        man.setdefault("layout", recorded_layout(man))  # which synchronizer the run simulated
         bag = rb.BagWriter(bag_dir, manifest=man, custom_data=custom_data,
                            chunk_size=self.chunk_size, schemas=schema_and_hash,
                            max_file_size=max_file_size)

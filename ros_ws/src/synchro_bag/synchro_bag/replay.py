@@ -60,6 +60,7 @@ class ReplayResult:
     commands_clamped: int = 0
     failures: list[str] = field(default_factory=list)   # lockstep checks beyond the deviation
     notes: list[str] = field(default_factory=list)
+    layout: str = "generic"        # the synchronizer layout of the re-simulation (the run's, or --params')
 
     @property
     def ok(self) -> bool:
@@ -75,7 +76,7 @@ class ReplayResult:
     def text(self) -> str:
         verdict = "ok" if self.ok else "DEVIATES"
         tol = "report only" if self.tolerance is None else f"tolerance {self.tolerance:g}"
-        lines = [f"{self.bag}: {self.mode}, {self.n_compared} states compared, "
+        lines = [f"{self.bag}: {self.mode}, layout {self.layout}, {self.n_compared} states compared, "
                  f"max deviation {self.max_deviation:.3g} ({tol}) -> {verdict}"]
         lines.append("  max |dq|:  " + "  ".join(f"{c}={v:.3g}" for c, v in zip(COORDINATE_NAMES, self.max_dq)))
         lines.append("  max |dqd|: " + "  ".join(f"{c}={v:.3g}" for c, v in zip(COORDINATE_NAMES, self.max_dqd)))
@@ -165,4 +166,4 @@ def replay(bag, *, tolerance: float | None = None, dt_max: float | None = None,
         bag=run.bag, run=run.name, mode=run.mode or "unknown", n_compared=int(n), max_dq=max_dq, max_dqd=max_dqd,
         max_deviation=cmp.max_deviation, t_sync_bag=t_sync_bag, t_sync_sim=sim.t_sync,
         t_engaged_bag=t_eng_bag, t_engaged_sim=sim.t_engaged, tolerance=tolerance,
-        commands_clamped=differ, failures=failures, notes=notes)
+        commands_clamped=differ, failures=failures, notes=notes, layout=sim.params.layout)

@@ -225,12 +225,13 @@ def build(campaign_dir: str | Path, output: str | Path, *, sweep: str | None = N
         out += [f"<li class='err'>{html.escape(e)}</li>" for e in res.errors]
         out.append("</ul>")
     # summary: the run, what was swept, the key results, then the rest and the profile
-    out.append("<h2>Summary</h2><div class='wide'><table><tr><th class='l'>run</th>")
+    out.append("<h2>Summary</h2><div class='wide'><table><tr><th class='l'>run</th><th class='l'>layout</th>")
     out += [_th(k, unit_of(k)) for k in res.sweep]
     out += [_th(h, u) for _k, h, u, _s in _SUMMARY]
     out.append("<th class='l'>profile</th></tr>")
     for i, (r, m) in enumerate(zip(runs, mets)):
-        out.append(f"<tr><td class='l'><a href='#run{i}'>{html.escape(r.name)}</a></td>")
+        out.append(f"<tr><td class='l'><a href='#run{i}'>{html.escape(r.name)}</a></td>"
+                   f"<td class='l'>{html.escape(r.layout)}</td>")
         out += [f"<td>{_fmt(vars_[i].get(k), 'g')}</td>" for k in res.sweep]
         out += [f"<td>{_fmt(m.get(k), s)}</td>" for k, _h, _u, s in _SUMMARY]
         out.append(f"<td class='p'>{html.escape(profile_text(r.manifest))}</td></tr>")
@@ -269,6 +270,7 @@ def build(campaign_dir: str | Path, output: str | Path, *, sweep: str | None = N
     for i, r in enumerate(runs):
         out.append(f"<div class='run' id='run{i}'><h3>{html.escape(r.name)}</h3>"
                    f"<p><code>{html.escape(r.bag)}</code> &mdash; mode {html.escape(r.mode or 'unknown')}, "
+                   f"layout {html.escape(r.layout)}, "
                    f"profile <code>{html.escape(profile_text(r.manifest))}</code></p>")
         out.append(_img(plot.diagram(r), dpi=80))
         out.append("</div>")

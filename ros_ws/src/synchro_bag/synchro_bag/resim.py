@@ -19,7 +19,7 @@ from synchro_sim import profiles
 
 from synchro_msgs_py.bag.reader import BagError
 
-from .run import Run, recorded_parameters
+from .run import Run, recorded_layout, recorded_parameters
 
 LOCKSTEP_TOLERANCE = 1e-9
 
@@ -66,6 +66,8 @@ def _params(run: Run, given: "synchro_sim.Params | None", notes: list[str]):
     if p is None:
         notes.append("the bag records no model parameters: the defaults were assumed")
         return synchro_sim.Params()
+    if "layout" not in p:  # parameters recorded before the layout existed, or beside a top-level layout
+        p = {**p, "layout": recorded_layout(run.manifest)}
     try:
         return synchro_sim.Params.from_dict(p)
     except ValueError as exc:

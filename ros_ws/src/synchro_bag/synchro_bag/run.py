@@ -33,7 +33,7 @@ import yaml
 
 from synchro_msgs_py import topics as ct
 from synchro_msgs_py.bag.format import normalize_type
-from synchro_sim.params import SPEC_BY_NAME
+from synchro_sim.params import LAYOUTS, SPEC_BY_NAME
 
 from synchro_msgs_py.bag.reader import Bag, BagError, open_bag
 from synchro_msgs_py.internal import INTERNAL_FIELDS
@@ -97,6 +97,11 @@ class Run:
         """The model parameters the run was made with (:func:`recorded_parameters`), or ``{}``."""
         return recorded_parameters(self.manifest) or {}
 
+    @property
+    def layout(self) -> str:
+        """The synchronizer layout the run was made with (:func:`recorded_layout`)."""
+        return recorded_layout(self.manifest)
+
 
 #: Manifest fields that may hold the model parameters of a run, in order of preference:
 #: the campaign runner's ``parameters`` (the model's, complete), an older ``params``, and
@@ -120,6 +125,16 @@ def recorded_parameters(manifest: dict) -> dict | None:
             val = {k: v for k, v in val.items() if k in SPEC_BY_NAME}
         return dict(val)
     return None
+
+
+def recorded_layout(manifest: dict) -> str:
+    """The synchronizer layout a bag's manifest records: its ``layout`` field, else the model
+    parameter ``layout`` (:func:`recorded_parameters`), else ``generic`` -- the only layout
+    there was before the parameter existed, so older bags read as what they are."""
+    val = manifest.get("layout") if isinstance(manifest, dict) else None
+    if not isinstance(val, str):
+        val = (recorded_parameters(manifest) or {}).get("layout") if isinstance(manifest, dict) else None
+    return val if isinstance(val, str) and val in LAYOUTS else "generic"
 
 
 def _joint_order(names: tuple[str, ...], path) -> list[int]:

@@ -141,7 +141,8 @@ def record_lockstep(params, profile, *, control_rate_hz: float = 1000.0, t_end: 
     pdict = params.to_dict() if hasattr(params, "to_dict") else dict(params)
     manifest = {"campaign": "offline", "run": run, "mode": "lockstep", "profile": profile_spec,
                 "parameters": pdict, "control_rate_hz": control_rate_hz, "t_end": t_end,
-                "dt_max": dt_max, "phase_table_version": PHASE_TABLE_VERSION}
+                "dt_max": dt_max, "phase_table_version": PHASE_TABLE_VERSION,
+                "layout": pdict.get("layout", "generic")}
     return LockstepRecording(streams, manifest, np.array(cmd), np.array(ts), np.array(qs), np.array(qds))
 
 

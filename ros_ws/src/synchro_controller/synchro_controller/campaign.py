@@ -17,6 +17,8 @@ A campaign file::
       - name: baseline
         profile: paper                # spec string or mapping {kind: ..., ...}
         parameters: {mu_cone: 0.17}   # model parameter overrides (synchro_sim.PARAM_SPECS)
+        layout: modified              # the synchronizer layout (generic, modified); also at the
+                                      #   top level and in defaults; the parameter 'layout'
         repetitions: 1
         end: {timeout: 1.5}
       - name: fmax                    # a sweep: one run per combination
@@ -61,6 +63,7 @@ from typing import Any, Mapping
 
 import jsonschema
 
+from synchro_sim.params import PARAM_SPECS
 from synchro_sim.yamlio import clip, load_yaml, short_repr
 
 from .laws import CLOSED_LOOP_KINDS, OPEN_LOOP_KINDS, make_profile, profile_spec_string
@@ -94,7 +97,10 @@ _END = {
         "wall_timeout": _POS,
     },
 }
-_PARAMS = {"type": "object", "additionalProperties": {"type": "number"}}
+# numbers; a string for the string parameters (layout), which the meaning check holds to their values
+_PARAMS = {"type": "object", "properties": {s.name: {"type": "string"} for s in PARAM_SPECS if s.is_choice},
+           "additionalProperties": {"type": "number"}}
+_LAYOUT = {"type": "string"}
 _CONTROLLER = {
     "type": "object",
     "required": ["command"],
@@ -112,6 +118,7 @@ _RUN_PROPS = {
     "profile": _PROFILE,
     "controller": _CONTROLLER,
     "parameters": _PARAMS,
+    "layout": _LAYOUT,
     "repetitions": {"type": "integer", "minimum": 1, "maximum": 10000},
     "end": _END,
     "sweep": {"type": "object", "minProperties": 1,
@@ -133,8 +140,9 @@ CAMPAIGN_SCHEMA: dict[str, Any] = {
         "mode": {"enum": list(MODES)},
         "publish_rate": {"type": "number", "exclusiveMinimum": 0, "maximum": 10000},
         "control_rate": {"type": "number", "exclusiveMinimum": 0, "maximum": 10000},
+        "layout": _LAYOUT,
         "defaults": {"type": "object", "additionalProperties": False,
-                     "properties": {k: _RUN_PROPS[k] for k in ("parameters", "repetitions", "end",
+                     "properties": {k: _RUN_PROPS[k] for k in ("parameters", "layout", "repetitions", "end",
                                                                "profile", "controller")}},
         "runs": {"type": "array", "minItems": 1,
                  "items": {"type": "object", "required": ["name"], "additionalProperties": False,
@@ -261,8 +269,6 @@ def _run_label(doc: Mapping, path: list) -> str:
 
 
 def _param_specs():
-    from synchro_sim.params import PARAM_SPECS
-
     return {s.name: s for s in PARAM_SPECS}
 
 
@@ -274,6 +280,12 @@ def _check_parameters(where: str, params: Mapping[str, Any], specs) -> None:
             raise CampaignError(f"{where}: unknown parameter {k!r}{hint}; the model parameters "
                                 f"are those of synchro_sim.PARAM_SPECS")
         s = specs[k]
+        if s.is_choice or isinstance(v, str):
+            try:
+                s.check(v)
+            except ValueError as exc:
+                raise CampaignError(f"{where}: {exc}") from None
+            continue
         if not (s.minimum <= float(v) <= s.maximum):
             raise CampaignError(f"{where}: parameter {k} = {v!r} {s.unit} is out of range "
                                 f"[{s.minimum:g}, {s.maximum:g}] {s.unit}")
@@ -324,6 +336,11 @@ def validate_campaign_dict(doc: Any, *, source: str = "<campaign>",
     defaults = doc.get("defaults", {})
     d_params = dict(defaults.get("parameters", {}))
     _check_parameters(f"{source}: defaults.parameters", d_params, specs)
+    # the layout key (campaign, defaults, run) is the model parameter 'layout'
+    for where, holder in ((f"{source}: layout", doc), (f"{source}: defaults.layout", defaults)):
+        if "layout" in holder:
+            _check_parameters(where, {"layout": holder["layout"]}, specs)
+            d_params["layout"] = holder["layout"]
     d_end = dict(defaults.get("end", {}))
     d_reps = int(defaults.get("repetitions", 1))
     d_profile = defaults.get("profile")
@@ -353,6 +370,12 @@ def validate_campaign_dict(doc: Any, *, source: str = "<campaign>",
         params = dict(d_params)
         own = dict(r.get("parameters", {}))
         _check_parameters(f"{where} parameters", own, specs)
+        if "layout" in r:
+            _check_parameters(f"{where} layout", {"layout": r["layout"]}, specs)
+            if own.get("layout", r["layout"]) != r["layout"]:
+                raise CampaignError(f"{where}: layout {r['layout']!r} and parameters.layout "
+                                    f"{own['layout']!r} disagree")
+            own["layout"] = r["layout"]
         params.update(own)
         end_d = dict(d_end)
         end_d.update(r.get("end", {}))

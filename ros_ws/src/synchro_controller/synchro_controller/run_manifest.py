@@ -26,6 +26,7 @@ def run_manifest(c: Campaign, spec: RunSpec, index: int, *, base_params: Mapping
         "controller": list(spec.controller.command) if spec.controller is not None else None,
         "parameter_overrides": spec.parameters,
         "parameters": {**base_params, **spec.parameters},
+        "layout": {**base_params, **spec.parameters}.get("layout", "generic"),
         "sweep": spec.sweep_values,
         "end": {"stop_on": list(spec.end.stop_on), "timeout": spec.end.timeout,
                 "wall_timeout": spec.end.wall_timeout},

@@ -73,6 +73,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from synchro_msgs_py import topics as ct
+from synchro_sim.params import SPEC_BY_NAME
 from synchro_msgs_py.phases import TERMINAL
 from synchro_msgs_py.side_channels import DIAGNOSTIC_NAME, node_status_values
 
@@ -242,7 +243,8 @@ class CampaignRunner:
         if not values:
             return
         try:
-            results = self.sim.set_parameters({k: float(v) for k, v in values.items()})
+            results = self.sim.set_parameters({k: SPEC_BY_NAME[k].coerce(v) if k in SPEC_BY_NAME else float(v)
+                                               for k, v in values.items()})
         except SimClientError as exc:
             raise RunFailed(str(exc)) from None
         if not results:
@@ -611,7 +613,7 @@ class CampaignRunner:
         if abs(float(got.get("publish_rate", 0)) - self.c.publish_rate) > 1e-9:
             raise CampaignError(f"the simulation node publishes at {got.get('publish_rate')} Hz, "
                                 f"the campaign needs {self.c.publish_rate:g} Hz")
-        self._base_params = {n: float(got[n]) for n in names}
+        self._base_params = {n: SPEC_BY_NAME[n].coerce(got[n]) for n in names}
         self._dt_max = float(got["dt_max"])  # replay needs the node's substep
         self._node_params = dict(self._base_params)
         if not self.connect and self.c.mode == "lockstep":

@@ -20,6 +20,7 @@
     owner_check_wait: 1.0  # s
     wait_for_peers: true  # -
     # model (SI units)
+    layout: generic  # -
     sleeve_mass: 1.5  # kg
     ring_mass: 0.5  # kg
     spring_ring_mass: 0.2  # kg

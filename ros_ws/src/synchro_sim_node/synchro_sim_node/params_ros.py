@@ -3,7 +3,8 @@
 Model parameters come from :data:`synchro_sim.PARAM_SPECS`, the same table that
 drives synchro_sim's YAML and validation, so the ROS side cannot disagree with
 it: each becomes a ``double`` parameter whose descriptor carries the
-description with the unit and a :class:`FloatingPointRange`. The node's own
+description with the unit and a :class:`FloatingPointRange` (``layout``, a
+string parameter, a ``string`` one whose descriptor lists its allowed values). The node's own
 parameters (mode, rates, limits) are declared in :data:`NODE_PARAMS` below.
 
 Model parameters take effect at the next reset (``/synchro/reset``); the
@@ -122,6 +123,10 @@ NODE_BY_NAME = {p.name: p for p in NODE_PARAMS}
 
 
 def _model_descriptor(spec) -> ParameterDescriptor:
+    if spec.is_choice:  # a string parameter (layout)
+        return ParameterDescriptor(
+            name=spec.name, type=ParameterType.PARAMETER_STRING, description=spec.description,
+            additional_constraints="one of: " + ", ".join(spec.choices) + "; takes effect at the next reset")
     return ParameterDescriptor(
         name=spec.name,
         type=ParameterType.PARAMETER_DOUBLE,
@@ -155,7 +160,7 @@ def declare_all(node) -> None:
     type, out of range, or inconsistent with the other model parameters) or
     names a parameter that is not declared (with a "did you mean" hint).
     """
-    items = [(s.name, float(s.default), _model_descriptor(s)) for s in PARAM_SPECS]
+    items = [(s.name, s.default if s.is_choice else float(s.default), _model_descriptor(s)) for s in PARAM_SPECS]
     items += [(p.name, p.default, _node_descriptor(p)) for p in NODE_PARAMS]
     for name, default, desc in items:
         try:
