@@ -1,7 +1,11 @@
 """The two synchronizer layouts (docs/model.md, sections 4 and 12) against formulas and invariants."""
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +17,8 @@ from synchro_sim.phases import LAYOUT_PHASES
 LOSSLESS = dict(gear_splash_loss=0.0, sleeve_splash_loss=0.0, ring_drag_loss=0.0,
                 sleeve_sliding_friction=0.0, ring_sliding_friction=0.0)
 LAYOUTS = ("generic", "modified")
+#: The synchro-sim command of this interpreter's environment.
+SIM = str(Path(sys.executable).with_name("synchro-sim"))
 
 
 def effective_inertia(p: Params) -> float:
@@ -122,3 +128,33 @@ def test_layout_is_validated_with_its_allowed_values():
         Params(layout=1.0)
     assert Params.from_dict({"layout": "modified"}).layout == "modified"
     assert Params(layout="modified").to_dict()["layout"] == "modified"
+
+
+def test_modified_presynchronization_fails_without_the_struts_force():
+    res = simulate(Params(layout="modified", presync_force=0.0), profiles.PaperProfile())
+    assert res.clash is not None and not res.feasible
+    assert res.events[-1].before == "1a" and "presynchronization failed" in res.events[-1].reason
+
+
+def test_cli_runs_the_validation_procedure_on_the_modified_layout(tmp_path):
+    out = tmp_path / "run.json"
+    table = Path(__file__).resolve().parents[1] / "docs" / "examples" / "rig_force.csv"
+    p = subprocess.run([SIM, "run", "--set", "layout=modified", "--profile",
+                        f"table:{table}", "--json", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                       text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert "layout    modified" in p.stdout
+    doc = json.loads(out.read_text())
+    assert doc["layout"] == "modified" and doc["params"]["layout"] == "modified" and doc["feasible"]
+    assert [ph["name"] for ph in doc["phases"]] == list(LAYOUT_PHASES["modified"])
+    bad = subprocess.run([SIM, "run", "--set", "layout=borg"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, timeout=300)
+    assert bad.returncode == 2 and bad.stdout == ""
+    assert bad.stderr.strip().count("\n") == 0 and "'borg'" in bad.stderr and "generic, modified" in bad.stderr
+
+
+def test_yaml_parameter_file_takes_the_layout(tmp_path):
+    f = tmp_path / "p.yaml"
+    f.write_text(Params(layout="modified", mu_cone=0.15).to_yaml())
+    p = Params.from_yaml(f)
+    assert p.layout == "modified" and p.mu_cone == 0.15
