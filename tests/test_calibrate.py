@@ -100,3 +100,28 @@ def test_a_bag_recorded_in_real_time_replays_as_timed_commands(tmp_path):
     recording = load(path)
     fit = calibrate([recording], ["mu_cone"])
     assert fit.fitted["mu_cone"] == pytest.approx(TRUE["mu_cone"], rel=0.01)
+
+
+def test_a_rig_csv_of_the_modified_layout_is_calibrated_in_it(tmp_path, capsys):
+    # the paper's validation rig (Fig. 9): a measurement of the modified layout, fitted in it
+    r = simulate(Params(layout="modified", mu_cone=0.14), profiles.PaperProfile())
+    path = tmp_path / "rig.csv"
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t", "F_s", "slip"])
+        for i in range(len(r.t)):
+            w.writerow([repr(float(r.t[i])), repr(float(r.shift_force[i])), repr(float(r.slip[i]))])
+    j = tmp_path / "fit.json"
+    assert main(["calibrate", str(path), "--fit", "mu_cone", "--layout", "modified", "--json", str(j)]) == 0
+    assert "layout: modified" in capsys.readouterr().out
+    assert json.loads(j.read_text())["fitted"]["mu_cone"] == pytest.approx(0.14, rel=1e-3)
+    # the generic layout does not explain it as well: its ring adds to the inertia the cone turns
+    generic = calibrate([load(path)], ["mu_cone"])
+    assert generic.rms["slip_rad_s"] > 10 * calibrate([load(path, Params(layout="modified"))], ["mu_cone"]).rms["slip_rad_s"]
+
+
+def test_layout_is_refused_as_a_fitted_parameter(bag, capsys):
+    assert main(["calibrate", str(bag), "--fit", "layout"]) == 2
+    assert "'layout' is a choice" in capsys.readouterr().err
+    assert main(["calibrate", str(bag), "--fit", "mu_cone", "--layout", "modified"]) == 2
+    assert "recorded in the generic layout" in capsys.readouterr().err

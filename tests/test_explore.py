@@ -26,6 +26,7 @@ def _cli(*argv):
 
 @pytest.mark.parametrize("argv,match", [
     (["sobol", "--vary", "wheel_size=1:2"], "unknown parameter 'wheel_size'"),
+    (["montecarlo", "--vary", "layout=0:1"], "--vary layout: a choice (generic, modified), not a number"),
     (["sobol", "--vary", "mu_cone=0.2:0.2"], "empty or inverted range"),
     (["sobol", "--vary", "mu_cone=0.2:0.1"], "empty or inverted range"),
     (["sobol", "--vary", "mu_cone=0.1:3"], "leaves the allowed range [0, 1]"),

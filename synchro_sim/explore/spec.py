@@ -121,6 +121,9 @@ def _check_key(key: str, profile: str) -> None:
         return
     if key not in SPEC_BY_NAME:
         raise ValueError(f"--vary: unknown parameter {key!r} (see 'synchro-sim params')")
+    if SPEC_BY_NAME[key].is_choice:
+        raise ValueError(f"--vary {key}: a choice ({', '.join(SPEC_BY_NAME[key].choices)}), not a number; "
+                         f"fix it with --set {key}=VALUE and run one study per value")
 
 
 def parse_factor(item: str, profile: str = "paper") -> Factor:

@@ -67,7 +67,7 @@ def from_bag(path) -> Recording:
     if not len(run.force_cmd):
         raise CalibrationError(f"{path}: no shift-force commands to re-simulate")
     try:
-        base = Params.from_dict(run.params) if run.params else Params()
+        base = Params.from_dict({**run.params, "layout": run.layout})
     except ValueError as exc:
         raise CalibrationError(f"{path}: the manifest's parameters are not valid: {exc}") from None
     dt_max = float(run.manifest.get("dt_max") or 1e-3)
@@ -184,6 +184,9 @@ def parse_keys(text: str) -> tuple:
     for k in keys:
         if k not in SPEC_BY_NAME:
             raise CalibrationError(f"--fit: unknown parameter {k!r} (see 'synchro-sim params')")
+        if SPEC_BY_NAME[k].is_choice:
+            raise CalibrationError(f"--fit: {k!r} is a choice ({', '.join(SPEC_BY_NAME[k].choices)}), not a "
+                                   f"number to fit; give it with --set {k}=VALUE")
     if len(set(keys)) != len(keys):
         raise CalibrationError("--fit: a parameter is named twice")
     return keys
@@ -286,7 +289,12 @@ def command(a) -> int:
     """``synchro-bag calibrate`` (see synchro_bag.cli)."""
     keys = parse_keys(a.fit)
     bounds = parse_bounds(a.bounds, keys)
-    recs = [load(p) for p in a.recordings]
+    layout = getattr(a, "layout", None)
+    recs = [load(p, Params(layout=layout) if layout else None) for p in a.recordings]
+    for p, r in zip(a.recordings, recs):
+        if layout and r.base.layout != layout:
+            raise CalibrationError(f"{p}: recorded in the {r.base.layout} layout, not --layout {layout}")
+    print("layout: " + ", ".join(dict.fromkeys(r.base.layout for r in recs)))
     fit = calibrate(recs, keys, bounds)
     print(fit.text())
     if a.json:

@@ -24,6 +24,7 @@ from typing import Sequence
 
 from synchro_msgs_py.bag.format import BagExistsError
 from synchro_msgs_py.bag.reader import BagError, open_bag
+from synchro_sim.params import LAYOUTS
 from synchro_sim.outputs import (
     PLOT_FORMATS,
     OutputError,
@@ -368,6 +369,8 @@ def parser() -> argparse.ArgumentParser:
     p = sub.add_parser("calibrate", help="fit model parameters to recorded runs (bags or t,F_s,slip[,x_s] CSV)")
     p.add_argument("recordings", nargs="+", metavar="BAG|CSV")
     p.add_argument("--fit", required=True, metavar="KEY[,KEY...]", help="parameters to fit, e.g. mu_cone,gear_splash_loss")
+    p.add_argument("--layout", choices=LAYOUTS, help="synchronizer layout of CSV recordings (default generic; "
+                                                     "a bag's is the one it records)")
     p.add_argument("--bounds", action="append", metavar="KEY=LOW:HIGH", help="search range of a fitted parameter")
     p.add_argument("--json", metavar="OUT", help='write {"fitted", "ci", "rms", "correlation"}')
     p.add_argument("--plot", metavar="OUT.png", help="measured against simulated shift force and speed difference")
