@@ -17,6 +17,7 @@ from mcap.reader import make_reader
 from campaignutil import JS, bag_topics, controller, write_campaign
 from rosutil import Domain
 from synchro_controller.campaign import CampaignError, validate_campaign_dict
+from synchro_sim import Params, profiles, simulate
 
 CAMPAIGN = """
     campaign: lay
@@ -87,6 +88,12 @@ def test_analyze_replay_and_report_say_the_layout(bags, tmp_path):
     assert [r["layout"] for r in rows] == ["generic", "modified"]
     assert all(r["feasible"] for r in rows)
     assert set(rows[1]["phases"]) >= {"1c", "1a", "1f", "1b", "1d", "1e", "2", "3a"}
+    # the cone's friction work from the recorded torque and the layout's cone speeds (ring - gear when
+    # modified) is the offline run's ledger to a tick's accuracy
+    for row in rows:
+        e = simulate(Params(layout=row["layout"]), profiles.PaperProfile()).energy
+        work = e["viscous_torque_loss"] + e["mixed_friction_loss"] + e["cone_friction_loss"]
+        assert row["friction_work"] == pytest.approx(work, rel=0.02), row["layout"]
     head, *lines = p.stdout.splitlines()
     assert "layout" in head.split()
     assert "generic" in lines[0].split() and "modified" in lines[1].split()

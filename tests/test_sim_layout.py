@@ -158,3 +158,17 @@ def test_yaml_parameter_file_takes_the_layout(tmp_path):
     f.write_text(Params(layout="modified", mu_cone=0.15).to_yaml())
     p = Params.from_yaml(f)
     assert p.layout == "modified" and p.mu_cone == 0.15
+
+
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_thermal_figures_follow_the_ledger_in_both_layouts(layout):
+    res = simulate(Params(layout=layout), profiles.PaperProfile())
+    p = res.params
+    e = res.energy
+    work = e["viscous_torque_loss"] + e["mixed_friction_loss"] + e["cone_friction_loss"]
+    area = 2 * math.pi * p.cone_radius * p.cone_length
+    assert res.cone_friction_work_per_area == pytest.approx(work / area, rel=1e-12)
+    assert res.cone_temperature_rise == pytest.approx(
+        p.cone_heat_share_ring * work / (p.ring_thermal_mass * p.ring_specific_heat), rel=1e-12)
+    # friction power on the samples is the cone's: its integral is the ledger's work to a tick's accuracy
+    assert np.trapezoid(res.friction_power, res.t) == pytest.approx(work, rel=0.02)
