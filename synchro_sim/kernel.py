@@ -16,8 +16,9 @@ import numpy as np
 from numba import njit
 
 # layout of the packed parameter vector (see pack_params)
-_GAP0, _HMIX, _FS, _FR, _VSC, _KVT, _KSQ, _MU, _CTQ, _CS, _CR, _CG, _W0, _AMP, _OM, _PH, _TPRE, _WPRE, _DF0, _DK = range(20)
-N_PACKED = 20
+(_GAP0, _HMIX, _FS, _FR, _VSC, _KVT, _KSQ, _MU, _CTQ, _CS, _CR, _CG, _W0, _AMP, _OM, _PH, _TPRE, _WPRE, _DF0, _DK,
+ _LAY) = range(21)
+N_PACKED = 21
 #: Scratch of one RK4 substep: 10 states of 5, 4 power vectors of 9, aux, and 4 m for m <= 8 rows.
 WORK_SIZE = 5 * 10 + 9 * 4 + 3 + 4 * 8
 
@@ -34,6 +35,7 @@ def pack_params(p, k_vt: float, k_sq: float, t_pre: float = 0.0, detent=(0.0, 0.
         p.sleeve_splash_loss, p.ring_drag_loss, p.gear_splash_loss,
         p.sleeve_speed, p.vibration_amplitude, 2.0 * math.pi * p.vibration_frequency, p.vibration_phase,
         t_pre, p.presync_speed_scale, detent[0], detent[1],
+        1.0 if p.modified else 0.0,  # _LAY: the film and the cone act between ring and gear (Fig. 9)
     ])
 
 
@@ -66,8 +68,15 @@ def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, p
     vr = v[2]
     wr = v[3]
     wg = v[4]
-    gap = pa[_GAP0] - (q[0] - q[2])
-    dw = ws - wr
+    modified = pa[_LAY] != 0.0
+    if modified:  # the cone pair is ring and gear; the gear does not move axially
+        gap = pa[_GAP0] - q[2]
+        dw = wr - wg
+        v_sq = vr
+    else:
+        gap = pa[_GAP0] - (q[0] - q[2])
+        dw = ws - wr
+        v_sq = vs - vr
     f_s = pa[_FS] * math.tanh(vs / pa[_VSC]) if pa[_FS] != 0.0 else 0.0
     f_r = pa[_FR] * math.tanh(vr / pa[_VSC]) if pa[_FR] != 0.0 else 0.0
     f_film = 0.0
@@ -77,7 +86,7 @@ def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, p
         h = gap if gap > pa[_HMIX] else pa[_HMIX]
         m_visc = pa[_KVT] / h * dw
         if flags[1]:
-            f_film = pa[_KSQ] / (h * h * h) * (vs - vr)
+            f_film = pa[_KSQ] / (h * h * h) * v_sq
             if flags[2]:
                 share = 1.0 - gap / pa[_HMIX] if gap > 0.0 else 1.0
                 if share < 0.0:
@@ -92,18 +101,26 @@ def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, p
         m_visc += pa[_TPRE] * math.tanh(dw / pa[_WPRE])
         pre_axial = pa[_TPRE] / pa[_CTQ]  # F_pre = T_pre / (mu r_c / sin(alpha))
     # the detent being overridden (1f): the spring ring climbs its flank between the sleeve and its cone
-    # carrier, and its axial force F_0 + K u is what presses the carrier on the ring's cone (I-21)
+    # carrier, and its axial force F_0 + K u is what presses the carrier on the ring's cone (I-21);
+    # generic layout only (the modified layout's struts hold the sleeve until the detent gives)
     f_det = 0.0
     t_det = 0.0
     if pa[_DF0] != 0.0 or pa[_DK] != 0.0:
         f_det = pa[_DF0] + pa[_DK] * ((q[0] - q[2]) - pa[_GAP0])
         if dw != 0.0:
             t_det = math.copysign(f_det * pa[_CTQ], dw)
-    q0_0 = force - f_s - f_film - f_det
-    q0_1 = -pa[_CS] * ws - m_visc - t_mix - t_det
-    q0_2 = -f_r + f_film + f_det
-    q0_3 = -pa[_CR] * wr + m_visc + t_mix + t_det
-    q0_4 = -pa[_CG] * wg
+    if modified:
+        q0_0 = force - f_s
+        q0_1 = -pa[_CS] * ws
+        q0_2 = -f_r - f_film
+        q0_3 = -pa[_CR] * wr - m_visc - t_mix
+        q0_4 = -pa[_CG] * wg + m_visc + t_mix
+    else:
+        q0_0 = force - f_s - f_film - f_det
+        q0_1 = -pa[_CS] * ws - m_visc - t_mix - t_det
+        q0_2 = -f_r + f_film + f_det
+        q0_3 = -pa[_CR] * wr + m_visc + t_mix + t_det
+        q0_4 = -pa[_CG] * wg
     for i in range(5):
         acc[i] = (P[i, 0] * q0_0 + P[i, 1] * q0_1 + P[i, 2] * q0_2 + P[i, 3] * q0_3 + P[i, 4] * q0_4
                   + pg[i] * a_ref)
@@ -123,7 +140,7 @@ def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, p
     powers[1] = -lam[0] * ws
     powers[2] = pa[_CS] * ws * ws + pa[_CR] * wr * wr + pa[_CG] * wg * wg
     powers[3] = f_s * vs + f_r * vr
-    powers[4] = f_film * (vs - vr)
+    powers[4] = f_film * v_sq
     powers[5] = m_visc * dw
     powers[6] = t_mix * dw
     powers[7] = cone_loss + t_det * dw
