@@ -29,13 +29,14 @@ MAX_PARAMETER_SETS = 64
 MAX_ENTRIES = 512
 
 _FIELDS = tuple(f.name for f in dataclasses.fields(Params))
-_PACK = struct.Struct(f"<{len(_FIELDS)}d").pack
-_CACHE: OrderedDict[bytes, tuple[dict, dict]] = OrderedDict()
+_CACHE: OrderedDict[tuple, tuple[dict, dict]] = OrderedDict()
 
 
-def params_key(p: Params) -> bytes:
-    """The parameter set's exact bits (0.0 and -0.0 differ; == would merge them)."""
-    return _PACK(*(getattr(p, n) for n in _FIELDS))
+def params_key(p: Params) -> tuple:
+    """The parameter set: its numbers' exact bits (0.0 and -0.0 differ; == would merge them) and its choices."""
+    values = [getattr(p, n) for n in _FIELDS]
+    numbers = [v for v in values if isinstance(v, float)]
+    return struct.pack(f"<{len(numbers)}d", *numbers), tuple(v for v in values if not isinstance(v, float))
 
 
 def assembled(p: Params) -> tuple[dict, dict]:

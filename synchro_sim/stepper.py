@@ -25,7 +25,7 @@ from .thermal import CONE_ENERGY_TERMS, ring_temperature
 from .events import STICK_PHASES, EventSpec, table as event_table
 from .forces import detent_work, prescribed_sleeve, squeeze_film_factors
 from .params import Params
-from .phases import CLASH, ENGAGED, PHASES, TERMINAL, PhaseEvent
+from .phases import CLASH, ENGAGED, LAYOUT_PHASES, PHASES, TERMINAL, PhaseEvent
 from .profiles import Observation
 from .synchronization import ConeStickLog, final_sync_time, live_sync_time
 
@@ -56,6 +56,8 @@ _FILM_TAU_STEP = 0.25
 #: Substeps taken at the film's step before it is chosen again.
 _FILM_CHUNK = 3
 _FILM_STEP_PHASES = frozenset({"1c", "1d", "1e"})
+#: ... by layout: in the modified one the sleeve squeezes the ring's film from 1b on.
+LAYOUT_FILM_STEP_PHASES = {"generic": _FILM_STEP_PHASES, "modified": frozenset({"1b", "1d", "1e"})}
 
 #: Substeps per driveline vibration period at least (RK4 resolves the sine). 40 keeps the
 #: energy ledger closed to 1e-6 of its largest term at 100 Hz up to 60 rad/s (20 left 1.6e-5).
@@ -145,27 +147,47 @@ class Stepper:
         rule = self._systems.get(key)
         if rule is None:
             p = self.params
+            modified = p.modified
             rule = np.zeros(kernel.N_FR)
+            # the cone pair's relative speed and axial gap: sleeve and ring (generic), ring and gear (modified,
+            # the film between ring and gear, s_m = d_alpha - x_r)
+            rule[kernel.FR_DW_A], rule[kernel.FR_DW_B] = (TH_R, TH_G) if modified else (TH_S, TH_R)
+            rule[kernel.FR_GAP_I], rule[kernel.FR_GAP_J] = (X_R, -1) if modified else (X_S, X_R)
             if self.phase == "1a" and p.presync_force > 0.0:
-                # the presynchronizer's friction turns with the sign of omega_s - omega_r over presync_speed_scale
+                # the presynchronizer's friction turns with the sign of the cone slip over presync_speed_scale
                 rule[kernel.FR_PRESYNC] = 1.0
                 rule[kernel.FR_PRESYNC_RATE] = (self._sys.presync_torque / p.ring_inertia
                                                 + p.vibration_amplitude * 2.0 * math.pi * p.vibration_frequency)
                 rule[kernel.FR_PRESYNC_SPEED] = p.presync_speed_scale
-            if self.phase in _FILM_STEP_PHASES or (self.phase == "1a" and self._variant == "held"):
-                # the gap, and the film's damping time constant m / c(h): the sleeve against the blocked ring
-                # (1d, 1e), or sleeve and ring against each other while the film carries the ring (1a held, 1c)
+            held = self.phase == "1a" and self._variant == "held"
+            film = (self.phase in LAYOUT_FILM_STEP_PHASES["modified"] if modified
+                    else self.phase in _FILM_STEP_PHASES or held)
+            if film:
+                # the gap, and the film's damping time constant m / c(h). Generic: the sleeve against the
+                # blocked ring (1d, 1e), or sleeve and ring against each other while the film carries the ring
+                # (1a held, 1c). Modified: the ring alone on the film (1b), or pushed by the blocked sleeve
                 m_s, m_r = p.sleeve_axial_mass, p.ring_mass
+                if modified:
+                    mass = m_r if self.phase == "1b" else m_s + m_r
+                else:
+                    mass = m_s if self.phase in ("1d", "1e") else m_s * m_r / (m_s + m_r)
                 rule[kernel.FR_FILM] = 1.0
                 rule[kernel.FR_GAP0] = p.cone_clearance
                 rule[kernel.FR_HMIX] = p.mixed_clearance
                 rule[kernel.FR_FILM_NUM], rule[kernel.FR_SIN] = squeeze_film_factors(p)
-                rule[kernel.FR_MASS] = m_s if self.phase in ("1d", "1e") else m_s * m_r / (m_s + m_r)
+                rule[kernel.FR_MASS] = mass
             rule[kernel.FR_GAP_STEP] = _FILM_GAP_STEP
             rule[kernel.FR_TAU_STEP] = _FILM_TAU_STEP
             rule[kernel.FR_CHUNK] = _FILM_CHUNK
             self._systems[key] = rule
         return rule
+
+    def _cone_slip(self) -> float:
+        """Relative speed of the cone pair: omega_s - omega_r (generic), omega_r - omega_g (modified)."""
+        if self.params.modified:
+            return float(self._v[TH_R] - self._v[TH_G])
+        return float(self._v[TH_S] - self._v[TH_R])
+
 
     @property
     def _sin_alpha(self) -> float:
@@ -178,14 +200,17 @@ class Stepper:
             self.params = params
         p = self.params
         _, w_s0, _ = prescribed_sleeve(p, 0.0)
-        w_r0 = p.gear_speed_initial + p.ring_slip_fraction_initial * (p.sleeve_speed - p.gear_speed_initial)
+        if p.modified:  # the struts carry the ring with the sleeve, centred in its hub lugs, at the sleeve's
+            w_r0 = p.sleeve_speed  # mean speed: free in its lug clearance, it does not follow the vibration
+        else:
+            w_r0 = p.gear_speed_initial + p.ring_slip_fraction_initial * (p.sleeve_speed - p.gear_speed_initial)
         self.t = 0.0
         self._q = np.array([0.0, 0.0, 0.0, p.ring_index_relative_initial, 0.0])
         self._v = np.array([0.0, w_s0, 0.0, w_r0, p.gear_speed_initial])
         self._e = np.zeros(N_ENERGY)
         self.impact_loss = 0.0
         self.force = 0.0
-        self.phase = "1a"
+        self.phase = LAYOUT_PHASES[p.layout][0]
         self.phase_start = 0.0
         self.events: list[PhaseEvent] = []
         self.stick_log = ConeStickLog()
@@ -211,11 +236,11 @@ class Stepper:
         self._systems, self._specs = assembled(p)
         start = self._systems.get("start")
         if start is None:
-            start = self._systems["start"] = PhaseSystem(p, "1a", self._q)
+            start = self._systems["start"] = PhaseSystem(p, self.phase, self._q)
         self._sys = start.at(self._q)
         spec = self._specs.get("start")
         if spec is None:
-            spec = self._specs["start"] = EventSpec(p, "1a", "", self._sys.names)
+            spec = self._specs["start"] = EventSpec(p, self.phase, "", self._sys.names)
         self._spec = spec
         self.kinetic_energy_initial = self._sys.kinetic_energy(self._v)
         self._eval = None  # evaluation at the current state and force, when known
@@ -368,7 +393,7 @@ class Stepper:
         return self._cone_state
 
     def _event_table(self):
-        return event_table(self.phase, self._variant, self._cone_mode())
+        return event_table(self.phase, self._variant, self._cone_mode(), self.params.layout)
 
     # ----------------------------------------------------------------- events
     def _event_values(self) -> np.ndarray:
@@ -435,7 +460,7 @@ class Stepper:
                 self._cone_state = "stuck"
                 self.stick_log.stick(self.t)
             elif target == "cone-close":
-                dw = self._v[TH_S] - self._v[TH_R]
+                dw = self._cone_slip()
                 self._cone_state = "slipping"
                 self._cone_sign = math.copysign(1.0, dw) if dw != 0.0 else float(p.shift_direction)
             else:
@@ -455,6 +480,8 @@ class Stepper:
             # in line with the gear's tooth gaps: no chamfer contact, no second bump
             if target == "pass":
                 self.stick_log.ring_passed(self.t)
+                if p.modified:  # the sleeve has passed the ring: nothing presses the ring onto the cone
+                    self._cone_state = "unloaded"
             self._variant = "aligned" if target == "3b" else "passed"
             self._enter("3a", variant=self._variant, approaching=False)
             self._g = self._event_values()
@@ -474,7 +501,7 @@ class Stepper:
         if target == "back":  # the sleeve backed off the engaging teeth: 3a, with the ring already passed
             target, variant_after = "3a", "passed"
         reblock_stuck = (before == "3a" and target == "2" and self._cone_state == "stuck"
-                         and abs(self._v[TH_S] - self._v[TH_R]) < _STUCK_REBLOCK_SLIP)
+                         and abs(self._cone_slip()) < _STUCK_REBLOCK_SLIP)
         if reblock_stuck:
             # pushed back onto the index with the cone stuck: the stuck cone now carries the gear
             # through the index until the index torque wins again or the cone breaks loose
@@ -541,18 +568,17 @@ class Stepper:
         """
         p = self.params
         cone = self._cone_state if phase in STICK_PHASES else ""
-        dw = self._v[TH_S] - self._v[TH_R]
+        dw = self._cone_slip()
         if cone == "slipping" or (phase == "2" and abs(dw) < _STUCK_REBLOCK_SLIP):
             # a slipping stick phase, or main synchronization right after a breakaway or a stuck reblock:
             # the sense is the one the torque gives, not the round-off of a zero slip
             slip_sign = self._cone_sign
         else:
-            slip_sign = math.copysign(1.0, self._v[TH_S] - self._v[TH_R]) if self._v[TH_S] != self._v[TH_R] \
-                else float(p.shift_direction)
+            slip_sign = math.copysign(1.0, dw) if dw != 0.0 else float(p.shift_direction)
             self._cone_sign = slip_sign
         chamfer = phase in ("3a", "3b") and not variant
         if chamfer and approaching:
-            pusher = X_R if phase == "3a" else X_S
+            pusher = X_R if phase == "3a" and not p.modified else X_S
             self._slide = -1.0 if self._v[pusher] < 0.0 else 1.0
         def system(v):
             key = (phase, v, slip_sign, self._slide, cone, self._flank, self._detent_u)
@@ -568,8 +594,11 @@ class Stepper:
             # the chamfer surface, for detecting re-contact after it opens
             j = self._sys.names.index("chamfer" if phase == "3a" else "engaging_chamfer")
             self._chamfer_row = (self._sys.phi_q[j].copy(), float(self._sys.c[j]))
-            if approaching:
-                # a contact only closes if the bodies approach: a tensile impulse means they part
+            if approaching and not (p.modified and phase == "3a" and self.phase_start == self.t
+                                    and self.events and self.events[-1].before == "2"):
+                # a contact only closes if the bodies approach: a tensile impulse means they part (in the
+                # modified layout the sleeve arrives in 3a already pressed on the ring chamfers: phase 2's
+                # blocking contact carries on, whatever the round-off of the impulse at the stick)
                 _, _, imp = self._sys.project(self.t, self._q, self._v)
                 sense = p.shift_direction * (self._flank if phase == "3b" else 1.0)
                 if sense * imp[j] < 0.0:
