@@ -137,7 +137,8 @@ def _count_compiled_samples(monkeypatch):
 
 
 @pytest.mark.parametrize("params", [Params(), Params(vibration_amplitude=5.0, vibration_phase=0.7),
-                                    Params(gear_speed_initial=130.0)], ids=["paper", "vibration", "upshift"])
+                                    Params(gear_speed_initial=130.0), Params(layout="modified")],
+                         ids=["paper", "vibration", "upshift", "modified"])
 def test_the_compiled_loop_records_every_tick(params, monkeypatch):
     """Every sample but the last (terminal) one is recorded by the compiled loop, the film phases' included."""
     counted = _count_compiled_samples(monkeypatch)
