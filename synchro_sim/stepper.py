@@ -548,11 +548,7 @@ class Stepper:
                                   "synchronized": self.t_sync is not None,
                                   "engaged": self.phase == ENGAGED})
         t, phase, q, qd, lambdas, cone_torque, cone_normal, chamfer, spline, drive, slip, fpower = self.sample_row()
-        s = self._sys
-        acc, lam, _, _ = self._evaluation()
-        # Q0 + W lam = M qdd + Phi_q^T lam: the applied forces with the contact-force friction
-        effort = s.mass * acc + s.phi_q.T @ lam
-        effort[TH_S] += drive
+        effort = self._effort(drive)
         return StepOutputs(
             t=t, phase=phase, phase_start=self.phase_start, q=q, qd=qd, effort=effort, shift_force=self.force,
             cone_torque=cone_torque, cone_normal_force=cone_normal, chamfer_force=chamfer, spline_torque=spline,
@@ -560,6 +556,27 @@ class Stepper:
             synchronized=self.t_sync is not None, engaged=False,
             cone_friction_work=self.cone_friction_work,
             cone_temperature=ring_temperature(self.params, self.cone_friction_work))
+
+    def _effort(self, drive: float) -> np.ndarray:
+        # Q0 + W lam = M qdd + Phi_q^T lam: the applied forces with the contact-force friction
+        s = self._sys
+        acc, lam, _, _ = self._evaluation()
+        effort = s.mass * acc + s.phi_q.T @ lam
+        effort[TH_S] += drive
+        return effort
+
+    def wire_sample(self) -> tuple:
+        """The values of :meth:`outputs` without building :class:`StepOutputs` (for a per-tick publisher).
+
+        :meth:`sample_row`'s tuple, then ``effort``, ``cone_friction_work`` and
+        ``cone_temperature``; ``outputs()`` at the same state carries the same values.
+        """
+        row = self.sample_row()
+        if self.done:
+            o = self._outputs_final
+            return (*row, o.effort, o.cone_friction_work, o.cone_temperature)
+        work = self.cone_friction_work
+        return (*row, self._effort(row[9]), work, ring_temperature(self.params, work))
 
     def sample_row(self) -> tuple:
         """The recorded quantities at the current state, without building :class:`StepOutputs`.

@@ -20,7 +20,9 @@ from synchro_msgs_py import conversions as conv
 from synchro_msgs_py import qos as cqos
 from synchro_msgs_py.internal import INTERNAL_FIELDS, NUM_INTERNAL
 from synchro_msgs_py.runs import run_frame_id, run_of_frame_id
-from synchro_msgs_py.wire import InternalWire, JointStateWire, clock_bytes
+from synchro_msgs_py.wire import InternalWire, JointStateWire, NamedValuesWire, clock_bytes
+from synchro_sim import Params, Stepper
+from synchro_sim_node.tick_wire import TickWire
 from rosutil import Domain, RosClient
 
 TS = get_typestore(Stores.ROS2_JAZZY)
@@ -131,3 +133,31 @@ def test_run_markers_round_trip_and_refuse_nonsense():
     assert run_of_frame_id("") is None and run_of_frame_id("base_link") is None
     with pytest.raises(ValueError, match="run number"):
         run_frame_id(-1)
+
+
+def test_tick_wire_bytes_equal_the_outputs_path():
+    """The node's per-tick fill (Stepper.wire_sample into the wire buffers) gives the bytes of
+    Stepper.outputs() through the conversions, in every phase of a shift and after it ends."""
+    st = Stepper(Params())
+    frame = run_frame_id(2)
+    tick = TickWire(frame)
+    js_w, int_w, named_w = JointStateWire(frame), InternalWire(), NamedValuesWire(frame)
+    phases = set()
+    k = 0
+    engaged_ticks = 0
+    while engaged_ticks < 3 and k < 5000:
+        stamp = k * 1_000_000
+        command = math.nan if k == 0 else 400.0 + k  # NaN: before the first command
+        got = tick.fill(st, stamp, command)
+        out = st.outputs()
+        values = conv.internal_values(out)
+        assert got.internal == int_w.encode(values)
+        values.append(command)
+        assert got.internal_named == named_w.encode(stamp, values)
+        assert got.joint_states == js_w.encode(stamp, out.q, out.qd, out.effort)
+        assert (got.phase, got.shift_force, got.t_sync) == (out.phase, out.shift_force, st.t_sync)
+        phases.add(out.phase)
+        engaged_ticks += st.done
+        k += 1
+        st.step_to(k * 1e-3, min(2000.0 * k * 1e-3, 400.0))
+    assert st.done and len(phases) >= 5, phases

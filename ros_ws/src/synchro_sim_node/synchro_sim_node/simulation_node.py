@@ -135,13 +135,14 @@ from synchro_msgs_py import topics as ct
 from synchro_msgs_py.discovery import default_to_localhost
 from synchro_msgs_py.side_channels import DIAGNOSTIC_NAME, PARENT_PID_ENV, reset_reply_text
 from synchro_msgs_py.runs import run_frame_id
-from synchro_msgs_py.wire import InternalWire, JointStateWire, NamedValuesWire, clock_bytes
+from synchro_msgs_py.wire import clock_bytes
 
 from .command_buffer import CommandBuffer
 from .diagnostics import LoopStats
 from .pacing import DeadlinePacer
 from .params_ros import check_params_files, declare_all, hold_ticks, model_params_from, validate_changes
 from .sequence_gaps import SequenceGaps
+from .tick_wire import TickWire
 from synchro_sim import Stepper, tick_period_ns
 from rclpy.experimental import EventsExecutor
 
@@ -250,9 +251,7 @@ class SimulationNode(Node):
         self._js_topic = self.resolve_topic_name(ct.JOINT_STATES)
 
         # Pre-serialized state messages (stamp and values patched in each tick).
-        self._js_wire = JointStateWire(run_frame_id(0))
-        self._int_wire = InternalWire()
-        self._named_wire = NamedValuesWire(run_frame_id(0))
+        self._wire = TickWire(run_frame_id(0))
 
         # State shared between the loop thread (paced modes) and the executor thread: the
         # loop holds the lock while it steps and publishes a tick or resets; the
@@ -345,23 +344,21 @@ class SimulationNode(Node):
     def _publish_tick(self, events) -> None:
         """Publish phase changes, internal, internal_named, /clock and joint_states of the current state."""
         st = self._stepper
-        out = st.outputs()
         sim_ns = self._sim_ns
         for ev in events:
             self._pub_phase.publish(conv.phase_msg(ev.after))
-        self._phase = out.phase
-        if self._t_sync is None and st.t_sync is not None:
-            self._t_sync = st.t_sync
+        tick = self._wire.fill(st, sim_ns, self.buffer.last_received)
+        self._phase = tick.phase
+        if self._t_sync is None and tick.t_sync is not None:
+            self._t_sync = tick.t_sync
         if self._t_engaged is None and st.t_engaged is not None:
             self._t_engaged = st.t_engaged
-        self._applied = out.shift_force
-        values = conv.internal_values(out)  # outputs carry phase_start
-        self._pub_int.publish(self._int_wire.encode(values))
-        values.append(self.buffer.last_received)  # INTERNAL_NAMED_FIELDS: then the command as sent
-        self._pub_named.publish(self._named_wire.encode(sim_ns, values))
+        self._applied = tick.shift_force
+        self._pub_int.publish(tick.internal)
+        self._pub_named.publish(tick.internal_named)
         if self._pub_clock is not None:
             self._pub_clock.publish(clock_bytes(sim_ns))
-        self._pub_js.publish(self._js_wire.encode(sim_ns, out.q, out.qd, out.effort))
+        self._pub_js.publish(tick.joint_states)
         self._last_publish_wall = time.monotonic_ns()
         if st.done and self.exit_after_engaged:
             self.finished.set()
@@ -394,8 +391,7 @@ class SimulationNode(Node):
 
     def _begin_run(self) -> None:
         """Announce the current run (latched run topic, phase) before any of its states."""
-        self._js_wire = JointStateWire(run_frame_id(self._resets))
-        self._named_wire = NamedValuesWire(run_frame_id(self._resets))
+        self._wire = TickWire(run_frame_id(self._resets))
         self._pub_run.publish(UInt32(data=self._resets))
         self._pub_phase.publish(conv.phase_msg(self._stepper.phase))
 
