@@ -54,7 +54,10 @@ Modes (parameter ``mode``):
     and publishes. If it wakes late by more than a period, the skipped
     deadlines are counted as missed and the physics advances straight to the
     newest due tick: simulated time never falls behind, no tick's time span is
-    dropped.
+    dropped. The thread sleeps in a wait set on the ``shift_force`` subscription
+    (command_wait): a command is taken when it arrives (at most one such early
+    wake per tick; what comes after it is taken at the tick), and a tick with no
+    new command does not ask the middleware for one.
 ``scaled``
     The same with ``real_time_factor`` simulated seconds per wall second
     (``publish_rate`` stays the wall-clock message rate), publishing ``/clock``.
@@ -65,7 +68,9 @@ Modes (parameter ``mode``):
     the command ``F_k`` of tick k; then ``Stepper.step_to(t_{k+1}, F_k)`` and
     tick k+1 is published. This is ``synchro_sim.simulate`` with the
     controller as the profile, so the states equal its offline result bit for
-    bit. With ``control_rate`` below ``publish_rate`` (N = publish_rate /
+    bit. A dedicated thread waits on the ``shift_force`` subscription itself: a
+    command is stepped and its state published at once, with no executor or
+    timer in between. With ``control_rate`` below ``publish_rate`` (N = publish_rate /
     control_rate ticks per command) the node waits for a command only after
     ticks k = 0, N, 2N, ...: the command holds over the N ticks that follow,
     each stepped and published at once, which is ``simulate`` with
@@ -77,7 +82,10 @@ Modes (parameter ``mode``):
     answered by one command only: commands received while a tick is being
     computed (a second publisher, a flood, a stale answer) are taken off the
     queue just before the next state goes out and counted as
-    ``commands_extra_in_lockstep``; they never advance a tick.
+    ``commands_extra_in_lockstep``; they never advance a tick. A command that
+    arrives after a state went out answers it, whoever sent it (the node cannot
+    tell publishers apart): a burst from a second publisher advances at most one
+    tick per state it finds out.
 
 Bad input policy (all counted in ``/diagnostics``):
 
@@ -85,9 +93,9 @@ Bad input policy (all counted in ``/diagnostics``):
   the tick is still answered, with the last valid force; 0 N after a reset).
 * negative: clamped to 0 N.
 * above ``shift_force_max`` (default 5000 N): clamped to ``shift_force_max``.
-* a flood (e.g. 50 kHz): realtime and scaled take the waiting commands once
-  per tick (the loop thread itself, not the executor) and use the newest, so
-  the loop keeps its rate; the command queue is keep-last 10, so DDS drops the
+* a flood (e.g. 50 kHz): realtime and scaled take the waiting commands at
+  most twice per tick (the loop thread itself, not the executor: once when the
+  first arrives, then at the tick) and use the newest, so the loop keeps its rate; the command queue is keep-last 10, so DDS drops the
   oldest of a burst, and those are counted as ``commands_lost`` from the
   publisher's sequence numbers (see sequence_gaps for the limits).
 * a publisher of another type on ``shift_force``: DDS does not match it, so
@@ -138,6 +146,7 @@ from synchro_msgs_py.runs import run_frame_id
 from synchro_msgs_py.wire import clock_bytes
 
 from .command_buffer import CommandBuffer
+from .command_wait import CommandWait
 from .diagnostics import LoopStats
 from .pacing import DeadlinePacer
 from .params_ros import check_params_files, declare_all, hold_ticks, model_params_from, validate_changes
@@ -236,15 +245,17 @@ class SimulationNode(Node):
         self._pub_clock = None
         if self.mode != "realtime":
             self._pub_clock = self.create_publisher(Clock, ct.CLOCK, cqos.qos_profile(ct.CLOCK))
-        self._sub_cmd = self.create_subscription(Float64, ct.SHIFT_FORCE, self._on_command,
+        # The loop thread (paced modes) or the lockstep thread takes the commands itself, waiting
+        # on the subscription (command_wait), with their message info (sequence numbers: lost
+        # commands; source timestamps: stale ones). The executor must not take them, and
+        # rclpy's EventsExecutor cannot hand message info to a callback on these wheels: keep
+        # this subscription off the executors (they find a node's subscriptions in this list),
+        # so its callback never runs.
+        self._sub_cmd = self.create_subscription(Float64, ct.SHIFT_FORCE, lambda _msg: None,
                                                  cqos.qos_profile(ct.SHIFT_FORCE))
-        if self.mode != "lockstep":
-            # The loop thread takes the commands itself, once per tick, with their message
-            # info (sequence numbers: lost commands; source timestamps: stale ones). The
-            # executor must not take them, and rclpy's EventsExecutor cannot hand message
-            # info to a callback on these wheels: keep this subscription off the executors
-            # (they find a node's subscriptions in this list).
-            self._subscriptions.remove(self._sub_cmd)
+        self._subscriptions.remove(self._sub_cmd)
+        self._cmd_wait = CommandWait(self, self._sub_cmd)
+        self._woke_for_command = False  # paced: this period's wait already ended at a command
         self._srv_reset = self.create_service(Trigger, ct.RESET, self._on_reset)
         self._cmd_topic = self.resolve_topic_name(ct.SHIFT_FORCE)
         self._cmd_type = ct.topic_spec(ct.SHIFT_FORCE).type
@@ -295,9 +306,10 @@ class SimulationNode(Node):
                 self._peer_timer = self.create_timer(0.01, self._check_peers)
             else:
                 self._arm_lockstep()
+            self._thread = threading.Thread(target=self._run_lockstep, name="synchro-lockstep", daemon=True)
         else:
             self._thread = threading.Thread(target=self._run_paced, name="synchro-loop", daemon=True)
-            self._thread.start()
+        self._thread.start()
         if self.max_wall_time > 0:
             self.create_timer(self.max_wall_time, self.finished.set)
         self.get_logger().info(
@@ -421,7 +433,7 @@ class SimulationNode(Node):
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
             except (OSError, AttributeError) as exc:
                 self.get_logger().warning(f"realtime_priority {prio}: not applied ({exc})")
-        pacer = DeadlinePacer(self.period_ns, spin_ns=self._spin_ns)
+        pacer = DeadlinePacer(self.period_ns, spin_ns=self._spin_ns, sleep=self._pace_sleep)
         thread_time = time.thread_time_ns
         try:
             with self._lock:
@@ -438,7 +450,9 @@ class SimulationNode(Node):
                 if tick is None:
                     break
                 c0 = thread_time()
-                self._take_commands(tick.wake_ns)
+                if self._woke_for_command:  # what arrived after that wake
+                    self._woke_for_command = False
+                    self._take_commands(tick.wake_ns)
                 if self._waiting:
                     with self._lock:
                         if self.buffer.age_ns(tick.wake_ns) is not None:
@@ -469,18 +483,24 @@ class SimulationNode(Node):
                 self.get_logger().error(self._fault)
                 self.finished.set()
 
+    def _pace_sleep(self, seconds: float) -> None:
+        """The pacer's sleep: in the command wait set, which ends early when a command arrives
+        (taken at once). After one such wake in a period the rest is a plain sleep and the tick
+        takes what came meanwhile: a flood cannot keep the loop from its deadlines."""
+        if self._woke_for_command:
+            time.sleep(seconds)
+        elif self._cmd_wait.wait(int(seconds * 1e9)):
+            self._woke_for_command = True
+            self._take_commands(time.monotonic_ns())
+
     def _take_commands(self, now_ns: int) -> None:
         """Loop thread: take every waiting command into the buffer.
 
         Counts sequence-number gaps (commands the transport dropped) and ignores
         commands published before the current run began (stale: older than the reset).
         """
-        handle = self._sub_cmd.handle
-        while True:
-            with handle:
-                taken = handle.take_message(Float64, False)
-            if taken is None:
-                return
+        take = self._cmd_wait.take
+        while (taken := take()) is not None:
             msg, info = taken
             self._gaps.note(info.get("publication_sequence_number"))
             if (info.get("source_timestamp") or 0) < self._run_wall_ns:
@@ -517,16 +537,14 @@ class SimulationNode(Node):
         """Take every command waiting in the subscription's queue, unprocessed; how many.
 
         Lockstep: called just before a state goes out, so what is waiting was received
-        before it and cannot be its answer. Uses rclpy's subscription handle (the same
-        call the executors use to take a message).
+        before it and cannot be its answer.
         """
-        sub = self._sub_cmd
+        take = self._cmd_wait.take
         n = 0
         try:
-            with sub.handle:
-                while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
-                    self._gaps.note(taken[1].get("publication_sequence_number"))
-                    n += 1
+            while (taken := take()) is not None:
+                self._gaps.note(taken[1].get("publication_sequence_number"))
+                n += 1
         except Exception:  # noqa: BLE001 - handle gone during shutdown: nothing to take
             pass
         return n
@@ -539,36 +557,54 @@ class SimulationNode(Node):
             self._arm_lockstep()
 
     def _arm_lockstep(self) -> None:
-        self._ignored += self._drain_commands()  # sent before there was a tick to answer
-        self._begin_run()
-        now = time.monotonic_ns()
-        self.stats.start(now, 0)
-        self._armed = True
-        self._publish_tick(())
+        with self._lock:
+            self._ignored += self._drain_commands()  # sent before there was a tick to answer
+            self._begin_run()
+            now = time.monotonic_ns()
+            self.stats.start(now, 0)
+            self._armed = True
+            self._publish_tick(())
 
-    def _on_command(self, msg: Float64) -> None:
-        """Lockstep only (in the paced modes the loop thread takes the commands)."""
-        if not self._armed:
-            self._ignored += 1
-            return
-        c0 = time.thread_time_ns()
-        accepted = self.buffer.offer(msg.data)
-        force = accepted if accepted is not None else self.buffer.last_valid
-        if self._fault is not None:
-            return
-        # the command holds over `hold` ticks; the last of them asks for the next command
-        for j in range(self.hold):
-            k = self._k + 1
-            sim_ns = k * self.period_ns
-            events = self._step(sim_ns, force)
-            if events is None:
+    def _run_lockstep(self) -> None:
+        """Lockstep thread: wait on the command subscription; each command steps and publishes
+        at once (no executor or timer in between)."""
+        wait, take = self._cmd_wait.wait, self._cmd_wait.take
+        try:
+            while not self._stop.is_set():
+                if wait(50_000_000):  # 50 ms: notice stop()
+                    while (taken := take()) is not None:
+                        self._on_command(*taken)
+        except Exception as exc:  # publishing after shutdown, or a bug: leave a trace and stop
+            if not self._stop.is_set():
+                self._fault = f"loop thread stopped: {type(exc).__name__}: {exc}"
+                self.get_logger().error(self._fault)
+                self.finished.set()
+
+    def _on_command(self, msg: Float64, info: dict) -> None:
+        """Lockstep: one command taken (the answer to the state that is out)."""
+        with self._lock:
+            self._gaps.note(info.get("publication_sequence_number"))
+            if not self._armed:
+                self._ignored += 1
                 return
-            self._k = k
-            if j == self.hold - 1:
-                self.buffer.count_extra(self._drain_commands())
-            self._publish_tick(events)
-        self.stats.record_untimed(time.thread_time_ns() - c0, sim_ns, self._last_publish_wall,
-                                  self._physics_ns)
+            c0 = time.thread_time_ns()
+            accepted = self.buffer.offer(msg.data)
+            force = accepted if accepted is not None else self.buffer.last_valid
+            if self._fault is not None:
+                return
+            # the command holds over `hold` ticks; the last of them asks for the next command
+            for j in range(self.hold):
+                k = self._k + 1
+                sim_ns = k * self.period_ns
+                events = self._step(sim_ns, force)
+                if events is None:
+                    return
+                self._k = k
+                if j == self.hold - 1:
+                    self.buffer.count_extra(self._drain_commands())
+                self._publish_tick(events)
+            self.stats.record_untimed(time.thread_time_ns() - c0, sim_ns, self._last_publish_wall,
+                                      self._physics_ns)
 
     # ------------------------------------------------------------------ reset service
     def _on_reset(self, request, response):
@@ -577,6 +613,10 @@ class SimulationNode(Node):
         return self._reset_paced(response)
 
     def _reset_lockstep(self, response):
+        with self._lock:  # the lockstep thread steps under it
+            return self._reset_lockstep_locked(response)
+
+    def _reset_lockstep_locked(self, response):
         try:
             message = self._reset_stepper()
             if self._armed:
@@ -753,7 +793,7 @@ class SimulationNode(Node):
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=1.0)
-        if self.mode != "lockstep" and self._sub_cmd not in self._subscriptions:
+        if self._sub_cmd not in self._subscriptions:
             self._subscriptions.append(self._sub_cmd)  # destroy_node destroys it with the rest
 
 
