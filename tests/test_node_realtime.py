@@ -158,9 +158,6 @@ def test_shift_force_max_applies_at_once(rt):
     assert r.successful
 
 
-@pytest.mark.xfail(strict=False, reason="under a 50 kHz flood the node's lost-command count misses a few "
-                   "commands in some runs, even after a final command closes every gap: the live-loop "
-                   "speed issue stays open for it")
 def test_flood_of_50khz_is_counted_and_harmless(rt):
     g = rt
     s0 = g["sent"]

@@ -9,6 +9,7 @@ import pytest
 from synchro_sim_node.command_buffer import SAFE_FORCE, CommandBuffer
 from synchro_sim_node.diagnostics import LoopStats
 from synchro_sim_node.pacing import DeadlinePacer
+from synchro_sim_node.sequence_gaps import SequenceGaps
 
 
 class FakeClock:
@@ -107,3 +108,50 @@ def test_forget_drops_the_held_command_and_extra_commands_are_counted():
     assert (c.received, c.accepted, c.extra, c.watchdog_trips) == (5, 1, 4, 0)
     b.offer(20.0)
     assert b.current() == (20.0, False)
+
+
+def _take(gaps, batch):
+    for seq in batch:
+        gaps.note(seq)
+    gaps.end_batch()
+
+
+def test_sequence_gaps_count_what_a_keep_last_queue_drops():
+    depth = 4
+    published = list(range(1, 31))
+    # a keep-last queue of `depth` taken now and then: what it holds at each take is the newest
+    g = SequenceGaps(depth)
+    taken, prev = [], 0
+    for upto in (3, 11, 12, 25, 30):  # samples published so far at each take
+        batch = published[prev:upto][-depth:]  # since the last take, the newest `depth`
+        prev = upto
+        taken += batch
+        _take(g, batch)
+    assert len(taken) < len(published)
+    assert g.lost + len(taken) == len(published)
+    # the first take overflowed too: the samples before the first one taken were dropped
+    g = SequenceGaps(depth)
+    _take(g, [7, 8, 9, 10])
+    _take(g, [12])
+    assert g.lost == 6 + 1
+    # a first take shorter than the queue: the numbers before it were published before the
+    # subscription matched (never meant for it), not lost
+    g = SequenceGaps(depth)
+    _take(g, [40, 41])
+    _take(g, [44])
+    assert g.lost == 2
+
+
+def test_sequence_gaps_restart_and_second_publisher():
+    g = SequenceGaps(10)
+    _take(g, [1, 2, 5])
+    _take(g, [1, 2])  # a restarted publisher: its numbers start again, nothing lost in between
+    assert g.lost == 2 and g.suspended == 0
+    single = [False]
+    g = SequenceGaps(10, lambda: single[0])
+    _take(g, [1, 3])
+    assert (g.lost, g.suspended) == (0, 1)
+    _take(g, [None, 0])  # unknown numbers are ignored
+    single[0] = True
+    _take(g, [6])
+    assert (g.lost, g.suspended) == (2, 1)

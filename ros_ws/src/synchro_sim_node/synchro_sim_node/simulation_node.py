@@ -267,7 +267,7 @@ class SimulationNode(Node):
         # State shared between the loop thread (paced modes) and the executor thread: the
         # loop holds the lock while it steps and publishes a tick or resets; the
         # diagnostics timer takes it to copy a consistent set of values.
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()
         self._k = 0
         self._sim_ns = 0
         self._phase = self._stepper.phase
@@ -278,7 +278,8 @@ class SimulationNode(Node):
         self._physics_ns = 0  # thread CPU time of the last step_to
         self._foreign_publishers = 0
         self._ignored = 0
-        self._gaps = SequenceGaps(lambda: self._sub_cmd.get_publisher_count() == 1)
+        self._gaps = SequenceGaps(cqos.qos_profile(ct.SHIFT_FORCE).depth,
+                                  lambda: self._sub_cmd.get_publisher_count() == 1)
         self._command_publishers = 0
         self._state_publishers = 0
         self._run_wall_ns = 0  # commands published before this (DDS source time) are stale
@@ -500,13 +501,15 @@ class SimulationNode(Node):
         commands published before the current run began (stale: older than the reset).
         """
         take = self._cmd_wait.take
-        while (taken := take()) is not None:
-            msg, info = taken
-            self._gaps.note(info.get("publication_sequence_number"))
-            if (info.get("source_timestamp") or 0) < self._run_wall_ns:
-                self._ignored += 1
-                continue
-            self.buffer.offer(msg.data, now_ns)
+        with self._lock:  # the counters change together (diagnostics copies them under it)
+            while (taken := take()) is not None:
+                msg, info = taken
+                self._gaps.note(info.get("publication_sequence_number"))
+                if (info.get("source_timestamp") or 0) < self._run_wall_ns:
+                    self._ignored += 1
+                    continue
+                self.buffer.offer(msg.data, now_ns)
+            self._gaps.end_batch()
 
     def _take_reset_request(self) -> Optional[_ResetRequest]:
         with self._reset_lock:
@@ -547,6 +550,7 @@ class SimulationNode(Node):
                 n += 1
         except Exception:  # noqa: BLE001 - handle gone during shutdown: nothing to take
             pass
+        self._gaps.end_batch()
         return n
 
     def _check_peers(self) -> None:
@@ -574,6 +578,8 @@ class SimulationNode(Node):
                 if wait(50_000_000):  # 50 ms: notice stop()
                     while (taken := take()) is not None:
                         self._on_command(*taken)
+                    with self._lock:
+                        self._gaps.end_batch()
         except Exception as exc:  # publishing after shutdown, or a bug: leave a trace and stop
             if not self._stop.is_set():
                 self._fault = f"loop thread stopped: {type(exc).__name__}: {exc}"
@@ -693,9 +699,11 @@ class SimulationNode(Node):
             k, phase, applied = self._k, self._phase, self._applied
             t_sync, t_engaged, resets, fault = self._t_sync, self._t_engaged, self._resets, self._fault
             done = self._stepper.done
+            # the command counters as of one moment (the threads that take commands count under it)
+            cnt = self.buffer.counters()
+            lost, uncounted, ignored = self._gaps.lost, self._gaps.suspended, self._ignored
         now = time.monotonic_ns()
         snap = self.stats.snapshot()
-        cnt = self.buffer.counters()
         level, msgs = _OK, []
         watchdog = "n/a (lockstep)"
         state = "running"
@@ -765,10 +773,10 @@ class SimulationNode(Node):
             ("commands_refused", cnt.refused_nonfinite),
             ("commands_clamped_negative", cnt.clamped_negative),
             ("commands_clamped_high", cnt.clamped_high),
-            ("commands_ignored_before_start", self._ignored),
+            ("commands_ignored_before_start", ignored),
             ("commands_extra_in_lockstep", cnt.extra),
-            ("commands_lost", self._gaps.lost),
-            ("commands_lost_uncounted_gaps", self._gaps.suspended),
+            ("commands_lost", lost),
+            ("commands_lost_uncounted_gaps", uncounted),
             ("command_publishers", self._command_publishers),
             ("state_publishers", self._state_publishers),
             ("foreign_type_publishers", self._foreign_publishers),
