@@ -73,7 +73,8 @@ Modes (parameter ``mode``):
     timer in between. With ``control_rate`` below ``publish_rate`` (N = publish_rate /
     control_rate ticks per command) the node waits for a command only after
     ticks k = 0, N, 2N, ...: the command holds over the N ticks that follow,
-    each stepped and published at once, which is ``simulate`` with
+    all stepped first, then published back to back (each tick's messages in the
+    order above), which is ``simulate`` with
     ``synchro_sim.profiles.ZeroOrderHold(profile, N)``. A silent controller
     stalls the simulation (it is never skipped) and diagnostics say so. With
     ``wait_for_peers`` (default), tick 0 goes out only once a ``joint_states``
@@ -151,7 +152,7 @@ from .diagnostics import LoopStats
 from .pacing import DeadlinePacer
 from .params_ros import check_params_files, declare_all, hold_ticks, model_params_from, validate_changes
 from .sequence_gaps import SequenceGaps
-from .tick_wire import TickWire
+from .tick_wire import TickBytes, TickWire
 from synchro_sim import Stepper, tick_period_ns
 from rclpy.experimental import EventsExecutor
 
@@ -356,24 +357,31 @@ class SimulationNode(Node):
     # ------------------------------------------------------------------ publishing
     def _publish_tick(self, events) -> None:
         """Publish phase changes, internal, internal_named, /clock and joint_states of the current state."""
+        self._send_tick(events, self._capture_tick())
+
+    def _capture_tick(self) -> TickBytes:
+        """The current state's messages as bytes (and what the node keeps of it)."""
         st = self._stepper
-        sim_ns = self._sim_ns
-        for ev in events:
-            self._pub_phase.publish(conv.phase_msg(ev.after))
-        tick = self._wire.fill(st, sim_ns, self.buffer.last_received)
+        tick = self._wire.fill(st, self._sim_ns, self.buffer.last_received)
         self._phase = tick.phase
         if self._t_sync is None and tick.t_sync is not None:
             self._t_sync = tick.t_sync
         if self._t_engaged is None and st.t_engaged is not None:
             self._t_engaged = st.t_engaged
         self._applied = tick.shift_force
+        return tick
+
+    def _send_tick(self, events, tick: TickBytes) -> None:
+        """Publish one captured tick: its phase changes, then its messages in the contract's order."""
+        for ev in events:
+            self._pub_phase.publish(conv.phase_msg(ev.after))
         self._pub_int.publish(tick.internal)
         self._pub_named.publish(tick.internal_named)
         if self._pub_clock is not None:
-            self._pub_clock.publish(clock_bytes(sim_ns))
+            self._pub_clock.publish(clock_bytes(tick.stamp_ns))
         self._pub_js.publish(tick.joint_states)
         self._last_publish_wall = time.monotonic_ns()
-        if st.done and self.exit_after_engaged:
+        if self._stepper.done and self.exit_after_engaged:
             self.finished.set()
 
     def _reset_stepper(self) -> str:
@@ -598,19 +606,27 @@ class SimulationNode(Node):
             force = accepted if accepted is not None else self.buffer.last_valid
             if self._fault is not None:
                 return
-            # the command holds over `hold` ticks; the last of them asks for the next command
-            for j in range(self.hold):
+            # The command holds over `hold` ticks; the last of them asks for the next command.
+            # All are computed first, then published back to back: a subscriber woken by the
+            # first state finds the others waiting (a cross-process publish that has to wake
+            # its reader costs several times one that does not).
+            ticks = []
+            for _ in range(self.hold):
                 k = self._k + 1
                 sim_ns = k * self.period_ns
                 events = self._step(sim_ns, force)
                 if events is None:
-                    return
+                    break
                 self._k = k
-                if j == self.hold - 1:
-                    self.buffer.count_extra(self._drain_commands())
-                self._publish_tick(events)
-            self.stats.record_untimed(time.thread_time_ns() - c0, sim_ns, self._last_publish_wall,
-                                      self._physics_ns)
+                ticks.append((events, self._capture_tick()))
+            complete = len(ticks) == self.hold
+            if complete:  # received while the ticks were computed: not an answer to the last
+                self.buffer.count_extra(self._drain_commands())
+            for events, tick in ticks:
+                self._send_tick(events, tick)
+            if complete:
+                self.stats.record_untimed(time.thread_time_ns() - c0, sim_ns, self._last_publish_wall,
+                                          self._physics_ns)
 
     # ------------------------------------------------------------------ reset service
     def _on_reset(self, request, response):

@@ -27,6 +27,7 @@ class TickBytes(NamedTuple):
     joint_states: bytes
     internal: bytes
     internal_named: bytes
+    stamp_ns: int
     phase: str
     shift_force: float  # applied over the tick that ends at the stamp, N
     t_sync: Optional[float]
@@ -53,4 +54,4 @@ class TickWire:
         internal = self._int.encode_parts(head, lambdas, (work, temperature))
         named = self._named.encode_internal(stamp_ns, self._int, command)
         js = self._js.encode(stamp_ns, q, qd, effort)
-        return TickBytes(js, internal, named, phase, force, t_sync)
+        return TickBytes(js, internal, named, stamp_ns, phase, force, t_sync)
