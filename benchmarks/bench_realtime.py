@@ -291,7 +291,8 @@ def measure_node_realtime(domain, duration: float, priority: int = 0) -> dict:
                           realtime_priority=float(priority))
     rtts, diags = [], []
     try:
-        with RosClient(domain, "bench_client") as c:
+        # the client of the pre-serialized baseline: rclpy's EventsExecutor, the same subscriptions
+        with RosClient(domain, "bench_client", events=True) as c:
             pending = {}
             n_state = [0]
 
