@@ -11,7 +11,8 @@ other), each in its own process on a private ROS domain:
    messages as message objects;
 4. a bare rclpy ping-pong between two processes (echo of a Float64), sparse
    and back to back;
-5. the node in ``realtime`` at 1 kHz against this process as its client:
+5. the node in ``realtime`` at 1 kHz against this process as its client (the
+   baseline's client: rclpy's EventsExecutor, the same subscriptions):
    simulated against wall time, tick lateness, loop CPU per tick, and the
    command -> state round trip (a new force value, timed until the internal
    vector shows it applied);
@@ -456,6 +457,8 @@ def report(r: dict) -> list[str]:
     add(f"  node total      p50 {_us(node['cpu_p50'])}   p99 {_us(node['cpu_p99'])}")
     add(f"  of which physics p50 {_us(node['cpu_physics_p50'])}   p99 {_us(node['cpu_physics_p99'])}")
     add(f"  bare loop publishing pre-serialized bytes p50 {_us(pre['cpu_p50'])}   p99 {_us(pre['cpu_p99'])}")
+    add("  (the node's loop sleeps in a wait set on shift_force and takes a command when it arrives;")
+    add("   that take, at the client's 50 Hz, is CPU of the wait, not of the tick it lands before)")
     add(f"  create_timer publishing message objects  p50 {_us(timer.get('cpu_p50'))}")
     add("")
     add("command -> state round trip       p50          p99      samples")
