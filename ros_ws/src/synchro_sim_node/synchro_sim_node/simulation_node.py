@@ -607,9 +607,8 @@ class SimulationNode(Node):
             if self._fault is not None:
                 return
             # The command holds over `hold` ticks; the last of them asks for the next command.
-            # All are computed first, then published back to back: a subscriber woken by the
-            # first state finds the others waiting (a cross-process publish that has to wake
-            # its reader costs several times one that does not).
+            # All are computed first, then published back to back (stepping and publishing each
+            # run as one loop; the last state, the one that asks, goes out no later than before).
             ticks = []
             for _ in range(self.hold):
                 k = self._k + 1
