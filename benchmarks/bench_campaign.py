@@ -80,7 +80,7 @@ def rows(out: Path) -> list[dict]:
 def states(out: Path) -> dict[str, list]:
     got = {}
     for bag in sorted((out / NAME).iterdir()):
-        if not bag.is_dir():
+        if not bag.is_dir() or bag.name.startswith("."):  # the node's hidden log folder
             continue
         with AnyReader([bag], default_typestore=TS) as r:
             conns = [c for c in r.connections if c.topic == "/synchro/joint_states"]

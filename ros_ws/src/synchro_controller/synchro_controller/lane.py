@@ -14,6 +14,16 @@ ends at the end of its stdin, or after the run in progress when it gets SIGINT/S
 one at a time. A lane that exits (or is killed) raises :class:`LaneDied` for its run.
 Because a lane keeps its node from run to run, like a serial campaign, its runs are bit
 for bit those of a serial campaign.
+
+Start-up. A lane's node starts with ``owner_check_wait`` 0: the node's look for another
+owner of its topics (1 s by default) guards a user's domain against a second node, but a
+lane's domain is reserved with the lock every synchro process takes before it uses a
+domain of 1..101 (lanes here, lanes on Dask workers, the test suite), held until the lane
+is gone, so no other synchro node can be there; and a foreign publisher of the states
+would still fail every run, since the runner checks before each run that ``joint_states``
+and ``internal`` have exactly one publisher. The node is started before the lane sets up
+its own ROS side and loads the replay kernels, which it does while the node boots, and
+the lane waits for the node's services and first state, never a fixed time.
 """
 from __future__ import annotations
 
@@ -55,7 +65,8 @@ class LaneArgs:
     def argv(self, log_dir: Path) -> list[str]:
         out = [sys.executable, "-m", "synchro_controller.lane", "--campaign", self.campaign_file,
                "--output", self.output, "--namespace", self.namespace,
-               "--startup-timeout", repr(self.startup_timeout), "--log-dir", str(log_dir)]
+               "--startup-timeout", repr(self.startup_timeout), "--log-dir", str(log_dir),
+               "--reserved-domain"]
         return out + [f"--sim-arg={a}" for a in self.sim_args]
 
 
@@ -135,6 +146,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--sim-arg", action="append", default=[])
     ap.add_argument("--startup-timeout", type=float, default=60.0)
     ap.add_argument("--log-dir", required=True)
+    ap.add_argument("--reserved-domain", action="store_true",
+                    help="ROS_DOMAIN_ID is reserved for this lane: skip the node's owner check")
     args = ap.parse_args(argv)
     # the protocol owns our stdout; anything else printed (rclpy, the runner) goes to stderr
     proto = os.fdopen(os.dup(1), "w", buffering=1)
@@ -154,7 +167,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     runner = CampaignRunner(campaign, output=args.output, namespace=args.namespace, progress=False,
                             stop=stop, sim_args=args.sim_arg, startup_timeout=args.startup_timeout,
-                            log=lambda s: print(s, file=sys.stderr, flush=True), sim_log_dir=args.log_dir)
+                            log=lambda s: print(s, file=sys.stderr, flush=True), sim_log_dir=args.log_dir,
+                            owner_check_wait=0.0 if args.reserved_domain else None)
     by_name = {r.name: r for r in campaign.runs}
     try:
         if not runner.open():

@@ -83,7 +83,7 @@ from .run_state import EndReason, RunState
 from .sim_process import SimProcess
 from .stop_flag import StopFlag
 from .progress import CampaignProgress, progress_bar
-from .summary import RunTrace, campaign_info, in_campaign_order, write_campaign_results
+from .summary import RunTrace, campaign_info, in_campaign_order, warm_up_replay, write_campaign_results
 
 __all__ = ["CampaignRunner", "RunFailed"]
 
@@ -125,13 +125,17 @@ class CampaignRunner:
         Show progress bars (on a terminal).
     stop : synchro_controller.stop_flag.StopFlag, optional
         Set by SIGINT/SIGTERM.
+    owner_check_wait : float, optional
+        Passed to a node started here (s; None: its default). A lane passes 0 for the
+        node on the ROS domain it reserved (:mod:`.lane` says why that is safe).
     """
 
     def __init__(self, campaign: Campaign, *, output: str | Path = "bags", connect: bool = False,
                  namespace: str = "synchro", sim_node: str = DEFAULT_SIM_NODE,
                  progress: bool = True, stop=None, sim_args: Sequence[str] = (),
                  startup_timeout: float = 60.0, log=print, runs: Sequence[RunSpec] | None = None,
-                 prior_rows: Sequence[dict[str, Any]] = (), sim_log_dir: str | Path | None = None):
+                 prior_rows: Sequence[dict[str, Any]] = (), sim_log_dir: str | Path | None = None,
+                 owner_check_wait: float | None = None):
         self.c = campaign
         self.out_dir = Path(output) / campaign.name
         self.log_root = Path(output) / "logs" / campaign.name  # beside the bags (controller output)
@@ -149,7 +153,7 @@ class CampaignRunner:
         self._sim = SimProcess(Path(sim_log_dir) if sim_log_dir is not None else self.out_dir, namespace=self.namespace, mode=campaign.mode,
                                publish_rate=campaign.publish_rate,
                                control_rate=campaign.publish_rate / campaign.hold_ticks,
-                               sim_args=self.sim_args, log=log)
+                               sim_args=self.sim_args, log=log, owner_check_wait=owner_check_wait)
         self._run: RunState | None = None
         #: the OS error (a full disk) that ended the campaign, and its one line for stderr
         self.write_error: OSError | None = None
@@ -594,9 +598,12 @@ class CampaignRunner:
 
         from .sim_client import SimTimeout
 
-        self._setup_ros()
+        t0 = time.monotonic()
         if not self.connect:
-            self._sim.start()
+            self._sim.start()  # first: it boots while we set up
+        self._setup_ros()
+        if self.c.mode == "lockstep":
+            warm_up_replay(self.period_ns)
         try:
             self.sim.wait_for_node(self.startup_timeout)
         except SimTimeout as exc:
@@ -616,6 +623,7 @@ class CampaignRunner:
         self._node_params = dict(self._base_params)
         if not self.connect and self.c.mode == "lockstep":
             self._take_arming_tick()
+        self.log(f"simulation node {self.sim_node} ready after {time.monotonic() - t0:.2f} s")
         return True
 
     def run_spec(self, spec: RunSpec) -> dict[str, Any]:

@@ -19,14 +19,18 @@ class SimProcess:
     folder ``out_dir/.simulation_node/`` (nothing but bags and the summaries beside them)."""
 
     def __init__(self, out_dir: Path, *, namespace: str, mode: str, publish_rate: float,
-                 control_rate: float | None = None, sim_args: Sequence[str] = (), log: Callable[[str], None] = print):
+                 control_rate: float | None = None, sim_args: Sequence[str] = (), log: Callable[[str], None] = print,
+                 owner_check_wait: float | None = None):
+        """``owner_check_wait``: the node's look for another owner of its topics, s (None: the
+        node's default). 0 only on a ROS domain reserved for this node (see :mod:`.domains`)."""
         self.out_dir = out_dir
         self.log_dir = out_dir / SIDE_DIR
+        own = [] if owner_check_wait is None else ["-p", f"owner_check_wait:={float(owner_check_wait)!r}"]
         self.argv = [sys.executable, "-m", "synchro_sim_node", "--ros-args",
                      "-r", f"__ns:=/{namespace}",
                      "-p", f"mode:={mode}", "-p", f"publish_rate:={publish_rate!r}",
                      "-p", f"control_rate:={(publish_rate if control_rate is None else control_rate)!r}",
-                     *sim_args]
+                     *own, *sim_args]  # the user's --sim-arg last: it wins
         self.log = log
         self.proc: subprocess.Popen | None = None
 

@@ -42,7 +42,7 @@ from synchro_msgs_py.phases import ALL_PHASES, CLASH, ENGAGED, PHASES, RELEASE, 
 from synchro_msgs_py.side_channels import DIAG_RESETS, DIAG_T_ENGAGED, DIAG_T_SYNC
 
 __all__ = ["RunTrace", "SUMMARY_COLUMNS", "write_campaign_results", "campaign_info", "in_campaign_order",
-           "to_json"]
+           "to_json", "warm_up_replay"]
 
 
 #: Column order of the campaign CSV (phase durations follow as ``dur_<phase>``).
@@ -57,6 +57,13 @@ SUMMARY_COLUMNS = (
 
 #: Largest |q| difference at which a re-simulation counts as the recorded run (as synchro-bag's).
 RESIM_TOLERANCE = 1e-9
+
+
+def warm_up_replay(period_ns: int) -> None:
+    """Load the compiled kernels :meth:`RunTrace.resimulate` uses (about 1 s of CPU the first
+    time in a process), e.g. while a simulation node starts, not in a campaign's first run."""
+    synchro_sim.simulate(synchro_sim.Params(), SequenceProfile([0.0, 0.0]), control_rate_hz=1e9 / period_ns,
+                         t_end=2 * period_ns * 1e-9)
 
 
 @dataclass
