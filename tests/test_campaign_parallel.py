@@ -1,6 +1,7 @@
-"""Parallel and distributed campaigns: ``--jobs N`` and ``--scheduler ADDRESS`` give the serial
-campaign's summary and bags bit for bit; a worker that dies fails its run, the campaign goes
-on, and ``--resume`` re-runs only what is missing.
+"""Parallel and distributed campaigns: ``--jobs N``, ``--scheduler ADDRESS`` and a warm lane
+pool give the serial campaign's summary and bags bit for bit; a worker that dies fails its
+run, the campaign goes on, and ``--resume`` re-runs only what is missing; a pool's lanes
+serve campaign after campaign without starting again, and leave no process behind.
 
 The Dask test starts a real local ``dask scheduler`` and two ``dask worker`` processes
 (``--no-nanny``, so a killed worker stays dead; ``allowed-failures`` 0, so its task fails
@@ -22,6 +23,8 @@ from campaignutil import controller, last_run_states, stable, summary, write_cam
 from rosutil import Domain, wait_until
 from distributed import Client
 from synchro_controller.dask_cluster import LocalDaskCluster
+from synchro_controller.pool import LanePool
+from synchro_controller.sim_process import SIDE_DIR
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "tcu_controller.py"
 
@@ -148,3 +151,58 @@ def test_sigint_ends_parallel_runs_as_interrupted_with_finished_bags(tmp_path):
         meta = yaml.safe_load((out / "long" / r["run"] / "metadata.yaml").read_text())
         assert meta["rosbag2_bagfile_information"]["custom_data"]["synchro.status"] == "interrupted"
     assert not (out / "long" / "slow_r03").exists()   # never started
+
+
+def _gone(pid: int) -> bool:
+    """No such process, or only its zombie (it has exited)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except (OSError, IndexError):
+        return True
+
+
+def _node_pid(lane) -> int:
+    return int((lane.log_dir / SIDE_DIR / "simulation_node.pid").read_text().split()[1])
+
+
+def test_warm_pool_serves_campaigns_without_restart_equal_to_serial(serial, tmp_path):
+    other = write_campaign(tmp_path / "other.yaml", """
+        campaign: other
+        mode: lockstep
+        defaults: {end: {timeout: 0.2}}
+        runs:
+          - name: hot
+            profile: {kind: paper}
+            parameters: {mu_cone: 0.2, gear_inertia: 0.3}
+            repetitions: 2
+    """)
+    out = tmp_path / "bags"
+    quiet = lambda s: None  # noqa: E731
+    with LanePool(2, log_root=tmp_path / "lanes") as pool:
+        pool.up(serial[0])
+        pids = pool.lane_pids()
+        nodes = [_node_pid(lane) for lane in pool.lanes]
+        assert all(pids) and len(set(pids)) == 2
+        assert pool.run_campaign(serial[0], out / "a", log=quiet) == 0
+        assert pool.lane_pids() == pids                       # no lane started for it
+        same_as_serial(serial, out / "a")
+        # another campaign's parameter overrides on the same nodes ...
+        assert pool.run_campaign(other, out / "o", log=quiet) == 0
+        rows, _ = summary(out / "o", "other")
+        assert [r["status"] for r in rows] == ["complete"] * 2
+        # ... and the first campaign again: still the serial campaign's, bit for bit
+        assert pool.run_campaign(serial[0], out / "b", log=quiet) == 0
+        assert pool.lane_pids() == pids and [_node_pid(lane) for lane in pool.lanes] == nodes
+        same_as_serial(serial, out / "b")
+        with pytest.raises(FileExistsError):                  # an output is never overwritten
+            pool.run_campaign(serial[0], out / "b", log=quiet)
+        # a lane killed between campaigns takes its node along; the next campaign replaces it
+        os.kill(pids[0], signal.SIGKILL)
+        wait_until(lambda: _gone(nodes[0]), 30, "the killed lane's simulation node to exit")
+        assert pool.run_campaign(serial[0], out / "c", log=quiet) == 0
+        now = pool.lane_pids()
+        assert now[1] == pids[1] and now[0] not in pids
+        same_as_serial(serial, out / "c")
+        left = [p for p in now if p] + [_node_pid(lane) for lane in pool.lanes]
+    # down: no lane and no node outlives the pool
+    wait_until(lambda: all(_gone(p) for p in left), 30, "the pool's lanes and nodes to exit")

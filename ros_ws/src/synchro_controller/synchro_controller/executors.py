@@ -7,12 +7,15 @@ runs in progress. They share nothing with the serial path but the lane
 
 ``LocalLanes(jobs, args)``
     ``jobs`` lane processes on this machine, each with its own simulation node on its
-    own ROS domain; a lane that dies loses its run and is replaced for the next one.
+    own ROS domain, all started at once; a lane that dies loses its run and is replaced
+    for the next one. With a :class:`~synchro_controller.pool.LanePool` the lanes are
+    the pool's, already up, and stay up after the campaign.
 ``DaskLanes(address, args)``
     Runs as tasks on an existing ``dask.distributed`` cluster (``--scheduler ADDRESS``).
     A task runs :func:`run_on_worker` on its worker: it keeps one lane per worker process
-    (started at its first run, on a domain reserved on that machine) and runs one run at
-    a time on it, so start workers with ``--nthreads 1`` (more threads only wait). The
+    (started at its first run, on a domain reserved on that machine, and kept for later
+    runs and campaigns) and runs one run at a time on it, so start workers with
+    ``--nthreads 1`` (more threads only wait). The
     bags are written by the workers under the output folder, which must be the same path
     on every machine (a shared file system). A worker that dies fails its run when the
     scheduler gives up on the task: at once with ``distributed.scheduler.allowed-failures``
@@ -35,18 +38,35 @@ __all__ = ["LocalLanes", "DaskLanes", "run_on_worker"]
 
 
 class LocalLanes:
-    """``jobs`` local lanes fed from one queue (see the module docstring)."""
+    """``jobs`` local lanes fed from one queue (see the module docstring).
 
-    def __init__(self, jobs: int, args: LaneArgs):
+    ``pool``: take the lanes of this :class:`~synchro_controller.pool.LanePool` (warm, and
+    left up at :meth:`close`) instead of starting and ending our own; a lane of the pool
+    that died is replaced there.
+    """
+
+    def __init__(self, jobs: int, args: LaneArgs, *, pool=None):
         self.args = args
+        self._pool = pool
         self._queue: queue.Queue = queue.Queue()
         self._running: set[str] = set()
-        self._lanes: list[Lane | None] = [None] * jobs
+        self._lanes: list[Lane | None] = pool.lanes if pool is not None else [None] * jobs
+        self._log_root = pool.log_root if pool is not None else None
         self._lock = threading.Lock()
         self._threads = [threading.Thread(target=self._work, args=(i,), daemon=True, name=f"lane-{i}")
-                         for i in range(jobs)]
+                         for i in range(len(self._lanes))]
+        if pool is None:
+            # every lane's process (and node) starts now, each thread then waits for its own
+            for i in range(jobs):
+                self._lanes[i] = self._start_lane()
         for t in self._threads:
             t.start()
+
+    def _start_lane(self) -> Lane | None:
+        try:
+            return Lane(self.args, log_root=self._log_root, wait=False)
+        except (OSError, RuntimeError):  # no free domain, or no process: its first run says why
+            return None
 
     @property
     def slots(self) -> int:
@@ -73,8 +93,8 @@ class LocalLanes:
                     self._lanes[i] = None
                     lane.close(timeout=10.0)
                 if self._lanes[i] is None:
-                    self._lanes[i] = Lane(self.args)
-                f.set_result(self._lanes[i].run(name))
+                    self._lanes[i] = Lane(self.args, log_root=self._log_root, wait=False)
+                f.set_result(self._lanes[i].run(name, self.args.campaign_file, self.args.output))
             except LaneDied as exc:
                 lane, self._lanes[i] = self._lanes[i], None
                 if lane is not None:
@@ -86,8 +106,9 @@ class LocalLanes:
                 with self._lock:
                     self._running.discard(name)
         lane = self._lanes[i]
-        if lane is not None:
+        if lane is not None and self._pool is None:
             lane.close()
+            self._lanes[i] = None
 
     def running(self) -> set[str]:
         with self._lock:
@@ -119,17 +140,18 @@ _WORKER_LOCK = threading.Lock()
 
 
 def run_on_worker(args: LaneArgs, name: str) -> dict[str, Any]:
-    """A Dask task: run ``name`` on this worker process's lane (started on first use)."""
+    """A Dask task: run ``name`` on this worker process's lane (started on first use, kept
+    warm for later runs and campaigns)."""
     with _WORKER_LOCK:  # one simulation node per worker process: one run at a time
         lane = _WORKER_LANE.get("lane")
-        if lane is not None and (lane.args != args or not lane.alive):
-            lane.close(timeout=10.0)  # another campaign's, or dead
+        if lane is not None and (lane.args.node_key() != args.node_key() or not lane.alive):
+            lane.close(timeout=10.0)  # its node is started otherwise, or it is dead
             lane = None
         if lane is None:
             lane = Lane(args)
             _WORKER_LANE["lane"] = lane
         try:
-            return lane.run(name)
+            return lane.run(name, args.campaign_file, args.output)
         except LaneDied:
             _WORKER_LANE.pop("lane", None)
             lane.close(timeout=10.0)

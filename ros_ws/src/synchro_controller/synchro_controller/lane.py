@@ -3,15 +3,24 @@
 Parallel and distributed campaigns (``--jobs``, ``--scheduler``) run their runs on lanes.
 A lane process (``python -m synchro_controller.lane``) opens a
 :class:`~synchro_controller.runner.CampaignRunner` (which starts a simulation node), then
-reads run names, one JSON line each, on stdin and answers each with the run's summary
-row, one JSON line on its stdout; everything else it prints goes to its stderr (the lane
-log, ``<output>/logs/<campaign>/lane-<host>-<domain>/``, with the node's log). It
-ends at the end of its stdin, or after the run in progress when it gets SIGINT/SIGTERM
-(that run ends as ``interrupted``, its bag finished).
+reads runs, one JSON line each (``{"run": name, "campaign": file, "output": dir}``; the
+campaign and output default to the lane's own), on stdin and answers each with the run's
+summary row, one JSON line on its stdout; everything else it prints goes to its stderr
+(the lane log, by default ``<output>/logs/<campaign>/lane-<host>-<domain>/``, with the
+node's log). It ends at the end of its stdin, or after the run in progress when it gets
+SIGINT/SIGTERM (that run ends as ``interrupted``, its bag finished).
+
+A lane is warm across campaigns: a run of another campaign file is served by the same
+runner and node (:meth:`~synchro_controller.runner.CampaignRunner.retarget`) when that
+campaign starts its node the same way (mode, publish and control rates); otherwise the
+lane stops its node and starts one for the new campaign. A lane pool
+(:class:`~synchro_controller.pool.LanePool`) keeps lanes up between campaigns.
 
 :class:`Lane` is the parent's side: it reserves a domain on this host
 (:mod:`.domains`), starts the lane process on it in its own session, and hands it runs
 one at a time. A lane that exits (or is killed) raises :class:`LaneDied` for its run.
+Lanes started together overlap their start-ups: :class:`Lane` with ``wait=False``
+starts the process, :meth:`Lane.wait_ready` waits for its node.
 Because a lane keeps its node from run to run, like a serial campaign, its runs are bit
 for bit those of a serial campaign.
 
@@ -38,6 +47,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
+import rclpy
+from rclpy.signals import SignalHandlerOptions
+
+from synchro_msgs_py.discovery import default_to_localhost
+
 from .campaign import CampaignError, load_campaign
 from .domains import reserve_domain
 from .runner import CampaignRunner, RunFailed
@@ -62,6 +76,11 @@ class LaneArgs:
     sim_args: tuple[str, ...] = ()
     startup_timeout: float = 60.0
 
+    def node_key(self) -> tuple:
+        """What a lane's node is started with, whatever the campaign (a lane with another
+        key cannot serve these runs)."""
+        return self.namespace, self.sim_args, self.startup_timeout
+
     def argv(self, log_dir: Path) -> list[str]:
         out = [sys.executable, "-m", "synchro_controller.lane", "--campaign", self.campaign_file,
                "--output", self.output, "--namespace", self.namespace,
@@ -71,13 +90,19 @@ class LaneArgs:
 
 
 class Lane:
-    """A started lane process (see the module docstring)."""
+    """A started lane process (see the module docstring).
 
-    def __init__(self, args: LaneArgs):
+    ``log_root``: where its log folder ``lane-<host>-<domain>/`` goes (default
+    ``<output>/logs/<campaign>/``). ``wait``: wait for its node now (else call
+    :meth:`wait_ready`).
+    """
+
+    def __init__(self, args: LaneArgs, *, log_root: str | Path | None = None, wait: bool = True):
         self.args = args
         self.lease = reserve_domain()
         self.domain = self.lease.id
-        self.log_dir = Path(args.output) / "logs" / args.campaign_name / f"lane-{platform.node()}-{self.domain}"
+        root = Path(log_root) if log_root is not None else Path(args.output) / "logs" / args.campaign_name
+        self.log_dir = root / f"lane-{platform.node()}-{self.domain}"
         self.log_dir.mkdir(parents=True, exist_ok=True)
         env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain), PYTHONUNBUFFERED="1")
         with open(self.log_dir / "lane.log", "ab") as log:
@@ -86,11 +111,24 @@ class Lane:
             self.proc = subprocess.Popen(args.argv(self.log_dir), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                          stderr=log, env=env, text=True, start_new_session=True,
                                          pass_fds=(self.lease.fileno(),))
-        hello = self._read()
+        self.ready = False
+        if wait:
+            self.wait_ready()
+
+    def wait_ready(self) -> None:
+        """Wait until the lane's node is up; LaneDied (the lane closed) if it does not start."""
+        if self.ready:
+            return
+        try:
+            hello = self._read()
+        except LaneDied:
+            self.close(timeout=10.0)
+            raise
         if not hello.get("ready"):
             self.close()
             raise LaneDied(f"the lane on ROS domain {self.domain} did not start: "
                            f"{hello.get('error', 'stopped')}; see {self.log_dir / 'lane.log'}")
+        self.ready = True
 
     def _read(self) -> dict[str, Any]:
         line = self.proc.stdout.readline()
@@ -104,10 +142,18 @@ class Lane:
     def alive(self) -> bool:
         return self.proc.poll() is None
 
-    def run(self, name: str) -> dict[str, Any]:
-        """Carry out run ``name``; its summary row. LaneDied if the lane ends first."""
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def run(self, name: str, campaign_file: str | None = None, output: str | None = None) -> dict[str, Any]:
+        """Carry out run ``name`` (of ``campaign_file`` into ``output``; default: the lane's
+        own); its summary row. LaneDied if the lane ends first."""
+        self.wait_ready()
+        req = {"run": name, "campaign": campaign_file or self.args.campaign_file,
+               "output": output or self.args.output}
         try:
-            self.proc.stdin.write(json.dumps({"run": name}) + "\n")
+            self.proc.stdin.write(json.dumps(req) + "\n")
             self.proc.stdin.flush()
         except (BrokenPipeError, OSError):
             raise LaneDied(f"the lane process on ROS domain {self.domain} is gone "
@@ -160,24 +206,49 @@ def main(argv: Sequence[str] | None = None) -> int:
     stop = StopFlag()
     for s in (signal.SIGINT, signal.SIGTERM):  # no escalation: the parent asks once, then waits
         signal.signal(s, lambda signum, _f: stop.set(signum))
+    log = lambda text: print(text, file=sys.stderr, flush=True)  # noqa: E731
+
+    def new_runner(campaign, output) -> CampaignRunner:
+        return CampaignRunner(campaign, output=output, namespace=args.namespace, progress=False,
+                              stop=stop, sim_args=args.sim_arg, startup_timeout=args.startup_timeout,
+                              log=log, sim_log_dir=args.log_dir,
+                              owner_check_wait=0.0 if args.reserved_domain else None)
+
     try:
         campaign = load_campaign(args.campaign)
     except CampaignError as exc:
         send({"ready": False, "error": str(exc)})
         return 2
-    runner = CampaignRunner(campaign, output=args.output, namespace=args.namespace, progress=False,
-                            stop=stop, sim_args=args.sim_arg, startup_timeout=args.startup_timeout,
-                            log=lambda s: print(s, file=sys.stderr, flush=True), sim_log_dir=args.log_dir,
-                            owner_check_wait=0.0 if args.reserved_domain else None)
-    by_name = {r.name: r for r in campaign.runs}
+    # one rclpy context for the lane's life: runners of later campaigns reuse it
+    default_to_localhost()
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    runner = new_runner(campaign, args.output)
+    current = (str(Path(args.campaign).resolve()), str(Path(args.output).resolve()))
     try:
         if not runner.open():
             send({"ready": False, "error": "stopped"})
             return 128 + (stop.signum or signal.SIGINT)
-        send({"ready": True, "domain": os.environ.get("ROS_DOMAIN_ID", "0")})
+        send({"ready": True, "domain": os.environ.get("ROS_DOMAIN_ID", "0"), "pid": os.getpid()})
         for line in sys.stdin:
-            name = json.loads(line)["run"]
-            spec = by_name.get(name)
+            req = json.loads(line)
+            name = req["run"]
+            want = (str(Path(req.get("campaign") or current[0]).resolve()),
+                    str(Path(req.get("output") or current[1]).resolve()))
+            if want != current:
+                try:
+                    other = load_campaign(want[0])
+                except CampaignError as exc:
+                    send({"run": name, "error": str(exc)})
+                    continue
+                if not runner.retarget(other, want[1]):
+                    log(f"campaign {other.name} starts its node otherwise: restarting the node")
+                    runner.shutdown()
+                    runner = new_runner(other, want[1])
+                    if not runner.open():
+                        return 128 + (stop.signum or signal.SIGINT)
+                campaign, current = other, want
+                log(f"serving campaign {campaign.name} into {want[1]}")
+            spec = next((r for r in campaign.runs if r.name == name), None)
             if spec is None:
                 send({"run": name, "error": f"campaign {campaign.name!r} has no run {name!r}"})
                 continue
@@ -189,6 +260,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     finally:
         runner.shutdown()
+        rclpy.try_shutdown()
     return 0
 
 

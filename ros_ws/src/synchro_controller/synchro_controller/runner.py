@@ -626,6 +626,25 @@ class CampaignRunner:
         self.log(f"simulation node {self.sim_node} ready after {time.monotonic() - t0:.2f} s")
         return True
 
+    @staticmethod
+    def node_settings(campaign: Campaign) -> tuple:
+        """What a started node is started with for ``campaign`` (and cannot change later)."""
+        return campaign.mode, campaign.publish_rate, campaign.hold_ticks
+
+    def retarget(self, campaign: Campaign, output: str | Path) -> bool:
+        """Serve the runs of ``campaign`` into ``output`` from now on, on the same node (a warm
+        lane between campaigns); False, and nothing changed, if its node would be started
+        otherwise (mode, rates). The node's parameters are those read at :meth:`open`, each
+        run setting its own as in a serial campaign, so the runs equal a fresh runner's."""
+        if self.node_settings(campaign) != self.node_settings(self.c):
+            return False
+        self.c = campaign
+        self.out_dir = Path(output) / campaign.name
+        self.log_root = Path(output) / "logs" / campaign.name
+        self.todo, self.rows = tuple(campaign.runs), []
+        self.write_error, self.error_line = None, ""  # another output, maybe another disk
+        return True
+
     def run_spec(self, spec: RunSpec) -> dict[str, Any]:
         """Carry out one run of the campaign (after :meth:`open`) and return its summary row."""
         return self._run_one(spec, self.c.runs.index(spec) + 1)
