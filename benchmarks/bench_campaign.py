@@ -40,6 +40,8 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from synchro_controller.dask_cluster import LocalDaskCluster
+from synchro_controller.pool import LanePool
+from synchro_controller.sim_process import SIDE_DIR
 
 ROOT = Path(__file__).resolve().parents[1]
 CAMPAIGN = ROOT / "ros_ws" / "src" / "synchro_controller" / "config" / "fig5_sweep.yaml"
@@ -90,10 +92,56 @@ def states(out: Path) -> dict[str, list]:
     return got
 
 
+def proc_cpu(pids) -> float:
+    """CPU time (user + system, s) the live processes ``pids`` have used so far."""
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0.0
+    for pid in pids:
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        total += (int(fields[11]) + int(fields[12])) / tick
+    return total
+
+
+def pool_pids(pool: LanePool) -> list[int]:
+    """The pool's lane processes and their simulation nodes."""
+    out = [p for p in pool.lane_pids() if p]
+    for lane in pool.lanes:
+        pid_file = None if lane is None else lane.log_dir / SIDE_DIR / "simulation_node.pid"
+        if pid_file is not None and pid_file.exists():
+            out.append(int(pid_file.read_text().split()[1]))
+    return out
+
+
+def run_warm(pool: LanePool, campaign: Path, out: Path) -> float:
+    """Wall time of one campaign on a pool that is up; its CPU (lanes, nodes, this process) to CPU."""
+    pids = pool_pids(pool)
+    c0, s0 = proc_cpu(pids), resource.getrusage(resource.RUSAGE_SELF)
+    t0 = time.perf_counter()
+    rc = pool.run_campaign(campaign, out, log=lambda _s: None)
+    wall = time.perf_counter() - t0
+    s1 = resource.getrusage(resource.RUSAGE_SELF)
+    CPU[out.name] = proc_cpu(pids) - c0 + (s1.ru_utime + s1.ru_stime) - (s0.ru_utime + s0.ru_stime)
+    if rc != 0 or pool_pids(pool) != pids:
+        sys.exit(f"bench_campaign: the warm campaign on {len(pool.lanes)} lane(s) failed (code {rc}) "
+                 f"or started a lane")
+    return wall
+
+
+LABELS = {"jobs1": "--jobs 1 (baseline)", "jobs2": "--jobs 2", "dask2": "dask, 2 workers",
+          "warm1": "pool of 1 lane (warm)", "warm2": "pool of 2 lanes (warm)",
+          "daskw": "dask, 2 workers (warm)"}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", metavar="OUT", help="also write the figures as JSON")
     ap.add_argument("--repetitions", type=int, default=1, help="run the sweep this many times over (default 1)")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="measure every case this many times, interleaved, and keep each one's "
+                         "fastest (default 1; on a shared machine 3 shows less of the others' load)")
     args = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="bench-campaign-"))
     campaign = CAMPAIGN
@@ -102,33 +150,64 @@ def main(argv=None) -> int:
         doc.setdefault("defaults", {})["repetitions"] = args.repetitions
         campaign = tmp / CAMPAIGN.name
         campaign.write_text(yaml.safe_dump(doc))
-    env_note = f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at start"
-    walls = {"jobs1": run(campaign, tmp / "jobs1", "--jobs", "1"),
-             "jobs2": run(campaign, tmp / "jobs2", "--jobs", "2")}
+    load0 = os.getloadavg()
+    walls: dict[str, float] = {}
+    cpu_best: dict[str, float] = {}
+
+    def keep(key: str, out: Path, wall: float) -> None:
+        if key not in walls or wall < walls[key]:
+            walls[key], cpu_best[key] = wall, CPU[out.name]
+        outs.setdefault(key, []).append(out)
+
+    outs: dict[str, list[Path]] = {}
+    starts: dict[str, float] = {}
+    with LanePool(1, log_root=tmp / "lanes1") as pool1, LanePool(2, log_root=tmp / "lanes2") as pool2:
+        for key, pool in (("warm1", pool1), ("warm2", pool2)):
+            t0 = time.perf_counter()
+            pool.up(campaign)  # the lane start a warm campaign does not pay
+            starts[key] = time.perf_counter() - t0
+        for i in range(args.rounds):
+            for key, extra in (("jobs1", ("--jobs", "1")), ("jobs2", ("--jobs", "2"))):
+                out = tmp / f"{key}-{i}"
+                keep(key, out, run(campaign, out, *extra))
+            for key, pool in (("warm1", pool1), ("warm2", pool2)):
+                out = tmp / f"{key}-{i}"
+                keep(key, out, run_warm(pool, campaign, out))
     t0 = time.perf_counter()
     with LocalDaskCluster(2) as cluster:
         cluster_start = time.perf_counter() - t0
-        walls["dask2"] = run(campaign, tmp / "dask2", "--scheduler", cluster.address)
-    ref_rows, ref_states = rows(tmp / "jobs1"), states(tmp / "jobs1")
-    same = {k: rows(tmp / k) == ref_rows and states(tmp / k) == ref_states for k in ("jobs2", "dask2")}
+        for i in range(args.rounds):
+            out = tmp / f"dask2-{i}"
+            keep("dask2" if i == 0 else "daskw", out, run(campaign, out, "--scheduler", cluster.address))
+        out = tmp / "daskw-last"  # the workers' lanes are up now
+        keep("daskw", out, run(campaign, out, "--scheduler", cluster.address))
+    load1 = os.getloadavg()
+    ref_rows, ref_states = rows(outs["jobs1"][0]), states(outs["jobs1"][0])
+    # every campaign of every round, the serial ones of later rounds too
+    same = {k: all(rows(o) == ref_rows and states(o) == ref_states for o in outs[k]) for k in walls}
     n = len(ref_rows)
-    print(f"fig. 5 sweep, {n} lockstep runs, {env_note}, each run {sum(r['ticks'] for r in ref_rows) / n:.0f} "
-          f"ticks on average:")
-    for k, label in (("jobs1", "--jobs 1 (baseline)"), ("jobs2", "--jobs 2"),
-                     ("dask2", "dask, 2 workers")):
-        speed = walls["jobs1"] / walls[k]
-        eq = "" if k == "jobs1" else f", summary and states identical: {same[k]}"
-        cpu = (f", CPU {CPU[k]:6.2f} s = {CPU[k] / walls[k]:.2f} cores busy" if k != "dask2"
+    print(f"fig. 5 sweep, {n} lockstep runs, each {sum(r['ticks'] for r in ref_rows) / n:.0f} ticks on average; "
+          f"{os.cpu_count()} cores, load average (1/5/15 min) {load0[0]:.1f}/{load0[1]:.1f}/{load0[2]:.1f} "
+          f"at start, {load1[0]:.1f}/{load1[1]:.1f}/{load1[2]:.1f} at end; fastest of {args.rounds} round(s):")
+    for k in ("jobs1", "jobs2", "dask2", "warm1", "warm2", "daskw"):
+        base = "warm1" if k == "warm2" else "jobs1"
+        speed = walls[base] / walls[k]
+        eq = f", summary and states identical: {same[k]}"
+        cpu = (f", CPU {cpu_best[k]:6.2f} s = {cpu_best[k] / walls[k]:.2f} cores busy" if not k.startswith("dask")
                else ", CPU on the workers")
-        print(f"  {label:22s} {walls[k]:7.2f} s wall  speed-up {speed:4.2f}x{cpu}{eq}")
-    print(f"  (local dask cluster start-up, not in the figure: {cluster_start:.2f} s)")
-    target = walls["jobs1"] / walls["jobs2"] >= 1.7
-    print(f"  target >= 1.7x with 2 jobs: {'met' if target else 'NOT met'}")
+        print(f"  {LABELS[k]:24s} {walls[k]:7.2f} s wall  {speed:4.2f}x vs {LABELS[base].split(' (')[0]}{cpu}{eq}")
+    print(f"  lane start (not in the warm figures): 1 lane {starts['warm1']:.2f} s, 2 lanes at once "
+          f"{starts['warm2']:.2f} s; local dask cluster start-up (in none): {cluster_start:.2f} s")
+    cold, warm = walls["jobs1"] / walls["jobs2"], walls["warm1"] / walls["warm2"]
+    print(f"  target >= 1.7x with 2 jobs: cold (lanes started by the campaign) {cold:.2f}x "
+          f"{'met' if cold >= 1.7 else 'NOT met'}; warm (pool of 2 vs pool of 1) {warm:.2f}x "
+          f"{'met' if warm >= 1.7 else 'NOT met'}; warm pool of 2 vs --jobs 1 {walls['jobs1'] / walls['warm2']:.2f}x")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps({"runs": n, "wall_s": walls, "cluster_start_s": cluster_start, "cpu_s": CPU,
-                                               "speedup": {k: walls["jobs1"] / v for k, v in walls.items()},
-                                               "identical": same}, indent=2))
+        Path(args.json).write_text(json.dumps({
+            "runs": n, "rounds": args.rounds, "wall_s": walls, "cpu_s": cpu_best, "lane_start_s": starts,
+            "cluster_start_s": cluster_start, "load_average_start": load0, "load_average_end": load1,
+            "speedup_cold": cold, "speedup_warm": warm, "identical": same}, indent=2))
     return 0 if all(same.values()) else 1
 
 

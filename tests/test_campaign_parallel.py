@@ -16,6 +16,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import xml.etree.ElementTree as ET
+
 import pytest
 import yaml
 
@@ -23,7 +25,9 @@ from campaignutil import controller, last_run_states, stable, summary, write_cam
 from rosutil import Domain, wait_until
 from distributed import Client
 from synchro_controller.dask_cluster import LocalDaskCluster
+from synchro_controller.lane import lane_environment
 from synchro_controller.pool import LanePool
+from synchro_msgs_py.discovery import PROFILE_ENVS
 from synchro_controller.sim_process import SIDE_DIR
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "tcu_controller.py"
@@ -206,3 +210,24 @@ def test_warm_pool_serves_campaigns_without_restart_equal_to_serial(serial, tmp_
         left = [p for p in now if p] + [_node_pid(lane) for lane in pool.lanes]
     # down: no lane and no node outlives the pool
     wait_until(lambda: all(_gone(p) for p in left), 30, "the pool's lanes and nodes to exit")
+
+
+def test_lane_profile_stays_on_loopback_and_leaves_a_users_transport_alone(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    for k in (*PROFILE_ENVS, "ROS_STATIC_PEERS", "RMW_IMPLEMENTATION", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
+        monkeypatch.delenv(k, raising=False)
+    env = lane_environment(7, tmp_path)
+    assert env["ROS_DOMAIN_ID"] == "7" and env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    ns = {"d": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    root = ET.parse(env[PROFILE_ENVS[0]]).getroot()
+    assert [a.text for a in root.iterfind(".//d:interfaceWhiteList/d:address", ns)] == ["127.0.0.1"]
+    assert root.find(".//d:useBuiltinTransports", ns).text == "false"
+    disc = root.find(".//d:participant/d:rtps/d:builtin/d:discovery_config", ns)
+    assert int(disc.find("d:initialAnnouncements/d:count", ns).text) > 5   # Fast DDS's default is 5
+    assert int(disc.find("d:leaseAnnouncement/d:sec", ns).text) < 3         # ... and every 3 s
+    mine = str(tmp_path / "mine.xml")
+    monkeypatch.setenv(PROFILE_ENVS[0], mine)
+    assert lane_environment(7, tmp_path)[PROFILE_ENVS[0]] == mine
+    monkeypatch.delenv(PROFILE_ENVS[0])
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
+    assert PROFILE_ENVS[0] not in lane_environment(7, tmp_path)

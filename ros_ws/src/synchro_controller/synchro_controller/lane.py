@@ -32,7 +32,13 @@ is gone, so no other synchro node can be there; and a foreign publisher of the s
 would still fail every run, since the runner checks before each run that ``joint_states``
 and ``internal`` have exactly one publisher. The node is started before the lane sets up
 its own ROS side and loads the replay kernels, which it does while the node boots, and
-the lane waits for the node's services and first state, never a fixed time.
+the lane waits for the node's services and first state, never a fixed time. Discovery:
+where the loopback-only profile of :mod:`synchro_msgs_py.discovery` applies (no transport
+set up by the user), a lane and its node use that profile with quicker participant
+announcements (:func:`lane_profile`): with Fast DDS's defaults (5 initial announcements
+100 ms apart, then one every 3 s) a node whose first announcements were missed was
+found only 3 s later, in about half of the lane starts measured here; the lane log says
+where each start-up's time went.
 """
 from __future__ import annotations
 
@@ -50,7 +56,7 @@ from typing import Any, Sequence
 import rclpy
 from rclpy.signals import SignalHandlerOptions
 
-from synchro_msgs_py.discovery import default_to_localhost
+from synchro_msgs_py.discovery import LOCALHOST_PROFILE, PROFILE_ENVS, default_to_localhost
 
 from .campaign import CampaignError, load_campaign
 from .domains import reserve_domain
@@ -58,7 +64,39 @@ from .runner import CampaignRunner, RunFailed
 from .stop_flag import StopFlag
 from .summary import to_json
 
-__all__ = ["Lane", "LaneArgs", "LaneDied", "main"]
+__all__ = ["Lane", "LaneArgs", "LaneDied", "lane_environment", "lane_profile", "main"]
+
+#: Participant announcements of a lane's processes: at start every 0.1 s for 2 s, then every 0.5 s.
+LANE_DISCOVERY = """
+        <builtin>
+          <discovery_config>
+            <initialAnnouncements>
+              <count>20</count>
+              <period><sec>0</sec><nanosec>100000000</nanosec></period>
+            </initialAnnouncements>
+            <leaseAnnouncement><sec>0</sec><nanosec>500000000</nanosec></leaseAnnouncement>
+          </discovery_config>
+        </builtin>"""
+
+
+def lane_profile() -> str:
+    """The loopback-only Fast DDS profile with a lane's quicker announcements (module docstring)."""
+    text = LOCALHOST_PROFILE.read_text()
+    anchor = "<useBuiltinTransports>false</useBuiltinTransports>"
+    if anchor not in text:
+        raise RuntimeError(f"{LOCALHOST_PROFILE} has no {anchor}")
+    return text.replace(anchor, anchor + LANE_DISCOVERY, 1)
+
+
+def lane_environment(domain: int, log_dir: Path) -> dict[str, str]:
+    """The environment of a lane on ``domain`` (and so of its node and controller commands)."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
+    default_to_localhost(env)
+    if env.get(PROFILE_ENVS[0]) == str(LOCALHOST_PROFILE):  # ours, not the user's
+        profile = log_dir / "fastdds_lane.xml"
+        profile.write_text(lane_profile())
+        env[PROFILE_ENVS[0]] = str(profile)
+    return env
 
 
 class LaneDied(RuntimeError):
@@ -104,7 +142,7 @@ class Lane:
         root = Path(log_root) if log_root is not None else Path(args.output) / "logs" / args.campaign_name
         self.log_dir = root / f"lane-{platform.node()}-{self.domain}"
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain), PYTHONUNBUFFERED="1")
+        env = lane_environment(self.domain, self.log_dir)
         with open(self.log_dir / "lane.log", "ab") as log:
             # the lane holds the domain's lock too: if we are killed while it still runs,
             # no other lane on this machine can take its domain

@@ -602,16 +602,20 @@ class CampaignRunner:
         if not self.connect:
             self._sim.start()  # first: it boots while we set up
         self._setup_ros()
+        steps = [("set up", time.monotonic())]  # where a start-up's time goes, in the log
         if self.c.mode == "lockstep":
             warm_up_replay(self.period_ns)
+            steps.append(("replay kernels loaded", time.monotonic()))
         try:
             self.sim.wait_for_node(self.startup_timeout)
         except SimTimeout as exc:
             raise RunFailed(str(exc)) from None
         if self.stop.is_set():
             return False
+        steps.append(("node discovered", time.monotonic()))
         names = [s.name for s in PARAM_SPECS]
         got = self._get_params(["mode", "publish_rate", "dt_max"] + names)
+        steps.append(("node answered", time.monotonic()))
         if got.get("mode") != self.c.mode:
             raise CampaignError(f"the simulation node {self.sim_node} runs in mode "
                                 f"{got.get('mode')!r}, the campaign needs {self.c.mode!r}")
@@ -623,7 +627,9 @@ class CampaignRunner:
         self._node_params = dict(self._base_params)
         if not self.connect and self.c.mode == "lockstep":
             self._take_arming_tick()
-        self.log(f"simulation node {self.sim_node} ready after {time.monotonic() - t0:.2f} s")
+        steps.append(("first state", time.monotonic()))
+        self.log(f"simulation node {self.sim_node} ready after {steps[-1][1] - t0:.2f} s ("
+                 + ", ".join(f"{what} {t - t0:.2f}" for what, t in steps) + ")")
         return True
 
     @staticmethod
