@@ -17,11 +17,14 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
+import threading
 import time
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
 
 from std_msgs.msg import Float64
 
@@ -49,7 +52,12 @@ def main(argv=None) -> int:
         return 2
     namespace = os.environ.get("SYNCHRO_NAMESPACE", "/synchro")
     period_ns = int(round(1e9 / args.rate))
-    rclpy.init()
+    # our own SIGINT/SIGTERM: rclpy's would shut the context down under a running spin, which
+    # then fails (exit code 1) if the signal comes while it builds its wait set
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, lambda _n, _f: stop.set())
     node = rclpy.create_node("tcu_controller", namespace=namespace, start_parameter_services=False)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
@@ -63,7 +71,7 @@ def main(argv=None) -> int:
     # (the node and its recorder): the runner starts the run when it sees our subscriptions
     readers = int(os.environ.get(READERS_ENV, "1"))
     deadline = time.monotonic() + 30.0
-    while sim.force_pub.get_subscription_count() < readers and time.monotonic() < deadline:
+    while sim.force_pub.get_subscription_count() < readers and time.monotonic() < deadline and not stop.is_set():
         executor.spin_once(timeout_sec=0.05)
     sim.subscribe_states()
 
@@ -78,7 +86,8 @@ def main(argv=None) -> int:
     print(f"tcu_controller: {args.profile} x {args.gain:g} on {namespace}, "
           f"ROS_DOMAIN_ID {os.environ.get('ROS_DOMAIN_ID', '0')}", flush=True)
     try:
-        executor.spin()
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.05)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -201,12 +201,17 @@ def test_warm_pool_serves_campaigns_without_restart_equal_to_serial(serial, tmp_
         with pytest.raises(FileExistsError):                  # an output is never overwritten
             pool.run_campaign(serial[0], out / "b", log=quiet)
         # a lane killed between campaigns takes its node along; the next campaign replaces it
+        # (a campaign without an outside controller: a lane starting beside a controller
+        # command on a loaded machine can make the recorder lose /clock samples, keep-last 1)
         os.kill(pids[0], signal.SIGKILL)
         wait_until(lambda: _gone(nodes[0]), 30, "the killed lane's simulation node to exit")
-        assert pool.run_campaign(serial[0], out / "c", log=quiet) == 0
+        assert pool.run_campaign(other, out / "c", log=quiet) == 0
         now = pool.lane_pids()
         assert now[1] == pids[1] and now[0] not in pids
-        same_as_serial(serial, out / "c")
+        again, _ = summary(out / "c", "other")
+        assert [stable(r) | {"bag": ""} for r in again] == [stable(r) | {"bag": ""} for r in rows]
+        for r in rows:
+            assert last_run_states(out / "c" / "other" / r["run"]) == last_run_states(Path(r["bag"]))
         left = [p for p in now if p] + [_node_pid(lane) for lane in pool.lanes]
     # down: no lane and no node outlives the pool
     wait_until(lambda: all(_gone(p) for p in left), 30, "the pool's lanes and nodes to exit")

@@ -103,6 +103,10 @@ __all__ = ["CampaignRunner", "RunFailed"]
 DEFAULT_SIM_NODE = "simulation_node"
 
 
+#: Seconds between the tick loop's looks at the node and controller processes (each a
+#: waitpid: done at every message, they were a tenth of the runner's CPU in a lockstep run).
+PROCESS_CHECK_PERIOD = 0.1
+
 #: Exit code of a campaign ended by a write error (e.g. a full disk).
 EXIT_WRITE_ERROR = 3
 
@@ -399,6 +403,7 @@ class CampaignRunner:
             stall = 10.0 if self.c.mode == "lockstep" else 5.0
             shown = 0
             retries = 0
+            procs_checked = 0.0
             while not run.done and not self.stop.is_set():
                 self.executor.spin_once(timeout_sec=0.05)
                 now = time.monotonic()
@@ -430,6 +435,9 @@ class CampaignRunner:
                                     f"(waiting for {what}){who}")
                 if self.recorder.write_error is not None:  # a full disk: the run cannot be recorded
                     raise RunFailed(write_error_text(self.recorder.write_error, bag_dir))
+                if now - procs_checked < PROCESS_CHECK_PERIOD:
+                    continue
+                procs_checked = now
                 if ctrl is not None and ctrl.exited:
                     raise RunFailed(f"the controller command exited (code {ctrl.returncode}) before "
                                     f"the run ended; its output is in {ctrl.log_dir}")
