@@ -28,7 +28,7 @@ Start-up. A lane's node starts with ``owner_check_wait`` 0: the node's look for 
 owner of its topics (1 s by default) guards a user's domain against a second node, but a
 lane's domain is reserved with the lock every synchro process takes before it uses a
 domain of 1..101 (lanes here, lanes on Dask workers, the test suite), held until the lane
-is gone, so no other synchro node can be there; and a foreign publisher of the states
+and its node are gone, so no other synchro node can be there; and a foreign publisher of the states
 would still fail every run, since the runner checks before each run that ``joint_states``
 and ``internal`` have exactly one publisher. The node is started before the lane sets up
 its own ROS side and loads the replay kernels, which it does while the node boots, and
@@ -49,6 +49,7 @@ import platform
 import signal
 import subprocess
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -61,10 +62,14 @@ from synchro_msgs_py.discovery import LOCALHOST_PROFILE, PROFILE_ENVS, default_t
 from .campaign import CampaignError, load_campaign
 from .domains import reserve_domain
 from .runner import CampaignRunner, RunFailed
+from .sim_process import SIDE_DIR
 from .stop_flag import StopFlag
 from .summary import to_json
 
-__all__ = ["Lane", "LaneArgs", "LaneDied", "lane_environment", "lane_profile", "main"]
+__all__ = ["Lane", "LaneArgs", "LaneDied", "lane_environment", "lane_profile", "main", "process_gone"]
+
+#: Longest a closed lane keeps its domain reserved for its node to exit, s.
+NODE_EXIT_WAIT = 10.0
 
 #: Participant announcements of a lane's processes: at start every 0.1 s for 2 s, then every 0.5 s.
 LANE_DISCOVERY = """
@@ -77,6 +82,14 @@ LANE_DISCOVERY = """
             <leaseAnnouncement><sec>0</sec><nanosec>500000000</nanosec></leaseAnnouncement>
           </discovery_config>
         </builtin>"""
+
+
+def process_gone(pid: int) -> bool:
+    """No process ``pid``, or only its zombie (it has exited)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except (OSError, IndexError):
+        return True
 
 
 def lane_profile() -> str:
@@ -218,7 +231,19 @@ class Lane:
             self.proc.kill()
             self.proc.wait()
         self.proc.stdout.close()
+        self._wait_for_node_exit()
         self.lease.release()
+
+    def _wait_for_node_exit(self) -> None:
+        """The node of a killed lane exits by itself (it watches its parent): keep the domain
+        reserved until it has, so the next lane on it meets no node but its own."""
+        try:
+            pid = int((self.log_dir / SIDE_DIR / "simulation_node.pid").read_text().split()[1])
+        except (OSError, ValueError, IndexError):
+            return  # it never started
+        deadline = time.monotonic() + NODE_EXIT_WAIT
+        while not process_gone(pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
