@@ -236,3 +236,48 @@ def test_lane_profile_stays_on_loopback_and_leaves_a_users_transport_alone(tmp_p
     monkeypatch.delenv(PROFILE_ENVS[0])
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
     assert PROFILE_ENVS[0] not in lane_environment(7, tmp_path)
+
+
+POOL_SCRIPT = """
+import json, sys
+from synchro_controller.pool import LanePool
+
+campaign, output, lanes = sys.argv[1:4]
+with LanePool(2, log_root=lanes) as pool:
+    pool.up(campaign)
+    print(json.dumps(pool.lane_pids()), flush=True)
+    rc = pool.run_campaign(campaign, output, log=lambda s: print(s, flush=True))
+sys.exit(rc)
+"""
+
+
+def test_sigint_to_a_pools_caller_interrupts_its_runs_and_leaves_no_process(tmp_path):
+    c = write_campaign(tmp_path / "long.yaml", """
+        campaign: long
+        mode: lockstep
+        runs:
+          - name: slow
+            profile: 'step:force=1'
+            repetitions: 3
+            end: {timeout: 60.0}
+    """)
+    script = tmp_path / "pool_caller.py"
+    script.write_text(POOL_SCRIPT)
+    out, lanes = tmp_path / "bags", tmp_path / "lanes"
+    proc = subprocess.Popen([sys.executable, str(script), str(c), str(out), str(lanes)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        lane_pids = json.loads(proc.stdout.readline())
+        wait_until(lambda: len([p for p in (out / "long").glob("slow_r0*") if list(p.glob("*.mcap"))]) == 2,
+                   120, "two runs in progress")
+        node_pids = [int(f.read_text().split()[1]) for f in lanes.glob(f"lane-*/{SIDE_DIR}/simulation_node.pid")]
+        proc.send_signal(signal.SIGINT)
+        log, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 128 + signal.SIGINT, log
+    rows, _ = summary(out, "long")
+    assert [r["status"] for r in rows] == ["interrupted", "interrupted"], log
+    assert len(lane_pids) == 2 and len(node_pids) == 2
+    wait_until(lambda: all(_gone(p) for p in lane_pids + node_pids), 30, "the lanes and nodes to exit")

@@ -121,8 +121,10 @@ class LocalLanes:
                 item = self._queue.get_nowait()
             except queue.Empty:
                 break
-            if item is not None:
-                item[1].cancel()
+            if item is not None and item[1].cancel():
+                # no worker will take it now: mark it notified, the only cancelled state
+                # concurrent.futures.wait counts as done (else the campaign waits out its deadline)
+                item[1].set_running_or_notify_cancel()
         for lane in list(self._lanes):
             if lane is not None:
                 lane.interrupt()
