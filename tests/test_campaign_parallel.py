@@ -1,6 +1,7 @@
-"""Parallel and distributed campaigns: ``--jobs N`` and ``--scheduler ADDRESS`` give the serial
-campaign's summary and bags bit for bit; a worker that dies fails its run, the campaign goes
-on, and ``--resume`` re-runs only what is missing.
+"""Parallel and distributed campaigns: ``--jobs N``, ``--scheduler ADDRESS`` and a warm lane
+pool give the serial campaign's summary and bags bit for bit; a worker that dies fails its
+run, the campaign goes on, and ``--resume`` re-runs only what is missing; a pool's lanes
+serve campaign after campaign without starting again, and leave no process behind.
 
 The Dask test starts a real local ``dask scheduler`` and two ``dask worker`` processes
 (``--no-nanny``, so a killed worker stays dead; ``allowed-failures`` 0, so its task fails
@@ -15,6 +16,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import xml.etree.ElementTree as ET
+
 import pytest
 import yaml
 
@@ -22,6 +25,10 @@ from campaignutil import controller, last_run_states, stable, summary, write_cam
 from rosutil import Domain, wait_until
 from distributed import Client
 from synchro_controller.dask_cluster import LocalDaskCluster
+from synchro_controller.lane import lane_environment
+from synchro_controller.pool import LanePool
+from synchro_msgs_py.discovery import PROFILE_ENVS
+from synchro_controller.sim_process import SIDE_DIR
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "tcu_controller.py"
 
@@ -148,3 +155,129 @@ def test_sigint_ends_parallel_runs_as_interrupted_with_finished_bags(tmp_path):
         meta = yaml.safe_load((out / "long" / r["run"] / "metadata.yaml").read_text())
         assert meta["rosbag2_bagfile_information"]["custom_data"]["synchro.status"] == "interrupted"
     assert not (out / "long" / "slow_r03").exists()   # never started
+
+
+def _gone(pid: int) -> bool:
+    """No such process, or only its zombie (it has exited)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except (OSError, IndexError):
+        return True
+
+
+def _node_pid(lane) -> int:
+    return int((lane.log_dir / SIDE_DIR / "simulation_node.pid").read_text().split()[1])
+
+
+def test_warm_pool_serves_campaigns_without_restart_equal_to_serial(serial, tmp_path):
+    other = write_campaign(tmp_path / "other.yaml", """
+        campaign: other
+        mode: lockstep
+        defaults: {end: {timeout: 0.2}}
+        runs:
+          - name: hot
+            profile: {kind: paper}
+            parameters: {mu_cone: 0.2, gear_inertia: 0.3}
+            repetitions: 2
+    """)
+    out = tmp_path / "bags"
+    quiet = lambda s: None  # noqa: E731
+    with LanePool(2, log_root=tmp_path / "lanes") as pool:
+        pool.up(serial[0])
+        pids = pool.lane_pids()
+        nodes = [_node_pid(lane) for lane in pool.lanes]
+        assert all(pids) and len(set(pids)) == 2
+        assert pool.run_campaign(serial[0], out / "a", log=quiet) == 0
+        assert pool.lane_pids() == pids                       # no lane started for it
+        same_as_serial(serial, out / "a")
+        # another campaign's parameter overrides on the same nodes ...
+        assert pool.run_campaign(other, out / "o", log=quiet) == 0
+        rows, _ = summary(out / "o", "other")
+        assert [r["status"] for r in rows] == ["complete"] * 2
+        # ... and the first campaign again: still the serial campaign's, bit for bit
+        assert pool.run_campaign(serial[0], out / "b", log=quiet) == 0
+        assert pool.lane_pids() == pids and [_node_pid(lane) for lane in pool.lanes] == nodes
+        same_as_serial(serial, out / "b")
+        with pytest.raises(FileExistsError):                  # an output is never overwritten
+            pool.run_campaign(serial[0], out / "b", log=quiet)
+        # a lane killed between campaigns takes its node along; the next campaign replaces it
+        # (a campaign without an outside controller: a lane starting beside a controller
+        # command on a loaded machine can make the recorder lose /clock samples, keep-last 1)
+        os.kill(pids[0], signal.SIGKILL)
+        wait_until(lambda: _gone(nodes[0]), 30, "the killed lane's simulation node to exit")
+        assert pool.run_campaign(other, out / "c", log=quiet) == 0
+        now = pool.lane_pids()
+        assert now[1] == pids[1] and now[0] not in pids
+        again, _ = summary(out / "c", "other")
+        assert [stable(r) | {"bag": ""} for r in again] == [stable(r) | {"bag": ""} for r in rows]
+        for r in rows:
+            assert last_run_states(out / "c" / "other" / r["run"]) == last_run_states(Path(r["bag"]))
+        left = [p for p in now if p] + [_node_pid(lane) for lane in pool.lanes]
+    # down: no lane and no node outlives the pool
+    wait_until(lambda: all(_gone(p) for p in left), 30, "the pool's lanes and nodes to exit")
+
+
+def test_lane_profile_stays_on_loopback_and_leaves_a_users_transport_alone(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    for k in (*PROFILE_ENVS, "ROS_STATIC_PEERS", "RMW_IMPLEMENTATION", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
+        monkeypatch.delenv(k, raising=False)
+    env = lane_environment(7, tmp_path)
+    assert env["ROS_DOMAIN_ID"] == "7" and env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    ns = {"d": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    root = ET.parse(env[PROFILE_ENVS[0]]).getroot()
+    assert [a.text for a in root.iterfind(".//d:interfaceWhiteList/d:address", ns)] == ["127.0.0.1"]
+    assert root.find(".//d:useBuiltinTransports", ns).text == "false"
+    disc = root.find(".//d:participant/d:rtps/d:builtin/d:discovery_config", ns)
+    assert int(disc.find("d:initialAnnouncements/d:count", ns).text) > 5   # Fast DDS's default is 5
+    assert int(disc.find("d:leaseAnnouncement/d:sec", ns).text) < 3         # ... and every 3 s
+    mine = str(tmp_path / "mine.xml")
+    monkeypatch.setenv(PROFILE_ENVS[0], mine)
+    assert lane_environment(7, tmp_path)[PROFILE_ENVS[0]] == mine
+    monkeypatch.delenv(PROFILE_ENVS[0])
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
+    assert PROFILE_ENVS[0] not in lane_environment(7, tmp_path)
+
+
+POOL_SCRIPT = """
+import json, sys
+from synchro_controller.pool import LanePool
+
+campaign, output, lanes = sys.argv[1:4]
+with LanePool(2, log_root=lanes) as pool:
+    pool.up(campaign)
+    print(json.dumps(pool.lane_pids()), flush=True)
+    rc = pool.run_campaign(campaign, output, log=lambda s: print(s, flush=True))
+sys.exit(rc)
+"""
+
+
+def test_sigint_to_a_pools_caller_interrupts_its_runs_and_leaves_no_process(tmp_path):
+    c = write_campaign(tmp_path / "long.yaml", """
+        campaign: long
+        mode: lockstep
+        runs:
+          - name: slow
+            profile: 'step:force=1'
+            repetitions: 3
+            end: {timeout: 60.0}
+    """)
+    script = tmp_path / "pool_caller.py"
+    script.write_text(POOL_SCRIPT)
+    out, lanes = tmp_path / "bags", tmp_path / "lanes"
+    proc = subprocess.Popen([sys.executable, str(script), str(c), str(out), str(lanes)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        lane_pids = json.loads(proc.stdout.readline())
+        wait_until(lambda: len([p for p in (out / "long").glob("slow_r0*") if list(p.glob("*.mcap"))]) == 2,
+                   120, "two runs in progress")
+        node_pids = [int(f.read_text().split()[1]) for f in lanes.glob(f"lane-*/{SIDE_DIR}/simulation_node.pid")]
+        proc.send_signal(signal.SIGINT)
+        log, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 128 + signal.SIGINT, log
+    rows, _ = summary(out, "long")
+    assert [r["status"] for r in rows] == ["interrupted", "interrupted"], log
+    assert len(lane_pids) == 2 and len(node_pids) == 2
+    wait_until(lambda: all(_gone(p) for p in lane_pids + node_pids), 30, "the lanes and nodes to exit")
