@@ -95,13 +95,17 @@ from .sim_client import SimClient, SimClientError, SimTimeout
 from .sim_process import SimProcess
 from .stop_flag import StopFlag
 from .progress import CampaignProgress, progress_bar
-from .summary import RunTrace, campaign_info, in_campaign_order, write_campaign_results
+from .summary import RunTrace, campaign_info, in_campaign_order, warm_up_replay, write_campaign_results
 
 __all__ = ["CampaignRunner", "RunFailed"]
 
 #: Default name of the simulation node (synchro_controller.sim_client.DEFAULT_SIM_NODE).
 DEFAULT_SIM_NODE = "simulation_node"
 
+
+#: Seconds between the tick loop's looks at the node and controller processes (each a
+#: waitpid: done at every message, they were a tenth of the runner's CPU in a lockstep run).
+PROCESS_CHECK_PERIOD = 0.1
 
 #: Exit code of a campaign ended by a write error (e.g. a full disk).
 EXIT_WRITE_ERROR = 3
@@ -137,13 +141,17 @@ class CampaignRunner:
         Show progress bars (on a terminal).
     stop : synchro_controller.stop_flag.StopFlag, optional
         Set by SIGINT/SIGTERM.
+    owner_check_wait : float, optional
+        Passed to a node started here (s; None: its default). A lane passes 0 for the
+        node on the ROS domain it reserved (:mod:`.lane` says why that is safe).
     """
 
     def __init__(self, campaign: Campaign, *, output: str | Path = "bags", connect: bool = False,
                  namespace: str = "synchro", sim_node: str = DEFAULT_SIM_NODE,
                  progress: bool = True, stop=None, sim_args: Sequence[str] = (),
                  startup_timeout: float = 60.0, log=print, runs: Sequence[RunSpec] | None = None,
-                 prior_rows: Sequence[dict[str, Any]] = (), sim_log_dir: str | Path | None = None):
+                 prior_rows: Sequence[dict[str, Any]] = (), sim_log_dir: str | Path | None = None,
+                 owner_check_wait: float | None = None):
         self.c = campaign
         self.out_dir = Path(output) / campaign.name
         self.log_root = Path(output) / "logs" / campaign.name  # beside the bags (controller output)
@@ -161,7 +169,7 @@ class CampaignRunner:
         self._sim = SimProcess(Path(sim_log_dir) if sim_log_dir is not None else self.out_dir, namespace=self.namespace, mode=campaign.mode,
                                publish_rate=campaign.publish_rate,
                                control_rate=campaign.publish_rate / campaign.hold_ticks,
-                               sim_args=self.sim_args, log=log)
+                               sim_args=self.sim_args, log=log, owner_check_wait=owner_check_wait)
         self._run: RunState | None = None
         #: the OS error (a full disk) that ended the campaign, and its one line for stderr
         self.write_error: OSError | None = None
@@ -396,6 +404,7 @@ class CampaignRunner:
             stall = 10.0 if self.c.mode == "lockstep" else 5.0
             shown = 0
             retries = 0
+            procs_checked = 0.0
             while not run.done and not self.stop.is_set():
                 self.executor.spin_once(timeout_sec=0.05)
                 now = time.monotonic()
@@ -427,6 +436,9 @@ class CampaignRunner:
                                     f"(waiting for {what}){who}")
                 if self.recorder.write_error is not None:  # a full disk: the run cannot be recorded
                     raise RunFailed(write_error_text(self.recorder.write_error, bag_dir))
+                if now - procs_checked < PROCESS_CHECK_PERIOD:
+                    continue
+                procs_checked = now
                 if ctrl is not None and ctrl.exited:
                     raise RunFailed(f"the controller command exited (code {ctrl.returncode}) before "
                                     f"the run ended; its output is in {ctrl.log_dir}")
@@ -578,17 +590,24 @@ class CampaignRunner:
         False when stopped by a signal meanwhile. Raises RunFailed or CampaignError.
         """
 
-        self._setup_ros()
+        t0 = time.monotonic()
         if not self.connect:
-            self._sim.start()
+            self._sim.start()  # first: it boots while we set up
+        self._setup_ros()
+        steps = [("set up", time.monotonic())]  # where a start-up's time goes, in the log
+        if self.c.mode == "lockstep":
+            warm_up_replay(self.period_ns)
+            steps.append(("replay kernels loaded", time.monotonic()))
         try:
             self.sim.wait_for_node(self.startup_timeout)
         except SimTimeout as exc:
             raise RunFailed(str(exc)) from None
         if self.stop.is_set():
             return False
+        steps.append(("node discovered", time.monotonic()))
         names = [s.name for s in PARAM_SPECS]
         got = self._get_params(["mode", "publish_rate", "dt_max"] + names)
+        steps.append(("node answered", time.monotonic()))
         if got.get("mode") != self.c.mode:
             raise CampaignError(f"the simulation node {self.sim_node} runs in mode "
                                 f"{got.get('mode')!r}, the campaign needs {self.c.mode!r}")
@@ -600,6 +619,28 @@ class CampaignRunner:
         self._node_params = dict(self._base_params)
         if not self.connect and self.c.mode == "lockstep":
             self._take_arming_tick()
+        steps.append(("first state", time.monotonic()))
+        self.log(f"simulation node {self.sim_node} ready after {steps[-1][1] - t0:.2f} s ("
+                 + ", ".join(f"{what} {t - t0:.2f}" for what, t in steps) + ")")
+        return True
+
+    @staticmethod
+    def node_settings(campaign: Campaign) -> tuple:
+        """What a started node is started with for ``campaign`` (and cannot change later)."""
+        return campaign.mode, campaign.publish_rate, campaign.hold_ticks
+
+    def retarget(self, campaign: Campaign, output: str | Path) -> bool:
+        """Serve the runs of ``campaign`` into ``output`` from now on, on the same node (a warm
+        lane between campaigns); False, and nothing changed, if its node would be started
+        otherwise (mode, rates). The node's parameters are those read at :meth:`open`, each
+        run setting its own as in a serial campaign, so the runs equal a fresh runner's."""
+        if self.node_settings(campaign) != self.node_settings(self.c):
+            return False
+        self.c = campaign
+        self.out_dir = Path(output) / campaign.name
+        self.log_root = Path(output) / "logs" / campaign.name
+        self.todo, self.rows = tuple(campaign.runs), []
+        self.write_error, self.error_line = None, ""  # another output, maybe another disk
         return True
 
     def run_spec(self, spec: RunSpec) -> dict[str, Any]:
