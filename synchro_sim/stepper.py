@@ -19,10 +19,11 @@ import numpy as np
 
 from .constraints import CONSTRAINTS, TH_G, TH_R, TH_S, X_R, X_S
 from . import kernel
+from .assembled import assembled
 from .dynamics import ENERGY_TERMS, N_ENERGY, PhaseSystem
 from .thermal import CONE_ENERGY_TERMS, ring_temperature
 from .events import STICK_PHASES, EventSpec, table as event_table
-from .forces import detent_work, prescribed_sleeve, squeeze_film_coefficient
+from .forces import detent_work, prescribed_sleeve, squeeze_film_factors
 from .params import Params
 from .phases import CLASH, ENGAGED, LAYOUT_PHASES, PHASES, TERMINAL, PhaseEvent
 from .profiles import Observation
@@ -134,55 +135,59 @@ class Stepper:
         The film's force grows as h^-3, so a sleeve that reaches it fast (the
         paper's start state holds it on the film while the ring indexes) crosses
         d_vis to h_min in a fraction of a millisecond. In 1a the presynchronizer's
-        regularized friction sign is resolved likewise. inf elsewhere.
+        regularized friction sign is resolved likewise. inf elsewhere. The rule
+        is compiled (kernel.film_step) so that the open-loop path's compiled
+        loop takes the same substeps.
         """
-        p = self.params
-        h = math.inf
-        if p.modified:
-            return self._film_step_modified()
-        if self.phase == "1a" and p.presync_force > 0.0:
-            # the presynchronizer's friction turns with the sign of omega_s - omega_r over presync_speed_scale
-            dw = abs(self._v[TH_S] - self._v[TH_R])
-            rate = (self._sys.presync_torque / p.ring_inertia
-                    + p.vibration_amplitude * 2.0 * math.pi * p.vibration_frequency)
-            h = _FILM_GAP_STEP * max(dw, p.presync_speed_scale) / rate
-        held = self.phase == "1a" and self._variant == "held"
-        if self.phase in _FILM_STEP_PHASES or held:
-            gap = max(p.cone_clearance - (self._q[X_S] - self._q[X_R]), p.mixed_clearance)
-            closing = abs(self._v[X_S] - self._v[X_R])
-            if closing > 0.0:
-                h = min(h, _FILM_GAP_STEP * gap / closing)
-            # and the film's damping time constant m / c(h): the sleeve against the blocked ring (1d, 1e),
-            # or sleeve and ring against each other while the film carries the ring (1a held, 1c)
-            m_s, m_r = p.sleeve_axial_mass, p.ring_mass
-            mass = m_s if self.phase in ("1d", "1e") else m_s * m_r / (m_s + m_r)
-            h = min(h, _FILM_TAU_STEP * mass / squeeze_film_coefficient(p, gap))
-        return max(h, 1e-7)
+        return kernel.film_step(self._film_rule(), self._q, self._v)
 
-    def _film_step_modified(self) -> float:
-        """_film_step in the modified layout: the film between ring and gear (s_m = d_alpha - x_r)."""
-        p = self.params
-        h = math.inf
-        if self.phase == "1a" and p.presync_force > 0.0:
-            dw = abs(self._v[TH_R] - self._v[TH_G])
-            rate = (self._sys.presync_torque / p.ring_inertia
-                    + p.vibration_amplitude * 2.0 * math.pi * p.vibration_frequency)
-            h = _FILM_GAP_STEP * max(dw, p.presync_speed_scale) / rate
-        if self.phase in LAYOUT_FILM_STEP_PHASES["modified"]:
-            gap = max(p.cone_clearance - self._q[X_R], p.mixed_clearance)
-            closing = abs(self._v[X_R])
-            if closing > 0.0:
-                h = min(h, _FILM_GAP_STEP * gap / closing)
-            # the ring alone on the film (1b), or pushed by the blocked sleeve (1d, 1e)
-            mass = p.ring_mass if self.phase == "1b" else p.sleeve_axial_mass + p.ring_mass
-            h = min(h, _FILM_TAU_STEP * mass / squeeze_film_coefficient(p, gap))
-        return max(h, 1e-7)
+    def _film_rule(self) -> np.ndarray:
+        """The current sub-phase's substep rule as the numbers of kernel.film_step (FR_*)."""
+        key = ("film-rule", self.phase, self._variant)
+        rule = self._systems.get(key)
+        if rule is None:
+            p = self.params
+            modified = p.modified
+            rule = np.zeros(kernel.N_FR)
+            # the cone pair's relative speed and axial gap: sleeve and ring (generic), ring and gear (modified,
+            # the film between ring and gear, s_m = d_alpha - x_r)
+            rule[kernel.FR_DW_A], rule[kernel.FR_DW_B] = (TH_R, TH_G) if modified else (TH_S, TH_R)
+            rule[kernel.FR_GAP_I], rule[kernel.FR_GAP_J] = (X_R, -1) if modified else (X_S, X_R)
+            if self.phase == "1a" and p.presync_force > 0.0:
+                # the presynchronizer's friction turns with the sign of the cone slip over presync_speed_scale
+                rule[kernel.FR_PRESYNC] = 1.0
+                rule[kernel.FR_PRESYNC_RATE] = (self._sys.presync_torque / p.ring_inertia
+                                                + p.vibration_amplitude * 2.0 * math.pi * p.vibration_frequency)
+                rule[kernel.FR_PRESYNC_SPEED] = p.presync_speed_scale
+            held = self.phase == "1a" and self._variant == "held"
+            film = (self.phase in LAYOUT_FILM_STEP_PHASES["modified"] if modified
+                    else self.phase in _FILM_STEP_PHASES or held)
+            if film:
+                # the gap, and the film's damping time constant m / c(h). Generic: the sleeve against the
+                # blocked ring (1d, 1e), or sleeve and ring against each other while the film carries the ring
+                # (1a held, 1c). Modified: the ring alone on the film (1b), or pushed by the blocked sleeve
+                m_s, m_r = p.sleeve_axial_mass, p.ring_mass
+                if modified:
+                    mass = m_r if self.phase == "1b" else m_s + m_r
+                else:
+                    mass = m_s if self.phase in ("1d", "1e") else m_s * m_r / (m_s + m_r)
+                rule[kernel.FR_FILM] = 1.0
+                rule[kernel.FR_GAP0] = p.cone_clearance
+                rule[kernel.FR_HMIX] = p.mixed_clearance
+                rule[kernel.FR_FILM_NUM], rule[kernel.FR_SIN] = squeeze_film_factors(p)
+                rule[kernel.FR_MASS] = mass
+            rule[kernel.FR_GAP_STEP] = _FILM_GAP_STEP
+            rule[kernel.FR_TAU_STEP] = _FILM_TAU_STEP
+            rule[kernel.FR_CHUNK] = _FILM_CHUNK
+            self._systems[key] = rule
+        return rule
 
     def _cone_slip(self) -> float:
         """Relative speed of the cone pair: omega_s - omega_r (generic), omega_r - omega_g (modified)."""
         if self.params.modified:
             return float(self._v[TH_R] - self._v[TH_G])
         return float(self._v[TH_S] - self._v[TH_R])
+
 
     @property
     def _sin_alpha(self) -> float:
@@ -226,10 +231,17 @@ class Stepper:
         self._detent_slide_from: float | None = None  # travel at the start of the override in progress
         self.detent_work_done = 0.0  # work done against the detent in finished overrides, J
         self.t_detent_override: float | None = None  # first instant the detent began to give way (1f), s
-        self._systems: dict = {}  # assembled systems by sub-phase, variant and friction senses (reused on re-entry)
-        self._specs: dict = {}
-        self._sys = PhaseSystem(p, self.phase, self._q)
-        self._spec = EventSpec(p, self.phase, "", self._sys.names)
+        # assembled systems by sub-phase, variant and friction senses, and their event rows: built once per
+        # parameter set and shared with every stepper of the same parameters (synchro_sim.assembled)
+        self._systems, self._specs = assembled(p)
+        start = self._systems.get("start")
+        if start is None:
+            start = self._systems["start"] = PhaseSystem(p, self.phase, self._q)
+        self._sys = start.at(self._q)
+        spec = self._specs.get("start")
+        if spec is None:
+            spec = self._specs["start"] = EventSpec(p, self.phase, "", self._sys.names)
+        self._spec = spec
         self.kinetic_energy_initial = self._sys.kinetic_energy(self._v)
         self._eval = None  # evaluation at the current state and force, when known
         self._g = self._event_values()
