@@ -29,8 +29,10 @@ Used the way ``ros2 bag record`` is (there is no rosbag2 on PyPI)::
   sends before any state of the run (or of its first state, if that comes first). Each
   topic has its own DDS reader, and readers run ahead or behind each other, so messages
   are placed by send time: the bag of the run before stays open for
-  :data:`PREVIOUS_OPEN_S` s and takes whatever was sent before the boundary. Each bag's
-  manifest holds the node's run number (``run_number``).
+  :data:`PREVIOUS_OPEN_S` s and takes whatever was sent before the boundary; the other
+  way round, every message waits :data:`PER_RUN_HOLD_S` s in the writer, so that one sent
+  after the boundary that arrives before the boundary is known still goes into the new
+  run's bag. Each bag's manifest holds the node's run number (``run_number``).
 * On SIGINT/SIGTERM (or ``--max-duration``) the messages sent before that moment that DDS
   still holds for the recorder are taken (until none came for 0.3 s, at most 5 s), later
   ones are not, and the bag is closed.
@@ -75,6 +77,10 @@ EXIT_WRITE_ERROR = 3
 _MIB = 1 << 20
 #: --per-run: seconds the bag of the run before stays open for its late messages
 PREVIOUS_OPEN_S = 2.0
+#: --per-run: each message waits this long (s) in the writer, so that one of a next run that
+#: arrives before the run boundary is known (another topic's reader was behind) still
+#: goes into that run's bag
+PER_RUN_HOLD_S = 0.25
 #: on stop: take what DDS holds until nothing came for DRAIN_QUIET_S, at most DRAIN_MAX_S
 DRAIN_QUIET_S, DRAIN_MAX_S = 0.3, 5.0
 
@@ -241,6 +247,8 @@ class BagRecorder:
         kw = {} if chunk is None else {"chunk_size": chunk}
         # subscriptions come in start(), with the bag: a latched message (run, phase) comes
         # as soon as one matches, and must find the bag open
+        if options.per_run:  # a next run's message that DDS delivers before its run boundary
+            kw["hold_s"] = PER_RUN_HOLD_S
         self.rec = Recorder(node, namespace=ns, contract=False, **kw)
         self.ns = ns
         self.result = RecordResult()
@@ -314,6 +322,10 @@ class BagRecorder:
         if not self.params.read(lambda values, n=n: self._got_parameters(n, values)):
             self.pending_reads -= 1
         sent = int(info.get("source_timestamp", 0) or 0) or time.time_ns()
+        if self.o.per_run and n == self.run_number and sent < self.sent_of.get(n, sent) and self.index:
+            # one of the run's states came first and began its bag: the run began earlier
+            self.rec.move_boundary(sent)
+            self.sent_of[n] = sent
         self.sent_of.setdefault(n, sent)
         if self.o.per_run:
             self._boundary(n, sent)

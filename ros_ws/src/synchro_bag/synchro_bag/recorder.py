@@ -44,6 +44,8 @@ spins the node's executor.
 """
 from __future__ import annotations
 
+import collections
+import math
 import queue
 import threading
 import time
@@ -91,7 +93,7 @@ class TopicStats:
         return self.gaps
 
 
-_MSG, _TOPIC, _OPEN, _CLOSE, _STOP, _META, _ROTATE, _CLOSE_PREV = range(8)
+_MSG, _TOPIC, _OPEN, _CLOSE, _STOP, _META, _ROTATE, _CLOSE_PREV, _REBOUND = range(9)
 #: error messages kept per bag (the counts are complete)
 MAX_ERROR_MESSAGES = 10
 
@@ -115,8 +117,12 @@ class Recorder:
 
     def __init__(self, node, *, namespace: str = ct.NAMESPACE, queue_size: int = 20000,
                  flush_interval: float = 1.0, chunk_size: int = rb.DEFAULT_CHUNK_SIZE,
-                 depth: int = 1000, contract: bool = True):
+                 depth: int = 1000, contract: bool = True, hold_s: float = 0.0):
         self.node = node
+        #: how long the writer holds each message before it writes it (``--per-run``): a
+        #: message of the next run that DDS delivers before the run boundary is known still
+        #: goes into the next run's bag
+        self.hold_s = float(hold_s)
         self.chunk_size = int(chunk_size)
         self.flush_interval = float(flush_interval)
         self.depth = int(depth)
@@ -374,6 +380,12 @@ class Recorder:
         self._bag = bag
         return bag
 
+    def move_boundary(self, boundary_ns: int) -> None:
+        """An earlier source time for the boundary of the last :meth:`rotate_bag`: the run's own
+        announcement came after one of its states. Held messages (``hold_s``) sent from
+        there on go into the new bag."""
+        self._queue.put((_REBOUND, int(boundary_ns)))
+
     def close_previous(self, *, reason: str = "", timeout: float = 60.0) -> rb.BagSummary | None:
         """Close the bag :meth:`rotate_bag` kept open (None when there is none)."""
         done = threading.Event()
@@ -393,27 +405,44 @@ class Recorder:
         last_flush = time.monotonic()
         dirty = False
         get = self._queue.get
+        hold = self.hold_s
+        held: collections.deque = collections.deque()   # (arrival, message item), oldest first
+
+        def write(item) -> None:
+            nonlocal dirty
+            target = prev if prev is not None and item[4] < boundary else bag
+            try:
+                if target is None:
+                    raise RuntimeError("no bag open")
+                if item[1] not in target.topics and item[1] in specs and target.failed is None:
+                    target.add_topic(specs[item[1]])
+                target.write(item[1], item[2], item[3], item[4], item[5])
+                dirty = True
+            except Exception as exc:  # noqa: BLE001 - counted, the run is failed
+                self.dropped += 1
+                if target is None or target.failed is None:
+                    self._failed(target, f"write {item[1]}", exc)
+
+        def release(until: float) -> None:
+            while held and held[0][0] <= until:
+                write(held.popleft()[1])
+
         while True:
             try:
-                item = get(timeout=0.2)
+                item = get(timeout=min(0.2, max(1e-3, held[0][0] + hold - time.monotonic())) if held else 0.2)
             except queue.Empty:
                 item = None
             now = time.monotonic()
+            release(now - hold)
             if item is not None:
                 kind = item[0]
+                if kind not in (_MSG, _ROTATE, _REBOUND, _CLOSE_PREV):
+                    release(math.inf)   # everything else keeps its place among the messages
                 if kind == _MSG:
-                    target = prev if prev is not None and item[4] < boundary else bag
-                    try:
-                        if target is None:
-                            raise RuntimeError("no bag open")
-                        if item[1] not in target.topics and item[1] in specs and target.failed is None:
-                            target.add_topic(specs[item[1]])
-                        target.write(item[1], item[2], item[3], item[4], item[5])
-                        dirty = True
-                    except Exception as exc:  # noqa: BLE001 - counted, the run is failed
-                        self.dropped += 1
-                        if target is None or target.failed is None:
-                            self._failed(target, f"write {item[1]}", exc)
+                    if hold > 0:
+                        held.append((now, item))
+                    else:
+                        write(item)
                 elif kind == _TOPIC:
                     specs[item[1].name] = item[1]
                     if bag is not None and item[1].name not in bag.topics:
@@ -422,9 +451,20 @@ class Recorder:
                     if prev is not None:
                         self._close_quietly(prev, "")
                     prev, bag, boundary = bag, item[1], item[2]
+                elif kind == _REBOUND:
+                    boundary = min(boundary, item[1])
                 elif kind == _CLOSE_PREV:
                     _, reason, done, result = item
                     if prev is not None:
+                        # what the bag before takes; a held message sent later may belong
+                        # to a run whose boundary is still to come
+                        later = collections.deque()
+                        for entry in held:
+                            if entry[1][4] < boundary:
+                                write(entry[1])
+                            else:
+                                later.append(entry)
+                        held = later
                         try:
                             result.append(prev.close(reason=reason, status=self._status_with_errors(None)))
                         except BaseException as exc:  # noqa: BLE001 - hand it to the caller
