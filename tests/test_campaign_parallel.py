@@ -126,16 +126,20 @@ def test_dask_scheduler_equals_serial_survives_a_dying_worker_and_resumes(serial
     same_as_serial(serial, out)
 
 
+#: three runs that would take a minute each: an interrupt ends them, not their timeout
+LONG_CAMPAIGN = """
+    campaign: long
+    mode: lockstep
+    runs:
+      - name: slow
+        profile: 'step:force=1'
+        repetitions: 3
+        end: {timeout: 60.0}
+"""
+
+
 def test_sigint_ends_parallel_runs_as_interrupted_with_finished_bags(tmp_path):
-    c = write_campaign(tmp_path / "long.yaml", """
-        campaign: long
-        mode: lockstep
-        runs:
-          - name: slow
-            profile: 'step:force=1'
-            repetitions: 3
-            end: {timeout: 60.0}
-    """)
+    c = write_campaign(tmp_path / "long.yaml", LONG_CAMPAIGN)
     out = tmp_path / "bags"
     proc = subprocess.Popen([sys.executable, "-m", "synchro_controller", "--campaign", str(c), "--output", str(out),
                              "--no-progress", "--jobs", "2"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -252,15 +256,7 @@ sys.exit(rc)
 
 
 def test_sigint_to_a_pools_caller_interrupts_its_runs_and_leaves_no_process(tmp_path):
-    c = write_campaign(tmp_path / "long.yaml", """
-        campaign: long
-        mode: lockstep
-        runs:
-          - name: slow
-            profile: 'step:force=1'
-            repetitions: 3
-            end: {timeout: 60.0}
-    """)
+    c = write_campaign(tmp_path / "long.yaml", LONG_CAMPAIGN)
     script = tmp_path / "pool_caller.py"
     script.write_text(POOL_SCRIPT)
     out, lanes = tmp_path / "bags", tmp_path / "lanes"
