@@ -138,6 +138,18 @@ LONG_CAMPAIGN = """
 """
 
 
+def _bags_in_progress(out: Path) -> int:
+    return len([p for p in (out / "long").glob("slow_r0*") if list(p.glob("*.mcap"))])
+
+
+def _interrupted_rows(proc, out: Path, log: str) -> list:
+    """The summary rows of an interrupted LONG_CAMPAIGN: both runs in progress say so."""
+    assert proc.returncode == 128 + signal.SIGINT, log
+    rows, _ = summary(out, "long")
+    assert [r["status"] for r in rows] == ["interrupted", "interrupted"], log
+    return rows
+
+
 def test_sigint_ends_parallel_runs_as_interrupted_with_finished_bags(tmp_path):
     c = write_campaign(tmp_path / "long.yaml", LONG_CAMPAIGN)
     out = tmp_path / "bags"
@@ -145,16 +157,13 @@ def test_sigint_ends_parallel_runs_as_interrupted_with_finished_bags(tmp_path):
                              "--no-progress", "--jobs", "2"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
     try:
-        wait_until(lambda: len([p for p in (out / "long").glob("slow_r0*") if list(p.glob("*.mcap"))]) == 2,
-                   120, "two runs in progress")
+        wait_until(lambda: _bags_in_progress(out) == 2, 120, "two runs in progress")
         proc.send_signal(signal.SIGINT)
         log, _ = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 128 + signal.SIGINT, log
-    rows, _ = summary(out, "long")
-    assert [r["status"] for r in rows] == ["interrupted", "interrupted"], log
+    rows = _interrupted_rows(proc, out, log)
     for r in rows:                                   # finished bags, marked interrupted
         meta = yaml.safe_load((out / "long" / r["run"] / "metadata.yaml").read_text())
         assert meta["rosbag2_bagfile_information"]["custom_data"]["synchro.status"] == "interrupted"
@@ -264,16 +273,13 @@ def test_sigint_to_a_pools_caller_interrupts_its_runs_and_leaves_no_process(tmp_
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         lane_pids = json.loads(proc.stdout.readline())
-        wait_until(lambda: len([p for p in (out / "long").glob("slow_r0*") if list(p.glob("*.mcap"))]) == 2,
-                   120, "two runs in progress")
+        wait_until(lambda: _bags_in_progress(out) == 2, 120, "two runs in progress")
         node_pids = [int(f.read_text().split()[1]) for f in lanes.glob(f"lane-*/{SIDE_DIR}/simulation_node.pid")]
         proc.send_signal(signal.SIGINT)
         log, _ = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 128 + signal.SIGINT, log
-    rows, _ = summary(out, "long")
-    assert [r["status"] for r in rows] == ["interrupted", "interrupted"], log
+    _interrupted_rows(proc, out, log)
     assert len(lane_pids) == 2 and len(node_pids) == 2
     wait_until(lambda: all(_gone(p) for p in lane_pids + node_pids), 30, "the lanes and nodes to exit")
