@@ -1,13 +1,30 @@
 """Where the runs of a study execute: Dask (a LocalCluster or an existing scheduler), or this process.
 
-:class:`Engine` maps batches of samples onto Dask workers and collects the
+:class:`Engine` hands slices of the samples to Dask workers and collects the
 results by sample index as they finish, so a study gives the same numbers
-for any number of workers, any scheduler and any completion order. A
-LocalCluster by default has one single-threaded worker process per core;
-``scheduler`` connects to a cluster started with ``dask scheduler`` /
+for any number of workers, any scheduler, any batching and any completion
+order. A LocalCluster by default has one single-threaded worker process per
+core; ``scheduler`` connects to a cluster started with ``dask scheduler`` /
 ``dask worker`` instead. ``in_process`` runs the same batches here (the
 reference of the benchmarks, and small sweeps that would not repay a
 cluster start).
+
+What the main process and the cluster start cost, since on a small machine
+they take the cores the runs need:
+
+* The LocalCluster's workers are forked from a forkserver that imported the
+  model and loaded its compiled kernels once (:mod:`.preload`), so neither
+  the imports nor the kernel loading is paid per worker, and no worker
+  re-imports the main script.
+* Dask's per-process housekeeping (the statistical profiler that samples
+  each worker every 10 ms, the 20 ms event-loop tick, the 100 ms memory
+  monitor) runs at a slower pace (:data:`LOCAL_CONFIG`).
+* Batches are sized from the measured run rate: about :data:`TASK_S` of
+  work per task, so that the cost of a task (about 2 ms of scheduling, the
+  result's transfer and its Parquet part) stays small whatever a run costs,
+  and smaller towards the end (guided self-scheduling), so that the workers
+  finish together. Each worker holds :data:`IN_FLIGHT` tasks, so it never
+  waits for the main process between two of them.
 """
 from __future__ import annotations
 
@@ -15,7 +32,9 @@ import atexit
 import logging
 import math
 import os
-from dataclasses import replace
+import time
+from dataclasses import dataclass, replace
+from multiprocessing import spawn
 
 import numpy as np
 from tqdm import tqdm
@@ -25,16 +44,34 @@ from ..profiles import PaperProfile
 from ..simulate import simulate
 from .runs import RunBatch, run_batch
 
-#: Runs per Dask task at most: enough work per task to hide its ~1.7 ms of scheduling,
-#: few enough that results stream to disk and the progress bar moves.
-MAX_BATCH = 200
-#: Tasks per worker at least, so that the work balances across workers.
-TASKS_PER_WORKER = 4
+#: Seconds of work per task once the run rate is known.
+TASK_S = 1.0
+#: Seconds of work of the smallest task at the end of a study (its cost stays below ~5 %).
+MIN_TASK_S = 0.05
+#: Runs of the first tasks, before a rate is measured.
+FIRST_BATCH = 8
+#: Guided self-scheduling: a task takes at most 1 / (GUIDED * worker threads) of the runs not yet handed out.
+GUIDED = 2
+#: Tasks held per worker thread: one runs while the next waits there.
+IN_FLIGHT = 2
+#: Environment variable with the path of the main script, which the forked workers need not import (:mod:`.preload`).
+MAIN_SCRIPT_ENV = "SYNCHRO_EXPLORE_MAIN_SCRIPT"
 #: Seconds to wait for a scheduler given by address.
 CONNECT_TIMEOUT_S = 5.0
+#: Modules the LocalCluster's forkserver imports before it forks the workers: Dask, and the model with its
+#: kernels loaded (and the main script, see :mod:`.preload`).
+PRELOAD = ["distributed", "synchro_sim.explore.preload"]
+#: Dask settings of the LocalCluster (its scheduler, nannies and workers).
+LOCAL_CONFIG = {
+    "distributed.worker.multiprocessing-method": "forkserver",
+    "distributed.worker.profile.enabled": False,        # samples each worker's stack every 10 ms
+    "distributed.admin.tick.interval": "1s",            # event-loop health check, 20 ms
+    "distributed.admin.system-monitor.interval": "5s",  # CPU/memory/network samples for the dashboard, 500 ms
+    "distributed.worker.memory.monitor-interval": "1s",  # the nannies' memory check, 100 ms
+}
 
 
-def _warm_worker() -> None:
+def warm_worker() -> None:
     """Import the model and load its compiled kernels on a worker before the first batch."""
     simulate(Params(), PaperProfile())
 
@@ -42,6 +79,76 @@ def _warm_worker() -> None:
 def _apply(fn, items):
     """One Dask task of :meth:`Engine.map`: ``fn`` over a batch of items."""
     return [fn(x) for x in items]
+
+
+def _timed(fn, *args):
+    """``fn(*args)``, the seconds it took and the process that ran it."""
+    t0 = time.perf_counter()
+    out = fn(*args)
+    return out, time.perf_counter() - t0, os.getpid()
+
+
+@dataclass
+class Batches:
+    """Consecutive slices of ``todo`` (sample positions), sized from the measured run rate.
+
+    A slice holds about :data:`TASK_S` seconds of work (:data:`FIRST_BATCH`
+    runs until a rate is known), at most 1 / (GUIDED * ``slots``) of what is
+    left, and at least :data:`MIN_TASK_S` of work: the batches shrink
+    towards the end, so the last ones finish close together. The slicing
+    decides only which worker runs a sample, never its result.
+    """
+
+    todo: np.ndarray
+    slots: int
+    handed: int = 0
+    runs_timed: int = 0
+    seconds: float = 0.0
+
+    def record(self, runs: int, seconds: float) -> None:
+        """A batch of ``runs`` took ``seconds`` of work."""
+        self.runs_timed += runs
+        self.seconds += seconds
+
+    def take(self) -> np.ndarray | None:
+        """The next slice, or None when every position is handed out."""
+        left = len(self.todo) - self.handed
+        if left <= 0:
+            return None
+        if self.seconds > 0.0:
+            rate = self.runs_timed / self.seconds  # runs per second of one worker thread
+            size = min(max(1, int(rate * TASK_S)), math.ceil(left / (GUIDED * self.slots)))
+            size = max(size, int(rate * MIN_TASK_S), 1)
+        else:
+            size = min(FIRST_BATCH, left)
+        b = self.todo[self.handed:self.handed + size]
+        self.handed += len(b)
+        return b
+
+
+def _local_cluster(workers: int):
+    """A LocalCluster of ``workers`` single-threaded worker processes forked from a preloaded forkserver."""
+    import dask  # noqa: PLC0415 - with dask.distributed below: 0.2-0.35 s; only when Dask is used
+    from dask.distributed import LocalCluster  # noqa: PLC0415 - see above
+    from distributed.utils import get_mp_context  # noqa: PLC0415 - see above
+
+    # the script each worker would import again (none for python -m / -c): preload registers it as imported
+    script = spawn.get_preparation_data("main").get("init_main_from_path")
+    saved = os.environ.get(MAIN_SCRIPT_ENV)
+    try:
+        if script:
+            os.environ[MAIN_SCRIPT_ENV] = script
+        with dask.config.set(LOCAL_CONFIG):
+            # distributed sets its own preload list the first time; ours replaces it before the forkserver
+            # starts (once per process: a later cluster forks from the same, already warm, server)
+            get_mp_context().set_forkserver_preload(PRELOAD)
+            return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+                                silence_logs=logging.ERROR)
+    finally:
+        if saved is None:
+            os.environ.pop(MAIN_SCRIPT_ENV, None)
+        else:
+            os.environ[MAIN_SCRIPT_ENV] = saved
 
 
 class Engine:
@@ -67,13 +174,18 @@ class Engine:
         self.progress = progress
         self.client = None
         self._cluster = None
+        #: Worker threads (tasks that run at once); the LocalCluster's workers have one each.
+        self.slots = 1 if self.in_process else self.workers
+        #: Tasks of the last :meth:`run_samples` or :meth:`map`, and the seconds each process spent in them.
+        self.tasks = 0
+        self.busy_s: dict[int, float] = {}
 
     # ------------------------------------------------------------ lifetime
     def start(self) -> "Engine":
         """Start the LocalCluster or connect to the scheduler; ValueError (one line) if unreachable."""
         if self.in_process or self.client is not None:
             return self
-        from dask.distributed import Client, LocalCluster  # noqa: PLC0415 - dask.distributed: 0.2-0.35 s; only when Dask is used
+        from dask.distributed import Client  # noqa: PLC0415 - dask.distributed: 0.2-0.35 s; only when Dask is used
 
         if self.scheduler:
             try:
@@ -82,14 +194,15 @@ class Engine:
                 reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
                 raise ValueError(f"--scheduler {self.scheduler}: cannot reach the Dask scheduler ({reason})") \
                     from None
-            info = self.client.scheduler_info()
-            self.workers = max(1, len(info.get("workers", {})))
+            workers = self.client.scheduler_info().get("workers", {})
+            self.workers = max(1, len(workers))
+            self.slots = max(1, sum(int(w.get("nthreads", 1)) for w in workers.values()))
+            # workers started without the preload load the kernels now, not in the first batches
+            self.client.run(warm_worker)
         else:
-            self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                         dashboard_address=None, silence_logs=logging.ERROR)
+            self._cluster = _local_cluster(self.workers)
             self.client = Client(self._cluster)
-        # every worker loads the kernels now, so the first batches (and the ETA) do not carry it
-        self.client.run(_warm_worker)
+            self.slots = self.workers
         return self
 
     def close(self) -> None:
@@ -115,30 +228,47 @@ class Engine:
         return f"Dask LocalCluster ({self.workers} workers)"
 
     # -------------------------------------------------------------- mapping
-    def batch_size(self, n: int) -> int:
-        """Runs per task for ``n`` runs."""
-        return max(1, min(MAX_BATCH, math.ceil(n / (TASKS_PER_WORKER * self.workers))))
+    def _completed(self, fn, todo: np.ndarray, payload):
+        """(slice of ``todo``, ``fn(*payload(slice))``) of each batch as it finishes."""
+        batches = Batches(np.asarray(todo), self.slots)
+        self.tasks = 0
+        self.busy_s = {}
 
-    def _batches(self, index: np.ndarray):
-        b = self.batch_size(len(index))
-        return [index[i:i + b] for i in range(0, len(index), b)]
+        def finished(b, seconds, pid) -> None:
+            batches.record(len(b), seconds)
+            self.busy_s[pid] = self.busy_s.get(pid, 0.0) + seconds
 
-    def _completed(self, fn, payloads):
-        """(position, result) of each payload as it finishes."""
         if self.in_process:
-            for n, p in enumerate(payloads):
-                yield n, fn(*p)
+            while (b := batches.take()) is not None:
+                self.tasks += 1
+                res, seconds, pid = _timed(fn, *payload(b))
+                finished(b, seconds, pid)
+                yield b, res
             return
         from dask.distributed import as_completed  # noqa: PLC0415 - dask.distributed: only when Dask is used
 
-        futures = [self.client.submit(fn, *p, pure=False) for p in payloads]
-        position = {f.key: n for n, f in enumerate(futures)}
+        running = {}
+        pending = as_completed(with_results=True)
+
+        def submit() -> None:
+            b = batches.take()
+            if b is not None:
+                fut = self.client.submit(_timed, fn, *payload(b), pure=False)
+                running[fut.key] = (fut, b)
+                pending.add(fut)
+                self.tasks += 1
+
+        for _ in range(IN_FLIGHT * self.slots):
+            submit()
         try:
-            for fut, res in as_completed(futures, with_results=True):
-                yield position[fut.key], res
+            for fut, (res, seconds, pid) in pending:
+                _, b = running.pop(fut.key)
+                finished(b, seconds, pid)
+                submit()
+                yield b, res
         finally:
-            for f in futures:
-                f.cancel()
+            for fut, _ in running.values():
+                fut.cancel()
 
     def run_samples(self, template: RunBatch, X: np.ndarray, *, store=None, group: str = "samples",
                     desc: str = "runs", offset: int = 0) -> np.ndarray:
@@ -160,14 +290,11 @@ class Engine:
                 raise ValueError(f"--resume: the stored samples of {group} differ from this study's")
             Y[idx] = Yd
             done[idx] = True
-        todo = np.flatnonzero(~done)
-        batches = self._batches(todo)
         bar = tqdm(total=n, initial=int(done.sum()), desc=desc, unit="run", disable=not self.progress,
                    smoothing=0.1, leave=False)
         try:
-            payloads = [(replace(template, X=X[b]),) for b in batches]
-            for pos, Yb in self._completed(run_batch, payloads):
-                b = batches[pos]
+            # run_batch looked up here, at the call: the tests count the runs through it
+            for b, Yb in self._completed(run_batch, np.flatnonzero(~done), lambda b: (replace(template, X=X[b]),)):
                 Y[b] = Yb
                 if store is not None:
                     store.write(group, b + offset, X[b], Yb)
@@ -179,12 +306,11 @@ class Engine:
     def map(self, fn, items, *, desc: str = "runs") -> list:
         """``[fn(x) for x in items]``, computed in batches on the engine (``fn`` must be importable)."""
         items = list(items)
-        batches = self._batches(np.arange(len(items)))
         out = [None] * len(items)
         bar = tqdm(total=len(items), desc=desc, unit="run", disable=not self.progress, leave=False)
         try:
-            for pos, res in self._completed(_apply, [(fn, [items[i] for i in b]) for b in batches]):
-                for i, r in zip(batches[pos], res):
+            for b, res in self._completed(_apply, np.arange(len(items)), lambda b: (fn, [items[i] for i in b])):
+                for i, r in zip(b, res):
                     out[i] = r
                 bar.update(len(res))
         finally:

@@ -37,6 +37,8 @@ def _wait(predicate, timeout_s: float, what: str, procs) -> None:
 def scheduler_with_workers(n_workers: int = 2, *, timeout_s: float = 60.0):
     """Start ``dask scheduler`` and ``n_workers`` single-threaded ``dask worker`` processes.
 
+    The workers preload the model and its kernels (:mod:`.preload`).
+
     Yields the scheduler address once every worker has registered; stops
     the processes it started (by their pids) on exit.
     """
@@ -56,7 +58,8 @@ def scheduler_with_workers(n_workers: int = 2, *, timeout_s: float = 60.0):
             address = json.loads(Path(sched_file).read_text())["address"]
             for _ in range(n_workers):
                 procs.append(subprocess.Popen(cli + ["worker", "--scheduler-file", sched_file, "--nthreads", "1",
-                                                     "--no-dashboard", "--host", "127.0.0.1"],
+                                                     "--no-dashboard", "--host", "127.0.0.1",
+                                                     "--preload", "synchro_sim.explore.preload"],
                                               stdout=log, stderr=log))
             with Client(address, timeout=timeout_s) as client:
                 client.wait_for_workers(n_workers, timeout=timeout_s)

@@ -1,0 +1,33 @@
+"""Loads the model and its compiled kernels on import: the preload of the exploration's worker processes.
+
+The LocalCluster's forkserver imports this module once, before it forks the
+workers (:mod:`.engine`), so each worker starts with the model loaded. A
+worker of an existing cluster can take it too: ``dask worker ADDRESS
+--preload synchro_sim.explore.preload``.
+
+A process that multiprocessing starts imports the parent's main script
+again, to find what the parent pickled by reference from it; a script that
+imports SALib, pymoo and matplotlib costs each worker about a second that
+way. A Dask worker needs nothing of it: Dask sends the functions of a main
+script by value (cloudpickle). So in the forkserver, whose parent names its
+script in :data:`~.engine.MAIN_SCRIPT_ENV`, the script is registered as
+imported without running it, and the forked workers skip it.
+"""
+import multiprocessing
+import os
+import sys
+import types
+
+from .engine import MAIN_SCRIPT_ENV, warm_worker
+
+
+def _main_script_as_imported(path: str) -> None:
+    # what multiprocessing checks before it imports a script (spawn._fixup_main_from_path): __main__.__file__
+    stub = types.ModuleType("__mp_main__")
+    stub.__file__ = path
+    sys.modules["__main__"] = sys.modules["__mp_main__"] = stub
+
+
+warm_worker()
+if os.environ.get(MAIN_SCRIPT_ENV) and multiprocessing.parent_process() is None:
+    _main_script_as_imported(os.environ[MAIN_SCRIPT_ENV])
