@@ -1,0 +1,113 @@
+"""The exploration engine: batching from the run rate, warm forked workers, results independent of the workers."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+
+from synchro_sim.explore import Engine, build_study, engine as engine_mod, sobol
+
+
+def _drain(batches: engine_mod.Batches, seconds_per_run: float) -> list[np.ndarray]:
+    """Every slice a study would take, each recorded as if its runs took ``seconds_per_run`` each."""
+    out = []
+    while (b := batches.take()) is not None:
+        out.append(b)
+        batches.record(len(b), len(b) * seconds_per_run)
+    return out
+
+
+def test_batches_hand_out_every_sample_once_in_order_and_shrink_towards_the_end():
+    todo = np.flatnonzero(np.arange(5000) % 7 != 3)  # a resumed study: some samples already done
+    per_run = 0.004
+    rate = 1.0 / per_run
+    slots = 2
+    got = _drain(engine_mod.Batches(todo, slots), per_run)
+    assert np.array_equal(np.concatenate(got), todo)
+    sizes = [len(b) for b in got]
+    assert sizes[0] == engine_mod.FIRST_BATCH  # no rate known yet
+    # once the rate is known: about TASK_S of work, never more than 1/(GUIDED*slots) of what was left
+    left = len(todo) - sizes[0]
+    for s in sizes[1:]:
+        assert s <= max(int(rate * engine_mod.TASK_S), int(rate * engine_mod.MIN_TASK_S))
+        assert s <= max(math.ceil(left / (engine_mod.GUIDED * slots)), int(rate * engine_mod.MIN_TASK_S))
+        assert s >= min(left, int(rate * engine_mod.MIN_TASK_S))
+        left -= s
+    assert max(sizes) == int(rate * engine_mod.TASK_S)
+    # the last batches are small: the tail a worker may wait at the end is short
+    assert sum(sizes[-3:]) * per_run <= 3 * engine_mod.MIN_TASK_S + 1e-12
+
+
+def test_batches_follow_the_run_rate():
+    """Runs 100 times cheaper give batches about 100 times larger: the cost per task stays small."""
+    todo = np.arange(200_000)
+    slow = [len(b) for b in _drain(engine_mod.Batches(todo, 2), 0.01)]
+    fast = [len(b) for b in _drain(engine_mod.Batches(todo, 2), 0.0001)]
+    assert max(slow) == int(engine_mod.TASK_S / 0.01)
+    assert max(fast) == int(engine_mod.TASK_S / 0.0001)
+    assert len(fast) < len(slow) / 10
+
+
+def test_same_results_in_process_and_on_local_clusters_of_one_and_three_workers(tmp_path):
+    def study(name):
+        return build_study("sobol", {"vary": ["mu_cone=0.1:0.2", "cone_angle=0.105:0.14"]}, samples=16, seed=4,
+                           out=str(tmp_path / name), outputs="t_sync,peak_force,clash")
+
+    ref = sobol.run(study("ref"), Engine(in_process=True, progress=False))
+    for workers in (1, 3):
+        with Engine(workers=workers, progress=False) as eng:
+            assert eng.slots == workers
+            res = sobol.run(study(f"w{workers}"), eng)
+            assert sum(1 for s in eng.busy_s.values() if s > 0) <= workers
+        assert res["Y"].tobytes() == ref["Y"].tobytes()
+        assert (tmp_path / f"w{workers}" / "result.json").read_text() == (tmp_path / "ref" / "result.json").read_text()
+
+
+def test_map_keeps_the_order_of_its_items():
+    items = list(range(37))
+    with Engine(workers=2, progress=False) as eng:
+        assert eng.map(math.sqrt, items) == [math.sqrt(x) for x in items]
+    assert Engine(in_process=True, progress=False).map(math.sqrt, items) == [math.sqrt(x) for x in items]
+
+
+SCRIPT = """\
+import json, os, sys
+from pathlib import Path
+
+# runs in every process that imports this script as its main script's copy
+if __name__ != "__main__":
+    Path(sys.argv[1], f"imported-{os.getpid()}").write_text("")
+
+from synchro_sim.explore import Engine
+
+
+def kernels_loaded():
+    import synchro_sim.kernel as k
+    return os.getpid(), sum(1 for v in vars(k).values() if getattr(v, "signatures", None))
+
+
+if __name__ == "__main__":
+    with Engine(workers=2, progress=False) as eng:
+        info = eng.client.run(kernels_loaded)
+        squares = eng.map(abs, [-1, -2, -3])
+    print(json.dumps({"workers": list(info.values()), "main": os.getpid(), "squares": squares}))
+"""
+
+
+def test_local_cluster_workers_start_with_the_kernels_loaded_and_skip_the_main_script(tmp_path):
+    script = tmp_path / "study.py"
+    script.write_text(textwrap.dedent(SCRIPT))
+    proc = subprocess.run([sys.executable, str(script), str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert doc["squares"] == [1, 2, 3]
+    assert len(doc["workers"]) == 2
+    for pid, loaded in doc["workers"]:
+        assert pid != doc["main"]
+        assert loaded > 0  # compiled before the first task: the forkserver ran a simulation
+    # no worker ran the script's module code again
+    assert sorted(p.name for p in tmp_path.glob("imported-*")) == []
