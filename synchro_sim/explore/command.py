@@ -13,7 +13,7 @@ import sys
 import time
 
 from ..params import Params
-from .engine import Engine
+from .engine import Engine, start_forkserver
 from .spec import KINDS, build_study, load_study_file
 
 
@@ -56,14 +56,16 @@ def _base_overrides(doc: dict, args) -> dict:
 
 
 def _cmd_explore(args) -> int:
-    # the study modules pull in SALib, pymoo, pyarrow and Dask (about 1.5 s): only for this command
-    from . import montecarlo, pareto, sobol  # noqa: PLC0415 - about 1.5 s (above); only this command
-
     doc = load_study_file(args.study) if args.study else {}
     doc["params"] = _base_overrides(doc, args)
     study = build_study(args.kind, doc, vary=args.vary, profile=args.profile, outputs=args.outputs,
                         samples=args.samples, seed=args.seed, out=args.out, scheduler=args.scheduler,
                         workers=args.workers, objectives=args.objectives, generations=args.generations)
+    if study.scheduler is None:
+        start_forkserver()  # the LocalCluster's workers load the model meanwhile (about 1 s)
+    # the study modules pull in SALib, pymoo, pyarrow and Dask (about 1.5 s): only for this command
+    from . import montecarlo, pareto, sobol  # noqa: PLC0415 - about 1.5 s (above); only this command
+
     module = {"sobol": sobol, "montecarlo": montecarlo, "pareto": pareto}[study.kind]
     t0 = time.perf_counter()
     with Engine(scheduler=study.scheduler, workers=study.workers) as engine:  # unreachable: ValueError, exit 2

@@ -34,7 +34,7 @@ import math
 import os
 import time
 from dataclasses import dataclass, replace
-from multiprocessing import spawn
+from multiprocessing import forkserver, spawn
 
 import numpy as np
 from tqdm import tqdm
@@ -126,29 +126,47 @@ class Batches:
         return b
 
 
-def _local_cluster(workers: int):
-    """A LocalCluster of ``workers`` single-threaded worker processes forked from a preloaded forkserver."""
-    import dask  # noqa: PLC0415 - with dask.distributed below: 0.2-0.35 s; only when Dask is used
-    from dask.distributed import LocalCluster  # noqa: PLC0415 - see above
+def start_forkserver() -> None:
+    """Start the forkserver of the LocalCluster's workers; it loads the model while this process goes on.
+
+    Idempotent (one forkserver per process). :class:`Engine` calls it before
+    it starts the LocalCluster's scheduler; a command can call it earlier, so
+    that the forkserver's second of imports overlaps its own.
+    """
+    import dask  # noqa: PLC0415 - with distributed below: 0.2-0.35 s; only when Dask is used
     from distributed.utils import get_mp_context  # noqa: PLC0415 - see above
 
+    with dask.config.set(LOCAL_CONFIG):
+        ctx = get_mp_context()
+    # distributed sets its own preload list the first time; ours replaces it before the forkserver starts
+    ctx.set_forkserver_preload(PRELOAD)
+    # what each Nanny puts in the environment before it starts a worker (one BLAS thread, ...), in place
+    # before the forkserver starts, since the workers inherit its environment
+    spawn_env = dask.config.get("distributed.nanny.pre-spawn-environ")
+    os.environ.update({k: os.environ.get(k, str(v)) for k, v in spawn_env.items() if v is not None})
     # the script each worker would import again (none for python -m / -c): preload registers it as imported
     script = spawn.get_preparation_data("main").get("init_main_from_path")
     saved = os.environ.get(MAIN_SCRIPT_ENV)
     try:
         if script:
             os.environ[MAIN_SCRIPT_ENV] = script
-        with dask.config.set(LOCAL_CONFIG):
-            # distributed sets its own preload list the first time; ours replaces it before the forkserver
-            # starts (once per process: a later cluster forks from the same, already warm, server)
-            get_mp_context().set_forkserver_preload(PRELOAD)
-            return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
-                                silence_logs=logging.ERROR)
+        forkserver.ensure_running()
     finally:
         if saved is None:
             os.environ.pop(MAIN_SCRIPT_ENV, None)
         else:
             os.environ[MAIN_SCRIPT_ENV] = saved
+
+
+def _local_cluster(workers: int):
+    """A LocalCluster of ``workers`` single-threaded worker processes forked from a preloaded forkserver."""
+    import dask  # noqa: PLC0415 - with dask.distributed below: 0.2-0.35 s; only when Dask is used
+    from dask.distributed import LocalCluster  # noqa: PLC0415 - see above
+
+    start_forkserver()  # its imports overlap the scheduler's start
+    with dask.config.set(LOCAL_CONFIG):
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+                            silence_logs=logging.ERROR)
 
 
 class Engine:
