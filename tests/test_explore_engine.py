@@ -52,6 +52,15 @@ def test_batches_follow_the_run_rate():
     assert len(fast) < len(slow) / 10
 
 
+def test_a_known_rate_sizes_the_first_batches_and_a_small_study_is_shared_out():
+    per_run = 0.004
+    prior = [len(b) for b in _drain(engine_mod.Batches(np.arange(5000), 2, prior_rate=1 / per_run), per_run)]
+    assert prior[0] == int(engine_mod.TASK_S / per_run)
+    # a Pareto generation of 24 runs on 2 workers, no rate known yet: no worker gets two first batches' worth
+    small = [len(b) for b in _drain(engine_mod.Batches(np.arange(24), 2), per_run)]
+    assert small[0] == math.ceil(24 / (engine_mod.GUIDED * 2)) and sum(small) == 24
+
+
 def test_same_results_in_process_and_on_local_clusters_of_one_and_three_workers(tmp_path):
     def study(name):
         return build_study("sobol", {"vary": ["mu_cone=0.1:0.2", "cone_angle=0.105:0.14"]}, samples=16, seed=4,

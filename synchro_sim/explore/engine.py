@@ -31,6 +31,7 @@ from __future__ import annotations
 import atexit
 import logging
 import math
+import multiprocessing
 import os
 import time
 from dataclasses import dataclass, replace
@@ -93,14 +94,16 @@ class Batches:
     """Consecutive slices of ``todo`` (sample positions), sized from the measured run rate.
 
     A slice holds about :data:`TASK_S` seconds of work (:data:`FIRST_BATCH`
-    runs until a rate is known), at most 1 / (GUIDED * ``slots``) of what is
-    left, and at least :data:`MIN_TASK_S` of work: the batches shrink
-    towards the end, so the last ones finish close together. The slicing
-    decides only which worker runs a sample, never its result.
+    runs until a rate is known: measured here, or ``prior_rate``, that of the
+    engine's previous batches of the same function), at most 1 / (GUIDED *
+    ``slots``) of what is left, and at least :data:`MIN_TASK_S` of work: the
+    batches shrink towards the end, so the last ones finish close together.
+    The slicing decides only which worker runs a sample, never its result.
     """
 
     todo: np.ndarray
     slots: int
+    prior_rate: float = 0.0
     handed: int = 0
     runs_timed: int = 0
     seconds: float = 0.0
@@ -110,17 +113,22 @@ class Batches:
         self.runs_timed += runs
         self.seconds += seconds
 
+    @property
+    def rate(self) -> float:
+        """Runs per second of one worker thread: measured, else ``prior_rate`` (0: not known)."""
+        return self.runs_timed / self.seconds if self.seconds > 0.0 else self.prior_rate
+
     def take(self) -> np.ndarray | None:
         """The next slice, or None when every position is handed out."""
         left = len(self.todo) - self.handed
         if left <= 0:
             return None
-        if self.seconds > 0.0:
-            rate = self.runs_timed / self.seconds  # runs per second of one worker thread
-            size = min(max(1, int(rate * TASK_S)), math.ceil(left / (GUIDED * self.slots)))
-            size = max(size, int(rate * MIN_TASK_S), 1)
+        share = math.ceil(left / (GUIDED * self.slots))
+        rate = self.rate
+        if rate > 0.0:
+            size = max(min(int(rate * TASK_S), share), int(rate * MIN_TASK_S), 1)
         else:
-            size = min(FIRST_BATCH, left)
+            size = min(FIRST_BATCH, share)
         b = self.todo[self.handed:self.handed + size]
         self.handed += len(b)
         return b
@@ -133,17 +141,11 @@ def start_forkserver() -> None:
     it starts the LocalCluster's scheduler; a command can call it earlier, so
     that the forkserver's second of imports overlaps its own.
     """
-    import dask  # noqa: PLC0415 - with distributed below: 0.2-0.35 s; only when Dask is used
-    from distributed.utils import get_mp_context  # noqa: PLC0415 - see above
-
-    with dask.config.set(LOCAL_CONFIG):
-        ctx = get_mp_context()
-    # distributed sets its own preload list the first time; ours replaces it before the forkserver starts
-    ctx.set_forkserver_preload(PRELOAD)
-    # what each Nanny puts in the environment before it starts a worker (one BLAS thread, ...), in place
-    # before the forkserver starts, since the workers inherit its environment
-    spawn_env = dask.config.get("distributed.nanny.pre-spawn-environ")
-    os.environ.update({k: os.environ.get(k, str(v)) for k, v in spawn_env.items() if v is not None})
+    # no Dask import here: this process imports distributed (0.3 s) while the forkserver starts. The
+    # environment each Nanny sets for a worker (one BLAS thread, ...) reaches the forked workers as it does
+    # in Dask's own forkserver mode: the worker process sets it first thing, after the preloaded imports.
+    # distributed's own preload list, set when its Nanny first starts a worker, comes too late to matter.
+    multiprocessing.get_context("forkserver").set_forkserver_preload(PRELOAD)
     # the script each worker would import again (none for python -m / -c): preload registers it as imported
     script = spawn.get_preparation_data("main").get("init_main_from_path")
     saved = os.environ.get(MAIN_SCRIPT_ENV)
@@ -159,11 +161,11 @@ def start_forkserver() -> None:
 
 
 def _local_cluster(workers: int):
-    """A LocalCluster of ``workers`` single-threaded worker processes forked from a preloaded forkserver."""
+    """A LocalCluster of ``workers`` single-threaded worker processes, forked from the forkserver
+    (:func:`start_forkserver`, called before)."""
     import dask  # noqa: PLC0415 - with dask.distributed below: 0.2-0.35 s; only when Dask is used
     from dask.distributed import LocalCluster  # noqa: PLC0415 - see above
 
-    start_forkserver()  # its imports overlap the scheduler's start
     with dask.config.set(LOCAL_CONFIG):
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
                             silence_logs=logging.ERROR)
@@ -197,12 +199,15 @@ class Engine:
         #: Tasks of the last :meth:`run_samples` or :meth:`map`, and the seconds each process spent in them.
         self.tasks = 0
         self.busy_s: dict[int, float] = {}
+        self._rates: dict[str, float] = {}  # runs/s of one worker thread, by task function
 
     # ------------------------------------------------------------ lifetime
     def start(self) -> "Engine":
         """Start the LocalCluster or connect to the scheduler; ValueError (one line) if unreachable."""
         if self.in_process or self.client is not None:
             return self
+        if not self.scheduler:
+            start_forkserver()  # first: it loads the model while this process imports distributed
         from dask.distributed import Client  # noqa: PLC0415 - dask.distributed: 0.2-0.35 s; only when Dask is used
 
         if self.scheduler:
@@ -248,12 +253,14 @@ class Engine:
     # -------------------------------------------------------------- mapping
     def _completed(self, fn, todo: np.ndarray, payload):
         """(slice of ``todo``, ``fn(*payload(slice))``) of each batch as it finishes."""
-        batches = Batches(np.asarray(todo), self.slots)
+        key = f"{fn.__module__}.{fn.__qualname__}"
+        batches = Batches(np.asarray(todo), self.slots, prior_rate=self._rates.get(key, 0.0))
         self.tasks = 0
         self.busy_s = {}
 
         def finished(b, seconds, pid) -> None:
             batches.record(len(b), seconds)
+            self._rates[key] = batches.rate  # the next study (e.g. a Pareto generation) starts from it
             self.busy_s[pid] = self.busy_s.get(pid, 0.0) + seconds
 
         if self.in_process:
