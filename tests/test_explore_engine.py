@@ -8,8 +8,9 @@ import sys
 import textwrap
 
 import numpy as np
+import pyarrow.parquet as pq
 
-from synchro_sim.explore import Engine, build_study, engine as engine_mod, sobol
+from synchro_sim.explore import Engine, build_study, engine as engine_mod, montecarlo, sobol
 
 
 def _drain(batches: engine_mod.Batches, seconds_per_run: float) -> list[np.ndarray]:
@@ -120,3 +121,25 @@ def test_local_cluster_workers_start_with_the_kernels_loaded_and_skip_the_main_s
         assert loaded > 0  # compiled before the first task: the forkserver ran a simulation
     # no worker ran the script's module code again
     assert sorted(p.name for p in tmp_path.glob("imported-*")) == []
+
+
+def test_resume_on_a_local_cluster_runs_only_the_missing_samples(tmp_path):
+    def study():
+        return build_study("montecarlo", {"vary": ["mu_cone=uniform:0.05,0.2"]}, samples=40, seed=9,
+                           out=str(tmp_path / "r"), outputs="t_sync,clash")
+
+    with Engine(workers=2, progress=False) as eng:
+        full = montecarlo.run(study(), eng)
+        parts = sorted((tmp_path / "r" / "runs").glob("*.parquet"))
+        assert len(parts) == eng.tasks > 2
+        lost = parts[1:3]
+        n_lost = sum(pq.read_table(p).num_rows for p in lost)
+        for p in lost:
+            p.unlink()
+        again = montecarlo.run(study(), eng, resume=True)
+        assert sum(eng.busy_s.values()) > 0 and eng.tasks >= 1
+    assert again["Y"].tobytes() == full["Y"].tobytes()
+    stored = np.concatenate([pq.read_table(p).column("sample").to_numpy()
+                             for p in (tmp_path / "r" / "runs").glob("*.parquet")])
+    assert sorted(stored) == list(range(40))  # every sample once: the lost ones again, the others not
+    assert len(stored) == 40 and n_lost > 0
