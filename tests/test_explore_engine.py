@@ -5,7 +5,6 @@ import json
 import math
 import subprocess
 import sys
-import textwrap
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -92,35 +91,46 @@ from pathlib import Path
 if __name__ != "__main__":
     Path(sys.argv[1], f"imported-{os.getpid()}").write_text("")
 
+import synchro_sim
 from synchro_sim.explore import Engine
 
 
 def kernels_loaded():
     import synchro_sim.kernel as k
-    return os.getpid(), sum(1 for v in vars(k).values() if getattr(v, "signatures", None))
+    return os.getpid(), sum(1 for v in vars(k).values() if getattr(v, "signatures", None)), synchro_sim.__file__
 
 
 if __name__ == "__main__":
     with Engine(workers=2, progress=False) as eng:
         info = eng.client.run(kernels_loaded)
         squares = eng.map(abs, [-1, -2, -3])
-    print(json.dumps({"workers": list(info.values()), "main": os.getpid(), "squares": squares}))
+    print(json.dumps({"workers": list(info.values()), "main": os.getpid(), "squares": squares,
+                      "package": synchro_sim.__file__}))
 """
 
 
 def test_local_cluster_workers_start_with_the_kernels_loaded_and_skip_the_main_script(tmp_path):
-    script = tmp_path / "study.py"
-    script.write_text(textwrap.dedent(SCRIPT))
-    proc = subprocess.run([sys.executable, str(script), str(tmp_path)], capture_output=True, text=True, timeout=120)
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    (tmp_path / "scripts").mkdir()
+    script = tmp_path / "scripts" / "study.py"
+    script.write_text(SCRIPT)
+    # a working directory with another package of the same name, which this script does not import
+    decoy = tmp_path / "cwd" / "synchro_sim"
+    decoy.mkdir(parents=True)
+    (decoy / "__init__.py").write_text(f"open({str(marks / 'decoy-imported')!r}, 'w').close()\n")
+    proc = subprocess.run([sys.executable, str(script), str(marks)], capture_output=True, text=True, timeout=120,
+                          cwd=tmp_path / "cwd")
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout.strip().splitlines()[-1])
     assert doc["squares"] == [1, 2, 3]
     assert len(doc["workers"]) == 2
-    for pid, loaded in doc["workers"]:
+    for pid, loaded, package in doc["workers"]:
         assert pid != doc["main"]
         assert loaded > 0  # compiled before the first task: the forkserver ran a simulation
-    # no worker ran the script's module code again
-    assert sorted(p.name for p in tmp_path.glob("imported-*")) == []
+        assert package == doc["package"]  # the workers run the package this process imported
+    # no worker ran the script's module code again, nor imported the package of the working directory
+    assert sorted(p.name for p in marks.iterdir()) == []
 
 
 def test_resume_on_a_local_cluster_runs_only_the_missing_samples(tmp_path):

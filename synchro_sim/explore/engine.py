@@ -29,10 +29,12 @@ they take the cores the runs need:
 from __future__ import annotations
 
 import atexit
+import json
 import logging
 import math
 import multiprocessing
 import os
+import sys
 import time
 from dataclasses import dataclass, replace
 from multiprocessing import forkserver, spawn
@@ -55,8 +57,9 @@ FIRST_BATCH = 8
 GUIDED = 2
 #: Tasks held per worker thread: one runs while the next waits there.
 IN_FLIGHT = 2
-#: Environment variable with the path of the main script, which the forked workers need not import (:mod:`.preload`).
-MAIN_SCRIPT_ENV = "SYNCHRO_EXPLORE_MAIN_SCRIPT"
+#: Environment variable that tells the forkserver (:mod:`.preload`) the main script, which the forked workers
+#: need not import, and the environment to restore.
+FORKSERVER_ENV = "SYNCHRO_EXPLORE_FORKSERVER"
 #: Seconds to wait for a scheduler given by address.
 CONNECT_TIMEOUT_S = 5.0
 #: Modules the LocalCluster's forkserver imports before it forks the workers: Dask, and the model with its
@@ -146,18 +149,25 @@ def start_forkserver() -> None:
     # in Dask's own forkserver mode: the worker process sets it first thing, after the preloaded imports.
     # distributed's own preload list, set when its Nanny first starts a worker, comes too late to matter.
     multiprocessing.get_context("forkserver").set_forkserver_preload(PRELOAD)
-    # the script each worker would import again (none for python -m / -c): preload registers it as imported
-    script = spawn.get_preparation_data("main").get("init_main_from_path")
-    saved = os.environ.get(MAIN_SCRIPT_ENV)
+    # Python 3.11's forkserver (python -c) would search the working directory first and ignore this
+    # process's sys.path, so it could import another copy of a package than this process did: it gets
+    # this process's path instead, and restores the environment in preload before it forks a worker.
+    # It also learns the script each worker would import again (none for python -m / -c).
+    names = ("PYTHONPATH", "PYTHONSAFEPATH", FORKSERVER_ENV)
+    saved = {k: os.environ.get(k) for k in names}
+    setup = {"script": spawn.get_preparation_data("main").get("init_main_from_path"),
+             "environ": {k: saved[k] for k in names[:2]}}
     try:
-        if script:
-            os.environ[MAIN_SCRIPT_ENV] = script
+        os.environ["PYTHONSAFEPATH"] = "1"  # no working directory ahead of the path below
+        os.environ["PYTHONPATH"] = os.pathsep.join(os.path.abspath(p) if p else os.getcwd() for p in sys.path)
+        os.environ[FORKSERVER_ENV] = json.dumps(setup)
         forkserver.ensure_running()
     finally:
-        if saved is None:
-            os.environ.pop(MAIN_SCRIPT_ENV, None)
-        else:
-            os.environ[MAIN_SCRIPT_ENV] = saved
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _local_cluster(workers: int):

@@ -10,15 +10,19 @@ again, to find what the parent pickled by reference from it; a script that
 imports SALib, pymoo and matplotlib costs each worker about a second that
 way. A Dask worker needs nothing of it: Dask sends the functions of a main
 script by value (cloudpickle). So in the forkserver, whose parent names its
-script in :data:`~.engine.MAIN_SCRIPT_ENV`, the script is registered as
-imported without running it, and the forked workers skip it.
+script in :data:`~.engine.FORKSERVER_ENV`, the script is registered as
+imported without running it, and the forked workers skip it. The parent
+started the forkserver on its own module path (see
+:func:`~.engine.start_forkserver`); the environment it changed for that is
+restored here, before any worker is forked.
 """
+import json
 import multiprocessing
 import os
 import sys
 import types
 
-from .engine import MAIN_SCRIPT_ENV, warm_worker
+from .engine import FORKSERVER_ENV, warm_worker
 
 
 def _main_script_as_imported(path: str) -> None:
@@ -28,6 +32,16 @@ def _main_script_as_imported(path: str) -> None:
     sys.modules["__main__"] = sys.modules["__mp_main__"] = stub
 
 
+def _forkserver_setup(setup: dict) -> None:
+    for key, value in setup["environ"].items():
+        if value is None:
+            os.environ.pop(key, None)
+        else:
+            os.environ[key] = value
+    if setup["script"]:
+        _main_script_as_imported(setup["script"])
+
+
 warm_worker()
-if os.environ.get(MAIN_SCRIPT_ENV) and multiprocessing.parent_process() is None:
-    _main_script_as_imported(os.environ[MAIN_SCRIPT_ENV])
+if FORKSERVER_ENV in os.environ and multiprocessing.parent_process() is None:
+    _forkserver_setup(json.loads(os.environ.pop(FORKSERVER_ENV)))
