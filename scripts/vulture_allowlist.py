@@ -52,3 +52,6 @@ double_value
 integer_value
 bool_value
 string_value
+
+# a flag of distributed that the exploration engine sets (synchro_sim/explore/engine.py)
+_forkserver_preload_set
