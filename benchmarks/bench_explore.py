@@ -76,8 +76,9 @@ def timed(engine_factory, s):
         t2, c2 = time.perf_counter(), cpu_s(me)
         w1 = eng.client.run(_worker_cpu_s) if eng.client is not None else {}
         tasks, busy = eng.tasks, eng.busy_s
+    t3 = time.perf_counter()  # after the cluster's close, which a user waits for too
     workers = [(w1[k][1] - w0[k][1], busy.get(w0[k][0], 0.0)) for k in sorted(w0)]
-    fig = {"wall": t2 - t0, "start": t1 - t0, "study": t2 - t1, "main_start": c1 - c0, "children_start": k1 - k0,
+    fig = {"wall": t3 - t0, "start": t1 - t0, "study": t2 - t1, "main_start": c1 - c0, "children_start": k1 - k0,
            "main_study": c2 - c1, "workers": workers, "tasks": tasks}
     return res, fig
 
