@@ -1,4 +1,4 @@
-"""Assembled sub-phase systems and event rows, shared by every stepper of one parameter set.
+"""Assembled sub-phase systems and event rows, shared by every stepper whose parameters give the same ones.
 
 Building a sub-phase's CLF system (:class:`~synchro_sim.dynamics.PhaseSystem`:
 its rows, the inverted augmented matrix, the projector) and its event rows
@@ -6,8 +6,23 @@ its rows, the inverted augmented matrix, the projector) and its event rows
 long as many 1 kHz ticks of compiled integration. A run enters a dozen
 sub-phase variants, and studies, benchmarks and the node's resets run the
 same parameters again and again, so each (sub-phase, variant, senses) system
-is built once per parameter set and reused by every later
-:class:`~synchro_sim.stepper.Stepper` with those parameters.
+is built once and reused by every later
+:class:`~synchro_sim.stepper.Stepper` whose parameters give the same one.
+
+Many parameters never enter a system's matrices or event rows: the driveline
+vibration and the mean sleeve speed (only the packed scalars ``pa`` at the
+head of ``PhaseSystem.fbuf``, and the substep rule of the film phases), the
+oil and sliding losses (only ``pa``), the initial state, the tooth phase at the
+first engaging contact, the engagement slip limit and the thermal figures
+(none of it). :data:`RUN_FIELDS` lists them. The assembled systems are keyed by
+the other fields (and the shift direction, which the sleeve speed sets), so a
+vibration study, whose runs differ only in the vibration's phase and the tooth
+phase, assembles its systems once; each run then sees them through a
+:class:`RunSystems`, which gives every system a copy with that run's ``pa``
+(:meth:`PhaseSystem.for_run <synchro_sim.dynamics.PhaseSystem.for_run>`) and
+keeps the run's substep rules. tests/test_openloop.py checks both that the
+fields of :data:`RUN_FIELDS` leave the matrices and event rows unchanged and
+that a run on shared systems equals one on its own bit for bit.
 
 The stepper keys the entries by its constructor arguments; both classes are
 immutable after construction (``PhaseSystem.at`` returns a copy when the
@@ -18,41 +33,141 @@ from __future__ import annotations
 import dataclasses
 import struct
 from collections import OrderedDict
+from typing import Callable
 
+from . import kernel
 from .params import Params
 
-#: Parameter sets whose systems are kept (most recently used last). A study cycles
-#: through many sets; each set's systems take a few tens of kB.
+#: Systems kept, by the parameters that enter them (most recently used last). A study cycles through
+#: many sets; each set's systems take a few tens of kB.
 MAX_PARAMETER_SETS = 64
+#: Parameter sets whose per-run copies are kept for each set of systems (a vibration study's runs each
+#: have their own; a repeated run finds its copies again).
+MAX_RUNS_PER_SET = 8
 #: Entries kept per set: a key may hold a continuous state (the detent's travel when it held), so
 #: the runs of one set under ever other commands would otherwise add entries without end.
 MAX_ENTRIES = 512
 
+#: Parameters that enter no sub-phase's matrices, constraint constants or event rows: only the packed
+#: scalars ``pa`` (kernel.pack_params: vibration, sleeve speed, losses), the film phases' substep rule
+#: (vibration, presync_speed_scale), the stepper itself (initial state, tooth phase, slip limit) or the
+#: outputs (thermal figures). The shift direction, which sleeve_speed and gear_speed_initial set, is part
+#: of the key of its own.
+RUN_FIELDS = frozenset({
+    "vibration_amplitude", "vibration_frequency", "vibration_phase", "sleeve_speed",
+    "gear_splash_loss", "sleeve_splash_loss", "ring_drag_loss", "sleeve_sliding_friction",
+    "ring_sliding_friction", "sliding_velocity_scale", "presync_speed_scale",
+    "gear_speed_initial", "ring_slip_fraction_initial", "ring_index_start", "ring_index_offset_initial",
+    "engaging_tooth_phase", "engagement_slip_max", "spring_radius",
+    "cone_heat_share_ring", "ring_thermal_mass", "ring_specific_heat", "gear_thermal_mass",
+    "gear_specific_heat", "ring_thermal_effusivity", "cone_cooling_time_constant",
+})
+
 _FIELDS = tuple(f.name for f in dataclasses.fields(Params))
-_CACHE: OrderedDict[tuple, tuple[dict, dict]] = OrderedDict()
+_SYSTEM_FIELDS = tuple(n for n in _FIELDS if n not in RUN_FIELDS)
 
 
-def params_key(p: Params) -> tuple:
-    """The parameter set: its numbers' exact bits (0.0 and -0.0 differ; == would merge them) and its choices."""
-    values = [getattr(p, n) for n in _FIELDS]
+def _bits(p: Params, names) -> tuple:
+    """The numbers' exact bits (0.0 and -0.0 differ; == would merge them) and the choices of ``names``."""
+    values = [getattr(p, n) for n in names]
     numbers = [v for v in values if isinstance(v, float)]
     return struct.pack(f"<{len(numbers)}d", *numbers), tuple(v for v in values if not isinstance(v, float))
 
 
-def assembled(p: Params) -> tuple[dict, dict]:
-    """(systems, event specs) of parameter set ``p``: dicts the stepper fills and reads by its own keys."""
-    key = params_key(p)
+def params_key(p: Params) -> tuple:
+    """The whole parameter set."""
+    return _bits(p, _FIELDS)
+
+
+def system_key(p: Params) -> tuple:
+    """What the assembled systems and event rows depend on: every field but :data:`RUN_FIELDS`, and the
+    shift direction."""
+    return (*_bits(p, _SYSTEM_FIELDS), p.shift_direction)
+
+
+class _SystemSet:
+    """The systems and event rows of one :func:`system_key`, and the runs that view them."""
+
+    __slots__ = ("systems", "specs", "runs")
+
+    def __init__(self):
+        self.systems: dict = {}
+        self.specs: dict = {}
+        self.runs: OrderedDict[tuple, RunSystems] = OrderedDict()
+
+
+class RunSystems:
+    """One parameter set's view of the shared systems: each with the set's own ``pa``.
+
+    ``specs`` is the shared dict of event rows (they hold no per-run number);
+    :meth:`system` returns a sub-phase system for these parameters, building
+    the shared one if nobody has; ``film_rules`` is the stepper's per-run
+    cache of its substep rules (kernel.film_step), which read the vibration.
+    """
+
+    __slots__ = ("params", "specs", "film_rules", "_shared", "_views", "_pa")
+
+    def __init__(self, params: Params, shared: _SystemSet):
+        self.params = params
+        self.specs = shared.specs
+        self.film_rules: dict = {}
+        self._shared = shared.systems
+        self._views: dict = {}
+        self._pa: dict = {}  # pack_params by its per-system arguments (PhaseSystem.pa_args)
+
+    def system(self, key, build: Callable):
+        """The system under ``key`` with this run's ``pa``; ``build()`` assembles it if it is new."""
+        view = self._views.get(key)
+        if view is None:
+            base = self._shared.get(key)
+            if base is None:
+                base = self._shared[key] = build()
+            args = base.pa_args
+            pa = self._pa.get(args)
+            if pa is None:
+                pa = self._pa[args] = kernel.pack_params(self.params, *args)
+            view = self._views[key] = base.for_run(self.params, pa)
+        return view
+
+    def trim(self) -> None:
+        """Forget this run's copies when they have grown beyond MAX_ENTRIES (a long run of many states)."""
+        if len(self._views) > MAX_ENTRIES:
+            self._views.clear()
+
+
+_CACHE: OrderedDict[tuple, _SystemSet] = OrderedDict()
+
+
+def assembled(p: Params) -> RunSystems:
+    """The systems and event rows for parameter set ``p`` (the stepper fills and reads them by its own keys)."""
+    key = system_key(p)
     entry = _CACHE.get(key)
     if entry is None:
-        entry = _CACHE[key] = ({}, {})
+        entry = _CACHE[key] = _SystemSet()
         if len(_CACHE) > MAX_PARAMETER_SETS:
             _CACHE.popitem(last=False)
     else:
         _CACHE.move_to_end(key)
-        if len(entry[0]) + len(entry[1]) > MAX_ENTRIES:
-            entry[0].clear()
-            entry[1].clear()
-    return entry
+        if len(entry.systems) + len(entry.specs) > MAX_ENTRIES:
+            entry.systems.clear()
+            entry.specs.clear()
+            entry.runs.clear()
+    run_key = params_key(p)
+    run = entry.runs.get(run_key)
+    if run is None:
+        run = entry.runs[run_key] = RunSystems(p, entry)
+        if len(entry.runs) > MAX_RUNS_PER_SET:
+            entry.runs.popitem(last=False)
+    else:
+        entry.runs.move_to_end(run_key)
+        run.trim()
+    return run
+
+
+def shared(p: Params) -> tuple[dict, dict]:
+    """The shared (systems, event rows) assembled so far for ``p``'s :func:`system_key` (empty if none)."""
+    entry = _CACHE.get(system_key(p))
+    return (entry.systems, entry.specs) if entry is not None else ({}, {})
 
 
 def clear() -> None:

@@ -151,8 +151,10 @@ class PhaseSystem:
         self.presync_torque = presync_torque(p) if phase == "1a" else 0.0
         # the detent's force law while it is overridden (1f, variant "override")
         detent = detent_force_coefficients(p) if (phase, variant) == ("1f", "override") else (0.0, 0.0)
-        self.pa = kernel.pack_params(p, viscous_torque_coefficient(p, 1.0), squeeze_film_coefficient(p, 1.0),
-                                     self.presync_torque, detent)
+        # pack_params' arguments beside p: they depend only on fields outside assembled.RUN_FIELDS
+        self.pa_args = (viscous_torque_coefficient(p, 1.0), squeeze_film_coefficient(p, 1.0), self.presync_torque,
+                        detent)
+        self.pa = kernel.pack_params(p, *self.pa_args)
         fj = np.array([j for j, _ in fric_cols], dtype=np.int64)
         fkind = np.array([0 if kind == "cone" else 1 for _, kind in fric_cols], dtype=np.int64)
         fw = np.array([w[:, j] for j, _ in fric_cols], dtype=float).reshape(len(fric_cols), 5)
@@ -160,6 +162,20 @@ class PhaseSystem:
                                                  ainv[5:, 5], fj, fkind, fw, self.G, phi, self.c, self.s_inv)
         # where c sits in fbuf (layout of kernel.pack_phase), for at()
         self._c_offset = kernel.N_PACKED + 25 + 5 + 16 * m + 5 * len(fric_cols)
+
+    def for_run(self, p: Params, pa: np.ndarray) -> "PhaseSystem":
+        """This system for parameters ``p`` that differ from its own only in assembled.RUN_FIELDS.
+
+        ``pa`` is ``kernel.pack_params(p, *self.pa_args)``; it replaces the head of
+        ``fbuf`` (kernel.pack_phase puts it first), the rest is shared.
+        """
+        new = copy.copy(self)
+        new.p = p
+        if pa.tobytes() != self.pa.tobytes():
+            new.pa = pa
+            new.fbuf = self.fbuf.copy()
+            new.fbuf[:pa.shape[0]] = pa
+        return new
 
     def at(self, q) -> "PhaseSystem":
         """The same system with the lock-row constants taken at state ``q``.

@@ -143,8 +143,8 @@ class Stepper:
 
     def _film_rule(self) -> np.ndarray:
         """The current sub-phase's substep rule as the numbers of kernel.film_step (FR_*)."""
-        key = ("film-rule", self.phase, self._variant)
-        rule = self._systems.get(key)
+        key = (self.phase, self._variant)
+        rule = self._run.film_rules.get(key)
         if rule is None:
             p = self.params
             modified = p.modified
@@ -179,7 +179,7 @@ class Stepper:
             rule[kernel.FR_GAP_STEP] = _FILM_GAP_STEP
             rule[kernel.FR_TAU_STEP] = _FILM_TAU_STEP
             rule[kernel.FR_CHUNK] = _FILM_CHUNK
-            self._systems[key] = rule
+            self._run.film_rules[key] = rule
         return rule
 
     def _cone_slip(self) -> float:
@@ -231,13 +231,11 @@ class Stepper:
         self._detent_slide_from: float | None = None  # travel at the start of the override in progress
         self.detent_work_done = 0.0  # work done against the detent in finished overrides, J
         self.t_detent_override: float | None = None  # first instant the detent began to give way (1f), s
-        # assembled systems by sub-phase, variant and friction senses, and their event rows: built once per
-        # parameter set and shared with every stepper of the same parameters (synchro_sim.assembled)
-        self._systems, self._specs = assembled(p)
-        start = self._systems.get("start")
-        if start is None:
-            start = self._systems["start"] = PhaseSystem(p, self.phase, self._q)
-        self._sys = start.at(self._q)
+        # assembled systems by sub-phase, variant and friction senses, and their event rows: built once and
+        # shared with every stepper whose parameters give the same ones (synchro_sim.assembled)
+        self._run = assembled(p)
+        self._specs = self._run.specs
+        self._sys = self._run.system("start", lambda: PhaseSystem(p, self.phase, self._q)).at(self._q)
         spec = self._specs.get("start")
         if spec is None:
             spec = self._specs["start"] = EventSpec(p, self.phase, "", self._sys.names)
@@ -582,11 +580,9 @@ class Stepper:
             self._slide = -1.0 if self._v[pusher] < 0.0 else 1.0
         def system(v):
             key = (phase, v, slip_sign, self._slide, cone, self._flank, self._detent_u)
-            built = self._systems.get(key)
-            if built is None:
-                built = self._systems[key] = PhaseSystem(p, phase, self._q, variant=v, cone_slip_sign=slip_sign,
-                                                         slide_sign=self._slide, cone_state=cone or "stuck",
-                                                         flank=self._flank, detent_travel=self._detent_u)
+            built = self._run.system(key, lambda: PhaseSystem(
+                p, phase, self._q, variant=v, cone_slip_sign=slip_sign, slide_sign=self._slide,
+                cone_state=cone or "stuck", flank=self._flank, detent_travel=self._detent_u))
             return built.at(self._q)
 
         self._sys = system(variant)

@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 
 from synchro_sim import Params, Stepper, assembled, kernel, profiles, simulate
+from synchro_sim.dynamics import PhaseSystem
+from synchro_sim.events import EventSpec
 from synchro_sim.forces import detent_force, presync_torque, squeeze_film_coefficient
-from synchro_sim.params import DEG
+from synchro_sim.params import DEG, SPEC_BY_NAME
 from synchro_sim.profiles import encode_open_loop
 
 
@@ -112,7 +114,7 @@ def test_systems_shared_between_runs_change_no_bit(case, tmp_path):
     params, make, kw = CASES[case]
     assembled.clear()
     own = simulate(params, make(tmp_path), **kw)
-    systems, specs = assembled.assembled(params)
+    systems, specs = assembled.shared(params)
     built = (set(systems), set(specs))
     assert len(built[0]) >= 2 and len(built[1]) >= 2  # the start and each sub-phase entered left theirs
     simulate(params.replace(mu_cone=0.9 * params.mu_cone), make(tmp_path), **kw)  # another set in between
@@ -120,6 +122,118 @@ def test_systems_shared_between_runs_change_no_bit(case, tmp_path):
     assert (set(systems), set(specs)) == built  # nothing new was assembled
     assert_identical(own, shared)
     assert_identical(own, simulate(params, PerTick(make(tmp_path)), **kw))
+
+
+#: (parameter set, a change of fields in assembled.RUN_FIELDS only): the two share their assembled systems.
+SHARING = {
+    "vibration-study": (Params(vibration_amplitude=5.0, vibration_phase=0.7, engaging_tooth_phase=0.01),
+                        {"vibration_phase": 2.9, "engaging_tooth_phase": 0.08}),
+    "amplitude-frequency": (Params(vibration_amplitude=20.0, vibration_phase=1.3),
+                            {"vibration_amplitude": 38.0, "vibration_frequency": 80.0, "vibration_phase": 2.1}),
+    "losses": (Params(), {"gear_splash_loss": 1e-2, "sleeve_splash_loss": 2e-3, "ring_drag_loss": 1e-5,
+                          "sleeve_sliding_friction": 0.05, "ring_sliding_friction": 0.01,
+                          "sliding_velocity_scale": 2e-3, "presync_speed_scale": 0.5}),
+    "start-state": (Params(), {"sleeve_speed": 115.0, "gear_speed_initial": 60.0, "ring_index_start": 0.0,
+                               "ring_slip_fraction_initial": 0.2, "engagement_slip_max": 5.0,
+                               "ring_thermal_mass": 0.3}),
+    "modified": (Params(layout="modified", vibration_amplitude=10.0, vibration_phase=0.4),
+                 {"vibration_phase": 3.0, "presync_speed_scale": 0.5, "gear_splash_loss": 1e-2}),
+}
+
+
+@pytest.mark.parametrize("case", sorted(SHARING))
+def test_parameter_sets_differing_only_in_run_fields_share_systems(case):
+    """Two sets that differ only in assembled.RUN_FIELDS use one set of assembled systems, and each run on
+    them equals the same run on systems of its own, bit for bit."""
+    a, change = SHARING[case]
+    b = a.replace(**change)
+    assert set(change) <= assembled.RUN_FIELDS
+    assert assembled.system_key(a) == assembled.system_key(b) and assembled.params_key(a) != assembled.params_key(b)
+    assembled.clear()
+    fresh_b = simulate(b, profiles.PaperProfile())
+    n_b = len(assembled.shared(b)[0])
+    assembled.clear()
+    fresh_a = simulate(a, profiles.PaperProfile())
+    n_a = len(assembled.shared(a)[0])
+    shared_b = simulate(b, profiles.PaperProfile())
+    assert assembled.shared(a)[0] is assembled.shared(b)[0]
+    assert len(assembled.shared(b)[0]) < n_a + n_b  # b found systems a had assembled
+    assert_identical(fresh_b, shared_b)
+    assert_identical(fresh_a, simulate(a, profiles.PaperProfile()))
+    assert_identical(shared_b, simulate(b, PerTick(profiles.PaperProfile())))
+    assert fresh_a.qd.shape != fresh_b.qd.shape or fresh_a.qd.tobytes() != fresh_b.qd.tobytes()  # other runs
+
+
+def test_the_shift_direction_is_part_of_the_system_key():
+    """sleeve_speed and gear_speed_initial are run fields, but the direction they set enters every row."""
+    p = Params()
+    up = p.replace(gear_speed_initial=130.0)
+    assert up.shift_direction != p.shift_direction
+    assert assembled.system_key(up) != assembled.system_key(p)
+
+
+def _other_value(base, name):
+    """A valid value of field ``name`` other than ``base``'s, keeping the shift direction."""
+    spec, value = SPEC_BY_NAME[name], getattr(base, name)
+    span = spec.maximum - spec.minimum
+    for v in (value * 1.1, value * 0.9, spec.minimum + 0.3 * span, value + 0.01 * span,
+              value - 0.01 * span):
+        if v != value and spec.minimum <= v <= spec.maximum:
+            try:
+                p = base.replace(**{name: v})
+            except ValueError:
+                continue
+            if p.shift_direction == base.shift_direction:
+                return v
+    raise AssertionError(f"no other value for {name}")
+
+
+def test_run_fields_enter_no_matrix_and_no_event_row(tmp_path):
+    """Every sub-phase system and event row the test runs assemble, rebuilt with each field of
+    assembled.RUN_FIELDS changed, has the same matrices, constants and event rows: only ``pa`` may differ."""
+    runs = ["paper", "stick-slip", "static-friction", "aligned-teeth", "no-presync", "clash", "modified-paper",
+            "modified-stick-slip", "modified-clash", "upshift"]
+    assembled.clear()
+    for case in runs:
+        params, make, kw = CASES[case]
+        simulate(params, make(tmp_path), **kw)
+    simulate(Params(detent_spring_rate=5e4), profiles.SequenceProfile(
+        [min(2.0 * k, 400.0) for k in range(39)] + [50.0] * 21 + [150.0] * 400), t_end=0.46)  # 1f override
+    q = np.array([1.1e-3, 0.31, 2.3e-4, -0.052, 0.21])  # any state: the lock rows read it
+    seen = set()
+    for case in runs:
+        base = CASES[case][0]
+        systems, specs = assembled.shared(base)
+        if id(systems) in seen:
+            continue
+        seen.add(id(systems))
+        keys = [k for k in systems if k != "start"]
+        assert keys and specs
+
+        def build(p, key):
+            phase, v, slip_sign, slide, cone, flank, detent_u = key
+            return PhaseSystem(p, phase, q, variant=v, cone_slip_sign=slip_sign, slide_sign=slide,
+                               cone_state=cone or "stuck", flank=flank, detent_travel=detent_u)
+
+        def spec(p, key):
+            phase, variant, names, slide, cone, slip_sign, flank, detent_u, open_row = key
+            row = (np.frombuffer(open_row[0]), open_row[1]) if open_row is not None else None
+            return EventSpec(p, phase, variant, names, row, slide, cone=cone, cone_slip_sign=slip_sign, flank=flank,
+                             detent_travel=detent_u)
+
+        for name in sorted(assembled.RUN_FIELDS):
+            other = base.replace(**{name: _other_value(base, name)})
+            assert assembled.system_key(other) == assembled.system_key(base), name
+            for key in keys:
+                s0, s1 = build(base, key), build(other, key)
+                assert s1.pa_args == s0.pa_args, (name, key)
+                assert s1.fbuf[kernel.N_PACKED:].tobytes() == s0.fbuf[kernel.N_PACKED:].tobytes(), (name, key)
+                assert s1.ibuf.tobytes() == s0.ibuf.tobytes(), (name, key)
+                assert s1.fbuf[:kernel.N_PACKED].tobytes() == kernel.pack_params(other, *s0.pa_args).tobytes()
+            for key in (k for k in specs if k != "start"):
+                e0, e1 = spec(base, key), spec(other, key)
+                assert e1.ebuf.tobytes() == e0.ebuf.tobytes(), (name, key)
+                assert (e1.force_dependent, e1.needs_lam) == (e0.force_dependent, e0.needs_lam)
 
 
 def _count_compiled_samples(monkeypatch):
