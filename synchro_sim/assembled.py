@@ -31,12 +31,13 @@ lock-row constants differ), so sharing them cannot change a result.
 from __future__ import annotations
 
 import dataclasses
+import operator
 import struct
 from collections import OrderedDict
 from typing import Callable
 
 from . import kernel
-from .params import Params
+from .params import PARAM_SPECS, Params
 
 #: Systems kept, by the parameters that enter them (most recently used last). A study cycles through
 #: many sets; each set's systems take a few tens of kB.
@@ -63,26 +64,36 @@ RUN_FIELDS = frozenset({
     "gear_specific_heat", "ring_thermal_effusivity", "cone_cooling_time_constant",
 })
 
-_FIELDS = tuple(f.name for f in dataclasses.fields(Params))
-_SYSTEM_FIELDS = tuple(n for n in _FIELDS if n not in RUN_FIELDS)
+class _Bits:
+    """The exact bits of some fields' numbers (0.0 and -0.0 differ; == would merge them), and their choices."""
+
+    def __init__(self, names):
+        # Params coerces every field but the choices to float (ParamSpec.coerce)
+        numbers = [s.name for s in PARAM_SPECS if s.name in names and not s.is_choice]
+        choices = [s.name for s in PARAM_SPECS if s.name in names and s.is_choice]
+        self._numbers = operator.attrgetter(*numbers)
+        self._choices = operator.attrgetter(*choices) if choices else (lambda p: ())
+        self._format = struct.Struct(f"<{len(numbers)}d")
+
+    def __call__(self, p: Params) -> tuple:
+        choices = self._choices(p)
+        return self._format.pack(*self._numbers(p)), choices if isinstance(choices, tuple) else (choices,)
 
 
-def _bits(p: Params, names) -> tuple:
-    """The numbers' exact bits (0.0 and -0.0 differ; == would merge them) and the choices of ``names``."""
-    values = [getattr(p, n) for n in names]
-    numbers = [v for v in values if isinstance(v, float)]
-    return struct.pack(f"<{len(numbers)}d", *numbers), tuple(v for v in values if not isinstance(v, float))
+_FIELDS = frozenset(f.name for f in dataclasses.fields(Params))
+_ALL_BITS = _Bits(_FIELDS)
+_SYSTEM_BITS = _Bits(_FIELDS - RUN_FIELDS)
 
 
 def params_key(p: Params) -> tuple:
     """The whole parameter set."""
-    return _bits(p, _FIELDS)
+    return _ALL_BITS(p)
 
 
 def system_key(p: Params) -> tuple:
     """What the assembled systems and event rows depend on: every field but :data:`RUN_FIELDS`, and the
     shift direction."""
-    return (*_bits(p, _SYSTEM_FIELDS), p.shift_direction)
+    return (*_SYSTEM_BITS(p), p.shift_direction)
 
 
 class _SystemSet:
@@ -105,19 +116,19 @@ class RunSystems:
     cache of its substep rules (kernel.film_step), which read the vibration.
     """
 
-    __slots__ = ("params", "specs", "film_rules", "_shared", "_views", "_pa")
+    __slots__ = ("params", "specs", "film_rules", "views", "_shared", "_pa")
 
     def __init__(self, params: Params, shared: _SystemSet):
         self.params = params
         self.specs = shared.specs
         self.film_rules: dict = {}
         self._shared = shared.systems
-        self._views: dict = {}
+        self.views: dict = {}  # this run's copies by the stepper's key
         self._pa: dict = {}  # pack_params by its per-system arguments (PhaseSystem.pa_args)
 
     def system(self, key, build: Callable):
         """The system under ``key`` with this run's ``pa``; ``build()`` assembles it if it is new."""
-        view = self._views.get(key)
+        view = self.views.get(key)
         if view is None:
             base = self._shared.get(key)
             if base is None:
@@ -126,13 +137,13 @@ class RunSystems:
             pa = self._pa.get(args)
             if pa is None:
                 pa = self._pa[args] = kernel.pack_params(self.params, *args)
-            view = self._views[key] = base.for_run(self.params, pa)
+            view = self.views[key] = base.for_run(self.params, pa)
         return view
 
     def trim(self) -> None:
         """Forget this run's copies when they have grown beyond MAX_ENTRIES (a long run of many states)."""
-        if len(self._views) > MAX_ENTRIES:
-            self._views.clear()
+        if len(self.views) > MAX_ENTRIES:
+            self.views.clear()
 
 
 _CACHE: OrderedDict[tuple, _SystemSet] = OrderedDict()

@@ -36,6 +36,9 @@ CONSTRAINTS: tuple[str, ...] = (
     "gear_lock",        # theta_g - theta_s - const: teeth in mesh (4)
 )
 CONSTRAINT_INDEX: dict[str, int] = {n: i for i, n in enumerate(CONSTRAINTS)}
+#: The rows whose constant is a . q at the instant the lock forms (in both layouts); every other constant
+#: comes from the geometry alone.
+LOCK_ROWS = frozenset({"cone_stick", "engaging_chamfer", "gear_lock"})
 
 #: Active constraints per sub-phase (Table 1, completed as in docs/model.md).
 PHASE_CONSTRAINTS: dict[str, tuple[str, ...]] = {

@@ -14,13 +14,12 @@ multiplier; ``gamma`` is the prescribed sleeve acceleration on the drive row.
 """
 from __future__ import annotations
 
-import copy
 import math
 
 import numpy as np
 
 from . import kernel
-from .constraints import CONSTRAINT_INDEX, TH_G, TH_R, TH_S, X_R, X_S, chamfer_rate, phase_rows, row
+from .constraints import CONSTRAINT_INDEX, LOCK_ROWS, TH_G, TH_R, TH_S, X_R, X_S, chamfer_rate, phase_rows, row
 from .forces import (detent_force_coefficients, presync_torque, prescribed_sleeve, squeeze_film_coefficient,
                      viscous_torque_coefficient)
 from .params import Params
@@ -140,6 +139,11 @@ class PhaseSystem:
         self.m = m
         self.slot_index = np.array(self.slots, dtype=np.int64)
         self._build_output_recipe(p)
+        # the recipe as the compiled loop reads it (openloop), built once with the system
+        self.orec = kernel.pack_output_recipe(self, math.sin(p.cone_angle))
+        # the lock rows' constants a.q, as the nonzero terms (i, a_i) of a (at() recomputes them)
+        self._locks = tuple((j, tuple((i, a) for i, a in enumerate(phi[j].tolist()) if a != 0.0))
+                            for j, n in enumerate(names) if n in LOCK_ROWS)
 
         minv = 1.0 / mass
         self.s_inv = np.linalg.inv((phi * minv) @ phi.T)
@@ -169,7 +173,7 @@ class PhaseSystem:
         ``pa`` is ``kernel.pack_params(p, *self.pa_args)``; it replaces the head of
         ``fbuf`` (kernel.pack_phase puts it first), the rest is shared.
         """
-        new = copy.copy(self)
+        new = self._clone()
         new.p = p
         if pa.tobytes() != self.pa.tobytes():
             new.pa = pa
@@ -184,13 +188,26 @@ class PhaseSystem:
         gear_lock) depend on the entry state; the assembled and inverted
         matrices do not, so a sub-phase entered again reuses them.
         """
-        c = self._constants(q)
-        if np.array_equal(c, self.c):
+        if not self._locks:
             return self
-        new = copy.copy(self)
-        new.c = c
-        new.fbuf = self.fbuf.copy()
-        new.fbuf[self._c_offset:self._c_offset + self.m] = c
+        qs = q.tolist() if isinstance(q, np.ndarray) else [float(x) for x in q]
+        # the sums constraints.row forms, without their zero terms (adding +-0.0 to them changes no bit)
+        locks = [(j, sum([a * qs[i] for i, a in terms])) for j, terms in self._locks]
+        c = self.c
+        if all(cj == c[j] for j, cj in locks):
+            return self
+        new = self._clone()
+        new.c = c = c.copy()
+        new.fbuf = fbuf = self.fbuf.copy()
+        for j, cj in locks:
+            c[j] = cj
+            fbuf[self._c_offset + j] = cj
+        return new
+
+    def _clone(self) -> "PhaseSystem":
+        """A shallow copy (copy.copy's, without its protocol)."""
+        new = object.__new__(PhaseSystem)
+        new.__dict__.update(self.__dict__)
         return new
 
     def _constants(self, q) -> np.ndarray:
@@ -272,8 +289,8 @@ class PhaseSystem:
 
         Returns new (q, v) and the constraint impulses per row.
         """
-        q = np.array(q, dtype=float)
-        v = np.array(v, dtype=float)
+        q = q.copy() if isinstance(q, np.ndarray) and q.dtype == np.float64 else np.array(q, dtype=float)
+        v = v.copy() if isinstance(v, np.ndarray) and v.dtype == np.float64 else np.array(v, dtype=float)
         imp = np.empty(self.m)
         kernel.project_packed(float(t), q, v, self.fbuf, self.ibuf, imp)
         return q, v, imp

@@ -125,11 +125,17 @@ LAYOUT_EVENTS = {"generic": EVENTS, "modified": MODIFIED_EVENTS}
 _MODIFIED_PRESYNC = frozenset({"1c", "1a", "1f", "1b", "1d", "1e"})
 
 
+_TABLES: dict[tuple[str, str, str, str], tuple[tuple[str, str], ...]] = {}
+
+
 def table(phase: str, variant: str, cone: str = "", layout: str = "generic") -> tuple[tuple[str, str], ...]:
     """The (target, reason) rows of a sub-phase; ``cone`` is "stuck", "slipping" or "" (see CONE_EVENTS)."""
-    events = LAYOUT_EVENTS[layout]
-    key = f"{phase}-{variant}" if f"{phase}-{variant}" in events else phase
-    return events[key] + CONE_EVENTS[cone]
+    rows = _TABLES.get((phase, variant, cone, layout))
+    if rows is None:  # the tables are constant: each combination is put together once
+        events = LAYOUT_EVENTS[layout]
+        key = f"{phase}-{variant}" if f"{phase}-{variant}" in events else phase
+        rows = _TABLES[(phase, variant, cone, layout)] = events[key] + CONE_EVENTS[cone]
+    return rows
 
 
 class EventSpec:

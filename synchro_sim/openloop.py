@@ -22,7 +22,7 @@ stepper's own code, so the result is the per-tick path's bit for bit
 """
 from __future__ import annotations
 
-import math
+import struct
 
 import numpy as np
 
@@ -52,6 +52,15 @@ def _put_row(row: np.ndarray, sample: tuple, command: float) -> str:
     return phase
 
 
+_ROW = struct.Struct(f"<{_NCOL}d")
+
+
+def _row_bytes(sample: tuple, command: float) -> bytes:
+    """The bytes of the record row that :func:`_put_row` makes of a Stepper.sample_row."""
+    t, _, q, qd, lambdas, *rest = sample
+    return _ROW.pack(t, *q.tolist(), *qd.tolist(), *lambdas.tolist(), command, *rest)  # other quantities: fails
+
+
 class _OpenLoopRun:
     """One run: ticks in compiled stretches, one per sub-phase entered, into one record array."""
 
@@ -70,7 +79,6 @@ class _OpenLoopRun:
         self.pstate = np.array([code.state])
         self.rec = np.empty((n_max + 1, _NCOL))
         self.labels: list[tuple[str, int]] = []  # (label, number of samples) per stretch of samples
-        self._sin_alpha = math.sin(st.params.cone_angle)
 
     def run(self) -> None:
         st, ist = self.st, self.ist
@@ -83,9 +91,8 @@ class _OpenLoopRun:
         """Compiled ticks from a tick boundary until an event; the event's tick is finished by the stepper."""
         st, fs, ist = self.st, self.fs, self.ist
         s = st._sys
-        m = s.m
         reference = st.sample_row()  # also leaves the evaluation at the start in st._eval
-        out = np.concatenate(st._eval)
+        out = st._eval[0].base  # its buffer (Stepper._buffer), which drive_ticks carries on
         ist[kernel.IS_VALID] = 1
         fs[kernel.FS_T] = st.t
         fs[kernel.FS_FORCE] = st.force
@@ -94,21 +101,22 @@ class _OpenLoopRun:
         ist[kernel.IS_PHASE_CLASS] = phase_class(st.phase)
         n0 = int(ist[kernel.IS_NREC])
         status = kernel.drive_ticks(fs, ist, st._q, st._v, st._e, st._g, out, s.fbuf, s.ibuf, st._spec.ebuf,
-                                    kernel.pack_output_recipe(s, self._sin_alpha), st._film_rule(), self.code.kind,
-                                    self.code.fpar, self.code.tab, self.pstate, self.rec)
+                                    s.orec, st._film_rule(), self.code.kind, self.code.fpar, self.code.tab,
+                                    self.pstate, self.rec)
         n1 = int(ist[kernel.IS_NREC])
         if n1 > n0:
             self.labels.append((st.phase, n1 - n0))
-            check = np.empty(_NCOL)
-            _put_row(check, reference, self.rec[n0, _O])
-            if check.tobytes() != self.rec[n0].tobytes():
-                bad = np.flatnonzero(check.view(np.int64) != self.rec[n0].view(np.int64)).tolist()
+            row = self.rec[n0]
+            if _row_bytes(reference, row[_O]) != row.tobytes():
+                check = np.empty(_NCOL)
+                _put_row(check, reference, row[_O])
+                bad = np.flatnonzero(check.view(np.int64) != row.view(np.int64)).tolist()
                 raise RuntimeError(f"compiled sample differs from Stepper.sample_row in phase {st.phase!r} "
                                    f"(columns {bad}): kernel._record / pack_output_recipe must follow it")
         st.t = float(fs[kernel.FS_T])
         st.force = float(fs[kernel.FS_FORCE])
-        st._eval = ((out[0:5], out[5:5 + m], out[5 + m:14 + m], out[14 + m:17 + m])
-                    if ist[kernel.IS_VALID] else None)
+        if not ist[kernel.IS_VALID]:  # else st._eval, views of ``out``, holds the evaluation at the end
+            st._eval = None
         if status != kernel.DRIVE_EVENT:
             return
         # what Stepper._advance does with the event it returns, then the rest of the tick

@@ -63,6 +63,7 @@ LAYOUT_FILM_STEP_PHASES = {"generic": _FILM_STEP_PHASES, "modified": frozenset({
 #: energy ledger closed to 1e-6 of its largest term at 100 Hz up to 60 rad/s (20 left 1.6e-5).
 _SUBSTEPS_PER_VIBRATION = 40
 _CONE_ENERGY_INDEX = tuple(ENERGY_TERMS.index(k) for k in CONE_ENERGY_TERMS)
+_DRIVE_WORK = ENERGY_TERMS.index("drive_work")
 
 
 @dataclass(frozen=True)
@@ -191,7 +192,7 @@ class Stepper:
 
     @property
     def _sin_alpha(self) -> float:
-        return math.sin(self.params.cone_angle)
+        return self._sin_cone
 
     # ------------------------------------------------------------------ state
     def reset(self, params: Params | None = None) -> None:
@@ -199,6 +200,8 @@ class Stepper:
         if params is not None:
             self.params = params
         p = self.params
+        self._sin_cone = math.sin(p.cone_angle)
+        self._buffers: dict[int, tuple] = {}  # evaluation buffers by number of rows (see _buffer)
         _, w_s0, _ = prescribed_sleeve(p, 0.0)
         if p.modified:  # the struts carry the ring with the sleeve, centred in its hub lugs, at the sleeve's
             w_r0 = p.sleeve_speed  # mean speed: free in its lug clearance, it does not follow the vibration
@@ -371,7 +374,7 @@ class Stepper:
         ``recheck``: first re-evaluate the events at the start (the force changed).
         """
         s = self._sys
-        out, ev = s.new_evaluation()
+        out, ev = self._buffer()
         t, fired = kernel.advance_packed(self.t, t_target, n, self._q, self._v, self._e, self._g, self.force,
                                          EVENT_TOL, s.fbuf, s.ibuf, self._spec.ebuf, out, recheck)
         self.t = t
@@ -399,7 +402,7 @@ class Stepper:
         if self.phase in TERMINAL:
             return np.zeros(0)
         s, spec = self._sys, self._spec
-        out, ev = s.new_evaluation()
+        out, ev = self._buffer()
         g = np.empty(spec.n)
         kernel.events_packed(self.t, self._q, self._v, self.force, s.fbuf, s.ibuf, spec.ebuf, out, g)
         self._eval = ev
@@ -410,10 +413,10 @@ class Stepper:
         for _ in range(4 * len(PHASES)):
             if self.done:
                 return
-            fired = np.flatnonzero(self._g >= 0.0)
-            if fired.size == 0:
+            fired = next((r for r, g in enumerate(self._g.tolist()) if g >= 0.0), None)
+            if fired is None:
                 return
-            target, reason = self._event_table()[int(fired[0])]
+            target, reason = self._event_table()[fired]
             self._transition(target, reason)
         raise RuntimeError("phase transitions did not settle")  # pragma: no cover
 
@@ -578,14 +581,7 @@ class Stepper:
         if chamfer and approaching:
             pusher = X_R if phase == "3a" and not p.modified else X_S
             self._slide = -1.0 if self._v[pusher] < 0.0 else 1.0
-        def system(v):
-            key = (phase, v, slip_sign, self._slide, cone, self._flank, self._detent_u)
-            built = self._run.system(key, lambda: PhaseSystem(
-                p, phase, self._q, variant=v, cone_slip_sign=slip_sign, slide_sign=self._slide,
-                cone_state=cone or "stuck", flank=self._flank, detent_travel=self._detent_u))
-            return built.at(self._q)
-
-        self._sys = system(variant)
+        self._sys = self._system(phase, variant, slip_sign, cone)
         if chamfer:
             # the chamfer surface, for detecting re-contact after it opens
             j = self._sys.names.index("chamfer" if phase == "3a" else "engaging_chamfer")
@@ -599,7 +595,7 @@ class Stepper:
                 sense = p.shift_direction * (self._flank if phase == "3b" else 1.0)
                 if sense * imp[j] < 0.0:
                     self._variant = variant = "open"
-                    self._sys = system(variant)
+                    self._sys = self._system(phase, variant, slip_sign, cone)
         if phase == "2" and variant == "stuck":
             cone = "stuck-blocked"
         key = (phase, variant, self._sys.names, self._slide, cone, slip_sign, self._flank, self._detent_u,
@@ -615,10 +611,21 @@ class Stepper:
         ke_after = self._sys.kinetic_energy(v)
         # the drive holds the sleeve speed through the impact: its impulse does work
         drive_impulse_work = -float(imp[0]) * float(v[TH_S])
-        self._e[ENERGY_TERMS.index("drive_work")] += drive_impulse_work
+        self._e[_DRIVE_WORK] += drive_impulse_work
         self.impact_loss += drive_impulse_work - (ke_after - ke_before)
         self._q, self._v = q, v
         self._eval = None
+
+    def _system(self, phase: str, variant: str, slip_sign: float, cone: str) -> PhaseSystem:
+        """The sub-phase's system for this run, with its lock rows at the current state."""
+        key = (phase, variant, slip_sign, self._slide, cone, self._flank, self._detent_u)
+        built = self._run.views.get(key)
+        if built is None:
+            p, q, slide, flank, travel = self.params, self._q, self._slide, self._flank, self._detent_u
+            built = self._run.system(key, lambda: PhaseSystem(
+                p, phase, q, variant=variant, cone_slip_sign=slip_sign, slide_sign=slide,
+                cone_state=cone or "stuck", flank=flank, detent_travel=travel))
+        return built.at(self._q)
 
     # ---------------------------------------------------------------- outputs
     def outputs(self) -> StepOutputs:
@@ -682,8 +689,22 @@ class Stepper:
 
     def _evaluation(self):
         if self._eval is None:
-            self._eval = self._sys.evaluate(self.t, self._q, self._v, self.force)
+            s = self._sys
+            out, self._eval = self._buffer()
+            kernel.evaluate_packed(float(self.t), self._q, self._v, self.force, s.fbuf, s.ibuf, out)
         return self._eval
+
+    def _buffer(self) -> tuple:
+        """The stepper's buffer for an evaluation of the current system, and its views (acc, lam, powers, aux).
+
+        One per number of rows, reused: an evaluation is read before the next one is made
+        (``_eval`` always holds the latest), so there is no need for a new array each time.
+        """
+        m = self._sys.m
+        buf = self._buffers.get(m)
+        if buf is None:
+            buf = self._buffers[m] = self._sys.new_evaluation()
+        return buf
 
     def observation(self, k: int = 0) -> Observation:
         """What a controller sees at tick ``k`` (for profiles)."""

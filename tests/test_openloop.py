@@ -294,8 +294,12 @@ def test_a_compiled_sample_that_differs_from_the_stepper_stops_the_run(monkeypat
     def skewed(system, sin_alpha):  # a recipe that no longer follows PhaseSystem.derived
         return recipe(system, np.nextafter(sin_alpha, 1.0))
     monkeypatch.setattr(kernel, "pack_output_recipe", skewed)
-    with pytest.raises(RuntimeError, match="differs from Stepper.sample_row"):
-        simulate(Params(), profiles.PaperProfile())
+    assembled.clear()  # the recipe is packed with each assembled system
+    try:
+        with pytest.raises(RuntimeError, match="differs from Stepper.sample_row"):
+            simulate(Params(), profiles.PaperProfile())
+    finally:
+        assembled.clear()
 
 
 @pytest.mark.parametrize("after", [2.0, 150.0])
