@@ -96,14 +96,16 @@ def system_key(p: Params) -> tuple:
     return (*_SYSTEM_BITS(p), p.shift_direction)
 
 
-class _SystemSet:
-    """The systems and event rows of one :func:`system_key`, and the runs that view them."""
+class SystemSet:
+    """The systems, event rows and substep rules (but the presynchronizer's) of one :func:`system_key`, and the
+    runs that view them."""
 
-    __slots__ = ("systems", "specs", "runs")
+    __slots__ = ("systems", "specs", "film_rules", "runs")
 
     def __init__(self):
         self.systems: dict = {}
         self.specs: dict = {}
+        self.film_rules: dict = {}
         self.runs: OrderedDict[tuple, RunSystems] = OrderedDict()
 
 
@@ -113,15 +115,17 @@ class RunSystems:
     ``specs`` is the shared dict of event rows (they hold no per-run number);
     :meth:`system` returns a sub-phase system for these parameters, building
     the shared one if nobody has; ``film_rules`` is the stepper's per-run
-    cache of its substep rules (kernel.film_step), which read the vibration.
+    cache of its substep rules (kernel.film_step; the presynchronizer's reads
+    the vibration), ``shared_film_rules`` the rules without that part.
     """
 
-    __slots__ = ("params", "specs", "film_rules", "views", "_shared", "_pa")
+    __slots__ = ("params", "specs", "film_rules", "shared_film_rules", "views", "_shared", "_pa")
 
-    def __init__(self, params: Params, shared: _SystemSet):
+    def __init__(self, params: Params, shared: SystemSet):
         self.params = params
         self.specs = shared.specs
         self.film_rules: dict = {}
+        self.shared_film_rules = shared.film_rules
         self._shared = shared.systems
         self.views: dict = {}  # this run's copies by the stepper's key
         self._pa: dict = {}  # pack_params by its per-system arguments (PhaseSystem.pa_args)
@@ -146,7 +150,7 @@ class RunSystems:
             self.views.clear()
 
 
-_CACHE: OrderedDict[tuple, _SystemSet] = OrderedDict()
+_CACHE: OrderedDict[tuple, SystemSet] = OrderedDict()
 
 
 def assembled(p: Params) -> RunSystems:
@@ -154,7 +158,7 @@ def assembled(p: Params) -> RunSystems:
     key = system_key(p)
     entry = _CACHE.get(key)
     if entry is None:
-        entry = _CACHE[key] = _SystemSet()
+        entry = _CACHE[key] = SystemSet()
         if len(_CACHE) > MAX_PARAMETER_SETS:
             _CACHE.popitem(last=False)
     else:
@@ -162,6 +166,7 @@ def assembled(p: Params) -> RunSystems:
         if len(entry.systems) + len(entry.specs) > MAX_ENTRIES:
             entry.systems.clear()
             entry.specs.clear()
+            entry.film_rules.clear()
             entry.runs.clear()
     run_key = params_key(p)
     run = entry.runs.get(run_key)
@@ -175,10 +180,10 @@ def assembled(p: Params) -> RunSystems:
     return run
 
 
-def shared(p: Params) -> tuple[dict, dict]:
-    """The shared (systems, event rows) assembled so far for ``p``'s :func:`system_key` (empty if none)."""
+def shared(p: Params) -> SystemSet:
+    """What has been assembled so far for ``p``'s :func:`system_key` (an empty set if nothing)."""
     entry = _CACHE.get(system_key(p))
-    return (entry.systems, entry.specs) if entry is not None else ({}, {})
+    return entry if entry is not None else SystemSet()
 
 
 def clear() -> None:

@@ -144,43 +144,56 @@ class Stepper:
 
     def _film_rule(self) -> np.ndarray:
         """The current sub-phase's substep rule as the numbers of kernel.film_step (FR_*)."""
-        key = (self.phase, self._variant)
-        rule = self._run.film_rules.get(key)
+        rule = self._rule
         if rule is None:
-            p = self.params
-            modified = p.modified
-            rule = np.zeros(kernel.N_FR)
-            # the cone pair's relative speed and axial gap: sleeve and ring (generic), ring and gear (modified,
-            # the film between ring and gear, s_m = d_alpha - x_r)
-            rule[kernel.FR_DW_A], rule[kernel.FR_DW_B] = (TH_R, TH_G) if modified else (TH_S, TH_R)
-            rule[kernel.FR_GAP_I], rule[kernel.FR_GAP_J] = (X_R, -1) if modified else (X_S, X_R)
-            if self.phase == "1a" and p.presync_force > 0.0:
-                # the presynchronizer's friction turns with the sign of the cone slip over presync_speed_scale
-                rule[kernel.FR_PRESYNC] = 1.0
-                rule[kernel.FR_PRESYNC_RATE] = (self._sys.presync_torque / p.ring_inertia
-                                                + p.vibration_amplitude * 2.0 * math.pi * p.vibration_frequency)
-                rule[kernel.FR_PRESYNC_SPEED] = p.presync_speed_scale
-            held = self.phase == "1a" and self._variant == "held"
-            film = (self.phase in LAYOUT_FILM_STEP_PHASES["modified"] if modified
-                    else self.phase in _FILM_STEP_PHASES or held)
-            if film:
-                # the gap, and the film's damping time constant m / c(h). Generic: the sleeve against the
-                # blocked ring (1d, 1e), or sleeve and ring against each other while the film carries the ring
-                # (1a held, 1c). Modified: the ring alone on the film (1b), or pushed by the blocked sleeve
-                m_s, m_r = p.sleeve_axial_mass, p.ring_mass
-                if modified:
-                    mass = m_r if self.phase == "1b" else m_s + m_r
-                else:
-                    mass = m_s if self.phase in ("1d", "1e") else m_s * m_r / (m_s + m_r)
-                rule[kernel.FR_FILM] = 1.0
-                rule[kernel.FR_GAP0] = p.cone_clearance
-                rule[kernel.FR_HMIX] = p.mixed_clearance
-                rule[kernel.FR_FILM_NUM], rule[kernel.FR_SIN] = squeeze_film_factors(p)
-                rule[kernel.FR_MASS] = mass
-            rule[kernel.FR_GAP_STEP] = _FILM_GAP_STEP
-            rule[kernel.FR_TAU_STEP] = _FILM_TAU_STEP
-            rule[kernel.FR_CHUNK] = _FILM_CHUNK
-            self._run.film_rules[key] = rule
+            key = (self.phase, self._variant)
+            rule = self._run.film_rules.get(key)
+            if rule is None:
+                rule = self._run.shared_film_rules.get(key)
+                if rule is None:
+                    rule = self._run.shared_film_rules[key] = self._shared_film_rule()
+                p = self.params
+                if self.phase == "1a" and p.presync_force > 0.0:
+                    # the presynchronizer's friction turns with the sign of the cone slip over presync_speed_scale
+                    # (the rate reads the vibration: these numbers are this run's)
+                    rule = rule.copy()
+                    rule[kernel.FR_PRESYNC] = 1.0
+                    rule[kernel.FR_PRESYNC_RATE] = (self._sys.presync_torque / p.ring_inertia
+                                                    + p.vibration_amplitude * 2.0 * math.pi * p.vibration_frequency)
+                    rule[kernel.FR_PRESYNC_SPEED] = p.presync_speed_scale
+                self._run.film_rules[key] = rule
+            self._rule = rule
+        return rule
+
+    def _shared_film_rule(self) -> np.ndarray:
+        """The substep rule but for the presynchronizer's numbers: it reads no field of assembled.RUN_FIELDS."""
+        p = self.params
+        modified = p.modified
+        rule = np.zeros(kernel.N_FR)
+        # the cone pair's relative speed and axial gap: sleeve and ring (generic), ring and gear (modified,
+        # the film between ring and gear, s_m = d_alpha - x_r)
+        rule[kernel.FR_DW_A], rule[kernel.FR_DW_B] = (TH_R, TH_G) if modified else (TH_S, TH_R)
+        rule[kernel.FR_GAP_I], rule[kernel.FR_GAP_J] = (X_R, -1) if modified else (X_S, X_R)
+        held = self.phase == "1a" and self._variant == "held"
+        film = (self.phase in LAYOUT_FILM_STEP_PHASES["modified"] if modified
+                else self.phase in _FILM_STEP_PHASES or held)
+        if film:
+            # the gap, and the film's damping time constant m / c(h). Generic: the sleeve against the
+            # blocked ring (1d, 1e), or sleeve and ring against each other while the film carries the ring
+            # (1a held, 1c). Modified: the ring alone on the film (1b), or pushed by the blocked sleeve
+            m_s, m_r = p.sleeve_axial_mass, p.ring_mass
+            if modified:
+                mass = m_r if self.phase == "1b" else m_s + m_r
+            else:
+                mass = m_s if self.phase in ("1d", "1e") else m_s * m_r / (m_s + m_r)
+            rule[kernel.FR_FILM] = 1.0
+            rule[kernel.FR_GAP0] = p.cone_clearance
+            rule[kernel.FR_HMIX] = p.mixed_clearance
+            rule[kernel.FR_FILM_NUM], rule[kernel.FR_SIN] = squeeze_film_factors(p)
+            rule[kernel.FR_MASS] = mass
+        rule[kernel.FR_GAP_STEP] = _FILM_GAP_STEP
+        rule[kernel.FR_TAU_STEP] = _FILM_TAU_STEP
+        rule[kernel.FR_CHUNK] = _FILM_CHUNK
         return rule
 
     def _cone_slip(self) -> float:
@@ -223,6 +236,7 @@ class Stepper:
         self.clash: Clash | None = None
         self.contact_changes = 0  # chamfer contact openings and closings in 3a/3c
         self._variant = ""
+        self._rule = None  # the current sub-phase's substep rule, once looked up (_film_rule)
         self._chamfer_row = None
         self._slide = 1.0  # sliding direction of the pusher on a chamfer (3a, 3c)
         self.reblocks = 0  # times the ring was pushed back onto its index after synchronization
@@ -528,6 +542,7 @@ class Stepper:
                 self.t_engaged = self.t
             self._outputs_final = self.outputs()
             self._ke_final = self._sys.kinetic_energy(self._v)
+            self._rule = None
             self.phase = target
             self.phase_start = self.t
             return
@@ -615,6 +630,7 @@ class Stepper:
         self.impact_loss += drive_impulse_work - (ke_after - ke_before)
         self._q, self._v = q, v
         self._eval = None
+        self._rule = None  # the sub-phase (variant) may have changed: its substep rule is looked up again
 
     def _system(self, phase: str, variant: str, slip_sign: float, cone: str) -> PhaseSystem:
         """The sub-phase's system for this run, with its lock rows at the current state."""

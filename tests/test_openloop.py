@@ -114,7 +114,8 @@ def test_systems_shared_between_runs_change_no_bit(case, tmp_path):
     params, make, kw = CASES[case]
     assembled.clear()
     own = simulate(params, make(tmp_path), **kw)
-    systems, specs = assembled.shared(params)
+    built_set = assembled.shared(params)
+    systems, specs = built_set.systems, built_set.specs
     built = (set(systems), set(specs))
     assert len(built[0]) >= 2 and len(built[1]) >= 2  # the start and each sub-phase entered left theirs
     simulate(params.replace(mu_cone=0.9 * params.mu_cone), make(tmp_path), **kw)  # another set in between
@@ -151,13 +152,13 @@ def test_parameter_sets_differing_only_in_run_fields_share_systems(case):
     assert assembled.system_key(a) == assembled.system_key(b) and assembled.params_key(a) != assembled.params_key(b)
     assembled.clear()
     fresh_b = simulate(b, profiles.PaperProfile())
-    n_b = len(assembled.shared(b)[0])
+    n_b = len(assembled.shared(b).systems)
     assembled.clear()
     fresh_a = simulate(a, profiles.PaperProfile())
-    n_a = len(assembled.shared(a)[0])
+    n_a = len(assembled.shared(a).systems)
     shared_b = simulate(b, profiles.PaperProfile())
-    assert assembled.shared(a)[0] is assembled.shared(b)[0]
-    assert len(assembled.shared(b)[0]) < n_a + n_b  # b found systems a had assembled
+    assert assembled.shared(a).systems is assembled.shared(b).systems
+    assert len(assembled.shared(b).systems) < n_a + n_b  # b found systems a had assembled
     assert_identical(fresh_b, shared_b)
     assert_identical(fresh_a, simulate(a, profiles.PaperProfile()))
     assert_identical(shared_b, simulate(b, PerTick(profiles.PaperProfile())))
@@ -203,12 +204,14 @@ def test_run_fields_enter_no_matrix_and_no_event_row(tmp_path):
     seen = set()
     for case in runs:
         base = CASES[case][0]
-        systems, specs = assembled.shared(base)
+        built = assembled.shared(base)
+        systems, specs = built.systems, built.specs
         if id(systems) in seen:
             continue
         seen.add(id(systems))
         keys = [k for k in systems if k != "start"]
-        assert keys and specs
+        rules = list(built.film_rules)
+        assert keys and specs and rules
 
         def build(p, key):
             phase, v, slip_sign, slide, cone, flank, detent_u = key
@@ -234,6 +237,11 @@ def test_run_fields_enter_no_matrix_and_no_event_row(tmp_path):
                 e0, e1 = spec(base, key), spec(other, key)
                 assert e1.ebuf.tobytes() == e0.ebuf.tobytes(), (name, key)
                 assert (e1.force_dependent, e1.needs_lam) == (e0.force_dependent, e0.needs_lam)
+            for phase, variant in rules:  # the substep rules shared by the runs (all but the presynchronizer's)
+                r0, r1 = Stepper(base), Stepper(other)
+                for st in (r0, r1):
+                    st.phase, st._variant = phase, variant
+                assert r1._shared_film_rule().tobytes() == r0._shared_film_rule().tobytes(), (name, phase)
 
 
 def _count_compiled_samples(monkeypatch):
