@@ -145,7 +145,9 @@ def run_open_loop(params: Params, profile, code: OpenLoopCode, *, period_ns: int
     rows = run.rec[:nrec + 1]
     commands = rows[:nrec, _O].copy()
     # the final sample is the stepper's, under the last command (as simulate() takes it)
-    labels = [label for label, n in run.labels for _ in range(n)]
+    labels = []
+    for label, n in run.labels:
+        labels += [label] * n
     labels.append(_put_row(rows[nrec], st.sample_row(), float(commands[-1]) if nrec else 0.0))
     series = {"t": rows[:, 0].copy(), "q": rows[:, 1:6].copy(), "qd": rows[:, 6:11].copy(),
               "lambdas": rows[:, kernel.REC_HEAD:_O].copy()}
