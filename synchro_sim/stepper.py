@@ -597,6 +597,7 @@ class Stepper:
             pusher = X_R if phase == "3a" and not p.modified else X_S
             self._slide = -1.0 if self._v[pusher] < 0.0 else 1.0
         self._sys = self._system(phase, variant, slip_sign, cone)
+        projected = None  # the impact in this system, when the chamfer's approach has been checked with it
         if chamfer:
             # the chamfer surface, for detecting re-contact after it opens
             j = self._sys.names.index("chamfer" if phase == "3a" else "engaging_chamfer")
@@ -606,11 +607,12 @@ class Stepper:
                 # a contact only closes if the bodies approach: a tensile impulse means they part (in the
                 # modified layout the sleeve arrives in 3a already pressed on the ring chamfers: phase 2's
                 # blocking contact carries on, whatever the round-off of the impulse at the stick)
-                _, _, imp = self._sys.project(self.t, self._q, self._v)
+                projected = self._sys.project(self.t, self._q, self._v)
                 sense = p.shift_direction * (self._flank if phase == "3b" else 1.0)
-                if sense * imp[j] < 0.0:
+                if sense * projected[2][j] < 0.0:
                     self._variant = variant = "open"
                     self._sys = self._system(phase, variant, slip_sign, cone)
+                    projected = None
         if phase == "2" and variant == "stuck":
             cone = "stuck-blocked"
         key = (phase, variant, self._sys.names, self._slide, cone, slip_sign, self._flank, self._detent_u,
@@ -622,7 +624,7 @@ class Stepper:
                                                 detent_travel=self._detent_u)
         self._spec = spec
         ke_before = self._sys.kinetic_energy(self._v)
-        q, v, imp = self._sys.project(self.t, self._q, self._v)
+        q, v, imp = projected if projected is not None else self._sys.project(self.t, self._q, self._v)
         ke_after = self._sys.kinetic_energy(v)
         # the drive holds the sleeve speed through the impact: its impulse does work
         drive_impulse_work = -float(imp[0]) * float(v[TH_S])
