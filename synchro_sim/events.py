@@ -304,6 +304,10 @@ class EventSpec:
             else:
                 r[_Q + X_S], r[_Q + X_R], r[_C] = 1.0, -1.0, -(p.cone_clearance + detent_travel) - CONTACT_GAP
         n = len(rows)
+        #: (target, reason) of each row, in order (the table of the sub-phase, variant and cone rows)
+        self.table = table(phase, variant, cone, p.layout)
+        if len(self.table) != n:  # pragma: no cover - a row added without its target, or the reverse
+            raise RuntimeError(f"{phase!r} {variant!r} {cone!r}: {n} event rows but {len(self.table)} targets")
         self.rows = np.array(rows)
         self.rows2 = np.array([r2 if r2 is not None else np.zeros(N_COEF) for r2 in rows2])
         self.use_min = np.array([r2 is not None for r2 in rows2], dtype=np.int64)

@@ -22,7 +22,7 @@ from . import kernel
 from .assembled import assembled
 from .dynamics import ENERGY_TERMS, N_ENERGY, PhaseSystem
 from .thermal import CONE_ENERGY_TERMS, ring_temperature
-from .events import STICK_PHASES, EventSpec, table as event_table
+from .events import STICK_PHASES, EventSpec
 from .forces import detent_work, prescribed_sleeve, squeeze_film_factors
 from .params import Params
 from .phases import CLASH, ENGAGED, LAYOUT_PHASES, PHASES, TERMINAL, PhaseEvent
@@ -400,15 +400,9 @@ class Stepper:
             target, reason = self._event_table()[fired]
             self._transition(target, reason)
 
-    def _cone_mode(self) -> str:
-        if self.phase == "2" and self._variant == "stuck":
-            return "stuck-blocked"
-        if self.phase not in STICK_PHASES:
-            return ""
-        return self._cone_state
-
     def _event_table(self):
-        return event_table(self.phase, self._variant, self._cone_mode(), self.params.layout)
+        """(target, reason) of each event row of the current sub-phase (its EventSpec's)."""
+        return self._spec.table
 
     # ----------------------------------------------------------------- events
     def _event_values(self) -> np.ndarray:
