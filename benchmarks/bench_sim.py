@@ -11,8 +11,8 @@ Prints, from one run:
   a bare ``import numpy, scipy.integrate, numba`` (best of 3 each; target
   within 2x), with the kernels cached by scripts/setup.sh;
 - the wall time of the 200-run vibration study at one (f, A) point (each run to
-  its end: t_sync is known only at engagement), and of the same runs stopped at
-  the first zero slip;
+  its end: t_sync is known only at engagement), the share of its compiled loop,
+  and the wall time of the same runs stopped at the first zero slip;
 - the same baseline solved with scipy's solve_ivp (Radau, rtol 1e-8) on the
   same equations and events, as the accuracy (t_sync difference) and speed
   (ratio) reference;
@@ -97,6 +97,29 @@ class PerTick:
         return self.inner(obs)
 
 
+def compiled_share(fn):
+    """(wall s, of it in the compiled loop kernel.drive_ticks s, samples it recorded) of one call of ``fn``."""
+    spent, samples = [0.0], [0]
+    drive = kernel.drive_ticks
+
+    def timed_drive(fs, ist, *a):
+        n0, t0 = int(ist[kernel.IS_NREC]), time.perf_counter()
+        try:
+            return drive(fs, ist, *a)
+        finally:
+            spent[0] += time.perf_counter() - t0
+            samples[0] += int(ist[kernel.IS_NREC]) - n0
+
+    kernel.drive_ticks = timed_drive
+    try:
+        t0 = time.perf_counter()
+        fn()
+        total = time.perf_counter() - t0
+    finally:
+        kernel.drive_ticks = drive
+    return total, spent[0], samples[0]
+
+
 def best_wall(fn, repeat):
     walls = []
     for _ in range(repeat):
@@ -143,28 +166,10 @@ def main(argv=None):
           f"{sim_t / wall_tick:.0f}x real time; the compiled path is {wall_tick / min(walls):.1f}x faster")
 
     # where the compiled run's time goes: the compiled loop, and the Python around it
-    spent = {"compiled": 0.0}
-    samples = {"compiled": 0}
-    drive = kernel.drive_ticks
-
-    def timed_drive(fs, ist, *a):
-        n0, t0 = int(ist[kernel.IS_NREC]), time.perf_counter()
-        try:
-            return drive(fs, ist, *a)
-        finally:
-            spent["compiled"] += time.perf_counter() - t0
-            samples["compiled"] += int(ist[kernel.IS_NREC]) - n0
-
-    kernel.drive_ticks = timed_drive
-    try:
-        t0 = time.perf_counter()
-        simulate(p, profiles.PaperProfile())
-        total = time.perf_counter() - t0
-    finally:
-        kernel.drive_ticks = drive
-    print(f"  of one compiled run ({total * 1e3:.2f} ms, instrumented): {samples['compiled']} of {len(res.t)} "
-          f"samples in the compiled loop {spent['compiled'] * 1e3:.2f} ms; the rest "
-          f"{(total - spent['compiled']) * 1e3:.2f} ms is Python: the {len(res.events)} transitions (the next "
+    total, compiled, n_compiled = compiled_share(lambda: simulate(p, profiles.PaperProfile()))
+    print(f"  of one compiled run ({total * 1e3:.2f} ms, instrumented): {n_compiled} of {len(res.t)} "
+          f"samples in the compiled loop {compiled * 1e3:.2f} ms; the rest "
+          f"{(total - compiled) * 1e3:.2f} ms is Python: the {len(res.events)} transitions (the next "
           f"sub-phase's system, its impact, the rest of the event's tick) and the result")
 
     run_s, bare_s = cold_start()
@@ -180,6 +185,20 @@ def main(argv=None):
           f"to its end: {wall_vib:.2f} s wall (one process, {wall_vib / args.samples * 1e3:.2f} ms per run; target <= 0.2 s), "
           f"mean t_sync {np.nanmean(ts) * 1e3:.3f} ms, std {np.nanstd(ts) * 1e3:.3f} ms, "
           f"engaged {out['engaged'].mean():.2f}, clash {out['clash'].mean():.2f}")
+    # the same split for the first 50 runs: besides its phase events, a vibrating run's cone sticks and slips
+    # and its chamfer contacts open and close, each a transition in Python
+    counts = []
+
+    def some_runs():
+        for ph, tooth in zip(phases[:50], teeth[:50]):
+            r = simulate(p.replace(vibration_frequency=100.0, vibration_amplitude=5.0, vibration_phase=float(ph),
+                                   engaging_tooth_phase=float(tooth)), profiles.PaperProfile())
+            counts.append((len(r.events), r.stick_slip_transitions))
+    total, compiled, _ = compiled_share(some_runs)
+    n_events, n_stick_slip = np.mean(counts, axis=0)
+    print(f"  per run (instrumented, 50 runs): {total / 50 * 1e3:.2f} ms, of it the compiled loop "
+          f"{compiled / 50 * 1e3:.2f} ms and Python {(total - compiled) / 50 * 1e3:.2f} ms "
+          f"({n_events:.0f} phase events and {n_stick_slip:.0f} stick-slip transitions per run)")
     t0 = time.perf_counter()
     vibration_point(p, profiles.PaperProfile(), 100.0, 5.0, phases, teeth, progress=False, jobs=2)
     print(f"  same on a Dask LocalCluster of 2 workers: {time.perf_counter() - t0:.2f} s wall, including the "
