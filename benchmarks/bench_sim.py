@@ -166,8 +166,9 @@ def main(argv=None):
           f"{sim_t / wall_tick:.0f}x real time; the compiled path is {wall_tick / min(walls):.1f}x faster")
 
     # where the compiled run's time goes: the compiled loop, and the Python around it
-    total, compiled, n_compiled = compiled_share(lambda: simulate(p, profiles.PaperProfile()))
-    print(f"  of one compiled run ({total * 1e3:.2f} ms, instrumented): {n_compiled} of {len(res.t)} "
+    total, compiled, n_compiled = min(compiled_share(lambda: simulate(p, profiles.PaperProfile()))
+                                      for _ in range(5))
+    print(f"  of one compiled run ({total * 1e3:.2f} ms, instrumented, best of 5): {n_compiled} of {len(res.t)} "
           f"samples in the compiled loop {compiled * 1e3:.2f} ms; the rest "
           f"{(total - compiled) * 1e3:.2f} ms is Python: the {len(res.events)} transitions (the next "
           f"sub-phase's system, its impact, the rest of the event's tick) and the result")
