@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from synchro_sim import Params, Stepper, assembled, kernel, profiles, simulate
+from synchro_sim.constraints import row
 from synchro_sim.dynamics import PhaseSystem
 from synchro_sim.events import EventSpec
 from synchro_sim.forces import detent_force, presync_torque, squeeze_film_coefficient
@@ -242,6 +243,26 @@ def test_run_fields_enter_no_matrix_and_no_event_row(tmp_path):
                 for st in (r0, r1):
                     st.phase, st._variant = phase, variant
                 assert r1._shared_film_rule().tobytes() == r0._shared_film_rule().tobytes(), (name, phase)
+
+
+@pytest.mark.parametrize("layout", ["generic", "modified"])
+def test_lock_row_constants_are_the_rows_constants(layout):
+    """PhaseSystem.at takes the lock rows' constants a . q at the entry state as constraints.row does, bit for bit
+    (it sums only the nonzero terms), and puts them where the compiled code reads them."""
+    p = Params(layout=layout)
+    rng = np.random.default_rng(5)
+    states = [np.zeros(5), -np.zeros(5)] + list(rng.normal(size=(40, 5)) * [1e-3, 30.0, 1e-3, 30.0, 30.0])
+    for phase, variant, travel in [("2", "", 2e-4), ("2", "stuck", 0.0), ("3a", "", 0.0), ("3b", "", 0.0),
+                                   ("3c", "", 3e-4), ("4", "", 0.0)]:
+        for flank in (1.0, -1.0):
+            s = PhaseSystem(p, phase, states[2], variant=variant, flank=flank, detent_travel=travel)
+            for q in states:
+                expect = np.array([row(n, p, q, flank)[1] + (travel if n == "cone_contact" else 0.0)
+                                   for n in s.names])
+                at = s.at(q)
+                assert at.c.tobytes() == expect.tobytes(), (phase, variant, q)
+                assert at.fbuf[s._c_offset:s._c_offset + s.m].tobytes() == expect.tobytes()
+                assert at.fbuf[:s._c_offset].tobytes() == s.fbuf[:s._c_offset].tobytes()
 
 
 def _count_compiled_samples(monkeypatch):
