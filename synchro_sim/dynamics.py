@@ -164,8 +164,11 @@ class PhaseSystem:
         fw = np.array([w[:, j] for j, _ in fric_cols], dtype=float).reshape(len(fric_cols), 5)
         self.fbuf, self.ibuf = kernel.pack_phase(self.pa, flags, ainv[:5, :5], ainv[:5, 5], ainv[5:, :5],
                                                  ainv[5:, 5], fj, fkind, fw, self.G, phi, self.c, self.s_inv)
-        # where c sits in fbuf (layout of kernel.pack_phase), for at()
+        # where c sits in fbuf (layout of kernel.pack_phase), for at(); for_run replaces pa at its head
         self._c_offset = kernel.N_PACKED + 25 + 5 + 16 * m + 5 * len(fric_cols)
+        if (self.fbuf[:self.pa.shape[0]].tobytes() != self.pa.tobytes()
+                or self.fbuf[self._c_offset:self._c_offset + m].tobytes() != self.c.tobytes()):
+            raise RuntimeError("kernel.pack_phase no longer puts pa first and c where at() writes it")
 
     def for_run(self, p: Params, pa: np.ndarray) -> "PhaseSystem":
         """This system for parameters ``p`` that differ from its own only in assembled.RUN_FIELDS.
