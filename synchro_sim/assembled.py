@@ -44,7 +44,7 @@ from .params import PARAM_SPECS, Params
 MAX_PARAMETER_SETS = 64
 #: Parameter sets whose per-run copies are kept for each set of systems (a vibration study's runs each
 #: have their own; a repeated run finds its copies again).
-MAX_RUNS_PER_SET = 8
+MAX_RUNS_PER_SET = 4
 #: Entries kept per set: a key may hold a continuous state (the detent's travel when it held), so
 #: the runs of one set under ever other commands would otherwise add entries without end.
 MAX_ENTRIES = 512
