@@ -11,18 +11,19 @@ is built once and reused by every later
 
 Many parameters never enter a system's matrices or event rows: the driveline
 vibration and the mean sleeve speed (only the packed scalars ``pa`` at the
-head of ``PhaseSystem.fbuf``, and the substep rule of the film phases), the
-oil and sliding losses (only ``pa``), the initial state, the tooth phase at the
-first engaging contact, the engagement slip limit and the thermal figures
-(none of it). :data:`RUN_FIELDS` lists them. The assembled systems are keyed by
-the other fields (and the shift direction, which the sleeve speed sets), so a
-vibration study, whose runs differ only in the vibration's phase and the tooth
-phase, assembles its systems once; each run then sees them through a
-:class:`RunSystems`, which gives every system a copy with that run's ``pa``
-(:meth:`PhaseSystem.for_run <synchro_sim.dynamics.PhaseSystem.for_run>`) and
-keeps the run's substep rules. tests/test_openloop.py checks both that the
-fields of :data:`RUN_FIELDS` leave the matrices and event rows unchanged and
-that a run on shared systems equals one on its own bit for bit.
+head of ``PhaseSystem.fbuf``, and the presynchronizer's substep rule in 1a),
+the oil and sliding losses (only ``pa``), the initial state, the tooth phase at
+the first engaging contact, the engagement slip limit and the thermal figures
+(none of it). :data:`RUN_FIELDS` lists them. The assembled systems, event rows
+and the other substep rules are keyed by the other fields (and the shift
+direction, which the sleeve speed sets), so a vibration study, whose runs
+differ only in the vibration's phase and the tooth phase, assembles them once;
+each run then sees them through a :class:`RunSystems`, which gives every
+system a copy with that run's ``pa`` (:meth:`PhaseSystem.for_run
+<synchro_sim.dynamics.PhaseSystem.for_run>`) and keeps the run's own 1a rule.
+tests/test_openloop.py checks both that the fields of :data:`RUN_FIELDS` leave
+the matrices, constants, event rows and shared rules unchanged and that a run
+on shared systems equals one on its own bit for bit.
 
 The stepper keys the entries by its constructor arguments; both classes are
 immutable after construction (``PhaseSystem.at`` returns a copy when the
