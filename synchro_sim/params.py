@@ -11,6 +11,7 @@ or no unit the choice and its reason are in ``docs/model.md`` ("Interpretations"
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 from dataclasses import dataclass
@@ -339,9 +340,18 @@ class _ParamsMethods:
         return {s.name: getattr(self, s.name) for s in PARAM_SPECS}
 
     def replace(self, **changes: Any) -> "Params":
-        """A validated copy with some fields changed (unknown keys raise)."""
+        """A validated copy with some fields changed (unknown keys raise).
+
+        Only the changed fields and the relations between fields are checked
+        again: the others were checked when ``self`` was built. A study builds
+        one copy per run, and checking every field took most of the copy's time.
+        """
         _reject_unknown(changes)
-        return Params(**{**self.to_dict(), **changes})
+        new = copy.copy(self)
+        for name, value in changes.items():
+            object.__setattr__(new, name, SPEC_BY_NAME[name].check(value))
+        new._check_relations()
+        return new
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], *, base: "Params | None" = None) -> "Params":

@@ -51,6 +51,26 @@ def test_cross_field_validation():
         Params(chamfer_angle=math.radians(84), mu_chamfer=0.12)
 
 
+@pytest.mark.parametrize("changes", [
+    {"mu_cone": 1.5}, {"sleeve_mass": "heavy"}, {"gear_inertia": float("nan")}, {"nonsense": 1.0},
+    {"mixed_clearance": 2e-3}, {"engagement_travel": 2e-3}, {"gear_speed_initial": Params().sleeve_speed},
+    {"chamfer_angle": math.radians(84), "mu_chamfer": 0.12}, {"layout": "other"},
+])
+def test_replace_refuses_what_construction_refuses(changes):
+    with pytest.raises(ValueError) as built:
+        Params.from_dict(changes)
+    with pytest.raises(ValueError) as replaced:
+        Params().replace(**changes)
+    assert str(replaced.value) == str(built.value)
+
+
+def test_replace_equals_a_fresh_construction():
+    changes = {"mu_cone": 1, "vibration_phase": 2, "layout": "modified", "gear_speed_initial": 130.0}
+    p = Params(mu_cone=0.12).replace(**changes)
+    assert p == Params(**changes)
+    assert all(type(v) is type(getattr(Params(), k)) for k, v in p.to_dict().items())
+
+
 def test_yaml_round_trip_and_ros_params_file(tmp_path):
     p = Params(mu_cone=0.123, vibration_amplitude=4.0)
     f = tmp_path / "p.yaml"
