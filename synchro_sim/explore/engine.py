@@ -173,14 +173,13 @@ def _local_cluster(workers: int):
     """A LocalCluster of ``workers`` single-threaded worker processes, forked from the forkserver
     (:func:`start_forkserver`, called before)."""
     import dask  # noqa: PLC0415 - with dask.distributed below: 0.2-0.35 s; only when Dask is used
-    import distributed.utils  # noqa: PLC0415 - see above
     from dask.distributed import LocalCluster  # noqa: PLC0415 - see above
 
     # The first time distributed starts a worker from a forkserver, it imports numpy, pandas and lz4 here
     # only to name them in a preload list that comes after ours and is ignored: pandas alone costs this
     # process 0.25 s to import and 1-2 s at exit. Marking its list as set skips that (should the private
     # name change, the imports only cost that time again).
-    distributed.utils._forkserver_preload_set = True
+    sys.modules["distributed.utils"]._forkserver_preload_set = True  # imported by dask.distributed
     with dask.config.set(LOCAL_CONFIG):
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
                             silence_logs=logging.ERROR)
