@@ -7,6 +7,15 @@ and the vibration study runs 200 simulations: interpreted, one right-hand
 side took ~30 us; compiled it takes well under 1 us. The tests check every
 law against its formula (tests/test_sim_physics.py). Results are identical
 run to run (no fast-math, fixed operation order).
+
+The functions of the substep loop are compiled with ``_nrt=False``: numba
+then passes arrays between them without reference counting. With it, every
+call increfs and decrefs each array argument and every slice (atomic
+operations, about 30 per right-hand side), which cost more than the
+arithmetic. They allocate nothing: the entry points allocate the scratch once
+per call and pass it down. A function that allocates (open_loop_force's
+np.interp) says ``_nrt=True`` so that it keeps the runtime when called from them.
+benchmarks/bench_kernel.py shows where the loop's time goes.
 """
 from __future__ import annotations
 
@@ -39,7 +48,7 @@ def pack_params(p, k_vt: float, k_sq: float, t_pre: float = 0.0, detent=(0.0, 0.
     ])
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def sleeve_motion(w0, amp, om, phase, t):
     """Prescribed sleeve angle, speed, acceleration: omega_s = w0 + amp sin(om t + phase), theta_s(0) = 0."""
     if amp == 0.0:
@@ -51,12 +60,12 @@ def sleeve_motion(w0, amp, om, phase, t):
     return w0 * t + amp / om * (math.cos(phase) - math.cos(ph)), w0 + amp * math.sin(ph), amp * om * math.cos(ph)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _sleeve(pa, t):
     return sleeve_motion(pa[_W0], pa[_AMP], pa[_OM], pa[_PH], t)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, powers, aux):
     """Fill ``acc`` (5), ``lam`` (m), ``powers`` (9) and ``aux`` (3) at one state.
 
@@ -150,7 +159,7 @@ def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, p
     aux[2] = t_mix
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
         acc_end, lam_end, pw_end, aux_end, work):
     """One projected RK4 substep from (q, v, e) at t to qn, vn, en at t + h.
@@ -204,7 +213,7 @@ def rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c,
     evaluate(tn, qn, vn, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc_end, lam_end, pw_end, aux_end)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def project(t, q, v, pa, G, phi, c, S, imp, rqv):
     """In place: M-orthogonal projection of (q, v) onto Phi = 0, dPhi/dt = 0.
 
@@ -243,7 +252,7 @@ def project(t, q, v, pa, G, phi, c, S, imp, rqv):
         imp[i] = s
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def event_values(rows, rows2, use_min, q, v, lam, force, g):
     """Event functions (linear rows, see synchro_sim.events) into ``g``."""
     m = lam.shape[0]
@@ -264,32 +273,52 @@ def event_values(rows, rows2, use_min, q, v, lam, force, g):
         g[r] = s
 
 
+#: Scratch of advance() besides its substep's WORK_SIZE: the new and the trial state (q, v, e: 19 each) and
+#: the trial evaluation (acc 5, powers 9, aux 3), plus 2 ne event values and m multipliers.
+ADVANCE_FIXED = 2 * 19 + 5 + 9 + 3 + WORK_SIZE
+
+
 @njit(cache=True)
+def advance_scratch(ne, m):
+    """Scratch for advance() with ``ne`` event functions and ``m`` multipliers (allocate once, reuse)."""
+    return np.empty(ADVANCE_FIXED + 2 * ne + m)
+
+
+@njit(cache=True, _nrt=False)
+def _copy(dst, src):
+    for i in range(dst.shape[0]):
+        dst[i] = src[i]
+
+
+@njit(cache=True, _nrt=False)
 def advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
-            rows, rows2, use_min, tol, acc, lam, pw, aux):
+            rows, rows2, use_min, tol, acc, lam, pw, aux, scratch):
     """Advance (q, v, e, g) in place by ``n`` equal substeps to ``t_target``.
 
     Stops at the first event (a function of ``g`` turning >= 0), located by
     re-integrating the substep with an Illinois search on its length until the
     bracket is below ``tol``; the state is that of the upper bracket end.
     ``acc``, ``lam``, ``pw``, ``aux`` receive the evaluation at the returned
-    state. Returns (time reached, index of the event fired or -1).
+    state. ``scratch``: from advance_scratch. Returns (time reached, index of
+    the event fired or -1).
     """
     h = (t_target - t0) / n
     ne = g.shape[0]
-    qn = np.empty(5)
-    vn = np.empty(5)
-    en = np.empty(9)
-    gn = np.empty(ne)
-    qt = np.empty(5)
-    vt = np.empty(5)
-    et = np.empty(9)
-    gt = np.empty(ne)
-    acc_t = np.empty(5)
-    lam_t = np.empty(lam.shape[0])
-    pw_t = np.empty(9)
-    aux_t = np.empty(3)
-    work = np.empty(WORK_SIZE)
+    m = lam.shape[0]
+    qn = scratch[0:5]
+    vn = scratch[5:10]
+    en = scratch[10:19]
+    qt = scratch[19:24]
+    vt = scratch[24:29]
+    et = scratch[29:38]
+    acc_t = scratch[38:43]
+    pw_t = scratch[43:52]
+    aux_t = scratch[52:55]
+    work = scratch[55:55 + WORK_SIZE]
+    o = ADVANCE_FIXED
+    gn = scratch[o:o + ne]
+    gt = scratch[o + ne:o + 2 * ne]
+    lam_t = scratch[o + 2 * ne:o + 2 * ne + m]
     t = t0
     for k in range(n):
         rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
@@ -333,15 +362,15 @@ def advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fki
             rk4(t, q, v, e, best, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
                 acc, lam, pw, aux, work)
             event_values(rows, rows2, use_min, qn, vn, lam, force, gn)
-            q[:] = qn
-            v[:] = vn
-            e[:] = en
-            g[:] = gn
+            _copy(q, qn)
+            _copy(v, vn)
+            _copy(e, en)
+            _copy(g, gn)
             return t + best, fired
-        q[:] = qn
-        v[:] = vn
-        e[:] = en
-        g[:] = gn
+        _copy(q, qn)
+        _copy(v, vn)
+        _copy(e, en)
+        _copy(g, gn)
         t = t_target if k == n - 1 else t + h
     return t, -1
 
@@ -462,7 +491,8 @@ def advance_packed(t0, t_target, n, q, v, e, g, force, tol, fbuf, ibuf, ebuf, ou
             if g[r] >= 0.0:
                 return t0, -2
     return advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
-                   rows, rows2, use_min, tol, out[0:5], out[5:5 + m], out[5 + m:14 + m], out[14 + m:17 + m])
+                   rows, rows2, use_min, tol, out[0:5], out[5:5 + m], out[5 + m:14 + m], out[14 + m:17 + m],
+                   advance_scratch(g.shape[0], m))
 
 
 # --------------------------------------------------------------------------------------------
@@ -502,13 +532,13 @@ def pack_output_recipe(system, sin_alpha: float) -> np.ndarray:
     return np.array([*cone, *chamfer, spline, sin_alpha, *system.slot_index], dtype=np.float64)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _py_min(a, b):
     """Python's min(a, b): ``a`` unless ``b`` is smaller (keeps the sign of a zero as Python does)."""
     return b if b < a else a
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _py_max(a, b):
     return b if b > a else a
 
@@ -519,7 +549,7 @@ def _py_max(a, b):
 N_FR = 16
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def film_step(rule, q, v):
     """Largest substep that resolves the squeeze film and the presynchronizer's friction sign, s (inf: none).
 
@@ -549,7 +579,7 @@ def film_step(rule, q, v):
     return _py_max(h, 1e-7)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=True)  # np.interp allocates; callable from the _nrt=False loop
 def open_loop_force(kind, fpar, tab, k, t, phase_class, phase_start, state):
     """Force of an encoded open-loop profile (synchro_sim.profiles.encode_open_loop) at tick ``k``.
 
@@ -577,7 +607,7 @@ def open_loop_force(kind, fpar, tab, k, t, phase_class, phase_start, state):
     return tab[0, k if k < n else n - 1]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _record(row, t, q, v, out, m, orec, command):
     """One sample as Stepper.sample_row builds it, into ``row``."""
     nslot = row.shape[0] - REC_HEAD - REC_TAIL
@@ -634,35 +664,46 @@ def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, rule, okind, f
     pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S = _unpack(fbuf, ibuf)
     rows, rows2, use_min = _split_events(ebuf)
     m = lg.shape[0]
-    acc = out[0:5]
-    lam = out[5:5 + m]
-    pw = out[5 + m:14 + m]
-    aux = out[14 + m:17 + m]
+    return _drive(fs, ist, q, v, e, g, out[0:5], out[5:5 + m], out[5 + m:14 + m], out[14 + m:17 + m], out,
+                  pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, rows, rows2, use_min, orec, rule, okind,
+                  fpar, tab, pstate, rec, advance_scratch(g.shape[0], m))
+
+
+@njit(cache=True, _nrt=False)
+def _drive(fs, ist, q, v, e, g, acc, lam, pw, aux, out, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
+           rows, rows2, use_min, orec, rule, okind, fpar, tab, pstate, rec, scratch):
+    """drive_ticks' loop on unpacked arrays: no reference counting and no allocation per tick."""
+    m = lg.shape[0]
     t = fs[FS_T]
     force = fs[FS_FORCE]
     h_max = fs[FS_H_MAX]
     tol = fs[FS_TOL]
     t_target = fs[FS_T_TARGET]
+    phase_start = fs[FS_PHASE_START]
     k = ist[IS_K]
+    n_max = ist[IS_N_MAX]
+    period_ns = ist[IS_PERIOD_NS]
+    force_dep = ist[IS_FORCE_DEP] != 0
+    phase_class = ist[IS_PHASE_CLASS]
     nrec = ist[IS_NREC]
     valid = ist[IS_VALID]
     status = DRIVE_TICKS_DONE
     while True:
-        if k >= ist[IS_N_MAX]:
+        if k >= n_max:
             status = DRIVE_TICKS_DONE
             break
         if nrec >= rec.shape[0]:
             status = DRIVE_FULL
             break
-        command = open_loop_force(okind, fpar, tab, k, t, ist[IS_PHASE_CLASS], fs[FS_PHASE_START], pstate)
+        command = open_loop_force(okind, fpar, tab, k, t, phase_class, phase_start, pstate)
         if valid == 0:
             evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, pw, aux)
             valid = 1
         _record(rec[nrec], t, q, v, out, m, orec, command)
         nrec += 1
         k += 1
-        t_target = (k * ist[IS_PERIOD_NS]) * 1e-9
-        recheck = command != force and ist[IS_FORCE_DEP] != 0
+        t_target = (k * period_ns) * 1e-9
+        recheck = command != force and force_dep
         if command != force:
             force = command
             valid = 0
@@ -687,7 +728,7 @@ def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, rule, okind, f
                 if fired == -2:
                     break
             t, fired = advance(t, target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G,
-                               phi, c, S, rows, rows2, use_min, tol, acc, lam, pw, aux)
+                               phi, c, S, rows, rows2, use_min, tol, acc, lam, pw, aux, scratch)
             valid = 1
             if fired >= 0:
                 break
