@@ -49,22 +49,24 @@ def python_kernel():
     exec(compile(src, "kernel_py", "exec"), ns)  # noqa: S102 - the project's own source
     counts = {"rk4": 0, "substeps": 0, "evaluate": 0, "advance": 0}
     h_now = [0.0]
-    evaluate, advance, rk4 = ns["evaluate"], ns["advance"], ns["rk4"]
 
-    def counted_evaluate(*a):
-        counts["evaluate"] += 1
-        return evaluate(*a)
+    def counter(fn, key, h_arg=None, advance=False):
+        def counted(*a):
+            counts[key] += 1
+            if advance:
+                h_now[0] = (a[1] - a[0]) / a[2]  # advance's substep length
+            if h_arg is not None:
+                counts["substeps"] += a[h_arg] == h_now[0]  # else an event search's re-integration
+            return fn(*a)
+        return counted
 
-    def counted_advance(*a):
-        counts["advance"] += 1
-        h_now[0] = (a[1] - a[0]) / a[2]  # advance's substep length
-        return advance(*a)
-
-    def counted_rk4(*a):
-        counts["rk4"] += 1
-        counts["substeps"] += a[4] == h_now[0]  # else an event search's re-integration
-        return rk4(*a)
-    ns["evaluate"], ns["advance"], ns["rk4"] = counted_evaluate, counted_advance, counted_rk4
+    # the kernel's right-hand side and substep under the names it calls them by
+    for name in ("evaluate", "_evaluate_inline", "_evaluate_stage"):
+        if name in ns:
+            ns[name] = counter(ns[name], "evaluate")
+    ns["advance"] = counter(ns["advance"], "advance", advance=True)
+    inner = "_rk4" if "_rk4" in ns else "rk4"
+    ns[inner] = counter(ns[inner], "rk4", h_arg=4)
     return ns, counts
 
 

@@ -65,8 +65,7 @@ def _sleeve(pa, t):
     return sleeve_motion(pa[_W0], pa[_AMP], pa[_OM], pa[_PH], t)
 
 
-@njit(cache=True, _nrt=False)
-def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, powers, aux):
+def _evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, powers, aux):
     """Fill ``acc`` (5), ``lam`` (m), ``powers`` (9) and ``aux`` (3) at one state.
 
     ``aux`` = (squeeze-film force, viscous torque, mixed-friction torque).
@@ -159,6 +158,10 @@ def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, p
     aux[2] = t_mix
 
 
+evaluate = njit(cache=True, _nrt=False)(_evaluate)
+_evaluate_inline = njit(_nrt=False, inline="always")(_evaluate)  # rk4's one call site
+
+
 @njit(cache=True, _nrt=False)
 def rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
         acc_end, lam_end, pw_end, aux_end, work):
@@ -168,6 +171,19 @@ def rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c,
     at the new state (events and outputs need it; it costs one more
     right-hand side and saves a second call from Python). ``work`` is scratch
     of WORK_SIZE (no allocation per substep).
+    """
+    _rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
+         acc_end, lam_end, pw_end, aux_end, work, False)
+
+
+@njit(cache=True, _nrt=False)
+def _rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
+         acc_end, lam_end, pw_end, aux_end, work, have1):
+    """rk4(); ``have1``: work[0:5] and work[50:59] already hold the first stage's acc and powers
+    (the evaluation at (t, q, v)), which is then not repeated.
+
+    The five right-hand sides (four stages and the new state) come from one
+    call site in a loop, so that evaluate is inlined once.
     """
     m = lg.shape[0]
     a1 = work[0:5]
@@ -188,33 +204,40 @@ def rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c,
     lam = work[89:89 + m]
     imp = work[89 + m:89 + 2 * m]
     rqv = work[89 + 2 * m:89 + 4 * m]
-    evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, a1, lam, p1, aux)
     hh = 0.5 * h
-    for i in range(5):
-        q2[i] = q[i] + hh * v[i]
-        v2[i] = v[i] + hh * a1[i]
-    evaluate(t + hh, q2, v2, force, pa, flags, P, pg, L, lg, fj, fkind, fw, a2, lam, p2, aux)
-    for i in range(5):
-        q3[i] = q[i] + hh * v2[i]
-        v3[i] = v[i] + hh * a2[i]
-    evaluate(t + hh, q3, v3, force, pa, flags, P, pg, L, lg, fj, fkind, fw, a3, lam, p3, aux)
-    for i in range(5):
-        q4[i] = q[i] + h * v3[i]
-        v4[i] = v[i] + h * a3[i]
-    evaluate(t + h, q4, v4, force, pa, flags, P, pg, L, lg, fj, fkind, fw, a4, lam, p4, aux)
-    h6 = h / 6.0
-    for i in range(5):
-        qn[i] = q[i] + h6 * (v[i] + 2.0 * v2[i] + 2.0 * v3[i] + v4[i])
-        vn[i] = v[i] + h6 * (a1[i] + 2.0 * a2[i] + 2.0 * a3[i] + a4[i])
-    for i in range(9):
-        en[i] = e[i] + h6 * (p1[i] + 2.0 * p2[i] + 2.0 * p3[i] + p4[i])
-    tn = t + h
-    project(tn, qn, vn, pa, G, phi, c, S, imp, rqv)
-    evaluate(tn, qn, vn, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc_end, lam_end, pw_end, aux_end)
+    for stage in range(1 if have1 else 0, 5):
+        if stage == 0:
+            ts, qs, vs, a_out, lam_out, p_out, aux_out = t, q, v, a1, lam, p1, aux
+        elif stage == 1:
+            for i in range(5):
+                q2[i] = q[i] + hh * v[i]
+                v2[i] = v[i] + hh * a1[i]
+            ts, qs, vs, a_out, lam_out, p_out, aux_out = t + hh, q2, v2, a2, lam, p2, aux
+        elif stage == 2:
+            for i in range(5):
+                q3[i] = q[i] + hh * v2[i]
+                v3[i] = v[i] + hh * a2[i]
+            ts, qs, vs, a_out, lam_out, p_out, aux_out = t + hh, q3, v3, a3, lam, p3, aux
+        elif stage == 3:
+            for i in range(5):
+                q4[i] = q[i] + h * v3[i]
+                v4[i] = v[i] + h * a3[i]
+            ts, qs, vs, a_out, lam_out, p_out, aux_out = t + h, q4, v4, a4, lam, p4, aux
+        else:
+            h6 = h / 6.0
+            for i in range(5):
+                qn[i] = q[i] + h6 * (v[i] + 2.0 * v2[i] + 2.0 * v3[i] + v4[i])
+                vn[i] = v[i] + h6 * (a1[i] + 2.0 * a2[i] + 2.0 * a3[i] + a4[i])
+            for i in range(9):
+                en[i] = e[i] + h6 * (p1[i] + 2.0 * p2[i] + 2.0 * p3[i] + p4[i])
+            tn = t + h
+            _project_inline(tn, qn, vn, pa, G, phi, c, S, imp, rqv)
+            ts, qs, vs, a_out, lam_out, p_out, aux_out = tn, qn, vn, acc_end, lam_end, pw_end, aux_end
+        _evaluate_inline(ts, qs, vs, force, pa, flags, P, pg, L, lg, fj, fkind, fw, a_out, lam_out, p_out,
+                         aux_out)
 
 
-@njit(cache=True, _nrt=False)
-def project(t, q, v, pa, G, phi, c, S, imp, rqv):
+def _project(t, q, v, pa, G, phi, c, S, imp, rqv):
     """In place: M-orthogonal projection of (q, v) onto Phi = 0, dPhi/dt = 0.
 
     Exact in one step because the rows are linear; on entry into a sub-phase
@@ -250,6 +273,10 @@ def project(t, q, v, pa, G, phi, c, S, imp, rqv):
         for j in range(m):
             s += S[i, j] * rv[j]
         imp[i] = s
+
+
+project = njit(cache=True, _nrt=False)(_project)
+_project_inline = njit(_nrt=False, inline="always")(_project)
 
 
 @njit(cache=True, _nrt=False)
@@ -290,17 +317,32 @@ def _copy(dst, src):
         dst[i] = src[i]
 
 
+#: How far the evaluation in advance()'s ``acc``/``pw`` on entry can stand for its first substep's first
+#: stage, the right-hand side at (t0, q, v, force): not at all, at (q, v, force) but perhaps another time
+#: (enough when the sleeve's acceleration, the only use of t, is 0 for all t), or at exactly t0.
+EVAL_NONE, EVAL_STATE, EVAL_EXACT = range(3)
+
+
 @njit(cache=True, _nrt=False)
 def advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
-            rows, rows2, use_min, tol, acc, lam, pw, aux, scratch):
+            rows, rows2, use_min, tol, acc, lam, pw, aux, scratch, fresh):
     """Advance (q, v, e, g) in place by ``n`` equal substeps to ``t_target``.
 
     Stops at the first event (a function of ``g`` turning >= 0), located by
     re-integrating the substep with an Illinois search on its length until the
     bracket is below ``tol``; the state is that of the upper bracket end.
     ``acc``, ``lam``, ``pw``, ``aux`` receive the evaluation at the returned
-    state. ``scratch``: from advance_scratch. Returns (time reached, index of
-    the event fired or -1).
+    state. ``scratch``: from advance_scratch. ``fresh`` (EVAL_*): what the
+    ``acc``/``pw`` given are.
+
+    A substep's first stage is the right-hand side at its start, which the
+    previous substep has evaluated at its end (same state, same force, and
+    the same time: both are t + h); the search's re-integrations start from
+    the same state. That evaluation is taken over instead of repeated, which
+    gives the same numbers.
+
+    Returns (time reached, index of the event fired or -1, EVAL_EXACT if the
+    evaluation left in ``acc``... was made at exactly the time reached, else EVAL_STATE).
     """
     h = (t_target - t0) / n
     ne = g.shape[0]
@@ -315,14 +357,21 @@ def advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fki
     pw_t = scratch[43:52]
     aux_t = scratch[52:55]
     work = scratch[55:55 + WORK_SIZE]
+    a1 = work[0:5]  # the first stage's acc and powers, in _rk4's layout of work
+    p1 = work[50:59]
     o = ADVANCE_FIXED
     gn = scratch[o:o + ne]
     gt = scratch[o + ne:o + 2 * ne]
     lam_t = scratch[o + 2 * ne:o + 2 * ne + m]
+    have1 = fresh == EVAL_EXACT or (fresh == EVAL_STATE and pa[_AMP] == 0.0)  # sleeve_motion: 0 if amp == 0
+    exact = False
     t = t0
     for k in range(n):
-        rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
-            acc, lam, pw, aux, work)
+        if have1:
+            _copy(a1, acc)
+            _copy(p1, pw)
+        _rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
+             acc, lam, pw, aux, work, have1)
         event_values(rows, rows2, use_min, qn, vn, lam, force, gn)
         fired = -1
         best = h
@@ -340,8 +389,8 @@ def advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fki
                         tau = lo + 0.01 * span
                     if tau > hi - 0.01 * span:
                         tau = hi - 0.01 * span
-                    rk4(t, q, v, e, tau, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
-                        qt, vt, et, acc_t, lam_t, pw_t, aux_t, work)
+                    _rk4(t, q, v, e, tau, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
+                         qt, vt, et, acc_t, lam_t, pw_t, aux_t, work, True)
                     event_values(rows, rows2, use_min, qt, vt, lam_t, force, gt)
                     if gt[r] >= 0.0:
                         hi = tau
@@ -359,20 +408,26 @@ def advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fki
                     fired = r
                     best = hi
         if fired >= 0:
-            rk4(t, q, v, e, best, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
-                acc, lam, pw, aux, work)
+            _rk4(t, q, v, e, best, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
+                 acc, lam, pw, aux, work, True)
             event_values(rows, rows2, use_min, qn, vn, lam, force, gn)
             _copy(q, qn)
             _copy(v, vn)
             _copy(e, en)
             _copy(g, gn)
-            return t + best, fired
+            return t + best, fired, EVAL_EXACT  # _rk4 evaluated at t + best
         _copy(q, qn)
         _copy(v, vn)
         _copy(e, en)
         _copy(g, gn)
-        t = t_target if k == n - 1 else t + h
-    return t, -1
+        have1 = True
+        if k == n - 1:
+            exact = t + h == t_target  # _rk4 evaluated the new state at t + h
+            t = t_target
+        else:
+            t = t + h
+    fresh_out = EVAL_EXACT if exact else EVAL_STATE
+    return t, -1, fresh_out
 
 
 # --------------------------------------------------------------------------------------------
@@ -490,9 +545,11 @@ def advance_packed(t0, t_target, n, q, v, e, g, force, tol, fbuf, ibuf, ebuf, ou
         for r in range(g.shape[0]):
             if g[r] >= 0.0:
                 return t0, -2
-    return advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
-                   rows, rows2, use_min, tol, out[0:5], out[5:5 + m], out[5 + m:14 + m], out[14 + m:17 + m],
-                   advance_scratch(g.shape[0], m))
+    fresh = EVAL_EXACT if recheck else EVAL_NONE  # the evaluation just made, or whatever ``out`` holds
+    t, fired, _ = advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c,
+                          S, rows, rows2, use_min, tol, out[0:5], out[5:5 + m], out[5 + m:14 + m],
+                          out[14 + m:17 + m], advance_scratch(g.shape[0], m), fresh)
+    return t, fired
 
 
 # --------------------------------------------------------------------------------------------
@@ -687,6 +744,8 @@ def _drive(fs, ist, q, v, e, g, acc, lam, pw, aux, out, pa, flags, P, pg, L, lg,
     phase_class = ist[IS_PHASE_CLASS]
     nrec = ist[IS_NREC]
     valid = ist[IS_VALID]
+    # what acc/pw hold for advance (EVAL_*): only evaluations made here count, under the current force
+    own = EVAL_NONE
     status = DRIVE_TICKS_DONE
     while True:
         if k >= n_max:
@@ -699,6 +758,7 @@ def _drive(fs, ist, q, v, e, g, acc, lam, pw, aux, out, pa, flags, P, pg, L, lg,
         if valid == 0:
             evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, pw, aux)
             valid = 1
+            own = EVAL_EXACT
         _record(rec[nrec], t, q, v, out, m, orec, command)
         nrec += 1
         k += 1
@@ -707,6 +767,7 @@ def _drive(fs, ist, q, v, e, g, acc, lam, pw, aux, out, pa, flags, P, pg, L, lg,
         if command != force:
             force = command
             valid = 0
+            own = EVAL_NONE
         fired = -1
         while t < t_target:
             h_film = film_step(rule, q, v)
@@ -720,6 +781,7 @@ def _drive(fs, ist, q, v, e, g, acc, lam, pw, aux, out, pa, flags, P, pg, L, lg,
                 evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, pw, aux)
                 event_values(rows, rows2, use_min, q, v, lam, force, g)
                 valid = 1
+                own = EVAL_EXACT
                 recheck = False
                 for r in range(g.shape[0]):
                     if g[r] >= 0.0:
@@ -727,8 +789,8 @@ def _drive(fs, ist, q, v, e, g, acc, lam, pw, aux, out, pa, flags, P, pg, L, lg,
                         break
                 if fired == -2:
                     break
-            t, fired = advance(t, target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G,
-                               phi, c, S, rows, rows2, use_min, tol, acc, lam, pw, aux, scratch)
+            t, fired, own = advance(t, target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G,
+                                    phi, c, S, rows, rows2, use_min, tol, acc, lam, pw, aux, scratch, own)
             valid = 1
             if fired >= 0:
                 break
