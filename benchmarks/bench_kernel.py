@@ -65,8 +65,8 @@ def python_kernel():
         if name in ns:
             ns[name] = counter(ns[name], "evaluate")
     ns["advance"] = counter(ns["advance"], "advance", advance=True)
-    inner = "_rk4" if "_rk4" in ns else "rk4"
-    ns[inner] = counter(ns[inner], "rk4", h_arg=4)
+    for name in ("_rk4", "_rk4_inline") if "_rk4" in ns else ("rk4",):
+        ns[name] = counter(ns[name], "rk4", h_arg=4)
     return ns, counts
 
 

@@ -176,14 +176,15 @@ def rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c,
          acc_end, lam_end, pw_end, aux_end, work, False)
 
 
-@njit(cache=True, _nrt=False)
-def _rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
+def _rk4_py(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
          acc_end, lam_end, pw_end, aux_end, work, have1):
     """rk4(); ``have1``: work[0:5] and work[50:59] already hold the first stage's acc and powers
     (the evaluation at (t, q, v)), which is then not repeated.
 
     The five right-hand sides (four stages and the new state) come from one
-    call site in a loop, so that evaluate is inlined once.
+    call site in a loop, so that evaluate is inlined once (and this into
+    advance's three call sites: the call with its ~30 arrays costs about as
+    much as a right-hand side).
     """
     m = lg.shape[0]
     a1 = work[0:5]
@@ -237,6 +238,10 @@ def _rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c
                          aux_out)
 
 
+_rk4 = njit(cache=True, _nrt=False)(_rk4_py)
+_rk4_inline = njit(_nrt=False, inline="always")(_rk4_py)
+
+
 def _project(t, q, v, pa, G, phi, c, S, imp, rqv):
     """In place: M-orthogonal projection of (q, v) onto Phi = 0, dPhi/dt = 0.
 
@@ -279,7 +284,7 @@ project = njit(cache=True, _nrt=False)(_project)
 _project_inline = njit(_nrt=False, inline="always")(_project)
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, inline="always")  # small, and called at every substep
 def event_values(rows, rows2, use_min, q, v, lam, force, g):
     """Event functions (linear rows, see synchro_sim.events) into ``g``."""
     m = lam.shape[0]
@@ -370,8 +375,8 @@ def advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fki
         if have1:
             _copy(a1, acc)
             _copy(p1, pw)
-        _rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
-             acc, lam, pw, aux, work, have1)
+        _rk4_inline(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
+                    acc, lam, pw, aux, work, have1)
         event_values(rows, rows2, use_min, qn, vn, lam, force, gn)
         fired = -1
         best = h
@@ -389,8 +394,8 @@ def advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fki
                         tau = lo + 0.01 * span
                     if tau > hi - 0.01 * span:
                         tau = hi - 0.01 * span
-                    _rk4(t, q, v, e, tau, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
-                         qt, vt, et, acc_t, lam_t, pw_t, aux_t, work, True)
+                    _rk4_inline(t, q, v, e, tau, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
+                                qt, vt, et, acc_t, lam_t, pw_t, aux_t, work, True)
                     event_values(rows, rows2, use_min, qt, vt, lam_t, force, gt)
                     if gt[r] >= 0.0:
                         hi = tau
@@ -408,8 +413,8 @@ def advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fki
                     fired = r
                     best = hi
         if fired >= 0:
-            _rk4(t, q, v, e, best, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
-                 acc, lam, pw, aux, work, True)
+            _rk4_inline(t, q, v, e, best, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
+                        acc, lam, pw, aux, work, True)
             event_values(rows, rows2, use_min, qn, vn, lam, force, gn)
             _copy(q, qn)
             _copy(v, vn)
