@@ -642,6 +642,11 @@ def film_step(rule, q, v):
 
 
 @njit(cache=True, _nrt=True)  # np.interp allocates; callable from the _nrt=False loop
+def _table_force(tab, t):
+    return np.interp(t, tab[0], tab[1])
+
+
+@njit(cache=True, _nrt=False)
 def open_loop_force(kind, fpar, tab, k, t, phase_class, phase_start, state):
     """Force of an encoded open-loop profile (synchro_sim.profiles.encode_open_loop) at tick ``k``.
 
@@ -664,7 +669,7 @@ def open_loop_force(kind, fpar, tab, k, t, phase_class, phase_start, state):
     if kind == 2:  # step
         return fpar[0]
     if kind == 3:  # table
-        return np.interp(t, tab[0], tab[1])
+        return _table_force(tab, t)
     n = tab.shape[1]  # sequence: the last force holds
     return tab[0, k if k < n else n - 1]
 
@@ -761,7 +766,7 @@ def _drive(fs, ist, q, v, e, g, acc, lam, pw, aux, out, pa, flags, P, pg, L, lg,
             break
         command = open_loop_force(okind, fpar, tab, k, t, phase_class, phase_start, pstate)
         if valid == 0:
-            evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, pw, aux)
+            _evaluate_inline(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, pw, aux)
             valid = 1
             own = EVAL_EXACT
         _record(rec[nrec], t, q, v, out, m, orec, command)
@@ -783,7 +788,7 @@ def _drive(fs, ist, q, v, e, g, acc, lam, pw, aux, out, pa, flags, P, pg, L, lg,
                 target = t_target
                 n = max(1, math.ceil((t_target - t) / h_max - 1e-9))
             if recheck:
-                evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, pw, aux)
+                _evaluate_inline(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, pw, aux)
                 event_values(rows, rows2, use_min, q, v, lam, force, g)
                 valid = 1
                 own = EVAL_EXACT
