@@ -326,19 +326,19 @@ def _copy(dst, src):
 #: stage, the right-hand side at (t0, q, v, force): not at all, at (q, v, force) but perhaps another time
 #: (enough when the sleeve's acceleration, the only use of t, is 0 for all t), or at exactly t0.
 EVAL_NONE, EVAL_STATE, EVAL_EXACT = range(3)
+_STEP, _TRY, _LAND = range(3)
 
 
-@njit(cache=True, _nrt=False)
-def advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
-            rows, rows2, use_min, tol, acc, lam, pw, aux, scratch, fresh):
+def _advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
+             rows, rows2, use_min, tol, out, scratch, fresh):
     """Advance (q, v, e, g) in place by ``n`` equal substeps to ``t_target``.
 
     Stops at the first event (a function of ``g`` turning >= 0), located by
     re-integrating the substep with an Illinois search on its length until the
     bracket is below ``tol``; the state is that of the upper bracket end.
-    ``acc``, ``lam``, ``pw``, ``aux`` receive the evaluation at the returned
-    state. ``scratch``: from advance_scratch. ``fresh`` (EVAL_*): what the
-    ``acc``/``pw`` given are.
+    ``out`` = acc(5) | lam(m) | powers(9) | aux(3) receives the evaluation at
+    the returned state. ``scratch``: from advance_scratch. ``fresh``
+    (EVAL_*): what the acc and powers in ``out`` are on entry.
 
     A substep's first stage is the right-hand side at its start, which the
     previous substep has evaluated at its end (same state, same force, and
@@ -347,11 +347,15 @@ def advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fki
     gives the same numbers.
 
     Returns (time reached, index of the event fired or -1, EVAL_EXACT if the
-    evaluation left in ``acc``... was made at exactly the time reached, else EVAL_STATE).
+    evaluation left in ``out`` was made at exactly the time reached, else EVAL_STATE).
     """
     h = (t_target - t0) / n
     ne = g.shape[0]
-    m = lam.shape[0]
+    m = lg.shape[0]
+    acc = out[0:5]
+    lam = out[5:5 + m]
+    pw = out[5 + m:14 + m]
+    aux = out[14 + m:17 + m]
     qn = scratch[0:5]
     vn = scratch[5:10]
     en = scratch[10:19]
@@ -371,68 +375,98 @@ def advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fki
     have1 = fresh == EVAL_EXACT or (fresh == EVAL_STATE and pa[_AMP] == 0.0)  # sleeve_motion: 0 if amp == 0
     exact = False
     t = t0
-    for k in range(n):
-        if have1:
-            _copy(a1, acc)
-            _copy(p1, pw)
-        _rk4_inline(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
-                    acc, lam, pw, aux, work, have1)
-        event_values(rows, rows2, use_min, qn, vn, lam, force, gn)
-        fired = -1
-        best = h
-        for r in range(ne):
-            if g[r] < 0.0 <= gn[r]:
-                lo = 0.0
-                hi = h
-                glo = g[r]
-                ghi = gn[r]
-                side = 0
-                while hi - lo > tol:
+    k = 0
+    # One _rk4 call site (inlined once): each pass integrates from (t, q, v, e) either the substep (_STEP),
+    # a trial of the event search on its length (_TRY) or the substep up to the event found (_LAND).
+    mode = _STEP
+    fired = -1
+    best = h
+    r = 0
+    searching = False
+    lo = hi = glo = ghi = tau = 0.0
+    side = 0
+    while True:
+        if mode == _STEP:
+            if have1:
+                _copy(a1, acc)
+                _copy(p1, pw)
+            hc, oq, ov, oe, oacc, olam, opw, oaux, og, have = h, qn, vn, en, acc, lam, pw, aux, gn, have1
+        elif mode == _TRY:
+            hc, oq, ov, oe, oacc, olam, opw, oaux, og, have = tau, qt, vt, et, acc_t, lam_t, pw_t, aux_t, gt, True
+        else:
+            hc, oq, ov, oe, oacc, olam, opw, oaux, og, have = best, qn, vn, en, acc, lam, pw, aux, gn, True
+        _rk4_inline(t, q, v, e, hc, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, oq, ov, oe,
+                    oacc, olam, opw, oaux, work, have)
+        event_values(rows, rows2, use_min, oq, ov, olam, force, og)
+        if mode == _LAND:
+            _copy(q, qn)
+            _copy(v, vn)
+            _copy(e, en)
+            _copy(g, gn)
+            return t + best, fired, EVAL_EXACT  # _rk4 evaluated at t + best
+        if mode == _STEP:  # the rows that cross zero in this substep are searched in turn
+            fired = -1
+            best = h
+            r = -1
+            searching = False
+        elif gt[r] >= 0.0:  # the Illinois step of row r's search
+            hi = tau
+            ghi = gt[r]
+            if side == 1:
+                glo *= 0.5
+            side = 1
+        else:
+            lo = tau
+            glo = gt[r]
+            if side == -1:
+                ghi *= 0.5
+            side = -1
+        mode = _STEP
+        while True:  # the next trial of row r, or the next row that crosses, or the end of the substep
+            if searching:
+                if hi - lo > tol:
                     tau = hi - ghi * (hi - lo) / (ghi - glo) if ghi != glo else 0.5 * (lo + hi)
                     span = hi - lo
                     if tau < lo + 0.01 * span:
                         tau = lo + 0.01 * span
                     if tau > hi - 0.01 * span:
                         tau = hi - 0.01 * span
-                    _rk4_inline(t, q, v, e, tau, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
-                                qt, vt, et, acc_t, lam_t, pw_t, aux_t, work, True)
-                    event_values(rows, rows2, use_min, qt, vt, lam_t, force, gt)
-                    if gt[r] >= 0.0:
-                        hi = tau
-                        ghi = gt[r]
-                        if side == 1:
-                            glo *= 0.5
-                        side = 1
-                    else:
-                        lo = tau
-                        glo = gt[r]
-                        if side == -1:
-                            ghi *= 0.5
-                        side = -1
+                    mode = _TRY
+                    break
                 if fired < 0 or hi < best:
                     fired = r
                     best = hi
-        if fired >= 0:
-            _rk4_inline(t, q, v, e, best, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
-                        acc, lam, pw, aux, work, True)
-            event_values(rows, rows2, use_min, qn, vn, lam, force, gn)
+                searching = False
+            r += 1
+            if r >= ne:
+                mode = _LAND if fired >= 0 else _STEP
+                break
+            if g[r] < 0.0 <= gn[r]:
+                lo = 0.0
+                hi = h
+                glo = g[r]
+                ghi = gn[r]
+                side = 0
+                searching = True
+        if mode == _STEP:  # no event: the substep is taken
             _copy(q, qn)
             _copy(v, vn)
             _copy(e, en)
             _copy(g, gn)
-            return t + best, fired, EVAL_EXACT  # _rk4 evaluated at t + best
-        _copy(q, qn)
-        _copy(v, vn)
-        _copy(e, en)
-        _copy(g, gn)
-        have1 = True
-        if k == n - 1:
-            exact = t + h == t_target  # _rk4 evaluated the new state at t + h
-            t = t_target
-        else:
+            have1 = True
+            if k == n - 1:
+                exact = t + h == t_target  # _rk4 evaluated the new state at t + h
+                t = t_target
+                break
             t = t + h
+            k += 1
     fresh_out = EVAL_EXACT if exact else EVAL_STATE
     return t, -1, fresh_out
+
+
+advance = njit(cache=True, _nrt=False)(_advance)
+_advance_inline = njit(_nrt=False, inline="always")(_advance)  # the open-loop driver's one call site
+# (at most 30 arguments: a call with more is compiled as f(*args), which numba cannot inline)
 
 
 # --------------------------------------------------------------------------------------------
@@ -552,8 +586,7 @@ def advance_packed(t0, t_target, n, q, v, e, g, force, tol, fbuf, ibuf, ebuf, ou
                 return t0, -2
     fresh = EVAL_EXACT if recheck else EVAL_NONE  # the evaluation just made, or whatever ``out`` holds
     t, fired, _ = advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c,
-                          S, rows, rows2, use_min, tol, out[0:5], out[5:5 + m], out[5 + m:14 + m],
-                          out[14 + m:17 + m], advance_scratch(g.shape[0], m), fresh)
+                          S, rows, rows2, use_min, tol, out, advance_scratch(g.shape[0], m), fresh)
     return t, fired
 
 
@@ -766,7 +799,7 @@ def _drive(fs, ist, q, v, e, g, acc, lam, pw, aux, out, pa, flags, P, pg, L, lg,
             break
         command = open_loop_force(okind, fpar, tab, k, t, phase_class, phase_start, pstate)
         if valid == 0:
-            _evaluate_inline(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, pw, aux)
+            evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, pw, aux)
             valid = 1
             own = EVAL_EXACT
         _record(rec[nrec], t, q, v, out, m, orec, command)
@@ -788,7 +821,7 @@ def _drive(fs, ist, q, v, e, g, acc, lam, pw, aux, out, pa, flags, P, pg, L, lg,
                 target = t_target
                 n = max(1, math.ceil((t_target - t) / h_max - 1e-9))
             if recheck:
-                _evaluate_inline(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, pw, aux)
+                evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, pw, aux)
                 event_values(rows, rows2, use_min, q, v, lam, force, g)
                 valid = 1
                 own = EVAL_EXACT
@@ -799,8 +832,8 @@ def _drive(fs, ist, q, v, e, g, acc, lam, pw, aux, out, pa, flags, P, pg, L, lg,
                         break
                 if fired == -2:
                     break
-            t, fired, own = advance(t, target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G,
-                                    phi, c, S, rows, rows2, use_min, tol, acc, lam, pw, aux, scratch, own)
+            t, fired, own = _advance_inline(t, target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind,
+                                            fw, G, phi, c, S, rows, rows2, use_min, tol, out, scratch, own)
             valid = 1
             if fired >= 0:
                 break

@@ -49,7 +49,7 @@ def run_advance(snap, fresh, n):
     scratch = kernel.advance_scratch(g.shape[0], m)
     scratch.fill(np.nan)  # nothing left over from an earlier call can pass for a stage
     res = kernel.advance(t0, t1, n, q, v, e, g, f, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, rows,
-                         rows2, use_min, EVENT_TOL, acc, lam, pw, aux, scratch, fresh)
+                         rows2, use_min, EVENT_TOL, out, scratch, fresh)
     return res[:2], [x.tobytes() for x in (q, v, e, g, out)]
 
 
