@@ -64,7 +64,9 @@ def python_kernel():
     for name in ("evaluate", "_evaluate_inline", "_evaluate_stage"):
         if name in ns:
             ns[name] = counter(ns[name], "evaluate")
-    ns["advance"] = counter(ns["advance"], "advance", advance=True)
+    for name in ("advance", "_advance_inline"):
+        if name in ns:
+            ns[name] = counter(ns[name], "advance", advance=True)
     for name in ("_rk4", "_rk4_inline") if "_rk4" in ns else ("rk4",):
         ns[name] = counter(ns[name], "rk4", h_arg=4)
     return ns, counts
