@@ -183,8 +183,8 @@ def _rk4_py(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi
 
     The five right-hand sides (four stages and the new state) come from one
     call site in a loop, so that evaluate is inlined once (and this into
-    advance's three call sites: the call with its ~30 arrays costs about as
-    much as a right-hand side).
+    advance's one call site: the call with its ~30 arrays costs about as much
+    as a right-hand side).
     """
     m = lg.shape[0]
     a1 = work[0:5]
