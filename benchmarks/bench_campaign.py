@@ -115,15 +115,24 @@ def pool_pids(pool: LanePool) -> list[int]:
     return out
 
 
+#: CPU of each kind of process of a warm campaign, s: {out.name: {"lanes", "nodes", "caller"}}
+PARTS: dict[str, dict[str, float]] = {}
+
+
 def run_warm(pool: LanePool, campaign: Path, out: Path) -> float:
-    """Wall time of one campaign on a pool that is up; its CPU (lanes, nodes, this process) to CPU."""
+    """Wall time of one campaign on a pool that is up; its CPU (lanes, nodes, this process) to
+    CPU, and split by kind of process to PARTS."""
     pids = pool_pids(pool)
-    c0, s0 = proc_cpu(pids), resource.getrusage(resource.RUSAGE_SELF)
+    lanes = [p for p in pool.lane_pids() if p]
+    nodes = [p for p in pids if p not in lanes]
+    l0, n0, s0 = proc_cpu(lanes), proc_cpu(nodes), resource.getrusage(resource.RUSAGE_SELF)
     t0 = time.perf_counter()
     rc = pool.run_campaign(campaign, out, log=lambda _s: None)
     wall = time.perf_counter() - t0
     s1 = resource.getrusage(resource.RUSAGE_SELF)
-    CPU[out.name] = proc_cpu(pids) - c0 + (s1.ru_utime + s1.ru_stime) - (s0.ru_utime + s0.ru_stime)
+    PARTS[out.name] = {"lanes": proc_cpu(lanes) - l0, "nodes": proc_cpu(nodes) - n0,
+                       "caller": (s1.ru_utime + s1.ru_stime) - (s0.ru_utime + s0.ru_stime)}
+    CPU[out.name] = sum(PARTS[out.name].values())
     if rc != 0 or pool_pids(pool) != pids:
         sys.exit(f"bench_campaign: the warm campaign on {len(pool.lanes)} lane(s) failed (code {rc}) "
                  f"or started a lane")
@@ -154,9 +163,13 @@ def main(argv=None) -> int:
     walls: dict[str, float] = {}
     cpu_best: dict[str, float] = {}
 
+    parts_best: dict[str, dict[str, float]] = {}
+
     def keep(key: str, out: Path, wall: float) -> None:
         if key not in walls or wall < walls[key]:
             walls[key], cpu_best[key] = wall, CPU[out.name]
+            if out.name in PARTS:
+                parts_best[key] = PARTS[out.name]
         outs.setdefault(key, []).append(out)
 
     outs: dict[str, list[Path]] = {}
@@ -196,6 +209,12 @@ def main(argv=None) -> int:
         cpu = (f", CPU {cpu_best[k]:6.2f} s = {cpu_best[k] / walls[k]:.2f} cores busy" if not k.startswith("dask")
                else ", CPU on the workers")
         print(f"  {LABELS[k]:24s} {walls[k]:7.2f} s wall  {speed:4.2f}x vs {LABELS[base].split(' (')[0]}{cpu}{eq}")
+    per = "; ".join(f"{LABELS[k].split(' (')[0]} {1e3 * cpu_best[k] / n:.0f}" for k in ("jobs1", "jobs2", "warm1", "warm2"))
+    print(f"  CPU per run, every process of the campaign (ms): {per}")
+    for k in ("warm1", "warm2"):
+        p = parts_best.get(k, {})
+        print(f"    {LABELS[k]:22s} lanes (runner, recorder) {1e3 * p.get('lanes', 0) / n:4.0f} ms, "
+              f"simulation nodes {1e3 * p.get('nodes', 0) / n:4.0f} ms, caller {1e3 * p.get('caller', 0) / n:3.0f} ms")
     print(f"  lane start (not in the warm figures): 1 lane {starts['warm1']:.2f} s, 2 lanes at once "
           f"{starts['warm2']:.2f} s; local dask cluster start-up (in none): {cluster_start:.2f} s")
     cold, warm = walls["jobs1"] / walls["jobs2"], walls["warm1"] / walls["warm2"]
@@ -205,7 +224,8 @@ def main(argv=None) -> int:
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps({
-            "runs": n, "rounds": args.rounds, "wall_s": walls, "cpu_s": cpu_best, "lane_start_s": starts,
+            "runs": n, "rounds": args.rounds, "wall_s": walls, "cpu_s": cpu_best, "cpu_parts_s": parts_best,
+            "lane_start_s": starts,
             "cluster_start_s": cluster_start, "load_average_start": load0, "load_average_end": load1,
             "speedup_cold": cold, "speedup_warm": warm, "identical": same}, indent=2))
     return 0 if all(same.values()) else 1

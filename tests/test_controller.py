@@ -29,10 +29,10 @@ from mcap.stream_reader import StreamReader
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from mcap_ros2.reader import read_ros2_messages
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
-from std_msgs.msg import String
+from std_msgs.msg import Float64, String
 
 from rosutil import Domain, wait_until
 from synchro_bag import compute_metrics, load_run
@@ -356,7 +356,8 @@ class _FakePub:
         self.sent = []
 
     def publish(self, msg):
-        self.sent.append(msg.data)
+        # the runner publishes commands as CDR bytes: read them as a subscriber would
+        self.sent.append(deserialize_message(msg, Float64).data if isinstance(msg, bytes) else msg.data)
 
 
 class _FakeClientNode:

@@ -255,6 +255,11 @@ class Recorder:
             infos = []
         return tuple(rb.QosProfile.from_rclpy(i.qos_profile) for i in infos)
 
+    def subscriptions(self) -> list:
+        """The recorder's subscriptions (for a :class:`~synchro_bag.raw_wait.RawWait` that
+        takes their messages instead of an executor)."""
+        return list(self._subs.values())
+
     def publisher_count(self, topic: str) -> int:
         """Publishers matched with our subscription to ``topic`` (resolved name)."""
         return self._subs[topic].get_publisher_count()

@@ -61,12 +61,16 @@ from synchro_msgs_py.discovery import LOCALHOST_PROFILE, PROFILE_ENVS, default_t
 
 from .campaign import CampaignError, load_campaign
 from .domains import reserve_domain
+from .forked import ForkedProcess, can_fork, note_ros_started
 from .runner import CampaignRunner, RunFailed
-from .sim_process import SIDE_DIR
+from .sim_process import SIDE_DIR, warm_node_kernels
 from .stop_flag import StopFlag
-from .summary import to_json
+from .summary import to_json, warm_up_replay
 
 __all__ = ["Lane", "LaneArgs", "LaneDied", "lane_environment", "lane_profile", "main", "process_gone"]
+
+#: Tick period the kernels are warmed with before lanes are forked (any period loads the same).
+WARM_PERIOD_NS = 1_000_000
 
 #: Longest a closed lane keeps its domain reserved for its node to exit, s.
 NODE_EXIT_WAIT = 10.0
@@ -148,7 +152,8 @@ class Lane:
     :meth:`wait_ready`).
     """
 
-    def __init__(self, args: LaneArgs, *, log_root: str | Path | None = None, wait: bool = True):
+    def __init__(self, args: LaneArgs, *, log_root: str | Path | None = None, wait: bool = True,
+                 fork: bool = True):
         self.args = args
         self.lease = reserve_domain()
         self.domain = self.lease.id
@@ -156,12 +161,21 @@ class Lane:
         self.log_dir = root / f"lane-{platform.node()}-{self.domain}"
         self.log_dir.mkdir(parents=True, exist_ok=True)
         env = lane_environment(self.domain, self.log_dir)
+        argv = args.argv(self.log_dir)
+        self.forked = fork and can_fork()
+        if self.forked:
+            warm_kernels()  # once per process: the lane and its node are forked with them loaded
         with open(self.log_dir / "lane.log", "ab") as log:
             # the lane holds the domain's lock too: if we are killed while it still runs,
             # no other lane on this machine can take its domain
-            self.proc = subprocess.Popen(args.argv(self.log_dir), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                         stderr=log, env=env, text=True, start_new_session=True,
-                                         pass_fds=(self.lease.fileno(),))
+            if self.forked:  # the lane's main in a copy of this process (no interpreter start)
+                self.proc = ForkedProcess(_forked_main, ["synchro_controller.lane", *argv[3:]], env=env,
+                                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log.fileno(),
+                                          keep_fds=(self.lease.fileno(),))
+            else:
+                self.proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                             stderr=log, env=env, text=True, start_new_session=True,
+                                             pass_fds=(self.lease.fileno(),))
         self.ready = False
         if wait:
             self.wait_ready()
@@ -246,6 +260,17 @@ class Lane:
             time.sleep(0.05)
 
 
+def warm_kernels() -> None:
+    """Load the compiled kernels of a lockstep lane's node and replay (numba's set-up and
+    the cached kernels; about 1 s of CPU the first time in a process, nothing after)."""
+    warm_node_kernels(WARM_PERIOD_NS)
+    warm_up_replay(WARM_PERIOD_NS)
+
+
+def _forked_main(argv: list[str]) -> int:
+    return main(argv[1:])
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """The lane process (see the module docstring)."""
     ap = argparse.ArgumentParser(prog="synchro_controller.lane")
@@ -275,17 +300,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         return CampaignRunner(campaign, output=output, namespace=args.namespace, progress=False,
                               stop=stop, sim_args=args.sim_arg, startup_timeout=args.startup_timeout,
                               log=log, sim_log_dir=args.log_dir,
-                              owner_check_wait=0.0 if args.reserved_domain else None)
+                              owner_check_wait=0.0 if args.reserved_domain else None, fork_node=True)
 
     try:
         campaign = load_campaign(args.campaign)
     except CampaignError as exc:
         send({"ready": False, "error": str(exc)})
         return 2
+    runner = new_runner(campaign, args.output)
+    runner.start_node()  # forked from here while that is safe: before ROS starts here
     # one rclpy context for the lane's life: runners of later campaigns reuse it
     default_to_localhost()
+    note_ros_started()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    runner = new_runner(campaign, args.output)
     current = (str(Path(args.campaign).resolve()), str(Path(args.output).resolve()))
     try:
         if not runner.open():

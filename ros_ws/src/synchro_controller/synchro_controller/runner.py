@@ -2,11 +2,13 @@
 
 The command line is :mod:`synchro_controller.cli` (``synchro-controller --campaign FILE``).
 
-One process holds two nodes on one executor: ``synchro_controller`` (publishes
-``shift_force``, calls the simulation node's parameter and reset services) and
-``synchro_recorder`` (:class:`~synchro_bag.recorder.Recorder`: raw subscriptions
-to every contract topic). The controller reads ``joint_states`` and ``internal`` from
-the recorder's bytes, so each message is taken from DDS once.
+One process holds three nodes: ``synchro_controller`` (publishes ``shift_force``),
+``synchro_recorder`` (:class:`~synchro_bag.recorder.Recorder`: raw subscriptions to
+every contract topic, their messages taken by a wait set of their own,
+:class:`~synchro_bag.raw_wait.RawWait`, not an executor) and
+``synchro_controller_client`` (the simulation node's parameter and reset services, on
+an executor used between ticks). The controller reads ``joint_states`` and
+``internal`` from the recorder's bytes, so each message is taken from DDS once.
 
 A run:
 
@@ -79,6 +81,7 @@ from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64, String
 
+from synchro_bag.raw_wait import RawWait
 from synchro_bag.recorder import Recorder
 from synchro_msgs_py import conversions as conv
 from synchro_msgs_py import topics as ct
@@ -92,7 +95,8 @@ from .controller_process import ControllerProcess
 from .run_manifest import run_manifest
 from .run_state import EndReason, RunState
 from .sim_client import SimClient, SimClientError, SimTimeout
-from .sim_process import SimProcess
+from .forked import can_fork, note_ros_started
+from .sim_process import SimProcess, warm_node_kernels
 from .stop_flag import StopFlag
 from .progress import CampaignProgress, progress_bar
 from .summary import RunTrace, campaign_info, in_campaign_order, warm_up_replay, write_campaign_results
@@ -144,6 +148,9 @@ class CampaignRunner:
     owner_check_wait : float, optional
         Passed to a node started here (s; None: its default). A lane passes 0 for the
         node on the ROS domain it reserved (:mod:`.lane` says why that is safe).
+    fork_node : bool
+        Fork the node started here from this process (:mod:`.forked`) where that is safe:
+        :meth:`start_node` before ROS is started here, the kernels warmed first.
     """
 
     def __init__(self, campaign: Campaign, *, output: str | Path = "bags", connect: bool = False,
@@ -151,7 +158,7 @@ class CampaignRunner:
                  progress: bool = True, stop=None, sim_args: Sequence[str] = (),
                  startup_timeout: float = 60.0, log=print, runs: Sequence[RunSpec] | None = None,
                  prior_rows: Sequence[dict[str, Any]] = (), sim_log_dir: str | Path | None = None,
-                 owner_check_wait: float | None = None):
+                 owner_check_wait: float | None = None, fork_node: bool = False):
         self.c = campaign
         self.out_dir = Path(output) / campaign.name
         self.log_root = Path(output) / "logs" / campaign.name  # beside the bags (controller output)
@@ -169,8 +176,10 @@ class CampaignRunner:
         self._sim = SimProcess(Path(sim_log_dir) if sim_log_dir is not None else self.out_dir, namespace=self.namespace, mode=campaign.mode,
                                publish_rate=campaign.publish_rate,
                                control_rate=campaign.publish_rate / campaign.hold_ticks,
-                               sim_args=self.sim_args, log=log, owner_check_wait=owner_check_wait)
+                               sim_args=self.sim_args, log=log, owner_check_wait=owner_check_wait,
+                               fork=fork_node)
         self._run: RunState | None = None
+        self._t_start: float | None = None  # start_node's time (start-up figures count from it)
         #: the OS error (a full disk) that ended the campaign, and its one line for stderr
         self.write_error: OSError | None = None
         self.error_line = ""
@@ -188,32 +197,31 @@ class CampaignRunner:
     def _setup_ros(self) -> None:
         if not rclpy.ok():
             default_to_localhost()
+            note_ros_started()
             rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
             self._owns_rclpy = True
         else:
             self._owns_rclpy = False
-        # Two executors. The run executor serves the tick loop: the recorder's raw
-        # subscriptions and the command publisher, nothing else, because rclpy rebuilds
-        # the wait set of every entity on every wait (the main cost of a lockstep tick
-        # here). The service clients (parameters, reset) live on their own node and
-        # executor, used between ticks only; messages that arrive meanwhile wait in the
-        # DDS reader queues. No parameter services and no default QoS-event handlers on
-        # our nodes, for the same reason. (rclpy's experimental EventsExecutor would be
-        # cheaper still, but cannot take raw messages on these wheels.)
+        # The tick loop spins no executor: a wait set over the recorder's raw
+        # subscriptions (RawWait) sleeps until a message comes and takes every message
+        # waiting (rclpy's executors rebuild a wait set of every entity and run one
+        # callback per spin: with five messages a tick that was most of the runner's
+        # CPU). The controller node only publishes commands. The service clients
+        # (parameters, reset) live on their own node and executor, used between ticks
+        # only; messages that arrive meanwhile wait in the DDS reader queues. No
+        # parameter services and no default QoS-event handlers on our nodes.
         self.node = rclpy.create_node("synchro_controller", namespace=self.namespace,
                                       start_parameter_services=False)
         self.rec_node = rclpy.create_node("synchro_recorder", namespace=self.namespace,
                                           start_parameter_services=False)
         self.srv_node = rclpy.create_node("synchro_controller_client", namespace=self.namespace,
                                           start_parameter_services=False)
-        self.executor = SingleThreadedExecutor()
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.rec_node)
         self.srv_executor = SingleThreadedExecutor()
         self.srv_executor.add_node(self.srv_node)
         self.recorder = Recorder(self.rec_node, namespace=self.namespace)
+        self.tick_wait = RawWait(self.rec_node.context, self.recorder.subscriptions)
         self.sim = SimClient(self.node, namespace=self.namespace, sim_node=self.sim_node,
-                             executor=self.executor, service_node=self.srv_node,
+                             executor=self.tick_wait, service_node=self.srv_node,
                              service_executor=self.srv_executor, stop=self.stop.is_set)
         self.topic = self.sim.topics
         # the controller takes joint_states and internal from the recorder's bytes
@@ -406,7 +414,7 @@ class CampaignRunner:
             retries = 0
             procs_checked = 0.0
             while not run.done and not self.stop.is_set():
-                self.executor.spin_once(timeout_sec=0.05)
+                self.tick_wait.spin_once(timeout_sec=0.05)
                 now = time.monotonic()
                 if (ctrl is not None and self.c.mode == "lockstep" and run.started and trace.ticks == 1
                         and not run.commands_since_reset() and now - reset_at > CONTROLLER_FIRST_ANSWER and retries < CONTROLLER_RESETS):
@@ -590,13 +598,13 @@ class CampaignRunner:
         False when stopped by a signal meanwhile. Raises RunFailed or CampaignError.
         """
 
-        t0 = time.monotonic()
-        if not self.connect:
+        t0 = self._t_start if self._t_start is not None else time.monotonic()
+        if not self.connect and self._sim.proc is None:
             self._sim.start()  # first: it boots while we set up
         self._setup_ros()
         steps = [("set up", time.monotonic())]  # where a start-up's time goes, in the log
         if self.c.mode == "lockstep":
-            warm_up_replay(self.period_ns)
+            warm_up_replay(self.period_ns)  # at once after start_node (loaded already)
             steps.append(("replay kernels loaded", time.monotonic()))
         try:
             self.sim.wait_for_node(self.startup_timeout)
@@ -623,6 +631,19 @@ class CampaignRunner:
         self.log(f"simulation node {self.sim_node} ready after {steps[-1][1] - t0:.2f} s ("
                  + ", ".join(f"{what} {t - t0:.2f}" for what, t in steps) + ")")
         return True
+
+    def start_node(self) -> None:
+        """Start the simulation node now, before :meth:`open` (which otherwise does): a node
+        forked from this process (``fork_node``) must start before ROS does here. The
+        kernels it and the replay use are loaded first, so it starts with them."""
+        self._t_start = time.monotonic()
+        if self.connect or self._sim.proc is not None:
+            return
+        if self._sim.fork and can_fork():
+            warm_node_kernels(self.period_ns)
+            if self.c.mode == "lockstep":
+                warm_up_replay(self.period_ns)
+        self._sim.start()
 
     @staticmethod
     def node_settings(campaign: Campaign) -> tuple:
@@ -714,7 +735,6 @@ class CampaignRunner:
         self._sim.stop()
         node = getattr(self, "node", None)
         if node is not None:
-            self.executor.shutdown(timeout_sec=1.0)
             self.srv_executor.shutdown(timeout_sec=1.0)
             self.node.destroy_node()
             self.rec_node.destroy_node()

@@ -25,17 +25,19 @@ from typing import Any, Callable, Mapping, Sequence
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.parameter import Parameter, parameter_value_to_python
-from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 
 from synchro_msgs_py import conversions as conv
+from synchro_msgs_py.bag.cdr import encode_float64
 from synchro_msgs_py import qos as cqos
 from synchro_msgs_py import topics as ct
 from synchro_msgs_py.internal import INTERNAL_INDEX
 from synchro_msgs_py.phases import PHASE_LABELS, TERMINAL
 from synchro_msgs_py.side_channels import ResetReply, parse_reset_reply
+
+from .state_decode import StateDecoder
 
 __all__ = ["SimClient", "SimClientError", "SimTimeout", "Tick", "DEFAULT_SIM_NODE"]
 
@@ -54,8 +56,8 @@ class SimTimeout(SimClientError, TimeoutError):
 class Tick:
     """One tick as the node published it: ``joint_states`` k with ``internal`` k."""
 
-    joint_states: Any          # sensor_msgs/JointState
-    internal: Any              # std_msgs/Float64MultiArray
+    joint_states: Any          # sensor_msgs/JointState (its fields; .state_decode's view)
+    internal: Any              # std_msgs/Float64MultiArray (likewise)
     source_ns: int             # DDS source timestamp of joint_states (node wall clock), 0 if unknown
 
     @property
@@ -117,7 +119,6 @@ class SimClient:
         self.force_pub = None
         if command_publisher:
             self._make_publisher()
-        self._cmd = Float64()
         self.reset_client = self.service_node.create_client(Trigger, ct.resolve(ct.RESET, self.namespace))
         self.set_client = self.service_node.create_client(SetParameters, f"{self.sim_node}/set_parameters")
         self.get_client = self.service_node.create_client(GetParameters, f"{self.sim_node}/get_parameters")
@@ -125,6 +126,7 @@ class SimClient:
         self._js_q: dict[int, tuple[bytes, int]] = {}
         self._int_q: dict[int, bytes] = {}
         self._on_tick: Callable[[Tick], None] | None = None
+        self._decoder = StateDecoder()
         self._latest: Tick | None = None
         self._subs: list = []
 
@@ -214,8 +216,8 @@ class SimClient:
         force = float(force)
         if not math.isfinite(force):
             force = 0.0  # the node would refuse it anyway
-        self._cmd.data = force
-        (self.force_pub or self._make_publisher()).publish(self._cmd)
+        # as exact CDR bytes: a third of the cost of publishing a message object
+        (self.force_pub or self._make_publisher()).publish(encode_float64(force))
         return force
 
     # ------------------------------------------------------------------ states
@@ -260,8 +262,8 @@ class SimClient:
                 for old in [k for k in q if k < seq]:
                     del q[old]
             raw_js, src_ns = jq.pop(seq)
-            tick = Tick(deserialize_message(raw_js, JointState),
-                        deserialize_message(iq.pop(seq), Float64MultiArray), src_ns)
+            dec = self._decoder
+            tick = Tick(dec.joint_state(raw_js), dec.internal(iq.pop(seq)), src_ns)
             self._latest = tick
             if self._on_tick is not None:
                 self._on_tick(tick)

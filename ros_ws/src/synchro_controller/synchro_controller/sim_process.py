@@ -1,4 +1,5 @@
-"""A simulation node started by the controller, in its own session, watching its parent."""
+"""A simulation node started by the controller, in its own session, watching its parent
+(started as ``python -m synchro_sim_node``, or forked from this process: :mod:`.forked`)."""
 from __future__ import annotations
 
 import os
@@ -9,9 +10,23 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from synchro_msgs_py.side_channels import PARENT_PID_ENV
+from synchro_sim import Params, Stepper
+from synchro_sim_node import simulation_node
+
+from .forked import ForkedProcess, can_fork
 
 #: Where a campaign keeps its simulation node's log and pid file (hidden: the bag tools skip it).
 SIDE_DIR = ".simulation_node"
+
+
+def warm_node_kernels(period_ns: int) -> None:
+    """Load the compiled kernels a simulation node steps with (numba's set-up and the cached
+    kernels: most of a node's start-up CPU), so that nodes forked from here on start with
+    them loaded."""
+    st = Stepper(Params())
+    for k in range(1, 4):
+        st.step_to(k * period_ns * 1e-9, 100.0)
+    st.wire_sample()
 
 
 class SimProcess:
@@ -20,9 +35,11 @@ class SimProcess:
 
     def __init__(self, out_dir: Path, *, namespace: str, mode: str, publish_rate: float,
                  control_rate: float | None = None, sim_args: Sequence[str] = (), log: Callable[[str], None] = print,
-                 owner_check_wait: float | None = None):
+                 owner_check_wait: float | None = None, fork: bool = False):
         """``owner_check_wait``: the node's look for another owner of its topics, s (None: the
-        node's default). 0 only on a ROS domain reserved for this node (see :mod:`.domains`)."""
+        node's default). 0 only on a ROS domain reserved for this node (see :mod:`.domains`).
+        ``fork``: fork the node from this process where that is safe (:mod:`.forked`;
+        warm the simulator's kernels first, so the node starts with them loaded)."""
         self.out_dir = out_dir
         self.log_dir = out_dir / SIDE_DIR
         own = [] if owner_check_wait is None else ["-p", f"owner_check_wait:={float(owner_check_wait)!r}"]
@@ -32,18 +49,24 @@ class SimProcess:
                      "-p", f"control_rate:={(publish_rate if control_rate is None else control_rate)!r}",
                      *own, *sim_args]  # the user's --sim-arg last: it wins
         self.log = log
-        self.proc: subprocess.Popen | None = None
+        self.fork = fork
+        self.proc: subprocess.Popen | ForkedProcess | None = None
 
     def start(self) -> None:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         log = open(self.log_dir / "simulation_node.log", "ab")
-        self.log(f"starting the simulation node: {' '.join(self.argv[1:])}")
+        forked = self.fork and can_fork()
+        self.log(f"starting the simulation node{' (forked)' if forked else ''}: {' '.join(self.argv[1:])}")
         # Own session: a Ctrl-C reaches only us, and we stop the node after closing the
         # bag. PARENT_PID_ENV: the node goes too if we are killed outright. (No
         # preexec_fn: code run between fork and exec is unsafe once DDS threads exist.)
         env = dict(os.environ, **{PARENT_PID_ENV: str(os.getpid())})
-        self.proc = subprocess.Popen(self.argv, stdout=log, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, start_new_session=True, env=env)
+        if forked:  # the node's main in a copy of this process: no interpreter start or imports
+            self.proc = ForkedProcess(simulation_node.main, ["synchro_sim_node", *self.argv[3:]], env=env,
+                                      stdout=log.fileno(), stderr=log.fileno())
+        else:
+            self.proc = subprocess.Popen(self.argv, stdout=log, stderr=subprocess.STDOUT,
+                                         stdin=subprocess.DEVNULL, start_new_session=True, env=env)
         log.close()
         (self.log_dir / "simulation_node.pid").write_text(f"pid {self.proc.pid}\n")
 
