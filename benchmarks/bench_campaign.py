@@ -14,9 +14,12 @@ busy; on a machine shared with other work the speed-up is bounded by the cores i
 whether every summary row (but its wall-clock fields and the bag's folder) and every bag's
 states equal the serial run's.
 
-Every campaign pays the start of its processes (Python, rclpy, the simulation node,
-discovery) once per lane; with runs of a few tenths of a second, as in fig. 5, that
-start-up is a large part of the wall time (Amdahl). ``--repetitions N`` runs the sweep N
+Every campaign pays the start of its processes once per lane (``--jobs 1``: an
+interpreter for the simulation node, its imports and kernels; ``--jobs N``: lanes and
+nodes forked from a process that has loaded them, then rclpy and discovery); with runs of
+a few tenths of a second, as in fig. 5, that start-up is a large part of the wall time
+(Amdahl). For the warm pools the CPU per run is split into the lanes' (runner and
+recorder), the simulation nodes' and the caller's, from ``/proc/<pid>/stat``. ``--repetitions N`` runs the sweep N
 times over (12 N runs), to show how the speed-up grows when the runs dominate.
 
 Usage::

@@ -81,15 +81,54 @@ def same_as_serial(serial, out: Path) -> None:
         assert states(out, name) == states(ref_out, name), name          # bit for bit
 
 
-def test_jobs_equal_serial(serial, tmp_path):
+@pytest.mark.parametrize("jobs, no_fork", [("3", ""), ("2", "1")], ids=["forked", "interpreters"])
+def test_jobs_equal_serial(serial, tmp_path, jobs, no_fork):
+    """Lanes forked from the campaign's process (and nodes from their lanes) or started as
+    fresh interpreters (SYNCHRO_NO_FORK=1): the serial campaign's rows and states either way."""
     out = tmp_path / "bags"
-    rc, log = controller(dict(os.environ), serial[0], out, "--jobs", "3")
+    rc, log = controller(dict(os.environ, SYNCHRO_NO_FORK=no_fork), serial[0], out, "--jobs", jobs)
     assert rc == 0, log
     assert "6 done, 0 left (0 running, 0 failed)" in log
     lanes = list((out / "logs" / "par").glob("lane-*"))
     domains = {int(p.name.rsplit("-", 1)[1]) for p in lanes}
-    assert 1 <= len(lanes) <= 3 and len(domains) == len(lanes) and all(1 <= d <= 101 for d in domains)
+    assert 1 <= len(lanes) <= int(jobs) and len(domains) == len(lanes) and all(1 <= d <= 101 for d in domains)
+    for lane in lanes:
+        assert ("starting the simulation node (forked)" in (lane / "lane.log").read_text()) == (not no_fork)
     same_as_serial(serial, out)
+
+
+FORK_SCRIPT = r"""
+import os, signal, subprocess, sys, time
+from synchro_controller.forked import ForkedProcess, can_fork
+
+def echo(argv):
+    print(os.environ["WHO"], argv[1:], flush=True)
+    for line in sys.stdin:
+        print(line.strip().upper(), flush=True)
+    return 7
+
+def sleeper(argv):
+    time.sleep(60)
+
+assert can_fork()
+a = ForkedProcess(echo, ["echo", "x"], env={"WHO": "a"}, stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+b = ForkedProcess(sleeper, ["sleeper"], env={}, stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+assert a.stdout.readline() == "a ['x']\n"
+a.stdin.write("hello\n")
+assert a.stdout.readline() == "HELLO\n"
+a.stdin.close()             # b, forked after a, holds no copy of a's pipes: a sees the end
+assert a.wait(20) == 7 and a.stdout.read() == ""
+assert b.poll() is None and os.getsid(b.pid) == b.pid      # its own session
+b.send_signal(signal.SIGKILL)
+assert b.wait(20) == -signal.SIGKILL
+print("ok")
+"""
+
+
+def test_forked_processes_keep_their_own_pipes_and_report_exit_codes(tmp_path):
+    p = subprocess.run([sys.executable, "-c", FORK_SCRIPT], capture_output=True, text=True, timeout=120,
+                       env=dict(os.environ, SYNCHRO_NO_FORK=""))
+    assert p.returncode == 0 and p.stdout.strip().endswith("ok"), p.stdout + p.stderr
 
 
 def test_dask_scheduler_equals_serial_survives_a_dying_worker_and_resumes(serial, tmp_path):

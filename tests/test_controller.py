@@ -28,19 +28,24 @@ from mcap.records import Message
 from mcap.stream_reader import StreamReader
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from mcap_ros2.reader import read_ros2_messages
+import rclpy
+from rclpy.context import Context
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
-from std_msgs.msg import Float64, String
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Float64MultiArray, String
 
 from rosutil import Domain, wait_until
 from synchro_bag import compute_metrics, load_run
+from synchro_bag.raw_wait import RawWait
 from synchro_bag.recorder import Recorder
 from synchro_controller.campaign import validate_campaign_dict
 from synchro_controller.laws import make_profile
 from synchro_controller.runner import CampaignRunner
 from synchro_controller.sim_client import SimClient
+from synchro_controller.state_decode import StateDecoder
 from synchro_controller.summary import RunTrace
 from synchro_msgs_py import conversions as conv
 from synchro_msgs_py import qos as cqos
@@ -49,6 +54,7 @@ from synchro_msgs_py.side_channels import (DIAGNOSTIC_NAME, ResetReply, parse_re
                                            reset_reply_text)
 from synchro_sim import Params, Stepper, simulate
 from synchro_sim.profiles import SequenceProfile
+from synchro_sim_node.tick_wire import TickWire
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 JS, INT, CLK, CMD, PHASE = ("/synchro/joint_states", "/synchro/internal", "/clock",
@@ -562,3 +568,63 @@ def test_a_bag_the_recorder_could_not_write_fails_the_run(tmp_path, monkeypatch)
     finally:
         monkeypatch.undo()
         rec.close()
+
+
+# --------------------------------------------------------------------------- the tick loop's parts
+def test_state_views_read_the_bytes_as_rclpy_does():
+    """StateDecoder against rclpy's own deserialization: the node's wire bytes over a run and a
+    run marker of another length (another layout), and padded serialize_message output (not
+    the node's layout: read by rclpy)."""
+    dec = StateDecoder()
+    for frame in ("run_000003", "run_12"):
+        st = Stepper(Params())
+        wire = TickWire(frame)
+        for k in range(1, 60):
+            st.step_to(k * 1e-3, 250.0)
+            tb = wire.fill(st, k * 1_000_000, 250.0)
+            got, ref = dec.joint_state(tb.joint_states), deserialize_message(tb.joint_states, JointState)
+            assert got.header.frame_id == ref.header.frame_id == frame
+            assert (got.header.stamp.sec, got.header.stamp.nanosec) == (ref.header.stamp.sec, ref.header.stamp.nanosec)
+            assert list(got.name) == list(ref.name)
+            for f in ("position", "velocity", "effort"):
+                assert np.array_equal(np.array(getattr(got, f)), np.array(getattr(ref, f)))  # bit for bit
+            gi, ri = dec.internal(tb.internal), deserialize_message(tb.internal, Float64MultiArray)
+            assert np.array_equal(np.array(gi.data), np.array(ri.data))
+            assert [(d.label, d.size, d.stride) for d in gi.layout.dim] == \
+                [(d.label, d.size, d.stride) for d in ri.layout.dim]
+            # what the runner builds from them is the same observation
+            assert conv.observation_from_messages(k, got, "1a", internal=gi) == \
+                conv.observation_from_messages(k, ref, "1a", internal=ri)
+    padded = serialize_message(conv.joint_state_from_outputs(st.outputs(), 5_000_000))
+    assert list(dec.joint_state(padded).position) == list(deserialize_message(padded, JointState).position)
+
+
+def test_raw_wait_takes_every_message_in_order_one_per_ready_subscription():
+    """RawWait over two raw subscriptions on a real graph: every message's exact bytes reach its
+    subscription's callback, in order; between two waits a subscription gives one message."""
+    with Domain() as d:
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=d.id)
+        try:
+            node = rclpy.create_node("raw_wait_test", context=ctx, start_parameter_services=False)
+            qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+            got: dict[str, list] = {"a": [], "b": []}
+            subs = [node.create_subscription(Float64, f"/raw_wait/{k}", lambda m, info, k=k: got[k].append(m),
+                                             qos, raw=True) for k in "ab"]
+            pubs = {k: node.create_publisher(Float64, f"/raw_wait/{k}", qos) for k in "ab"}
+            wait_until(lambda: all(s.get_publisher_count() == 1 for s in subs), 20, "the publishers to match")
+            waiter = RawWait(ctx, lambda: subs)
+            assert waiter.spin_once(timeout_sec=0.05) == 0                    # nothing sent yet
+            sent = {k: [_float64_cdr(i + (10 if k == "b" else 0)) for i in range(5)] for k in "ab"}
+            for i in range(5):
+                for k in "ab":
+                    pubs[k].publish(sent[k][i])
+            deadline = time.monotonic() + 20
+            while sum(map(len, got.values())) < 10 and time.monotonic() < deadline:
+                before = {k: len(v) for k, v in got.items()}
+                assert waiter.spin_once(timeout_sec=0.5) in (0, 1)
+                assert sum(len(v) - before[k] for k, v in got.items()) <= 1   # one message a call
+            assert got == sent                                                # exact bytes, in order
+            node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=ctx)

@@ -24,9 +24,9 @@ setup(
     entry_points={
         "console_scripts": [
             # `ros2 run synchro_controller controller --campaign FILE` after a colcon build
-            "controller = synchro_controller.cli:main",
+            "controller = synchro_controller.cli:console_main",
             # from the project's environment
-            "synchro-controller = synchro_controller.cli:main",
+            "synchro-controller = synchro_controller.cli:console_main",
         ],
     },
 )

@@ -10,8 +10,9 @@ Each topic has one ``raw=True`` subscription, so what goes into the bag is exact
 CDR bytes that came over the wire. The subscription callback (executor thread) stamps
 the receive time (``log_time``, wall clock, as ``ros2 bag record``), takes the DDS
 source timestamp as ``publish_time`` and the publisher's sequence number, hands the
-tuple to a bounded queue and returns; a writer thread owns the
-:class:`~synchro_msgs_py.bag.BagWriter` and drains the queue. When the queue is
+tuple to a bounded queue without waking the writer thread and returns; the writer
+thread owns the :class:`~synchro_msgs_py.bag.BagWriter` and drains the queue at least
+every :data:`WRITER_PERIOD` s. When the queue is
 full the callback waits for room (back-pressure) instead of dropping: every wait is
 counted (``blocked``).
 
@@ -94,6 +95,24 @@ class TopicStats:
 
 
 _MSG, _TOPIC, _OPEN, _CLOSE, _STOP, _META, _ROTATE, _CLOSE_PREV, _REBOUND = range(9)
+#: Longest the writer sleeps (s): messages are handed over without waking it (see _HandOff)
+WRITER_PERIOD = 0.02
+
+
+class _HandOff(queue.Queue):
+    """The hand-over queue. Waking the writer thread for every message (five a lockstep
+    tick) cost more than writing them: messages are put quietly and the writer takes
+    them all when it next looks, at most :data:`WRITER_PERIOD` later; anything else (bag
+    opens and closes, metadata) and a put that has to wait for room wake it at once."""
+
+    def put_quiet(self, item) -> bool:
+        """Put ``item`` without waking the writer; False (nothing put) when the queue is full."""
+        with self.mutex:
+            if 0 < self.maxsize <= self._qsize():
+                return False
+            self._put(item)
+            self.unfinished_tasks += 1
+            return True
 #: error messages kept per bag (the counts are complete)
 MAX_ERROR_MESSAGES = 10
 
@@ -130,7 +149,7 @@ class Recorder:
         self.stats: dict[str, TopicStats] = {}
         self._listeners: dict[str, list[Callable[[bytes, dict], None]]] = {}
         self._gates: dict[str, list[Callable[[bytes, dict], None]]] = {}
-        self._queue: queue.Queue = queue.Queue(maxsize=int(queue_size))
+        self._queue = _HandOff(maxsize=int(queue_size))
         self.queue_size = int(queue_size)
         self.blocked = 0           # callbacks that had to wait for queue room
         self.max_queue = 0         # deepest the queue has been
@@ -232,9 +251,7 @@ class Recorder:
                         stats.reordered = True
                 stats.last_seq = seq
                 item = (_MSG, topic, raw, t, src, seq)
-                try:
-                    q.put_nowait(item)
-                except queue.Full:
+                if not q.put_quiet(item):
                     self.blocked += 1
                     q.put(item)
                 stats.recorded += 1
@@ -434,7 +451,8 @@ class Recorder:
 
         while True:
             try:
-                item = get(timeout=min(0.2, max(1e-3, held[0][0] + hold - time.monotonic())) if held else 0.2)
+                item = get(timeout=min(WRITER_PERIOD, max(1e-3, held[0][0] + hold - time.monotonic()))
+                           if held else WRITER_PERIOD)
             except queue.Empty:
                 item = None
             now = time.monotonic()

@@ -11,6 +11,7 @@ campaign (one line naming the path and the OS error); 128 + N interrupted by sig
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -26,7 +27,7 @@ from .stop_flag import StopFlag
 #: Allowed --jobs (inclusive).
 JOBS_RANGE = (1, 64)
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "console_main", "build_parser"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -149,5 +150,23 @@ def _run_parallel(args, campaign, todo, prior, stop, log) -> int:
                             progress=not args.no_progress, log=log, stop=stop).run()
 
 
+def console_main() -> None:
+    """Console entry point (and ``python -m synchro_controller``): :func:`main`, then exit
+    without the interpreter's teardown.
+
+    By then the campaign has closed its bags, written its summaries and ended its
+    processes; Python's finalization would only tear down the objects of numba, LLVM and
+    rclpy, which took 0.4-0.6 s of a campaign's wall time here. An exception takes the
+    ordinary way out.
+    """
+    rc = main()
+    for f in (sys.stdout, sys.stderr):
+        try:
+            f.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(rc)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()

@@ -20,7 +20,12 @@ lane stops its node and starts one for the new campaign. A lane pool
 (:mod:`.domains`), starts the lane process on it in its own session, and hands it runs
 one at a time. A lane that exits (or is killed) raises :class:`LaneDied` for its run.
 Lanes started together overlap their start-ups: :class:`Lane` with ``wait=False``
-starts the process, :meth:`Lane.wait_ready` waits for its node.
+starts the process, :meth:`Lane.wait_ready` waits for its node. Where it is safe
+(:func:`~synchro_controller.forked.can_fork`: no ROS and no other Python thread here
+yet) the lane process is forked from ours once the simulator's kernels are loaded
+(:func:`warm_kernels`), and the lane forks its node before it starts ROS itself, so
+neither pays an interpreter start, the imports or numba's set-up; otherwise both are
+started as ``python -m``.
 Because a lane keeps its node from run to run, like a serial campaign, its runs are bit
 for bit those of a serial campaign.
 
@@ -31,8 +36,8 @@ domain of 1..101 (lanes here, lanes on Dask workers, the test suite), held until
 and its node are gone, so no other synchro node can be there; and a foreign publisher of the states
 would still fail every run, since the runner checks before each run that ``joint_states``
 and ``internal`` have exactly one publisher. The node is started before the lane sets up
-its own ROS side and loads the replay kernels, which it does while the node boots, and
-the lane waits for the node's services and first state, never a fixed time. Discovery:
+its own ROS side (a node started as ``python -m`` boots while the lane loads its replay
+kernels), and the lane waits for the node's services and first state, never a fixed time. Discovery:
 where the loopback-only profile of :mod:`synchro_msgs_py.discovery` applies (no transport
 set up by the user), a lane and its node use that profile with quicker participant
 announcements (:func:`lane_profile`): with Fast DDS's defaults (5 initial announcements
@@ -349,7 +354,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         send({"ready": False, "error": str(exc)})
         return 1
     finally:
-        runner.shutdown()
+        runner.shutdown(end_ros=True)  # our ROS side ends while the node's does
         rclpy.try_shutdown()
     return 0
 

@@ -1,8 +1,9 @@
 """A pool of warm lanes that a Python caller keeps across campaigns.
 
-Every ``synchro-controller --jobs N`` starts N lanes (a Python process, its simulation
-node, DDS discovery: seconds each) and ends them with the campaign; with runs of a few
-tenths of a second that start-up is most of a short campaign. A :class:`LanePool` starts
+Every ``synchro-controller --jobs N`` starts N lanes (a process, its simulation node,
+DDS discovery: a few tenths of a second each when forked, seconds as fresh interpreters)
+and ends them with the campaign; with runs of a few tenths of a second that start-up is a
+large part of a short campaign. A :class:`LanePool` starts
 its lanes once, all at once, and lends them to every campaign it runs::
 
     with LanePool(2, log_root="bags/logs/lanes") as pool:

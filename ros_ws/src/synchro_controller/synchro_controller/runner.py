@@ -728,11 +728,15 @@ class CampaignRunner:
     def _campaign_info(self) -> dict[str, Any]:
         return campaign_info(self.c, len(self.rows))
 
-    def shutdown(self) -> None:
+    def shutdown(self, *, end_ros: bool | None = None) -> None:
+        """Close the recorder, stop a node started here, destroy our nodes; ``end_ros``: shut
+        rclpy down too (default: if :meth:`open` started it)."""
         rec = getattr(self, "recorder", None)
         if rec is not None:
             rec.close()
-        self._sim.stop()
+        # the node ends its ROS side while we end ours (each takes a few tenths of a second);
+        # stop() below waits for it
+        self._sim.ask_to_stop()
         node = getattr(self, "node", None)
         if node is not None:
             self.srv_executor.shutdown(timeout_sec=1.0)
@@ -740,5 +744,6 @@ class CampaignRunner:
             self.rec_node.destroy_node()
             self.srv_node.destroy_node()
             self.node = None
-            if self._owns_rclpy:
+            if self._owns_rclpy if end_ros is None else end_ros:
                 rclpy.try_shutdown()
+        self._sim.stop()

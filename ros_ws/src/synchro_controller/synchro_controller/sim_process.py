@@ -70,6 +70,12 @@ class SimProcess:
         log.close()
         (self.log_dir / "simulation_node.pid").write_text(f"pid {self.proc.pid}\n")
 
+    def ask_to_stop(self) -> None:
+        """SIGINT to the node, without waiting: it shuts down while we do (then :meth:`stop`)."""
+        p = self.proc
+        if p is not None and p.poll() is None:
+            p.send_signal(signal.SIGINT)
+
     def stop(self) -> None:
         p = self.proc
         if p is None or p.poll() is not None:
