@@ -110,9 +110,10 @@ class _HandOff(queue.Queue):
         with self.mutex:
             if 0 < self.maxsize <= self._qsize():
                 return False
-            self._put(item)
-            self.unfinished_tasks += 1
+            self._put(item)  # (nobody joins this queue: no unfinished-task count)
             return True
+
+
 #: error messages kept per bag (the counts are complete)
 MAX_ERROR_MESSAGES = 10
 
