@@ -64,7 +64,20 @@ from synchro_msgs_py.schemas import schema_and_hash
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-__all__ = ["Recorder", "TopicStats", "contract_topics"]
+__all__ = ["Recorder", "TopicStats", "contract_topics", "process_versions"]
+
+
+_VERSIONS: dict[str, str] = {}
+
+
+def process_versions() -> dict[str, str]:
+    """:func:`~synchro_msgs_py.provenance.package_versions` of this process, looked up once:
+    the installed distributions and two ``git`` commands took 40-100 ms, which every bag
+    paid; the code that runs was loaded when the process started, so its first look is
+    the one that describes it. (A process forked after a look inherits it.)"""
+    if not _VERSIONS:
+        _VERSIONS.update(package_versions())
+    return dict(_VERSIONS)
 
 
 def contract_topics(namespace: str = ct.NAMESPACE) -> list[tuple[str, str, str]]:
@@ -306,7 +319,8 @@ class Recorder:
         if self._recording:
             raise RuntimeError("a bag is already being recorded")
         man = dict(manifest or {})
-        man.setdefault("package_versions", package_versions())  # provenance: the writer takes it as given
+        if "package_versions" not in man:  # provenance: the writer takes it as given
+            man["package_versions"] = process_versions()
         man.setdefault("phase_table_version", PHASE_TABLE_VERSION)  # what the phase labels mean
         man.setdefault("layout", recorded_layout(man))  # which synchronizer the run simulated
         bag = rb.BagWriter(bag_dir, manifest=man, custom_data=custom_data,
@@ -392,7 +406,8 @@ class Recorder:
         if not self._recording:
             raise RuntimeError("no bag is being recorded")
         man = dict(manifest or {})
-        man.setdefault("package_versions", package_versions())
+        if "package_versions" not in man:
+            man["package_versions"] = process_versions()
         bag = rb.BagWriter(bag_dir, manifest=man, custom_data=custom_data,
                            chunk_size=self.chunk_size, schemas=schema_and_hash,
                            max_file_size=max_file_size)

@@ -82,7 +82,7 @@ from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64, String
 
 from synchro_bag.raw_wait import RawWait
-from synchro_bag.recorder import Recorder
+from synchro_bag.recorder import Recorder, process_versions
 from synchro_msgs_py import conversions as conv
 from synchro_msgs_py import topics as ct
 from synchro_msgs_py.discovery import default_to_localhost
@@ -606,6 +606,8 @@ class CampaignRunner:
         if self.c.mode == "lockstep":
             warm_up_replay(self.period_ns)  # at once after start_node (loaded already)
             steps.append(("replay kernels loaded", time.monotonic()))
+        process_versions()  # every bag's provenance, looked up while the node boots
+        steps.append(("versions", time.monotonic()))
         try:
             self.sim.wait_for_node(self.startup_timeout)
         except SimTimeout as exc:
