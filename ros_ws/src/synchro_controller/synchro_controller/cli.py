@@ -11,13 +11,13 @@ campaign (one line naming the path and the OS error); 128 + N interrupted by sig
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 from typing import Sequence
 
 from .campaign import CampaignError, load_campaign
 from .executors import DaskLanes, LocalLanes
+from .forked import exit_now
 from .lane import LaneArgs
 from .parallel import ParallelCampaign
 from .resume import plan_resume
@@ -159,13 +159,7 @@ def console_main() -> None:
     rclpy, which took 0.4-0.6 s of a campaign's wall time here. An exception takes the
     ordinary way out.
     """
-    rc = main()
-    for f in (sys.stdout, sys.stderr):
-        try:
-            f.flush()
-        except (OSError, ValueError):
-            pass
-    os._exit(rc)
+    exit_now(main())
 
 
 if __name__ == "__main__":

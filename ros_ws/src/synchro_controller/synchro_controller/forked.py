@@ -18,6 +18,7 @@ start an interpreter as before.
 """
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 import subprocess
@@ -27,9 +28,10 @@ import time
 import traceback
 from typing import Callable, Mapping, Sequence
 
-__all__ = ["ForkedProcess", "can_fork", "note_ros_started"]
+__all__ = ["ForkedProcess", "can_fork", "exit_now", "note_ros_started"]
 
 _ros_started = False
+_LIBC = ctypes.CDLL(None)
 
 
 def note_ros_started() -> None:
@@ -177,9 +179,19 @@ def _child(target, argv, env, fd_in, fd_out, fd_err, keep) -> None:
         except BaseException:  # noqa: BLE001
             pass
     finally:
-        for f in (sys.stdout, sys.stderr):
-            try:
-                f.flush()
-            except BaseException:  # noqa: BLE001
-                pass
-        os._exit(code)
+        exit_now(code)
+
+
+def exit_now(code: int) -> None:
+    """Flush Python's standard streams and C's stdio (ROS's console logging), then end the
+    process without the interpreter's teardown (``os._exit``)."""
+    for f in (sys.stdout, sys.stderr):
+        try:
+            f.flush()
+        except BaseException:  # noqa: BLE001 - a closed or broken stream: nothing to keep
+            pass
+    try:
+        _LIBC.fflush(None)
+    except BaseException:  # noqa: BLE001
+        pass
+    os._exit(code)
