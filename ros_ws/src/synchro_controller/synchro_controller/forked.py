@@ -19,6 +19,7 @@ start an interpreter as before.
 from __future__ import annotations
 
 import ctypes
+import gc
 import os
 import signal
 import subprocess
@@ -154,6 +155,9 @@ class ForkedProcess:
 def _child(target, argv, env, fd_in, fd_out, fd_err, keep) -> None:
     code = 1
     try:
+        # what the parent made is never garbage here: the collector leaves it alone, so it
+        # does not write to (and copy) every page it shares with the parent
+        gc.freeze()
         os.setsid()  # own session: a Ctrl-C at the terminal reaches only the parent
         null = os.open(os.devnull, os.O_RDWR)
         for fd, std in ((fd_in, 0), (fd_out, 1), (fd_err, 2)):
