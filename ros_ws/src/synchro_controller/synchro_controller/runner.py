@@ -203,10 +203,11 @@ class CampaignRunner:
         else:
             self._owns_rclpy = False
         # The tick loop spins no executor: a wait set over the recorder's raw
-        # subscriptions (RawWait) sleeps until a message comes and takes every message
-        # waiting (rclpy's executors rebuild a wait set of every entity and run one
-        # callback per spin: with five messages a tick that was most of the runner's
-        # CPU). The controller node only publishes commands. The service clients
+        # subscriptions (RawWait) sleeps until a message comes and takes the messages in
+        # the order an executor would, without an executor's machinery around each one
+        # (rebuilding a wait set of every entity, a task per callback: with five messages
+        # a tick that was most of the runner's CPU). The controller node only publishes
+        # commands. The service clients
         # (parameters, reset) live on their own node and executor, used between ticks
         # only; messages that arrive meanwhile wait in the DDS reader queues. No
         # parameter services and no default QoS-event handlers on our nodes.
