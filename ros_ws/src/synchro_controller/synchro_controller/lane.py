@@ -62,7 +62,6 @@ from typing import Any, Sequence
 import rclpy
 from rclpy.signals import SignalHandlerOptions
 
-from synchro_bag.recorder import process_versions
 from synchro_msgs_py.discovery import LOCALHOST_PROFILE, PROFILE_ENVS, default_to_localhost
 
 from .campaign import CampaignError, load_campaign
@@ -268,11 +267,10 @@ class Lane:
 
 def warm_kernels() -> None:
     """Load the compiled kernels of a lockstep lane's node and replay (numba's set-up and
-    the cached kernels; about 1 s of CPU the first time in a process, nothing after), and
-    look up the provenance every bag carries (:func:`~synchro_bag.recorder.process_versions`)."""
+    the cached kernels; about 1 s of CPU the first time in a process, nothing after).
+    (Each lane looks up its bags' provenance itself, while its node starts.)"""
     warm_node_kernels(WARM_PERIOD_NS)
     warm_up_replay(WARM_PERIOD_NS)
-    process_versions()
 
 
 def _forked_main(argv: list[str]) -> int:
