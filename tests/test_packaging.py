@@ -36,7 +36,8 @@ KEYS = {"numpy": "python3-numpy", "yaml": "python3-yaml", "matplotlib": "python3
         "dask": "python3-dask", "SALib": "python3-salib", "pyarrow": "python3-pyarrow", "pymoo": "python3-pymoo",
         "distributed": "python3-distributed"}
 ROS = {"rclpy", "std_msgs", "sensor_msgs", "diagnostic_msgs", "rosgraph_msgs", "std_srvs", "rcl_interfaces",
-       "builtin_interfaces", "synchro_bag"}  # synchro_bag: the workspace's own (the recorder)
+       "builtin_interfaces", "synchro_bag",  # synchro_bag: the workspace's own (the recorder)
+       "synchro_sim_node"}  # the workspace's own: the controller forks its nodes from their main
 
 
 # ---------------------------------------------------------------------------------------------- imports
