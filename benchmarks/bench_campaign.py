@@ -3,7 +3,9 @@
 Runs ``synchro-controller --campaign ros_ws/src/synchro_controller/config/fig5_sweep.yaml``
 
 * ``--jobs 1``: the baseline, one node, the runs one after another;
-* ``--jobs 2``: two lanes, each with its own node on its own ROS domain;
+* ``--jobs 2``: two lanes, each with its own node on its own ROS domain (and once more
+  with ``SYNCHRO_NO_FORK=1``: lanes and nodes started as fresh interpreters, to show what
+  forking them saves);
 * ``--scheduler``: a local ``dask scheduler`` with 2 ``dask worker`` processes (one thread
   each), started here, the runs as Dask tasks;
 
@@ -63,13 +65,14 @@ def _children_cpu() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
-def run(campaign: Path, out: Path, *extra: str) -> float:
+def run(campaign: Path, out: Path, *extra: str, env: dict | None = None) -> float:
     """Wall time of one campaign; its CPU time (every process it started) goes to CPU[out.name]."""
     cpu0 = _children_cpu()
     t0 = time.perf_counter()
     p = subprocess.run([sys.executable, "-m", "synchro_controller", "--campaign", str(campaign),
                         "--output", str(out), "--no-progress", *extra],
-                       stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=1800)
+                       stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=1800,
+                       env=None if env is None else dict(os.environ, **env))
     wall = time.perf_counter() - t0
     CPU[out.name] = _children_cpu() - cpu0
     if p.returncode != 0:
@@ -142,7 +145,8 @@ def run_warm(pool: LanePool, campaign: Path, out: Path) -> float:
     return wall
 
 
-LABELS = {"jobs1": "--jobs 1 (baseline)", "jobs2": "--jobs 2", "dask2": "dask, 2 workers",
+LABELS = {"jobs1": "--jobs 1 (baseline)", "jobs2": "--jobs 2", "jobs2i": "--jobs 2 (no fork)",
+          "dask2": "dask, 2 workers",
           "warm1": "pool of 1 lane (warm)", "warm2": "pool of 2 lanes (warm)",
           "daskw": "dask, 2 workers (warm)"}
 
@@ -183,9 +187,10 @@ def main(argv=None) -> int:
             pool.up(campaign)  # the lane start a warm campaign does not pay
             starts[key] = time.perf_counter() - t0
         for i in range(args.rounds):
-            for key, extra in (("jobs1", ("--jobs", "1")), ("jobs2", ("--jobs", "2"))):
+            for key, extra, env in (("jobs1", ("--jobs", "1"), None), ("jobs2", ("--jobs", "2"), None),
+                                    ("jobs2i", ("--jobs", "2"), {"SYNCHRO_NO_FORK": "1"})):
                 out = tmp / f"{key}-{i}"
-                keep(key, out, run(campaign, out, *extra))
+                keep(key, out, run(campaign, out, *extra, env=env))
             for key, pool in (("warm1", pool1), ("warm2", pool2)):
                 out = tmp / f"{key}-{i}"
                 keep(key, out, run_warm(pool, campaign, out))
@@ -205,14 +210,16 @@ def main(argv=None) -> int:
     print(f"fig. 5 sweep, {n} lockstep runs, each {sum(r['ticks'] for r in ref_rows) / n:.0f} ticks on average; "
           f"{os.cpu_count()} cores, load average (1/5/15 min) {load0[0]:.1f}/{load0[1]:.1f}/{load0[2]:.1f} "
           f"at start, {load1[0]:.1f}/{load1[1]:.1f}/{load1[2]:.1f} at end; fastest of {args.rounds} round(s):")
-    for k in ("jobs1", "jobs2", "dask2", "warm1", "warm2", "daskw"):
+    for k in ("jobs1", "jobs2", "jobs2i", "dask2", "warm1", "warm2", "daskw"):
         base = "warm1" if k == "warm2" else "jobs1"
         speed = walls[base] / walls[k]
         eq = f", summary and states identical: {same[k]}"
         cpu = (f", CPU {cpu_best[k]:6.2f} s = {cpu_best[k] / walls[k]:.2f} cores busy" if not k.startswith("dask")
                else ", CPU on the workers")
         print(f"  {LABELS[k]:24s} {walls[k]:7.2f} s wall  {speed:4.2f}x vs {LABELS[base].split(' (')[0]}{cpu}{eq}")
-    per = "; ".join(f"{LABELS[k].split(' (')[0]} {1e3 * cpu_best[k] / n:.0f}" for k in ("jobs1", "jobs2", "warm1", "warm2"))
+    short = {"jobs1": "--jobs 1", "jobs2": "--jobs 2", "jobs2i": "--jobs 2 no fork", "warm1": "pool of 1",
+             "warm2": "pool of 2"}
+    per = "; ".join(f"{v} {1e3 * cpu_best[k] / n:.0f}" for k, v in short.items())
     print(f"  CPU per run, every process of the campaign (ms): {per}")
     for k in ("warm1", "warm2"):
         p = parts_best.get(k, {})
