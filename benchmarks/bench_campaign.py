@@ -16,9 +16,9 @@ busy; on a machine shared with other work the speed-up is bounded by the cores i
 whether every summary row (but its wall-clock fields and the bag's folder) and every bag's
 states equal the serial run's.
 
-Every campaign pays the start of its processes once per lane (``--jobs 1``: an
-interpreter for the simulation node, its imports and kernels; ``--jobs N``: lanes and
-nodes forked from a process that has loaded them, then rclpy and discovery); with runs of
+Every campaign pays the start of its processes once per lane (nodes, and with ``--jobs N``
+lanes, forked from a process that has loaded the kernels, then rclpy and discovery; the
+serial node also waits out its 1 s owner check on the caller's domain); with runs of
 a few tenths of a second, as in fig. 5, that start-up is a large part of the wall time
 (Amdahl). For the warm pools the CPU per run is split into the lanes' (runner and
 recorder), the simulation nodes' and the caller's, from ``/proc/<pid>/stat``. ``--repetitions N`` runs the sweep N

@@ -108,7 +108,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     runner = CampaignRunner(campaign, output=args.output, connect=args.connect,
                             namespace=args.namespace, sim_node=args.sim_node,
                             progress=not args.no_progress, stop=stop, sim_args=args.sim_arg,
-                            startup_timeout=args.startup_timeout, log=log, runs=todo, prior_rows=prior)
+                            startup_timeout=args.startup_timeout, log=log, runs=todo, prior_rows=prior,
+                            fork_node=True)
     existing = [] if args.resume else runner.existing_outputs()
     if existing:
         stop.restore()
@@ -119,6 +120,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if parallel:
             return _run_parallel(args, campaign, todo, prior, stop, log)
+        runner.start_node()  # forked from this process where that is safe, before ROS starts here
         rc = runner.run()
         if runner.error_line:
             print(f"synchro-controller: {runner.error_line}", file=sys.stderr)
