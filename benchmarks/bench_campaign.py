@@ -3,7 +3,9 @@
 Runs ``synchro-controller --campaign ros_ws/src/synchro_controller/config/fig5_sweep.yaml``
 
 * ``--jobs 1``: the baseline, one node, the runs one after another;
-* ``--jobs 2``: two lanes, each with its own node on its own ROS domain;
+* ``--jobs 2``: two lanes, each with its own node on its own ROS domain (and once more
+  with ``SYNCHRO_NO_FORK=1``: lanes and nodes started as fresh interpreters, to show what
+  forking them saves);
 * ``--scheduler``: a local ``dask scheduler`` with 2 ``dask worker`` processes (one thread
   each), started here, the runs as Dask tasks;
 
@@ -14,9 +16,12 @@ busy; on a machine shared with other work the speed-up is bounded by the cores i
 whether every summary row (but its wall-clock fields and the bag's folder) and every bag's
 states equal the serial run's.
 
-Every campaign pays the start of its processes (Python, rclpy, the simulation node,
-discovery) once per lane; with runs of a few tenths of a second, as in fig. 5, that
-start-up is a large part of the wall time (Amdahl). ``--repetitions N`` runs the sweep N
+Every campaign pays the start of its processes once per lane (nodes, and with ``--jobs N``
+lanes, forked from a process that has loaded the kernels, then rclpy and discovery; the
+serial node also waits out its 1 s owner check on the caller's domain); with runs of
+a few tenths of a second, as in fig. 5, that start-up is a large part of the wall time
+(Amdahl). For the warm pools the CPU per run is split into the lanes' (runner and
+recorder), the simulation nodes' and the caller's, from ``/proc/<pid>/stat``. ``--repetitions N`` runs the sweep N
 times over (12 N runs), to show how the speed-up grows when the runs dominate.
 
 Usage::
@@ -60,13 +65,14 @@ def _children_cpu() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
-def run(campaign: Path, out: Path, *extra: str) -> float:
+def run(campaign: Path, out: Path, *extra: str, env: dict | None = None) -> float:
     """Wall time of one campaign; its CPU time (every process it started) goes to CPU[out.name]."""
     cpu0 = _children_cpu()
     t0 = time.perf_counter()
     p = subprocess.run([sys.executable, "-m", "synchro_controller", "--campaign", str(campaign),
                         "--output", str(out), "--no-progress", *extra],
-                       stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=1800)
+                       stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=1800,
+                       env=None if env is None else dict(os.environ, **env))
     wall = time.perf_counter() - t0
     CPU[out.name] = _children_cpu() - cpu0
     if p.returncode != 0:
@@ -115,22 +121,32 @@ def pool_pids(pool: LanePool) -> list[int]:
     return out
 
 
+#: CPU of each kind of process of a warm campaign, s: {out.name: {"lanes", "nodes", "caller"}}
+PARTS: dict[str, dict[str, float]] = {}
+
+
 def run_warm(pool: LanePool, campaign: Path, out: Path) -> float:
-    """Wall time of one campaign on a pool that is up; its CPU (lanes, nodes, this process) to CPU."""
+    """Wall time of one campaign on a pool that is up; its CPU (lanes, nodes, this process) to
+    CPU, and split by kind of process to PARTS."""
     pids = pool_pids(pool)
-    c0, s0 = proc_cpu(pids), resource.getrusage(resource.RUSAGE_SELF)
+    lanes = [p for p in pool.lane_pids() if p]
+    nodes = [p for p in pids if p not in lanes]
+    l0, n0, s0 = proc_cpu(lanes), proc_cpu(nodes), resource.getrusage(resource.RUSAGE_SELF)
     t0 = time.perf_counter()
     rc = pool.run_campaign(campaign, out, log=lambda _s: None)
     wall = time.perf_counter() - t0
     s1 = resource.getrusage(resource.RUSAGE_SELF)
-    CPU[out.name] = proc_cpu(pids) - c0 + (s1.ru_utime + s1.ru_stime) - (s0.ru_utime + s0.ru_stime)
+    PARTS[out.name] = {"lanes": proc_cpu(lanes) - l0, "nodes": proc_cpu(nodes) - n0,
+                       "caller": (s1.ru_utime + s1.ru_stime) - (s0.ru_utime + s0.ru_stime)}
+    CPU[out.name] = sum(PARTS[out.name].values())
     if rc != 0 or pool_pids(pool) != pids:
         sys.exit(f"bench_campaign: the warm campaign on {len(pool.lanes)} lane(s) failed (code {rc}) "
                  f"or started a lane")
     return wall
 
 
-LABELS = {"jobs1": "--jobs 1 (baseline)", "jobs2": "--jobs 2", "dask2": "dask, 2 workers",
+LABELS = {"jobs1": "--jobs 1 (baseline)", "jobs2": "--jobs 2", "jobs2i": "--jobs 2 (no fork)",
+          "dask2": "dask, 2 workers",
           "warm1": "pool of 1 lane (warm)", "warm2": "pool of 2 lanes (warm)",
           "daskw": "dask, 2 workers (warm)"}
 
@@ -154,9 +170,13 @@ def main(argv=None) -> int:
     walls: dict[str, float] = {}
     cpu_best: dict[str, float] = {}
 
+    parts_best: dict[str, dict[str, float]] = {}
+
     def keep(key: str, out: Path, wall: float) -> None:
         if key not in walls or wall < walls[key]:
             walls[key], cpu_best[key] = wall, CPU[out.name]
+            if out.name in PARTS:
+                parts_best[key] = PARTS[out.name]
         outs.setdefault(key, []).append(out)
 
     outs: dict[str, list[Path]] = {}
@@ -167,9 +187,10 @@ def main(argv=None) -> int:
             pool.up(campaign)  # the lane start a warm campaign does not pay
             starts[key] = time.perf_counter() - t0
         for i in range(args.rounds):
-            for key, extra in (("jobs1", ("--jobs", "1")), ("jobs2", ("--jobs", "2"))):
+            for key, extra, env in (("jobs1", ("--jobs", "1"), None), ("jobs2", ("--jobs", "2"), None),
+                                    ("jobs2i", ("--jobs", "2"), {"SYNCHRO_NO_FORK": "1"})):
                 out = tmp / f"{key}-{i}"
-                keep(key, out, run(campaign, out, *extra))
+                keep(key, out, run(campaign, out, *extra, env=env))
             for key, pool in (("warm1", pool1), ("warm2", pool2)):
                 out = tmp / f"{key}-{i}"
                 keep(key, out, run_warm(pool, campaign, out))
@@ -189,13 +210,21 @@ def main(argv=None) -> int:
     print(f"fig. 5 sweep, {n} lockstep runs, each {sum(r['ticks'] for r in ref_rows) / n:.0f} ticks on average; "
           f"{os.cpu_count()} cores, load average (1/5/15 min) {load0[0]:.1f}/{load0[1]:.1f}/{load0[2]:.1f} "
           f"at start, {load1[0]:.1f}/{load1[1]:.1f}/{load1[2]:.1f} at end; fastest of {args.rounds} round(s):")
-    for k in ("jobs1", "jobs2", "dask2", "warm1", "warm2", "daskw"):
+    for k in ("jobs1", "jobs2", "jobs2i", "dask2", "warm1", "warm2", "daskw"):
         base = "warm1" if k == "warm2" else "jobs1"
         speed = walls[base] / walls[k]
         eq = f", summary and states identical: {same[k]}"
         cpu = (f", CPU {cpu_best[k]:6.2f} s = {cpu_best[k] / walls[k]:.2f} cores busy" if not k.startswith("dask")
                else ", CPU on the workers")
         print(f"  {LABELS[k]:24s} {walls[k]:7.2f} s wall  {speed:4.2f}x vs {LABELS[base].split(' (')[0]}{cpu}{eq}")
+    short = {"jobs1": "--jobs 1", "jobs2": "--jobs 2", "jobs2i": "--jobs 2 no fork", "warm1": "pool of 1",
+             "warm2": "pool of 2"}
+    per = "; ".join(f"{v} {1e3 * cpu_best[k] / n:.0f}" for k, v in short.items())
+    print(f"  CPU per run, every process of the campaign (ms): {per}")
+    for k in ("warm1", "warm2"):
+        p = parts_best.get(k, {})
+        print(f"    {LABELS[k]:22s} lanes (runner, recorder) {1e3 * p.get('lanes', 0) / n:4.0f} ms, "
+              f"simulation nodes {1e3 * p.get('nodes', 0) / n:4.0f} ms, caller {1e3 * p.get('caller', 0) / n:3.0f} ms")
     print(f"  lane start (not in the warm figures): 1 lane {starts['warm1']:.2f} s, 2 lanes at once "
           f"{starts['warm2']:.2f} s; local dask cluster start-up (in none): {cluster_start:.2f} s")
     cold, warm = walls["jobs1"] / walls["jobs2"], walls["warm1"] / walls["warm2"]
@@ -205,7 +234,8 @@ def main(argv=None) -> int:
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps({
-            "runs": n, "rounds": args.rounds, "wall_s": walls, "cpu_s": cpu_best, "lane_start_s": starts,
+            "runs": n, "rounds": args.rounds, "wall_s": walls, "cpu_s": cpu_best, "cpu_parts_s": parts_best,
+            "lane_start_s": starts,
             "cluster_start_s": cluster_start, "load_average_start": load0, "load_average_end": load1,
             "speedup_cold": cold, "speedup_warm": warm, "identical": same}, indent=2))
     return 0 if all(same.values()) else 1
