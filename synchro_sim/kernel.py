@@ -7,6 +7,15 @@ and the vibration study runs 200 simulations: interpreted, one right-hand
 side took ~30 us; compiled it takes well under 1 us. The tests check every
 law against its formula (tests/test_sim_physics.py). Results are identical
 run to run (no fast-math, fixed operation order).
+
+The functions of the substep loop are compiled with ``_nrt=False``: numba
+then passes arrays between them without reference counting. With it, every
+call increfs and decrefs each array argument and every slice (atomic
+operations, about 30 per right-hand side), which cost more than the
+arithmetic. They allocate nothing: the entry points allocate the scratch once
+per call and pass it down. A function that allocates (open_loop_force's
+np.interp) says ``_nrt=True`` so that it keeps the runtime when called from them.
+benchmarks/bench_kernel.py shows where the loop's time goes.
 """
 from __future__ import annotations
 
@@ -39,7 +48,7 @@ def pack_params(p, k_vt: float, k_sq: float, t_pre: float = 0.0, detent=(0.0, 0.
     ])
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def sleeve_motion(w0, amp, om, phase, t):
     """Prescribed sleeve angle, speed, acceleration: omega_s = w0 + amp sin(om t + phase), theta_s(0) = 0."""
     if amp == 0.0:
@@ -51,13 +60,12 @@ def sleeve_motion(w0, amp, om, phase, t):
     return w0 * t + amp / om * (math.cos(phase) - math.cos(ph)), w0 + amp * math.sin(ph), amp * om * math.cos(ph)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _sleeve(pa, t):
     return sleeve_motion(pa[_W0], pa[_AMP], pa[_OM], pa[_PH], t)
 
 
-@njit(cache=True)
-def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, powers, aux):
+def _evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, powers, aux):
     """Fill ``acc`` (5), ``lam`` (m), ``powers`` (9) and ``aux`` (3) at one state.
 
     ``aux`` = (squeeze-film force, viscous torque, mixed-friction torque).
@@ -150,7 +158,11 @@ def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, p
     aux[2] = t_mix
 
 
-@njit(cache=True)
+evaluate = njit(cache=True, _nrt=False)(_evaluate)
+_evaluate_inline = njit(_nrt=False, inline="always")(_evaluate)  # rk4's one call site
+
+
+@njit(cache=True, _nrt=False)
 def rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
         acc_end, lam_end, pw_end, aux_end, work):
     """One projected RK4 substep from (q, v, e) at t to qn, vn, en at t + h.
@@ -159,6 +171,20 @@ def rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c,
     at the new state (events and outputs need it; it costs one more
     right-hand side and saves a second call from Python). ``work`` is scratch
     of WORK_SIZE (no allocation per substep).
+    """
+    _rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
+         acc_end, lam_end, pw_end, aux_end, work, False)
+
+
+def _rk4_py(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
+         acc_end, lam_end, pw_end, aux_end, work, have1):
+    """rk4(); ``have1``: work[0:5] and work[50:59] already hold the first stage's acc and powers
+    (the evaluation at (t, q, v)), which is then not repeated.
+
+    The five right-hand sides (four stages and the new state) come from one
+    call site in a loop, so that evaluate is inlined once (and this into
+    advance's one call site: the call with its ~30 arrays costs about as much
+    as a right-hand side).
     """
     m = lg.shape[0]
     a1 = work[0:5]
@@ -179,33 +205,44 @@ def rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c,
     lam = work[89:89 + m]
     imp = work[89 + m:89 + 2 * m]
     rqv = work[89 + 2 * m:89 + 4 * m]
-    evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, a1, lam, p1, aux)
     hh = 0.5 * h
-    for i in range(5):
-        q2[i] = q[i] + hh * v[i]
-        v2[i] = v[i] + hh * a1[i]
-    evaluate(t + hh, q2, v2, force, pa, flags, P, pg, L, lg, fj, fkind, fw, a2, lam, p2, aux)
-    for i in range(5):
-        q3[i] = q[i] + hh * v2[i]
-        v3[i] = v[i] + hh * a2[i]
-    evaluate(t + hh, q3, v3, force, pa, flags, P, pg, L, lg, fj, fkind, fw, a3, lam, p3, aux)
-    for i in range(5):
-        q4[i] = q[i] + h * v3[i]
-        v4[i] = v[i] + h * a3[i]
-    evaluate(t + h, q4, v4, force, pa, flags, P, pg, L, lg, fj, fkind, fw, a4, lam, p4, aux)
-    h6 = h / 6.0
-    for i in range(5):
-        qn[i] = q[i] + h6 * (v[i] + 2.0 * v2[i] + 2.0 * v3[i] + v4[i])
-        vn[i] = v[i] + h6 * (a1[i] + 2.0 * a2[i] + 2.0 * a3[i] + a4[i])
-    for i in range(9):
-        en[i] = e[i] + h6 * (p1[i] + 2.0 * p2[i] + 2.0 * p3[i] + p4[i])
-    tn = t + h
-    project(tn, qn, vn, pa, G, phi, c, S, imp, rqv)
-    evaluate(tn, qn, vn, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc_end, lam_end, pw_end, aux_end)
+    for stage in range(1 if have1 else 0, 5):
+        if stage == 0:
+            ts, qs, vs, a_out, lam_out, p_out, aux_out = t, q, v, a1, lam, p1, aux
+        elif stage == 1:
+            for i in range(5):
+                q2[i] = q[i] + hh * v[i]
+                v2[i] = v[i] + hh * a1[i]
+            ts, qs, vs, a_out, lam_out, p_out, aux_out = t + hh, q2, v2, a2, lam, p2, aux
+        elif stage == 2:
+            for i in range(5):
+                q3[i] = q[i] + hh * v2[i]
+                v3[i] = v[i] + hh * a2[i]
+            ts, qs, vs, a_out, lam_out, p_out, aux_out = t + hh, q3, v3, a3, lam, p3, aux
+        elif stage == 3:
+            for i in range(5):
+                q4[i] = q[i] + h * v3[i]
+                v4[i] = v[i] + h * a3[i]
+            ts, qs, vs, a_out, lam_out, p_out, aux_out = t + h, q4, v4, a4, lam, p4, aux
+        else:
+            h6 = h / 6.0
+            for i in range(5):
+                qn[i] = q[i] + h6 * (v[i] + 2.0 * v2[i] + 2.0 * v3[i] + v4[i])
+                vn[i] = v[i] + h6 * (a1[i] + 2.0 * a2[i] + 2.0 * a3[i] + a4[i])
+            for i in range(9):
+                en[i] = e[i] + h6 * (p1[i] + 2.0 * p2[i] + 2.0 * p3[i] + p4[i])
+            tn = t + h
+            _project_inline(tn, qn, vn, pa, G, phi, c, S, imp, rqv)
+            ts, qs, vs, a_out, lam_out, p_out, aux_out = tn, qn, vn, acc_end, lam_end, pw_end, aux_end
+        _evaluate_inline(ts, qs, vs, force, pa, flags, P, pg, L, lg, fj, fkind, fw, a_out, lam_out, p_out,
+                         aux_out)
 
 
-@njit(cache=True)
-def project(t, q, v, pa, G, phi, c, S, imp, rqv):
+_rk4 = njit(cache=True, _nrt=False)(_rk4_py)
+_rk4_inline = njit(_nrt=False, inline="always")(_rk4_py)
+
+
+def _project(t, q, v, pa, G, phi, c, S, imp, rqv):
     """In place: M-orthogonal projection of (q, v) onto Phi = 0, dPhi/dt = 0.
 
     Exact in one step because the rows are linear; on entry into a sub-phase
@@ -243,7 +280,11 @@ def project(t, q, v, pa, G, phi, c, S, imp, rqv):
         imp[i] = s
 
 
-@njit(cache=True)
+project = njit(cache=True, _nrt=False)(_project)
+_project_inline = njit(_nrt=False, inline="always")(_project)
+
+
+@njit(cache=True, _nrt=False, inline="always")  # small, and called at every substep
 def event_values(rows, rows2, use_min, q, v, lam, force, g):
     """Event functions (linear rows, see synchro_sim.events) into ``g``."""
     m = lam.shape[0]
@@ -264,86 +305,168 @@ def event_values(rows, rows2, use_min, q, v, lam, force, g):
         g[r] = s
 
 
+#: Scratch of advance() besides its substep's WORK_SIZE: the new and the trial state (q, v, e: 19 each) and
+#: the trial evaluation (acc 5, powers 9, aux 3), plus 2 ne event values and m multipliers.
+ADVANCE_FIXED = 2 * 19 + 5 + 9 + 3 + WORK_SIZE
+
+
 @njit(cache=True)
-def advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
-            rows, rows2, use_min, tol, acc, lam, pw, aux):
+def advance_scratch(ne, m):
+    """Scratch for advance() with ``ne`` event functions and ``m`` multipliers (allocate once, reuse)."""
+    return np.empty(ADVANCE_FIXED + 2 * ne + m)
+
+
+@njit(cache=True, _nrt=False)
+def _copy(dst, src):
+    for i in range(dst.shape[0]):
+        dst[i] = src[i]
+
+
+#: How far the evaluation in advance()'s ``acc``/``pw`` on entry can stand for its first substep's first
+#: stage, the right-hand side at (t0, q, v, force): not at all, at (q, v, force) but perhaps another time
+#: (enough when the sleeve's acceleration, the only use of t, is 0 for all t), or at exactly t0.
+EVAL_NONE, EVAL_STATE, EVAL_EXACT = range(3)
+_STEP, _TRY, _LAND = range(3)
+
+
+def _advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
+             rows, rows2, use_min, tol, out, scratch, fresh):
     """Advance (q, v, e, g) in place by ``n`` equal substeps to ``t_target``.
 
     Stops at the first event (a function of ``g`` turning >= 0), located by
     re-integrating the substep with an Illinois search on its length until the
     bracket is below ``tol``; the state is that of the upper bracket end.
-    ``acc``, ``lam``, ``pw``, ``aux`` receive the evaluation at the returned
-    state. Returns (time reached, index of the event fired or -1).
+    ``out`` = acc(5) | lam(m) | powers(9) | aux(3) receives the evaluation at
+    the returned state. ``scratch``: from advance_scratch. ``fresh``
+    (EVAL_*): what the acc and powers in ``out`` are on entry.
+
+    A substep's first stage is the right-hand side at its start, which the
+    previous substep has evaluated at its end (same state, same force, and
+    the same time: both are t + h); the search's re-integrations start from
+    the same state. That evaluation is taken over instead of repeated, which
+    gives the same numbers.
+
+    Returns (time reached, index of the event fired or -1, EVAL_EXACT if the
+    evaluation left in ``out`` was made at exactly the time reached, else EVAL_STATE).
     """
     h = (t_target - t0) / n
     ne = g.shape[0]
-    qn = np.empty(5)
-    vn = np.empty(5)
-    en = np.empty(9)
-    gn = np.empty(ne)
-    qt = np.empty(5)
-    vt = np.empty(5)
-    et = np.empty(9)
-    gt = np.empty(ne)
-    acc_t = np.empty(5)
-    lam_t = np.empty(lam.shape[0])
-    pw_t = np.empty(9)
-    aux_t = np.empty(3)
-    work = np.empty(WORK_SIZE)
+    m = lg.shape[0]
+    acc = out[0:5]
+    lam = out[5:5 + m]
+    pw = out[5 + m:14 + m]
+    aux = out[14 + m:17 + m]
+    qn = scratch[0:5]
+    vn = scratch[5:10]
+    en = scratch[10:19]
+    qt = scratch[19:24]
+    vt = scratch[24:29]
+    et = scratch[29:38]
+    acc_t = scratch[38:43]
+    pw_t = scratch[43:52]
+    aux_t = scratch[52:55]
+    work = scratch[55:55 + WORK_SIZE]
+    a1 = work[0:5]  # the first stage's acc and powers, in _rk4's layout of work
+    p1 = work[50:59]
+    o = ADVANCE_FIXED
+    gn = scratch[o:o + ne]
+    gt = scratch[o + ne:o + 2 * ne]
+    lam_t = scratch[o + 2 * ne:o + 2 * ne + m]
+    have1 = fresh == EVAL_EXACT or (fresh == EVAL_STATE and pa[_AMP] == 0.0)  # sleeve_motion: 0 if amp == 0
+    exact = False
     t = t0
-    for k in range(n):
-        rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
-            acc, lam, pw, aux, work)
-        event_values(rows, rows2, use_min, qn, vn, lam, force, gn)
-        fired = -1
-        best = h
-        for r in range(ne):
-            if g[r] < 0.0 <= gn[r]:
-                lo = 0.0
-                hi = h
-                glo = g[r]
-                ghi = gn[r]
-                side = 0
-                while hi - lo > tol:
+    k = 0
+    # One _rk4 call site (inlined once): each pass integrates from (t, q, v, e) either the substep (_STEP),
+    # a trial of the event search on its length (_TRY) or the substep up to the event found (_LAND).
+    mode = _STEP
+    fired = -1
+    best = h
+    r = 0
+    searching = False
+    lo = hi = glo = ghi = tau = 0.0
+    side = 0
+    while True:
+        if mode == _STEP:
+            if have1:
+                _copy(a1, acc)
+                _copy(p1, pw)
+            hc, oq, ov, oe, oacc, olam, opw, oaux, og, have = h, qn, vn, en, acc, lam, pw, aux, gn, have1
+        elif mode == _TRY:
+            hc, oq, ov, oe, oacc, olam, opw, oaux, og, have = tau, qt, vt, et, acc_t, lam_t, pw_t, aux_t, gt, True
+        else:
+            hc, oq, ov, oe, oacc, olam, opw, oaux, og, have = best, qn, vn, en, acc, lam, pw, aux, gn, True
+        _rk4_inline(t, q, v, e, hc, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, oq, ov, oe,
+                    oacc, olam, opw, oaux, work, have)
+        event_values(rows, rows2, use_min, oq, ov, olam, force, og)
+        if mode == _LAND:
+            _copy(q, qn)
+            _copy(v, vn)
+            _copy(e, en)
+            _copy(g, gn)
+            return t + best, fired, EVAL_EXACT  # _rk4 evaluated at t + best
+        if mode == _STEP:  # the rows that cross zero in this substep are searched in turn
+            fired = -1
+            best = h
+            r = -1
+            searching = False
+        elif gt[r] >= 0.0:  # the Illinois step of row r's search
+            hi = tau
+            ghi = gt[r]
+            if side == 1:
+                glo *= 0.5
+            side = 1
+        else:
+            lo = tau
+            glo = gt[r]
+            if side == -1:
+                ghi *= 0.5
+            side = -1
+        mode = _STEP
+        while True:  # the next trial of row r, or the next row that crosses, or the end of the substep
+            if searching:
+                if hi - lo > tol:
                     tau = hi - ghi * (hi - lo) / (ghi - glo) if ghi != glo else 0.5 * (lo + hi)
                     span = hi - lo
                     if tau < lo + 0.01 * span:
                         tau = lo + 0.01 * span
                     if tau > hi - 0.01 * span:
                         tau = hi - 0.01 * span
-                    rk4(t, q, v, e, tau, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
-                        qt, vt, et, acc_t, lam_t, pw_t, aux_t, work)
-                    event_values(rows, rows2, use_min, qt, vt, lam_t, force, gt)
-                    if gt[r] >= 0.0:
-                        hi = tau
-                        ghi = gt[r]
-                        if side == 1:
-                            glo *= 0.5
-                        side = 1
-                    else:
-                        lo = tau
-                        glo = gt[r]
-                        if side == -1:
-                            ghi *= 0.5
-                        side = -1
+                    mode = _TRY
+                    break
                 if fired < 0 or hi < best:
                     fired = r
                     best = hi
-        if fired >= 0:
-            rk4(t, q, v, e, best, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
-                acc, lam, pw, aux, work)
-            event_values(rows, rows2, use_min, qn, vn, lam, force, gn)
-            q[:] = qn
-            v[:] = vn
-            e[:] = en
-            g[:] = gn
-            return t + best, fired
-        q[:] = qn
-        v[:] = vn
-        e[:] = en
-        g[:] = gn
-        t = t_target if k == n - 1 else t + h
-    return t, -1
+                searching = False
+            r += 1
+            if r >= ne:
+                mode = _LAND if fired >= 0 else _STEP
+                break
+            if g[r] < 0.0 <= gn[r]:
+                lo = 0.0
+                hi = h
+                glo = g[r]
+                ghi = gn[r]
+                side = 0
+                searching = True
+        if mode == _STEP:  # no event: the substep is taken
+            _copy(q, qn)
+            _copy(v, vn)
+            _copy(e, en)
+            _copy(g, gn)
+            have1 = True
+            if k == n - 1:
+                exact = t + h == t_target  # _rk4 evaluated the new state at t + h
+                t = t_target
+                break
+            t = t + h
+            k += 1
+    fresh_out = EVAL_EXACT if exact else EVAL_STATE
+    return t, -1, fresh_out
+
+
+advance = njit(cache=True, _nrt=False)(_advance)
+_advance_inline = njit(_nrt=False, inline="always")(_advance)  # the open-loop driver's one call site
+# (at most 30 arguments: a call with more is compiled as f(*args), which numba cannot inline)
 
 
 # --------------------------------------------------------------------------------------------
@@ -461,8 +584,10 @@ def advance_packed(t0, t_target, n, q, v, e, g, force, tol, fbuf, ibuf, ebuf, ou
         for r in range(g.shape[0]):
             if g[r] >= 0.0:
                 return t0, -2
-    return advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
-                   rows, rows2, use_min, tol, out[0:5], out[5:5 + m], out[5 + m:14 + m], out[14 + m:17 + m])
+    fresh = EVAL_EXACT if recheck else EVAL_NONE  # the evaluation just made, or whatever ``out`` holds
+    t, fired, _ = advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c,
+                          S, rows, rows2, use_min, tol, out, advance_scratch(g.shape[0], m), fresh)
+    return t, fired
 
 
 # --------------------------------------------------------------------------------------------
@@ -502,13 +627,13 @@ def pack_output_recipe(system, sin_alpha: float) -> np.ndarray:
     return np.array([*cone, *chamfer, spline, sin_alpha, *system.slot_index], dtype=np.float64)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _py_min(a, b):
     """Python's min(a, b): ``a`` unless ``b`` is smaller (keeps the sign of a zero as Python does)."""
     return b if b < a else a
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _py_max(a, b):
     return b if b > a else a
 
@@ -519,7 +644,7 @@ def _py_max(a, b):
 N_FR = 16
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def film_step(rule, q, v):
     """Largest substep that resolves the squeeze film and the presynchronizer's friction sign, s (inf: none).
 
@@ -549,7 +674,12 @@ def film_step(rule, q, v):
     return _py_max(h, 1e-7)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=True)  # np.interp allocates; callable from the _nrt=False loop
+def _table_force(tab, t):
+    return np.interp(t, tab[0], tab[1])
+
+
+@njit(cache=True, _nrt=False)
 def open_loop_force(kind, fpar, tab, k, t, phase_class, phase_start, state):
     """Force of an encoded open-loop profile (synchro_sim.profiles.encode_open_loop) at tick ``k``.
 
@@ -572,12 +702,12 @@ def open_loop_force(kind, fpar, tab, k, t, phase_class, phase_start, state):
     if kind == 2:  # step
         return fpar[0]
     if kind == 3:  # table
-        return np.interp(t, tab[0], tab[1])
+        return _table_force(tab, t)
     n = tab.shape[1]  # sequence: the last force holds
     return tab[0, k if k < n else n - 1]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _record(row, t, q, v, out, m, orec, command):
     """One sample as Stepper.sample_row builds it, into ``row``."""
     nslot = row.shape[0] - REC_HEAD - REC_TAIL
@@ -634,38 +764,53 @@ def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, rule, okind, f
     pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S = _unpack(fbuf, ibuf)
     rows, rows2, use_min = _split_events(ebuf)
     m = lg.shape[0]
-    acc = out[0:5]
-    lam = out[5:5 + m]
-    pw = out[5 + m:14 + m]
-    aux = out[14 + m:17 + m]
+    return _drive(fs, ist, q, v, e, g, out[0:5], out[5:5 + m], out[5 + m:14 + m], out[14 + m:17 + m], out,
+                  pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, rows, rows2, use_min, orec, rule, okind,
+                  fpar, tab, pstate, rec, advance_scratch(g.shape[0], m))
+
+
+@njit(cache=True, _nrt=False)
+def _drive(fs, ist, q, v, e, g, acc, lam, pw, aux, out, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
+           rows, rows2, use_min, orec, rule, okind, fpar, tab, pstate, rec, scratch):
+    """drive_ticks' loop on unpacked arrays: no reference counting and no allocation per tick."""
+    m = lg.shape[0]
     t = fs[FS_T]
     force = fs[FS_FORCE]
     h_max = fs[FS_H_MAX]
     tol = fs[FS_TOL]
     t_target = fs[FS_T_TARGET]
+    phase_start = fs[FS_PHASE_START]
     k = ist[IS_K]
+    n_max = ist[IS_N_MAX]
+    period_ns = ist[IS_PERIOD_NS]
+    force_dep = ist[IS_FORCE_DEP] != 0
+    phase_class = ist[IS_PHASE_CLASS]
     nrec = ist[IS_NREC]
     valid = ist[IS_VALID]
+    # what acc/pw hold for advance (EVAL_*): only evaluations made here count, under the current force
+    own = EVAL_NONE
     status = DRIVE_TICKS_DONE
     while True:
-        if k >= ist[IS_N_MAX]:
+        if k >= n_max:
             status = DRIVE_TICKS_DONE
             break
         if nrec >= rec.shape[0]:
             status = DRIVE_FULL
             break
-        command = open_loop_force(okind, fpar, tab, k, t, ist[IS_PHASE_CLASS], fs[FS_PHASE_START], pstate)
+        command = open_loop_force(okind, fpar, tab, k, t, phase_class, phase_start, pstate)
         if valid == 0:
             evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, pw, aux)
             valid = 1
+            own = EVAL_EXACT
         _record(rec[nrec], t, q, v, out, m, orec, command)
         nrec += 1
         k += 1
-        t_target = (k * ist[IS_PERIOD_NS]) * 1e-9
-        recheck = command != force and ist[IS_FORCE_DEP] != 0
+        t_target = (k * period_ns) * 1e-9
+        recheck = command != force and force_dep
         if command != force:
             force = command
             valid = 0
+            own = EVAL_NONE
         fired = -1
         while t < t_target:
             h_film = film_step(rule, q, v)
@@ -679,6 +824,7 @@ def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, rule, okind, f
                 evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, pw, aux)
                 event_values(rows, rows2, use_min, q, v, lam, force, g)
                 valid = 1
+                own = EVAL_EXACT
                 recheck = False
                 for r in range(g.shape[0]):
                     if g[r] >= 0.0:
@@ -686,8 +832,8 @@ def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, rule, okind, f
                         break
                 if fired == -2:
                     break
-            t, fired = advance(t, target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G,
-                               phi, c, S, rows, rows2, use_min, tol, acc, lam, pw, aux)
+            t, fired, own = _advance_inline(t, target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind,
+                                            fw, G, phi, c, S, rows, rows2, use_min, tol, out, scratch, own)
             valid = 1
             if fired >= 0:
                 break
