@@ -665,6 +665,19 @@ class Stepper:
         work = self.cone_friction_work
         return (*row, self._effort(row[9]), work, ring_temperature(self.params, work))
 
+    def wire_state(self) -> tuple | None:
+        """The arrays :meth:`wire_sample`'s values come from, for a compiled per-tick publisher.
+
+        ``(system, q, qd, ledger, acc, lam, powers, aux)``: the sub-phase's
+        :class:`~synchro_sim.dynamics.PhaseSystem`, the state, the energy ledger
+        (``ENERGY_TERMS`` order) and the evaluation at the current state and force
+        (:meth:`PhaseSystem.evaluate`). Not copies: read them before the next step or
+        reset. ``None`` once the shift is over (:attr:`done`).
+        """
+        if self.done:
+            return None
+        return (self._sys, self._q, self._v, self._e, *self._evaluation())
+
     def sample_row(self) -> tuple:
         """The recorded quantities at the current state, without building :class:`StepOutputs`.
 

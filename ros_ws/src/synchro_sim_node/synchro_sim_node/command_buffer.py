@@ -138,18 +138,16 @@ class CommandBuffer:
         threads use :meth:`peek`.
         """
         now = self._clock() if now_ns is None else now_ns
-        with self._lock:
-            last = self._last_valid_ns
-            if last is None:
-                tripped = True
-            elif self.timeout_ns > 0 and now - last > self.timeout_ns:
-                tripped = True
-            else:
-                tripped = False
-            if tripped and not self._tripped and last is not None:
-                self._c["watchdog_trips"] += 1
-            self._tripped = tripped
-            return (SAFE_FORCE if tripped else self._last_valid), tripped
+        # The command fields are written by this same thread (offer), so only the trip count,
+        # which diagnostics copies, needs the lock.
+        last, value = self._last_valid_ns, self._last_valid
+        tripped = last is None or (self.timeout_ns > 0 and now - last > self.timeout_ns)
+        if tripped != self._tripped:
+            with self._lock:
+                if tripped and last is not None:
+                    self._c["watchdog_trips"] += 1
+                self._tripped = tripped
+        return (SAFE_FORCE if tripped else value), tripped
 
     def peek(self, now_ns: Optional[int] = None) -> tuple[float, bool]:
         """Like :meth:`current` without updating the watchdog state (for reporting threads)."""

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass, field
+from typing import Optional
 
 import numpy as np
 
@@ -108,10 +109,12 @@ class LoopStats:
             self._prev_snapshot = (wall_ns, sim_ns)
 
     def record(self, wake_ns: int, lateness_ns: int, missed: int, cpu_ns: int, sim_ns: int,
-               physics_ns: int = 0) -> None:
-        """One tick: wake time, lateness, deadlines skipped, loop CPU time (of which physics), sim time."""
+               physics_ns: Optional[int] = 0) -> None:
+        """One tick: wake time, lateness, deadlines skipped, loop CPU time (of which physics, when
+        measured: ``None`` leaves it out), sim time."""
         with self._lock:
-            self._cpu_phys.add(physics_ns)
+            if physics_ns is not None:
+                self._cpu_phys.add(physics_ns)
             self.ticks += 1
             self.missed += missed
             if lateness_ns > self.period_ns // 2:
@@ -123,10 +126,11 @@ class LoopStats:
             self._last_wake = wake_ns
             self._wall_now, self._sim_now = wake_ns, sim_ns
 
-    def record_untimed(self, cpu_ns: int, sim_ns: int, wall_ns: int, physics_ns: int = 0) -> None:
+    def record_untimed(self, cpu_ns: int, sim_ns: int, wall_ns: int, physics_ns: Optional[int] = 0) -> None:
         """One lockstep tick (no deadline): CPU time and simulated time only."""
         with self._lock:
-            self._cpu_phys.add(physics_ns)
+            if physics_ns is not None:
+                self._cpu_phys.add(physics_ns)
             self.ticks += 1
             self._cpu.add(cpu_ns)
             if self._last_wake is not None:

@@ -159,6 +159,8 @@ from rclpy.experimental import EventsExecutor
 __all__ = ["SimulationNode", "TopicOwnedError", "main", "DIAGNOSTIC_NAME", "PARENT_PID_ENV"]
 
 NODE_NAME = "simulation_node"
+#: The physics' CPU time goes into the statistics for one step in this many.
+PHYSICS_SAMPLE = 8
 #: Longest a realtime reset call waits for the loop thread, s.
 RESET_TIMEOUT = 2.0
 
@@ -276,7 +278,8 @@ class SimulationNode(Node):
         self._t_engaged = None
         self._fault: Optional[str] = None
         self._applied = 0.0
-        self._physics_ns = 0  # thread CPU time of the last step_to
+        self._physics_ns: Optional[int] = None  # thread CPU time of the last step_to, when sampled
+        self._steps = 0
         self._foreign_publishers = 0
         self._ignored = 0
         self._gaps = SequenceGaps(cqos.qos_profile(ct.SHIFT_FORCE).depth,
@@ -381,7 +384,7 @@ class SimulationNode(Node):
             self._pub_clock.publish(clock_bytes(tick.stamp_ns))
         self._pub_js.publish(tick.joint_states)
         self._last_publish_wall = time.monotonic_ns()
-        if self._stepper.done and self.exit_after_engaged:
+        if self.exit_after_engaged and self._stepper.done:
             self.finished.set()
 
     def _reset_stepper(self) -> str:
@@ -422,10 +425,18 @@ class SimulationNode(Node):
         self.get_logger().error(text)
 
     def _step(self, sim_ns: int, force: float):
-        c0 = time.thread_time_ns()
+        # The physics' CPU time is sampled every PHYSICS_SAMPLE-th step: its figures are
+        # percentiles, and a thread-clock read costs about a microsecond right after a sleep.
+        self._steps += 1
+        timed = not self._steps % PHYSICS_SAMPLE
         try:
-            events = self._stepper.step_to(sim_ns * 1e-9, force)
-            self._physics_ns = time.thread_time_ns() - c0
+            if timed:
+                c0 = time.thread_time_ns()
+                events = self._stepper.step_to(sim_ns * 1e-9, force)
+                self._physics_ns = time.thread_time_ns() - c0
+            else:
+                events = self._stepper.step_to(sim_ns * 1e-9, force)
+                self._physics_ns = None
         except Exception as exc:  # physics failure: hold the state, report ERROR
             if self._fault is None:
                 self.get_logger().error(f"physics step to t={sim_ns * 1e-9:.6f} s failed: {exc}")

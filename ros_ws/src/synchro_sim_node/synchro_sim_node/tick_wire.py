@@ -1,24 +1,63 @@
-"""The bytes of one tick's state messages, filled straight from the stepper.
+"""The bytes of one tick's state messages, written straight from the stepper's arrays.
 
 Per tick the node publishes ``internal``, ``internal_named`` and ``joint_states``
-(plus ``/clock`` outside realtime). Building them through
-:meth:`synchro_sim.Stepper.outputs` and the conversions costs several times the
-publishing itself (a frozen dataclass of 19 fields, then an intermediate array),
-so :class:`TickWire` takes :meth:`~synchro_sim.Stepper.wire_sample`'s tuple and
-writes its values into the pre-serialized buffers of :mod:`synchro_msgs_py.wire`.
+(plus ``/clock`` outside realtime). Right after the loop thread wakes every Python
+step costs several times its warm cost, so :class:`TickWire` writes all three
+messages' values in one compiled call (:func:`_fill_running`) from the arrays of
+:meth:`synchro_sim.Stepper.wire_state`: the multiplier slots, the derived cone,
+chamfer, spline and drive quantities (the recipe of
+:meth:`synchro_sim.dynamics.PhaseSystem.derived`), the efforts, the cone heat and
+temperature, then the stamps. Only ``phi_q^T lam`` of the efforts stays a numpy
+product, so that its summation order (BLAS) and with it every bit is that of
+:meth:`Stepper.outputs`. Once the shift is over (engaged or clashed) the state no
+longer changes: the values are taken once from :meth:`Stepper.wire_sample` and each
+tick patches only the stamp, the applied force and the command (:func:`_emit_final`).
+
+The byte layouts are those of :mod:`synchro_msgs_py.wire` (the contract's encoder):
+the offsets of the stamps and values are found in its output, not restated here.
 The values, and so the bytes, are those of ``outputs()`` and
 :func:`synchro_msgs_py.conversions.internal_values` (tests/test_node_wire.py
-compares both paths).
+compares both paths in every phase of shifts in both layouts).
 """
 from __future__ import annotations
 
+import math
+import struct
 from typing import NamedTuple, Optional
 
+import numpy as np
+from numba import njit
+
+from synchro_msgs_py.internal import INTERNAL_INDEX, NUM_INTERNAL
 from synchro_msgs_py.phases import PHASE_CODES
 from synchro_msgs_py.wire import InternalWire, JointStateWire, NamedValuesWire
+from synchro_sim.constraints import CONSTRAINTS, TH_G, TH_S
+from synchro_sim.dynamics import ENERGY_TERMS
 from synchro_sim.phases import ENGAGED
+from synchro_sim.thermal import CONE_ENERGY_TERMS
 
 __all__ = ["TickBytes", "TickWire"]
+
+_NS = 1_000_000_000
+_N_LAMBDA = len(CONSTRAINTS)
+# The staging vector: q, qd, effort, then the internal vector, then the command.
+_Q, _QD, _EFF, _INT = 0, 5, 10, 15
+_CMD = _INT + NUM_INTERNAL
+_APPLIED = _INT + INTERNAL_INDEX["shift_force_applied"]
+_LAM = _INT + INTERNAL_INDEX[f"lambda_{CONSTRAINTS[0]}"]
+_WORK = _INT + INTERNAL_INDEX["cone_friction_work"]
+# The layout vector (byte offsets in the three buffers).
+_L_JS_STAMP, _L_JS_POS, _L_JS_VEL, _L_JS_EFF, _L_INT_DATA, _L_NM_STAMP, _L_NM_POS = range(7)
+# The per-system integer vector: cone recipe kind (0 dry, 1 stick, 2 film), its two rows,
+# the chamfer row (-1: none), the spline row (-1: none), the cone energy terms (3), m, slots.
+_I_KIND, _I_R1, _I_R2, _I_CH, _I_SP, _I_E0 = range(6)
+_I_M = _I_E0 + len(CONE_ENERGY_TERMS)
+_I_SLOTS = _I_M + 1
+# The per-system float vector: mass (5), dry cone torque per axial force, chamfer factor,
+# sin(cone angle), then cone_temperature_start, the ring's heat share, its heat capacity.
+_F_MASS, _F_DRY, _F_CH, _F_SIN, _F_T0, _F_SHARE, _F_CAP = 0, 5, 6, 7, 8, 9, 10
+_CONE_ENERGY_INDEX = tuple(ENERGY_TERMS.index(k) for k in CONE_ENERGY_TERMS)
+_RECIPE_KIND = {"dry": 0, "stick": 1, "film": 2}
 
 
 class TickBytes(NamedTuple):
@@ -33,25 +72,209 @@ class TickBytes(NamedTuple):
     t_sync: Optional[float]
 
 
+#: ``_tuple_new(TickBytes, fields)``: a TickBytes without the NamedTuple's Python-level ``__new__``.
+_tuple_new = tuple.__new__
+
+
+@njit(cache=True)
+def _stamp(buf, at, stamp_ns):
+    """``builtin_interfaces/Time`` (int32 sec, uint32 nanosec, little endian) at ``at``."""
+    sec = stamp_ns // 1_000_000_000
+    nsec = stamp_ns - sec * 1_000_000_000
+    for i in range(4):
+        buf[at + i] = (sec >> (8 * i)) & 0xFF
+        buf[at + 4 + i] = (nsec >> (8 * i)) & 0xFF
+
+
+@njit(cache=True)
+def _emit(js, im, nm, lay, stamp_ns, vals):
+    """The staging vector ``vals`` and the stamp into the three messages' bytes."""
+    b = vals.view(np.uint8)
+    for i in range(40):
+        js[lay[_L_JS_POS] + i] = b[8 * _Q + i]
+        js[lay[_L_JS_VEL] + i] = b[8 * _QD + i]
+        js[lay[_L_JS_EFF] + i] = b[8 * _EFF + i]
+    for i in range(8 * NUM_INTERNAL):
+        im[lay[_L_INT_DATA] + i] = b[8 * _INT + i]
+    for i in range(8 * NUM_INTERNAL + 8):  # the internal vector, then the command
+        nm[lay[_L_NM_POS] + i] = b[8 * _INT + i]
+    _stamp(js, lay[_L_JS_STAMP], stamp_ns)
+    _stamp(nm, lay[_L_NM_STAMP], stamp_ns)
+
+
+@njit(cache=True)
+def _fill_running(js, im, nm, lay, stamp_ns, q, v, e, acc, lam, powers, aux, wl, cf, ci,
+                  force, phase_code, phase_start, synced, command, vals):
+    """:meth:`Stepper.wire_sample`'s values of a running state into ``vals``, then the bytes.
+
+    The same operations in the same order as ``Stepper.sample_row``, ``Stepper._effort``,
+    ``PhaseSystem.derived``, ``Stepper.cone_friction_work`` and ``ring_temperature``.
+    """
+    for i in range(5):
+        vals[_Q + i] = q[i]
+        vals[_QD + i] = v[i]
+    # the multiplier slots (0 while inactive)
+    for i in range(_N_LAMBDA):
+        vals[_LAM + i] = 0.0
+    m = ci[_I_M]
+    for i in range(m):
+        vals[_LAM + ci[_I_SLOTS + i]] = lam[i]
+    kind = ci[_I_KIND]
+    if kind == 0:
+        cone_axial = lam[ci[_I_R1]]
+        cone_torque = cf[_F_DRY] * cone_axial
+    elif kind == 1:
+        cone_axial = lam[ci[_I_R1]]
+        cone_torque = -lam[ci[_I_R2]]
+    else:
+        cone_axial = aux[0]
+        cone_torque = aux[1] + aux[2]
+    chamfer = cf[_F_CH] * lam[ci[_I_CH]] if ci[_I_CH] >= 0 else 0.0
+    spline = lam[ci[_I_SP]] if ci[_I_SP] >= 0 else 0.0
+    drive = -lam[0]
+    for i in range(5):
+        vals[_EFF + i] = cf[_F_MASS + i] * acc[i] + wl[i]
+    vals[_EFF + TH_S] += drive
+    work = 0.0
+    for j in range(_I_E0, _I_M):
+        work += e[ci[j]]
+    vals[_INT + 0] = cone_torque
+    vals[_INT + 1] = cone_axial / cf[_F_SIN]
+    vals[_INT + 2] = chamfer
+    vals[_INT + 3] = spline
+    vals[_INT + 4] = drive
+    vals[_INT + 5] = v[TH_S] - v[TH_G]
+    vals[_INT + 6] = powers[5] + powers[6] + powers[7]
+    vals[_INT + 7] = force
+    vals[_INT + 8] = phase_code
+    vals[_INT + 9] = phase_start
+    vals[_INT + 10] = 1.0 if synced else 0.0
+    vals[_INT + 11] = 0.0  # engaged is a terminal phase: never while running
+    vals[_WORK] = work
+    vals[_WORK + 1] = cf[_F_T0] + cf[_F_SHARE] * work / cf[_F_CAP]
+    vals[_CMD] = command
+    _emit(js, im, nm, lay, stamp_ns, vals)
+
+
+@njit(cache=True)
+def _emit_final(js, im, nm, lay, stamp_ns, vals, force, command):
+    """A finished shift's staged values with this tick's applied force and command."""
+    vals[_APPLIED] = force
+    vals[_CMD] = command
+    _emit(js, im, nm, lay, stamp_ns, vals)
+
+
+def _layout(js: JointStateWire, internal: InternalWire, named: NamedValuesWire) -> np.ndarray:
+    """Byte offsets of the stamps and value arrays, found in the encoders' own output."""
+    stamp_ns = 0x1234_5678 * _NS + 0x0ABC_DEF1
+    stamp = struct.pack("<iI", *divmod(stamp_ns, _NS))
+    marks = np.arange(1.0, 2.0 + NUM_INTERNAL) * math.pi + 1e6  # distinct bit patterns
+    b_js = js.encode(stamp_ns, marks[0:5], marks[5:10], marks[10:15])
+    b_int = internal.encode(marks[:NUM_INTERNAL])
+    b_nm = named.encode(stamp_ns, marks[:NUM_INTERNAL + 1])
+
+    def at(buf: bytes, raw: bytes) -> int:
+        i = buf.find(raw)
+        if i < 0 or buf.find(raw, i + 1) >= 0:
+            raise RuntimeError("tick_wire: the wire encoder's layout is not the one expected")
+        return i
+
+    return np.array([at(b_js, stamp), at(b_js, marks[0:5].tobytes()), at(b_js, marks[5:10].tobytes()),
+                     at(b_js, marks[10:15].tobytes()), at(b_int, marks[:NUM_INTERNAL].tobytes()),
+                     at(b_nm, stamp), at(b_nm, marks[:NUM_INTERNAL + 1].tobytes())], dtype=np.int64)
+
+
+class _System(NamedTuple):
+    """What the compiled fill needs of one sub-phase system (under one parameter set)."""
+
+    system: object
+    params: object
+    phi_q_t: np.ndarray  # one view, so the product takes the same BLAS path every tick
+    floats: np.ndarray
+    ints: np.ndarray
+
+
+def _pack_system(system, params) -> _System:
+    r = system.cone_recipe
+    kind = _RECIPE_KIND[r[0]]
+    r1 = r[1] if kind != 2 else 0
+    r2 = r[2] if kind == 1 else 0
+    dry = float(r[2]) if kind == 0 else 0.0
+    ch_row, ch = (system.chamfer_recipe if system.chamfer_recipe is not None else (-1, 0.0))
+    sp = system.spline_row if system.spline_row is not None else -1
+    ints = np.array([kind, r1, r2, ch_row, sp, *_CONE_ENERGY_INDEX, system.m, *system.slot_index],
+                    dtype=np.int64)
+    p = params
+    floats = np.array([*system.mass, dry, ch, math.sin(p.cone_angle), p.cone_temperature_start,
+                       p.cone_heat_share_ring, p.ring_thermal_mass * p.ring_specific_heat])
+    return _System(system, params, system.phi_q.T, floats, ints)
+
+
 class TickWire:
-    """The state messages of one run (``frame_id``: its run marker), refilled every tick."""
+    """The state messages of one run (``frame_id``: its run marker), refilled every tick.
+
+    The values of a finished shift are staged by the first :meth:`fill` that finds the
+    stepper done, and reused while the stepper, its parameters, its terminal phase and
+    that phase's start stay the same; a fill of a running state drops them.
+    """
 
     def __init__(self, frame_id: str) -> None:
-        self._js = JointStateWire(frame_id)
-        self._int = InternalWire()
-        self._named = NamedValuesWire(frame_id)
+        js, internal, named = JointStateWire(frame_id), InternalWire(), NamedValuesWire(frame_id)
+        self._lay = _layout(js, internal, named)
+        self._js_buf, self._int_buf, self._nm_buf = js.buffer, internal.buffer, named.buffer
+        self._js = np.frombuffer(self._js_buf, dtype=np.uint8)
+        self._int = np.frombuffer(self._int_buf, dtype=np.uint8)
+        self._nm = np.frombuffer(self._nm_buf, dtype=np.uint8)
+        self._vals = np.zeros(_CMD + 1)
+        self._systems: dict[int, _System] = {}
+        self._final: Optional[tuple] = None  # (stepper, params, phase, phase_start, t_sync) staged
 
     def fill(self, stepper, stamp_ns: int, command: float) -> TickBytes:
         """The messages of ``stepper``'s current state stamped ``stamp_ns``; ``command``: the
         newest command taken, as sent (the last field of ``internal_named``)."""
-        (_t, phase, q, qd, lambdas, cone_torque, cone_normal, chamfer, spline, drive, slip, power,
-         effort, work, temperature) = stepper.wire_sample()
-        t_sync = stepper.t_sync
         force = stepper.force
-        # the scalar fields of synchro_msgs_py.internal, in wire order
-        head = (cone_torque, cone_normal, chamfer, spline, drive, slip, power, force, PHASE_CODES[phase],
-                stepper.phase_start, 0.0 if t_sync is None else 1.0, 1.0 if phase == ENGAGED else 0.0)
-        internal = self._int.encode_parts(head, lambdas, (work, temperature))
-        named = self._named.encode_internal(stamp_ns, self._int, command)
-        js = self._js.encode(stamp_ns, q, qd, effort)
-        return TickBytes(js, internal, named, stamp_ns, phase, force, t_sync)
+        final = self._final
+        if (final is not None and final[0] is stepper and final[3] == stepper.phase_start
+                and final[1] is stepper.params and final[2] == stepper.phase):
+            _emit_final(self._js, self._int, self._nm, self._lay, stamp_ns, self._vals, force, command)
+            return _tuple_new(TickBytes, (bytes(self._js_buf), bytes(self._int_buf), bytes(self._nm_buf),
+                                           stamp_ns, final[2], force, final[4]))
+        state = stepper.wire_state()
+        phase = stepper.phase
+        t_sync = stepper.t_sync
+        if state is None:
+            self._stage_final(stepper, phase, t_sync)
+            _emit_final(self._js, self._int, self._nm, self._lay, stamp_ns, self._vals, force, command)
+        else:
+            self._final = None
+            system, q, v, e, acc, lam, powers, aux = state
+            s = self._systems.get(id(system))
+            if s is None or s.system is not system or s.params is not stepper.params:
+                s = self._system(system, stepper.params)
+            _fill_running(self._js, self._int, self._nm, self._lay, stamp_ns, q, v, e, acc, lam, powers,
+                          aux, s.phi_q_t @ lam, s.floats, s.ints, force, PHASE_CODES[phase],
+                          stepper.phase_start, t_sync is not None, command, self._vals)
+        return _tuple_new(TickBytes, (bytes(self._js_buf), bytes(self._int_buf), bytes(self._nm_buf), stamp_ns,
+                                       phase, force, t_sync))
+
+    def _system(self, system, params) -> _System:
+        if len(self._systems) > 64:  # systems of earlier parameter sets
+            self._systems.clear()
+        s = self._systems[id(system)] = _pack_system(system, params)
+        return s
+
+    def _stage_final(self, stepper, phase: str, t_sync) -> None:
+        """Stage the values of a finished shift: from now on they change only with the force
+        and the command."""
+        vals = self._vals
+        (_t, _phase, q, qd, lambdas, cone_torque, cone_normal, chamfer, spline, drive, slip, power,
+         effort, work, temperature) = stepper.wire_sample()
+        vals[_Q:_Q + 5] = q
+        vals[_QD:_QD + 5] = qd
+        vals[_EFF:_EFF + 5] = effort
+        vals[_INT:_INT + 7] = (cone_torque, cone_normal, chamfer, spline, drive, slip, power)
+        vals[_INT + 8:_INT + 12] = (PHASE_CODES[phase], stepper.phase_start, 0.0 if t_sync is None else 1.0,
+                                    1.0 if phase == ENGAGED else 0.0)
+        vals[_LAM:_LAM + _N_LAMBDA] = lambdas
+        vals[_WORK:_WORK + 2] = (work, temperature)
+        self._final = (stepper, stepper.params, phase, stepper.phase_start, t_sync)
