@@ -6,7 +6,9 @@ other), each in its own process on a private ROS domain:
 1. the platform floor: a bare Python loop sleeping to absolute 1 ms deadlines
    (the node's own pacer, no ROS, no physics);
 2. the same loop publishing the node's messages (joint_states, internal, internal_named),
-   serialized once ahead, to this process: the CPU-per-tick baseline;
+   serialized once ahead, to this process: the CPU-per-tick baseline. Odd ticks publish
+   with ``Publisher.publish`` (the target's baseline), even ticks through the publishers'
+   handles as the node does (``publish_raw`` with the handles held), shown beside it;
 3. a plain rclpy ``create_timer`` loop at the same rate publishing the same
    messages as message objects;
 4. a bare rclpy ping-pong between two processes (echo of a Float64), sparse
@@ -17,7 +19,9 @@ other), each in its own process on a private ROS domain:
    command -> state round trip (a new force value, timed until the internal
    vector shows it applied);
 6. the node in ``lockstep`` driven by this process: simulated time per wall
-   second, at control_rate = publish_rate and at control_rate = 100 Hz;
+   second, at control_rate = publish_rate and at control_rate = 100 Hz, over the
+   whole run and from the median command round trip (the statistic of the
+   ping-pong bound it is compared with);
 7. a command soak: 1 kHz commands to a realtime node that is stopped
    (SIGSTOP) for 0.2 s every second; every command sent must be either
    received or counted as lost in /diagnostics.
@@ -113,25 +117,36 @@ def role_prepub(duration: float) -> dict:
     while (min(p.get_subscription_count() for p in (pj, pi, pn)) == 0) and time.monotonic() < end_wait:
         time.sleep(0.01)
     pacer = DeadlinePacer(PERIOD_NS)
-    lat, cpu, missed = [], [], 0
+    lat, cpu, cpu_h, missed = [], [], [], 0
     end = pacer.t0_ns + int(duration * 1e9)
     thread_time = time.thread_time_ns
+    hi, hn, hj = pi.handle, pn.handle, pj.handle
     while True:
         tick = pacer.wait()
-        c0 = thread_time()
-        pi.publish(im)
-        pn.publish(named)
-        pj.publish(js)
-        cpu.append(thread_time() - c0)
+        if tick.index % 2:
+            c0 = thread_time()
+            pi.publish(im)
+            pn.publish(named)
+            pj.publish(js)
+            cpu.append(thread_time() - c0)
+        else:  # the node's way: Publisher.publish's work for bytes without its type dispatch
+            c0 = thread_time()
+            with hi, hn, hj:
+                hi.publish_raw(im)
+                hn.publish_raw(named)
+                hj.publish_raw(js)
+            cpu_h.append(thread_time() - c0)
         lat.append(tick.lateness_ns)
         missed += tick.missed
         if tick.wake_ns >= end:
             break
     node.destroy_node()
     rclpy.try_shutdown()
-    c = np.asarray(cpu, dtype=float)
+    c, h = np.asarray(cpu, dtype=float), np.asarray(cpu_h, dtype=float)
     return _summary(lat, extra={"missed": missed, "cpu_p50": float(np.percentile(c, 50)) * 1e-9,
-                                "cpu_p99": float(np.percentile(c, 99)) * 1e-9})
+                                "cpu_p99": float(np.percentile(c, 99)) * 1e-9,
+                                "cpu_handle_p50": float(np.percentile(h, 50)) * 1e-9,
+                                "cpu_handle_p99": float(np.percentile(h, 99)) * 1e-9})
 
 
 def _fake_outputs():
@@ -281,7 +296,7 @@ def measure_pingpong(domain, duration: float) -> dict:
     h = np.asarray(hot, dtype=float) * 1e-9
     return {"n": int(a.size), "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
             "hot_n": int(h.size), "hot_p50": float(np.percentile(h, 50)),
-            "hot_p99": float(np.percentile(h, 99))}
+            "hot_p99": float(np.percentile(h, 99)), "hot_mean": float(h.mean())}
 
 
 def measure_node_realtime(domain, duration: float, priority: int = 0) -> dict:
@@ -352,6 +367,7 @@ def measure_lockstep(domain, sim_seconds: float, control_rate: float = 0.0) -> d
         with RosClient(domain, "lockstep_client", events=True) as c:
             sim = c.sim_client(command_publisher=True)
             st = {"n": 0, "t0": None, "t1": None}
+            asks = []  # arrival of each state that asks for a command
 
             stamp = struct.Struct("<iI")
             def on_js(raw):
@@ -367,6 +383,7 @@ def measure_lockstep(domain, sim_seconds: float, control_rate: float = 0.0) -> d
                 t_ns = sec * 1_000_000_000 + nsec
                 if (t_ns // 1_000_000) % every:
                     return  # this state does not ask for a command
+                asks.append(time.monotonic_ns())
                 sim.send_force(min(2000.0 * t_ns * 1e-9, 400.0))
 
             c.node.create_subscription(JointState, "/synchro/joint_states", on_js, cqos.STATE_QOS, raw=True)
@@ -374,8 +391,11 @@ def measure_lockstep(domain, sim_seconds: float, control_rate: float = 0.0) -> d
     finally:
         proc.close()
     wall = (st["t1"] - st["t0"]) * 1e-9
+    # one command's round trip (state that asks -> the next one), robust to the machine's stalls
+    rt = np.diff(np.asarray(asks, dtype=float)) * 1e-9
     return {"ticks": n_ticks, "sim_time": n_ticks * 1e-3, "wall_time": wall, "speed": n_ticks * 1e-3 / wall,
-            "control_rate": control_rate or 1000.0}
+            "control_rate": control_rate or 1000.0, "command_p50": float(np.percentile(rt, 50)),
+            "speed_p50": every * 1e-3 / float(np.percentile(rt, 50))}
 
 
 def measure_soak(domain, duration: float) -> dict:
@@ -457,6 +477,8 @@ def report(r: dict) -> list[str]:
     add(f"  node total      p50 {_us(node['cpu_p50'])}   p99 {_us(node['cpu_p99'])}")
     add(f"  of which physics p50 {_us(node['cpu_physics_p50'])}   p99 {_us(node['cpu_physics_p99'])}")
     add(f"  bare loop publishing pre-serialized bytes p50 {_us(pre['cpu_p50'])}   p99 {_us(pre['cpu_p99'])}")
+    add("    the same through the publishers' handles, as the node publishes (other ticks of that loop):")
+    add(f"                                            p50 {_us(pre['cpu_handle_p50'])}   p99 {_us(pre['cpu_handle_p99'])}")
     add("  (the node's loop sleeps in a wait set on shift_force and takes a command when it arrives;")
     add("   that take, at the client's 50 Hz, is CPU of the wait, not of the tick it lands before)")
     add(f"  create_timer publishing message objects  p50 {_us(timer.get('cpu_p50'))}")
@@ -465,19 +487,30 @@ def report(r: dict) -> list[str]:
     add(f"  bare rclpy ping-pong      {_ms(pp['p50'])} {_ms(pp['p99'])}  {pp['n']}")
     add(f"  node (force -> applied)   {_ms(node['rtt_p50'])} {_ms(node['rtt_p99'])}  {node['rtt_n']}")
     add("")
-    add(f"  bare ping-pong back to back  {_ms(pp['hot_p50'])} {_ms(pp['hot_p99'])}  {pp['hot_n']}")
+    add(f"  bare ping-pong back to back  {_ms(pp['hot_p50'])} {_ms(pp['hot_p99'])}  {pp['hot_n']}"
+        f"   (mean {_ms(pp['hot_mean'])})")
     add("")
+    # The bound is 1 ms over the ping-pong's median round trip; lockstep is set beside it by the
+    # same statistic, its median tick (one command's round trip). The whole run's speed (a mean,
+    # which the machine's stalls pull down) is set beside 1 ms over the ping-pong's mean.
     bound = 1e-3 / pp["hot_p50"]
+    bound_mean = 1e-3 / pp["hot_mean"]
     add(f"lockstep: {ls['sim_time']:.1f} s simulated in {ls['wall_time']:.2f} s wall -> "
         f"{ls['speed']:.1f}x real time ({ls['wall_time'] / ls['ticks'] * 1e6:.0f} us per 1 ms tick)")
-    add(f"  bound set by the back-to-back ping-pong alone (1 ms / its p50): {bound:.1f}x real time")
+    add(f"  median tick {ls['command_p50'] * 1e6:.0f} us -> {ls['speed_p50']:.1f}x real time")
+    add(f"  bound set by the back-to-back ping-pong alone: 1 ms / its p50 {bound:.1f}x real time, "
+        f"1 ms / its mean {bound_mean:.1f}x")
     add(f"  control_rate 100 Hz: {ls100['sim_time']:.1f} s simulated in {ls100['wall_time']:.2f} s -> "
-        f"{ls100['speed']:.1f}x real time")
+        f"{ls100['speed']:.1f}x real time (median command {ls100['command_p50'] * 1e6:.0f} us -> "
+        f"{ls100['speed_p50']:.1f}x)")
     add("")
     add(f"command soak ({soak['stalls']} stalls of 0.2 s): sent {soak['sent']}, received {soak['received']}, "
         f"counted lost {soak['lost']}, unaccounted {soak['unaccounted']}")
     add("")
     ratio = node["cpu_p50"] / pre["cpu_p50"]
+    add(f"CPU per tick p50 against the bare loop publishing through the handles: "
+        f"{node['cpu_p50'] / pre['cpu_handle_p50']:.2f}x")
+    add("")
     targets = [
         ("real-time factor 1.000 within 1e-4", abs(node["real_time_factor"] - 1) <= 1e-4,
          f"|rtf-1| = {abs(node['real_time_factor'] - 1):.1e}"),
@@ -486,8 +519,10 @@ def report(r: dict) -> list[str]:
          f"{node['p99'] / bare['p99']:.2f}x"),
         ("round trip p99 <= ping-pong p99 + 1 tick", node["rtt_p99"] <= pp["p99"] + 1e-3,
          f"{node['rtt_p99'] * 1e3:.3f} ms vs {(pp['p99'] + 1e-3) * 1e3:.3f} ms"),
-        ("lockstep >= 0.9x back-to-back ping-pong bound", ls["speed"] >= 0.9 * bound,
-         f"{ls['speed'] / bound:.2f}x of the bound"),
+        ("lockstep >= 0.9x back-to-back ping-pong bound (median tick vs median round trip)",
+         ls["speed_p50"] >= 0.9 * bound,
+         f"{ls['speed_p50'] / bound:.2f}x of the bound (whole run vs mean round trip: "
+         f"{ls['speed'] / bound_mean:.2f}x)"),
         ("lockstep at control_rate 100 Hz >= 25x real time", ls100["speed"] >= 25.0, f"{ls100['speed']:.1f}x"),
         ("every soak command received or counted lost", soak["unaccounted"] == 0,
          f"{soak['unaccounted']} unaccounted"),

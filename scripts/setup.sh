@@ -33,16 +33,19 @@ step() {
   fi
 }
 
-# The kernel cache is valid for one content and modification time of kernel.py
-# (numba's own key) and one installed set.
+# The kernel cache is valid for one content and modification time of kernel.py and of
+# the node's message fill (numba's own key) and one installed set.
 kernel_stamp="$venv/.kernel-stamp"
+node_fill=ros_ws/src/synchro_sim_node/synchro_sim_node/tick_wire.py
 warm_up() {
   local key
-  key="$( (cat "$stamp"; cat synchro_sim/kernel.py; stat -c %Y synchro_sim/kernel.py) | sha256sum | cut -d' ' -f1)"
+  key="$( (cat "$stamp"; cat synchro_sim/kernel.py; stat -c %Y synchro_sim/kernel.py
+           cat "$node_fill"; stat -c %Y "$node_fill") | sha256sum | cut -d' ' -f1)"
   if [ -f "$kernel_stamp" ] && [ "$(cat "$kernel_stamp")" = "$key" ]; then
     return 0
   fi
   step "compile and cache the simulation kernels (once, about half a minute)" "$venv/bin/python" -m synchro_sim.warmup
+  step "compile and cache the node's message fill (once, a few seconds)" "$venv/bin/python" -m synchro_sim_node.tick_wire
   echo "$key" > "$kernel_stamp"
 }
 

@@ -135,29 +135,48 @@ def test_run_markers_round_trip_and_refuse_nonsense():
         run_frame_id(-1)
 
 
-def test_tick_wire_bytes_equal_the_outputs_path():
-    """The node's per-tick fill (Stepper.wire_sample into the wire buffers) gives the bytes of
-    Stepper.outputs() through the conversions, in every phase of a shift and after it ends."""
-    st = Stepper(Params())
+def _critical_chamfer_angle(p):
+    """Chamfer angle at which cone torque equals index torque (the blocking limit)."""
+    c = p.mu_cone * p.cone_radius / (math.sin(p.cone_angle) * p.chamfer_radius)
+    return math.atan((1.0 - c * p.mu_chamfer) / (c + p.mu_chamfer))
+
+
+@pytest.mark.parametrize("case", ["generic", "modified", "clash"])
+def test_tick_wire_bytes_equal_the_outputs_path(case):
+    """The node's per-tick fill (compiled, from Stepper.wire_state; a finished shift's values
+    staged once) gives the bytes of Stepper.outputs() through the conversions, in every phase
+    of a shift, after it ends (engaged or clashed), and for a reset stepper."""
+    if case == "clash":
+        p = Params(chamfer_angle=_critical_chamfer_angle(Params()) - math.radians(1.0))
+    else:
+        p = Params(layout=case)
+    st = Stepper(p)
     frame = run_frame_id(2)
-    tick = TickWire(frame)
+    tick = TickWire(frame, clock=True)
     js_w, int_w, named_w = JointStateWire(frame), InternalWire(), NamedValuesWire(frame)
-    phases = set()
-    k = 0
-    engaged_ticks = 0
-    while engaged_ticks < 3 and k < 5000:
-        stamp = k * 1_000_000
-        command = math.nan if k == 0 else 400.0 + k  # NaN: before the first command
-        got = tick.fill(st, stamp, command)
-        out = st.outputs()
-        values = conv.internal_values(out)
-        assert got.internal == int_w.encode(values)
-        values.append(command)
-        assert got.internal_named == named_w.encode(stamp, values)
-        assert got.joint_states == js_w.encode(stamp, out.q, out.qd, out.effort)
-        assert (got.phase, got.shift_force, got.t_sync) == (out.phase, out.shift_force, st.t_sync)
-        phases.add(out.phase)
-        engaged_ticks += st.done
-        k += 1
-        st.step_to(k * 1e-3, min(2000.0 * k * 1e-3, 400.0))
-    assert st.done and len(phases) >= 5, phases
+    for run in range(2):  # the second run: the same stepper reset, the same TickWire
+        phases = set()
+        k = 0
+        done_ticks = 0
+        while done_ticks < 3 and k < 5000:
+            stamp = k * 1_000_000
+            command = math.nan if k == 0 else 400.0 + k + run  # NaN: before the first command
+            got = tick.fill(st, stamp, command)
+            out = st.outputs()
+            values = conv.internal_values(out)
+            assert got.internal == int_w.encode(values), (k, out.phase)
+            values.append(command)
+            assert got.internal_named == named_w.encode(stamp, values)
+            assert got.joint_states == js_w.encode(stamp, out.q, out.qd, out.effort)
+            assert got.clock == clock_bytes(stamp)
+            assert (got.phase, got.shift_force, got.t_sync) == (out.phase, out.shift_force, st.t_sync)
+            phases.add(out.phase)
+            done_ticks += st.done
+            k += 1
+            # the done ticks change the force: the staged values take it
+            force = min(2000.0 * k * 1e-3, 400.0) + 25.0 * done_ticks
+            st.step_to(k * 1e-3, force)
+        assert st.done and len(phases) >= 5, phases
+        assert out.phase == ("clash" if case == "clash" else "engaged")
+        st.reset(Params(**{**p.to_dict(), "cone_temperature_start": p.cone_temperature_start + 10.0}))
+    assert TickWire(frame).fill(st, 0, 1.0).clock is None

@@ -68,7 +68,9 @@ class CommandBuffer:
         self.timeout_ns = int(timeout_ns)
         self._last_valid = SAFE_FORCE
         self._last_valid_ns: Optional[int] = None
-        self._last_received = math.nan  # as sent, before validation (published in internal_named)
+        #: Newest command offered, as sent (NaN before any, and after :meth:`forget`); published
+        #: in internal_named. A plain attribute: the loop reads it every tick.
+        self.last_received = math.nan
         self._tripped = True  # no command yet: the safe value applies
         self._c = dict(received=0, accepted=0, refused_nonfinite=0, clamped_negative=0,
                        clamped_high=0, watchdog_trips=0, extra=0)
@@ -88,7 +90,7 @@ class CommandBuffer:
         with self._lock:
             c = self._c
             c["received"] += 1
-            self._last_received = v
+            self.last_received = v
             if not math.isfinite(v):
                 c["refused_nonfinite"] += 1
                 return None
@@ -118,13 +120,8 @@ class CommandBuffer:
         with self._lock:
             self._last_valid = SAFE_FORCE
             self._last_valid_ns = None
-            self._last_received = math.nan
+            self.last_received = math.nan
             self._tripped = True
-
-    @property
-    def last_received(self) -> float:
-        """Newest command offered, as sent (NaN before any, and after :meth:`forget`)."""
-        return self._last_received
 
     @property
     def last_valid(self) -> float:

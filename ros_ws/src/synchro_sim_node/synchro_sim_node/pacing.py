@@ -12,15 +12,13 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass
-from typing import Callable, Optional
+from typing import Callable, NamedTuple, Optional
 
 __all__ = ["Tick", "DeadlinePacer"]
 
 
-@dataclass(frozen=True)
-class Tick:
-    """One wake-up of the paced loop.
+class Tick(NamedTuple):
+    """One wake-up of the paced loop (a named tuple: made every tick, it must be cheap).
 
     Attributes
     ----------

@@ -144,7 +144,6 @@ from synchro_msgs_py import topics as ct
 from synchro_msgs_py.discovery import default_to_localhost
 from synchro_msgs_py.side_channels import DIAGNOSTIC_NAME, PARENT_PID_ENV, reset_reply_text
 from synchro_msgs_py.runs import run_frame_id
-from synchro_msgs_py.wire import clock_bytes
 
 from .command_buffer import CommandBuffer
 from .command_wait import CommandWait
@@ -152,7 +151,7 @@ from .diagnostics import LoopStats
 from .pacing import DeadlinePacer
 from .params_ros import check_params_files, declare_all, hold_ticks, model_params_from, validate_changes
 from .sequence_gaps import SequenceGaps
-from .tick_wire import TickBytes, TickWire
+from .tick_wire import TickBytes, TickWire, load_compiled
 from synchro_sim import Stepper, tick_period_ns
 from rclpy.experimental import EventsExecutor
 
@@ -231,8 +230,11 @@ class SimulationNode(Node):
 
         self._params = model_params_from(self)
         self._stepper = Stepper(self._params, dt_max=gp("dt_max"))
-        # Load the compiled kernels now, not in the first tick (a first call costs ~0.3 s).
-        Stepper(self._params, dt_max=gp("dt_max")).step_to(self.sim_period_ns * 1e-9, 0.0)
+        # Load the compiled kernels and the messages' fill now, not in the first tick (a first
+        # call costs ~0.3 s).
+        warm = Stepper(self._params, dt_max=gp("dt_max"))
+        warm.step_to(self.sim_period_ns * 1e-9, 0.0)
+        load_compiled(warm)
         self.buffer = CommandBuffer(gp("shift_force_max"), int(round(gp("command_timeout") * 1e9)))
         self.stats = LoopStats(self.period_ns)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -248,6 +250,8 @@ class SimulationNode(Node):
         self._pub_clock = None
         if self.mode != "realtime":
             self._pub_clock = self.create_publisher(Clock, ct.CLOCK, cqos.qos_profile(ct.CLOCK))
+        self._pub_handles = (self._pub_int.handle, self._pub_named.handle, self._pub_js.handle,
+                             None if self._pub_clock is None else self._pub_clock.handle)
         # The loop thread (paced modes) or the lockstep thread takes the commands itself, waiting
         # on the subscription (command_wait), with their message info (sequence numbers: lost
         # commands; source timestamps: stale ones). The executor must not take them, and
@@ -265,7 +269,7 @@ class SimulationNode(Node):
         self._js_topic = self.resolve_topic_name(ct.JOINT_STATES)
 
         # Pre-serialized state messages (stamp and values patched in each tick).
-        self._wire = TickWire(run_frame_id(0))
+        self._wire = TickWire(run_frame_id(0), clock=self._pub_clock is not None)
 
         # State shared between the loop thread (paced modes) and the executor thread: the
         # loop holds the lock while it steps and publishes a tick or resets; the
@@ -378,11 +382,17 @@ class SimulationNode(Node):
         """Publish one captured tick: its phase changes, then its messages in the contract's order."""
         for ev in events:
             self._pub_phase.publish(conv.phase_msg(ev.after))
-        self._pub_int.publish(tick.internal)
-        self._pub_named.publish(tick.internal_named)
-        if self._pub_clock is not None:
-            self._pub_clock.publish(clock_bytes(tick.stamp_ns))
-        self._pub_js.publish(tick.joint_states)
+        # What Publisher.publish does with bytes, without its Python-level dispatch (about
+        # 3 us a message right after a sleep): hold the handles (none can be destroyed
+        # mid-call), then rcl's serialized publish.
+        h_int, h_named, h_js, h_clock = self._pub_handles
+        with h_int, h_named, h_js:
+            h_int.publish_raw(tick.internal)
+            h_named.publish_raw(tick.internal_named)
+            if h_clock is not None:
+                with h_clock:
+                    h_clock.publish_raw(tick.clock)
+            h_js.publish_raw(tick.joint_states)
         self._last_publish_wall = time.monotonic_ns()
         if self.exit_after_engaged and self._stepper.done:
             self.finished.set()
@@ -415,7 +425,7 @@ class SimulationNode(Node):
 
     def _begin_run(self) -> None:
         """Announce the current run (latched run topic, phase) before any of its states."""
-        self._wire = TickWire(run_frame_id(self._resets))
+        self._wire = TickWire(run_frame_id(self._resets), clock=self._pub_clock is not None)
         self._pub_run.publish(UInt32(data=self._resets))
         self._pub_phase.publish(conv.phase_msg(self._stepper.phase))
 

@@ -1,7 +1,7 @@
 """The bytes of one tick's state messages, written straight from the stepper's arrays.
 
 Per tick the node publishes ``internal``, ``internal_named`` and ``joint_states``
-(plus ``/clock`` outside realtime). Right after the loop thread wakes every Python
+(plus ``/clock`` outside realtime, also written here). Right after the loop thread wakes every Python
 step costs several times its warm cost, so :class:`TickWire` writes all three
 messages' values in one compiled call (:func:`_fill_running`) from the arrays of
 :meth:`synchro_sim.Stepper.wire_state`: the multiplier slots, the derived cone,
@@ -30,13 +30,13 @@ from numba import njit
 
 from synchro_msgs_py.internal import INTERNAL_INDEX, NUM_INTERNAL
 from synchro_msgs_py.phases import PHASE_CODES
-from synchro_msgs_py.wire import InternalWire, JointStateWire, NamedValuesWire
+from synchro_msgs_py.wire import CDR_LE, InternalWire, JointStateWire, NamedValuesWire, clock_bytes
 from synchro_sim.constraints import CONSTRAINTS, TH_G, TH_S
 from synchro_sim.dynamics import ENERGY_TERMS
 from synchro_sim.phases import ENGAGED
 from synchro_sim.thermal import CONE_ENERGY_TERMS
 
-__all__ = ["TickBytes", "TickWire"]
+__all__ = ["TickBytes", "TickWire", "load_compiled"]
 
 _NS = 1_000_000_000
 _N_LAMBDA = len(CONSTRAINTS)
@@ -66,6 +66,7 @@ class TickBytes(NamedTuple):
     joint_states: bytes
     internal: bytes
     internal_named: bytes
+    clock: Optional[bytes]  # rosgraph_msgs/Clock of the stamp (None: the run publishes no clock)
     stamp_ns: int
     phase: str
     shift_force: float  # applied over the tick that ends at the stamp, N
@@ -87,8 +88,8 @@ def _stamp(buf, at, stamp_ns):
 
 
 @njit(cache=True)
-def _emit(js, im, nm, lay, stamp_ns, vals):
-    """The staging vector ``vals`` and the stamp into the three messages' bytes."""
+def _emit(js, im, nm, ck, lay, stamp_ns, vals):
+    """The staging vector ``vals`` and the stamp into the messages' bytes (``ck``: the clock's)."""
     b = vals.view(np.uint8)
     for i in range(40):
         js[lay[_L_JS_POS] + i] = b[8 * _Q + i]
@@ -100,10 +101,11 @@ def _emit(js, im, nm, lay, stamp_ns, vals):
         nm[lay[_L_NM_POS] + i] = b[8 * _INT + i]
     _stamp(js, lay[_L_JS_STAMP], stamp_ns)
     _stamp(nm, lay[_L_NM_STAMP], stamp_ns)
+    _stamp(ck, len(CDR_LE), stamp_ns)
 
 
 @njit(cache=True)
-def _fill_running(js, im, nm, lay, stamp_ns, q, v, e, acc, lam, powers, aux, wl, cf, ci,
+def _fill_running(js, im, nm, ck, lay, stamp_ns, q, v, e, acc, lam, powers, aux, wl, cf, ci,
                   force, phase_code, phase_start, synced, command, vals):
     """:meth:`Stepper.wire_sample`'s values of a running state into ``vals``, then the bytes.
 
@@ -153,15 +155,15 @@ def _fill_running(js, im, nm, lay, stamp_ns, q, v, e, acc, lam, powers, aux, wl,
     vals[_WORK] = work
     vals[_WORK + 1] = cf[_F_T0] + cf[_F_SHARE] * work / cf[_F_CAP]
     vals[_CMD] = command
-    _emit(js, im, nm, lay, stamp_ns, vals)
+    _emit(js, im, nm, ck, lay, stamp_ns, vals)
 
 
 @njit(cache=True)
-def _emit_final(js, im, nm, lay, stamp_ns, vals, force, command):
+def _emit_final(js, im, nm, ck, lay, stamp_ns, vals, force, command):
     """A finished shift's staged values with this tick's applied force and command."""
     vals[_APPLIED] = force
     vals[_CMD] = command
-    _emit(js, im, nm, lay, stamp_ns, vals)
+    _emit(js, im, nm, ck, lay, stamp_ns, vals)
 
 
 def _layout(js: JointStateWire, internal: InternalWire, named: NamedValuesWire) -> np.ndarray:
@@ -211,17 +213,21 @@ def _pack_system(system, params) -> _System:
 
 
 class TickWire:
-    """The state messages of one run (``frame_id``: its run marker), refilled every tick.
+    """The state messages of one run (``frame_id``: its run marker), refilled every tick;
+    ``clock``: also the ``/clock`` message of each tick's stamp.
 
     The values of a finished shift are staged by the first :meth:`fill` that finds the
     stepper done, and reused while the stepper, its parameters, its terminal phase and
     that phase's start stay the same; a fill of a running state drops them.
     """
 
-    def __init__(self, frame_id: str) -> None:
+    def __init__(self, frame_id: str, *, clock: bool = False) -> None:
         js, internal, named = JointStateWire(frame_id), InternalWire(), NamedValuesWire(frame_id)
         self._lay = _layout(js, internal, named)
         self._js_buf, self._int_buf, self._nm_buf = js.buffer, internal.buffer, named.buffer
+        self._ck_buf = bytearray(clock_bytes(0))
+        self._ck = np.frombuffer(self._ck_buf, dtype=np.uint8)
+        self._with_clock = clock
         self._js = np.frombuffer(self._js_buf, dtype=np.uint8)
         self._int = np.frombuffer(self._int_buf, dtype=np.uint8)
         self._nm = np.frombuffer(self._nm_buf, dtype=np.uint8)
@@ -236,26 +242,30 @@ class TickWire:
         final = self._final
         if (final is not None and final[0] is stepper and final[3] == stepper.phase_start
                 and final[1] is stepper.params and final[2] == stepper.phase):
-            _emit_final(self._js, self._int, self._nm, self._lay, stamp_ns, self._vals, force, command)
+            _emit_final(self._js, self._int, self._nm, self._ck, self._lay, stamp_ns, self._vals, force,
+                        command)
             return _tuple_new(TickBytes, (bytes(self._js_buf), bytes(self._int_buf), bytes(self._nm_buf),
-                                           stamp_ns, final[2], force, final[4]))
+                                          bytes(self._ck_buf) if self._with_clock else None,
+                                          stamp_ns, final[2], force, final[4]))
         state = stepper.wire_state()
         phase = stepper.phase
         t_sync = stepper.t_sync
         if state is None:
             self._stage_final(stepper, phase, t_sync)
-            _emit_final(self._js, self._int, self._nm, self._lay, stamp_ns, self._vals, force, command)
+            _emit_final(self._js, self._int, self._nm, self._ck, self._lay, stamp_ns, self._vals, force,
+                        command)
         else:
             self._final = None
             system, q, v, e, acc, lam, powers, aux = state
             s = self._systems.get(id(system))
             if s is None or s.system is not system or s.params is not stepper.params:
                 s = self._system(system, stepper.params)
-            _fill_running(self._js, self._int, self._nm, self._lay, stamp_ns, q, v, e, acc, lam, powers,
+            _fill_running(self._js, self._int, self._nm, self._ck, self._lay, stamp_ns, q, v, e, acc, lam, powers,
                           aux, s.phi_q_t @ lam, s.floats, s.ints, force, PHASE_CODES[phase],
                           stepper.phase_start, t_sync is not None, command, self._vals)
-        return _tuple_new(TickBytes, (bytes(self._js_buf), bytes(self._int_buf), bytes(self._nm_buf), stamp_ns,
-                                       phase, force, t_sync))
+        return _tuple_new(TickBytes, (bytes(self._js_buf), bytes(self._int_buf), bytes(self._nm_buf),
+                                      bytes(self._ck_buf) if self._with_clock else None,
+                                      stamp_ns, phase, force, t_sync))
 
     def _system(self, system, params) -> _System:
         if len(self._systems) > 64:  # systems of earlier parameter sets
@@ -278,3 +288,19 @@ class TickWire:
         vals[_LAM:_LAM + _N_LAMBDA] = lambdas
         vals[_WORK:_WORK + 2] = (work, temperature)
         self._final = (stepper, stepper.params, phase, stepper.phase_start, t_sync)
+
+
+def load_compiled(stepper) -> None:
+    """Load (or compile) the fill's compiled functions now, not in a run's first tick (the first
+    call of each costs 0.1-0.3 s); ``stepper``: any stepper whose shift is in progress."""
+    w = TickWire("", clock=True)
+    w.fill(stepper, 0, 0.0)
+    _emit_final(w._js, w._int, w._nm, w._ck, w._lay, 0, w._vals, 0.0, 0.0)
+
+
+if __name__ == "__main__":  # scripts/setup.sh: compile and cache the fill once
+    from synchro_sim import Params, Stepper  # noqa: PLC0415 - only for this entry point
+
+    _st = Stepper(Params())
+    _st.step_to(1e-3, 0.0)
+    load_compiled(_st)
