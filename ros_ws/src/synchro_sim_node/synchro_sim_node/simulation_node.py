@@ -605,6 +605,11 @@ class SimulationNode(Node):
         try:
             while not self._stop.is_set():
                 if wait(50_000_000):  # 50 ms: notice stop()
+                    taken = take()
+                    # a command that advanced the run emptied the queue (and ended the batch)
+                    # just before its states went out: the next one answers those, so wait for it
+                    if taken is not None and self._on_command(*taken):
+                        continue
                     while (taken := take()) is not None:
                         self._on_command(*taken)
                     with self._lock:
@@ -615,18 +620,19 @@ class SimulationNode(Node):
                 self.get_logger().error(self._fault)
                 self.finished.set()
 
-    def _on_command(self, msg: Float64, info: dict) -> None:
-        """Lockstep: one command taken (the answer to the state that is out)."""
+    def _on_command(self, msg: Float64, info: dict) -> bool:
+        """Lockstep: one command taken (the answer to the state that is out). True when it
+        advanced the run: then the queue was emptied just before the new states went out."""
         with self._lock:
             self._gaps.note(info.get("publication_sequence_number"))
             if not self._armed:
                 self._ignored += 1
-                return
+                return False
             c0 = time.thread_time_ns()
             accepted = self.buffer.offer(msg.data)
             force = accepted if accepted is not None else self.buffer.last_valid
             if self._fault is not None:
-                return
+                return False
             # The command holds over `hold` ticks; the last of them asks for the next command.
             # All are computed first, then published back to back (stepping and publishing each
             # run as one loop; the last state, the one that asks, goes out no later than before).
@@ -647,6 +653,7 @@ class SimulationNode(Node):
             if complete:
                 self.stats.record_untimed(time.thread_time_ns() - c0, sim_ns, self._last_publish_wall,
                                           self._physics_ns)
+            return complete
 
     # ------------------------------------------------------------------ reset service
     def _on_reset(self, request, response):
