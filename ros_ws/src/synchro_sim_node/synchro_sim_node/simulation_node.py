@@ -74,7 +74,8 @@ Modes (parameter ``mode``):
     control_rate ticks per command) the node waits for a command only after
     ticks k = 0, N, 2N, ...: the command holds over the N ticks that follow,
     all stepped first, then published back to back (each tick's messages in the
-    order above), which is ``simulate`` with
+    order above; ``internal``, ``internal_named`` and ``/clock``, volatile, only
+    while a subscriber of theirs is matched), which is ``simulate`` with
     ``synchro_sim.profiles.ZeroOrderHold(profile, N)``. A silent controller
     stalls the simulation (it is never skipped) and diagnostics say so. With
     ``wait_for_peers`` (default), tick 0 goes out only once a ``joint_states``
@@ -119,6 +120,7 @@ node exits (code 0) as soon as its parent process is no longer that pid.
 """
 from __future__ import annotations
 
+import contextlib
 import numbers
 import os
 import signal
@@ -397,6 +399,36 @@ class SimulationNode(Node):
         if self.exit_after_engaged and self._stepper.done:
             self.finished.set()
 
+    def _send_batch(self, ticks) -> None:
+        """Lockstep: publish a command's ticks ``[(events, tick), ...]`` back to back, each as
+        :meth:`_send_tick` would.
+
+        ``internal``, ``internal_named`` and ``/clock`` are volatile: a reader that matches
+        later never receives what was published before, so a topic with no subscriber matched
+        as the batch goes out is left out of the whole batch (at control_rate 100 Hz that is
+        30 of the 40 messages per command when the controller reads joint_states only). The
+        latched phase and joint_states always go out.
+        """
+        h_int, h_named, h_js, h_clock = self._pub_handles
+        with h_int, h_named, h_js, (h_clock if h_clock is not None else contextlib.nullcontext()):
+            raw_int = h_int.publish_raw if h_int.get_subscription_count() else None
+            raw_named = h_named.publish_raw if h_named.get_subscription_count() else None
+            raw_clock = h_clock.publish_raw if h_clock is not None and h_clock.get_subscription_count() else None
+            raw_js = h_js.publish_raw
+            for events, tick in ticks:
+                for ev in events:
+                    self._pub_phase.publish(conv.phase_msg(ev.after))
+                if raw_int is not None:
+                    raw_int(tick.internal)
+                if raw_named is not None:
+                    raw_named(tick.internal_named)
+                if raw_clock is not None:
+                    raw_clock(tick.clock)
+                raw_js(tick.joint_states)
+        self._last_publish_wall = time.monotonic_ns()
+        if self.exit_after_engaged and self._stepper.done:
+            self.finished.set()
+
     def _reset_stepper(self) -> str:
         """Apply current model parameters and go back to the initial state (tick 0).
 
@@ -648,8 +680,7 @@ class SimulationNode(Node):
             complete = len(ticks) == self.hold
             if complete:  # received while the ticks were computed: not an answer to the last
                 self.buffer.count_extra(self._drain_commands())
-            for events, tick in ticks:
-                self._send_tick(events, tick)
+            self._send_batch(ticks)
             if complete:
                 self.stats.record_untimed(time.thread_time_ns() - c0, sim_ns, self._last_publish_wall,
                                           self._physics_ns)
