@@ -8,10 +8,10 @@ messages' values in one compiled call (:func:`_fill_running`) from the arrays of
 chamfer, spline and drive quantities (the recipe of
 :meth:`synchro_sim.dynamics.PhaseSystem.derived`), the efforts, the cone heat and
 temperature, then the stamps. Only ``phi_q^T lam`` of the efforts stays a numpy
-product, so that its summation order (BLAS) and with it every bit is that of
-:meth:`Stepper.outputs`. Once the shift is over (engaged or clashed) the state no
+product (the same BLAS gemv), so that its summation order and with it every bit is
+that of :meth:`Stepper.outputs`. Once the shift is over (engaged or clashed) the state no
 longer changes: the values are taken once from :meth:`Stepper.wire_sample` and each
-tick patches only the stamp, the applied force and the command (:func:`_emit_final`).
+tick patches only the stamps, the applied force and the command.
 
 The byte layouts are those of :mod:`synchro_msgs_py.wire` (the contract's encoder):
 the offsets of the stamps and values are found in its output, not restated here.
@@ -39,6 +39,8 @@ from synchro_sim.thermal import CONE_ENERGY_TERMS
 __all__ = ["TickBytes", "TickWire", "load_compiled"]
 
 _NS = 1_000_000_000
+_pack_stamp = struct.Struct("<iI").pack_into
+_pack_double = struct.Struct("<d").pack_into
 _N_LAMBDA = len(CONSTRAINTS)
 # The staging vector: q, qd, effort, then the internal vector, then the command.
 _Q, _QD, _EFF, _INT = 0, 5, 10, 15
@@ -91,14 +93,16 @@ def _stamp(buf, at, stamp_ns):
 def _emit(js, im, nm, ck, lay, stamp_ns, vals):
     """The staging vector ``vals`` and the stamp into the messages' bytes (``ck``: the clock's)."""
     b = vals.view(np.uint8)
-    for i in range(40):
-        js[lay[_L_JS_POS] + i] = b[8 * _Q + i]
-        js[lay[_L_JS_VEL] + i] = b[8 * _QD + i]
-        js[lay[_L_JS_EFF] + i] = b[8 * _EFF + i]
-    for i in range(8 * NUM_INTERNAL):
-        im[lay[_L_INT_DATA] + i] = b[8 * _INT + i]
-    for i in range(8 * NUM_INTERNAL + 8):  # the internal vector, then the command
-        nm[lay[_L_NM_POS] + i] = b[8 * _INT + i]
+    a = lay[_L_JS_POS]
+    js[a:a + 40] = b[8 * _Q:8 * _Q + 40]
+    a = lay[_L_JS_VEL]
+    js[a:a + 40] = b[8 * _QD:8 * _QD + 40]
+    a = lay[_L_JS_EFF]
+    js[a:a + 40] = b[8 * _EFF:8 * _EFF + 40]
+    a = lay[_L_INT_DATA]
+    im[a:a + 8 * NUM_INTERNAL] = b[8 * _INT:8 * _CMD]
+    a = lay[_L_NM_POS]
+    nm[a:a + 8 * NUM_INTERNAL + 8] = b[8 * _INT:8 * _CMD + 8]  # the internal vector, then the command
     _stamp(js, lay[_L_JS_STAMP], stamp_ns)
     _stamp(nm, lay[_L_NM_STAMP], stamp_ns)
     _stamp(ck, len(CDR_LE), stamp_ns)
@@ -192,6 +196,8 @@ class _System(NamedTuple):
     system: object
     params: object
     phi_q_t: np.ndarray  # one view, so the product takes the same BLAS path every tick
+    # (``phi_q_t.dot(lam)``: the gemv of ``Stepper._effort``'s ``phi_q.T @ lam``, the same bits,
+    # at a third of the matmul ufunc's overhead)
     floats: np.ndarray
     ints: np.ndarray
 
@@ -227,6 +233,11 @@ class TickWire:
         self._js_buf, self._int_buf, self._nm_buf = js.buffer, internal.buffer, named.buffer
         self._ck_buf = bytearray(clock_bytes(0))
         self._ck = np.frombuffer(self._ck_buf, dtype=np.uint8)
+        lay = self._lay
+        applied = 8 * INTERNAL_INDEX["shift_force_applied"]
+        # where a finished shift's messages change: the stamps, the applied force, the command
+        self._at = (int(lay[_L_JS_STAMP]), int(lay[_L_NM_STAMP]), len(CDR_LE), int(lay[_L_INT_DATA]) + applied,
+                    int(lay[_L_NM_POS]) + applied, int(lay[_L_NM_POS]) + 8 * NUM_INTERNAL)
         self._with_clock = clock
         self._js = np.frombuffer(self._js_buf, dtype=np.uint8)
         self._int = np.frombuffer(self._int_buf, dtype=np.uint8)
@@ -242,8 +253,16 @@ class TickWire:
         final = self._final
         if (final is not None and final[0] is stepper and final[3] == stepper.phase_start
                 and final[1] is stepper.params and final[2] == stepper.phase):
-            _emit_final(self._js, self._int, self._nm, self._ck, self._lay, stamp_ns, self._vals, force,
-                        command)
+            # the stamps, the applied force and the command patched in (cheaper than a compiled
+            # call with all the buffers as arguments)
+            sec, nsec = divmod(stamp_ns, _NS)
+            at = self._at
+            _pack_stamp(self._js_buf, at[0], sec, nsec)
+            _pack_stamp(self._nm_buf, at[1], sec, nsec)
+            _pack_stamp(self._ck_buf, at[2], sec, nsec)
+            _pack_double(self._int_buf, at[3], force)
+            _pack_double(self._nm_buf, at[4], force)
+            _pack_double(self._nm_buf, at[5], command)
             return _tuple_new(TickBytes, (bytes(self._js_buf), bytes(self._int_buf), bytes(self._nm_buf),
                                           bytes(self._ck_buf) if self._with_clock else None,
                                           stamp_ns, final[2], force, final[4]))
@@ -261,7 +280,7 @@ class TickWire:
             if s is None or s.system is not system or s.params is not stepper.params:
                 s = self._system(system, stepper.params)
             _fill_running(self._js, self._int, self._nm, self._ck, self._lay, stamp_ns, q, v, e, acc, lam, powers,
-                          aux, s.phi_q_t @ lam, s.floats, s.ints, force, PHASE_CODES[phase],
+                          aux, s.phi_q_t.dot(lam), s.floats, s.ints, force, PHASE_CODES[phase],
                           stepper.phase_start, t_sync is not None, command, self._vals)
         return _tuple_new(TickBytes, (bytes(self._js_buf), bytes(self._int_buf), bytes(self._nm_buf),
                                       bytes(self._ck_buf) if self._with_clock else None,
