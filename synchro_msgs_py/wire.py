@@ -30,7 +30,7 @@ from __future__ import annotations
 import struct
 from typing import Sequence
 
-from .internal import INTERNAL_LABEL, INTERNAL_NAMED_FIELDS, LAMBDA_FIELDS, NUM_INTERNAL, THERMAL_FIELDS
+from .internal import INTERNAL_LABEL, INTERNAL_NAMED_FIELDS, NUM_INTERNAL
 from .joints import JOINT_NAMES
 
 __all__ = ["CDR_LE", "cdr_template", "JointStateWire", "InternalWire", "NamedValuesWire", "clock_bytes"]
@@ -163,11 +163,6 @@ class InternalWire:
         self.buffer = b.bytes()
         self._view = memoryview(self.buffer)
         self._nbytes = 8 * NUM_INTERNAL
-        # encode_parts: the scalars, the multiplier slots, the thermal fields
-        self._head = struct.Struct(f"<{NUM_INTERNAL - len(LAMBDA_FIELDS) - len(THERMAL_FIELDS)}d")
-        self._lam_at = self._data + self._head.size
-        self._lam_end = self._lam_at + 8 * len(LAMBDA_FIELDS)
-        self._tail = struct.Struct(f"<{len(THERMAL_FIELDS)}d")
 
     def encode(self, values) -> bytes:
         """The message's bytes; ``values``: a float64 buffer of NUM_INTERNAL values
@@ -177,22 +172,6 @@ class InternalWire:
             raise ValueError(f"internal vector: {data.nbytes // 8} values, the contract has {NUM_INTERNAL}")
         self._view[self._data:] = data
         return bytes(self.buffer)
-
-    def encode_parts(self, head, lambdas, tail) -> bytes:
-        """The message's bytes from the vector's three parts, written in place.
-
-        ``head``: the scalar fields (floats, in INTERNAL_FIELDS order), ``lambdas``: a
-        float64 buffer of the multiplier slots, ``tail``: the thermal fields (floats).
-        """
-        self._head.pack_into(self.buffer, self._data, *head)
-        self._view[self._lam_at:self._lam_end] = memoryview(lambdas).cast("B")
-        self._tail.pack_into(self.buffer, self._lam_end, *tail)
-        return bytes(self.buffer)
-
-    @property
-    def data_bytes(self) -> memoryview:
-        """The data of the last message built, as bytes (a view into :attr:`buffer`)."""
-        return self._view[self._data:]
 
 
 class NamedValuesWire:
@@ -227,18 +206,6 @@ class NamedValuesWire:
         sec, nsec = divmod(stamp_ns, _NS)
         _STAMP.pack_into(self.buffer, self._stamp_at, sec, nsec)
         self._view[self._pos:self._end] = data
-        return bytes(self.buffer)
-
-    def encode_internal(self, stamp_ns: int, internal: InternalWire, command: float) -> bytes:
-        """The message's bytes for :data:`INTERNAL_NAMED_FIELDS`: the internal vector ``internal``
-        built last, then ``command`` (one copy of its data, no intermediate array)."""
-        data = internal.data_bytes
-        if data.nbytes + 8 != self._end - self._pos:
-            raise ValueError(f"named values: {data.nbytes // 8} + 1 values for {self.n} names")
-        sec, nsec = divmod(stamp_ns, _NS)
-        _STAMP.pack_into(self.buffer, self._stamp_at, sec, nsec)
-        self._view[self._pos:self._end - 8] = data
-        _DOUBLE.pack_into(self.buffer, self._end - 8, command)
         return bytes(self.buffer)
 
 
