@@ -409,6 +409,8 @@ class SimulationNode(Node):
         30 of the 40 messages per command when the controller reads joint_states only). The
         latched phase and joint_states always go out.
         """
+        if not ticks:
+            return
         h_int, h_named, h_js, h_clock = self._pub_handles
         with h_int, h_named, h_js, (h_clock if h_clock is not None else contextlib.nullcontext()):
             raw_int = h_int.publish_raw if h_int.get_subscription_count() else None
