@@ -125,11 +125,17 @@ LAYOUT_EVENTS = {"generic": EVENTS, "modified": MODIFIED_EVENTS}
 _MODIFIED_PRESYNC = frozenset({"1c", "1a", "1f", "1b", "1d", "1e"})
 
 
+_TABLES: dict[tuple[str, str, str, str], tuple[tuple[str, str], ...]] = {}
+
+
 def table(phase: str, variant: str, cone: str = "", layout: str = "generic") -> tuple[tuple[str, str], ...]:
     """The (target, reason) rows of a sub-phase; ``cone`` is "stuck", "slipping" or "" (see CONE_EVENTS)."""
-    events = LAYOUT_EVENTS[layout]
-    key = f"{phase}-{variant}" if f"{phase}-{variant}" in events else phase
-    return events[key] + CONE_EVENTS[cone]
+    rows = _TABLES.get((phase, variant, cone, layout))
+    if rows is None:  # the tables are constant: each combination is put together once
+        events = LAYOUT_EVENTS[layout]
+        key = f"{phase}-{variant}" if f"{phase}-{variant}" in events else phase
+        rows = _TABLES[(phase, variant, cone, layout)] = events[key] + CONE_EVENTS[cone]
+    return rows
 
 
 class EventSpec:
@@ -298,6 +304,10 @@ class EventSpec:
             else:
                 r[_Q + X_S], r[_Q + X_R], r[_C] = 1.0, -1.0, -(p.cone_clearance + detent_travel) - CONTACT_GAP
         n = len(rows)
+        #: (target, reason) of each row, in order (the table of the sub-phase, variant and cone rows)
+        self.table = table(phase, variant, cone, p.layout)
+        if len(self.table) != n:  # pragma: no cover - a row added without its target, or the reverse
+            raise RuntimeError(f"{phase!r} {variant!r} {cone!r}: {n} event rows but {len(self.table)} targets")
         self.rows = np.array(rows)
         self.rows2 = np.array([r2 if r2 is not None else np.zeros(N_COEF) for r2 in rows2])
         self.use_min = np.array([r2 is not None for r2 in rows2], dtype=np.int64)

@@ -22,7 +22,7 @@ from . import kernel
 from .assembled import assembled
 from .dynamics import ENERGY_TERMS, N_ENERGY, PhaseSystem
 from .thermal import CONE_ENERGY_TERMS, ring_temperature
-from .events import STICK_PHASES, EventSpec, table as event_table
+from .events import STICK_PHASES, EventSpec
 from .forces import detent_work, prescribed_sleeve, squeeze_film_factors
 from .params import Params
 from .phases import CLASH, ENGAGED, LAYOUT_PHASES, PHASES, TERMINAL, PhaseEvent
@@ -63,6 +63,7 @@ LAYOUT_FILM_STEP_PHASES = {"generic": _FILM_STEP_PHASES, "modified": frozenset({
 #: energy ledger closed to 1e-6 of its largest term at 100 Hz up to 60 rad/s (20 left 1.6e-5).
 _SUBSTEPS_PER_VIBRATION = 40
 _CONE_ENERGY_INDEX = tuple(ENERGY_TERMS.index(k) for k in CONE_ENERGY_TERMS)
+_DRIVE_WORK = ENERGY_TERMS.index("drive_work")
 
 
 @dataclass(frozen=True)
@@ -143,43 +144,56 @@ class Stepper:
 
     def _film_rule(self) -> np.ndarray:
         """The current sub-phase's substep rule as the numbers of kernel.film_step (FR_*)."""
-        key = ("film-rule", self.phase, self._variant)
-        rule = self._systems.get(key)
+        rule = self._rule
         if rule is None:
-            p = self.params
-            modified = p.modified
-            rule = np.zeros(kernel.N_FR)
-            # the cone pair's relative speed and axial gap: sleeve and ring (generic), ring and gear (modified,
-            # the film between ring and gear, s_m = d_alpha - x_r)
-            rule[kernel.FR_DW_A], rule[kernel.FR_DW_B] = (TH_R, TH_G) if modified else (TH_S, TH_R)
-            rule[kernel.FR_GAP_I], rule[kernel.FR_GAP_J] = (X_R, -1) if modified else (X_S, X_R)
-            if self.phase == "1a" and p.presync_force > 0.0:
-                # the presynchronizer's friction turns with the sign of the cone slip over presync_speed_scale
-                rule[kernel.FR_PRESYNC] = 1.0
-                rule[kernel.FR_PRESYNC_RATE] = (self._sys.presync_torque / p.ring_inertia
-                                                + p.vibration_amplitude * 2.0 * math.pi * p.vibration_frequency)
-                rule[kernel.FR_PRESYNC_SPEED] = p.presync_speed_scale
-            held = self.phase == "1a" and self._variant == "held"
-            film = (self.phase in LAYOUT_FILM_STEP_PHASES["modified"] if modified
-                    else self.phase in _FILM_STEP_PHASES or held)
-            if film:
-                # the gap, and the film's damping time constant m / c(h). Generic: the sleeve against the
-                # blocked ring (1d, 1e), or sleeve and ring against each other while the film carries the ring
-                # (1a held, 1c). Modified: the ring alone on the film (1b), or pushed by the blocked sleeve
-                m_s, m_r = p.sleeve_axial_mass, p.ring_mass
-                if modified:
-                    mass = m_r if self.phase == "1b" else m_s + m_r
-                else:
-                    mass = m_s if self.phase in ("1d", "1e") else m_s * m_r / (m_s + m_r)
-                rule[kernel.FR_FILM] = 1.0
-                rule[kernel.FR_GAP0] = p.cone_clearance
-                rule[kernel.FR_HMIX] = p.mixed_clearance
-                rule[kernel.FR_FILM_NUM], rule[kernel.FR_SIN] = squeeze_film_factors(p)
-                rule[kernel.FR_MASS] = mass
-            rule[kernel.FR_GAP_STEP] = _FILM_GAP_STEP
-            rule[kernel.FR_TAU_STEP] = _FILM_TAU_STEP
-            rule[kernel.FR_CHUNK] = _FILM_CHUNK
-            self._systems[key] = rule
+            key = (self.phase, self._variant)
+            rule = self._run.film_rules.get(key)
+            if rule is None:
+                rule = self._run.shared_film_rules.get(key)
+                if rule is None:
+                    rule = self._run.shared_film_rules[key] = self._shared_film_rule()
+                p = self.params
+                if self.phase == "1a" and p.presync_force > 0.0:
+                    # the presynchronizer's friction turns with the sign of the cone slip over presync_speed_scale
+                    # (the rate reads the vibration: these numbers are this run's)
+                    rule = rule.copy()
+                    rule[kernel.FR_PRESYNC] = 1.0
+                    rule[kernel.FR_PRESYNC_RATE] = (self._sys.presync_torque / p.ring_inertia
+                                                    + p.vibration_amplitude * 2.0 * math.pi * p.vibration_frequency)
+                    rule[kernel.FR_PRESYNC_SPEED] = p.presync_speed_scale
+                self._run.film_rules[key] = rule
+            self._rule = rule
+        return rule
+
+    def _shared_film_rule(self) -> np.ndarray:
+        """The substep rule but for the presynchronizer's numbers: it reads no field of assembled.RUN_FIELDS."""
+        p = self.params
+        modified = p.modified
+        rule = np.zeros(kernel.N_FR)
+        # the cone pair's relative speed and axial gap: sleeve and ring (generic), ring and gear (modified,
+        # the film between ring and gear, s_m = d_alpha - x_r)
+        rule[kernel.FR_DW_A], rule[kernel.FR_DW_B] = (TH_R, TH_G) if modified else (TH_S, TH_R)
+        rule[kernel.FR_GAP_I], rule[kernel.FR_GAP_J] = (X_R, -1) if modified else (X_S, X_R)
+        held = self.phase == "1a" and self._variant == "held"
+        film = (self.phase in LAYOUT_FILM_STEP_PHASES["modified"] if modified
+                else self.phase in _FILM_STEP_PHASES or held)
+        if film:
+            # the gap, and the film's damping time constant m / c(h). Generic: the sleeve against the
+            # blocked ring (1d, 1e), or sleeve and ring against each other while the film carries the ring
+            # (1a held, 1c). Modified: the ring alone on the film (1b), or pushed by the blocked sleeve
+            m_s, m_r = p.sleeve_axial_mass, p.ring_mass
+            if modified:
+                mass = m_r if self.phase == "1b" else m_s + m_r
+            else:
+                mass = m_s if self.phase in ("1d", "1e") else m_s * m_r / (m_s + m_r)
+            rule[kernel.FR_FILM] = 1.0
+            rule[kernel.FR_GAP0] = p.cone_clearance
+            rule[kernel.FR_HMIX] = p.mixed_clearance
+            rule[kernel.FR_FILM_NUM], rule[kernel.FR_SIN] = squeeze_film_factors(p)
+            rule[kernel.FR_MASS] = mass
+        rule[kernel.FR_GAP_STEP] = _FILM_GAP_STEP
+        rule[kernel.FR_TAU_STEP] = _FILM_TAU_STEP
+        rule[kernel.FR_CHUNK] = _FILM_CHUNK
         return rule
 
     def _cone_slip(self) -> float:
@@ -191,7 +205,7 @@ class Stepper:
 
     @property
     def _sin_alpha(self) -> float:
-        return math.sin(self.params.cone_angle)
+        return self._sin_cone
 
     # ------------------------------------------------------------------ state
     def reset(self, params: Params | None = None) -> None:
@@ -199,6 +213,8 @@ class Stepper:
         if params is not None:
             self.params = params
         p = self.params
+        self._sin_cone = math.sin(p.cone_angle)
+        self._buffers: dict[int, tuple] = {}  # evaluation buffers by number of rows (see _buffer)
         _, w_s0, _ = prescribed_sleeve(p, 0.0)
         if p.modified:  # the struts carry the ring with the sleeve, centred in its hub lugs, at the sleeve's
             w_r0 = p.sleeve_speed  # mean speed: free in its lug clearance, it does not follow the vibration
@@ -220,6 +236,7 @@ class Stepper:
         self.clash: Clash | None = None
         self.contact_changes = 0  # chamfer contact openings and closings in 3a/3c
         self._variant = ""
+        self._rule = None  # the current sub-phase's substep rule, once looked up (_film_rule)
         self._chamfer_row = None
         self._slide = 1.0  # sliding direction of the pusher on a chamfer (3a, 3c)
         self.reblocks = 0  # times the ring was pushed back onto its index after synchronization
@@ -231,13 +248,11 @@ class Stepper:
         self._detent_slide_from: float | None = None  # travel at the start of the override in progress
         self.detent_work_done = 0.0  # work done against the detent in finished overrides, J
         self.t_detent_override: float | None = None  # first instant the detent began to give way (1f), s
-        # assembled systems by sub-phase, variant and friction senses, and their event rows: built once per
-        # parameter set and shared with every stepper of the same parameters (synchro_sim.assembled)
-        self._systems, self._specs = assembled(p)
-        start = self._systems.get("start")
-        if start is None:
-            start = self._systems["start"] = PhaseSystem(p, self.phase, self._q)
-        self._sys = start.at(self._q)
+        # assembled systems by sub-phase, variant and friction senses, and their event rows: built once and
+        # shared with every stepper whose parameters give the same ones (synchro_sim.assembled)
+        self._run = assembled(p)
+        self._specs = self._run.specs
+        self._sys = self._run.system("start", lambda: PhaseSystem(p, self.phase, self._q)).at(self._q)
         spec = self._specs.get("start")
         if spec is None:
             spec = self._specs["start"] = EventSpec(p, self.phase, "", self._sys.names)
@@ -373,7 +388,7 @@ class Stepper:
         ``recheck``: first re-evaluate the events at the start (the force changed).
         """
         s = self._sys
-        out, ev = s.new_evaluation()
+        out, ev = self._buffer()
         t, fired = kernel.advance_packed(self.t, t_target, n, self._q, self._v, self._e, self._g, self.force,
                                          EVENT_TOL, s.fbuf, s.ibuf, self._spec.ebuf, out, recheck)
         self.t = t
@@ -385,15 +400,9 @@ class Stepper:
             target, reason = self._event_table()[fired]
             self._transition(target, reason)
 
-    def _cone_mode(self) -> str:
-        if self.phase == "2" and self._variant == "stuck":
-            return "stuck-blocked"
-        if self.phase not in STICK_PHASES:
-            return ""
-        return self._cone_state
-
     def _event_table(self):
-        return event_table(self.phase, self._variant, self._cone_mode(), self.params.layout)
+        """(target, reason) of each event row of the current sub-phase (its EventSpec's)."""
+        return self._spec.table
 
     # ----------------------------------------------------------------- events
     def _event_values(self) -> np.ndarray:
@@ -401,7 +410,7 @@ class Stepper:
         if self.phase in TERMINAL:
             return np.zeros(0)
         s, spec = self._sys, self._spec
-        out, ev = s.new_evaluation()
+        out, ev = self._buffer()
         g = np.empty(spec.n)
         kernel.events_packed(self.t, self._q, self._v, self.force, s.fbuf, s.ibuf, spec.ebuf, out, g)
         self._eval = ev
@@ -412,10 +421,10 @@ class Stepper:
         for _ in range(4 * len(PHASES)):
             if self.done:
                 return
-            fired = np.flatnonzero(self._g >= 0.0)
-            if fired.size == 0:
+            fired = next((r for r, g in enumerate(self._g.tolist()) if g >= 0.0), None)
+            if fired is None:
                 return
-            target, reason = self._event_table()[int(fired[0])]
+            target, reason = self._event_table()[fired]
             self._transition(target, reason)
         raise RuntimeError("phase transitions did not settle")  # pragma: no cover
 
@@ -527,6 +536,7 @@ class Stepper:
                 self.t_engaged = self.t
             self._outputs_final = self.outputs()
             self._ke_final = self._sys.kinetic_energy(self._v)
+            self._rule = None
             self.phase = target
             self.phase_start = self.t
             return
@@ -580,16 +590,8 @@ class Stepper:
         if chamfer and approaching:
             pusher = X_R if phase == "3a" and not p.modified else X_S
             self._slide = -1.0 if self._v[pusher] < 0.0 else 1.0
-        def system(v):
-            key = (phase, v, slip_sign, self._slide, cone, self._flank, self._detent_u)
-            built = self._systems.get(key)
-            if built is None:
-                built = self._systems[key] = PhaseSystem(p, phase, self._q, variant=v, cone_slip_sign=slip_sign,
-                                                         slide_sign=self._slide, cone_state=cone or "stuck",
-                                                         flank=self._flank, detent_travel=self._detent_u)
-            return built.at(self._q)
-
-        self._sys = system(variant)
+        self._sys = self._system(phase, variant, slip_sign, cone)
+        projected = None  # the impact in this system, when the chamfer's approach has been checked with it
         if chamfer:
             # the chamfer surface, for detecting re-contact after it opens
             j = self._sys.names.index("chamfer" if phase == "3a" else "engaging_chamfer")
@@ -599,11 +601,12 @@ class Stepper:
                 # a contact only closes if the bodies approach: a tensile impulse means they part (in the
                 # modified layout the sleeve arrives in 3a already pressed on the ring chamfers: phase 2's
                 # blocking contact carries on, whatever the round-off of the impulse at the stick)
-                _, _, imp = self._sys.project(self.t, self._q, self._v)
+                projected = self._sys.project(self.t, self._q, self._v)
                 sense = p.shift_direction * (self._flank if phase == "3b" else 1.0)
-                if sense * imp[j] < 0.0:
+                if sense * projected[2][j] < 0.0:
                     self._variant = variant = "open"
-                    self._sys = system(variant)
+                    self._sys = self._system(phase, variant, slip_sign, cone)
+                    projected = None
         if phase == "2" and variant == "stuck":
             cone = "stuck-blocked"
         key = (phase, variant, self._sys.names, self._slide, cone, slip_sign, self._flank, self._detent_u,
@@ -615,14 +618,26 @@ class Stepper:
                                                 detent_travel=self._detent_u)
         self._spec = spec
         ke_before = self._sys.kinetic_energy(self._v)
-        q, v, imp = self._sys.project(self.t, self._q, self._v)
+        q, v, imp = projected if projected is not None else self._sys.project(self.t, self._q, self._v)
         ke_after = self._sys.kinetic_energy(v)
         # the drive holds the sleeve speed through the impact: its impulse does work
         drive_impulse_work = -float(imp[0]) * float(v[TH_S])
-        self._e[ENERGY_TERMS.index("drive_work")] += drive_impulse_work
+        self._e[_DRIVE_WORK] += drive_impulse_work
         self.impact_loss += drive_impulse_work - (ke_after - ke_before)
         self._q, self._v = q, v
         self._eval = None
+        self._rule = None  # the sub-phase (variant) may have changed: its substep rule is looked up again
+
+    def _system(self, phase: str, variant: str, slip_sign: float, cone: str) -> PhaseSystem:
+        """The sub-phase's system for this run, with its lock rows at the current state."""
+        key = (phase, variant, slip_sign, self._slide, cone, self._flank, self._detent_u)
+        built = self._run.views.get(key)
+        if built is None:
+            p, q, slide, flank, travel = self.params, self._q, self._slide, self._flank, self._detent_u
+            built = self._run.system(key, lambda: PhaseSystem(
+                p, phase, q, variant=variant, cone_slip_sign=slip_sign, slide_sign=slide,
+                cone_state=cone or "stuck", flank=flank, detent_travel=travel))
+        return built.at(self._q)
 
     # ---------------------------------------------------------------- outputs
     def outputs(self) -> StepOutputs:
@@ -699,8 +714,22 @@ class Stepper:
 
     def _evaluation(self):
         if self._eval is None:
-            self._eval = self._sys.evaluate(self.t, self._q, self._v, self.force)
+            s = self._sys
+            out, self._eval = self._buffer()
+            kernel.evaluate_packed(float(self.t), self._q, self._v, self.force, s.fbuf, s.ibuf, out)
         return self._eval
+
+    def _buffer(self) -> tuple:
+        """The stepper's buffer for an evaluation of the current system, and its views (acc, lam, powers, aux).
+
+        One per number of rows, reused: an evaluation is read before the next one is made
+        (``_eval`` always holds the latest), so there is no need for a new array each time.
+        """
+        m = self._sys.m
+        buf = self._buffers.get(m)
+        if buf is None:
+            buf = self._buffers[m] = self._sys.new_evaluation()
+        return buf
 
     def observation(self, k: int = 0) -> Observation:
         """What a controller sees at tick ``k`` (for profiles)."""
