@@ -1,15 +1,15 @@
 """The bytes of one tick's state messages, written straight from the stepper's arrays.
 
 Per tick the node publishes ``internal``, ``internal_named`` and ``joint_states``
-(plus ``/clock`` outside realtime, also written here). Right after the loop thread wakes every Python
-step costs several times its warm cost, so :class:`TickWire` writes all three
-messages' values in one compiled call (:func:`_fill_running`) from the arrays of
-:meth:`synchro_sim.Stepper.wire_state`: the multiplier slots, the derived cone,
-chamfer, spline and drive quantities (the recipe of
-:meth:`synchro_sim.dynamics.PhaseSystem.derived`), the efforts, the cone heat and
-temperature, then the stamps. Only ``phi_q^T lam`` of the efforts stays a numpy
-product (the same BLAS gemv), so that its summation order and with it every bit is
-that of :meth:`Stepper.outputs`. Once the shift is over (engaged or clashed) the state no
+(plus ``/clock`` outside realtime, also written here). Right after the loop thread
+wakes every Python step costs several times its warm cost, so :class:`TickWire` writes
+all the messages' values in one compiled call (:func:`_fill_running`) from the arrays of
+:meth:`synchro_sim.Stepper.wire_state`: the simulator's own compiled sample of the
+state (``synchro_sim.kernel._record`` with the sub-phase's ``PhaseSystem.orec``, what
+``Stepper.sample_row`` gives), the efforts, the cone heat and temperature, then the
+stamps. Only ``phi_q^T lam`` of the efforts stays a numpy product (the same BLAS
+gemv), so that its summation order and with it every bit is that of
+:meth:`Stepper.outputs`. Once the shift is over (engaged or clashed) the state no
 longer changes: the values are taken once from :meth:`Stepper.wire_sample` and each
 tick patches only the stamps, the applied force and the command.
 
@@ -17,7 +17,7 @@ The byte layouts are those of :mod:`synchro_msgs_py.wire` (the contract's encode
 the offsets of the stamps and values are found in its output, not restated here.
 The values, and so the bytes, are those of ``outputs()`` and
 :func:`synchro_msgs_py.conversions.internal_values` (tests/test_node_wire.py
-compares both paths in every phase of shifts in both layouts).
+compares both paths in every phase of shifts in both layouts and of a clash).
 """
 from __future__ import annotations
 
@@ -31,8 +31,9 @@ from numba import njit
 from synchro_msgs_py.internal import INTERNAL_INDEX, NUM_INTERNAL
 from synchro_msgs_py.phases import PHASE_CODES
 from synchro_msgs_py.wire import CDR_LE, InternalWire, JointStateWire, NamedValuesWire, clock_bytes
-from synchro_sim.constraints import CONSTRAINTS, TH_G, TH_S
+from synchro_sim.constraints import CONSTRAINTS, TH_S
 from synchro_sim.dynamics import ENERGY_TERMS
+from synchro_sim.kernel import REC_HEAD, REC_TAIL, _record
 from synchro_sim.phases import ENGAGED
 from synchro_sim.thermal import CONE_ENERGY_TERMS
 
@@ -50,16 +51,12 @@ _LAM = _INT + INTERNAL_INDEX[f"lambda_{CONSTRAINTS[0]}"]
 _WORK = _INT + INTERNAL_INDEX["cone_friction_work"]
 # The layout vector (byte offsets in the three buffers).
 _L_JS_STAMP, _L_JS_POS, _L_JS_VEL, _L_JS_EFF, _L_INT_DATA, _L_NM_STAMP, _L_NM_POS = range(7)
-# The per-system integer vector: cone recipe kind (0 dry, 1 stick, 2 film), its two rows,
-# the chamfer row (-1: none), the spline row (-1: none), the cone energy terms (3), m, slots.
-_I_KIND, _I_R1, _I_R2, _I_CH, _I_SP, _I_E0 = range(6)
+# The per-system integer vector: the cone energy terms (3), m.
+_I_E0 = 0
 _I_M = _I_E0 + len(CONE_ENERGY_TERMS)
-_I_SLOTS = _I_M + 1
-# The per-system float vector: mass (5), dry cone torque per axial force, chamfer factor,
-# sin(cone angle), then cone_temperature_start, the ring's heat share, its heat capacity.
-_F_MASS, _F_DRY, _F_CH, _F_SIN, _F_T0, _F_SHARE, _F_CAP = 0, 5, 6, 7, 8, 9, 10
+# The per-system float vector: mass (5), cone_temperature_start, the ring's heat share, its heat capacity.
+_F_MASS, _F_T0, _F_SHARE, _F_CAP = 0, 5, 6, 7
 _CONE_ENERGY_INDEX = tuple(ENERGY_TERMS.index(k) for k in CONE_ENERGY_TERMS)
-_RECIPE_KIND = {"dry": 0, "stick": 1, "film": 2}
 
 
 class TickBytes(NamedTuple):
@@ -109,48 +106,31 @@ def _emit(js, im, nm, ck, lay, stamp_ns, vals):
 
 
 @njit(cache=True)
-def _fill_running(js, im, nm, ck, lay, stamp_ns, q, v, e, acc, lam, powers, aux, wl, cf, ci,
-                  force, phase_code, phase_start, synced, command, vals):
+def _fill_running(js, im, nm, ck, lay, stamp_ns, q, v, e, out, wl, orec, cf, ci, force, phase_code,
+                  phase_start, synced, command, vals, row):
     """:meth:`Stepper.wire_sample`'s values of a running state into ``vals``, then the bytes.
 
-    The same operations in the same order as ``Stepper.sample_row``, ``Stepper._effort``,
-    ``PhaseSystem.derived``, ``Stepper.cone_friction_work`` and ``ring_temperature``.
+    The sample (state, multiplier slots, derived quantities) is the simulator's own compiled
+    one (``kernel._record``, as ``Stepper.sample_row`` builds it) into the scratch ``row``;
+    then the efforts, cone heat and temperature in the order of ``Stepper._effort``,
+    ``Stepper.cone_friction_work`` and ``ring_temperature``.
     """
-    for i in range(5):
-        vals[_Q + i] = q[i]
-        vals[_QD + i] = v[i]
-    # the multiplier slots (0 while inactive)
-    for i in range(_N_LAMBDA):
-        vals[_LAM + i] = 0.0
     m = ci[_I_M]
-    for i in range(m):
-        vals[_LAM + ci[_I_SLOTS + i]] = lam[i]
-    kind = ci[_I_KIND]
-    if kind == 0:
-        cone_axial = lam[ci[_I_R1]]
-        cone_torque = cf[_F_DRY] * cone_axial
-    elif kind == 1:
-        cone_axial = lam[ci[_I_R1]]
-        cone_torque = -lam[ci[_I_R2]]
-    else:
-        cone_axial = aux[0]
-        cone_torque = aux[1] + aux[2]
-    chamfer = cf[_F_CH] * lam[ci[_I_CH]] if ci[_I_CH] >= 0 else 0.0
-    spline = lam[ci[_I_SP]] if ci[_I_SP] >= 0 else 0.0
-    drive = -lam[0]
+    _record(row, 0.0, q, v, out, m, orec, command)
     for i in range(5):
-        vals[_EFF + i] = cf[_F_MASS + i] * acc[i] + wl[i]
-    vals[_EFF + TH_S] += drive
+        vals[_Q + i] = row[1 + i]
+        vals[_QD + i] = row[6 + i]
+    for i in range(_N_LAMBDA):
+        vals[_LAM + i] = row[REC_HEAD + i]
+    o = REC_HEAD + _N_LAMBDA + 1  # after the command: cone torque, normal force, chamfer, ...
+    for i in range(7):
+        vals[_INT + i] = row[o + i]
+    for i in range(5):
+        vals[_EFF + i] = cf[_F_MASS + i] * out[i] + wl[i]
+    vals[_EFF + TH_S] += row[o + 4]  # the drive torque
     work = 0.0
     for j in range(_I_E0, _I_M):
         work += e[ci[j]]
-    vals[_INT + 0] = cone_torque
-    vals[_INT + 1] = cone_axial / cf[_F_SIN]
-    vals[_INT + 2] = chamfer
-    vals[_INT + 3] = spline
-    vals[_INT + 4] = drive
-    vals[_INT + 5] = v[TH_S] - v[TH_G]
-    vals[_INT + 6] = powers[5] + powers[6] + powers[7]
     vals[_INT + 7] = force
     vals[_INT + 8] = phase_code
     vals[_INT + 9] = phase_start
@@ -203,18 +183,10 @@ class _System(NamedTuple):
 
 
 def _pack_system(system, params) -> _System:
-    r = system.cone_recipe
-    kind = _RECIPE_KIND[r[0]]
-    r1 = r[1] if kind != 2 else 0
-    r2 = r[2] if kind == 1 else 0
-    dry = float(r[2]) if kind == 0 else 0.0
-    ch_row, ch = (system.chamfer_recipe if system.chamfer_recipe is not None else (-1, 0.0))
-    sp = system.spline_row if system.spline_row is not None else -1
-    ints = np.array([kind, r1, r2, ch_row, sp, *_CONE_ENERGY_INDEX, system.m, *system.slot_index],
-                    dtype=np.int64)
+    ints = np.array([*_CONE_ENERGY_INDEX, system.m], dtype=np.int64)
     p = params
-    floats = np.array([*system.mass, dry, ch, math.sin(p.cone_angle), p.cone_temperature_start,
-                       p.cone_heat_share_ring, p.ring_thermal_mass * p.ring_specific_heat])
+    floats = np.array([*system.mass, p.cone_temperature_start, p.cone_heat_share_ring,
+                       p.ring_thermal_mass * p.ring_specific_heat])
     return _System(system, params, system.phi_q.T, floats, ints)
 
 
@@ -243,6 +215,7 @@ class TickWire:
         self._int = np.frombuffer(self._int_buf, dtype=np.uint8)
         self._nm = np.frombuffer(self._nm_buf, dtype=np.uint8)
         self._vals = np.zeros(_CMD + 1)
+        self._row = np.zeros(REC_HEAD + _N_LAMBDA + REC_TAIL)  # the simulator's sample (kernel._record)
         self._systems: dict[int, _System] = {}
         self._final: Optional[tuple] = None  # (stepper, params, phase, phase_start, t_sync) staged
 
@@ -275,13 +248,13 @@ class TickWire:
                         command)
         else:
             self._final = None
-            system, q, v, e, acc, lam, powers, aux = state
+            system, q, v, e, acc, lam, _powers, _aux = state
             s = self._systems.get(id(system))
             if s is None or s.system is not system or s.params is not stepper.params:
                 s = self._system(system, stepper.params)
-            _fill_running(self._js, self._int, self._nm, self._ck, self._lay, stamp_ns, q, v, e, acc, lam, powers,
-                          aux, s.phi_q_t.dot(lam), s.floats, s.ints, force, PHASE_CODES[phase],
-                          stepper.phase_start, t_sync is not None, command, self._vals)
+            _fill_running(self._js, self._int, self._nm, self._ck, self._lay, stamp_ns, q, v, e, acc.base,
+                          s.phi_q_t.dot(lam), system.orec, s.floats, s.ints, force, PHASE_CODES[phase],
+                          stepper.phase_start, t_sync is not None, command, self._vals, self._row)
         return _tuple_new(TickBytes, (bytes(self._js_buf), bytes(self._int_buf), bytes(self._nm_buf),
                                       bytes(self._ck_buf) if self._with_clock else None,
                                       stamp_ns, phase, force, t_sync))
