@@ -10,8 +10,9 @@ Each topic has one ``raw=True`` subscription, so what goes into the bag is exact
 CDR bytes that came over the wire. The subscription callback (executor thread) stamps
 the receive time (``log_time``, wall clock, as ``ros2 bag record``), takes the DDS
 source timestamp as ``publish_time`` and the publisher's sequence number, hands the
-tuple to a bounded queue and returns; a writer thread owns the
-:class:`~synchro_msgs_py.bag.BagWriter` and drains the queue. When the queue is
+tuple to a bounded queue without waking the writer thread and returns; the writer
+thread owns the :class:`~synchro_msgs_py.bag.BagWriter` and drains the queue at least
+every :data:`WRITER_PERIOD` s. When the queue is
 full the callback waits for room (back-pressure) instead of dropping: every wait is
 counted (``blocked``).
 
@@ -63,7 +64,20 @@ from synchro_msgs_py.schemas import schema_and_hash
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-__all__ = ["Recorder", "TopicStats", "contract_topics"]
+__all__ = ["Recorder", "TopicStats", "contract_topics", "process_versions"]
+
+
+_VERSIONS: dict[str, str] = {}
+
+
+def process_versions() -> dict[str, str]:
+    """:func:`~synchro_msgs_py.provenance.package_versions` of this process, looked up once:
+    the installed distributions and two ``git`` commands took 40-100 ms, which every bag
+    paid; the code that runs was loaded when the process started, so its first look is
+    the one that describes it. (A process forked after a look inherits it.)"""
+    if not _VERSIONS:
+        _VERSIONS.update(package_versions())
+    return dict(_VERSIONS)
 
 
 def contract_topics(namespace: str = ct.NAMESPACE) -> list[tuple[str, str, str]]:
@@ -94,6 +108,25 @@ class TopicStats:
 
 
 _MSG, _TOPIC, _OPEN, _CLOSE, _STOP, _META, _ROTATE, _CLOSE_PREV, _REBOUND = range(9)
+#: Longest the writer sleeps (s): messages are handed over without waking it (see _HandOff)
+WRITER_PERIOD = 0.02
+
+
+class _HandOff(queue.Queue):
+    """The hand-over queue. Waking the writer thread for every message (five a lockstep
+    tick) cost more than writing them: messages are put quietly and the writer takes
+    them all when it next looks, at most :data:`WRITER_PERIOD` later; anything else (bag
+    opens and closes, metadata) and a put that has to wait for room wake it at once."""
+
+    def put_quiet(self, item) -> bool:
+        """Put ``item`` without waking the writer; False (nothing put) when the queue is full."""
+        with self.mutex:
+            if 0 < self.maxsize <= self._qsize():
+                return False
+            self._put(item)  # (nobody joins this queue: no unfinished-task count)
+            return True
+
+
 #: error messages kept per bag (the counts are complete)
 MAX_ERROR_MESSAGES = 10
 
@@ -130,7 +163,7 @@ class Recorder:
         self.stats: dict[str, TopicStats] = {}
         self._listeners: dict[str, list[Callable[[bytes, dict], None]]] = {}
         self._gates: dict[str, list[Callable[[bytes, dict], None]]] = {}
-        self._queue: queue.Queue = queue.Queue(maxsize=int(queue_size))
+        self._queue = _HandOff(maxsize=int(queue_size))
         self.queue_size = int(queue_size)
         self.blocked = 0           # callbacks that had to wait for queue room
         self.max_queue = 0         # deepest the queue has been
@@ -232,9 +265,7 @@ class Recorder:
                         stats.reordered = True
                 stats.last_seq = seq
                 item = (_MSG, topic, raw, t, src, seq)
-                try:
-                    q.put_nowait(item)
-                except queue.Full:
+                if not q.put_quiet(item):
                     self.blocked += 1
                     q.put(item)
                 stats.recorded += 1
@@ -254,6 +285,11 @@ class Recorder:
         except Exception:  # noqa: BLE001 - graph unavailable (shutdown): nothing known
             infos = []
         return tuple(rb.QosProfile.from_rclpy(i.qos_profile) for i in infos)
+
+    def subscriptions(self) -> list:
+        """The recorder's subscriptions (for a :class:`~synchro_bag.raw_wait.RawWait` that
+        takes their messages instead of an executor)."""
+        return list(self._subs.values())
 
     def publisher_count(self, topic: str) -> int:
         """Publishers matched with our subscription to ``topic`` (resolved name)."""
@@ -283,7 +319,8 @@ class Recorder:
         if self._recording:
             raise RuntimeError("a bag is already being recorded")
         man = dict(manifest or {})
-        man.setdefault("package_versions", package_versions())  # provenance: the writer takes it as given
+        if "package_versions" not in man:  # provenance: the writer takes it as given
+            man["package_versions"] = process_versions()
         man.setdefault("phase_table_version", PHASE_TABLE_VERSION)  # what the phase labels mean
         man.setdefault("layout", recorded_layout(man))  # which synchronizer the run simulated
         bag = rb.BagWriter(bag_dir, manifest=man, custom_data=custom_data,
@@ -369,7 +406,8 @@ class Recorder:
         if not self._recording:
             raise RuntimeError("no bag is being recorded")
         man = dict(manifest or {})
-        man.setdefault("package_versions", package_versions())
+        if "package_versions" not in man:
+            man["package_versions"] = process_versions()
         bag = rb.BagWriter(bag_dir, manifest=man, custom_data=custom_data,
                            chunk_size=self.chunk_size, schemas=schema_and_hash,
                            max_file_size=max_file_size)
@@ -429,7 +467,8 @@ class Recorder:
 
         while True:
             try:
-                item = get(timeout=min(0.2, max(1e-3, held[0][0] + hold - time.monotonic())) if held else 0.2)
+                item = get(timeout=min(WRITER_PERIOD, max(1e-3, held[0][0] + hold - time.monotonic()))
+                           if held else WRITER_PERIOD)
             except queue.Empty:
                 item = None
             now = time.monotonic()

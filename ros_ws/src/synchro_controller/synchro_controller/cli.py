@@ -17,6 +17,7 @@ from typing import Sequence
 
 from .campaign import CampaignError, load_campaign
 from .executors import DaskLanes, LocalLanes
+from .forked import exit_now
 from .lane import LaneArgs
 from .parallel import ParallelCampaign
 from .resume import plan_resume
@@ -26,7 +27,7 @@ from .stop_flag import StopFlag
 #: Allowed --jobs (inclusive).
 JOBS_RANGE = (1, 64)
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "console_main", "build_parser"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -107,7 +108,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     runner = CampaignRunner(campaign, output=args.output, connect=args.connect,
                             namespace=args.namespace, sim_node=args.sim_node,
                             progress=not args.no_progress, stop=stop, sim_args=args.sim_arg,
-                            startup_timeout=args.startup_timeout, log=log, runs=todo, prior_rows=prior)
+                            startup_timeout=args.startup_timeout, log=log, runs=todo, prior_rows=prior,
+                            fork_node=True)
     existing = [] if args.resume else runner.existing_outputs()
     if existing:
         stop.restore()
@@ -118,6 +120,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if parallel:
             return _run_parallel(args, campaign, todo, prior, stop, log)
+        runner.start_node()  # forked from this process where that is safe, before ROS starts here
         rc = runner.run()
         if runner.error_line:
             print(f"synchro-controller: {runner.error_line}", file=sys.stderr)
@@ -149,5 +152,17 @@ def _run_parallel(args, campaign, todo, prior, stop, log) -> int:
                             progress=not args.no_progress, log=log, stop=stop).run()
 
 
+def console_main() -> None:
+    """Console entry point (and ``python -m synchro_controller``): :func:`main`, then exit
+    without the interpreter's teardown.
+
+    By then the campaign has closed its bags, written its summaries and ended its
+    processes; Python's finalization would only tear down the objects of numba, LLVM and
+    rclpy, which took 0.4-0.6 s of a campaign's wall time here. An exception takes the
+    ordinary way out.
+    """
+    exit_now(main())
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()

@@ -20,7 +20,12 @@ lane stops its node and starts one for the new campaign. A lane pool
 (:mod:`.domains`), starts the lane process on it in its own session, and hands it runs
 one at a time. A lane that exits (or is killed) raises :class:`LaneDied` for its run.
 Lanes started together overlap their start-ups: :class:`Lane` with ``wait=False``
-starts the process, :meth:`Lane.wait_ready` waits for its node.
+starts the process, :meth:`Lane.wait_ready` waits for its node. Where it is safe
+(:func:`~synchro_controller.forked.can_fork`: no ROS and no other Python thread here
+yet) the lane process is forked from ours once the simulator's kernels are loaded
+(:func:`warm_kernels`), and the lane forks its node before it starts ROS itself, so
+neither pays an interpreter start, the imports or numba's set-up; otherwise both are
+started as ``python -m``.
 Because a lane keeps its node from run to run, like a serial campaign, its runs are bit
 for bit those of a serial campaign.
 
@@ -31,8 +36,8 @@ domain of 1..101 (lanes here, lanes on Dask workers, the test suite), held until
 and its node are gone, so no other synchro node can be there; and a foreign publisher of the states
 would still fail every run, since the runner checks before each run that ``joint_states``
 and ``internal`` have exactly one publisher. The node is started before the lane sets up
-its own ROS side and loads the replay kernels, which it does while the node boots, and
-the lane waits for the node's services and first state, never a fixed time. Discovery:
+its own ROS side (a node started as ``python -m`` boots while the lane loads its replay
+kernels), and the lane waits for the node's services and first state, never a fixed time. Discovery:
 where the loopback-only profile of :mod:`synchro_msgs_py.discovery` applies (no transport
 set up by the user), a lane and its node use that profile with quicker participant
 announcements (:func:`lane_profile`): with Fast DDS's defaults (5 initial announcements
@@ -61,12 +66,16 @@ from synchro_msgs_py.discovery import LOCALHOST_PROFILE, PROFILE_ENVS, default_t
 
 from .campaign import CampaignError, load_campaign
 from .domains import reserve_domain
+from .forked import ForkedProcess, can_fork, note_ros_started
 from .runner import CampaignRunner, RunFailed
-from .sim_process import SIDE_DIR
+from .sim_process import SIDE_DIR, warm_node_kernels
 from .stop_flag import StopFlag
-from .summary import to_json
+from .summary import to_json, warm_up_replay
 
 __all__ = ["Lane", "LaneArgs", "LaneDied", "lane_environment", "lane_profile", "main", "process_gone"]
+
+#: Tick period the kernels are warmed with before lanes are forked (any period loads the same).
+WARM_PERIOD_NS = 1_000_000
 
 #: Longest a closed lane keeps its domain reserved for its node to exit, s.
 NODE_EXIT_WAIT = 10.0
@@ -148,7 +157,8 @@ class Lane:
     :meth:`wait_ready`).
     """
 
-    def __init__(self, args: LaneArgs, *, log_root: str | Path | None = None, wait: bool = True):
+    def __init__(self, args: LaneArgs, *, log_root: str | Path | None = None, wait: bool = True,
+                 fork: bool = True):
         self.args = args
         self.lease = reserve_domain()
         self.domain = self.lease.id
@@ -156,12 +166,21 @@ class Lane:
         self.log_dir = root / f"lane-{platform.node()}-{self.domain}"
         self.log_dir.mkdir(parents=True, exist_ok=True)
         env = lane_environment(self.domain, self.log_dir)
+        argv = args.argv(self.log_dir)
+        self.forked = fork and can_fork()
+        if self.forked:
+            warm_kernels()  # once per process: the lane and its node are forked with them loaded
         with open(self.log_dir / "lane.log", "ab") as log:
             # the lane holds the domain's lock too: if we are killed while it still runs,
             # no other lane on this machine can take its domain
-            self.proc = subprocess.Popen(args.argv(self.log_dir), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                         stderr=log, env=env, text=True, start_new_session=True,
-                                         pass_fds=(self.lease.fileno(),))
+            if self.forked:  # the lane's main in a copy of this process (no interpreter start)
+                self.proc = ForkedProcess(_forked_main, ["synchro_controller.lane", *argv[3:]], env=env,
+                                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log.fileno(),
+                                          keep_fds=(self.lease.fileno(),))
+            else:
+                self.proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                             stderr=log, env=env, text=True, start_new_session=True,
+                                             pass_fds=(self.lease.fileno(),))
         self.ready = False
         if wait:
             self.wait_ready()
@@ -246,6 +265,18 @@ class Lane:
             time.sleep(0.05)
 
 
+def warm_kernels() -> None:
+    """Load the compiled kernels of a lockstep lane's node and replay (numba's set-up and
+    the cached kernels; about 1 s of CPU the first time in a process, nothing after).
+    (Each lane looks up its bags' provenance itself, while its node starts.)"""
+    warm_node_kernels(WARM_PERIOD_NS)
+    warm_up_replay(WARM_PERIOD_NS)
+
+
+def _forked_main(argv: list[str]) -> int:
+    return main(argv[1:])
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """The lane process (see the module docstring)."""
     ap = argparse.ArgumentParser(prog="synchro_controller.lane")
@@ -275,17 +306,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         return CampaignRunner(campaign, output=output, namespace=args.namespace, progress=False,
                               stop=stop, sim_args=args.sim_arg, startup_timeout=args.startup_timeout,
                               log=log, sim_log_dir=args.log_dir,
-                              owner_check_wait=0.0 if args.reserved_domain else None)
+                              owner_check_wait=0.0 if args.reserved_domain else None, fork_node=True)
 
     try:
         campaign = load_campaign(args.campaign)
     except CampaignError as exc:
         send({"ready": False, "error": str(exc)})
         return 2
+    runner = new_runner(campaign, args.output)
+    runner.start_node()  # forked from here while that is safe: before ROS starts here
     # one rclpy context for the lane's life: runners of later campaigns reuse it
     default_to_localhost()
+    note_ros_started()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    runner = new_runner(campaign, args.output)
     current = (str(Path(args.campaign).resolve()), str(Path(args.output).resolve()))
     try:
         if not runner.open():
@@ -322,7 +355,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         send({"ready": False, "error": str(exc)})
         return 1
     finally:
-        runner.shutdown()
+        runner.shutdown(end_ros=True)  # our ROS side ends while the node's does
         rclpy.try_shutdown()
     return 0
 
