@@ -11,7 +11,7 @@ from typing import Callable, Sequence
 
 from synchro_msgs_py.side_channels import PARENT_PID_ENV
 from synchro_sim import Params, Stepper
-from synchro_sim_node import simulation_node
+from synchro_sim_node import simulation_node, tick_wire
 
 from .forked import ForkedProcess, can_fork
 
@@ -26,7 +26,7 @@ def warm_node_kernels(period_ns: int) -> None:
     st = Stepper(Params())
     for k in range(1, 4):
         st.step_to(k * period_ns * 1e-9, 100.0)
-    st.wire_sample()
+    tick_wire.load_compiled(st)  # the node's compiled message fill
 
 
 class SimProcess:
