@@ -68,7 +68,9 @@ class CommandBuffer:
         self.timeout_ns = int(timeout_ns)
         self._last_valid = SAFE_FORCE
         self._last_valid_ns: Optional[int] = None
-        self._last_received = math.nan  # as sent, before validation (published in internal_named)
+        #: Newest command offered, as sent (NaN before any, and after :meth:`forget`); published
+        #: in internal_named. A plain attribute: the loop reads it every tick.
+        self.last_received = math.nan
         self._tripped = True  # no command yet: the safe value applies
         self._c = dict(received=0, accepted=0, refused_nonfinite=0, clamped_negative=0,
                        clamped_high=0, watchdog_trips=0, extra=0)
@@ -88,7 +90,7 @@ class CommandBuffer:
         with self._lock:
             c = self._c
             c["received"] += 1
-            self._last_received = v
+            self.last_received = v
             if not math.isfinite(v):
                 c["refused_nonfinite"] += 1
                 return None
@@ -118,13 +120,8 @@ class CommandBuffer:
         with self._lock:
             self._last_valid = SAFE_FORCE
             self._last_valid_ns = None
-            self._last_received = math.nan
+            self.last_received = math.nan
             self._tripped = True
-
-    @property
-    def last_received(self) -> float:
-        """Newest command offered, as sent (NaN before any, and after :meth:`forget`)."""
-        return self._last_received
 
     @property
     def last_valid(self) -> float:
@@ -138,18 +135,16 @@ class CommandBuffer:
         threads use :meth:`peek`.
         """
         now = self._clock() if now_ns is None else now_ns
-        with self._lock:
-            last = self._last_valid_ns
-            if last is None:
-                tripped = True
-            elif self.timeout_ns > 0 and now - last > self.timeout_ns:
-                tripped = True
-            else:
-                tripped = False
-            if tripped and not self._tripped and last is not None:
-                self._c["watchdog_trips"] += 1
-            self._tripped = tripped
-            return (SAFE_FORCE if tripped else self._last_valid), tripped
+        # The command fields are written by this same thread (offer), so only the trip count,
+        # which diagnostics copies, needs the lock.
+        last, value = self._last_valid_ns, self._last_valid
+        tripped = last is None or (self.timeout_ns > 0 and now - last > self.timeout_ns)
+        if tripped != self._tripped:
+            with self._lock:
+                if tripped and last is not None:
+                    self._c["watchdog_trips"] += 1
+                self._tripped = tripped
+        return (SAFE_FORCE if tripped else value), tripped
 
     def peek(self, now_ns: Optional[int] = None) -> tuple[float, bool]:
         """Like :meth:`current` without updating the watchdog state (for reporting threads)."""

@@ -74,7 +74,8 @@ Modes (parameter ``mode``):
     control_rate ticks per command) the node waits for a command only after
     ticks k = 0, N, 2N, ...: the command holds over the N ticks that follow,
     all stepped first, then published back to back (each tick's messages in the
-    order above), which is ``simulate`` with
+    order above; ``internal``, ``internal_named`` and ``/clock``, volatile, only
+    while a subscriber of theirs is matched), which is ``simulate`` with
     ``synchro_sim.profiles.ZeroOrderHold(profile, N)``. A silent controller
     stalls the simulation (it is never skipped) and diagnostics say so. With
     ``wait_for_peers`` (default), tick 0 goes out only once a ``joint_states``
@@ -119,6 +120,7 @@ node exits (code 0) as soon as its parent process is no longer that pid.
 """
 from __future__ import annotations
 
+import contextlib
 import numbers
 import os
 import signal
@@ -144,7 +146,6 @@ from synchro_msgs_py import topics as ct
 from synchro_msgs_py.discovery import default_to_localhost
 from synchro_msgs_py.side_channels import DIAGNOSTIC_NAME, PARENT_PID_ENV, reset_reply_text
 from synchro_msgs_py.runs import run_frame_id
-from synchro_msgs_py.wire import clock_bytes
 
 from .command_buffer import CommandBuffer
 from .command_wait import CommandWait
@@ -152,13 +153,15 @@ from .diagnostics import LoopStats
 from .pacing import DeadlinePacer
 from .params_ros import check_params_files, declare_all, hold_ticks, model_params_from, validate_changes
 from .sequence_gaps import SequenceGaps
-from .tick_wire import TickBytes, TickWire
+from .tick_wire import TickBytes, TickWire, load_compiled
 from synchro_sim import Stepper, tick_period_ns
 from rclpy.experimental import EventsExecutor
 
 __all__ = ["SimulationNode", "TopicOwnedError", "main", "DIAGNOSTIC_NAME", "PARENT_PID_ENV"]
 
 NODE_NAME = "simulation_node"
+#: The physics' CPU time goes into the statistics for one step in this many.
+PHYSICS_SAMPLE = 8
 #: Longest a realtime reset call waits for the loop thread, s.
 RESET_TIMEOUT = 2.0
 
@@ -229,8 +232,11 @@ class SimulationNode(Node):
 
         self._params = model_params_from(self)
         self._stepper = Stepper(self._params, dt_max=gp("dt_max"))
-        # Load the compiled kernels now, not in the first tick (a first call costs ~0.3 s).
-        Stepper(self._params, dt_max=gp("dt_max")).step_to(self.sim_period_ns * 1e-9, 0.0)
+        # Load the compiled kernels and the messages' fill now, not in the first tick (a first
+        # call costs ~0.3 s).
+        warm = Stepper(self._params, dt_max=gp("dt_max"))
+        warm.step_to(self.sim_period_ns * 1e-9, 0.0)
+        load_compiled(warm)
         self.buffer = CommandBuffer(gp("shift_force_max"), int(round(gp("command_timeout") * 1e9)))
         self.stats = LoopStats(self.period_ns)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -246,6 +252,8 @@ class SimulationNode(Node):
         self._pub_clock = None
         if self.mode != "realtime":
             self._pub_clock = self.create_publisher(Clock, ct.CLOCK, cqos.qos_profile(ct.CLOCK))
+        self._pub_handles = (self._pub_int.handle, self._pub_named.handle, self._pub_js.handle,
+                             None if self._pub_clock is None else self._pub_clock.handle)
         # The loop thread (paced modes) or the lockstep thread takes the commands itself, waiting
         # on the subscription (command_wait), with their message info (sequence numbers: lost
         # commands; source timestamps: stale ones). The executor must not take them, and
@@ -263,7 +271,7 @@ class SimulationNode(Node):
         self._js_topic = self.resolve_topic_name(ct.JOINT_STATES)
 
         # Pre-serialized state messages (stamp and values patched in each tick).
-        self._wire = TickWire(run_frame_id(0))
+        self._wire = TickWire(run_frame_id(0), clock=self._pub_clock is not None)
 
         # State shared between the loop thread (paced modes) and the executor thread: the
         # loop holds the lock while it steps and publishes a tick or resets; the
@@ -276,7 +284,8 @@ class SimulationNode(Node):
         self._t_engaged = None
         self._fault: Optional[str] = None
         self._applied = 0.0
-        self._physics_ns = 0  # thread CPU time of the last step_to
+        self._physics_ns: Optional[int] = None  # thread CPU time of the last step_to, when sampled
+        self._steps = 0
         self._foreign_publishers = 0
         self._ignored = 0
         self._gaps = SequenceGaps(cqos.qos_profile(ct.SHIFT_FORCE).depth,
@@ -375,13 +384,51 @@ class SimulationNode(Node):
         """Publish one captured tick: its phase changes, then its messages in the contract's order."""
         for ev in events:
             self._pub_phase.publish(conv.phase_msg(ev.after))
-        self._pub_int.publish(tick.internal)
-        self._pub_named.publish(tick.internal_named)
-        if self._pub_clock is not None:
-            self._pub_clock.publish(clock_bytes(tick.stamp_ns))
-        self._pub_js.publish(tick.joint_states)
+        # What Publisher.publish does with bytes, without its Python-level dispatch (about
+        # 3 us a message right after a sleep): hold the handles (none can be destroyed
+        # mid-call), then rcl's serialized publish.
+        h_int, h_named, h_js, h_clock = self._pub_handles
+        with h_int, h_named, h_js:
+            h_int.publish_raw(tick.internal)
+            h_named.publish_raw(tick.internal_named)
+            if h_clock is not None:
+                with h_clock:
+                    h_clock.publish_raw(tick.clock)
+            h_js.publish_raw(tick.joint_states)
         self._last_publish_wall = time.monotonic_ns()
-        if self._stepper.done and self.exit_after_engaged:
+        if self.exit_after_engaged and self._stepper.done:
+            self.finished.set()
+
+    def _send_batch(self, ticks) -> None:
+        """Lockstep: publish a command's ticks ``[(events, tick), ...]`` back to back, each as
+        :meth:`_send_tick` would.
+
+        ``internal``, ``internal_named`` and ``/clock`` are volatile: a reader that matches
+        later never receives what was published before, so a topic with no subscriber matched
+        as the batch goes out is left out of the whole batch (at control_rate 100 Hz that is
+        30 of the 40 messages per command when the controller reads joint_states only). The
+        latched phase and joint_states always go out.
+        """
+        if not ticks:
+            return
+        h_int, h_named, h_js, h_clock = self._pub_handles
+        with h_int, h_named, h_js, (h_clock if h_clock is not None else contextlib.nullcontext()):
+            raw_int = h_int.publish_raw if h_int.get_subscription_count() else None
+            raw_named = h_named.publish_raw if h_named.get_subscription_count() else None
+            raw_clock = h_clock.publish_raw if h_clock is not None and h_clock.get_subscription_count() else None
+            raw_js = h_js.publish_raw
+            for events, tick in ticks:
+                for ev in events:
+                    self._pub_phase.publish(conv.phase_msg(ev.after))
+                if raw_int is not None:
+                    raw_int(tick.internal)
+                if raw_named is not None:
+                    raw_named(tick.internal_named)
+                if raw_clock is not None:
+                    raw_clock(tick.clock)
+                raw_js(tick.joint_states)
+        self._last_publish_wall = time.monotonic_ns()
+        if self.exit_after_engaged and self._stepper.done:
             self.finished.set()
 
     def _reset_stepper(self) -> str:
@@ -412,7 +459,7 @@ class SimulationNode(Node):
 
     def _begin_run(self) -> None:
         """Announce the current run (latched run topic, phase) before any of its states."""
-        self._wire = TickWire(run_frame_id(self._resets))
+        self._wire = TickWire(run_frame_id(self._resets), clock=self._pub_clock is not None)
         self._pub_run.publish(UInt32(data=self._resets))
         self._pub_phase.publish(conv.phase_msg(self._stepper.phase))
 
@@ -422,10 +469,18 @@ class SimulationNode(Node):
         self.get_logger().error(text)
 
     def _step(self, sim_ns: int, force: float):
-        c0 = time.thread_time_ns()
+        # The physics' CPU time is sampled every PHYSICS_SAMPLE-th step: its figures are
+        # percentiles, and a thread-clock read costs about a microsecond right after a sleep.
+        self._steps += 1
+        timed = not self._steps % PHYSICS_SAMPLE
         try:
-            events = self._stepper.step_to(sim_ns * 1e-9, force)
-            self._physics_ns = time.thread_time_ns() - c0
+            if timed:
+                c0 = time.thread_time_ns()
+                events = self._stepper.step_to(sim_ns * 1e-9, force)
+                self._physics_ns = time.thread_time_ns() - c0
+            else:
+                events = self._stepper.step_to(sim_ns * 1e-9, force)
+                self._physics_ns = None
         except Exception as exc:  # physics failure: hold the state, report ERROR
             if self._fault is None:
                 self.get_logger().error(f"physics step to t={sim_ns * 1e-9:.6f} s failed: {exc}")
@@ -584,6 +639,11 @@ class SimulationNode(Node):
         try:
             while not self._stop.is_set():
                 if wait(50_000_000):  # 50 ms: notice stop()
+                    taken = take()
+                    # a command that advanced the run emptied the queue (and ended the batch)
+                    # just before its states went out: the next one answers those, so wait for it
+                    if taken is not None and self._on_command(*taken):
+                        continue
                     while (taken := take()) is not None:
                         self._on_command(*taken)
                     with self._lock:
@@ -594,18 +654,19 @@ class SimulationNode(Node):
                 self.get_logger().error(self._fault)
                 self.finished.set()
 
-    def _on_command(self, msg: Float64, info: dict) -> None:
-        """Lockstep: one command taken (the answer to the state that is out)."""
+    def _on_command(self, msg: Float64, info: dict) -> bool:
+        """Lockstep: one command taken (the answer to the state that is out). True when it
+        advanced the run: then the queue was emptied just before the new states went out."""
         with self._lock:
             self._gaps.note(info.get("publication_sequence_number"))
             if not self._armed:
                 self._ignored += 1
-                return
+                return False
             c0 = time.thread_time_ns()
             accepted = self.buffer.offer(msg.data)
             force = accepted if accepted is not None else self.buffer.last_valid
             if self._fault is not None:
-                return
+                return False
             # The command holds over `hold` ticks; the last of them asks for the next command.
             # All are computed first, then published back to back (stepping and publishing each
             # run as one loop; the last state, the one that asks, goes out no later than before).
@@ -621,11 +682,11 @@ class SimulationNode(Node):
             complete = len(ticks) == self.hold
             if complete:  # received while the ticks were computed: not an answer to the last
                 self.buffer.count_extra(self._drain_commands())
-            for events, tick in ticks:
-                self._send_tick(events, tick)
+            self._send_batch(ticks)
             if complete:
                 self.stats.record_untimed(time.thread_time_ns() - c0, sim_ns, self._last_publish_wall,
                                           self._physics_ns)
+            return complete
 
     # ------------------------------------------------------------------ reset service
     def _on_reset(self, request, response):
