@@ -49,12 +49,13 @@ def test_installed_entry_point_runs(installed):
     config = prefix / "share/synchro_sim_node/config/synchro_sim_node.yaml"
     exe = prefix / "lib/synchro_sim_node/simulation_node"
     script = (f'. "{installed}/setup.sh" && exec "{exe}" --ros-args --params-file "{config}" '
-              "-p max_wall_time:=1.0")
+              "-p max_wall_time:=1.0 -p layout:=modified")
     with Domain() as dom:
         out = subprocess.run(["bash", "-c", script], env=dom.env(), capture_output=True, text=True,
                              timeout=60)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "mode realtime" in out.stdout + out.stderr
+    assert "layout modified" in out.stdout + out.stderr  # the start-up line names the layout
 
 
 def test_installed_package_shadows_the_source_tree(installed):

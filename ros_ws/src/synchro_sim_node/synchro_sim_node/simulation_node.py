@@ -326,7 +326,8 @@ class SimulationNode(Node):
         self.get_logger().info(
             f"mode {self.mode}, {self.publish_rate:g} Hz"
             + (f", control rate {self.control_rate:g} Hz" if self.hold > 1 else "")
-            + (f", real-time factor {self.rtf:g}" if self.mode == "scaled" else ""))
+            + (f", real-time factor {self.rtf:g}" if self.mode == "scaled" else "")
+            + f", layout {self._params.layout}")
 
     def _refuse_if_owned(self, wait_s: float) -> None:
         """``TopicOwnedError`` if another node publishes joint_states here (looked for
