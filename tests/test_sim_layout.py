@@ -10,9 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from synchro_sim import Params, Stepper, profiles, simulate
+from synchro_sim import Params, profiles, simulate
 from synchro_sim.params import DEG
 from synchro_sim.phases import LAYOUT_PHASES
+from simutil import stepped_paper_run
 
 LOSSLESS = dict(gear_splash_loss=0.0, sleeve_splash_loss=0.0, ring_drag_loss=0.0,
                 sleeve_sliding_friction=0.0, ring_sliding_friction=0.0)
@@ -59,14 +60,7 @@ def test_blocking_holds_above_the_critical_chamfer_angle_and_clashes_below(layou
 
 @pytest.fixture(scope="module")
 def modified_baseline():
-    st = Stepper(Params(layout="modified"))
-    prof = profiles.PaperProfile()
-    worst, k = 0.0, 0
-    while not st.done:
-        st.step_to((k + 1) * 1e-3, prof(st.observation(k)))
-        worst = max(worst, st.constraint_residual())
-        k += 1
-    return st, worst
+    return stepped_paper_run(Params(layout="modified"))
 
 
 def test_modified_baseline_visits_its_subphases_in_order_and_engages(modified_baseline):

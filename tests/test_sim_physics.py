@@ -10,6 +10,7 @@ from synchro_sim import PHASES, Params, Stepper, profiles, simulate
 from synchro_sim.forces import squeeze_film_coefficient
 from synchro_sim.params import DEG
 from synchro_sim.studies import vibration_phases, vibration_point
+from simutil import stepped_paper_run
 
 LOSSLESS = dict(gear_splash_loss=0.0, sleeve_splash_loss=0.0, ring_drag_loss=0.0,
                 sleeve_sliding_friction=0.0, ring_sliding_friction=0.0)
@@ -50,13 +51,7 @@ def test_baseline_energy_ledger_closes(baseline):
 
 
 def test_constraints_hold_throughout_baseline():
-    st = Stepper(Params())
-    prof = profiles.PaperProfile()
-    worst, k = 0.0, 0
-    while not st.done:
-        st.step_to((k + 1) * 1e-3, prof(st.observation(k)))
-        worst = max(worst, st.constraint_residual())
-        k += 1
+    st, worst = stepped_paper_run(Params())
     assert st.phase == "engaged"
     assert worst < 1e-8
 
