@@ -1,4 +1,4 @@
-"""Hand-over of shift-force commands from the ROS callback to the loop.
+"""Hand-over of shift-force commands from the thread that takes them to the loop.
 
 Bad-input policy (the node documents the same):
 
@@ -66,8 +66,9 @@ class CommandBuffer:
         self._clock = clock
         self.max_force = float(max_force)
         self.timeout_ns = int(timeout_ns)
-        self._last_valid = SAFE_FORCE
-        self._last_valid_ns: Optional[int] = None
+        # (force N, monotonic ns) of the last accepted command, None before any: one tuple, so
+        # the loop reads force and time of one command without a lock while another thread offers
+        self._valid: Optional[tuple[float, int]] = None
         #: Newest command offered, as sent (NaN before any, and after :meth:`forget`); published
         #: in internal_named. A plain attribute: the loop reads it every tick.
         self.last_received = math.nan
@@ -101,8 +102,7 @@ class CommandBuffer:
                 c["clamped_high"] += 1
                 v = self.max_force
             c["accepted"] += 1
-            self._last_valid = v
-            self._last_valid_ns = now
+            self._valid = (v, now)
             return v
 
     def count_extra(self, n: int) -> None:
@@ -118,15 +118,15 @@ class CommandBuffer:
         Counters are kept; this is not a watchdog trip.
         """
         with self._lock:
-            self._last_valid = SAFE_FORCE
-            self._last_valid_ns = None
+            self._valid = None
             self.last_received = math.nan
             self._tripped = True
 
     @property
     def last_valid(self) -> float:
         """Last accepted force in N (``SAFE_FORCE`` before any)."""
-        return self._last_valid
+        valid = self._valid
+        return SAFE_FORCE if valid is None else valid[0]
 
     def current(self, now_ns: Optional[int] = None) -> tuple[float, bool]:
         """Force for the loop to apply now and whether the watchdog has tripped.
@@ -134,31 +134,35 @@ class CommandBuffer:
         Only the loop thread should call this (it counts the trips); other
         threads use :meth:`peek`.
         """
-        now = self._clock() if now_ns is None else now_ns
-        # The command fields are written by this same thread (offer), so only the trip count,
-        # which diagnostics copies, needs the lock.
-        last, value = self._last_valid_ns, self._last_valid
-        tripped = last is None or (self.timeout_ns > 0 and now - last > self.timeout_ns)
-        if tripped != self._tripped:
+        force = self.force_at(self._clock() if now_ns is None else now_ns)
+        return force, self._tripped
+
+    def force_at(self, now_ns: int) -> float:
+        """:meth:`current`'s force alone (the loop's per-tick call: no tuple, no clock read)."""
+        valid = self._valid
+        timeout = self.timeout_ns
+        tripped = valid is None or (timeout > 0 and now_ns - valid[1] > timeout)
+        if tripped is not self._tripped:
+            # only the trip count, which diagnostics copies, needs the lock
             with self._lock:
-                if tripped and last is not None:
+                if tripped and valid is not None:
                     self._c["watchdog_trips"] += 1
                 self._tripped = tripped
-        return (SAFE_FORCE if tripped else value), tripped
+        return SAFE_FORCE if tripped else valid[0]
 
     def peek(self, now_ns: Optional[int] = None) -> tuple[float, bool]:
         """Like :meth:`current` without updating the watchdog state (for reporting threads)."""
         now = self._clock() if now_ns is None else now_ns
-        last = self._last_valid_ns
-        tripped = last is None or (self.timeout_ns > 0 and now - last > self.timeout_ns)
-        return (SAFE_FORCE if tripped else self._last_valid), tripped
+        valid = self._valid
+        tripped = valid is None or (self.timeout_ns > 0 and now - valid[1] > self.timeout_ns)
+        return (SAFE_FORCE if tripped else valid[0]), tripped
 
     def age_ns(self, now_ns: Optional[int] = None) -> Optional[int]:
         """Time since the last valid command, ``None`` if there was none."""
-        last = self._last_valid_ns
-        if last is None:
+        valid = self._valid
+        if valid is None:
             return None
-        return (self._clock() if now_ns is None else now_ns) - last
+        return (self._clock() if now_ns is None else now_ns) - valid[1]
 
     def counters(self) -> CommandCounters:
         with self._lock:

@@ -1,19 +1,24 @@
 """Loop statistics of the simulation node (ROS-free, cheap per tick).
 
-The loop thread calls :meth:`LoopStats.record` once per tick (a few array
-stores); the diagnostics timer calls :meth:`LoopStats.snapshot` at about
-1 Hz, which computes the percentiles over the last :data:`WINDOW` ticks
-(65536: just over a minute at 1 kHz, so a 60 s benchmark is covered whole).
+The loop thread calls :meth:`LoopStats.record` once per tick (a few stores into
+preallocated rings, no lock: it is the only writer); the diagnostics timer calls
+:meth:`LoopStats.snapshot` at about 1 Hz, which computes the percentiles over the
+last :data:`WINDOW` ticks (65536: just over a minute at 1 kHz, so a 60 s benchmark
+is covered whole). The percentiles are computed in compiled code with the GIL
+released: numpy's own sort of 65536 values holds the GIL for a millisecond or more,
+which the loop thread, waking at its deadline meanwhile, would wait out.
 """
 from __future__ import annotations
 
+import array
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
+from numba import njit
 
-__all__ = ["WINDOW", "Percentiles", "LoopSnapshot", "LoopStats", "percentiles"]
+__all__ = ["WINDOW", "Percentiles", "LoopSnapshot", "LoopStats", "percentiles", "load_compiled"]
 
 WINDOW = 1 << 16
 
@@ -28,13 +33,36 @@ class Percentiles:
     n: int = 0
 
 
+@njit(cache=True, nogil=True)
+def _quantile(s, q):
+    """numpy's default ("linear") percentile of the sorted ``s``, ``q`` in [0, 1]."""
+    vi = q * (s.size - 1)
+    lo = int(np.floor(vi))
+    hi = min(lo + 1, s.size - 1)
+    a, b, t = float(s[lo]), float(s[hi]), vi - lo
+    d = b - a
+    return b - d * (1.0 - t) if t >= 0.5 else a + d * t  # numpy's _lerp
+
+
+@njit(cache=True, nogil=True)
+def _summary(values):
+    """(p50, p99, max) of a non-empty int64 array, which is left as it is."""
+    s = np.sort(values)
+    return _quantile(s, 0.5), _quantile(s, 0.99), float(s[-1])
+
+
 def percentiles(values) -> Percentiles:
-    """p50/p99/max of ``values`` (empty -> NaNs)."""
-    a = np.asarray(values, dtype=float)
+    """p50/p99/max of ``values`` (integers; empty -> NaNs), as ``np.percentile`` gives them."""
+    a = np.asarray(values, dtype=np.int64)
     if a.size == 0:
         return Percentiles()
-    p50, p99 = np.percentile(a, [50.0, 99.0])
-    return Percentiles(float(p50), float(p99), float(a.max()), int(a.size))
+    p50, p99, top = _summary(a)
+    return Percentiles(p50, p99, top, int(a.size))
+
+
+def load_compiled() -> None:
+    """Load (or compile) the percentile kernel now, not in the first snapshot."""
+    percentiles([1, 2])
 
 
 @dataclass(frozen=True)
@@ -54,25 +82,19 @@ class LoopSnapshot:
     window_real_time_factor: float
 
 
-@dataclass
-class _Ring:
-    size: int
-    data: np.ndarray = field(init=False)
-    n: int = 0
-
-    def __post_init__(self):
-        self.data = np.zeros(self.size, dtype=np.int64)
-
-    def add(self, v: int) -> None:
-        self.data[self.n % self.size] = v
-        self.n += 1
-
-    def values(self) -> np.ndarray:
-        return self.data[: min(self.n, self.size)].copy()
+def _ring(size: int) -> tuple[array.array, np.ndarray]:
+    """A ring of int64: the array the loop stores into (cheaper per store than numpy's
+    scalar assignment) and a numpy view of it for the snapshot."""
+    a = array.array("q", bytes(8 * size))
+    return a, np.frombuffer(a, dtype=np.int64)
 
 
 class LoopStats:
     """Per-tick lateness, wake-to-wake period and thread CPU time.
+
+    One thread records (the loop thread; lockstep: whoever holds the node's lock);
+    :meth:`snapshot` may run on another thread at any time, and sees every tick
+    recorded before it (a tick being recorded meanwhile may be in or out).
 
     Parameters
     ----------
@@ -85,76 +107,95 @@ class LoopStats:
 
     def __init__(self, period_ns: int, window: int = WINDOW) -> None:
         self.period_ns = int(period_ns)
-        self._lock = threading.Lock()
-        self._lateness = _Ring(window)
-        self._period = _Ring(window)
-        self._cpu = _Ring(window)
-        self._cpu_phys = _Ring(window)
+        self._half = self.period_ns // 2
+        self._size = int(window)
+        self._lock = threading.Lock()  # start() against snapshot(): one anchor, one previous sample
+        self._lat, self._lat_v = _ring(window)
+        self._per, self._per_v = _ring(window)
+        self._cpu, self._cpu_v = _ring(window)
+        self._phys, self._phys_v = _ring(window)
+        self._n_lat = self._n_per = self._n_cpu = self._n_phys = 0
         self.ticks = 0
         self.missed = 0
         self.late = 0
         self._last_wake = None
-        self._wall0 = None
-        self._sim0 = 0
-        self._wall_now = None
-        self._sim_now = 0
+        self._anchor = (None, 0)  # (wall, sim) the real-time factor counts from
+        self._now = (None, 0)  # (wall, sim) of the newest tick
         self._prev_snapshot = None  # (wall, sim) at the previous snapshot
 
     def start(self, wall_ns: int, sim_ns: int) -> None:
         """Anchor the real-time factor at ``(wall_ns, sim_ns)`` (start and after reset)."""
         with self._lock:
-            self._wall0, self._sim0 = wall_ns, sim_ns
-            self._wall_now, self._sim_now = wall_ns, sim_ns
+            self._anchor = self._now = self._prev_snapshot = (wall_ns, sim_ns)
             self._last_wake = None
-            self._prev_snapshot = (wall_ns, sim_ns)
 
     def record(self, wake_ns: int, lateness_ns: int, missed: int, cpu_ns: int, sim_ns: int,
                physics_ns: Optional[int] = 0) -> None:
         """One tick: wake time, lateness, deadlines skipped, loop CPU time (of which physics, when
         measured: ``None`` leaves it out), sim time."""
-        with self._lock:
-            if physics_ns is not None:
-                self._cpu_phys.add(physics_ns)
-            self.ticks += 1
+        size = self._size
+        n = self._n_lat
+        self._lat[n % size] = lateness_ns
+        self._n_lat = n + 1
+        n = self._n_cpu
+        self._cpu[n % size] = cpu_ns
+        self._n_cpu = n + 1
+        if physics_ns is not None:
+            n = self._n_phys
+            self._phys[n % size] = physics_ns
+            self._n_phys = n + 1
+        last = self._last_wake
+        if last is not None:
+            n = self._n_per
+            self._per[n % size] = wake_ns - last
+            self._n_per = n + 1
+        self._last_wake = wake_ns
+        self.ticks += 1
+        if missed:
             self.missed += missed
-            if lateness_ns > self.period_ns // 2:
-                self.late += 1
-            self._lateness.add(lateness_ns)
-            self._cpu.add(cpu_ns)
-            if self._last_wake is not None:
-                self._period.add(wake_ns - self._last_wake)
-            self._last_wake = wake_ns
-            self._wall_now, self._sim_now = wake_ns, sim_ns
+        if lateness_ns > self._half:
+            self.late += 1
+        self._now = (wake_ns, sim_ns)
 
     def record_untimed(self, cpu_ns: int, sim_ns: int, wall_ns: int, physics_ns: Optional[int] = 0) -> None:
         """One lockstep tick (no deadline): CPU time and simulated time only."""
-        with self._lock:
-            if physics_ns is not None:
-                self._cpu_phys.add(physics_ns)
-            self.ticks += 1
-            self._cpu.add(cpu_ns)
-            if self._last_wake is not None:
-                self._period.add(wall_ns - self._last_wake)
-            self._last_wake = wall_ns
-            self._wall_now, self._sim_now = wall_ns, sim_ns
+        size = self._size
+        n = self._n_cpu
+        self._cpu[n % size] = cpu_ns
+        self._n_cpu = n + 1
+        if physics_ns is not None:
+            n = self._n_phys
+            self._phys[n % size] = physics_ns
+            self._n_phys = n + 1
+        last = self._last_wake
+        if last is not None:
+            n = self._n_per
+            self._per[n % size] = wall_ns - last
+            self._n_per = n + 1
+        self._last_wake = wall_ns
+        self.ticks += 1
+        self._now = (wall_ns, sim_ns)
+
+    def _values(self, view: np.ndarray, n: int) -> Percentiles:
+        return _scaled(percentiles(view[:min(n, self._size)]))
 
     def snapshot(self) -> LoopSnapshot:
         with self._lock:
-            lat = self._lateness.values()
-            per = self._period.values()
-            cpu = self._cpu.values()
-            phys = self._cpu_phys.values()
-            wall0, sim0 = self._wall0 or 0, self._sim0
-            wall, sim = self._wall_now or wall0, self._sim_now
+            (wall0, sim0), (wall, sim) = self._anchor, self._now
+            wall0 = wall0 or 0
+            wall = wall or wall0
             pw, ps = self._prev_snapshot or (wall0, sim0)
             self._prev_snapshot = (wall, sim)
-            ticks, missed, late = self.ticks, self.missed, self.late
+        ticks, missed, late = self.ticks, self.missed, self.late
+        lat = self._values(self._lat_v, self._n_lat)
+        per = self._values(self._per_v, self._n_per)
+        cpu = self._values(self._cpu_v, self._n_cpu)
+        phys = self._values(self._phys_v, self._n_phys)
         rtf = (sim - sim0) / (wall - wall0) if wall > wall0 else float("nan")
         wrtf = (sim - ps) / (wall - pw) if wall > pw else float("nan")
         return LoopSnapshot(
-            ticks=ticks, missed=missed, late=late,
-            lateness=_scaled(percentiles(lat)), period=_scaled(percentiles(per)),
-            cpu=_scaled(percentiles(cpu)), cpu_physics=_scaled(percentiles(phys)), sim_time=sim * 1e-9, wall_time=(wall - wall0) * 1e-9,
+            ticks=ticks, missed=missed, late=late, lateness=lat, period=per, cpu=cpu,
+            cpu_physics=phys, sim_time=sim * 1e-9, wall_time=(wall - wall0) * 1e-9,
             real_time_factor=rtf, window_real_time_factor=wrtf,
         )
 

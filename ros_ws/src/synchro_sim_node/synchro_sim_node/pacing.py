@@ -7,14 +7,34 @@ already passed, those deadlines are skipped and counted as *missed*, and the
 tick index returned is the newest one that is due: the caller advances the
 physics to that tick's time, so late ticks are caught up in simulated time,
 never dropped from it.
+
+:func:`set_timer_slack` tightens the calling thread's timer slack (Linux): by
+default the kernel may end a timed sleep up to 50 us late to group wake-ups.
 """
 from __future__ import annotations
 
+import ctypes
+import sys
 import threading
 import time
 from typing import Callable, NamedTuple, Optional
 
-__all__ = ["Tick", "DeadlinePacer"]
+__all__ = ["Tick", "DeadlinePacer", "set_timer_slack", "TIMER_SLACK_NS"]
+
+#: The paced loop thread's timer slack, ns (the kernel's default for a thread is 50 000).
+TIMER_SLACK_NS = 1_000
+_PR_SET_TIMERSLACK = 29  # linux/prctl.h
+
+
+def set_timer_slack(ns: int = TIMER_SLACK_NS) -> bool:
+    """Set the calling thread's timer slack to ``ns`` (Linux ``prctl(PR_SET_TIMERSLACK)``; no
+    privilege needed). False where that is not available (the default slack stays)."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_TIMERSLACK, int(ns), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
 
 
 class Tick(NamedTuple):

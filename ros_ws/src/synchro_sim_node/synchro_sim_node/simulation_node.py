@@ -54,10 +54,12 @@ Modes (parameter ``mode``):
     and publishes. If it wakes late by more than a period, the skipped
     deadlines are counted as missed and the physics advances straight to the
     newest due tick: simulated time never falls behind, no tick's time span is
-    dropped. The thread sleeps in a wait set on the ``shift_force`` subscription
-    (command_wait): a command is taken when it arrives (at most one such early
-    wake per tick; what comes after it is taken at the tick), and a tick with no
-    new command does not ask the middleware for one.
+    dropped. The loop thread sleeps in ``time.sleep`` with a 1 us timer slack
+    (pacing.set_timer_slack) and takes no lock in a tick. The commands come in
+    on a second thread (intake) that sleeps in a wait set on the ``shift_force``
+    subscription (command_wait) and takes a command when it arrives; after a
+    take it sleeps until shortly before the next deadline, so it takes at most
+    once a period, and a tick never asks the middleware for a command.
 ``scaled``
     The same with ``real_time_factor`` simulated seconds per wall second
     (``publish_rate`` stays the wall-clock message rate), publishing ``/clock``.
@@ -96,8 +98,9 @@ Bad input policy (all counted in ``/diagnostics``):
 * negative: clamped to 0 N.
 * above ``shift_force_max`` (default 5000 N): clamped to ``shift_force_max``.
 * a flood (e.g. 50 kHz): realtime and scaled take the waiting commands at
-  most twice per tick (the loop thread itself, not the executor: once when the
-  first arrives, then at the tick) and use the newest, so the loop keeps its rate; the command queue is keep-last 10, so DDS drops the
+  most once a period (the intake thread, not the executor: when the first
+  arrives, or else shortly before the tick) and use the newest, so the loop keeps
+  its rate; the command queue is keep-last 10, so DDS drops the
   oldest of a burst, and those are counted as ``commands_lost`` from the
   publisher's sequence numbers (see sequence_gaps for the limits).
 * a publisher of another type on ``shift_force``: DDS does not match it, so
@@ -149,8 +152,8 @@ from synchro_msgs_py.runs import run_frame_id
 
 from .command_buffer import CommandBuffer
 from .command_wait import CommandWait
-from .diagnostics import LoopStats
-from .pacing import DeadlinePacer
+from .diagnostics import LoopStats, load_compiled as load_stats_compiled
+from .pacing import DeadlinePacer, set_timer_slack
 from .params_ros import check_params_files, declare_all, hold_ticks, model_params_from, validate_changes
 from .sequence_gaps import SequenceGaps
 from .tick_wire import TickBytes, TickWire, load_compiled
@@ -164,6 +167,8 @@ NODE_NAME = "simulation_node"
 PHYSICS_SAMPLE = 8
 #: Longest a realtime reset call waits for the loop thread, s.
 RESET_TIMEOUT = 2.0
+#: Paced modes: after a take the intake thread sleeps until this long before the next deadline.
+INTAKE_LEAD_NS = 250_000
 
 #: What rmw reports as the node of an endpoint whose node is not known yet.
 _UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
@@ -237,6 +242,7 @@ class SimulationNode(Node):
         warm = Stepper(self._params, dt_max=gp("dt_max"))
         warm.step_to(self.sim_period_ns * 1e-9, 0.0)
         load_compiled(warm)
+        load_stats_compiled()
         self.buffer = CommandBuffer(gp("shift_force_max"), int(round(gp("command_timeout") * 1e9)))
         self.stats = LoopStats(self.period_ns)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -254,7 +260,7 @@ class SimulationNode(Node):
             self._pub_clock = self.create_publisher(Clock, ct.CLOCK, cqos.qos_profile(ct.CLOCK))
         self._pub_handles = (self._pub_int.handle, self._pub_named.handle, self._pub_js.handle,
                              None if self._pub_clock is None else self._pub_clock.handle)
-        # The loop thread (paced modes) or the lockstep thread takes the commands itself, waiting
+        # The intake thread (paced modes) or the lockstep thread takes the commands itself, waiting
         # on the subscription (command_wait), with their message info (sequence numbers: lost
         # commands; source timestamps: stale ones). The executor must not take them, and
         # rclpy's EventsExecutor cannot hand message info to a callback on these wheels: keep
@@ -264,7 +270,6 @@ class SimulationNode(Node):
                                                  cqos.qos_profile(ct.SHIFT_FORCE))
         self._subscriptions.remove(self._sub_cmd)
         self._cmd_wait = CommandWait(self, self._sub_cmd)
-        self._woke_for_command = False  # paced: this period's wait already ended at a command
         self._srv_reset = self.create_service(Trigger, ct.RESET, self._on_reset)
         self._cmd_topic = self.resolve_topic_name(ct.SHIFT_FORCE)
         self._cmd_type = ct.topic_spec(ct.SHIFT_FORCE).type
@@ -273,9 +278,12 @@ class SimulationNode(Node):
         # Pre-serialized state messages (stamp and values patched in each tick).
         self._wire = TickWire(run_frame_id(0), clock=self._pub_clock is not None)
 
-        # State shared between the loop thread (paced modes) and the executor thread: the
-        # loop holds the lock while it steps and publishes a tick or resets; the
-        # diagnostics timer takes it to copy a consistent set of values.
+        # State shared between the threads. Lockstep: the lockstep thread holds the lock while
+        # it steps and publishes, the reset service while it resets. Paced modes: the loop
+        # thread holds it while it resets, the intake thread while it takes commands; a tick
+        # does not take it (the loop thread is the only one that steps, resets and publishes
+        # states). The diagnostics timer takes it to copy a consistent set of values (as of
+        # one tick: never half a reset, never half a batch of commands).
         self._lock = threading.RLock()
         self._k = 0
         self._sim_ns = 0
@@ -311,6 +319,7 @@ class SimulationNode(Node):
         self._armed = False  # lockstep: tick 0 is out, commands drive ticks
         self._diag_timer = self.create_timer(1.0 / gp("diagnostics_rate"), self._publish_diagnostics)
         self._thread: Optional[threading.Thread] = None
+        self._intake: Optional[threading.Thread] = None  # paced modes: takes the commands
         self._peer_timer = None
         if self.mode == "lockstep":
             if gp("wait_for_peers"):
@@ -319,8 +328,12 @@ class SimulationNode(Node):
                 self._arm_lockstep()
             self._thread = threading.Thread(target=self._run_lockstep, name="synchro-lockstep", daemon=True)
         else:
+            self._pacer = DeadlinePacer(self.period_ns, spin_ns=self._spin_ns)
             self._thread = threading.Thread(target=self._run_paced, name="synchro-loop", daemon=True)
+            self._intake = threading.Thread(target=self._run_intake, name="synchro-intake", daemon=True)
         self._thread.start()
+        if self._intake is not None:
+            self._intake.start()
         if self.max_wall_time > 0:
             self.create_timer(self.max_wall_time, self.finished.set)
         self.get_logger().info(
@@ -498,68 +511,82 @@ class SimulationNode(Node):
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
             except (OSError, AttributeError) as exc:
                 self.get_logger().warning(f"realtime_priority {prio}: not applied ({exc})")
-        pacer = DeadlinePacer(self.period_ns, spin_ns=self._spin_ns, sleep=self._pace_sleep)
+        # The pacer sleeps in time.sleep: a plain timed sleep wakes sooner after its deadline than
+        # a wait in the middleware (rcl_wait), and the commands come in on the intake thread. A
+        # tight timer slack: the kernel's default lets each sleep end up to 50 us late.
+        set_timer_slack()
+        pacer = self._pacer
         thread_time = time.thread_time_ns
+        buffer, stats, stop = self.buffer, self.stats, self._stop
         try:
             with self._lock:
                 self._begin_run()
                 t0 = pacer.start()
-                self.stats.start(t0, 0)
+                stats.start(t0, 0)
                 self._publish_tick(())
-            while not self._stop.is_set():
+            while not stop.is_set():
                 if self._reset_request is not None:
                     req = self._take_reset_request()
                     if req is not None:
                         self._serve_reset(req, pacer)
-                tick = pacer.wait(self._stop)
+                tick = pacer.wait(stop)
                 if tick is None:
                     break
                 c0 = thread_time()
-                if self._woke_for_command:  # what arrived after that wake
-                    self._woke_for_command = False
-                    self._take_commands(tick.wake_ns)
                 if self._waiting:
                     with self._lock:
-                        if self.buffer.age_ns(tick.wake_ns) is not None:
+                        if buffer.age_ns(tick.wake_ns) is not None:
                             # a valid command of this run: its time starts here (t = 0)
                             self._waiting = False
                             pacer.start(tick.deadline_ns)
-                            self.stats.start(tick.deadline_ns, 0)
+                            stats.start(tick.deadline_ns, 0)
                         self._k = 0
                         self._publish_tick(())
-                    self.stats.record(tick.wake_ns, tick.lateness_ns, tick.missed, thread_time() - c0,
-                                      0, 0)
+                    stats.record(tick.wake_ns, tick.lateness_ns, tick.missed, thread_time() - c0, 0, None)
                     continue
-                force = self.buffer.current(tick.wake_ns)[0]
                 sim_ns = tick.index * self.sim_period_ns
-                with self._lock:
-                    self._k = tick.index
-                    if self._fault is None:
-                        events = self._step(sim_ns, force)
-                        if events is not None:
-                            self._publish_tick(events)
-                    else:
-                        self._sim_ns = sim_ns
-                self.stats.record(tick.wake_ns, tick.lateness_ns, tick.missed, thread_time() - c0,
-                                  sim_ns, self._physics_ns)
+                self._k = tick.index
+                if self._fault is None:
+                    events = self._step(sim_ns, buffer.force_at(tick.wake_ns))
+                    if events is not None:
+                        self._send_tick(events, self._capture_tick())
+                else:
+                    self._sim_ns = sim_ns
+                stats.record(tick.wake_ns, tick.lateness_ns, tick.missed, thread_time() - c0,
+                             sim_ns, self._physics_ns)
         except Exception as exc:  # publishing after shutdown, or a bug: leave a trace and stop
-            if not self._stop.is_set():
+            if not stop.is_set():
                 self._fault = f"loop thread stopped: {type(exc).__name__}: {exc}"
                 self.get_logger().error(self._fault)
                 self.finished.set()
 
-    def _pace_sleep(self, seconds: float) -> None:
-        """The pacer's sleep: in the command wait set, which ends early when a command arrives
-        (taken at once). After one such wake in a period the rest is a plain sleep and the tick
-        takes what came meanwhile: a flood cannot keep the loop from its deadlines."""
-        if self._woke_for_command:
-            time.sleep(seconds)
-        elif self._cmd_wait.wait(int(seconds * 1e9)):
-            self._woke_for_command = True
-            self._take_commands(time.monotonic_ns())
+    def _run_intake(self) -> None:
+        """Intake thread (paced modes): sleep in a wait set on ``shift_force`` (the GIL released,
+        no executor involved) and take each command when it arrives.
+
+        After a take it sleeps until ``INTAKE_LEAD`` before the loop's next deadline, so a
+        flood is taken at most once a period, just before the tick: the loop keeps its rate and
+        what came in meanwhile is in force at the tick.
+        """
+        wait, pacer, period, stop = self._cmd_wait.wait, self._pacer, self.period_ns, self._stop
+        try:
+            while not stop.is_set():
+                if not wait(50_000_000):  # 50 ms: notice stop()
+                    continue
+                now = time.monotonic_ns()
+                self._take_commands(now)
+                until = now + period - (now - pacer.t0_ns) % period - INTAKE_LEAD_NS
+                if until - now < INTAKE_LEAD_NS:  # that tick is too close: the one after it
+                    until += period
+                time.sleep((until - now) * 1e-9)
+        except Exception as exc:  # noqa: BLE001 - handle gone during shutdown, or a bug
+            if not stop.is_set():  # without commands the run is not what was asked: exit (code 1)
+                self._fault = f"loop thread stopped (command intake): {type(exc).__name__}: {exc}"
+                self.get_logger().error(self._fault)
+                self.finished.set()
 
     def _take_commands(self, now_ns: int) -> None:
-        """Loop thread: take every waiting command into the buffer.
+        """Intake thread: take every waiting command into the buffer.
 
         Counts sequence-number gaps (commands the transport dropped) and ignores
         commands published before the current run began (stale: older than the reset).
@@ -589,7 +616,8 @@ class SimulationNode(Node):
                 except ValueError as exc:
                     req.finish(False, f"reset refused: {exc}")
                     return
-                self._take_commands(time.monotonic_ns())  # stale ones: counted, ignored
+                # commands published before this still waiting: the intake thread counts and
+                # ignores them (stale: their source time is older than the reset)
                 t0 = pacer.start()
                 self.stats.start(t0, 0)
                 self._publish_tick(())
@@ -876,8 +904,9 @@ class SimulationNode(Node):
     def stop(self) -> None:
         """Stop the loop thread (idempotent); call before destroy_node."""
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
+        for thread in (self._thread, self._intake):
+            if thread is not None:
+                thread.join(timeout=1.0)
         if self._sub_cmd not in self._subscriptions:
             self._subscriptions.append(self._sub_cmd)  # destroy_node destroys it with the rest
 
