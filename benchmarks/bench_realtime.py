@@ -4,11 +4,15 @@ Runs, one after the other (never concurrently, so they do not disturb each
 other), each in its own process on a private ROS domain:
 
 1. the platform floor: a bare Python loop sleeping to absolute 1 ms deadlines
-   (the node's own pacer, no ROS, no physics);
+   (the node's own pacer, no ROS, no physics); then, as a reference beside it, the
+   same loop with the 1 us timer slack the node's loop thread sets;
 2. the same loop publishing the node's messages (joint_states, internal, internal_named),
-   serialized once ahead, to this process: the CPU-per-tick baseline. Odd ticks publish
-   with ``Publisher.publish`` (the target's baseline), even ticks through the publishers'
-   handles as the node does (``publish_raw`` with the handles held), shown beside it;
+   serialized once ahead, to this process: the CPU-per-tick baseline. It publishes in
+   blocks of BLOCK_TICKS ticks, in turn with ``Publisher.publish`` (the target's
+   baseline) and through the publishers' handles as the node does (``publish_raw`` with
+   the handles held), shown beside it. Blocks rather than odd and even ticks: a tick's
+   cost depends on the tick before it (what the middleware's threads and the client do
+   after a publish), and a one-tick alternation let the two ways split that unevenly;
 3. a plain rclpy ``create_timer`` loop at the same rate publishing the same
    messages as message objects;
 4. a bare rclpy ping-pong between two processes (echo of a Float64), sparse
@@ -68,9 +72,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))  # rosutil: domains, node processes, client
 sys.path.insert(0, str(ROOT / "ros_ws" / "src" / "synchro_sim_node"))
 from rosutil import Domain, NodeProcess, RosClient, diagnostics_values, start_sim_node  # noqa: E402 - on the path set above
-from synchro_sim_node.pacing import DeadlinePacer  # noqa: E402 - on the path set above
+from synchro_sim_node.pacing import DeadlinePacer, set_timer_slack  # noqa: E402 - on the path set above
 
 PERIOD_NS = 1_000_000
+#: The pre-serialized baseline switches between its two ways of publishing every this many ticks.
+BLOCK_TICKS = 500
 
 
 def _summary(lateness_ns, period_ns=PERIOD_NS, extra=None):
@@ -84,8 +90,9 @@ def _summary(lateness_ns, period_ns=PERIOD_NS, extra=None):
 
 
 # ----------------------------------------------------------------------------- child roles
-def role_bare(duration: float) -> dict:
-
+def role_bare(duration: float, slack: bool = False) -> dict:
+    if slack:
+        set_timer_slack()
     pacer = DeadlinePacer(PERIOD_NS)
     lat, missed = [], 0
     end = pacer.t0_ns + int(duration * 1e9)
@@ -123,7 +130,7 @@ def role_prepub(duration: float) -> dict:
     hi, hn, hj = pi.handle, pn.handle, pj.handle
     while True:
         tick = pacer.wait()
-        if tick.index % 2:
+        if (tick.index // BLOCK_TICKS) % 2 == 0:
             c0 = thread_time()
             pi.publish(im)
             pn.publish(named)
@@ -210,7 +217,13 @@ def role_echo(duration: float) -> dict:
     return {}
 
 
-ROLES = {"bare": role_bare, "timer": role_timer, "echo": role_echo, "prepub": role_prepub}
+def role_bare_slack(duration: float) -> dict:
+    """The floor loop with the timer slack the node's loop thread sets (a reference beside the floor)."""
+    return role_bare(duration, slack=True)
+
+
+ROLES = {"bare": role_bare, "bare_slack": role_bare_slack, "timer": role_timer, "echo": role_echo,
+         "prepub": role_prepub}
 
 
 def run_role(role: str, duration: float, env: dict) -> dict:
@@ -469,7 +482,8 @@ def report(r: dict) -> list[str]:
     add(f"  ticks {node['ticks']}, missed deadlines {node['missed']} (caught up, no time dropped)")
     add("")
     add("tick lateness             p50          p99          max    late ticks")
-    for name, d in (("bare loop (floor)", bare), ("bare loop publishing", pre),
+    for name, d in (("bare loop (floor)", bare), ("  with 1 us slack", r["bare_slack"]),
+                    ("bare loop publishing", pre),
                     ("rclpy create_timer", timer), ("node", node)):
         add(f"  {name:20s} {_ms(d['p50'])} {_ms(d['p99'])} {_ms(d['max'])}  {d['late']:6d} / {d['ticks']}")
     add("")
@@ -479,8 +493,8 @@ def report(r: dict) -> list[str]:
     add(f"  bare loop publishing pre-serialized bytes p50 {_us(pre['cpu_p50'])}   p99 {_us(pre['cpu_p99'])}")
     add("    the same through the publishers' handles, as the node publishes (other ticks of that loop):")
     add(f"                                            p50 {_us(pre['cpu_handle_p50'])}   p99 {_us(pre['cpu_handle_p99'])}")
-    add("  (the node's loop sleeps in a wait set on shift_force and takes a command when it arrives;")
-    add("   that take, at the client's 50 Hz, is CPU of the wait, not of the tick it lands before)")
+    add("  (the node's commands come in on its intake thread, which takes each when it arrives;")
+    add("   that take, at the client's 50 Hz, is CPU of that thread, not of the loop's tick)")
     add(f"  create_timer publishing message objects  p50 {_us(timer.get('cpu_p50'))}")
     add("")
     add("command -> state round trip       p50          p99      samples")
@@ -557,6 +571,7 @@ def main(argv=None) -> int:
         env = dom.env()
         print(f"[1/8] bare deadline loop, {bd:g} s", file=sys.stderr)
         r["bare"] = run_role("bare", bd, env)
+        r["bare_slack"] = run_role("bare_slack", bd, env)
         print(f"[2/8] bare loop publishing pre-serialized states, {bd:g} s", file=sys.stderr)
         r["prepub"] = measure_prepub(dom, bd)
         print(f"[3/8] rclpy create_timer loop, {bd:g} s", file=sys.stderr)

@@ -1,14 +1,17 @@
 """The node's ROS-free parts: deadline pacing with catch-up, command hand-over, loop statistics."""
 from __future__ import annotations
 
+import ctypes
 import math
+import sys
 import threading
 
+import numpy as np
 import pytest
 
 from synchro_sim_node.command_buffer import SAFE_FORCE, CommandBuffer
-from synchro_sim_node.diagnostics import LoopStats
-from synchro_sim_node.pacing import DeadlinePacer
+from synchro_sim_node.diagnostics import LoopStats, percentiles
+from synchro_sim_node.pacing import DeadlinePacer, set_timer_slack
 from synchro_sim_node.sequence_gaps import SequenceGaps
 
 
@@ -93,6 +96,44 @@ def test_loop_stats_real_time_factor_and_percentiles():
     assert snap.lateness.p50 == pytest.approx(10e-6) and snap.lateness.max == pytest.approx(900e-6)
     assert snap.cpu.p50 == pytest.approx(50e-6) and snap.cpu_physics.p50 == pytest.approx(5e-6)
     assert snap.real_time_factor == pytest.approx(1.0, abs=1e-4)
+
+
+def test_loop_stats_percentiles_are_numpys_over_the_newest_window():
+    rng = np.random.default_rng(7)
+    for n in (1, 2, 3, 101, 4096):
+        v = rng.integers(0, 10**9, n)
+        p = percentiles(v)
+        assert (p.p50, p.p99, p.max, p.n) == (*np.percentile(v.astype(float), [50, 99]), v.max(), n)
+    assert math.isnan(percentiles([]).p50)
+    # a ring of 16 ticks: after 40 records it holds the newest 16
+    s = LoopStats(1_000_000, window=16)
+    s.start(0, 0)
+    lateness = rng.integers(0, 400_000, 40)
+    for k, late in enumerate(lateness, start=1):
+        s.record(k * 1_000_000 + int(late), int(late), 0, 1000 * k, k * 1_000_000, None)
+    snap = s.snapshot()
+    newest = lateness[-16:].astype(float)
+    assert snap.lateness.n == 16 and snap.lateness.p99 == pytest.approx(np.percentile(newest, 99) * 1e-9)
+    assert snap.cpu.max == pytest.approx(40_000e-9) and snap.cpu_physics.n == 0
+    assert snap.ticks == 40 and snap.period.n == 16
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="prctl timer slack is Linux")
+def test_set_timer_slack_sets_the_calling_threads_slack_only():
+    prctl = ctypes.CDLL(None).prctl
+    PR_GET_TIMERSLACK = 30
+    before = prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0)
+    seen = []
+
+    def loop_thread():
+        seen.append(set_timer_slack(2_000))
+        seen.append(prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0))
+
+    t = threading.Thread(target=loop_thread)
+    t.start()
+    t.join()
+    assert seen == [True, 2_000]
+    assert prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0) == before  # this thread's is untouched
 
 
 def test_forget_drops_the_held_command_and_extra_commands_are_counted():
