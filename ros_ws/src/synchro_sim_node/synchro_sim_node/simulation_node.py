@@ -58,8 +58,9 @@ Modes (parameter ``mode``):
     (pacing.set_timer_slack) and takes no lock in a tick. The commands come in
     on a second thread (intake) that sleeps in a wait set on the ``shift_force``
     subscription (command_wait) and takes a command when it arrives; after a
-    take it sleeps until shortly before the next deadline, so it takes at most
-    once a period, and a tick never asks the middleware for a command.
+    take it sleeps until shortly before the next deadline (a flood is taken once
+    a period, just before the tick), and a tick never asks the middleware for a
+    command.
 ``scaled``
     The same with ``real_time_factor`` simulated seconds per wall second
     (``publish_rate`` stays the wall-clock message rate), publishing ``/clock``.
@@ -97,10 +98,10 @@ Bad input policy (all counted in ``/diagnostics``):
   the tick is still answered, with the last valid force; 0 N after a reset).
 * negative: clamped to 0 N.
 * above ``shift_force_max`` (default 5000 N): clamped to ``shift_force_max``.
-* a flood (e.g. 50 kHz): realtime and scaled take the waiting commands at
-  most once a period (the intake thread, not the executor: when the first
-  arrives, or else shortly before the tick) and use the newest, so the loop keeps
-  its rate; the command queue is keep-last 10, so DDS drops the
+* a flood (e.g. 50 kHz): realtime and scaled take the waiting commands once a
+  period (the intake thread, not the executor: after a take it sleeps until
+  shortly before the next tick) and use the newest, so the loop keeps its rate;
+  the command queue is keep-last 10, so DDS drops the
   oldest of a burst, and those are counted as ``commands_lost`` from the
   publisher's sequence numbers (see sequence_gaps for the limits).
 * a publisher of another type on ``shift_force``: DDS does not match it, so
@@ -564,9 +565,9 @@ class SimulationNode(Node):
         """Intake thread (paced modes): sleep in a wait set on ``shift_force`` (the GIL released,
         no executor involved) and take each command when it arrives.
 
-        After a take it sleeps until ``INTAKE_LEAD`` before the loop's next deadline, so a
-        flood is taken at most once a period, just before the tick: the loop keeps its rate and
-        what came in meanwhile is in force at the tick.
+        After a take it sleeps until ``INTAKE_LEAD_NS`` before the loop's next deadline (at
+        least that long), so a flood is taken once a period, just before the tick: the loop
+        keeps its rate and what came in meanwhile is in force at the tick.
         """
         wait, pacer, period, stop = self._cmd_wait.wait, self._pacer, self.period_ns, self._stop
         try:
