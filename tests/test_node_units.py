@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import ctypes
 import math
+import os
 import sys
 import threading
 
@@ -11,6 +12,7 @@ import pytest
 
 from synchro_sim_node.command_buffer import SAFE_FORCE, CommandBuffer
 from synchro_sim_node.diagnostics import LoopStats, percentiles
+from synchro_sim_node.middleware_threads import batch_middleware_threads
 from synchro_sim_node.pacing import DeadlinePacer, set_timer_slack
 from synchro_sim_node.sequence_gaps import SequenceGaps
 
@@ -134,6 +136,34 @@ def test_set_timer_slack_sets_the_calling_threads_slack_only():
     t.join()
     assert seen == [True, 2_000]
     assert prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0) == before  # this thread's is untouched
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="thread names in /proc are Linux")
+def test_batch_middleware_threads_moves_the_named_threads_only():
+    PR_SET_NAME = 15
+    ready, done, tids = threading.Event(), threading.Event(), {}
+
+    def named(name):
+        ctypes.CDLL(None).prctl(PR_SET_NAME, name.encode(), 0, 0, 0)  # the OS thread name (comm)
+        tids[name] = threading.get_native_id()
+        if len(tids) == 2:
+            ready.set()
+        done.wait(10)
+
+    threads = [threading.Thread(target=named, args=(n,)) for n in ("dds.ev.t9", "dds.other.t9")]
+    for t in threads:
+        t.start()
+    try:
+        assert ready.wait(10)
+        moved = batch_middleware_threads(("dds.ev.t9",))
+        assert moved == ["dds.ev.t9"]
+        assert os.sched_getscheduler(tids["dds.ev.t9"]) == os.SCHED_BATCH
+        assert os.sched_getscheduler(tids["dds.other.t9"]) == os.SCHED_OTHER
+        assert os.sched_getscheduler(0) == os.SCHED_OTHER
+    finally:
+        done.set()
+        for t in threads:
+            t.join()
 
 
 def test_forget_drops_the_held_command_and_extra_commands_are_counted():

@@ -55,7 +55,9 @@ Modes (parameter ``mode``):
     deadlines are counted as missed and the physics advances straight to the
     newest due tick: simulated time never falls behind, no tick's time span is
     dropped. The loop thread sleeps in ``time.sleep`` with a 1 us timer slack
-    (pacing.set_timer_slack) and takes no lock in a tick. The commands come in
+    (pacing.set_timer_slack) and takes no lock in a tick; the middleware's event
+    thread runs under SCHED_BATCH (middleware_threads), so its wake-up on each
+    publish does not preempt the loop thread. The commands come in
     on a second thread (intake) that sleeps in a wait set on the ``shift_force``
     subscription (command_wait) and takes a command when it arrives; after a
     take it sleeps until shortly before the next deadline (a flood is taken once
@@ -154,6 +156,7 @@ from synchro_msgs_py.runs import run_frame_id
 from .command_buffer import CommandBuffer
 from .command_wait import CommandWait
 from .diagnostics import LoopStats, load_compiled as load_stats_compiled
+from .middleware_threads import batch_middleware_threads
 from .pacing import DeadlinePacer, set_timer_slack
 from .params_ros import check_params_files, declare_all, hold_ticks, model_params_from, validate_changes
 from .sequence_gaps import SequenceGaps
@@ -514,8 +517,10 @@ class SimulationNode(Node):
                 self.get_logger().warning(f"realtime_priority {prio}: not applied ({exc})")
         # The pacer sleeps in time.sleep: a plain timed sleep wakes sooner after its deadline than
         # a wait in the middleware (rcl_wait), and the commands come in on the intake thread. A
-        # tight timer slack: the kernel's default lets each sleep end up to 50 us late.
+        # tight timer slack: the kernel's default lets each sleep end up to 50 us late. The
+        # middleware's event thread, woken by every publish, no longer preempts this one.
         set_timer_slack()
+        batch_middleware_threads()
         pacer = self._pacer
         thread_time = time.thread_time_ns
         buffer, stats, stop = self.buffer, self.stats, self._stop
