@@ -9,10 +9,12 @@ other), each in its own process on a private ROS domain:
 2. the same loop publishing the node's messages (joint_states, internal, internal_named),
    serialized once ahead, to this process: the CPU-per-tick baseline. It publishes in
    blocks of BLOCK_TICKS ticks, in turn with ``Publisher.publish`` (the target's
-   baseline) and through the publishers' handles as the node does (``publish_raw`` with
-   the handles held), shown beside it. Blocks rather than odd and even ticks: a tick's
-   cost depends on the tick before it (what the middleware's threads and the client do
-   after a publish), and a one-tick alternation let the two ways split that unevenly;
+   baseline), through the publishers' handles as the node does (``publish_raw`` with
+   the handles held), and the same with the middleware's event thread under
+   SCHED_BATCH as the node sets it (middleware_threads); the last two are shown beside
+   the target's. Blocks rather than odd and even ticks: a tick's cost depends on the
+   tick before it (what the middleware's threads and the client do after a publish),
+   and a one-tick alternation let the ways split that unevenly;
 3. a plain rclpy ``create_timer`` loop at the same rate publishing the same
    messages as message objects;
 4. a bare rclpy ping-pong between two processes (echo of a Float64), sparse
@@ -72,6 +74,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))  # rosutil: domains, node processes, client
 sys.path.insert(0, str(ROOT / "ros_ws" / "src" / "synchro_sim_node"))
 from rosutil import Domain, NodeProcess, RosClient, diagnostics_values, start_sim_node  # noqa: E402 - on the path set above
+from synchro_sim_node.middleware_threads import EVENT_THREAD_PREFIXES, set_threads_policy  # noqa: E402 - on the path set above
 from synchro_sim_node.pacing import DeadlinePacer, set_timer_slack  # noqa: E402 - on the path set above
 
 PERIOD_NS = 1_000_000
@@ -124,13 +127,18 @@ def role_prepub(duration: float) -> dict:
     while (min(p.get_subscription_count() for p in (pj, pi, pn)) == 0) and time.monotonic() < end_wait:
         time.sleep(0.01)
     pacer = DeadlinePacer(PERIOD_NS)
-    lat, cpu, cpu_h, missed = [], [], [], 0
+    lat, cpu, cpu_h, cpu_hb, missed = [], [], [], [], 0
     end = pacer.t0_ns + int(duration * 1e9)
     thread_time = time.thread_time_ns
     hi, hn, hj = pi.handle, pn.handle, pj.handle
+    way = -1
     while True:
         tick = pacer.wait()
-        if (tick.index // BLOCK_TICKS) % 2 == 0:
+        block = (tick.index // BLOCK_TICKS) % 3
+        if block != way:  # the third way: the middleware's event thread as the node sets it
+            set_threads_policy(os.SCHED_BATCH if block == 2 else os.SCHED_OTHER, EVENT_THREAD_PREFIXES)
+            way = block
+        if block == 0:
             c0 = thread_time()
             pi.publish(im)
             pn.publish(named)
@@ -142,18 +150,20 @@ def role_prepub(duration: float) -> dict:
                 hi.publish_raw(im)
                 hn.publish_raw(named)
                 hj.publish_raw(js)
-            cpu_h.append(thread_time() - c0)
+            (cpu_h if block == 1 else cpu_hb).append(thread_time() - c0)
         lat.append(tick.lateness_ns)
         missed += tick.missed
         if tick.wake_ns >= end:
             break
     node.destroy_node()
     rclpy.try_shutdown()
-    c, h = np.asarray(cpu, dtype=float), np.asarray(cpu_h, dtype=float)
+    c, h, hb = (np.asarray(x, dtype=float) for x in (cpu, cpu_h, cpu_hb))
     return _summary(lat, extra={"missed": missed, "cpu_p50": float(np.percentile(c, 50)) * 1e-9,
                                 "cpu_p99": float(np.percentile(c, 99)) * 1e-9,
                                 "cpu_handle_p50": float(np.percentile(h, 50)) * 1e-9,
-                                "cpu_handle_p99": float(np.percentile(h, 99)) * 1e-9})
+                                "cpu_handle_p99": float(np.percentile(h, 99)) * 1e-9,
+                                "cpu_handle_batch_p50": float(np.percentile(hb, 50)) * 1e-9,
+                                "cpu_handle_batch_p99": float(np.percentile(hb, 99)) * 1e-9})
 
 
 def _fake_outputs():
@@ -491,8 +501,10 @@ def report(r: dict) -> list[str]:
     add(f"  node total      p50 {_us(node['cpu_p50'])}   p99 {_us(node['cpu_p99'])}")
     add(f"  of which physics p50 {_us(node['cpu_physics_p50'])}   p99 {_us(node['cpu_physics_p99'])}")
     add(f"  bare loop publishing pre-serialized bytes p50 {_us(pre['cpu_p50'])}   p99 {_us(pre['cpu_p99'])}")
-    add("    the same through the publishers' handles, as the node publishes (other ticks of that loop):")
+    add("    the same through the publishers' handles, as the node publishes (other blocks of that loop):")
     add(f"                                            p50 {_us(pre['cpu_handle_p50'])}   p99 {_us(pre['cpu_handle_p99'])}")
+    add("    and with the middleware's event thread under SCHED_BATCH, as the node sets it:")
+    add(f"                                            p50 {_us(pre['cpu_handle_batch_p50'])}   p99 {_us(pre['cpu_handle_batch_p99'])}")
     add("  (the node's commands come in on its intake thread, which takes each when it arrives;")
     add("   that take, at the client's 50 Hz, is CPU of that thread, not of the loop's tick)")
     add(f"  create_timer publishing message objects  p50 {_us(timer.get('cpu_p50'))}")
@@ -523,7 +535,8 @@ def report(r: dict) -> list[str]:
     add("")
     ratio = node["cpu_p50"] / pre["cpu_p50"]
     add(f"CPU per tick p50 against the bare loop publishing through the handles: "
-        f"{node['cpu_p50'] / pre['cpu_handle_p50']:.2f}x")
+        f"{node['cpu_p50'] / pre['cpu_handle_p50']:.2f}x; the same with its event thread under "
+        f"SCHED_BATCH: {node['cpu_p50'] / pre['cpu_handle_batch_p50']:.2f}x")
     add("")
     targets = [
         ("real-time factor 1.000 within 1e-4", abs(node["real_time_factor"] - 1) <= 1e-4,

@@ -16,7 +16,7 @@ from __future__ import annotations
 import os
 import sys
 
-__all__ = ["EVENT_THREAD_PREFIXES", "batch_middleware_threads"]
+__all__ = ["EVENT_THREAD_PREFIXES", "batch_middleware_threads", "set_threads_policy"]
 
 #: Names (``/proc/<pid>/task/<tid>/comm``) of the threads moved to SCHED_BATCH.
 EVENT_THREAD_PREFIXES = ("dds.ev",)
@@ -25,9 +25,18 @@ EVENT_THREAD_PREFIXES = ("dds.ev",)
 def batch_middleware_threads(prefixes: tuple[str, ...] = EVENT_THREAD_PREFIXES) -> list[str]:
     """Put this process's threads whose names start with one of ``prefixes`` under
     ``SCHED_BATCH``; the names of those it moved (empty where that is not available)."""
-    if not sys.platform.startswith("linux") or not hasattr(os, "SCHED_BATCH"):
+    if not hasattr(os, "SCHED_BATCH"):
         return []
-    moved = []
+    return set_threads_policy(os.SCHED_BATCH, prefixes)
+
+
+def set_threads_policy(policy: int, prefixes: tuple[str, ...]) -> list[str]:
+    """Set the scheduling ``policy`` (priority 0: ``SCHED_OTHER``, ``SCHED_BATCH``,
+    ``SCHED_IDLE``) of this process's threads whose names start with one of ``prefixes``;
+    the names of those set (empty where that is not available: not Linux)."""
+    if not sys.platform.startswith("linux"):
+        return []
+    done = []
     try:
         tids = os.listdir("/proc/self/task")
     except OSError:
@@ -37,8 +46,8 @@ def batch_middleware_threads(prefixes: tuple[str, ...] = EVENT_THREAD_PREFIXES) 
             with open(f"/proc/self/task/{tid}/comm") as fh:
                 name = fh.read().strip()
             if name.startswith(prefixes):
-                os.sched_setscheduler(int(tid), os.SCHED_BATCH, os.sched_param(0))
-                moved.append(name)
+                os.sched_setscheduler(int(tid), policy, os.sched_param(0))
+                done.append(name)
         except OSError:  # the thread ended meanwhile, or the policy is refused: leave it
             continue
-    return moved
+    return done
