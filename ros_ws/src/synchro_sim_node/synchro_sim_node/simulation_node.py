@@ -522,8 +522,11 @@ class SimulationNode(Node):
         set_timer_slack()
         batch_middleware_threads()
         pacer = self._pacer
+        # bound once: right after a sleep every attribute lookup costs several times its warm cost
         thread_time = time.thread_time_ns
         buffer, stats, stop = self.buffer, self.stats, self._stop
+        force_at, step, capture, send = buffer.force_at, self._step, self._capture_tick, self._send_tick
+        sim_period_ns = self.sim_period_ns
         try:
             with self._lock:
                 self._begin_run()
@@ -550,12 +553,12 @@ class SimulationNode(Node):
                         self._publish_tick(())
                     stats.record(tick.wake_ns, tick.lateness_ns, tick.missed, thread_time() - c0, 0, None)
                     continue
-                sim_ns = tick.index * self.sim_period_ns
+                sim_ns = tick.index * sim_period_ns
                 self._k = tick.index
                 if self._fault is None:
-                    events = self._step(sim_ns, buffer.force_at(tick.wake_ns))
+                    events = step(sim_ns, force_at(tick.wake_ns))
                     if events is not None:
-                        self._send_tick(events, self._capture_tick())
+                        send(events, capture())
                 else:
                     self._sim_ns = sim_ns
                 stats.record(tick.wake_ns, tick.lateness_ns, tick.missed, thread_time() - c0,
