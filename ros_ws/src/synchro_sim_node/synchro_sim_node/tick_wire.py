@@ -292,7 +292,9 @@ def load_compiled(stepper) -> None:
 
 if __name__ == "__main__":  # scripts/setup.sh: compile and cache the fill once
     from synchro_sim import Params, Stepper  # noqa: PLC0415 - only for this entry point
+    from synchro_sim_node.diagnostics import load_compiled as load_stats_compiled  # noqa: PLC0415 - only for this entry point
 
     _st = Stepper(Params())
     _st.step_to(1e-3, 0.0)
     load_compiled(_st)
+    load_stats_compiled()  # the loop statistics' percentile kernel, compiled likewise
