@@ -9,14 +9,16 @@ inside its tick. Under ``SCHED_BATCH`` a woken thread does not preempt a running
 one: the event thread runs when the loop thread sleeps or on the other core, its
 work unchanged, a fraction of a millisecond later (timers of the reliability
 protocol, whose periods are far longer). Lowering a thread's policy this way needs
-no privilege (Linux).
+no privilege (Linux); :func:`restore_middleware_threads` undoes it before the
+middleware shuts down.
 """
 from __future__ import annotations
 
 import os
 import sys
 
-__all__ = ["EVENT_THREAD_PREFIXES", "batch_middleware_threads", "set_threads_policy"]
+__all__ = ["EVENT_THREAD_PREFIXES", "batch_middleware_threads", "restore_middleware_threads",
+           "set_threads_policy"]
 
 #: Names (``/proc/<pid>/task/<tid>/comm``) of the threads moved to SCHED_BATCH.
 EVENT_THREAD_PREFIXES = ("dds.ev",)
@@ -28,6 +30,12 @@ def batch_middleware_threads(prefixes: tuple[str, ...] = EVENT_THREAD_PREFIXES) 
     if not hasattr(os, "SCHED_BATCH"):
         return []
     return set_threads_policy(os.SCHED_BATCH, prefixes)
+
+
+def restore_middleware_threads(prefixes: tuple[str, ...] = EVENT_THREAD_PREFIXES) -> list[str]:
+    """Back to ``SCHED_OTHER`` before the middleware shuts down (a precaution: its teardown
+    waits on the event thread, which under SCHED_BATCH would not preempt a busy core)."""
+    return set_threads_policy(os.SCHED_OTHER, prefixes)
 
 
 def set_threads_policy(policy: int, prefixes: tuple[str, ...]) -> list[str]:

@@ -156,7 +156,7 @@ from synchro_msgs_py.runs import run_frame_id
 from .command_buffer import CommandBuffer
 from .command_wait import CommandWait
 from .diagnostics import LoopStats, load_compiled as load_stats_compiled
-from .middleware_threads import batch_middleware_threads
+from .middleware_threads import batch_middleware_threads, restore_middleware_threads
 from .pacing import DeadlinePacer, set_timer_slack
 from .params_ros import check_params_files, declare_all, hold_ticks, model_params_from, validate_changes
 from .sequence_gaps import SequenceGaps
@@ -916,6 +916,8 @@ class SimulationNode(Node):
         for thread in (self._thread, self._intake):
             if thread is not None:
                 thread.join(timeout=1.0)
+        if self._intake is not None:  # paced: the loop thread had put it under SCHED_BATCH
+            restore_middleware_threads()
         if self._sub_cmd not in self._subscriptions:
             self._subscriptions.append(self._sub_cmd)  # destroy_node destroys it with the rest
 
