@@ -153,7 +153,8 @@ from .diagnostics import LoopStats
 from .pacing import DeadlinePacer
 from .params_ros import check_params_files, declare_all, hold_ticks, model_params_from, validate_changes
 from .sequence_gaps import SequenceGaps
-from .tick_wire import TickBytes, TickWire, load_compiled
+from .tick_wire import TickBytes, TickWire
+from .warm import warm_shift
 from synchro_sim import Stepper, tick_period_ns
 from rclpy.experimental import EventsExecutor
 
@@ -233,10 +234,8 @@ class SimulationNode(Node):
         self._params = model_params_from(self)
         self._stepper = Stepper(self._params, dt_max=gp("dt_max"))
         # Load the compiled kernels and the messages' fill now, not in the first tick (a first
-        # call costs ~0.3 s).
-        warm = Stepper(self._params, dt_max=gp("dt_max"))
-        warm.step_to(self.sim_period_ns * 1e-9, 0.0)
-        load_compiled(warm)
+        # call costs ~0.3 s), and enter every sub-phase once (a first entry costs up to 7 ms).
+        warm_shift(self._params, gp("dt_max"), self.sim_period_ns)
         self.buffer = CommandBuffer(gp("shift_force_max"), int(round(gp("command_timeout") * 1e9)))
         self.stats = LoopStats(self.period_ns)
         self.add_on_set_parameters_callback(self._on_set_parameters)
