@@ -55,10 +55,12 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.experimental import EventsExecutor
+from rclpy.task import Future
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
 from synchro_msgs_py import conversions as conv, qos as cqos
+from synchro_msgs_py.bag.cdr import encode_float64
 from synchro_msgs_py.internal import INTERNAL_INDEX
 from synchro_msgs_py.runs import run_frame_id
 from synchro_msgs_py.wire import InternalWire, JointStateWire, NamedValuesWire
@@ -357,9 +359,19 @@ def measure_node_realtime(domain, duration: float, priority: int = 0) -> dict:
     }
 
 
+def _spin_until_done(c, done, timeout: float, what: str) -> None:
+    """Spin ``c``'s executor until the future ``done`` is set: the executor runs its callbacks
+    back to back in its own loop, with no Python between two of them (a ``spin_once`` per
+    message costs the client about as much again as its callback)."""
+    c.executor.spin_until_future_complete(done, timeout_sec=timeout)
+    if not done.done():
+        raise TimeoutError(f"timed out after {timeout:g} s waiting for {what}")
+
+
 def measure_lockstep(domain, sim_seconds: float, control_rate: float = 0.0) -> dict:
-
-
+    """The node in lockstep driven by this process: an rclpy controller (EventsExecutor,
+    ``joint_states`` raw, commands through the SimClient) that answers each state asking
+    for a command at once."""
     n_ticks = int(sim_seconds * 1000)
     every = 1 if not control_rate else int(round(1000.0 / control_rate))
     proc = start_sim_node(domain, mode="lockstep", publish_rate=1000.0, control_rate=float(control_rate))
@@ -368,26 +380,30 @@ def measure_lockstep(domain, sim_seconds: float, control_rate: float = 0.0) -> d
             sim = c.sim_client(command_publisher=True)
             st = {"n": 0, "t0": None, "t1": None}
             asks = []  # arrival of each state that asks for a command
-
+            done = Future()
             stamp = struct.Struct("<iI")
+            send, now = sim.send_force, time.monotonic_ns
+
             def on_js(raw):
                 # raw bytes: the client reads only the stamp (offset 4, after the CDR header),
                 # so the figure is the node's and the transport's, not rclpy's decoding
                 if st["t0"] is None:
-                    st["t0"] = time.monotonic_ns()
+                    st["t0"] = now()
                 st["n"] += 1
                 if st["n"] > n_ticks:
-                    st["t1"] = time.monotonic_ns()
+                    if st["t1"] is None:
+                        st["t1"] = now()
+                        done.set_result(True)
                     return
                 sec, nsec = stamp.unpack_from(raw, 4)
                 t_ns = sec * 1_000_000_000 + nsec
                 if (t_ns // 1_000_000) % every:
                     return  # this state does not ask for a command
-                asks.append(time.monotonic_ns())
-                sim.send_force(min(2000.0 * t_ns * 1e-9, 400.0))
+                asks.append(now())
+                send(min(2000.0 * t_ns * 1e-9, 400.0))
 
             c.node.create_subscription(JointState, "/synchro/joint_states", on_js, cqos.STATE_QOS, raw=True)
-            c.spin_until(lambda: st["t1"] is not None, 60.0 + 10 * sim_seconds, "lockstep run")
+            _spin_until_done(c, done, 60.0 + 10 * sim_seconds, "lockstep run")
     finally:
         proc.close()
     wall = (st["t1"] - st["t0"]) * 1e-9
@@ -395,7 +411,69 @@ def measure_lockstep(domain, sim_seconds: float, control_rate: float = 0.0) -> d
     rt = np.diff(np.asarray(asks, dtype=float)) * 1e-9
     return {"ticks": n_ticks, "sim_time": n_ticks * 1e-3, "wall_time": wall, "speed": n_ticks * 1e-3 / wall,
             "control_rate": control_rate or 1000.0, "command_p50": float(np.percentile(rt, 50)),
-            "speed_p50": every * 1e-3 / float(np.percentile(rt, 50))}
+            "speed_p50": every * 1e-3 / float(np.percentile(rt, 50)),
+            "command_p99": float(np.percentile(rt, 99)), "command_max": float(rt.max())}
+
+
+class HotPingPong:
+    """The back-to-back ping-pong against an echo process, by the lockstep driver's client loop
+    (the next ping leaves from the pong's callback), in blocks run between the lockstep runs:
+    the bound and the lockstep figures see the same machine."""
+
+    def __init__(self, domain, duration: float) -> None:
+        self.echo = NodeProcess([sys.executable, __file__, "--role", "echo", "--duration", str(duration)],
+                                domain.env())
+        self.client = RosClient(domain, "pingpong_hot_client", events=True)
+        self.rtts: list[int] = []
+        self.blocks: list[float] = []  # each block's median, s
+        self._state = {"left": 0, "t": 0, "done": None, "block": []}
+        self.pub = self.client.node.create_publisher(Float64, "ping", cqos.COMMAND_QOS)
+        self.client.node.create_subscription(Float64, "pong", self._on_pong, cqos.STATE_QOS, raw=True)
+        self.client.spin_until(lambda: self.pub.get_subscription_count()
+                               and self.client.node.count_publishers("pong"), 30.0, "echo process")
+        self.client.spin_for(0.5)
+
+    def _on_pong(self, _raw) -> None:
+        st = self._state
+        t = time.monotonic_ns()
+        st["block"].append(t - st["t"])
+        st["left"] -= 1
+        if st["left"] > 0:
+            st["t"] = time.monotonic_ns()
+            self.pub.publish(encode_float64(float(st["left"])))
+        elif st["done"] is not None and not st["done"].done():
+            st["done"].set_result(True)
+
+    def block(self, rounds: int) -> None:
+        st = self._state
+        st.update(left=rounds, block=[], done=Future())
+        st["t"] = time.monotonic_ns()
+        self.pub.publish(encode_float64(float(rounds)))
+        _spin_until_done(self.client, st["done"], 60.0, "back-to-back ping-pong")
+        self.rtts += st["block"][1:]  # the first leaves from an idle client
+        self.blocks.append(float(np.median(st["block"][1:])) * 1e-9)
+
+    def close(self) -> dict:
+        self.client.close()
+        self.echo.close()
+        h = np.asarray(self.rtts, dtype=float) * 1e-9
+        return {"n": int(h.size), "p50": float(np.percentile(h, 50)), "p99": float(np.percentile(h, 99)),
+                "mean": float(h.mean()), "blocks_p50": self.blocks}
+
+
+def measure_lockstep_phase(domain, sim_seconds: float, rounds: int = 2000) -> dict:
+    """The lockstep runs (control_rate = publish_rate, then 100 Hz), each between two blocks of
+    the back-to-back ping-pong (``rounds`` round trips each)."""
+    hot = HotPingPong(domain, duration=600.0)
+    try:
+        hot.block(rounds)
+        ls = measure_lockstep(domain, sim_seconds)
+        hot.block(rounds)
+        ls100 = measure_lockstep(domain, sim_seconds, control_rate=100.0)
+        hot.block(rounds)
+    finally:
+        pp = hot.close()
+    return {"lockstep": ls, "lockstep_100": ls100, "pingpong_hot": pp}
 
 
 def measure_soak(domain, duration: float) -> dict:
@@ -455,9 +533,50 @@ def _ms(x):
     return f"{x * 1e3:8.3f} ms"
 
 
+def _lockstep_bound(r: dict) -> tuple[float, float]:
+    """The back-to-back ping-pong bound on the lockstep speed: 1 ms over its median round trip,
+    and over its mean (what the whole run's speed, a mean, is set beside)."""
+    hot = r["pingpong_hot"]
+    return 1e-3 / hot["p50"], 1e-3 / hot["mean"]
+
+
+def report_lockstep(r: dict) -> list[str]:
+    ls, ls100, hot = r["lockstep"], r["lockstep_100"], r["pingpong_hot"]
+    bound, bound_mean = _lockstep_bound(r)
+    blocks = ", ".join(f"{b * 1e6:.0f}" for b in hot["blocks_p50"])
+    return [
+        f"lockstep: {ls['sim_time']:.1f} s simulated in {ls['wall_time']:.2f} s wall -> "
+        f"{ls['speed']:.1f}x real time ({ls['wall_time'] / ls['ticks'] * 1e6:.0f} us per 1 ms tick)",
+        f"  median tick {ls['command_p50'] * 1e6:.0f} us -> {ls['speed_p50']:.1f}x real time "
+        f"(p99 {ls['command_p99'] * 1e6:.0f} us, max {ls['command_max'] * 1e6:.0f} us)",
+        f"  back-to-back ping-pong by the same client loop, in blocks before, between and after the "
+        f"lockstep runs: p50 {_ms(hot['p50'])}, p99 {_ms(hot['p99'])}, mean {_ms(hot['mean'])} "
+        f"({hot['n']} round trips; block medians {blocks} us)",
+        f"  bound set by that ping-pong alone: 1 ms / its p50 {bound:.1f}x real time, "
+        f"1 ms / its mean {bound_mean:.1f}x",
+        f"  control_rate 100 Hz: {ls100['sim_time']:.1f} s simulated in {ls100['wall_time']:.2f} s -> "
+        f"{ls100['speed']:.1f}x real time (median command {ls100['command_p50'] * 1e6:.0f} us -> "
+        f"{ls100['speed_p50']:.1f}x; p99 {ls100['command_p99'] * 1e6:.0f} us, "
+        f"max {ls100['command_max'] * 1e6:.0f} us)",
+        "",
+    ]
+
+
+def lockstep_targets(r: dict) -> list[tuple]:
+    ls, ls100 = r["lockstep"], r["lockstep_100"]
+    bound, bound_mean = _lockstep_bound(r)
+    return [
+        ("lockstep >= 0.9x back-to-back ping-pong bound (median tick vs median round trip)",
+         ls["speed_p50"] >= 0.9 * bound,
+         f"{ls['speed_p50'] / bound:.2f}x of the bound (whole run vs mean round trip: "
+         f"{ls['speed'] / bound_mean:.2f}x)"),
+        ("lockstep at control_rate 100 Hz >= 25x real time", ls100["speed"] >= 25.0, f"{ls100['speed']:.1f}x"),
+    ]
+
+
 def report(r: dict) -> list[str]:
     bare, pre, timer, node, pp = r["bare"], r["prepub"], r["timer"], r["node"], r["pingpong"]
-    ls, ls100, soak = r["lockstep"], r["lockstep_100"], r["soak"]
+    soak = r["soak"]
     lines = []
     add = lines.append
     add(f"synchro_sim_node real-time benchmark (1 kHz; node {node['wall_time']:.1f} s, "
@@ -490,20 +609,7 @@ def report(r: dict) -> list[str]:
     add(f"  bare ping-pong back to back  {_ms(pp['hot_p50'])} {_ms(pp['hot_p99'])}  {pp['hot_n']}"
         f"   (mean {_ms(pp['hot_mean'])})")
     add("")
-    # The bound is 1 ms over the ping-pong's median round trip; lockstep is set beside it by the
-    # same statistic, its median tick (one command's round trip). The whole run's speed (a mean,
-    # which the machine's stalls pull down) is set beside 1 ms over the ping-pong's mean.
-    bound = 1e-3 / pp["hot_p50"]
-    bound_mean = 1e-3 / pp["hot_mean"]
-    add(f"lockstep: {ls['sim_time']:.1f} s simulated in {ls['wall_time']:.2f} s wall -> "
-        f"{ls['speed']:.1f}x real time ({ls['wall_time'] / ls['ticks'] * 1e6:.0f} us per 1 ms tick)")
-    add(f"  median tick {ls['command_p50'] * 1e6:.0f} us -> {ls['speed_p50']:.1f}x real time")
-    add(f"  bound set by the back-to-back ping-pong alone: 1 ms / its p50 {bound:.1f}x real time, "
-        f"1 ms / its mean {bound_mean:.1f}x")
-    add(f"  control_rate 100 Hz: {ls100['sim_time']:.1f} s simulated in {ls100['wall_time']:.2f} s -> "
-        f"{ls100['speed']:.1f}x real time (median command {ls100['command_p50'] * 1e6:.0f} us -> "
-        f"{ls100['speed_p50']:.1f}x)")
-    add("")
+    lines.extend(report_lockstep(r))
     add(f"command soak ({soak['stalls']} stalls of 0.2 s): sent {soak['sent']}, received {soak['received']}, "
         f"counted lost {soak['lost']}, unaccounted {soak['unaccounted']}")
     add("")
@@ -519,11 +625,7 @@ def report(r: dict) -> list[str]:
          f"{node['p99'] / bare['p99']:.2f}x"),
         ("round trip p99 <= ping-pong p99 + 1 tick", node["rtt_p99"] <= pp["p99"] + 1e-3,
          f"{node['rtt_p99'] * 1e3:.3f} ms vs {(pp['p99'] + 1e-3) * 1e3:.3f} ms"),
-        ("lockstep >= 0.9x back-to-back ping-pong bound (median tick vs median round trip)",
-         ls["speed_p50"] >= 0.9 * bound,
-         f"{ls['speed_p50'] / bound:.2f}x of the bound (whole run vs mean round trip: "
-         f"{ls['speed'] / bound_mean:.2f}x)"),
-        ("lockstep at control_rate 100 Hz >= 25x real time", ls100["speed"] >= 25.0, f"{ls100['speed']:.1f}x"),
+        *lockstep_targets(r),
         ("every soak command received or counted lost", soak["unaccounted"] == 0,
          f"{soak['unaccounted']} unaccounted"),
     ]
@@ -553,6 +655,13 @@ def main(argv=None) -> int:
 
     bd = a.baseline_duration if a.baseline_duration is not None else max(5.0, a.duration / 3)
     r = {"baseline_duration": bd, "duration": a.duration}
+    if a.only == "lockstep":  # the lockstep phase alone (while working on it)
+        with Domain() as dom:
+            r.update(measure_lockstep_phase(dom, a.lockstep_seconds))
+        print("\n".join(report_lockstep(r)))
+        for text, ok, fig in lockstep_targets(r):
+            print(f"  [{'met' if ok else 'MISSED'}] {text}: {fig}")
+        return 0
     with Domain() as dom:
         env = dom.env()
         print(f"[1/8] bare deadline loop, {bd:g} s", file=sys.stderr)
@@ -565,10 +674,9 @@ def main(argv=None) -> int:
         r["pingpong"] = measure_pingpong(dom, bd)
         print(f"[5/8] node realtime 1 kHz, {a.duration:g} s", file=sys.stderr)
         r["node"] = measure_node_realtime(dom, a.duration, a.priority)
-        print(f"[6/8] node lockstep, {a.lockstep_seconds:g} s simulated", file=sys.stderr)
-        r["lockstep"] = measure_lockstep(dom, a.lockstep_seconds)
-        print(f"[7/8] node lockstep at control_rate 100 Hz, {a.lockstep_seconds:g} s simulated", file=sys.stderr)
-        r["lockstep_100"] = measure_lockstep(dom, a.lockstep_seconds, control_rate=100.0)
+        print(f"[6/8] node lockstep, {a.lockstep_seconds:g} s simulated, then [7/8] at control_rate "
+              f"100 Hz, between blocks of back-to-back ping-pong", file=sys.stderr)
+        r.update(measure_lockstep_phase(dom, a.lockstep_seconds))
         print(f"[8/8] command soak with stalls, {a.soak_seconds:g} s", file=sys.stderr)
         r["soak"] = measure_soak(dom, a.soak_seconds)
     lines = report(r)
