@@ -150,6 +150,7 @@ from synchro_msgs_py.runs import run_frame_id
 from .command_buffer import CommandBuffer
 from .command_wait import CommandWait
 from .diagnostics import LoopStats
+from .event_threads import lower_event_threads
 from .pacing import DeadlinePacer
 from .params_ros import check_params_files, declare_all, hold_ticks, model_params_from, validate_changes
 from .sequence_gaps import SequenceGaps
@@ -636,6 +637,7 @@ class SimulationNode(Node):
         """Lockstep thread: wait on the command subscription; each command steps and publishes
         at once (no executor or timer in between)."""
         wait, take = self._cmd_wait.wait, self._cmd_wait.take
+        lower_event_threads()  # their wake-ups would preempt this thread mid-batch (event_threads)
         try:
             while not self._stop.is_set():
                 if wait(50_000_000):  # 50 ms: notice stop()
