@@ -41,6 +41,7 @@ exceeds half a period. Percentiles are over all ticks of a phase.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import math
 import os
@@ -464,6 +465,10 @@ class HotPingPong:
 def measure_lockstep_phase(domain, sim_seconds: float, rounds: int = 2000) -> dict:
     """The lockstep runs (control_rate = publish_rate, then 100 Hz), each between two blocks of
     the back-to-back ping-pong (``rounds`` round trips each)."""
+    # this process's objects so far out of the collector's reach, as a controller would keep its
+    # start-up's: a full collection of them (some 0.1 s) would land in a run of 0.2 s
+    gc.collect()
+    gc.freeze()
     hot = HotPingPong(domain, duration=600.0)
     try:
         hot.block(rounds)

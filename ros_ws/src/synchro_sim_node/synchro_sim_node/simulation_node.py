@@ -87,7 +87,10 @@ Modes (parameter ``mode``):
     ``commands_extra_in_lockstep``; they never advance a tick. A command that
     arrives after a state went out answers it, whoever sent it (the node cannot
     tell publishers apart): a burst from a second publisher advances at most one
-    tick per state it finds out.
+    tick per state it finds out. Nothing of the start-up lands in a run: the node
+    steps one whole shift at start (synchro_sim_node.warm), the lockstep thread
+    freezes the start-up's objects out of the garbage collector's reach and moves
+    the middleware's event threads down (event_threads).
 
 Bad input policy (all counted in ``/diagnostics``):
 
@@ -121,6 +124,7 @@ node exits (code 0) as soon as its parent process is no longer that pid.
 from __future__ import annotations
 
 import contextlib
+import gc
 import numbers
 import os
 import signal
@@ -651,6 +655,9 @@ class SimulationNode(Node):
         at once (no executor or timer in between)."""
         wait, take = self._cmd_wait.wait, self._cmd_wait.take
         lower_event_threads()  # their wake-ups would preempt this thread mid-batch (event_threads)
+        # The start-up's objects (modules, kernels, the node) stay as they are: out of the
+        # collector's reach, a full collection can no longer stall a run (it took 140 ms here).
+        gc.freeze()
         try:
             while not self._stop.is_set():
                 if wait(50_000_000):  # 50 ms: notice stop()

@@ -26,18 +26,20 @@ WARM_MAX_S = 1.0
 _warmed: set = set()  # layouts warmed in this process (a forked child inherits them)
 
 
-def warm_shift(params: Params, dt_max: float, period_ns: int) -> None:
+def warm_shift(params: Params, dt_max: float, period_ns: int) -> tuple[str, ...]:
     """Step a fresh stepper of ``params`` through a shift at ``period_ns`` ticks, filling each
     tick's messages, until it is done (at most :data:`WARM_MAX_S`); once per layout and
-    process."""
+    process. The phases it went through, in order (empty when this layout was warm already)."""
     if params.layout in _warmed:
-        return
+        return ()
     st = Stepper(params, dt_max=dt_max)
     wire = TickWire("", clock=True)
+    phases = [st.phase]
     n = max(1, int(WARM_MAX_S * 1e9 / period_ns))
     for k in range(1, n + 1):
         t = k * period_ns * 1e-9
-        st.step_to(t, min(WARM_FORCE_RATE * (t - period_ns * 1e-9), WARM_FORCE_MAX))
+        events = st.step_to(t, min(WARM_FORCE_RATE * (t - period_ns * 1e-9), WARM_FORCE_MAX))
+        phases += [ev.after for ev in events]
         if k == 1:
             load_compiled(st)  # also the finished shift's fill, should this one never finish
         wire.fill(st, k * period_ns, 0.0)
@@ -45,3 +47,4 @@ def warm_shift(params: Params, dt_max: float, period_ns: int) -> None:
             break
     wire.fill(st, (n + 1) * period_ns, 0.0)  # a finished shift's fill, too
     _warmed.add(params.layout)
+    return tuple(phases)

@@ -1,0 +1,82 @@
+"""What the lockstep node does before its first tick so that no run stalls: the warm-up shift
+(synchro_sim_node.warm) and the middleware's event threads moved down (event_threads), in
+this process and in a lockstep node process read from /proc."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from rosutil import Domain, RosClient, start_sim_node, wait_until
+
+from sensor_msgs.msg import JointState
+
+from synchro_msgs_py import qos as cqos
+from synchro_sim import Params, Stepper
+from synchro_sim.phases import ENGAGED, PHASES
+from synchro_sim_node import event_threads, warm
+
+LINUX_TASKS = Path("/proc/self/task").is_dir()
+
+
+def _threads(pid="self") -> dict[int, tuple[str, int]]:
+    """``{tid: (name, nice)}`` of a process's threads, from /proc (nice: field 19 of stat)."""
+    out = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            name = (task / "comm").read_text().strip()
+            stat = (task / "stat").read_text()
+            fields = stat[stat.rindex(")") + 2:].split()  # after "pid (comm) "
+            out[int(task.name)] = (name, int(fields[16]))
+        except (OSError, ValueError):  # the thread ended meanwhile
+            continue
+    return out
+
+
+@pytest.mark.parametrize("layout", ["generic", "modified"])
+def test_warm_up_goes_through_every_sub_phase_once_per_layout(layout, monkeypatch):
+    monkeypatch.setattr(warm, "_warmed", set())  # as in a fresh process
+    params = Params(layout=layout)
+    phases = warm.warm_shift(params, Stepper(params).dt_max, 1_000_000)
+    assert phases[0] == Stepper(params).phase
+    assert set(PHASES) <= set(phases), f"not entered: {sorted(set(PHASES) - set(phases))}"
+    assert phases[-1] == ENGAGED
+    assert warm.warm_shift(params, Stepper(params).dt_max, 1_000_000) == ()  # once per process
+
+
+@pytest.mark.skipif(not LINUX_TASKS, reason="threads are found in /proc")
+def test_event_threads_move_down_and_nothing_else():
+    with Domain() as dom, RosClient(dom, "event_threads_client"):
+        before = _threads()
+        events = {t for t, (name, _n) in before.items() if name.startswith(event_threads.EVENT_THREAD_PREFIX)}
+        assert events, f"no middleware event thread among {sorted(n for n, _ in before.values())}"
+        assert event_threads.lower_event_threads() == len(events)
+        after = _threads()
+        for tid, (name, nice) in after.items():
+            if tid not in before:
+                continue
+            want = min(19, before[tid][1] + event_threads.EVENT_THREAD_NICENESS) if tid in events else before[tid][1]
+            assert nice == want, f"thread {name} ({tid}): nice {nice}, expected {want}"
+
+
+@pytest.mark.skipif(not LINUX_TASKS, reason="threads are found in /proc")
+def test_lockstep_node_runs_with_its_event_threads_moved_down():
+    with Domain() as dom:
+        proc = start_sim_node(dom, mode="lockstep", publish_rate=1000.0)
+        try:
+            with RosClient(dom, "lockstep_startup_client") as c:
+                got = c.collect("/synchro/joint_states", JointState, cqos.STATE_QOS)
+                c.sim_client(command_publisher=True)
+                c.spin_until(lambda: got, 30.0, "tick 0")  # the lockstep thread is up
+
+                def moved():
+                    threads = _threads(proc.pid).values()
+                    ev = [n for name, n in threads if name.startswith(event_threads.EVENT_THREAD_PREFIX)]
+                    main = _threads(proc.pid)[proc.pid][1]
+                    return ev and all(n == min(19, main + event_threads.EVENT_THREAD_NICENESS) for n in ev)
+
+                wait_until(moved, 5.0, "the node's event threads moved down")
+                assert _threads(proc.pid)[proc.pid][1] == os.getpriority(os.PRIO_PROCESS, 0)  # the rest as started
+        finally:
+            proc.close()
