@@ -11,7 +11,7 @@ from typing import Callable, Sequence
 
 from synchro_msgs_py.side_channels import PARENT_PID_ENV
 from synchro_sim import Params, Stepper
-from synchro_sim_node import simulation_node, tick_wire
+from synchro_sim_node import simulation_node, warm
 
 from .forked import ForkedProcess, can_fork
 
@@ -23,10 +23,10 @@ def warm_node_kernels(period_ns: int) -> None:
     """Load the compiled kernels a simulation node steps with (numba's set-up and the cached
     kernels: most of a node's start-up CPU), so that nodes forked from here on start with
     them loaded."""
-    st = Stepper(Params())
-    for k in range(1, 4):
-        st.step_to(k * period_ns * 1e-9, 100.0)
-    tick_wire.load_compiled(st)  # the node's compiled message fill
+    params = Params()
+    # the node's own warm-up (a whole shift and the compiled message fill), done here once: a
+    # node forked from here finds it done and starts at once
+    warm.warm_shift(params, Stepper(params).dt_max, period_ns)
 
 
 class SimProcess:
