@@ -623,7 +623,7 @@ class SimulationNode(Node):
         Lockstep: called just before a state goes out, so what is waiting was received
         before it and cannot be its answer.
         """
-        take = self._cmd_wait.take
+        take = self._cmd_wait.take_force
         n = 0
         try:
             while (taken := take()) is not None:
@@ -653,7 +653,7 @@ class SimulationNode(Node):
     def _run_lockstep(self) -> None:
         """Lockstep thread: wait on the command subscription; each command steps and publishes
         at once (no executor or timer in between)."""
-        wait, take = self._cmd_wait.wait, self._cmd_wait.take
+        wait, take = self._cmd_wait.wait, self._cmd_wait.take_force
         lower_event_threads()  # their wake-ups would preempt this thread mid-batch (event_threads)
         # The start-up's objects (modules, kernels, the node) stay as they are: out of the
         # collector's reach, a full collection can no longer stall a run (it took 140 ms here).
@@ -676,16 +676,17 @@ class SimulationNode(Node):
                 self.get_logger().error(self._fault)
                 self.finished.set()
 
-    def _on_command(self, msg: Float64, info: dict) -> bool:
-        """Lockstep: one command taken (the answer to the state that is out). True when it
-        advanced the run: then the queue was emptied just before the new states went out."""
+    def _on_command(self, value: float, info: dict) -> bool:
+        """Lockstep: one command taken (``value``: its force as sent, N; the answer to the state
+        that is out). True when it advanced the run: then the queue was emptied just before the
+        new states went out."""
         with self._lock:
             self._gaps.note(info.get("publication_sequence_number"))
             if not self._armed:
                 self._ignored += 1
                 return False
             c0 = time.thread_time_ns()
-            accepted = self.buffer.offer(msg.data)
+            accepted = self.buffer.offer(value)
             force = accepted if accepted is not None else self.buffer.last_valid
             if self._fault is not None:
                 return False
