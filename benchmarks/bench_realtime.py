@@ -19,9 +19,10 @@ other), each in its own process on a private ROS domain:
    command -> state round trip (a new force value, timed until the internal
    vector shows it applied);
 6. the node in ``lockstep`` driven by this process: simulated time per wall
-   second, at control_rate = publish_rate and at control_rate = 100 Hz, over the
-   whole run and from the median command round trip (the statistic of the
-   ping-pong bound it is compared with);
+   second, at control_rate = publish_rate and at control_rate = 100 Hz (three whole
+   runs each, the node reset between them), over the whole runs and from the median
+   command round trip, beside the back-to-back ping-pong bound (the same statistic, by
+   the same client loop, in blocks before each run and after the last);
 7. a command soak: 1 kHz commands to a realtime node that is stopped
    (SIGSTOP) for 0.2 s every second; every command sent must be either
    received or counted as lost in /diagnostics.
@@ -59,6 +60,7 @@ from rclpy.experimental import EventsExecutor
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
+from std_srvs.srv import Trigger
 
 from synchro_msgs_py import conversions as conv, qos as cqos
 from synchro_msgs_py.bag.cdr import encode_float64
@@ -369,51 +371,74 @@ def _spin_until_done(c, done, timeout: float, what: str) -> None:
         raise TimeoutError(f"timed out after {timeout:g} s waiting for {what}")
 
 
-def measure_lockstep(domain, sim_seconds: float, control_rate: float = 0.0) -> dict:
-    """The node in lockstep driven by this process: an rclpy controller (EventsExecutor,
-    ``joint_states`` raw, commands through the SimClient) that answers each state asking
-    for a command at once."""
-    n_ticks = int(sim_seconds * 1000)
-    every = 1 if not control_rate else int(round(1000.0 / control_rate))
-    proc = start_sim_node(domain, mode="lockstep", publish_rate=1000.0, control_rate=float(control_rate))
-    try:
-        with RosClient(domain, "lockstep_client", events=True) as c:
-            sim = c.sim_client(command_publisher=True)
-            st = {"n": 0, "t0": None, "t1": None}
-            asks = []  # arrival of each state that asks for a command
-            done = Future()
-            stamp = struct.Struct("<iI")
-            send, now = sim.send_force, time.monotonic_ns
+class LockstepDriver:
+    """The controller of a lockstep node started here: an rclpy client (EventsExecutor,
+    ``joint_states`` raw, commands through the SimClient) that answers each state asking for a
+    command at once. :meth:`run` drives one whole run; the node is reset between runs."""
 
-            def on_js(raw):
-                # raw bytes: the client reads only the stamp (offset 4, after the CDR header),
-                # so the figure is the node's and the transport's, not rclpy's decoding
-                if st["t0"] is None:
-                    st["t0"] = now()
-                st["n"] += 1
-                if st["n"] > n_ticks:
-                    if st["t1"] is None:
-                        st["t1"] = now()
-                        done.set_result(True)
-                    return
-                sec, nsec = stamp.unpack_from(raw, 4)
-                t_ns = sec * 1_000_000_000 + nsec
-                if (t_ns // 1_000_000) % every:
-                    return  # this state does not ask for a command
-                asks.append(now())
-                send(min(2000.0 * t_ns * 1e-9, 400.0))
+    def __init__(self, domain, control_rate: float = 0.0) -> None:
+        self.control_rate = control_rate or 1000.0
+        self.every = 1 if not control_rate else int(round(1000.0 / control_rate))
+        self.proc = start_sim_node(domain, mode="lockstep", publish_rate=1000.0,
+                                   control_rate=float(control_rate))
+        self.client = RosClient(domain, "lockstep_client", events=True)
+        self.sim = self.client.sim_client(command_publisher=True)
+        self._st = None
+        self._stamp = struct.Struct("<iI")
+        self.runs = []
+        self.client.node.create_subscription(JointState, "/synchro/joint_states", self._on_js,
+                                             cqos.STATE_QOS, raw=True)
 
-            c.node.create_subscription(JointState, "/synchro/joint_states", on_js, cqos.STATE_QOS, raw=True)
-            _spin_until_done(c, done, 60.0 + 10 * sim_seconds, "lockstep run")
-    finally:
-        proc.close()
-    wall = (st["t1"] - st["t0"]) * 1e-9
-    # one command's round trip (state that asks -> the next one), robust to the machine's stalls
-    rt = np.diff(np.asarray(asks, dtype=float)) * 1e-9
-    return {"ticks": n_ticks, "sim_time": n_ticks * 1e-3, "wall_time": wall, "speed": n_ticks * 1e-3 / wall,
-            "control_rate": control_rate or 1000.0, "command_p50": float(np.percentile(rt, 50)),
-            "speed_p50": every * 1e-3 / float(np.percentile(rt, 50)),
-            "command_p99": float(np.percentile(rt, 99)), "command_max": float(rt.max())}
+    def _on_js(self, raw) -> None:
+        # raw bytes: the client reads only the stamp (offset 4, after the CDR header), so the
+        # figure is the node's and the transport's, not rclpy's decoding
+        st = self._st
+        if st is None or st["t1"] is not None:
+            return  # between runs
+        now = time.monotonic_ns()
+        if st["t0"] is None:
+            st["t0"] = now
+        st["n"] += 1
+        if st["n"] > st["ticks"]:
+            st["t1"] = now
+            st["done"].set_result(True)
+            return
+        sec, nsec = self._stamp.unpack_from(raw, 4)
+        t_ns = sec * 1_000_000_000 + nsec
+        if (t_ns // 1_000_000) % self.every:
+            return  # this state does not ask for a command
+        st["asks"].append(now)
+        self.sim.send_force(min(2000.0 * t_ns * 1e-9, 400.0))
+
+    def run(self, sim_seconds: float) -> None:
+        """One whole run of ``sim_seconds`` simulated (the first from the node's start, the
+        others from a reset, its reply awaited in the same spin)."""
+        st = self._st = {"n": 0, "ticks": int(sim_seconds * 1000), "t0": None, "t1": None, "asks": [],
+                         "done": Future()}
+        reset = None
+        if self.runs:
+            self.client.spin_until(self.sim.reset_client.service_is_ready, 30.0, "the reset service")
+            reset = self.sim.reset_client.call_async(Trigger.Request())
+        _spin_until_done(self.client, st["done"], 60.0 + 10 * sim_seconds, "lockstep run")
+        if reset is not None:
+            self.client.spin_until(reset.done, 10.0, "the reset reply")
+            if not reset.result().success:
+                raise RuntimeError(f"reset refused: {reset.result().message}")
+        self.runs.append(st)
+
+    def close(self) -> dict:
+        self.client.close()
+        self.proc.close()
+        ticks = sum(st["ticks"] for st in self.runs)
+        wall = sum(st["t1"] - st["t0"] for st in self.runs) * 1e-9
+        # one command's round trip (state that asks -> the next one), robust to the machine's stalls
+        rt = np.concatenate([np.diff(np.asarray(st["asks"], dtype=float)) for st in self.runs]) * 1e-9
+        return {"runs": len(self.runs), "ticks": ticks, "sim_time": ticks * 1e-3, "wall_time": wall,
+                "speed": ticks * 1e-3 / wall, "control_rate": self.control_rate,
+                "run_speeds": [st["ticks"] * 1e-3 / ((st["t1"] - st["t0"]) * 1e-9) for st in self.runs],
+                "command_p50": float(np.percentile(rt, 50)),
+                "speed_p50": self.every * 1e-3 / float(np.percentile(rt, 50)),
+                "command_p99": float(np.percentile(rt, 99)), "command_max": float(rt.max())}
 
 
 class HotPingPong:
@@ -462,23 +487,30 @@ class HotPingPong:
                 "mean": float(h.mean()), "blocks_p50": self.blocks}
 
 
-def measure_lockstep_phase(domain, sim_seconds: float, rounds: int = 2000) -> dict:
-    """The lockstep runs (control_rate = publish_rate, then 100 Hz), each between two blocks of
-    the back-to-back ping-pong (``rounds`` round trips each)."""
+def measure_lockstep_phase(domain, sim_seconds: float, runs: int = 3, rounds: int = 1000) -> dict:
+    """``runs`` whole lockstep runs of ``sim_seconds`` simulated at control_rate = publish_rate,
+    then as many at 100 Hz (one node each, reset between runs), with a block of ``rounds``
+    back-to-back ping-pong round trips before each run and after the last: the bound and the
+    lockstep figures see the same moments of the machine."""
     # this process's objects so far out of the collector's reach, as a controller would keep its
     # start-up's: a full collection of them (some 0.1 s) would land in a run of 0.2 s
     gc.collect()
     gc.freeze()
     hot = HotPingPong(domain, duration=600.0)
+    out = {}
     try:
-        hot.block(rounds)
-        ls = measure_lockstep(domain, sim_seconds)
-        hot.block(rounds)
-        ls100 = measure_lockstep(domain, sim_seconds, control_rate=100.0)
+        for key, rate in (("lockstep", 0.0), ("lockstep_100", 100.0)):
+            driver = LockstepDriver(domain, rate)
+            try:
+                for _ in range(runs):
+                    hot.block(rounds)
+                    driver.run(sim_seconds)
+            finally:
+                out[key] = driver.close()
         hot.block(rounds)
     finally:
-        pp = hot.close()
-    return {"lockstep": ls, "lockstep_100": ls100, "pingpong_hot": pp}
+        out["pingpong_hot"] = hot.close()
+    return out
 
 
 def measure_soak(domain, duration: float) -> dict:
@@ -550,18 +582,20 @@ def report_lockstep(r: dict) -> list[str]:
     bound, bound_mean = _lockstep_bound(r)
     blocks = ", ".join(f"{b * 1e6:.0f}" for b in hot["blocks_p50"])
     return [
-        f"lockstep: {ls['sim_time']:.1f} s simulated in {ls['wall_time']:.2f} s wall -> "
-        f"{ls['speed']:.1f}x real time ({ls['wall_time'] / ls['ticks'] * 1e6:.0f} us per 1 ms tick)",
+        f"lockstep: {ls['runs']} whole runs, {ls['sim_time']:.1f} s simulated in {ls['wall_time']:.2f} s wall -> "
+        f"{ls['speed']:.1f}x real time ({ls['wall_time'] / ls['ticks'] * 1e6:.0f} us per 1 ms tick; "
+        f"runs {', '.join(f'{v:.1f}x' for v in ls['run_speeds'])})",
         f"  median tick {ls['command_p50'] * 1e6:.0f} us -> {ls['speed_p50']:.1f}x real time "
         f"(p99 {ls['command_p99'] * 1e6:.0f} us, max {ls['command_max'] * 1e6:.0f} us)",
-        f"  back-to-back ping-pong by the same client loop, in blocks before, between and after the "
-        f"lockstep runs: p50 {_ms(hot['p50'])}, p99 {_ms(hot['p99'])}, mean {_ms(hot['mean'])} "
+        f"  back-to-back ping-pong by the same client loop, in a block before each lockstep run and "
+        f"after the last: p50 {_ms(hot['p50'])}, p99 {_ms(hot['p99'])}, mean {_ms(hot['mean'])} "
         f"({hot['n']} round trips; block medians {blocks} us)",
         f"  bound set by that ping-pong alone: 1 ms / its p50 {bound:.1f}x real time, "
         f"1 ms / its mean {bound_mean:.1f}x",
-        f"  control_rate 100 Hz: {ls100['sim_time']:.1f} s simulated in {ls100['wall_time']:.2f} s -> "
-        f"{ls100['speed']:.1f}x real time (median command {ls100['command_p50'] * 1e6:.0f} us -> "
-        f"{ls100['speed_p50']:.1f}x; p99 {ls100['command_p99'] * 1e6:.0f} us, "
+        f"  control_rate 100 Hz: {ls100['runs']} whole runs, {ls100['sim_time']:.1f} s simulated in "
+        f"{ls100['wall_time']:.2f} s -> {ls100['speed']:.1f}x real time "
+        f"(runs {', '.join(f'{v:.1f}x' for v in ls100['run_speeds'])}; median command "
+        f"{ls100['command_p50'] * 1e6:.0f} us -> {ls100['speed_p50']:.1f}x; p99 {ls100['command_p99'] * 1e6:.0f} us, "
         f"max {ls100['command_max'] * 1e6:.0f} us)",
         "",
     ]
