@@ -487,7 +487,7 @@ class HotPingPong:
                 "mean": float(h.mean()), "blocks_p50": self.blocks}
 
 
-def measure_lockstep_phase(domain, sim_seconds: float, runs: int = 3, rounds: int = 1000) -> dict:
+def measure_lockstep_phase(domain, sim_seconds: float, runs: int = 3, rounds: int = 2000) -> dict:
     """``runs`` whole lockstep runs of ``sim_seconds`` simulated at control_rate = publish_rate,
     then as many at 100 Hz (one node each, reset between runs), with a block of ``rounds``
     back-to-back ping-pong round trips before each run and after the last: the bound and the
