@@ -60,23 +60,26 @@ def test_event_threads_move_down_and_nothing_else():
             assert nice == want, f"thread {name} ({tid}): nice {nice}, expected {want}"
 
 
+def _event_nice(pid: int) -> list[int]:
+    return [n for name, n in _threads(pid).values() if name.startswith(event_threads.EVENT_THREAD_PREFIX)]
+
+
 @pytest.mark.skipif(not LINUX_TASKS, reason="threads are found in /proc")
-def test_lockstep_node_runs_with_its_event_threads_moved_down():
+@pytest.mark.parametrize("control_rate, moved", [(100.0, True), (1000.0, False)])
+def test_lockstep_node_moves_its_event_threads_down_for_batches(control_rate, moved):
+    """With several ticks per command (a batch published back to back) the event threads run
+    EVENT_THREAD_NICENESS levels below the node's; with one tick per command, as started."""
     with Domain() as dom:
-        proc = start_sim_node(dom, mode="lockstep", publish_rate=1000.0)
+        proc = start_sim_node(dom, mode="lockstep", publish_rate=1000.0, control_rate=control_rate)
         try:
             with RosClient(dom, "lockstep_startup_client") as c:
                 got = c.collect("/synchro/joint_states", JointState, cqos.STATE_QOS)
                 c.sim_client(command_publisher=True)
                 c.spin_until(lambda: got, 30.0, "tick 0")  # the lockstep thread is up
-
-                def moved():
-                    threads = _threads(proc.pid).values()
-                    ev = [n for name, n in threads if name.startswith(event_threads.EVENT_THREAD_PREFIX)]
-                    main = _threads(proc.pid)[proc.pid][1]
-                    return ev and all(n == min(19, main + event_threads.EVENT_THREAD_NICENESS) for n in ev)
-
-                wait_until(moved, 5.0, "the node's event threads moved down")
-                assert _threads(proc.pid)[proc.pid][1] == os.getpriority(os.PRIO_PROCESS, 0)  # the rest as started
+                main = _threads(proc.pid)[proc.pid][1]
+                assert main == os.getpriority(os.PRIO_PROCESS, 0)  # the node itself as started
+                want = min(19, main + event_threads.EVENT_THREAD_NICENESS) if moved else main
+                wait_until(lambda: _event_nice(proc.pid) and all(n == want for n in _event_nice(proc.pid)),
+                           5.0, f"the node's event threads at nice {want}")
         finally:
             proc.close()

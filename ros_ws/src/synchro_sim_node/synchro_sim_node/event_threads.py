@@ -10,6 +10,12 @@ publishes 50-80 us; the event thread's own CPU per command fell from about 40 to
 its wake-ups merged). It only re-arms timers (heartbeats, repairs, liveliness,
 announcements): none of it is on a command's path, and on loopback nothing waits on it.
 
+Only for batches: with one tick per command (one sample per command when the controller
+reads joint_states only) there is nothing to preempt, and on the loaded 2-core machine the
+median command round trip was worse with the threads moved down (101-210 us against 124-161
+us, four runs each), so the node moves them down only when a command covers several ticks
+(at control_rate 100 Hz: 226-274 us against 305-350 us).
+
 Raising a thread's nice value needs no privilege; it lasts for the process (lowering it
 again would). Linux only (threads found by name in ``/proc/self/task``); elsewhere, or
 when the middleware names its threads otherwise, nothing changes.

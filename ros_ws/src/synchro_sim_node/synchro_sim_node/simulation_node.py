@@ -89,8 +89,9 @@ Modes (parameter ``mode``):
     tell publishers apart): a burst from a second publisher advances at most one
     tick per state it finds out. Nothing of the start-up lands in a run: the node
     steps one whole shift at start (synchro_sim_node.warm), the lockstep thread
-    freezes the start-up's objects out of the garbage collector's reach and moves
-    the middleware's event threads down (event_threads).
+    freezes the start-up's objects out of the garbage collector's reach and, when a
+    command covers several ticks, moves the middleware's event threads down
+    (event_threads).
 
 Bad input policy (all counted in ``/diagnostics``):
 
@@ -654,7 +655,8 @@ class SimulationNode(Node):
         """Lockstep thread: wait on the command subscription; each command steps and publishes
         at once (no executor or timer in between)."""
         wait, take = self._cmd_wait.wait, self._cmd_wait.take_force
-        lower_event_threads()  # their wake-ups would preempt this thread mid-batch (event_threads)
+        if self.hold > 1:  # their wake-ups would preempt this thread mid-batch (event_threads)
+            lower_event_threads()
         # The start-up's objects (modules, kernels, the node) stay as they are: out of the
         # collector's reach, a full collection can no longer stall a run (it took 140 ms here).
         gc.freeze()
