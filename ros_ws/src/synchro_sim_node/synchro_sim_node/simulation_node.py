@@ -56,7 +56,7 @@ Modes (parameter ``mode``):
     newest due tick: simulated time never falls behind, no tick's time span is
     dropped. The loop thread sleeps in ``time.sleep`` with a 1 us timer slack
     (pacing.set_timer_slack) and takes no lock in a tick; the middleware's event
-    thread runs under SCHED_BATCH (middleware_threads), so its wake-up on each
+    thread is moved a few nice levels down (event_threads), so its wake-up on each
     publish does not preempt the loop thread. The commands come in
     on a second thread (intake) that sleeps in a wait set on the ``shift_force``
     subscription (command_wait) and takes a command when it arrives; after a
@@ -92,7 +92,11 @@ Modes (parameter ``mode``):
     ``commands_extra_in_lockstep``; they never advance a tick. A command that
     arrives after a state went out answers it, whoever sent it (the node cannot
     tell publishers apart): a burst from a second publisher advances at most one
-    tick per state it finds out.
+    tick per state it finds out. Nothing of the start-up lands in a run: the node
+    steps one whole shift at start (synchro_sim_node.warm), the lockstep thread
+    freezes the start-up's objects out of the garbage collector's reach and, when a
+    command covers several ticks, moves the middleware's event threads down
+    (event_threads).
 
 Bad input policy (all counted in ``/diagnostics``):
 
@@ -127,6 +131,7 @@ node exits (code 0) as soon as its parent process is no longer that pid.
 from __future__ import annotations
 
 import contextlib
+import gc
 import numbers
 import os
 import signal
@@ -156,11 +161,12 @@ from synchro_msgs_py.runs import run_frame_id
 from .command_buffer import CommandBuffer
 from .command_wait import CommandWait
 from .diagnostics import LoopStats, load_compiled as load_stats_compiled
-from .middleware_threads import batch_middleware_threads, restore_middleware_threads
+from .event_threads import lower_event_threads
 from .pacing import DeadlinePacer, set_timer_slack
 from .params_ros import check_params_files, declare_all, hold_ticks, model_params_from, validate_changes
 from .sequence_gaps import SequenceGaps
-from .tick_wire import TickBytes, TickWire, load_compiled
+from .tick_wire import TickBytes, TickWire
+from .warm import warm_shift
 from synchro_sim import Stepper, tick_period_ns
 from rclpy.experimental import EventsExecutor
 
@@ -242,10 +248,8 @@ class SimulationNode(Node):
         self._params = model_params_from(self)
         self._stepper = Stepper(self._params, dt_max=gp("dt_max"))
         # Load the compiled kernels and the messages' fill now, not in the first tick (a first
-        # call costs ~0.3 s).
-        warm = Stepper(self._params, dt_max=gp("dt_max"))
-        warm.step_to(self.sim_period_ns * 1e-9, 0.0)
-        load_compiled(warm)
+        # call costs ~0.3 s), and enter every sub-phase once (a first entry costs up to 7 ms).
+        warm_shift(self._params, gp("dt_max"), self.sim_period_ns)
         load_stats_compiled()
         self.buffer = CommandBuffer(gp("shift_force_max"), int(round(gp("command_timeout") * 1e9)))
         self.stats = LoopStats(self.period_ns)
@@ -430,6 +434,22 @@ class SimulationNode(Node):
         if not ticks:
             return
         h_int, h_named, h_js, h_clock = self._pub_handles
+        if (h_int.get_subscription_count() or h_named.get_subscription_count()
+                or (h_clock is not None and h_clock.get_subscription_count())
+                or any(events for events, _tick in ticks)):
+            self._send_batch_all(ticks)
+        else:  # joint_states alone: hold only its handle (entering one costs about 0.6 us)
+            with h_js:
+                raw_js = h_js.publish_raw
+                for _events, tick in ticks:
+                    raw_js(tick.joint_states)
+        self._last_publish_wall = time.monotonic_ns()
+        if self.exit_after_engaged and self._stepper.done:
+            self.finished.set()
+
+    def _send_batch_all(self, ticks) -> None:
+        """:meth:`_send_batch` with phase changes or volatile topics read."""
+        h_int, h_named, h_js, h_clock = self._pub_handles
         with h_int, h_named, h_js, (h_clock if h_clock is not None else contextlib.nullcontext()):
             raw_int = h_int.publish_raw if h_int.get_subscription_count() else None
             raw_named = h_named.publish_raw if h_named.get_subscription_count() else None
@@ -445,9 +465,6 @@ class SimulationNode(Node):
                 if raw_clock is not None:
                     raw_clock(tick.clock)
                 raw_js(tick.joint_states)
-        self._last_publish_wall = time.monotonic_ns()
-        if self.exit_after_engaged and self._stepper.done:
-            self.finished.set()
 
     def _reset_stepper(self) -> str:
         """Apply current model parameters and go back to the initial state (tick 0).
@@ -520,7 +537,7 @@ class SimulationNode(Node):
         # tight timer slack: the kernel's default lets each sleep end up to 50 us late. The
         # middleware's event thread, woken by every publish, no longer preempts this one.
         set_timer_slack()
-        batch_middleware_threads()
+        lower_event_threads()
         pacer = self._pacer
         # bound once: right after a sleep every attribute lookup costs several times its warm cost
         thread_time = time.thread_time_ns
@@ -643,7 +660,7 @@ class SimulationNode(Node):
         Lockstep: called just before a state goes out, so what is waiting was received
         before it and cannot be its answer.
         """
-        take = self._cmd_wait.take
+        take = self._cmd_wait.take_force
         n = 0
         try:
             while (taken := take()) is not None:
@@ -673,7 +690,12 @@ class SimulationNode(Node):
     def _run_lockstep(self) -> None:
         """Lockstep thread: wait on the command subscription; each command steps and publishes
         at once (no executor or timer in between)."""
-        wait, take = self._cmd_wait.wait, self._cmd_wait.take
+        wait, take = self._cmd_wait.wait, self._cmd_wait.take_force
+        if self.hold > 1:  # their wake-ups would preempt this thread mid-batch (event_threads)
+            lower_event_threads()
+        # The start-up's objects (modules, kernels, the node) stay as they are: out of the
+        # collector's reach, a full collection can no longer stall a run (it took 140 ms here).
+        gc.freeze()
         try:
             while not self._stop.is_set():
                 if wait(50_000_000):  # 50 ms: notice stop()
@@ -692,16 +714,17 @@ class SimulationNode(Node):
                 self.get_logger().error(self._fault)
                 self.finished.set()
 
-    def _on_command(self, msg: Float64, info: dict) -> bool:
-        """Lockstep: one command taken (the answer to the state that is out). True when it
-        advanced the run: then the queue was emptied just before the new states went out."""
+    def _on_command(self, value: float, info: dict) -> bool:
+        """Lockstep: one command taken (``value``: its force as sent, N; the answer to the state
+        that is out). True when it advanced the run: then the queue was emptied just before the
+        new states went out."""
         with self._lock:
             self._gaps.note(info.get("publication_sequence_number"))
             if not self._armed:
                 self._ignored += 1
                 return False
             c0 = time.thread_time_ns()
-            accepted = self.buffer.offer(msg.data)
+            accepted = self.buffer.offer(value)
             force = accepted if accepted is not None else self.buffer.last_valid
             if self._fault is not None:
                 return False
@@ -916,8 +939,6 @@ class SimulationNode(Node):
         for thread in (self._thread, self._intake):
             if thread is not None:
                 thread.join(timeout=1.0)
-        if self._intake is not None:  # paced: the loop thread had put it under SCHED_BATCH
-            restore_middleware_threads()
         if self._sub_cmd not in self._subscriptions:
             self._subscriptions.append(self._sub_cmd)  # destroy_node destroys it with the rest
 
