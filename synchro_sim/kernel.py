@@ -747,7 +747,7 @@ def _record(row, t, q, v, out, m, orec, command):
 
 @njit(cache=True)
 def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, rule, okind, fpar, tab, pstate, rec):
-    """Run control ticks of one sub-phase under an encoded open-loop profile, from a tick boundary.
+    """Run control ticks of one sub-phase under an encoded open-loop profile.
 
     State in and out: ``fs`` (floats, FS_*), ``ist`` (ints, IS_*), q, v, e, g
     and ``out`` (the evaluation at the current state, valid if
@@ -755,6 +755,11 @@ def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, rule, okind, f
     ``rec[ist[IS_NREC]]`` and step_to's substep loop: equal substeps of at most
     fs[FS_H_MAX] or, where the sub-phase's ``rule`` (film_step) asks for shorter
     ones, FR_CHUNK substeps of its length before it is chosen again.
+
+    A call that starts inside a tick (fs[FS_T] < fs[FS_T_TARGET]: the event that
+    ended the previous call has been handled) first finishes that tick as
+    ``Stepper.step_to(fs[FS_T_TARGET], force)`` does after an event: the same
+    substep loop under the held force, without the re-check of a new force.
 
     Returns DRIVE_TICKS_DONE (ist[IS_N_MAX] ticks), DRIVE_EVENT (ist[IS_FIRED]:
     the event row, or -2 when an event holds at once under a new force; the
@@ -790,27 +795,32 @@ def _drive(fs, ist, q, v, e, g, acc, lam, pw, aux, out, pa, flags, P, pg, L, lg,
     # what acc/pw hold for advance (EVAL_*): only evaluations made here count, under the current force
     own = EVAL_NONE
     status = DRIVE_TICKS_DONE
+    resume = t < t_target  # the rest of a tick an event interrupted: no command, no sample
     while True:
-        if k >= n_max:
-            status = DRIVE_TICKS_DONE
-            break
-        if nrec >= rec.shape[0]:
-            status = DRIVE_FULL
-            break
-        command = open_loop_force(okind, fpar, tab, k, t, phase_class, phase_start, pstate)
-        if valid == 0:
-            evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, pw, aux)
-            valid = 1
-            own = EVAL_EXACT
-        _record(rec[nrec], t, q, v, out, m, orec, command)
-        nrec += 1
-        k += 1
-        t_target = (k * period_ns) * 1e-9
-        recheck = command != force and force_dep
-        if command != force:
-            force = command
-            valid = 0
-            own = EVAL_NONE
+        if resume:
+            resume = False
+            recheck = False
+        else:
+            if k >= n_max:
+                status = DRIVE_TICKS_DONE
+                break
+            if nrec >= rec.shape[0]:
+                status = DRIVE_FULL
+                break
+            command = open_loop_force(okind, fpar, tab, k, t, phase_class, phase_start, pstate)
+            if valid == 0:
+                evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, pw, aux)
+                valid = 1
+                own = EVAL_EXACT
+            _record(rec[nrec], t, q, v, out, m, orec, command)
+            nrec += 1
+            k += 1
+            t_target = (k * period_ns) * 1e-9
+            recheck = command != force and force_dep
+            if command != force:
+                force = command
+                valid = 0
+                own = EVAL_NONE
         fired = -1
         while t < t_target:
             h_film = film_step(rule, q, v)

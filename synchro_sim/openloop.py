@@ -23,6 +23,7 @@ stepper's own code, so the result is the per-tick path's bit for bit
 from __future__ import annotations
 
 import struct
+import weakref
 
 import numpy as np
 
@@ -61,6 +62,15 @@ def _row_bytes(sample: tuple, command: float) -> bytes:
     return _ROW.pack(t, *q.tolist(), *qd.tolist(), *lambdas.tolist(), command, *rest)  # other quantities: fails
 
 
+#: The base systems (by their output recipe, which every run's copy shares) whose first compiled sample has
+#: been compared with Stepper.sample_row in this process: ``id(orec) -> orec`` (an entry goes with its system).
+_CHECKED: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
+
+
+def _checked(orec: np.ndarray) -> bool:
+    return _CHECKED.get(id(orec)) is orec
+
+
 class _OpenLoopRun:
     """One run: ticks in compiled stretches, one per sub-phase entered, into one record array."""
 
@@ -81,19 +91,42 @@ class _OpenLoopRun:
         self.labels: list[tuple[str, int]] = []  # (label, number of samples) per stretch of samples
 
     def run(self) -> None:
-        st, ist = self.st, self.ist
-        while not st.done and ist[kernel.IS_K] < self.n_max:
-            if self.stop(st):
+        st, fs, ist, stop = self.st, self.fs, self.ist, self.stop
+        while not st.done:
+            if st.t < fs[kernel.FS_T_TARGET]:  # an event's tick is unfinished: the next stretch finishes it
+                self._compiled_stretch(True)
+                continue
+            if ist[kernel.IS_K] >= self.n_max or (stop is not None and stop(st)):
                 break
-            self._compiled_stretch()
+            self._compiled_stretch(False)
 
-    def _compiled_stretch(self) -> None:
-        """Compiled ticks from a tick boundary until an event; the event's tick is finished by the stepper."""
+    def _compiled_stretch(self, mid_tick: bool) -> None:
+        """Compiled ticks until an event; ``mid_tick``: first the rest of the tick the last event fired in.
+
+        The stretch's first compiled sample is compared with Stepper.sample_row
+        once per system and process: a stretch from inside a tick then ends with
+        that tick, so that the next one starts at a tick boundary where the
+        stepper samples. So does every such stretch when the run has a ``stop``
+        (it is asked at every tick boundary after a transition).
+        """
         st, fs, ist = self.st, self.fs, self.ist
         s = st._sys
-        reference = st.sample_row()  # also leaves the evaluation at the start in st._eval
-        out = st._eval[0].base  # its buffer (Stepper._buffer), which drive_ticks carries on
-        ist[kernel.IS_VALID] = 1
+        orec = s.orec
+        reference = None
+        n_max = self.n_max
+        if mid_tick:
+            if self.stop is not None or not _checked(orec):
+                n_max = int(ist[kernel.IS_K])  # this tick only
+        elif not _checked(orec):
+            reference = st.sample_row()  # also leaves the evaluation at the start in st._eval
+        ev = st._eval
+        if ev is None:
+            out, ev = s.new_evaluation()
+            ist[kernel.IS_VALID] = 0
+        else:
+            out = ev[0].base  # the buffer (Stepper._buffer) the evaluation views, which drive_ticks carries on
+            ist[kernel.IS_VALID] = 1
+        ist[kernel.IS_N_MAX] = n_max
         fs[kernel.FS_T] = st.t
         fs[kernel.FS_FORCE] = st.force
         fs[kernel.FS_PHASE_START] = st.phase_start
@@ -101,25 +134,20 @@ class _OpenLoopRun:
         ist[kernel.IS_PHASE_CLASS] = phase_class(st.phase)
         n0 = int(ist[kernel.IS_NREC])
         status = kernel.drive_ticks(fs, ist, st._q, st._v, st._e, st._g, out, s.fbuf, s.ibuf, st._spec.ebuf,
-                                    s.orec, st._film_rule(), self.code.kind, self.code.fpar, self.code.tab,
+                                    orec, st._film_rule(), self.code.kind, self.code.fpar, self.code.tab,
                                     self.pstate, self.rec)
         n1 = int(ist[kernel.IS_NREC])
         if n1 > n0:
             self.labels.append((st.phase, n1 - n0))
-            row = self.rec[n0]
-            if _row_bytes(reference, row[_O]) != row.tobytes():
-                check = np.empty(_NCOL)
-                _put_row(check, reference, row[_O])
-                bad = np.flatnonzero(check.view(np.int64) != row.view(np.int64)).tolist()
-                raise RuntimeError(f"compiled sample differs from Stepper.sample_row in phase {st.phase!r} "
-                                   f"(columns {bad}): kernel._record / pack_output_recipe must follow it")
+            if reference is not None:
+                self._check(reference, self.rec[n0], st.phase)
+                _CHECKED[id(orec)] = orec
         st.t = float(fs[kernel.FS_T])
         st.force = float(fs[kernel.FS_FORCE])
-        if not ist[kernel.IS_VALID]:  # else st._eval, views of ``out``, holds the evaluation at the end
-            st._eval = None
+        st._eval = ev if ist[kernel.IS_VALID] else None  # the evaluation at the end, in ``out``
         if status != kernel.DRIVE_EVENT:
             return
-        # what Stepper._advance does with the event it returns, then the rest of the tick
+        # what Stepper._advance does with the event it returns; the next stretch finishes the tick
         fired = int(ist[kernel.IS_FIRED])
         if fired == -2:  # an event holds at the start of the tick under its new force
             st._immediate()
@@ -127,14 +155,26 @@ class _OpenLoopRun:
             st._eval = None
             target, reason = st._event_table()[fired]
             st._transition(target, reason)
-        st.step_to(float(fs[kernel.FS_T_TARGET]), st.force)
+        t_target = float(fs[kernel.FS_T_TARGET])
+        if st.done and st.t < t_target:  # as Stepper.step_to: time still advances to the end of the tick
+            st.t = t_target
+
+    @staticmethod
+    def _check(reference: tuple, row: np.ndarray, phase: str) -> None:
+        """A compiled sample that differs from Stepper.sample_row at the same state raises."""
+        if _row_bytes(reference, row[_O]) != row.tobytes():
+            check = np.empty(_NCOL)
+            _put_row(check, reference, row[_O])
+            bad = np.flatnonzero(check.view(np.int64) != row.view(np.int64)).tolist()
+            raise RuntimeError(f"compiled sample differs from Stepper.sample_row in phase {phase!r} "
+                               f"(columns {bad}): kernel._record / pack_output_recipe must follow it")
 
 
 def run_open_loop(params: Params, profile, code: OpenLoopCode, *, period_ns: int, dt_max: float, n_max: int,
                   stop) -> tuple:
     """The ticks of :func:`synchro_sim.simulate.simulate` for an encoded open-loop profile.
 
-    ``stop(stepper)``: end the run at a tick boundary. Returns (stepper, series
+    ``stop(stepper)``: end the run at a tick boundary (None: run on). Returns (stepper, series
     by name, phase labels, commands), the samples of the per-tick path bit for bit.
     """
     st = Stepper(params, dt_max=dt_max)

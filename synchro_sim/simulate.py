@@ -102,7 +102,7 @@ def simulate(params: Params | None, profile: Profile, *, control_rate_hz: float 
     code = encode_open_loop(profile)
     if code is not None:  # the same ticks, most of them in compiled code (synchro_sim.openloop)
         st, series, phase, commands = run_open_loop(params, profile, code, period_ns=period_ns, dt_max=dt_max,
-                                                    n_max=n_max, stop=stop)
+                                                    n_max=n_max, stop=_stop_at_sync if stop_at_sync else None)
         return _result(st, series, phase, commands, t_end, stop(st) and not st.done)
     st = Stepper(params, dt_max=dt_max)
     rec = _Recorder()
