@@ -1,9 +1,10 @@
 """Where the compiled open-loop loop's time goes, per call, tick and RK4 substep.
 
-    .venv/bin/python benchmarks/bench_kernel.py [--repeat 2000]
+    .venv/bin/python benchmarks/bench_kernel.py [--repeat 2000] [--vibration]
 
 Records the arguments of every kernel.drive_ticks call of the baseline run
-(simulate with the paper profile), then replays each call ``--repeat`` times
+(simulate with the paper profile; ``--vibration``: one run of the vibration
+study of benchmarks/bench_sim.py, 100 Hz and 5 rad/s), then replays each call ``--repeat`` times
 from fresh copies of its inputs and prints its thread CPU time per call (best
 and median). The work each call does (RK4 substeps, right-hand sides, event
 search iterations) is counted by running the same calls once through the
@@ -61,9 +62,8 @@ def python_kernel():
         return counted
 
     # the kernel's right-hand side and substep under the names it calls them by
-    for name in ("evaluate", "_evaluate_inline", "_evaluate_stage"):
-        if name in ns:
-            ns[name] = counter(ns[name], "evaluate")
+    for name in ("_evaluate_ref_inline",):  # evaluate()'s and rk4's one right-hand side
+        ns[name] = counter(ns[name], "evaluate")
     for name in ("advance", "_advance_inline"):
         if name in ns:
             ns[name] = counter(ns[name], "advance", advance=True)
@@ -83,8 +83,12 @@ def same(a, b):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=2000)
+    ap.add_argument("--vibration", action="store_true", help="a run of the vibration study instead")
     args = ap.parse_args(argv)
     p = Params()
+    if args.vibration:
+        p = p.replace(vibration_frequency=100.0, vibration_amplitude=5.0, vibration_phase=0.7,
+                      engaging_tooth_phase=0.01)
     simulate(p, profiles.PaperProfile())  # load the compiled kernels
     res, calls = record_calls(p)
 
@@ -111,7 +115,7 @@ def main(argv=None):
             raise RuntimeError("a replayed call does not reproduce the recorded outputs")
         rows.append((ticks, work, min(cpu) / 1e3, float(np.median(cpu)) / 1e3))
 
-    print(f"baseline: {len(calls)} drive_ticks calls, t_engaged {res.t_engaged * 1e3:.3f} ms; each call replayed "
+    print(f"{'vibration run' if args.vibration else 'baseline'}: {len(calls)} drive_ticks calls, t_engaged {res.t_engaged * 1e3:.3f} ms; each call replayed "
           f"{args.repeat} times (thread CPU, us)")
     print(f"{'call':>4} {'ticks':>5} {'advance':>7} {'substeps':>8} {'search':>6} {'rhs':>5} {'best':>8} "
           f"{'median':>8} {'us/tick':>7} {'us/rk4':>7}")

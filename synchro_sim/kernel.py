@@ -65,12 +65,8 @@ def _sleeve(pa, t):
     return sleeve_motion(pa[_W0], pa[_AMP], pa[_OM], pa[_PH], t)
 
 
-def _evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, powers, aux):
-    """Fill ``acc`` (5), ``lam`` (m), ``powers`` (9) and ``aux`` (3) at one state.
-
-    ``aux`` = (squeeze-film force, viscous torque, mixed-friction torque).
-    """
-    a_ref = _sleeve(pa, t)[2]
+def _evaluate_ref(a_ref, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, powers, aux):
+    """evaluate() with the sleeve's prescribed acceleration ``a_ref`` at that time given (the only use of t)."""
     vs = v[0]
     ws = v[1]
     vr = v[2]
@@ -158,8 +154,17 @@ def _evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, 
     aux[2] = t_mix
 
 
-evaluate = njit(cache=True, _nrt=False)(_evaluate)
-_evaluate_inline = njit(_nrt=False, inline="always")(_evaluate)  # rk4's one call site
+_evaluate_ref_inline = njit(_nrt=False, inline="always")(_evaluate_ref)  # evaluate's and rk4's call sites
+
+
+@njit(cache=True, _nrt=False)
+def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, powers, aux):
+    """Fill ``acc`` (5), ``lam`` (m), ``powers`` (9) and ``aux`` (3) at one state.
+
+    ``aux`` = (squeeze-film force, viscous torque, mixed-friction torque).
+    """
+    _evaluate_ref_inline(_sleeve(pa, t)[2], q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, powers,
+                         aux)
 
 
 @njit(cache=True, _nrt=False)
@@ -184,7 +189,11 @@ def _rk4_py(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi
     The five right-hand sides (four stages and the new state) come from one
     call site in a loop, so that evaluate is inlined once (and this into
     advance's one call site: the call with its ~30 arrays costs about as much
-    as a right-hand side).
+    as a right-hand side). The sleeve's prescribed motion is taken once per
+    time the substep visits (t + h/2 for stages 2 and 3; t + h for stage 4,
+    the projection and the new state): the same function of the same time,
+    so the same numbers, and with a vibrating driveline its sines are a good
+    part of a right-hand side.
     """
     m = lg.shape[0]
     a1 = work[0:5]
@@ -206,24 +215,31 @@ def _rk4_py(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi
     imp = work[89 + m:89 + 2 * m]
     rqv = work[89 + 2 * m:89 + 4 * m]
     hh = 0.5 * h
+    a_mid = th_end = w_end = a_end = 0.0
     for stage in range(1 if have1 else 0, 5):
         if stage == 0:
-            ts, qs, vs, a_out, lam_out, p_out, aux_out = t, q, v, a1, lam, p1, aux
+            a_ref = _sleeve(pa, t)[2]
+            qs, vs, a_out, lam_out, p_out, aux_out = q, v, a1, lam, p1, aux
         elif stage == 1:
             for i in range(5):
                 q2[i] = q[i] + hh * v[i]
                 v2[i] = v[i] + hh * a1[i]
-            ts, qs, vs, a_out, lam_out, p_out, aux_out = t + hh, q2, v2, a2, lam, p2, aux
+            a_mid = _sleeve(pa, t + hh)[2]
+            a_ref = a_mid
+            qs, vs, a_out, lam_out, p_out, aux_out = q2, v2, a2, lam, p2, aux
         elif stage == 2:
             for i in range(5):
                 q3[i] = q[i] + hh * v2[i]
                 v3[i] = v[i] + hh * a2[i]
-            ts, qs, vs, a_out, lam_out, p_out, aux_out = t + hh, q3, v3, a3, lam, p3, aux
+            a_ref = a_mid
+            qs, vs, a_out, lam_out, p_out, aux_out = q3, v3, a3, lam, p3, aux
         elif stage == 3:
             for i in range(5):
                 q4[i] = q[i] + h * v3[i]
                 v4[i] = v[i] + h * a3[i]
-            ts, qs, vs, a_out, lam_out, p_out, aux_out = t + h, q4, v4, a4, lam, p4, aux
+            th_end, w_end, a_end = _sleeve(pa, t + h)
+            a_ref = a_end
+            qs, vs, a_out, lam_out, p_out, aux_out = q4, v4, a4, lam, p4, aux
         else:
             h6 = h / 6.0
             for i in range(5):
@@ -231,27 +247,20 @@ def _rk4_py(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi
                 vn[i] = v[i] + h6 * (a1[i] + 2.0 * a2[i] + 2.0 * a3[i] + a4[i])
             for i in range(9):
                 en[i] = e[i] + h6 * (p1[i] + 2.0 * p2[i] + 2.0 * p3[i] + p4[i])
-            tn = t + h
-            _project_inline(tn, qn, vn, pa, G, phi, c, S, imp, rqv)
-            ts, qs, vs, a_out, lam_out, p_out, aux_out = tn, qn, vn, acc_end, lam_end, pw_end, aux_end
-        _evaluate_inline(ts, qs, vs, force, pa, flags, P, pg, L, lg, fj, fkind, fw, a_out, lam_out, p_out,
-                         aux_out)
+            _project_ref_inline(th_end, w_end, qn, vn, G, phi, c, S, imp, rqv)  # at t + h
+            a_ref = a_end
+            qs, vs, a_out, lam_out, p_out, aux_out = qn, vn, acc_end, lam_end, pw_end, aux_end
+        _evaluate_ref_inline(a_ref, qs, vs, force, pa, flags, P, pg, L, lg, fj, fkind, fw, a_out, lam_out, p_out,
+                             aux_out)
 
 
 _rk4 = njit(cache=True, _nrt=False)(_rk4_py)
 _rk4_inline = njit(_nrt=False, inline="always")(_rk4_py)
 
 
-def _project(t, q, v, pa, G, phi, c, S, imp, rqv):
-    """In place: M-orthogonal projection of (q, v) onto Phi = 0, dPhi/dt = 0.
-
-    Exact in one step because the rows are linear; on entry into a sub-phase
-    it is the plastic impact law of the new contacts. ``imp`` receives the
-    constraint impulses S (Phi_q v - r'(t)) of the velocity correction;
-    ``rqv`` is scratch of 2 m.
-    """
+def _project_ref(th_ref, w_ref, q, v, G, phi, c, S, imp, rqv):
+    """project() with the sleeve's prescribed angle and speed at that time given (the only use of t)."""
     m = c.shape[0]
-    th_ref, w_ref, _ = _sleeve(pa, t)
     rq = rqv[0:m]
     rv = rqv[m:2 * m]
     for j in range(m):
@@ -280,8 +289,20 @@ def _project(t, q, v, pa, G, phi, c, S, imp, rqv):
         imp[i] = s
 
 
-project = njit(cache=True, _nrt=False)(_project)
-_project_inline = njit(_nrt=False, inline="always")(_project)
+_project_ref_inline = njit(_nrt=False, inline="always")(_project_ref)
+
+
+@njit(cache=True, _nrt=False)
+def project(t, q, v, pa, G, phi, c, S, imp, rqv):
+    """In place: M-orthogonal projection of (q, v) onto Phi = 0, dPhi/dt = 0.
+
+    Exact in one step because the rows are linear; on entry into a sub-phase
+    it is the plastic impact law of the new contacts. ``imp`` receives the
+    constraint impulses S (Phi_q v - r'(t)) of the velocity correction;
+    ``rqv`` is scratch of 2 m.
+    """
+    th_ref, w_ref, _ = _sleeve(pa, t)
+    _project_ref_inline(th_ref, w_ref, q, v, G, phi, c, S, imp, rqv)
 
 
 @njit(cache=True, _nrt=False, inline="always")  # small, and called at every substep
