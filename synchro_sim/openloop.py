@@ -9,16 +9,17 @@ stepper's own code, so the result is the per-tick path's bit for bit
 (tests/test_openloop.py checks that on every profile kind):
 
 - the transition (the new sub-phase's system, its impact, the stick-slip log,
-  the verdict) is :meth:`Stepper._transition`; the rest of that tick is
-  :meth:`Stepper.step_to`;
+  the verdict) is :meth:`Stepper._transition`; the rest of that tick is the
+  next call's, which takes it as :meth:`Stepper.step_to` would;
 - the substep rule is the stepper's: ``dt_max``, or in the sub-phases where
   :meth:`Stepper.step_to` chooses its substep from the state (the squeeze film
   and the presynchronizer of 1a, 1c-1e) the same compiled
   :func:`~synchro_sim.kernel.film_step` with the sub-phase's rule
   (``Stepper._film_rule``);
-- the first sample of every compiled stretch is also taken by
-  :meth:`Stepper.sample_row`, and a compiled sample that differs from it raises
-  (so a change of the sample's quantities cannot silently split the paths).
+- the compiled sample (:func:`~synchro_sim.kernel._record`) of every system
+  is compared once per process with :meth:`Stepper.sample_row` at the state
+  the system's first stretch starts from, and one that differs raises (so a
+  change of the sample's quantities cannot silently split the paths).
 """
 from __future__ import annotations
 
@@ -30,6 +31,7 @@ import numpy as np
 from . import kernel
 from .constraints import CONSTRAINTS
 from .params import Params
+from .phases import PHASES
 from .profiles import OpenLoopCode, phase_class, store_open_loop_state
 from .stepper import EVENT_TOL, Stepper
 
@@ -62,13 +64,18 @@ def _row_bytes(sample: tuple, command: float) -> bytes:
     return _ROW.pack(t, *q.tolist(), *qd.tolist(), *lambdas.tolist(), command, *rest)  # other quantities: fails
 
 
-#: The base systems (by their output recipe, which every run's copy shares) whose first compiled sample has
-#: been compared with Stepper.sample_row in this process: ``id(orec) -> orec`` (an entry goes with its system).
-_CHECKED: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
+#: The systems whose compiled sample has been compared with Stepper.sample_row in this process, by their
+#: output recipe (which every run's copy of a system shares): ``id(orec) -> orec``. The entry holds the
+#: recipe, so that its id cannot come back for another; the dict is emptied when it grows past _MAX_CHECKED.
+_CHECKED: dict[int, np.ndarray] = {}
+_MAX_CHECKED = 4096
 
-
-def _checked(orec: np.ndarray) -> bool:
-    return _CHECKED.get(id(orec)) is orec
+_PHASE_CLASS = {phase: phase_class(phase) for phase in PHASES}
+# the driver's state layout as plain names (each stretch reads and writes a dozen of them)
+_FS_T, _FS_FORCE, _FS_PHASE_START, _FS_T_TARGET = kernel.FS_T, kernel.FS_FORCE, kernel.FS_PHASE_START, kernel.FS_T_TARGET
+_IS_K, _IS_N_MAX, _IS_NREC, _IS_VALID = kernel.IS_K, kernel.IS_N_MAX, kernel.IS_NREC, kernel.IS_VALID
+_IS_FORCE_DEP, _IS_PHASE_CLASS, _IS_FIRED = kernel.IS_FORCE_DEP, kernel.IS_PHASE_CLASS, kernel.IS_FIRED
+_DRIVE_EVENT = kernel.DRIVE_EVENT
 
 
 class _OpenLoopRun:
@@ -76,98 +83,100 @@ class _OpenLoopRun:
 
     def __init__(self, st: Stepper, code: OpenLoopCode, period_ns: int, n_max: int, stop):
         self.st = st
-        self.code = code
-        self.period_ns = period_ns
         self.n_max = n_max
         self.stop = stop
         self.fs = np.zeros(6)
         self.fs[kernel.FS_H_MAX] = st._h_max
         self.fs[kernel.FS_TOL] = EVENT_TOL
+        self.fs[_FS_T] = st.t
+        self.fs[_FS_FORCE] = st.force
         self.ist = np.zeros(kernel.N_IS, dtype=np.int64)
-        self.ist[kernel.IS_N_MAX] = n_max
         self.ist[kernel.IS_PERIOD_NS] = period_ns
         self.pstate = np.array([code.state])
         self.rec = np.empty((n_max + 1, _NCOL))
+        self.profile = (code.kind, code.fpar, code.tab, self.pstate, self.rec)  # drive_ticks' last arguments
         self.labels: list[tuple[str, int]] = []  # (label, number of samples) per stretch of samples
 
     def run(self) -> None:
-        st, fs, ist, stop = self.st, self.fs, self.ist, self.stop
+        st, fs, ist, stop, n_max = self.st, self.fs, self.ist, self.stop, self.n_max
         while not st.done:
-            if st.t < fs[kernel.FS_T_TARGET]:  # an event's tick is unfinished: the next stretch finishes it
+            if st.t < fs[_FS_T_TARGET]:  # an event's tick is unfinished: the next stretch finishes it
                 self._compiled_stretch(True)
-                continue
-            if ist[kernel.IS_K] >= self.n_max or (stop is not None and stop(st)):
+            elif ist[_IS_K] < n_max and (stop is None or not stop(st)):
+                self._compiled_stretch(False)
+            else:
                 break
-            self._compiled_stretch(False)
 
     def _compiled_stretch(self, mid_tick: bool) -> None:
         """Compiled ticks until an event; ``mid_tick``: first the rest of the tick the last event fired in.
 
-        The stretch's first compiled sample is compared with Stepper.sample_row
-        once per system and process: a stretch from inside a tick then ends with
-        that tick, so that the next one starts at a tick boundary where the
-        stepper samples. So does every such stretch when the run has a ``stop``
-        (it is asked at every tick boundary after a transition).
+        A run with a ``stop`` asks it at every tick boundary: a stretch from
+        inside a tick then ends with that tick.
         """
         st, fs, ist = self.st, self.fs, self.ist
         s = st._sys
         orec = s.orec
-        reference = None
-        n_max = self.n_max
-        if mid_tick:
-            if self.stop is not None or not _checked(orec):
-                n_max = int(ist[kernel.IS_K])  # this tick only
-        elif not _checked(orec):
-            reference = st.sample_row()  # also leaves the evaluation at the start in st._eval
+        if _CHECKED.get(id(orec)) is not orec:
+            _check_sample(st, s)
+        n_max = ist[_IS_K] if mid_tick and self.stop is not None else self.n_max
         ev = st._eval
         if ev is None:
             out, ev = s.new_evaluation()
-            ist[kernel.IS_VALID] = 0
+            ist[_IS_VALID] = 0
         else:
             out = ev[0].base  # the buffer (Stepper._buffer) the evaluation views, which drive_ticks carries on
-            ist[kernel.IS_VALID] = 1
-        ist[kernel.IS_N_MAX] = n_max
-        fs[kernel.FS_T] = st.t
-        fs[kernel.FS_FORCE] = st.force
-        fs[kernel.FS_PHASE_START] = st.phase_start
-        ist[kernel.IS_FORCE_DEP] = st._spec.force_dependent
-        ist[kernel.IS_PHASE_CLASS] = phase_class(st.phase)
-        n0 = int(ist[kernel.IS_NREC])
-        status = kernel.drive_ticks(fs, ist, st._q, st._v, st._e, st._g, out, s.fbuf, s.ibuf, st._spec.ebuf,
-                                    orec, st._film_rule(), self.code.kind, self.code.fpar, self.code.tab,
-                                    self.pstate, self.rec)
-        n1 = int(ist[kernel.IS_NREC])
-        if n1 > n0:
-            self.labels.append((st.phase, n1 - n0))
-            if reference is not None:
-                self._check(reference, self.rec[n0], st.phase)
-                _CHECKED[id(orec)] = orec
-        st.t = float(fs[kernel.FS_T])
-        st.force = float(fs[kernel.FS_FORCE])
-        st._eval = ev if ist[kernel.IS_VALID] else None  # the evaluation at the end, in ``out``
-        if status != kernel.DRIVE_EVENT:
+            ist[_IS_VALID] = 1
+        ist[_IS_N_MAX] = n_max
+        # (a transition changes neither the time nor the force: fs[FS_T] and fs[FS_FORCE] are the driver's)
+        fs[_FS_PHASE_START] = st.phase_start
+        spec = st._spec
+        ist[_IS_FORCE_DEP] = spec.force_dependent
+        ist[_IS_PHASE_CLASS] = _PHASE_CLASS[st.phase]
+        n0 = ist[_IS_NREC]
+        status = kernel.drive_ticks(fs, ist, st._q, st._v, st._e, st._g, out, s.fbuf, s.ibuf, spec.ebuf, orec,
+                                    st._film_rule(), *self.profile)
+        n = ist[_IS_NREC] - n0
+        if n:
+            self.labels.append((st.phase, n))
+        st.t = fs[_FS_T].item()
+        st.force = fs[_FS_FORCE].item()
+        st._eval = ev if ist[_IS_VALID] else None  # the evaluation at the end, in ``out``
+        if status != _DRIVE_EVENT:
             return
         # what Stepper._advance does with the event it returns; the next stretch finishes the tick
-        fired = int(ist[kernel.IS_FIRED])
+        fired = ist[_IS_FIRED]
         if fired == -2:  # an event holds at the start of the tick under its new force
             st._immediate()
         else:
             st._eval = None
             target, reason = st._event_table()[fired]
             st._transition(target, reason)
-        t_target = float(fs[kernel.FS_T_TARGET])
-        if st.done and st.t < t_target:  # as Stepper.step_to: time still advances to the end of the tick
-            st.t = t_target
+        if st.done:  # as Stepper.step_to: time still advances to the end of the tick
+            t_target = fs[_FS_T_TARGET].item()
+            if st.t < t_target:
+                st.t = t_target
+                fs[_FS_T] = t_target
 
-    @staticmethod
-    def _check(reference: tuple, row: np.ndarray, phase: str) -> None:
-        """A compiled sample that differs from Stepper.sample_row at the same state raises."""
-        if _row_bytes(reference, row[_O]) != row.tobytes():
-            check = np.empty(_NCOL)
-            _put_row(check, reference, row[_O])
-            bad = np.flatnonzero(check.view(np.int64) != row.view(np.int64)).tolist()
-            raise RuntimeError(f"compiled sample differs from Stepper.sample_row in phase {phase!r} "
-                               f"(columns {bad}): kernel._record / pack_output_recipe must follow it")
+
+def _check_sample(st: Stepper, s) -> None:
+    """Raise if kernel._record, the compiled loop's sample, differs from Stepper.sample_row at the current state.
+
+    Once per system and process (the formulas are the system's; the state does
+    not matter), so that a change of the sample's quantities on one side only
+    cannot silently split the two paths.
+    """
+    reference = st.sample_row()  # leaves the evaluation at the current state in st._eval
+    row = np.empty(_NCOL)
+    kernel._record(row, st.t, st._q, st._v, st._eval[0].base, s.m, s.orec, st.force)
+    if _row_bytes(reference, st.force) != row.tobytes():
+        check = np.empty(_NCOL)
+        _put_row(check, reference, st.force)
+        bad = np.flatnonzero(check.view(np.int64) != row.view(np.int64)).tolist()
+        raise RuntimeError(f"compiled sample differs from Stepper.sample_row in phase {st.phase!r} "
+                           f"(columns {bad}): kernel._record / pack_output_recipe must follow it")
+    if len(_CHECKED) >= _MAX_CHECKED:
+        _CHECKED.clear()
+    _CHECKED[id(s.orec)] = s.orec
 
 
 def run_open_loop(params: Params, profile, code: OpenLoopCode, *, period_ns: int, dt_max: float, n_max: int,
