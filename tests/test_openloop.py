@@ -7,12 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from synchro_sim import Params, Stepper, assembled, kernel, profiles, simulate
+from synchro_sim import Params, Stepper, assembled, kernel, openloop, profiles, simulate
 from synchro_sim.constraints import row
 from synchro_sim.dynamics import PhaseSystem
 from synchro_sim.events import EventSpec
 from synchro_sim.forces import detent_force, presync_torque, squeeze_film_coefficient
 from synchro_sim.params import DEG, SPEC_BY_NAME
+from synchro_sim.phases import PHASES
 from synchro_sim.profiles import encode_open_loop
 
 
@@ -329,6 +330,66 @@ def test_a_compiled_sample_that_differs_from_the_stepper_stops_the_run(monkeypat
             simulate(Params(), profiles.PaperProfile())
     finally:
         assembled.clear()
+
+
+def test_a_later_sub_phase_whose_compiled_sample_differs_stops_the_run(monkeypatch):
+    """Every system is checked, also one first entered inside a tick (after an event), not only the run's first."""
+    recipe = kernel.pack_output_recipe
+
+    def skewed(system, sin_alpha):  # only 3b's recipe no longer follows PhaseSystem.derived
+        r = recipe(system, sin_alpha)
+        if system.phase == "3b":
+            r[kernel._OR_SIN] = np.nextafter(sin_alpha, 1.0)
+        return r
+    monkeypatch.setattr(kernel, "pack_output_recipe", skewed)
+    assembled.clear()
+    try:
+        with pytest.raises(RuntimeError, match="differs from Stepper.sample_row in phase '3b'"):
+            simulate(Params(), profiles.PaperProfile())
+    finally:
+        assembled.clear()
+
+
+def test_each_system_is_checked_once_per_process(monkeypatch):
+    """The first run on freshly assembled systems compares the sample of every system it drives; a second
+    run on the same systems compares none (and the results are the same)."""
+    checked, driven = [], set()
+    check = openloop._check_sample
+    drive = kernel.drive_ticks
+
+    def counting_check(st, system):
+        checked.append(id(system.orec))
+        check(st, system)
+
+    def recording(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, *rest):
+        driven.add(id(orec))
+        return drive(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, *rest)
+    monkeypatch.setattr(openloop, "_check_sample", counting_check)
+    monkeypatch.setattr(kernel, "drive_ticks", recording)
+    p = Params(vibration_amplitude=5.0, vibration_phase=0.7)
+    assembled.clear()
+    first = simulate(p, profiles.PaperProfile())
+    assert len(checked) == len(set(checked)) and set(checked) == driven
+    assert len(driven) > len({e.before for e in first.events})  # stick-slip: several systems per sub-phase
+    checked.clear()
+    again = simulate(p, profiles.PaperProfile())
+    assert checked == []
+    assert_identical(first, again)
+
+
+def test_the_compiled_path_finishes_an_event_tick_itself(monkeypatch):
+    """The rest of the tick an event fired in is the compiled loop's, not Stepper.step_to's, and the run still
+    equals the per-tick one (which takes it with step_to), with events inside ticks of every sub-phase."""
+    p = Params(vibration_amplitude=5.0, vibration_phase=0.7)
+    per_tick = simulate(p, PerTick(profiles.PaperProfile()))
+
+    def refuse(*a, **k):
+        raise AssertionError("the compiled path called Stepper.step_to")
+    monkeypatch.setattr(Stepper, "step_to", refuse)
+    compiled = simulate(p, profiles.PaperProfile())
+    inside = {e.before for e in compiled.events if round(e.t * 1e3) != e.t * 1e3}  # not on a 1 ms tick boundary
+    assert inside == set(PHASES)
+    assert_identical(compiled, per_tick)
 
 
 @pytest.mark.parametrize("after", [2.0, 150.0])
