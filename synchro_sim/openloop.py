@@ -24,7 +24,6 @@ stepper's own code, so the result is the per-tick path's bit for bit
 from __future__ import annotations
 
 import struct
-import weakref
 
 import numpy as np
 
@@ -179,6 +178,15 @@ def _check_sample(st: Stepper, s) -> None:
     _CHECKED[id(s.orec)] = s.orec
 
 
+def _drive(params: Params, profile, code: OpenLoopCode, period_ns: int, dt_max: float, n_max: int,
+           stop) -> _OpenLoopRun:
+    st = Stepper(params, dt_max=dt_max)
+    run = _OpenLoopRun(st, code, period_ns, n_max, stop)
+    run.run()
+    store_open_loop_state(profile, float(run.pstate[0]))
+    return run
+
+
 def run_open_loop(params: Params, profile, code: OpenLoopCode, *, period_ns: int, dt_max: float, n_max: int,
                   stop) -> tuple:
     """The ticks of :func:`synchro_sim.simulate.simulate` for an encoded open-loop profile.
@@ -186,10 +194,8 @@ def run_open_loop(params: Params, profile, code: OpenLoopCode, *, period_ns: int
     ``stop(stepper)``: end the run at a tick boundary (None: run on). Returns (stepper, series
     by name, phase labels, commands), the samples of the per-tick path bit for bit.
     """
-    st = Stepper(params, dt_max=dt_max)
-    run = _OpenLoopRun(st, code, period_ns, n_max, stop)
-    run.run()
-    store_open_loop_state(profile, float(run.pstate[0]))
+    run = _drive(params, profile, code, period_ns, dt_max, n_max, stop)
+    st = run.st
     nrec = int(run.ist[kernel.IS_NREC])
     rows = run.rec[:nrec + 1]
     commands = rows[:nrec, _O].copy()
@@ -202,3 +208,9 @@ def run_open_loop(params: Params, profile, code: OpenLoopCode, *, period_ns: int
               "lambdas": rows[:, kernel.REC_HEAD:_O].copy()}
     series.update({name: rows[:, _O + i].copy() for i, name in enumerate(_TAIL)})
     return st, series, labels, commands
+
+
+def final_open_loop(params: Params, profile, code: OpenLoopCode, *, period_ns: int, dt_max: float,
+                    n_max: int) -> Stepper:
+    """The stepper at the end of :func:`run_open_loop`'s run, without building its series."""
+    return _drive(params, profile, code, period_ns, dt_max, n_max, None).st

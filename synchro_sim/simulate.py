@@ -7,7 +7,7 @@ from typing import Sequence
 import numpy as np
 
 from .constraints import CONSTRAINTS
-from .openloop import run_open_loop
+from .openloop import final_open_loop, run_open_loop
 from .params import Params
 from .profiles import Observation, Profile, SequenceProfile, encode_open_loop
 from .result import SimResult, spans_from_events
@@ -40,12 +40,17 @@ class _Recorder:
         return _result(st, arr, list(c["phase"]), commands, t_end, stopped_at_sync)
 
 
+def final_t_sync(st: Stepper) -> float | None:
+    """A finished run's t_sync (SimResult.t_sync) from its stepper."""
+    return final_sync_time(st.stick_log, engaged=st.phase == ENGAGED, clashed=st.clash is not None)
+
+
 def _result(st: Stepper, series: dict, phase: list, commands, t_end: float, stopped_at_sync: bool) -> SimResult:
     """The run's result from its recorded series and the stepper's final state (both paths of simulate())."""
     return SimResult(
         params=st.params, phase=phase, events=list(st.events),
         phases=spans_from_events(st.events, st.t, LAYOUT_PHASES[st.params.layout][0]),
-        t_sync=final_sync_time(st.stick_log, engaged=st.phase == ENGAGED, clashed=st.clash is not None),
+        t_sync=final_t_sync(st),
         t_engaged=st.t_engaged,
         t_first_zero_slip=st.t_first_zero_slip, stick_slip_transitions=st.stick_log.transitions,
         butted=st.butted, t_ring_passed=st.stick_log.t_released,
@@ -120,6 +125,31 @@ def simulate(params: Params | None, profile: Profile, *, control_rate_hz: float 
         st.step_to(k * period_ns * 1e-9, force)
     rec.sample(st, commands[-1] if commands else 0.0)
     return rec.result(st, commands, t_end, stopped_at_sync=stop(st) and not st.done)
+
+
+def simulate_final(params: Params | None, profile: Profile, *, control_rate_hz: float = 1000.0,
+                   dt_max: float = DEFAULT_DT_MAX, t_end: float = 2.0) -> Stepper:
+    """:func:`simulate`'s run to its end, without its samples: the stepper in its final state.
+
+    For studies that need only the verdict (:func:`final_t_sync`, ``t_engaged``,
+    ``clash``, the stick-slip log): the same ticks and the same numbers, without
+    building the series and the result.
+    """
+    params = params if params is not None else Params()
+    period_ns = tick_period_ns(control_rate_hz)
+    n_max = int(math.ceil(t_end * 1e9 / period_ns))
+    code = encode_open_loop(profile)
+    if code is not None:
+        return final_open_loop(params, profile, code, period_ns=period_ns, dt_max=dt_max, n_max=n_max)
+    st = Stepper(params, dt_max=dt_max)
+    k = 0
+    open_loop = getattr(profile, "open_loop", False)
+    while not st.done and k < n_max:
+        obs = (Observation(k, st.t, st.phase, st.phase_start, (), ()) if open_loop else st.observation(k))
+        force = float(profile(obs))
+        k += 1
+        st.step_to(k * period_ns * 1e-9, force)
+    return st
 
 
 def simulate_sequence(params: Params | None, forces: Sequence[float], *, control_rate_hz: float = 1000.0,

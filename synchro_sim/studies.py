@@ -20,7 +20,7 @@ from .explore.engine import local_engine
 from .params import DEG, Params
 from .plotting import line_plot, vibration_plot
 from .profiles import PaperProfile
-from .simulate import simulate
+from .simulate import final_t_sync, simulate_final
 
 STUDIES = ("cone", "force", "frequency", "amplitude")
 
@@ -48,13 +48,18 @@ OUTCOME_FIELDS = ("t_sync", "t_first_zero_slip", "engaged", "clash", "butted", "
 
 
 def _outcome(job) -> tuple:
-    """One run to its end (t_sync is known only at engagement): the OUTCOME_FIELDS."""
+    """One run to its end (t_sync is known only at engagement): the OUTCOME_FIELDS.
+
+    The values of simulate()'s result, read from the final state (no series to record).
+    """
     params, profile = job
-    r = simulate(params, profile)
+    st = simulate_final(params, profile)
+    t_sync = final_t_sync(st)
+    first = st.t_first_zero_slip
     nan = float("nan")
-    return (nan if r.t_sync is None else r.t_sync, nan if r.t_first_zero_slip is None else r.t_first_zero_slip,
-            float(r.t_engaged is not None and r.clash is None), float(r.clash is not None), float(r.butted),
-            float(r.stick_slip_transitions))
+    return (nan if t_sync is None else t_sync, nan if first is None else first,
+            float(st.t_engaged is not None and st.clash is None), float(st.clash is not None), float(st.butted),
+            float(st.stick_log.transitions))
 
 
 def run_outcomes(jobs_list: Sequence, *, jobs: int = 1, desc: str = "runs",
