@@ -96,8 +96,6 @@ def main(argv=None):
     rows = []
     for before, after, status in calls:
         a = fresh(before)
-        # the Python source does not know numba's typed ints: a Python int for the profile kind
-        a[12] = int(a[12])
         for key in counts:
             counts[key] = 0
         st_py = ns["drive_ticks"](*a)

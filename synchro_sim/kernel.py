@@ -511,8 +511,7 @@ def pack_events(rows, rows2):
     return np.ascontiguousarray(np.vstack([rows, rows2]), dtype=np.float64)
 
 
-@njit(cache=True)
-def _unpack(fbuf, ibuf):
+def _unpack_py(fbuf, ibuf):
     m = ibuf[0]
     nf = ibuf[1]
     o = N_PACKED
@@ -540,17 +539,29 @@ def _unpack(fbuf, ibuf):
     return pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S
 
 
+_unpack = njit(cache=True)(_unpack_py)
+# the views without reference counts, for the _nrt=False driver (they live no longer than its call)
+_unpack_borrowed = njit(cache=True, _nrt=False)(_unpack_py)
+
+
+@njit(cache=True, _nrt=False)
+def _mark_min_rows(rows2, use_min):
+    """use_min[r] = 1 where event row r is combined by minimum with its second row (nonzero), else 0."""
+    for r in range(rows2.shape[0]):
+        use_min[r] = 0
+        for i in range(rows2.shape[1]):
+            if rows2[r, i] != 0.0:
+                use_min[r] = 1
+                break
+
+
 @njit(cache=True)
 def _split_events(ebuf):
     ne = ebuf.shape[0] // 2
     rows = ebuf[:ne]
     rows2 = ebuf[ne:]
     use_min = np.zeros(ne, dtype=np.int64)
-    for r in range(ne):
-        for i in range(rows2.shape[1]):
-            if rows2[r, i] != 0.0:
-                use_min[r] = 1
-                break
+    _mark_min_rows(rows2, use_min)
     return rows, rows2, use_min
 
 
@@ -623,10 +634,11 @@ REC_HEAD = 11
 #: After the slots: shift force, cone torque, cone normal force, chamfer force, spline torque,
 #: drive torque, slip, friction power.
 REC_TAIL = 8
-#: Layout of the driver's float state ``fs`` and int state ``ist``.
-FS_T, FS_FORCE, FS_PHASE_START, FS_T_TARGET, FS_H_MAX, FS_TOL = range(6)
-IS_K, IS_N_MAX, IS_PERIOD_NS, IS_NREC, IS_VALID, IS_FORCE_DEP, IS_PHASE_CLASS, IS_FIRED = range(8)
-N_IS = 8
+#: Layout of the driver's float state ``fs`` (then the profile's settings from FS_FPAR on) and int state
+#: ``ist`` (then room for the sub-phase's use_min flags, see drive_scratch).
+FS_T, FS_FORCE, FS_PHASE_START, FS_T_TARGET, FS_H_MAX, FS_TOL, FS_PSTATE, FS_FPAR = range(8)
+IS_K, IS_N_MAX, IS_PERIOD_NS, IS_NREC, IS_VALID, IS_FORCE_DEP, IS_PHASE_CLASS, IS_FIRED, IS_OKIND = range(9)
+N_IS = 9
 #: Return codes of drive_ticks.
 DRIVE_TICKS_DONE, DRIVE_EVENT, DRIVE_FULL = range(3)
 #: Layout of the output recipe ``orec`` (see pack_output_recipe).
@@ -766,33 +778,48 @@ def _record(row, t, q, v, out, m, orec, command):
     row[o + 7] = powers[5] + powers[6] + powers[7]
 
 
-@njit(cache=True)
-def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, rule, okind, fpar, tab, pstate, rec):
+def drive_scratch(ne: int, m: int) -> int:
+    """Length of drive_ticks' ``work`` for ``ne`` event rows and ``m`` multipliers (ist needs N_IS + ne)."""
+    return ADVANCE_FIXED + 2 * ne + m
+
+
+@njit(cache=True, _nrt=False)
+def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, rule, tab, rec, work):
     """Run control ticks of one sub-phase under an encoded open-loop profile.
 
-    State in and out: ``fs`` (floats, FS_*), ``ist`` (ints, IS_*), q, v, e, g
-    and ``out`` (the evaluation at the current state, valid if
-    ist[IS_VALID]). Each tick: the profile's command, the sample into
-    ``rec[ist[IS_NREC]]`` and step_to's substep loop: equal substeps of at most
-    fs[FS_H_MAX] or, where the sub-phase's ``rule`` (film_step) asks for shorter
-    ones, FR_CHUNK substeps of its length before it is chosen again.
+    State in and out: ``fs`` (floats, FS_*; the profile's settings from
+    FS_FPAR on, its remembered state at FS_PSTATE), ``ist`` (ints, IS_*; the
+    profile's kind at IS_OKIND), q, v, e, g and ``out`` (the evaluation at the
+    current state, valid if ist[IS_VALID]). Each tick: the profile's command,
+    the sample into ``rec[ist[IS_NREC]]`` and step_to's substep loop: equal
+    substeps of at most fs[FS_H_MAX] or, where the sub-phase's ``rule``
+    (film_step) asks for shorter ones, FR_CHUNK substeps of its length before
+    it is chosen again.
 
     A call that starts inside a tick (fs[FS_T] < fs[FS_T_TARGET]: the event that
     ended the previous call has been handled) first finishes that tick as
     ``Stepper.step_to(fs[FS_T_TARGET], force)`` does after an event: the same
     substep loop under the held force, without the re-check of a new force.
 
+    ``work`` is scratch of at least drive_scratch(ne, m) and ``ist`` has N_IS
+    + ne entries: the call allocates nothing and counts no references (a
+    call from Python costs about a microsecond more with them).
+
     Returns DRIVE_TICKS_DONE (ist[IS_N_MAX] ticks), DRIVE_EVENT (ist[IS_FIRED]:
     the event row, or -2 when an event holds at once under a new force; the
     tick, which ends at fs[FS_T_TARGET], is then unfinished) or DRIVE_FULL (no
     room in ``rec``).
     """
-    pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S = _unpack(fbuf, ibuf)
-    rows, rows2, use_min = _split_events(ebuf)
+    pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S = _unpack_borrowed(fbuf, ibuf)
+    ne = ebuf.shape[0] // 2
+    rows = ebuf[:ne]
+    rows2 = ebuf[ne:]
+    use_min = ist[N_IS:N_IS + ne]
+    _mark_min_rows(rows2, use_min)
     m = lg.shape[0]
     return _drive(fs, ist, q, v, e, g, out[0:5], out[5:5 + m], out[5 + m:14 + m], out[14 + m:17 + m], out,
-                  pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, rows, rows2, use_min, orec, rule, okind,
-                  fpar, tab, pstate, rec, advance_scratch(g.shape[0], m))
+                  pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, rows, rows2, use_min, orec, rule,
+                  ist[IS_OKIND], fs[FS_FPAR:], tab, fs[FS_PSTATE:FS_PSTATE + 1], rec, work[:ADVANCE_FIXED + 2 * ne + m])
 
 
 @njit(cache=True, _nrt=False)

@@ -68,6 +68,8 @@ def _row_bytes(sample: tuple, command: float) -> bytes:
 #: recipe, so that its id cannot come back for another; the dict is emptied when it grows past _MAX_CHECKED.
 _CHECKED: dict[int, np.ndarray] = {}
 _MAX_CHECKED = 4096
+#: Event rows a run's driver scratch has room for at first (it grows for a sub-phase with more).
+_NE = 16
 
 _PHASE_CLASS = {phase: phase_class(phase) for phase in PHASES}
 # the driver's state layout as plain names (each stretch reads and writes a dozen of them)
@@ -84,17 +86,28 @@ class _OpenLoopRun:
         self.st = st
         self.n_max = n_max
         self.stop = stop
-        self.fs = np.zeros(6)
-        self.fs[kernel.FS_H_MAX] = st._h_max
-        self.fs[kernel.FS_TOL] = EVENT_TOL
-        self.fs[_FS_T] = st.t
-        self.fs[_FS_FORCE] = st.force
+        fs = self.fs = np.zeros(kernel.FS_FPAR + code.fpar.shape[0])
+        fs[kernel.FS_H_MAX] = st._h_max
+        fs[kernel.FS_TOL] = EVENT_TOL
+        fs[_FS_T] = st.t
+        fs[_FS_FORCE] = st.force
+        fs[kernel.FS_PSTATE] = code.state
+        fs[kernel.FS_FPAR:] = code.fpar
+        self.tab = code.tab
+        self.rec = np.empty((n_max + 1, _NCOL))
         self.ist = np.zeros(kernel.N_IS, dtype=np.int64)
         self.ist[kernel.IS_PERIOD_NS] = period_ns
-        self.pstate = np.array([code.state])
-        self.rec = np.empty((n_max + 1, _NCOL))
-        self.profile = (code.kind, code.fpar, code.tab, self.pstate, self.rec)  # drive_ticks' last arguments
+        self.ist[kernel.IS_OKIND] = code.kind
+        self._scratch(_NE)
         self.labels: list[tuple[str, int]] = []  # (label, number of samples) per stretch of samples
+
+    def _scratch(self, ne: int) -> None:
+        """Room in ``ist`` and ``work`` for sub-phases of up to ``ne`` event rows (drive_ticks allocates none)."""
+        ist = np.zeros(kernel.N_IS + ne, dtype=np.int64)
+        ist[:kernel.N_IS] = self.ist[:kernel.N_IS]
+        self.ist = ist
+        self.ne = ne
+        self.work = np.empty(kernel.drive_scratch(ne, _NSLOT))  # m <= the number of constraint slots
 
     def run(self) -> None:
         st, fs, ist, stop, n_max = self.st, self.fs, self.ist, self.stop, self.n_max
@@ -112,11 +125,15 @@ class _OpenLoopRun:
         A run with a ``stop`` asks it at every tick boundary: a stretch from
         inside a tick then ends with that tick.
         """
-        st, fs, ist = self.st, self.fs, self.ist
+        st, fs = self.st, self.fs
         s = st._sys
         orec = s.orec
         if _CHECKED.get(id(orec)) is not orec:
             _check_sample(st, s)
+        spec = st._spec
+        if spec.n > self.ne:
+            self._scratch(spec.n)
+        ist = self.ist
         n_max = ist[_IS_K] if mid_tick and self.stop is not None else self.n_max
         ev = st._eval
         if ev is None:
@@ -128,12 +145,11 @@ class _OpenLoopRun:
         ist[_IS_N_MAX] = n_max
         # (a transition changes neither the time nor the force: fs[FS_T] and fs[FS_FORCE] are the driver's)
         fs[_FS_PHASE_START] = st.phase_start
-        spec = st._spec
         ist[_IS_FORCE_DEP] = spec.force_dependent
         ist[_IS_PHASE_CLASS] = _PHASE_CLASS[st.phase]
         n0 = ist[_IS_NREC]
         status = kernel.drive_ticks(fs, ist, st._q, st._v, st._e, st._g, out, s.fbuf, s.ibuf, spec.ebuf, orec,
-                                    st._film_rule(), *self.profile)
+                                    st._film_rule(), self.tab, self.rec, self.work)
         n = ist[_IS_NREC] - n0
         if n:
             self.labels.append((st.phase, n))
@@ -183,7 +199,7 @@ def _drive(params: Params, profile, code: OpenLoopCode, period_ns: int, dt_max: 
     st = Stepper(params, dt_max=dt_max)
     run = _OpenLoopRun(st, code, period_ns, n_max, stop)
     run.run()
-    store_open_loop_state(profile, float(run.pstate[0]))
+    store_open_loop_state(profile, float(run.fs[kernel.FS_PSTATE]))
     return run
 
 
