@@ -3,16 +3,18 @@
     .venv/bin/python benchmarks/bench_sim.py [--samples 200]
 
 Prints, from one run:
-- the baseline's real-time factor (simulated s per wall s, best of 5) on the
-  compiled open-loop path, against the per-tick path (the profile called from
-  Python at every tick) measured in the same run (target >= 1000x real time),
-  and where the compiled run's time goes (the compiled loop, the transitions);
+- the baseline's real-time factor (simulated s per wall s and per CPU s, best
+  of 20) on the compiled open-loop path, against the per-tick path (the
+  profile called from Python at every tick) measured in the same run (target
+  >= 1000x real time), and where the compiled run's CPU time goes (the
+  compiled loop, the Python around it: transitions, bookkeeping, result);
 - the cold start: a fresh-process ``synchro-sim run --profile paper`` against
   a bare ``import numpy, scipy.integrate, numba`` (best of 3 each; target
   within 2x), with the kernels cached by scripts/setup.sh;
-- the wall time of the 200-run vibration study at one (f, A) point (each run to
-  its end: t_sync is known only at engagement), the share of its compiled loop,
-  and the wall time of the same runs stopped at the first zero slip;
+- the wall and CPU time of the 200-run vibration study at one (f, A) point
+  (each run to its end: t_sync is known only at engagement), the CPU split of
+  its runs between the compiled loop and Python, and the wall time of the same
+  runs stopped at the first zero slip;
 - the same baseline solved with scipy's solve_ivp (Radau, rtol 1e-8) on the
   same equations and events, as the accuracy (t_sync difference) and speed
   (ratio) reference;
@@ -98,35 +100,40 @@ class PerTick:
 
 
 def compiled_share(fn):
-    """(wall s, of it in the compiled loop kernel.drive_ticks s, samples it recorded) of one call of ``fn``."""
-    spent, samples = [0.0], [0]
+    """(CPU s, of it in the compiled loop kernel.drive_ticks s, its calls, samples it recorded) of one call of
+    ``fn``, in thread CPU time (the machine may be shared); the calls' timing adds about 0.3 us to each."""
+    spent, calls, samples = [0.0], [0], [0]
     drive = kernel.drive_ticks
+    clock = time.thread_time
 
     def timed_drive(fs, ist, *a):
-        n0, t0 = int(ist[kernel.IS_NREC]), time.perf_counter()
+        n0, t0 = int(ist[kernel.IS_NREC]), clock()
         try:
             return drive(fs, ist, *a)
         finally:
-            spent[0] += time.perf_counter() - t0
+            spent[0] += clock() - t0
+            calls[0] += 1
             samples[0] += int(ist[kernel.IS_NREC]) - n0
 
     kernel.drive_ticks = timed_drive
     try:
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        total = time.perf_counter() - t0
+        total = clock() - t0
     finally:
         kernel.drive_ticks = drive
-    return total, spent[0], samples[0]
+    return total, spent[0], calls[0], samples[0]
 
 
-def best_wall(fn, repeat):
-    walls = []
+def best_times(fn, repeat):
+    """(best wall s, best thread CPU s) of ``repeat`` calls of ``fn``."""
+    walls, cpus = [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         fn()
+        cpus.append(time.thread_time() - c0)
         walls.append(time.perf_counter() - t0)
-    return min(walls)
+    return min(walls), min(cpus)
 
 
 def cold_start(repeat=3):
@@ -151,54 +158,53 @@ def main(argv=None):
     p = Params()
     simulate(p, profiles.PaperProfile())  # load the compiled kernel
 
-    walls = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        res = simulate(p, profiles.PaperProfile())
-        walls.append(time.perf_counter() - t0)
+    wall, cpu = best_times(lambda: simulate(p, profiles.PaperProfile()), 20)
+    res = simulate(p, profiles.PaperProfile())
     sim_t = res.t_engaged
-    rtf = sim_t / min(walls)
     print(f"baseline: t_sync {res.t_sync * 1e3:.4f} ms, t_engaged {sim_t * 1e3:.4f} ms, "
-          f"wall {min(walls) * 1e3:.2f} ms (best of 5) -> {rtf:.0f}x faster than real time "
-          f"(compiled open-loop path; target >= 1000x)")
-    wall_tick = best_wall(lambda: simulate(p, PerTick(profiles.PaperProfile())), 5)
+          f"wall {wall * 1e3:.3f} ms -> {sim_t / wall:.0f}x faster than real time, CPU {cpu * 1e3:.3f} ms -> "
+          f"{sim_t / cpu:.0f}x (best of 20; compiled open-loop path; target >= 1000x)")
+    wall_tick, cpu_tick = best_times(lambda: simulate(p, PerTick(profiles.PaperProfile())), 5)
     print(f"  per-tick path (profile called from Python): wall {wall_tick * 1e3:.2f} ms -> "
-          f"{sim_t / wall_tick:.0f}x real time; the compiled path is {wall_tick / min(walls):.1f}x faster")
+          f"{sim_t / wall_tick:.0f}x real time; the compiled path is {wall_tick / wall:.1f}x faster "
+          f"({cpu_tick / cpu:.1f}x in CPU time)")
 
     # where the compiled run's time goes: the compiled loop, and the Python around it
-    total, compiled, n_compiled = min(compiled_share(lambda: simulate(p, profiles.PaperProfile()))
-                                      for _ in range(5))
-    print(f"  of one compiled run ({total * 1e3:.2f} ms, instrumented, best of 5): {n_compiled} of {len(res.t)} "
-          f"samples in the compiled loop {compiled * 1e3:.2f} ms; the rest "
-          f"{(total - compiled) * 1e3:.2f} ms is Python: the {len(res.events)} transitions (the next "
-          f"sub-phase's system, its impact, the rest of the event's tick) and the result")
+    total, compiled, calls, n_compiled = min(compiled_share(lambda: simulate(p, profiles.PaperProfile()))
+                                             for _ in range(20))
+    print(f"  of one compiled run ({total * 1e3:.3f} ms CPU, instrumented, best of 20): {n_compiled} of "
+          f"{len(res.t)} samples in the compiled loop, {calls} calls, {compiled * 1e3:.3f} ms; the rest "
+          f"{(total - compiled) * 1e3:.3f} ms is Python: the transitions ({len(res.events)} phase events; the "
+          f"next sub-phase's system, its impact), the stretches' bookkeeping, the stepper and the result")
 
     run_s, bare_s = cold_start()
     print(f"cold start: fresh-process 'synchro-sim run --profile paper' {run_s:.2f} s, bare 'import numpy, "
           f"scipy.integrate, numba' {bare_s:.2f} s -> {run_s / bare_s:.2f}x (target <= 2x; best of 3)")
 
     phases, teeth = vibration_draws(args.samples, 0, p.engaging_pitch)
-    t0 = time.perf_counter()
-    out = vibration_point(p, profiles.PaperProfile(), 100.0, 5.0, phases, teeth, progress=False)
-    wall_vib = time.perf_counter() - t0
+
+    def study(n=args.samples):
+        return vibration_point(p, profiles.PaperProfile(), 100.0, 5.0, phases[:n], teeth[:n], progress=False)
+    study(10)  # the first runs of a point assemble its shared systems
+    t0, c0 = time.perf_counter(), time.thread_time()
+    out = study()
+    cpu_vib, wall_vib = time.thread_time() - c0, time.perf_counter() - t0
     ts = out["t_sync"]
     print(f"vibration study, {args.samples} phase shifts and tooth phases at f = 100 Hz, A = 5 rad/s, every run "
-          f"to its end: {wall_vib:.2f} s wall (one process, {wall_vib / args.samples * 1e3:.2f} ms per run; target <= 0.2 s), "
-          f"mean t_sync {np.nanmean(ts) * 1e3:.3f} ms, std {np.nanstd(ts) * 1e3:.3f} ms, "
+          f"to its end: {wall_vib:.3f} s wall, {cpu_vib:.3f} s CPU (one process, {cpu_vib / args.samples * 1e3:.2f} ms "
+          f"CPU per run; target <= 0.2 s), mean t_sync {np.nanmean(ts) * 1e3:.3f} ms, std {np.nanstd(ts) * 1e3:.3f} ms, "
           f"engaged {out['engaged'].mean():.2f}, clash {out['clash'].mean():.2f}")
     # the same split for the first 50 runs: besides its phase events, a vibrating run's cone sticks and slips
     # and its chamfer contacts open and close, each a transition in Python
+    total, compiled, calls, _ = min(compiled_share(lambda: study(50)) for _ in range(3))
     counts = []
-
-    def some_runs():
-        for ph, tooth in zip(phases[:50], teeth[:50]):
-            r = simulate(p.replace(vibration_frequency=100.0, vibration_amplitude=5.0, vibration_phase=float(ph),
-                                   engaging_tooth_phase=float(tooth)), profiles.PaperProfile())
-            counts.append((len(r.events), r.stick_slip_transitions))
-    total, compiled, _ = compiled_share(some_runs)
+    for ph, tooth in zip(phases[:50], teeth[:50]):
+        r = simulate(p.replace(vibration_frequency=100.0, vibration_amplitude=5.0, vibration_phase=float(ph),
+                               engaging_tooth_phase=float(tooth)), profiles.PaperProfile())
+        counts.append((len(r.events), r.stick_slip_transitions))
     n_events, n_stick_slip = np.mean(counts, axis=0)
-    print(f"  per run (instrumented, 50 runs): {total / 50 * 1e3:.2f} ms, of it the compiled loop "
-          f"{compiled / 50 * 1e3:.2f} ms and Python {(total - compiled) / 50 * 1e3:.2f} ms "
+    print(f"  per run (CPU, instrumented, best of 3 x 50 runs): {total / 50 * 1e3:.3f} ms, of it the compiled loop "
+          f"{compiled / 50 * 1e3:.3f} ms in {calls / 50:.1f} calls and Python {(total - compiled) / 50 * 1e3:.3f} ms "
           f"({n_events:.0f} phase events and {n_stick_slip:.0f} stick-slip transitions per run)")
     t0 = time.perf_counter()
     vibration_point(p, profiles.PaperProfile(), 100.0, 5.0, phases, teeth, progress=False, jobs=2)
@@ -218,7 +224,7 @@ def main(argv=None):
     rel = abs(res.t_sync - ref.t_sync) / ref.t_sync
     print(f"reference solve_ivp Radau rtol 1e-8: t_sync {ref.t_sync * 1e3:.4f} ms, t_engaged "
           f"{ref.t_engaged * 1e3:.4f} ms, wall {wall_ref:.2f} s")
-    print(f"  t_sync difference {rel * 100:.5f} % (target <= 0.1 %); projected RK4 is {wall_ref / min(walls):.0f}x "
+    print(f"  t_sync difference {rel * 100:.5f} % (target <= 0.1 %); projected RK4 is {wall_ref / wall:.0f}x "
           f"faster than the Radau reference")
 
     st = Stepper(p)
