@@ -238,13 +238,25 @@ class SimResult:
         return "\n".join(lines)
 
 
+def _span(name: str, t_start: float, t_end: float, _new=object.__new__) -> PhaseSpan:
+    """PhaseSpan(name, t_start, t_end), written into its __dict__ (a frozen dataclass's __init__ sets each
+    field through object.__setattr__: several times slower, and every run builds a dozen)."""
+    span = _new(PhaseSpan)
+    d = span.__dict__
+    d["name"] = name
+    d["t_start"] = t_start
+    d["t_end"] = t_end
+    return span
+
+
 def spans_from_events(events: list[PhaseEvent], t_last: float, first: str = "1a") -> list[PhaseSpan]:
     """Visited sub-phases from the event list (``first`` starts at 0: 1a, or 1c in the modified layout)."""
     spans = []
     current, start = first, 0.0
     for e in events:
-        spans.append(PhaseSpan(current, start, e.t))
-        current, start = e.after, e.t
+        t = e.t
+        spans.append(_span(current, start, t))
+        current, start = e.after, t
     if current not in ("engaged", "clash"):
-        spans.append(PhaseSpan(current, start, t_last))
+        spans.append(_span(current, start, t_last))
     return spans
