@@ -95,19 +95,20 @@ class _OpenLoopRun:
         fs[kernel.FS_FPAR:] = code.fpar
         self.tab = code.tab
         self.rec = np.empty((n_max + 1, _NCOL))
-        self.ist = np.zeros(kernel.N_IS, dtype=np.int64)
-        self.ist[kernel.IS_PERIOD_NS] = period_ns
-        self.ist[kernel.IS_OKIND] = code.kind
-        self._scratch(_NE)
+        ist = self.ist = np.zeros(kernel.N_IS + _NE, dtype=np.int64)
+        ist[kernel.IS_PERIOD_NS] = period_ns
+        ist[kernel.IS_OKIND] = code.kind
+        self.ne = _NE
+        self.work = np.empty(kernel.drive_scratch(_NE, _NSLOT))  # m <= the number of constraint slots
         self.labels: list[tuple[str, int]] = []  # (label, number of samples) per stretch of samples
 
-    def _scratch(self, ne: int) -> None:
+    def _grow(self, ne: int) -> None:
         """Room in ``ist`` and ``work`` for sub-phases of up to ``ne`` event rows (drive_ticks allocates none)."""
         ist = np.zeros(kernel.N_IS + ne, dtype=np.int64)
         ist[:kernel.N_IS] = self.ist[:kernel.N_IS]
         self.ist = ist
         self.ne = ne
-        self.work = np.empty(kernel.drive_scratch(ne, _NSLOT))  # m <= the number of constraint slots
+        self.work = np.empty(kernel.drive_scratch(ne, _NSLOT))
 
     def run(self) -> None:
         st, fs, ist, stop, n_max = self.st, self.fs, self.ist, self.stop, self.n_max
@@ -132,7 +133,7 @@ class _OpenLoopRun:
             _check_sample(st, s)
         spec = st._spec
         if spec.n > self.ne:
-            self._scratch(spec.n)
+            self._grow(spec.n)
         ist = self.ist
         n_max = ist[_IS_K] if mid_tick and self.stop is not None else self.n_max
         ev = st._eval

@@ -392,6 +392,22 @@ def test_the_compiled_path_finishes_an_event_tick_itself(monkeypatch):
     assert_identical(compiled, per_tick)
 
 
+def test_the_driver_scratch_grows_for_sub_phases_with_more_event_rows(monkeypatch):
+    """drive_ticks allocates nothing: a run that starts with room for one event row grows it as it goes."""
+    monkeypatch.setattr(openloop, "_NE", 1)
+    grown = []
+    grow = openloop._OpenLoopRun._grow
+
+    def recording(self, ne):
+        grown.append(ne)
+        grow(self, ne)
+    monkeypatch.setattr(openloop._OpenLoopRun, "_grow", recording)
+    p = Params(vibration_amplitude=5.0, vibration_phase=0.7)
+    compiled = simulate(p, profiles.PaperProfile())
+    assert grown and grown == sorted(grown) and grown[0] > 1
+    assert_identical(compiled, simulate(p, PerTick(profiles.PaperProfile())))
+
+
 @pytest.mark.parametrize("after", [2.0, 150.0])
 def test_sequence_replay_equals_per_tick(after):
     """A recorded stream replayed as a sequence: reblocking at 2 N, force-driven events at a jump."""
