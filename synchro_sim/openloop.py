@@ -195,8 +195,9 @@ def _check_sample(st: Stepper, s) -> None:
     _CHECKED[id(s.orec)] = s.orec
 
 
-def _drive(params: Params, profile, code: OpenLoopCode, period_ns: int, dt_max: float, n_max: int,
-           stop) -> _OpenLoopRun:
+def _run_ticks(params: Params, profile, code: OpenLoopCode, period_ns: int, dt_max: float, n_max: int,
+               stop) -> _OpenLoopRun:
+    """A run of the encoded profile to its end (or ``stop``), its paper state written back into ``profile``."""
     st = Stepper(params, dt_max=dt_max)
     run = _OpenLoopRun(st, code, period_ns, n_max, stop)
     run.run()
@@ -211,7 +212,7 @@ def run_open_loop(params: Params, profile, code: OpenLoopCode, *, period_ns: int
     ``stop(stepper)``: end the run at a tick boundary (None: run on). Returns (stepper, series
     by name, phase labels, commands), the samples of the per-tick path bit for bit.
     """
-    run = _drive(params, profile, code, period_ns, dt_max, n_max, stop)
+    run = _run_ticks(params, profile, code, period_ns, dt_max, n_max, stop)
     st = run.st
     nrec = int(run.ist[kernel.IS_NREC])
     rows = run.rec[:nrec + 1]
@@ -230,4 +231,4 @@ def run_open_loop(params: Params, profile, code: OpenLoopCode, *, period_ns: int
 def final_open_loop(params: Params, profile, code: OpenLoopCode, *, period_ns: int, dt_max: float,
                     n_max: int) -> Stepper:
     """The stepper at the end of :func:`run_open_loop`'s run, without building its series."""
-    return _drive(params, profile, code, period_ns, dt_max, n_max, None).st
+    return _run_ticks(params, profile, code, period_ns, dt_max, n_max, None).st

@@ -64,8 +64,21 @@ def _stop_at_sync(st: Stepper) -> bool:
     return st.t_first_zero_slip is not None
 
 
-def _never(st: Stepper) -> bool:
-    return False
+def _per_tick(st: Stepper, profile: Profile, period_ns: int, n_max: int, stop, rec: _Recorder | None,
+              commands: list) -> None:
+    """The ticks of simulate() with the profile called from Python; ``rec``: sample each tick (None: do not)."""
+    k = 0
+    open_loop = getattr(profile, "open_loop", False)
+    while not st.done and k < n_max:
+        if stop is not None and stop(st):
+            break
+        obs = (Observation(k, st.t, st.phase, st.phase_start, (), ()) if open_loop else st.observation(k))
+        force = float(profile(obs))
+        if rec is not None:
+            rec.sample(st, force)
+            commands.append(force)
+        k += 1
+        st.step_to(k * period_ns * 1e-9, force)
 
 
 def tick_period_ns(control_rate_hz: float) -> int:
@@ -103,28 +116,18 @@ def simulate(params: Params | None, profile: Profile, *, control_rate_hz: float 
     params = params if params is not None else Params()
     period_ns = tick_period_ns(control_rate_hz)
     n_max = int(math.ceil(t_end * 1e9 / period_ns))
-    stop = _stop_at_sync if stop_at_sync else _never
+    stop = _stop_at_sync if stop_at_sync else None
     code = encode_open_loop(profile)
     if code is not None:  # the same ticks, most of them in compiled code (synchro_sim.openloop)
         st, series, phase, commands = run_open_loop(params, profile, code, period_ns=period_ns, dt_max=dt_max,
-                                                    n_max=n_max, stop=_stop_at_sync if stop_at_sync else None)
-        return _result(st, series, phase, commands, t_end, stop(st) and not st.done)
+                                                    n_max=n_max, stop=stop)
+        return _result(st, series, phase, commands, t_end, stop_at_sync and stop(st) and not st.done)
     st = Stepper(params, dt_max=dt_max)
     rec = _Recorder()
     commands = []
-    k = 0
-    open_loop = getattr(profile, "open_loop", False)
-    while not st.done and k < n_max:
-        if stop(st):
-            break
-        obs = (Observation(k, st.t, st.phase, st.phase_start, (), ()) if open_loop else st.observation(k))
-        force = float(profile(obs))
-        rec.sample(st, force)
-        commands.append(force)
-        k += 1
-        st.step_to(k * period_ns * 1e-9, force)
+    _per_tick(st, profile, period_ns, n_max, stop, rec, commands)
     rec.sample(st, commands[-1] if commands else 0.0)
-    return rec.result(st, commands, t_end, stopped_at_sync=stop(st) and not st.done)
+    return rec.result(st, commands, t_end, stopped_at_sync=stop_at_sync and stop(st) and not st.done)
 
 
 def simulate_final(params: Params | None, profile: Profile, *, control_rate_hz: float = 1000.0,
@@ -142,13 +145,7 @@ def simulate_final(params: Params | None, profile: Profile, *, control_rate_hz: 
     if code is not None:
         return final_open_loop(params, profile, code, period_ns=period_ns, dt_max=dt_max, n_max=n_max)
     st = Stepper(params, dt_max=dt_max)
-    k = 0
-    open_loop = getattr(profile, "open_loop", False)
-    while not st.done and k < n_max:
-        obs = (Observation(k, st.t, st.phase, st.phase_start, (), ()) if open_loop else st.observation(k))
-        force = float(profile(obs))
-        k += 1
-        st.step_to(k * period_ns * 1e-9, force)
+    _per_tick(st, profile, period_ns, n_max, None, None, [])
     return st
 
 
