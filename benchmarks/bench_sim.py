@@ -100,11 +100,15 @@ class PerTick:
 
 
 def compiled_share(fn):
-    """(CPU s, of it in the compiled loop kernel.drive_ticks s, its calls, samples it recorded) of one call of
-    ``fn``, in thread CPU time (the machine may be shared); the calls' timing adds about 0.3 us to each."""
-    spent, calls, samples = [0.0], [0], [0]
+    """(CPU s, of it in the compiled loop kernel.drive_ticks s, its calls, samples it recorded, in the
+    stepper's transitions s) of one call of ``fn``, in thread CPU time (the machine may be shared). The
+    transitions are the outermost Stepper._transition / _immediate calls (the next sub-phase's system, its
+    impact, the stick-slip log); timing the calls adds about 0.3 us to each."""
+    spent, calls, samples, trans = [0.0], [0], [0], [0.0]
     drive = kernel.drive_ticks
+    transition, immediate = Stepper._transition, Stepper._immediate
     clock = time.thread_time
+    depth = [0]
 
     def timed_drive(fs, ist, *a):
         n0, t0 = int(ist[kernel.IS_NREC]), clock()
@@ -115,14 +119,29 @@ def compiled_share(fn):
             calls[0] += 1
             samples[0] += int(ist[kernel.IS_NREC]) - n0
 
+    def timed(method):
+        def call(self, *a):
+            if depth[0]:
+                return method(self, *a)
+            depth[0] += 1
+            t0 = clock()
+            try:
+                return method(self, *a)
+            finally:
+                trans[0] += clock() - t0
+                depth[0] -= 1
+        return call
+
     kernel.drive_ticks = timed_drive
+    Stepper._transition, Stepper._immediate = timed(transition), timed(immediate)
     try:
         t0 = clock()
         fn()
         total = clock() - t0
     finally:
         kernel.drive_ticks = drive
-    return total, spent[0], calls[0], samples[0]
+        Stepper._transition, Stepper._immediate = transition, immediate
+    return total, spent[0], calls[0], samples[0], trans[0]
 
 
 def best_times(fn, repeat):
@@ -170,12 +189,13 @@ def main(argv=None):
           f"({cpu_tick / cpu:.1f}x in CPU time)")
 
     # where the compiled run's time goes: the compiled loop, and the Python around it
-    total, compiled, calls, n_compiled = min(compiled_share(lambda: simulate(p, profiles.PaperProfile()))
-                                             for _ in range(20))
+    total, compiled, calls, n_compiled, trans = min(compiled_share(lambda: simulate(p, profiles.PaperProfile()))
+                                                    for _ in range(20))
     print(f"  of one compiled run ({total * 1e3:.3f} ms CPU, instrumented, best of 20): {n_compiled} of "
           f"{len(res.t)} samples in the compiled loop, {calls} calls, {compiled * 1e3:.3f} ms; the rest "
-          f"{(total - compiled) * 1e3:.3f} ms is Python: the transitions ({len(res.events)} phase events; the "
-          f"next sub-phase's system, its impact), the stretches' bookkeeping, the stepper and the result")
+          f"{(total - compiled) * 1e3:.3f} ms is Python: {trans * 1e3:.3f} ms in the stepper's transitions "
+          f"({len(res.events)} phase events; the next sub-phase's system, its impact), "
+          f"{(total - compiled - trans) * 1e3:.3f} ms the stretches' bookkeeping, the stepper and the result")
 
     run_s, bare_s = cold_start()
     print(f"cold start: fresh-process 'synchro-sim run --profile paper' {run_s:.2f} s, bare 'import numpy, "
@@ -196,7 +216,7 @@ def main(argv=None):
           f"engaged {out['engaged'].mean():.2f}, clash {out['clash'].mean():.2f}")
     # the same split for the first 50 runs: besides its phase events, a vibrating run's cone sticks and slips
     # and its chamfer contacts open and close, each a transition in Python
-    total, compiled, calls, _ = min(compiled_share(lambda: study(50)) for _ in range(3))
+    total, compiled, calls, _, trans = min(compiled_share(lambda: study(50)) for _ in range(3))
     counts = []
     for ph, tooth in zip(phases[:50], teeth[:50]):
         r = simulate(p.replace(vibration_frequency=100.0, vibration_amplitude=5.0, vibration_phase=float(ph),
@@ -204,8 +224,10 @@ def main(argv=None):
         counts.append((len(r.events), r.stick_slip_transitions))
     n_events, n_stick_slip = np.mean(counts, axis=0)
     print(f"  per run (CPU, instrumented, best of 3 x 50 runs): {total / 50 * 1e3:.3f} ms, of it the compiled loop "
-          f"{compiled / 50 * 1e3:.3f} ms in {calls / 50:.1f} calls and Python {(total - compiled) / 50 * 1e3:.3f} ms "
-          f"({n_events:.0f} phase events and {n_stick_slip:.0f} stick-slip transitions per run)")
+          f"{compiled / 50 * 1e3:.3f} ms in {calls / 50:.1f} calls and Python {(total - compiled) / 50 * 1e3:.3f} ms: "
+          f"{trans / 50 * 1e3:.3f} ms in the stepper's transitions ({n_events:.0f} phase events and "
+          f"{n_stick_slip:.0f} stick-slip transitions per run), {(total - compiled - trans) / 50 * 1e3:.3f} ms the "
+          f"stretches' bookkeeping, the stepper and the outcome")
     t0 = time.perf_counter()
     vibration_point(p, profiles.PaperProfile(), 100.0, 5.0, phases, teeth, progress=False, jobs=2)
     print(f"  same on a Dask LocalCluster of 2 workers: {time.perf_counter() - t0:.2f} s wall, including the "
