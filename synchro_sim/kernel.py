@@ -791,7 +791,8 @@ def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, rule, tab, rec
     FS_FPAR on, its remembered state at FS_PSTATE), ``ist`` (ints, IS_*; the
     profile's kind at IS_OKIND), q, v, e, g and ``out`` (the evaluation at the
     current state, valid if ist[IS_VALID]). Each tick: the profile's command,
-    the sample into ``rec[ist[IS_NREC]]`` and step_to's substep loop: equal
+    the sample into column ``rec[:, ist[IS_NREC]]`` (one row per recorded quantity, so that each
+    series is one contiguous copy) and step_to's substep loop: equal
     substeps of at most fs[FS_H_MAX] or, where the sub-phase's ``rule``
     (film_step) asks for shorter ones, FR_CHUNK substeps of its length before
     it is chosen again.
@@ -852,7 +853,7 @@ def _drive(fs, ist, q, v, e, g, acc, lam, pw, aux, out, pa, flags, P, pg, L, lg,
             if k >= n_max:
                 status = DRIVE_TICKS_DONE
                 break
-            if nrec >= rec.shape[0]:
+            if nrec >= rec.shape[1]:
                 status = DRIVE_FULL
                 break
             command = open_loop_force(okind, fpar, tab, k, t, phase_class, phase_start, pstate)
@@ -860,7 +861,7 @@ def _drive(fs, ist, q, v, e, g, acc, lam, pw, aux, out, pa, flags, P, pg, L, lg,
                 evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, pw, aux)
                 valid = 1
                 own = EVAL_EXACT
-            _record(rec[nrec], t, q, v, out, m, orec, command)
+            _record(rec[:, nrec], t, q, v, out, m, orec, command)
             nrec += 1
             k += 1
             t_target = (k * period_ns) * 1e-9

@@ -94,7 +94,7 @@ class _OpenLoopRun:
         fs[kernel.FS_PSTATE] = code.state
         fs[kernel.FS_FPAR:] = code.fpar
         self.tab = code.tab
-        self.rec = np.empty((n_max + 1, _NCOL))
+        self.rec = np.empty((_NCOL, n_max + 1))  # a column per sample (kernel._record's layout down it)
         ist = self.ist = np.zeros(kernel.N_IS + _NE, dtype=np.int64)
         ist[kernel.IS_PERIOD_NS] = period_ns
         ist[kernel.IS_OKIND] = code.kind
@@ -215,16 +215,16 @@ def run_open_loop(params: Params, profile, code: OpenLoopCode, *, period_ns: int
     run = _run_ticks(params, profile, code, period_ns, dt_max, n_max, stop)
     st = run.st
     nrec = int(run.ist[kernel.IS_NREC])
-    rows = run.rec[:nrec + 1]
-    commands = rows[:nrec, _O].copy()
+    cols = run.rec[:, :nrec + 1]
+    commands = cols[_O, :nrec].copy()
     # the final sample is the stepper's, under the last command (as simulate() takes it)
     labels = []
     for label, n in run.labels:
         labels += [label] * n
-    labels.append(_put_row(rows[nrec], st.sample_row(), float(commands[-1]) if nrec else 0.0))
-    series = {"t": rows[:, 0].copy(), "q": rows[:, 1:6].copy(), "qd": rows[:, 6:11].copy(),
-              "lambdas": rows[:, kernel.REC_HEAD:_O].copy()}
-    series.update({name: rows[:, _O + i].copy() for i, name in enumerate(_TAIL)})
+    labels.append(_put_row(cols[:, nrec], st.sample_row(), float(commands[-1]) if nrec else 0.0))
+    series = {"t": cols[0].copy(), "q": cols[1:6].T.copy(), "qd": cols[6:11].T.copy(),
+              "lambdas": cols[kernel.REC_HEAD:_O].T.copy()}
+    series.update({name: cols[_O + i].copy() for i, name in enumerate(_TAIL)})
     return st, series, labels, commands
 
 

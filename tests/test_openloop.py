@@ -35,6 +35,7 @@ def assert_identical(a, b):
         x, y = getattr(a, f.name), getattr(b, f.name)
         if isinstance(x, np.ndarray):
             assert x.shape == y.shape and x.dtype == y.dtype, f.name
+            assert x.flags.c_contiguous and y.flags.c_contiguous, f.name  # own memory, in C order
             # equal bits, NaN included (array_equal with equal_nan would accept -0.0 for 0.0)
             assert x.tobytes() == y.tobytes(), f.name
         else:
