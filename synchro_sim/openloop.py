@@ -111,67 +111,65 @@ class _OpenLoopRun:
         self.work = np.empty(kernel.drive_scratch(ne, _NSLOT))
 
     def run(self) -> None:
-        st, fs, ist, stop, n_max = self.st, self.fs, self.ist, self.stop, self.n_max
-        while not st.done:
-            if st.t < fs[_FS_T_TARGET]:  # an event's tick is unfinished: the next stretch finishes it
-                self._compiled_stretch(True)
-            elif ist[_IS_K] < n_max and (stop is None or not stop(st)):
-                self._compiled_stretch(False)
-            else:
-                break
+        """Compiled stretches until the run ends: one to each event, the next one from there.
 
-    def _compiled_stretch(self, mid_tick: bool) -> None:
-        """Compiled ticks until an event; ``mid_tick``: first the rest of the tick the last event fired in.
-
-        A run with a ``stop`` asks it at every tick boundary: a stretch from
-        inside a tick then ends with that tick.
+        A stretch that starts inside a tick (an event fired in it) first
+        finishes that tick; with a ``stop``, which is asked at every tick
+        boundary, it then ends there. Each system's compiled sample is checked
+        (:func:`_check_sample`) before its first stretch in this process.
         """
-        st, fs = self.st, self.fs
-        s = st._sys
-        orec = s.orec
-        if _CHECKED.get(id(orec)) is not orec:
-            _check_sample(st, s)
-        spec = st._spec
-        if spec.n > self.ne:
-            self._grow(spec.n)
-        ist = self.ist
-        n_max = ist[_IS_K] if mid_tick and self.stop is not None else self.n_max
-        ev = st._eval
-        if ev is None:
-            out, ev = s.new_evaluation()
-            ist[_IS_VALID] = 0
-        else:
-            out = ev[0].base  # the buffer (Stepper._buffer) the evaluation views, which drive_ticks carries on
-            ist[_IS_VALID] = 1
-        ist[_IS_N_MAX] = n_max
-        # (a transition changes neither the time nor the force: fs[FS_T] and fs[FS_FORCE] are the driver's)
-        fs[_FS_PHASE_START] = st.phase_start
-        ist[_IS_FORCE_DEP] = spec.force_dependent
-        ist[_IS_PHASE_CLASS] = _PHASE_CLASS[st.phase]
-        n0 = ist[_IS_NREC]
-        status = kernel.drive_ticks(fs, ist, st._q, st._v, st._e, st._g, out, s.fbuf, s.ibuf, spec.ebuf, orec,
-                                    st._film_rule(), self.tab, self.rec, self.work)
-        n = ist[_IS_NREC] - n0
-        if n:
-            self.labels.append((st.phase, n))
-        st.t = fs[_FS_T].item()
-        st.force = fs[_FS_FORCE].item()
-        st._eval = ev if ist[_IS_VALID] else None  # the evaluation at the end, in ``out``
-        if status != _DRIVE_EVENT:
-            return
-        # what Stepper._advance does with the event it returns; the next stretch finishes the tick
-        fired = ist[_IS_FIRED]
-        if fired == -2:  # an event holds at the start of the tick under its new force
-            st._immediate()
-        else:
-            st._eval = None
-            target, reason = st._event_table()[fired]
-            st._transition(target, reason)
-        if st.done:  # as Stepper.step_to: time still advances to the end of the tick
-            t_target = fs[_FS_T_TARGET].item()
-            if st.t < t_target:
-                st.t = t_target
-                fs[_FS_T] = t_target
+        st, fs, stop, n_max, rec = self.st, self.fs, self.stop, self.n_max, self.rec
+        labels = self.labels
+        drive = kernel.drive_ticks
+        while not st.done:
+            ist = self.ist
+            mid_tick = st.t < fs[_FS_T_TARGET]  # an event's tick is unfinished
+            if not mid_tick and (ist[_IS_K] >= n_max or (stop is not None and stop(st))):
+                break
+            s = st._sys
+            orec = s.orec
+            if _CHECKED.get(id(orec)) is not orec:
+                _check_sample(st, s)
+            spec = st._spec
+            if spec.n > self.ne:
+                self._grow(spec.n)
+                ist = self.ist
+            ev = st._eval
+            if ev is None:
+                out, ev = s.new_evaluation()
+                ist[_IS_VALID] = 0
+            else:
+                out = ev[0].base  # the buffer (Stepper._buffer) the evaluation views, which drive_ticks carries on
+                ist[_IS_VALID] = 1
+            ist[_IS_N_MAX] = ist[_IS_K] if mid_tick and stop is not None else n_max  # (this tick only)
+            # (a transition changes neither the time nor the force: fs[FS_T] and fs[FS_FORCE] are the driver's)
+            fs[_FS_PHASE_START] = st.phase_start
+            ist[_IS_FORCE_DEP] = spec.force_dependent
+            ist[_IS_PHASE_CLASS] = _PHASE_CLASS[st.phase]
+            n0 = ist[_IS_NREC]
+            status = drive(fs, ist, st._q, st._v, st._e, st._g, out, s.fbuf, s.ibuf, spec.ebuf, orec,
+                           st._film_rule(), self.tab, rec, self.work)
+            n = ist[_IS_NREC] - n0
+            if n:
+                labels.append((st.phase, n))
+            st.t = fs[_FS_T].item()
+            st.force = fs[_FS_FORCE].item()
+            st._eval = ev if ist[_IS_VALID] else None  # the evaluation at the end, in ``out``
+            if status != _DRIVE_EVENT:
+                continue
+            # what Stepper._advance does with the event it returns; the next stretch finishes the tick
+            fired = ist[_IS_FIRED]
+            if fired == -2:  # an event holds at the start of the tick under its new force
+                st._immediate()
+            else:
+                st._eval = None
+                target, reason = st._event_table()[fired]
+                st._transition(target, reason)
+            if st.done:  # as Stepper.step_to: time still advances to the end of the tick
+                t_target = fs[_FS_T_TARGET].item()
+                if st.t < t_target:
+                    st.t = t_target
+                    fs[_FS_T] = t_target
 
 
 def _check_sample(st: Stepper, s) -> None:

@@ -404,9 +404,12 @@ def test_the_driver_scratch_grows_for_sub_phases_with_more_event_rows(monkeypatc
         grow(self, ne)
     monkeypatch.setattr(openloop._OpenLoopRun, "_grow", recording)
     p = Params(vibration_amplitude=5.0, vibration_phase=0.7)
-    compiled = simulate(p, profiles.PaperProfile())
-    assert grown and grown == sorted(grown) and grown[0] > 1
-    assert_identical(compiled, simulate(p, PerTick(profiles.PaperProfile())))
+    for t_end in (2.0, 0.15):  # to engagement, and timed out after the growth
+        grown.clear()
+        compiled = simulate(p, profiles.PaperProfile(), t_end=t_end)
+        assert grown and grown == sorted(grown) and grown[0] > 1
+        assert compiled.timed_out == (t_end < 0.2)
+        assert_identical(compiled, simulate(p, PerTick(profiles.PaperProfile()), t_end=t_end))
 
 
 @pytest.mark.parametrize("after", [2.0, 150.0])
