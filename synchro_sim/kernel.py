@@ -13,8 +13,10 @@ then passes arrays between them without reference counting. With it, every
 call increfs and decrefs each array argument and every slice (atomic
 operations, about 30 per right-hand side), which cost more than the
 arithmetic. They allocate nothing: the entry points allocate the scratch once
-per call and pass it down. A function that allocates (open_loop_force's
-np.interp) says ``_nrt=True`` so that it keeps the runtime when called from them.
+per call and pass it down, and the open-loop driver (drive_ticks), called a
+few dozen times per run, takes its scratch from its caller and is itself
+compiled so. A function that allocates (open_loop_force's np.interp) says
+``_nrt=True`` so that it keeps the runtime when called from them.
 benchmarks/bench_kernel.py shows where the loop's time goes.
 """
 from __future__ import annotations
