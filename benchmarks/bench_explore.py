@@ -46,15 +46,21 @@ def cpu_s(proc: psutil.Process) -> float:
     return t.user + t.system
 
 
-def children_cpu_s() -> float:
-    """CPU seconds of this process's live descendants (the forkserver and the workers forked from it)."""
-    total = 0.0
+def reaped_cpu_s() -> float:
+    """CPU seconds of this process's children that have exited (the stand-in worker)."""
+    t = psutil.Process().cpu_times()
+    return t.children_user + t.children_system
+
+
+def children_cpu_s() -> dict[int, float]:
+    """CPU seconds of this process's live descendants (the forkserver and the workers forked from it), by pid."""
+    out = {}
     for p in psutil.Process().children(recursive=True):
         try:
-            total += cpu_s(p)
+            out[p.pid] = cpu_s(p)
         except psutil.NoSuchProcess:
             pass
-    return total
+    return out
 
 
 def _worker_cpu_s() -> tuple[int, float]:
@@ -66,39 +72,63 @@ def load() -> str:
 
 
 def timed(engine_factory, s):
-    """Run study ``s``; wall and CPU seconds of the start and of the study."""
+    """Run study ``s``; wall and CPU seconds of the start and of the study, and the engine's batch timeline."""
     me = psutil.Process()
-    t0, c0, k0 = time.perf_counter(), cpu_s(me), children_cpu_s()
+    k0, r0 = children_cpu_s(), reaped_cpu_s()
+    t0, e0, c0 = time.perf_counter(), time.time(), cpu_s(me)
     with engine_factory() as eng:
-        t1, c1, k1 = time.perf_counter(), cpu_s(me), children_cpu_s()
-        w0 = eng.client.run(_worker_cpu_s) if eng.client is not None else {}
         res = sobol.run(s, eng)
         t2, c2 = time.perf_counter(), cpu_s(me)
-        w1 = eng.client.run(_worker_cpu_s) if eng.client is not None else {}
-        tasks, busy = eng.tasks, eng.busy_s
-    t3 = time.perf_counter()  # after the cluster's close, which a user waits for too
-    workers = [(w1[k][1] - w0[k][1], busy.get(w0[k][0], 0.0)) for k in sorted(w0)]
-    fig = {"wall": t3 - t0, "start": t1 - t0, "study": t2 - t1, "main_start": c1 - c0, "children_start": k1 - k0,
-           "main_study": c2 - c1, "workers": workers, "tasks": tasks}
+        # a forked worker's CPU clock starts at its fork: this is all of its CPU, its start included
+        workers = eng.client.run(_worker_cpu_s) if eng.client is not None else {}
+        k2 = children_cpu_s()
+        fig = {"start": (eng.ready_at - e0) if eng.ready_at else 0.0, "study": t2 - t0, "main": c2 - c0,
+               "tasks": eng.tasks, "timeline": eng.timeline, "t0": e0,
+               "workers": {pid: cpu for pid, cpu in workers.values()}}
+    fig["wall"] = time.perf_counter() - t0  # after the cluster's close, which a user waits for too
+    fig["children"] = sum(v - k0.get(pid, 0.0) for pid, v in k2.items() if pid not in fig["workers"])
+    fig["reaped"] = reaped_cpu_s() - r0
     return res, fig
 
 
 def accounting(fig) -> str:
-    text = f"      CPU s: main {fig['main_study']:.2f} in the study"
+    """CPU seconds by process, and each process's share of the study's runs on the timeline."""
+    here = os.getpid()
+    study = fig["study"]
+    lines = [f"      CPU s: main {fig['main']:.2f} (scheduler, nannies, client, Parquet, analysis"
+             + (", and its own runs)" if fig["workers"] else ", runs)")]
+    by_pid: dict[int, list] = {}
+    for pid, start, seconds, cpu, runs in fig["timeline"]:
+        by_pid.setdefault(pid, []).append((start - fig["t0"], seconds, cpu, runs))
     if fig["workers"]:
-        work = ", ".join(f"{c:.1f}" for c, _ in fig["workers"])
-        held = ", ".join(f"{b - c:.1f}" for c, b in fig["workers"])
-        wait = ", ".join(f"{fig['study'] - b:.1f}" for _, b in fig["workers"])
-        text += (f" ({fig['main_start']:.2f} in the start, {fig['children_start']:.2f} in child processes); "
-                 f"workers {work}\n      of the study's {fig['study']:.1f} s wall each worker was held off its core "
-                 f"in a task {held} s and waited for a task {wait} s; {fig['tasks']} tasks")
-    return text
+        lines[0] += (f"; other child processes (forkserver, dask scheduler) {fig['children']:.2f}; exited ones "
+                     f"(the stand-in worker) {fig['reaped']:.2f}; workers "
+                     + ", ".join(f"{c:.1f}" for c in fig["workers"].values()) + " (incl. their start)")
+    ends = []
+    for pid in [here] + [p for p in by_pid if p != here and p not in fig["workers"]] + list(fig["workers"]):
+        spans = by_pid.get(pid, [])
+        if not spans:
+            continue
+        busy, cpu, runs = (sum(x[i] for x in spans) for i in (1, 2, 3))
+        first, last = min(x[0] for x in spans), max(x[0] + x[1] for x in spans)
+        who = ("main process" if pid == here else f"worker {pid}" if pid in fig["workers"]
+               else "stand-in worker (forked from the main process while the cluster starts)")
+        lines.append(f"      {who}: {runs} runs in {len(spans)} batches from {first:.2f} s to {last:.2f} s, "
+                     f"busy {busy:.1f} s, CPU {cpu:.1f} s = {cpu / runs * 1e3:.2f} ms per run")
+        if pid != here:
+            ends.append(last)
+    if len(ends) > 1:
+        lines.append(f"      cluster up at {fig['start']:.2f} s; tail: workers finished {max(ends) - min(ends):.2f} s "
+                     f"apart; runs over at {max(ends):.2f} s, study (analysis, files) over at {study:.2f} s; "
+                     f"{fig['tasks']} batches")
+    return "\n".join(lines)
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=10_000)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--no-scheduler", action="store_true", help="skip the run on a real dask scheduler")
     args = ap.parse_args(argv)
     print(f"{os.cpu_count()} cores, {load()}")
     with tempfile.TemporaryDirectory(prefix="bench-explore-") as tmp:
@@ -116,13 +146,15 @@ def main(argv=None):
         print(accounting(fl))
         same = one["Y"].tobytes() == loc["Y"].tobytes()
         print(f"  results identical to the one-process run: {same}")
+        if args.no_scheduler:
+            return
         t0 = time.perf_counter()
         with scheduler_with_workers(args.workers) as address:
             t_start = time.perf_counter() - t0
             rem, fr = timed(lambda: Engine(scheduler=address, progress=False), study(args.runs, tmp / "rem"))
         print(f"  dask scheduler + {args.workers} dask worker processes on localhost (started in {t_start:.1f} s): "
               f"{fr['wall']:.1f} s wall, {n / fr['wall']:.0f} runs/s")
-        print(accounting(fr).replace(" in child processes", " here"))
+        print(accounting(fr))
         same = rem["Y"].tobytes() == loc["Y"].tobytes()
         same_idx = rem["doc"]["indices"] == loc["doc"]["indices"]
         print(f"  results equal the LocalCluster's: runs {same}, Sobol indices {same_idx}")

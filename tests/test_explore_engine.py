@@ -3,13 +3,16 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
 
 import numpy as np
 import pyarrow.parquet as pq
+import pytest
 
-from synchro_sim.explore import Engine, build_study, engine as engine_mod, montecarlo, sobol
+from synchro_sim.explore import Engine, RunBatch, build_study, engine as engine_mod, montecarlo, run_batch, sobol
+from synchro_sim.explore.interim import Interim
 
 
 def _drain(batches: engine_mod.Batches, seconds_per_run: float) -> list[np.ndarray]:
@@ -70,10 +73,58 @@ def test_same_results_in_process_and_on_local_clusters_of_one_and_three_workers(
     for workers in (1, 3):
         with Engine(workers=workers, progress=False) as eng:
             assert eng.slots == workers
+            stand_in = eng._interim.process
             res = sobol.run(study(f"w{workers}"), eng)
-            assert sum(1 for s in eng.busy_s.values() if s > 0) <= workers
+            pids = set(eng.client.run(os.getpid).values())
+            assert len(pids) == workers and os.getpid() not in pids
+            # the study began while the cluster started: the stand-in worker (forked from this process) ran
+            # batches if it found a free core, the workers the rest; it is gone once they are up
+            assert stand_in.pid not in pids
+            assert {pid for pid, *_ in eng.timeline} <= pids | {stand_in.pid}
+            assert not stand_in.is_alive()
+            assert sum(n for *_, n in eng.timeline) == len(ref["Y"]) == len(res["Y"])  # each sample once
         assert res["Y"].tobytes() == ref["Y"].tobytes()
         assert (tmp_path / f"w{workers}" / "result.json").read_text() == (tmp_path / "ref" / "result.json").read_text()
+
+
+def test_the_stand_in_worker_runs_batches_at_idle_priority_and_raises_their_errors(tmp_path):
+    study = build_study("montecarlo", {"vary": ["mu_cone=uniform:0.05,0.2"]}, samples=6, seed=2,
+                        out=str(tmp_path), outputs="t_sync,clash")
+    X = montecarlo.draw(study)
+    batch = RunBatch(study.params, study.profile, study.keys, study.outputs, X)
+    stand_in = Interim(engine_mod.warm_worker, engine_mod._timed)
+    try:
+        assert stand_in.pid != os.getpid()
+        stand_in.send("a", Interim.payload(run_batch, (batch,)))
+        stand_in.send("b", Interim.payload(math.sqrt, (-1.0,)))
+        item, (Y, span) = stand_in.receive()
+        assert item == "a" and span[0] == stand_in.pid and span[2] >= span[3] >= 0.0
+        assert Y.tobytes() == run_batch(batch).tobytes()
+        assert os.sched_getscheduler(stand_in.pid) == os.SCHED_IDLE  # only CPU that nothing else wants
+        with pytest.raises(ValueError, match="math domain error"):  # as it would be raised in process
+            stand_in.receive()
+        assert Interim.payload(lambda x: x, ()) is None  # by value only: not for the stand-in
+    finally:
+        stand_in.stop()
+    assert not stand_in.process.is_alive() and stand_in.process.exitcode == 0
+
+
+def test_a_stand_in_worker_that_dies_loses_no_sample(tmp_path):
+    def study(name):
+        return build_study("montecarlo", {"vary": ["mu_cone=uniform:0.05,0.2"]}, samples=30, seed=3,
+                           out=str(tmp_path / name), outputs="t_sync,clash")
+
+    ref = montecarlo.run(study("ref"), Engine(in_process=True, progress=False))
+    with Engine(workers=2, progress=False) as eng:
+        eng._interim.process.kill()
+        eng._interim.process.join()
+        res = montecarlo.run(study("killed"), eng)
+        pids = set(eng.client.run(os.getpid).values())
+        assert {pid for pid, *_ in eng.timeline} <= pids
+    assert res["Y"].tobytes() == ref["Y"].tobytes()
+    stored = np.concatenate([pq.read_table(p).column("sample").to_numpy()
+                             for p in (tmp_path / "killed" / "runs").glob("*.parquet")])
+    assert sorted(stored) == list(range(30))
 
 
 def test_map_keeps_the_order_of_its_items():

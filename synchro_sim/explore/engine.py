@@ -35,6 +35,7 @@ import math
 import multiprocessing
 import os
 import sys
+import threading
 import time
 from dataclasses import dataclass, replace
 from multiprocessing import forkserver, spawn
@@ -45,10 +46,16 @@ from tqdm import tqdm
 from ..params import Params
 from ..profiles import PaperProfile
 from ..simulate import simulate
+from .interim import Interim, InterimLost
 from .runs import RunBatch, run_batch
 
 #: Seconds of work per task once the run rate is known.
 TASK_S = 1.0
+#: Seconds of work of a batch of the stand-in worker (:mod:`.interim`) while the LocalCluster starts: short,
+#: since what it holds when the workers are up and does not finish soon after is run again by them.
+START_TASK_S = 0.05
+#: Seconds the stand-in worker has, once the workers are up, to finish the batches it holds.
+INTERIM_GRACE_S = 2 * START_TASK_S
 #: Seconds of work of the smallest task at the end of a study (its cost stays below ~5 %).
 MIN_TASK_S = 0.05
 #: Runs of the first tasks, before a rate is measured.
@@ -86,10 +93,11 @@ def _apply(fn, items):
 
 
 def _timed(fn, *args):
-    """``fn(*args)``, the seconds it took and the process that ran it."""
-    t0 = time.perf_counter()
+    """``fn(*args)``, when it started (epoch s), the seconds it took, the CPU seconds of its thread and the
+    process that ran it."""
+    start, t0, c0 = time.time(), time.perf_counter(), time.thread_time()
     out = fn(*args)
-    return out, time.perf_counter() - t0, os.getpid()
+    return out, (os.getpid(), start, time.perf_counter() - t0, time.thread_time() - c0)
 
 
 @dataclass
@@ -121,15 +129,17 @@ class Batches:
         """Runs per second of one worker thread: measured, else ``prior_rate`` (0: not known)."""
         return self.runs_timed / self.seconds if self.seconds > 0.0 else self.prior_rate
 
-    def take(self) -> np.ndarray | None:
-        """The next slice, or None when every position is handed out."""
+    def take(self, task_s: float | None = None) -> np.ndarray | None:
+        """The next slice, about ``task_s`` (default :data:`TASK_S`) of work, or None when every position is
+        handed out."""
         left = len(self.todo) - self.handed
         if left <= 0:
             return None
+        task_s = TASK_S if task_s is None else task_s
         share = math.ceil(left / (GUIDED * self.slots))
         rate = self.rate
         if rate > 0.0:
-            size = max(min(int(rate * TASK_S), share), int(rate * MIN_TASK_S), 1)
+            size = max(min(int(rate * task_s), share), int(rate * MIN_TASK_S), 1)
         else:
             size = min(FIRST_BATCH, share)
         b = self.todo[self.handed:self.handed + size]
@@ -171,9 +181,9 @@ def start_forkserver() -> None:
 
 def _local_cluster(workers: int):
     """A LocalCluster of ``workers`` single-threaded worker processes, forked from the forkserver
-    (:func:`start_forkserver`, called before)."""
+    (:func:`start_forkserver`, called before), and its client."""
     import dask  # noqa: PLC0415 - with dask.distributed below: 0.2-0.35 s; only when Dask is used
-    from dask.distributed import LocalCluster  # noqa: PLC0415 - see above
+    from dask.distributed import Client, LocalCluster  # noqa: PLC0415 - see above
 
     # The first time distributed starts a worker from a forkserver, it imports numpy, pandas and lz4 here
     # only to name them in a preload list that comes after ours and is ignored: pandas alone costs this
@@ -181,12 +191,21 @@ def _local_cluster(workers: int):
     # name change, the imports only cost that time again).
     sys.modules["distributed.utils"]._forkserver_preload_set = True  # imported by dask.distributed
     with dask.config.set(LOCAL_CONFIG):
-        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
-                            silence_logs=logging.ERROR)
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+                               silence_logs=logging.ERROR)
+    try:
+        return cluster, Client(cluster)
+    except BaseException:
+        cluster.close()
+        raise
 
 
 class Engine:
     """A Dask client (or none, in process) with the study's batching and progress bar.
+
+    A LocalCluster starts in the background (:meth:`start`): until its
+    workers are up, the batches of a study run in this process, which has a
+    core to spare while the forkserver loads the model (about a second).
 
     Parameters
     ----------
@@ -206,46 +225,95 @@ class Engine:
         self.workers = workers or os.cpu_count() or 1
         self.in_process = in_process and scheduler is None
         self.progress = progress
-        self.client = None
+        self._client = None
         self._cluster = None
+        self._starting: threading.Thread | None = None  # the LocalCluster's start, while it runs
+        self._start_error: BaseException | None = None
+        self._interim: Interim | None = None  # the stand-in worker while the LocalCluster starts
         #: Worker threads (tasks that run at once); the LocalCluster's workers have one each.
         self.slots = 1 if self.in_process else self.workers
-        #: Tasks of the last :meth:`run_samples` or :meth:`map`, and the seconds each process spent in them.
+        #: Epoch seconds at which the LocalCluster was up (its client connected); None before.
+        self.ready_at: float | None = None
+        #: Batches of the last :meth:`run_samples` or :meth:`map` (in this process or on the workers), the
+        #: seconds each process spent in them, and each batch as (process id, start epoch s, seconds,
+        #: CPU seconds, runs).
         self.tasks = 0
         self.busy_s: dict[int, float] = {}
+        self.timeline: list[tuple[int, float, float, float, int]] = []
         self._rates: dict[str, float] = {}  # runs/s of one worker thread, by task function
 
     # ------------------------------------------------------------ lifetime
     def start(self) -> "Engine":
-        """Start the LocalCluster or connect to the scheduler; ValueError (one line) if unreachable."""
-        if self.in_process or self.client is not None:
-            return self
-        if not self.scheduler:
-            start_forkserver()  # first: it loads the model while this process imports distributed
-        from dask.distributed import Client  # noqa: PLC0415 - dask.distributed: 0.2-0.35 s; only when Dask is used
+        """Connect to the scheduler (ValueError, one line, if unreachable), or start the LocalCluster.
 
+        The LocalCluster starts in a thread of this process and :meth:`start`
+        returns at once; :attr:`client` waits for it.
+        """
+        if self.in_process or self._client is not None or self._starting is not None:
+            return self
         if self.scheduler:
-            try:
-                self.client = Client(self.scheduler, timeout=CONNECT_TIMEOUT_S)
-            except (OSError, TimeoutError, ValueError) as exc:
-                reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-                raise ValueError(f"--scheduler {self.scheduler}: cannot reach the Dask scheduler ({reason})") \
-                    from None
-            workers = self.client.scheduler_info().get("workers", {})
-            self.workers = max(1, len(workers))
-            self.slots = max(1, sum(int(w.get("nthreads", 1)) for w in workers.values()))
-            # workers started without the preload load the kernels now, not in the first batches
-            self.client.run(warm_worker)
-        else:
-            self._cluster = _local_cluster(self.workers)
-            self.client = Client(self._cluster)
-            self.slots = self.workers
+            self._connect()
+            return self
+        start_forkserver()  # first: it loads the model while this process imports distributed
+        self._interim = Interim(warm_worker, _timed)  # forked before the start thread exists
+        self._starting = threading.Thread(target=self._start_local_cluster, name="explore-cluster-start",
+                                          daemon=True)
+        self._starting.start()
         return self
 
+    def _connect(self) -> None:
+        from dask.distributed import Client  # noqa: PLC0415 - dask.distributed: 0.2-0.35 s; only when Dask is used
+
+        try:
+            self._client = Client(self.scheduler, timeout=CONNECT_TIMEOUT_S)
+        except (OSError, TimeoutError, ValueError) as exc:
+            reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise ValueError(f"--scheduler {self.scheduler}: cannot reach the Dask scheduler ({reason})") \
+                from None
+        workers = self._client.scheduler_info().get("workers", {})
+        self.workers = max(1, len(workers))
+        self.slots = max(1, sum(int(w.get("nthreads", 1)) for w in workers.values()))
+        # workers started without the preload load the kernels now, not in the first batches
+        self._client.run(warm_worker)
+        self.ready_at = time.time()
+
+    def _start_local_cluster(self) -> None:
+        try:
+            self._cluster, self._client = _local_cluster(self.workers)
+            self.ready_at = time.time()
+        except BaseException as exc:  # raised again by .client, in the thread that needs the cluster
+            self._start_error = exc
+
+    @property
+    def starting(self) -> bool:
+        """The LocalCluster is still starting (its batches run in this process meanwhile)."""
+        return self._starting is not None and self._starting.is_alive()
+
+    @property
+    def client(self):
+        """The Dask client (None in process), once the LocalCluster is up."""
+        if self._starting is not None:
+            self._starting.join()
+            self._starting = None
+            if self._start_error is not None:
+                exc, self._start_error = self._start_error, None
+                raise exc
+        return self._client
+
+    def _stop_interim(self) -> None:
+        if self._interim is not None:
+            self._interim.stop()
+            self._interim = None
+
     def close(self) -> None:
-        if self.client is not None:
-            self.client.close()
-            self.client = None
+        self._stop_interim()
+        if self._starting is not None:
+            self._starting.join()
+            self._starting = None
+            self._start_error = None
+        if self._client is not None:
+            self._client.close()
+            self._client = None
         if self._cluster is not None:
             self._cluster.close()
             self._cluster = None
@@ -271,41 +339,88 @@ class Engine:
         batches = Batches(np.asarray(todo), self.slots, prior_rate=self._rates.get(key, 0.0))
         self.tasks = 0
         self.busy_s = {}
+        self.timeline = []
 
-        def finished(b, seconds, pid) -> None:
-            batches.record(len(b), seconds)
+        def finished(b, span, seconds=None) -> None:
+            pid, _, wall, _ = span
+            batches.record(len(b), wall if seconds is None else seconds)
             self._rates[key] = batches.rate  # the next study (e.g. a Pareto generation) starts from it
-            self.busy_s[pid] = self.busy_s.get(pid, 0.0) + seconds
+            self.busy_s[pid] = self.busy_s.get(pid, 0.0) + wall
+            self.timeline.append((*span, len(b)))
+
+        def here(b):
+            self.tasks += 1
+            res, span = _timed(fn, *payload(b))
+            finished(b, span)
+            return b, res
+
+        def receive(interim):
+            b, (res, span) = interim.receive()
+            self.tasks += 1
+            finished(b, span, span[3])  # its rate from CPU time: at idle priority it waits for a core
+            return b, res
 
         if self.in_process:
             while (b := batches.take()) is not None:
-                self.tasks += 1
-                res, seconds, pid = _timed(fn, *payload(b))
-                finished(b, seconds, pid)
-                yield b, res
+                yield here(b)
             return
-        from dask.distributed import as_completed  # noqa: PLC0415 - dask.distributed: only when Dask is used
-
+        # A LocalCluster still starting: short batches on the stand-in worker (each run's result depends only
+        # on its sample), IN_FLIGHT at a time so that it does not wait for this process between them.
+        interim = self._interim if self.starting else None
+        if interim is not None and Interim.payload(fn, payload(batches.todo[:0])) is None:
+            interim = None  # a function that pickles by value only (a lambda): Dask's cloudpickle sends it
+        redo = []  # batches the stand-in took but did not finish (it died, or the workers came first)
         running = {}
-        pending = as_completed(with_results=True)
-
-        def submit() -> None:
-            b = batches.take()
-            if b is not None:
-                fut = self.client.submit(_timed, fn, *payload(b), pure=False)
-                running[fut.key] = (fut, b)
-                pending.add(fut)
-                self.tasks += 1
-
-        for _ in range(IN_FLIGHT * self.slots):
-            submit()
         try:
-            for fut, (res, seconds, pid) in pending:
+            try:
+                while interim is not None:
+                    while (self.starting and len(interim.outstanding) < IN_FLIGHT
+                           and (b := batches.take(START_TASK_S)) is not None):
+                        interim.send(b, Interim.payload(fn, payload(b)))
+                    if not interim.outstanding or not self.starting:
+                        break
+                    if interim.ready(0.01):
+                        yield receive(interim)
+            except InterimLost:
+                redo.extend(interim.outstanding)
+                interim = None
+            if batches.handed == len(batches.todo) and not redo and (interim is None or not interim.outstanding):
+                return
+            from dask.distributed import as_completed  # noqa: PLC0415 - dask.distributed: only when Dask is used
+
+            client = self.client
+            pending = as_completed(with_results=True)
+
+            def submit() -> None:
+                b = redo.pop() if redo else batches.take()
+                if b is not None:
+                    fut = client.submit(_timed, fn, *payload(b), pure=False)
+                    running[fut.key] = (fut, b)
+                    pending.add(fut)
+                    self.tasks += 1
+
+            for _ in range(IN_FLIGHT * self.slots):
+                submit()
+            # the stand-in's batches, while the workers start on theirs: what it has not finished soon after
+            # (at idle priority it gets no core now) the workers run again
+            deadline = time.monotonic() + INTERIM_GRACE_S
+            try:
+                while interim is not None and interim.outstanding and interim.ready(deadline - time.monotonic()):
+                    yield receive(interim)
+            except InterimLost:
+                pass
+            if interim is not None:
+                redo.extend(interim.outstanding)
+            self._stop_interim()
+            for _ in range(len(redo)):
+                submit()
+            for fut, (res, span) in pending:
                 _, b = running.pop(fut.key)
-                finished(b, seconds, pid)
+                finished(b, span)
                 submit()
                 yield b, res
         finally:
+            self._stop_interim()
             for fut, _ in running.values():
                 fut.cancel()
 
