@@ -115,7 +115,7 @@ def accounting(fig) -> str:
                else "stand-in worker (forked from the main process while the cluster starts)")
         lines.append(f"      {who}: {runs} runs in {len(spans)} batches from {first:.2f} s to {last:.2f} s, "
                      f"busy {busy:.1f} s, CPU {cpu:.1f} s = {cpu / runs * 1e3:.2f} ms per run")
-        if pid != here:
+        if pid in fig["workers"]:
             ends.append(last)
     if len(ends) > 1:
         lines.append(f"      cluster up at {fig['start']:.2f} s; tail: workers finished {max(ends) - min(ends):.2f} s "

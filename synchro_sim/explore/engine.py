@@ -12,6 +12,12 @@ cluster start).
 What the main process and the cluster start cost, since on a small machine
 they take the cores the runs need:
 
+* The LocalCluster starts in a thread of the main process, and until its
+  workers are up a stand-in worker (:mod:`.interim`), forked from the main
+  process at idle priority, runs the study's first batches on the core the
+  start leaves free. Its results are the workers' results (a run depends
+  only on its sample); what it still holds when the workers are up and
+  does not finish soon after, the workers run again.
 * The LocalCluster's workers are forked from a forkserver that imported the
   model and loaded its compiled kernels once (:mod:`.preload`), so neither
   the imports nor the kernel loading is paid per worker, and no worker
@@ -20,11 +26,12 @@ they take the cores the runs need:
   each worker every 10 ms, the 20 ms event-loop tick, the 100 ms memory
   monitor) runs at a slower pace (:data:`LOCAL_CONFIG`).
 * Batches are sized from the measured run rate: about :data:`TASK_S` of
-  work per task, so that the cost of a task (about 2 ms of scheduling, the
-  result's transfer and its Parquet part) stays small whatever a run costs,
-  and smaller towards the end (guided self-scheduling), so that the workers
-  finish together. Each worker holds :data:`IN_FLIGHT` tasks, so it never
-  waits for the main process between two of them.
+  work per task, so that the cost of a task (about 13 ms of CPU on a 2-core
+  machine, shared by the main process (scheduler, client, the Parquet part)
+  and the worker) stays small whatever a run costs, and smaller towards the
+  end (guided self-scheduling), so that the workers finish together. Each
+  worker holds :data:`IN_FLIGHT` tasks, so it never waits for the main
+  process between two of them.
 """
 from __future__ import annotations
 
@@ -50,7 +57,7 @@ from .interim import Interim, InterimLost
 from .runs import RunBatch, run_batch
 
 #: Seconds of work per task once the run rate is known.
-TASK_S = 1.0
+TASK_S = 2.0
 #: Seconds of work of a batch of the stand-in worker (:mod:`.interim`) while the LocalCluster starts: short,
 #: since what it holds when the workers are up and does not finish soon after is run again by them.
 START_TASK_S = 0.05
