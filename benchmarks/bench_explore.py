@@ -1,6 +1,6 @@
 """Design exploration at scale, printed as figures.
 
-    .venv/bin/python benchmarks/bench_explore.py [--runs 10000] [--workers 2]
+    .venv/bin/python benchmarks/bench_explore.py [--runs 10000] [--workers 2] [--no-scheduler]
 
 Prints, from one run:
 - a Sobol study of ``--runs`` runs at the baseline (three factors: mu_cone,
@@ -13,12 +13,15 @@ Prints, from one run:
   equal the LocalCluster's bit for bit.
 
 On a shared machine the wall times depend on the neighbours' load, so each
-line also gives CPU seconds: the main process's (it hosts the LocalCluster's
-scheduler and nannies, takes the results and writes them), the worker
-processes' (with the forkserver they are forked from) and each worker's
-share of the study's wall time that it did not compute ("idle": waiting for
-work, or for a core the neighbours hold). The load average is printed
-before and after.
+path also gives CPU seconds: the main process's (it hosts the LocalCluster's
+scheduler and nannies, takes the results, writes them and analyses them),
+the forkserver's, the stand-in worker's (forked from the main process, it
+runs batches while the cluster starts) and each worker's, their sum (and
+the speed-up the two paths' CPU would allow on free cores), and each
+process's batches on the study's timeline: how many runs, from when to
+when, busy (wall) and CPU seconds per run, when the cluster was up and how
+far apart the workers finished (the tail). ``--no-scheduler`` skips the
+real-scheduler run. The load average is printed before and after.
 """
 from __future__ import annotations
 
@@ -88,6 +91,7 @@ def timed(engine_factory, s):
     fig["wall"] = time.perf_counter() - t0  # after the cluster's close, which a user waits for too
     fig["children"] = sum(v - k0.get(pid, 0.0) for pid, v in k2.items() if pid not in fig["workers"])
     fig["reaped"] = reaped_cpu_s() - r0
+    fig["cpu"] = fig["main"] + fig["children"] + fig["reaped"] + sum(fig["workers"].values())
     return res, fig
 
 
@@ -144,6 +148,9 @@ def main(argv=None):
               f"start, {n / fl['wall']:6.0f} runs/s -> speed-up {f1['wall'] / fl['wall']:.2f}x "
               f"(targets >= 1.8x, <= 30 s in total)")
         print(accounting(fl))
+        # what the neighbours' load changes least: the CPU each path takes in all its processes
+        print(f"      CPU s of all processes: one process {f1['cpu']:.1f}, LocalCluster {fl['cpu']:.1f}; on "
+              f"{args.workers} free cores at best {f1['cpu'] / (fl['cpu'] / args.workers):.2f}x")
         same = one["Y"].tobytes() == loc["Y"].tobytes()
         print(f"  results identical to the one-process run: {same}")
         if args.no_scheduler:
