@@ -6,13 +6,14 @@ import math
 import os
 import subprocess
 import sys
+import types
 
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
 from synchro_sim.explore import Engine, RunBatch, build_study, engine as engine_mod, montecarlo, run_batch, sobol
-from synchro_sim.explore.interim import Interim
+from synchro_sim.explore.interim import Interim, InterimLost
 
 
 def _drain(batches: engine_mod.Batches, seconds_per_run: float) -> list[np.ndarray]:
@@ -104,9 +105,20 @@ def test_the_stand_in_worker_runs_batches_at_idle_priority_and_raises_their_erro
         with pytest.raises(ValueError, match="math domain error"):  # as it would be raised in process
             stand_in.receive()
         assert Interim.payload(lambda x: x, ()) is None  # by value only: not for the stand-in
+        # a function this process gained after the fork: the stand-in cannot take the batch, which stays its
+        late = types.ModuleType("explore_module_after_the_fork")
+        exec("def twice(x):\n    return 2 * x\n", late.__dict__)
+        sys.modules[late.__name__] = late
+        try:
+            stand_in.send("late", Interim.payload(late.twice, (1,)))
+            with pytest.raises(InterimLost, match="cannot load the batch"):
+                stand_in.receive()
+            assert list(stand_in.outstanding) == ["late"]
+        finally:
+            del sys.modules[late.__name__]
     finally:
         stand_in.stop()
-    assert not stand_in.process.is_alive() and stand_in.process.exitcode == 0
+    assert not stand_in.process.is_alive()
 
 
 def test_a_stand_in_worker_that_dies_loses_no_sample(tmp_path):

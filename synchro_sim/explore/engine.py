@@ -262,7 +262,10 @@ class Engine:
             self._connect()
             return self
         start_forkserver()  # first: it loads the model while this process imports distributed
-        self._interim = Interim(warm_worker, _timed)  # forked before the start thread exists
+        try:
+            self._interim = Interim(warm_worker, _timed)  # forked before the start thread exists
+        except (ValueError, OSError):  # no fork on this platform, or no memory for it: the workers do it all
+            self._interim = None
         self._starting = threading.Thread(target=self._start_local_cluster, name="explore-cluster-start",
                                           daemon=True)
         self._starting.start()

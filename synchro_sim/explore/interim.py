@@ -49,7 +49,11 @@ def _serve(conn, parent_end, warm, call) -> None:
     try:
         warm()  # the compiled kernels, if the main process had not loaded them yet; not in any batch's time
         while msg := conn.recv_bytes():
-            fn, args = pickle.loads(msg)
+            try:
+                fn, args = pickle.loads(msg)
+            except Exception as exc:  # noqa: BLE001 - e.g. a function of the main script defined after the fork
+                conn.send_bytes(pickle.dumps((None, f"cannot load the batch: {exc!r}")))
+                continue
             try:
                 out = (True, call(fn, *args))
             except Exception as exc:  # noqa: BLE001 - raised again in the main process, as in process
@@ -119,6 +123,8 @@ class Interim:
             ok, out = pickle.loads(self._conn.recv_bytes())
         except (EOFError, OSError) as exc:
             raise InterimLost(str(exc) or type(exc).__name__) from None
+        if ok is None:  # it could not take the batch (which stays outstanding): the workers can
+            raise InterimLost(out)
         item = self.outstanding.popleft()
         if not ok:
             raise out
