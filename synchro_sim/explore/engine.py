@@ -211,8 +211,9 @@ class Engine:
     """A Dask client (or none, in process) with the study's batching and progress bar.
 
     A LocalCluster starts in the background (:meth:`start`): until its
-    workers are up, the batches of a study run in this process, which has a
-    core to spare while the forkserver loads the model (about a second).
+    workers are up, a study's batches run on a stand-in worker forked from
+    this process (:mod:`.interim`), on the core the start leaves free while
+    the forkserver loads the model (about a second).
 
     Parameters
     ----------
@@ -296,7 +297,7 @@ class Engine:
 
     @property
     def starting(self) -> bool:
-        """The LocalCluster is still starting (its batches run in this process meanwhile)."""
+        """The LocalCluster is still starting (a study's batches go to the stand-in worker meanwhile)."""
         return self._starting is not None and self._starting.is_alive()
 
     @property
