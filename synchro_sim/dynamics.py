@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from . import kernel
+from . import entry, kernel
 from .constraints import CONSTRAINT_INDEX, LOCK_ROWS, TH_G, TH_R, TH_S, X_R, X_S, chamfer_rate, phase_rows, row
 from .forces import (detent_force_coefficients, presync_torque, prescribed_sleeve, squeeze_film_coefficient,
                      viscous_torque_coefficient)
@@ -37,6 +37,8 @@ ENERGY_TERMS: tuple[str, ...] = (
     "chamfer_friction_loss",  # friction on the blocker and engaging chamfers
 )
 N_ENERGY = len(ENERGY_TERMS)
+if ENERGY_TERMS[entry.DRIVE_WORK] != "drive_work":  # pragma: no cover - the compiled entry books it there
+    raise RuntimeError("entry.DRIVE_WORK must be the index of drive_work in ENERGY_TERMS")
 
 _VISCOUS_PHASES = frozenset({"1a", "1b", "1c", "1d", "1e"})
 _FILM_PHASES = frozenset({"1c", "1d", "1e"})
@@ -305,5 +307,5 @@ class PhaseSystem:
         return r
 
     def kinetic_energy(self, v) -> float:
-        v = np.asarray(v, float)
-        return 0.5 * float(self.mass @ (v * v))
+        """0.5 sum(mass v^2), J (summed as entry.kinetic_energy sums it, the compiled entry's definition)."""
+        return float(entry.kinetic_energy(self.mass, np.ascontiguousarray(v, dtype=np.float64)))

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .constraints import CONSTRAINTS, TH_G, TH_R, TH_S, X_R, X_S
-from . import kernel
+from . import entry, kernel
 from .assembled import assembled
 from .dynamics import ENERGY_TERMS, N_ENERGY, PhaseSystem
 from .thermal import CONE_ENERGY_TERMS, ring_temperature
@@ -63,7 +63,6 @@ LAYOUT_FILM_STEP_PHASES = {"generic": _FILM_STEP_PHASES, "modified": frozenset({
 #: energy ledger closed to 1e-6 of its largest term at 100 Hz up to 60 rad/s (20 left 1.6e-5).
 _SUBSTEPS_PER_VIBRATION = 40
 _CONE_ENERGY_INDEX = tuple(ENERGY_TERMS.index(k) for k in CONE_ENERGY_TERMS)
-_DRIVE_WORK = ENERGY_TERMS.index("drive_work")
 
 
 @dataclass(frozen=True)
@@ -215,6 +214,7 @@ class Stepper:
         p = self.params
         self._sin_cone = math.sin(p.cone_angle)
         self._buffers: dict[int, tuple] = {}  # evaluation buffers by number of rows (see _buffer)
+        self._g_buffers: dict[int, np.ndarray] = {}  # event values by number of rows (see _enter)
         _, w_s0, _ = prescribed_sleeve(p, 0.0)
         if p.modified:  # the struts carry the ring with the sleeve, centred in its hub lugs, at the sleeve's
             w_r0 = p.sleeve_speed  # mean speed: free in its lug clearance, it does not follow the vibration
@@ -416,16 +416,21 @@ class Stepper:
         self._eval = ev
         return g
 
-    def _immediate(self) -> None:
-        """Fire events that already hold (zero-duration phases, force events)."""
+    def _immediate(self, fired: int | None = None) -> None:
+        """Fire events that already hold (zero-duration phases, force events).
+
+        ``fired``: the first row of ``_g`` that holds (-1: none), when the caller knows it.
+        """
         for _ in range(4 * len(PHASES)):
             if self.done:
                 return
-            fired = next((r for r, g in enumerate(self._g.tolist()) if g >= 0.0), None)
             if fired is None:
+                fired = next((r for r, g in enumerate(self._g.tolist()) if g >= 0.0), -1)
+            if fired < 0:
                 return
             target, reason = self._event_table()[fired]
             self._transition(target, reason)
+            fired = None
         raise RuntimeError("phase transitions did not settle")  # pragma: no cover
 
     def _detent_travel_now(self) -> float:
@@ -452,9 +457,7 @@ class Stepper:
             else:
                 self._end_detent_slide(min(max(self._detent_travel_now(), 0.0), p.detent_travel))
                 self._variant = ""
-            self._enter("1f", variant=self._variant, approaching=False)
-            self._g = self._event_values()
-            self._immediate()
+            self._immediate(self._enter("1f", variant=self._variant, approaching=False))
             return
         if self._detent_slide_from is not None:
             # the override ends: seated (1f -> 2), or the cone sticks or the blocker clashes with the detent
@@ -479,9 +482,7 @@ class Stepper:
                 self.stick_log.slip(self.t)
                 if self.phase == "2":  # stuck on the blocked ring: main synchronization slips again
                     self._variant = ""
-            self._enter(self.phase, variant=self._variant, approaching=False)
-            self._g = self._event_values()
-            self._immediate()
+            self._immediate(self._enter(self.phase, variant=self._variant, approaching=False))
             return
         if target in ("pass", "unalign") or (before == "3a" and target == "3b" and self._teeth_aligned()):
             # within 3a: the ring's chamfers have passed the gear's (Table 1 keeps phase 3a until the
@@ -492,19 +493,16 @@ class Stepper:
                 if p.modified:  # the sleeve has passed the ring: nothing presses the ring onto the cone
                     self._cone_state = "unloaded"
             self._variant = "aligned" if target == "3b" else "passed"
-            self._enter("3a", variant=self._variant, approaching=False)
-            self._g = self._event_values()
-            self._immediate()
+            self._immediate(self._enter("3a", variant=self._variant, approaching=False))
             return
         if target in ("hold", "toggle", "reverse"):
             if target == "reverse":
                 self._slide = -self._slide
             else:
                 self._variant = "held" if target == "hold" else ("" if self._variant == "open" else "open")
-            self._enter(self.phase, variant=self._variant, approaching=target != "reverse")
+            fired = self._enter(self.phase, variant=self._variant, approaching=target != "reverse")
             self.contact_changes += target == "toggle"
-            self._g = self._event_values()
-            self._immediate()
+            self._immediate(fired)
             return
         variant_after = ""
         if target == "back":  # the sleeve backed off the engaging teeth: 3a, with the ring already passed
@@ -543,9 +541,7 @@ class Stepper:
         self.phase = target
         self.phase_start = self.t
         self._variant = variant_after
-        self._enter(target, variant=self._variant)
-        self._g = self._event_values()
-        self._immediate()
+        self._immediate(self._enter(target, variant=self._variant))
 
     def _teeth_aligned(self) -> bool:
         """At engaging-teeth contact: the relative tooth phase, the flank it meets, or alignment with a gap.
@@ -570,8 +566,11 @@ class Stepper:
         self.butted = True
         return False
 
-    def _enter(self, phase: str, variant: str = "", approaching: bool = True) -> None:
+    def _enter(self, phase: str, variant: str = "", approaching: bool = True) -> int:
         """Build the sub-phase's system and apply the impact of its new contacts.
+
+        Leaves the evaluation and the event functions at the new state in ``_eval``
+        and ``_g``; returns the first event row that already holds (-1: none).
 
         ``approaching``: a chamfer contact is being made (check that it is
         compressive); False when only its sliding direction changes.
@@ -591,7 +590,6 @@ class Stepper:
             pusher = X_R if phase == "3a" and not p.modified else X_S
             self._slide = -1.0 if self._v[pusher] < 0.0 else 1.0
         self._sys = self._system(phase, variant, slip_sign, cone)
-        projected = None  # the impact in this system, when the chamfer's approach has been checked with it
         if chamfer:
             # the chamfer surface, for detecting re-contact after it opens
             j = self._sys.names.index("chamfer" if phase == "3a" else "engaging_chamfer")
@@ -601,12 +599,11 @@ class Stepper:
                 # a contact only closes if the bodies approach: a tensile impulse means they part (in the
                 # modified layout the sleeve arrives in 3a already pressed on the ring chamfers: phase 2's
                 # blocking contact carries on, whatever the round-off of the impulse at the stick)
-                projected = self._sys.project(self.t, self._q, self._v)
+                imp = self._sys.project(self.t, self._q, self._v)[2]
                 sense = p.shift_direction * (self._flank if phase == "3b" else 1.0)
-                if sense * projected[2][j] < 0.0:
+                if sense * imp[j] < 0.0:
                     self._variant = variant = "open"
                     self._sys = self._system(phase, variant, slip_sign, cone)
-                    projected = None
         if phase == "2" and variant == "stuck":
             cone = "stuck-blocked"
         key = (phase, variant, self._sys.names, self._slide, cone, slip_sign, self._flank, self._detent_u,
@@ -617,16 +614,19 @@ class Stepper:
                                                 cone=cone, cone_slip_sign=slip_sign, flank=self._flank,
                                                 detent_travel=self._detent_u)
         self._spec = spec
-        ke_before = self._sys.kinetic_energy(self._v)
-        q, v, imp = projected if projected is not None else self._sys.project(self.t, self._q, self._v)
-        ke_after = self._sys.kinetic_energy(v)
-        # the drive holds the sleeve speed through the impact: its impulse does work
-        drive_impulse_work = -float(imp[0]) * float(v[TH_S])
-        self._e[_DRIVE_WORK] += drive_impulse_work
-        self.impact_loss += drive_impulse_work - (ke_after - ke_before)
-        self._q, self._v = q, v
-        self._eval = None
+        # the impact (the projection checked above is made again: the same numbers), its energy, and the
+        # evaluation and event functions at the new state, in one compiled call
+        s = self._sys
+        out, self._eval = self._buffer()
+        g = self._g_buffers.get(spec.n)
+        if g is None:
+            g = self._g_buffers[spec.n] = np.empty(spec.n)
+        loss, fired = entry.enter(self.t, self.force, self._q, self._v, self._e, s.mass, s.fbuf, s.ibuf,
+                                  spec.ebuf, out, g)
+        self.impact_loss += loss
+        self._g = g
         self._rule = None  # the sub-phase (variant) may have changed: its substep rule is looked up again
+        return fired
 
     def _system(self, phase: str, variant: str, slip_sign: float, cone: str) -> PhaseSystem:
         """The sub-phase's system for this run, with its lock rows at the current state."""

@@ -1,0 +1,88 @@
+"""Compiled entry into a sub-phase: the plastic impact, its energy, and the new sub-phase's events.
+
+Entering a sub-phase (:meth:`synchro_sim.stepper.Stepper._enter`) projects the
+state onto the new constraint set, books the kinetic energy the projection
+removes and the work of the drive's impulse, then evaluates the new system and
+its event functions at the new state. A vibrating run enters some fifty
+sub-phase variants (the cone sticks and slips, the chamfer contacts open and
+close), and as separate calls from Python (two kinetic energies, the
+projection, the evaluation, the event scan) each entry cost more than the
+compiled ticks between two of them. :func:`enter` does it in one call, with
+the same operations as those calls, so the numbers are the same bit for bit.
+
+The kinetic energy is summed as numpy's ``mass @ (v * v)`` is through
+OpenBLAS's ddot on a CPU with fused multiply-add (a sequence of fma from
+0.0): :func:`kinetic_energy` is the one definition, used by
+:meth:`PhaseSystem.kinetic_energy <synchro_sim.dynamics.PhaseSystem.kinetic_energy>`
+too, so every path books the same numbers on every machine.
+"""
+from __future__ import annotations
+
+import numpy as np
+from llvmlite import ir
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+from .kernel import _split_events, _unpack, evaluate, event_values, project
+
+#: Index of the drive's work in the energy ledger (dynamics.ENERGY_TERMS, which checks it).
+DRIVE_WORK = 1
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """a * b + c rounded once (LLVM's llvm.fma: the hardware instruction, or an exact emulation)."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        fnty = ir.FunctionType(ir.DoubleType(), [ir.DoubleType()] * 3)
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.fma.f64")
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
+@njit(cache=True, _nrt=False)
+def _kinetic_energy(mass, v):
+    s = 0.0
+    for i in range(5):
+        s = _fma(mass[i], v[i] * v[i], s)
+    return 0.5 * s
+
+
+@njit(cache=True)
+def kinetic_energy(mass, v):
+    """0.5 sum(mass v^2), J: the squares rounded, then summed by fused multiply-adds in index order."""
+    return _kinetic_energy(mass, v)
+
+
+@njit(cache=True)
+def enter(t, force, q, v, e, mass, fbuf, ibuf, ebuf, out, g):
+    """Impact into the system (fbuf, ibuf) and its evaluation and events (ebuf) at the new state, in place.
+
+    (q, v) are projected onto the system's constraints; the drive's impulse work
+    is added to the ledger ``e``; ``out`` (acc | lam | powers | aux) and ``g``
+    receive the evaluation and the event functions at (t, q, v, force).
+    Returns (impact loss J: the drive's impulse work minus the change of kinetic
+    energy, the first event row that already holds or -1).
+    """
+    pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S = _unpack(fbuf, ibuf)
+    m = lg.shape[0]
+    ke_before = _kinetic_energy(mass, v)
+    imp = np.empty(m)
+    project(t, q, v, pa, G, phi, c, S, imp, np.empty(2 * m))
+    ke_after = _kinetic_energy(mass, v)
+    # the drive holds the sleeve speed through the impact: its impulse does work
+    work = -imp[0] * v[1]
+    e[DRIVE_WORK] += work
+    evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, out[0:5], out[5:5 + m],
+             out[5 + m:14 + m], out[14 + m:17 + m])
+    rows, rows2, use_min = _split_events(ebuf)
+    event_values(rows, rows2, use_min, q, v, out[5:5 + m], force, g)
+    fired = -1
+    for r in range(g.shape[0]):
+        if g[r] >= 0.0:
+            fired = r
+            break
+    return work - (ke_after - ke_before), fired
