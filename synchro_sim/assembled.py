@@ -101,11 +101,12 @@ class SystemSet:
     """The systems, event rows and substep rules (but the presynchronizer's) of one :func:`system_key`, and the
     runs that view them."""
 
-    __slots__ = ("systems", "specs", "film_rules", "runs")
+    __slots__ = ("systems", "specs", "entries", "film_rules", "runs")
 
     def __init__(self):
         self.systems: dict = {}
         self.specs: dict = {}
+        self.entries: dict = {}  # the stepper's per-entry lookups that hold no per-run number (Stepper._entry)
         self.film_rules: dict = {}
         self.runs: OrderedDict[tuple, RunSystems] = OrderedDict()
 
@@ -120,11 +121,14 @@ class RunSystems:
     the vibration), ``shared_film_rules`` the rules without that part.
     """
 
-    __slots__ = ("params", "specs", "film_rules", "shared_film_rules", "views", "_shared", "_pa")
+    __slots__ = ("params", "specs", "shared_entries", "entries", "film_rules", "shared_film_rules", "views",
+                 "_shared", "_pa")
 
     def __init__(self, params: Params, shared: SystemSet):
         self.params = params
         self.specs = shared.specs
+        self.shared_entries = shared.entries
+        self.entries: dict = {}  # the stepper's per-entry lookups with this run's systems (Stepper._entry)
         self.film_rules: dict = {}
         self.shared_film_rules = shared.film_rules
         self._shared = shared.systems
@@ -149,6 +153,7 @@ class RunSystems:
         """Forget this run's copies when they have grown beyond MAX_ENTRIES (a long run of many states)."""
         if len(self.views) > MAX_ENTRIES:
             self.views.clear()
+            self.entries.clear()
 
 
 _CACHE: OrderedDict[tuple, SystemSet] = OrderedDict()
@@ -167,6 +172,7 @@ def assembled(p: Params) -> RunSystems:
         if len(entry.systems) + len(entry.specs) > MAX_ENTRIES:
             entry.systems.clear()
             entry.specs.clear()
+            entry.entries.clear()
             entry.film_rules.clear()
             entry.runs.clear()
     run_key = params_key(p)

@@ -589,11 +589,11 @@ class Stepper:
         if chamfer and approaching:
             pusher = X_R if phase == "3a" and not p.modified else X_S
             self._slide = -1.0 if self._v[pusher] < 0.0 else 1.0
-        self._sys = self._system(phase, variant, slip_sign, cone)
+        view, spec, j, a = self._entry(phase, variant, slip_sign, cone)
+        self._sys = view.at(self._q)
         if chamfer:
             # the chamfer surface, for detecting re-contact after it opens
-            j = self._sys.names.index("chamfer" if phase == "3a" else "engaging_chamfer")
-            self._chamfer_row = (self._sys.phi_q[j].copy(), float(self._sys.c[j]))
+            self._chamfer_row = (a, float(self._sys.c[j]))
             if approaching and not (p.modified and phase == "3a" and self.phase_start == self.t
                                     and self.events and self.events[-1].before == "2"):
                 # a contact only closes if the bodies approach: a tensile impulse means they part (in the
@@ -603,16 +603,16 @@ class Stepper:
                 sense = p.shift_direction * (self._flank if phase == "3b" else 1.0)
                 if sense * imp[j] < 0.0:
                     self._variant = variant = "open"
-                    self._sys = self._system(phase, variant, slip_sign, cone)
-        if phase == "2" and variant == "stuck":
-            cone = "stuck-blocked"
-        key = (phase, variant, self._sys.names, self._slide, cone, slip_sign, self._flank, self._detent_u,
-               (self._chamfer_row[0].tobytes(), self._chamfer_row[1]) if variant == "open" else None)
-        spec = self._specs.get(key)
-        if spec is None:
-            spec = self._specs[key] = EventSpec(p, phase, variant, self._sys.names, self._chamfer_row, self._slide,
-                                                cone=cone, cone_slip_sign=slip_sign, flank=self._flank,
-                                                detent_travel=self._detent_u)
+                    view, spec, _, _ = self._entry(phase, variant, slip_sign, cone)
+                    self._sys = view.at(self._q)
+        if spec is None:  # the open variant: its rows depend on where the chamfer contact opened
+            key = (phase, variant, self._sys.names, self._slide, cone, slip_sign, self._flank, self._detent_u,
+                   (self._chamfer_row[0].tobytes(), self._chamfer_row[1]))
+            spec = self._specs.get(key)
+            if spec is None:
+                spec = self._specs[key] = EventSpec(p, phase, variant, self._sys.names, self._chamfer_row,
+                                                    self._slide, cone=cone, cone_slip_sign=slip_sign,
+                                                    flank=self._flank, detent_travel=self._detent_u)
         self._spec = spec
         # the impact (the projection checked above is made again: the same numbers), its energy, and the
         # evaluation and event functions at the new state, in one compiled call
@@ -628,16 +628,38 @@ class Stepper:
         self._rule = None  # the sub-phase (variant) may have changed: its substep rule is looked up again
         return fired
 
-    def _system(self, phase: str, variant: str, slip_sign: float, cone: str) -> PhaseSystem:
-        """The sub-phase's system for this run, with its lock rows at the current state."""
+    def _entry(self, phase: str, variant: str, slip_sign: float, cone: str) -> tuple:
+        """What entering a sub-phase variant takes that depends only on discrete state, looked up once per run.
+
+        (the system for this run, before its lock rows are taken at the state; the event rows, None for
+        the open variant of a chamfer contact, whose rows depend on where it opened; the chamfer row's
+        index and coefficients, where there is one)
+        """
         key = (phase, variant, slip_sign, self._slide, cone, self._flank, self._detent_u)
-        built = self._run.views.get(key)
-        if built is None:
+        found = self._run.entries.get(key)
+        if found is None:
             p, q, slide, flank, travel = self.params, self._q, self._slide, self._flank, self._detent_u
-            built = self._run.system(key, lambda: PhaseSystem(
+            view = self._run.system(key, lambda: PhaseSystem(
                 p, phase, q, variant=variant, cone_slip_sign=slip_sign, slide_sign=slide,
                 cone_state=cone or "stuck", flank=flank, detent_travel=travel))
-        return built.at(self._q)
+            shared = self._run.shared_entries.get(key)
+            if shared is None:
+                names = view.names
+                name = "chamfer" if phase == "3a" else "engaging_chamfer"
+                j = names.index(name) if name in names else -1
+                a = view.phi_q[j].copy() if j >= 0 else None
+                spec = None
+                if variant != "open":
+                    blocked = "stuck-blocked" if phase == "2" and variant == "stuck" else cone
+                    spec_key = (phase, variant, names, slide, blocked, slip_sign, flank, travel, None)
+                    spec = self._specs.get(spec_key)
+                    if spec is None:
+                        spec = self._specs[spec_key] = EventSpec(p, phase, variant, names, None, slide,
+                                                                 cone=blocked, cone_slip_sign=slip_sign,
+                                                                 flank=flank, detent_travel=travel)
+                shared = self._run.shared_entries[key] = (spec, j, a)
+            found = self._run.entries[key] = (view, *shared)
+        return found
 
     # ---------------------------------------------------------------- outputs
     def outputs(self) -> StepOutputs:
