@@ -38,6 +38,7 @@ from collections import OrderedDict
 from typing import Callable
 
 from . import kernel
+from .dynamics import LockView
 from .params import PARAM_SPECS, Params
 
 #: Systems kept, by the parameters that enter them (most recently used last). A study cycles through
@@ -133,7 +134,7 @@ class RunSystems:
         self.shared_film_rules = shared.film_rules
         self._shared = shared.systems
         self.views: dict = {}  # this run's copies by the stepper's key
-        self._pa: dict = {}  # pack_params by its per-system arguments (PhaseSystem.pa_args)
+        self._pa: dict = {}  # pack_params and its bytes by its per-system arguments (PhaseSystem.pa_args)
 
     def system(self, key, build: Callable):
         """The system under ``key`` with this run's ``pa``; ``build()`` assembles it if it is new."""
@@ -142,12 +143,28 @@ class RunSystems:
             base = self._shared.get(key)
             if base is None:
                 base = self._shared[key] = build()
-            args = base.pa_args
-            pa = self._pa.get(args)
-            if pa is None:
-                pa = self._pa[args] = kernel.pack_params(self.params, *args)
-            view = self.views[key] = base.for_run(self.params, pa)
+            view = self.views[key] = self.view(base)
         return view
+
+    def view(self, base):
+        """The shared system ``base`` with this run's ``pa``."""
+        args = base.pa_args
+        pa = self._pa.get(args)
+        if pa is None:
+            packed = kernel.pack_params(self.params, *args)
+            pa = self._pa[args] = (packed, packed.tobytes())
+        return base.for_run(self.params, *pa)
+
+    def entry_view(self, base):
+        """:meth:`view`, but a system with lock rows as a LockView: entering it copies it anyway."""
+        if not base._locks:
+            return self.view(base)
+        args = base.pa_args
+        pa = self._pa.get(args)
+        if pa is None:
+            packed = kernel.pack_params(self.params, *args)
+            pa = self._pa[args] = (packed, packed.tobytes())
+        return LockView(base, self.params, *pa)
 
     def trim(self) -> None:
         """Forget this run's copies when they have grown beyond MAX_ENTRIES (a long run of many states)."""

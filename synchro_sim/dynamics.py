@@ -146,6 +146,7 @@ class PhaseSystem:
         # the lock rows' constants a.q, as the nonzero terms (i, a_i) of a (at() recomputes them)
         self._locks = tuple((j, tuple((i, a) for i, a in enumerate(phi[j].tolist()) if a != 0.0))
                             for j, n in enumerate(names) if n in LOCK_ROWS)
+        self._lock_c = [float(self.c[j]) for j, _ in self._locks]  # their constants now, for at()
 
         minv = 1.0 / mass
         self.s_inv = np.linalg.inv((phi * minv) @ phi.T)
@@ -161,6 +162,7 @@ class PhaseSystem:
         self.pa_args = (viscous_torque_coefficient(p, 1.0), squeeze_film_coefficient(p, 1.0), self.presync_torque,
                         detent)
         self.pa = kernel.pack_params(p, *self.pa_args)
+        self._pa_bytes = self.pa.tobytes()
         fj = np.array([j for j, _ in fric_cols], dtype=np.int64)
         fkind = np.array([0 if kind == "cone" else 1 for _, kind in fric_cols], dtype=np.int64)
         fw = np.array([w[:, j] for j, _ in fric_cols], dtype=float).reshape(len(fric_cols), 5)
@@ -172,18 +174,19 @@ class PhaseSystem:
                 or self.fbuf[self._c_offset:self._c_offset + m].tobytes() != self.c.tobytes()):
             raise RuntimeError("kernel.pack_phase no longer puts pa first and c where at() writes it")
 
-    def for_run(self, p: Params, pa: np.ndarray) -> "PhaseSystem":
+    def for_run(self, p: Params, pa: np.ndarray, pa_bytes: bytes | None = None) -> "PhaseSystem":
         """This system for parameters ``p`` that differ from its own only in assembled.RUN_FIELDS.
 
-        ``pa`` is ``kernel.pack_params(p, *self.pa_args)``; it replaces the head of
-        ``fbuf`` (kernel.pack_phase puts it first), the rest is shared.
+        ``pa`` is ``kernel.pack_params(p, *self.pa_args)`` (``pa_bytes``: its bytes, if known); it
+        replaces the head of ``fbuf`` (kernel.pack_phase puts it first), the rest is shared.
         """
         new = self._clone()
         new.p = p
-        if pa.tobytes() != self.pa.tobytes():
+        if (pa.tobytes() if pa_bytes is None else pa_bytes) != self._pa_bytes:
             new.pa = pa
-            new.fbuf = self.fbuf.copy()
-            new.fbuf[:pa.shape[0]] = pa
+            new._pa_bytes = pa.tobytes() if pa_bytes is None else pa_bytes
+            new.fbuf = fbuf = self.fbuf.copy()
+            fbuf[:pa.shape[0]] = pa
         return new
 
     def at(self, q) -> "PhaseSystem":
@@ -193,26 +196,49 @@ class PhaseSystem:
         gear_lock) depend on the entry state; the assembled and inverted
         matrices do not, so a sub-phase entered again reuses them.
         """
-        if not self._locks:
+        locks = self._locks
+        if not locks:
             return self
         qs = q.tolist() if isinstance(q, np.ndarray) else [float(x) for x in q]
         # the sums constraints.row forms, without their zero terms (adding +-0.0 to them changes no bit)
-        locks = [(j, sum([a * qs[i] for i, a in terms])) for j, terms in self._locks]
-        c = self.c
-        if all(cj == c[j] for j, cj in locks):
+        values = [sum([a * qs[i] for i, a in terms]) for _, terms in locks]
+        if values == self._lock_c:  # elementwise ==, as the constants compare
             return self
         new = self._clone()
-        new.c = c = c.copy()
         new.fbuf = fbuf = self.fbuf.copy()
-        for j, cj in locks:
-            c[j] = cj
-            fbuf[self._c_offset + j] = cj
+        o = self._c_offset
+        for (j, _), cj in zip(locks, values):
+            fbuf[o + j] = cj
+        new.c = fbuf[o:o + self.m]  # where the compiled code reads them (fbuf is not written after this)
+        new._lock_c = values
+        return new
+
+    def at_for_run(self, q, p: Params, pa: np.ndarray, pa_bytes: bytes) -> "PhaseSystem":
+        """``self.for_run(p, pa, pa_bytes).at(q)`` (the same attributes and bits), with one copy instead of two."""
+        locks = self._locks
+        own_pa = pa_bytes != self._pa_bytes
+        qs = q.tolist() if isinstance(q, np.ndarray) else [float(x) for x in q]
+        values = [sum([a * qs[i] for i, a in terms]) for _, terms in locks]
+        if values == self._lock_c:
+            return self.for_run(p, pa, pa_bytes)
+        new = self._clone()
+        new.p = p
+        new.fbuf = fbuf = self.fbuf.copy()
+        if own_pa:
+            new.pa = pa
+            new._pa_bytes = pa_bytes
+            fbuf[:pa.shape[0]] = pa
+        o = self._c_offset
+        for (j, _), cj in zip(locks, values):
+            fbuf[o + j] = cj
+        new.c = fbuf[o:o + self.m]
+        new._lock_c = values
         return new
 
     def _clone(self) -> "PhaseSystem":
         """A shallow copy (copy.copy's, without its protocol)."""
         new = object.__new__(PhaseSystem)
-        new.__dict__.update(self.__dict__)
+        new.__dict__ = self.__dict__.copy()
         return new
 
     def _constants(self, q) -> np.ndarray:
@@ -309,3 +335,16 @@ class PhaseSystem:
     def kinetic_energy(self, v) -> float:
         """0.5 sum(mass v^2), J (summed as entry.kinetic_energy sums it, the compiled entry's definition)."""
         return float(entry.kinetic_energy(self.mass, np.ascontiguousarray(v, dtype=np.float64)))
+
+
+class LockView:
+    """A system with lock rows as one run sees it, not yet copied: :meth:`at` makes the run's copy with the
+    lock-row constants at the state in one step (:meth:`PhaseSystem.at_for_run`)."""
+
+    __slots__ = ("base", "p", "pa", "pa_bytes")
+
+    def __init__(self, base: PhaseSystem, p: Params, pa: np.ndarray, pa_bytes: bytes):
+        self.base, self.p, self.pa, self.pa_bytes = base, p, pa, pa_bytes
+
+    def at(self, q) -> PhaseSystem:
+        return self.base.at_for_run(q, self.p, self.pa, self.pa_bytes)

@@ -636,29 +636,33 @@ class Stepper:
         index and coefficients, where there is one)
         """
         key = (phase, variant, slip_sign, self._slide, cone, self._flank, self._detent_u)
-        found = self._run.entries.get(key)
-        if found is None:
-            p, q, slide, flank, travel = self.params, self._q, self._slide, self._flank, self._detent_u
-            view = self._run.system(key, lambda: PhaseSystem(
-                p, phase, q, variant=variant, cone_slip_sign=slip_sign, slide_sign=slide,
-                cone_state=cone or "stuck", flank=flank, detent_travel=travel))
-            shared = self._run.shared_entries.get(key)
-            if shared is None:
-                names = view.names
-                name = "chamfer" if phase == "3a" else "engaging_chamfer"
-                j = names.index(name) if name in names else -1
-                a = view.phi_q[j].copy() if j >= 0 else None
-                spec = None
-                if variant != "open":
-                    blocked = "stuck-blocked" if phase == "2" and variant == "stuck" else cone
-                    spec_key = (phase, variant, names, slide, blocked, slip_sign, flank, travel, None)
-                    spec = self._specs.get(spec_key)
-                    if spec is None:
-                        spec = self._specs[spec_key] = EventSpec(p, phase, variant, names, None, slide,
-                                                                 cone=blocked, cone_slip_sign=slip_sign,
-                                                                 flank=flank, detent_travel=travel)
-                shared = self._run.shared_entries[key] = (spec, j, a)
-            found = self._run.entries[key] = (view, *shared)
+        run = self._run
+        found = run.entries.get(key)
+        if found is not None:
+            return found
+        shared = run.shared_entries.get(key)
+        if shared is not None:  # assembled by an earlier run: this run's view of its system
+            found = run.entries[key] = (run.entry_view(shared[0]), *shared[1:])
+            return found
+        p, q, slide, flank, travel = self.params, self._q, self._slide, self._flank, self._detent_u
+        view = run.system(key, lambda: PhaseSystem(
+            p, phase, q, variant=variant, cone_slip_sign=slip_sign, slide_sign=slide,
+            cone_state=cone or "stuck", flank=flank, detent_travel=travel))
+        names = view.names
+        name = "chamfer" if phase == "3a" else "engaging_chamfer"
+        j = names.index(name) if name in names else -1
+        a = view.phi_q[j].copy() if j >= 0 else None
+        spec = None
+        if variant != "open":
+            blocked = "stuck-blocked" if phase == "2" and variant == "stuck" else cone
+            spec_key = (phase, variant, names, slide, blocked, slip_sign, flank, travel, None)
+            spec = self._specs.get(spec_key)
+            if spec is None:
+                spec = self._specs[spec_key] = EventSpec(p, phase, variant, names, None, slide, cone=blocked,
+                                                         cone_slip_sign=slip_sign, flank=flank,
+                                                         detent_travel=travel)
+        run.shared_entries[key] = (run._shared[key], spec, j, a)
+        found = run.entries[key] = (view, spec, j, a)
         return found
 
     # ---------------------------------------------------------------- outputs
