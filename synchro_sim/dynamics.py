@@ -147,6 +147,8 @@ class PhaseSystem:
         self._locks = tuple((j, tuple((i, a) for i, a in enumerate(phi[j].tolist()) if a != 0.0))
                             for j, n in enumerate(names) if n in LOCK_ROWS)
         self._lock_c = [float(self.c[j]) for j, _ in self._locks]  # their constants now, for at()
+        # the lock rows as [j, a_0 .. a_4] (entry.enter_relocked takes their constants at a state)
+        self.lock_rows = np.array([[j, *phi[j]] for j, _ in self._locks], dtype=float).reshape(len(self._locks), 6)
 
         minv = 1.0 / mass
         self.s_inv = np.linalg.inv((phi * minv) @ phi.T)
@@ -202,7 +204,7 @@ class PhaseSystem:
         qs = q.tolist() if isinstance(q, np.ndarray) else [float(x) for x in q]
         # the sums constraints.row forms, without their zero terms (adding +-0.0 to them changes no bit)
         values = [sum([a * qs[i] for i, a in terms]) for _, terms in locks]
-        if values == self._lock_c:  # elementwise ==, as the constants compare
+        if values == self._lock_constants():  # elementwise ==, as the constants compare
             return self
         new = self._clone()
         new.fbuf = fbuf = self.fbuf.copy()
@@ -219,7 +221,7 @@ class PhaseSystem:
         own_pa = pa_bytes != self._pa_bytes
         qs = q.tolist() if isinstance(q, np.ndarray) else [float(x) for x in q]
         values = [sum([a * qs[i] for i, a in terms]) for _, terms in locks]
-        if values == self._lock_c:
+        if values == self._lock_constants():
             return self.for_run(p, pa, pa_bytes)
         new = self._clone()
         new.p = p
@@ -234,6 +236,12 @@ class PhaseSystem:
         new.c = fbuf[o:o + self.m]
         new._lock_c = values
         return new
+
+    def _lock_constants(self) -> list:
+        """The lock rows' constants as floats (kept from the last at(), or read from c)."""
+        if self._lock_c is None:
+            self._lock_c = [float(self.c[j]) for j, _ in self._locks]
+        return self._lock_c
 
     def _clone(self) -> "PhaseSystem":
         """A shallow copy (copy.copy's, without its protocol)."""
@@ -341,10 +349,30 @@ class LockView:
     """A system with lock rows as one run sees it, not yet copied: :meth:`at` makes the run's copy with the
     lock-row constants at the state in one step (:meth:`PhaseSystem.at_for_run`)."""
 
-    __slots__ = ("base", "p", "pa", "pa_bytes")
+    __slots__ = ("base", "p", "pa", "pa_bytes", "names", "m")
 
     def __init__(self, base: PhaseSystem, p: Params, pa: np.ndarray, pa_bytes: bytes):
         self.base, self.p, self.pa, self.pa_bytes = base, p, pa, pa_bytes
+        self.names, self.m = base.names, base.m
 
     def at(self, q) -> PhaseSystem:
         return self.base.at_for_run(q, self.p, self.pa, self.pa_bytes)
+
+    def new_evaluation(self) -> tuple[np.ndarray, ...]:
+        return self.base.new_evaluation()
+
+    def settle(self, fbuf: np.ndarray, same: bool) -> PhaseSystem:
+        """The run's copy on ``fbuf``, a copy of the shared system's into which entry.enter_relocked wrote this
+        run's pa and the lock rows' constants (``same``: they were the shared system's): what at() returns."""
+        base = self.base
+        new = base._clone()
+        new.p = self.p
+        new.fbuf = fbuf
+        if self.pa_bytes != base._pa_bytes:
+            new.pa = self.pa
+            new._pa_bytes = self.pa_bytes
+        if not same:
+            o = base._c_offset
+            new.c = fbuf[o:o + base.m]
+            new._lock_c = None
+        return new

@@ -24,7 +24,7 @@ from numba import njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-from .kernel import _split_events, _unpack, evaluate, event_values, project
+from .kernel import N_PACKED, _split_events, _unpack, evaluate, event_values, project
 
 #: Index of the drive's work in the energy ledger (dynamics.ENERGY_TERMS, which checks it).
 DRIVE_WORK = 1
@@ -55,6 +55,45 @@ def _kinetic_energy(mass, v):
 def kinetic_energy(mass, v):
     """0.5 sum(mass v^2), J: the squares rounded, then summed by fused multiply-adds in index order."""
     return _kinetic_energy(mass, v)
+
+
+@njit(cache=True, _nrt=False)
+def _relock(fbuf, ibuf, pa, locks, q):
+    """This run's ``pa`` and the lock rows' constants a . q into ``fbuf`` (a copy of the shared system's).
+
+    The constants are summed from 0.0 in index order (a zero coefficient adds a +-0.0 that changes no bit
+    of the sum, as PhaseSystem.at leaves those terms out). If all equal the shared system's (==), its
+    constants stay as they are. Returns whether they all did.
+    """
+    for i in range(pa.shape[0]):
+        fbuf[i] = pa[i]
+    m = ibuf[0]
+    nf = ibuf[1]
+    o = N_PACKED + 25 + 5 + 16 * m + 5 * nf  # where kernel.pack_phase puts c
+    same = True
+    for r in range(locks.shape[0]):
+        s = 0.0
+        for i in range(5):
+            s += locks[r, 1 + i] * q[i]
+        if s != fbuf[o + int(locks[r, 0])]:
+            same = False
+    if not same:
+        for r in range(locks.shape[0]):
+            s = 0.0
+            for i in range(5):
+                s += locks[r, 1 + i] * q[i]
+            fbuf[o + int(locks[r, 0])] = s
+    return same
+
+
+@njit(cache=True)
+def enter_relocked(t, force, q, v, e, mass, fbuf, ibuf, ebuf, out, g, pa, locks):
+    """:func:`enter` into a system whose ``fbuf`` (a copy of the shared one) first receives this run's ``pa`` and
+    the lock-row constants at (q) (``locks``: rows [j, a_0 .. a_4] of the lock rows). Returns (impact loss,
+    first holding event row or -1, whether the constants were the shared system's)."""
+    same = _relock(fbuf, ibuf, pa, locks, q)
+    loss, fired = enter(t, force, q, v, e, mass, fbuf, ibuf, ebuf, out, g)
+    return loss, fired, same
 
 
 @njit(cache=True)

@@ -20,7 +20,7 @@ import numpy as np
 from .constraints import CONSTRAINTS, TH_G, TH_R, TH_S, X_R, X_S
 from . import entry, kernel
 from .assembled import assembled
-from .dynamics import ENERGY_TERMS, N_ENERGY, PhaseSystem
+from .dynamics import ENERGY_TERMS, N_ENERGY, LockView, PhaseSystem
 from .thermal import CONE_ENERGY_TERMS, ring_temperature
 from .events import STICK_PHASES, EventSpec
 from .forces import detent_work, prescribed_sleeve, squeeze_film_factors
@@ -577,7 +577,8 @@ class Stepper:
         """
         p = self.params
         cone = self._cone_state if phase in STICK_PHASES else ""
-        dw = self._cone_slip()
+        v = self._v
+        dw = float(v[TH_R] - v[TH_G]) if p.modified else float(v[TH_S] - v[TH_R])  # _cone_slip()
         if cone == "slipping" or (phase == "2" and abs(dw) < _STUCK_REBLOCK_SLIP):
             # a slipping stick phase, or main synchronization right after a breakaway or a stuck reblock:
             # the sense is the one the torque gives, not the round-off of a zero slip
@@ -588,41 +589,54 @@ class Stepper:
         chamfer = phase in ("3a", "3b") and not variant
         if chamfer and approaching:
             pusher = X_R if phase == "3a" and not p.modified else X_S
-            self._slide = -1.0 if self._v[pusher] < 0.0 else 1.0
+            self._slide = -1.0 if v[pusher] < 0.0 else 1.0
         view, spec, j, a = self._entry(phase, variant, slip_sign, cone)
-        self._sys = view.at(self._q)
-        if chamfer:
-            # the chamfer surface, for detecting re-contact after it opens
-            self._chamfer_row = (a, float(self._sys.c[j]))
-            if approaching and not (p.modified and phase == "3a" and self.phase_start == self.t
-                                    and self.events and self.events[-1].before == "2"):
-                # a contact only closes if the bodies approach: a tensile impulse means they part (in the
-                # modified layout the sleeve arrives in 3a already pressed on the ring chamfers: phase 2's
-                # blocking contact carries on, whatever the round-off of the impulse at the stick)
-                imp = self._sys.project(self.t, self._q, self._v)[2]
-                sense = p.shift_direction * (self._flank if phase == "3b" else 1.0)
-                if sense * imp[j] < 0.0:
-                    self._variant = variant = "open"
-                    view, spec, _, _ = self._entry(phase, variant, slip_sign, cone)
-                    self._sys = view.at(self._q)
+        if chamfer and approaching and not (p.modified and phase == "3a" and self.phase_start == self.t
+                                            and self.events and self.events[-1].before == "2"):
+            # a contact only closes if the bodies approach: a tensile impulse means they part (in the
+            # modified layout the sleeve arrives in 3a already pressed on the ring chamfers: phase 2's
+            # blocking contact carries on, whatever the round-off of the impulse at the stick)
+            s = view.at(self._q)
+            self._chamfer_row = (a, float(s.c[j]))  # the chamfer surface, for detecting re-contact
+            chamfer = False  # its row is taken
+            imp = s.project(self.t, self._q, v)[2]
+            sense = p.shift_direction * (self._flank if phase == "3b" else 1.0)
+            if sense * imp[j] < 0.0:
+                self._variant = variant = "open"
+                view, spec, _, _ = self._entry(phase, variant, slip_sign, cone)
         if spec is None:  # the open variant: its rows depend on where the chamfer contact opened
-            key = (phase, variant, self._sys.names, self._slide, cone, slip_sign, self._flank, self._detent_u,
+            key = (phase, variant, view.names, self._slide, cone, slip_sign, self._flank, self._detent_u,
                    (self._chamfer_row[0].tobytes(), self._chamfer_row[1]))
             spec = self._specs.get(key)
             if spec is None:
-                spec = self._specs[key] = EventSpec(p, phase, variant, self._sys.names, self._chamfer_row,
+                spec = self._specs[key] = EventSpec(p, phase, variant, view.names, self._chamfer_row,
                                                     self._slide, cone=cone, cone_slip_sign=slip_sign,
                                                     flank=self._flank, detent_travel=self._detent_u)
         self._spec = spec
         # the impact (the projection checked above is made again: the same numbers), its energy, and the
-        # evaluation and event functions at the new state, in one compiled call
-        s = self._sys
-        out, self._eval = self._buffer()
+        # evaluation and event functions at the new state, in one compiled call; a system with lock rows
+        # takes their constants at the state in the same call (PhaseSystem.at's)
+        m = view.m
+        buf = self._buffers.get(m)
+        if buf is None:
+            buf = self._buffers[m] = view.new_evaluation()
+        out, self._eval = buf
         g = self._g_buffers.get(spec.n)
         if g is None:
             g = self._g_buffers[spec.n] = np.empty(spec.n)
-        loss, fired = entry.enter(self.t, self.force, self._q, self._v, self._e, s.mass, s.fbuf, s.ibuf,
-                                  spec.ebuf, out, g)
+        if type(view) is LockView:
+            base = view.base
+            fbuf = base.fbuf.copy()
+            loss, fired, same = entry.enter_relocked(self.t, self.force, self._q, v, self._e, base.mass, fbuf,
+                                                     base.ibuf, spec.ebuf, out, g, view.pa, base.lock_rows)
+            s = view.settle(fbuf, same)
+        else:
+            s = view.at(self._q)
+            loss, fired = entry.enter(self.t, self.force, self._q, v, self._e, s.mass, s.fbuf, s.ibuf,
+                                      spec.ebuf, out, g)
+        self._sys = s
+        if chamfer:  # the chamfer surface, for detecting re-contact after it opens
+            self._chamfer_row = (a, float(s.c[j]))
         self.impact_loss += loss
         self._g = g
         self._rule = None  # the sub-phase (variant) may have changed: its substep rule is looked up again
