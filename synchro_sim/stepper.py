@@ -532,7 +532,12 @@ class Stepper:
         if target in TERMINAL:
             if target == ENGAGED:
                 self.t_engaged = self.t
-            self._outputs_final = self.outputs()
+            # the outputs at this instant, built when asked for (_final_outputs; a run that only samples
+            # never needs their effort): the state stays as it is from now on
+            acc, lam, _, _ = self._evaluation()
+            self._final = (self.sample_row(), acc.copy(), lam.copy(), self.phase_start, self.force,
+                           self.t_sync is not None)
+            self._outputs_final = None
             self._ke_final = self._sys.kinetic_energy(self._v)
             self._rule = None
             self.phase = target
@@ -683,7 +688,7 @@ class Stepper:
     def outputs(self) -> StepOutputs:
         """Observable quantities at the current state."""
         if self.done:
-            base = self._outputs_final
+            base = self._final_outputs()
             return StepOutputs(**{**base.__dict__, "t": self.t, "phase": self.phase,
                                   "phase_start": self.phase_start,
                                   "shift_force": self.force,
@@ -698,6 +703,24 @@ class Stepper:
             synchronized=self.t_sync is not None, engaged=False,
             cone_friction_work=self.cone_friction_work,
             cone_temperature=ring_temperature(self.params, self.cone_friction_work))
+
+    def _final_outputs(self) -> StepOutputs:
+        """What :meth:`outputs` gave at the instant the shift ended (built once, when first asked for)."""
+        o = self._outputs_final
+        if o is None:
+            row, acc, lam, phase_start, force, synchronized = self._final
+            t, phase, q, qd, lambdas, cone_torque, cone_normal, chamfer, spline, drive, slip, fpower = row
+            s = self._sys  # the state and the system stay as they were at the end
+            effort = s.mass * acc + s.phi_q.T @ lam  # _effort's
+            effort[TH_S] += drive
+            work = self.cone_friction_work
+            o = self._outputs_final = StepOutputs(
+                t=t, phase=phase, phase_start=phase_start, q=q, qd=qd, effort=effort, shift_force=force,
+                cone_torque=cone_torque, cone_normal_force=cone_normal, chamfer_force=chamfer,
+                spline_torque=spline, drive_torque=drive, slip=slip, friction_power=fpower, lambdas=lambdas,
+                synchronized=synchronized, engaged=False, cone_friction_work=work,
+                cone_temperature=ring_temperature(self.params, work))
+        return o
 
     def _effort(self, drive: float) -> np.ndarray:
         # Q0 + W lam = M qdd + Phi_q^T lam: the applied forces with the contact-force friction
@@ -715,7 +738,7 @@ class Stepper:
         """
         row = self.sample_row()
         if self.done:
-            o = self._outputs_final
+            o = self._final_outputs()
             return (*row, o.effort, o.cone_friction_work, o.cone_temperature)
         work = self.cone_friction_work
         return (*row, self._effort(row[9]), work, ring_temperature(self.params, work))
@@ -740,9 +763,7 @@ class Stepper:
         spline_torque, drive_torque, slip, friction_power)
         """
         if self.done:
-            o = self._outputs_final
-            return (self.t, self.phase, o.q, o.qd, o.lambdas, o.cone_torque, o.cone_normal_force,
-                    o.chamfer_force, o.spline_torque, o.drive_torque, o.slip, o.friction_power)
+            return (self.t, self.phase, *self._final[0][2:])
         s = self._sys
         _, lam, powers, aux = self._evaluation()
         lambdas = np.zeros(len(CONSTRAINTS))
@@ -774,8 +795,8 @@ class Stepper:
     def observation(self, k: int = 0) -> Observation:
         """What a controller sees at tick ``k`` (for profiles)."""
         if self.done:
-            out = self._outputs_final
-            cone_torque, chamfer = out.cone_torque, out.chamfer_force
+            row = self._final[0]
+            cone_torque, chamfer = row[5], row[7]
         else:
             _, lam, _, aux = self._evaluation()
             _, cone_torque, chamfer, _, _ = self._sys.derived(lam, aux)
