@@ -103,3 +103,11 @@ class PhaseEvent:
     before: str
     after: str
     reason: str
+
+
+def phase_event(t: float, before: str, after: str, reason: str) -> PhaseEvent:
+    """``PhaseEvent(t, before, after, reason)``, the same object, without the frozen dataclass's
+    ``object.__setattr__`` per field (the stepper makes one at every phase change)."""
+    event = object.__new__(PhaseEvent)
+    event.__dict__.update(t=t, before=before, after=after, reason=reason)
+    return event

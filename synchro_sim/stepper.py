@@ -25,7 +25,7 @@ from .thermal import CONE_ENERGY_TERMS, ring_temperature
 from .events import STICK_PHASES, EventSpec
 from .forces import detent_work, prescribed_sleeve, squeeze_film_factors
 from .params import Params
-from .phases import CLASH, ENGAGED, LAYOUT_PHASES, PHASES, TERMINAL, PhaseEvent
+from .phases import CLASH, ENGAGED, LAYOUT_PHASES, PHASES, TERMINAL, PhaseEvent, phase_event
 from .profiles import Observation
 from .synchronization import ConeStickLog, final_sync_time, live_sync_time
 
@@ -421,6 +421,8 @@ class Stepper:
 
         ``fired``: the first row of ``_g`` that holds (-1: none), when the caller knows it.
         """
+        if fired is not None and fired < 0:  # the entry found none
+            return
         for _ in range(4 * len(PHASES)):
             if self.done:
                 return
@@ -526,7 +528,7 @@ class Stepper:
             target, reason = CLASH, f"engaging teeth meet with slip {slip:.3g} rad/s > engagement_slip_max"
         if target == CLASH:
             self.clash = Clash(self.t, slip)
-        event = PhaseEvent(self.t, before, target, reason)
+        event = phase_event(self.t, before, target, reason)
         self.events.append(event)
         self._pending.append(event)
         if target in TERMINAL:
