@@ -278,7 +278,11 @@ class PhaseSystem:
         self.spline_row = j("index")
 
     def derived(self, lam, aux):
-        """(cone axial force N, cone torque N m, chamfer axial force N, spline torque N m, drive torque N m)."""
+        """(cone axial force N, cone torque N m, chamfer axial force N, spline torque N m, drive torque N m).
+
+        ``lam``, ``aux``: arrays of an evaluation. Python floats (the same arithmetic as on numpy's).
+        """
+        lam = lam.tolist()
         r = self.cone_recipe
         if r[0] == "dry":
             cone_axial = lam[r[1]]
@@ -287,12 +291,13 @@ class PhaseSystem:
             cone_axial = lam[r[1]]
             cone_torque = -lam[r[2]]  # torque the sleeve passes to the ring
         else:
-            cone_axial = aux[0]
-            cone_torque = aux[1] + aux[2]
+            film, visc, mix = aux.tolist()
+            cone_axial = film
+            cone_torque = visc + mix
         c = self.chamfer_recipe
         chamfer = c[1] * lam[c[0]] if c is not None else 0.0
         spline = lam[self.spline_row] if self.spline_row is not None else 0.0
-        return float(cone_axial), float(cone_torque), float(chamfer), float(spline), float(-lam[0])
+        return cone_axial, cone_torque, chamfer, spline, -lam[0]
 
     # ------------------------------------------------------------ evaluation
     def new_evaluation(self) -> tuple[np.ndarray, ...]:

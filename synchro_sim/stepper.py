@@ -63,6 +63,7 @@ LAYOUT_FILM_STEP_PHASES = {"generic": _FILM_STEP_PHASES, "modified": frozenset({
 #: energy ledger closed to 1e-6 of its largest term at 100 Hz up to 60 rad/s (20 left 1.6e-5).
 _SUBSTEPS_PER_VIBRATION = 40
 _CONE_ENERGY_INDEX = tuple(ENERGY_TERMS.index(k) for k in CONE_ENERGY_TERMS)
+_N_SLOTS = len(CONSTRAINTS)
 
 
 @dataclass(frozen=True)
@@ -767,13 +768,15 @@ class Stepper:
         if self.done:
             return (self.t, self.phase, *self._final[0][2:])
         s = self._sys
-        _, lam, powers, aux = self._evaluation()
-        lambdas = np.zeros(len(CONSTRAINTS))
+        _, lam, powers, aux = self._eval or self._evaluation()
+        lambdas = np.zeros(_N_SLOTS)
         lambdas[s.slot_index] = lam
         cone_axial, cone_torque, chamfer, spline, drive = s.derived(lam, aux)
-        return (self.t, self.phase, self._q.copy(), self._v.copy(), lambdas, cone_torque,
-                cone_axial / self._sin_alpha, chamfer, spline, drive, float(self._v[TH_S] - self._v[TH_G]),
-                float(powers[5] + powers[6] + powers[7]))
+        v = self._v
+        w = v.tolist()
+        pw = powers.tolist()
+        return (self.t, self.phase, self._q.copy(), v.copy(), lambdas, cone_torque, cone_axial / self._sin_cone,
+                chamfer, spline, drive, w[TH_S] - w[TH_G], pw[5] + pw[6] + pw[7])
 
     def _evaluation(self):
         if self._eval is None:
