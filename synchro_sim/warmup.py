@@ -23,6 +23,7 @@ from .stepper import Stepper
 def warm_up() -> None:
     p = Params()
     simulate(p, PaperProfile())
+    simulate(p, PaperProfile())  # again: on the systems the first run assembled (entry.enter_relocked)
     simulate(p, TableProfile([0.0, 0.2], [0.0, 400.0]), t_end=0.01)
     simulate(p, SequenceProfile([100.0] * 5))
     simulate(p, lambda obs: 300.0 if obs.slip > 0 else 100.0, t_end=0.01)  # closed loop: per tick
