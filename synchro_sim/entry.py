@@ -31,11 +31,11 @@ DRIVE_WORK = 1
 
 
 @intrinsic
-def _fma(typingctx, a, b, c):
+def _fma(_typingctx, a, b, c):
     """a * b + c rounded once (LLVM's llvm.fma: the hardware instruction, or an exact emulation)."""
     sig = types.float64(types.float64, types.float64, types.float64)
 
-    def codegen(context, builder, signature, args):
+    def codegen(_context, builder, _signature, args):
         fnty = ir.FunctionType(ir.DoubleType(), [ir.DoubleType()] * 3)
         fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.fma.f64")
         return builder.call(fn, args)

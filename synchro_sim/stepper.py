@@ -202,11 +202,6 @@ class Stepper:
             return float(self._v[TH_R] - self._v[TH_G])
         return float(self._v[TH_S] - self._v[TH_R])
 
-
-    @property
-    def _sin_alpha(self) -> float:
-        return self._sin_cone
-
     # ------------------------------------------------------------------ state
     def reset(self, params: Params | None = None) -> None:
         """Back to the initial conditions, with ``params`` if given."""
