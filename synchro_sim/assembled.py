@@ -148,27 +148,31 @@ class RunSystems:
 
     def view(self, base):
         """The shared system ``base`` with this run's ``pa``."""
-        args = base.pa_args
-        pa = self._pa.get(args)
-        if pa is None:
-            packed = kernel.pack_params(self.params, *args)
-            pa = self._pa[args] = (packed, packed.tobytes())
-        return base.for_run(self.params, *pa)
+        return base.for_run(self.params, *self._packed(base))
 
     def entry_view(self, base):
         """:meth:`view`, but a system with lock rows as a LockView: entering it copies it anyway."""
-        if not base._locks:
+        if not base.lock_rows.shape[0]:
             return self.view(base)
+        return LockView(base, self.params, *self._packed(base))
+
+    def share_entry(self, key, spec, *chamfer) -> tuple:
+        """Keep the stepper's lookups of ``key`` (its system's, ``spec``, the chamfer row) for later runs."""
+        found = self.shared_entries[key] = (self._shared[key], spec, *chamfer)
+        return found
+
+    def _packed(self, base) -> tuple:
+        """(pa, its bytes) of this run for ``base``: kernel.pack_params with the system's own arguments."""
         args = base.pa_args
         pa = self._pa.get(args)
         if pa is None:
             packed = kernel.pack_params(self.params, *args)
             pa = self._pa[args] = (packed, packed.tobytes())
-        return LockView(base, self.params, *pa)
+        return pa
 
     def trim(self) -> None:
         """Forget this run's copies when they have grown beyond MAX_ENTRIES (a long run of many states)."""
-        if len(self.views) > MAX_ENTRIES:
+        if len(self.views) > MAX_ENTRIES or len(self.entries) > MAX_ENTRIES:
             self.views.clear()
             self.entries.clear()
 

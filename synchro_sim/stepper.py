@@ -678,7 +678,7 @@ class Stepper:
                 spec = self._specs[spec_key] = EventSpec(p, phase, variant, names, None, slide, cone=blocked,
                                                          cone_slip_sign=slip_sign, flank=flank,
                                                          detent_travel=travel)
-        run.shared_entries[key] = (run._shared[key], spec, j, a)
+        run.share_entry(key, spec, j, a)
         found = run.entries[key] = (view, spec, j, a)
         return found
 
