@@ -19,9 +19,7 @@ too, so every path books the same numbers on every machine.
 from __future__ import annotations
 
 import numpy as np
-from llvmlite import ir
 from numba import njit, types
-from numba.core import cgutils
 from numba.extending import intrinsic
 
 from .kernel import N_PACKED, _split_events, _unpack, evaluate, event_values, project
@@ -35,9 +33,10 @@ def _fma(_typingctx, a, b, c):
     """a * b + c rounded once (LLVM's llvm.fma: the hardware instruction, or an exact emulation)."""
     sig = types.float64(types.float64, types.float64, types.float64)
 
-    def codegen(_context, builder, _signature, args):
-        fnty = ir.FunctionType(ir.DoubleType(), [ir.DoubleType()] * 3)
-        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.fma.f64")
+    def codegen(context, builder, _signature, args):
+        f64 = context.get_value_type(types.float64)
+        fnty = type(builder.function.function_type)(f64, [f64, f64, f64])  # llvmlite's ir.FunctionType
+        fn = builder.module.declare_intrinsic("llvm.fma", [f64], fnty)
         return builder.call(fn, args)
 
     return sig, codegen
