@@ -38,6 +38,7 @@ from collections import OrderedDict
 from typing import Callable
 
 from . import kernel
+from .dynamics import LockView
 from .params import PARAM_SPECS, Params
 
 #: Systems kept, by the parameters that enter them (most recently used last). A study cycles through
@@ -101,11 +102,12 @@ class SystemSet:
     """The systems, event rows and substep rules (but the presynchronizer's) of one :func:`system_key`, and the
     runs that view them."""
 
-    __slots__ = ("systems", "specs", "film_rules", "runs")
+    __slots__ = ("systems", "specs", "entries", "film_rules", "runs")
 
     def __init__(self):
         self.systems: dict = {}
         self.specs: dict = {}
+        self.entries: dict = {}  # the stepper's per-entry lookups that hold no per-run number (Stepper._entry)
         self.film_rules: dict = {}
         self.runs: OrderedDict[tuple, RunSystems] = OrderedDict()
 
@@ -120,16 +122,19 @@ class RunSystems:
     the vibration), ``shared_film_rules`` the rules without that part.
     """
 
-    __slots__ = ("params", "specs", "film_rules", "shared_film_rules", "views", "_shared", "_pa")
+    __slots__ = ("params", "specs", "shared_entries", "entries", "film_rules", "shared_film_rules", "views",
+                 "_shared", "_pa")
 
     def __init__(self, params: Params, shared: SystemSet):
         self.params = params
         self.specs = shared.specs
+        self.shared_entries = shared.entries
+        self.entries: dict = {}  # the stepper's per-entry lookups with this run's systems (Stepper._entry)
         self.film_rules: dict = {}
         self.shared_film_rules = shared.film_rules
         self._shared = shared.systems
         self.views: dict = {}  # this run's copies by the stepper's key
-        self._pa: dict = {}  # pack_params by its per-system arguments (PhaseSystem.pa_args)
+        self._pa: dict = {}  # pack_params and its bytes by its per-system arguments (PhaseSystem.pa_args)
 
     def system(self, key, build: Callable):
         """The system under ``key`` with this run's ``pa``; ``build()`` assembles it if it is new."""
@@ -138,17 +143,38 @@ class RunSystems:
             base = self._shared.get(key)
             if base is None:
                 base = self._shared[key] = build()
-            args = base.pa_args
-            pa = self._pa.get(args)
-            if pa is None:
-                pa = self._pa[args] = kernel.pack_params(self.params, *args)
-            view = self.views[key] = base.for_run(self.params, pa)
+            view = self.views[key] = self.view(base)
         return view
+
+    def view(self, base):
+        """The shared system ``base`` with this run's ``pa``."""
+        return base.for_run(self.params, *self._packed(base))
+
+    def entry_view(self, base):
+        """:meth:`view`, but a system with lock rows as a LockView: entering it copies it anyway."""
+        if not base.lock_rows.shape[0]:
+            return self.view(base)
+        return LockView(base, self.params, *self._packed(base))
+
+    def share_entry(self, key, spec, *chamfer) -> tuple:
+        """Keep the stepper's lookups of ``key`` (its system's, ``spec``, the chamfer row) for later runs."""
+        found = self.shared_entries[key] = (self._shared[key], spec, *chamfer)
+        return found
+
+    def _packed(self, base) -> tuple:
+        """(pa, its bytes) of this run for ``base``: kernel.pack_params with the system's own arguments."""
+        args = base.pa_args
+        pa = self._pa.get(args)
+        if pa is None:
+            packed = kernel.pack_params(self.params, *args)
+            pa = self._pa[args] = (packed, packed.tobytes())
+        return pa
 
     def trim(self) -> None:
         """Forget this run's copies when they have grown beyond MAX_ENTRIES (a long run of many states)."""
-        if len(self.views) > MAX_ENTRIES:
+        if len(self.views) > MAX_ENTRIES or len(self.entries) > MAX_ENTRIES:
             self.views.clear()
+            self.entries.clear()
 
 
 _CACHE: OrderedDict[tuple, SystemSet] = OrderedDict()
@@ -167,6 +193,7 @@ def assembled(p: Params) -> RunSystems:
         if len(entry.systems) + len(entry.specs) > MAX_ENTRIES:
             entry.systems.clear()
             entry.specs.clear()
+            entry.entries.clear()
             entry.film_rules.clear()
             entry.runs.clear()
     run_key = params_key(p)

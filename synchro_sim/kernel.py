@@ -13,8 +13,10 @@ then passes arrays between them without reference counting. With it, every
 call increfs and decrefs each array argument and every slice (atomic
 operations, about 30 per right-hand side), which cost more than the
 arithmetic. They allocate nothing: the entry points allocate the scratch once
-per call and pass it down. A function that allocates (open_loop_force's
-np.interp) says ``_nrt=True`` so that it keeps the runtime when called from them.
+per call and pass it down, and the open-loop driver (drive_ticks), called a
+few dozen times per run, takes its scratch from its caller and is itself
+compiled so. A function that allocates (open_loop_force's np.interp) says
+``_nrt=True`` so that it keeps the runtime when called from them.
 benchmarks/bench_kernel.py shows where the loop's time goes.
 """
 from __future__ import annotations
@@ -65,12 +67,8 @@ def _sleeve(pa, t):
     return sleeve_motion(pa[_W0], pa[_AMP], pa[_OM], pa[_PH], t)
 
 
-def _evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, powers, aux):
-    """Fill ``acc`` (5), ``lam`` (m), ``powers`` (9) and ``aux`` (3) at one state.
-
-    ``aux`` = (squeeze-film force, viscous torque, mixed-friction torque).
-    """
-    a_ref = _sleeve(pa, t)[2]
+def _evaluate_ref(a_ref, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, powers, aux):
+    """evaluate() with the sleeve's prescribed acceleration ``a_ref`` at that time given (the only use of t)."""
     vs = v[0]
     ws = v[1]
     vr = v[2]
@@ -158,8 +156,17 @@ def _evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, 
     aux[2] = t_mix
 
 
-evaluate = njit(cache=True, _nrt=False)(_evaluate)
-_evaluate_inline = njit(_nrt=False, inline="always")(_evaluate)  # rk4's one call site
+_evaluate_ref_inline = njit(_nrt=False, inline="always")(_evaluate_ref)  # evaluate's and rk4's call sites
+
+
+@njit(cache=True, _nrt=False)
+def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, powers, aux):
+    """Fill ``acc`` (5), ``lam`` (m), ``powers`` (9) and ``aux`` (3) at one state.
+
+    ``aux`` = (squeeze-film force, viscous torque, mixed-friction torque).
+    """
+    _evaluate_ref_inline(_sleeve(pa, t)[2], q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, powers,
+                         aux)
 
 
 @njit(cache=True, _nrt=False)
@@ -184,7 +191,11 @@ def _rk4_py(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi
     The five right-hand sides (four stages and the new state) come from one
     call site in a loop, so that evaluate is inlined once (and this into
     advance's one call site: the call with its ~30 arrays costs about as much
-    as a right-hand side).
+    as a right-hand side). The sleeve's prescribed motion is taken once per
+    time the substep visits (t + h/2 for stages 2 and 3; t + h for stage 4,
+    the projection and the new state): the same function of the same time,
+    so the same numbers, and with a vibrating driveline its sines are a good
+    part of a right-hand side.
     """
     m = lg.shape[0]
     a1 = work[0:5]
@@ -206,24 +217,31 @@ def _rk4_py(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi
     imp = work[89 + m:89 + 2 * m]
     rqv = work[89 + 2 * m:89 + 4 * m]
     hh = 0.5 * h
+    a_mid = th_end = w_end = a_end = 0.0
     for stage in range(1 if have1 else 0, 5):
         if stage == 0:
-            ts, qs, vs, a_out, lam_out, p_out, aux_out = t, q, v, a1, lam, p1, aux
+            a_ref = _sleeve(pa, t)[2]
+            qs, vs, a_out, lam_out, p_out, aux_out = q, v, a1, lam, p1, aux
         elif stage == 1:
             for i in range(5):
                 q2[i] = q[i] + hh * v[i]
                 v2[i] = v[i] + hh * a1[i]
-            ts, qs, vs, a_out, lam_out, p_out, aux_out = t + hh, q2, v2, a2, lam, p2, aux
+            a_mid = _sleeve(pa, t + hh)[2]
+            a_ref = a_mid
+            qs, vs, a_out, lam_out, p_out, aux_out = q2, v2, a2, lam, p2, aux
         elif stage == 2:
             for i in range(5):
                 q3[i] = q[i] + hh * v2[i]
                 v3[i] = v[i] + hh * a2[i]
-            ts, qs, vs, a_out, lam_out, p_out, aux_out = t + hh, q3, v3, a3, lam, p3, aux
+            a_ref = a_mid
+            qs, vs, a_out, lam_out, p_out, aux_out = q3, v3, a3, lam, p3, aux
         elif stage == 3:
             for i in range(5):
                 q4[i] = q[i] + h * v3[i]
                 v4[i] = v[i] + h * a3[i]
-            ts, qs, vs, a_out, lam_out, p_out, aux_out = t + h, q4, v4, a4, lam, p4, aux
+            th_end, w_end, a_end = _sleeve(pa, t + h)
+            a_ref = a_end
+            qs, vs, a_out, lam_out, p_out, aux_out = q4, v4, a4, lam, p4, aux
         else:
             h6 = h / 6.0
             for i in range(5):
@@ -231,27 +249,20 @@ def _rk4_py(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi
                 vn[i] = v[i] + h6 * (a1[i] + 2.0 * a2[i] + 2.0 * a3[i] + a4[i])
             for i in range(9):
                 en[i] = e[i] + h6 * (p1[i] + 2.0 * p2[i] + 2.0 * p3[i] + p4[i])
-            tn = t + h
-            _project_inline(tn, qn, vn, pa, G, phi, c, S, imp, rqv)
-            ts, qs, vs, a_out, lam_out, p_out, aux_out = tn, qn, vn, acc_end, lam_end, pw_end, aux_end
-        _evaluate_inline(ts, qs, vs, force, pa, flags, P, pg, L, lg, fj, fkind, fw, a_out, lam_out, p_out,
-                         aux_out)
+            _project_ref_inline(th_end, w_end, qn, vn, G, phi, c, S, imp, rqv)  # at t + h
+            a_ref = a_end
+            qs, vs, a_out, lam_out, p_out, aux_out = qn, vn, acc_end, lam_end, pw_end, aux_end
+        _evaluate_ref_inline(a_ref, qs, vs, force, pa, flags, P, pg, L, lg, fj, fkind, fw, a_out, lam_out, p_out,
+                             aux_out)
 
 
 _rk4 = njit(cache=True, _nrt=False)(_rk4_py)
 _rk4_inline = njit(_nrt=False, inline="always")(_rk4_py)
 
 
-def _project(t, q, v, pa, G, phi, c, S, imp, rqv):
-    """In place: M-orthogonal projection of (q, v) onto Phi = 0, dPhi/dt = 0.
-
-    Exact in one step because the rows are linear; on entry into a sub-phase
-    it is the plastic impact law of the new contacts. ``imp`` receives the
-    constraint impulses S (Phi_q v - r'(t)) of the velocity correction;
-    ``rqv`` is scratch of 2 m.
-    """
+def _project_ref(th_ref, w_ref, q, v, G, phi, c, S, imp, rqv):
+    """project() with the sleeve's prescribed angle and speed at that time given (the only use of t)."""
     m = c.shape[0]
-    th_ref, w_ref, _ = _sleeve(pa, t)
     rq = rqv[0:m]
     rv = rqv[m:2 * m]
     for j in range(m):
@@ -280,8 +291,20 @@ def _project(t, q, v, pa, G, phi, c, S, imp, rqv):
         imp[i] = s
 
 
-project = njit(cache=True, _nrt=False)(_project)
-_project_inline = njit(_nrt=False, inline="always")(_project)
+_project_ref_inline = njit(_nrt=False, inline="always")(_project_ref)
+
+
+@njit(cache=True, _nrt=False)
+def project(t, q, v, pa, G, phi, c, S, imp, rqv):
+    """In place: M-orthogonal projection of (q, v) onto Phi = 0, dPhi/dt = 0.
+
+    Exact in one step because the rows are linear; on entry into a sub-phase
+    it is the plastic impact law of the new contacts. ``imp`` receives the
+    constraint impulses S (Phi_q v - r'(t)) of the velocity correction;
+    ``rqv`` is scratch of 2 m.
+    """
+    th_ref, w_ref, _ = _sleeve(pa, t)
+    _project_ref_inline(th_ref, w_ref, q, v, G, phi, c, S, imp, rqv)
 
 
 @njit(cache=True, _nrt=False, inline="always")  # small, and called at every substep
@@ -490,8 +513,7 @@ def pack_events(rows, rows2):
     return np.ascontiguousarray(np.vstack([rows, rows2]), dtype=np.float64)
 
 
-@njit(cache=True)
-def _unpack(fbuf, ibuf):
+def _unpack_py(fbuf, ibuf):
     m = ibuf[0]
     nf = ibuf[1]
     o = N_PACKED
@@ -519,17 +541,29 @@ def _unpack(fbuf, ibuf):
     return pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S
 
 
+_unpack = njit(cache=True)(_unpack_py)
+# the views without reference counts, for the _nrt=False driver (they live no longer than its call)
+_unpack_borrowed = njit(cache=True, _nrt=False)(_unpack_py)
+
+
+@njit(cache=True, _nrt=False)
+def _mark_min_rows(rows2, use_min):
+    """use_min[r] = 1 where event row r is combined by minimum with its second row (nonzero), else 0."""
+    for r in range(rows2.shape[0]):
+        use_min[r] = 0
+        for i in range(rows2.shape[1]):
+            if rows2[r, i] != 0.0:
+                use_min[r] = 1
+                break
+
+
 @njit(cache=True)
 def _split_events(ebuf):
     ne = ebuf.shape[0] // 2
     rows = ebuf[:ne]
     rows2 = ebuf[ne:]
     use_min = np.zeros(ne, dtype=np.int64)
-    for r in range(ne):
-        for i in range(rows2.shape[1]):
-            if rows2[r, i] != 0.0:
-                use_min[r] = 1
-                break
+    _mark_min_rows(rows2, use_min)
     return rows, rows2, use_min
 
 
@@ -602,10 +636,11 @@ REC_HEAD = 11
 #: After the slots: shift force, cone torque, cone normal force, chamfer force, spline torque,
 #: drive torque, slip, friction power.
 REC_TAIL = 8
-#: Layout of the driver's float state ``fs`` and int state ``ist``.
-FS_T, FS_FORCE, FS_PHASE_START, FS_T_TARGET, FS_H_MAX, FS_TOL = range(6)
-IS_K, IS_N_MAX, IS_PERIOD_NS, IS_NREC, IS_VALID, IS_FORCE_DEP, IS_PHASE_CLASS, IS_FIRED = range(8)
-N_IS = 8
+#: Layout of the driver's float state ``fs`` (then the profile's settings from FS_FPAR on) and int state
+#: ``ist`` (then room for the sub-phase's use_min flags, see drive_scratch).
+FS_T, FS_FORCE, FS_PHASE_START, FS_T_TARGET, FS_H_MAX, FS_TOL, FS_PSTATE, FS_FPAR = range(8)
+IS_K, IS_N_MAX, IS_PERIOD_NS, IS_NREC, IS_VALID, IS_FORCE_DEP, IS_PHASE_CLASS, IS_FIRED, IS_OKIND = range(9)
+N_IS = 9
 #: Return codes of drive_ticks.
 DRIVE_TICKS_DONE, DRIVE_EVENT, DRIVE_FULL = range(3)
 #: Layout of the output recipe ``orec`` (see pack_output_recipe).
@@ -745,28 +780,49 @@ def _record(row, t, q, v, out, m, orec, command):
     row[o + 7] = powers[5] + powers[6] + powers[7]
 
 
-@njit(cache=True)
-def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, rule, okind, fpar, tab, pstate, rec):
-    """Run control ticks of one sub-phase under an encoded open-loop profile, from a tick boundary.
+def drive_scratch(ne: int, m: int) -> int:
+    """Length of drive_ticks' ``work`` for ``ne`` event rows and ``m`` multipliers (ist needs N_IS + ne)."""
+    return ADVANCE_FIXED + 2 * ne + m
 
-    State in and out: ``fs`` (floats, FS_*), ``ist`` (ints, IS_*), q, v, e, g
-    and ``out`` (the evaluation at the current state, valid if
-    ist[IS_VALID]). Each tick: the profile's command, the sample into
-    ``rec[ist[IS_NREC]]`` and step_to's substep loop: equal substeps of at most
-    fs[FS_H_MAX] or, where the sub-phase's ``rule`` (film_step) asks for shorter
-    ones, FR_CHUNK substeps of its length before it is chosen again.
+
+@njit(cache=True, _nrt=False)
+def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, rule, tab, rec, work):
+    """Run control ticks of one sub-phase under an encoded open-loop profile.
+
+    State in and out: ``fs`` (floats, FS_*; the profile's settings from
+    FS_FPAR on, its remembered state at FS_PSTATE), ``ist`` (ints, IS_*; the
+    profile's kind at IS_OKIND), q, v, e, g and ``out`` (the evaluation at the
+    current state, valid if ist[IS_VALID]). Each tick: the profile's command,
+    the sample into column ``rec[:, ist[IS_NREC]]`` (one row per recorded quantity, so that each
+    series is one contiguous copy) and step_to's substep loop: equal
+    substeps of at most fs[FS_H_MAX] or, where the sub-phase's ``rule``
+    (film_step) asks for shorter ones, FR_CHUNK substeps of its length before
+    it is chosen again.
+
+    A call that starts inside a tick (fs[FS_T] < fs[FS_T_TARGET]: the event that
+    ended the previous call has been handled) first finishes that tick as
+    ``Stepper.step_to(fs[FS_T_TARGET], force)`` does after an event: the same
+    substep loop under the held force, without the re-check of a new force.
+
+    ``work`` is scratch of at least drive_scratch(ne, m) and ``ist`` has N_IS
+    + ne entries: the call allocates nothing and counts no references (a
+    call from Python costs about a microsecond more with them).
 
     Returns DRIVE_TICKS_DONE (ist[IS_N_MAX] ticks), DRIVE_EVENT (ist[IS_FIRED]:
     the event row, or -2 when an event holds at once under a new force; the
     tick, which ends at fs[FS_T_TARGET], is then unfinished) or DRIVE_FULL (no
     room in ``rec``).
     """
-    pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S = _unpack(fbuf, ibuf)
-    rows, rows2, use_min = _split_events(ebuf)
+    pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S = _unpack_borrowed(fbuf, ibuf)
+    ne = ebuf.shape[0] // 2
+    rows = ebuf[:ne]
+    rows2 = ebuf[ne:]
+    use_min = ist[N_IS:N_IS + ne]
+    _mark_min_rows(rows2, use_min)
     m = lg.shape[0]
     return _drive(fs, ist, q, v, e, g, out[0:5], out[5:5 + m], out[5 + m:14 + m], out[14 + m:17 + m], out,
-                  pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, rows, rows2, use_min, orec, rule, okind,
-                  fpar, tab, pstate, rec, advance_scratch(g.shape[0], m))
+                  pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, rows, rows2, use_min, orec, rule,
+                  ist[IS_OKIND], fs[FS_FPAR:], tab, fs[FS_PSTATE:FS_PSTATE + 1], rec, work[:ADVANCE_FIXED + 2 * ne + m])
 
 
 @njit(cache=True, _nrt=False)
@@ -790,27 +846,32 @@ def _drive(fs, ist, q, v, e, g, acc, lam, pw, aux, out, pa, flags, P, pg, L, lg,
     # what acc/pw hold for advance (EVAL_*): only evaluations made here count, under the current force
     own = EVAL_NONE
     status = DRIVE_TICKS_DONE
+    resume = t < t_target  # the rest of a tick an event interrupted: no command, no sample
     while True:
-        if k >= n_max:
-            status = DRIVE_TICKS_DONE
-            break
-        if nrec >= rec.shape[0]:
-            status = DRIVE_FULL
-            break
-        command = open_loop_force(okind, fpar, tab, k, t, phase_class, phase_start, pstate)
-        if valid == 0:
-            evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, pw, aux)
-            valid = 1
-            own = EVAL_EXACT
-        _record(rec[nrec], t, q, v, out, m, orec, command)
-        nrec += 1
-        k += 1
-        t_target = (k * period_ns) * 1e-9
-        recheck = command != force and force_dep
-        if command != force:
-            force = command
-            valid = 0
-            own = EVAL_NONE
+        if resume:
+            resume = False
+            recheck = False
+        else:
+            if k >= n_max:
+                status = DRIVE_TICKS_DONE
+                break
+            if nrec >= rec.shape[1]:
+                status = DRIVE_FULL
+                break
+            command = open_loop_force(okind, fpar, tab, k, t, phase_class, phase_start, pstate)
+            if valid == 0:
+                evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, pw, aux)
+                valid = 1
+                own = EVAL_EXACT
+            _record(rec[:, nrec], t, q, v, out, m, orec, command)
+            nrec += 1
+            k += 1
+            t_target = (k * period_ns) * 1e-9
+            recheck = command != force and force_dep
+            if command != force:
+                force = command
+                valid = 0
+                own = EVAL_NONE
         fired = -1
         while t < t_target:
             h_film = film_step(rule, q, v)

@@ -18,14 +18,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from .constraints import CONSTRAINTS, TH_G, TH_R, TH_S, X_R, X_S
-from . import kernel
+from . import entry, kernel
 from .assembled import assembled
-from .dynamics import ENERGY_TERMS, N_ENERGY, PhaseSystem
+from .dynamics import ENERGY_TERMS, N_ENERGY, LockView, PhaseSystem
 from .thermal import CONE_ENERGY_TERMS, ring_temperature
 from .events import STICK_PHASES, EventSpec
 from .forces import detent_work, prescribed_sleeve, squeeze_film_factors
 from .params import Params
-from .phases import CLASH, ENGAGED, LAYOUT_PHASES, PHASES, TERMINAL, PhaseEvent
+from .phases import CLASH, ENGAGED, LAYOUT_PHASES, PHASES, TERMINAL, PhaseEvent, phase_event
 from .profiles import Observation
 from .synchronization import ConeStickLog, final_sync_time, live_sync_time
 
@@ -63,7 +63,7 @@ LAYOUT_FILM_STEP_PHASES = {"generic": _FILM_STEP_PHASES, "modified": frozenset({
 #: energy ledger closed to 1e-6 of its largest term at 100 Hz up to 60 rad/s (20 left 1.6e-5).
 _SUBSTEPS_PER_VIBRATION = 40
 _CONE_ENERGY_INDEX = tuple(ENERGY_TERMS.index(k) for k in CONE_ENERGY_TERMS)
-_DRIVE_WORK = ENERGY_TERMS.index("drive_work")
+_N_SLOTS = len(CONSTRAINTS)
 
 
 @dataclass(frozen=True)
@@ -202,11 +202,6 @@ class Stepper:
             return float(self._v[TH_R] - self._v[TH_G])
         return float(self._v[TH_S] - self._v[TH_R])
 
-
-    @property
-    def _sin_alpha(self) -> float:
-        return self._sin_cone
-
     # ------------------------------------------------------------------ state
     def reset(self, params: Params | None = None) -> None:
         """Back to the initial conditions, with ``params`` if given."""
@@ -215,6 +210,7 @@ class Stepper:
         p = self.params
         self._sin_cone = math.sin(p.cone_angle)
         self._buffers: dict[int, tuple] = {}  # evaluation buffers by number of rows (see _buffer)
+        self._g_buffers: dict[int, np.ndarray] = {}  # event values by number of rows (see _enter)
         _, w_s0, _ = prescribed_sleeve(p, 0.0)
         if p.modified:  # the struts carry the ring with the sleeve, centred in its hub lugs, at the sleeve's
             w_r0 = p.sleeve_speed  # mean speed: free in its lug clearance, it does not follow the vibration
@@ -416,16 +412,23 @@ class Stepper:
         self._eval = ev
         return g
 
-    def _immediate(self) -> None:
-        """Fire events that already hold (zero-duration phases, force events)."""
+    def _immediate(self, fired: int | None = None) -> None:
+        """Fire events that already hold (zero-duration phases, force events).
+
+        ``fired``: the first row of ``_g`` that holds (-1: none), when the caller knows it.
+        """
+        if fired is not None and fired < 0:  # the entry found none
+            return
         for _ in range(4 * len(PHASES)):
             if self.done:
                 return
-            fired = next((r for r, g in enumerate(self._g.tolist()) if g >= 0.0), None)
             if fired is None:
+                fired = next((r for r, g in enumerate(self._g.tolist()) if g >= 0.0), -1)
+            if fired < 0:
                 return
             target, reason = self._event_table()[fired]
             self._transition(target, reason)
+            fired = None
         raise RuntimeError("phase transitions did not settle")  # pragma: no cover
 
     def _detent_travel_now(self) -> float:
@@ -452,9 +455,7 @@ class Stepper:
             else:
                 self._end_detent_slide(min(max(self._detent_travel_now(), 0.0), p.detent_travel))
                 self._variant = ""
-            self._enter("1f", variant=self._variant, approaching=False)
-            self._g = self._event_values()
-            self._immediate()
+            self._immediate(self._enter("1f", variant=self._variant, approaching=False))
             return
         if self._detent_slide_from is not None:
             # the override ends: seated (1f -> 2), or the cone sticks or the blocker clashes with the detent
@@ -479,9 +480,7 @@ class Stepper:
                 self.stick_log.slip(self.t)
                 if self.phase == "2":  # stuck on the blocked ring: main synchronization slips again
                     self._variant = ""
-            self._enter(self.phase, variant=self._variant, approaching=False)
-            self._g = self._event_values()
-            self._immediate()
+            self._immediate(self._enter(self.phase, variant=self._variant, approaching=False))
             return
         if target in ("pass", "unalign") or (before == "3a" and target == "3b" and self._teeth_aligned()):
             # within 3a: the ring's chamfers have passed the gear's (Table 1 keeps phase 3a until the
@@ -492,19 +491,16 @@ class Stepper:
                 if p.modified:  # the sleeve has passed the ring: nothing presses the ring onto the cone
                     self._cone_state = "unloaded"
             self._variant = "aligned" if target == "3b" else "passed"
-            self._enter("3a", variant=self._variant, approaching=False)
-            self._g = self._event_values()
-            self._immediate()
+            self._immediate(self._enter("3a", variant=self._variant, approaching=False))
             return
         if target in ("hold", "toggle", "reverse"):
             if target == "reverse":
                 self._slide = -self._slide
             else:
                 self._variant = "held" if target == "hold" else ("" if self._variant == "open" else "open")
-            self._enter(self.phase, variant=self._variant, approaching=target != "reverse")
+            fired = self._enter(self.phase, variant=self._variant, approaching=target != "reverse")
             self.contact_changes += target == "toggle"
-            self._g = self._event_values()
-            self._immediate()
+            self._immediate(fired)
             return
         variant_after = ""
         if target == "back":  # the sleeve backed off the engaging teeth: 3a, with the ring already passed
@@ -528,13 +524,18 @@ class Stepper:
             target, reason = CLASH, f"engaging teeth meet with slip {slip:.3g} rad/s > engagement_slip_max"
         if target == CLASH:
             self.clash = Clash(self.t, slip)
-        event = PhaseEvent(self.t, before, target, reason)
+        event = phase_event(self.t, before, target, reason)
         self.events.append(event)
         self._pending.append(event)
         if target in TERMINAL:
             if target == ENGAGED:
                 self.t_engaged = self.t
-            self._outputs_final = self.outputs()
+            # the outputs at this instant, built when asked for (_final_outputs; a run that only samples
+            # never needs their effort): the state stays as it is from now on
+            acc, lam, _, _ = self._evaluation()
+            self._final = (self.sample_row(), acc.copy(), lam.copy(), self.phase_start, self.force,
+                           self.t_sync is not None)
+            self._outputs_final = None
             self._ke_final = self._sys.kinetic_energy(self._v)
             self._rule = None
             self.phase = target
@@ -543,9 +544,7 @@ class Stepper:
         self.phase = target
         self.phase_start = self.t
         self._variant = variant_after
-        self._enter(target, variant=self._variant)
-        self._g = self._event_values()
-        self._immediate()
+        self._immediate(self._enter(target, variant=self._variant))
 
     def _teeth_aligned(self) -> bool:
         """At engaging-teeth contact: the relative tooth phase, the flank it meets, or alignment with a gap.
@@ -570,15 +569,19 @@ class Stepper:
         self.butted = True
         return False
 
-    def _enter(self, phase: str, variant: str = "", approaching: bool = True) -> None:
+    def _enter(self, phase: str, variant: str = "", approaching: bool = True) -> int:
         """Build the sub-phase's system and apply the impact of its new contacts.
+
+        Leaves the evaluation and the event functions at the new state in ``_eval``
+        and ``_g``; returns the first event row that already holds (-1: none).
 
         ``approaching``: a chamfer contact is being made (check that it is
         compressive); False when only its sliding direction changes.
         """
         p = self.params
         cone = self._cone_state if phase in STICK_PHASES else ""
-        dw = self._cone_slip()
+        v = self._v
+        dw = float(v[TH_R] - v[TH_G]) if p.modified else float(v[TH_S] - v[TH_R])  # _cone_slip()
         if cone == "slipping" or (phase == "2" and abs(dw) < _STUCK_REBLOCK_SLIP):
             # a slipping stick phase, or main synchronization right after a breakaway or a stuck reblock:
             # the sense is the one the torque gives, not the round-off of a zero slip
@@ -589,61 +592,101 @@ class Stepper:
         chamfer = phase in ("3a", "3b") and not variant
         if chamfer and approaching:
             pusher = X_R if phase == "3a" and not p.modified else X_S
-            self._slide = -1.0 if self._v[pusher] < 0.0 else 1.0
-        self._sys = self._system(phase, variant, slip_sign, cone)
-        projected = None  # the impact in this system, when the chamfer's approach has been checked with it
-        if chamfer:
-            # the chamfer surface, for detecting re-contact after it opens
-            j = self._sys.names.index("chamfer" if phase == "3a" else "engaging_chamfer")
-            self._chamfer_row = (self._sys.phi_q[j].copy(), float(self._sys.c[j]))
-            if approaching and not (p.modified and phase == "3a" and self.phase_start == self.t
-                                    and self.events and self.events[-1].before == "2"):
-                # a contact only closes if the bodies approach: a tensile impulse means they part (in the
-                # modified layout the sleeve arrives in 3a already pressed on the ring chamfers: phase 2's
-                # blocking contact carries on, whatever the round-off of the impulse at the stick)
-                projected = self._sys.project(self.t, self._q, self._v)
-                sense = p.shift_direction * (self._flank if phase == "3b" else 1.0)
-                if sense * projected[2][j] < 0.0:
-                    self._variant = variant = "open"
-                    self._sys = self._system(phase, variant, slip_sign, cone)
-                    projected = None
-        if phase == "2" and variant == "stuck":
-            cone = "stuck-blocked"
-        key = (phase, variant, self._sys.names, self._slide, cone, slip_sign, self._flank, self._detent_u,
-               (self._chamfer_row[0].tobytes(), self._chamfer_row[1]) if variant == "open" else None)
-        spec = self._specs.get(key)
-        if spec is None:
-            spec = self._specs[key] = EventSpec(p, phase, variant, self._sys.names, self._chamfer_row, self._slide,
-                                                cone=cone, cone_slip_sign=slip_sign, flank=self._flank,
-                                                detent_travel=self._detent_u)
+            self._slide = -1.0 if v[pusher] < 0.0 else 1.0
+        view, spec, j, a = self._entry(phase, variant, slip_sign, cone)
+        if chamfer and approaching and not (p.modified and phase == "3a" and self.phase_start == self.t
+                                            and self.events and self.events[-1].before == "2"):
+            # a contact only closes if the bodies approach: a tensile impulse means they part (in the
+            # modified layout the sleeve arrives in 3a already pressed on the ring chamfers: phase 2's
+            # blocking contact carries on, whatever the round-off of the impulse at the stick)
+            s = view.at(self._q)
+            self._chamfer_row = (a, float(s.c[j]))  # the chamfer surface, for detecting re-contact
+            chamfer = False  # its row is taken
+            imp = s.project(self.t, self._q, v)[2]
+            sense = p.shift_direction * (self._flank if phase == "3b" else 1.0)
+            if sense * imp[j] < 0.0:
+                self._variant = variant = "open"
+                view, spec, _, _ = self._entry(phase, variant, slip_sign, cone)
+        if spec is None:  # the open variant: its rows depend on where the chamfer contact opened
+            key = (phase, variant, view.names, self._slide, cone, slip_sign, self._flank, self._detent_u,
+                   (self._chamfer_row[0].tobytes(), self._chamfer_row[1]))
+            spec = self._specs.get(key)
+            if spec is None:
+                spec = self._specs[key] = EventSpec(p, phase, variant, view.names, self._chamfer_row,
+                                                    self._slide, cone=cone, cone_slip_sign=slip_sign,
+                                                    flank=self._flank, detent_travel=self._detent_u)
         self._spec = spec
-        ke_before = self._sys.kinetic_energy(self._v)
-        q, v, imp = projected if projected is not None else self._sys.project(self.t, self._q, self._v)
-        ke_after = self._sys.kinetic_energy(v)
-        # the drive holds the sleeve speed through the impact: its impulse does work
-        drive_impulse_work = -float(imp[0]) * float(v[TH_S])
-        self._e[_DRIVE_WORK] += drive_impulse_work
-        self.impact_loss += drive_impulse_work - (ke_after - ke_before)
-        self._q, self._v = q, v
-        self._eval = None
+        # the impact (the projection checked above is made again: the same numbers), its energy, and the
+        # evaluation and event functions at the new state, in one compiled call; a system with lock rows
+        # takes their constants at the state in the same call (PhaseSystem.at's)
+        m = view.m
+        buf = self._buffers.get(m)
+        if buf is None:
+            buf = self._buffers[m] = view.new_evaluation()
+        out, self._eval = buf
+        g = self._g_buffers.get(spec.n)
+        if g is None:
+            g = self._g_buffers[spec.n] = np.empty(spec.n)
+        if type(view) is LockView:
+            base = view.base
+            fbuf = base.fbuf.copy()
+            loss, fired, same = entry.enter_relocked(self.t, self.force, self._q, v, self._e, base.mass, fbuf,
+                                                     base.ibuf, spec.ebuf, out, g, view.pa, base.lock_rows)
+            s = view.settle(fbuf, same)
+        else:
+            s = view.at(self._q)
+            loss, fired = entry.enter(self.t, self.force, self._q, v, self._e, s.mass, s.fbuf, s.ibuf,
+                                      spec.ebuf, out, g)
+        self._sys = s
+        if chamfer:  # the chamfer surface, for detecting re-contact after it opens
+            self._chamfer_row = (a, float(s.c[j]))
+        self.impact_loss += loss
+        self._g = g
         self._rule = None  # the sub-phase (variant) may have changed: its substep rule is looked up again
+        return fired
 
-    def _system(self, phase: str, variant: str, slip_sign: float, cone: str) -> PhaseSystem:
-        """The sub-phase's system for this run, with its lock rows at the current state."""
+    def _entry(self, phase: str, variant: str, slip_sign: float, cone: str) -> tuple:
+        """What entering a sub-phase variant takes that depends only on discrete state, looked up once per run.
+
+        (the system for this run, before its lock rows are taken at the state; the event rows, None for
+        the open variant of a chamfer contact, whose rows depend on where it opened; the chamfer row's
+        index and coefficients, where there is one)
+        """
         key = (phase, variant, slip_sign, self._slide, cone, self._flank, self._detent_u)
-        built = self._run.views.get(key)
-        if built is None:
-            p, q, slide, flank, travel = self.params, self._q, self._slide, self._flank, self._detent_u
-            built = self._run.system(key, lambda: PhaseSystem(
-                p, phase, q, variant=variant, cone_slip_sign=slip_sign, slide_sign=slide,
-                cone_state=cone or "stuck", flank=flank, detent_travel=travel))
-        return built.at(self._q)
+        run = self._run
+        found = run.entries.get(key)
+        if found is not None:
+            return found
+        shared = run.shared_entries.get(key)
+        if shared is not None:  # assembled by an earlier run: this run's view of its system
+            found = run.entries[key] = (run.entry_view(shared[0]), *shared[1:])
+            return found
+        p, q, slide, flank, travel = self.params, self._q, self._slide, self._flank, self._detent_u
+        view = run.system(key, lambda: PhaseSystem(
+            p, phase, q, variant=variant, cone_slip_sign=slip_sign, slide_sign=slide,
+            cone_state=cone or "stuck", flank=flank, detent_travel=travel))
+        names = view.names
+        name = "chamfer" if phase == "3a" else "engaging_chamfer"
+        j = names.index(name) if name in names else -1
+        a = view.phi_q[j].copy() if j >= 0 else None
+        spec = None
+        if variant != "open":
+            blocked = "stuck-blocked" if phase == "2" and variant == "stuck" else cone
+            spec_key = (phase, variant, names, slide, blocked, slip_sign, flank, travel, None)
+            spec = self._specs.get(spec_key)
+            if spec is None:
+                spec = self._specs[spec_key] = EventSpec(p, phase, variant, names, None, slide, cone=blocked,
+                                                         cone_slip_sign=slip_sign, flank=flank,
+                                                         detent_travel=travel)
+        run.share_entry(key, spec, j, a)
+        found = run.entries[key] = (view, spec, j, a)
+        return found
 
     # ---------------------------------------------------------------- outputs
     def outputs(self) -> StepOutputs:
         """Observable quantities at the current state."""
         if self.done:
-            base = self._outputs_final
+            base = self._final_outputs()
             return StepOutputs(**{**base.__dict__, "t": self.t, "phase": self.phase,
                                   "phase_start": self.phase_start,
                                   "shift_force": self.force,
@@ -658,6 +701,24 @@ class Stepper:
             synchronized=self.t_sync is not None, engaged=False,
             cone_friction_work=self.cone_friction_work,
             cone_temperature=ring_temperature(self.params, self.cone_friction_work))
+
+    def _final_outputs(self) -> StepOutputs:
+        """What :meth:`outputs` gave at the instant the shift ended (built once, when first asked for)."""
+        o = self._outputs_final
+        if o is None:
+            row, acc, lam, phase_start, force, synchronized = self._final
+            t, phase, q, qd, lambdas, cone_torque, cone_normal, chamfer, spline, drive, slip, fpower = row
+            s = self._sys  # the state and the system stay as they were at the end
+            effort = s.mass * acc + s.phi_q.T @ lam  # _effort's
+            effort[TH_S] += drive
+            work = self.cone_friction_work
+            o = self._outputs_final = StepOutputs(
+                t=t, phase=phase, phase_start=phase_start, q=q, qd=qd, effort=effort, shift_force=force,
+                cone_torque=cone_torque, cone_normal_force=cone_normal, chamfer_force=chamfer,
+                spline_torque=spline, drive_torque=drive, slip=slip, friction_power=fpower, lambdas=lambdas,
+                synchronized=synchronized, engaged=False, cone_friction_work=work,
+                cone_temperature=ring_temperature(self.params, work))
+        return o
 
     def _effort(self, drive: float) -> np.ndarray:
         # Q0 + W lam = M qdd + Phi_q^T lam: the applied forces with the contact-force friction
@@ -675,7 +736,7 @@ class Stepper:
         """
         row = self.sample_row()
         if self.done:
-            o = self._outputs_final
+            o = self._final_outputs()
             return (*row, o.effort, o.cone_friction_work, o.cone_temperature)
         work = self.cone_friction_work
         return (*row, self._effort(row[9]), work, ring_temperature(self.params, work))
@@ -700,17 +761,17 @@ class Stepper:
         spline_torque, drive_torque, slip, friction_power)
         """
         if self.done:
-            o = self._outputs_final
-            return (self.t, self.phase, o.q, o.qd, o.lambdas, o.cone_torque, o.cone_normal_force,
-                    o.chamfer_force, o.spline_torque, o.drive_torque, o.slip, o.friction_power)
+            return (self.t, self.phase, *self._final[0][2:])
         s = self._sys
-        _, lam, powers, aux = self._evaluation()
-        lambdas = np.zeros(len(CONSTRAINTS))
+        _, lam, powers, aux = self._eval or self._evaluation()
+        lambdas = np.zeros(_N_SLOTS)
         lambdas[s.slot_index] = lam
         cone_axial, cone_torque, chamfer, spline, drive = s.derived(lam, aux)
-        return (self.t, self.phase, self._q.copy(), self._v.copy(), lambdas, cone_torque,
-                cone_axial / self._sin_alpha, chamfer, spline, drive, float(self._v[TH_S] - self._v[TH_G]),
-                float(powers[5] + powers[6] + powers[7]))
+        v = self._v
+        w = v.tolist()
+        pw = powers.tolist()
+        return (self.t, self.phase, self._q.copy(), v.copy(), lambdas, cone_torque, cone_axial / self._sin_cone,
+                chamfer, spline, drive, w[TH_S] - w[TH_G], pw[5] + pw[6] + pw[7])
 
     def _evaluation(self):
         if self._eval is None:
@@ -734,8 +795,8 @@ class Stepper:
     def observation(self, k: int = 0) -> Observation:
         """What a controller sees at tick ``k`` (for profiles)."""
         if self.done:
-            out = self._outputs_final
-            cone_torque, chamfer = out.cone_torque, out.chamfer_force
+            row = self._final[0]
+            cone_torque, chamfer = row[5], row[7]
         else:
             _, lam, _, aux = self._evaluation()
             _, cone_torque, chamfer, _, _ = self._sys.derived(lam, aux)
