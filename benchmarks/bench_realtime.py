@@ -274,11 +274,31 @@ def measure_pingpong(domain, duration: float) -> dict:
             pending = {}
             pub = c.node.create_publisher(Float64, "ping", cqos.COMMAND_QOS)
 
+            # back to back, as a lockstep loop runs: the next ping leaves on the pong (negative values)
+            n_hot = 2000
+            state = {"i": 0, "t": 0}
+
             def on_pong(msg):
+                if msg.data < 0.0:
+                    on_hot(msg)
+                    return
                 t = pending.pop(msg.data, None)
                 if t is not None:
                     rtts.append(time.monotonic_ns() - t)
 
+            def on_hot(msg):
+                if msg.data != -float(state["i"]) - 0.5 * (state["i"] == 0):
+                    return  # the pong of a ping sent again (below), or a stale one
+                now = time.monotonic_ns()
+                if state["t"]:
+                    hot.append(now - state["t"])
+                state["i"] += 1
+                if state["i"] <= n_hot:
+                    state["t"] = time.monotonic_ns()
+                    pub.publish(Float64(data=-float(state["i"])))
+
+            # one subscription for both phases: a second one made just before the back-to-back phase
+            # could miss the first pong while it is still being matched, and the chain would stop
             c.node.create_subscription(Float64, "pong", on_pong, cqos.STATE_QOS)
             c.spin_until(lambda: pub.get_subscription_count() and c.node.count_publishers("pong"),
                          30.0, "echo process")
@@ -291,23 +311,18 @@ def measure_pingpong(domain, duration: float) -> dict:
                 pending[v] = time.monotonic_ns()
                 pub.publish(Float64(data=v))
                 c.spin_for(0.02)
-            # back to back, as a lockstep loop runs: the next ping leaves on the pong
-            n_hot = 2000
-            state = {"i": 0, "t": 0}
-
-            def on_hot(msg):
-                now = time.monotonic_ns()
-                if state["t"]:
-                    hot.append(now - state["t"])
-                state["i"] += 1
-                if state["i"] <= n_hot:
-                    state["t"] = time.monotonic_ns()
-                    pub.publish(Float64(data=-float(state["i"])))
-
-            c.node.create_subscription(Float64, "pong", on_hot, cqos.STATE_QOS)
             state["t"] = time.monotonic_ns()
             pub.publish(Float64(data=-0.5))
-            c.spin_until(lambda: state["i"] > n_hot, 60.0, "back-to-back ping-pong")
+            deadline = time.monotonic() + 60.0
+            while state["i"] <= n_hot:
+                seen = state["i"]
+                c.spin_for(0.1)
+                if state["i"] == seen and state["i"] <= n_hot:
+                    # no pong for 0.1 s (a ping lost): send it again, and do not time that round
+                    if time.monotonic() > deadline:
+                        raise TimeoutError("timed out after 60 s waiting for back-to-back ping-pong")
+                    state["t"] = 0
+                    pub.publish(Float64(data=-float(seen) - 0.5 * (seen == 0)))
     finally:
         echo.close()
     a = np.asarray(rtts, dtype=float) * 1e-9
