@@ -133,32 +133,18 @@ class LoopStats:
                physics_ns: Optional[int] = 0) -> None:
         """One tick: wake time, lateness, deadlines skipped, loop CPU time (of which physics, when
         measured: ``None`` leaves it out), sim time."""
-        size = self._size
         n = self._n_lat
-        self._lat[n % size] = lateness_ns
+        self._lat[n % self._size] = lateness_ns
         self._n_lat = n + 1
-        n = self._n_cpu
-        self._cpu[n % size] = cpu_ns
-        self._n_cpu = n + 1
-        if physics_ns is not None:
-            n = self._n_phys
-            self._phys[n % size] = physics_ns
-            self._n_phys = n + 1
-        last = self._last_wake
-        if last is not None:
-            n = self._n_per
-            self._per[n % size] = wake_ns - last
-            self._n_per = n + 1
-        self._last_wake = wake_ns
-        self.ticks += 1
+        self.record_untimed(cpu_ns, sim_ns, wake_ns, physics_ns)
         if missed:
             self.missed += missed
         if lateness_ns > self._half:
             self.late += 1
-        self._now = (wake_ns, sim_ns)
 
     def record_untimed(self, cpu_ns: int, sim_ns: int, wall_ns: int, physics_ns: Optional[int] = 0) -> None:
-        """One lockstep tick (no deadline): CPU time and simulated time only."""
+        """One tick without a deadline (lockstep), and the rest of :meth:`record`'s: CPU time, the period
+        since the last tick and simulated time."""
         size = self._size
         n = self._n_cpu
         self._cpu[n % size] = cpu_ns
