@@ -434,10 +434,23 @@ class SimulationNode(Node):
         if not ticks:
             return
         h_int, h_named, h_js, h_clock = self._pub_handles
-        if (h_int.get_subscription_count() or h_named.get_subscription_count()
-                or (h_clock is not None and h_clock.get_subscription_count())
-                or any(events for events, _tick in ticks)):
-            self._send_batch_all(ticks)
+        # the readers as the batch goes out, asked once
+        raw_int = h_int.publish_raw if h_int.get_subscription_count() else None
+        raw_named = h_named.publish_raw if h_named.get_subscription_count() else None
+        raw_clock = h_clock.publish_raw if h_clock is not None and h_clock.get_subscription_count() else None
+        if raw_int or raw_named or raw_clock or any(events for events, _tick in ticks):
+            with h_int, h_named, h_js, (h_clock if h_clock is not None else contextlib.nullcontext()):
+                raw_js = h_js.publish_raw
+                for events, tick in ticks:
+                    for ev in events:
+                        self._pub_phase.publish(conv.phase_msg(ev.after))
+                    if raw_int is not None:
+                        raw_int(tick.internal)
+                    if raw_named is not None:
+                        raw_named(tick.internal_named)
+                    if raw_clock is not None:
+                        raw_clock(tick.clock)
+                    raw_js(tick.joint_states)
         else:  # joint_states alone: hold only its handle (entering one costs about 0.6 us)
             with h_js:
                 raw_js = h_js.publish_raw
@@ -446,25 +459,6 @@ class SimulationNode(Node):
         self._last_publish_wall = time.monotonic_ns()
         if self.exit_after_engaged and self._stepper.done:
             self.finished.set()
-
-    def _send_batch_all(self, ticks) -> None:
-        """:meth:`_send_batch` with phase changes or volatile topics read."""
-        h_int, h_named, h_js, h_clock = self._pub_handles
-        with h_int, h_named, h_js, (h_clock if h_clock is not None else contextlib.nullcontext()):
-            raw_int = h_int.publish_raw if h_int.get_subscription_count() else None
-            raw_named = h_named.publish_raw if h_named.get_subscription_count() else None
-            raw_clock = h_clock.publish_raw if h_clock is not None and h_clock.get_subscription_count() else None
-            raw_js = h_js.publish_raw
-            for events, tick in ticks:
-                for ev in events:
-                    self._pub_phase.publish(conv.phase_msg(ev.after))
-                if raw_int is not None:
-                    raw_int(tick.internal)
-                if raw_named is not None:
-                    raw_named(tick.internal_named)
-                if raw_clock is not None:
-                    raw_clock(tick.clock)
-                raw_js(tick.joint_states)
 
     def _reset_stepper(self) -> str:
         """Apply current model parameters and go back to the initial state (tick 0).
