@@ -619,11 +619,7 @@ class Stepper:
         # the impact (the projection checked above is made again: the same numbers), its energy, and the
         # evaluation and event functions at the new state, in one compiled call; a system with lock rows
         # takes their constants at the state in the same call (PhaseSystem.at's)
-        m = view.m
-        buf = self._buffers.get(m)
-        if buf is None:
-            buf = self._buffers[m] = view.new_evaluation()
-        out, self._eval = buf
+        out, self._eval = self._buffer(view)
         g = self._g_buffers.get(spec.n)
         if g is None:
             g = self._g_buffers[spec.n] = np.empty(spec.n)
@@ -708,9 +704,7 @@ class Stepper:
         if o is None:
             row, acc, lam, phase_start, force, synchronized = self._final
             t, phase, q, qd, lambdas, cone_torque, cone_normal, chamfer, spline, drive, slip, fpower = row
-            s = self._sys  # the state and the system stay as they were at the end
-            effort = s.mass * acc + s.phi_q.T @ lam  # _effort's
-            effort[TH_S] += drive
+            effort = self._effort(drive, acc, lam)  # the system stays as it was at the end
             work = self.cone_friction_work
             o = self._outputs_final = StepOutputs(
                 t=t, phase=phase, phase_start=phase_start, q=q, qd=qd, effort=effort, shift_force=force,
@@ -720,10 +714,13 @@ class Stepper:
                 cone_temperature=ring_temperature(self.params, work))
         return o
 
-    def _effort(self, drive: float) -> np.ndarray:
-        # Q0 + W lam = M qdd + Phi_q^T lam: the applied forces with the contact-force friction
+    def _effort(self, drive: float, acc=None, lam=None) -> np.ndarray:
+        """The applied forces with the contact-force friction, from the evaluation ``acc``, ``lam``
+        (default: at the current state)."""
+        # Q0 + W lam = M qdd + Phi_q^T lam
         s = self._sys
-        acc, lam, _, _ = self._evaluation()
+        if acc is None:
+            acc, lam, _, _ = self._evaluation()
         effort = s.mass * acc + s.phi_q.T @ lam
         effort[TH_S] += drive
         return effort
@@ -780,16 +777,18 @@ class Stepper:
             kernel.evaluate_packed(float(self.t), self._q, self._v, self.force, s.fbuf, s.ibuf, out)
         return self._eval
 
-    def _buffer(self) -> tuple:
-        """The stepper's buffer for an evaluation of the current system, and its views (acc, lam, powers, aux).
+    def _buffer(self, system=None) -> tuple:
+        """The stepper's buffer for an evaluation of ``system`` (default: the current one), and its views
+        (acc, lam, powers, aux).
 
         One per number of rows, reused: an evaluation is read before the next one is made
         (``_eval`` always holds the latest), so there is no need for a new array each time.
         """
-        m = self._sys.m
+        system = self._sys if system is None else system
+        m = system.m
         buf = self._buffers.get(m)
         if buf is None:
-            buf = self._buffers[m] = self._sys.new_evaluation()
+            buf = self._buffers[m] = system.new_evaluation()
         return buf
 
     def observation(self, k: int = 0) -> Observation:
