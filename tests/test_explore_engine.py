@@ -99,7 +99,8 @@ def test_the_stand_in_worker_runs_batches_at_idle_priority_and_raises_their_erro
         stand_in.send("a", Interim.payload(run_batch, (batch,)))
         stand_in.send("b", Interim.payload(math.sqrt, (-1.0,)))
         item, (Y, span) = stand_in.receive()
-        assert item == "a" and span[0] == stand_in.pid and span[2] >= span[3] >= 0.0
+        # CPU within wall time, to the CPU clock's accounting (a few µs: a 1 µs excess once failed this)
+        assert item == "a" and span[0] == stand_in.pid and span[2] + 1e-4 >= span[3] >= 0.0
         assert Y.tobytes() == run_batch(batch).tobytes()
         assert os.sched_getscheduler(stand_in.pid) == os.SCHED_IDLE  # only CPU that nothing else wants
         with pytest.raises(ValueError, match="math domain error"):  # as it would be raised in process

@@ -102,9 +102,12 @@ def _apply(fn, items):
 def _timed(fn, *args):
     """``fn(*args)``, when it started (epoch s), the seconds it took, the CPU seconds of its thread and the
     process that ran it."""
+    # the wall interval encloses the CPU one, so the CPU seconds can exceed the wall seconds only by the
+    # kernel's accounting of the CPU clock, not by the order of the readings
     start, t0, c0 = time.time(), time.perf_counter(), time.thread_time()
     out = fn(*args)
-    return out, (os.getpid(), start, time.perf_counter() - t0, time.thread_time() - c0)
+    cpu = time.thread_time() - c0
+    return out, (os.getpid(), start, time.perf_counter() - t0, cpu)
 
 
 @dataclass
