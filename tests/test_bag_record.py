@@ -26,6 +26,7 @@ from synchro_msgs_py.bag.reader import open_bag
 from synchro_msgs_py.runs import run_of_frame_id
 import rclpy
 from rclpy.context import Context
+from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rcl_interfaces.srv import SetParameters
@@ -140,6 +141,9 @@ class OutsideController:
         return self.run
 
     def close(self) -> None:
+        # a reliable publisher destroyed takes the samples a lagging reader (the recorder) has
+        # not acknowledged with it
+        assert self.pub.wait_for_all_acked(Duration(seconds=30)), "the recorder did not get every command"
         self.ex.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         self.rclpy.try_shutdown(context=self.ctx)
@@ -150,6 +154,9 @@ def start_recorder(dom: Domain, out: Path, *args: str, node: NodeProcess | None 
         wait_until(lambda: re.search(r"mode \w+, ", node.output()) or not node.alive(), 120, "the node")
     rec = NodeProcess([sys.executable, "-m", "synchro_bag", "record", "-o", str(out), *args], dom.env())
     wait_until(lambda: "recording into" in rec.output() or not rec.alive(), 60, "the recorder to start")
+    if node is not None:  # before a controller makes the node start its first run
+        wait_until(lambda: "of the simulation node" in rec.output() or not rec.alive(), 60,
+                   "the recorder to match the node's states and run topic")
     assert rec.alive(), rec.output()
     return rec
 

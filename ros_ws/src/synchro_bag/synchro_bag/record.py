@@ -28,8 +28,9 @@ Used the way ``ros2 bag record`` is (there is no rosbag2 on PyPI)::
   begins at the send time (DDS source timestamp) of the ``run`` message N, which the node
   sends before any state of the run (or of its first state, if that comes first). Each
   topic has its own DDS reader, and readers run ahead or behind each other, so messages
-  are placed by send time: the bag of the run before stays open for
-  :data:`PREVIOUS_OPEN_S` s and takes whatever was sent before the boundary; the other
+  are placed by send time: the bag of a run before stays open for
+  :data:`PREVIOUS_OPEN_S` s after the next run began and takes whatever was sent in its
+  run's span (several stay open at once when runs are shorter than that); the other
   way round, every message waits :data:`PER_RUN_HOLD_S` s in the writer, so that one sent
   after the boundary that arrives before the boundary is known still goes into the new
   run's bag. Each bag's manifest holds the node's run number (``run_number``).
@@ -44,6 +45,7 @@ the OS error, the bag in progress is given up with its complete chunks
 """
 from __future__ import annotations
 
+import collections
 import re
 import signal
 import struct
@@ -81,6 +83,8 @@ PREVIOUS_OPEN_S = 2.0
 #: arrives before the run boundary is known (another topic's reader was behind) still
 #: goes into that run's bag
 PER_RUN_HOLD_S = 0.25
+#: seconds to look for a simulation node at the start (and for our subscriptions to match it)
+NODE_WAIT_S = 10.0
 #: on stop: take what DDS holds until nothing came for DRAIN_QUIET_S, at most DRAIN_MAX_S
 DRAIN_QUIET_S, DRAIN_MAX_S = 0.3, 5.0
 
@@ -255,7 +259,8 @@ class BagRecorder:
         self.run_number: int | None = None
         self.index = 0
         self.pending_reads = 0     # parameter reads asked for and not answered yet
-        self.previous_open_since: float | None = None  # --per-run: the run before's bag is open
+        #: --per-run: since when each bag of a run before is kept open (oldest first)
+        self.previous_open_since: collections.deque[float] = collections.deque()
         self.asked: set[int] = set()                  # runs whose parameters were asked for
         self.written: set[int] = set()                # runs whose parameters are in a bag
         self.sent_of: dict[int, int] = {}             # send time of each run's begin
@@ -302,7 +307,8 @@ class BagRecorder:
         """Close the bag in progress (a write error is kept in ``result.write_error``)."""
         if not self.rec.recording:
             return
-        self.close_previous()
+        while self.previous_open_since:
+            self.close_previous()
         try:
             summary = self.rec.stop_bag(interrupted=interrupted, reason=reason)
             self.result.messages += summary.message_count
@@ -348,7 +354,8 @@ class BagRecorder:
             return
         if n <= self.run_number or self.result.write_error is not None:
             return
-        self.close_previous()
+        # the bags before stay open (each for PREVIOUS_OPEN_S): a lagging reader may still
+        # hold messages of a run two or more boundaries back when runs are short
         self.index += 1
         self.run_number = n
         path = self.bag_dir()
@@ -360,14 +367,14 @@ class BagRecorder:
             self.result.write_error = exc
             return
         self.result.bags.append(path)
-        self.previous_open_since = time.monotonic()
+        self.previous_open_since.append(time.monotonic())
         self._write_parameters(n)
 
     def close_previous(self) -> None:
-        """Close the bag of the run before (it took the late messages sent before the boundary)."""
-        if self.previous_open_since is None:
+        """Close the oldest bag of a run before (it took the late messages sent in its span)."""
+        if not self.previous_open_since:
             return
-        self.previous_open_since = None
+        self.previous_open_since.popleft()
         try:
             summary = self.rec.close_previous(reason="the next run began")
             if summary is not None:
@@ -392,6 +399,10 @@ class BagRecorder:
                                   sent_ns=self.sent_of.get(number) if self.o.per_run else None)
 
     # ------------------------------------------------------------------ discovery
+    def node_matched(self) -> bool:
+        """Our subscriptions to the node's states and run topic have matched its publishers."""
+        return self.rec.publisher_count(self.js_topic) >= 1 and self.rec.publisher_count(self.run_topic) >= 1
+
     def discover(self) -> None:
         """Subscribe to the wanted topics now on the graph (types not installed are noted)."""
         known = {name for name, _t, _c in self.rec.topics}
@@ -434,8 +445,9 @@ def record(options: RecordOptions, *, stop: threading.Event | None = None,
     br = None
     try:
         br = BagRecorder(options, node, say=say)
-        # the node's parameters for the first manifest, if it is there already
-        deadline = time.monotonic() + 3.0
+        # the node's parameters for the first manifest, if it is there already (discovery of a
+        # running node can take one announcement period, 3 s, when the first ones were missed)
+        deadline = time.monotonic() + NODE_WAIT_S
         while not br.params.ready() and time.monotonic() < deadline and not stop.is_set():
             executor.spin_once(timeout_sec=0.05)
         if br.params.ready():
@@ -448,22 +460,25 @@ def record(options: RecordOptions, *, stop: threading.Event | None = None,
                 br.node_values = got[0]
         br.start()  # before our subscriptions match: the latched topics come at the match
         if br.params.ready():  # the node is there: let our subscriptions match its publishers
-            deadline = time.monotonic() + 3.0
-            while (br.rec.publisher_count(br.js_topic) < 1 and time.monotonic() < deadline
-                   and not stop.is_set()):
+            deadline = time.monotonic() + NODE_WAIT_S
+            while not br.node_matched() and time.monotonic() < deadline and not stop.is_set():
                 executor.spin_once(timeout_sec=0.05)
         say(f"synchro-bag: recording into {br.out} (Ctrl-C to stop)")
+        matched = False
         t0 = time.monotonic()
         next_look = 0.0
         while not stop.is_set():
             now = time.monotonic()
+            if not matched and br.node_matched():
+                matched = True
+                say(f"synchro-bag: matched {br.js_topic} and {br.run_topic} of the simulation node")
             if now >= next_look:
                 br.discover()
                 next_look = now + options.discovery_period_s
             if options.max_duration_s is not None and now - t0 >= options.max_duration_s:
                 reason["why"] = f"--max-duration {options.max_duration_s:g} s"
                 break
-            if br.previous_open_since is not None and now - br.previous_open_since > PREVIOUS_OPEN_S:
+            while br.previous_open_since and now - br.previous_open_since[0] > PREVIOUS_OPEN_S:
                 br.close_previous()
             if br.rec.write_error is not None or br.result.write_error is not None:
                 reason["why"] = "write error"

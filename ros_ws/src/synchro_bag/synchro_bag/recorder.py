@@ -401,7 +401,9 @@ class Recorder:
 
         DDS readers of different topics can be ahead or behind each other, so the current
         bag stays open: a message sent before ``boundary_ns`` that is still to come goes
-        there, everything else into the new bag, until :meth:`close_previous`.
+        there, everything else into the new bag, until :meth:`close_previous`. Bags kept
+        open this way stay open together (runs can be shorter than a lagging reader's
+        backlog): a message goes into the one whose span of send times holds it.
         """
         if not self._recording:
             raise RuntimeError("no bag is being recorded")
@@ -425,7 +427,7 @@ class Recorder:
         self._queue.put((_REBOUND, int(boundary_ns)))
 
     def close_previous(self, *, reason: str = "", timeout: float = 60.0) -> rb.BagSummary | None:
-        """Close the bag :meth:`rotate_bag` kept open (None when there is none)."""
+        """Close the oldest bag :meth:`rotate_bag` kept open (None when there is none)."""
         done = threading.Event()
         result: list = []
         self._queue.put((_CLOSE_PREV, reason, done, result))
@@ -437,8 +439,10 @@ class Recorder:
 
     def _writer_loop(self) -> None:
         bag: rb.BagWriter | None = None
-        prev: rb.BagWriter | None = None   # after rotate_bag: gets what was sent before
-        boundary = 0
+        start = -math.inf   # the send time the current bag begins at (rotate_bag's boundary)
+        # after rotate_bag: the bags before, still open for what was sent in their span,
+        # [begin send time, bag], oldest first; each ends where the next one begins
+        kept: list[list] = []
         specs: dict[str, rb.TopicMetadata] = {}   # channel of each topic, for the other bag
         last_flush = time.monotonic()
         dirty = False
@@ -446,9 +450,17 @@ class Recorder:
         hold = self.hold_s
         held: collections.deque = collections.deque()   # (arrival, message item), oldest first
 
+        def target_of(sent_ns: int) -> rb.BagWriter | None:
+            if not kept or sent_ns >= start:
+                return bag
+            for i in range(len(kept) - 1, 0, -1):
+                if sent_ns >= kept[i][0]:
+                    return kept[i][1]
+            return kept[0][1]   # sent before every boundary still known: the oldest open
+
         def write(item) -> None:
             nonlocal dirty
-            target = prev if prev is not None and item[4] < boundary else bag
+            target = target_of(item[4])
             try:
                 if target is None:
                     raise RuntimeError("no bag open")
@@ -487,31 +499,31 @@ class Recorder:
                     if bag is not None and item[1].name not in bag.topics:
                         self._add_topic(bag, item[1])
                 elif kind == _ROTATE:
-                    if prev is not None:
-                        self._close_quietly(prev, "")
-                    prev, bag, boundary = bag, item[1], item[2]
+                    kept.append([start, bag])
+                    bag, start = item[1], item[2]
                 elif kind == _REBOUND:
-                    boundary = min(boundary, item[1])
+                    start = min(start, item[1])
                 elif kind == _CLOSE_PREV:
                     _, reason, done, result = item
-                    if prev is not None:
-                        # what the bag before takes; a held message sent later may belong
-                        # to a run whose boundary is still to come
+                    if kept:
+                        oldest = kept[0][1]
+                        # what the oldest takes; a held message sent later may belong to a
+                        # later run, whose boundary may still be to come
                         later = collections.deque()
                         for entry in held:
-                            if entry[1][4] < boundary:
+                            if target_of(entry[1][4]) is oldest:
                                 write(entry[1])
                             else:
                                 later.append(entry)
                         held = later
                         try:
-                            result.append(prev.close(reason=reason, status=self._status_with_errors(None)))
+                            result.append(oldest.close(reason=reason, status=self._status_with_errors(None)))
                         except BaseException as exc:  # noqa: BLE001 - hand it to the caller
                             result.append(exc)
-                        prev = None
+                        del kept[0]
                     done.set()
                 elif kind == _META:
-                    target = prev if prev is not None and item[3] < boundary else bag
+                    target = target_of(item[3])
                     try:
                         if target is None:
                             raise RuntimeError("no bag open")
@@ -520,15 +532,15 @@ class Recorder:
                         if target is None or target.failed is None:
                             self._failed(target, f"metadata {item[1]}", exc)
                 elif kind == _OPEN:
-                    bag = item[1]
+                    bag, start = item[1], -math.inf
                     last_flush, dirty = now, False
                     self.dropped, self.errors, self.error_messages = 0, 0, []
                     self.write_error = None
                 elif kind == _CLOSE:
                     _, kw, late, done, result = item
-                    if prev is not None:
-                        self._close_quietly(prev, kw.get("reason", ""))
-                        prev = None
+                    for _start, older in kept:
+                        self._close_quietly(older, kw.get("reason", ""))
+                    kept.clear()
                     try:
                         if bag is None:
                             raise RuntimeError("no bag open")

@@ -37,6 +37,8 @@ class RunState:
     reset_wall_ns: int = field(default_factory=time.time_ns)
     #: an outside controller's commands as received: (DDS source timestamp ns, force N)
     received_commands: list[tuple[int, float]] = field(default_factory=list)
+    #: lockstep, outside controller: the force the node applied up to each of the first ticks
+    applied: list[float] = field(default_factory=list)
 
     def commands_since_reset(self) -> list[float]:
         """The outside controller's commands sent since this run's reset, in order."""

@@ -118,6 +118,12 @@ EXIT_WRITE_ERROR = 3
 #: how many times (its endpoints can be in our graph before the node has matched them).
 CONTROLLER_FIRST_ANSWER = 2.0
 CONTROLLER_RESETS = 3
+#: Seconds a finished run waits for the recorder to have every command and the last tick.
+SETTLE_TIMEOUT = 30.0
+
+#: Lockstep with an outside controller: the first ticks whose applied force is checked against
+#: the controller's answers (a reset again leaves answers to the states before it in flight).
+PAIRING_TICKS = 25
 
 
 class RunFailed(RuntimeError):
@@ -330,6 +336,8 @@ class CampaignRunner:
             return
         if run.profile is None:  # an outside controller answers
             run.last_tick_wall = time.monotonic()
+            if len(run.applied) <= PAIRING_TICKS:
+                run.applied.append(tick.value("shift_force_applied"))
             return
         if k % self.c.hold_ticks:
             return  # control_rate: only every hold_ticks-th state asks for a command
@@ -413,24 +421,37 @@ class CampaignRunner:
             stall = 10.0 if self.c.mode == "lockstep" else 5.0
             shown = 0
             retries = 0
+            paired = False  # the first ticks' applied forces are the controller's answers
             procs_checked = 0.0
             while not run.done and not self.stop.is_set():
                 self.tick_wait.spin_once(timeout_sec=0.05)
                 now = time.monotonic()
+                again = ""
                 if (ctrl is not None and self.c.mode == "lockstep" and run.started and trace.ticks == 1
-                        and not run.commands_since_reset() and now - reset_at > CONTROLLER_FIRST_ANSWER and retries < CONTROLLER_RESETS):
+                        and not run.commands_since_reset() and now - reset_at > CONTROLLER_FIRST_ANSWER
+                        and self._no_first_answer(run)):
                     # the command's endpoints were in our graph, not yet matched by the node's:
-                    # it missed tick 0. Start the run again (the bag holds both; they are told
-                    # apart by run number, see docs/interface.md)
+                    # it missed tick 0
+                    again = f"no answer to tick 0 from the controller command in {CONTROLLER_FIRST_ANSWER:g} s"
+                elif ctrl is not None and self.c.mode == "lockstep" and not paired and self._unpaired(run):
+                    # an answer to a state of before the reset (in flight across it) answered a
+                    # state of this run: every answer after it is a tick late
+                    again = "the node applied a controller answer to a state of before the reset"
+                if again:
+                    if retries >= CONTROLLER_RESETS:
+                        raise RunFailed(f"{again}, {retries + 1} times")
+                    # start the run again (the bag holds both; they are told apart by run
+                    # number, see docs/interface.md)
                     retries += 1
-                    self.log(f"{spec.name}: no answer to tick 0 from the controller command in "
-                             f"{CONTROLLER_FIRST_ANSWER:g} s; reset again ({retries}/{CONTROLLER_RESETS})")
+                    self.log(f"{spec.name}: {again}; reset again ({retries}/{CONTROLLER_RESETS})")
                     run.trace = trace = RunTrace(self.period_ns)
                     run.started = False
                     run.received_commands.clear()
+                    run.applied.clear()
                     reset_at = reset()
                     run.last_tick_wall = reset_at
                     continue
+                paired = paired or (ctrl is not None and self.c.mode == "lockstep" and self._paired(run))
                 if trace.ticks - shown >= 25 or run.done:
                     bar.update(trace.ticks - shown)
                     shown = trace.ticks
@@ -481,9 +502,11 @@ class CampaignRunner:
                     return False
                 n = rec.recorded(js_t)
                 return not lockstep or all(rec.recorded(t) == n for t in same_tick)
-            try:
-                self._spin_until(settled, 5.0, "the recorder to receive every command and "
-                                 "every message of the last tick", allow_stop=False)
+            try:  # returns once they are in: the deadline is for a loaded machine (an
+                # interrupted run's last tick may never be complete: no long wait then)
+                self._spin_until(settled, SETTLE_TIMEOUT if status == "complete" else 5.0,
+                                 "the recorder to receive every command and every message of "
+                                 "the last tick", allow_stop=False)
             except RunFailed as exc:
                 error = str(exc)
             if status != "interrupted":
@@ -520,6 +543,37 @@ class CampaignRunner:
             controller_stop=ctrl.stopped_by if ctrl is not None else "",
             controller_exit=ctrl.returncode if ctrl is not None else None)
         return self._close_bag(row, interrupted=interrupted, reason=reason)
+
+    def _no_first_answer(self, run: RunState) -> bool:
+        """Still only tick 0 and no answer to it once every message already delivered to us is
+        taken. The tick loop takes one message at a time: a runner kept off the CPU finds
+        the run's later states and commands waiting, and must not take it for a controller
+        that missed tick 0 (a reset then would land in the middle of a run that is going on)."""
+        while self.tick_wait.spin_once(timeout_sec=0.0):
+            if run.done or run.trace.ticks > 1 or run.commands_since_reset():
+                return False
+        return run.trace.ticks == 1 and not run.commands_since_reset()
+
+    def _pairing(self, run: RunState) -> bool | None:
+        """Lockstep, outside controller: whether the force the node applied over each of the
+        first :data:`PAIRING_TICKS` ticks (those the run has) is the controller's answer to the
+        state before, as the node clamps it; None until they are in."""
+        cmds = run.commands_since_reset()
+        hold = self.c.hold_ticks
+        n = min(PAIRING_TICKS, len(run.applied) - 1, len(cmds) * hold)
+        if n < min(PAIRING_TICKS, max(0, run.n_max - 1)) and not run.done:
+            return None
+        for j in range(1, n + 1):
+            c = cmds[(j - 1) // hold]
+            if math.isfinite(c) and c >= 0.0 and run.applied[j] != min(c, self._force_max):
+                return False
+        return True
+
+    def _paired(self, run: RunState) -> bool:
+        return self._pairing(run) is True
+
+    def _unpaired(self, run: RunState) -> bool:
+        return self._pairing(run) is False
 
     def _start_controller(self, ctrl: ControllerProcess) -> None:
         """Start the run's controller command; return once its shift_force publisher is matched."""
@@ -617,7 +671,7 @@ class CampaignRunner:
             return False
         steps.append(("node discovered", time.monotonic()))
         names = [s.name for s in PARAM_SPECS]
-        got = self._get_params(["mode", "publish_rate", "dt_max"] + names)
+        got = self._get_params(["mode", "publish_rate", "dt_max", "shift_force_max"] + names)
         steps.append(("node answered", time.monotonic()))
         if got.get("mode") != self.c.mode:
             raise CampaignError(f"the simulation node {self.sim_node} runs in mode "
@@ -627,6 +681,7 @@ class CampaignRunner:
                                 f"the campaign needs {self.c.publish_rate:g} Hz")
         self._base_params = {n: SPEC_BY_NAME[n].coerce(got[n]) for n in names}
         self._dt_max = float(got["dt_max"])  # replay needs the node's substep
+        self._force_max = float(got["shift_force_max"])  # the node clamps commands to it
         self._node_params = dict(self._base_params)
         if not self.connect and self.c.mode == "lockstep":
             self._take_arming_tick()

@@ -35,6 +35,7 @@ from synchro_msgs_py import qos as cqos
 from synchro_msgs_py import topics as ct
 from synchro_msgs_py.internal import INTERNAL_INDEX
 from synchro_msgs_py.phases import PHASE_LABELS, TERMINAL
+from synchro_msgs_py.runs import run_of_frame_id
 from synchro_msgs_py.side_channels import ResetReply, parse_reset_reply
 
 from .state_decode import StateDecoder
@@ -128,6 +129,8 @@ class SimClient:
         self._on_tick: Callable[[Tick], None] | None = None
         self._decoder = StateDecoder()
         self._latest: Tick | None = None
+        #: the newest run handed on: its joint_states frame_id, run number and send time
+        self._newest_run: tuple[str, int | None, int] = ("", None, 0)
         self._subs: list = []
 
     def _make_publisher(self):
@@ -264,9 +267,27 @@ class SimClient:
             raw_js, src_ns = jq.pop(seq)
             dec = self._decoder
             tick = Tick(dec.joint_state(raw_js), dec.internal(iq.pop(seq)), src_ns)
+            if self._older_run(tick):
+                continue
             self._latest = tick
             if self._on_tick is not None:
                 self._on_tick(tick)
+
+    def _older_run(self, tick: Tick) -> bool:
+        """A state of an earlier run than one handed on already, sent before it: DDS delivered
+        it late (a reliable repair after a late match can take seconds), after the node was
+        reset. It is never handed on: an answer to it would reach the node after the reset
+        and be taken as the answer to the new run's state. (A node started again numbers
+        its runs from 0, but sends later: its states are handed on.)"""
+        fid = tick.joint_states.header.frame_id
+        last_fid, last_run, last_src = self._newest_run
+        if fid == last_fid:
+            return False
+        run = run_of_frame_id(fid)
+        if run is not None and last_run is not None and run < last_run and tick.source_ns < last_src:
+            return True
+        self._newest_run = (fid, run, tick.source_ns)
+        return False
 
     def wait_for_state(self, pred: Callable[[Tick], bool] | None = None, timeout: float = 10.0,
                        what: str = "a state of the simulation node") -> Tick | None:

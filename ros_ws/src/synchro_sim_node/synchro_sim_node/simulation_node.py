@@ -714,7 +714,9 @@ class SimulationNode(Node):
         new states went out."""
         with self._lock:
             self._gaps.note(info.get("publication_sequence_number"))
-            if not self._armed:
+            if not self._armed or (info.get("source_timestamp") or 0) < self._run_wall_ns:
+                # before tick 0, or sent before this run's reset: an answer to a state of the
+                # run before (in flight across the reset), never one to this run's state
                 self._ignored += 1
                 return False
             c0 = time.thread_time_ns()
