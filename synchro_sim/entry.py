@@ -124,3 +124,27 @@ def enter(t, force, q, v, e, mass, fbuf, ibuf, ebuf, out, g):
             fired = r
             break
     return work - (ke_after - ke_before), fired
+
+
+@njit(cache=True)
+def enter_chamfer(t, force, q, v, e, mass, fbuf, ibuf, ebuf, out, g, pa, locks, relock, j, sense):
+    """:func:`enter` (``relock``: :func:`enter_relocked`'s) into a sub-phase that makes a chamfer contact (row
+    ``j``), if the bodies approach: when the impulse of the projection on row ``j``, times ``sense``, is tensile
+    (< 0), they part and nothing is entered (q, v, e, out and g stay as they were).
+
+    Returns (impact loss, first holding event row or -1, whether the lock rows' constants were the shared
+    system's, whether the contact opened, the chamfer row's constant c_j at the state).
+    """
+    same = True
+    if relock:
+        same = _relock(fbuf, ibuf, pa, locks, q)
+    pa_, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S = _unpack(fbuf, ibuf)
+    m = lg.shape[0]
+    cj = c[j]
+    # the projection on copies of the state: the impulse it takes (PhaseSystem.project's)
+    imp = np.empty(m)
+    project(t, q.copy(), v.copy(), pa_, G, phi, c, S, imp, np.empty(2 * m))
+    if sense * imp[j] < 0.0:
+        return 0.0, -1, same, True, cj
+    loss, fired = enter(t, force, q, v, e, mass, fbuf, ibuf, ebuf, out, g)
+    return loss, fired, same, False, cj

@@ -62,6 +62,14 @@ LAYOUT_FILM_STEP_PHASES = {"generic": _FILM_STEP_PHASES, "modified": frozenset({
 #: Substeps per driveline vibration period at least (RK4 resolves the sine). 40 keeps the
 #: energy ledger closed to 1e-6 of its largest term at 100 Hz up to 60 rad/s (20 left 1.6e-5).
 _SUBSTEPS_PER_VIBRATION = 40
+#: What a transition does, by its target (Stepper._transition): the detent gives or holds (1f), the cone
+#: sticks, slips, opens or closes in the same sub-phase, a change within 3a, a chamfer contact made, opened or
+#: reversed in the same sub-phase; any other target is a change of sub-phase (a PhaseEvent).
+_DETENT, _CONE, _WITHIN_3A, _CONTACT, _PHASE_CHANGE = range(5)
+_TRANSITION_KIND = {"detent-slide": _DETENT, "detent-hold": _DETENT,
+                    **dict.fromkeys(("slip+", "slip-", "stick", "cone-open", "cone-close"), _CONE),
+                    "pass": _WITHIN_3A, "unalign": _WITHIN_3A,
+                    **dict.fromkeys(("hold", "toggle", "reverse"), _CONTACT)}
 _CONE_ENERGY_INDEX = tuple(ENERGY_TERMS.index(k) for k in CONE_ENERGY_TERMS)
 _N_SLOTS = len(CONSTRAINTS)
 
@@ -209,6 +217,8 @@ class Stepper:
             self.params = params
         p = self.params
         self._sin_cone = math.sin(p.cone_angle)
+        self._modified = p.modified
+        self._direction = float(p.shift_direction)
         self._buffers: dict[int, tuple] = {}  # evaluation buffers by number of rows (see _buffer)
         self._g_buffers: dict[int, np.ndarray] = {}  # event values by number of rows (see _enter)
         _, w_s0, _ = prescribed_sleeve(p, 0.0)
@@ -420,13 +430,16 @@ class Stepper:
         if fired is not None and fired < 0:  # the entry found none
             return
         for _ in range(4 * len(PHASES)):
-            if self.done:
+            if self.phase in TERMINAL:
                 return
             if fired is None:
-                fired = next((r for r, g in enumerate(self._g.tolist()) if g >= 0.0), -1)
-            if fired < 0:
-                return
-            target, reason = self._event_table()[fired]
+                for r, g in enumerate(self._g.tolist()):
+                    if g >= 0.0:
+                        fired = r
+                        break
+                else:
+                    return
+            target, reason = self._spec.table[fired]
             self._transition(target, reason)
             fired = None
         raise RuntimeError("phase transitions did not settle")  # pragma: no cover
@@ -442,9 +455,8 @@ class Stepper:
         self._detent_u = travel
 
     def _transition(self, target: str, reason: str) -> None:
-        p = self.params
-        before = self.phase
-        if target in ("detent-slide", "detent-hold"):
+        kind = _TRANSITION_KIND.get(target, _PHASE_CHANGE)
+        if kind == _DETENT:
             # the detent gives way (the force it passes reached its override force) or holds the sleeve
             # again where it stopped on the flank (docs/model.md, I-21); 1f either way
             if target == "detent-slide":
@@ -453,17 +465,21 @@ class Stepper:
                     self.t_detent_override = self.t
                 self._variant = "override"
             else:
-                self._end_detent_slide(min(max(self._detent_travel_now(), 0.0), p.detent_travel))
+                self._end_detent_slide(min(max(self._detent_travel_now(), 0.0), self.params.detent_travel))
                 self._variant = ""
-            self._immediate(self._enter("1f", variant=self._variant, approaching=False))
+            fired = self._enter("1f", variant=self._variant, approaching=False)
+            if fired >= 0:
+                self._immediate(fired)
             return
         if self._detent_slide_from is not None:
             # the override ends: seated (1f -> 2), or the cone sticks or the blocker clashes with the detent
             # part-way (it then stays where it is)
+            travel = self.params.detent_travel
             seated = target == "detent-seat"
-            self._end_detent_slide(p.detent_travel if seated else min(self._detent_travel_now(), p.detent_travel))
-            target = "2" if seated else target
-        if target in ("slip+", "slip-", "stick", "cone-open", "cone-close"):
+            self._end_detent_slide(travel if seated else min(self._detent_travel_now(), travel))
+            if seated:
+                target, kind = "2", _PHASE_CHANGE
+        if kind == _CONE:
             # the cone breaks loose (in the sense of the torque it could not hold), sticks again,
             # or the ring separates from the sleeve's cone and meets it again
             if target == "stick":
@@ -472,58 +488,70 @@ class Stepper:
             elif target == "cone-close":
                 dw = self._cone_slip()
                 self._cone_state = "slipping"
-                self._cone_sign = math.copysign(1.0, dw) if dw != 0.0 else float(p.shift_direction)
+                self._cone_sign = math.copysign(1.0, dw) if dw != 0.0 else self._direction
             else:
-                self._cone_state = "open" if target == "cone-open" else "slipping"
-                if target != "cone-open":
+                if target == "cone-open":
+                    self._cone_state = "open"
+                else:
+                    self._cone_state = "slipping"
                     self._cone_sign = 1.0 if target == "slip+" else -1.0
                 self.stick_log.slip(self.t)
                 if self.phase == "2":  # stuck on the blocked ring: main synchronization slips again
                     self._variant = ""
-            self._immediate(self._enter(self.phase, variant=self._variant, approaching=False))
+            fired = self._enter(self.phase, variant=self._variant, approaching=False)
+            if fired >= 0:
+                self._immediate(fired)
             return
-        if target in ("pass", "unalign") or (before == "3a" and target == "3b" and self._teeth_aligned()):
+        before = self.phase
+        if kind == _WITHIN_3A or (target == "3b" and before == "3a" and self._teeth_aligned()):
             # within 3a: the ring's chamfers have passed the gear's (Table 1 keeps phase 3a until the
             # engaging teeth meet), the sleeve backed off the engaging teeth, or the sleeve teeth are
             # in line with the gear's tooth gaps: no chamfer contact, no second bump
             if target == "pass":
                 self.stick_log.ring_passed(self.t)
-                if p.modified:  # the sleeve has passed the ring: nothing presses the ring onto the cone
+                if self._modified:  # the sleeve has passed the ring: nothing presses the ring onto the cone
                     self._cone_state = "unloaded"
             self._variant = "aligned" if target == "3b" else "passed"
-            self._immediate(self._enter("3a", variant=self._variant, approaching=False))
+            fired = self._enter("3a", variant=self._variant, approaching=False)
+            if fired >= 0:
+                self._immediate(fired)
             return
-        if target in ("hold", "toggle", "reverse"):
+        if kind == _CONTACT:
             if target == "reverse":
                 self._slide = -self._slide
+                fired = self._enter(self.phase, variant=self._variant, approaching=False)
             else:
-                self._variant = "held" if target == "hold" else ("" if self._variant == "open" else "open")
-            fired = self._enter(self.phase, variant=self._variant, approaching=target != "reverse")
-            self.contact_changes += target == "toggle"
-            self._immediate(fired)
+                if target == "toggle":
+                    self._variant = "" if self._variant == "open" else "open"
+                    self.contact_changes += 1
+                else:
+                    self._variant = "held"
+                fired = self._enter(self.phase, variant=self._variant)
+            if fired >= 0:
+                self._immediate(fired)
             return
         variant_after = ""
         if target == "back":  # the sleeve backed off the engaging teeth: 3a, with the ring already passed
             target, variant_after = "3a", "passed"
-        reblock_stuck = (before == "3a" and target == "2" and self._cone_state == "stuck"
-                         and abs(self._cone_slip()) < _STUCK_REBLOCK_SLIP)
-        if reblock_stuck:
-            # pushed back onto the index with the cone stuck: the stuck cone now carries the gear
-            # through the index until the index torque wins again or the cone breaks loose
-            variant_after = "stuck"
-        slip = self._v[TH_S] - self._v[TH_G]
-        if before == "2" and target == "3a":
+        elif target == "2" and before == "3a":
+            self.reblocks += 1
+            if self._cone_state == "stuck" and abs(self._cone_slip()) < _STUCK_REBLOCK_SLIP:
+                # pushed back onto the index with the cone stuck: the stuck cone now carries the gear
+                # through the index until the index torque wins again or the cone breaks loose
+                variant_after = "stuck"
+            else:
+                self.stick_log.slip(self.t)
+        elif target == "3a" and before == "2":
             self._cone_state = "stuck"
             self.stick_log.stick(self.t)  # the slip reached zero in dry contact: the cone sticks
-        if before == "3a" and target == "2":
-            self.reblocks += 1
-            if not reblock_stuck:
-                self.stick_log.slip(self.t)
-        if target == "4" and abs(slip) > p.engagement_slip_max:
-            # the engaging teeth would mesh with slip: they clash (ratchet) instead
-            target, reason = CLASH, f"engaging teeth meet with slip {slip:.3g} rad/s > engagement_slip_max"
-        if target == CLASH:
-            self.clash = Clash(self.t, slip)
+        elif target == "4" or target == CLASH:
+            v = self._v
+            slip = v[TH_S] - v[TH_G]
+            if target == "4" and abs(slip) > self.params.engagement_slip_max:
+                # the engaging teeth would mesh with slip: they clash (ratchet) instead
+                target, reason = CLASH, f"engaging teeth meet with slip {slip:.3g} rad/s > engagement_slip_max"
+            if target == CLASH:
+                self.clash = Clash(self.t, slip)
         event = phase_event(self.t, before, target, reason)
         self.events.append(event)
         self._pending.append(event)
@@ -544,7 +572,9 @@ class Stepper:
         self.phase = target
         self.phase_start = self.t
         self._variant = variant_after
-        self._immediate(self._enter(target, variant=self._variant))
+        fired = self._enter(target, variant=variant_after)
+        if fired >= 0:
+            self._immediate(fired)
 
     def _teeth_aligned(self) -> bool:
         """At engaging-teeth contact: the relative tooth phase, the flank it meets, or alignment with a gap.
@@ -578,51 +608,53 @@ class Stepper:
         ``approaching``: a chamfer contact is being made (check that it is
         compressive); False when only its sliding direction changes.
         """
-        p = self.params
+        modified = self._modified
         cone = self._cone_state if phase in STICK_PHASES else ""
         v = self._v
-        dw = float(v[TH_R] - v[TH_G]) if p.modified else float(v[TH_S] - v[TH_R])  # _cone_slip()
+        dw = v.item(TH_R) - v.item(TH_G) if modified else v.item(TH_S) - v.item(TH_R)  # _cone_slip()
         if cone == "slipping" or (phase == "2" and abs(dw) < _STUCK_REBLOCK_SLIP):
             # a slipping stick phase, or main synchronization right after a breakaway or a stuck reblock:
             # the sense is the one the torque gives, not the round-off of a zero slip
             slip_sign = self._cone_sign
         else:
-            slip_sign = math.copysign(1.0, dw) if dw != 0.0 else float(p.shift_direction)
+            slip_sign = math.copysign(1.0, dw) if dw != 0.0 else self._direction
             self._cone_sign = slip_sign
-        chamfer = phase in ("3a", "3b") and not variant
+        chamfer = not variant and (phase == "3a" or phase == "3b")
         if chamfer and approaching:
-            pusher = X_R if phase == "3a" and not p.modified else X_S
-            self._slide = -1.0 if v[pusher] < 0.0 else 1.0
-        view, spec, j, a = self._entry(phase, variant, slip_sign, cone)
-        if chamfer and approaching and not (p.modified and phase == "3a" and self.phase_start == self.t
-                                            and self.events and self.events[-1].before == "2"):
-            # a contact only closes if the bodies approach: a tensile impulse means they part (in the
-            # modified layout the sleeve arrives in 3a already pressed on the ring chamfers: phase 2's
-            # blocking contact carries on, whatever the round-off of the impulse at the stick)
-            s = view.at(self._q)
-            self._chamfer_row = (a, float(s.c[j]))  # the chamfer surface, for detecting re-contact
-            chamfer = False  # its row is taken
-            imp = s.project(self.t, self._q, v)[2]
-            sense = p.shift_direction * (self._flank if phase == "3b" else 1.0)
-            if sense * imp[j] < 0.0:
+            pusher = X_R if phase == "3a" and not modified else X_S
+            self._slide = -1.0 if v.item(pusher) < 0.0 else 1.0
+            view, spec, j, a = self._entry(phase, variant, slip_sign, cone)
+            if not (modified and phase == "3a" and self.phase_start == self.t
+                    and self.events and self.events[-1].before == "2"):
+                # a contact only closes if the bodies approach: a tensile impulse means they part (in the
+                # modified layout the sleeve arrives in 3a already pressed on the ring chamfers: phase 2's
+                # blocking contact carries on, whatever the round-off of the impulse at the stick). The
+                # check and the entry are one compiled call (entry.enter_chamfer)
+                fired = self._enter_chamfer(view, spec, j, a, self._direction * (self._flank if phase == "3b" else 1.0))
+                if fired is not None:
+                    return fired
                 self._variant = variant = "open"
-                view, spec, _, _ = self._entry(phase, variant, slip_sign, cone)
+                chamfer = False  # its row is taken
+        view, spec, j, a = self._entry(phase, variant, slip_sign, cone)
         if spec is None:  # the open variant: its rows depend on where the chamfer contact opened
             key = (phase, variant, view.names, self._slide, cone, slip_sign, self._flank, self._detent_u,
                    (self._chamfer_row[0].tobytes(), self._chamfer_row[1]))
             spec = self._specs.get(key)
             if spec is None:
-                spec = self._specs[key] = EventSpec(p, phase, variant, view.names, self._chamfer_row,
+                spec = self._specs[key] = EventSpec(self.params, phase, variant, view.names, self._chamfer_row,
                                                     self._slide, cone=cone, cone_slip_sign=slip_sign,
                                                     flank=self._flank, detent_travel=self._detent_u)
         self._spec = spec
-        # the impact (the projection checked above is made again: the same numbers), its energy, and the
-        # evaluation and event functions at the new state, in one compiled call; a system with lock rows
-        # takes their constants at the state in the same call (PhaseSystem.at's)
-        out, self._eval = self._buffer(view)
-        g = self._g_buffers.get(spec.n)
+        # the impact, its energy, and the evaluation and event functions at the new state, in one compiled
+        # call; a system with lock rows takes their constants at the state in the same call (PhaseSystem.at's)
+        buf = self._buffers.get(view.m)
+        if buf is None:
+            buf = self._buffer(view)
+        out, self._eval = buf
+        n = spec.n
+        g = self._g_buffers.get(n)
         if g is None:
-            g = self._g_buffers[spec.n] = np.empty(spec.n)
+            g = self._g_buffers[n] = np.empty(n)
         if type(view) is LockView:
             base = view.base
             fbuf = base.fbuf.copy()
@@ -639,6 +671,34 @@ class Stepper:
         self.impact_loss += loss
         self._g = g
         self._rule = None  # the sub-phase (variant) may have changed: its substep rule is looked up again
+        return fired
+
+    def _enter_chamfer(self, view, spec, j: int, a, sense: float) -> int | None:
+        """:meth:`_enter`'s entry into a chamfer contact (row ``j``, coefficients ``a``) that closes only if the
+        bodies approach: the impulse on it, times ``sense``, is compressive.
+
+        Returns the first event row that already holds (-1: none), or None when the contact opens (then
+        nothing but ``_chamfer_row`` has changed: the caller enters the open variant).
+        """
+        out, ev = self._buffer(view)
+        g = self._g_buffers.get(spec.n)
+        if g is None:
+            g = self._g_buffers[spec.n] = np.empty(spec.n)
+        locked = type(view) is LockView
+        s = view.base if locked else view.at(self._q)
+        fbuf = s.fbuf.copy() if locked else s.fbuf
+        loss, fired, same, opened, cj = entry.enter_chamfer(
+            self.t, self.force, self._q, self._v, self._e, s.mass, fbuf, s.ibuf, spec.ebuf, out, g,
+            view.pa if locked else s.pa, s.lock_rows, locked, j, sense)
+        self._chamfer_row = (a, cj)  # the chamfer surface, for detecting re-contact
+        if opened:
+            return None
+        self._spec = spec
+        self._eval = ev
+        self._sys = view.settle(fbuf, same) if locked else s
+        self.impact_loss += loss
+        self._g = g
+        self._rule = None
         return fired
 
     def _entry(self, phase: str, variant: str, slip_sign: float, cone: str) -> tuple:
