@@ -635,7 +635,8 @@ class Stepper:
                     return fired
                 self._variant = variant = "open"
                 chamfer = False  # its row is taken
-        view, spec, j, a = self._entry(phase, variant, slip_sign, cone)
+        found = self._run.entries.get((phase, variant, slip_sign, self._slide, cone, self._flank, self._detent_u))
+        view, spec, j, a = found if found is not None else self._entry(phase, variant, slip_sign, cone)
         if spec is None:  # the open variant: its rows depend on where the chamfer contact opened
             key = (phase, variant, view.names, self._slide, cone, slip_sign, self._flank, self._detent_u,
                    (self._chamfer_row[0].tobytes(), self._chamfer_row[1]))
@@ -667,7 +668,7 @@ class Stepper:
                                       spec.ebuf, out, g)
         self._sys = s
         if chamfer:  # the chamfer surface, for detecting re-contact after it opens
-            self._chamfer_row = (a, float(s.c[j]))
+            self._chamfer_row = (a, s.c.item(j))
         self.impact_loss += loss
         self._g = g
         self._rule = None  # the sub-phase (variant) may have changed: its substep rule is looked up again
@@ -708,7 +709,7 @@ class Stepper:
         the open variant of a chamfer contact, whose rows depend on where it opened; the chamfer row's
         index and coefficients, where there is one)
         """
-        key = (phase, variant, slip_sign, self._slide, cone, self._flank, self._detent_u)
+        key = (phase, variant, slip_sign, self._slide, cone, self._flank, self._detent_u)  # (_enter's look-up too)
         run = self._run
         found = run.entries.get(key)
         if found is not None:
