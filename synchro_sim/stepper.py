@@ -735,8 +735,10 @@ class Stepper:
                 spec = self._specs[spec_key] = EventSpec(p, phase, variant, names, None, slide, cone=blocked,
                                                          cone_slip_sign=slip_sign, flank=flank,
                                                          detent_travel=travel)
-        run.share_entry(key, spec, j, a)
-        found = run.entries[key] = (view, spec, j, a)
+        # this run enters it as later runs do: a system with lock rows as a LockView (entry.enter_relocked
+        # takes their constants at the state, in the entry's compiled call)
+        shared = run.share_entry(key, spec, j, a)
+        found = run.entries[key] = (run.entry_view(shared[0]), *shared[1:])
         return found
 
     # ---------------------------------------------------------------- outputs
