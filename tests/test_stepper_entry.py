@@ -105,6 +105,63 @@ def test_relocked_entry_is_at_for_run(phase, variant):
         assert got.at(q + 1e-3).fbuf.tobytes() == expect.at(q + 1e-3).fbuf.tobytes()
 
 
+@pytest.mark.parametrize("phase, name", [("3a", "chamfer"), ("3b", "engaging_chamfer")])
+def test_chamfer_entry_is_the_approach_check_and_the_entry(phase, name):
+    """entry.enter_chamfer: the projection's impulse on the chamfer row decides (as PhaseSystem.at and
+    project give it) whether the contact closes; if it does, the entry is enter_relocked's (or enter's for
+    a system without lock rows) bit for bit, if it opens nothing but the returned constant is made."""
+    base_p = Params()
+    run_p = base_p.replace(vibration_amplitude=5.0, vibration_phase=1.1)
+    q0 = np.array([1e-3, 0.2, 2e-4, -0.05, 0.3])
+    rng = np.random.default_rng(4)
+    n_open = n_closed = 0
+    for cone in ("stuck", "slipping"):
+        base = PhaseSystem(base_p, phase, q0, cone_state=cone, flank=-1.0)
+        j = base.names.index(name)
+        run = RunSystems(run_p, SystemSet())
+        view = run.entry_view(base)
+        locked = isinstance(view, LockView)
+        spec = EventSpec(base_p, phase, "", base.names, cone=cone, flank=-1.0)
+        for sense in (1.0, -1.0):
+            for _ in range(8):
+                q = q0 + rng.normal(size=5) * [1e-4, 3.0, 1e-4, 3.0, 3.0]
+                v = np.array([0.01, 104.7, 0.0, 80.0, 60.0]) + rng.normal(size=5) * [0.05, 1.0, 0.05, 5.0, 5.0]
+                e = rng.normal(size=9)
+                s = view.at(q)
+                imp = s.project(0.1, q, v)[2]
+                opens = sense * imp[j] < 0.0
+                # the reference: the separate entry of the same system, on copies
+                q_ref, v_ref, e_ref = q.copy(), v.copy(), e.copy()
+                out_ref, g_ref = np.full(17 + base.m, np.nan), np.full(spec.n, np.nan)
+                fbuf_ref = base.fbuf.copy() if locked else s.fbuf
+                if locked:
+                    ref = entry.enter_relocked(0.1, 100.0, q_ref, v_ref, e_ref, base.mass, fbuf_ref, base.ibuf,
+                                               spec.ebuf, out_ref, g_ref, view.pa, base.lock_rows)
+                else:
+                    ref = entry.enter(0.1, 100.0, q_ref, v_ref, e_ref, s.mass, s.fbuf, s.ibuf, spec.ebuf,
+                                      out_ref, g_ref)
+                out, g = np.full(17 + base.m, np.nan), np.full(spec.n, np.nan)
+                q_got, v_got, e_got = q.copy(), v.copy(), e.copy()
+                fbuf = base.fbuf.copy() if locked else s.fbuf
+                pa = view.pa if locked else s.pa
+                loss, fired, same, opened, cj = entry.enter_chamfer(
+                    0.1, 100.0, q_got, v_got, e_got, s.mass, fbuf, s.ibuf, spec.ebuf, out, g, pa, s.lock_rows,
+                    locked, j, sense)
+                assert opened == opens
+                assert cj == s.c.item(j)
+                assert fbuf.tobytes() == s.fbuf.tobytes()  # this run's pa and the lock constants at q
+                if opens:
+                    n_open += 1
+                    assert q_got.tobytes() == q.tobytes() and v_got.tobytes() == v.tobytes()
+                    assert e_got.tobytes() == e.tobytes() and np.isnan(out).all() and np.isnan(g).all()
+                else:
+                    n_closed += 1
+                    assert (loss, fired) == ref[:2] and (not locked or same == ref[2])
+                    for got, want in ((q_got, q_ref), (v_got, v_ref), (e_got, e_ref), (out, out_ref), (g, g_ref)):
+                        assert got.tobytes() == want.tobytes()
+    assert n_open and n_closed
+
+
 def test_phase_event_is_a_phase_event():
     made = phase_event(0.25, "2", "3a", "slip = 0")
     assert type(made) is PhaseEvent
