@@ -70,6 +70,8 @@ _TRANSITION_KIND = {"detent-slide": _DETENT, "detent-hold": _DETENT,
                     **dict.fromkeys(("slip+", "slip-", "stick", "cone-open", "cone-close"), _CONE),
                     "pass": _WITHIN_3A, "unalign": _WITHIN_3A,
                     **dict.fromkeys(("hold", "toggle", "reverse"), _CONTACT)}
+#: Transitions fired at one instant, one after another, before the stepper gives up (they do not settle).
+_MAX_CHAIN = 4 * len(PHASES)
 _CONE_ENERGY_INDEX = tuple(ENERGY_TERMS.index(k) for k in CONE_ENERGY_TERMS)
 _N_SLOTS = len(CONSTRAINTS)
 
@@ -267,6 +269,7 @@ class Stepper:
         self._eval = None  # evaluation at the current state and force, when known
         self._g = self._event_values()
         self._pending: list[PhaseEvent] = []
+        self._chain = 0  # transitions in the chain being fired (_immediate)
 
     @property
     def t_sync(self) -> float | None:
@@ -426,23 +429,28 @@ class Stepper:
         """Fire events that already hold (zero-duration phases, force events).
 
         ``fired``: the first row of ``_g`` that holds (-1: none), when the caller knows it.
+        The transition it fires settles the new sub-phase in turn (each entry reports the
+        row that holds at once), so one call fires one chain of transitions.
         """
-        if fired is not None and fired < 0:  # the entry found none
-            return
-        for _ in range(4 * len(PHASES)):
-            if self.phase in TERMINAL:
+        if fired is None:
+            for r, g in enumerate(self._g.tolist()):
+                if g >= 0.0:
+                    fired = r
+                    break
+            else:
                 return
-            if fired is None:
-                for r, g in enumerate(self._g.tolist()):
-                    if g >= 0.0:
-                        fired = r
-                        break
-                else:
-                    return
+        elif fired < 0:  # the entry found none
+            return
+        if self.phase in TERMINAL:
+            return
+        self._chain += 1
+        try:
+            if self._chain > _MAX_CHAIN:
+                raise RuntimeError("phase transitions did not settle")
             target, reason = self._spec.table[fired]
             self._transition(target, reason)
-            fired = None
-        raise RuntimeError("phase transitions did not settle")  # pragma: no cover
+        finally:
+            self._chain -= 1
 
     def _detent_travel_now(self) -> float:
         """u = x_s - x_r - d_alpha: how far the sleeve has passed its cone carrier, m."""
