@@ -9,6 +9,10 @@ close), and as separate calls from Python (two kinetic energies, the
 projection, the evaluation, the event scan) each entry cost more than the
 compiled ticks between two of them. :func:`enter` does it in one call, with
 the same operations as those calls, so the numbers are the same bit for bit.
+:func:`enter_relocked` first takes a shared system's lock-row constants at the
+state, and :func:`enter_chamfer` first checks that a chamfer contact being
+made is compressive (the impulse of the projection on its row), entering only
+if it is (else the stepper enters the contact's open variant).
 
 The kinetic energy is summed as numpy's ``mass @ (v * v)`` is through
 OpenBLAS's ddot on a CPU with fused multiply-add (a sequence of fma from
