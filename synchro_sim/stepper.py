@@ -631,7 +631,9 @@ class Stepper:
         if chamfer and approaching:
             pusher = X_R if phase == "3a" and not modified else X_S
             self._slide = -1.0 if v.item(pusher) < 0.0 else 1.0
-            view, spec, j, a = self._entry(phase, variant, slip_sign, cone)
+            key = (phase, variant, slip_sign, self._slide, cone, self._flank, self._detent_u)  # (_entry's key)
+            found = self._run.entries.get(key)
+            view, spec, j, a = found if found is not None else self._entry(phase, variant, slip_sign, cone, key)
             if not (modified and phase == "3a" and self.phase_start == self.t
                     and self.events and self.events[-1].before == "2"):
                 # a contact only closes if the bodies approach: a tensile impulse means they part (in the
@@ -643,8 +645,9 @@ class Stepper:
                     return fired
                 self._variant = variant = "open"
                 chamfer = False  # its row is taken
-        found = self._run.entries.get((phase, variant, slip_sign, self._slide, cone, self._flank, self._detent_u))
-        view, spec, j, a = found if found is not None else self._entry(phase, variant, slip_sign, cone)
+        key = (phase, variant, slip_sign, self._slide, cone, self._flank, self._detent_u)  # (_entry's key)
+        found = self._run.entries.get(key)
+        view, spec, j, a = found if found is not None else self._entry(phase, variant, slip_sign, cone, key)
         if spec is None:  # the open variant: its rows depend on where the chamfer contact opened
             key = (phase, variant, view.names, self._slide, cone, slip_sign, self._flank, self._detent_u,
                    (self._chamfer_row[0].tobytes(), self._chamfer_row[1]))
@@ -710,18 +713,20 @@ class Stepper:
         self._rule = None
         return fired
 
-    def _entry(self, phase: str, variant: str, slip_sign: float, cone: str) -> tuple:
+    def _entry(self, phase: str, variant: str, slip_sign: float, cone: str, key: tuple | None = None) -> tuple:
         """What entering a sub-phase variant takes that depends only on discrete state, looked up once per run.
 
         (the system for this run, before its lock rows are taken at the state; the event rows, None for
         the open variant of a chamfer contact, whose rows depend on where it opened; the chamfer row's
-        index and coefficients, where there is one)
+        index and coefficients, where there is one). ``key``: the look-up's key, when the caller has
+        already missed it in this run's entries.
         """
-        key = (phase, variant, slip_sign, self._slide, cone, self._flank, self._detent_u)  # (_enter's look-up too)
         run = self._run
-        found = run.entries.get(key)
-        if found is not None:
-            return found
+        if key is None:
+            key = (phase, variant, slip_sign, self._slide, cone, self._flank, self._detent_u)
+            found = run.entries.get(key)
+            if found is not None:
+                return found
         shared = run.shared_entries.get(key)
         if shared is not None:  # assembled by an earlier run: this run's view of its system
             found = run.entries[key] = (run.entry_view(shared[0]), *shared[1:])
