@@ -786,7 +786,8 @@ def drive_scratch(ne: int, m: int) -> int:
 
 
 @njit(cache=True, _nrt=False)
-def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, rule, tab, rec, work):
+def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, rule, tab, rec, work, phase_start, n_max,
+                force_dep, phase_class, valid):
     """Run control ticks of one sub-phase under an encoded open-loop profile.
 
     State in and out: ``fs`` (floats, FS_*; the profile's settings from
@@ -808,11 +809,27 @@ def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, rule, tab, rec
     + ne entries: the call allocates nothing and counts no references (a
     call from Python costs about a microsecond more with them).
 
-    Returns DRIVE_TICKS_DONE (ist[IS_N_MAX] ticks), DRIVE_EVENT (ist[IS_FIRED]:
-    the event row, or -2 when an event holds at once under a new force; the
-    tick, which ends at fs[FS_T_TARGET], is then unfinished) or DRIVE_FULL (no
-    room in ``rec``).
+    The stretch's sub-phase settings come as arguments (the caller knows them
+    as Python numbers; writing them into ``fs`` and ``ist`` from Python cost
+    more than the call): the sub-phase's start time, the tick count to stop at,
+    whether its events depend on the force, its class for the profile
+    (profiles.phase_class) and whether ``out`` holds the evaluation at the
+    current state. They are stored at FS_PHASE_START, IS_N_MAX, IS_FORCE_DEP,
+    IS_PHASE_CLASS and IS_VALID as before.
+
+    Returns (status, t, force, t_target, k, nrec, fired, valid): what the call
+    leaves at FS_T, FS_FORCE, FS_T_TARGET, IS_K, IS_NREC, IS_FIRED and
+    IS_VALID, as numbers (reading them back from the arrays costs Python more
+    than the tuple). The status is DRIVE_TICKS_DONE (n_max ticks), DRIVE_EVENT
+    (``fired``: the event row, or -2 when an event holds at once under a new
+    force; the tick, which ends at ``t_target``, is then unfinished) or
+    DRIVE_FULL (no room in ``rec``).
     """
+    fs[FS_PHASE_START] = phase_start
+    ist[IS_N_MAX] = n_max
+    ist[IS_FORCE_DEP] = force_dep
+    ist[IS_PHASE_CLASS] = phase_class
+    ist[IS_VALID] = valid
     pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S = _unpack_borrowed(fbuf, ibuf)
     ne = ebuf.shape[0] // 2
     rows = ebuf[:ne]
@@ -820,9 +837,12 @@ def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, rule, tab, rec
     use_min = ist[N_IS:N_IS + ne]
     _mark_min_rows(rows2, use_min)
     m = lg.shape[0]
-    return _drive(fs, ist, q, v, e, g, out[0:5], out[5:5 + m], out[5 + m:14 + m], out[14 + m:17 + m], out,
-                  pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, rows, rows2, use_min, orec, rule,
-                  ist[IS_OKIND], fs[FS_FPAR:], tab, fs[FS_PSTATE:FS_PSTATE + 1], rec, work[:ADVANCE_FIXED + 2 * ne + m])
+    status = _drive(fs, ist, q, v, e, g, out[0:5], out[5:5 + m], out[5 + m:14 + m], out[14 + m:17 + m], out,
+                    pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, rows, rows2, use_min, orec, rule,
+                    ist[IS_OKIND], fs[FS_FPAR:], tab, fs[FS_PSTATE:FS_PSTATE + 1], rec,
+                    work[:ADVANCE_FIXED + 2 * ne + m])
+    return (status, fs[FS_T], fs[FS_FORCE], fs[FS_T_TARGET], ist[IS_K], ist[IS_NREC], ist[IS_FIRED],
+            ist[IS_VALID])
 
 
 @njit(cache=True, _nrt=False)

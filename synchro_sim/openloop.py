@@ -30,7 +30,7 @@ import numpy as np
 from . import kernel
 from .constraints import CONSTRAINTS
 from .params import Params
-from .phases import PHASES
+from .phases import PHASES, TERMINAL
 from .profiles import OpenLoopCode, phase_class, store_open_loop_state
 from .stepper import EVENT_TOL, Stepper
 
@@ -73,9 +73,7 @@ _NE = 16
 
 _PHASE_CLASS = {phase: phase_class(phase) for phase in PHASES}
 # the driver's state layout as plain names (each stretch reads and writes a dozen of them)
-_FS_T, _FS_FORCE, _FS_PHASE_START, _FS_T_TARGET = kernel.FS_T, kernel.FS_FORCE, kernel.FS_PHASE_START, kernel.FS_T_TARGET
-_IS_K, _IS_N_MAX, _IS_NREC, _IS_VALID = kernel.IS_K, kernel.IS_N_MAX, kernel.IS_NREC, kernel.IS_VALID
-_IS_FORCE_DEP, _IS_PHASE_CLASS, _IS_FIRED = kernel.IS_FORCE_DEP, kernel.IS_PHASE_CLASS, kernel.IS_FIRED
+_FS_T, _FS_T_TARGET = kernel.FS_T, kernel.FS_T_TARGET
 _DRIVE_EVENT = kernel.DRIVE_EVENT
 
 
@@ -90,7 +88,7 @@ class _OpenLoopRun:
         fs[kernel.FS_H_MAX] = st._h_max
         fs[kernel.FS_TOL] = EVENT_TOL
         fs[_FS_T] = st.t
-        fs[_FS_FORCE] = st.force
+        fs[kernel.FS_FORCE] = st.force
         fs[kernel.FS_PSTATE] = code.state
         fs[kernel.FS_FPAR:] = code.fpar
         self.tab = code.tab
@@ -117,14 +115,17 @@ class _OpenLoopRun:
         finishes that tick; with a ``stop``, which is asked at every tick
         boundary, it then ends there. Each system's compiled sample is checked
         (:func:`_check_sample`) before its first stretch in this process.
+        The driver's state between stretches (time, force, tick, samples) is
+        kept here as Python numbers, as drive_ticks returns them.
         """
-        st, fs, stop, n_max, rec = self.st, self.fs, self.stop, self.n_max, self.rec
+        st, fs, stop, n_max, rec, tab = self.st, self.fs, self.stop, self.n_max, self.rec, self.tab
         labels = self.labels
         drive = kernel.drive_ticks
-        while not st.done:
-            ist = self.ist
-            mid_tick = st.t < fs[_FS_T_TARGET]  # an event's tick is unfinished
-            if not mid_tick and (ist[_IS_K] >= n_max or (stop is not None and stop(st))):
+        q, v, e = st._q, st._v, st._e
+        t, t_target, k, nrec = st.t, fs[_FS_T_TARGET].item(), 0, 0
+        while st.phase not in TERMINAL:
+            mid_tick = t < t_target  # an event's tick is unfinished
+            if not mid_tick and (k >= n_max or (stop is not None and stop(st))):
                 break
             s = st._sys
             orec = s.orec
@@ -133,43 +134,40 @@ class _OpenLoopRun:
             spec = st._spec
             if spec.n > self.ne:
                 self._grow(spec.n)
-                ist = self.ist
             ev = st._eval
             if ev is None:
                 out, ev = s.new_evaluation()
-                ist[_IS_VALID] = 0
+                valid = 0
             else:
                 out = ev[0].base  # the buffer (Stepper._buffer) the evaluation views, which drive_ticks carries on
-                ist[_IS_VALID] = 1
-            ist[_IS_N_MAX] = ist[_IS_K] if mid_tick and stop is not None else n_max  # (this tick only)
+                valid = 1
+            rule = st._rule
+            if rule is None:
+                rule = st._film_rule()
+            phase = st.phase
             # (a transition changes neither the time nor the force: fs[FS_T] and fs[FS_FORCE] are the driver's)
-            fs[_FS_PHASE_START] = st.phase_start
-            ist[_IS_FORCE_DEP] = spec.force_dependent
-            ist[_IS_PHASE_CLASS] = _PHASE_CLASS[st.phase]
-            n0 = ist[_IS_NREC]
-            status = drive(fs, ist, st._q, st._v, st._e, st._g, out, s.fbuf, s.ibuf, spec.ebuf, orec,
-                           st._film_rule(), self.tab, rec, self.work)
-            n = ist[_IS_NREC] - n0
-            if n:
-                labels.append((st.phase, n))
-            st.t = fs[_FS_T].item()
-            st.force = fs[_FS_FORCE].item()
-            st._eval = ev if ist[_IS_VALID] else None  # the evaluation at the end, in ``out``
+            status, t, force, t_target, k, n, fired, valid = drive(
+                fs, self.ist, q, v, e, st._g, out, s.fbuf, s.ibuf, spec.ebuf, orec, rule, tab, rec, self.work,
+                st.phase_start, k if mid_tick and stop is not None else n_max,  # (this tick only)
+                spec.force_dependent, _PHASE_CLASS[phase], valid)
+            if n != nrec:
+                labels.append((phase, n - nrec))
+                nrec = n
+            st.t = t
+            st.force = force
+            st._eval = ev if valid else None  # the evaluation at the end, in ``out``
             if status != _DRIVE_EVENT:
                 continue
             # what Stepper._advance does with the event it returns; the next stretch finishes the tick
-            fired = ist[_IS_FIRED]
             if fired == -2:  # an event holds at the start of the tick under its new force
                 st._immediate()
             else:
                 st._eval = None
-                target, reason = st._event_table()[fired]
+                target, reason = spec.table[fired]
                 st._transition(target, reason)
-            if st.done:  # as Stepper.step_to: time still advances to the end of the tick
-                t_target = fs[_FS_T_TARGET].item()
-                if st.t < t_target:
-                    st.t = t_target
-                    fs[_FS_T] = t_target
+            if st.phase in TERMINAL and t < t_target:  # as Stepper.step_to: time still advances to the end of the tick
+                st.t = t = t_target
+                fs[_FS_T] = t_target
 
 
 def _check_sample(st: Stepper, s) -> None:
