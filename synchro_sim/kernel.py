@@ -67,8 +67,20 @@ def _sleeve(pa, t):
     return sleeve_motion(pa[_W0], pa[_AMP], pa[_OM], pa[_PH], t)
 
 
-def _evaluate_ref(a_ref, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, powers, aux):
-    """evaluate() with the sleeve's prescribed acceleration ``a_ref`` at that time given (the only use of t)."""
+@njit(_nrt=False, inline="always")
+def _tanh(x):
+    """math.tanh(x), without the call at +-0 (tanh(+-0) is +-0): a body that does not slide axially (most
+    stages of the blocked and locked sub-phases) has exactly zero speed, and tanh is a good part of a
+    right-hand side."""
+    return math.tanh(x) if x != 0.0 else x
+
+
+def _evaluate_ref(a_ref, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, powers, aux, full):
+    """evaluate() with the sleeve's prescribed acceleration ``a_ref`` at that time given (the only use of t).
+
+    ``full`` False: an RK4 stage, whose multipliers and ``aux`` nobody reads; only the multipliers the powers
+    take (the drive's, row 0, and the friction rows fj) are computed, each by the same expression.
+    """
     vs = v[0]
     ws = v[1]
     vr = v[2]
@@ -83,8 +95,8 @@ def _evaluate_ref(a_ref, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, ac
         gap = pa[_GAP0] - (q[0] - q[2])
         dw = ws - wr
         v_sq = vs - vr
-    f_s = pa[_FS] * math.tanh(vs / pa[_VSC]) if pa[_FS] != 0.0 else 0.0
-    f_r = pa[_FR] * math.tanh(vr / pa[_VSC]) if pa[_FR] != 0.0 else 0.0
+    f_s = pa[_FS] * _tanh(vs / pa[_VSC]) if pa[_FS] != 0.0 else 0.0
+    f_r = pa[_FR] * _tanh(vr / pa[_VSC]) if pa[_FR] != 0.0 else 0.0
     f_film = 0.0
     m_visc = 0.0
     t_mix = 0.0
@@ -130,9 +142,17 @@ def _evaluate_ref(a_ref, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, ac
     for i in range(5):
         acc[i] = (P[i, 0] * q0_0 + P[i, 1] * q0_1 + P[i, 2] * q0_2 + P[i, 3] * q0_3 + P[i, 4] * q0_4
                   + pg[i] * a_ref)
-    for i in range(lg.shape[0]):
-        lam[i] = (L[i, 0] * q0_0 + L[i, 1] * q0_1 + L[i, 2] * q0_2 + L[i, 3] * q0_3 + L[i, 4] * q0_4
-                  + lg[i] * a_ref)
+    if full:
+        for i in range(lg.shape[0]):
+            lam[i] = (L[i, 0] * q0_0 + L[i, 1] * q0_1 + L[i, 2] * q0_2 + L[i, 3] * q0_3 + L[i, 4] * q0_4
+                      + lg[i] * a_ref)
+    else:
+        lam[0] = (L[0, 0] * q0_0 + L[0, 1] * q0_1 + L[0, 2] * q0_2 + L[0, 3] * q0_3 + L[0, 4] * q0_4
+                  + lg[0] * a_ref)
+        for n in range(fj.shape[0]):
+            i = fj[n]
+            lam[i] = (L[i, 0] * q0_0 + L[i, 1] * q0_1 + L[i, 2] * q0_2 + L[i, 3] * q0_3 + L[i, 4] * q0_4
+                      + lg[i] * a_ref)
     cone_loss = 0.0
     chamfer_loss = 0.0
     for n in range(fj.shape[0]):
@@ -151,9 +171,10 @@ def _evaluate_ref(a_ref, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, ac
     powers[6] = t_mix * dw
     powers[7] = cone_loss + t_det * dw
     powers[8] = chamfer_loss
-    aux[0] = f_film + pre_axial + f_det
-    aux[1] = m_visc + t_det
-    aux[2] = t_mix
+    if full:
+        aux[0] = f_film + pre_axial + f_det
+        aux[1] = m_visc + t_det
+        aux[2] = t_mix
 
 
 _evaluate_ref_inline = njit(_nrt=False, inline="always")(_evaluate_ref)  # evaluate's and rk4's call sites
@@ -166,7 +187,7 @@ def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, p
     ``aux`` = (squeeze-film force, viscous torque, mixed-friction torque).
     """
     _evaluate_ref_inline(_sleeve(pa, t)[2], q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, powers,
-                         aux)
+                         aux, True)
 
 
 @njit(cache=True, _nrt=False)
@@ -249,19 +270,20 @@ def _rk4_py(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi
                 vn[i] = v[i] + h6 * (a1[i] + 2.0 * a2[i] + 2.0 * a3[i] + a4[i])
             for i in range(9):
                 en[i] = e[i] + h6 * (p1[i] + 2.0 * p2[i] + 2.0 * p3[i] + p4[i])
-            _project_ref_inline(th_end, w_end, qn, vn, G, phi, c, S, imp, rqv)  # at t + h
+            _project_ref_inline(th_end, w_end, qn, vn, G, phi, c, S, imp, rqv, False)  # at t + h; no impulses
             a_ref = a_end
             qs, vs, a_out, lam_out, p_out, aux_out = qn, vn, acc_end, lam_end, pw_end, aux_end
         _evaluate_ref_inline(a_ref, qs, vs, force, pa, flags, P, pg, L, lg, fj, fkind, fw, a_out, lam_out, p_out,
-                             aux_out)
+                             aux_out, stage == 4)  # the stages' multipliers and aux are not read
 
 
 _rk4 = njit(cache=True, _nrt=False)(_rk4_py)
 _rk4_inline = njit(_nrt=False, inline="always")(_rk4_py)
 
 
-def _project_ref(th_ref, w_ref, q, v, G, phi, c, S, imp, rqv):
-    """project() with the sleeve's prescribed angle and speed at that time given (the only use of t)."""
+def _project_ref(th_ref, w_ref, q, v, G, phi, c, S, imp, rqv, impulses):
+    """project() with the sleeve's prescribed angle and speed at that time given (the only use of t);
+    ``impulses`` False: ``imp`` is left alone (an RK4 substep's projection does not read it)."""
     m = c.shape[0]
     rq = rqv[0:m]
     rv = rqv[m:2 * m]
@@ -284,6 +306,8 @@ def _project_ref(th_ref, w_ref, q, v, G, phi, c, S, imp, rqv):
             dv += G[i, j] * rv[j]
         q[i] -= dq
         v[i] -= dv
+    if not impulses:
+        return
     for i in range(m):
         s = 0.0
         for j in range(m):
@@ -304,7 +328,7 @@ def project(t, q, v, pa, G, phi, c, S, imp, rqv):
     ``rqv`` is scratch of 2 m.
     """
     th_ref, w_ref, _ = _sleeve(pa, t)
-    _project_ref_inline(th_ref, w_ref, q, v, G, phi, c, S, imp, rqv)
+    _project_ref_inline(th_ref, w_ref, q, v, G, phi, c, S, imp, rqv, True)
 
 
 @njit(cache=True, _nrt=False, inline="always")  # small, and called at every substep
