@@ -201,13 +201,29 @@ def rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c,
     of WORK_SIZE (no allocation per substep).
     """
     _rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
-         acc_end, lam_end, pw_end, aux_end, work, False)
+         acc_end, lam_end, pw_end, aux_end, _rk4_views(work, lg.shape[0]), False)
+
+
+def _rk4_views_py(work, m):
+    """The views of rk4's scratch ``work`` (WORK_SIZE) for ``m`` multipliers, as one tuple.
+
+    (a1 .. a4, q2, v2, q3, v3, q4, v4, p1 .. p4, aux, lam, imp, rqv): the stages' accelerations, states
+    and powers, and the projection's scratch. A caller that takes many substeps makes them once (a slice
+    costs a few instructions, and a substep took 18 of them).
+    """
+    return (work[0:5], work[5:10], work[10:15], work[15:20], work[20:25], work[25:30], work[30:35], work[35:40],
+            work[40:45], work[45:50], work[50:59], work[59:68], work[68:77], work[77:86], work[86:89],
+            work[89:89 + m], work[89 + m:89 + 2 * m], work[89 + 2 * m:89 + 4 * m])
+
+
+_rk4_views = njit(_nrt=False, inline="always")(_rk4_views_py)
 
 
 def _rk4_py(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
-         acc_end, lam_end, pw_end, aux_end, work, have1):
-    """rk4(); ``have1``: work[0:5] and work[50:59] already hold the first stage's acc and powers
-    (the evaluation at (t, q, v)), which is then not repeated.
+         acc_end, lam_end, pw_end, aux_end, wv, have1):
+    """rk4() on the views ``wv`` of its scratch (_rk4_views); ``have1``: wv's a1 and p1 (work[0:5] and
+    work[50:59]) already hold the first stage's acc and powers (the evaluation at (t, q, v)), which is
+    then not repeated.
 
     The five right-hand sides (four stages and the new state) come from one
     call site in a loop, so that evaluate is inlined once (and this into
@@ -218,25 +234,7 @@ def _rk4_py(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi
     so the same numbers, and with a vibrating driveline its sines are a good
     part of a right-hand side.
     """
-    m = lg.shape[0]
-    a1 = work[0:5]
-    a2 = work[5:10]
-    a3 = work[10:15]
-    a4 = work[15:20]
-    q2 = work[20:25]
-    v2 = work[25:30]
-    q3 = work[30:35]
-    v3 = work[35:40]
-    q4 = work[40:45]
-    v4 = work[45:50]
-    p1 = work[50:59]
-    p2 = work[59:68]
-    p3 = work[68:77]
-    p4 = work[77:86]
-    aux = work[86:89]
-    lam = work[89:89 + m]
-    imp = work[89 + m:89 + 2 * m]
-    rqv = work[89 + 2 * m:89 + 4 * m]
+    a1, a2, a3, a4, q2, v2, q3, v3, q4, v4, p1, p2, p3, p4, aux, lam, imp, rqv = wv
     hh = 0.5 * h
     a_mid = th_end = w_end = a_end = 0.0
     for stage in range(1 if have1 else 0, 5):
@@ -376,15 +374,37 @@ EVAL_NONE, EVAL_STATE, EVAL_EXACT = range(3)
 _STEP, _TRY, _LAND = range(3)
 
 
+def _advance_views_py(scratch, ne, m):
+    """The views of advance()'s ``scratch`` (advance_scratch(ne, m)), as a tuple: (qn, vn, en, qt, vt, et,
+    acc_t, pw_t, aux_t, gn, gt, lam_t) and its substep's (_rk4_views). The open-loop driver makes them
+    once per call instead of once per substep."""
+    work = scratch[55:55 + WORK_SIZE]
+    o = ADVANCE_FIXED
+    return ((scratch[0:5], scratch[5:10], scratch[10:19], scratch[19:24], scratch[24:29], scratch[29:38],
+             scratch[38:43], scratch[43:52], scratch[52:55], scratch[o:o + ne], scratch[o + ne:o + 2 * ne],
+             scratch[o + 2 * ne:o + 2 * ne + m]), _rk4_views(work, m))
+
+
+_advance_views = njit(_nrt=False, inline="always")(_advance_views_py)
+
+
+def _advance_scratch(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
+                     rows, rows2, use_min, tol, out, scratch, fresh):
+    """advance() on its scratch (see _advance)."""
+    return _advance_inline(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c,
+                           S, rows, rows2, use_min, tol, out, _advance_views(scratch, g.shape[0], lg.shape[0]),
+                           fresh)
+
+
 def _advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
-             rows, rows2, use_min, tol, out, scratch, fresh):
+             rows, rows2, use_min, tol, out, views, fresh):
     """Advance (q, v, e, g) in place by ``n`` equal substeps to ``t_target``.
 
     Stops at the first event (a function of ``g`` turning >= 0), located by
     re-integrating the substep with an Illinois search on its length until the
     bracket is below ``tol``; the state is that of the upper bracket end.
     ``out`` = acc(5) | lam(m) | powers(9) | aux(3) receives the evaluation at
-    the returned state. ``scratch``: from advance_scratch. ``fresh``
+    the returned state. ``views``: _advance_views of a scratch from advance_scratch. ``fresh``
     (EVAL_*): what the acc and powers in ``out`` are on entry.
 
     A substep's first stage is the right-hand side at its start, which the
@@ -403,22 +423,10 @@ def _advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fk
     lam = out[5:5 + m]
     pw = out[5 + m:14 + m]
     aux = out[14 + m:17 + m]
-    qn = scratch[0:5]
-    vn = scratch[5:10]
-    en = scratch[10:19]
-    qt = scratch[19:24]
-    vt = scratch[24:29]
-    et = scratch[29:38]
-    acc_t = scratch[38:43]
-    pw_t = scratch[43:52]
-    aux_t = scratch[52:55]
-    work = scratch[55:55 + WORK_SIZE]
-    a1 = work[0:5]  # the first stage's acc and powers, in _rk4's layout of work
-    p1 = work[50:59]
-    o = ADVANCE_FIXED
-    gn = scratch[o:o + ne]
-    gt = scratch[o + ne:o + 2 * ne]
-    lam_t = scratch[o + 2 * ne:o + 2 * ne + m]
+    sv, wv = views
+    qn, vn, en, qt, vt, et, acc_t, pw_t, aux_t, gn, gt, lam_t = sv
+    a1 = wv[0]  # the first stage's acc and powers (_rk4_views)
+    p1 = wv[10]
     have1 = fresh == EVAL_EXACT or (fresh == EVAL_STATE and pa[_AMP] == 0.0)  # sleeve_motion: 0 if amp == 0
     exact = False
     t = t0
@@ -443,7 +451,7 @@ def _advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fk
         else:
             hc, oq, ov, oe, oacc, olam, opw, oaux, og, have = best, qn, vn, en, acc, lam, pw, aux, gn, True
         _rk4_inline(t, q, v, e, hc, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, oq, ov, oe,
-                    oacc, olam, opw, oaux, work, have)
+                    oacc, olam, opw, oaux, wv, have)
         event_values(rows, rows2, use_min, oq, ov, olam, force, og)
         if mode == _LAND:
             _copy(q, qn)
@@ -511,8 +519,8 @@ def _advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fk
     return t, -1, fresh_out
 
 
-advance = njit(cache=True, _nrt=False)(_advance)
 _advance_inline = njit(_nrt=False, inline="always")(_advance)  # the open-loop driver's one call site
+advance = njit(cache=True, _nrt=False)(_advance_scratch)
 # (at most 30 arguments: a call with more is compiled as f(*args), which numba cannot inline)
 
 
@@ -874,6 +882,7 @@ def _drive(fs, ist, q, v, e, g, acc, lam, pw, aux, out, pa, flags, P, pg, L, lg,
            rows, rows2, use_min, orec, rule, okind, fpar, tab, pstate, rec, scratch):
     """drive_ticks' loop on unpacked arrays: no reference counting and no allocation per tick."""
     m = lg.shape[0]
+    views = _advance_views(scratch, g.shape[0], m)  # once per call, not per substep
     t = fs[FS_T]
     force = fs[FS_FORCE]
     h_max = fs[FS_H_MAX]
@@ -938,7 +947,7 @@ def _drive(fs, ist, q, v, e, g, acc, lam, pw, aux, out, pa, flags, P, pg, L, lg,
                 if fired == -2:
                     break
             t, fired, own = _advance_inline(t, target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind,
-                                            fw, G, phi, c, S, rows, rows2, use_min, tol, out, scratch, own)
+                                            fw, G, phi, c, S, rows, rows2, use_min, tol, out, views, own)
             valid = 1
             if fired >= 0:
                 break
