@@ -12,7 +12,7 @@ Prints, from one run:
   a bare ``import numpy, scipy.integrate, numba`` (best of 3 each; target
   within 2x), with the kernels cached by scripts/setup.sh;
 - the wall and CPU time of the 200-run vibration study at one (f, A) point
-  (each run to its end: t_sync is known only at engagement), the CPU split of
+  (best of 3; each run to its end: t_sync is known only at engagement), the CPU split of
   its runs between the compiled loop and Python, and the wall time of the same
   runs stopped at the first zero slip;
 - the same baseline solved with scipy's solve_ivp (Radau, rtol 1e-8) on the
@@ -24,6 +24,7 @@ Prints, from one run:
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import subprocess
 import sys
@@ -176,6 +177,9 @@ def main(argv=None):
     args = ap.parse_args(argv)
     p = Params()
     simulate(p, profiles.PaperProfile())  # load the compiled kernel
+    # the first full collection of the process walks the ~165 000 objects the imports and the kernels'
+    # loading left (tens of ms): it belongs to no run, so it is made here, not in a timed section
+    gc.collect()
 
     wall, cpu = best_times(lambda: simulate(p, profiles.PaperProfile()), 20)
     res = simulate(p, profiles.PaperProfile())
@@ -206,13 +210,16 @@ def main(argv=None):
     def study(n=args.samples):
         return vibration_point(p, profiles.PaperProfile(), 100.0, 5.0, phases[:n], teeth[:n], progress=False)
     study(10)  # the first runs of a point assemble its shared systems
-    t0, c0 = time.perf_counter(), time.thread_time()
-    out = study()
-    cpu_vib, wall_vib = time.thread_time() - c0, time.perf_counter() - t0
+    gc.collect()  # (as above: nothing left from the baseline and the cold start is collected in the runs)
+    wall_vib = cpu_vib = float("inf")
+    for _ in range(3):  # best of 3 (the machine may be shared)
+        t0, c0 = time.perf_counter(), time.thread_time()
+        out = study()
+        cpu_vib, wall_vib = min(cpu_vib, time.thread_time() - c0), min(wall_vib, time.perf_counter() - t0)
     ts = out["t_sync"]
     print(f"vibration study, {args.samples} phase shifts and tooth phases at f = 100 Hz, A = 5 rad/s, every run "
-          f"to its end: {wall_vib:.3f} s wall, {cpu_vib:.3f} s CPU (one process, {cpu_vib / args.samples * 1e3:.2f} ms "
-          f"CPU per run; target <= 0.2 s), mean t_sync {np.nanmean(ts) * 1e3:.3f} ms, std {np.nanstd(ts) * 1e3:.3f} ms, "
+          f"to its end: {wall_vib:.3f} s wall, {cpu_vib:.3f} s CPU (best of 3, one process, "
+          f"{cpu_vib / args.samples * 1e3:.2f} ms CPU per run; target <= 0.2 s), mean t_sync {np.nanmean(ts) * 1e3:.3f} ms, std {np.nanstd(ts) * 1e3:.3f} ms, "
           f"engaged {out['engaged'].mean():.2f}, clash {out['clash'].mean():.2f}")
     # the same split for the first 50 runs: besides its phase events, a vibrating run's cone sticks and slips
     # and its chamfer contacts open and close, each a transition in Python

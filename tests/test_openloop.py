@@ -281,6 +281,36 @@ def _count_compiled_samples(monkeypatch):
     return counted
 
 
+def test_drive_ticks_returns_the_state_it_leaves_and_keeps_its_settings(monkeypatch):
+    """The numbers drive_ticks returns are those it leaves in fs and ist (openloop keeps them instead of
+    reading the arrays back), and the stretch's settings passed as arguments are stored where the loop
+    reads them; every stretch of a run with events inside ticks, force events and stick-slip."""
+    drive = kernel.drive_ticks
+    seen = []
+
+    def checking(fs, ist, *rest):
+        phase_start, n_max, force_dep, phase_class, _ = rest[-5:]
+        k0 = int(ist[kernel.IS_K])
+        status, t, force, t_target, k, nrec, fired, valid = out = drive(fs, ist, *rest)
+        assert (fs[kernel.FS_PHASE_START], ist[kernel.IS_N_MAX], ist[kernel.IS_FORCE_DEP],
+                ist[kernel.IS_PHASE_CLASS]) == (phase_start, n_max, int(force_dep), phase_class)
+        assert (t, force, t_target) == (fs[kernel.FS_T], fs[kernel.FS_FORCE], fs[kernel.FS_T_TARGET])
+        assert (k, nrec, valid) == (ist[kernel.IS_K], ist[kernel.IS_NREC], ist[kernel.IS_VALID])
+        assert all(type(x) is int for x in (status, k, nrec, fired, valid))
+        assert all(type(x) is float for x in (t, force, t_target))
+        assert k0 <= k <= n_max or (k == k0 and n_max < k0)
+        if status == kernel.DRIVE_EVENT:
+            assert fired == ist[kernel.IS_FIRED] and (fired == -2 or fired >= 0)
+        seen.append(status)
+        return out
+    monkeypatch.setattr(kernel, "drive_ticks", checking)
+    p = Params(vibration_amplitude=5.0, vibration_phase=0.7)
+    compiled = simulate(p, profiles.PaperProfile())
+    assert set(seen) == {kernel.DRIVE_EVENT}  # it runs to engagement: every stretch ends at an event
+    monkeypatch.setattr(kernel, "drive_ticks", drive)
+    assert_identical(compiled, simulate(p, PerTick(profiles.PaperProfile())))
+
+
 @pytest.mark.parametrize("params", [Params(), Params(vibration_amplitude=5.0, vibration_phase=0.7),
                                     Params(gear_speed_initial=130.0), Params(layout="modified")],
                          ids=["paper", "vibration", "upshift", "modified"])
