@@ -67,8 +67,20 @@ def _sleeve(pa, t):
     return sleeve_motion(pa[_W0], pa[_AMP], pa[_OM], pa[_PH], t)
 
 
-def _evaluate_ref(a_ref, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, powers, aux):
-    """evaluate() with the sleeve's prescribed acceleration ``a_ref`` at that time given (the only use of t)."""
+@njit(_nrt=False, inline="always")
+def _tanh(x):
+    """math.tanh(x), without the call at +-0 (tanh(+-0) is +-0): a body that does not slide axially (most
+    stages of the blocked and locked sub-phases) has exactly zero speed, and tanh is a good part of a
+    right-hand side."""
+    return math.tanh(x) if x != 0.0 else x
+
+
+def _evaluate_ref(a_ref, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, powers, aux, full):
+    """evaluate() with the sleeve's prescribed acceleration ``a_ref`` at that time given (the only use of t).
+
+    ``full`` False: an RK4 stage, whose multipliers and ``aux`` nobody reads; only the multipliers the powers
+    take (the drive's, row 0, and the friction rows fj) are computed, each by the same expression.
+    """
     vs = v[0]
     ws = v[1]
     vr = v[2]
@@ -83,8 +95,8 @@ def _evaluate_ref(a_ref, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, ac
         gap = pa[_GAP0] - (q[0] - q[2])
         dw = ws - wr
         v_sq = vs - vr
-    f_s = pa[_FS] * math.tanh(vs / pa[_VSC]) if pa[_FS] != 0.0 else 0.0
-    f_r = pa[_FR] * math.tanh(vr / pa[_VSC]) if pa[_FR] != 0.0 else 0.0
+    f_s = pa[_FS] * _tanh(vs / pa[_VSC]) if pa[_FS] != 0.0 else 0.0
+    f_r = pa[_FR] * _tanh(vr / pa[_VSC]) if pa[_FR] != 0.0 else 0.0
     f_film = 0.0
     m_visc = 0.0
     t_mix = 0.0
@@ -130,9 +142,17 @@ def _evaluate_ref(a_ref, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, ac
     for i in range(5):
         acc[i] = (P[i, 0] * q0_0 + P[i, 1] * q0_1 + P[i, 2] * q0_2 + P[i, 3] * q0_3 + P[i, 4] * q0_4
                   + pg[i] * a_ref)
-    for i in range(lg.shape[0]):
-        lam[i] = (L[i, 0] * q0_0 + L[i, 1] * q0_1 + L[i, 2] * q0_2 + L[i, 3] * q0_3 + L[i, 4] * q0_4
-                  + lg[i] * a_ref)
+    if full:
+        for i in range(lg.shape[0]):
+            lam[i] = (L[i, 0] * q0_0 + L[i, 1] * q0_1 + L[i, 2] * q0_2 + L[i, 3] * q0_3 + L[i, 4] * q0_4
+                      + lg[i] * a_ref)
+    else:
+        lam[0] = (L[0, 0] * q0_0 + L[0, 1] * q0_1 + L[0, 2] * q0_2 + L[0, 3] * q0_3 + L[0, 4] * q0_4
+                  + lg[0] * a_ref)
+        for n in range(fj.shape[0]):
+            i = fj[n]
+            lam[i] = (L[i, 0] * q0_0 + L[i, 1] * q0_1 + L[i, 2] * q0_2 + L[i, 3] * q0_3 + L[i, 4] * q0_4
+                      + lg[i] * a_ref)
     cone_loss = 0.0
     chamfer_loss = 0.0
     for n in range(fj.shape[0]):
@@ -151,9 +171,10 @@ def _evaluate_ref(a_ref, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, ac
     powers[6] = t_mix * dw
     powers[7] = cone_loss + t_det * dw
     powers[8] = chamfer_loss
-    aux[0] = f_film + pre_axial + f_det
-    aux[1] = m_visc + t_det
-    aux[2] = t_mix
+    if full:
+        aux[0] = f_film + pre_axial + f_det
+        aux[1] = m_visc + t_det
+        aux[2] = t_mix
 
 
 _evaluate_ref_inline = njit(_nrt=False, inline="always")(_evaluate_ref)  # evaluate's and rk4's call sites
@@ -166,7 +187,7 @@ def evaluate(t, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, p
     ``aux`` = (squeeze-film force, viscous torque, mixed-friction torque).
     """
     _evaluate_ref_inline(_sleeve(pa, t)[2], q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, powers,
-                         aux)
+                         aux, True)
 
 
 @njit(cache=True, _nrt=False)
@@ -180,13 +201,29 @@ def rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c,
     of WORK_SIZE (no allocation per substep).
     """
     _rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
-         acc_end, lam_end, pw_end, aux_end, work, False)
+         acc_end, lam_end, pw_end, aux_end, _rk4_views(work, lg.shape[0]), False)
+
+
+def _rk4_views_py(work, m):
+    """The views of rk4's scratch ``work`` (WORK_SIZE) for ``m`` multipliers, as one tuple.
+
+    (a1 .. a4, q2, v2, q3, v3, q4, v4, p1 .. p4, aux, lam, imp, rqv): the stages' accelerations, states
+    and powers, and the projection's scratch. A caller that takes many substeps makes them once (a slice
+    costs a few instructions, and a substep took 18 of them).
+    """
+    return (work[0:5], work[5:10], work[10:15], work[15:20], work[20:25], work[25:30], work[30:35], work[35:40],
+            work[40:45], work[45:50], work[50:59], work[59:68], work[68:77], work[77:86], work[86:89],
+            work[89:89 + m], work[89 + m:89 + 2 * m], work[89 + 2 * m:89 + 4 * m])
+
+
+_rk4_views = njit(_nrt=False, inline="always")(_rk4_views_py)
 
 
 def _rk4_py(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
-         acc_end, lam_end, pw_end, aux_end, work, have1):
-    """rk4(); ``have1``: work[0:5] and work[50:59] already hold the first stage's acc and powers
-    (the evaluation at (t, q, v)), which is then not repeated.
+         acc_end, lam_end, pw_end, aux_end, wv, have1):
+    """rk4() on the views ``wv`` of its scratch (_rk4_views); ``have1``: wv's a1 and p1 (work[0:5] and
+    work[50:59]) already hold the first stage's acc and powers (the evaluation at (t, q, v)), which is
+    then not repeated.
 
     The five right-hand sides (four stages and the new state) come from one
     call site in a loop, so that evaluate is inlined once (and this into
@@ -197,25 +234,7 @@ def _rk4_py(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi
     so the same numbers, and with a vibrating driveline its sines are a good
     part of a right-hand side.
     """
-    m = lg.shape[0]
-    a1 = work[0:5]
-    a2 = work[5:10]
-    a3 = work[10:15]
-    a4 = work[15:20]
-    q2 = work[20:25]
-    v2 = work[25:30]
-    q3 = work[30:35]
-    v3 = work[35:40]
-    q4 = work[40:45]
-    v4 = work[45:50]
-    p1 = work[50:59]
-    p2 = work[59:68]
-    p3 = work[68:77]
-    p4 = work[77:86]
-    aux = work[86:89]
-    lam = work[89:89 + m]
-    imp = work[89 + m:89 + 2 * m]
-    rqv = work[89 + 2 * m:89 + 4 * m]
+    a1, a2, a3, a4, q2, v2, q3, v3, q4, v4, p1, p2, p3, p4, aux, lam, imp, rqv = wv
     hh = 0.5 * h
     a_mid = th_end = w_end = a_end = 0.0
     for stage in range(1 if have1 else 0, 5):
@@ -249,19 +268,20 @@ def _rk4_py(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi
                 vn[i] = v[i] + h6 * (a1[i] + 2.0 * a2[i] + 2.0 * a3[i] + a4[i])
             for i in range(9):
                 en[i] = e[i] + h6 * (p1[i] + 2.0 * p2[i] + 2.0 * p3[i] + p4[i])
-            _project_ref_inline(th_end, w_end, qn, vn, G, phi, c, S, imp, rqv)  # at t + h
+            _project_ref_inline(th_end, w_end, qn, vn, G, phi, c, S, imp, rqv, False)  # at t + h; no impulses
             a_ref = a_end
             qs, vs, a_out, lam_out, p_out, aux_out = qn, vn, acc_end, lam_end, pw_end, aux_end
         _evaluate_ref_inline(a_ref, qs, vs, force, pa, flags, P, pg, L, lg, fj, fkind, fw, a_out, lam_out, p_out,
-                             aux_out)
+                             aux_out, stage == 4)  # the stages' multipliers and aux are not read
 
 
 _rk4 = njit(cache=True, _nrt=False)(_rk4_py)
 _rk4_inline = njit(_nrt=False, inline="always")(_rk4_py)
 
 
-def _project_ref(th_ref, w_ref, q, v, G, phi, c, S, imp, rqv):
-    """project() with the sleeve's prescribed angle and speed at that time given (the only use of t)."""
+def _project_ref(th_ref, w_ref, q, v, G, phi, c, S, imp, rqv, impulses):
+    """project() with the sleeve's prescribed angle and speed at that time given (the only use of t);
+    ``impulses`` False: ``imp`` is left alone (an RK4 substep's projection does not read it)."""
     m = c.shape[0]
     rq = rqv[0:m]
     rv = rqv[m:2 * m]
@@ -284,6 +304,8 @@ def _project_ref(th_ref, w_ref, q, v, G, phi, c, S, imp, rqv):
             dv += G[i, j] * rv[j]
         q[i] -= dq
         v[i] -= dv
+    if not impulses:
+        return
     for i in range(m):
         s = 0.0
         for j in range(m):
@@ -304,7 +326,7 @@ def project(t, q, v, pa, G, phi, c, S, imp, rqv):
     ``rqv`` is scratch of 2 m.
     """
     th_ref, w_ref, _ = _sleeve(pa, t)
-    _project_ref_inline(th_ref, w_ref, q, v, G, phi, c, S, imp, rqv)
+    _project_ref_inline(th_ref, w_ref, q, v, G, phi, c, S, imp, rqv, True)
 
 
 @njit(cache=True, _nrt=False, inline="always")  # small, and called at every substep
@@ -352,15 +374,37 @@ EVAL_NONE, EVAL_STATE, EVAL_EXACT = range(3)
 _STEP, _TRY, _LAND = range(3)
 
 
+def _advance_views_py(scratch, ne, m):
+    """The views of advance()'s ``scratch`` (advance_scratch(ne, m)), as a tuple: (qn, vn, en, qt, vt, et,
+    acc_t, pw_t, aux_t, gn, gt, lam_t) and its substep's (_rk4_views). The open-loop driver makes them
+    once per call instead of once per substep."""
+    work = scratch[55:55 + WORK_SIZE]
+    o = ADVANCE_FIXED
+    return ((scratch[0:5], scratch[5:10], scratch[10:19], scratch[19:24], scratch[24:29], scratch[29:38],
+             scratch[38:43], scratch[43:52], scratch[52:55], scratch[o:o + ne], scratch[o + ne:o + 2 * ne],
+             scratch[o + 2 * ne:o + 2 * ne + m]), _rk4_views(work, m))
+
+
+_advance_views = njit(_nrt=False, inline="always")(_advance_views_py)
+
+
+def _advance_scratch(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
+                     rows, rows2, use_min, tol, out, scratch, fresh):
+    """advance() on its scratch (see _advance)."""
+    return _advance_inline(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c,
+                           S, rows, rows2, use_min, tol, out, _advance_views(scratch, g.shape[0], lg.shape[0]),
+                           fresh)
+
+
 def _advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
-             rows, rows2, use_min, tol, out, scratch, fresh):
+             rows, rows2, use_min, tol, out, views, fresh):
     """Advance (q, v, e, g) in place by ``n`` equal substeps to ``t_target``.
 
     Stops at the first event (a function of ``g`` turning >= 0), located by
     re-integrating the substep with an Illinois search on its length until the
     bracket is below ``tol``; the state is that of the upper bracket end.
     ``out`` = acc(5) | lam(m) | powers(9) | aux(3) receives the evaluation at
-    the returned state. ``scratch``: from advance_scratch. ``fresh``
+    the returned state. ``views``: _advance_views of a scratch from advance_scratch. ``fresh``
     (EVAL_*): what the acc and powers in ``out`` are on entry.
 
     A substep's first stage is the right-hand side at its start, which the
@@ -379,22 +423,10 @@ def _advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fk
     lam = out[5:5 + m]
     pw = out[5 + m:14 + m]
     aux = out[14 + m:17 + m]
-    qn = scratch[0:5]
-    vn = scratch[5:10]
-    en = scratch[10:19]
-    qt = scratch[19:24]
-    vt = scratch[24:29]
-    et = scratch[29:38]
-    acc_t = scratch[38:43]
-    pw_t = scratch[43:52]
-    aux_t = scratch[52:55]
-    work = scratch[55:55 + WORK_SIZE]
-    a1 = work[0:5]  # the first stage's acc and powers, in _rk4's layout of work
-    p1 = work[50:59]
-    o = ADVANCE_FIXED
-    gn = scratch[o:o + ne]
-    gt = scratch[o + ne:o + 2 * ne]
-    lam_t = scratch[o + 2 * ne:o + 2 * ne + m]
+    sv, wv = views
+    qn, vn, en, qt, vt, et, acc_t, pw_t, aux_t, gn, gt, lam_t = sv
+    a1 = wv[0]  # the first stage's acc and powers (_rk4_views)
+    p1 = wv[10]
     have1 = fresh == EVAL_EXACT or (fresh == EVAL_STATE and pa[_AMP] == 0.0)  # sleeve_motion: 0 if amp == 0
     exact = False
     t = t0
@@ -419,7 +451,7 @@ def _advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fk
         else:
             hc, oq, ov, oe, oacc, olam, opw, oaux, og, have = best, qn, vn, en, acc, lam, pw, aux, gn, True
         _rk4_inline(t, q, v, e, hc, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, oq, ov, oe,
-                    oacc, olam, opw, oaux, work, have)
+                    oacc, olam, opw, oaux, wv, have)
         event_values(rows, rows2, use_min, oq, ov, olam, force, og)
         if mode == _LAND:
             _copy(q, qn)
@@ -487,8 +519,8 @@ def _advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fk
     return t, -1, fresh_out
 
 
-advance = njit(cache=True, _nrt=False)(_advance)
 _advance_inline = njit(_nrt=False, inline="always")(_advance)  # the open-loop driver's one call site
+advance = njit(cache=True, _nrt=False)(_advance_scratch)
 # (at most 30 arguments: a call with more is compiled as f(*args), which numba cannot inline)
 
 
@@ -786,7 +818,8 @@ def drive_scratch(ne: int, m: int) -> int:
 
 
 @njit(cache=True, _nrt=False)
-def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, rule, tab, rec, work):
+def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, rule, tab, rec, work, phase_start, n_max,
+                force_dep, phase_class, valid):
     """Run control ticks of one sub-phase under an encoded open-loop profile.
 
     State in and out: ``fs`` (floats, FS_*; the profile's settings from
@@ -808,11 +841,27 @@ def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, rule, tab, rec
     + ne entries: the call allocates nothing and counts no references (a
     call from Python costs about a microsecond more with them).
 
-    Returns DRIVE_TICKS_DONE (ist[IS_N_MAX] ticks), DRIVE_EVENT (ist[IS_FIRED]:
-    the event row, or -2 when an event holds at once under a new force; the
-    tick, which ends at fs[FS_T_TARGET], is then unfinished) or DRIVE_FULL (no
-    room in ``rec``).
+    The stretch's sub-phase settings come as arguments (the caller knows them
+    as Python numbers; writing them into ``fs`` and ``ist`` from Python cost
+    more than the call): the sub-phase's start time, the tick count to stop at,
+    whether its events depend on the force, its class for the profile
+    (profiles.phase_class) and whether ``out`` holds the evaluation at the
+    current state. They are stored at FS_PHASE_START, IS_N_MAX, IS_FORCE_DEP,
+    IS_PHASE_CLASS and IS_VALID as before.
+
+    Returns (status, t, force, t_target, k, nrec, fired, valid): what the call
+    leaves at FS_T, FS_FORCE, FS_T_TARGET, IS_K, IS_NREC, IS_FIRED and
+    IS_VALID, as numbers (reading them back from the arrays costs Python more
+    than the tuple). The status is DRIVE_TICKS_DONE (n_max ticks), DRIVE_EVENT
+    (``fired``: the event row, or -2 when an event holds at once under a new
+    force; the tick, which ends at ``t_target``, is then unfinished) or
+    DRIVE_FULL (no room in ``rec``).
     """
+    fs[FS_PHASE_START] = phase_start
+    ist[IS_N_MAX] = n_max
+    ist[IS_FORCE_DEP] = force_dep
+    ist[IS_PHASE_CLASS] = phase_class
+    ist[IS_VALID] = valid
     pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S = _unpack_borrowed(fbuf, ibuf)
     ne = ebuf.shape[0] // 2
     rows = ebuf[:ne]
@@ -820,9 +869,12 @@ def drive_ticks(fs, ist, q, v, e, g, out, fbuf, ibuf, ebuf, orec, rule, tab, rec
     use_min = ist[N_IS:N_IS + ne]
     _mark_min_rows(rows2, use_min)
     m = lg.shape[0]
-    return _drive(fs, ist, q, v, e, g, out[0:5], out[5:5 + m], out[5 + m:14 + m], out[14 + m:17 + m], out,
-                  pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, rows, rows2, use_min, orec, rule,
-                  ist[IS_OKIND], fs[FS_FPAR:], tab, fs[FS_PSTATE:FS_PSTATE + 1], rec, work[:ADVANCE_FIXED + 2 * ne + m])
+    status = _drive(fs, ist, q, v, e, g, out[0:5], out[5:5 + m], out[5 + m:14 + m], out[14 + m:17 + m], out,
+                    pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, rows, rows2, use_min, orec, rule,
+                    ist[IS_OKIND], fs[FS_FPAR:], tab, fs[FS_PSTATE:FS_PSTATE + 1], rec,
+                    work[:ADVANCE_FIXED + 2 * ne + m])
+    return (status, fs[FS_T], fs[FS_FORCE], fs[FS_T_TARGET], ist[IS_K], ist[IS_NREC], ist[IS_FIRED],
+            ist[IS_VALID])
 
 
 @njit(cache=True, _nrt=False)
@@ -830,6 +882,7 @@ def _drive(fs, ist, q, v, e, g, acc, lam, pw, aux, out, pa, flags, P, pg, L, lg,
            rows, rows2, use_min, orec, rule, okind, fpar, tab, pstate, rec, scratch):
     """drive_ticks' loop on unpacked arrays: no reference counting and no allocation per tick."""
     m = lg.shape[0]
+    views = _advance_views(scratch, g.shape[0], m)  # once per call, not per substep
     t = fs[FS_T]
     force = fs[FS_FORCE]
     h_max = fs[FS_H_MAX]
@@ -894,7 +947,7 @@ def _drive(fs, ist, q, v, e, g, acc, lam, pw, aux, out, pa, flags, P, pg, L, lg,
                 if fired == -2:
                     break
             t, fired, own = _advance_inline(t, target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind,
-                                            fw, G, phi, c, S, rows, rows2, use_min, tol, out, scratch, own)
+                                            fw, G, phi, c, S, rows, rows2, use_min, tol, out, views, own)
             valid = 1
             if fired >= 0:
                 break
