@@ -37,7 +37,7 @@ import struct
 from collections import OrderedDict
 from typing import Callable
 
-from . import kernel
+from . import assembly, kernel
 from .dynamics import LockView
 from .params import PARAM_SPECS, Params
 
@@ -147,7 +147,10 @@ class RunSystems:
         return view
 
     def view(self, base):
-        """The shared system ``base`` with this run's ``pa``."""
+        """The shared system ``base`` with this run's ``pa`` (``base`` itself if it was built for these very
+        parameters)."""
+        if base.p is self.params:
+            return base
         return base.for_run(self.params, *self._packed(base))
 
     def entry_view(self, base):
@@ -215,5 +218,6 @@ def shared(p: Params) -> SystemSet:
 
 
 def clear() -> None:
-    """Forget every assembled system (the next stepper builds its own again)."""
+    """Forget every assembled system and the parts they share (the next stepper builds its own again)."""
     _CACHE.clear()
+    assembly.clear()

@@ -14,14 +14,11 @@ multiplier; ``gamma`` is the prescribed sleeve acceleration on the drive row.
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from . import entry, kernel
-from .constraints import CONSTRAINT_INDEX, LOCK_ROWS, TH_G, TH_R, TH_S, X_R, X_S, chamfer_rate, phase_rows, row
-from .forces import (detent_force_coefficients, presync_torque, prescribed_sleeve, squeeze_film_coefficient,
-                     viscous_torque_coefficient)
+from . import assembly, entry, kernel
+from .constraints import TH_G, TH_R, TH_S
+from .forces import prescribed_sleeve
 from .params import Params
 
 #: Energy ledger terms integrated with the state, J (powers in W).
@@ -40,13 +37,10 @@ N_ENERGY = len(ENERGY_TERMS)
 if ENERGY_TERMS[entry.DRIVE_WORK] != "drive_work":  # pragma: no cover - the compiled entry books it there
     raise RuntimeError("entry.DRIVE_WORK must be the index of drive_work in ENERGY_TERMS")
 
-_VISCOUS_PHASES = frozenset({"1a", "1b", "1c", "1d", "1e"})
-_FILM_PHASES = frozenset({"1c", "1d", "1e"})
-_DRY_CONE_PHASES = frozenset({"1f", "2"})
-#: By layout: sub-phases with the film's shear torque, with its squeeze force (the modified layout
-#: holds the ring at d_vis through 1a and 1f, and the sleeve squeezes the film from 1b on).
-LAYOUT_VISCOUS_PHASES = {"generic": _VISCOUS_PHASES, "modified": frozenset({"1c", "1a", "1f", "1b", "1d", "1e"})}
-LAYOUT_FILM_PHASES = {"generic": _FILM_PHASES, "modified": frozenset({"1b", "1d", "1e"})}
+def _inverse_blocks(a: np.ndarray) -> tuple:
+    """The blocks of the augmented matrix's inverse that kernel.pack_phase takes."""
+    ainv = np.linalg.inv(a)
+    return ainv[:5, :5], ainv[:5, 5], ainv[5:, :5], ainv[5:, 5]
 
 
 class PhaseSystem:
@@ -81,100 +75,80 @@ class PhaseSystem:
     def __init__(self, p: Params, phase: str, q, *, variant: str = "", cone_slip_sign: float = 1.0,
                  slide_sign: float = 1.0, cone_state: str = "stuck", flank: float = 1.0,
                  detent_travel: float = 0.0):
+        # the parts this system shares with the parameter set's other systems (synchro_sim.assembly)
+        parts = assembly.parts(p)
+        st = assembly.structure(p.layout, phase, variant, cone_state)
         self.p = p
         self.phase = phase
         self.variant = variant
         self.cone_slip_sign = cone_slip_sign
-        names = phase_rows(p, phase, variant)
-        if cone_state in ("slipping", "open"):
-            names = tuple(n for n in names if n != "cone_stick")
-        if cone_state == "open":
-            names = tuple(n for n in names if n != "cone_contact")
-        cone_slipping = cone_state == "slipping"
-        self.names: tuple[str, ...] = names
-        self.slots = tuple(CONSTRAINT_INDEX[n] for n in self.names)
-        m = len(self.names)
+        self.names: tuple[str, ...] = st.names
+        self.slots = st.slots
+        self.m = m = st.m
+        self.slot_index = st.slot_index
         self.flank = flank
         self.detent_travel = detent_travel
-        phi = np.array([row(n, p, q, flank)[0] for n in self.names], dtype=float)
-        self.c = self._constants(q)
-        self.phi_q = phi
-        mass = np.array([p.sleeve_axial_mass, p.sleeve_inertia, p.ring_mass, p.ring_inertia, p.gear_inertia])
-        self.mass = mass
+        found = parts.projector(st, flank)
+        proj = found[0]
+        self.phi_q = phi = proj.phi
+        self.c = c = parts.constants(st, found, q, detent_travel)
+        self.mass = parts.mass
+        self.dry_cone = st.dry_cone
+        self.cone_slot = st.cone_slot
 
         w = np.zeros((5, m))
-        d = p.shift_direction
-        self.dry_cone = "cone_contact" in names and ((phase in _DRY_CONE_PHASES and "cone_stick" not in names)
-                                                     or cone_slipping)
-        self.cone_slot = self.names.index("cone_contact") if "cone_contact" in self.names else -1
-        fric_cols = []
-        if self.dry_cone:
-            j = self.cone_slot
-            tq = cone_slip_sign * p.cone_torque_per_axial_force
-            # the faster body of the cone pair is braked: sleeve on ring, or (modified) ring on gear
-            fast, slow = (TH_R, TH_G) if p.modified else (TH_S, TH_R)
-            w[fast, j] = -tq
-            w[slow, j] = tq
-            fric_cols.append((j, "cone"))
-        mu_b, tb = p.mu_chamfer, math.tan(p.chamfer_angle)
-        # (row, pusher x, pusher theta, pushed x or -1, pushed theta, flank): the modified layout's blocker
-        # chamfer is the sleeve's on the ring, which also moves axially
-        blocker = ("chamfer", X_S, TH_S, X_R, TH_R, 1.0) if p.modified else ("chamfer", X_R, TH_R, -1, TH_G, 1.0)
-        for name, pusher_x, pusher_th, pushed_x, pushed_th, e in (
-                blocker, ("engaging_chamfer", X_S, TH_S, -1, TH_G, flank)):
-            if name in self.names:
-                j = self.names.index(name)
+        fw = np.empty((len(st.frictions), 5))
+        d = parts.d
+        for f, fric in enumerate(st.frictions):
+            j = fric[1]
+            if fric[0] == "cone":
+                tq = cone_slip_sign * parts.cone_torque
+                # the faster body of the cone pair is braked: sleeve on ring, or (modified) ring on gear
+                fast, slow = (TH_R, TH_G) if parts.modified else (TH_S, TH_R)
+                w[fast, j] = -tq
+                w[slow, j] = tq
+            else:
+                _, _, pusher_x, pusher_th, pushed_x, pushed_th, engaging = fric
+                e = flank if engaging else 1.0
+                mu_b, tb = parts.mu_b, parts.tan_b
                 # friction opposes the pusher's sliding along the flank
                 w[pusher_x, j] = -slide_sign * mu_b * e * d / p.chamfer_radius
                 if pushed_x >= 0:
                     w[pushed_x, j] = slide_sign * mu_b * e * d / p.chamfer_radius
                 w[pusher_th, j] = slide_sign * mu_b * tb
                 w[pushed_th, j] = -slide_sign * mu_b * tb
-                fric_cols.append((j, "chamfer"))
+            fw[f] = w[:, j]
         self.w = w
 
         a = np.zeros((5 + m, 5 + m))
-        a[:5, :5] = np.diag(mass)
+        a[:5, :5] = parts.mass_block
         a[:5, 5:] = phi.T - w
         a[5:, :5] = phi
-        ainv = np.linalg.inv(a)
-        self.m = m
-        self.slot_index = np.array(self.slots, dtype=np.int64)
-        self._build_output_recipe(p)
+        inverse = assembly.augmented_inverse(a)
+        self._build_output_recipe(st, parts)
         # the recipe as the compiled loop reads it (openloop), built once with the system
-        self.orec = kernel.pack_output_recipe(self, math.sin(p.cone_angle))
-        # the lock rows' constants a.q, as the nonzero terms (i, a_i) of a (at() recomputes them)
-        self._locks = tuple((j, tuple((i, a) for i, a in enumerate(phi[j].tolist()) if a != 0.0))
-                            for j, n in enumerate(names) if n in LOCK_ROWS)
-        self._lock_c = [float(self.c[j]) for j, _ in self._locks]  # their constants now, for at()
-        # the lock rows as [j, a_0 .. a_4] (entry.enter_relocked takes their constants at a state)
-        self.lock_rows = np.array([[j, *phi[j]] for j, _ in self._locks], dtype=float).reshape(len(self._locks), 6)
+        self.orec = assembly.shared_recipe(kernel.pack_output_recipe(self, parts.sin_cone))
+        self._locks = proj.locks
+        self._lock_c = [float(c[j]) for j, _ in proj.locks]  # their constants now, for at()
+        self.lock_rows = proj.lock_rows
+        self.s_inv = proj.s_inv
+        self.G = proj.G
 
-        minv = 1.0 / mass
-        self.s_inv = np.linalg.inv((phi * minv) @ phi.T)
-        self.G = (minv[:, None] * phi.T) @ self.s_inv  # M^-1 Phi^T (Phi M^-1 Phi^T)^-1
-
-        film = phase in LAYOUT_FILM_PHASES[p.layout] or (phase == "1a" and variant == "held")
-        flags = np.array([phase in LAYOUT_VISCOUS_PHASES[p.layout], film, phase == "1e"], dtype=np.int64)
         # c(h) = k_sq / h^3 and c_t(h) = k_vt / h
-        self.presync_torque = presync_torque(p) if phase == "1a" else 0.0
+        self.presync_torque = parts.presync_torque() if phase == "1a" else 0.0
         # the detent's force law while it is overridden (1f, variant "override")
-        detent = detent_force_coefficients(p) if (phase, variant) == ("1f", "override") else (0.0, 0.0)
+        detent = parts.detent() if (phase, variant) == ("1f", "override") else (0.0, 0.0)
         # pack_params' arguments beside p: they depend only on fields outside assembled.RUN_FIELDS
-        self.pa_args = (viscous_torque_coefficient(p, 1.0), squeeze_film_coefficient(p, 1.0), self.presync_torque,
-                        detent)
-        self.pa = kernel.pack_params(p, *self.pa_args)
-        self._pa_bytes = self.pa.tobytes()
-        fj = np.array([j for j, _ in fric_cols], dtype=np.int64)
-        fkind = np.array([0 if kind == "cone" else 1 for _, kind in fric_cols], dtype=np.int64)
-        fw = np.array([w[:, j] for j, _ in fric_cols], dtype=float).reshape(len(fric_cols), 5)
-        self.fbuf, self.ibuf = kernel.pack_phase(self.pa, flags, ainv[:5, :5], ainv[:5, 5], ainv[5:, :5],
-                                                 ainv[5:, 5], fj, fkind, fw, self.G, phi, self.c, self.s_inv)
-        # where c sits in fbuf (layout of kernel.pack_phase), for at(); for_run replaces pa at its head
-        self._c_offset = kernel.N_PACKED + 25 + 5 + 16 * m + 5 * len(fric_cols)
-        if (self.fbuf[:self.pa.shape[0]].tobytes() != self.pa.tobytes()
-                or self.fbuf[self._c_offset:self._c_offset + m].tobytes() != self.c.tobytes()):
-            raise RuntimeError("kernel.pack_phase no longer puts pa first and c where at() writes it")
+        self.pa_args = (*parts.film(), self.presync_torque, detent)
+        self.pa, self._pa_bytes = parts.packed(self.pa_args)
+        # kernel.pack_phase's buffers: pa, the inverse's parts, the friction columns, G, phi, c, s_inv
+        self.fbuf = np.concatenate([self.pa, inverse, fw.ravel(), proj.g_phi, c, proj.s_flat])
+        self.ibuf = st.ibuf
+        self._c_offset = st.c_offset
+        if not st.checked:  # once per structure and process: the buffers are kernel.pack_phase's
+            st.check(self.pa, kernel.pack_phase(self.pa, st.ibuf[2:5], *_inverse_blocks(a), st.ibuf[5:5 + len(fw)],
+                                                st.ibuf[5 + len(fw):], fw, self.G, phi, c, self.s_inv),
+                     self.fbuf, c)
 
     def for_run(self, p: Params, pa: np.ndarray, pa_bytes: bytes | None = None) -> "PhaseSystem":
         """This system for parameters ``p`` that differ from its own only in assembled.RUN_FIELDS.
@@ -249,33 +223,24 @@ class PhaseSystem:
         new.__dict__ = self.__dict__.copy()
         return new
 
-    def _constants(self, q) -> np.ndarray:
-        """The rows' constants at state ``q``; the cone contact's includes the detent travel taken."""
-        c = np.array([row(n, self.p, q, self.flank)[1] for n in self.names], dtype=float)
-        if "cone_contact" in self.names and self.detent_travel != 0.0:
-            c[self.names.index("cone_contact")] += self.detent_travel
-        return c
-
-    def _build_output_recipe(self, p: Params) -> None:
+    def _build_output_recipe(self, st, parts) -> None:
         """Which rows give the cone, chamfer and spline outputs in this phase."""
-        j = {n: i for i, n in enumerate(self.names)}.get
-        d = p.shift_direction
-        k = chamfer_rate(p)
         if self.dry_cone:
-            self.cone_recipe = ("dry", j("cone_contact"), self.cone_slip_sign * p.cone_torque_per_axial_force)
-        elif "cone_stick" in self.names:
-            self.cone_recipe = ("stick", j("cone_contact"), j("cone_stick"))
+            self.cone_recipe = ("dry", st.cone_contact, self.cone_slip_sign * parts.cone_torque)
+        elif st.cone_stick is not None:
+            self.cone_recipe = ("stick", st.cone_contact, st.cone_stick)
         else:
             self.cone_recipe = ("film",)
-        if "ring_block" in self.names:
-            self.chamfer_recipe = (j("ring_block"), 1.0)
-        elif "chamfer" in self.names:
-            self.chamfer_recipe = (j("chamfer"), d * k)
-        elif "engaging_chamfer" in self.names:
-            self.chamfer_recipe = (j("engaging_chamfer"), self.flank * d * k)
-        else:
+        chamfer = st.chamfer_row
+        if chamfer is None:
             self.chamfer_recipe = None
-        self.spline_row = j("index")
+        elif chamfer[1] == "block":
+            self.chamfer_recipe = (chamfer[0], 1.0)
+        elif chamfer[1] == "chamfer":
+            self.chamfer_recipe = (chamfer[0], parts.d * parts.k)
+        else:
+            self.chamfer_recipe = (chamfer[0], self.flank * parts.d * parts.k)
+        self.spline_row = st.spline_row
 
     def derived(self, lam, aux):
         """(cone axial force N, cone torque N m, chamfer axial force N, spline torque N m, drive torque N m).

@@ -15,13 +15,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import kernel
+from . import assembly
 from .constraints import TH_G, TH_R, TH_S, X_R, X_S
-from .forces import detent_force, detent_force_coefficients
+from .forces import detent_force
 from .params import Params
 from .phases import CLASH, ENGAGED
 
 N_COEF = 18
+#: Most event rows of a sub-phase variant (3a: four, and three of the stuck cone).
+_MAX_ROWS = 12
 _Q, _V, _L, _C, _F = 0, 5, 10, 16, 17
 
 #: Smallest chamfer load for which the blocking condition is judged, N.
@@ -166,21 +168,29 @@ class EventSpec:
     def __init__(self, p: Params, phase: str, variant: str, names, chamfer_row=None, slide_sign: float = 1.0,
                  cone: str = "", cone_slip_sign: float | None = None, flank: float = 1.0,
                  detent_travel: float = 0.0):
-        d = p.shift_direction
-        rows, rows2 = [], []
+        parts = assembly.parts(p)
+        d = parts.d
+        # the rows are filled in place: plain rows in buf[0], the rows combined with them by minimum in buf[1]
+        buf = np.zeros((2, _MAX_ROWS, N_COEF))
+        plain, second = buf[0], buf[1]
+        use_min = []
 
         def new():
-            r = np.zeros(N_COEF)
-            rows.append(r)
-            rows2.append(None)
+            r = plain[len(use_min)]
+            use_min.append(0)
             return r
+
+        def paired():
+            """The row the last new() row is combined with by minimum."""
+            use_min[-1] = 1
+            return second[len(use_min) - 1]
 
         def gap_plus(r, const):
             # const - gap, gap = d_alpha - (x_s - x_r)
             r[_Q + X_S], r[_Q + X_R], r[_C] = 1.0, -1.0, const - p.cone_clearance
 
         lam = {n: _L + j for j, n in enumerate(names)}
-        if p.modified and phase in _MODIFIED_PRESYNC:
+        if parts.modified and phase in _MODIFIED_PRESYNC:
             self._modified_rows(p, phase, new)
         elif phase == "1a":
             r = new()
@@ -202,9 +212,9 @@ class EventSpec:
         elif phase == "2" and variant == "stuck":
             # released when the chamfer's index torque exceeds what the index passes to the gear
             r = new()
-            r[lam["ring_block"]], r[lam["index"]] = p.index_torque_per_axial_force, -d
+            r[lam["ring_block"]], r[lam["index"]] = parts.index_torque, -d
         elif phase == "1f" and variant == "override":
-            f0, k = detent_force_coefficients(p)
+            f0, k = parts.detent()
             r = new()  # u = x_s - x_r - d_alpha reaches the detent travel: the sleeve seats
             r[_Q + X_S], r[_Q + X_R], r[_C] = 1.0, -1.0, -(p.cone_clearance + p.detent_travel)
             r = new()  # the sleeve stops on the flank (u' turns negative): the detent holds it again
@@ -213,28 +223,26 @@ class EventSpec:
             sg = d if cone_slip_sign is None else cone_slip_sign
             r[_V + TH_S], r[_V + TH_G], r[_C] = -sg, sg, -STICK_SPEED_EPS
             # blocking check with the cone force of the detent law, F_0 + K (x_s - x_r - d_alpha)
-            ctq = p.cone_torque_per_axial_force
+            ctq = parts.cone_torque
             r = new()
-            r[lam["ring_block"]] = p.index_torque_per_axial_force
+            r[lam["ring_block"]] = parts.index_torque
             r[_Q + X_S], r[_Q + X_R], r[_C] = -ctq * k, ctq * k, -ctq * (f0 - k * p.cone_clearance)
-            r2 = np.zeros(N_COEF)
+            r2 = paired()
             r2[lam["ring_block"]], r2[_C] = 1.0, -BLOCK_LOAD_MIN
-            rows2[-1] = r2
         elif phase in ("1f", "2"):
             if phase == "1f":
                 # the force the detent passes to the cone carrier (the cone's multiplier) reaches its override
                 # force at the travel taken so far
                 r = new()
-                r[lam["cone_contact"]], r[_C] = 1.0, -detent_force(p, detent_travel)
+                r[lam["cone_contact"]], r[_C] = 1.0, -parts.detent_force(detent_travel)
             r = new()  # the slip crosses zero from the sense it had at entry (by more than round-off)
             sg = d if cone_slip_sign is None else cone_slip_sign
             r[_V + TH_S], r[_V + TH_G], r[_C] = -sg, sg, -STICK_SPEED_EPS
             r = new()
-            r[lam["ring_block"]] = p.index_torque_per_axial_force
-            r[lam["cone_contact"]] = -p.cone_torque_per_axial_force
-            r2 = np.zeros(N_COEF)
+            r[lam["ring_block"]] = parts.index_torque
+            r[lam["cone_contact"]] = -parts.cone_torque
+            r2 = paired()
             r2[lam["ring_block"]], r2[_C] = 1.0, -BLOCK_LOAD_MIN
-            rows2[-1] = r2
         elif phase == "3a" and variant == "passed":
             r = new()
             r[_Q + X_S], r[_C] = 1.0, -p.engaging_teeth_start
@@ -288,7 +296,7 @@ class EventSpec:
             r[lam["cone_contact"]], r[_C] = -1.0, -CONE_OPEN_EPS
         if cone in ("stuck", "stuck-blocked"):
             # torque the sleeve passes to the ring is -lambda_stick; capacity mu_s r_c / sin(alpha) * lambda_cone
-            cap = p.cone_static_torque_per_axial_force
+            cap = parts.static_torque()
             for sense in (1.0, -1.0):
                 r = new()
                 r[lam["cone_stick"]], r[lam["cone_contact"]], r[_C] = -sense, -cap, -STICK_TORQUE_EPS
@@ -303,20 +311,20 @@ class EventSpec:
                 r[_Q + X_R], r[_C] = 1.0, -p.cone_clearance - CONTACT_GAP
             else:
                 r[_Q + X_S], r[_Q + X_R], r[_C] = 1.0, -1.0, -(p.cone_clearance + detent_travel) - CONTACT_GAP
-        n = len(rows)
+        n = len(use_min)
         #: (target, reason) of each row, in order (the table of the sub-phase, variant and cone rows)
         self.table = table(phase, variant, cone, p.layout)
         if len(self.table) != n:  # pragma: no cover - a row added without its target, or the reverse
             raise RuntimeError(f"{phase!r} {variant!r} {cone!r}: {n} event rows but {len(self.table)} targets")
-        self.rows = np.array(rows)
-        self.rows2 = np.array([r2 if r2 is not None else np.zeros(N_COEF) for r2 in rows2])
-        self.use_min = np.array([r2 is not None for r2 in rows2], dtype=np.int64)
-        self.needs_lam = bool(np.any(self.rows[:, _L:_C]) or np.any(self.rows2[:, _L:_C]))
+        # kernel.pack_events' buffer: the plain rows, then the rows combined by minimum (zeros: unused)
+        self.ebuf = ebuf = buf[:, :n].reshape(2 * n, N_COEF)
+        self.rows = ebuf[:n]
+        self.rows2 = ebuf[n:]
+        self.use_min = np.array(use_min, dtype=np.int64)
+        self.needs_lam = bool(ebuf[:, _L:_C].any())
         # multipliers depend on the shift force, so such rows must be re-evaluated when it changes
-        self.force_dependent = self.needs_lam or bool(np.any(self.rows[:, _F]) or np.any(self.rows2[:, _F]))
+        self.force_dependent = self.needs_lam or bool(ebuf[:, _F].any())
         self.n = n
-
-        self.ebuf = kernel.pack_events(self.rows, self.rows2)
 
     @staticmethod
     def _modified_rows(p: Params, phase: str, new) -> None:

@@ -121,6 +121,9 @@ def test_same_seed_same_results_in_process_and_on_a_local_cluster(tmp_path):
 
 
 def test_results_stream_to_parquet_and_resume_runs_only_the_missing(tmp_path, monkeypatch):
+    # batches of a share of what is left, however fast a run is (the least work per batch would make
+    # fast runs one batch)
+    monkeypatch.setattr(engine_mod, "MIN_TASK_S", 0.0)
     study = _mc(tmp_path, "r", samples=30)
     full = montecarlo.run(study, Engine(in_process=True, progress=False))
     parts = sorted((tmp_path / "r" / "runs").glob("*.parquet"))

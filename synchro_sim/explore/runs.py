@@ -14,7 +14,7 @@ import numpy as np
 
 from ..params import Params
 from ..profiles import parse_profile
-from ..simulate import simulate
+from ..simulate import final_t_sync, simulate, simulate_final
 
 #: Output name -> unit. NaN marks "did not happen" (no synchronization, not engaged) or a
 #: sample whose parameter combination is invalid.
@@ -64,6 +64,19 @@ def outputs_of(result, names) -> list[float]:
     return [values[n] for n in names]
 
 
+def final_outputs_of(st, names) -> list[float]:
+    """:func:`outputs_of` from the stepper of :func:`~synchro_sim.simulate.simulate_final`'s run (every output
+    but ``peak_force``, which needs the commands of every tick)."""
+    t_sync = final_t_sync(st)
+    values = {
+        "t_sync": math.nan if t_sync is None else t_sync,
+        "t_engaged": math.nan if st.t_engaged is None else st.t_engaged,
+        "cone_friction_work": float(st.energy["cone_friction_loss"]),
+        "clash": 1.0 if st.clash is not None else 0.0,
+    }
+    return [values[n] for n in names]
+
+
 def run_one(base: Params, profile: str, keys, outputs, row, t_end: float = 2.0) -> list[float]:
     """The outputs of one sample (all NaN when its parameter combination is invalid)."""
     model = {k: float(v) for k, v in zip(keys, row) if not k.startswith("profile.")}
@@ -74,8 +87,9 @@ def run_one(base: Params, profile: str, keys, outputs, row, t_end: float = 2.0) 
     except ValueError:
         return [math.nan] * len(outputs)
     # every run to its end: t_sync (the final stick) is known only at engagement
-    res = simulate(params, prof, t_end=t_end)
-    return outputs_of(res, outputs)
+    if "peak_force" not in outputs:  # the verdict alone: no series recorded, no result built
+        return final_outputs_of(simulate_final(params, prof, t_end=t_end), outputs)
+    return outputs_of(simulate(params, prof, t_end=t_end), outputs)
 
 
 def run_batch(batch: RunBatch) -> np.ndarray:
