@@ -169,6 +169,7 @@ class Projector:
 _PROJECTORS: dict[bytes, Projector] = {}
 _INVERSES: dict[bytes, np.ndarray] = {}
 _RECIPES: dict[bytes, np.ndarray] = {}
+_TAKE: dict[int, np.ndarray] = {}
 
 
 def inverse(a: np.ndarray) -> np.ndarray:
@@ -198,11 +199,14 @@ def augmented_inverse(a: np.ndarray) -> np.ndarray:
     key = a.tobytes()
     found = _INVERSES.get(key)
     if found is None:
-        ainv = inverse(a)
+        n = a.shape[0]
+        take = _TAKE.get(n)
+        if take is None:  # the positions of those parts in the flat inverse
+            i = np.arange(n * n).reshape(n, n)
+            take = _TAKE[n] = np.concatenate([i[:5, :5].ravel(), i[:5, 5], i[5:, :5].ravel(), i[5:, 5]])
         if len(_INVERSES) >= MAX_CACHED:
             _INVERSES.clear()
-        found = _INVERSES[key] = np.concatenate([ainv[:5, :5].ravel(), ainv[:5, 5], ainv[5:, :5].ravel(),
-                                                 ainv[5:, 5]])
+        found = _INVERSES[key] = inverse(a).ravel()[take]
     return found
 
 
