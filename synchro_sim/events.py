@@ -128,6 +128,7 @@ _MODIFIED_PRESYNC = frozenset({"1c", "1a", "1f", "1b", "1d", "1e"})
 
 
 _TABLES: dict[tuple[str, str, str, str], tuple[tuple[str, str], ...]] = {}
+_LAM: dict[tuple, dict[str, int]] = {}
 
 
 def table(phase: str, variant: str, cone: str = "", layout: str = "generic") -> tuple[tuple[str, str], ...]:
@@ -189,7 +190,10 @@ class EventSpec:
             # const - gap, gap = d_alpha - (x_s - x_r)
             r[_Q + X_S], r[_Q + X_R], r[_C] = 1.0, -1.0, const - p.cone_clearance
 
-        lam = {n: _L + j for j, n in enumerate(names)}
+        names = names if type(names) is tuple else tuple(names)
+        lam = _LAM.get(names)
+        if lam is None:  # the multipliers' columns by row name (a few dozen constraint sets in all)
+            lam = _LAM[names] = {n: _L + j for j, n in enumerate(names)}
         if parts.modified and phase in _MODIFIED_PRESYNC:
             self._modified_rows(p, phase, new)
         elif phase == "1a":
