@@ -41,11 +41,13 @@ import logging
 import math
 import multiprocessing
 import os
+import socket
 import sys
 import threading
 import time
+import traceback
 from dataclasses import dataclass, replace
-from multiprocessing import forkserver, spawn
+from multiprocessing import connection, forkserver, resource_tracker, spawn
 
 import numpy as np
 from tqdm import tqdm
@@ -162,8 +164,12 @@ def start_forkserver() -> None:
 
     Idempotent (one forkserver per process). :class:`Engine` calls it before
     it starts the LocalCluster's scheduler; a command can call it earlier, so
-    that the forkserver's second of imports overlaps its own.
+    that the forkserver's loading overlaps its own imports. The forkserver is
+    a fork of this process (:func:`_fork_forkserver`) where the platform
+    allows, else a fresh interpreter that imports the model (:mod:`.preload`).
     """
+    if _fork_forkserver():
+        return
     # no Dask import here: this process imports distributed (0.3 s) while the forkserver starts. The
     # environment each Nanny sets for a worker (one BLAS thread, ...) reaches the forked workers as it does
     # in Dask's own forkserver mode: the worker process sets it first thing, after the preloaded imports.
@@ -187,6 +193,65 @@ def start_forkserver() -> None:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+def _fork_forkserver() -> bool:
+    """Start multiprocessing's forkserver as a fork of this process; False where that is not possible.
+
+    A spawned forkserver is a new interpreter that imports Dask and the model
+    and loads the compiled kernels: about 1 s of CPU on a core the runs need,
+    before the first worker exists. A fork of this process has the model
+    (and, where this process ran it, the kernels) already; it imports only
+    what this process has not (distributed, 0.2 s) and serves the Nannies'
+    fork requests with multiprocessing's own loop (``forkserver.main``), so
+    the workers forked from it start in a few ms with everything loaded and
+    never import the main script again (it is their ``__main__`` already).
+
+    It is forked before any thread of the cluster's start exists, as the
+    stand-in worker is (:mod:`.interim`). This fills in the three fields that
+    ``ForkServer.ensure_running`` would set; a Python whose forkserver has
+    other fields (3.14 adds an authentication key) gets the spawned one.
+    """
+    fs = getattr(forkserver, "_forkserver", None)
+    fields = ("_lock", "_forkserver_pid", "_forkserver_address", "_forkserver_alive_fd")
+    if not hasattr(os, "fork") or not all(hasattr(fs, f) for f in fields) or hasattr(fs, "_forkserver_authkey"):
+        return False
+    with fs._lock:
+        if fs._forkserver_pid is not None:
+            return True  # running (one that died is spawned again by multiprocessing when next needed)
+        resource_tracker.ensure_running()  # the workers share this process's, as with ensure_running
+        sys.stdout.flush()  # what is buffered here would be written again by every forked worker at its exit
+        sys.stderr.flush()
+        with socket.socket(socket.AF_UNIX) as listener:
+            address = connection.arbitrary_address("AF_UNIX")
+            listener.bind(address)
+            os.chmod(address, 0o600)
+            listener.listen()
+            alive_r, alive_w = os.pipe()  # EOF in the forkserver once this process and its workers are gone
+            pid = os.fork()
+            if pid == 0:
+                _serve_forks(listener.fileno(), alive_r, alive_w)  # does not return
+            os.close(alive_r)
+        fs._forkserver_address, fs._forkserver_alive_fd, fs._forkserver_pid = address, alive_w, pid
+    return True
+
+
+def _serve_forks(listener_fd: int, alive_r: int, alive_w: int) -> None:
+    """The forked forkserver: load what the workers need that this process may not have, then serve."""
+    code = 0
+    try:
+        os.close(alive_w)
+        import distributed  # noqa: F401, PLC0415 - 0.2 s, once here rather than in each worker
+
+        warm_worker()  # the compiled kernels, if the main process had not loaded them: ~0.4 s once
+        forkserver.main(listener_fd, alive_r, [])
+    except SystemExit:
+        pass  # the main process and all the workers are gone
+    except BaseException:  # noqa: BLE001 - said on stderr; the Nannies then fail to start their workers
+        traceback.print_exc()
+        code = 1
+    finally:
+        os._exit(code)  # never the main process's atexit handlers nor its finalizers
 
 
 def _local_cluster(workers: int):
