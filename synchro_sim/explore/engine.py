@@ -88,6 +88,12 @@ LOCAL_CONFIG = {
     "distributed.admin.tick.interval": "1s",            # event-loop health check, 20 ms
     "distributed.admin.system-monitor.interval": "5s",  # CPU/memory/network samples for the dashboard, 500 ms
     "distributed.worker.memory.monitor-interval": "1s",  # the nannies' memory check, 100 ms
+    # every worker holds IN_FLIGHT tasks of about the same length: nothing to balance (each 1 s)
+    "distributed.scheduler.work-stealing": False,
+    # the results are fetched once by the client, never replicated: nothing to reduce (each 2 s)
+    "distributed.scheduler.active-memory-manager.start": False,
+    "distributed.deploy.cluster-repr-interval": "10s",   # the cluster's worker list for its repr, 500 ms
+    "distributed.client.scheduler-info-interval": "10s",  # the client's copy of the scheduler's info, 2 s
 }
 
 
@@ -200,12 +206,12 @@ def _fork_forkserver() -> bool:
 
     A spawned forkserver is a new interpreter that imports Dask and the model
     and loads the compiled kernels: about 1 s of CPU on a core the runs need,
-    before the first worker exists. A fork of this process has the model
-    (and, where this process ran it, the kernels) already; it imports only
-    what this process has not (distributed, 0.2 s) and serves the Nannies'
-    fork requests with multiprocessing's own loop (``forkserver.main``), so
-    the workers forked from it start in a few ms with everything loaded and
-    never import the main script again (it is their ``__main__`` already).
+    before the first worker exists. A fork of this process has Dask and the
+    model (and, where this process ran it, the kernels) already, and serves
+    the Nannies' fork requests with multiprocessing's own loop
+    (``forkserver.main``), so the workers forked from it start in a few ms
+    with everything loaded and never import the main script again (it is
+    their ``__main__`` already).
 
     It is forked before any thread of the cluster's start exists, as the
     stand-in worker is (:mod:`.interim`). This fills in the three fields that
@@ -216,6 +222,8 @@ def _fork_forkserver() -> bool:
     fields = ("_lock", "_forkserver_pid", "_forkserver_address", "_forkserver_alive_fd")
     if not hasattr(os, "fork") or not all(hasattr(fs, f) for f in fields) or hasattr(fs, "_forkserver_authkey"):
         return False
+    # before the fork, so that the forkserver and the workers it forks have it too: once, not three times
+    import distributed  # noqa: F401, PLC0415 - 0.2 s; only when a LocalCluster is wanted
     with fs._lock:
         if fs._forkserver_pid is not None:
             return True  # running (one that died is spawned again by multiprocessing when next needed)
@@ -241,8 +249,6 @@ def _serve_forks(listener_fd: int, alive_r: int, alive_w: int) -> None:
     code = 0
     try:
         os.close(alive_w)
-        import distributed  # noqa: F401, PLC0415 - 0.2 s, once here rather than in each worker
-
         warm_worker()  # the compiled kernels, if the main process had not loaded them: ~0.4 s once
         forkserver.main(listener_fd, alive_r, [])
     except SystemExit:
@@ -265,14 +271,14 @@ def _local_cluster(workers: int):
     # process 0.25 s to import and 1-2 s at exit. Marking its list as set skips that (should the private
     # name change, the imports only cost that time again).
     sys.modules["distributed.utils"]._forkserver_preload_set = True  # imported by dask.distributed
-    with dask.config.set(LOCAL_CONFIG):
+    with dask.config.set(LOCAL_CONFIG):  # the client's settings too
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
-                               silence_logs=logging.ERROR)
-    try:
-        return cluster, Client(cluster)
-    except BaseException:
-        cluster.close()
-        raise
+                               silence_logs=logging.ERROR)  # ":0": the HTTP server (health, metrics) on a free port
+        try:
+            return cluster, Client(cluster)
+        except BaseException:
+            cluster.close()
+            raise
 
 
 class Engine:
