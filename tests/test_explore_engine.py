@@ -78,10 +78,12 @@ def test_same_results_in_process_and_on_local_clusters_of_one_and_three_workers(
             res = sobol.run(study(f"w{workers}"), eng)
             pids = set(eng.client.run(os.getpid).values())
             assert len(pids) == workers and os.getpid() not in pids
-            # the study began while the cluster started: the stand-in worker (forked from this process) ran
-            # batches if it found a free core, the workers the rest; it is gone once they are up
+            # the study began before the cluster started: this process ran one batch (which gave the run
+            # rate), the stand-in worker (forked from this process) batches if it found a free core, the
+            # workers the rest; the stand-in is gone once they are up
             assert stand_in.pid not in pids
-            assert {pid for pid, *_ in eng.timeline} <= pids | {stand_in.pid}
+            assert {pid for pid, *_ in eng.timeline} <= pids | {stand_in.pid, os.getpid()}
+            assert os.getpid() in {pid for pid, *_ in eng.timeline}
             assert not stand_in.is_alive()
             assert sum(n for *_, n in eng.timeline) == len(ref["Y"]) == len(res["Y"])  # each sample once
         assert res["Y"].tobytes() == ref["Y"].tobytes()

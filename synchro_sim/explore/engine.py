@@ -63,6 +63,9 @@ TASK_S = 2.0
 #: Seconds of work of a batch of the stand-in worker (:mod:`.interim`) while the LocalCluster starts: short,
 #: since what it holds when the workers are up and does not finish soon after is run again by them.
 START_TASK_S = 0.05
+#: Seconds of work the stand-in worker is handed before this process imports Dask (0.2 s of CPU) and forks the
+#: forkserver, so that it keeps the other core busy meanwhile.
+LAUNCH_S = 0.3
 #: Seconds the stand-in worker has, once the workers are up, to finish the batches it holds.
 INTERIM_GRACE_S = 2 * START_TASK_S
 #: Seconds of work of the smallest task at the end of a study (its cost stays below ~5 %).
@@ -336,15 +339,26 @@ class Engine:
         if self.scheduler:
             self._connect()
             return self
-        start_forkserver()  # first: it loads the model while this process imports distributed
         try:
-            self._interim = Interim(warm_worker, _timed)  # forked before the start thread exists
+            self._interim = Interim(warm_worker, _timed)  # forked before any thread of the start exists
         except (ValueError, OSError):  # no fork on this platform, or no memory for it: the workers do it all
             self._interim = None
         self._starting = threading.Thread(target=self._start_local_cluster, name="explore-cluster-start",
                                           daemon=True)
-        self._starting.start()
+        if self._interim is None:
+            self._launch()
         return self
+
+    def _launch(self) -> None:
+        """Begin the LocalCluster's start (forkserver, then the start thread) unless it has begun.
+
+        With a stand-in worker, the first study begins it once the stand-in
+        has work (:meth:`_completed`), since importing Dask takes this
+        process's core for 0.2 s; :attr:`client` begins it otherwise.
+        """
+        if self._starting is not None and self._starting.ident is None:
+            start_forkserver()  # imports distributed and forks the forkserver: before the start thread exists
+            self._starting.start()
 
     def _connect(self) -> None:
         from dask.distributed import Client  # noqa: PLC0415 - dask.distributed: 0.2-0.35 s; only when Dask is used
@@ -372,12 +386,13 @@ class Engine:
     @property
     def starting(self) -> bool:
         """The LocalCluster is still starting (a study's batches go to the stand-in worker meanwhile)."""
-        return self._starting is not None and self._starting.is_alive()
+        return self._starting is not None and (self._starting.ident is None or self._starting.is_alive())
 
     @property
     def client(self):
         """The Dask client (None in process), once the LocalCluster is up."""
         if self._starting is not None:
+            self._launch()
             self._starting.join()
             self._starting = None
             if self._start_error is not None:
@@ -393,7 +408,8 @@ class Engine:
     def close(self) -> None:
         self._stop_interim()
         if self._starting is not None:
-            self._starting.join()
+            if self._starting.ident is not None:  # never begun: nothing to wait for
+                self._starting.join()
             self._starting = None
             self._start_error = None
         if self._client is not None:
@@ -458,6 +474,19 @@ class Engine:
         running = {}
         try:
             try:
+                if interim is not None and self._starting is not None and self._starting.ident is None:
+                    # both cores at work from the first moment: the stand-in takes a batch while this process
+                    # runs one (which gives the run rate), then about LAUNCH_S of work while this process imports
+                    # Dask and forks the forkserver (:meth:`_launch`)
+                    if (b := batches.take()) is not None:
+                        interim.send(b, Interim.payload(fn, payload(b)))
+                    if (b := batches.take()) is not None:
+                        yield here(b)
+                    queued = 0.0
+                    while batches.rate > 0.0 and queued < LAUNCH_S and (b := batches.take(START_TASK_S)) is not None:
+                        interim.send(b, Interim.payload(fn, payload(b)))
+                        queued += len(b) / batches.rate
+                self._launch()
                 while interim is not None:
                     while (self.starting and len(interim.outstanding) < IN_FLIGHT
                            and (b := batches.take(START_TASK_S)) is not None):
