@@ -66,8 +66,12 @@ def _save(fig, path: Path) -> Path:
 
 def sobol_bars(path: Path, keys, outputs, table: dict, *, runs: int) -> Path:
     """S1 and ST per parameter with their confidence intervals, one panel per output."""
-    fig, axes = plt.subplots(len(outputs), 1, figsize=(max(6.0, 1.2 * len(keys) + 3), 2.8 * len(outputs)),
-                             constrained_layout=True, squeeze=False)
+    width, height = max(6.0, 1.2 * len(keys) + 3), 2.8 * len(outputs)
+    fig, axes = plt.subplots(len(outputs), 1, figsize=(width, height), squeeze=False)
+    # fixed margins in inches (title above, tick labels below, the y label left): the constrained layout
+    # would draw the figure twice, 0.1 s more at the end of every study
+    fig.subplots_adjust(left=0.75 / width, right=1.0 - 0.15 / width, top=1.0 - 0.55 / height,
+                        bottom=0.35 / height, hspace=0.35)
     x = np.arange(len(keys))
     for ax, out in zip(axes[:, 0], outputs):
         t = table[out]
