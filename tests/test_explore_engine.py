@@ -157,25 +157,39 @@ from pathlib import Path
 if __name__ != "__main__":
     Path(sys.argv[1], f"imported-{os.getpid()}").write_text("")
 
+from multiprocessing import forkserver
+
 import synchro_sim
-from synchro_sim.explore import Engine
+from synchro_sim.explore import Engine, engine
 
 
 def kernels_loaded():
     import synchro_sim.kernel as k
-    return os.getpid(), sum(1 for v in vars(k).values() if getattr(v, "signatures", None)), synchro_sim.__file__
+    return (os.getpid(), sum(1 for v in vars(k).values() if getattr(v, "signatures", None)), synchro_sim.__file__,
+            os.getppid())
 
 
 if __name__ == "__main__":
+    if sys.argv[2] == "spawned":  # where the forkserver cannot be a fork of this process
+        engine._fork_forkserver = lambda: False
     with Engine(workers=2, progress=False) as eng:
         info = eng.client.run(kernels_loaded)
         squares = eng.map(abs, [-1, -2, -3])
+        server = forkserver._forkserver._forkserver_pid
+        with open(f"/proc/{server}/stat") as f:
+            server_parent = int(f.read().rsplit(")", 1)[1].split()[1])
+        with open(f"/proc/{server}/cmdline", "rb") as f:
+            server_argv = f.read().decode().split(chr(0))[:-1]
+        with open(f"/proc/{os.getpid()}/cmdline", "rb") as f:
+            main_argv = f.read().decode().split(chr(0))[:-1]
     print(json.dumps({"workers": list(info.values()), "main": os.getpid(), "squares": squares,
-                      "package": synchro_sim.__file__}))
+                      "package": synchro_sim.__file__, "server": server, "server_parent": server_parent,
+                      "server_is_a_fork": server_argv == main_argv}))
 """
 
 
-def test_local_cluster_workers_start_with_the_kernels_loaded_and_skip_the_main_script(tmp_path):
+@pytest.mark.parametrize("server", ["forked", "spawned"])
+def test_local_cluster_workers_start_with_the_kernels_loaded_and_skip_the_main_script(tmp_path, server):
     marks = tmp_path / "marks"
     marks.mkdir()
     (tmp_path / "scripts").mkdir()
@@ -185,14 +199,18 @@ def test_local_cluster_workers_start_with_the_kernels_loaded_and_skip_the_main_s
     decoy = tmp_path / "cwd" / "synchro_sim"
     decoy.mkdir(parents=True)
     (decoy / "__init__.py").write_text(f"open({str(marks / 'decoy-imported')!r}, 'w').close()\n")
-    proc = subprocess.run([sys.executable, str(script), str(marks)], capture_output=True, text=True, timeout=120,
-                          cwd=tmp_path / "cwd")
+    proc = subprocess.run([sys.executable, str(script), str(marks), server], capture_output=True, text=True,
+                          timeout=120, cwd=tmp_path / "cwd")
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout.strip().splitlines()[-1])
     assert doc["squares"] == [1, 2, 3]
     assert len(doc["workers"]) == 2
-    for pid, loaded, package in doc["workers"]:
-        assert pid != doc["main"]
+    # the workers are forked from the forkserver, which is a fork of the main process (no new interpreter)
+    # where that is possible, else a new interpreter started by multiprocessing
+    assert doc["server_is_a_fork"] == (server == "forked")
+    assert doc["server_parent"] == doc["main"]
+    for pid, loaded, package, parent in doc["workers"]:
+        assert pid != doc["main"] and parent == doc["server"]
         assert loaded > 0  # compiled before the first task: the forkserver ran a simulation
         assert package == doc["package"]  # the workers run the package this process imported
     # no worker ran the script's module code again, nor imported the package of the working directory

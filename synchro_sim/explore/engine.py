@@ -12,19 +12,28 @@ cluster start).
 What the main process and the cluster start cost, since on a small machine
 they take the cores the runs need:
 
-* The LocalCluster starts in a thread of the main process, and until its
-  workers are up a stand-in worker (:mod:`.interim`), forked from the main
-  process at idle priority, runs the study's first batches on the core the
-  start leaves free. Its results are the workers' results (a run depends
-  only on its sample); what it still holds when the workers are up and
-  does not finish soon after, the workers run again.
-* The LocalCluster's workers are forked from a forkserver that imported the
-  model and loaded its compiled kernels once (:mod:`.preload`), so neither
-  the imports nor the kernel loading is paid per worker, and no worker
-  re-imports the main script.
+* The LocalCluster starts when the first study begins, in a thread of the
+  main process. Until its workers are up a stand-in worker
+  (:mod:`.interim`), forked from the main process at idle priority, runs
+  the study's first batches on the core the start leaves free: it gets a
+  batch while the main process runs one itself (which gives the run rate),
+  then about :data:`LAUNCH_S` of work while the main process imports Dask
+  and forks the forkserver, so that both cores work from the first moment.
+  Its results are the workers' results (a run depends only on its sample);
+  what it still holds when the workers are up and does not finish soon
+  after, the workers run again.
+* The LocalCluster's workers are forked from a forkserver that is itself a
+  fork of the main process (:func:`_fork_forkserver`), with Dask and the
+  model imported and the compiled kernels loaded: a worker starts in a few
+  ms, pays neither the imports nor the kernel loading, and never re-imports
+  the main script. The whole start costs about 0.4 s of CPU (a spawned
+  forkserver alone took 1 s, the fallback where a fork is not possible).
 * Dask's per-process housekeeping (the statistical profiler that samples
   each worker every 10 ms, the 20 ms event-loop tick, the 100 ms memory
-  monitor) runs at a slower pace (:data:`LOCAL_CONFIG`).
+  monitor, work stealing, the active memory manager, the cluster's and the
+  client's polling of the scheduler) is off or runs at a slower pace
+  (:data:`LOCAL_CONFIG`): about 10 ms of CPU per second for the idle
+  cluster.
 * Batches are sized from the measured run rate: about :data:`TASK_S` of
   work per task, so that the cost of a task (about 13 ms of CPU on a 2-core
   machine, shared by the main process (scheduler, client, the Parquet part)

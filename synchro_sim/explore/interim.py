@@ -1,8 +1,8 @@
 """A stand-in worker: a process forked from the main one that runs a study's batches while the LocalCluster starts.
 
-A LocalCluster takes about a second to start on a small machine, nearly all
-of it in the forkserver (Dask's and the model's imports, the compiled
-kernels, :mod:`.preload`), while the main process mostly waits: a core is
+A LocalCluster takes a few tenths of a second to start on a small machine
+(the main process imports Dask, forks the forkserver, starts the scheduler
+and the nannies, and the workers register), during which a core would be
 free. :class:`Interim` puts it to work. It is forked from the main process
 before the cluster's start thread exists (so it holds none of that thread's
 locks), with the model already imported, takes batches over a pipe and sends

@@ -1,9 +1,11 @@
 """Loads the model and its compiled kernels on import: the preload of the exploration's worker processes.
 
-The LocalCluster's forkserver imports this module once, before it forks the
-workers (:mod:`.engine`), so each worker starts with the model loaded. A
-worker of an existing cluster can take it too: ``dask worker ADDRESS
---preload synchro_sim.explore.preload``.
+A worker of an existing cluster takes it as ``dask worker ADDRESS --preload
+synchro_sim.explore.preload``, so that it starts with the model loaded. The
+LocalCluster's forkserver is a fork of the main process, with the model
+already loaded (:func:`~.engine._fork_forkserver`); where that is not
+possible it is a new interpreter that imports this module once, before it
+forks the workers, as follows.
 
 A process that multiprocessing starts imports the parent's main script
 again, to find what the parent pickled by reference from it; a script that
