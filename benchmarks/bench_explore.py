@@ -17,8 +17,9 @@ path also gives CPU seconds: the main process's (it hosts the LocalCluster's
 scheduler and nannies, takes the results, writes them and analyses them),
 the forkserver's, the stand-in worker's (forked from the main process, it
 runs batches while the cluster starts) and each worker's, their sum (and
-the speed-up the two paths' CPU would allow on free cores), and each
-process's batches on the study's timeline: how many runs, from when to
+the speed-up the two paths' CPU would allow on free cores), what is fixed
+in each wall time (not runs) and the speed-up it would leave with runs 4x
+cheaper, and each process's batches on the study's timeline: how many runs, from when to
 when, busy (wall) and CPU seconds per run, when the cluster was up and how
 far apart the workers finished (the tail). ``--no-scheduler`` skips the
 real-scheduler run. The load average is printed before and after.
@@ -37,6 +38,9 @@ from synchro_sim.explore import Engine, build_study, sobol
 from synchro_sim.explore.localhost import scheduler_with_workers
 
 FACTORS = ["mu_cone=0.12:0.22", "cone_angle=0.105:0.140", "chamfer_angle=0.95:1.15"]
+#: Runs this many times cheaper than today (2.9 ms each, mostly the assembly of each sample's systems): the
+#: projection of the speed-up once the fixed costs weigh more.
+CHEAPER = 4.0
 
 
 def study(runs: int, out: Path):
@@ -128,6 +132,21 @@ def accounting(fig) -> str:
     return "\n".join(lines)
 
 
+def projection(f1, fl, workers: int, k: float) -> str:
+    """What is fixed in each path's wall time (not runs), and the speed-up if every run cost ``k`` times less.
+
+    The runs' share of a wall time is their busy seconds (divided by the workers for the cluster, as if they
+    ran side by side); the rest (the cluster's start, the batches' hand-over, the analysis, the files, the
+    close) is taken as fixed. On a loaded machine the busy seconds include waiting for a core.
+    """
+    runs1 = sum(seconds for _, _, seconds, _, _ in f1["timeline"])
+    runs2 = sum(seconds for _, _, seconds, _, _ in fl["timeline"]) / workers
+    fixed1, fixed2 = f1["wall"] - runs1, fl["wall"] - runs2
+    t1, t2 = fixed1 + runs1 / k, fixed2 + runs2 / k
+    return (f"      fixed (not runs) of the wall: one process {fixed1:.2f} s, LocalCluster {fixed2:.2f} s; with runs "
+            f"{k:g}x cheaper: {t1:.1f} s and {t2:.1f} s -> about {t1 / t2:.2f}x")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=10_000)
@@ -151,6 +170,7 @@ def main(argv=None):
         # what the neighbours' load changes least: the CPU each path takes in all its processes
         print(f"      CPU s of all processes: one process {f1['cpu']:.1f}, LocalCluster {fl['cpu']:.1f}; on "
               f"{args.workers} free cores at best {f1['cpu'] / (fl['cpu'] / args.workers):.2f}x")
+        print(projection(f1, fl, args.workers, CHEAPER))
         same = one["Y"].tobytes() == loc["Y"].tobytes()
         print(f"  results identical to the one-process run: {same}")
         if args.no_scheduler:
