@@ -55,3 +55,6 @@ string_value
 
 # a flag of distributed that the exploration engine sets (synchro_sim/explore/engine.py)
 _forkserver_preload_set
+# fields of multiprocessing's forkserver that the exploration engine fills in for a forked one (same file)
+_forkserver_address
+_forkserver_alive_fd
