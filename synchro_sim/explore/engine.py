@@ -12,19 +12,28 @@ cluster start).
 What the main process and the cluster start cost, since on a small machine
 they take the cores the runs need:
 
-* The LocalCluster starts in a thread of the main process, and until its
-  workers are up a stand-in worker (:mod:`.interim`), forked from the main
-  process at idle priority, runs the study's first batches on the core the
-  start leaves free. Its results are the workers' results (a run depends
-  only on its sample); what it still holds when the workers are up and
-  does not finish soon after, the workers run again.
-* The LocalCluster's workers are forked from a forkserver that imported the
-  model and loaded its compiled kernels once (:mod:`.preload`), so neither
-  the imports nor the kernel loading is paid per worker, and no worker
-  re-imports the main script.
+* The LocalCluster starts when the first study begins, in a thread of the
+  main process. Until its workers are up a stand-in worker
+  (:mod:`.interim`), forked from the main process at idle priority, runs
+  the study's first batches on the core the start leaves free: it gets a
+  batch while the main process runs one itself (which gives the run rate),
+  then about :data:`LAUNCH_S` of work while the main process imports Dask
+  and forks the forkserver, so that both cores work from the first moment.
+  Its results are the workers' results (a run depends only on its sample);
+  what it still holds when the workers are up and does not finish soon
+  after, the workers run again.
+* The LocalCluster's workers are forked from a forkserver that is itself a
+  fork of the main process (:func:`_fork_forkserver`), with Dask and the
+  model imported and the compiled kernels loaded: a worker starts in a few
+  ms, pays neither the imports nor the kernel loading, and never re-imports
+  the main script. The whole start costs about 0.4 s of CPU (a spawned
+  forkserver alone took 1 s, the fallback where a fork is not possible).
 * Dask's per-process housekeeping (the statistical profiler that samples
   each worker every 10 ms, the 20 ms event-loop tick, the 100 ms memory
-  monitor) runs at a slower pace (:data:`LOCAL_CONFIG`).
+  monitor, work stealing, the active memory manager, the cluster's and the
+  client's polling of the scheduler) is off or runs at a slower pace
+  (:data:`LOCAL_CONFIG`): about 10 ms of CPU per second for the idle
+  cluster.
 * Batches are sized from the measured run rate: about :data:`TASK_S` of
   work per task, so that the cost of a task (about 13 ms of CPU on a 2-core
   machine, shared by the main process (scheduler, client, the Parquet part)
@@ -41,11 +50,13 @@ import logging
 import math
 import multiprocessing
 import os
+import socket
 import sys
 import threading
 import time
+import traceback
 from dataclasses import dataclass, replace
-from multiprocessing import forkserver, spawn
+from multiprocessing import connection, forkserver, resource_tracker, spawn
 
 import numpy as np
 from tqdm import tqdm
@@ -61,6 +72,9 @@ TASK_S = 2.0
 #: Seconds of work of a batch of the stand-in worker (:mod:`.interim`) while the LocalCluster starts: short,
 #: since what it holds when the workers are up and does not finish soon after is run again by them.
 START_TASK_S = 0.05
+#: Seconds of work the stand-in worker is handed before this process imports Dask (0.2 s of CPU) and forks the
+#: forkserver, so that it keeps the other core busy meanwhile.
+LAUNCH_S = 0.3
 #: Seconds the stand-in worker has, once the workers are up, to finish the batches it holds.
 INTERIM_GRACE_S = 2 * START_TASK_S
 #: Seconds of work of the smallest task at the end of a study (its cost stays below ~5 %).
@@ -86,6 +100,12 @@ LOCAL_CONFIG = {
     "distributed.admin.tick.interval": "1s",            # event-loop health check, 20 ms
     "distributed.admin.system-monitor.interval": "5s",  # CPU/memory/network samples for the dashboard, 500 ms
     "distributed.worker.memory.monitor-interval": "1s",  # the nannies' memory check, 100 ms
+    # every worker holds IN_FLIGHT tasks of about the same length: nothing to balance (each 1 s)
+    "distributed.scheduler.work-stealing": False,
+    # the results are fetched once by the client, never replicated: nothing to reduce (each 2 s)
+    "distributed.scheduler.active-memory-manager.start": False,
+    "distributed.deploy.cluster-repr-interval": "10s",   # the cluster's worker list for its repr, 500 ms
+    "distributed.client.scheduler-info-interval": "10s",  # the client's copy of the scheduler's info, 2 s
 }
 
 
@@ -162,8 +182,12 @@ def start_forkserver() -> None:
 
     Idempotent (one forkserver per process). :class:`Engine` calls it before
     it starts the LocalCluster's scheduler; a command can call it earlier, so
-    that the forkserver's second of imports overlaps its own.
+    that the forkserver's loading overlaps its own imports. The forkserver is
+    a fork of this process (:func:`_fork_forkserver`) where the platform
+    allows, else a fresh interpreter that imports the model (:mod:`.preload`).
     """
+    if _fork_forkserver():
+        return
     # no Dask import here: this process imports distributed (0.3 s) while the forkserver starts. The
     # environment each Nanny sets for a worker (one BLAS thread, ...) reaches the forked workers as it does
     # in Dask's own forkserver mode: the worker process sets it first thing, after the preloaded imports.
@@ -189,6 +213,65 @@ def start_forkserver() -> None:
                 os.environ[k] = v
 
 
+def _fork_forkserver() -> bool:
+    """Start multiprocessing's forkserver as a fork of this process; False where that is not possible.
+
+    A spawned forkserver is a new interpreter that imports Dask and the model
+    and loads the compiled kernels: about 1 s of CPU on a core the runs need,
+    before the first worker exists. A fork of this process has Dask and the
+    model (and, where this process ran it, the kernels) already, and serves
+    the Nannies' fork requests with multiprocessing's own loop
+    (``forkserver.main``), so the workers forked from it start in a few ms
+    with everything loaded and never import the main script again (it is
+    their ``__main__`` already).
+
+    It is forked before any thread of the cluster's start exists, as the
+    stand-in worker is (:mod:`.interim`). This fills in the three fields that
+    ``ForkServer.ensure_running`` would set; a Python whose forkserver has
+    other fields (3.14 adds an authentication key) gets the spawned one.
+    """
+    fs = getattr(forkserver, "_forkserver", None)
+    fields = ("_lock", "_forkserver_pid", "_forkserver_address", "_forkserver_alive_fd")
+    if not hasattr(os, "fork") or not all(hasattr(fs, f) for f in fields) or hasattr(fs, "_forkserver_authkey"):
+        return False
+    # before the fork, so that the forkserver and the workers it forks have it too: once, not three times
+    import distributed  # noqa: F401, PLC0415 - 0.2 s; only when a LocalCluster is wanted
+    with fs._lock:
+        if fs._forkserver_pid is not None:
+            return True  # running (one that died is spawned again by multiprocessing when next needed)
+        resource_tracker.ensure_running()  # the workers share this process's, as with ensure_running
+        sys.stdout.flush()  # what is buffered here would be written again by every forked worker at its exit
+        sys.stderr.flush()
+        with socket.socket(socket.AF_UNIX) as listener:
+            address = connection.arbitrary_address("AF_UNIX")
+            listener.bind(address)
+            os.chmod(address, 0o600)
+            listener.listen()
+            alive_r, alive_w = os.pipe()  # EOF in the forkserver once this process and its workers are gone
+            pid = os.fork()
+            if pid == 0:
+                _serve_forks(listener.fileno(), alive_r, alive_w)  # does not return
+            os.close(alive_r)
+        fs._forkserver_address, fs._forkserver_alive_fd, fs._forkserver_pid = address, alive_w, pid
+    return True
+
+
+def _serve_forks(listener_fd: int, alive_r: int, alive_w: int) -> None:
+    """The forked forkserver: load what the workers need that this process may not have, then serve."""
+    code = 0
+    try:
+        os.close(alive_w)
+        warm_worker()  # the compiled kernels, if the main process had not loaded them: ~0.4 s once
+        forkserver.main(listener_fd, alive_r, [])
+    except SystemExit:
+        pass  # the main process and all the workers are gone
+    except BaseException:  # noqa: BLE001 - said on stderr; the Nannies then fail to start their workers
+        traceback.print_exc()
+        code = 1
+    finally:
+        os._exit(code)  # never the main process's atexit handlers nor its finalizers
+
+
 def _local_cluster(workers: int):
     """A LocalCluster of ``workers`` single-threaded worker processes, forked from the forkserver
     (:func:`start_forkserver`, called before), and its client."""
@@ -200,14 +283,14 @@ def _local_cluster(workers: int):
     # process 0.25 s to import and 1-2 s at exit. Marking its list as set skips that (should the private
     # name change, the imports only cost that time again).
     sys.modules["distributed.utils"]._forkserver_preload_set = True  # imported by dask.distributed
-    with dask.config.set(LOCAL_CONFIG):
+    with dask.config.set(LOCAL_CONFIG):  # the client's settings too
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
-                               silence_logs=logging.ERROR)
-    try:
-        return cluster, Client(cluster)
-    except BaseException:
-        cluster.close()
-        raise
+                               silence_logs=logging.ERROR)  # ":0": the HTTP server (health, metrics) on a free port
+        try:
+            return cluster, Client(cluster)
+        except BaseException:
+            cluster.close()
+            raise
 
 
 class Engine:
@@ -265,15 +348,26 @@ class Engine:
         if self.scheduler:
             self._connect()
             return self
-        start_forkserver()  # first: it loads the model while this process imports distributed
         try:
-            self._interim = Interim(warm_worker, _timed)  # forked before the start thread exists
+            self._interim = Interim(warm_worker, _timed)  # forked before any thread of the start exists
         except (ValueError, OSError):  # no fork on this platform, or no memory for it: the workers do it all
             self._interim = None
         self._starting = threading.Thread(target=self._start_local_cluster, name="explore-cluster-start",
                                           daemon=True)
-        self._starting.start()
+        if self._interim is None:
+            self._launch()
         return self
+
+    def _launch(self) -> None:
+        """Begin the LocalCluster's start (forkserver, then the start thread) unless it has begun.
+
+        With a stand-in worker, the first study begins it once the stand-in
+        has work (:meth:`_completed`), since importing Dask takes this
+        process's core for 0.2 s; :attr:`client` begins it otherwise.
+        """
+        if self._starting is not None and self._starting.ident is None:
+            start_forkserver()  # imports distributed and forks the forkserver: before the start thread exists
+            self._starting.start()
 
     def _connect(self) -> None:
         from dask.distributed import Client  # noqa: PLC0415 - dask.distributed: 0.2-0.35 s; only when Dask is used
@@ -301,12 +395,13 @@ class Engine:
     @property
     def starting(self) -> bool:
         """The LocalCluster is still starting (a study's batches go to the stand-in worker meanwhile)."""
-        return self._starting is not None and self._starting.is_alive()
+        return self._starting is not None and (self._starting.ident is None or self._starting.is_alive())
 
     @property
     def client(self):
         """The Dask client (None in process), once the LocalCluster is up."""
         if self._starting is not None:
+            self._launch()
             self._starting.join()
             self._starting = None
             if self._start_error is not None:
@@ -322,7 +417,8 @@ class Engine:
     def close(self) -> None:
         self._stop_interim()
         if self._starting is not None:
-            self._starting.join()
+            if self._starting.ident is not None:  # never begun: nothing to wait for
+                self._starting.join()
             self._starting = None
             self._start_error = None
         if self._client is not None:
@@ -387,6 +483,19 @@ class Engine:
         running = {}
         try:
             try:
+                if interim is not None and self._starting is not None and self._starting.ident is None:
+                    # both cores at work from the first moment: the stand-in takes a batch while this process
+                    # runs one (which gives the run rate), then about LAUNCH_S of work while this process imports
+                    # Dask and forks the forkserver (:meth:`_launch`)
+                    if (b := batches.take()) is not None:
+                        interim.send(b, Interim.payload(fn, payload(b)))
+                    if (b := batches.take()) is not None:
+                        yield here(b)
+                    queued = 0.0
+                    while batches.rate > 0.0 and queued < LAUNCH_S and (b := batches.take(START_TASK_S)) is not None:
+                        interim.send(b, Interim.payload(fn, payload(b)))
+                        queued += len(b) / batches.rate
+                self._launch()
                 while interim is not None:
                     while (self.starting and len(interim.outstanding) < IN_FLIGHT
                            and (b := batches.take(START_TASK_S)) is not None):
