@@ -677,7 +677,8 @@ def report(r: dict) -> list[str]:
     add(f"  bare ping-pong back to back  {_ms(pp['hot_p50'])} {_ms(pp['hot_p99'])}  {pp['hot_n']}"
         f"   (mean {_ms(pp['hot_mean'])})")
     add("")
-    lines.extend(report_lockstep(r))
+    if "lockstep" in r:  # not with --only node
+        lines.extend(report_lockstep(r))
     add(f"command soak ({soak['stalls']} stalls of 0.2 s): sent {soak['sent']}, received {soak['received']}, "
         f"counted lost {soak['lost']}, unaccounted {soak['unaccounted']}")
     add("")
@@ -693,7 +694,7 @@ def report(r: dict) -> list[str]:
          f"{node['p99'] / bare['p99']:.2f}x"),
         ("round trip p99 <= ping-pong p99 + 1 tick", node["rtt_p99"] <= pp["p99"] + 1e-3,
          f"{node['rtt_p99'] * 1e3:.3f} ms vs {(pp['p99'] + 1e-3) * 1e3:.3f} ms"),
-        *lockstep_targets(r),
+        *(lockstep_targets(r) if "lockstep" in r else ()),
         ("every soak command received or counted lost", soak["unaccounted"] == 0,
          f"{soak['unaccounted']} unaccounted"),
     ]
@@ -713,7 +714,9 @@ def main(argv=None) -> int:
     ap.add_argument("--soak-seconds", type=float, default=10.0, help="command soak with stalls, wall s")
     ap.add_argument("--priority", type=int, default=0,
                     help="realtime_priority of the node's loop thread (SCHED_FIFO; 0: normal scheduler)")
-    ap.add_argument("--only", choices=["node", "lockstep"], help=argparse.SUPPRESS)
+    ap.add_argument("--only", choices=["node", "lockstep"],
+                    help="only the realtime phases (node: floor, baselines, realtime node, soak) or only "
+                         "the lockstep phase")
     ap.add_argument("--json", help="also write the figures to this file")
     ap.add_argument("--role", choices=sorted(ROLES), help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
@@ -743,9 +746,10 @@ def main(argv=None) -> int:
         r["pingpong"] = measure_pingpong(dom, bd)
         print(f"[5/8] node realtime 1 kHz, {a.duration:g} s", file=sys.stderr)
         r["node"] = measure_node_realtime(dom, a.duration, a.priority)
-        print(f"[6/8] node lockstep, {a.lockstep_seconds:g} s simulated, then [7/8] at control_rate "
-              f"100 Hz, between blocks of back-to-back ping-pong", file=sys.stderr)
-        r.update(measure_lockstep_phase(dom, a.lockstep_seconds))
+        if a.only != "node":
+            print(f"[6/8] node lockstep, {a.lockstep_seconds:g} s simulated, then [7/8] at control_rate "
+                  f"100 Hz, between blocks of back-to-back ping-pong", file=sys.stderr)
+            r.update(measure_lockstep_phase(dom, a.lockstep_seconds))
         print(f"[8/8] command soak with stalls, {a.soak_seconds:g} s", file=sys.stderr)
         r["soak"] = measure_soak(dom, a.soak_seconds)
     lines = report(r)

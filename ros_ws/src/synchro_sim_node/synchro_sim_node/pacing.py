@@ -61,6 +61,11 @@ class Tick(NamedTuple):
     missed: int
 
 
+#: ``_tuple_new(Tick, fields)``: a Tick without the NamedTuple's Python-level ``__new__`` (one call
+#: less a tick, made right after the sleep).
+_tuple_new = tuple.__new__
+
+
 class DeadlinePacer:
     """Sleep to absolute deadlines with catch-up.
 
@@ -130,4 +135,4 @@ class DeadlinePacer:
         newest = (now - self.t0_ns) // self.period_ns
         missed = newest - self.index - 1
         self.index = newest
-        return Tick(newest, target, now, now - target, missed)
+        return _tuple_new(Tick, (newest, target, now, now - target, missed))

@@ -141,6 +141,7 @@ import time
 from typing import Optional
 
 import rclpy
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -255,17 +256,23 @@ class SimulationNode(Node):
         self.stats = LoopStats(self.period_ns)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
-        # Publishers/subscription (contract names and QoS).
+        # Publishers/subscription (contract names and QoS). Paced modes: whether internal,
+        # internal_named and /clock have a reader matched, kept by the middleware's matched
+        # events on the executor thread (one tuple, replaced whole: the loop reads it each tick).
+        self._readers = (False, False, False)
         self._pub_js = self.create_publisher(JointState, ct.JOINT_STATES, cqos.qos_profile(ct.JOINT_STATES))
-        self._pub_int = self.create_publisher(Float64MultiArray, ct.INTERNAL, cqos.qos_profile(ct.INTERNAL))
-        self._pub_named = self.create_publisher(JointState, ct.INTERNAL_NAMED, cqos.qos_profile(ct.INTERNAL_NAMED))
+        self._pub_int = self.create_publisher(Float64MultiArray, ct.INTERNAL, cqos.qos_profile(ct.INTERNAL),
+                                              event_callbacks=self._reader_events(0))
+        self._pub_named = self.create_publisher(JointState, ct.INTERNAL_NAMED, cqos.qos_profile(ct.INTERNAL_NAMED),
+                                                event_callbacks=self._reader_events(1))
         self._pub_phase = self.create_publisher(String, ct.PHASE, cqos.PHASE_QOS)
         self._pub_diag = self.create_publisher(DiagnosticArray, ct.DIAGNOSTICS,
                                                cqos.qos_profile(ct.DIAGNOSTICS))
         self._pub_run = self.create_publisher(UInt32, ct.RUN, cqos.qos_profile(ct.RUN))
         self._pub_clock = None
         if self.mode != "realtime":
-            self._pub_clock = self.create_publisher(Clock, ct.CLOCK, cqos.qos_profile(ct.CLOCK))
+            self._pub_clock = self.create_publisher(Clock, ct.CLOCK, cqos.qos_profile(ct.CLOCK),
+                                                    event_callbacks=self._reader_events(2))
         self._pub_handles = (self._pub_int.handle, self._pub_named.handle, self._pub_js.handle,
                              None if self._pub_clock is None else self._pub_clock.handle)
         # The intake thread (paced modes) or the lockstep thread takes the commands itself, waiting
@@ -383,17 +390,29 @@ class SimulationNode(Node):
                     self.buffer.set_limits(timeout_ns=int(round(float(p.value) * 1e9)))
                 elif p.name == "exit_after_engaged":
                     self.exit_after_engaged = bool(p.value)
+                    # paced modes: a finished shift's ticks no longer look at it (_run_paced)
+                    if self.exit_after_engaged and self.mode != "lockstep" and self._stepper.done:
+                        self.finished.set()
         return result
+
+    def _reader_events(self, i: int) -> PublisherEventCallbacks:
+        """The matched events of the volatile topic ``i`` of :attr:`_readers`."""
+        def matched(status) -> None:
+            readers = list(self._readers)
+            readers[i] = status.current_count > 0
+            self._readers = tuple(readers)
+        return PublisherEventCallbacks(matched=matched)
 
     # ------------------------------------------------------------------ publishing
     def _publish_tick(self, events) -> None:
         """Publish phase changes, internal, internal_named, /clock and joint_states of the current state."""
         self._send_tick(events, self._capture_tick())
 
-    def _capture_tick(self) -> TickBytes:
-        """The current state's messages as bytes (and what the node keeps of it)."""
+    def _capture_tick(self, command: Optional[float] = None) -> TickBytes:
+        """The current state's messages as bytes (and what the node keeps of it); ``command``: the
+        newest command taken, as sent (default: the buffer's, read now)."""
         st = self._stepper
-        tick = self._wire.fill(st, self._sim_ns, self.buffer.last_received)
+        tick = self._wire.fill(st, self._sim_ns, self.buffer.last_received if command is None else command)
         self._phase = tick.phase
         if self._t_sync is None and tick.t_sync is not None:
             self._t_sync = tick.t_sync
@@ -532,12 +551,32 @@ class SimulationNode(Node):
         # middleware's event thread, woken by every publish, no longer preempts this one.
         set_timer_slack()
         lower_event_threads()
+        h_int, h_named, h_js, h_clock = self._pub_handles
+        # The publishers' handles are held for the whole loop, so a tick enters none (stop() joins
+        # this thread before destroy_node destroys them).
+        with h_int, h_named, h_js, (h_clock if h_clock is not None else contextlib.nullcontext()):
+            self._paced_loop(h_int.publish_raw, h_named.publish_raw, h_js.publish_raw,
+                             None if h_clock is None else h_clock.publish_raw)
+
+    def _paced_loop(self, pub_int, pub_named, pub_js, pub_clock) -> None:
+        """The paced ticks, publishing through the held handles' ``publish_raw``.
+
+        Each tick publishes internal, internal_named and /clock only while a reader of theirs is
+        matched (:attr:`_readers`), joint_states always. Once the shift is over (engaged or
+        clashed) its state no longer changes: while the force and the command stay what they
+        were at the tick that found it finished, a tick restamps that tick's messages in place
+        (TickWire.restamp) and publishes them, with no physics call (the stepper is stepped
+        again when the force changes, and reset with the run).
+        """
         pacer = self._pacer
         # bound once: right after a sleep every attribute lookup costs several times its warm cost
         thread_time = time.thread_time_ns
-        buffer, stats, stop = self.buffer, self.stats, self._stop
-        force_at, step, capture, send = buffer.force_at, self._step, self._capture_tick, self._send_tick
+        buffer, stats, stop, stepper = self.buffer, self.stats, self._stop, self._stepper
+        force_at, step, capture, record = buffer.force_at, self._step, self._capture_tick, stats.record
         sim_period_ns = self.sim_period_ns
+        pub_phase, phase_msg, finished = self._pub_phase.publish, conv.phase_msg, self.finished
+        # a finished shift's last fill: (its TickWire, force, command, the wire's buffers)
+        final = None
         try:
             with self._lock:
                 self._begin_run()
@@ -548,32 +587,64 @@ class SimulationNode(Node):
                 if self._reset_request is not None:
                     req = self._take_reset_request()
                     if req is not None:
+                        final = None
                         self._serve_reset(req, pacer)
                 tick = pacer.wait(stop)
                 if tick is None:
                     break
                 c0 = thread_time()
+                index, deadline_ns, wake_ns, lateness_ns, missed = tick
                 if self._waiting:
                     with self._lock:
-                        if buffer.age_ns(tick.wake_ns) is not None:
+                        if buffer.age_ns(wake_ns) is not None:
                             # a valid command of this run: its time starts here (t = 0)
                             self._waiting = False
-                            pacer.start(tick.deadline_ns)
-                            stats.start(tick.deadline_ns, 0)
+                            pacer.start(deadline_ns)
+                            stats.start(deadline_ns, 0)
                         self._k = 0
                         self._publish_tick(())
-                    stats.record(tick.wake_ns, tick.lateness_ns, tick.missed, thread_time() - c0, 0, None)
+                    record(wake_ns, lateness_ns, missed, thread_time() - c0, 0, None)
                     continue
-                sim_ns = tick.index * sim_period_ns
-                self._k = tick.index
+                sim_ns = index * sim_period_ns
+                self._k = index
+                force = force_at(wake_ns)
+                if final is not None and force is final[1] and buffer.last_received is final[2]:
+                    final[0].restamp(sim_ns)
+                    js, im, nm, ck = final[3]
+                    readers = self._readers
+                    if readers[0]:
+                        pub_int(im)
+                    if readers[1]:
+                        pub_named(nm)
+                    if ck is not None and readers[2]:
+                        pub_clock(ck)
+                    pub_js(js)
+                    record(wake_ns, lateness_ns, missed, thread_time() - c0, sim_ns, 0)
+                    continue
+                final = None
                 if self._fault is None:
-                    events = step(sim_ns, force_at(tick.wake_ns))
+                    events = step(sim_ns, force)
                     if events is not None:
-                        send(events, capture())
+                        command = buffer.last_received  # the one these messages carry
+                        data = capture(command)
+                        for ev in events:
+                            pub_phase(phase_msg(ev.after))
+                        readers = self._readers
+                        if readers[0]:
+                            pub_int(data.internal)
+                        if readers[1]:
+                            pub_named(data.internal_named)
+                        if data.clock is not None and readers[2]:
+                            pub_clock(data.clock)
+                        pub_js(data.joint_states)
+                        if stepper.done:
+                            wire = self._wire
+                            final = (wire, force, command, wire.buffers)
+                            if self.exit_after_engaged:
+                                finished.set()
                 else:
                     self._sim_ns = sim_ns
-                stats.record(tick.wake_ns, tick.lateness_ns, tick.missed, thread_time() - c0,
-                             sim_ns, self._physics_ns)
+                record(wake_ns, lateness_ns, missed, thread_time() - c0, sim_ns, self._physics_ns)
         except Exception as exc:  # publishing after shutdown, or a bug: leave a trace and stop
             if not stop.is_set():
                 self._fault = f"loop thread stopped: {type(exc).__name__}: {exc}"
@@ -584,21 +655,29 @@ class SimulationNode(Node):
         """Intake thread (paced modes): sleep in a wait set on ``shift_force`` (the GIL released,
         no executor involved) and take each command when it arrives.
 
-        After a take it sleeps until ``INTAKE_LEAD_NS`` before the loop's next deadline (at
-        least that long), so a flood is taken once a period, just before the tick: the loop
-        keeps its rate and what came in meanwhile is in force at the tick.
+        A command that comes less than a quarter period after the last take (a flood) waits
+        until ``INTAKE_LEAD_NS`` before the loop's next deadline (at least that long) before it
+        is taken: a flood is taken once a period, just before the tick, so the loop keeps its
+        rate and what came in meanwhile is in force at the tick. At a controller's rates (up to
+        the publish rate) every command is taken the moment it arrives, and the thread wakes
+        only then.
         """
         wait, pacer, period, stop = self._cmd_wait.wait, self._pacer, self.period_ns, self._stop
+        flood_gap = period // 4
+        last = None  # monotonic ns of the last take
         try:
             while not stop.is_set():
                 if not wait(50_000_000):  # 50 ms: notice stop()
                     continue
                 now = time.monotonic_ns()
+                if last is not None and now - last < flood_gap:
+                    until = now + period - (now - pacer.t0_ns) % period - INTAKE_LEAD_NS
+                    if until - now < INTAKE_LEAD_NS:  # that tick is too close: the one after it
+                        until += period
+                    time.sleep((until - now) * 1e-9)
+                    now = time.monotonic_ns()
                 self._take_commands(now)
-                until = now + period - (now - pacer.t0_ns) % period - INTAKE_LEAD_NS
-                if until - now < INTAKE_LEAD_NS:  # that tick is too close: the one after it
-                    until += period
-                time.sleep((until - now) * 1e-9)
+                last = now
         except Exception as exc:  # noqa: BLE001 - handle gone during shutdown, or a bug
             if not stop.is_set():  # without commands the run is not what was asked: exit (code 1)
                 self._fault = f"loop thread stopped (command intake): {type(exc).__name__}: {exc}"
@@ -611,15 +690,15 @@ class SimulationNode(Node):
         Counts sequence-number gaps (commands the transport dropped) and ignores
         commands published before the current run began (stale: older than the reset).
         """
-        take = self._cmd_wait.take
+        take = self._cmd_wait.take_force
         with self._lock:  # the counters change together (diagnostics copies them under it)
             while (taken := take()) is not None:
-                msg, info = taken
+                value, info = taken
                 self._gaps.note(info.get("publication_sequence_number"))
                 if (info.get("source_timestamp") or 0) < self._run_wall_ns:
                     self._ignored += 1
                     continue
-                self.buffer.offer(msg.data, now_ns)
+                self.buffer.offer(value, now_ns)
             self._gaps.end_batch()
 
     def _take_reset_request(self) -> Optional[_ResetRequest]:

@@ -281,6 +281,27 @@ class TickWire:
         vals[_WORK:_WORK + 2] = (work, temperature)
         self._final = (stepper, stepper.params, phase, stepper.phase_start, t_sync)
 
+    @property
+    def buffers(self) -> tuple:
+        """The messages of the last fill as the buffers they are written in (refilled by the next
+        call): ``(joint_states, internal, internal_named, clock)`` bytearrays, the clock ``None``
+        when the run publishes none."""
+        return (self._js_buf, self._int_buf, self._nm_buf, self._ck_buf if self._with_clock else None)
+
+    def restamp(self, stamp_ns: int) -> bool:
+        """The last fill's messages stamped ``stamp_ns`` in place (:attr:`buffers`), all else as they
+        are, when that fill was of a finished shift (whose state no longer changes); False, and
+        nothing changed, otherwise."""
+        if self._final is None:
+            return False
+        sec, nsec = divmod(stamp_ns, _NS)
+        at = self._at
+        _pack_stamp(self._js_buf, at[0], sec, nsec)
+        _pack_stamp(self._nm_buf, at[1], sec, nsec)
+        if self._with_clock:
+            _pack_stamp(self._ck_buf, at[2], sec, nsec)
+        return True
+
 
 def load_compiled(stepper) -> None:
     """Load (or compile) the fill's compiled functions now, not in a run's first tick (the first
