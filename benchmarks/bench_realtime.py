@@ -94,6 +94,31 @@ def _summary(lateness_ns, period_ns=PERIOD_NS, extra=None):
     return d
 
 
+def thread_cpu(pid="self") -> dict:
+    """``{tid: (name, CPU ns so far)}`` of the threads of process ``pid`` (``/proc``'s schedstat:
+    time on a CPU, in ns; the node names its loop and intake threads)."""
+    out = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            name = (task / "comm").read_text().strip()
+            out[int(task.name)] = (name, int((task / "schedstat").read_text().split()[0]))
+        except (OSError, ValueError, IndexError):  # the thread ended meanwhile
+            continue
+    return out
+
+
+def cpu_by_thread(before: dict, after: dict, ticks: int) -> dict:
+    """CPU per tick (s) between two :func:`thread_cpu` snapshots, by thread name (the middleware's
+    ``dds.*`` threads as one), and ``total``."""
+    out = {}
+    for tid, (name, ns) in after.items():
+        ns -= before.get(tid, (name, 0))[1]
+        key = "middleware (dds.*)" if name.startswith("dds.") else name
+        out[key] = out.get(key, 0.0) + ns * 1e-9 / max(1, ticks)
+    out["total"] = sum(out.values())
+    return out
+
+
 # ----------------------------------------------------------------------------- child roles
 def role_bare(duration: float, slack: bool = False) -> dict:
     if slack:
@@ -133,6 +158,7 @@ def role_prepub(duration: float) -> dict:
     end = pacer.t0_ns + int(duration * 1e9)
     thread_time = time.thread_time_ns
     hi, hn, hj = pi.handle, pn.handle, pj.handle
+    threads0 = thread_cpu()
     while True:
         tick = pacer.wait()
         if (tick.index // BLOCK_TICKS) % 2 == 0:
@@ -152,13 +178,15 @@ def role_prepub(duration: float) -> dict:
         missed += tick.missed
         if tick.wake_ns >= end:
             break
+    threads = cpu_by_thread(threads0, thread_cpu(), tick.index)
     node.destroy_node()
     rclpy.try_shutdown()
     c, h = np.asarray(cpu, dtype=float), np.asarray(cpu_h, dtype=float)
     return _summary(lat, extra={"missed": missed, "cpu_p50": float(np.percentile(c, 50)) * 1e-9,
                                 "cpu_p99": float(np.percentile(c, 99)) * 1e-9,
                                 "cpu_handle_p50": float(np.percentile(h, 50)) * 1e-9,
-                                "cpu_handle_p99": float(np.percentile(h, 99)) * 1e-9})
+                                "cpu_handle_p99": float(np.percentile(h, 99)) * 1e-9,
+                                "threads": threads})
 
 
 def _fake_outputs():
@@ -361,6 +389,7 @@ def measure_node_realtime(domain, duration: float, priority: int = 0) -> dict:
             sim.send_force(100.0)  # the run's time starts with the first command
             # The node's statistics window (65536 ticks) covers the whole run; the run is
             # measured from the node's start, so the start-up transient is included.
+            threads0, wall0 = thread_cpu(proc.pid), time.monotonic()
             end = time.monotonic() + duration
             i = 0
             while time.monotonic() < end:
@@ -370,6 +399,7 @@ def measure_node_realtime(domain, duration: float, priority: int = 0) -> dict:
                 pending[v] = time.monotonic_ns()
                 sim.send_force(v)
                 c.spin_for(0.02)
+            threads = cpu_by_thread(threads0, thread_cpu(proc.pid), round((time.monotonic() - wall0) * 1000))
             n0 = len(diags)
             c.spin_until(lambda: len(diags) > n0, 5.0, "final diagnostics")
         final = diagnostics_values(diags[-1])
@@ -386,7 +416,7 @@ def measure_node_realtime(domain, duration: float, priority: int = 0) -> dict:
         "cpu_physics_p50": g("cpu_physics_per_tick_p50"), "cpu_physics_p99": g("cpu_physics_per_tick_p99"),
         "window": int(final["stats_window_ticks"]),
         "rtt_n": int(a.size), "rtt_p50": float(np.percentile(a, 50)), "rtt_p99": float(np.percentile(a, 99)),
-        "exit_code": rc, "stop_seconds": stop_s,
+        "exit_code": rc, "stop_seconds": stop_s, "threads": threads,
     }
 
 
@@ -669,6 +699,12 @@ def report(r: dict) -> list[str]:
     add("  (the node's commands come in on its intake thread, which takes each when it arrives;")
     add("   that take, at the client's 50 Hz, is CPU of that thread, not of the loop's tick)")
     add(f"  create_timer publishing message objects  p50 {_us(timer.get('cpu_p50'))}")
+    add("process CPU per tick by thread (time on a CPU over the run, all ticks; the bare loop's")
+    add("  publishing thread is its main thread, python):")
+    for name, d in (("node", node["threads"]), ("bare loop publishing", pre["threads"])):
+        parts = ", ".join(f"{k} {v * 1e6:.1f}" for k, v in sorted(d.items(), key=lambda kv: -kv[1])
+                          if k != "total" and v * 1e6 >= 0.05)
+        add(f"  {name:21s} {d['total'] * 1e6:6.1f} us ({parts})")
     add("")
     add("command -> state round trip       p50          p99      samples")
     add(f"  bare rclpy ping-pong      {_ms(pp['p50'])} {_ms(pp['p99'])}  {pp['n']}")

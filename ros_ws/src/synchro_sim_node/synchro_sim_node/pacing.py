@@ -19,11 +19,12 @@ import threading
 import time
 from typing import Callable, NamedTuple, Optional
 
-__all__ = ["Tick", "DeadlinePacer", "set_timer_slack", "TIMER_SLACK_NS"]
+__all__ = ["Tick", "DeadlinePacer", "set_timer_slack", "name_native_thread", "TIMER_SLACK_NS"]
 
 #: The paced loop thread's timer slack, ns (the kernel's default for a thread is 50 000).
 TIMER_SLACK_NS = 1_000
 _PR_SET_TIMERSLACK = 29  # linux/prctl.h
+_PR_SET_NAME = 15
 
 
 def set_timer_slack(ns: int = TIMER_SLACK_NS) -> bool:
@@ -33,6 +34,19 @@ def set_timer_slack(ns: int = TIMER_SLACK_NS) -> bool:
         return False
     try:
         return ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_TIMERSLACK, int(ns), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def name_native_thread(name: str) -> bool:
+    """Give the calling thread ``name`` (its first 15 bytes) as the kernel's thread name (Linux
+    ``prctl(PR_SET_NAME)``), so ``/proc/<pid>/task/<tid>/comm`` and ``top -H`` tell the node's
+    threads apart (Python leaves them all named after the process). False where not available."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_NAME, ctypes.c_char_p(name.encode()[:15]),
+                                                       0, 0, 0) == 0
     except (OSError, AttributeError):
         return False
 

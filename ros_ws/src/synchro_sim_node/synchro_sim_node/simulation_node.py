@@ -59,10 +59,16 @@ Modes (parameter ``mode``):
     thread is moved a few nice levels down (event_threads), so its wake-up on each
     publish does not preempt the loop thread. The commands come in
     on a second thread (intake) that sleeps in a wait set on the ``shift_force``
-    subscription (command_wait) and takes a command when it arrives; after a
-    take it sleeps until shortly before the next deadline (a flood is taken once
-    a period, just before the tick), and a tick never asks the middleware for a
-    command.
+    subscription (command_wait) and takes a command when it arrives; a command that
+    comes less than a quarter period after the last take (a flood) waits until
+    shortly before the next deadline (a flood is taken once a period, just before
+    the tick), and a tick never asks the middleware for a command. ``internal``,
+    ``internal_named`` (and ``/clock`` when scaled), volatile, go out only while a
+    subscriber of theirs is matched (the publishers' matched events, on the executor
+    thread), ``joint_states`` always. Once the shift is over its state no longer
+    changes: while the force and the command stay the same, a tick restamps the
+    messages of the tick that found it finished, in place, and publishes them, with
+    no physics call.
 ``scaled``
     The same with ``real_time_factor`` simulated seconds per wall second
     (``publish_rate`` stays the wall-clock message rate), publishing ``/clock``.
@@ -105,8 +111,9 @@ Bad input policy (all counted in ``/diagnostics``):
 * negative: clamped to 0 N.
 * above ``shift_force_max`` (default 5000 N): clamped to ``shift_force_max``.
 * a flood (e.g. 50 kHz): realtime and scaled take the waiting commands once a
-  period (the intake thread, not the executor: after a take it sleeps until
-  shortly before the next tick) and use the newest, so the loop keeps its rate;
+  period (the intake thread, not the executor: a command less than a quarter
+  period after the last take waits until shortly before the next tick) and use
+  the newest, so the loop keeps its rate;
   the command queue is keep-last 10, so DDS drops the
   oldest of a burst, and those are counted as ``commands_lost`` from the
   publisher's sequence numbers (see sequence_gaps for the limits).
@@ -163,7 +170,7 @@ from .command_buffer import CommandBuffer
 from .command_wait import CommandWait
 from .diagnostics import LoopStats, load_compiled as load_stats_compiled
 from .event_threads import lower_event_threads
-from .pacing import DeadlinePacer, set_timer_slack
+from .pacing import DeadlinePacer, name_native_thread, set_timer_slack
 from .params_ros import check_params_files, declare_all, hold_ticks, model_params_from, validate_changes
 from .sequence_gaps import SequenceGaps
 from .tick_wire import TickBytes, TickWire
@@ -178,7 +185,7 @@ NODE_NAME = "simulation_node"
 PHYSICS_SAMPLE = 8
 #: Longest a realtime reset call waits for the loop thread, s.
 RESET_TIMEOUT = 2.0
-#: Paced modes: after a take the intake thread sleeps until this long before the next deadline.
+#: Paced modes: in a flood the intake thread takes the commands this long before the next deadline.
 INTAKE_LEAD_NS = 250_000
 
 #: What rmw reports as the node of an endpoint whose node is not known yet.
@@ -551,6 +558,7 @@ class SimulationNode(Node):
         # middleware's event thread, woken by every publish, no longer preempts this one.
         set_timer_slack()
         lower_event_threads()
+        name_native_thread(threading.current_thread().name)  # per-thread CPU in /proc tells it apart
         h_int, h_named, h_js, h_clock = self._pub_handles
         # The publishers' handles are held for the whole loop, so a tick enters none (stop() joins
         # this thread before destroy_node destroys them).
@@ -619,7 +627,7 @@ class SimulationNode(Node):
                     if ck is not None and readers[2]:
                         pub_clock(ck)
                     pub_js(js)
-                    record(wake_ns, lateness_ns, missed, thread_time() - c0, sim_ns, 0)
+                    record(wake_ns, lateness_ns, missed, thread_time() - c0, sim_ns, None)
                     continue
                 final = None
                 if self._fault is None:
@@ -662,6 +670,7 @@ class SimulationNode(Node):
         the publish rate) every command is taken the moment it arrives, and the thread wakes
         only then.
         """
+        name_native_thread(threading.current_thread().name)
         wait, pacer, period, stop = self._cmd_wait.wait, self._pacer, self.period_ns, self._stop
         flood_gap = period // 4
         last = None  # monotonic ns of the last take
