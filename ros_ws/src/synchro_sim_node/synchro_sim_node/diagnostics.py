@@ -6,7 +6,9 @@ preallocated rings, no lock: it is the only writer); the diagnostics timer calls
 last :data:`WINDOW` ticks (65536: just over a minute at 1 kHz, so a 60 s benchmark
 is covered whole). The percentiles are computed in compiled code with the GIL
 released: numpy's own sort of 65536 values holds the GIL for a millisecond or more,
-which the loop thread, waking at its deadline meanwhile, would wait out.
+which the loop thread, waking at its deadline meanwhile, would wait out; and by
+selection of the four ranks they need rather than a sort (a full window's four rings
+cost the diagnostics timer about 10 ms of CPU a snapshot sorted).
 """
 from __future__ import annotations
 
@@ -34,21 +36,64 @@ class Percentiles:
 
 
 @njit(cache=True, nogil=True)
-def _quantile(s, q):
-    """numpy's default ("linear") percentile of the sorted ``s``, ``q`` in [0, 1]."""
-    vi = q * (s.size - 1)
-    lo = int(np.floor(vi))
-    hi = min(lo + 1, s.size - 1)
-    a, b, t = float(s[lo]), float(s[hi]), vi - lo
+def _select(a, lo, hi, k):
+    """Reorder ``a[lo:hi + 1]`` so that ``a[k]`` holds the value of rank ``k`` in it, the smaller
+    ones before it and the larger ones after (quickselect, median-of-three pivot)."""
+    while hi > lo:
+        mid = (lo + hi) >> 1
+        x, y, z = a[lo], a[mid], a[hi]
+        if x > y:
+            x, y = y, x
+        if y > z:
+            y = z
+        if x > y:
+            y = x
+        pivot = y
+        i, j = lo, hi
+        while i <= j:
+            while a[i] < pivot:
+                i += 1
+            while a[j] > pivot:
+                j -= 1
+            if i <= j:
+                a[i], a[j] = a[j], a[i]
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j
+        elif k >= i:
+            lo = i
+        else:  # between the two parts: equal to the pivot, in place
+            return
+
+
+@njit(cache=True, nogil=True)
+def _lerp(a, b, t):
     d = b - a
     return b - d * (1.0 - t) if t >= 0.5 else a + d * t  # numpy's _lerp
 
 
 @njit(cache=True, nogil=True)
 def _summary(values):
-    """(p50, p99, max) of a non-empty int64 array, which is left as it is."""
-    s = np.sort(values)
-    return _quantile(s, 0.5), _quantile(s, 0.99), float(s[-1])
+    """(p50, p99, max) of a non-empty int64 array, which is left as it is: numpy's default
+    ("linear") percentiles, from the values of four ranks found by selection (a third of a sort's
+    work on a full window)."""
+    a = values.copy()
+    n = a.size
+    v50, v99 = 0.5 * (n - 1), 0.99 * (n - 1)
+    i50, i99 = int(np.floor(v50)), int(np.floor(v99))
+    _select(a, 0, n - 1, i50)
+    lo50 = a[i50]
+    hi50 = a[i50 + 1:].min() if i50 + 1 < n else lo50  # rank i50 + 1: the least of those above
+    if i99 > i50:
+        _select(a, i50 + 1, n - 1, i99)
+        lo99 = a[i99]
+        hi99 = a[i99 + 1:].min() if i99 + 1 < n else lo99
+    else:
+        lo99, hi99 = lo50, hi50
+    top = a[max(i99, i50):].max()
+    return (_lerp(float(lo50), float(hi50), v50 - i50), _lerp(float(lo99), float(hi99), v99 - i99),
+            float(top))
 
 
 def percentiles(values) -> Percentiles:
