@@ -180,3 +180,33 @@ def test_tick_wire_bytes_equal_the_outputs_path(case):
         assert out.phase == ("clash" if case == "clash" else "engaged")
         st.reset(Params(**{**p.to_dict(), "cone_temperature_start": p.cone_temperature_start + 10.0}))
     assert TickWire(frame).fill(st, 0, 1.0).clock is None
+
+
+@pytest.mark.parametrize("clock", [False, True])
+def test_restamp_of_a_finished_shift_gives_the_fills_bytes_at_the_new_stamp(clock):
+    """The realtime loop's finished-shift ticks: TickWire.restamp changes only the stamps of the
+    last fill's messages (its buffers), giving the bytes a fill at that stamp gives; it refuses
+    (and changes nothing) while the shift runs."""
+    st = Stepper(Params())
+    frame = run_frame_id(5)
+    tick = TickWire(frame, clock=clock)
+    k = 0
+    while not st.done:
+        tick.fill(st, k * 1_000_000, 300.0)
+        if k == 10:
+            before = [bytes(b) for b in tick.buffers if b is not None]
+            assert not tick.restamp(99 * 1_000_000)  # running: nothing staged
+            assert [bytes(b) for b in tick.buffers if b is not None] == before
+        k += 1
+        st.step_to(k * 1e-3, 300.0)
+        assert k < 5000
+    last = tick.fill(st, k * 1_000_000, 300.0)
+    for stamp in (k * 1_000_000 + 1_000_000, 4_321_987_654_321, 2**31 * 1_000_000_000 - 1):
+        assert tick.restamp(stamp)
+        js, internal, named, ck = tick.buffers
+        assert (ck is not None) == clock
+        again = TickWire(frame, clock=clock).fill(st, stamp, 300.0)  # an independent fill
+        assert bytes(js) == again.joint_states and bytes(named) == again.internal_named
+        assert bytes(internal) == again.internal == last.internal
+        if clock:
+            assert bytes(ck) == again.clock == clock_bytes(stamp)
