@@ -21,7 +21,8 @@ other), each in its own process on a private ROS domain:
    baseline's client: rclpy's EventsExecutor, the same subscriptions):
    simulated against wall time, tick lateness, loop CPU per tick, and the
    command -> state round trip (a new force value, timed until the internal
-   vector shows it applied);
+   vector shows it applied); beside the bare publishing loop, the process's CPU per
+   tick by thread (``/proc``: the loop, the intake, the executor, the middleware);
 6. the node in ``lockstep`` driven by this process: simulated time per wall
    second, at control_rate = publish_rate and at control_rate = 100 Hz (three whole
    runs each, the node reset between them), over the whole runs and from the median
@@ -39,6 +40,7 @@ Usage::
     python benchmarks/bench_realtime.py              # 60 s node run, 20 s baselines
     python benchmarks/bench_realtime.py --duration 10 --baseline-duration 5
     python benchmarks/bench_realtime.py --json out/bench_realtime.json
+    python benchmarks/bench_realtime.py --only node --duration 20 --baseline-duration 10   # no lockstep
 
 Lateness is ``wake - deadline`` of each tick; a tick is *late* when that
 exceeds half a period. Percentiles are over all ticks of a phase.
