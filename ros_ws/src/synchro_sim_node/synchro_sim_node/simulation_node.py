@@ -142,6 +142,7 @@ import gc
 import numbers
 import os
 import signal
+import struct
 import sys
 import threading
 import time
@@ -192,6 +193,15 @@ INTAKE_LEAD_NS = 250_000
 _UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
 
 _OK, _WARN, _ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+
+
+_F64 = struct.Struct("<d").pack
+
+
+def _same_double(a: float, b: float) -> bool:
+    """True when ``a`` and ``b`` are the same double bit for bit (unlike ``==``: -0.0 and 0.0
+    differ, a NaN equals itself)."""
+    return _F64(a) == _F64(b)
 
 
 def _fmt(v) -> str:
@@ -571,8 +581,9 @@ class SimulationNode(Node):
 
         Each tick publishes internal, internal_named and /clock only while a reader of theirs is
         matched (:attr:`_readers`), joint_states always. Once the shift is over (engaged or
-        clashed) its state no longer changes: while the force and the command stay what they
-        were at the tick that found it finished, a tick restamps that tick's messages in place
+        clashed) its state no longer changes: while the force (as the stepper takes it: an equal
+        value is no change) and the command (bit for bit, as sent) stay what they were at the
+        tick that found it finished, a tick restamps that tick's messages in place
         (TickWire.restamp) and publishes them, with no physics call (the stepper is stepped
         again when the force changes, and reset with the run).
         """
@@ -616,7 +627,9 @@ class SimulationNode(Node):
                 sim_ns = index * sim_period_ns
                 self._k = index
                 force = force_at(wake_ns)
-                if final is not None and force is final[1] and buffer.last_received is final[2]:
+                # the stepper takes a force equal to its own as no change; the command goes out as sent
+                if final is not None and force == final[1] and ((command := buffer.last_received) is final[2]
+                                                                 or _same_double(command, final[2])):
                     final[0].restamp(sim_ns)
                     js, im, nm, ck = final[3]
                     readers = self._readers
@@ -647,7 +660,7 @@ class SimulationNode(Node):
                         pub_js(data.joint_states)
                         if stepper.done:
                             wire = self._wire
-                            final = (wire, force, command, wire.buffers)
+                            final = (wire, stepper.force, command, wire.buffers)
                             if self.exit_after_engaged:
                                 finished.set()
                 else:
