@@ -21,7 +21,8 @@ other), each in its own process on a private ROS domain:
    baseline's client: rclpy's EventsExecutor, the same subscriptions):
    simulated against wall time, tick lateness, loop CPU per tick, and the
    command -> state round trip (a new force value, timed until the internal
-   vector shows it applied);
+   vector shows it applied); beside the bare publishing loop, the process's CPU per
+   tick by thread (``/proc``: the loop, the intake, the executor, the middleware);
 6. the node in ``lockstep`` driven by this process: simulated time per wall
    second, at control_rate = publish_rate and at control_rate = 100 Hz (three whole
    runs each, the node reset between them), over the whole runs and from the median
@@ -39,6 +40,7 @@ Usage::
     python benchmarks/bench_realtime.py              # 60 s node run, 20 s baselines
     python benchmarks/bench_realtime.py --duration 10 --baseline-duration 5
     python benchmarks/bench_realtime.py --json out/bench_realtime.json
+    python benchmarks/bench_realtime.py --only node --duration 20 --baseline-duration 10   # no lockstep
 
 Lateness is ``wake - deadline`` of each tick; a tick is *late* when that
 exceeds half a period. Percentiles are over all ticks of a phase.
@@ -94,6 +96,31 @@ def _summary(lateness_ns, period_ns=PERIOD_NS, extra=None):
     return d
 
 
+def thread_cpu(pid="self") -> dict:
+    """``{tid: (name, CPU ns so far)}`` of the threads of process ``pid`` (``/proc``'s schedstat:
+    time on a CPU, in ns; the node names its loop and intake threads)."""
+    out = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            name = (task / "comm").read_text().strip()
+            out[int(task.name)] = (name, int((task / "schedstat").read_text().split()[0]))
+        except (OSError, ValueError, IndexError):  # the thread ended meanwhile
+            continue
+    return out
+
+
+def cpu_by_thread(before: dict, after: dict, ticks: int) -> dict:
+    """CPU per tick (s) between two :func:`thread_cpu` snapshots, by thread name (the middleware's
+    ``dds.*`` threads as one), and ``total``."""
+    out = {}
+    for tid, (name, ns) in after.items():
+        ns -= before.get(tid, (name, 0))[1]
+        key = "middleware (dds.*)" if name.startswith("dds.") else name
+        out[key] = out.get(key, 0.0) + ns * 1e-9 / max(1, ticks)
+    out["total"] = sum(out.values())
+    return out
+
+
 # ----------------------------------------------------------------------------- child roles
 def role_bare(duration: float, slack: bool = False) -> dict:
     if slack:
@@ -133,6 +160,7 @@ def role_prepub(duration: float) -> dict:
     end = pacer.t0_ns + int(duration * 1e9)
     thread_time = time.thread_time_ns
     hi, hn, hj = pi.handle, pn.handle, pj.handle
+    threads0 = thread_cpu()
     while True:
         tick = pacer.wait()
         if (tick.index // BLOCK_TICKS) % 2 == 0:
@@ -152,13 +180,15 @@ def role_prepub(duration: float) -> dict:
         missed += tick.missed
         if tick.wake_ns >= end:
             break
+    threads = cpu_by_thread(threads0, thread_cpu(), tick.index)
     node.destroy_node()
     rclpy.try_shutdown()
     c, h = np.asarray(cpu, dtype=float), np.asarray(cpu_h, dtype=float)
     return _summary(lat, extra={"missed": missed, "cpu_p50": float(np.percentile(c, 50)) * 1e-9,
                                 "cpu_p99": float(np.percentile(c, 99)) * 1e-9,
                                 "cpu_handle_p50": float(np.percentile(h, 50)) * 1e-9,
-                                "cpu_handle_p99": float(np.percentile(h, 99)) * 1e-9})
+                                "cpu_handle_p99": float(np.percentile(h, 99)) * 1e-9,
+                                "threads": threads})
 
 
 def _fake_outputs():
@@ -361,6 +391,7 @@ def measure_node_realtime(domain, duration: float, priority: int = 0) -> dict:
             sim.send_force(100.0)  # the run's time starts with the first command
             # The node's statistics window (65536 ticks) covers the whole run; the run is
             # measured from the node's start, so the start-up transient is included.
+            threads0, wall0 = thread_cpu(proc.pid), time.monotonic()
             end = time.monotonic() + duration
             i = 0
             while time.monotonic() < end:
@@ -370,6 +401,7 @@ def measure_node_realtime(domain, duration: float, priority: int = 0) -> dict:
                 pending[v] = time.monotonic_ns()
                 sim.send_force(v)
                 c.spin_for(0.02)
+            threads = cpu_by_thread(threads0, thread_cpu(proc.pid), round((time.monotonic() - wall0) * 1000))
             n0 = len(diags)
             c.spin_until(lambda: len(diags) > n0, 5.0, "final diagnostics")
         final = diagnostics_values(diags[-1])
@@ -386,7 +418,7 @@ def measure_node_realtime(domain, duration: float, priority: int = 0) -> dict:
         "cpu_physics_p50": g("cpu_physics_per_tick_p50"), "cpu_physics_p99": g("cpu_physics_per_tick_p99"),
         "window": int(final["stats_window_ticks"]),
         "rtt_n": int(a.size), "rtt_p50": float(np.percentile(a, 50)), "rtt_p99": float(np.percentile(a, 99)),
-        "exit_code": rc, "stop_seconds": stop_s,
+        "exit_code": rc, "stop_seconds": stop_s, "threads": threads,
     }
 
 
@@ -662,13 +694,20 @@ def report(r: dict) -> list[str]:
     add("")
     add("loop CPU per tick (thread CPU time):")
     add(f"  node total      p50 {_us(node['cpu_p50'])}   p99 {_us(node['cpu_p99'])}")
-    add(f"  of which physics p50 {_us(node['cpu_physics_p50'])}   p99 {_us(node['cpu_physics_p99'])}")
+    add(f"  physics of a tick that steps p50 {_us(node['cpu_physics_p50'])}   p99 {_us(node['cpu_physics_p99'])}")
+    add("    (one step in eight timed; once the shift is over a tick steps only when the force changes)")
     add(f"  bare loop publishing pre-serialized bytes p50 {_us(pre['cpu_p50'])}   p99 {_us(pre['cpu_p99'])}")
     add("    the same through the publishers' handles, as the node publishes (other blocks of that loop):")
     add(f"                                            p50 {_us(pre['cpu_handle_p50'])}   p99 {_us(pre['cpu_handle_p99'])}")
     add("  (the node's commands come in on its intake thread, which takes each when it arrives;")
     add("   that take, at the client's 50 Hz, is CPU of that thread, not of the loop's tick)")
     add(f"  create_timer publishing message objects  p50 {_us(timer.get('cpu_p50'))}")
+    add("process CPU per tick by thread (time on a CPU over the run, all ticks; the bare loop's")
+    add("  publishing thread is its main thread, python):")
+    for name, d in (("node", node["threads"]), ("bare loop publishing", pre["threads"])):
+        parts = ", ".join(f"{k} {v * 1e6:.1f}" for k, v in sorted(d.items(), key=lambda kv: -kv[1])
+                          if k != "total" and v * 1e6 >= 0.05)
+        add(f"  {name:21s} {d['total'] * 1e6:6.1f} us ({parts})")
     add("")
     add("command -> state round trip       p50          p99      samples")
     add(f"  bare rclpy ping-pong      {_ms(pp['p50'])} {_ms(pp['p99'])}  {pp['n']}")
@@ -677,7 +716,8 @@ def report(r: dict) -> list[str]:
     add(f"  bare ping-pong back to back  {_ms(pp['hot_p50'])} {_ms(pp['hot_p99'])}  {pp['hot_n']}"
         f"   (mean {_ms(pp['hot_mean'])})")
     add("")
-    lines.extend(report_lockstep(r))
+    if "lockstep" in r:  # not with --only node
+        lines.extend(report_lockstep(r))
     add(f"command soak ({soak['stalls']} stalls of 0.2 s): sent {soak['sent']}, received {soak['received']}, "
         f"counted lost {soak['lost']}, unaccounted {soak['unaccounted']}")
     add("")
@@ -693,7 +733,7 @@ def report(r: dict) -> list[str]:
          f"{node['p99'] / bare['p99']:.2f}x"),
         ("round trip p99 <= ping-pong p99 + 1 tick", node["rtt_p99"] <= pp["p99"] + 1e-3,
          f"{node['rtt_p99'] * 1e3:.3f} ms vs {(pp['p99'] + 1e-3) * 1e3:.3f} ms"),
-        *lockstep_targets(r),
+        *(lockstep_targets(r) if "lockstep" in r else ()),
         ("every soak command received or counted lost", soak["unaccounted"] == 0,
          f"{soak['unaccounted']} unaccounted"),
     ]
@@ -713,7 +753,9 @@ def main(argv=None) -> int:
     ap.add_argument("--soak-seconds", type=float, default=10.0, help="command soak with stalls, wall s")
     ap.add_argument("--priority", type=int, default=0,
                     help="realtime_priority of the node's loop thread (SCHED_FIFO; 0: normal scheduler)")
-    ap.add_argument("--only", choices=["node", "lockstep"], help=argparse.SUPPRESS)
+    ap.add_argument("--only", choices=["node", "lockstep"],
+                    help="only the realtime phases (node: floor, baselines, realtime node, soak) or only "
+                         "the lockstep phase")
     ap.add_argument("--json", help="also write the figures to this file")
     ap.add_argument("--role", choices=sorted(ROLES), help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
@@ -743,9 +785,10 @@ def main(argv=None) -> int:
         r["pingpong"] = measure_pingpong(dom, bd)
         print(f"[5/8] node realtime 1 kHz, {a.duration:g} s", file=sys.stderr)
         r["node"] = measure_node_realtime(dom, a.duration, a.priority)
-        print(f"[6/8] node lockstep, {a.lockstep_seconds:g} s simulated, then [7/8] at control_rate "
-              f"100 Hz, between blocks of back-to-back ping-pong", file=sys.stderr)
-        r.update(measure_lockstep_phase(dom, a.lockstep_seconds))
+        if a.only != "node":
+            print(f"[6/8] node lockstep, {a.lockstep_seconds:g} s simulated, then [7/8] at control_rate "
+                  f"100 Hz, between blocks of back-to-back ping-pong", file=sys.stderr)
+            r.update(measure_lockstep_phase(dom, a.lockstep_seconds))
         print(f"[8/8] command soak with stalls, {a.soak_seconds:g} s", file=sys.stderr)
         r["soak"] = measure_soak(dom, a.soak_seconds)
     lines = report(r)
