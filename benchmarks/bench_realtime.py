@@ -399,10 +399,21 @@ def _spin_until_done(c, done, timeout: float, what: str) -> None:
         raise TimeoutError(f"timed out after {timeout:g} s waiting for {what}")
 
 
+#: ``builtin_interfaces/Time`` (int32 sec, uint32 nanosec) read from CDR bytes.
+_STAMP = struct.Struct("<iI").unpack_from
+
+
 class LockstepDriver:
-    """The controller of a lockstep node started here: an rclpy client (EventsExecutor,
-    ``joint_states`` raw, commands through the SimClient) that answers each state asking for a
-    command at once. :meth:`run` drives one whole run; the node is reset between runs."""
+    """The controller of a lockstep node started here: a plain rclpy client (EventsExecutor,
+    ``joint_states`` raw, commands published as CDR bytes on the SimClient's ``shift_force``
+    publisher) that answers each state asking for a command at once. :meth:`run` drives one
+    whole run; the node is reset between runs.
+
+    Its callback is as lean as the ping-pong's (a stamp read, a clock read, one publish through
+    ``Publisher.publish``, the same call the ping-pong makes): the figure is the node's and the
+    transport's, not the client's bookkeeping. It is still an independent client: another
+    process, rclpy's own executor and publisher, nothing shared with the node.
+    """
 
     def __init__(self, domain, control_rate: float = 0.0) -> None:
         self.control_rate = control_rate or 1000.0
@@ -411,48 +422,49 @@ class LockstepDriver:
                                    control_rate=float(control_rate))
         self.client = RosClient(domain, "lockstep_client", events=True)
         self.sim = self.client.sim_client(command_publisher=True)
-        self._st = None
-        self._stamp = struct.Struct("<iI")
+        self._publish = self.sim.force_pub.publish
         self.runs = []
+        # the run under way: states seen, states to see (-1: none, between runs), first and
+        # last state's time, the times of the states that ask for a command, its end
+        self._n, self._ticks, self._t0, self._t1, self._asks, self._done = 0, -1, 0, 0, [], None
         self.client.node.create_subscription(JointState, "/synchro/joint_states", self._on_js,
                                              cqos.STATE_QOS, raw=True)
 
-    def _on_js(self, raw) -> None:
-        # raw bytes: the client reads only the stamp (offset 4, after the CDR header), so the
-        # figure is the node's and the transport's, not rclpy's decoding
-        st = self._st
-        if st is None or st["t1"] is not None:
-            return  # between runs
-        now = time.monotonic_ns()
-        if st["t0"] is None:
-            st["t0"] = now
-        st["n"] += 1
-        if st["n"] > st["ticks"]:
-            st["t1"] = now
-            st["done"].set_result(True)
+    def _on_js(self, raw, _stamp=_STAMP, _now=time.monotonic_ns) -> None:
+        # raw bytes: the client reads only the stamp (offset 4, after the CDR header)
+        now = _now()
+        n = self._n = self._n + 1
+        if n > self._ticks:
+            if self._ticks >= 0 and n == self._ticks + 1:  # the run's last state
+                self._t1 = now
+                self._done.set_result(True)
             return
-        sec, nsec = self._stamp.unpack_from(raw, 4)
-        t_ns = sec * 1_000_000_000 + nsec
-        if (t_ns // 1_000_000) % self.every:
+        if n == 1:
+            self._t0 = now
+        sec, nsec = _stamp(raw, 4)
+        ms = sec * 1000 + nsec // 1_000_000
+        if ms % self.every:
             return  # this state does not ask for a command
-        st["asks"].append(now)
-        self.sim.send_force(min(2000.0 * t_ns * 1e-9, 400.0))
+        self._asks.append(now)
+        self._publish(encode_float64(min(2.0 * ms, 400.0)))  # 2000 N/s ramp, held at 400 N
 
     def run(self, sim_seconds: float) -> None:
         """One whole run of ``sim_seconds`` simulated (the first from the node's start, the
         others from a reset, its reply awaited in the same spin)."""
-        st = self._st = {"n": 0, "ticks": int(sim_seconds * 1000), "t0": None, "t1": None, "asks": [],
-                         "done": Future()}
+        self._n, self._asks, self._done = 0, [], Future()
+        self._ticks = int(sim_seconds * 1000)
         reset = None
         if self.runs:
             self.client.spin_until(self.sim.reset_client.service_is_ready, 30.0, "the reset service")
             reset = self.sim.reset_client.call_async(Trigger.Request())
-        _spin_until_done(self.client, st["done"], 60.0 + 10 * sim_seconds, "lockstep run")
+        _spin_until_done(self.client, self._done, 60.0 + 10 * sim_seconds, "lockstep run")
+        ticks = self._ticks
+        self._ticks = -1
         if reset is not None:
             self.client.spin_until(reset.done, 10.0, "the reset reply")
             if not reset.result().success:
                 raise RuntimeError(f"reset refused: {reset.result().message}")
-        self.runs.append(st)
+        self.runs.append({"ticks": ticks, "t0": self._t0, "t1": self._t1, "asks": self._asks})
 
     def close(self) -> dict:
         self.client.close()

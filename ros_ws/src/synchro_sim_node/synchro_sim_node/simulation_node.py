@@ -390,10 +390,11 @@ class SimulationNode(Node):
         """Publish phase changes, internal, internal_named, /clock and joint_states of the current state."""
         self._send_tick(events, self._capture_tick())
 
-    def _capture_tick(self) -> TickBytes:
-        """The current state's messages as bytes (and what the node keeps of it)."""
+    def _capture_tick(self, joint_states_only: bool = False) -> TickBytes:
+        """The current state's messages as bytes (and what the node keeps of it);
+        ``joint_states_only``: that message alone (see TickWire.fill)."""
         st = self._stepper
-        tick = self._wire.fill(st, self._sim_ns, self.buffer.last_received)
+        tick = self._wire.fill(st, self._sim_ns, self.buffer.last_received, joint_states_only)
         self._phase = tick.phase
         if self._t_sync is None and tick.t_sync is not None:
             self._t_sync = tick.t_sync
@@ -421,23 +422,29 @@ class SimulationNode(Node):
         if self.exit_after_engaged and self._stepper.done:
             self.finished.set()
 
-    def _send_batch(self, ticks) -> None:
+    def _volatile_readers(self) -> tuple:
+        """Lockstep: ``publish_raw`` of ``internal``, ``internal_named`` and ``/clock`` each, or
+        None for a topic with no subscriber matched now (asked once per batch)."""
+        h_int, h_named, _h_js, h_clock = self._pub_handles
+        return (h_int.publish_raw if h_int.get_subscription_count() else None,
+                h_named.publish_raw if h_named.get_subscription_count() else None,
+                h_clock.publish_raw if h_clock is not None and h_clock.get_subscription_count() else None)
+
+    def _send_batch(self, ticks, readers: Optional[tuple] = None) -> None:
         """Lockstep: publish a command's ticks ``[(events, tick), ...]`` back to back, each as
         :meth:`_send_tick` would.
 
         ``internal``, ``internal_named`` and ``/clock`` are volatile: a reader that matches
         later never receives what was published before, so a topic with no subscriber matched
-        as the batch goes out is left out of the whole batch (at control_rate 100 Hz that is
-        30 of the 40 messages per command when the controller reads joint_states only). The
-        latched phase and joint_states always go out.
+        as the batch is computed (``readers``, from :meth:`_volatile_readers`; asked here when
+        None) is left out of the whole batch (at control_rate 100 Hz that is 30 of the 40
+        messages per command when the controller reads joint_states only), and its bytes are
+        not even filled. The latched phase and joint_states always go out.
         """
         if not ticks:
             return
         h_int, h_named, h_js, h_clock = self._pub_handles
-        # the readers as the batch goes out, asked once
-        raw_int = h_int.publish_raw if h_int.get_subscription_count() else None
-        raw_named = h_named.publish_raw if h_named.get_subscription_count() else None
-        raw_clock = h_clock.publish_raw if h_clock is not None and h_clock.get_subscription_count() else None
+        raw_int, raw_named, raw_clock = self._volatile_readers() if readers is None else readers
         if raw_int or raw_named or raw_clock or any(events for events, _tick in ticks):
             with h_int, h_named, h_js, (h_clock if h_clock is not None else contextlib.nullcontext()):
                 raw_js = h_js.publish_raw
@@ -722,9 +729,13 @@ class SimulationNode(Node):
             force = accepted if accepted is not None else self.buffer.last_valid
             if self._fault is not None:
                 return False
+            if self.hold == 1:
+                return self._answer_tick(force, c0)
             # The command holds over `hold` ticks; the last of them asks for the next command.
             # All are computed first, then published back to back (stepping and publishing each
             # run as one loop; the last state, the one that asks, goes out no later than before).
+            readers = self._volatile_readers()
+            js_only = not any(readers)
             ticks = []
             for _ in range(self.hold):
                 k = self._k + 1
@@ -733,15 +744,43 @@ class SimulationNode(Node):
                 if events is None:
                     break
                 self._k = k
-                ticks.append((events, self._capture_tick()))
+                ticks.append((events, self._capture_tick(js_only)))
             complete = len(ticks) == self.hold
             if complete:  # received while the ticks were computed: not an answer to the last
                 self.buffer.count_extra(self._drain_commands())
-            self._send_batch(ticks)
+            self._send_batch(ticks, readers)
             if complete:
                 self.stats.record_untimed(time.thread_time_ns() - c0, sim_ns, self._last_publish_wall,
                                           self._physics_ns)
             return complete
+
+    def _answer_tick(self, force: float, c0: int) -> bool:
+        """Lockstep, one tick per command (under the lock): what the batch path does for a batch
+        of one, in fewer steps (each Python step on this path costs several times its warm
+        cost right after the thread wakes). ``c0``: the thread's CPU clock at the take."""
+        sim_ns = (self._k + 1) * self.period_ns
+        events = self._step(sim_ns, force)
+        if events is None:
+            return False
+        self._k += 1
+        readers = self._volatile_readers()
+        js_only = not any(readers)
+        tick = self._capture_tick(js_only)
+        extra = self._drain_commands()  # received while the tick was computed: not its answer
+        if extra:
+            self.buffer.count_extra(extra)
+        if events or not js_only:
+            self._send_batch(((events, tick),), readers)
+        else:  # joint_states alone (see _send_batch)
+            h_js = self._pub_handles[2]
+            with h_js:
+                h_js.publish_raw(tick.joint_states)
+            self._last_publish_wall = time.monotonic_ns()
+            if self.exit_after_engaged and self._stepper.done:
+                self.finished.set()
+        self.stats.record_untimed(time.thread_time_ns() - c0, sim_ns, self._last_publish_wall,
+                                  self._physics_ns)
+        return True
 
     # ------------------------------------------------------------------ reset service
     def _on_reset(self, request, response):

@@ -63,8 +63,8 @@ class TickBytes(NamedTuple):
     """One tick's messages as CDR bytes, and what the node keeps of the state."""
 
     joint_states: bytes
-    internal: bytes
-    internal_named: bytes
+    internal: Optional[bytes]  # None: filled for joint_states alone (TickWire.fill)
+    internal_named: Optional[bytes]
     clock: Optional[bytes]  # rosgraph_msgs/Clock of the stamp (None: the run publishes no clock)
     stamp_ns: int
     phase: str
@@ -219,13 +219,21 @@ class TickWire:
         self._systems: dict[int, _System] = {}
         self._final: Optional[tuple] = None  # (stepper, params, phase, phase_start, t_sync) staged
 
-    def fill(self, stepper, stamp_ns: int, command: float) -> TickBytes:
+    def fill(self, stepper, stamp_ns: int, command: float, joint_states_only: bool = False) -> TickBytes:
         """The messages of ``stepper``'s current state stamped ``stamp_ns``; ``command``: the
-        newest command taken, as sent (the last field of ``internal_named``)."""
+        newest command taken, as sent (the last field of ``internal_named``).
+
+        ``joint_states_only``: the tick's ``joint_states`` alone (``internal``, ``internal_named``
+        and ``clock`` None), for a tick whose other messages have no reader.
+        """
         force = stepper.force
         final = self._final
         if (final is not None and final[0] is stepper and final[3] == stepper.phase_start
                 and final[1] is stepper.params and final[2] == stepper.phase):
+            if joint_states_only:  # a finished shift's joint_states change only with the stamp
+                _pack_stamp(self._js_buf, self._at[0], *divmod(stamp_ns, _NS))
+                return _tuple_new(TickBytes, (bytes(self._js_buf), None, None, None, stamp_ns, final[2], force,
+                                              final[4]))
             # the stamps, the applied force and the command patched in (cheaper than a compiled
             # call with all the buffers as arguments)
             sec, nsec = divmod(stamp_ns, _NS)
@@ -255,6 +263,8 @@ class TickWire:
             _fill_running(self._js, self._int, self._nm, self._ck, self._lay, stamp_ns, q, v, e, acc.base,
                           s.phi_q_t.dot(lam), system.orec, s.floats, s.ints, force, PHASE_CODES[phase],
                           stepper.phase_start, t_sync is not None, command, self._vals, self._row)
+        if joint_states_only:
+            return _tuple_new(TickBytes, (bytes(self._js_buf), None, None, None, stamp_ns, phase, force, t_sync))
         return _tuple_new(TickBytes, (bytes(self._js_buf), bytes(self._int_buf), bytes(self._nm_buf),
                                       bytes(self._ck_buf) if self._with_clock else None,
                                       stamp_ns, phase, force, t_sync))
