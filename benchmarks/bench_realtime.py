@@ -399,6 +399,50 @@ def _spin_until_done(c, done, timeout: float, what: str) -> None:
         raise TimeoutError(f"timed out after {timeout:g} s waiting for {what}")
 
 
+def _thread_cpu(pid: int) -> dict:
+    """CPU time so far of each thread of process ``pid``: ``{tid: (name, ns)}`` (Linux
+    ``/proc/<pid>/task/<tid>/schedstat``, in ns; empty elsewhere)."""
+    out = {}
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            name = Path(f"/proc/{pid}/task/{tid}/comm").read_text().strip()
+            out[tid] = (name, int(Path(f"/proc/{pid}/task/{tid}/schedstat").read_text().split()[0]))
+        except (OSError, ValueError, IndexError):  # the thread ended meanwhile
+            continue
+    return out
+
+
+class CpuTally:
+    """CPU per round trip of a process's threads over some measured stretches (its busiest
+    thread apart: the lockstep thread, the echo's executor thread), from :func:`_thread_cpu`."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid = pid
+        self.by_tid: dict = {}  # tid -> [name, ns]
+        self.rounds = 0
+        self._start: dict = {}
+
+    def begin(self) -> None:
+        self._start = _thread_cpu(self.pid)
+
+    def end(self, rounds: int) -> None:
+        for tid, (name, ns) in _thread_cpu(self.pid).items():
+            d = ns - self._start.get(tid, (name, 0))[1]
+            self.by_tid.setdefault(tid, [name, 0])[1] += d
+        self.rounds += rounds
+
+    def summary(self) -> dict:
+        n = max(1, self.rounds)
+        per = sorted(((ns / n * 1e-9, name) for name, ns in self.by_tid.values()), reverse=True)
+        middleware = sum(v for v, name in per if name.startswith("dds."))
+        return {"total": sum(v for v, _ in per), "busiest": per[0][0] if per else 0.0,
+                "middleware": middleware, "rounds": self.rounds}
+
+
 #: ``builtin_interfaces/Time`` (int32 sec, uint32 nanosec) read from CDR bytes.
 _STAMP = struct.Struct("<iI").unpack_from
 
@@ -423,6 +467,7 @@ class LockstepDriver:
         self.client = RosClient(domain, "lockstep_client", events=True)
         self.sim = self.client.sim_client(command_publisher=True)
         self._publish = self.sim.force_pub.publish
+        self.cpu_node, self.cpu_client = CpuTally(self.proc.pid), CpuTally(os.getpid())
         self.runs = []
         # the run under way: states seen, states to see (-1: none, between runs), first and
         # last state's time, the times of the states that ask for a command, its end
@@ -437,10 +482,14 @@ class LockstepDriver:
         if n > self._ticks:
             if self._ticks >= 0 and n == self._ticks + 1:  # the run's last state
                 self._t1 = now
+                self.cpu_node.end(len(self._asks))
+                self.cpu_client.end(len(self._asks))
                 self._done.set_result(True)
             return
-        if n == 1:
-            self._t0 = now
+        if n == 1:  # the run's first state: the CPU tallies start (their reads outside the run's time)
+            self.cpu_node.begin()
+            self.cpu_client.begin()
+            now = self._t0 = _now()
         sec, nsec = _stamp(raw, 4)
         ms = sec * 1000 + nsec // 1_000_000
         if ms % self.every:
@@ -478,7 +527,8 @@ class LockstepDriver:
                 "run_speeds": [st["ticks"] * 1e-3 / ((st["t1"] - st["t0"]) * 1e-9) for st in self.runs],
                 "command_p50": float(np.percentile(rt, 50)),
                 "speed_p50": self.every * 1e-3 / float(np.percentile(rt, 50)),
-                "command_p99": float(np.percentile(rt, 99)), "command_max": float(rt.max())}
+                "command_p99": float(np.percentile(rt, 99)), "command_max": float(rt.max()),
+                "cpu_node": self.cpu_node.summary(), "cpu_client": self.cpu_client.summary()}
 
 
 class HotPingPong:
@@ -498,6 +548,7 @@ class HotPingPong:
         self.client.spin_until(lambda: self.pub.get_subscription_count()
                                and self.client.node.count_publishers("pong"), 30.0, "echo process")
         self.client.spin_for(0.5)
+        self.cpu_echo, self.cpu_client = CpuTally(self.echo.pid), CpuTally(os.getpid())
 
     def _on_pong(self, _raw) -> None:
         st = self._state
@@ -514,8 +565,12 @@ class HotPingPong:
         st = self._state
         st.update(left=rounds, block=[], done=Future())
         st["t"] = time.monotonic_ns()
+        self.cpu_echo.begin()
+        self.cpu_client.begin()
         self.pub.publish(encode_float64(float(rounds)))
         _spin_until_done(self.client, st["done"], 60.0, "back-to-back ping-pong")
+        self.cpu_echo.end(rounds)
+        self.cpu_client.end(rounds)
         self.rtts += st["block"][1:]  # the first leaves from an idle client
         self.blocks.append(float(np.median(st["block"][1:])) * 1e-9)
 
@@ -524,7 +579,8 @@ class HotPingPong:
         self.echo.close()
         h = np.asarray(self.rtts, dtype=float) * 1e-9
         return {"n": int(h.size), "p50": float(np.percentile(h, 50)), "p99": float(np.percentile(h, 99)),
-                "mean": float(h.mean()), "blocks_p50": self.blocks}
+                "mean": float(h.mean()), "blocks_p50": self.blocks,
+                "cpu_echo": self.cpu_echo.summary(), "cpu_client": self.cpu_client.summary()}
 
 
 def measure_lockstep_phase(domain, sim_seconds: float, runs: int = 3, rounds: int = 2000) -> dict:
@@ -610,6 +666,15 @@ def _ms(x):
     return f"{x * 1e3:8.3f} ms"
 
 
+def _us_short(x: float) -> str:
+    return f"{x * 1e6:.1f} us"
+
+
+def _cpu_line(what: str, cpu: dict, busiest: str) -> str:
+    return (f"{what} {_us_short(cpu['total'])} ({busiest} {_us_short(cpu['busiest'])}, middleware threads "
+            f"{_us_short(cpu['middleware'])})")
+
+
 def _lockstep_bound(r: dict) -> tuple[float, float]:
     """The back-to-back ping-pong bound on the lockstep speed: 1 ms over its median round trip,
     and over its mean (what the whole run's speed, a mean, is set beside)."""
@@ -632,11 +697,17 @@ def report_lockstep(r: dict) -> list[str]:
         f"({hot['n']} round trips; block medians {blocks} us)",
         f"  bound set by that ping-pong alone: 1 ms / its p50 {bound:.1f}x real time, "
         f"1 ms / its mean {bound_mean:.1f}x",
+        "  CPU per round trip (all threads, /proc schedstat): "
+        + _cpu_line("node", ls["cpu_node"], "lockstep thread") + "; its client " + _us_short(ls["cpu_client"]["total"])
+        + "; ping-pong " + _cpu_line("echo", hot["cpu_echo"], "executor thread") + ", its client "
+        + _us_short(hot["cpu_client"]["total"]),
         f"  control_rate 100 Hz: {ls100['runs']} whole runs, {ls100['sim_time']:.1f} s simulated in "
         f"{ls100['wall_time']:.2f} s -> {ls100['speed']:.1f}x real time "
         f"(runs {', '.join(f'{v:.1f}x' for v in ls100['run_speeds'])}; median command "
         f"{ls100['command_p50'] * 1e6:.0f} us -> {ls100['speed_p50']:.1f}x; p99 {ls100['command_p99'] * 1e6:.0f} us, "
         f"max {ls100['command_max'] * 1e6:.0f} us)",
+        "    CPU per command: " + _cpu_line("node", ls100["cpu_node"], "lockstep thread") + "; its client "
+        + _us_short(ls100["cpu_client"]["total"]),
         "",
     ]
 
