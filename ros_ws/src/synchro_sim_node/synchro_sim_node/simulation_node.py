@@ -75,12 +75,14 @@ Modes (parameter ``mode``):
     controller as the profile, so the states equal its offline result bit for
     bit. A dedicated thread waits on the ``shift_force`` subscription itself: a
     command is stepped and its state published at once, with no executor or
-    timer in between. With ``control_rate`` below ``publish_rate`` (N = publish_rate /
+    timer in between. ``internal``, ``internal_named`` and ``/clock`` are
+    volatile: they go out only while a subscriber of theirs is matched (asked
+    once per command, before its ticks are computed; a command none of them
+    reads fills and publishes ``joint_states`` alone). With ``control_rate`` below ``publish_rate`` (N = publish_rate /
     control_rate ticks per command) the node waits for a command only after
     ticks k = 0, N, 2N, ...: the command holds over the N ticks that follow,
     all stepped first, then published back to back (each tick's messages in the
-    order above; ``internal``, ``internal_named`` and ``/clock``, volatile, only
-    while a subscriber of theirs is matched), which is ``simulate`` with
+    order above), which is ``simulate`` with
     ``synchro_sim.profiles.ZeroOrderHold(profile, N)``. A silent controller
     stalls the simulation (it is never skipped) and diagnostics say so. With
     ``wait_for_peers`` (default), tick 0 goes out only once a ``joint_states``
