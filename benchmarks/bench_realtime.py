@@ -26,7 +26,16 @@ other), each in its own process on a private ROS domain:
    second, at control_rate = publish_rate and at control_rate = 100 Hz (three whole
    runs each, the node reset between them), over the whole runs and from the median
    command round trip, beside the back-to-back ping-pong bound (the same statistic, by
-   the same client loop, in blocks before each run and after the last);
+   the same client loop, in blocks before each run and after the last), and the CPU
+   per round trip of every thread of the node, the echo and the client. A round trip
+   is sequential, so its wall time depends on where the scheduler puts the threads: on
+   a 2-core virtual machine whose idle cores halt, a hand-over to the other core costs
+   a wake-up of that core, one on the same core does not. One process pair can run at
+   either speed for its whole life (seen here: two node processes of nearly the same
+   code, run in turn, at 87 and 139 us per tick, and in the next pair the other way
+   round), so read the ratio beside the CPU figures;
+   ``taskset -c 0`` on the benchmark puts every process on one core (both the bound
+   and the lockstep then run at their CPU cost);
 7. a command soak: 1 kHz commands to a realtime node that is stopped
    (SIGSTOP) for 0.2 s every second; every command sent must be either
    received or counted as lost in /diagnostics.
