@@ -27,7 +27,16 @@ other), each in its own process on a private ROS domain:
    second, at control_rate = publish_rate and at control_rate = 100 Hz (three whole
    runs each, the node reset between them), over the whole runs and from the median
    command round trip, beside the back-to-back ping-pong bound (the same statistic, by
-   the same client loop, in blocks before each run and after the last);
+   the same client loop, in blocks before each run and after the last), and the CPU
+   per round trip of every thread of the node, the echo and the client. A round trip
+   is sequential, so its wall time depends on where the scheduler puts the threads: on
+   a 2-core virtual machine whose idle cores halt, a hand-over to the other core costs
+   a wake-up of that core, one on the same core does not. One process pair can run at
+   either speed for its whole life (seen here: two node processes of nearly the same
+   code, run in turn, at 87 and 139 us per tick, and in the next pair the other way
+   round), so read the ratio beside the CPU figures;
+   ``taskset -c 0`` on the benchmark puts every process on one core (both the bound
+   and the lockstep then run at their CPU cost);
 7. a command soak: 1 kHz commands to a realtime node that is stopped
    (SIGSTOP) for 0.2 s every second; every command sent must be either
    received or counted as lost in /diagnostics.
@@ -431,10 +440,65 @@ def _spin_until_done(c, done, timeout: float, what: str) -> None:
         raise TimeoutError(f"timed out after {timeout:g} s waiting for {what}")
 
 
+def _thread_cpu(pid: int) -> dict:
+    """CPU time so far of each thread of process ``pid``: ``{tid: (name, ns)}`` (Linux
+    ``/proc/<pid>/task/<tid>/schedstat``, in ns; empty elsewhere)."""
+    out = {}
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            name = Path(f"/proc/{pid}/task/{tid}/comm").read_text().strip()
+            out[tid] = (name, int(Path(f"/proc/{pid}/task/{tid}/schedstat").read_text().split()[0]))
+        except (OSError, ValueError, IndexError):  # the thread ended meanwhile
+            continue
+    return out
+
+
+class CpuTally:
+    """CPU per round trip of a process's threads over some measured stretches (its busiest
+    thread apart: the lockstep thread, the echo's executor thread), from :func:`_thread_cpu`."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid = pid
+        self.by_tid: dict = {}  # tid -> [name, ns]
+        self.rounds = 0
+        self._start: dict = {}
+
+    def begin(self) -> None:
+        self._start = _thread_cpu(self.pid)
+
+    def end(self, rounds: int) -> None:
+        for tid, (name, ns) in _thread_cpu(self.pid).items():
+            d = ns - self._start.get(tid, (name, 0))[1]
+            self.by_tid.setdefault(tid, [name, 0])[1] += d
+        self.rounds += rounds
+
+    def summary(self) -> dict:
+        n = max(1, self.rounds)
+        per = sorted(((ns / n * 1e-9, name) for name, ns in self.by_tid.values()), reverse=True)
+        middleware = sum(v for v, name in per if name.startswith("dds."))
+        return {"total": sum(v for v, _ in per), "busiest": per[0][0] if per else 0.0,
+                "middleware": middleware, "rounds": self.rounds}
+
+
+#: ``builtin_interfaces/Time`` (int32 sec, uint32 nanosec) read from CDR bytes.
+_STAMP = struct.Struct("<iI").unpack_from
+
+
 class LockstepDriver:
-    """The controller of a lockstep node started here: an rclpy client (EventsExecutor,
-    ``joint_states`` raw, commands through the SimClient) that answers each state asking for a
-    command at once. :meth:`run` drives one whole run; the node is reset between runs."""
+    """The controller of a lockstep node started here: a plain rclpy client (EventsExecutor,
+    ``joint_states`` raw, commands published as CDR bytes on the SimClient's ``shift_force``
+    publisher) that answers each state asking for a command at once. :meth:`run` drives one
+    whole run; the node is reset between runs.
+
+    Its callback is as lean as the ping-pong's (a stamp read, a clock read, one publish through
+    ``Publisher.publish``, the same call the ping-pong makes): the figure is the node's and the
+    transport's, not the client's bookkeeping. It is still an independent client: another
+    process, rclpy's own executor and publisher, nothing shared with the node.
+    """
 
     def __init__(self, domain, control_rate: float = 0.0) -> None:
         self.control_rate = control_rate or 1000.0
@@ -443,48 +507,54 @@ class LockstepDriver:
                                    control_rate=float(control_rate))
         self.client = RosClient(domain, "lockstep_client", events=True)
         self.sim = self.client.sim_client(command_publisher=True)
-        self._st = None
-        self._stamp = struct.Struct("<iI")
+        self._publish = self.sim.force_pub.publish
+        self.cpu_node, self.cpu_client = CpuTally(self.proc.pid), CpuTally(os.getpid())
         self.runs = []
+        # the run under way: states seen, states to see (-1: none, between runs), first and
+        # last state's time, the times of the states that ask for a command, its end
+        self._n, self._ticks, self._t0, self._t1, self._asks, self._done = 0, -1, 0, 0, [], None
         self.client.node.create_subscription(JointState, "/synchro/joint_states", self._on_js,
                                              cqos.STATE_QOS, raw=True)
 
-    def _on_js(self, raw) -> None:
-        # raw bytes: the client reads only the stamp (offset 4, after the CDR header), so the
-        # figure is the node's and the transport's, not rclpy's decoding
-        st = self._st
-        if st is None or st["t1"] is not None:
-            return  # between runs
-        now = time.monotonic_ns()
-        if st["t0"] is None:
-            st["t0"] = now
-        st["n"] += 1
-        if st["n"] > st["ticks"]:
-            st["t1"] = now
-            st["done"].set_result(True)
+    def _on_js(self, raw, _stamp=_STAMP, _now=time.monotonic_ns) -> None:
+        # raw bytes: the client reads only the stamp (offset 4, after the CDR header)
+        now = _now()
+        n = self._n = self._n + 1
+        if n > self._ticks:
+            if self._ticks >= 0 and n == self._ticks + 1:  # the run's last state
+                self._t1 = now
+                self.cpu_node.end(len(self._asks))
+                self.cpu_client.end(len(self._asks))
+                self._done.set_result(True)
             return
-        sec, nsec = self._stamp.unpack_from(raw, 4)
-        t_ns = sec * 1_000_000_000 + nsec
-        if (t_ns // 1_000_000) % self.every:
+        if n == 1:  # the run's first state: the CPU tallies start (their reads outside the run's time)
+            self.cpu_node.begin()
+            self.cpu_client.begin()
+            now = self._t0 = _now()
+        sec, nsec = _stamp(raw, 4)
+        ms = sec * 1000 + nsec // 1_000_000
+        if ms % self.every:
             return  # this state does not ask for a command
-        st["asks"].append(now)
-        self.sim.send_force(min(2000.0 * t_ns * 1e-9, 400.0))
+        self._asks.append(now)
+        self._publish(encode_float64(min(2.0 * ms, 400.0)))  # 2000 N/s ramp, held at 400 N
 
     def run(self, sim_seconds: float) -> None:
         """One whole run of ``sim_seconds`` simulated (the first from the node's start, the
         others from a reset, its reply awaited in the same spin)."""
-        st = self._st = {"n": 0, "ticks": int(sim_seconds * 1000), "t0": None, "t1": None, "asks": [],
-                         "done": Future()}
+        self._n, self._asks, self._done = 0, [], Future()
+        self._ticks = int(sim_seconds * 1000)
         reset = None
         if self.runs:
             self.client.spin_until(self.sim.reset_client.service_is_ready, 30.0, "the reset service")
             reset = self.sim.reset_client.call_async(Trigger.Request())
-        _spin_until_done(self.client, st["done"], 60.0 + 10 * sim_seconds, "lockstep run")
+        _spin_until_done(self.client, self._done, 60.0 + 10 * sim_seconds, "lockstep run")
+        ticks = self._ticks
+        self._ticks = -1
         if reset is not None:
             self.client.spin_until(reset.done, 10.0, "the reset reply")
             if not reset.result().success:
                 raise RuntimeError(f"reset refused: {reset.result().message}")
-        self.runs.append(st)
+        self.runs.append({"ticks": ticks, "t0": self._t0, "t1": self._t1, "asks": self._asks})
 
     def close(self) -> dict:
         self.client.close()
@@ -498,7 +568,8 @@ class LockstepDriver:
                 "run_speeds": [st["ticks"] * 1e-3 / ((st["t1"] - st["t0"]) * 1e-9) for st in self.runs],
                 "command_p50": float(np.percentile(rt, 50)),
                 "speed_p50": self.every * 1e-3 / float(np.percentile(rt, 50)),
-                "command_p99": float(np.percentile(rt, 99)), "command_max": float(rt.max())}
+                "command_p99": float(np.percentile(rt, 99)), "command_max": float(rt.max()),
+                "cpu_node": self.cpu_node.summary(), "cpu_client": self.cpu_client.summary()}
 
 
 class HotPingPong:
@@ -518,6 +589,7 @@ class HotPingPong:
         self.client.spin_until(lambda: self.pub.get_subscription_count()
                                and self.client.node.count_publishers("pong"), 30.0, "echo process")
         self.client.spin_for(0.5)
+        self.cpu_echo, self.cpu_client = CpuTally(self.echo.pid), CpuTally(os.getpid())
 
     def _on_pong(self, _raw) -> None:
         st = self._state
@@ -534,8 +606,12 @@ class HotPingPong:
         st = self._state
         st.update(left=rounds, block=[], done=Future())
         st["t"] = time.monotonic_ns()
+        self.cpu_echo.begin()
+        self.cpu_client.begin()
         self.pub.publish(encode_float64(float(rounds)))
         _spin_until_done(self.client, st["done"], 60.0, "back-to-back ping-pong")
+        self.cpu_echo.end(rounds)
+        self.cpu_client.end(rounds)
         self.rtts += st["block"][1:]  # the first leaves from an idle client
         self.blocks.append(float(np.median(st["block"][1:])) * 1e-9)
 
@@ -544,7 +620,8 @@ class HotPingPong:
         self.echo.close()
         h = np.asarray(self.rtts, dtype=float) * 1e-9
         return {"n": int(h.size), "p50": float(np.percentile(h, 50)), "p99": float(np.percentile(h, 99)),
-                "mean": float(h.mean()), "blocks_p50": self.blocks}
+                "mean": float(h.mean()), "blocks_p50": self.blocks,
+                "cpu_echo": self.cpu_echo.summary(), "cpu_client": self.cpu_client.summary()}
 
 
 def measure_lockstep_phase(domain, sim_seconds: float, runs: int = 3, rounds: int = 2000) -> dict:
@@ -630,6 +707,15 @@ def _ms(x):
     return f"{x * 1e3:8.3f} ms"
 
 
+def _us_short(x: float) -> str:
+    return f"{x * 1e6:.1f} us"
+
+
+def _cpu_line(what: str, cpu: dict, busiest: str) -> str:
+    return (f"{what} {_us_short(cpu['total'])} ({busiest} {_us_short(cpu['busiest'])}, middleware threads "
+            f"{_us_short(cpu['middleware'])})")
+
+
 def _lockstep_bound(r: dict) -> tuple[float, float]:
     """The back-to-back ping-pong bound on the lockstep speed: 1 ms over its median round trip,
     and over its mean (what the whole run's speed, a mean, is set beside)."""
@@ -652,11 +738,17 @@ def report_lockstep(r: dict) -> list[str]:
         f"({hot['n']} round trips; block medians {blocks} us)",
         f"  bound set by that ping-pong alone: 1 ms / its p50 {bound:.1f}x real time, "
         f"1 ms / its mean {bound_mean:.1f}x",
+        "  CPU per round trip (all threads, /proc schedstat): "
+        + _cpu_line("node", ls["cpu_node"], "lockstep thread") + "; its client " + _us_short(ls["cpu_client"]["total"])
+        + "; ping-pong " + _cpu_line("echo", hot["cpu_echo"], "executor thread") + ", its client "
+        + _us_short(hot["cpu_client"]["total"]),
         f"  control_rate 100 Hz: {ls100['runs']} whole runs, {ls100['sim_time']:.1f} s simulated in "
         f"{ls100['wall_time']:.2f} s -> {ls100['speed']:.1f}x real time "
         f"(runs {', '.join(f'{v:.1f}x' for v in ls100['run_speeds'])}; median command "
         f"{ls100['command_p50'] * 1e6:.0f} us -> {ls100['speed_p50']:.1f}x; p99 {ls100['command_p99'] * 1e6:.0f} us, "
         f"max {ls100['command_max'] * 1e6:.0f} us)",
+        "    CPU per command: " + _cpu_line("node", ls100["cpu_node"], "lockstep thread") + "; its client "
+        + _us_short(ls100["cpu_client"]["total"]),
         "",
     ]
 
