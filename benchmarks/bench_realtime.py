@@ -21,12 +21,22 @@ other), each in its own process on a private ROS domain:
    baseline's client: rclpy's EventsExecutor, the same subscriptions):
    simulated against wall time, tick lateness, loop CPU per tick, and the
    command -> state round trip (a new force value, timed until the internal
-   vector shows it applied);
+   vector shows it applied); beside the bare publishing loop, the process's CPU per
+   tick by thread (``/proc``: the loop, the intake, the executor, the middleware);
 6. the node in ``lockstep`` driven by this process: simulated time per wall
    second, at control_rate = publish_rate and at control_rate = 100 Hz (three whole
    runs each, the node reset between them), over the whole runs and from the median
    command round trip, beside the back-to-back ping-pong bound (the same statistic, by
-   the same client loop, in blocks before each run and after the last);
+   the same client loop, in blocks before each run and after the last), and the CPU
+   per round trip of every thread of the node, the echo and the client. A round trip
+   is sequential, so its wall time depends on where the scheduler puts the threads: on
+   a 2-core virtual machine whose idle cores halt, a hand-over to the other core costs
+   a wake-up of that core, one on the same core does not. One process pair can run at
+   either speed for its whole life (seen here: two node processes of nearly the same
+   code, run in turn, at 87 and 139 us per tick, and in the next pair the other way
+   round), so read the ratio beside the CPU figures;
+   ``taskset -c 0`` on the benchmark puts every process on one core (both the bound
+   and the lockstep then run at their CPU cost);
 7. a command soak: 1 kHz commands to a realtime node that is stopped
    (SIGSTOP) for 0.2 s every second; every command sent must be either
    received or counted as lost in /diagnostics.
@@ -39,6 +49,7 @@ Usage::
     python benchmarks/bench_realtime.py              # 60 s node run, 20 s baselines
     python benchmarks/bench_realtime.py --duration 10 --baseline-duration 5
     python benchmarks/bench_realtime.py --json out/bench_realtime.json
+    python benchmarks/bench_realtime.py --only node --duration 20 --baseline-duration 10   # no lockstep
 
 Lateness is ``wake - deadline`` of each tick; a tick is *late* when that
 exceeds half a period. Percentiles are over all ticks of a phase.
@@ -94,6 +105,31 @@ def _summary(lateness_ns, period_ns=PERIOD_NS, extra=None):
     return d
 
 
+def thread_cpu(pid="self") -> dict:
+    """``{tid: (name, CPU ns so far)}`` of the threads of process ``pid`` (``/proc``'s schedstat:
+    time on a CPU, in ns; the node names its loop and intake threads)."""
+    out = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            name = (task / "comm").read_text().strip()
+            out[int(task.name)] = (name, int((task / "schedstat").read_text().split()[0]))
+        except (OSError, ValueError, IndexError):  # the thread ended meanwhile
+            continue
+    return out
+
+
+def cpu_by_thread(before: dict, after: dict, ticks: int) -> dict:
+    """CPU per tick (s) between two :func:`thread_cpu` snapshots, by thread name (the middleware's
+    ``dds.*`` threads as one), and ``total``."""
+    out = {}
+    for tid, (name, ns) in after.items():
+        ns -= before.get(tid, (name, 0))[1]
+        key = "middleware (dds.*)" if name.startswith("dds.") else name
+        out[key] = out.get(key, 0.0) + ns * 1e-9 / max(1, ticks)
+    out["total"] = sum(out.values())
+    return out
+
+
 # ----------------------------------------------------------------------------- child roles
 def role_bare(duration: float, slack: bool = False) -> dict:
     if slack:
@@ -133,6 +169,7 @@ def role_prepub(duration: float) -> dict:
     end = pacer.t0_ns + int(duration * 1e9)
     thread_time = time.thread_time_ns
     hi, hn, hj = pi.handle, pn.handle, pj.handle
+    threads0 = thread_cpu()
     while True:
         tick = pacer.wait()
         if (tick.index // BLOCK_TICKS) % 2 == 0:
@@ -152,13 +189,15 @@ def role_prepub(duration: float) -> dict:
         missed += tick.missed
         if tick.wake_ns >= end:
             break
+    threads = cpu_by_thread(threads0, thread_cpu(), tick.index)
     node.destroy_node()
     rclpy.try_shutdown()
     c, h = np.asarray(cpu, dtype=float), np.asarray(cpu_h, dtype=float)
     return _summary(lat, extra={"missed": missed, "cpu_p50": float(np.percentile(c, 50)) * 1e-9,
                                 "cpu_p99": float(np.percentile(c, 99)) * 1e-9,
                                 "cpu_handle_p50": float(np.percentile(h, 50)) * 1e-9,
-                                "cpu_handle_p99": float(np.percentile(h, 99)) * 1e-9})
+                                "cpu_handle_p99": float(np.percentile(h, 99)) * 1e-9,
+                                "threads": threads})
 
 
 def _fake_outputs():
@@ -361,6 +400,7 @@ def measure_node_realtime(domain, duration: float, priority: int = 0) -> dict:
             sim.send_force(100.0)  # the run's time starts with the first command
             # The node's statistics window (65536 ticks) covers the whole run; the run is
             # measured from the node's start, so the start-up transient is included.
+            threads0, wall0 = thread_cpu(proc.pid), time.monotonic()
             end = time.monotonic() + duration
             i = 0
             while time.monotonic() < end:
@@ -370,6 +410,7 @@ def measure_node_realtime(domain, duration: float, priority: int = 0) -> dict:
                 pending[v] = time.monotonic_ns()
                 sim.send_force(v)
                 c.spin_for(0.02)
+            threads = cpu_by_thread(threads0, thread_cpu(proc.pid), round((time.monotonic() - wall0) * 1000))
             n0 = len(diags)
             c.spin_until(lambda: len(diags) > n0, 5.0, "final diagnostics")
         final = diagnostics_values(diags[-1])
@@ -386,7 +427,7 @@ def measure_node_realtime(domain, duration: float, priority: int = 0) -> dict:
         "cpu_physics_p50": g("cpu_physics_per_tick_p50"), "cpu_physics_p99": g("cpu_physics_per_tick_p99"),
         "window": int(final["stats_window_ticks"]),
         "rtt_n": int(a.size), "rtt_p50": float(np.percentile(a, 50)), "rtt_p99": float(np.percentile(a, 99)),
-        "exit_code": rc, "stop_seconds": stop_s,
+        "exit_code": rc, "stop_seconds": stop_s, "threads": threads,
     }
 
 
@@ -399,10 +440,65 @@ def _spin_until_done(c, done, timeout: float, what: str) -> None:
         raise TimeoutError(f"timed out after {timeout:g} s waiting for {what}")
 
 
+def _thread_cpu(pid: int) -> dict:
+    """CPU time so far of each thread of process ``pid``: ``{tid: (name, ns)}`` (Linux
+    ``/proc/<pid>/task/<tid>/schedstat``, in ns; empty elsewhere)."""
+    out = {}
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            name = Path(f"/proc/{pid}/task/{tid}/comm").read_text().strip()
+            out[tid] = (name, int(Path(f"/proc/{pid}/task/{tid}/schedstat").read_text().split()[0]))
+        except (OSError, ValueError, IndexError):  # the thread ended meanwhile
+            continue
+    return out
+
+
+class CpuTally:
+    """CPU per round trip of a process's threads over some measured stretches (its busiest
+    thread apart: the lockstep thread, the echo's executor thread), from :func:`_thread_cpu`."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid = pid
+        self.by_tid: dict = {}  # tid -> [name, ns]
+        self.rounds = 0
+        self._start: dict = {}
+
+    def begin(self) -> None:
+        self._start = _thread_cpu(self.pid)
+
+    def end(self, rounds: int) -> None:
+        for tid, (name, ns) in _thread_cpu(self.pid).items():
+            d = ns - self._start.get(tid, (name, 0))[1]
+            self.by_tid.setdefault(tid, [name, 0])[1] += d
+        self.rounds += rounds
+
+    def summary(self) -> dict:
+        n = max(1, self.rounds)
+        per = sorted(((ns / n * 1e-9, name) for name, ns in self.by_tid.values()), reverse=True)
+        middleware = sum(v for v, name in per if name.startswith("dds."))
+        return {"total": sum(v for v, _ in per), "busiest": per[0][0] if per else 0.0,
+                "middleware": middleware, "rounds": self.rounds}
+
+
+#: ``builtin_interfaces/Time`` (int32 sec, uint32 nanosec) read from CDR bytes.
+_STAMP = struct.Struct("<iI").unpack_from
+
+
 class LockstepDriver:
-    """The controller of a lockstep node started here: an rclpy client (EventsExecutor,
-    ``joint_states`` raw, commands through the SimClient) that answers each state asking for a
-    command at once. :meth:`run` drives one whole run; the node is reset between runs."""
+    """The controller of a lockstep node started here: a plain rclpy client (EventsExecutor,
+    ``joint_states`` raw, commands published as CDR bytes on the SimClient's ``shift_force``
+    publisher) that answers each state asking for a command at once. :meth:`run` drives one
+    whole run; the node is reset between runs.
+
+    Its callback is as lean as the ping-pong's (a stamp read, a clock read, one publish through
+    ``Publisher.publish``, the same call the ping-pong makes): the figure is the node's and the
+    transport's, not the client's bookkeeping. It is still an independent client: another
+    process, rclpy's own executor and publisher, nothing shared with the node.
+    """
 
     def __init__(self, domain, control_rate: float = 0.0) -> None:
         self.control_rate = control_rate or 1000.0
@@ -411,48 +507,54 @@ class LockstepDriver:
                                    control_rate=float(control_rate))
         self.client = RosClient(domain, "lockstep_client", events=True)
         self.sim = self.client.sim_client(command_publisher=True)
-        self._st = None
-        self._stamp = struct.Struct("<iI")
+        self._publish = self.sim.force_pub.publish
+        self.cpu_node, self.cpu_client = CpuTally(self.proc.pid), CpuTally(os.getpid())
         self.runs = []
+        # the run under way: states seen, states to see (-1: none, between runs), first and
+        # last state's time, the times of the states that ask for a command, its end
+        self._n, self._ticks, self._t0, self._t1, self._asks, self._done = 0, -1, 0, 0, [], None
         self.client.node.create_subscription(JointState, "/synchro/joint_states", self._on_js,
                                              cqos.STATE_QOS, raw=True)
 
-    def _on_js(self, raw) -> None:
-        # raw bytes: the client reads only the stamp (offset 4, after the CDR header), so the
-        # figure is the node's and the transport's, not rclpy's decoding
-        st = self._st
-        if st is None or st["t1"] is not None:
-            return  # between runs
-        now = time.monotonic_ns()
-        if st["t0"] is None:
-            st["t0"] = now
-        st["n"] += 1
-        if st["n"] > st["ticks"]:
-            st["t1"] = now
-            st["done"].set_result(True)
+    def _on_js(self, raw, _stamp=_STAMP, _now=time.monotonic_ns) -> None:
+        # raw bytes: the client reads only the stamp (offset 4, after the CDR header)
+        now = _now()
+        n = self._n = self._n + 1
+        if n > self._ticks:
+            if self._ticks >= 0 and n == self._ticks + 1:  # the run's last state
+                self._t1 = now
+                self.cpu_node.end(len(self._asks))
+                self.cpu_client.end(len(self._asks))
+                self._done.set_result(True)
             return
-        sec, nsec = self._stamp.unpack_from(raw, 4)
-        t_ns = sec * 1_000_000_000 + nsec
-        if (t_ns // 1_000_000) % self.every:
+        if n == 1:  # the run's first state: the CPU tallies start (their reads outside the run's time)
+            self.cpu_node.begin()
+            self.cpu_client.begin()
+            now = self._t0 = _now()
+        sec, nsec = _stamp(raw, 4)
+        ms = sec * 1000 + nsec // 1_000_000
+        if ms % self.every:
             return  # this state does not ask for a command
-        st["asks"].append(now)
-        self.sim.send_force(min(2000.0 * t_ns * 1e-9, 400.0))
+        self._asks.append(now)
+        self._publish(encode_float64(min(2.0 * ms, 400.0)))  # 2000 N/s ramp, held at 400 N
 
     def run(self, sim_seconds: float) -> None:
         """One whole run of ``sim_seconds`` simulated (the first from the node's start, the
         others from a reset, its reply awaited in the same spin)."""
-        st = self._st = {"n": 0, "ticks": int(sim_seconds * 1000), "t0": None, "t1": None, "asks": [],
-                         "done": Future()}
+        self._n, self._asks, self._done = 0, [], Future()
+        self._ticks = int(sim_seconds * 1000)
         reset = None
         if self.runs:
             self.client.spin_until(self.sim.reset_client.service_is_ready, 30.0, "the reset service")
             reset = self.sim.reset_client.call_async(Trigger.Request())
-        _spin_until_done(self.client, st["done"], 60.0 + 10 * sim_seconds, "lockstep run")
+        _spin_until_done(self.client, self._done, 60.0 + 10 * sim_seconds, "lockstep run")
+        ticks = self._ticks
+        self._ticks = -1
         if reset is not None:
             self.client.spin_until(reset.done, 10.0, "the reset reply")
             if not reset.result().success:
                 raise RuntimeError(f"reset refused: {reset.result().message}")
-        self.runs.append(st)
+        self.runs.append({"ticks": ticks, "t0": self._t0, "t1": self._t1, "asks": self._asks})
 
     def close(self) -> dict:
         self.client.close()
@@ -466,7 +568,8 @@ class LockstepDriver:
                 "run_speeds": [st["ticks"] * 1e-3 / ((st["t1"] - st["t0"]) * 1e-9) for st in self.runs],
                 "command_p50": float(np.percentile(rt, 50)),
                 "speed_p50": self.every * 1e-3 / float(np.percentile(rt, 50)),
-                "command_p99": float(np.percentile(rt, 99)), "command_max": float(rt.max())}
+                "command_p99": float(np.percentile(rt, 99)), "command_max": float(rt.max()),
+                "cpu_node": self.cpu_node.summary(), "cpu_client": self.cpu_client.summary()}
 
 
 class HotPingPong:
@@ -486,6 +589,7 @@ class HotPingPong:
         self.client.spin_until(lambda: self.pub.get_subscription_count()
                                and self.client.node.count_publishers("pong"), 30.0, "echo process")
         self.client.spin_for(0.5)
+        self.cpu_echo, self.cpu_client = CpuTally(self.echo.pid), CpuTally(os.getpid())
 
     def _on_pong(self, _raw) -> None:
         st = self._state
@@ -502,8 +606,12 @@ class HotPingPong:
         st = self._state
         st.update(left=rounds, block=[], done=Future())
         st["t"] = time.monotonic_ns()
+        self.cpu_echo.begin()
+        self.cpu_client.begin()
         self.pub.publish(encode_float64(float(rounds)))
         _spin_until_done(self.client, st["done"], 60.0, "back-to-back ping-pong")
+        self.cpu_echo.end(rounds)
+        self.cpu_client.end(rounds)
         self.rtts += st["block"][1:]  # the first leaves from an idle client
         self.blocks.append(float(np.median(st["block"][1:])) * 1e-9)
 
@@ -512,7 +620,8 @@ class HotPingPong:
         self.echo.close()
         h = np.asarray(self.rtts, dtype=float) * 1e-9
         return {"n": int(h.size), "p50": float(np.percentile(h, 50)), "p99": float(np.percentile(h, 99)),
-                "mean": float(h.mean()), "blocks_p50": self.blocks}
+                "mean": float(h.mean()), "blocks_p50": self.blocks,
+                "cpu_echo": self.cpu_echo.summary(), "cpu_client": self.cpu_client.summary()}
 
 
 def measure_lockstep_phase(domain, sim_seconds: float, runs: int = 3, rounds: int = 2000) -> dict:
@@ -598,6 +707,15 @@ def _ms(x):
     return f"{x * 1e3:8.3f} ms"
 
 
+def _us_short(x: float) -> str:
+    return f"{x * 1e6:.1f} us"
+
+
+def _cpu_line(what: str, cpu: dict, busiest: str) -> str:
+    return (f"{what} {_us_short(cpu['total'])} ({busiest} {_us_short(cpu['busiest'])}, middleware threads "
+            f"{_us_short(cpu['middleware'])})")
+
+
 def _lockstep_bound(r: dict) -> tuple[float, float]:
     """The back-to-back ping-pong bound on the lockstep speed: 1 ms over its median round trip,
     and over its mean (what the whole run's speed, a mean, is set beside)."""
@@ -620,11 +738,17 @@ def report_lockstep(r: dict) -> list[str]:
         f"({hot['n']} round trips; block medians {blocks} us)",
         f"  bound set by that ping-pong alone: 1 ms / its p50 {bound:.1f}x real time, "
         f"1 ms / its mean {bound_mean:.1f}x",
+        "  CPU per round trip (all threads, /proc schedstat): "
+        + _cpu_line("node", ls["cpu_node"], "lockstep thread") + "; its client " + _us_short(ls["cpu_client"]["total"])
+        + "; ping-pong " + _cpu_line("echo", hot["cpu_echo"], "executor thread") + ", its client "
+        + _us_short(hot["cpu_client"]["total"]),
         f"  control_rate 100 Hz: {ls100['runs']} whole runs, {ls100['sim_time']:.1f} s simulated in "
         f"{ls100['wall_time']:.2f} s -> {ls100['speed']:.1f}x real time "
         f"(runs {', '.join(f'{v:.1f}x' for v in ls100['run_speeds'])}; median command "
         f"{ls100['command_p50'] * 1e6:.0f} us -> {ls100['speed_p50']:.1f}x; p99 {ls100['command_p99'] * 1e6:.0f} us, "
         f"max {ls100['command_max'] * 1e6:.0f} us)",
+        "    CPU per command: " + _cpu_line("node", ls100["cpu_node"], "lockstep thread") + "; its client "
+        + _us_short(ls100["cpu_client"]["total"]),
         "",
     ]
 
@@ -662,13 +786,20 @@ def report(r: dict) -> list[str]:
     add("")
     add("loop CPU per tick (thread CPU time):")
     add(f"  node total      p50 {_us(node['cpu_p50'])}   p99 {_us(node['cpu_p99'])}")
-    add(f"  of which physics p50 {_us(node['cpu_physics_p50'])}   p99 {_us(node['cpu_physics_p99'])}")
+    add(f"  physics of a tick that steps p50 {_us(node['cpu_physics_p50'])}   p99 {_us(node['cpu_physics_p99'])}")
+    add("    (one step in eight timed; once the shift is over a tick steps only when the force changes)")
     add(f"  bare loop publishing pre-serialized bytes p50 {_us(pre['cpu_p50'])}   p99 {_us(pre['cpu_p99'])}")
     add("    the same through the publishers' handles, as the node publishes (other blocks of that loop):")
     add(f"                                            p50 {_us(pre['cpu_handle_p50'])}   p99 {_us(pre['cpu_handle_p99'])}")
     add("  (the node's commands come in on its intake thread, which takes each when it arrives;")
     add("   that take, at the client's 50 Hz, is CPU of that thread, not of the loop's tick)")
     add(f"  create_timer publishing message objects  p50 {_us(timer.get('cpu_p50'))}")
+    add("process CPU per tick by thread (time on a CPU over the run, all ticks; the bare loop's")
+    add("  publishing thread is its main thread, python):")
+    for name, d in (("node", node["threads"]), ("bare loop publishing", pre["threads"])):
+        parts = ", ".join(f"{k} {v * 1e6:.1f}" for k, v in sorted(d.items(), key=lambda kv: -kv[1])
+                          if k != "total" and v * 1e6 >= 0.05)
+        add(f"  {name:21s} {d['total'] * 1e6:6.1f} us ({parts})")
     add("")
     add("command -> state round trip       p50          p99      samples")
     add(f"  bare rclpy ping-pong      {_ms(pp['p50'])} {_ms(pp['p99'])}  {pp['n']}")
@@ -677,7 +808,8 @@ def report(r: dict) -> list[str]:
     add(f"  bare ping-pong back to back  {_ms(pp['hot_p50'])} {_ms(pp['hot_p99'])}  {pp['hot_n']}"
         f"   (mean {_ms(pp['hot_mean'])})")
     add("")
-    lines.extend(report_lockstep(r))
+    if "lockstep" in r:  # not with --only node
+        lines.extend(report_lockstep(r))
     add(f"command soak ({soak['stalls']} stalls of 0.2 s): sent {soak['sent']}, received {soak['received']}, "
         f"counted lost {soak['lost']}, unaccounted {soak['unaccounted']}")
     add("")
@@ -693,7 +825,7 @@ def report(r: dict) -> list[str]:
          f"{node['p99'] / bare['p99']:.2f}x"),
         ("round trip p99 <= ping-pong p99 + 1 tick", node["rtt_p99"] <= pp["p99"] + 1e-3,
          f"{node['rtt_p99'] * 1e3:.3f} ms vs {(pp['p99'] + 1e-3) * 1e3:.3f} ms"),
-        *lockstep_targets(r),
+        *(lockstep_targets(r) if "lockstep" in r else ()),
         ("every soak command received or counted lost", soak["unaccounted"] == 0,
          f"{soak['unaccounted']} unaccounted"),
     ]
@@ -713,7 +845,9 @@ def main(argv=None) -> int:
     ap.add_argument("--soak-seconds", type=float, default=10.0, help="command soak with stalls, wall s")
     ap.add_argument("--priority", type=int, default=0,
                     help="realtime_priority of the node's loop thread (SCHED_FIFO; 0: normal scheduler)")
-    ap.add_argument("--only", choices=["node", "lockstep"], help=argparse.SUPPRESS)
+    ap.add_argument("--only", choices=["node", "lockstep"],
+                    help="only the realtime phases (node: floor, baselines, realtime node, soak) or only "
+                         "the lockstep phase")
     ap.add_argument("--json", help="also write the figures to this file")
     ap.add_argument("--role", choices=sorted(ROLES), help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
@@ -743,9 +877,10 @@ def main(argv=None) -> int:
         r["pingpong"] = measure_pingpong(dom, bd)
         print(f"[5/8] node realtime 1 kHz, {a.duration:g} s", file=sys.stderr)
         r["node"] = measure_node_realtime(dom, a.duration, a.priority)
-        print(f"[6/8] node lockstep, {a.lockstep_seconds:g} s simulated, then [7/8] at control_rate "
-              f"100 Hz, between blocks of back-to-back ping-pong", file=sys.stderr)
-        r.update(measure_lockstep_phase(dom, a.lockstep_seconds))
+        if a.only != "node":
+            print(f"[6/8] node lockstep, {a.lockstep_seconds:g} s simulated, then [7/8] at control_rate "
+                  f"100 Hz, between blocks of back-to-back ping-pong", file=sys.stderr)
+            r.update(measure_lockstep_phase(dom, a.lockstep_seconds))
         print(f"[8/8] command soak with stalls, {a.soak_seconds:g} s", file=sys.stderr)
         r["soak"] = measure_soak(dom, a.soak_seconds)
     lines = report(r)
