@@ -11,7 +11,9 @@ machine) never see each other. The API is small:
     ``.release()``; a context manager.
 ``NodeProcess(argv, env)`` / ``start_sim_node(domain, **params)``
     A node in a subprocess with its output in a log file; ``.stop(sig)``
-    returns ``(returncode, seconds)``; ``.output()`` for failure messages.
+    returns ``(returncode, seconds)``, the seconds the process took to exit
+    without the time it spent waiting for a CPU (see :func:`exit_seconds`);
+    ``.output()`` for failure messages.
 ``RosClient(domain)``
     An rclpy node in this process on its own rclpy context and domain:
     ``.collect(topic, type, qos)`` keeps every message, ``.spin_until(pred,
@@ -28,6 +30,7 @@ deadline, and a timeout raises ``TimeoutError`` saying what was awaited.
 from __future__ import annotations
 
 import fcntl
+import math
 import os
 import random
 import signal
@@ -44,7 +47,7 @@ from rclpy.experimental import EventsExecutor
 from synchro_controller.sim_client import SimClient
 
 __all__ = ["Domain", "NodeProcess", "start_sim_node", "RosClient", "wait_until", "ros_env",
-           "SIM_NODE_NAME"]
+           "exit_seconds", "SIM_NODE_NAME"]
 
 #: Fully qualified name of the simulation node when started with the defaults.
 SIM_NODE_NAME = "/synchro/simulation_node"
@@ -96,6 +99,49 @@ class Domain:
 
     def __exit__(self, *exc) -> None:
         self.release()
+
+
+def _run_delay_ns(path: str) -> Optional[int]:
+    """Nanoseconds the task waited on a run queue (runnable, not running), from ``schedstat``."""
+    try:
+        return int(Path(path).read_text().split()[1])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def exit_seconds(proc: subprocess.Popen, sig: int, timeout: float) -> Optional[float]:
+    """Send ``sig`` to ``proc`` and return how long it took to exit, in seconds, without the
+    time its main thread waited for a CPU; ``None`` if it is still running after ``timeout``
+    s (it is not reaped here: :meth:`subprocess.Popen.wait` after this). What remains is
+    its own work and waits, plus however late we notice the exit (never less).
+
+    An exit-time bound is about the process (it must not wait on a timeout or a thread);
+    on a loaded machine the wall clock also counts the time the scheduler kept it off the
+    CPU. The kernel counts that per thread (``run_delay`` in
+    ``/proc/<pid>/schedstat``, readable until the exited process is reaped).
+    """
+    child = f"/proc/{proc.pid}/schedstat"
+    d_child = _run_delay_ns(child)
+    t0 = time.monotonic()
+    proc.send_signal(sig)
+    deadline = t0 + timeout
+    last_child = d_child
+    while True:
+        try:
+            state = Path(f"/proc/{proc.pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (OSError, IndexError):
+            state = "Z"  # reaped elsewhere: gone
+        now = time.monotonic()
+        last_child = _run_delay_ns(child) or last_child
+        if state == "Z":
+            break
+        if now >= deadline:
+            return None
+        time.sleep(0.002)
+    wall = now - t0
+    if d_child is not None and last_child is not None:
+        wall -= (last_child - d_child) * 1e-9
+    return max(0.0, wall)
 
 
 def wait_until(pred: Callable[[], Any], timeout: float, what: str = "condition",
@@ -152,18 +198,17 @@ class NodeProcess:
         return self.returncode
 
     def stop(self, sig: int = signal.SIGINT, timeout: float = 5.0) -> tuple[int, float]:
-        """Send ``sig``, wait up to ``timeout`` s (then SIGKILL); return ``(returncode, seconds)``."""
+        """Send ``sig``, wait up to ``timeout`` s (then SIGKILL); return ``(returncode, seconds)``
+        (:func:`exit_seconds`: the exit's own time, not the load's)."""
         if self.proc.poll() is not None:
             self.returncode = self.proc.returncode
             return self.returncode, 0.0
-        t0 = time.monotonic()
-        self.proc.send_signal(sig)
-        try:
-            self.returncode = self.proc.wait(timeout)
-        except subprocess.TimeoutExpired:
+        seconds = exit_seconds(self.proc, sig, timeout)
+        if seconds is None:
             self.proc.kill()
-            self.returncode = self.proc.wait()
-        return self.returncode, time.monotonic() - t0
+            seconds = math.inf
+        self.returncode = self.proc.wait()
+        return self.returncode, seconds
 
     def close(self) -> None:
         """Stop if still running (SIGINT, then SIGKILL) and remove the log file."""

@@ -261,6 +261,9 @@ def test_per_run_bags_over_three_resets(tmp_path):
             numbers, sent = [], []
             try:
                 c.set_parameter("sleeve_mass", mass)  # applied at the next reset
+                # the node's first run begins once the node has matched our publisher (its
+                # latched phase says so); a reset before that would begin run 1 without it
+                c.spin_until(lambda: c.phase, 60, "the node's first run")
                 for _ in range(3):
                     numbers.append(c.start_run(max_answers=30))
                     c.spin_until(c.done, 60, "30 answered states")

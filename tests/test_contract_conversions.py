@@ -210,13 +210,15 @@ def test_closed_loop_observation_equals_the_steppers():
 
 
 def _per_call_us(fn, n=2000, repeats=5):
+    """CPU time per call (this thread's clock: a batch preempted on a loaded machine does not
+    count the time it waited), median of ``repeats`` batches."""
     fn()
     best = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         for _ in range(n):
             fn()
-        best.append((time.perf_counter() - t0) / n * 1e6)
+        best.append((time.thread_time() - t0) / n * 1e6)
     return sorted(best)[len(best) // 2]
 
 

@@ -23,6 +23,7 @@ from mcap_ros2.reader import read_ros2_messages
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
+from rosutil import exit_seconds
 from synchro_msgs_py import bag as rb
 from synchro_msgs_py.provenance import package_versions
 from synchro_msgs_py.qos import qos_profile_dict
@@ -480,10 +481,9 @@ def test_a_second_signal_ends_a_stuck_process_at_once(second):
         proc.send_signal(signal.SIGINT)
         assert proc.stdout.readline().strip() == "stopping"   # the first one only sets the flag
         assert proc.poll() is None
-        t0 = time.monotonic()
-        proc.send_signal(second)
+        seconds = exit_seconds(proc, second, 5.0)   # its own time, not the machine's load
         rc = proc.wait(timeout=5)
-        assert time.monotonic() - t0 < 1.0
+        assert seconds is not None and seconds < 1.0
         assert rc == -second
     finally:
         if proc.poll() is None:
