@@ -82,6 +82,7 @@ from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64, String
 
 from synchro_bag.raw_wait import RawWait
+from synchro_msgs_py.bag.cdr import decode_clock
 from synchro_bag.recorder import Recorder, process_versions
 from synchro_msgs_py import conversions as conv
 from synchro_msgs_py import topics as ct
@@ -237,6 +238,8 @@ class CampaignRunner:
         self.recorder.add_listener(self.topic[ct.PHASE], self._on_phase)
         self.recorder.add_listener(self.topic[ct.DIAGNOSTICS], self._on_diag)
         self.recorder.add_listener(self.topic[ct.SHIFT_FORCE], self._on_command)
+        self.recorder.add_listener(self.topic[ct.CLOCK], self._on_clock)
+        self._last_clock: bytes | None = None  # the newest /clock message (decoded when asked)
 
     def _spin_until(self, pred, timeout: float, what: str, *, allow_stop: bool = True,
                     executor=None):
@@ -281,6 +284,9 @@ class CampaignRunner:
             return  # a label of the run before the reset
 
         run.trace.on_phase_label(deserialize_message(raw, String).data)
+
+    def _on_clock(self, raw: bytes, _info) -> None:
+        self._last_clock = raw
 
     def _on_diag(self, raw: bytes, _info) -> None:
         run = self._run
@@ -483,9 +489,6 @@ class CampaignRunner:
             # of the last tick (other topics may be delivered after its joint_states)
             rec = self.recorder
             cmd, js_t = self.topic[ct.SHIFT_FORCE], self.topic[ct.JOINT_STATES]
-            same_tick = [self.topic[ct.INTERNAL]] + (
-                [self.topic[ct.CLOCK]] if self.c.mode == "lockstep" else [])
-
             lockstep = self.c.mode == "lockstep"
 
             def settled() -> bool:
@@ -500,8 +503,13 @@ class CampaignRunner:
                         return False
                 if rec.recorded(cmd) < len(trace.commands):
                     return False
-                n = rec.recorded(js_t)
-                return not lockstep or all(rec.recorded(t) == n for t in same_tick)
+                if not lockstep:
+                    return True
+                # /clock is keep-last 1: a recorder behind the node may lose one of its
+                # samples (DDS replaces it before it was acknowledged), never the last one
+                last_clock = self._last_clock
+                return (rec.recorded(self.topic[ct.INTERNAL]) == rec.recorded(js_t)
+                        and last_clock is not None and decode_clock(last_clock) == trace.t_last_ns)
             try:  # returns once they are in: the deadline is for a loaded machine (an
                 # interrupted run's last tick may never be complete: no long wait then)
                 self._spin_until(settled, SETTLE_TIMEOUT if status == "complete" else 5.0,
