@@ -44,9 +44,12 @@ the command, not the runner, answers the ticks; the runner takes the commands fr
 recorder. When the run ends the command is stopped (SIGINT, SIGTERM, SIGKILL), then the
 bag is closed. A command that exits before the run ends, never matches or stops
 answering (no state for the stall time) fails its run, with the reason in the summary;
-the campaign goes on. In lockstep the run's commands are the answers to every tick but
-the last (an answer to the last one, which the node applies, is recorded in the bag but
-not counted). The command's output is in ``<output>/logs/<campaign>/<run>/``.
+the campaign goes on. In lockstep the force the node applied over each of the first
+ticks must be the command's answer to the state before (a reset again, after a missed
+tick 0, can leave an answer to a state of before it in flight); a run where it is not is
+started again, and fails after that happened ``CONTROLLER_RESETS`` times. The run's
+commands are the answers to every tick but the last (an answer to the last one, which
+the node applies, is recorded in the bag but not counted). The command's output is in ``<output>/logs/<campaign>/<run>/``.
 
 A simulation node started here runs in its own session (a Ctrl-C reaches only us) with
 ``SYNCHRO_PARENT_PID`` set to our pid: it exits by itself when we are gone, even after

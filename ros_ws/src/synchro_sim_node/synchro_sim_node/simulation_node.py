@@ -93,7 +93,8 @@ Modes (parameter ``mode``):
     stalls the simulation (it is never skipped) and diagnostics say so. With
     ``wait_for_peers`` (default), tick 0 goes out only once a ``joint_states``
     subscriber and a ``shift_force`` publisher are matched. Commands received
-    before tick 0 is out are ignored (counted). Each published state is
+    before tick 0 is out, or sent before the run's reset (DDS source timestamp older
+    than it: an answer to the run before), are ignored (counted). Each published state is
     answered by one command only: commands received while a tick is being
     computed (a second publisher, a flood, a stale answer) are taken off the
     queue just before the next state goes out and counted as
