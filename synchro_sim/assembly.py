@@ -73,7 +73,7 @@ class Structure:
     """
 
     __slots__ = ("names", "slots", "m", "slot_index", "dry_cone", "cone_slot", "frictions", "ibuf", "c_offset",
-                 "locks", "index", "cone_contact", "cone_stick", "chamfer_row", "spline_row", "checked")
+                 "locks", "cone_contact", "cone_stick", "chamfer_row", "spline_row", "checked")
 
     def __init__(self, layout: str, phase: str, variant: str, cone_state: str):
         names = phase_rows(_LAYOUT_PARAMS[layout], phase, variant)
@@ -107,8 +107,7 @@ class Structure:
         self.c_offset = kernel.N_PACKED + 25 + 5 + 16 * m + 5 * nf
         self.locks = tuple(j for j, n in enumerate(names) if n in LOCK_ROWS)
         j = {n: i for i, n in enumerate(names)}.get
-        self.index, self.cone_contact, self.cone_stick = j("index"), j("cone_contact"), j("cone_stick")
-        self.spline_row = self.index
+        self.cone_contact, self.cone_stick, self.spline_row = j("cone_contact"), j("cone_stick"), j("index")
         # the row of the chamfer output: (j, kind) with kind "block" (1), "chamfer" (d k), "engaging" (flank d k)
         if "ring_block" in names:
             self.chamfer_row = (j("ring_block"), "block")
