@@ -157,6 +157,8 @@ class RunSystems:
         """:meth:`view`, but a system with lock rows as a LockView: entering it copies it anyway."""
         if not base.lock_rows.shape[0]:
             return self.view(base)
+        if base.p is self.params:  # built for these very parameters: their pa is its own
+            return LockView(base, self.params, base.pa, base._pa_bytes)
         return LockView(base, self.params, *self._packed(base))
 
     def share_entry(self, key, spec, *chamfer) -> tuple:

@@ -118,23 +118,31 @@ def test_inverse_is_numpys():
         assembly.inverse(np.ones((3, 3)))
 
 
+def _same_result(a, b) -> None:
+    for name in ("t", "q", "qd", "lambdas", "shift_force", "cone_torque", "cone_normal_force", "chamfer_force",
+                 "spline_torque", "drive_torque", "slip", "friction_power", "commands"):
+        assert getattr(a, name).tobytes() == getattr(b, name).tobytes(), name
+    assert a.phase == b.phase and a.events == b.events and a.energy == b.energy
+    assert (a.t_sync, a.t_engaged, a.clash) == (b.t_sync, b.t_engaged, b.clash)
+
+
 def test_a_run_on_cached_parts_equals_a_run_on_fresh_ones():
-    """A parameter set whose systems find their inverses and projectors in the cache (left there by
-    parameter sets that share them) gives the run it gives alone."""
+    """A parameter set whose systems find their inverses, projectors and recipes in the cache (left there by
+    parameter sets that share them) gives the run it gives alone, for a study's neighbouring samples and
+    for random parameter sets of both layouts."""
     p = Params(mu_cone=0.15, cone_angle=0.12)
     prof = profiles.PaperProfile()
-
-    def fresh():
+    rng = np.random.default_rng(8)
+    sets = [p, p.replace(mu_cone=0.16), p.replace(cone_angle=0.125), p.replace(mu_chamfer=0.1),
+            *(random_params(rng, 5) for _ in range(6))]
+    alone = []
+    for q in sets:
         assembled.clear()
-        return simulate(p.replace(), prof)
-
-    alone = fresh()
-    for other in (p.replace(mu_cone=0.16), p.replace(cone_angle=0.125), p.replace(mu_chamfer=0.1)):
-        simulate(other, prof)
-    again = simulate(p.replace(), prof)
-    for name in ("t", "q", "qd", "lambdas", "shift_force", "cone_torque", "chamfer_force"):
-        assert getattr(again, name).tobytes() == getattr(alone, name).tobytes(), name
-    assert again.events == alone.events and again.energy == alone.energy
+        alone.append(simulate(q.replace(), prof))
+    assembled.clear()
+    for q, ref in zip(sets, alone):
+        _same_result(simulate(q.replace(), prof), ref)
+    _same_result(simulate(p.replace(), prof), alone[0])
 
 
 def test_run_one_without_peak_force_takes_the_final_state_with_the_same_outputs():
