@@ -301,7 +301,8 @@ class TickWire:
     def restamp(self, stamp_ns: int) -> bool:
         """The last fill's messages stamped ``stamp_ns`` in place (:attr:`buffers`), all else as they
         are, when that fill was of a finished shift (whose state no longer changes); False, and
-        nothing changed, otherwise."""
+        nothing changed, otherwise. After a fill for ``joint_states`` alone only that message is
+        the fill's (the others keep the force and command of the fill before)."""
         if self._final is None:
             return False
         sec, nsec = divmod(stamp_ns, _NS)
