@@ -217,6 +217,50 @@ def test_local_cluster_workers_start_with_the_kernels_loaded_and_skip_the_main_s
     assert sorted(p.name for p in marks.iterdir()) == []
 
 
+LOST_SERVER = """\
+import json, math, os, signal, sys, time
+from multiprocessing import forkserver
+from pathlib import Path
+
+if __name__ != "__main__":  # in every process that imports this script as its main script's copy
+    Path(sys.argv[1], f"imported-{os.getpid()}").write_text("")
+
+from synchro_sim.explore import Engine
+
+
+def state(pid):
+    with open(f"/proc/{pid}/stat") as f:
+        return f.read().rsplit(")", 1)[1].split()[0]
+
+
+if __name__ == "__main__":
+    with Engine(workers=1, progress=False) as eng:
+        first = eng.map(math.sqrt, [4.0, 9.0])
+    old = forkserver._forkserver._forkserver_pid
+    os.kill(old, signal.SIGKILL)
+    deadline = time.monotonic() + 10.0
+    while state(old) != "Z" and time.monotonic() < deadline:
+        time.sleep(0.01)
+    with Engine(workers=1, progress=False) as eng:
+        second = eng.map(math.sqrt, [16.0])
+    print(json.dumps({"first": first, "second": second, "old": old, "new": forkserver._forkserver._forkserver_pid}))
+"""
+
+
+def test_a_forkserver_that_died_is_replaced_by_one_that_skips_the_main_script(tmp_path):
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    script = tmp_path / "lost_server.py"
+    script.write_text(LOST_SERVER)
+    proc = subprocess.run([sys.executable, str(script), str(marks)], capture_output=True, text=True, timeout=120,
+                          cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert doc["first"] == [2.0, 3.0] and doc["second"] == [4.0]
+    assert doc["new"] != doc["old"]
+    assert sorted(p.name for p in marks.iterdir()) == []  # the new forkserver did not run the script again
+
+
 def test_resume_on_a_local_cluster_runs_only_the_missing_samples(tmp_path):
     def study():
         return build_study("montecarlo", {"vary": ["mu_cone=uniform:0.05,0.2"]}, samples=40, seed=9,

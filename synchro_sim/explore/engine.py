@@ -238,7 +238,18 @@ def _fork_forkserver() -> bool:
     import distributed  # noqa: F401, PLC0415 - 0.2 s; only when a LocalCluster is wanted
     with fs._lock:
         if fs._forkserver_pid is not None:
-            return True  # running (one that died is spawned again by multiprocessing when next needed)
+            try:
+                alive = not os.waitpid(fs._forkserver_pid, os.WNOHANG)[0]
+            except ChildProcessError:  # reaped elsewhere: gone too
+                alive = False
+            if alive:
+                return True
+            # gone (killed): the spawned one replaces it, with this process's preparation (start_forkserver);
+            # multiprocessing would spawn one that imports the main script. No new fork: the threads of the
+            # clusters started since may be running.
+            os.close(fs._forkserver_alive_fd)
+            fs._forkserver_address = fs._forkserver_alive_fd = fs._forkserver_pid = None
+            return False
         resource_tracker.ensure_running()  # the workers share this process's, as with ensure_running
         sys.stdout.flush()  # what is buffered here would be written again by every forked worker at its exit
         sys.stderr.flush()
