@@ -235,7 +235,7 @@ def _fork_forkserver() -> bool:
     if not hasattr(os, "fork") or not all(hasattr(fs, f) for f in fields) or hasattr(fs, "_forkserver_authkey"):
         return False
     # before the fork, so that the forkserver and the workers it forks have it too: once, not three times
-    import distributed  # noqa: F401, PLC0415 - 0.2 s; only when a LocalCluster is wanted
+    import dask.distributed  # noqa: F401, PLC0415 - 0.2 s; only when a LocalCluster is wanted
     with fs._lock:
         if fs._forkserver_pid is not None:
             try:
