@@ -292,6 +292,8 @@ def test_invalid_parameters_refused_with_reason(graph):
 
 
 def test_sigint_exits_cleanly(graph):
+    # the node is up (its timer publishes diagnostics): alone, this test would signal it mid-start-up
+    _latest_diag(graph, timeout=60.0, what="the node's diagnostics")
     rc, seconds = graph["proc"].stop(signal.SIGINT, timeout=5.0)
     assert rc == 0, graph["proc"].output()
     assert seconds < 1.0

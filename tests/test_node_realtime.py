@@ -286,6 +286,7 @@ def test_reset_restarts_from_the_initial_state_with_changed_parameters(rt):
 
 
 def test_sigterm_exits_cleanly(rt):
-    rc, seconds = rt["proc"].stop(signal.SIGTERM, timeout=5.0)
+    # a long stop timeout: under load the wall time of the exit is long, its own time (seconds) is not
+    rc, seconds = rt["proc"].stop(signal.SIGTERM, timeout=30.0)
     assert rc == 0, rt["proc"].output()
     assert seconds < 1.0
