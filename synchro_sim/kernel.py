@@ -51,28 +51,32 @@ def pack_params(p, k_vt: float, k_sq: float, t_pre: float = 0.0, detent=(0.0, 0.
 
 
 @njit(cache=True, _nrt=False)
-def sleeve_motion(w0, amp, om, phase, t):
-    """Prescribed sleeve angle, speed, acceleration: omega_s = w0 + amp sin(om t + phase), theta_s(0) = 0."""
+def _sleeve_motion(w0, amp, om, phase, cos_phase, t):
+    """sleeve_motion() with ``cos_phase`` = cos(phase) given (a loop takes it once, not at every substep)."""
     if amp == 0.0:
         return w0 * t, w0, 0.0
     if om == 0.0:
         s = math.sin(phase)
         return (w0 + amp * s) * t, w0 + amp * s, 0.0
     ph = om * t + phase
-    return w0 * t + amp / om * (math.cos(phase) - math.cos(ph)), w0 + amp * math.sin(ph), amp * om * math.cos(ph)
+    return w0 * t + amp / om * (cos_phase - math.cos(ph)), w0 + amp * math.sin(ph), amp * om * math.cos(ph)
+
+
+@njit(cache=True, _nrt=False)
+def sleeve_motion(w0, amp, om, phase, t):
+    """Prescribed sleeve angle, speed, acceleration: omega_s = w0 + amp sin(om t + phase), theta_s(0) = 0."""
+    return _sleeve_motion(w0, amp, om, phase, math.cos(phase), t)
 
 
 @njit(cache=True, _nrt=False)
 def _sleeve(pa, t):
-    return sleeve_motion(pa[_W0], pa[_AMP], pa[_OM], pa[_PH], t)
+    return _sleeve_motion(pa[_W0], pa[_AMP], pa[_OM], pa[_PH], math.cos(pa[_PH]), t)
 
 
-@njit(_nrt=False, inline="always")
-def _tanh(x):
-    """math.tanh(x), without the call at +-0 (tanh(+-0) is +-0): a body that does not slide axially (most
-    stages of the blocked and locked sub-phases) has exactly zero speed, and tanh is a good part of a
-    right-hand side."""
-    return math.tanh(x) if x != 0.0 else x
+@njit(cache=True, _nrt=False)
+def _sleeve_c(pa, cos_phase, t):
+    """_sleeve() with cos(pa[_PH]) given."""
+    return _sleeve_motion(pa[_W0], pa[_AMP], pa[_OM], pa[_PH], cos_phase, t)
 
 
 def _evaluate_ref(a_ref, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, acc, lam, powers, aux, full):
@@ -95,8 +99,16 @@ def _evaluate_ref(a_ref, q, v, force, pa, flags, P, pg, L, lg, fj, fkind, fw, ac
         gap = pa[_GAP0] - (q[0] - q[2])
         dw = ws - wr
         v_sq = vs - vr
-    f_s = pa[_FS] * _tanh(vs / pa[_VSC]) if pa[_FS] != 0.0 else 0.0
-    f_r = pa[_FR] * _tanh(vr / pa[_VSC]) if pa[_FR] != 0.0 else 0.0
+    # tanh is not called at +-0 (tanh(+-0) is +-0): a body that does not slide axially (most stages of the
+    # blocked and locked sub-phases) has exactly zero speed, and tanh is a good part of a right-hand side
+    f_s = 0.0
+    if pa[_FS] != 0.0:
+        x = vs / pa[_VSC]
+        f_s = pa[_FS] * (math.tanh(x) if x != 0.0 else x)
+    f_r = 0.0
+    if pa[_FR] != 0.0:
+        x = vr / pa[_VSC]
+        f_r = pa[_FR] * (math.tanh(x) if x != 0.0 else x)
     f_film = 0.0
     m_visc = 0.0
     t_mix = 0.0
@@ -201,7 +213,7 @@ def rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c,
     of WORK_SIZE (no allocation per substep).
     """
     _rk4(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
-         acc_end, lam_end, pw_end, aux_end, _rk4_views(work, lg.shape[0]), False)
+         acc_end, lam_end, pw_end, aux_end, _rk4_views(work, lg.shape[0]), False, math.cos(pa[_PH]))
 
 
 def _rk4_views_py(work, m):
@@ -220,10 +232,10 @@ _rk4_views = njit(_nrt=False, inline="always")(_rk4_views_py)
 
 
 def _rk4_py(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, qn, vn, en,
-         acc_end, lam_end, pw_end, aux_end, wv, have1):
+         acc_end, lam_end, pw_end, aux_end, wv, have1, cos_phase):
     """rk4() on the views ``wv`` of its scratch (_rk4_views); ``have1``: wv's a1 and p1 (work[0:5] and
     work[50:59]) already hold the first stage's acc and powers (the evaluation at (t, q, v)), which is
-    then not repeated.
+    then not repeated. ``cos_phase``: cos(pa[_PH]), for the sleeve's angle (_sleeve_c).
 
     The five right-hand sides (four stages and the new state) come from one
     call site in a loop, so that evaluate is inlined once (and this into
@@ -258,7 +270,7 @@ def _rk4_py(t, q, v, e, h, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi
             for i in range(5):
                 q4[i] = q[i] + h * v3[i]
                 v4[i] = v[i] + h * a3[i]
-            th_end, w_end, a_end = _sleeve(pa, t + h)
+            th_end, w_end, a_end = _sleeve_c(pa, cos_phase, t + h)
             a_ref = a_end
             qs, vs, a_out, lam_out, p_out, aux_out = q4, v4, a4, lam, p4, aux
         else:
@@ -374,15 +386,17 @@ EVAL_NONE, EVAL_STATE, EVAL_EXACT = range(3)
 _STEP, _TRY, _LAND = range(3)
 
 
-def _advance_views_py(scratch, ne, m):
-    """The views of advance()'s ``scratch`` (advance_scratch(ne, m)), as a tuple: (qn, vn, en, qt, vt, et,
-    acc_t, pw_t, aux_t, gn, gt, lam_t) and its substep's (_rk4_views). The open-loop driver makes them
-    once per call instead of once per substep."""
+def _advance_views_py(scratch, out, ne, m, pa):
+    """What advance() takes per call, made once: the views of its ``scratch`` (advance_scratch(ne, m)): (qn,
+    vn, en, qt, vt, et, acc_t, pw_t, aux_t, gn, gt, lam_t), its substep's (_rk4_views), those of ``out``
+    (acc, lam, powers, aux) and cos(pa[_PH]) (_sleeve_c). The open-loop driver makes them once per call
+    instead of once per substep."""
     work = scratch[55:55 + WORK_SIZE]
     o = ADVANCE_FIXED
     return ((scratch[0:5], scratch[5:10], scratch[10:19], scratch[19:24], scratch[24:29], scratch[29:38],
              scratch[38:43], scratch[43:52], scratch[52:55], scratch[o:o + ne], scratch[o + ne:o + 2 * ne],
-             scratch[o + 2 * ne:o + 2 * ne + m]), _rk4_views(work, m))
+             scratch[o + 2 * ne:o + 2 * ne + m]), _rk4_views(work, m),
+            (out[0:5], out[5:5 + m], out[5 + m:14 + m], out[14 + m:17 + m]), math.cos(pa[_PH]))
 
 
 _advance_views = njit(_nrt=False, inline="always")(_advance_views_py)
@@ -392,8 +406,8 @@ def _advance_scratch(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg
                      rows, rows2, use_min, tol, out, scratch, fresh):
     """advance() on its scratch (see _advance)."""
     return _advance_inline(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c,
-                           S, rows, rows2, use_min, tol, out, _advance_views(scratch, g.shape[0], lg.shape[0]),
-                           fresh)
+                           S, rows, rows2, use_min, tol, out,
+                           _advance_views(scratch, out, g.shape[0], lg.shape[0], pa), fresh)
 
 
 def _advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S,
@@ -404,7 +418,7 @@ def _advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fk
     re-integrating the substep with an Illinois search on its length until the
     bracket is below ``tol``; the state is that of the upper bracket end.
     ``out`` = acc(5) | lam(m) | powers(9) | aux(3) receives the evaluation at
-    the returned state. ``views``: _advance_views of a scratch from advance_scratch. ``fresh``
+    the returned state. ``views``: _advance_views of a scratch from advance_scratch and ``out``. ``fresh``
     (EVAL_*): what the acc and powers in ``out`` are on entry.
 
     A substep's first stage is the right-hand side at its start, which the
@@ -418,12 +432,8 @@ def _advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fk
     """
     h = (t_target - t0) / n
     ne = g.shape[0]
-    m = lg.shape[0]
-    acc = out[0:5]
-    lam = out[5:5 + m]
-    pw = out[5 + m:14 + m]
-    aux = out[14 + m:17 + m]
-    sv, wv = views
+    sv, wv, ov, cos_phase = views
+    acc, lam, pw, aux = ov
     qn, vn, en, qt, vt, et, acc_t, pw_t, aux_t, gn, gt, lam_t = sv
     a1 = wv[0]  # the first stage's acc and powers (_rk4_views)
     p1 = wv[10]
@@ -451,7 +461,7 @@ def _advance(t0, t_target, n, q, v, e, g, force, pa, flags, P, pg, L, lg, fj, fk
         else:
             hc, oq, ov, oe, oacc, olam, opw, oaux, og, have = best, qn, vn, en, acc, lam, pw, aux, gn, True
         _rk4_inline(t, q, v, e, hc, force, pa, flags, P, pg, L, lg, fj, fkind, fw, G, phi, c, S, oq, ov, oe,
-                    oacc, olam, opw, oaux, wv, have)
+                    oacc, olam, opw, oaux, wv, have, cos_phase)
         event_values(rows, rows2, use_min, oq, ov, olam, force, og)
         if mode == _LAND:
             _copy(q, qn)
@@ -882,7 +892,7 @@ def _drive(fs, ist, q, v, e, g, acc, lam, pw, aux, out, pa, flags, P, pg, L, lg,
            rows, rows2, use_min, orec, rule, okind, fpar, tab, pstate, rec, scratch):
     """drive_ticks' loop on unpacked arrays: no reference counting and no allocation per tick."""
     m = lg.shape[0]
-    views = _advance_views(scratch, g.shape[0], m)  # once per call, not per substep
+    views = _advance_views(scratch, out, g.shape[0], m, pa)  # once per call, not per substep
     t = fs[FS_T]
     force = fs[FS_FORCE]
     h_max = fs[FS_H_MAX]
