@@ -59,10 +59,16 @@ Modes (parameter ``mode``):
     thread is moved a few nice levels down (event_threads), so its wake-up on each
     publish does not preempt the loop thread. The commands come in
     on a second thread (intake) that sleeps in a wait set on the ``shift_force``
-    subscription (command_wait) and takes a command when it arrives; after a
-    take it sleeps until shortly before the next deadline (a flood is taken once
-    a period, just before the tick), and a tick never asks the middleware for a
-    command.
+    subscription (command_wait) and takes a command when it arrives; a command that
+    comes less than a quarter period after the last take (a flood) waits until
+    shortly before the next deadline (a flood is taken once a period, just before
+    the tick), and a tick never asks the middleware for a command. ``internal``,
+    ``internal_named`` (and ``/clock`` when scaled), volatile, go out only while a
+    subscriber of theirs is matched (the publishers' matched events, on the executor
+    thread), ``joint_states`` always. Once the shift is over its state no longer
+    changes: while the force and the command stay the same, a tick restamps the
+    messages of the tick that found it finished, in place, and publishes them, with
+    no physics call.
 ``scaled``
     The same with ``real_time_factor`` simulated seconds per wall second
     (``publish_rate`` stays the wall-clock message rate), publishing ``/clock``.
@@ -75,12 +81,14 @@ Modes (parameter ``mode``):
     controller as the profile, so the states equal its offline result bit for
     bit. A dedicated thread waits on the ``shift_force`` subscription itself: a
     command is stepped and its state published at once, with no executor or
-    timer in between. With ``control_rate`` below ``publish_rate`` (N = publish_rate /
+    timer in between. ``internal``, ``internal_named`` and ``/clock`` are
+    volatile: they go out only while a subscriber of theirs is matched (asked
+    once per command, before its ticks are computed; a command none of them
+    reads fills and publishes ``joint_states`` alone). With ``control_rate`` below ``publish_rate`` (N = publish_rate /
     control_rate ticks per command) the node waits for a command only after
     ticks k = 0, N, 2N, ...: the command holds over the N ticks that follow,
     all stepped first, then published back to back (each tick's messages in the
-    order above; ``internal``, ``internal_named`` and ``/clock``, volatile, only
-    while a subscriber of theirs is matched), which is ``simulate`` with
+    order above), which is ``simulate`` with
     ``synchro_sim.profiles.ZeroOrderHold(profile, N)``. A silent controller
     stalls the simulation (it is never skipped) and diagnostics say so. With
     ``wait_for_peers`` (default), tick 0 goes out only once a ``joint_states``
@@ -105,8 +113,9 @@ Bad input policy (all counted in ``/diagnostics``):
 * negative: clamped to 0 N.
 * above ``shift_force_max`` (default 5000 N): clamped to ``shift_force_max``.
 * a flood (e.g. 50 kHz): realtime and scaled take the waiting commands once a
-  period (the intake thread, not the executor: after a take it sleeps until
-  shortly before the next tick) and use the newest, so the loop keeps its rate;
+  period (the intake thread, not the executor: a command less than a quarter
+  period after the last take waits until shortly before the next tick) and use
+  the newest, so the loop keeps its rate;
   the command queue is keep-last 10, so DDS drops the
   oldest of a burst, and those are counted as ``commands_lost`` from the
   publisher's sequence numbers (see sequence_gaps for the limits).
@@ -135,12 +144,14 @@ import gc
 import numbers
 import os
 import signal
+import struct
 import sys
 import threading
 import time
 from typing import Optional
 
 import rclpy
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -162,7 +173,7 @@ from .command_buffer import CommandBuffer
 from .command_wait import CommandWait
 from .diagnostics import LoopStats, load_compiled as load_stats_compiled
 from .event_threads import lower_event_threads
-from .pacing import DeadlinePacer, set_timer_slack
+from .pacing import DeadlinePacer, name_native_thread, set_timer_slack
 from .params_ros import check_params_files, declare_all, hold_ticks, model_params_from, validate_changes
 from .sequence_gaps import SequenceGaps
 from .tick_wire import TickBytes, TickWire
@@ -177,13 +188,22 @@ NODE_NAME = "simulation_node"
 PHYSICS_SAMPLE = 8
 #: Longest a realtime reset call waits for the loop thread, s.
 RESET_TIMEOUT = 2.0
-#: Paced modes: after a take the intake thread sleeps until this long before the next deadline.
+#: Paced modes: in a flood the intake thread takes the commands this long before the next deadline.
 INTAKE_LEAD_NS = 250_000
 
 #: What rmw reports as the node of an endpoint whose node is not known yet.
 _UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
 
 _OK, _WARN, _ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+
+
+_F64 = struct.Struct("<d").pack
+
+
+def _same_double(a: float, b: float) -> bool:
+    """True when ``a`` and ``b`` are the same double bit for bit (unlike ``==``: -0.0 and 0.0
+    differ, a NaN equals itself)."""
+    return _F64(a) == _F64(b)
 
 
 def _fmt(v) -> str:
@@ -255,17 +275,23 @@ class SimulationNode(Node):
         self.stats = LoopStats(self.period_ns)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
-        # Publishers/subscription (contract names and QoS).
+        # Publishers/subscription (contract names and QoS). Paced modes: whether internal,
+        # internal_named and /clock have a reader matched, kept by the middleware's matched
+        # events on the executor thread (one tuple, replaced whole: the loop reads it each tick).
+        self._readers = (False, False, False)
         self._pub_js = self.create_publisher(JointState, ct.JOINT_STATES, cqos.qos_profile(ct.JOINT_STATES))
-        self._pub_int = self.create_publisher(Float64MultiArray, ct.INTERNAL, cqos.qos_profile(ct.INTERNAL))
-        self._pub_named = self.create_publisher(JointState, ct.INTERNAL_NAMED, cqos.qos_profile(ct.INTERNAL_NAMED))
+        self._pub_int = self.create_publisher(Float64MultiArray, ct.INTERNAL, cqos.qos_profile(ct.INTERNAL),
+                                              event_callbacks=self._reader_events(0))
+        self._pub_named = self.create_publisher(JointState, ct.INTERNAL_NAMED, cqos.qos_profile(ct.INTERNAL_NAMED),
+                                                event_callbacks=self._reader_events(1))
         self._pub_phase = self.create_publisher(String, ct.PHASE, cqos.PHASE_QOS)
         self._pub_diag = self.create_publisher(DiagnosticArray, ct.DIAGNOSTICS,
                                                cqos.qos_profile(ct.DIAGNOSTICS))
         self._pub_run = self.create_publisher(UInt32, ct.RUN, cqos.qos_profile(ct.RUN))
         self._pub_clock = None
         if self.mode != "realtime":
-            self._pub_clock = self.create_publisher(Clock, ct.CLOCK, cqos.qos_profile(ct.CLOCK))
+            self._pub_clock = self.create_publisher(Clock, ct.CLOCK, cqos.qos_profile(ct.CLOCK),
+                                                    event_callbacks=self._reader_events(2))
         self._pub_handles = (self._pub_int.handle, self._pub_named.handle, self._pub_js.handle,
                              None if self._pub_clock is None else self._pub_clock.handle)
         # The intake thread (paced modes) or the lockstep thread takes the commands itself, waiting
@@ -383,17 +409,31 @@ class SimulationNode(Node):
                     self.buffer.set_limits(timeout_ns=int(round(float(p.value) * 1e9)))
                 elif p.name == "exit_after_engaged":
                     self.exit_after_engaged = bool(p.value)
+                    # paced modes: a finished shift's ticks no longer look at it (_run_paced)
+                    if self.exit_after_engaged and self.mode != "lockstep" and self._stepper.done:
+                        self.finished.set()
         return result
+
+    def _reader_events(self, i: int) -> PublisherEventCallbacks:
+        """The matched events of the volatile topic ``i`` of :attr:`_readers`."""
+        def matched(status) -> None:
+            readers = list(self._readers)
+            readers[i] = status.current_count > 0
+            self._readers = tuple(readers)
+        return PublisherEventCallbacks(matched=matched)
 
     # ------------------------------------------------------------------ publishing
     def _publish_tick(self, events) -> None:
         """Publish phase changes, internal, internal_named, /clock and joint_states of the current state."""
         self._send_tick(events, self._capture_tick())
 
-    def _capture_tick(self) -> TickBytes:
-        """The current state's messages as bytes (and what the node keeps of it)."""
+    def _capture_tick(self, command: Optional[float] = None, joint_states_only: bool = False) -> TickBytes:
+        """The current state's messages as bytes (and what the node keeps of it); ``command``: the
+        newest command taken, as sent (default: the buffer's, read now); ``joint_states_only``: that
+        message alone (see TickWire.fill)."""
         st = self._stepper
-        tick = self._wire.fill(st, self._sim_ns, self.buffer.last_received)
+        tick = self._wire.fill(st, self._sim_ns, self.buffer.last_received if command is None else command,
+                               joint_states_only)
         self._phase = tick.phase
         if self._t_sync is None and tick.t_sync is not None:
             self._t_sync = tick.t_sync
@@ -421,23 +461,29 @@ class SimulationNode(Node):
         if self.exit_after_engaged and self._stepper.done:
             self.finished.set()
 
-    def _send_batch(self, ticks) -> None:
+    def _volatile_readers(self) -> tuple:
+        """Lockstep: ``publish_raw`` of ``internal``, ``internal_named`` and ``/clock`` each, or
+        None for a topic with no subscriber matched now (asked once per batch)."""
+        h_int, h_named, _h_js, h_clock = self._pub_handles
+        return (h_int.publish_raw if h_int.get_subscription_count() else None,
+                h_named.publish_raw if h_named.get_subscription_count() else None,
+                h_clock.publish_raw if h_clock is not None and h_clock.get_subscription_count() else None)
+
+    def _send_batch(self, ticks, readers: Optional[tuple] = None) -> None:
         """Lockstep: publish a command's ticks ``[(events, tick), ...]`` back to back, each as
         :meth:`_send_tick` would.
 
         ``internal``, ``internal_named`` and ``/clock`` are volatile: a reader that matches
         later never receives what was published before, so a topic with no subscriber matched
-        as the batch goes out is left out of the whole batch (at control_rate 100 Hz that is
-        30 of the 40 messages per command when the controller reads joint_states only). The
-        latched phase and joint_states always go out.
+        as the batch is computed (``readers``, from :meth:`_volatile_readers`; asked here when
+        None) is left out of the whole batch (at control_rate 100 Hz that is 30 of the 40
+        messages per command when the controller reads joint_states only), and its bytes are
+        not even filled. The latched phase and joint_states always go out.
         """
         if not ticks:
             return
         h_int, h_named, h_js, h_clock = self._pub_handles
-        # the readers as the batch goes out, asked once
-        raw_int = h_int.publish_raw if h_int.get_subscription_count() else None
-        raw_named = h_named.publish_raw if h_named.get_subscription_count() else None
-        raw_clock = h_clock.publish_raw if h_clock is not None and h_clock.get_subscription_count() else None
+        raw_int, raw_named, raw_clock = self._volatile_readers() if readers is None else readers
         if raw_int or raw_named or raw_clock or any(events for events, _tick in ticks):
             with h_int, h_named, h_js, (h_clock if h_clock is not None else contextlib.nullcontext()):
                 raw_js = h_js.publish_raw
@@ -532,12 +578,34 @@ class SimulationNode(Node):
         # middleware's event thread, woken by every publish, no longer preempts this one.
         set_timer_slack()
         lower_event_threads()
+        name_native_thread(threading.current_thread().name)  # per-thread CPU in /proc tells it apart
+        h_int, h_named, h_js, h_clock = self._pub_handles
+        # The publishers' handles are held for the whole loop, so a tick enters none (stop() joins
+        # this thread before destroy_node destroys them).
+        with h_int, h_named, h_js, (h_clock if h_clock is not None else contextlib.nullcontext()):
+            self._paced_loop(h_int.publish_raw, h_named.publish_raw, h_js.publish_raw,
+                             None if h_clock is None else h_clock.publish_raw)
+
+    def _paced_loop(self, pub_int, pub_named, pub_js, pub_clock) -> None:
+        """The paced ticks, publishing through the held handles' ``publish_raw``.
+
+        Each tick publishes internal, internal_named and /clock only while a reader of theirs is
+        matched (:attr:`_readers`), joint_states always. Once the shift is over (engaged or
+        clashed) its state no longer changes: while the force (as the stepper takes it: an equal
+        value is no change) and the command (bit for bit, as sent) stay what they were at the
+        tick that found it finished, a tick restamps that tick's messages in place
+        (TickWire.restamp) and publishes them, with no physics call (the stepper is stepped
+        again when the force changes, and reset with the run).
+        """
         pacer = self._pacer
         # bound once: right after a sleep every attribute lookup costs several times its warm cost
         thread_time = time.thread_time_ns
-        buffer, stats, stop = self.buffer, self.stats, self._stop
-        force_at, step, capture, send = buffer.force_at, self._step, self._capture_tick, self._send_tick
+        buffer, stats, stop, stepper = self.buffer, self.stats, self._stop, self._stepper
+        force_at, step, capture, record = buffer.force_at, self._step, self._capture_tick, stats.record
         sim_period_ns = self.sim_period_ns
+        pub_phase, phase_msg, finished = self._pub_phase.publish, conv.phase_msg, self.finished
+        # a finished shift's last fill: (its TickWire, force, command, the wire's buffers)
+        final = None
         try:
             with self._lock:
                 self._begin_run()
@@ -548,32 +616,66 @@ class SimulationNode(Node):
                 if self._reset_request is not None:
                     req = self._take_reset_request()
                     if req is not None:
+                        final = None
                         self._serve_reset(req, pacer)
                 tick = pacer.wait(stop)
                 if tick is None:
                     break
                 c0 = thread_time()
+                index, deadline_ns, wake_ns, lateness_ns, missed = tick
                 if self._waiting:
                     with self._lock:
-                        if buffer.age_ns(tick.wake_ns) is not None:
+                        if buffer.age_ns(wake_ns) is not None:
                             # a valid command of this run: its time starts here (t = 0)
                             self._waiting = False
-                            pacer.start(tick.deadline_ns)
-                            stats.start(tick.deadline_ns, 0)
+                            pacer.start(deadline_ns)
+                            stats.start(deadline_ns, 0)
                         self._k = 0
                         self._publish_tick(())
-                    stats.record(tick.wake_ns, tick.lateness_ns, tick.missed, thread_time() - c0, 0, None)
+                    record(wake_ns, lateness_ns, missed, thread_time() - c0, 0, None)
                     continue
-                sim_ns = tick.index * sim_period_ns
-                self._k = tick.index
+                sim_ns = index * sim_period_ns
+                self._k = index
+                force = force_at(wake_ns)
+                # the stepper takes a force equal to its own as no change; the command goes out as sent
+                if final is not None and force == final[1] and ((command := buffer.last_received) is final[2]
+                                                                 or _same_double(command, final[2])):
+                    final[0].restamp(sim_ns)
+                    js, im, nm, ck = final[3]
+                    readers = self._readers
+                    if readers[0]:
+                        pub_int(im)
+                    if readers[1]:
+                        pub_named(nm)
+                    if ck is not None and readers[2]:
+                        pub_clock(ck)
+                    pub_js(js)
+                    record(wake_ns, lateness_ns, missed, thread_time() - c0, sim_ns, None)
+                    continue
+                final = None
                 if self._fault is None:
-                    events = step(sim_ns, force_at(tick.wake_ns))
+                    events = step(sim_ns, force)
                     if events is not None:
-                        send(events, capture())
+                        command = buffer.last_received  # the one these messages carry
+                        data = capture(command)
+                        for ev in events:
+                            pub_phase(phase_msg(ev.after))
+                        readers = self._readers
+                        if readers[0]:
+                            pub_int(data.internal)
+                        if readers[1]:
+                            pub_named(data.internal_named)
+                        if data.clock is not None and readers[2]:
+                            pub_clock(data.clock)
+                        pub_js(data.joint_states)
+                        if stepper.done:
+                            wire = self._wire
+                            final = (wire, stepper.force, command, wire.buffers)
+                            if self.exit_after_engaged:
+                                finished.set()
                 else:
                     self._sim_ns = sim_ns
-                stats.record(tick.wake_ns, tick.lateness_ns, tick.missed, thread_time() - c0,
-                             sim_ns, self._physics_ns)
+                record(wake_ns, lateness_ns, missed, thread_time() - c0, sim_ns, self._physics_ns)
         except Exception as exc:  # publishing after shutdown, or a bug: leave a trace and stop
             if not stop.is_set():
                 self._fault = f"loop thread stopped: {type(exc).__name__}: {exc}"
@@ -584,21 +686,30 @@ class SimulationNode(Node):
         """Intake thread (paced modes): sleep in a wait set on ``shift_force`` (the GIL released,
         no executor involved) and take each command when it arrives.
 
-        After a take it sleeps until ``INTAKE_LEAD_NS`` before the loop's next deadline (at
-        least that long), so a flood is taken once a period, just before the tick: the loop
-        keeps its rate and what came in meanwhile is in force at the tick.
+        A command that comes less than a quarter period after the last take (a flood) waits
+        until ``INTAKE_LEAD_NS`` before the loop's next deadline (at least that long) before it
+        is taken: a flood is taken once a period, just before the tick, so the loop keeps its
+        rate and what came in meanwhile is in force at the tick. At a controller's rates (up to
+        the publish rate) every command is taken the moment it arrives, and the thread wakes
+        only then.
         """
+        name_native_thread(threading.current_thread().name)
         wait, pacer, period, stop = self._cmd_wait.wait, self._pacer, self.period_ns, self._stop
+        flood_gap = period // 4
+        last = None  # monotonic ns of the last take
         try:
             while not stop.is_set():
                 if not wait(50_000_000):  # 50 ms: notice stop()
                     continue
                 now = time.monotonic_ns()
+                if last is not None and now - last < flood_gap:
+                    until = now + period - (now - pacer.t0_ns) % period - INTAKE_LEAD_NS
+                    if until - now < INTAKE_LEAD_NS:  # that tick is too close: the one after it
+                        until += period
+                    time.sleep((until - now) * 1e-9)
+                    now = time.monotonic_ns()
                 self._take_commands(now)
-                until = now + period - (now - pacer.t0_ns) % period - INTAKE_LEAD_NS
-                if until - now < INTAKE_LEAD_NS:  # that tick is too close: the one after it
-                    until += period
-                time.sleep((until - now) * 1e-9)
+                last = now
         except Exception as exc:  # noqa: BLE001 - handle gone during shutdown, or a bug
             if not stop.is_set():  # without commands the run is not what was asked: exit (code 1)
                 self._fault = f"loop thread stopped (command intake): {type(exc).__name__}: {exc}"
@@ -611,15 +722,15 @@ class SimulationNode(Node):
         Counts sequence-number gaps (commands the transport dropped) and ignores
         commands published before the current run began (stale: older than the reset).
         """
-        take = self._cmd_wait.take
+        take = self._cmd_wait.take_force
         with self._lock:  # the counters change together (diagnostics copies them under it)
             while (taken := take()) is not None:
-                msg, info = taken
+                value, info = taken
                 self._gaps.note(info.get("publication_sequence_number"))
                 if (info.get("source_timestamp") or 0) < self._run_wall_ns:
                     self._ignored += 1
                     continue
-                self.buffer.offer(msg.data, now_ns)
+                self.buffer.offer(value, now_ns)
             self._gaps.end_batch()
 
     def _take_reset_request(self) -> Optional[_ResetRequest]:
@@ -722,9 +833,13 @@ class SimulationNode(Node):
             force = accepted if accepted is not None else self.buffer.last_valid
             if self._fault is not None:
                 return False
+            if self.hold == 1:
+                return self._answer_tick(force, c0)
             # The command holds over `hold` ticks; the last of them asks for the next command.
             # All are computed first, then published back to back (stepping and publishing each
             # run as one loop; the last state, the one that asks, goes out no later than before).
+            readers = self._volatile_readers()
+            js_only = not any(readers)
             ticks = []
             for _ in range(self.hold):
                 k = self._k + 1
@@ -733,15 +848,43 @@ class SimulationNode(Node):
                 if events is None:
                     break
                 self._k = k
-                ticks.append((events, self._capture_tick()))
+                ticks.append((events, self._capture_tick(joint_states_only=js_only)))
             complete = len(ticks) == self.hold
             if complete:  # received while the ticks were computed: not an answer to the last
                 self.buffer.count_extra(self._drain_commands())
-            self._send_batch(ticks)
+            self._send_batch(ticks, readers)
             if complete:
                 self.stats.record_untimed(time.thread_time_ns() - c0, sim_ns, self._last_publish_wall,
                                           self._physics_ns)
             return complete
+
+    def _answer_tick(self, force: float, c0: int) -> bool:
+        """Lockstep, one tick per command (under the lock): what the batch path does for a batch
+        of one, in fewer steps (each Python step on this path costs several times its warm
+        cost right after the thread wakes). ``c0``: the thread's CPU clock at the take."""
+        sim_ns = (self._k + 1) * self.period_ns
+        events = self._step(sim_ns, force)
+        if events is None:
+            return False
+        self._k += 1
+        readers = self._volatile_readers()
+        js_only = not any(readers)
+        tick = self._capture_tick(joint_states_only=js_only)
+        extra = self._drain_commands()  # received while the tick was computed: not its answer
+        if extra:
+            self.buffer.count_extra(extra)
+        if events or not js_only:
+            self._send_batch(((events, tick),), readers)
+        else:  # joint_states alone (see _send_batch)
+            h_js = self._pub_handles[2]
+            with h_js:
+                h_js.publish_raw(tick.joint_states)
+            self._last_publish_wall = time.monotonic_ns()
+            if self.exit_after_engaged and self._stepper.done:
+                self.finished.set()
+        self.stats.record_untimed(time.thread_time_ns() - c0, sim_ns, self._last_publish_wall,
+                                  self._physics_ns)
+        return True
 
     # ------------------------------------------------------------------ reset service
     def _on_reset(self, request, response):
