@@ -181,11 +181,27 @@ class RunSystems:
 
 
 _CACHE: OrderedDict[tuple, SystemSet] = OrderedDict()
+#: The keys of the parameter sets given lately, by the object's id: ``id(p) -> (p, system_key, params_key)``
+#: (a set given again, by a study's repeated runs or a node's resets, skips packing its fields; Params is
+#: frozen). The entry holds the object, so that its id cannot come back for another; emptied when full.
+_KEYS: dict[int, tuple] = {}
+_MAX_KEYS = MAX_PARAMETER_SETS * MAX_RUNS_PER_SET
+
+
+def _keys(p: Params) -> tuple:
+    """(:func:`system_key`, :func:`params_key`) of ``p``, packed once per object."""
+    found = _KEYS.get(id(p))
+    if found is not None and found[0] is p:
+        return found[1:]
+    if len(_KEYS) >= _MAX_KEYS:
+        _KEYS.clear()
+    found = _KEYS[id(p)] = (p, system_key(p), params_key(p))
+    return found[1:]
 
 
 def assembled(p: Params) -> RunSystems:
     """The systems and event rows for parameter set ``p`` (the stepper fills and reads them by its own keys)."""
-    key = system_key(p)
+    key, run_key = _keys(p)
     entry = _CACHE.get(key)
     if entry is None:
         entry = _CACHE[key] = SystemSet()
@@ -199,7 +215,6 @@ def assembled(p: Params) -> RunSystems:
             entry.entries.clear()
             entry.film_rules.clear()
             entry.runs.clear()
-    run_key = params_key(p)
     run = entry.runs.get(run_key)
     if run is None:
         run = entry.runs[run_key] = RunSystems(p, entry)

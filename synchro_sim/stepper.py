@@ -74,6 +74,9 @@ _TRANSITION_KIND = {"detent-slide": _DETENT, "detent-hold": _DETENT,
 _MAX_CHAIN = 4 * len(PHASES)
 _CONE_ENERGY_INDEX = tuple(ENERGY_TERMS.index(k) for k in CONE_ENERGY_TERMS)
 _N_SLOTS = len(CONSTRAINTS)
+#: The key of a run's start state (Stepper._start_state) among its entries (RunSystems.entries, whose other
+#: keys are Stepper._entry's tuples).
+_START = "stepper-start"
 
 
 @dataclass(frozen=True)
@@ -218,23 +221,23 @@ class Stepper:
         if params is not None:
             self.params = params
         p = self.params
-        self._sin_cone = math.sin(p.cone_angle)
-        self._modified = p.modified
-        self._direction = float(p.shift_direction)
+        # assembled systems by sub-phase, variant and friction senses, and their event rows: built once and
+        # shared with every stepper whose parameters give the same ones (synchro_sim.assembled)
+        run = self._run = assembled(p)
+        self._specs = run.specs
         self._buffers: dict[int, tuple] = {}  # evaluation buffers by number of rows (see _buffer)
         self._g_buffers: dict[int, np.ndarray] = {}  # event values by number of rows (see _enter)
-        _, w_s0, _ = prescribed_sleeve(p, 0.0)
-        if p.modified:  # the struts carry the ring with the sleeve, centred in its hub lugs, at the sleeve's
-            w_r0 = p.sleeve_speed  # mean speed: free in its lug clearance, it does not follow the vibration
-        else:
-            w_r0 = p.gear_speed_initial + p.ring_slip_fraction_initial * (p.sleeve_speed - p.gear_speed_initial)
+        start = run.entries.get(_START)
+        if start is None:
+            start = run.entries[_START] = self._start_state(p)
+        (self._sin_cone, self._modified, self._direction, q0, v0, self.phase, self._sys, self._spec,
+         self.kinetic_energy_initial, g0, out0) = start
         self.t = 0.0
-        self._q = np.array([0.0, 0.0, 0.0, p.ring_index_relative_initial, 0.0])
-        self._v = np.array([0.0, w_s0, 0.0, w_r0, p.gear_speed_initial])
+        self._q = q0.copy()
+        self._v = v0.copy()
         self._e = np.zeros(N_ENERGY)
         self.impact_loss = 0.0
         self.force = 0.0
-        self.phase = LAYOUT_PHASES[p.layout][0]
         self.phase_start = 0.0
         self.events: list[PhaseEvent] = []
         self.stick_log = ConeStickLog()
@@ -256,20 +259,36 @@ class Stepper:
         self._detent_slide_from: float | None = None  # travel at the start of the override in progress
         self.detent_work_done = 0.0  # work done against the detent in finished overrides, J
         self.t_detent_override: float | None = None  # first instant the detent began to give way (1f), s
-        # assembled systems by sub-phase, variant and friction senses, and their event rows: built once and
-        # shared with every stepper whose parameters give the same ones (synchro_sim.assembled)
-        self._run = assembled(p)
-        self._specs = self._run.specs
-        self._sys = self._run.system("start", lambda: PhaseSystem(p, self.phase, self._q)).at(self._q)
-        spec = self._specs.get("start")
-        if spec is None:
-            spec = self._specs["start"] = EventSpec(p, self.phase, "", self._sys.names)
-        self._spec = spec
-        self.kinetic_energy_initial = self._sys.kinetic_energy(self._v)
-        self._eval = None  # evaluation at the current state and force, when known
-        self._g = self._event_values()
+        # the evaluation and the event functions at the initial state, under no force (_event_values's)
+        out, self._eval = self._buffer()
+        out[:] = out0
+        self._g = g0.copy()
         self._pending: list[PhaseEvent] = []
         self._chain = 0  # transitions in the chain being fired (_immediate)
+
+    def _start_state(self, p: Params) -> tuple:
+        """What :meth:`reset` takes from ``p`` alone, worked out once per parameter set (it keeps it in the
+        run's entries, see _START): the constants, the initial state, the start system and its event rows,
+        the initial kinetic energy, and the event values and evaluation there under no force."""
+        _, w_s0, _ = prescribed_sleeve(p, 0.0)
+        if p.modified:  # the struts carry the ring with the sleeve, centred in its hub lugs, at the sleeve's
+            w_r0 = p.sleeve_speed  # mean speed: free in its lug clearance, it does not follow the vibration
+        else:
+            w_r0 = p.gear_speed_initial + p.ring_slip_fraction_initial * (p.sleeve_speed - p.gear_speed_initial)
+        q0 = np.array([0.0, 0.0, 0.0, p.ring_index_relative_initial, 0.0])
+        v0 = np.array([0.0, w_s0, 0.0, w_r0, p.gear_speed_initial])
+        phase = LAYOUT_PHASES[p.layout][0]
+        system = self._run.system("start", lambda: PhaseSystem(p, phase, q0)).at(q0)
+        spec = self._specs.get("start")
+        if spec is None:
+            spec = self._specs["start"] = EventSpec(p, phase, "", system.names)
+        # the event values as _event_values computes them at t = 0 under no force (the stepper's state is not
+        # set up yet: the same call on the initial state)
+        out, _ = system.new_evaluation()
+        g0 = np.empty(spec.n)
+        kernel.events_packed(0.0, q0, v0, 0.0, system.fbuf, system.ibuf, spec.ebuf, out, g0)
+        return (math.sin(p.cone_angle), p.modified, float(p.shift_direction), q0, v0, phase, system, spec,
+                system.kinetic_energy(v0), g0, out)
 
     @property
     def t_sync(self) -> float | None:
