@@ -225,7 +225,6 @@ class Stepper:
         # shared with every stepper whose parameters give the same ones (synchro_sim.assembled)
         run = self._run = assembled(p)
         self._specs = run.specs
-        self._buffers: dict[int, tuple] = {}  # evaluation buffers by number of rows (see _buffer)
         self._g_buffers: dict[int, np.ndarray] = {}  # event values by number of rows (see _enter)
         start = run.entries.get(_START)
         if start is None:
@@ -242,7 +241,7 @@ class Stepper:
         self.events: list[PhaseEvent] = []
         self.stick_log = ConeStickLog()
         self._cone_state = "stuck"  # in a stick phase: "stuck", "slipping" (broken loose) or "open" (separated)
-        self._cone_sign = float(p.shift_direction)  # sense of omega_s - omega_r while the cone slips
+        self._cone_sign = self._direction  # sense of omega_s - omega_r while the cone slips
         self.t_engaged: float | None = None
         self.clash: Clash | None = None
         self.contact_changes = 0  # chamfer contact openings and closings in 3a/3c
@@ -259,8 +258,11 @@ class Stepper:
         self._detent_slide_from: float | None = None  # travel at the start of the override in progress
         self.detent_work_done = 0.0  # work done against the detent in finished overrides, J
         self.t_detent_override: float | None = None  # first instant the detent began to give way (1f), s
-        # the evaluation and the event functions at the initial state, under no force (_event_values's)
-        out, self._eval = self._buffer()
+        # the evaluation and the event functions at the initial state, under no force (_event_values's), in
+        # the first of the evaluation buffers by number of rows (see _buffer)
+        buf = self._sys.new_evaluation()
+        self._buffers: dict[int, tuple] = {self._sys.m: buf}
+        out, self._eval = buf
         out[:] = out0
         self._g = g0.copy()
         self._pending: list[PhaseEvent] = []
@@ -331,7 +333,7 @@ class Stepper:
     @property
     def energy(self) -> dict[str, float]:
         """Energy ledger so far, J. ``residual`` closes it (should be ~0)."""
-        out = {k: float(x) for k, x in zip(ENERGY_TERMS, self._e)}
+        out = dict(zip(ENERGY_TERMS, self._e.tolist()))
         out["impact_loss"] = self.impact_loss
         out["detent_work"] = self.detent_work_done
         if self._detent_slide_from is not None:  # an override in progress: its work so far (closed form)
