@@ -77,6 +77,8 @@ _N_SLOTS = len(CONSTRAINTS)
 #: The key of a run's start state (Stepper._start_state) among its entries (RunSystems.entries, whose other
 #: keys are Stepper._entry's tuples).
 _START = "stepper-start"
+#: ... what it holds for parameters that only one stepper has started from so far.
+_SEEN = "seen"
 
 
 @dataclass(frozen=True)
@@ -227,13 +229,25 @@ class Stepper:
         self._specs = run.specs
         self._g_buffers: dict[int, np.ndarray] = {}  # event values by number of rows (see _enter)
         start = run.entries.get(_START)
-        if start is None:
-            start = run.entries[_START] = self._start_state(p)
-        (self._sin_cone, self._modified, self._direction, q0, v0, self.phase, self._sys, self._spec,
-         self.kinetic_energy_initial, g0, out0) = start
+        if start is None or start is _SEEN:
+            # the first stepper at these parameters only marks them (a study's runs each have their own); the
+            # second keeps copies of its start for the later ones
+            seen = start is _SEEN
+            start = self._start_state(p)
+            (self._sin_cone, self._modified, self._direction, q, v, self.phase, self._sys, self._spec,
+             self.kinetic_energy_initial, g, out) = start
+            run.entries[_START] = (*start[:3], q.copy(), v.copy(), *start[5:9], g.copy(), out[0].copy()) if seen \
+                else _SEEN
+            buf = out
+        else:
+            (self._sin_cone, self._modified, self._direction, q, v, self.phase, self._sys, self._spec,
+             self.kinetic_energy_initial, g, out) = start
+            q, v, g = q.copy(), v.copy(), g.copy()
+            buf = self._sys.new_evaluation()
+            buf[0][:] = out
         self.t = 0.0
-        self._q = q0.copy()
-        self._v = v0.copy()
+        self._q = q
+        self._v = v
         self._e = np.zeros(N_ENERGY)
         self.impact_loss = 0.0
         self.force = 0.0
@@ -260,18 +274,17 @@ class Stepper:
         self.t_detent_override: float | None = None  # first instant the detent began to give way (1f), s
         # the evaluation and the event functions at the initial state, under no force (_event_values's), in
         # the first of the evaluation buffers by number of rows (see _buffer)
-        buf = self._sys.new_evaluation()
         self._buffers: dict[int, tuple] = {self._sys.m: buf}
-        out, self._eval = buf
-        out[:] = out0
-        self._g = g0.copy()
+        self._eval = buf[1]
+        self._g = g
         self._pending: list[PhaseEvent] = []
         self._chain = 0  # transitions in the chain being fired (_immediate)
 
     def _start_state(self, p: Params) -> tuple:
         """What :meth:`reset` takes from ``p`` alone, worked out once per parameter set (it keeps it in the
         run's entries, see _START): the constants, the initial state, the start system and its event rows,
-        the initial kinetic energy, and the event values and evaluation there under no force."""
+        the initial kinetic energy, and the event values and evaluation there under no force (a buffer and
+        its views, PhaseSystem.new_evaluation's; the entry keeps the buffer alone)."""
         _, w_s0, _ = prescribed_sleeve(p, 0.0)
         if p.modified:  # the struts carry the ring with the sleeve, centred in its hub lugs, at the sleeve's
             w_r0 = p.sleeve_speed  # mean speed: free in its lug clearance, it does not follow the vibration
@@ -286,11 +299,11 @@ class Stepper:
             spec = self._specs["start"] = EventSpec(p, phase, "", system.names)
         # the event values as _event_values computes them at t = 0 under no force (the stepper's state is not
         # set up yet: the same call on the initial state)
-        out, _ = system.new_evaluation()
+        buf = system.new_evaluation()
         g0 = np.empty(spec.n)
-        kernel.events_packed(0.0, q0, v0, 0.0, system.fbuf, system.ibuf, spec.ebuf, out, g0)
+        kernel.events_packed(0.0, q0, v0, 0.0, system.fbuf, system.ibuf, spec.ebuf, buf[0], g0)
         return (math.sin(p.cone_angle), p.modified, float(p.shift_direction), q0, v0, phase, system, spec,
-                system.kinetic_energy(v0), g0, out)
+                system.kinetic_energy(v0), g0, buf)
 
     @property
     def t_sync(self) -> float | None:

@@ -67,11 +67,12 @@ def test_reset_to_other_parameters_takes_theirs():
 
 def test_repeated_runs_equal_a_run_on_nothing_shared():
     p = Params()
-    assembled.clear()
+    reference = _fresh(p)
     first = _series(simulate(p, profiles.PaperProfile()))
-    assert _series(simulate(p, profiles.PaperProfile())) == first  # the same object again
-    assert _series(simulate(Params(), profiles.PaperProfile())) == first  # an equal one
-    assert _series(simulate(p.replace(vibration_phase=0.0), profiles.PaperProfile())) == first
+    # the same object again, an equal one, an equal copy; a run must leave the kept start as it was
+    for params in (p, p, Params(), p.replace(vibration_phase=0.0)):
+        assert _series(simulate(params, profiles.PaperProfile())) == first
+        assert _start(Stepper(params)) == reference
 
 
 def test_negative_zero_is_another_parameter_set():
