@@ -65,6 +65,7 @@ import signal as sig
 import struct
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -650,36 +651,48 @@ def measure_lockstep_phase(domain, sim_seconds: float, runs: int = 3, rounds: in
     return out
 
 
+def _stall_node(pid: int, t0: float, duration: float, stalls: list) -> None:
+    """Stop ``pid`` (SIGSTOP) from 0.5 to 0.7 s of every second after ``t0`` until ``duration``.
+
+    A thread of its own: the publishing loop cannot time the stalls, because a reliable
+    publish to a stopped reader blocks (up to 1 s measured), which stretched a 0.2 s stall
+    to 2-3 s and, at the end of a run, past the last command that got through.
+    """
+    k = 0
+    while True:
+        stop_at = t0 + k + 0.5
+        if stop_at + 0.2 > t0 + duration:
+            return
+        time.sleep(max(0.0, stop_at - time.monotonic()))
+        os.kill(pid, sig.SIGSTOP)
+        try:
+            time.sleep(max(0.0, stop_at + 0.2 - time.monotonic()))
+        finally:
+            os.kill(pid, sig.SIGCONT)
+        stalls.append(k)
+        k += 1
+
+
 def measure_soak(domain, duration: float) -> dict:
     """1 kHz commands to a realtime node stopped (SIGSTOP) 0.2 s of every second."""
-
-
-
     proc = start_sim_node(domain, mode="realtime", publish_rate=1000.0, command_timeout=0.0,
                           diagnostics_rate=2.0)
-    diags, sent, stalls = [], 0, 0
+    diags, sent, stalls = [], 0, []
     try:
         with RosClient(domain, "soak_client") as c:
             c.node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, cqos.DIAGNOSTICS_QOS)
             pub = c.node.create_publisher(Float64, "/synchro/shift_force", cqos.COMMAND_QOS)
             c.spin_until(lambda: pub.get_subscription_count() and diags, 60.0, "node up")
             t0 = time.monotonic()
-            stopped = False
+            staller = threading.Thread(target=_stall_node, args=(proc.pid, t0, duration, stalls), daemon=True)
+            staller.start()
             while (now := time.monotonic()) - t0 < duration:
-                phase = (now - t0) % 1.0
-                if 0.5 <= phase < 0.7 and not stopped:
-                    os.kill(proc.pid, sig.SIGSTOP)
-                    stopped, stalls = True, stalls + 1
-                elif phase >= 0.7 and stopped:
-                    os.kill(proc.pid, sig.SIGCONT)
-                    stopped = False
                 due = int((now - t0) * 1000)
                 while sent < due:
                     sent += 1
                     pub.publish(Float64(data=100.0 + sent % 100))
                 c.spin_once(0.0005)
-            if stopped:
-                os.kill(proc.pid, sig.SIGCONT)
+            staller.join()
 
             def settled():
                 d = diagnostics_values(diags[-1])
@@ -696,7 +709,7 @@ def measure_soak(domain, duration: float) -> dict:
         proc.close()
     rec, lost = int(d["commands_received"]), int(d["commands_lost"])
     return {"sent": sent, "received": rec, "lost": lost, "unaccounted": sent - rec - lost,
-            "stalls": stalls, "uncounted_gaps": int(d["commands_lost_uncounted_gaps"])}
+            "stalls": len(stalls), "uncounted_gaps": int(d["commands_lost_uncounted_gaps"])}
 
 
 def _us(x):
