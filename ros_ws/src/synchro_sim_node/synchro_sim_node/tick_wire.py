@@ -236,11 +236,8 @@ class TickWire:
                                               final[4]))
             # the stamps, the applied force and the command patched in (cheaper than a compiled
             # call with all the buffers as arguments)
-            sec, nsec = divmod(stamp_ns, _NS)
+            self.restamp(stamp_ns)
             at = self._at
-            _pack_stamp(self._js_buf, at[0], sec, nsec)
-            _pack_stamp(self._nm_buf, at[1], sec, nsec)
-            _pack_stamp(self._ck_buf, at[2], sec, nsec)
             _pack_double(self._int_buf, at[3], force)
             _pack_double(self._nm_buf, at[4], force)
             _pack_double(self._nm_buf, at[5], command)
